@@ -1,0 +1,1 @@
+"""Physics and control of the HERO helicopter: models, LQR, kappa(yaw), guidance, units."""

@@ -1,0 +1,145 @@
+"""The MARVIN-derived helicopter: one discrete step of the source's Ec 4.4.1-4.4.15.
+
+The order of operations is the source's and matters: every line uses the
+values the previous lines just updated (``model-notes.md``, "One simulation
+step"). Units: mm, mm/s, steps, steps/s, rpm, servo units; the period in s.
+"""
+
+from __future__ import annotations
+
+import math
+
+from model.params import HelicopterParams
+from model.units import W360, normalize_steps
+
+__all__ = ["HelicopterModel"]
+
+_RAD_PER_STEP = 2.0 * math.pi / W360
+_HALF_TURN = W360 / 2
+
+
+class HelicopterModel:
+    """The plant: state (11 values) and outputs (13), advanced by :meth:`step`.
+
+    ``step(u)`` takes the commanded inputs (spc, spx, spy, sph, sth) -- already
+    integers inside their ranges, as ``satura`` produces them -- passes them
+    through the servo lag and integrates one period. The model never saturates
+    or rounds by itself, so it can be linearised and driven with exact u^h.
+    """
+
+    __slots__ = (
+        "params", "period_s",
+        "x", "y", "z", "vx", "vy", "vz", "Bx", "By", "Bz", "Wx", "Wy", "Wz", "Wr",
+        "u_applied", "on_ground",
+        "_alpha", "_c_lift", "_c_yaw_col", "_c_yaw_tail", "_c_side", "_sph_neutral",
+        "_g", "_gT", "_rx", "_ry",
+    )
+
+    def __init__(self, params: HelicopterParams, period_s: float, *, x: float = 0.0, y: float = 0.0,
+                 z: float = 0.0, yaw_steps: float = 0.0, rotor_rpm: float | None = None,
+                 inputs: tuple[float, ...] | None = None) -> None:
+        if not (math.isfinite(period_s) and period_s > 0):
+            raise ValueError(f"period must be a finite number of seconds > 0, got {period_s!r}")
+        self.params = params
+        self.period_s = period_s
+        p, T = params, period_s
+        self._alpha = p.servo_alpha
+        self._g = p.gravity
+        self._gT = p.gravity * T
+        self._c_lift = p.E3 * p.gravity * T / (p.spc_max * p.E2)
+        self._c_yaw_col = p.E9 * W360 * T / (p.E6 * p.k3 * p.spc_max)
+        self._c_yaw_tail = p.E9 * W360 * T / p.sph_max
+        self._sph_neutral = p.k4 * p.sph_max
+        self._c_side = p.gravity / (p.E10 * p.k4 * p.sph_max)
+        self._rx = p.E4x / p.E5x
+        self._ry = p.E4y / p.E5y
+        self.x, self.y, self.z = float(x), float(y), float(z)
+        self.vx = self.vy = self.vz = 0.0
+        self.Bx = self.By = 0.0
+        self.Bz = normalize_steps(float(yaw_steps))
+        self.Wx = self.Wy = self.Wz = 0.0
+        self.Wr = float(p.E6 if rotor_rpm is None else rotor_rpm)
+        self.u_applied = list(params.hover_inputs if inputs is None else inputs)
+        self.on_ground = self.z <= 0.0
+
+    def step(self, u) -> None:
+        """Advance one period with commanded inputs ``u`` = (spc, spx, spy, sph, sth)."""
+        ua = self.u_applied
+        a = self._alpha
+        if a == 1.0:
+            spc, spx, spy, sph, sth = u
+            ua[0], ua[1], ua[2], ua[3], ua[4] = spc, spx, spy, sph, sth
+        else:
+            spc = ua[0] = ua[0] + a * (u[0] - ua[0])
+            spx = ua[1] = ua[1] + a * (u[1] - ua[1])
+            spy = ua[2] = ua[2] + a * (u[2] - ua[2])
+            sph = ua[3] = ua[3] + a * (u[3] - ua[3])
+            sth = ua[4] = ua[4] + a * (u[4] - ua[4])
+        p = self.params
+        T = self.period_s
+        # 1. rotor speed
+        wr_ratio = self.Wr / p.E1
+        Wr = self.Wr = self.Wr + p.k1 * sth - p.k2 * wr_ratio * wr_ratio * spc
+        # 2-3. vertical
+        vz = self.vz + spc * self._c_lift * Wr - self._gT
+        z = self.z + vz * T
+        # 4. roll and pitch rates are set by the cyclic, not integrated
+        Wx = spx * self._rx
+        Wy = spy * self._ry
+        # 5. yaw rate: collective torque and tail rotor
+        Wz = self.Wz + (Wr * (spc - p.E7) * self._c_yaw_col + (sph - p.E8) * self._c_yaw_tail)
+        # 6. ground contact
+        on_ground = z <= 0.0
+        if on_ground:
+            z = vz = Wx = Wy = Wz = 0.0
+        # 7. roll/pitch increments in the helicopter frame
+        bx = self.Bx + Wx * T
+        by = self.By + Wy * T
+        # 8. yaw
+        Bz = self.Bz + Wz * T
+        if Bz > _HALF_TURN or Bz <= -_HALF_TURN:
+            Bz = normalize_steps(Bz)
+        # 9. carry roll/pitch through this step's yaw rotation
+        rot = Wz * T * _RAD_PER_STEP
+        if rot:
+            sa, ca = math.sin(rot), math.cos(rot)
+            Bx = by * sa + bx * ca
+            By = by * ca - bx * sa
+        else:
+            Bx, By = bx, by
+        # 10. accelerations in the helicopter frame (small angles)
+        g = self._g
+        axh = _RAD_PER_STEP * By * g
+        ayh = -_RAD_PER_STEP * Bx * g - (sph - self._sph_neutral) * self._c_side
+        # 11. to the model frame
+        yaw = Bz * _RAD_PER_STEP
+        sy, cy = math.sin(yaw), math.cos(yaw)
+        # 12-13. horizontal
+        if on_ground:
+            vx = vy = 0.0
+        else:
+            vx = self.vx + (axh * cy - ayh * sy) * T
+            vy = self.vy + (axh * sy + ayh * cy) * T
+        self.x += vx * T
+        self.y += vy * T
+        self.z, self.vx, self.vy, self.vz = z, vx, vy, vz
+        self.Bx, self.By, self.Bz = Bx, By, Bz
+        self.Wx, self.Wy, self.Wz = Wx, Wy, Wz
+        self.on_ground = on_ground
+
+    def state(self) -> tuple[float, ...]:
+        """The 11 states (x, y, z, vx, vy, vz, Bx, By, Bz, Wz, Wr)."""
+        return (self.x, self.y, self.z, self.vx, self.vy, self.vz,
+                self.Bx, self.By, self.Bz, self.Wz, self.Wr)
+
+    def outputs(self) -> tuple[float, ...]:
+        """The 13 outputs (x, y, z, vx, vy, vz, Bx, By, Bz, Wx, Wy, Wz, Wr)."""
+        return (self.x, self.y, self.z, self.vx, self.vy, self.vz,
+                self.Bx, self.By, self.Bz, self.Wx, self.Wy, self.Wz, self.Wr)
+
+    def set_state(self, state) -> None:
+        """Overwrite the 11 states (STATE_NAMES order)."""
+        (self.x, self.y, self.z, self.vx, self.vy, self.vz,
+         self.Bx, self.By, Bz, self.Wz, self.Wr) = (float(v) for v in state)
+        self.Bz = normalize_steps(Bz)
+        self.on_ground = self.z <= 0.0

@@ -1,0 +1,227 @@
+"""kappa(yaw): the LQR gain K (5x11) as a function of the yaw, three ways.
+
+* :class:`ExactKappa` -- the closed form K(psi) = K(0) T(psi), where T(psi)
+  rotates the (x, y) and (vx, vy) error pairs from the model frame into the
+  helicopter's heading. Exact whenever Q is invariant under that rotation
+  (equal x/y and vx/vy weights, no cross terms); it refuses any other Q.
+* :class:`TableKappa` -- the source's ``gnrKij``/``kappa``: a Riccati solve for
+  every tabulated yaw in 0..W360/2, constants averaged, each yaw-dependent
+  gain extended to negative yaws by the parity *detected* in the solutions
+  (even or odd, element by element). A Q for which some gain is neither is
+  reported (:class:`SymmetryError`) instead of producing a wrong table.
+* :class:`LinKappa` -- the source's ``lin``: linearise and solve at every call.
+
+All take the yaw in steps; tables are indexed by the integer yaw x9 in
+(-W360/2, W360/2], as the DSP does.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from model.linear import linearize
+from model.lqr import lqr_gain
+from model.params import STATE_NAMES, INPUT_NAMES, ControlParams, HelicopterParams
+from model.units import W360, normalize_steps
+
+__all__ = [
+    "Kappa", "ExactKappa", "TableKappa", "LinKappa", "SymmetryError",
+    "GainTable", "build_gain_table", "weights", "make_kappa", "YAW_COLUMNS",
+]
+
+_HALF = W360 // 2
+_RAD_PER_STEP = 2.0 * math.pi / W360
+YAW_COLUMNS = (0, 1, 3, 4)
+"""Columns of K that depend on the yaw: x, y, vx, vy."""
+
+Solver = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+class SymmetryError(ValueError):
+    """The weights break the symmetry the table (or the closed form) relies on."""
+
+
+def weights(control: ControlParams) -> tuple[np.ndarray, np.ndarray]:
+    """Q (11x11) and R (5x5) as diagonal matrices."""
+    return np.diag(np.asarray(control.q, float)), np.diag(np.asarray(control.r, float))
+
+
+def rotation(yaw_steps: float) -> np.ndarray:
+    """T(psi): the 11x11 map from model-frame errors to heading-frame errors."""
+    psi = yaw_steps * _RAD_PER_STEP
+    c, s = math.cos(psi), math.sin(psi)
+    T = np.eye(11)
+    for i, j in ((0, 1), (3, 4)):
+        T[i, i], T[i, j], T[j, i], T[j, j] = c, s, -s, c
+    return T
+
+
+class Kappa:
+    """Interface: ``gain(yaw_steps) -> K`` (5x11 ndarray)."""
+
+    method = ""
+
+    def gain(self, yaw_steps: float) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+def _check_rotation_invariant(Q: np.ndarray) -> None:
+    problems = []
+    for i, j, name in ((0, 1, "x/y"), (3, 4, "vx/vy")):
+        if not math.isclose(Q[i, i], Q[j, j], rel_tol=1e-12, abs_tol=0.0):
+            problems.append(f"{name} weights differ ({Q[i, i]:g} vs {Q[j, j]:g})")
+    off = Q - np.diag(np.diag(Q))
+    if np.any(off):
+        problems.append("Q has cross terms")
+    if problems:
+        raise SymmetryError("the closed form K(psi) = K(0) T(psi) needs a rotation-invariant Q: "
+                            + "; ".join(problems))
+
+
+class ExactKappa(Kappa):
+    """K(psi) = K(0) T(psi): one Riccati solve, exact for a rotation-invariant Q."""
+
+    method = "exact"
+
+    def __init__(self, params: HelicopterParams, period_s: float, Q: np.ndarray, R: np.ndarray,
+                 solver: Solver = lqr_gain) -> None:
+        _check_rotation_invariant(Q)
+        lin = linearize(params, period_s, 0.0)
+        self.K0 = solver(lin.A, lin.B, Q, R)
+
+    def gain(self, yaw_steps: float) -> np.ndarray:
+        return self.K0 @ rotation(yaw_steps)
+
+
+@dataclass(frozen=True)
+class GainTable:
+    """The tabulated kappa: what ``sitl-tools gains`` writes and ``--kappa-file`` loads.
+
+    ``yaws`` are the tabulated integer yaws (0..W360/2 in steps of ``step``,
+    always ending at W360/2); ``values[k]`` is K at ``yaws[k]`` (5x11);
+    ``constant`` marks the gains that do not depend on the yaw (their value in
+    ``values`` is the average over the table); ``parity`` is +1 (even),
+    -1 (odd) or 0 (constant) per element.
+    """
+
+    yaws: np.ndarray
+    values: np.ndarray
+    constant: np.ndarray
+    parity: np.ndarray
+
+    def lookup(self, yaw: int) -> np.ndarray:
+        """K at integer yaw x9 (normalised into (-W360/2, W360/2] first)."""
+        x9 = int(normalize_steps(yaw))
+        idx = -x9 if x9 < 0 else x9
+        yaws = self.yaws
+        k = int(np.searchsorted(yaws, idx))
+        if yaws[k] == idx:
+            K = self.values[k]
+        else:  # linear interpolation between coarse samples
+            y0, y1 = yaws[k - 1], yaws[k]
+            w = (idx - y0) / (y1 - y0)
+            K = (1.0 - w) * self.values[k - 1] + w * self.values[k]
+        if x9 < 0:
+            K = np.where(self.parity < 0, -K, K)
+        return K
+
+
+def _sample_yaws(step: int) -> np.ndarray:
+    if not (isinstance(step, (int, np.integer)) and 1 <= step <= _HALF):
+        raise ValueError(f"table step must be an integer in 1..{_HALF}, got {step!r}")
+    yaws = np.arange(0, _HALF + 1, step)
+    if yaws[-1] != _HALF:
+        yaws = np.append(yaws, _HALF)
+    return yaws
+
+
+def build_gain_table(params: HelicopterParams, period_s: float, Q: np.ndarray, R: np.ndarray,
+                     step: int = 1, solver: Solver = lqr_gain, rel_tol: float = 1e-9,
+                     progress: Callable[[int, int], None] | None = None) -> GainTable:
+    """Solve the LQR at every tabulated yaw and extend it by the detected symmetry.
+
+    A gain counts as constant when it varies by less than ``rel_tol`` times
+    the largest gain in its row over the table; its table value becomes the
+    average. Every other gain is compared at 16 probe yaws with its value at
+    the negative yaw: even if K(-psi) = K(psi), odd if K(-psi) = -K(psi), both
+    to ``rel_tol``. A gain that is neither raises :class:`SymmetryError`
+    naming it.
+    """
+    yaws = _sample_yaws(step)
+    values = np.empty((len(yaws), 5, 11))
+    for k, yaw in enumerate(yaws):
+        lin = linearize(params, period_s, float(yaw))
+        values[k] = solver(lin.A, lin.B, Q, R)
+        if progress is not None:
+            progress(k + 1, len(yaws))
+    scale = np.max(np.abs(values), axis=(0, 2))[:, None]  # per input row
+    scale = np.where(scale > 0, scale, 1.0)
+    constant = np.ptp(values, axis=0) <= rel_tol * scale
+    values[:, constant] = values[:, constant].mean(axis=0)
+
+    probes = np.unique(np.linspace(1, _HALF - 1, 16).round().astype(int))
+    even = np.ones((5, 11), bool)
+    odd = np.ones((5, 11), bool)
+    for yaw in probes:
+        pos = solver(*_ab(params, period_s, float(yaw)), Q, R)
+        neg = solver(*_ab(params, period_s, float(-yaw)), Q, R)
+        tol = rel_tol * scale
+        even &= np.abs(neg - pos) <= tol
+        odd &= np.abs(neg + pos) <= tol
+    parity = np.zeros((5, 11), int)
+    varying = ~constant
+    parity[varying & even] = 1
+    parity[varying & odd & ~even] = -1
+    broken = varying & ~even & ~odd
+    if broken.any():
+        names = [f"K[{INPUT_NAMES[i]},{STATE_NAMES[j]}]" for i, j in zip(*np.nonzero(broken))]
+        raise SymmetryError("these gains are neither even nor odd in the yaw, so no table over "
+                            f"0..W360/2 can represent them (check Q for x/y asymmetry or cross "
+                            f"terms): {', '.join(names)}")
+    return GainTable(yaws=yaws, values=values, constant=constant, parity=parity)
+
+
+def _ab(params: HelicopterParams, period_s: float, yaw: float):
+    lin = linearize(params, period_s, yaw)
+    return lin.A, lin.B
+
+
+class TableKappa(Kappa):
+    """kappa by table lookup at the integer yaw, as the DSP's kappa.h does."""
+
+    method = "table"
+
+    def __init__(self, table: GainTable) -> None:
+        self.table = table
+
+    def gain(self, yaw_steps: float) -> np.ndarray:
+        return self.table.lookup(int(math.floor(yaw_steps + 0.5)))
+
+
+class LinKappa(Kappa):
+    """kappa recomputed at every call: linearise at the yaw, then solve."""
+
+    method = "lin"
+
+    def __init__(self, params: HelicopterParams, period_s: float, Q: np.ndarray, R: np.ndarray,
+                 solver: Solver = lqr_gain) -> None:
+        self.params, self.period_s, self.Q, self.R, self.solver = params, period_s, Q, R, solver
+
+    def gain(self, yaw_steps: float) -> np.ndarray:
+        lin = linearize(self.params, self.period_s, yaw_steps)
+        return self.solver(lin.A, lin.B, self.Q, self.R)
+
+
+def make_kappa(params: HelicopterParams, period_s: float, control: ControlParams,
+               table: GainTable | None = None) -> Kappa:
+    """The kappa that ``control.kappa`` names (a given table is used for ``table``)."""
+    Q, R = weights(control)
+    if control.kappa == "exact":
+        return ExactKappa(params, period_s, Q, R)
+    if control.kappa == "table":
+        return TableKappa(table if table is not None else build_gain_table(params, period_s, Q, R))
+    return LinKappa(params, period_s, Q, R)

@@ -1,0 +1,210 @@
+"""Parameters of the helicopter model, its controller and its guidance, in one place.
+
+Every number the physics and the control law use lives in one of these frozen
+dataclasses; their defaults are the values of the source (chapter 4.4, with the
+hover corrections E2 = E7*E3*E6/max(spc) and k4 = E8/max(sph)) and of
+``model-notes.md``. Configuration files override them (``sitl.config``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+__all__ = [
+    "HelicopterParams",
+    "ControlParams",
+    "GuidanceParams",
+    "DisturbanceParams",
+    "INPUT_NAMES",
+    "STATE_NAMES",
+    "OUTPUT_NAMES",
+]
+
+INPUT_NAMES = ("spc", "spx", "spy", "sph", "sth")
+"""The five servo inputs: collective, cyclic x, cyclic y, tail rotor, throttle."""
+
+STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "Bx", "By", "Bz", "Wz", "Wr")
+"""The eleven states, in the order of the linearised model and of K's columns."""
+
+OUTPUT_NAMES = ("x", "y", "z", "vx", "vy", "vz", "Bx", "By", "Bz", "Wx", "Wy", "Wz", "Wr")
+"""The thirteen outputs: the states plus Wx, Wy (set from the cyclic, not integrated)."""
+
+
+def _positive(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class HelicopterParams:
+    """The MARVIN-derived model's constants (units: mm, s, steps, rpm, servo units).
+
+    ``k1..k4`` and ``E1..E10`` as the source names them; ``*_min/*_max`` are the
+    integer input ranges (``max(spc)`` and ``max(sph)`` of the equations are
+    ``spc_max`` and ``sph_max``); ``servo_alpha`` is the first-order servo lag
+    ``u_applied += alpha * (u_cmd - u_applied)`` per step (1 disables it);
+    ``gravity`` is g in mm/s^2.
+    """
+
+    k1: float = 1 / 50
+    k2: float = 1 / 70
+    k3: float = 2.0
+    k4: float = 0.36
+    E1: float = 1100.0
+    E2: float = 806.4
+    E3: float = 1.5
+    E4x: float = 1024.0
+    E4y: float = 1024.0
+    E5x: float = 500.0
+    E5y: float = 500.0
+    E6: float = 1120.0
+    E7: float = 720.0
+    E8: float = 360.0
+    E9: float = 4.8
+    E10: float = 10.0
+    spc_min: int = 0
+    spc_max: int = 1500
+    spx_min: int = -500
+    spx_max: int = 500
+    spy_min: int = -500
+    spy_max: int = 500
+    sph_min: int = 0
+    sph_max: int = 1000
+    sth_min: int = 0
+    sth_max: int = 1000
+    servo_alpha: float = 0.5
+    gravity: float = 9810.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not math.isfinite(value):
+                raise ValueError(f"{f.name} must be finite, got {value!r}")
+        for name in ("k1", "k2", "k3", "k4", "E1", "E2", "E3", "E5x", "E5y", "E6", "E10", "gravity"):
+            _positive(name, getattr(self, name))
+        for name in INPUT_NAMES:
+            lo, hi = getattr(self, f"{name}_min"), getattr(self, f"{name}_max")
+            if lo >= hi:
+                raise ValueError(f"{name}_min ({lo}) must be below {name}_max ({hi})")
+        if not 0 < self.servo_alpha <= 1:
+            raise ValueError(f"servo_alpha must be in (0, 1], got {self.servo_alpha!r}")
+
+    @property
+    def input_bounds(self) -> tuple[tuple[int, int], ...]:
+        """(min, max) of each input, in INPUT_NAMES order."""
+        return tuple((getattr(self, f"{n}_min"), getattr(self, f"{n}_max")) for n in INPUT_NAMES)
+
+    @property
+    def hover_inputs(self) -> tuple[float, float, float, float, float]:
+        """u^h: spc = E7, spx = spy = 0, sph = E8, sth = k2/k1 (E6/E1)^2 E7."""
+        sth = self.k2 / self.k1 * (self.E6 / self.E1) ** 2 * self.E7
+        return (self.E7, 0.0, 0.0, self.E8, sth)
+
+    def hover_residuals(self) -> dict[str, float]:
+        """How far the parameters are from the source's hover equations (0 = consistent).
+
+        ``lift``: spc^h/max(spc) * E3 * Wr^h/E2 - 1 (vertical balance, Ecs II.2);
+        ``tail``: (E8 - k4 max(sph)) / (k4 max(sph)) (no lateral thrust at hover);
+        ``sth``: whether sth^h lies inside the throttle range (0 inside).
+        """
+        sth = self.hover_inputs[4]
+        return {
+            "lift": self.E7 / self.spc_max * self.E3 * self.E6 / self.E2 - 1.0,
+            "tail": (self.E8 - self.k4 * self.sph_max) / (self.k4 * self.sph_max),
+            "sth": 0.0 if self.sth_min <= sth <= self.sth_max else sth,
+        }
+
+
+def _default_q() -> tuple[float, ...]:
+    # Bryson-style: 1/(acceptable deviation)^2 in the model's units.
+    # x, y, z [mm]; vx, vy, vz [mm/s]; Bx, By, Bz [steps]; Wz [steps/s]; Wr [rpm]
+    return (1 / 60**2, 1 / 60**2, 1 / 60**2, 1 / 250**2, 1 / 250**2, 1 / 250**2,
+            1 / 40**2, 1 / 40**2, 1 / 12**2, 1 / 25**2, 1 / 40**2)
+
+
+def _default_r() -> tuple[float, ...]:
+    # spc, spx, spy, sph, sth [servo units]: actuation penalised, tail rotor most.
+    return (1 / 120**2, 1 / 120**2, 1 / 120**2, 1 / 60**2, 1 / 120**2)
+
+
+@dataclass(frozen=True)
+class ControlParams:
+    """The LQR design: diagonal weights and the kappa(yaw) method.
+
+    ``q`` weights the 11 states (STATE_NAMES order, model units), ``r`` the 5
+    inputs (INPUT_NAMES order). ``kappa`` is ``exact`` (closed form
+    K(psi) = K(0) T(psi)), ``table`` (per-yaw Riccati solves over 0..W360/2,
+    extended by the symmetry detected in them, as the source's gnrKij/kappa)
+    or ``lin`` (linearise and solve at every step, as the source's lin.m).
+    """
+
+    q: tuple[float, ...] = field(default_factory=_default_q)
+    r: tuple[float, ...] = field(default_factory=_default_r)
+    kappa: str = "exact"
+
+    KAPPA_METHODS = ("exact", "table", "lin")
+
+    def __post_init__(self) -> None:
+        if len(self.q) != 11:
+            raise ValueError(f"q needs 11 weights (one per state {STATE_NAMES}), got {len(self.q)}")
+        if len(self.r) != 5:
+            raise ValueError(f"r needs 5 weights (one per input {INPUT_NAMES}), got {len(self.r)}")
+        for i, w in enumerate(self.q):
+            if not (math.isfinite(w) and w >= 0):
+                raise ValueError(f"q[{i}] ({STATE_NAMES[i]}) must be finite and >= 0, got {w!r}")
+        for i, w in enumerate(self.r):
+            _positive(f"r[{i}] ({INPUT_NAMES[i]})", w)
+        if self.kappa not in self.KAPPA_METHODS:
+            raise ValueError(f"kappa must be one of {self.KAPPA_METHODS}, got {self.kappa!r}")
+
+
+@dataclass(frozen=True)
+class GuidanceParams:
+    """The two-phase approach and the tolerance box (units: mm, mm/s, steps).
+
+    ``tolerance_xy_mm``/``tolerance_z_mm``: half-sides of the box in which a
+    waypoint counts as reached. ``heading_tolerance_steps``: phase 1 (altitude
+    and heading) ends when the heading error is below it and the altitude is
+    inside the box. ``speed_cap_mm_s``: the documented cap on any commanded
+    horizontal speed -- the controller follows references up to this speed
+    with bounded error, so no commanded speed can destabilise it.
+    ``max_lead_mm``: the reference never runs further ahead of the vehicle
+    than this (a reference that moves a little at a time). ``climb_rate_mm_s``
+    and ``yaw_rate_steps_s``: the rates at which altitude and heading
+    references move. ``takeoff_height_mm``: the height of a take-off.
+    """
+
+    tolerance_xy_mm: float = 500.0
+    tolerance_z_mm: float = 300.0
+    heading_tolerance_steps: float = 57.0  # about 5 degrees
+    speed_cap_mm_s: float = 2000.0
+    max_lead_mm: float = 600.0
+    climb_rate_mm_s: float = 600.0
+    yaw_rate_steps_s: float = 340.0  # about 30 deg/s
+    takeoff_height_mm: float = 3000.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            _positive(f.name, getattr(self, f.name))
+
+
+@dataclass(frozen=True)
+class DisturbanceParams:
+    """Random disturbances, drawn from the simulation's seeded generator.
+
+    ``gust_mm_s2``: standard deviation of a white random acceleration added to
+    each velocity every period (wind gusts; 0 disables). ``position_noise_mm``
+    and ``attitude_noise_steps``: standard deviation of the noise on the
+    reported (sensed) position and attitude; the controller sees the truth.
+    """
+
+    gust_mm_s2: float = 0.0
+    position_noise_mm: float = 0.0
+    attitude_noise_steps: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{f.name} must be finite and >= 0, got {value!r}")

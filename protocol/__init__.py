@@ -1,0 +1,1 @@
+"""The transports of the simulator: dsp (PCComm) and mavlink, each a sans-IO codec."""

@@ -1,0 +1,1 @@
+"""hero-sitl: the running simulator (vehicle, clock, configuration, CLI)."""

@@ -1,0 +1,170 @@
+"""``sitl``: run the simulated HERO helicopter behind a transport.
+
+    sitl --transport dsp --port /dev/pts/2
+    sitl --transport dsp --port pty            # creates a pseudo-terminal, prints its path
+    sitl --transport mavlink udp:14550
+
+Exit status: 0 after a clean stop (duration reached, ``q``, Ctrl+C,
+SIGTERM), 2 for a usage or configuration error (the message names the
+problem), 1 if the simulator failed.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads: see README
+
+import argparse
+import logging
+import math
+import signal
+import sys
+
+from model.airframe import AIRFRAMES
+from model.units import Home
+from sitl.config import Config, ConfigError, load_config, to_toml
+from sitl.errors import UserError
+from sitl.transports import TRANSPORTS, make_transport
+
+__all__ = ["main", "build_parser", "config_from_args", "DEFAULT_HOME"]
+
+log = logging.getLogger("sitl")
+
+DEFAULT_HOME = (37.4106, -6.0023, 0.0)
+"""Home when ``--home`` is not given: lat, lon (deg), alt (m)."""
+
+
+def _finite(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def add_vehicle_args(parser: argparse.ArgumentParser) -> None:
+    """The options every way of running the vehicle shares (sitl and sitl-tools fly)."""
+    g = parser.add_argument_group("vehicle")
+    g.add_argument("--config", metavar="FILE", help="TOML configuration (see --print-config)")
+    g.add_argument("--model", choices=sorted(AIRFRAMES), help="airframe model (default marvin)")
+    g.add_argument("--kappa", choices=("exact", "table", "lin"),
+                   help="how K(yaw) is computed (default exact)")
+    g.add_argument("--period", type=int, metavar="MS", help="control period in ms (default 50)")
+    g.add_argument("--seed", type=int, metavar="N", help="seed of every random draw (default 0)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="sitl", description="Software-in-the-loop simulator of the HERO helicopter and its DSP.")
+    parser.add_argument("--transport", choices=sorted(TRANSPORTS), default="none",
+                        help="what the ground side talks to: dsp (PCComm serial), mavlink, none")
+    parser.add_argument("endpoints", nargs="*", metavar="ENDPOINT",
+                        help="mavlink endpoints: udp:HOST:PORT (default udp:127.0.0.1:14550), "
+                             "udpin:, tcpin:, tcp:, or a serial device[:baud]")
+    parser.add_argument("--id", type=int, default=1, metavar="N", help="robot (system) id, 1..255")
+    parser.add_argument("--home", type=_finite, nargs=3, metavar=("LAT", "LON", "ALT"),
+                        help=f"home latitude, longitude (deg) and altitude (m); default {DEFAULT_HOME}")
+    parser.add_argument("--heading", type=_finite, default=0.0, metavar="RAD",
+                        help="initial heading, rad from North, counter-clockwise")
+    add_vehicle_args(parser)
+    parser.add_argument("--speedup", type=_finite, metavar="X",
+                        help="pace relative to real time (default 1; 0 = lockstep, as fast as possible)")
+    parser.add_argument("--duration", type=_finite, metavar="S",
+                        help="stop after S simulated seconds (default: run until stopped)")
+    dsp = parser.add_argument_group("dsp transport")
+    dsp.add_argument("--port", metavar="PATH", help="serial device, or 'pty' to create a pseudo-terminal")
+    dsp.add_argument("--baud", type=int, metavar="N", help="baud rate (default 115200)")
+    mav = parser.add_argument_group("mavlink transport")
+    mav.add_argument("--flavour", choices=("px4", "ardupilot", "generic"), default="px4",
+                     help="autopilot semantics the heartbeat and modes follow (default px4)")
+    rec = parser.add_argument_group("recording")
+    rec.add_argument("--record", metavar="FILE.rrd", help="save a Rerun recording of the flight")
+    rec.add_argument("--rerun", action="store_true", help="stream live to a Rerun viewer (spawned)")
+    rec.add_argument("--rerun-connect", metavar="ADDR", help="stream live to a running Rerun viewer")
+    parser.add_argument("--print-config", action="store_true",
+                        help="print the effective configuration as TOML and exit")
+    parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
+    return parser
+
+
+def config_from_args(args: argparse.Namespace) -> Config:
+    """The configuration file (if any) with the command-line overrides applied."""
+    config = load_config(args.config)
+    sim = {k: v for k, v in (("model", args.model), ("seed", args.seed),
+                             ("speedup", getattr(args, "speedup", None)),
+                             ("duration_s", getattr(args, "duration", None))) if v is not None}
+    if sim:
+        config = config.override("sim", **sim)
+    if args.period is not None:
+        config = config.override("dsp", period_ms=args.period)
+    if args.kappa is not None:
+        config = config.override("control", kappa=args.kappa)
+    serial = {k: v for k, v in (("port", getattr(args, "port", None)),
+                                ("baud", getattr(args, "baud", None))) if v is not None}
+    if serial:
+        config = config.override("serial", **serial)
+    return config
+
+
+def home_from_args(args: argparse.Namespace) -> Home:
+    lat, lon, alt = args.home if args.home is not None else DEFAULT_HOME
+    try:
+        return Home(lat, lon, alt)
+    except ValueError as exc:
+        raise UserError(f"--home: {exc}") from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    try:
+        config = config_from_args(args)
+        if args.print_config:
+            sys.stdout.write(to_toml(config))
+            return 0
+        if not 1 <= args.id <= 255:
+            raise UserError(f"--id {args.id}: a robot id is 1..255")
+        if args.endpoints and args.transport != "mavlink":
+            raise UserError(f"endpoints {args.endpoints} are only for --transport mavlink")
+        home = home_from_args(args)
+        return _run(args, config, home)
+    except (ConfigError, UserError) as exc:
+        print(f"sitl: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
+    from sitl.clock import make_clock
+    from sitl.console import Console
+    from sitl.simulation import Simulation, build_vehicle
+
+    vehicle = build_vehicle(config, home=home, heading_rad=args.heading, robot_id=args.id)
+    participants = []
+    transport = make_transport(args.transport, args, config)
+    if transport is not None:
+        participants.append(transport)
+    if args.record or args.rerun or args.rerun_connect:
+        from sitl.recording import make_recorder
+
+        participants.append(make_recorder(args, config, vehicle))
+    clock = make_clock(config.period_s, config.sim.speedup)
+    sim = Simulation(vehicle, clock, participants, duration_s=config.sim.duration_s)
+
+    def on_signal(signum, _frame):
+        sim.stop(f"signal {signal.Signals(signum).name}")
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    Console(sim).start()
+    log.info("HERO %s model, robot %d, home %.7f %.7f %.1f m, period %d ms, %s, transport %s",
+             config.sim.model, args.id, home.lat_deg, home.lon_deg, home.alt_m, config.dsp.period_ms,
+             "lockstep" if config.sim.speedup == 0 else f"speed-up {config.sim.speedup:g}", args.transport)
+    report = sim.run()
+    log.info("stopped (%s): %s", sim.stop_reason or "done", report.summary())
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,195 @@
+"""Configuration as data: one TOML file (the successor of the source's dspsim.conf).
+
+Sections and their keys are the fields of the dataclasses that use them, so
+every default lives in exactly one place (``sitl --print-config`` prints
+them all)::
+
+    [sim]          model, seed, speedup, duration_s
+    [dsp]          VehicleConfig: buffer_capacity, period_ms, default_speed_mm_s, ...
+    [serial]       port, baud
+    [model]        HelicopterParams: k1 .. E10, input ranges, servo_alpha, gravity
+    [control]      ControlParams: q, r, kappa
+    [guidance]     GuidanceParams: tolerances, speed cap, take-off height, ...
+    [disturbance]  DisturbanceParams: gusts and sensor noise
+
+A bad section, key or value raises :class:`ConfigError` whose message names
+the key, the value and what is allowed; the command line turns it into exit
+status 2.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import MISSING, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from model.airframe import AIRFRAMES
+from model.params import ControlParams, DisturbanceParams, GuidanceParams, HelicopterParams
+from sitl.vehicle import VehicleConfig
+
+__all__ = ["ConfigError", "SimSettings", "SerialSettings", "Config", "load_config", "to_toml"]
+
+
+class ConfigError(ValueError):
+    """A configuration the simulator cannot run with; the message says what and why."""
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """``model``: the airframe (marvin or primitive); ``seed``: of every random
+    draw; ``speedup``: 0 for lockstep, else the pace relative to real time;
+    ``duration_s``: stop after this much simulated time (0: run until stopped)."""
+
+    model: str = "marvin"
+    seed: int = 0
+    speedup: float = 1.0
+    duration_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.model not in AIRFRAMES:
+            raise ValueError(f"model must be one of {sorted(AIRFRAMES)}, got {self.model!r}")
+        if not 0 <= self.seed < 2**63:
+            raise ValueError(f"seed must be in 0..2^63-1, got {self.seed!r}")
+        if not (math.isfinite(self.speedup) and 0 <= self.speedup <= 10000):
+            raise ValueError(f"speedup must be 0 (lockstep) or a factor up to 10000, got {self.speedup!r}")
+        if not (math.isfinite(self.duration_s) and self.duration_s >= 0):
+            raise ValueError(f"duration_s must be >= 0 (0 = until stopped), got {self.duration_s!r}")
+
+
+@dataclass(frozen=True)
+class SerialSettings:
+    """``port``: a device path, or ``pty`` to create a pseudo-terminal; ``baud``."""
+
+    port: str = "pty"
+    baud: int = 115200
+
+    def __post_init__(self) -> None:
+        if not self.port:
+            raise ValueError("port must be a device path or 'pty'")
+        if not 50 <= self.baud <= 4_000_000:
+            raise ValueError(f"baud must be in 50..4000000, got {self.baud!r}")
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything the simulator is configured with."""
+
+    sim: SimSettings = field(default_factory=SimSettings)
+    dsp: VehicleConfig = field(default_factory=VehicleConfig)
+    serial: SerialSettings = field(default_factory=SerialSettings)
+    model: HelicopterParams = field(default_factory=HelicopterParams)
+    control: ControlParams = field(default_factory=ControlParams)
+    guidance: GuidanceParams = field(default_factory=GuidanceParams)
+    disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
+
+    @property
+    def period_s(self) -> float:
+        return self.dsp.period_ms / 1000.0
+
+    def override(self, section: str, **values: Any) -> "Config":
+        """A copy with some keys of one section replaced (validated like the file)."""
+        current = getattr(self, section)
+        merged = {f.name: getattr(current, f.name) for f in fields(current)}
+        merged.update(values)
+        return replace(self, **{section: _build(section, type(current), merged, "command line")})
+
+
+_SECTIONS = {f.name: f for f in fields(Config)}
+
+
+def _default_of(f) -> Any:
+    if f.default is not MISSING:
+        return f.default
+    return f.default_factory()  # type: ignore[misc]
+
+
+def _coerce(section: str, key: str, value: Any, default: Any) -> Any:
+    where = f"[{section}] {key} = {value!r}"
+    if isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"{where}: expected true or false")
+    if isinstance(default, int):
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise ConfigError(f"{where}: expected an integer")
+    if isinstance(default, float):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        raise ConfigError(f"{where}: expected a number")
+    if isinstance(default, str):
+        if isinstance(value, str):
+            return value
+        raise ConfigError(f"{where}: expected a string")
+    if isinstance(default, tuple):
+        if isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            return tuple(float(v) for v in value)
+        raise ConfigError(f"{where}: expected a list of {len(default)} numbers")
+    return value  # pragma: no cover - every field has one of the types above
+
+
+def _build(section: str, cls, values: dict, source: str):
+    try:
+        return cls(**values)
+    except ValueError as exc:
+        raise ConfigError(f"{source}: [{section}] {exc}") from None
+
+
+def _section(section: str, table: Any, source: str):
+    cls = _SECTIONS[section].default_factory  # type: ignore[attr-defined]
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: [{section}] must be a table of keys, got {table!r}")
+    known = {f.name: f for f in fields(cls)}
+    values = {}
+    for key, value in table.items():
+        if key not in known:
+            raise ConfigError(f"{source}: [{section}] unknown key {key!r}; allowed keys: "
+                              + ", ".join(known))
+        values[key] = _coerce(section, key, value, _default_of(known[key]))
+    return _build(section, cls, values, source)
+
+
+def load_config(path: str | Path | None) -> Config:
+    """The configuration in ``path`` (None: the defaults)."""
+    if path is None:
+        return Config()
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read configuration file {str(path)!r}: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    parts = {}
+    for section, table in data.items():
+        if section not in _SECTIONS:
+            raise ConfigError(f"{path}: unknown section [{section}]; allowed sections: "
+                              + ", ".join(_SECTIONS))
+        parts[section] = _section(section, table, str(path))
+    return Config(**parts)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return repr(value)
+
+
+def to_toml(config: Config) -> str:
+    """The whole configuration as TOML that :func:`load_config` reads back identically."""
+    lines = []
+    for section in _SECTIONS:
+        part = getattr(config, section)
+        lines.append(f"[{section}]")
+        for f in fields(part):
+            lines.append(f"{f.name} = {_toml_value(getattr(part, f.name))}")
+        lines.append("")
+    return "\n".join(lines)

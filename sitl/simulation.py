@@ -1,0 +1,164 @@
+"""The simulation loop: one vehicle, one clock, and the participants around it.
+
+A *participant* is anything that takes part in every step without being the
+vehicle: a transport (DSP serial, MAVLink), the recorder, a scripted
+scenario. All of them run their callbacks in the simulation thread, so the
+vehicle is never touched from two threads; transports do their IO in their
+own threads and hand typed events over through queues. Other threads reach
+the vehicle with :meth:`Simulation.call_soon`.
+
+Each step: run the calls queued by other threads, ``before_step`` of every
+participant (apply what arrived), ``vehicle.step()``, then ``after_step``
+with the events of that step (send, record), then wait for the clock.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from model.airframe import make_airframe
+from model.units import Home, rad_to_steps
+from sitl.clock import Clock, make_clock
+from sitl.config import Config
+from sitl.events import Event
+from sitl.vehicle import Vehicle
+
+__all__ = ["Participant", "Simulation", "RunReport", "build_vehicle"]
+
+log = logging.getLogger("sitl")
+
+
+class Participant:
+    """Takes part in each step; override what you need. All run in the simulation thread."""
+
+    name = "participant"
+
+    def start(self, sim: "Simulation") -> None:
+        """Open ports, start IO threads; called once before the first step."""
+
+    def before_step(self, sim: "Simulation") -> None:
+        """Apply what arrived since the last step (commands, waypoints)."""
+
+    def after_step(self, sim: "Simulation", events: list[Event]) -> None:
+        """React to the step just taken and its events (send state, record)."""
+
+    def close(self, sim: "Simulation") -> None:
+        """Release everything; called once, also after an error."""
+
+
+@dataclass(frozen=True)
+class RunReport:
+    """How a run went: steps, simulated and wall seconds, pace, missed deadlines."""
+
+    steps: int
+    sim_time_s: float
+    wall_s: float
+    missed_deadlines: int
+    max_lateness_s: float
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.sim_time_s / self.wall_s if self.wall_s > 0 else float("inf")
+
+    def summary(self) -> str:
+        return (f"{self.steps} steps, {self.sim_time_s:.2f} s simulated in {self.wall_s:.2f} s wall "
+                f"(x{self.realtime_factor:.1f}), {self.missed_deadlines} missed deadlines"
+                + (f" (worst {self.max_lateness_s * 1e3:.1f} ms late)" if self.missed_deadlines else ""))
+
+
+def build_vehicle(config: Config, *, home: Home, heading_rad: float = 0.0, robot_id: int = 1,
+                  gain_table=None) -> Vehicle:
+    """The vehicle the configuration describes, on the ground at home.
+
+    One seeded generator feeds every random draw: the airframe's gusts and
+    the vehicle's sensor noise get independent streams spawned from it.
+    """
+    root = np.random.default_rng(config.sim.seed)
+    airframe_rng, sensor_rng = root.spawn(2)
+    airframe = make_airframe(
+        config.sim.model, heli=config.model, control=config.control, guidance=config.guidance,
+        period_s=config.period_s, yaw_steps=rad_to_steps(heading_rad),
+        disturbance=config.disturbance, rng=airframe_rng, gain_table=gain_table,
+    )
+    return Vehicle(airframe, home=home, config=config.dsp, guidance=config.guidance,
+                   disturbance=config.disturbance, rng=sensor_rng, robot_id=robot_id)
+
+
+class Simulation:
+    """Runs the vehicle with its participants under a clock until stopped or done."""
+
+    def __init__(self, vehicle: Vehicle, clock: Clock | None = None,
+                 participants: Iterable[Participant] = (), duration_s: float = 0.0) -> None:
+        self.vehicle = vehicle
+        self.clock = clock or make_clock(vehicle.period_ms / 1000.0, 0.0)
+        self.participants = list(participants)
+        self.duration_s = duration_s
+        self._calls: queue.SimpleQueue[Callable[[Vehicle], None]] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self.stop_reason = ""
+
+    def call_soon(self, fn: Callable[[Vehicle], None]) -> None:
+        """Run ``fn(vehicle)`` in the simulation thread before the next step (thread-safe)."""
+        self._calls.put(fn)
+
+    def stop(self, reason: str = "stopped") -> None:
+        """Ask the loop to finish after the current step (thread-safe, idempotent)."""
+        if not self._stop.is_set():
+            self.stop_reason = reason
+            self._stop.set()
+            self.clock.interrupt()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def _run_calls(self) -> None:
+        while True:
+            try:
+                fn = self._calls.get_nowait()
+            except queue.Empty:
+                return
+            fn(self.vehicle)
+
+    def run(self) -> RunReport:
+        """Step until ``duration_s`` of simulated time (0: until :meth:`stop`)."""
+        vehicle = self.vehicle
+        max_steps = round(self.duration_s * 1000 / vehicle.period_ms) if self.duration_s else None
+        started = []
+        wall0 = time.monotonic()
+        steps0 = vehicle.steps
+        try:
+            for p in self.participants:
+                p.start(self)
+                started.append(p)
+            self.clock.start()
+            k = 0
+            while not self._stop.is_set():
+                if max_steps is not None and k >= max_steps:
+                    self.stop_reason = f"duration {self.duration_s:g} s reached"
+                    break
+                self._run_calls()
+                for p in self.participants:
+                    p.before_step(self)
+                vehicle.step()
+                events = vehicle.take_events()
+                for p in self.participants:
+                    p.after_step(self, events)
+                k += 1
+                if not self.clock.wait_for_step(k):
+                    break
+        finally:
+            for p in reversed(started):
+                try:
+                    p.close(self)
+                except Exception:  # one participant's failure to close must not hide the others'
+                    log.exception("closing %s failed", p.name)
+        return RunReport(vehicle.steps - steps0, (vehicle.steps - steps0) * vehicle.period_ms / 1000.0,
+                         time.monotonic() - wall0, self.clock.missed_deadlines, self.clock.max_lateness_s)

@@ -1,0 +1,492 @@
+"""The DSP's logic: virtual ports, the waypoint buffer and flow control, hover,
+take-off and landing, errors and DSP time -- one object driven by typed calls.
+
+This is the simulator's vehicle core. It knows nothing of bytes: the DSP and
+MAVLink transports translate their messages into these calls and report the
+:class:`~sitl.errors.DspError` a refused call raises. The semantics follow
+``dsp-protocol.md``: a bounded buffer whose fullness is the flow-control
+flag, the waypoint-speed port applying to the waypoint flown now, ``flying``
+set only when a take-off is complete and cleared only on touchdown.
+
+Units: the model frame (x North, y West, z Up, mm) inside; the DSP's units
+(1e-7 deg, mm, mm/s, rad, rad/s, rpm) in :class:`DspState`.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import deque
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from model.airframe import Airframe
+from model.params import DisturbanceParams, GuidanceParams
+from model.units import Home, normalize_rad, normalize_steps, rad_to_steps, steps_to_rad
+from sitl import events as ev
+from sitl.errors import DspError, ErrorCode
+
+__all__ = [
+    "Vehicle", "VehicleConfig", "Waypoint", "DspState", "FlightPhase",
+    "PORT_STATE_MASK", "PORT_WAYPOINT_SPEED", "PORT_TAKEOFF", "PORT_LANDING", "PORT_WIDTHS",
+    "STATE_MASK_ALL", "LANDING_TARGET_MM",
+]
+
+PORT_STATE_MASK = 10000
+PORT_WAYPOINT_SPEED = 10119
+PORT_TAKEOFF = 10121
+PORT_LANDING = 10122
+PORT_WIDTHS = {PORT_STATE_MASK: 16, PORT_WAYPOINT_SPEED: 32, PORT_TAKEOFF: 16, PORT_LANDING: 16}
+"""The virtual ports and their widths in bits."""
+
+STATE_MASK_ALL = 0x007F
+"""All seven state groups; also the default mask."""
+
+LANDING_TARGET_MM = -500.0
+"""A landing descends towards this height, below the ground, so touchdown is certain."""
+
+
+class FlightPhase(str, enum.Enum):
+    LANDED = "landed"
+    TAKING_OFF = "taking_off"
+    FLYING = "flying"
+    LANDING = "landing"
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """The DSP's own settings.
+
+    ``buffer_capacity``: waypoints the buffer holds (flow control drops to 0
+    when full). ``period_ms``: the control period. ``default_speed_mm_s``:
+    the waypoint-speed port at start-up. ``max_distance_m`` and
+    ``max_altitude_m``: waypoints further from home or higher are refused
+    with error 10.
+    """
+
+    buffer_capacity: int = 16
+    period_ms: int = 50
+    default_speed_mm_s: int = 1000
+    max_distance_m: float = 20000.0
+    max_altitude_m: float = 1000.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.buffer_capacity, int) and 1 <= self.buffer_capacity <= 255):
+            raise ValueError(f"buffer_capacity must be an integer in 1..255, got {self.buffer_capacity!r}")
+        if not (isinstance(self.period_ms, int) and 1 <= self.period_ms <= 1000):
+            raise ValueError(f"period_ms must be an integer in 1..1000, got {self.period_ms!r}")
+        if not (isinstance(self.default_speed_mm_s, int) and 1 <= self.default_speed_mm_s <= 2**31 - 1):
+            raise ValueError(f"default_speed_mm_s must be an integer in 1..2^31-1, got {self.default_speed_mm_s!r}")
+        for name in ("max_distance_m", "max_altitude_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """A target in the model frame (mm) with its heading (steps; None keeps the yaw).
+
+    ``speed_mm_s`` binds a speed to this waypoint (None: the waypoint-speed
+    port in force while it is flown, as the real DSP does); ``hold_s`` is a
+    hover at the waypoint before the next one; ``acceptance_mm`` replaces the
+    tolerance box by a horizontal radius; ``tag`` is the transport's own
+    (e.g. a MAVLink mission sequence number); ``seq`` is assigned on acceptance.
+    """
+
+    x_mm: float
+    y_mm: float
+    z_mm: float
+    heading_steps: float | None = None
+    speed_mm_s: float | None = None
+    hold_s: float = 0.0
+    acceptance_mm: float | None = None
+    tag: object = None
+    seq: int = -1
+
+
+@dataclass(frozen=True)
+class DspState:
+    """The DSP's state message content (``dsp-protocol.md``, state groups), in its units."""
+
+    dsp_time_ms: int
+    lat_e7: int
+    lon_e7: int
+    alt_mm: int
+    v_north_mm_s: int
+    v_east_mm_s: int
+    v_up_mm_s: int
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    wx_rad_s: float
+    wy_rad_s: float
+    wz_rad_s: float
+    rotor_rpm: int
+    servos: tuple[int, int, int, int, int]
+    flying: bool
+    waypoint_reached: bool
+    hover: bool
+    queued: int
+    capacity: int
+
+
+def _clamp_int(value: float, lo: int, hi: int) -> int:
+    return max(lo, min(hi, int(round(value))))
+
+
+class Vehicle:
+    """The simulated DSP and its helicopter.
+
+    Refused calls raise :class:`DspError` with the protocol's code and detail
+    and change nothing. ``step()`` advances one control period.
+    """
+
+    def __init__(self, airframe: Airframe, *, home: Home, config: VehicleConfig = VehicleConfig(),
+                 guidance: GuidanceParams = GuidanceParams(),
+                 disturbance: DisturbanceParams = DisturbanceParams(),
+                 rng: np.random.Generator | None = None, robot_id: int = 1) -> None:
+        self.airframe = airframe
+        self.home = home
+        self.config = config
+        self.guidance = guidance
+        self.disturbance = disturbance
+        self.robot_id = robot_id
+        self._rng = rng if rng is not None else np.random.default_rng(0)
+        self.period_ms = config.period_ms
+        self.steps = 0
+        self.state_mask = STATE_MASK_ALL
+        self.waypoint_speed_mm_s = config.default_speed_mm_s
+        self.phase = FlightPhase.FLYING if not airframe.on_ground else FlightPhase.LANDED
+        self.armed = self.phase is FlightPhase.FLYING
+        self.hover = False
+        self.buffer: deque[Waypoint] = deque()
+        self.active: Waypoint | None = None
+        self._last_reached = False
+        self._hold_until_ms: int | None = None
+        self._next_seq = 0
+        self.takeoff_height_mm = guidance.takeoff_height_mm
+        self.errors: deque[DspError] = deque()
+        self.events: list[ev.Event] = []
+        self._may_send = True
+
+    # -- time ---------------------------------------------------------------
+    @property
+    def dsp_time_ms(self) -> int:
+        """Milliseconds of simulated time since start (wraps as u32 on the wire)."""
+        return self.steps * self.period_ms
+
+    @property
+    def time_s(self) -> float:
+        return self.steps * self.period_ms / 1000.0
+
+    # -- status ---------------------------------------------------------------
+    @property
+    def flying(self) -> bool:
+        return self.phase in (FlightPhase.FLYING, FlightPhase.LANDING)
+
+    @property
+    def capacity(self) -> int:
+        return self.config.buffer_capacity
+
+    @property
+    def queued(self) -> int:
+        return len(self.buffer)
+
+    @property
+    def may_send(self) -> bool:
+        """The flow-control flag: the buffer has room for another waypoint."""
+        return len(self.buffer) < self.config.buffer_capacity
+
+    @property
+    def waypoint_reached(self) -> bool:
+        """The last waypoint received has been reached (nothing active or queued after it)."""
+        return self._last_reached and self.active is None and not self.buffer
+
+    def _emit(self, event_type, *args) -> None:
+        self.events.append(event_type(self.dsp_time_ms, *args))
+
+    def take_events(self) -> list[ev.Event]:
+        """The events since the last call, oldest first."""
+        out, self.events = self.events, []
+        return out
+
+    def _set_phase(self, phase: FlightPhase) -> None:
+        if phase is not self.phase:
+            old, self.phase = self.phase, phase
+            self._emit(ev.PhaseChanged, old.value, phase.value)
+
+    def _set_armed(self, armed: bool) -> None:
+        if armed != self.armed:
+            self.armed = armed
+            self._emit(ev.ArmingChanged, armed)
+
+    def _check_flow(self) -> None:
+        may = self.may_send
+        if may != self._may_send:
+            self._may_send = may
+            self._emit(ev.FlowControlChanged, may)
+
+    # -- virtual ports ----------------------------------------------------------
+    def write_port(self, port: int, value: int, width: int) -> int:
+        """PV_WRITE16 (width 16) or PV_WRITE32 (width 32); returns the value as stored."""
+        if port not in PORT_WIDTHS:
+            raise DspError(ErrorCode.UNKNOWN_PORT, port, f"no virtual port {port}")
+        if PORT_WIDTHS[port] != width:
+            raise DspError(ErrorCode.VALUE_OUT_OF_RANGE, port,
+                           f"port {port} is {PORT_WIDTHS[port]}-bit, written with a {width}-bit command")
+        if port == PORT_STATE_MASK:
+            if not 0 <= value <= 0xFFFF or value & ~STATE_MASK_ALL:
+                raise DspError(ErrorCode.VALUE_OUT_OF_RANGE, port,
+                               f"state mask 0x{value:04X} has bits outside 0x{STATE_MASK_ALL:04X}")
+            self.state_mask = value
+        elif port == PORT_WAYPOINT_SPEED:
+            self.set_waypoint_speed(value)
+        elif port in (PORT_TAKEOFF, PORT_LANDING):
+            if value not in (0, 1):
+                raise DspError(ErrorCode.VALUE_OUT_OF_RANGE, port, f"port {port} takes 0 or 1, got {value}")
+            if value == 1:
+                (self.take_off if port == PORT_TAKEOFF else self.land)()
+        return self.read_port(port)
+
+    def read_port(self, port: int) -> int:
+        """PV_READ: the value of a virtual port."""
+        if port == PORT_STATE_MASK:
+            return self.state_mask
+        if port == PORT_WAYPOINT_SPEED:
+            return self.waypoint_speed_mm_s
+        if port == PORT_TAKEOFF:
+            return int(self.phase is FlightPhase.TAKING_OFF)
+        if port == PORT_LANDING:
+            return int(self.phase is FlightPhase.LANDING)
+        raise DspError(ErrorCode.UNKNOWN_PORT, port, f"no virtual port {port}")
+
+    def set_waypoint_speed(self, speed_mm_s: int) -> None:
+        """The waypoint-speed port (10119): mm/s, > 0; applies to the waypoint flown now."""
+        if not (isinstance(speed_mm_s, int) and 1 <= speed_mm_s <= 2**31 - 1):
+            raise DspError(ErrorCode.VALUE_OUT_OF_RANGE, PORT_WAYPOINT_SPEED,
+                           f"waypoint speed must be 1..2^31-1 mm/s, got {speed_mm_s}")
+        self.waypoint_speed_mm_s = speed_mm_s
+
+    # -- arming, take-off and landing -------------------------------------------
+    def arm(self) -> None:
+        """Arm the motors; only on the ground (the DSP arms by itself on take-off)."""
+        if self.phase is not FlightPhase.LANDED:
+            raise DspError(ErrorCode.TAKEOFF_REFUSED, PORT_TAKEOFF, "already in the air")
+        self._set_armed(True)
+
+    def disarm(self, force: bool = False) -> None:
+        """Disarm on the ground; in the air only with ``force`` (the motors stop: it falls)."""
+        if self.phase is FlightPhase.LANDED:
+            self._set_armed(False)
+            return
+        if not force:
+            raise DspError(ErrorCode.LANDING_REFUSED, PORT_LANDING, "in the air: land first or force")
+        self._drop_waypoints()
+        self.airframe.idle()
+        self._set_phase(FlightPhase.LANDING)
+        self._set_armed(False)
+
+    def take_off(self, height_mm: float | None = None) -> None:
+        """Climb to ``height_mm`` (default: the take-off height); only on the ground."""
+        if self.phase is not FlightPhase.LANDED:
+            raise DspError(ErrorCode.TAKEOFF_REFUSED, PORT_TAKEOFF, f"take-off refused: {self.phase.value}")
+        height = self.takeoff_height_mm if height_mm is None else height_mm
+        if not (math.isfinite(height) and 0 < height <= self.config.max_altitude_m * 1e3):
+            raise DspError(ErrorCode.VALUE_OUT_OF_RANGE, PORT_TAKEOFF,
+                           f"take-off height {height} mm outside (0, {self.config.max_altitude_m * 1e3:g}]")
+        self._set_armed(True)
+        self._target_height_mm = height
+        self._set_phase(FlightPhase.TAKING_OFF)
+        if self.hover:
+            self.airframe.hold()
+        else:
+            self.airframe.vertical(height)
+
+    def land(self) -> None:
+        """Land where the vehicle is, dropping every waypoint; only while flying.
+
+        Asking again while already landing changes nothing.
+        """
+        if self.phase is FlightPhase.LANDING:
+            return
+        if self.phase is not FlightPhase.FLYING:
+            raise DspError(ErrorCode.LANDING_REFUSED, PORT_LANDING, f"landing refused: {self.phase.value}")
+        self._drop_waypoints()
+        self._set_phase(FlightPhase.LANDING)
+        if self.hover:
+            self.airframe.hold()
+        else:
+            self.airframe.vertical(LANDING_TARGET_MM)
+
+    # -- hover, resume, clear -------------------------------------------------
+    def set_hover(self, hover: bool) -> None:
+        """HOVER (True): hold around the current position, keep all waypoints; RESUME (False)."""
+        if hover == self.hover:
+            return
+        self.hover = hover
+        self._emit(ev.HoverChanged, hover)
+        if self.phase is FlightPhase.LANDED:
+            return
+        if hover:
+            self.airframe.hold()
+        else:
+            self._resume_order()
+
+    def _resume_order(self) -> None:
+        if self.phase is FlightPhase.TAKING_OFF:
+            self.airframe.vertical(self._target_height_mm)
+        elif self.phase is FlightPhase.LANDING and self.armed:
+            self.airframe.vertical(LANDING_TARGET_MM)
+        elif self.phase is FlightPhase.FLYING and self.active is not None:
+            self._fly_to(self.active)
+
+    def clear_waypoints(self) -> int:
+        """Drop the queued waypoints and the active one; returns how many were dropped."""
+        count = self._drop_waypoints()
+        if self.phase is FlightPhase.FLYING:
+            self.airframe.hold()
+        return count
+
+    def _drop_waypoints(self) -> int:
+        count = len(self.buffer) + (self.active is not None)
+        self.buffer.clear()
+        self.active = None
+        self._hold_until_ms = None
+        self._last_reached = False
+        if count:
+            self._emit(ev.WaypointsCleared, count)
+        self._check_flow()
+        return count
+
+    # -- waypoints ------------------------------------------------------------
+    def push_waypoint(self, waypoint: Waypoint) -> Waypoint:
+        """Queue a waypoint (model frame); returns it with its ``seq``.
+
+        Error 10 if a coordinate is not finite or out of range, error 7 if the
+        buffer is full; a refused waypoint is not queued.
+        """
+        values = (waypoint.x_mm, waypoint.y_mm, waypoint.z_mm)
+        if not all(math.isfinite(v) for v in values) or (
+                waypoint.heading_steps is not None and not math.isfinite(waypoint.heading_steps)):
+            raise DspError(ErrorCode.BAD_WAYPOINT, 0, "waypoint coordinates are not finite")
+        if waypoint.z_mm < 0 or waypoint.z_mm > self.config.max_altitude_m * 1e3:
+            raise DspError(ErrorCode.BAD_WAYPOINT, 0,
+                           f"waypoint altitude {waypoint.z_mm / 1e3:g} m outside 0..{self.config.max_altitude_m:g} m")
+        if math.hypot(waypoint.x_mm, waypoint.y_mm) > self.config.max_distance_m * 1e3:
+            raise DspError(ErrorCode.BAD_WAYPOINT, 0,
+                           f"waypoint is more than {self.config.max_distance_m:g} m from home")
+        if waypoint.speed_mm_s is not None and not (math.isfinite(waypoint.speed_mm_s) and waypoint.speed_mm_s > 0):
+            raise DspError(ErrorCode.BAD_WAYPOINT, 0, f"waypoint speed {waypoint.speed_mm_s!r} is not > 0")
+        if not self.may_send:
+            raise DspError(ErrorCode.BUFFER_FULL, 0, f"buffer full ({self.capacity} waypoints)")
+        heading = None if waypoint.heading_steps is None else normalize_steps(waypoint.heading_steps)
+        accepted = replace(waypoint, heading_steps=heading, seq=self._next_seq)
+        self._next_seq += 1
+        self.buffer.append(accepted)
+        self._last_reached = False
+        self._emit(ev.WaypointAccepted, accepted.seq, accepted)
+        self._check_flow()
+        return accepted
+
+    def geo_waypoint(self, lat_e7: int, lon_e7: int, alt_mm: float, heading_rad: float, **extra) -> Waypoint:
+        """A waypoint from the protocol's geographic fields (1e-7 deg, mm above home, rad)."""
+        if not all(math.isfinite(v) for v in (lat_e7, lon_e7, alt_mm, heading_rad)):
+            raise DspError(ErrorCode.BAD_WAYPOINT, 0, "waypoint coordinates are not finite")
+        if abs(lat_e7) > 900_000_000 or abs(lon_e7) > 1_800_000_000:
+            raise DspError(ErrorCode.BAD_WAYPOINT, 0, f"latitude {lat_e7 / 1e7} or longitude {lon_e7 / 1e7} out of range")
+        x, y, z = self.home.to_model(lat_e7 / 1e7, lon_e7 / 1e7, alt_mm)
+        return Waypoint(x, y, z, rad_to_steps(normalize_rad(heading_rad)), **extra)
+
+    def enu_waypoint(self, east_m: float, north_m: float, up_m: float, heading_rad: float, **extra) -> Waypoint:
+        """A waypoint from the Control Center frame (m from home, rad)."""
+        if not all(math.isfinite(v) for v in (east_m, north_m, up_m, heading_rad)):
+            raise DspError(ErrorCode.BAD_WAYPOINT, 0, "waypoint coordinates are not finite")
+        x, y, z = Home.enu_to_model(east_m, north_m, up_m)
+        return Waypoint(x, y, z, rad_to_steps(normalize_rad(heading_rad)), **extra)
+
+    def _fly_to(self, wp: Waypoint) -> None:
+        pass_through = bool(self.buffer) and wp.hold_s <= 0
+        self.airframe.goto(wp.x_mm, wp.y_mm, wp.z_mm, wp.heading_steps, wp.acceptance_mm, pass_through)
+
+    # -- errors ---------------------------------------------------------------
+    def inject_error(self, code: int, detail: int = 0) -> None:
+        """Queue a DSP fault for the transports (the source's error generator)."""
+        if not 0 <= code <= 0xFFFF or not 0 <= detail <= 0xFFFF:
+            raise ValueError(f"error code and detail must be 0..65535, got {code}, {detail}")
+        self.errors.append(DspError(code, detail))
+        self._emit(ev.ErrorInjected, code, detail)
+
+    def take_errors(self) -> list[DspError]:
+        out = list(self.errors)
+        self.errors.clear()
+        return out
+
+    # -- one control period -------------------------------------------------------
+    def step(self) -> None:
+        """Advance one control period: take a waypoint if due, fly, update flags."""
+        af = self.airframe
+        if self.phase is FlightPhase.FLYING and not self.hover:
+            if self._hold_until_ms is not None and self.dsp_time_ms >= self._hold_until_ms:
+                self._hold_until_ms = None
+                self.active = None
+            if self.active is None and self._hold_until_ms is None and self.buffer:
+                self.active = self.buffer.popleft()
+                self._emit(ev.WaypointStarted, self.active.seq, self.active)
+                self._check_flow()
+                self._fly_to(self.active)
+        active = self.active
+        af.speed_mm_s = (active.speed_mm_s if active is not None and active.speed_mm_s is not None
+                         else self.waypoint_speed_mm_s)
+        af.step()
+        self.steps += 1
+        phase = self.phase
+        if phase is FlightPhase.TAKING_OFF and af.arrived and not self.hover:
+            self._set_phase(FlightPhase.FLYING)
+            af.hold()
+        elif phase is FlightPhase.LANDING and af.on_ground:
+            af.idle()
+            self._set_phase(FlightPhase.LANDED)
+            self._set_armed(False)
+        elif (phase is FlightPhase.FLYING and active is not None and self._hold_until_ms is None
+              and not self.hover and af.arrived):
+            self._emit(ev.WaypointReached, active.seq, active)
+            self._last_reached = True
+            if active.hold_s > 0:
+                self._hold_until_ms = self.dsp_time_ms + int(round(active.hold_s * 1000))
+            else:
+                self.active = None
+
+    # -- readings ---------------------------------------------------------------
+    def dsp_state(self) -> DspState:
+        """The state in the DSP's units, with the configured sensor noise."""
+        x, y, z, vx, vy, vz, Bx, By, Bz, Wx, Wy, Wz, Wr = self.airframe.outputs()
+        d = self.disturbance
+        if d.position_noise_mm:
+            nx, ny, nz = self._rng.normal(0.0, d.position_noise_mm, 3)
+            x, y, z = x + nx, y + ny, z + nz
+        if d.attitude_noise_steps:
+            nb = self._rng.normal(0.0, d.attitude_noise_steps, 3)
+            Bx, By, Bz = Bx + nb[0], By + nb[1], Bz + nb[2]
+        lat, lon = self.home.to_geographic(x, y)
+        servos = tuple(_clamp_int(v, -32768, 32767) for v in self.airframe.inputs())
+        return DspState(
+            dsp_time_ms=self.dsp_time_ms & 0xFFFFFFFF,
+            lat_e7=_clamp_int(lat * 1e7, -900_000_000, 900_000_000),
+            lon_e7=_clamp_int(lon * 1e7, -1_800_000_000, 1_800_000_000),
+            alt_mm=_clamp_int(z, -2**31, 2**31 - 1),
+            v_north_mm_s=_clamp_int(vx, -2**31, 2**31 - 1),
+            v_east_mm_s=_clamp_int(-vy, -2**31, 2**31 - 1),
+            v_up_mm_s=_clamp_int(vz, -2**31, 2**31 - 1),
+            roll_rad=steps_to_rad(Bx), pitch_rad=steps_to_rad(By),
+            yaw_rad=normalize_rad(steps_to_rad(Bz)),
+            wx_rad_s=steps_to_rad(Wx), wy_rad_s=steps_to_rad(Wy), wz_rad_s=steps_to_rad(Wz),
+            rotor_rpm=_clamp_int(Wr, 0, 0xFFFF),
+            servos=servos,  # type: ignore[arg-type]
+            flying=self.flying,
+            waypoint_reached=self.waypoint_reached,
+            hover=self.hover,
+            queued=min(len(self.buffer), 255),
+            capacity=self.capacity,
+        )

@@ -1,0 +1,50 @@
+"""``sitl-tools``: design and analysis tools, one subcommand each.
+
+Every subcommand is a module with ``add_arguments(parser)`` and
+``run(args) -> int``, listed in :data:`SUBCOMMANDS` and imported only when
+chosen. A user's mistake (bad argument, missing or malformed file) is one
+line on standard error and exit status 2.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads: see README
+
+import argparse
+import importlib
+import sys
+
+__all__ = ["main", "SUBCOMMANDS"]
+
+SUBCOMMANDS = {
+    "fly": ("tools.fly", "fly a closed-loop pattern offline and report the tracking (control.m)"),
+}
+"""Subcommand -> (module, one-line help)."""
+
+
+def main(argv: list[str] | None = None) -> int:
+    from sitl.config import ConfigError
+    from sitl.errors import UserError
+
+    parser = argparse.ArgumentParser(prog="sitl-tools", description="HERO SITL design and analysis tools.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    argv = sys.argv[1:] if argv is None else argv
+    chosen = next((a for a in argv if not a.startswith("-")), None)
+    modules = {}
+    for name, (module_name, help_text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == chosen:
+            modules[name] = importlib.import_module(module_name)
+            modules[name].add_arguments(p)
+    args = parser.parse_args(argv)
+    try:
+        return modules[args.command].run(args)
+    except (ConfigError, UserError) as exc:
+        print(f"sitl-tools {args.command}: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
