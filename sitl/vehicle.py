@@ -167,7 +167,6 @@ class Vehicle:
         self._hold_until_ms: int | None = None
         self._next_seq = 0
         self.takeoff_height_mm = guidance.takeoff_height_mm
-        self.errors: deque[DspError] = deque()
         self.events: list[ev.Event] = []
         self._may_send = True
 
@@ -412,16 +411,14 @@ class Vehicle:
 
     # -- errors ---------------------------------------------------------------
     def inject_error(self, code: int, detail: int = 0) -> None:
-        """Queue a DSP fault for the transports (the source's error generator)."""
+        """Report a DSP fault (the source's error generator).
+
+        It reaches every transport as an :class:`~sitl.events.ErrorInjected`
+        event, the vehicle's error queue, so each sends it on its channel.
+        """
         if not 0 <= code <= 0xFFFF or not 0 <= detail <= 0xFFFF:
             raise ValueError(f"error code and detail must be 0..65535, got {code}, {detail}")
-        self.errors.append(DspError(code, detail))
         self._emit(ev.ErrorInjected, code, detail)
-
-    def take_errors(self) -> list[DspError]:
-        out = list(self.errors)
-        self.errors.clear()
-        return out
 
     # -- one control period -------------------------------------------------------
     def step(self) -> None:
