@@ -68,7 +68,8 @@ class MarvinAirframe(Airframe):
         self.params = heli
         self.plant = HelicopterModel(heli, period_s, x=x, y=y, z=z, yaw_steps=yaw_steps,
                                      inputs=self._idle_inputs(heli))
-        self.controller = LqrController(heli, make_kappa(heli, period_s, control, gain_table))
+        self.controller = LqrController(heli, make_kappa(heli, period_s, control, gain_table),
+                                        control.max_position_error_mm, control.max_velocity_error_mm_s)
         self.guidance = TwoPhaseGuidance(guidance, period_s, heli.E6)
         self.disturbance = disturbance or DisturbanceParams()
         self._rng = rng if rng is not None else np.random.default_rng(0)

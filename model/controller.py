@@ -1,7 +1,14 @@
 """The LQR control law u = u^h - K(Bz) (x - x^h), then ``satura``.
 
 The yaw error is normalised so the turn is always the shorter one (the
-source's ``o_diff``). With :class:`~model.kappa.ExactKappa` the gain is never
+source's ``o_diff``). The horizontal position and velocity errors are limited
+in magnitude (``ControlParams.max_position_error_mm`` and
+``max_velocity_error_mm_s``) before the gain is applied, as in nested
+saturation: the helicopter's horizontal axes are a chain of four integrators
+(rate -> attitude -> velocity -> position) that no saturated linear feedback
+stabilises globally; with bounded outer errors the attitude loop always has
+authority left, so an overshoot or a stopped reference is recovered at a
+bounded tilt instead of diverging. Inside the limits the law is the plain LQR. With :class:`~model.kappa.ExactKappa` the gain is never
 formed: the (x, y) and (vx, vy) errors are rotated into the heading frame and
 multiplied by K(0) -- the same numbers, a fraction of the work.
 """
@@ -38,11 +45,23 @@ def satura(u, bounds) -> tuple[list[int], bool]:
     return out, clamped
 
 
+def _limit_pair(d: list, i: int, j: int, limit: float) -> None:
+    """Scale the error pair (d[i], d[j]) down to magnitude ``limit``, keeping its direction."""
+    norm = math.hypot(d[i], d[j])
+    if norm > limit:
+        scale = limit / norm
+        d[i] *= scale
+        d[j] *= scale
+
+
 class LqrController:
     """u = satura(u^h - kappa(Bz) (x - x^h)) for the 11 states (STATE_NAMES order)."""
 
-    def __init__(self, params: HelicopterParams, kappa: Kappa) -> None:
+    def __init__(self, params: HelicopterParams, kappa: Kappa,
+                 max_position_error_mm: float = math.inf, max_velocity_error_mm_s: float = math.inf) -> None:
         self.kappa = kappa
+        self.max_position_error_mm = max_position_error_mm
+        self.max_velocity_error_mm_s = max_velocity_error_mm_s
         self.u_hover = params.hover_inputs
         self.bounds = params.input_bounds
         self._exact_rows = ([list(map(float, row)) for row in kappa.K0]
@@ -55,6 +74,8 @@ class LqrController:
         dyaw = d[8]
         if dyaw > _HALF or dyaw <= -_HALF:
             d[8] = math.remainder(dyaw, W360)
+        _limit_pair(d, 0, 1, self.max_position_error_mm)
+        _limit_pair(d, 3, 4, self.max_velocity_error_mm_s)
         rows = self._exact_rows
         if rows is not None:
             psi = state[8] * _RAD_PER_STEP

@@ -137,11 +137,16 @@ class ControlParams:
     K(psi) = K(0) T(psi)), ``table`` (per-yaw Riccati solves over 0..W360/2,
     extended by the symmetry detected in them, as the source's gnrKij/kappa)
     or ``lin`` (linearise and solve at every step, as the source's lin.m).
+    ``max_position_error_mm`` and ``max_velocity_error_mm_s`` bound the
+    horizontal errors the gain sees (``model.controller``: what keeps a
+    saturated vehicle from diverging after an overshoot).
     """
 
     q: tuple[float, ...] = field(default_factory=_default_q)
     r: tuple[float, ...] = field(default_factory=_default_r)
     kappa: str = "exact"
+    max_position_error_mm: float = 400.0
+    max_velocity_error_mm_s: float = 700.0
 
     KAPPA_METHODS = ("exact", "table", "lin")
 
@@ -155,6 +160,8 @@ class ControlParams:
                 raise ValueError(f"q[{i}] ({STATE_NAMES[i]}) must be finite and >= 0, got {w!r}")
         for i, w in enumerate(self.r):
             _positive(f"r[{i}] ({INPUT_NAMES[i]})", w)
+        for name in ("max_position_error_mm", "max_velocity_error_mm_s"):
+            _positive(name, getattr(self, name))
         if self.kappa not in self.KAPPA_METHODS:
             raise ValueError(f"kappa must be one of {self.KAPPA_METHODS}, got {self.kappa!r}")
 

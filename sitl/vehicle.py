@@ -23,7 +23,7 @@ import numpy as np
 
 from model.airframe import Airframe
 from model.params import DisturbanceParams, GuidanceParams
-from model.units import Home, normalize_rad, normalize_steps, rad_to_steps, steps_to_rad
+from model.units import W360, Home, normalize_rad, normalize_steps, rad_to_steps, steps_to_rad
 from sitl import events as ev
 from sitl.errors import DspError, ErrorCode
 
@@ -42,6 +42,9 @@ PORT_WIDTHS = {PORT_STATE_MASK: 16, PORT_WAYPOINT_SPEED: 32, PORT_TAKEOFF: 16, P
 
 STATE_MASK_ALL = 0x007F
 """All seven state groups; also the default mask."""
+
+PASS_THROUGH_TURN_DEG = 45.0
+"""The sharpest turn a path may take at a waypoint without stopping there."""
 
 LANDING_TARGET_MM = -500.0
 """A landing descends towards this height, below the ground, so touchdown is certain."""
@@ -165,6 +168,7 @@ class Vehicle:
         self.active: Waypoint | None = None
         self._last_reached = False
         self._hold_until_ms: int | None = None
+        self._leg_start: tuple[float, float] | None = None  # where the leg to the active waypoint began
         self._next_seq = 0
         self.takeoff_height_mm = guidance.takeoff_height_mm
         self.events: list[ev.Event] = []
@@ -353,6 +357,7 @@ class Vehicle:
         self.buffer.clear()
         self.active = None
         self._hold_until_ms = None
+        self._leg_start = None
         self._last_reached = False
         if count:
             self._emit(ev.WaypointsCleared, count)
@@ -406,8 +411,33 @@ class Vehicle:
         return Waypoint(x, y, z, rad_to_steps(normalize_rad(heading_rad)), **extra)
 
     def _fly_to(self, wp: Waypoint) -> None:
-        pass_through = bool(self.buffer) and wp.hold_s <= 0
-        self.airframe.goto(wp.x_mm, wp.y_mm, wp.z_mm, wp.heading_steps, wp.acceptance_mm, pass_through)
+        self.airframe.goto(wp.x_mm, wp.y_mm, wp.z_mm, wp.heading_steps, wp.acceptance_mm,
+                           self._flows_on(wp))
+        self._leg_start = (wp.x_mm, wp.y_mm)
+
+    def _flows_on(self, wp: Waypoint) -> bool:
+        """Whether the flight may pass through ``wp`` without stopping at it.
+
+        Only when the next waypoint is already queued, nothing holds at
+        ``wp``, the path turns by at most PASS_THROUGH_TURN_DEG there, and the
+        next leg starts without a phase 1 (same altitude and heading).
+        """
+        if not self.buffer or wp.hold_s > 0:
+            return False
+        nxt = self.buffer[0]
+        g = self.guidance
+        if abs(nxt.z_mm - wp.z_mm) > g.tolerance_z_mm:
+            return False
+        if nxt.heading_steps is not None and (wp.heading_steps is None or abs(
+                math.remainder(nxt.heading_steps - wp.heading_steps, W360)) > g.heading_tolerance_steps):
+            return False
+        x, y = self._leg_start if self._leg_start is not None else self.airframe.outputs()[:2]
+        ax, ay = wp.x_mm - x, wp.y_mm - y
+        bx, by = nxt.x_mm - wp.x_mm, nxt.y_mm - wp.y_mm
+        na, nb = math.hypot(ax, ay), math.hypot(bx, by)
+        if na < 1e-6 or nb < 1e-6:
+            return True
+        return (ax * bx + ay * by) / (na * nb) >= math.cos(math.radians(PASS_THROUGH_TURN_DEG))
 
     # -- errors ---------------------------------------------------------------
     def inject_error(self, code: int, detail: int = 0) -> None:
