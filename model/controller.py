@@ -41,8 +41,35 @@ def satura(u, bounds) -> tuple[list[int], bool]:
             value, clamped = lo, True
         elif value > hi:
             value, clamped = hi, True
-        out.append(int(math.floor(value + 0.5)) if value >= 0 else -int(math.floor(-value + 0.5)))
+        # int() truncates towards zero, so this is floor(|v| + 0.5) with the sign of v
+        out.append(int(value + 0.5) if value >= 0 else -int(0.5 - value))
     return out, clamped
+
+
+NEGLIGIBLE_GAIN = 1e-12
+"""Relative size below which a gain is a rounding residue of the Riccati solve, not a gain."""
+
+
+def compile_feedback(K, u_hover):
+    """A function ``(d0..d10) -> (u0..u4)`` computing u^h - K d with K's constants inlined.
+
+    The control law runs every period; written out as straight-line
+    arithmetic it costs a fraction of a generic matrix-vector product in
+    Python. Gains smaller than NEGLIGIBLE_GAIN times the largest gain of
+    their row are rounding residues (exact zeros of the decoupled axes) and
+    are left out.
+    """
+    args = ", ".join(f"d{j}" for j in range(11))
+    rows = []
+    for i, row in enumerate(K):
+        row = [float(k) for k in row]
+        scale = max(abs(k) for k in row)
+        terms = [f"{k!r} * d{j}" for j, k in enumerate(row) if abs(k) > NEGLIGIBLE_GAIN * scale]
+        rows.append(f"{float(u_hover[i])!r} - ({' + '.join(terms) or '0.0'})")
+    source = f"def feedback({args}):\n    return ({', '.join(rows)})\n"
+    namespace: dict = {}
+    exec(compile(source, "<lqr feedback>", "exec"), namespace)
+    return namespace["feedback"]
 
 
 def _limit_pair(d: list, i: int, j: int, limit: float) -> None:
@@ -64,8 +91,8 @@ class LqrController:
         self.max_velocity_error_mm_s = max_velocity_error_mm_s
         self.u_hover = params.hover_inputs
         self.bounds = params.input_bounds
-        self._exact_rows = ([list(map(float, row)) for row in kappa.K0]
-                            if isinstance(kappa, ExactKappa) else None)
+        self._exact = (compile_feedback(kappa.K0, self.u_hover)
+                       if isinstance(kappa, ExactKappa) else None)
         self.saturated = False
 
     def actuation(self, state, reference) -> list[int]:
@@ -76,16 +103,16 @@ class LqrController:
             d[8] = math.remainder(dyaw, W360)
         _limit_pair(d, 0, 1, self.max_position_error_mm)
         _limit_pair(d, 3, 4, self.max_velocity_error_mm_s)
-        rows = self._exact_rows
-        if rows is not None:
+        if self._exact is not None:
             psi = state[8] * _RAD_PER_STEP
             c, s = math.cos(psi), math.sin(psi)
             ex, ey, evx, evy = d[0], d[1], d[3], d[4]
             d[0], d[1] = c * ex + s * ey, c * ey - s * ex
             d[3], d[4] = c * evx + s * evy, c * evy - s * evx
+            u = self._exact(*d)
         else:
             rows = self.kappa.gain(state[8]).tolist()
-        uh = self.u_hover
-        u = [uh[i] - sum(map(_mul, rows[i], d)) for i in range(5)]
+            uh = self.u_hover
+            u = [uh[i] - sum(map(_mul, rows[i], d)) for i in range(5)]
         out, self.saturated = satura(u, self.bounds)
         return out

@@ -115,28 +115,33 @@ class TwoPhaseGuidance:
         tx, ty, tz, tyaw = self.target
         mode = self.mode
         if mode == GOTO or mode == VERTICAL:
-            # altitude reference: towards tz at the climb rate, bounded lead
-            dz = tz - self.rz
-            stepz = _clamp(dz, -p.climb_rate_mm_s * T, p.climb_rate_mm_s * T)
-            if abs(self.rz + stepz - z) > Z_LEAD_MM and abs(self.rz + stepz - z) > abs(self.rz - z):
-                stepz = 0.0
-            self.rz += stepz
-            self.rvz = stepz / T
-            # yaw reference: the short way round, bounded lead
-            dyaw = math.remainder(tyaw - self.ryaw, W360)
-            stepy = _clamp(dyaw, -p.yaw_rate_steps_s * T, p.yaw_rate_steps_s * T)
-            lead = math.remainder(self.ryaw + stepy - yaw, W360)
-            if abs(lead) > YAW_LEAD_STEPS and abs(lead) > abs(math.remainder(self.ryaw - yaw, W360)):
-                stepy = 0.0
-            self.ryaw = math.remainder(self.ryaw + stepy, W360)
+            if self.rz != tz:  # altitude reference: towards tz at the climb rate, bounded lead
+                rate = p.climb_rate_mm_s * T
+                stepz = _clamp(tz - self.rz, -rate, rate)
+                if abs(self.rz + stepz - z) > Z_LEAD_MM and abs(self.rz + stepz - z) > abs(self.rz - z):
+                    stepz = 0.0
+                self.rz += stepz
+                self.rvz = stepz / T
+            else:
+                self.rvz = 0.0
+            if self.ryaw != tyaw:  # yaw reference: the short way round, bounded lead
+                rate = p.yaw_rate_steps_s * T
+                stepy = _clamp(math.remainder(tyaw - self.ryaw, W360), -rate, rate)
+                lead = math.remainder(self.ryaw + stepy - yaw, W360)
+                if abs(lead) > YAW_LEAD_STEPS and abs(lead) > abs(math.remainder(self.ryaw - yaw, W360)):
+                    stepy = 0.0
+                self.ryaw = math.remainder(self.ryaw + stepy, W360)
+                if abs(math.remainder(tyaw - self.ryaw, W360)) < 1e-9:
+                    self.ryaw = tyaw
             if mode == VERTICAL:
                 self.arrived = abs(z - tz) <= p.tolerance_z_mm
             else:
-                yaw_err = abs(math.remainder(tyaw - yaw, W360))
-                if self.phase == 1 and abs(z - tz) <= p.tolerance_z_mm and yaw_err <= p.heading_tolerance_steps:
+                if (self.phase == 1 and abs(z - tz) <= p.tolerance_z_mm
+                        and abs(math.remainder(tyaw - yaw, W360)) <= p.heading_tolerance_steps):
                     self.phase = 2
                 if self.phase == 2:
-                    self._advance_carrot(x, y, tx, ty)
+                    if self.rx != tx or self.ry != ty or self._carrot_speed:
+                        self._advance_carrot(x, y, tx, ty)
                     if self.acceptance_mm is not None:
                         inside = math.hypot(x - tx, y - ty) <= self.acceptance_mm
                     else:
