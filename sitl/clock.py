@@ -11,18 +11,28 @@ loop sleeps until each deadline, and a step that ran long is repaid by not
 sleeping afterwards (sleep debt), so the average pace is exact. A step that
 starts more than one paced period after its deadline is a *missed deadline*:
 counted, its lateness measured, and reported -- never silently absorbed.
+
+Work between steps: while a paced clock waits for the next deadline,
+:meth:`Clock.notify` (any thread) wakes it to run the ``service`` callable
+given to :meth:`Clock.wait_for_step` -- the simulation's queued calls --
+and then it goes back to waiting for the same deadline. This is how a
+command that arrives mid-period is answered at once instead of at the next
+step, without stepping the physics and without moving any deadline. The
+lockstep clock never waits, so it never services between steps: lockstep
+runs stay exactly as deterministic as before.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 
 __all__ = ["Clock", "LockstepClock", "PacedClock", "make_clock"]
 
 
 class Clock:
-    """Interface: ``start()``, ``wait_for_step(k)`` (False if interrupted), ``wall()``."""
+    """Interface: ``start()``, ``wait_for_step(k, service)`` (False if interrupted), ``wall()``."""
 
     speedup = 0.0
 
@@ -31,6 +41,7 @@ class Clock:
         self.missed_deadlines = 0
         self.max_lateness_s = 0.0
         self._wake = threading.Event()
+        self._interrupted = False
         self._t0 = time.monotonic()
 
     @staticmethod
@@ -42,10 +53,19 @@ class Clock:
         self._t0 = time.monotonic()
 
     def interrupt(self) -> None:
-        """Wake a waiting ``wait_for_step`` at once (used to stop)."""
+        """Wake a waiting ``wait_for_step`` at once and make it return False (used to stop)."""
+        self._interrupted = True
         self._wake.set()
 
-    def wait_for_step(self, step: int) -> bool:  # pragma: no cover - interface
+    def notify(self) -> None:
+        """Wake a waiting ``wait_for_step`` to run its ``service`` now, then wait on (thread-safe)."""
+        self._wake.set()
+
+    def wait_for_step(self, step: int, service: Callable[[], None] | None = None) -> bool:  # pragma: no cover
+        """Wait for the start of step ``step``; run ``service()`` whenever notified meanwhile.
+
+        Returns False if interrupted.
+        """
         raise NotImplementedError
 
 
@@ -54,8 +74,8 @@ class LockstepClock(Clock):
 
     speedup = 0.0
 
-    def wait_for_step(self, step: int) -> bool:
-        return not self._wake.is_set()
+    def wait_for_step(self, step: int, service: Callable[[], None] | None = None) -> bool:
+        return not self._interrupted
 
 
 class PacedClock(Clock):
@@ -68,16 +88,24 @@ class PacedClock(Clock):
         self.speedup = speedup
         self._wall_period = period_s / speedup
 
-    def wait_for_step(self, step: int) -> bool:
+    def wait_for_step(self, step: int, service: Callable[[], None] | None = None) -> bool:
         deadline = self._t0 + step * self._wall_period
         now = time.monotonic()
-        if now < deadline:
-            return not self._wake.wait(deadline - now)
+        while now < deadline:
+            if self._wake.wait(deadline - now):
+                self._wake.clear()  # before servicing: a notify from now on wakes us again
+                if self._interrupted:
+                    return False
+                if service is not None:
+                    service()
+            now = time.monotonic()
+        if self._interrupted:
+            return False
         lateness = now - deadline
         if lateness > self._wall_period:
             self.missed_deadlines += 1
             self.max_lateness_s = max(self.max_lateness_s, lateness)
-        return not self._wake.is_set()
+        return True
 
 
 def make_clock(period_s: float, speedup: float) -> Clock:

@@ -10,6 +10,11 @@ the vehicle with :meth:`Simulation.call_soon`.
 Each step: run the calls queued by other threads, ``before_step`` of every
 participant (apply what arrived), ``vehicle.step()``, then ``after_step``
 with the events of that step (send, record), then wait for the clock.
+
+While a paced clock waits, a :meth:`Simulation.call_soon` wakes it and the
+queued calls run at once, between two steps, without stepping the physics
+(see :mod:`sitl.clock`): a transport answers a command in well under a
+control period. In lockstep the calls run before the next step, as always.
 """
 
 from __future__ import annotations
@@ -105,8 +110,14 @@ class Simulation:
         self.stop_reason = ""
 
     def call_soon(self, fn: Callable[[Vehicle], None]) -> None:
-        """Run ``fn(vehicle)`` in the simulation thread before the next step (thread-safe)."""
+        """Run ``fn(vehicle)`` in the simulation thread before the next step (thread-safe).
+
+        With a paced clock it runs as soon as the loop is waiting for the next
+        deadline -- between two steps, without stepping -- so an answer does
+        not wait for the next control period.
+        """
         self._calls.put(fn)
+        self.clock.notify()
 
     def stop(self, reason: str = "stopped") -> None:
         """Ask the loop to finish after the current step (thread-safe, idempotent)."""
@@ -152,7 +163,7 @@ class Simulation:
                 for p in self.participants:
                     p.after_step(self, events)
                 k += 1
-                if not self.clock.wait_for_step(k):
+                if not self.clock.wait_for_step(k, self._run_calls):
                     break
         finally:
             for p in reversed(started):
