@@ -1,0 +1,40 @@
+"""Recording and viewing: the flight streamed to Rerun, live or to an .rrd file.
+
+    sitl --record flight.rrd                  # a file
+    sitl --rerun                              # a spawned viewer
+    sitl --rerun-connect 127.0.0.1:9876       # a running viewer
+    sitl-tools fly --record fig8.rrd
+    sitl-tools plot fig8.rrd --animate fig8.gif
+    sitl-tools import-log status.csv --out real.rrd
+
+The layout (entity paths, units, timelines) is in :mod:`sitl.recording.layout`;
+:class:`Recorder` is the participant; :func:`read_recording` reads a file back
+into numpy arrays. Transports log their own commands, acks and errors with
+``find_recorder(sim).log_event(...)``.
+"""
+
+from __future__ import annotations
+
+from sitl.recording.recorder import Recorder, check_output_path, compact_rrd, find_recorder, viewer_url
+
+__all__ = ["make_recorder", "Recorder", "find_recorder", "check_output_path", "viewer_url",
+           "compact_rrd", "read_recording", "Recording", "RecordingError"]
+
+
+def make_recorder(args, config=None, vehicle=None) -> Recorder:
+    """The recorder the command line asks for (``args.record``, ``args.rerun``, ``args.rerun_connect``).
+
+    Path and address problems are :class:`~sitl.errors.UserError` here, before anything flies.
+    ``config`` and ``vehicle`` are accepted for symmetry with the transports; the recorder
+    takes the vehicle from the simulation when it starts.
+    """
+    return Recorder(getattr(args, "record", None), spawn=bool(getattr(args, "rerun", False)),
+                    connect=getattr(args, "rerun_connect", None))
+
+
+def __getattr__(name):  # the reader pulls in pyarrow: only when asked for
+    if name in ("read_recording", "Recording", "RecordingError"):
+        from sitl.recording import reader
+
+        return getattr(reader, name)
+    raise AttributeError(name)

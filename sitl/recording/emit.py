@@ -1,0 +1,131 @@
+"""Columnar writers for the layout: numpy arrays in, ``send_columns`` calls out.
+
+Shared by the recorder's writer thread and ``sitl-tools import-log`` so a
+simulated flight and an imported real one have the same layout. Every
+function takes the recording stream explicitly (never the global one).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from sitl.recording import layout as L
+
+__all__ = ["time_indexes", "send_scalars", "send_poses", "send_trail", "send_text", "send_waypoints",
+           "send_targets", "TRAIL_STEPS"]
+
+TRAIL_STEPS = 10
+"""Rows per trail strip: the trail grows in strips of this many control periods (0.5 s at 50 ms)."""
+
+TRAIL_COLOR = (40, 140, 255)
+
+
+def time_indexes(time_ns: np.ndarray, steps: np.ndarray) -> list:
+    """The two timelines for rows at ``time_ns`` (int64 ns) and ``steps`` (int64)."""
+    import rerun as rr
+
+    return [rr.TimeColumn(L.TIMELINE, duration=np.asarray(time_ns, dtype=np.int64).astype("timedelta64[ns]")),
+            rr.TimeColumn(L.STEP_TIMELINE, sequence=np.asarray(steps, dtype=np.int64))]
+
+
+def send_scalars(rec, path: str, indexes: list, values: np.ndarray) -> None:
+    """One Scalars row per index value: ``values`` is (N,) or (N, k) for k series on one entity."""
+    import rerun as rr
+
+    v = np.asarray(values, dtype=np.float64)
+    if v.ndim == 1:
+        cols = rr.Scalars.columns(scalars=v)
+    else:
+        cols = rr.Scalars.columns(scalars=np.ascontiguousarray(v).ravel()).partition(
+            np.full(len(v), v.shape[1], dtype=np.int64))
+    rec.send_columns(path, indexes=indexes, columns=cols)
+
+
+def send_poses(rec, indexes: list, position_m: np.ndarray, roll: np.ndarray, pitch: np.ndarray,
+               yaw: np.ndarray) -> None:
+    """The helicopter's Transform3D per row (translation m; Rz(yaw) Ry(pitch) Rx(roll))."""
+    import rerun as rr
+
+    rec.send_columns(L.HELICOPTER, indexes=indexes, columns=rr.Transform3D.columns(
+        translation=np.asarray(position_m, dtype=np.float32),
+        quaternion=L.quaternions(roll, pitch, yaw).astype(np.float32)))
+
+
+def send_trail(rec, time_ns: np.ndarray, steps: np.ndarray, position_m: np.ndarray,
+               previous: np.ndarray | None, strip_steps: int = TRAIL_STEPS) -> np.ndarray | None:
+    """Append the trail: the new points in strips of ``strip_steps`` rows, each logged at the
+    time of its last point and starting from the point before it (so the trail is continuous).
+
+    Returns the last point, to pass as ``previous`` next time. Nothing already sent is re-sent.
+    """
+    import rerun as rr
+
+    n = len(position_m)
+    if n == 0:
+        return previous
+    pts = np.asarray(position_m, dtype=np.float32)
+    ends = list(range(strip_steps - 1, n, strip_steps))
+    if not ends or ends[-1] != n - 1:
+        ends.append(n - 1)
+    strips, last = [], previous
+    start = 0
+    for end in ends:
+        seg = pts[start:end + 1]
+        strips.append(seg if last is None else np.vstack([last[None, :], seg]))
+        last = seg[-1]
+        start = end + 1
+    idx = np.asarray(ends)
+    rec.send_columns(L.TRAIL, indexes=time_indexes(time_ns[idx], steps[idx]),
+                     columns=rr.LineStrips3D.columns(strips=strips))
+    return last
+
+
+def send_text(rec, path: str, time_ns: Sequence[int], steps: Sequence[int], texts: Sequence[str],
+              levels: Sequence[str]) -> None:
+    """TextLog rows (levels: TRACE DEBUG INFO WARN ERROR CRITICAL)."""
+    import rerun as rr
+
+    if not texts:
+        return
+    rec.send_columns(path, indexes=time_indexes(np.asarray(time_ns), np.asarray(steps)),
+                     columns=rr.TextLog.columns(text=list(texts), level=list(levels)))
+
+
+def send_waypoints(rec, time_ns: int, step: int, positions_m: np.ndarray, labels: Sequence[str]) -> None:
+    """Every waypoint received so far, as one row (the set only grows, so one row per change)."""
+    import rerun as rr
+
+    pts = np.asarray(positions_m, dtype=np.float32).reshape(-1, 3)
+    cols = rr.Points3D.columns(positions=pts, labels=list(labels),
+                               colors=np.tile(np.array([[250, 140, 20, 255]], dtype=np.uint8), (len(pts), 1)),
+                               radii=np.full(len(pts), 0.12, dtype=np.float32)).partition([len(pts)])
+    rec.send_columns(L.WAYPOINTS, indexes=time_indexes(np.array([time_ns]), np.array([step])), columns=cols)
+
+
+def send_targets(rec, time_ns: Sequence[int], steps: Sequence[int],
+                 boxes: Sequence[tuple | None]) -> None:
+    """The active target's tolerance box per change: ``(cx, cy, cz, hx, hy, hz, label)`` in m,
+    or None when there is no active target (an empty row hides the box)."""
+    import rerun as rr
+
+    if not boxes:
+        return
+    centers, halves, labels, lengths = [], [], [], []
+    for box in boxes:
+        if box is None:
+            lengths.append(0)
+            continue
+        cx, cy, cz, hx, hy, hz, label = box
+        centers.append((cx, cy, cz))
+        halves.append((hx, hy, hz))
+        labels.append(label)
+        lengths.append(1)
+    n = len(centers)
+    cols = rr.Boxes3D.columns(
+        centers=np.asarray(centers, dtype=np.float32).reshape(-1, 3),
+        half_sizes=np.asarray(halves, dtype=np.float32).reshape(-1, 3),
+        labels=labels, colors=np.tile(np.array([[250, 60, 60, 255]], dtype=np.uint8), (n, 1)),
+    ).partition(lengths)
+    rec.send_columns(L.TARGET, indexes=time_indexes(np.asarray(time_ns), np.asarray(steps)), columns=cols)

@@ -1,0 +1,308 @@
+"""Reading a recording back: an .rrd file into numpy arrays per entity.
+
+    rec = read_recording("flight.rrd")
+    t, x = rec.series("x")                      # the contract's variables by name
+    t, err = rec.scalars("/tracking/error")     # any Scalars entity; (N,) or (N, k)
+    t, pos, quat = rec.poses()                  # the helicopter's Transform3D rows
+    for t, source, level, text in rec.events(): ...
+
+Built on ``rerun.chunk.RrdReader``. Times are simulated seconds (the
+``sim_time`` timeline); rows are sorted by time. A file that ends abruptly
+(the simulator was killed before it could finish it) is read up to its last
+complete message, with a warning. Anything that is not a readable recording
+raises :class:`RecordingError`, a :class:`~sitl.errors.UserError` (exit 2 in
+the command-line tools).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import tempfile
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sitl.errors import UserError
+from sitl.recording import layout as L
+
+__all__ = ["read_recording", "Recording", "RecordingError", "Column"]
+
+log = logging.getLogger("sitl.recording")
+
+_TRUNCATED = re.compile(r"Message payload \(start (\d+), length \d+\) exceeds file size")
+_HEADER_BYTES = 16
+
+
+class RecordingError(UserError):
+    """The file is missing or is not a readable Rerun recording."""
+
+
+@dataclass
+class Column:
+    """One component of one entity over time: ``values[i]`` is the component batch of row ``i``."""
+
+    time_ns: np.ndarray
+    step: np.ndarray | None
+    values: list  # per row: a numpy array (numbers) or a list (strings)
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.time_ns / 1e9
+
+
+@dataclass
+class Recording:
+    """What an .rrd file holds, per entity path and component (``"Scalars:scalars"``, ...)."""
+
+    path: Path
+    application_id: str
+    recording_id: str
+    temporal: dict[str, dict[str, Column]] = field(default_factory=dict)
+    static: dict[str, dict[str, list]] = field(default_factory=dict)
+    truncated: bool = False
+
+    # -- discovery ------------------------------------------------------------
+    def entities(self) -> list[str]:
+        return sorted(set(self.temporal) | set(self.static))
+
+    def scalar_paths(self) -> list[str]:
+        """Every entity holding time series (``Scalars``), in path order."""
+        return sorted(p for p, comps in self.temporal.items() if "Scalars:scalars" in comps)
+
+    def has(self, path: str, component: str | None = None) -> bool:
+        comps = self.temporal.get(path, {})
+        return bool(comps) if component is None else component in comps
+
+    # -- time series -----------------------------------------------------------
+    def scalars(self, path: str) -> tuple[np.ndarray, np.ndarray]:
+        """(t in s, values) of a Scalars entity: values (N,) for one series, (N, k) for k."""
+        col = self.temporal.get(path, {}).get("Scalars:scalars")
+        if col is None:
+            raise KeyError(f"{self.path}: no time series at {path}")
+        lengths = {len(v) for v in col.values}
+        if lengths == {1}:
+            values = np.fromiter((v[0] for v in col.values), dtype=np.float64, count=len(col.values))
+        elif len(lengths) == 1:
+            values = np.vstack(col.values).astype(np.float64)
+        else:
+            k = max(lengths)
+            values = np.full((len(col.values), k), np.nan)
+            for i, v in enumerate(col.values):
+                values[i, :len(v)] = v
+        return col.t, values
+
+    def steps(self, path: str) -> np.ndarray | None:
+        col = self.temporal.get(path, {}).get("Scalars:scalars")
+        return None if col is None else col.step
+
+    def series(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """One of the contract's 18 variables by name (``"spc"``, ``"x"``, ``"Wr"``, ...)."""
+        try:
+            path = L.SERIES_PATHS[name]
+        except KeyError:
+            raise KeyError(f"{name!r} is not one of {sorted(L.SERIES_PATHS)}") from None
+        return self.scalars(path)
+
+    def series_names(self, path: str) -> list[str]:
+        """The names the layout gave the series of an entity (SeriesLines), or the path's leaf."""
+        names = self.static.get(path, {}).get("SeriesLines:names")
+        if names:
+            return list(names)
+        return [path.rsplit("/", 1)[-1]]
+
+    # -- 3D scene and events ------------------------------------------------------
+    def poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t, translation (N, 3) m, quaternion (N, 4) xyzw) of the helicopter."""
+        comps = self.temporal.get(L.HELICOPTER, {})
+        tr, q = comps.get("Transform3D:translation"), comps.get("Transform3D:quaternion")
+        if tr is None:
+            return np.empty(0), np.empty((0, 3)), np.empty((0, 4))
+        pos = np.vstack([np.asarray(v, dtype=np.float64).reshape(-1, 3)[:1] for v in tr.values])
+        quat = (np.vstack([np.asarray(v, dtype=np.float64).reshape(-1, 4)[:1] for v in q.values])
+                if q is not None else np.tile([0.0, 0.0, 0.0, 1.0], (len(pos), 1)))
+        return tr.t, pos, quat
+
+    def waypoints(self) -> tuple[np.ndarray, list[str]]:
+        """Every waypoint received (the last row of ``/world/waypoints``): positions (N, 3) m, labels."""
+        comps = self.temporal.get(L.WAYPOINTS, {})
+        pos, labels = comps.get("Points3D:positions"), comps.get("Points3D:labels")
+        if pos is None or not pos.values:
+            return np.empty((0, 3)), []
+        last = np.asarray(pos.values[-1], dtype=np.float64).reshape(-1, 3)
+        names = list(labels.values[-1]) if labels is not None and labels.values else [""] * len(last)
+        return last, names
+
+    def trail(self) -> np.ndarray:
+        """The trail's points in order (M, 3) m, strips joined (the shared joints once)."""
+        col = self.temporal.get(L.TRAIL, {}).get("LineStrips3D:strips")
+        if col is None:
+            return np.empty((0, 3))
+        parts = []
+        for i, strips in enumerate(col.values):
+            for strip in strips:
+                pts = np.asarray(strip, dtype=np.float64).reshape(-1, 3)
+                parts.append(pts if not parts else pts[1:])
+        return np.vstack(parts) if parts else np.empty((0, 3))
+
+    def events(self, source: str | None = None) -> list[tuple[float, str, str, str]]:
+        """(t, source, level, text) of every text event, by time (``source``: only that one)."""
+        out = []
+        prefix = L.EVENTS + "/"
+        for path, comps in self.temporal.items():
+            if not path.startswith(prefix) or "TextLog:text" not in comps:
+                continue
+            src = path[len(prefix):]
+            if source is not None and src != source:
+                continue
+            text, level = comps["TextLog:text"], comps.get("TextLog:level")
+            for i, t in enumerate(text.t):
+                for j, line in enumerate(text.values[i]):
+                    lv = level.values[i][j] if level is not None and len(level.values[i]) > j else "INFO"
+                    out.append((float(t), src, lv, line))
+        out.sort(key=lambda e: e[0])
+        return out
+
+
+def read_recording(path: str | os.PathLike) -> Recording:
+    """Read an .rrd file (the first recording in it) into a :class:`Recording`."""
+    from rerun.chunk import RrdReader
+
+    p = Path(path)
+    if not p.exists():
+        raise RecordingError(f"{p}: no such file")
+    if p.is_dir():
+        raise RecordingError(f"{p}: is a directory, not an .rrd file")
+    truncated = False
+    tmp = None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a footer-less file is fine: we stream it
+            try:
+                reader = RrdReader(p)
+            except Exception as exc:
+                m = _TRUNCATED.search(str(exc))
+                if not m:
+                    raise
+                # Killed while writing: keep every complete message before the torn one.
+                cut = max(0, int(m.group(1)) - _HEADER_BYTES)
+                fd, tmp = tempfile.mkstemp(suffix=".rrd")
+                with os.fdopen(fd, "wb") as out, open(p, "rb") as src:
+                    out.write(src.read(cut))
+                reader = RrdReader(tmp)
+                truncated = True
+                log.warning("%s ends abruptly (the recorder did not finish it); read up to byte %d", p, cut)
+            recordings = reader.recordings()
+            if not recordings:
+                raise RecordingError(f"{p}: holds no recording")
+            entry = recordings[0]
+            rec = Recording(p, entry.application_id, entry.recording_id, truncated=truncated)
+            parts: dict[str, dict[str, list]] = {}
+            for chunk in reader.stream(store=entry):
+                _take_chunk(chunk, rec, parts)
+    except RecordingError:
+        raise
+    except Exception as exc:
+        raise RecordingError(f"{p}: not a readable Rerun recording ({_first_line(exc)})") from None
+    finally:
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+    for entity, comps in parts.items():
+        for name, pieces in comps.items():
+            time_ns = np.concatenate([pc[0] for pc in pieces])
+            steps = [pc[1] for pc in pieces]
+            step = np.concatenate(steps) if all(s is not None for s in steps) else None
+            values = [v for pc in pieces for v in pc[2]]
+            order = np.argsort(time_ns, kind="stable")
+            if not np.all(order[:-1] < order[1:]):
+                values = [values[i] for i in order]
+                time_ns = time_ns[order]
+                step = step[order] if step is not None else None
+            rec.temporal.setdefault(entity, {})[name] = Column(time_ns, step, values)
+    return rec
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def _to_python(array) -> list:
+    """A list<...> arrow column as one numpy array (numbers) or list (strings) per row."""
+    import pyarrow as pa
+
+    out = []
+    for i in range(len(array)):
+        item = array[i]
+        if not item.is_valid:
+            out.append(np.empty(0))
+            continue
+        values = item.values
+        t = values.type
+        if pa.types.is_string(t) or pa.types.is_large_string(t):
+            out.append(values.to_pylist())
+        elif pa.types.is_fixed_size_list(t):
+            out.append(_fixed(values))
+        elif pa.types.is_list(t) or pa.types.is_large_list(t):
+            out.append([_fixed(v.values) if pa.types.is_fixed_size_list(v.values.type)
+                        else v.values.to_numpy(zero_copy_only=False) for v in values])
+        else:
+            out.append(values.to_numpy(zero_copy_only=False))
+    return out
+
+
+def _fixed(values) -> np.ndarray:
+    """A fixed_size_list<number>[k] arrow array as an (N, k) numpy array."""
+    k = values.type.list_size
+    return np.asarray(values.flatten().to_numpy(zero_copy_only=False)).reshape(len(values), k)
+
+
+def _scalars_fast(array) -> list | None:
+    """list<double> with one value a row (the common case) without a per-row Python loop."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    if not (pa.types.is_list(array.type) and pa.types.is_floating(array.type.value_type)):
+        return None
+    if array.null_count:
+        return None
+    lengths = pc.list_value_length(array).to_numpy(zero_copy_only=False)
+    flat = array.flatten().to_numpy(zero_copy_only=False).astype(np.float64)
+    if len(lengths) and np.all(lengths == lengths[0]):
+        k = int(lengths[0])
+        return list(flat.reshape(len(lengths), k)) if k else [np.empty(0)] * len(lengths)
+    return list(np.split(flat, np.cumsum(lengths)[:-1]))
+
+
+def _take_chunk(chunk, rec: Recording, parts: dict) -> None:
+    import pyarrow as pa
+
+    batch = chunk.to_record_batch()
+    names = batch.schema.names
+    entity = chunk.entity_path
+    if chunk.is_static or L.TIMELINE not in names:
+        if chunk.is_static:
+            comps = rec.static.setdefault(entity, {})
+            for i, f in enumerate(batch.schema):
+                if f.metadata and f.metadata.get(b"rerun:kind") == b"data":
+                    col = batch.column(i)
+                    row = col[len(col) - 1]
+                    comps[f.name] = row.values.to_pylist() if row.is_valid else []
+        return
+    time_ns = batch.column(names.index(L.TIMELINE)).cast(pa.int64()).to_numpy(zero_copy_only=False)
+    step = (batch.column(names.index(L.STEP_TIMELINE)).to_numpy(zero_copy_only=False).astype(np.int64)
+            if L.STEP_TIMELINE in names else None)
+    for i, f in enumerate(batch.schema):
+        if not (f.metadata and f.metadata.get(b"rerun:kind") == b"data"):
+            continue
+        col = batch.column(i)
+        values = _scalars_fast(col)
+        if values is None:
+            values = _to_python(col)
+        parts.setdefault(entity, {}).setdefault(f.name, []).append((time_ns, step, values))

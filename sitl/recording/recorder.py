@@ -1,0 +1,464 @@
+"""The recorder: a participant that streams the flight to Rerun (a file, a viewer, or both).
+
+The step path stays cheap: ``after_step`` appends one tuple of references
+(outputs, inputs, reference, a few flags) to a list -- about 0.15 us -- and
+turns the step's events, usually none, into text rows. Every batch (in
+lockstep every :attr:`Recorder.lockstep_batch` steps, and in any mode at least
+once per :attr:`Recorder.flush_interval_s` of wall time) is handed over to a
+writer thread through a bounded queue. The writer converts it to numpy
+columns in physical units and sends them with ``send_columns`` (one call per
+entity per batch), then flushes the stream so the file on disk is never more
+than about a second behind.
+
+Every stop path finishes the file: :meth:`Recorder.close` (always called by
+``Simulation.run``) drains the queue, flushes and disconnects, which writes
+the .rrd footer; ``sitl`` turns SIGINT/SIGTERM into a clean stop, and where
+nobody handles SIGTERM (``sitl-tools fly``) the recorder installs a handler
+that stops the simulation for the time of the run. A recording made of many
+small batches (paced runs flush every second) is compacted when closed into
+large chunks, atomically; if the process dies first, the file as written
+holds everything up to the last flush and is still readable.
+
+Transports and tools add their own events with :meth:`Recorder.log_event`
+and :meth:`Recorder.log_error`; they find the recorder with
+:func:`find_recorder` (``sim.recorder`` once started).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import queue
+import signal
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from model.units import W360
+from sitl import events as ev
+from sitl.errors import UserError, describe
+from sitl.recording import emit
+from sitl.recording import layout as L
+from sitl.simulation import Participant
+
+__all__ = ["Recorder", "find_recorder", "check_output_path", "viewer_url", "compact_rrd", "LEVELS"]
+
+log = logging.getLogger("sitl.recording")
+
+LEVELS = ("TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL")
+_RAD_PER_STEP = 2.0 * math.pi / W360
+_NS_PER_MS = 1_000_000
+_COMPACT_BELOW_ROWS = 512
+"""Compact at close when the batches averaged fewer rows than this (paced runs)."""
+
+
+def check_output_path(path: str | os.PathLike) -> Path:
+    """The output path if a recording can be written there, else :class:`UserError` naming why."""
+    text = os.fspath(path)
+    if not text.strip():
+        raise UserError("recording path is empty")
+    p = Path(text).expanduser()
+    if p.is_dir():
+        raise UserError(f"{p}: is a directory, not a file (give a FILE.rrd)")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.exists():
+        raise UserError(f"{p}: directory {parent} does not exist")
+    if not parent.is_dir():
+        raise UserError(f"{p}: {parent} is not a directory")
+    existed = p.exists()
+    try:
+        with open(p, "ab"):
+            pass
+    except OSError as exc:
+        raise UserError(f"{p}: cannot write there ({exc.strerror or exc})") from None
+    if not existed:
+        try:
+            p.unlink()
+        except OSError:
+            pass
+    return p
+
+
+def viewer_url(addr: str) -> str:
+    """A gRPC URL for the viewer at ``addr``: ``HOST:PORT``, ``http://HOST:PORT`` or a full
+    ``rerun+http://HOST:PORT/proxy`` URL."""
+    addr = addr.strip()
+    if not addr:
+        raise UserError("--rerun-connect: empty address")
+    if addr.startswith(("rerun://", "rerun+http://", "rerun+https://")):
+        return addr
+    if addr.startswith(("http://", "https://")):
+        scheme, rest = addr.split("://", 1)
+        base = f"rerun+{scheme}://{rest.rstrip('/')}"
+        return base if "/" in rest.rstrip("/") else base + "/proxy"
+    if "://" in addr:
+        raise UserError(f"--rerun-connect {addr}: expected HOST:PORT or a rerun+http:// URL")
+    host, sep, port = addr.rpartition(":")
+    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+        raise UserError(f"--rerun-connect {addr}: expected HOST:PORT (e.g. 127.0.0.1:9876)")
+    return f"rerun+http://{host or '127.0.0.1'}:{port}/proxy"
+
+
+def find_recorder(sim) -> "Recorder | None":
+    """The recorder taking part in ``sim``, if any (for transports that log their events)."""
+    rec = getattr(sim, "recorder", None)
+    if isinstance(rec, Recorder):
+        return rec
+    for p in getattr(sim, "participants", ()):
+        if isinstance(p, Recorder):
+            return p
+    return None
+
+
+@dataclass
+class _Batch:
+    rows: list
+    texts: dict = field(default_factory=dict)      # source -> [(time_ns, step, text, level)]
+    targets: list = field(default_factory=list)    # [(time_ns, step, box | None)]
+    waypoints: tuple | None = None                 # (time_ns, step, positions, labels)
+    flush: bool = False
+
+
+_STOP = object()
+
+
+class Recorder(Participant):
+    """Records (and/or streams live) the simulated flight in the layout of :mod:`sitl.recording.layout`.
+
+    ``path``: the .rrd file (None: no file); ``spawn``: start a Rerun viewer and stream to it;
+    ``connect``: stream to a running viewer at this address. At least one of them.
+    """
+
+    name = "recorder"
+
+    def __init__(self, path: str | os.PathLike | None = None, *, spawn: bool = False,
+                 connect: str | None = None, flush_interval_s: float = 1.0, lockstep_batch: int = 8192,
+                 compact: bool = True, spawn_port: int = 9876, recording_name: str | None = None) -> None:
+        if path is None and not spawn and not connect:
+            raise UserError("nothing to record to: give a file, --rerun or --rerun-connect")
+        if not flush_interval_s > 0:
+            raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s!r}")
+        self.path = check_output_path(path) if path is not None else None
+        self.url = viewer_url(connect) if connect else None
+        self.spawn = spawn
+        self.spawn_port = spawn_port
+        self.flush_interval_s = flush_interval_s
+        self.lockstep_batch = max(1, int(lockstep_batch))
+        self.compact = compact
+        self.recording_name = recording_name
+        self.rec = None
+        self.vehicle = None
+        self.error: BaseException | None = None
+        self.batches = 0
+        self.rows_written = 0
+        self._rows: list = []
+        self._texts: dict = {}
+        self._targets: list = []
+        self._waypoints: list = []
+        self._waypoints_dirty: tuple | None = None
+        self._pending_lock = threading.Lock()
+        self._pending: list = []              # log_event from any thread: (source, text, level, time_ms|None)
+        self._queue: queue.Queue = queue.Queue(maxsize=8)
+        self._writer: threading.Thread | None = None
+        self._active = None
+        self._closed = False
+        self._sigterm_previous = None
+        self._next_flush = 0.0
+        self._batch_limit = self.lockstep_batch
+        self._period_ns = 50 * _NS_PER_MS
+        self._period_ms = 50
+        self._trail_last = None
+        self._last_stream_flush = 0.0
+
+    # -- lifecycle ----------------------------------------------------------------
+    def start(self, sim) -> None:
+        import rerun as rr
+
+        self.vehicle = v = sim.vehicle
+        sim.recorder = self
+        self._period_ns = v.period_ms * _NS_PER_MS
+        self._period_ms = v.period_ms
+        lockstep = getattr(sim.clock, "speedup", 0.0) == 0
+        self._batch_limit = self.lockstep_batch if lockstep else 1 << 30
+        self._guidance = v.guidance
+        self.rec = rec = rr.RecordingStream(L.APPLICATION_ID, recording_id=uuid.uuid4())
+        sinks = []
+        if self.spawn:
+            rec.spawn(port=self.spawn_port, connect=False)
+            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{self.spawn_port}/proxy"))
+        if self.url:
+            sinks.append(rr.GrpcSink(self.url))
+        if self.path is not None:
+            sinks.append(rr.FileSink(str(self.path)))
+        try:
+            rec.set_sinks(*sinks, default_blueprint=L.blueprint())
+        except Exception as exc:  # a refused sink is the user's input (address, path)
+            raise UserError(f"recording: {exc}") from None
+        if self.recording_name:
+            rec.send_recording_name(self.recording_name)
+        L.log_static(rec, home=v.home)
+        self._writer = threading.Thread(target=self._write_loop, name="recorder", daemon=True)
+        self._writer.start()
+        self._install_sigterm(sim)
+        self._next_flush = time.monotonic() + self.flush_interval_s
+        self._text("vehicle", v.dsp_time_ms,
+                   f"recording started: robot {v.robot_id}, {v.airframe.name or 'airframe'} model, "
+                   f"period {v.period_ms} ms, {'lockstep' if lockstep else 'paced'}", "INFO")
+        self._active = v.active
+        self._record_row(v)
+
+    def _install_sigterm(self, sim) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return
+        try:
+            if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+                self._sigterm_previous = signal.SIG_DFL
+                signal.signal(signal.SIGTERM, lambda signum, frame: sim.stop("signal SIGTERM"))
+        except (ValueError, OSError):
+            self._sigterm_previous = None
+
+    def close(self, sim) -> None:
+        if self._closed or self.rec is None:
+            return
+        self._closed = True
+        try:
+            v = self.vehicle
+            reason = getattr(sim, "stop_reason", "") or "done"
+            self._text("vehicle", v.dsp_time_ms, f"recording finished ({reason})", "INFO")
+            self._flush(final=True)
+            self._queue.put(_STOP)
+            if self._writer is not None:
+                self._writer.join()
+            rec = self.rec
+            rec.flush(timeout_sec=10.0)
+            rec.disconnect()
+            if self.path is not None and self.compact and self.batches and \
+                    self.rows_written / self.batches < _COMPACT_BELOW_ROWS:
+                try:
+                    compact_rrd(self.path)
+                except Exception:  # the file as written is complete and valid: keep it
+                    log.exception("compacting %s failed; keeping it as written", self.path)
+            if self.error is not None:
+                log.error("recording was incomplete: %s", self.error)
+        finally:
+            if self._sigterm_previous is not None:
+                try:
+                    signal.signal(signal.SIGTERM, self._sigterm_previous)
+                except (ValueError, OSError):
+                    pass
+                self._sigterm_previous = None
+
+    # -- the step path ------------------------------------------------------------------
+    def _record_row(self, v) -> None:
+        af = v.airframe
+        self._rows.append((v.steps, af.outputs(), af.inputs(), af.reference(), af.mode == "idle",
+                           len(v.buffer), v.may_send, v.hover, v.flying, v.armed, af.saturated))
+
+    def after_step(self, sim, events) -> None:
+        v = self.vehicle
+        self._record_row(v)
+        if events:
+            self._events(v, events)
+        if v.active is not self._active:
+            self._target(v)
+        if self._pending:
+            self._take_pending(v)
+        if len(self._rows) >= self._batch_limit or time.monotonic() >= self._next_flush:
+            self._flush()
+
+    def _flush(self, final: bool = False) -> None:
+        if self._pending:
+            self._take_pending(self.vehicle)
+        batch = _Batch(self._rows, self._texts, self._targets)
+        if self._waypoints_dirty is not None:
+            t_ns, step = self._waypoints_dirty
+            batch.waypoints = (t_ns, step, [w[0] for w in self._waypoints], [w[1] for w in self._waypoints])
+            self._waypoints_dirty = None
+        now = time.monotonic()
+        batch.flush = final or now - self._last_stream_flush >= self.flush_interval_s * 0.5
+        if batch.flush:
+            self._last_stream_flush = now
+        self._rows, self._texts, self._targets = [], {}, []
+        self._next_flush = now + self.flush_interval_s
+        if self._writer is not None and self._writer.is_alive():
+            self._queue.put(batch)
+
+    # -- events -------------------------------------------------------------------
+    def _text(self, source: str, time_ms: int, text: str, level: str) -> None:
+        self._texts.setdefault(source, []).append((time_ms * _NS_PER_MS, time_ms // self._period_ms,
+                                                   text, level))
+
+    def _events(self, v, events) -> None:
+        step = v.steps
+        for e in events:
+            text, level = _describe_event(e)
+            self._text("vehicle", e.time_ms, text, level)
+            if isinstance(e, ev.WaypointAccepted):
+                wp = e.waypoint
+                self._waypoints.append(((wp.x_mm / 1e3, wp.y_mm / 1e3, wp.z_mm / 1e3), f"#{e.seq}"))
+                self._waypoints_dirty = (e.time_ms * _NS_PER_MS, step)
+
+    def _target(self, v) -> None:
+        wp = self._active = v.active
+        t_ns = v.dsp_time_ms * _NS_PER_MS
+        if wp is None:
+            self._targets.append((t_ns, v.steps, None))
+            return
+        g = self._guidance
+        hxy = (wp.acceptance_mm if wp.acceptance_mm is not None else g.tolerance_xy_mm) / 1e3
+        self._targets.append((t_ns, v.steps, (wp.x_mm / 1e3, wp.y_mm / 1e3, wp.z_mm / 1e3, hxy, hxy,
+                                              g.tolerance_z_mm / 1e3, f"target #{wp.seq}")))
+
+    def log_event(self, text: str, level: str = "INFO", source: str = "transport",
+                  time_s: float | None = None) -> None:
+        """Add a text event (a command, an ack, a mission event) to the recording.
+
+        Thread-safe; cheap (an append under a lock). ``level`` is one of
+        :data:`LEVELS` (WARNING is taken as WARN); ``source`` picks the entity
+        ``/events/<source>``; ``time_s`` defaults to the current simulated time.
+        """
+        level = level.upper()
+        level = "WARN" if level == "WARNING" else level
+        if level not in LEVELS:
+            level = "INFO"
+        time_ms = None if time_s is None else int(round(time_s * 1000))
+        with self._pending_lock:
+            self._pending.append((source, str(text), level, time_ms))
+
+    def log_error(self, code: int, detail: int = 0, *, source: str = "transport", context: str = "",
+                  reason: str | None = None) -> None:
+        """A DSP error report (code, detail) with its meaning, at level ERROR."""
+        meaning = reason or describe(code)
+        prefix = f"{context}: " if context else ""
+        self.log_event(f"{prefix}DSP error {code} (detail {detail}): {meaning}", "ERROR", source)
+
+    def _take_pending(self, v) -> None:
+        with self._pending_lock:
+            pending, self._pending = self._pending, []
+        now_ms = v.dsp_time_ms
+        for source, text, level, time_ms in pending:
+            t = now_ms if time_ms is None else time_ms
+            self._text(source, t, text, level)
+
+    # -- the writer thread ---------------------------------------------------------------
+    def _write_loop(self) -> None:
+        while True:
+            batch = self._queue.get()
+            if batch is _STOP:
+                return
+            if self.error is not None:
+                continue
+            try:
+                self._write(batch)
+            except BaseException as exc:  # keep draining so the simulation never blocks on the queue
+                self.error = exc
+                log.exception("recording failed; the rest of the flight is not recorded")
+
+    def _write(self, batch: _Batch) -> None:
+        rec = self.rec
+        rows = batch.rows
+        n = len(rows)
+        if n:
+            steps = np.fromiter((r[0] for r in rows), dtype=np.int64, count=n)
+            time_ns = steps * self._period_ns
+            out = np.array([r[1] for r in rows], dtype=np.float64)
+            inp = np.array([r[2] for r in rows], dtype=np.float64)
+            ref = np.array([r[3] for r in rows], dtype=np.float64)
+            flags = np.array([r[4:] for r in rows], dtype=np.float64)
+            idx = emit.time_indexes(time_ns, steps)
+            for k, path in enumerate(L.INPUT_PATHS.values()):
+                emit.send_scalars(rec, path, idx, inp[:, k])
+            phys = _outputs_to_physical(out)
+            for k, path in enumerate(L.OUTPUT_PATHS.values()):
+                emit.send_scalars(rec, path, idx, phys[:, k])
+            ref_pos = ref[:, 0:3] / 1e3
+            emit.send_scalars(rec, L.REFERENCE_POSITION, idx, ref_pos)
+            emit.send_scalars(rec, L.REFERENCE_VELOCITY, idx, ref[:, 3:6] / 1e3)
+            emit.send_scalars(rec, L.REFERENCE_YAW, idx, ref[:, 8] * _RAD_PER_STEP)
+            d = phys[:, 0:3] - ref_pos
+            err = np.stack([np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1)
+            err[flags[:, 0] > 0] = np.nan
+            emit.send_scalars(rec, L.TRACKING_ERROR, idx, err)
+            emit.send_scalars(rec, L.STATUS_FLAGS, idx, flags[:, 2:7])
+            emit.send_scalars(rec, L.STATUS_BUFFER, idx, flags[:, 1])
+            emit.send_poses(rec, idx, phys[:, 0:3], phys[:, 6], phys[:, 7], phys[:, 8])
+            self._trail_last = emit.send_trail(rec, time_ns, steps, phys[:, 0:3], self._trail_last)
+        if batch.waypoints is not None:
+            t_ns, step, positions, labels = batch.waypoints
+            emit.send_waypoints(rec, t_ns, step, np.asarray(positions), labels)
+        if batch.targets:
+            emit.send_targets(rec, [t[0] for t in batch.targets], [t[1] for t in batch.targets],
+                              [t[2] for t in batch.targets])
+        for source, texts in batch.texts.items():
+            emit.send_text(rec, L.event_path(source), [t[0] for t in texts], [t[1] for t in texts],
+                           [t[2] for t in texts], [t[3] for t in texts])
+        self.batches += 1
+        self.rows_written += n
+        if batch.flush:
+            rec.flush(timeout_sec=5.0)
+
+
+def _outputs_to_physical(out: np.ndarray) -> np.ndarray:
+    """(N, 13) outputs in mm, mm/s, steps, steps/s, rpm -> m, m/s, rad, rad/s, rpm."""
+    phys = out.copy()
+    phys[:, 0:6] /= 1e3
+    phys[:, 6:12] *= _RAD_PER_STEP
+    return phys
+
+
+def _describe_event(e) -> tuple[str, str]:
+    """A line of text and a level for a vehicle event."""
+    if isinstance(e, ev.WaypointAccepted):
+        wp = e.waypoint
+        heading = "keep" if wp.heading_steps is None else f"{wp.heading_steps * _RAD_PER_STEP:+.3f} rad"
+        speed = "port" if wp.speed_mm_s is None else f"{wp.speed_mm_s / 1e3:g} m/s"
+        extra = f", hold {wp.hold_s:g} s" if wp.hold_s else ""
+        extra += f", acceptance {wp.acceptance_mm / 1e3:g} m" if wp.acceptance_mm is not None else ""
+        extra += f", tag {wp.tag}" if wp.tag is not None else ""
+        return (f"waypoint #{e.seq} accepted: x {wp.x_mm / 1e3:.3f} y {wp.y_mm / 1e3:.3f} "
+                f"z {wp.z_mm / 1e3:.3f} m, heading {heading}, speed {speed}{extra}", "INFO")
+    if isinstance(e, ev.WaypointStarted):
+        return f"waypoint #{e.seq} started", "INFO"
+    if isinstance(e, ev.WaypointReached):
+        return f"waypoint #{e.seq} reached", "INFO"
+    if isinstance(e, ev.WaypointsCleared):
+        return f"{e.count} waypoint(s) cleared", "WARN"
+    if isinstance(e, ev.PhaseChanged):
+        return f"mode {e.old} -> {e.new}", "INFO"
+    if isinstance(e, ev.HoverChanged):
+        return ("hover: holding position" if e.hover else "resume: flying the waypoints"), "INFO"
+    if isinstance(e, ev.FlowControlChanged):
+        return ("flow control: buffer has room (may send)" if e.may_send
+                else "flow control: buffer full (stop sending)"), "DEBUG"
+    if isinstance(e, ev.ArmingChanged):
+        return ("armed" if e.armed else "disarmed"), "INFO"
+    if isinstance(e, ev.ErrorInjected):
+        return f"DSP error {e.code} (detail {e.detail}): {describe(e.code)}", "ERROR"
+    return repr(e), "INFO"
+
+
+def compact_rrd(path: str | os.PathLike) -> None:
+    """Rewrite a finished recording in large chunks (atomically, with the layout's blueprint)."""
+    import rerun as rr
+    from rerun.chunk import RrdReader
+
+    path = Path(path)
+    t0 = time.monotonic()
+    reader = RrdReader(path)
+    entry = reader.recordings()[0]
+    store = reader.stream().collect()
+    tmp = path.with_name(path.name + ".compacting")
+    rec = rr.RecordingStream(entry.application_id, recording_id=entry.recording_id, send_properties=False)
+    try:
+        rec.save(str(tmp), default_blueprint=L.blueprint())
+        rec.send_chunks(store)
+        rec.flush(timeout_sec=60.0)
+    finally:
+        rec.disconnect()
+    os.replace(tmp, path)
+    log.info("compacted %s in %.2f s", path, time.monotonic() - t0)
