@@ -20,6 +20,8 @@ __all__ = ["main", "SUBCOMMANDS"]
 
 SUBCOMMANDS = {
     "fly": ("tools.fly", "fly a closed-loop pattern offline and report the tracking (control.m)"),
+    "plot": ("tools.plot", "PNG figures and a GIF animation of a recorded flight (intLog.m)"),
+    "import-log": ("tools.import_log", "turn a Status Module CSV log into an .rrd recording"),
 }
 """Subcommand -> (module, one-line help)."""
 

@@ -169,8 +169,6 @@ class Recording:
 
 def read_recording(path: str | os.PathLike) -> Recording:
     """Read an .rrd file (the first recording in it) into a :class:`Recording`."""
-    from rerun.chunk import RrdReader
-
     p = Path(path)
     if not p.exists():
         raise RecordingError(f"{p}: no such file")
@@ -179,30 +177,20 @@ def read_recording(path: str | os.PathLike) -> Recording:
     truncated = False
     tmp = None
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # a footer-less file is fine: we stream it
-            try:
-                reader = RrdReader(p)
-            except Exception as exc:
-                m = _TRUNCATED.search(str(exc))
-                if not m:
-                    raise
-                # Killed while writing: keep every complete message before the torn one.
-                cut = max(0, int(m.group(1)) - _HEADER_BYTES)
-                fd, tmp = tempfile.mkstemp(suffix=".rrd")
-                with os.fdopen(fd, "wb") as out, open(p, "rb") as src:
-                    out.write(src.read(cut))
-                reader = RrdReader(tmp)
-                truncated = True
-                log.warning("%s ends abruptly (the recorder did not finish it); read up to byte %d", p, cut)
-            recordings = reader.recordings()
-            if not recordings:
-                raise RecordingError(f"{p}: holds no recording")
-            entry = recordings[0]
-            rec = Recording(p, entry.application_id, entry.recording_id, truncated=truncated)
-            parts: dict[str, dict[str, list]] = {}
-            for chunk in reader.stream(store=entry):
-                _take_chunk(chunk, rec, parts)
+        try:
+            rec, parts = _read_chunks(p, p)
+        except Exception as exc:
+            m = _TRUNCATED.search(str(exc))
+            if not m:
+                raise
+            # Killed while writing: keep every complete message before the torn one.
+            cut = max(0, int(m.group(1)) - _HEADER_BYTES)
+            fd, tmp = tempfile.mkstemp(suffix=".rrd")
+            with os.fdopen(fd, "wb") as out, open(p, "rb") as src:
+                out.write(src.read(cut))
+            rec, parts = _read_chunks(Path(tmp), p)
+            rec.truncated = truncated = True
+            log.warning("%s ends abruptly (the recorder did not finish it); read up to byte %d", p, cut)
     except RecordingError:
         raise
     except Exception as exc:
@@ -226,6 +214,23 @@ def read_recording(path: str | os.PathLike) -> Recording:
                 step = step[order] if step is not None else None
             rec.temporal.setdefault(entity, {})[name] = Column(time_ns, step, values)
     return rec
+
+
+def _read_chunks(source: Path, name: Path) -> tuple[Recording, dict]:
+    from rerun.chunk import RrdReader
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a footer-less file is fine: we stream it
+        reader = RrdReader(source)
+        recordings = reader.recordings()
+        if not recordings:
+            raise RecordingError(f"{name}: holds no recording")
+        entry = recordings[0]
+        rec = Recording(name, entry.application_id, entry.recording_id)
+        parts: dict[str, dict[str, list]] = {}
+        for chunk in reader.stream(store=entry):
+            _take_chunk(chunk, rec, parts)
+    return rec, parts
 
 
 def _first_line(exc: BaseException) -> str:

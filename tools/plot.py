@@ -1,0 +1,304 @@
+"""``sitl-tools plot FILE.rrd``: PNG figures of a recorded flight (the source's intLog.m).
+
+Every recorded time series against time (inputs, positions, velocities,
+attitudes, angular rates, rotor, reference and tracking, status, and any other
+series the file holds), a ground track with the altitude, and with
+``--animate out.gif`` an animation of the flight (top view and altitude).
+``--decimate P`` is the source's ``sesgo``: each instant is dropped with
+probability P (0..1, uniformly at random, ``--seed`` for the draw), the same
+instants for every variable, so long logs plot fast. Matplotlib runs on the
+Agg backend: no window ever opens.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+
+from sitl.errors import UserError
+
+__all__ = ["add_arguments", "run", "plot_recording", "decimation_mask", "FIGURES"]
+
+FIGURES = {
+    "inputs": ("Inputs", [("/inputs/spc", "spc"), ("/inputs/spx", "spx"), ("/inputs/spy", "spy"),
+                          ("/inputs/sph", "sph"), ("/inputs/sth", "sth")], "servo units"),
+    "positions": ("Positions", [("/outputs/x", "x"), ("/outputs/y", "y"), ("/outputs/z", "z")], "m"),
+    "velocities": ("Velocities", [("/outputs/vx", "vx"), ("/outputs/vy", "vy"), ("/outputs/vz", "vz")], "m/s"),
+    "attitudes": ("Attitudes", [("/outputs/Bx", "Bx (roll)"), ("/outputs/By", "By (pitch)"),
+                                ("/outputs/Bz", "Bz (yaw)")], "rad"),
+    "rates": ("Angular rates", [("/outputs/Wx", "Wx"), ("/outputs/Wy", "Wy"), ("/outputs/Wz", "Wz")], "rad/s"),
+    "rotor": ("Rotor speed", [("/outputs/Wr", "Wr")], "rpm"),
+}
+"""Figure name -> (title, [(entity, label)], unit): one subplot per variable."""
+
+_REFERENCE_OVERLAY = {"/outputs/x": ("/reference/position", 0), "/outputs/y": ("/reference/position", 1),
+                      "/outputs/z": ("/reference/position", 2), "/outputs/vx": ("/reference/velocity", 0),
+                      "/outputs/vy": ("/reference/velocity", 1), "/outputs/vz": ("/reference/velocity", 2),
+                      "/outputs/Bz": ("/reference/yaw", None)}
+
+
+def decimation_mask(n: int, fraction: float, seed: int) -> np.ndarray:
+    """Keep each of ``n`` instants with probability 1 - ``fraction`` (first and last always kept)."""
+    if not 0.0 <= fraction < 1.0:
+        raise UserError(f"--decimate {fraction}: must be in [0, 1) (the fraction of the data dropped)")
+    keep = np.random.default_rng(seed).random(n) >= fraction
+    if n:
+        keep[0] = keep[-1] = True
+    return keep
+
+
+class _Data:
+    """The recording's series, thinned to the kept instants."""
+
+    def __init__(self, rec, fraction: float, seed: int) -> None:
+        self.rec = rec
+        paths = rec.scalar_paths()
+        all_t = np.unique(np.concatenate([rec.scalars(p)[0] for p in paths])) if paths else np.empty(0)
+        keep = decimation_mask(len(all_t), fraction, seed)
+        self.kept_t = all_t[keep]
+        self.total = len(all_t)
+        self._cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def get(self, path: str):
+        if path not in self._cache:
+            if path not in self.rec.temporal or "Scalars:scalars" not in self.rec.temporal[path]:
+                self._cache[path] = None
+            else:
+                t, v = self.rec.scalars(path)
+                m = np.isin(t, self.kept_t)
+                self._cache[path] = (t[m], v[m])
+        return self._cache[path]
+
+
+def _save(fig, out: Path, name: str, written: list) -> None:
+    path = out / f"{name}.png"
+    fig.savefig(path, dpi=fig.dpi)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    written.append(path)
+
+
+def _time_figure(data: _Data, title: str, rows: list, out: Path, name: str, written: list, dpi: int) -> None:
+    import matplotlib.pyplot as plt
+
+    present = [(p, label, unit) for p, label, unit in rows if data.get(p) is not None]
+    if not present:
+        return
+    fig, axes = plt.subplots(len(present), 1, sharex=True, figsize=(10, 1.9 * len(present) + 1.0), dpi=dpi,
+                             squeeze=False)
+    for ax, (path, label, unit) in zip(axes[:, 0], present):
+        t, v = data.get(path)
+        if v.ndim == 1:
+            ax.plot(t, v, lw=1.0, label=label)
+        else:
+            names = data.rec.series_names(path)
+            for k in range(v.shape[1]):
+                ax.plot(t, v[:, k], lw=1.0, label=names[k] if k < len(names) else f"{label}[{k}]")
+        overlay = _REFERENCE_OVERLAY.get(path)
+        if overlay is not None and data.get(overlay[0]) is not None:
+            tr, vr = data.get(overlay[0])
+            ax.plot(tr, vr if overlay[1] is None else vr[:, overlay[1]], lw=0.9, ls="--", color="0.4",
+                    label="reference x^h")
+        ax.set_ylabel(f"{label}\n({unit})" if unit else label, fontsize=8)
+        ax.grid(True, alpha=0.3)
+        if v.ndim > 1 or overlay is not None:
+            ax.legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel("simulated time (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    _save(fig, out, name, written)
+
+
+def _ground_track(data: _Data, out: Path, written: list, dpi: int) -> None:
+    import matplotlib.pyplot as plt
+
+    x, y, z = data.get("/outputs/x"), data.get("/outputs/y"), data.get("/outputs/z")
+    if x is None or y is None:
+        return
+    fig, (top, alt) = plt.subplots(1, 2, figsize=(13, 6), dpi=dpi, gridspec_kw={"width_ratios": [1, 1.2]})
+    east, north = -y[1], x[1]
+    top.plot(east, north, lw=1.2, label="track")
+    top.plot(east[:1], north[:1], "go", label="start")
+    top.plot(east[-1:], north[-1:], "rs", label="end")
+    top.plot([0], [0], "k^", label="home")
+    wps, labels = data.rec.waypoints()
+    if len(wps):
+        top.plot(-wps[:, 1], wps[:, 0], "x", color="tab:orange", ms=8, label="waypoints")
+        for (wx, wy, _), lab in zip(wps, labels):
+            top.annotate(lab, (-wy, wx), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    top.set_xlabel("East = -y (m)")
+    top.set_ylabel("North = x (m)")
+    top.set_aspect("equal", adjustable="datalim")
+    top.grid(True, alpha=0.3)
+    top.legend(fontsize=8)
+    top.set_title("Ground track")
+    if z is not None:
+        alt.plot(z[0], z[1], lw=1.2, label="z")
+        ref = data.get("/reference/position")
+        if ref is not None:
+            alt.plot(ref[0], ref[1][:, 2], "--", color="0.4", lw=0.9, label="z^h")
+        alt.set_xlabel("simulated time (s)")
+        alt.set_ylabel("altitude z (m)")
+        alt.grid(True, alpha=0.3)
+        alt.legend(fontsize=8)
+        alt.set_title("Altitude")
+    else:
+        alt.set_visible(False)
+    fig.tight_layout()
+    _save(fig, out, "ground_track", written)
+
+
+def _animate(data: _Data, path: Path, frames: int, fps: int, dpi: int) -> int:
+    import matplotlib.pyplot as plt
+
+    x, y = data.get("/outputs/x"), data.get("/outputs/y")
+    if x is None or y is None:
+        raise UserError(f"{data.rec.path}: no positions to animate (/outputs/x and /outputs/y)")
+    t = x[0]
+    east, north = -y[1], x[1]
+    zt = data.get("/outputs/z")
+    z = np.interp(t, zt[0], zt[1]) if zt is not None else np.zeros_like(t)
+    yaw_s = data.get("/outputs/Bz")
+    yaw = np.interp(t, yaw_s[0], np.unwrap(yaw_s[1])) if yaw_s is not None else np.zeros_like(t)
+    n = len(t)
+    idx = np.unique(np.linspace(0, n - 1, min(frames, n)).round().astype(int))
+    fig, (top, alt) = plt.subplots(1, 2, figsize=(10, 5), dpi=dpi, gridspec_kw={"width_ratios": [1, 1]})
+    span = max(np.ptp(east), np.ptp(north), 2.0)
+    cx, cy = (east.max() + east.min()) / 2, (north.max() + north.min()) / 2
+    top.set_xlim(cx - 0.6 * span, cx + 0.6 * span)
+    top.set_ylim(cy - 0.6 * span, cy + 0.6 * span)
+    top.set_aspect("equal")
+    top.set_xlabel("East = -y (m)")
+    top.set_ylabel("North = x (m)")
+    top.grid(True, alpha=0.3)
+    top.plot([0], [0], "k^")
+    wps, _ = data.rec.waypoints()
+    if len(wps):
+        top.plot(-wps[:, 1], wps[:, 0], "x", color="tab:orange", ms=7)
+    trail, = top.plot([], [], lw=1.2, color="tab:blue")
+    body, = top.plot([], [], "o", color="goldenrod", ms=9)
+    nose, = top.plot([], [], lw=2.5, color="tab:red")
+    alt.set_xlim(t[0], t[-1] if t[-1] > t[0] else t[0] + 1)
+    alt.set_ylim(min(0.0, z.min()) - 0.5, z.max() + 0.5)
+    alt.set_xlabel("simulated time (s)")
+    alt.set_ylabel("altitude z (m)")
+    alt.grid(True, alpha=0.3)
+    alt_line, = alt.plot([], [], lw=1.2)
+    title = fig.suptitle("")
+    arrow = 0.08 * span
+
+    def draw(k):
+        i = idx[k]
+        trail.set_data(east[:i + 1], north[:i + 1])
+        body.set_data([east[i]], [north[i]])
+        # heading: yaw from North counter-clockwise; East = -y, so the nose points (-sin, cos)
+        nose.set_data([east[i], east[i] - arrow * math.sin(yaw[i])], [north[i], north[i] + arrow * math.cos(yaw[i])])
+        alt_line.set_data(t[:i + 1], z[:i + 1])
+        title.set_text(f"t = {t[i]:.1f} s")
+        return trail, body, nose, alt_line, title
+
+    # Blit by hand: the axes, grid and labels are drawn once; each frame only redraws the
+    # moving artists onto a copy of that background (FuncAnimation redraws everything twice).
+    from PIL import Image
+
+    artists = (trail, body, nose, alt_line, title)
+    for a in artists:
+        a.set_animated(True)
+    canvas = fig.canvas
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
+    def frame(k):
+        canvas.restore_region(background)
+        for a in draw(k):
+            fig.draw_artist(a)
+        return Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3].copy())
+
+    # one palette for every frame, from the last one (it shows every colour: the whole trail)
+    palette = frame(len(idx) - 1).quantize(colors=128, method=Image.Quantize.MEDIANCUT)
+    images = [frame(k).quantize(palette=palette, dither=Image.Dither.NONE) for k in range(len(idx))]
+    plt.close(fig)
+    try:
+        images[0].save(str(path), save_all=True, append_images=images[1:], duration=max(1, round(1000 / fps)),
+                       loop=0, optimize=False)
+    except OSError as exc:
+        raise UserError(f"--animate {path}: cannot write ({exc.strerror or exc})") from None
+    return len(idx)
+
+
+def plot_recording(path, out_dir=None, *, decimate: float = 0.0, seed: int = 0, animate=None,
+                   frames: int = 150, fps: int = 10, dpi: int = 100) -> list[Path]:
+    """Write the figures (and the animation) of the recording at ``path``; returns the files."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    from sitl.recording import layout as L
+    from sitl.recording.reader import read_recording
+
+    rec = read_recording(path)
+    out = Path(out_dir) if out_dir is not None else Path(path).parent / f"{Path(path).stem}_plots"
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: exists and is not a directory")
+    if not out.parent.exists():
+        raise UserError(f"--out {out}: directory {out.parent} does not exist")
+    if animate is not None:
+        anim = Path(animate)
+        if not anim.parent.exists():
+            raise UserError(f"--animate {anim}: directory {anim.parent} does not exist")
+        if anim.suffix.lower() != ".gif":
+            raise UserError(f"--animate {anim}: the animation is a GIF (give a .gif path)")
+    if frames < 2:
+        raise UserError(f"--frames {frames}: at least 2")
+    data = _Data(rec, decimate, seed)
+    if not rec.scalar_paths():
+        raise UserError(f"{path}: holds no time series to plot")
+    out.mkdir(exist_ok=True)
+    written: list[Path] = []
+    shown = set()
+    for name, (title, rows, unit) in FIGURES.items():
+        _time_figure(data, title, [(p, lab, unit) for p, lab in rows], out, name, written, dpi)
+        shown.update(p for p, _ in rows)
+    _time_figure(data, "Reference and tracking",
+                 [(L.TRACKING_ERROR, "tracking error", "m"), (L.REFERENCE_POSITION, "x^h", "m"),
+                  (L.REFERENCE_VELOCITY, "v^h", "m/s"), (L.REFERENCE_YAW, "Bz^h", "rad")],
+                 out, "tracking", written, dpi)
+    _time_figure(data, "Status", [(L.STATUS_FLAGS, "flags", "0/1"), (L.STATUS_BUFFER, "buffer", "waypoints")],
+                 out, "status", written, dpi)
+    shown.update((L.TRACKING_ERROR, L.REFERENCE_POSITION, L.REFERENCE_VELOCITY, L.REFERENCE_YAW,
+                  L.STATUS_FLAGS, L.STATUS_BUFFER))
+    others = [p for p in rec.scalar_paths() if p not in shown]
+    for k in range(0, len(others), 6):
+        _time_figure(data, "Other recorded variables", [(p, p.rsplit("/", 1)[-1], "") for p in others[k:k + 6]],
+                     out, f"other_{k // 6 + 1}", written, dpi)
+    _ground_track(data, out, written, dpi)
+    if animate is not None:
+        _animate(data, Path(animate), frames, fps, dpi)
+        written.append(Path(animate))
+    return written
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", metavar="FILE.rrd", help="a recording (sitl --record, sitl-tools import-log)")
+    parser.add_argument("--out", metavar="DIR", help="folder for the PNG figures (default: FILE_plots next to the file)")
+    parser.add_argument("--animate", metavar="OUT.gif", help="also write an animation of the flight")
+    parser.add_argument("--decimate", type=float, default=0.0, metavar="P",
+                        help="drop each instant with probability P, 0..1 (the source's sesgo; default 0)")
+    parser.add_argument("--seed", type=int, default=0, metavar="N", help="seed of --decimate's draw (default 0)")
+    parser.add_argument("--frames", type=int, default=150, metavar="N", help="animation frames (default 150)")
+    parser.add_argument("--fps", type=int, default=10, metavar="N", help="animation frames per second (default 10)")
+    parser.add_argument("--dpi", type=int, default=100, metavar="N", help="figure resolution (default 100)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if not math.isfinite(args.decimate):
+        raise UserError(f"--decimate {args.decimate}: must be in [0, 1)")
+    if args.fps < 1 or args.dpi < 20:
+        raise UserError("--fps must be >= 1 and --dpi >= 20")
+    written = plot_recording(args.file, args.out, decimate=args.decimate, seed=args.seed, animate=args.animate,
+                             frames=args.frames, fps=args.fps, dpi=args.dpi)
+    for path in written:
+        print(path)
+    return 0
