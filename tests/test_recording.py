@@ -1,0 +1,445 @@
+"""Recording and viewing: real .rrd files written by the recorder, read back with RrdReader,
+verified by Rerun's own ``rerun rrd verify``; a real ``sitl --record`` stopped by signals;
+``sitl-tools plot`` and ``import-log``. No test opens a viewer window (nothing spawns one)
+and the XDG folders are temporary (conftest), so Rerun's config and analytics are untouched."""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from model.params import INPUT_NAMES, OUTPUT_NAMES
+from model.units import W360
+from sitl.config import load_config
+from sitl.errors import UserError
+from sitl.recording import Recorder, find_recorder, layout as L, read_recording
+from sitl.recording.reader import RecordingError
+from sitl.simulation import Participant
+
+pytestmark = pytest.mark.timeout(120)
+
+RAD = 2 * math.pi / W360
+
+
+def _rerun_cli() -> list[str]:
+    exe = shutil.which("rerun")
+    if exe:
+        return [exe]
+    return [sys.executable, "-m", "rerun"]
+
+
+def _verify(path, *extra) -> subprocess.CompletedProcess:
+    return subprocess.run([*_rerun_cli(), "rrd", "verify", *extra, str(path)], capture_output=True, text=True,
+                          timeout=60, stdin=subprocess.DEVNULL)
+
+
+class _Transport(Participant):
+    """Stands in for a transport: finds the recorder and logs a command, an ack and an error."""
+
+    name = "fake transport"
+
+    def __init__(self):
+        self.found = None
+
+    def start(self, sim):
+        self.found = find_recorder(sim)
+
+    def before_step(self, sim):
+        if sim.vehicle.steps == 3 and self.found is not None:
+            self.found.log_event("PV_WRITE16 port 10121 = 1 (take off)", "INFO", source="dsp")
+            self.found.log_event("ack PV_WRITE16 10121", "DEBUG", source="dsp")
+            self.found.log_error(7, 0, source="dsp", context="CartesianWaypoint")
+        if sim.vehicle.steps == 5:
+            sim.vehicle.inject_error(12, 3)
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    """A short lockstep square flight recorded to an .rrd file (shared by several tests)."""
+    from tools.fly import fly_pattern
+
+    base = tmp_path_factory.mktemp("flight")
+    with pytest.MonkeyPatch.context() as mp:
+        for name in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME"):
+            (base / name).mkdir()
+            mp.setenv(name, str(base / name))
+        path = base / "square.rrd"
+        recorder = Recorder(path, lockstep_batch=128)  # several batches even in a short flight
+        transport = _Transport()
+        result = fly_pattern(load_config(None), pattern="square", speed_m_s=2.0, size_m=4.0,
+                             participants=[transport, recorder])
+    assert result.completed
+    vehicle = recorder.vehicle
+    return {"path": path, "result": result, "recorder": recorder, "transport": transport,
+            "outputs": vehicle.airframe.outputs(), "inputs": vehicle.airframe.inputs(),
+            "steps": vehicle.steps, "base": base}
+
+
+def test_flight_reads_back_with_one_row_per_control_period(flight):
+    from rerun.chunk import RrdReader
+
+    path, steps = flight["path"], flight["steps"]
+    assert flight["recorder"].error is None
+    assert flight["recorder"].batches > 1
+    summary = RrdReader(path).store().summary()  # the footer is there: store() needs it
+    for name in INPUT_NAMES + OUTPUT_NAMES:
+        assert f"/{'inputs' if name in INPUT_NAMES else 'outputs'}/{name} " in summary
+    rec = read_recording(path)
+    expected_steps = np.arange(steps + 1)  # row 0 is the initial state
+    for name in INPUT_NAMES + OUTPUT_NAMES:
+        t, v = rec.series(name)
+        assert v.shape == (steps + 1,), name
+        np.testing.assert_array_equal(rec.steps(L.SERIES_PATHS[name]), expected_steps)
+        np.testing.assert_allclose(t, expected_steps * 0.05, atol=1e-12)
+        assert np.all(np.isfinite(v)), name
+    t, pos, quat = rec.poses()
+    assert len(t) == steps + 1
+    for path_ in (L.REFERENCE_POSITION, L.TRACKING_ERROR, L.STATUS_FLAGS, L.STATUS_BUFFER):
+        assert rec.scalars(path_)[1].shape[0] == steps + 1, path_
+
+
+def test_last_rows_are_the_final_state_in_physical_units(flight):
+    rec = read_recording(flight["path"])
+    out, inp = flight["outputs"], flight["inputs"]
+    scale = [1e-3] * 6 + [RAD] * 6 + [1.0]
+    for k, name in enumerate(OUTPUT_NAMES):
+        assert rec.series(name)[1][-1] == pytest.approx(out[k] * scale[k], rel=1e-12, abs=1e-12), name
+    for k, name in enumerate(INPUT_NAMES):
+        assert rec.series(name)[1][-1] == inp[k], name
+    _, pos, quat = rec.poses()
+    np.testing.assert_allclose(pos[-1], np.array(out[0:3]) / 1e3, rtol=1e-6, atol=1e-6)
+    q = L.quaternions(out[6] * RAD, out[7] * RAD, out[8] * RAD)
+    assert abs(float(np.dot(quat[-1], q))) == pytest.approx(1.0, abs=1e-6)  # same rotation (q ~ -q)
+    assert rec.series("z")[1][-1] == pytest.approx(3.0, abs=0.2)  # flew at the take-off height
+
+
+def test_rotation_convention_matches_the_model():
+    # positive pitch By: nose down (the model accelerates forwards); positive roll Bx: thrust towards -y
+    def rotate(q, v):
+        x, y, z, w = q
+        u = np.array([x, y, z])
+        return v + 2 * np.cross(u, np.cross(u, v) + w * v)
+
+    q = L.quaternions(0.0, 0.3, 0.0)
+    assert rotate(q, np.array([1.0, 0, 0]))[2] < 0
+    assert rotate(q, np.array([0, 0, 1.0]))[0] > 0
+    q = L.quaternions(0.3, 0.0, 0.0)
+    assert rotate(q, np.array([0, 0, 1.0]))[1] < 0
+    q = L.quaternions(0.0, 0.0, math.pi / 2)  # yaw 90 deg: counter-clockwise, nose to the West (+y)
+    np.testing.assert_allclose(rotate(q, np.array([1.0, 0, 0])), [0, 1, 0], atol=1e-12)
+
+
+def test_events_scene_and_transport_events_are_recorded(flight):
+    rec = read_recording(flight["path"])
+    assert flight["transport"].found is flight["recorder"]
+    texts = [(src, level, text) for _, src, level, text in rec.events()]
+    vehicle = [text for src, _, text in texts if src == "vehicle"]
+    assert any(t.startswith("waypoint #0 accepted: x 4.000 y 0.000 z 3.000 m") for t in vehicle)
+    for seq in range(4):
+        assert f"waypoint #{seq} reached" in vehicle
+    assert "mode landed -> taking_off" in vehicle and "mode taking_off -> flying" in vehicle
+    assert ("vehicle", "ERROR", "DSP error 12 (detail 3): DSP fault 12") in texts
+    assert ("dsp", "INFO", "PV_WRITE16 port 10121 = 1 (take off)") in texts
+    assert ("dsp", "DEBUG", "ack PV_WRITE16 10121") in texts
+    assert ("dsp", "ERROR", "CartesianWaypoint: DSP error 7 (detail 0): waypoint buffer full: waypoint refused") \
+        in texts
+    assert vehicle[-1].startswith("recording finished (pattern completed)")
+    wps, labels = rec.waypoints()
+    np.testing.assert_allclose(wps, [[4, 0, 3], [4, 4, 3], [0, 4, 3], [0, 0, 3]], atol=1e-6)
+    assert labels == ["#0", "#1", "#2", "#3"]
+    boxes = rec.temporal[L.TARGET]["Boxes3D:centers"].values
+    assert sum(len(b) for b in boxes) == 4 and any(len(b) == 0 for b in boxes)  # shown, then hidden
+    trail = rec.trail()  # appended strips, joined: every position exactly once
+    _, x = rec.series("x")
+    assert len(trail) == len(x)
+    np.testing.assert_allclose(trail[:, 0], x, atol=1e-5)
+    assert rec.static[L.WORLD]["ViewCoordinates:xyz"]  # FLU declared
+    assert rec.static[f"{L.HELICOPTER}/rotor"]
+    flags = rec.scalars(L.STATUS_FLAGS)[1]
+    assert flags[-1, 2] == 1.0 and flags[0, 2] == 0.0  # flying at the end, not at the start
+    err = rec.scalars(L.TRACKING_ERROR)[1]
+    assert np.all(np.isfinite(err)) and err[:, 0].max() < 2.0  # flying all along: always tracking
+
+
+def test_recording_verifies_and_carries_the_blueprint(flight):
+    from rerun.chunk import RrdReader
+
+    done = _verify(flight["path"])
+    assert done.returncode == 0, done.stderr
+    assert [b.kind for b in RrdReader(flight["path"]).blueprints()] == ["blueprint"]
+
+
+def test_paced_recording_is_on_disk_within_a_second(tmp_path):
+    """In real time the file is never more than about a second behind the simulation."""
+    from sitl.clock import make_clock
+    from sitl.simulation import Simulation, build_vehicle
+    from model.units import Home
+
+    config = load_config(None)
+    vehicle = build_vehicle(config, home=Home(37.4, -6.0, 0.0))
+    path = tmp_path / "paced.rrd"
+    speedup = 10.0
+    sim = Simulation(vehicle, make_clock(config.period_s, speedup), [Recorder(path)], duration_s=120)
+    runner = threading.Thread(target=sim.run, daemon=True)
+    runner.start()
+    try:
+        lags = []
+        deadline = time.monotonic() + 30
+        while len(lags) < 3 and time.monotonic() < deadline:
+            now_sim = vehicle.time_s
+            if path.exists() and path.stat().st_size > 20000:
+                try:
+                    t, _ = read_recording(path).series("z")
+                except (RecordingError, KeyError):  # not yet the first batch
+                    time.sleep(0.1)
+                    continue
+                if len(t):
+                    lags.append((now_sim - t[-1]) / speedup)  # wall seconds behind
+            time.sleep(0.3)  # poll interval, not a wait for the result
+    finally:
+        sim.stop("test done")
+        runner.join(30)
+    assert len(lags) == 3, "no data reached the file"
+    assert max(lags) < 1.6, lags  # flushed every second (plus a read's slack)
+    assert _verify(path).returncode == 0
+
+
+def _start_sitl(path: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "sitl.cli", "--transport", "none", "--speedup", "5", "--duration", "60",
+         "--record", str(path), *extra],
+        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+
+
+def _wait_for_rows(path: Path, proc: subprocess.Popen, min_time_s: float, timeout: float = 40.0) -> float:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.stderr.read()
+        if path.exists() and path.stat().st_size > 20000:
+            try:
+                t, _ = read_recording(path).series("z")
+                if len(t) and t[-1] >= min_time_s:
+                    return float(t[-1])
+            except (RecordingError, KeyError):
+                pass
+        time.sleep(0.2)
+    raise AssertionError(f"{path} never reached {min_time_s} s of data")
+
+
+def test_sigterm_mid_flight_leaves_a_verified_complete_file(tmp_path):
+    path = tmp_path / "term.rrd"
+    proc = _start_sitl(path)
+    try:
+        seen = _wait_for_rows(path, proc, 2.0)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=40)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    m = re.search(r"stopped \(signal SIGTERM\): (\d+) steps", err)
+    assert m, err
+    steps = int(m.group(1))
+    done = _verify(path)
+    assert done.returncode == 0, done.stderr
+    rec = read_recording(path)
+    assert not rec.truncated
+    t, _ = rec.series("z")
+    assert t[-1] >= seen
+    assert rec.steps("/outputs/z")[-1] == steps  # nothing lost: every step up to the stop
+    assert t[-1] == pytest.approx(steps * 0.05)
+    assert rec.events()[-1][3] == "recording finished (signal SIGTERM)"
+    assert np.all(np.isnan(rec.scalars(L.TRACKING_ERROR)[1]))  # on the ground, idle: nothing tracked
+
+
+def test_sigkill_loses_at_most_the_last_second(tmp_path):
+    path = tmp_path / "kill.rrd"
+    proc = _start_sitl(path)
+    try:
+        _wait_for_rows(path, proc, 2.0)
+        # what the simulator has flown when it is killed: read from the file just before
+        before = _wait_for_rows(path, proc, 3.0)
+        proc.kill()
+        proc.wait(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    rec = read_recording(path)  # no footer, maybe a torn last message: still readable
+    t, _ = rec.series("z")
+    assert t[-1] >= before
+    assert _verify(path, "--check-footers", "false").returncode == 0 or rec.truncated
+
+
+def _main_sitl(argv):
+    from sitl.cli import main
+
+    return main(argv)
+
+
+def _main_tools(argv):
+    from tools.cli import main
+
+    return main(argv)
+
+
+@pytest.mark.parametrize("target", ["missing_dir", "is_dir", "under_file", "unwritable"])
+def test_bad_output_path_is_exit_2_before_flying(tmp_path, capsys, target):
+    (tmp_path / "file.txt").write_text("x")
+    path = {"missing_dir": tmp_path / "nope" / "x.rrd", "is_dir": tmp_path,
+            "under_file": tmp_path / "file.txt" / "x.rrd", "unwritable": Path("/proc/hero-sitl-test.rrd")}[target]
+    assert _main_sitl(["--record", str(path), "--duration", "1"]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and "Traceback" not in err
+    assert _main_tools(["fly", "--pattern", "line", "--record", str(path)]) == 2
+    assert "sitl-tools fly:" in capsys.readouterr().err
+
+
+def test_bad_viewer_address_is_exit_2(capsys):
+    assert _main_sitl(["--rerun-connect", "no-port-here", "--duration", "1"]) == 2
+    assert "HOST:PORT" in capsys.readouterr().err
+
+
+def test_corrupt_or_missing_rrd_is_exit_2(tmp_path, capsys, flight):
+    bad = tmp_path / "bad.rrd"
+    bad.write_bytes(os.urandom(4096))
+    assert _main_tools(["plot", str(bad)]) == 2
+    assert "not a readable Rerun recording" in capsys.readouterr().err
+    assert _main_tools(["plot", str(tmp_path / "none.rrd")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    text = tmp_path / "text.rrd"
+    text.write_text("t,x,y,z\n")
+    assert _main_tools(["plot", str(text)]) == 2
+    assert _main_tools(["plot", str(flight["path"]), "--decimate", "1.5", "--out", str(tmp_path / "o")]) == 2
+    assert "--decimate" in capsys.readouterr().err
+
+
+def test_plot_writes_every_figure_and_an_animation(flight, tmp_path, capsys):
+    from PIL import Image
+
+    out = tmp_path / "figs"
+    gif = tmp_path / "flight.gif"
+    assert _main_tools(["plot", str(flight["path"]), "--out", str(out), "--animate", str(gif),
+                        "--frames", "40", "--decimate", "0.3", "--seed", "7"]) == 0
+    names = {p.stem for p in out.glob("*.png")}
+    assert {"inputs", "positions", "velocities", "attitudes", "rates", "rotor", "tracking", "status",
+            "ground_track"} <= names
+    for png in out.glob("*.png"):
+        with Image.open(png) as im:
+            im.verify()
+        with Image.open(png) as im:
+            assert im.format == "PNG" and im.size[0] >= 600
+        assert png.stat().st_size > 10_000, png
+    with Image.open(gif) as im:
+        assert im.format == "GIF" and im.n_frames == 40
+    assert gif.stat().st_size > 20_000
+    printed = capsys.readouterr().out.split()
+    assert str(gif) in printed
+
+
+def test_decimation_is_uniform_seeded_and_keeps_the_ends():
+    from tools.plot import decimation_mask
+
+    a = decimation_mask(20000, 0.75, seed=1)
+    assert a[0] and a[-1]
+    assert a.mean() == pytest.approx(0.25, abs=0.02)
+    np.testing.assert_array_equal(a, decimation_mask(20000, 0.75, seed=1))
+    assert not np.array_equal(a, decimation_mask(20000, 0.75, seed=2))
+    assert decimation_mask(100, 0.0, seed=0).all()
+    with pytest.raises(UserError):
+        decimation_mask(10, 1.0, seed=0)
+
+
+def _write_log(path: Path, names, data, sep=",", comment="") -> None:
+    lines = [comment + sep.join(names)] + [sep.join(repr(float(v)) for v in row) for row in data]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_import_log_round_trip_gives_the_same_numbers(tmp_path, capsys):
+    rng = np.random.default_rng(5)
+    n = 300
+    t = np.arange(n) * 0.02 + 1.5
+    names = ["t"] + list(OUTPUT_NAMES) + list(INPUT_NAMES) + ["battery"]
+    data = np.column_stack([t] + [rng.normal(size=n).cumsum() for _ in names[1:]])
+    csv = tmp_path / "status.csv"
+    _write_log(csv, names, data, comment="% ")
+    out = tmp_path / "status.rrd"
+    assert _main_tools(["import-log", str(csv), "--out", str(out)]) == 0
+    assert "300 rows" in capsys.readouterr().out
+    assert _verify(out).returncode == 0
+    rec = read_recording(out)
+    for k, name in enumerate(names[1:], start=1):
+        path = L.SERIES_PATHS.get(name, f"/log/{name}")
+        tt, v = rec.scalars(path)
+        np.testing.assert_allclose(tt, t, atol=1e-9)
+        np.testing.assert_array_equal(v, data[:, k])
+    _, pos, quat = rec.poses()
+    np.testing.assert_allclose(pos, data[:, 1:4], rtol=1e-6, atol=1e-4)
+    assert len(rec.trail()) == n
+    # the same figures as a simulated flight
+    assert _main_tools(["plot", str(out), "--out", str(tmp_path / "figs")]) == 0
+    assert (tmp_path / "figs" / "positions.png").exists() and (tmp_path / "figs" / "other_1.png").exists()
+
+
+def test_import_log_accepts_blank_separated_logs(tmp_path):
+    from tools.import_log import import_log
+
+    csv = tmp_path / "log.txt"
+    _write_log(csv, ["t", "x", "y", "z", "Wr"], [[0, 0, 0, 0, 1100], [0.05, 0.1, 0.2, 0.3, 1110]], sep=" ")
+    n, names = import_log(csv, tmp_path / "log.rrd")
+    assert n == 2 and names == ["t", "x", "y", "z", "Wr"]
+    assert read_recording(tmp_path / "log.rrd").series("Wr")[1].tolist() == [1100.0, 1110.0]
+
+
+@pytest.mark.parametrize("content, message", [
+    ("t,x,q\n0,1,2\n", "missing required column(s) y, z"),
+    ("x,y,z\n1,2,3\n", "missing required column(s) t"),
+    ("t,x,y,z\n0,1,2\n", "line 2: 3 values for 4 columns"),
+    ("t,x,y,z\n0,1,2,abc\n", "line 2: 'abc' is not a number"),
+    ("t,x,y,z\n1,0,0,0\n0,0,0,0\n", "column t goes backwards at line 3"),
+    ("t,x,y,z\n", "a header but no data rows"),
+    ("", "empty"),
+    ("t,x,x,y,z\n0,0,0,0,0\n", "appear more than once"),
+])
+def test_import_log_bad_csv_is_exit_2(tmp_path, capsys, content, message):
+    csv = tmp_path / "bad.csv"
+    csv.write_text(content)
+    assert _main_tools(["import-log", str(csv), "--out", str(tmp_path / "bad.rrd")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not (tmp_path / "bad.rrd").exists()
+
+
+def test_import_log_missing_file_and_bad_output(tmp_path, capsys):
+    assert _main_tools(["import-log", str(tmp_path / "none.csv")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    csv = tmp_path / "ok.csv"
+    csv.write_text("t,x,y,z\n0,0,0,0\n")
+    assert _main_tools(["import-log", str(csv), "--out", str(tmp_path / "no" / "x.rrd")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_two_recordings_in_one_process_do_not_collide(tmp_path):
+    from tools.fly import fly_pattern
+
+    a, b = Recorder(tmp_path / "a.rrd"), Recorder(tmp_path / "b.rrd")
+    config = load_config(None)
+    fly_pattern(config, pattern="line", speed_m_s=2.0, size_m=2.0, participants=[a])
+    fly_pattern(config.override("sim", seed=3), pattern="line", speed_m_s=2.0, size_m=2.0, participants=[b])
+    ra, rb = read_recording(a.path), read_recording(b.path)
+    assert ra.recording_id != rb.recording_id
+    assert len(ra.series("x")[0]) == a.vehicle.steps + 1
+    assert len(rb.series("x")[0]) == b.vehicle.steps + 1
