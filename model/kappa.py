@@ -24,13 +24,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from model.linear import linearize
-from model.lqr import lqr_gain
+from model.lqr import lqr_gain, lqr_gains
 from model.params import STATE_NAMES, INPUT_NAMES, ControlParams, HelicopterParams
 from model.units import W360, normalize_steps
 
 __all__ = [
     "Kappa", "ExactKappa", "TableKappa", "LinKappa", "SymmetryError",
-    "GainTable", "build_gain_table", "weights", "make_kappa", "YAW_COLUMNS",
+    "GainTable", "build_gain_table", "weights", "make_kappa", "YAW_COLUMNS", "rotation",
+    "TABLE_METHODS", "PARITY_PROBES",
 ]
 
 _HALF = W360 // 2
@@ -96,6 +97,17 @@ class ExactKappa(Kappa):
     def gain(self, yaw_steps: float) -> np.ndarray:
         return self.K0 @ rotation(yaw_steps)
 
+    def gains(self, yaws) -> np.ndarray:
+        """K at every yaw of ``yaws`` (steps), as an (N, 5, 11) array: the closed form, vectorised."""
+        psi = np.asarray(yaws, float).reshape(-1) * _RAD_PER_STEP
+        c, s = np.cos(psi)[:, None], np.sin(psi)[:, None]
+        K0 = self.K0
+        out = np.repeat(K0[None], len(psi), axis=0)
+        for i, j in ((0, 1), (3, 4)):  # (x, y) and (vx, vy): columns of K0 T(psi)
+            out[:, :, i] = c * K0[:, i] - s * K0[:, j]
+            out[:, :, j] = s * K0[:, i] + c * K0[:, j]
+        return out
+
 
 @dataclass(frozen=True)
 class GainTable:
@@ -131,7 +143,7 @@ class GainTable:
 
 
 def _sample_yaws(step: int) -> np.ndarray:
-    if not (isinstance(step, (int, np.integer)) and 1 <= step <= _HALF):
+    if isinstance(step, bool) or not (isinstance(step, (int, np.integer)) and 1 <= step <= _HALF):
         raise ValueError(f"table step must be an integer in 1..{_HALF}, got {step!r}")
     yaws = np.arange(0, _HALF + 1, step)
     if yaws[-1] != _HALF:
@@ -139,39 +151,92 @@ def _sample_yaws(step: int) -> np.ndarray:
     return yaws
 
 
-def build_gain_table(params: HelicopterParams, period_s: float, Q: np.ndarray, R: np.ndarray,
-                     step: int = 1, solver: Solver = lqr_gain, rel_tol: float = 1e-9,
-                     progress: Callable[[int, int], None] | None = None) -> GainTable:
-    """Solve the LQR at every tabulated yaw and extend it by the detected symmetry.
+TABLE_METHODS = ("table", "exact")
+"""How :func:`build_gain_table` fills the table: one Riccati solve per yaw, or the closed form."""
 
-    A gain counts as constant when it varies by less than ``rel_tol`` times
-    the largest gain in its row over the table; its table value becomes the
-    average. Every other gain is compared at 16 probe yaws with its value at
-    the negative yaw: even if K(-psi) = K(psi), odd if K(-psi) = -K(psi), both
-    to ``rel_tol``. A gain that is neither raises :class:`SymmetryError`
-    naming it.
+PARITY_PROBES = np.unique(np.linspace(1, _HALF - 1, 16).round().astype(int))
+"""The yaws at which K(-psi) is compared with K(psi) to detect each gain's parity."""
+
+_CHUNK = 256  # systems per batched Riccati solve: amortises numpy's overhead, bounds memory
+
+
+def build_gain_table(params: HelicopterParams, period_s: float, Q: np.ndarray, R: np.ndarray,
+                     step: int = 1, solver: Solver | None = None, rel_tol: float = 1e-9,
+                     progress: Callable[[int, int], None] | None = None,
+                     method: str = "table") -> GainTable:
+    """The source's gnrKij: K at every tabulated yaw, constants averaged, parity detected.
+
+    ``method="table"`` solves the LQR independently at every tabulated yaw
+    (and at the negative parity probes): by default all at once with the
+    vectorised doubling solver :func:`model.lqr.lqr_gains`; with ``solver``
+    given (e.g. :func:`model.lqr.lqr_gain`), one call per yaw.
+    ``method="exact"`` fills the table from the closed form K(0) T(psi)
+    (one solve; needs a rotation-invariant Q, else :class:`SymmetryError`).
+
+    Both then analyse the table the same way. A gain counts as constant when
+    it varies by less than ``rel_tol`` times the largest gain in its row over
+    the table; its table value becomes the average. Every other gain is
+    compared at the :data:`PARITY_PROBES` yaws with its value at the negative
+    yaw: even if K(-psi) = K(psi), odd if K(-psi) = -K(psi), both to
+    ``rel_tol``. A gain that is neither raises :class:`SymmetryError` naming
+    it. ``progress(done, total)`` is called as the solves advance.
     """
+    if method not in TABLE_METHODS:
+        raise ValueError(f"method must be one of {TABLE_METHODS}, got {method!r}")
     yaws = _sample_yaws(step)
-    values = np.empty((len(yaws), 5, 11))
-    for k, yaw in enumerate(yaws):
-        lin = linearize(params, period_s, float(yaw))
-        values[k] = solver(lin.A, lin.B, Q, R)
+    probes = PARITY_PROBES
+    if method == "exact":
+        exact = ExactKappa(params, period_s, Q, R, solver=solver or lqr_gain)
+        values, pos, neg = exact.gains(yaws), exact.gains(probes), exact.gains(-probes)
         if progress is not None:
-            progress(k + 1, len(yaws))
+            progress(len(yaws), len(yaws))
+    elif solver is None:
+        values, pos, neg = _solve_batched(params, period_s, Q, R, yaws, probes, progress)
+    else:
+        total = len(yaws) + 2 * len(probes)
+        values = np.empty((len(yaws), 5, 11))
+        for k, yaw in enumerate(yaws):
+            values[k] = solver(*_ab(params, period_s, float(yaw)), Q, R)
+            if progress is not None:
+                progress(k + 1, total)
+        pos = np.array([solver(*_ab(params, period_s, float(y)), Q, R) for y in probes])
+        neg = np.array([solver(*_ab(params, period_s, float(-y)), Q, R) for y in probes])
+        if progress is not None:
+            progress(total, total)
+    return _analyse(yaws, values, pos, neg, rel_tol)
+
+
+def _solve_batched(params, period_s, Q, R, yaws, probes, progress):
+    """K at ``yaws``, ``probes`` and ``-probes``: independent solves, in vectorised chunks."""
+    tabulated = {int(y): k for k, y in enumerate(yaws)}
+    extra = [int(y) for y in probes if int(y) not in tabulated]
+    todo = np.concatenate([yaws, -probes, np.array(extra, dtype=yaws.dtype)])
+    K = np.empty((len(todo), 5, 11))
+    for start in range(0, len(todo), _CHUNK):
+        chunk = todo[start:start + _CHUNK]
+        lins = [linearize(params, period_s, float(y)) for y in chunk]
+        K[start:start + len(chunk)] = lqr_gains(np.stack([lin.A for lin in lins]),
+                                                np.stack([lin.B for lin in lins]), Q, R)
+        if progress is not None:
+            progress(start + len(chunk), len(todo))
+    n = len(yaws)
+    values, neg, more = K[:n], K[n:n + len(probes)], K[n + len(probes):]
+    extra_at = {y: i for i, y in enumerate(extra)}
+    pos = np.array([values[tabulated[int(y)]] if int(y) in tabulated else more[extra_at[int(y)]]
+                    for y in probes])
+    return values, pos, neg
+
+
+def _analyse(yaws: np.ndarray, values: np.ndarray, pos: np.ndarray, neg: np.ndarray,
+             rel_tol: float) -> GainTable:
+    values = np.array(values, dtype=float)
     scale = np.max(np.abs(values), axis=(0, 2))[:, None]  # per input row
     scale = np.where(scale > 0, scale, 1.0)
     constant = np.ptp(values, axis=0) <= rel_tol * scale
     values[:, constant] = values[:, constant].mean(axis=0)
-
-    probes = np.unique(np.linspace(1, _HALF - 1, 16).round().astype(int))
-    even = np.ones((5, 11), bool)
-    odd = np.ones((5, 11), bool)
-    for yaw in probes:
-        pos = solver(*_ab(params, period_s, float(yaw)), Q, R)
-        neg = solver(*_ab(params, period_s, float(-yaw)), Q, R)
-        tol = rel_tol * scale
-        even &= np.abs(neg - pos) <= tol
-        odd &= np.abs(neg + pos) <= tol
+    tol = rel_tol * scale
+    even = np.all(np.abs(neg - pos) <= tol, axis=0)
+    odd = np.all(np.abs(neg + pos) <= tol, axis=0)
     parity = np.zeros((5, 11), int)
     varying = ~constant
     parity[varying & even] = 1
@@ -182,7 +247,7 @@ def build_gain_table(params: HelicopterParams, period_s: float, Q: np.ndarray, R
         raise SymmetryError("these gains are neither even nor odd in the yaw, so no table over "
                             f"0..W360/2 can represent them (check Q for x/y asymmetry or cross "
                             f"terms): {', '.join(names)}")
-    return GainTable(yaws=yaws, values=values, constant=constant, parity=parity)
+    return GainTable(yaws=np.asarray(yaws), values=values, constant=constant, parity=parity)
 
 
 def _ab(params: HelicopterParams, period_s: float, yaw: float):

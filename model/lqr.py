@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["lqr_gain", "closed_loop_spectral_radius"]
+__all__ = ["lqr_gain", "lqr_gains", "closed_loop_spectral_radius"]
 
 
 def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -24,6 +24,60 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.n
     P = solve_discrete_are(A, B, Q, R)
     BtP = B.T @ P
     return np.linalg.solve(R + BtP @ B, BtP @ A)
+
+
+def lqr_gains(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, *,
+              rtol: float = 1e-14, max_iter: int = 64) -> np.ndarray:
+    """:func:`lqr_gain` for a stack of systems at once: ``A`` (N, n, n), ``B`` (N, n, m) -> K (N, m, n).
+
+    One independent Riccati solve per system, by the structure-preserving
+    doubling algorithm (Chu, Fan & Lin, 2005), vectorised over the stack:
+    with G = B R^-1 B' and H = Q, each step
+
+        W = I + G H,   A <- A W^-1 A,   G <- G + A W^-1 G A',   H <- H + A' H W^-1 A
+
+    squares the closed loop (A_k ~ (A - B K)^(2^k)), so H converges
+    quadratically to the stabilising solution P of the DARE. Stops when every
+    H changes by at most ``rtol`` relative; agrees with ``solve_discrete_are``
+    (and ``control.dlqr``) to ~1e-12 for the helicopter. Raises
+    ``numpy.linalg.LinAlgError`` when some system has no stabilising solution
+    (no convergence, or a closed loop with a pole on or outside the unit circle).
+    """
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    if A.ndim != 3 or B.ndim != 3 or A.shape[1] != A.shape[2] or B.shape[:2] != A.shape[:2]:
+        raise ValueError(f"need A (N, n, n) and B (N, n, m), got {A.shape} and {B.shape}")
+    N, n, _ = A.shape
+    Bt = B.transpose(0, 2, 1)
+    G = B @ np.linalg.solve(R, Bt)
+    H = np.broadcast_to(np.asarray(Q, float), (N, n, n)).copy()
+    Ak = A.copy()
+    eye = np.eye(n)
+    for _ in range(max_iter):
+        S = np.linalg.solve(eye + G @ H, np.concatenate([Ak, G], axis=2))
+        WA, WG = S[:, :, :n], S[:, :, n:]
+        Akt = Ak.transpose(0, 2, 1)
+        H_next = H + Akt @ H @ WA
+        H_next = 0.5 * (H_next + H_next.transpose(0, 2, 1))
+        G = G + Ak @ WG @ Akt
+        Ak = Ak @ WA
+        change = np.max(np.abs(H_next - H), axis=(1, 2))
+        size = np.max(np.abs(H_next), axis=(1, 2))
+        H = H_next
+        if not np.all(np.isfinite(size)):
+            raise np.linalg.LinAlgError("Riccati doubling diverged: some system is not stabilisable")
+        if np.all(change <= rtol * size):
+            break
+    else:
+        raise np.linalg.LinAlgError(f"Riccati doubling did not converge in {max_iter} steps")
+    BtP = Bt @ H
+    K = np.linalg.solve(R + BtP @ B, BtP @ A)
+    radius = np.max(np.abs(np.linalg.eigvals(A - B @ K)), axis=1)
+    if np.any(radius >= 1.0):
+        bad = int(np.argmax(radius))
+        raise np.linalg.LinAlgError(f"no stabilising LQR solution for system {bad} "
+                                    f"(closed-loop spectral radius {radius[bad]:.6g})")
+    return K
 
 
 def closed_loop_spectral_radius(A: np.ndarray, B: np.ndarray, K: np.ndarray) -> float:

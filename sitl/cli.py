@@ -27,7 +27,7 @@ from sitl.config import Config, ConfigError, load_config, to_toml
 from sitl.errors import UserError
 from sitl.transports import TRANSPORTS, make_transport
 
-__all__ = ["main", "build_parser", "config_from_args", "DEFAULT_HOME"]
+__all__ = ["main", "build_parser", "config_from_args", "gain_table_from_args", "DEFAULT_HOME"]
 
 log = logging.getLogger("sitl")
 
@@ -51,6 +51,8 @@ def add_vehicle_args(parser: argparse.ArgumentParser) -> None:
                    help="how K(yaw) is computed (default exact)")
     g.add_argument("--period", type=int, metavar="MS", help="control period in ms (default 50)")
     g.add_argument("--seed", type=int, metavar="N", help="seed of every random draw (default 0)")
+    g.add_argument("--kappa-file", metavar="FILE.npz",
+                   help="fly the gain table in FILE (sitl-tools gains); implies --kappa table")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -99,11 +101,48 @@ def config_from_args(args: argparse.Namespace) -> Config:
         config = config.override("dsp", period_ms=args.period)
     if args.kappa is not None:
         config = config.override("control", kappa=args.kappa)
+    if getattr(args, "kappa_file", None) is not None:
+        if args.kappa not in (None, "table"):
+            raise UserError(f"--kappa-file flies a table; it cannot be combined with --kappa {args.kappa}")
+        config = config.override("control", kappa="table")
     serial = {k: v for k, v in (("port", getattr(args, "port", None)),
                                 ("baud", getattr(args, "baud", None))) if v is not None}
     if serial:
         config = config.override("serial", **serial)
     return config
+
+
+def gain_table_from_args(args: argparse.Namespace, config: Config):
+    """The GainTable of ``--kappa-file`` (None without it), checked against ``config``.
+
+    A missing or corrupt file, or one designed for another control period, is a
+    UserError. A table designed for other model parameters is flown with a
+    warning (deliberate, e.g. to test the nominal controller on an identified
+    vehicle); other LQR weights than [control] q/r are noted at info level.
+    """
+    path = getattr(args, "kappa_file", None)
+    if path is None:
+        return None
+    from model.kappa_file import KappaFileError, compare_design, load_kappa_file
+
+    try:
+        kf = load_kappa_file(path)
+    except KappaFileError as exc:
+        raise UserError(f"--kappa-file: {exc}") from None
+    from model.kappa import weights
+
+    diff = compare_design(kf, config.model, config.period_s, *weights(config.control))
+    if diff["period"]:
+        raise UserError(f"--kappa-file {path}: {diff['period'][0]}; regenerate it with "
+                        f"sitl-tools gains --period {config.dsp.period_ms}")
+    if config.sim.model != "marvin":
+        log.warning("--kappa-file %s is ignored by the %s model", path, config.sim.model)
+    if diff["params"]:
+        log.warning("--kappa-file %s was designed for other model parameters (%s): flying its gains "
+                    "on this vehicle anyway", path, "; ".join(diff["params"]))
+    if diff["weights"]:
+        log.info("--kappa-file %s: its LQR weights differ from [control] q/r; the table's gains are flown", path)
+    return kf.table
 
 
 def home_from_args(args: argparse.Namespace) -> Home:
@@ -140,7 +179,8 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
     from sitl.console import Console
     from sitl.simulation import Simulation, build_vehicle
 
-    vehicle = build_vehicle(config, home=home, heading_rad=args.heading, robot_id=args.id)
+    vehicle = build_vehicle(config, home=home, heading_rad=args.heading, robot_id=args.id,
+                            gain_table=gain_table_from_args(args, config))
     participants = []
     transport = make_transport(args.transport, args, config)
     if transport is not None:

@@ -20,6 +20,11 @@ __all__ = ["main", "SUBCOMMANDS"]
 
 SUBCOMMANDS = {
     "fly": ("tools.fly", "fly a closed-loop pattern offline and report the tracking (control.m)"),
+    "linearize": ("tools.linearize", "the hover point, A, B, C, D at a yaw, eigenvalues, controllability (lin0/lin)"),
+    "gains": ("tools.gains", "the kappa(yaw) gain table, checked, for --kappa-file (gnrKij)"),
+    "header": ("tools.header", "a self-contained C header with the gain table and kappa() (gnrKis)"),
+    "validate-linear": ("tools.validate_linear",
+                        "linear vs nonlinear responses to small input perturbations (sim_discreto.mdl)"),
     "plot": ("tools.plot", "PNG figures and a GIF animation of a recorded flight (intLog.m)"),
     "import-log": ("tools.import_log", "turn a Status Module CSV log into an .rrd recording"),
 }

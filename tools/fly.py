@@ -104,8 +104,12 @@ class PatternPilot(Participant):
 
 def fly_pattern(config: Config, *, pattern: str = "figure8", speed_m_s: float = 1.0,
                 size_m: float = 8.0, altitude_m: float | None = None, timeout_s: float | None = None,
-                participants=()) -> FlightResult:
-    """Fly ``pattern`` in lockstep with ``config`` and measure the tracking."""
+                participants=(), gain_table=None) -> FlightResult:
+    """Fly ``pattern`` in lockstep with ``config`` and measure the tracking.
+
+    ``gain_table`` (a :class:`model.kappa.GainTable`, e.g. from ``--kappa-file``)
+    is flown when ``config.control.kappa`` is ``table``.
+    """
     from model.units import Home
     from sitl.cli import DEFAULT_HOME
 
@@ -118,7 +122,7 @@ def fly_pattern(config: Config, *, pattern: str = "figure8", speed_m_s: float = 
     effective = min(speed_mm_s, config.guidance.speed_cap_mm_s)
     if timeout_s is None:
         timeout_s = 3.0 * length_mm / effective + 120.0
-    vehicle = build_vehicle(config, home=Home(*DEFAULT_HOME), heading_rad=0.0)
+    vehicle = build_vehicle(config, home=Home(*DEFAULT_HOME), heading_rad=0.0, gain_table=gain_table)
     pilot = PatternPilot(waypoints, timeout_s)
     sim = Simulation(vehicle, None, [pilot, *participants])
     wall0 = time.perf_counter()
@@ -160,7 +164,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.cli import config_from_args
+    from sitl.cli import config_from_args, gain_table_from_args
     from sitl.errors import UserError
 
     for name in ("speed", "size"):
@@ -168,13 +172,15 @@ def run(args: argparse.Namespace) -> int:
         if not (math.isfinite(value) and value > 0):
             raise UserError(f"--{name} {value}: must be a finite number > 0")
     config = config_from_args(args)
+    gain_table = gain_table_from_args(args, config)
     participants = []
     if args.record or args.rerun or args.rerun_connect:
         from sitl.recording import make_recorder
 
         participants.append(make_recorder(args, config, None))
     result = fly_pattern(config, pattern=args.pattern, speed_m_s=args.speed, size_m=args.size,
-                         altitude_m=args.altitude, timeout_s=args.timeout, participants=participants)
+                         altitude_m=args.altitude, timeout_s=args.timeout, participants=participants,
+                         gain_table=gain_table)
     if args.json:
         print(json.dumps(result.__dict__))
     else:
