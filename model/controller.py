@@ -72,13 +72,13 @@ def compile_feedback(K, u_hover):
     return namespace["feedback"]
 
 
-def _limit_pair(d: list, i: int, j: int, limit: float) -> None:
-    """Scale the error pair (d[i], d[j]) down to magnitude ``limit``, keeping its direction."""
-    norm = math.hypot(d[i], d[j])
+def _limited(a: float, b: float, limit: float) -> tuple[float, float]:
+    """The error pair (a, b) scaled down to magnitude ``limit`` if longer, direction kept."""
+    norm = math.hypot(a, b)
     if norm > limit:
         scale = limit / norm
-        d[i] *= scale
-        d[j] *= scale
+        return a * scale, b * scale
+    return a, b
 
 
 class LqrController:
@@ -97,21 +97,21 @@ class LqrController:
 
     def actuation(self, state, reference) -> list[int]:
         """Integer inputs for ``state`` tracking ``reference`` (both 11 values)."""
-        d = list(map(operator.sub, state, reference))
-        dyaw = d[8]
-        if dyaw > _HALF or dyaw <= -_HALF:
-            d[8] = math.remainder(dyaw, W360)
-        _limit_pair(d, 0, 1, self.max_position_error_mm)
-        _limit_pair(d, 3, 4, self.max_velocity_error_mm_s)
+        x, y, z, vx, vy, vz, bx, by, bz, wz, wr = state
+        rx, ry, rz, rvx, rvy, rvz, rbx, rby, rbz, rwz, rwr = reference
+        ex, ey = _limited(x - rx, y - ry, self.max_position_error_mm)
+        evx, evy = _limited(vx - rvx, vy - rvy, self.max_velocity_error_mm_s)
+        eyaw = bz - rbz
+        if eyaw > _HALF or eyaw <= -_HALF:
+            eyaw = math.remainder(eyaw, W360)
         if self._exact is not None:
-            psi = state[8] * _RAD_PER_STEP
+            psi = bz * _RAD_PER_STEP
             c, s = math.cos(psi), math.sin(psi)
-            ex, ey, evx, evy = d[0], d[1], d[3], d[4]
-            d[0], d[1] = c * ex + s * ey, c * ey - s * ex
-            d[3], d[4] = c * evx + s * evy, c * evy - s * evx
-            u = self._exact(*d)
+            u = self._exact(c * ex + s * ey, c * ey - s * ex, z - rz, c * evx + s * evy, c * evy - s * evx,
+                            vz - rvz, bx - rbx, by - rby, eyaw, wz - rwz, wr - rwr)
         else:
-            rows = self.kappa.gain(state[8]).tolist()
+            d = (ex, ey, z - rz, evx, evy, vz - rvz, bx - rbx, by - rby, eyaw, wz - rwz, wr - rwr)
+            rows = self.kappa.gain(bz).tolist()
             uh = self.u_hover
             u = [uh[i] - sum(map(_mul, rows[i], d)) for i in range(5)]
         out, self.saturated = satura(u, self.bounds)

@@ -186,3 +186,23 @@ def test_parameters_are_validated_with_a_clear_message():
         ControlParams(q=(1.0,) * 3)
     with pytest.raises(ValueError, match="speed_cap_mm_s"):
         GuidanceParams(speed_cap_mm_s=0)
+
+
+def test_compiled_exact_law_equals_the_generic_matrix_product():
+    exact = ExactKappa(P, T, Q, R)
+
+    class Generic(TableKappa):
+        def __init__(self):
+            pass
+
+        def gain(self, yaw_steps):
+            return exact.gain(yaw_steps)
+
+    fast, generic = LqrController(P, exact, 400.0, 700.0), LqrController(P, Generic(), 400.0, 700.0)
+    rng = np.random.default_rng(1)
+    for _ in range(500):
+        state = [*rng.normal(0, 800, 3), *rng.normal(0, 500, 3), *rng.normal(0, 30, 2),
+                 rng.uniform(-2048, 2048), rng.normal(0, 20), 1120 + rng.normal(0, 20)]
+        ref = [*rng.normal(0, 800, 3), *rng.normal(0, 500, 3), 0.0, 0.0, rng.uniform(-2048, 2048), 0.0, 1120.0]
+        assert fast.actuation(state, ref) == generic.actuation(state, ref)
+        assert fast.saturated == generic.saturated
