@@ -71,8 +71,9 @@ def test_full_mission_through_the_api(model):
     assert math.hypot(x, y) < 600 and abs(z - 3000) < 300
 
 
-def test_hover_holds_position_and_keeps_the_waypoints():
-    v = make_vehicle()
+@pytest.mark.parametrize("model", ["marvin", "primitive"])
+def test_hover_holds_position_and_keeps_the_waypoints(model):
+    v = make_vehicle(model)
     v.take_off()
     run_until(v, lambda v: v.flying, 30)
     v.push_waypoint(Waypoint(8000, 0, 3000, 0.0))
@@ -108,8 +109,9 @@ def test_flow_control_follows_the_buffer_and_refuses_when_full():
     assert [w.seq for w in v.buffer] == [1, 2] and v.active.seq == 0
 
 
-def test_clear_drops_queued_and_active_and_landing_drops_the_rest():
-    v = make_vehicle()
+@pytest.mark.parametrize("model", ["marvin", "primitive"])
+def test_clear_drops_queued_and_active_and_landing_drops_the_rest(model):
+    v = make_vehicle(model)
     v.take_off()
     run_until(v, lambda v: v.flying, 30)
     for k in range(3):
