@@ -60,26 +60,44 @@ def send_trail(rec, time_ns: np.ndarray, steps: np.ndarray, position_m: np.ndarr
 
     Returns the last point, to pass as ``previous`` next time. Nothing already sent is re-sent.
     """
+    import pyarrow as pa
     import rerun as rr
 
     n = len(position_m)
     if n == 0:
         return previous
-    pts = np.asarray(position_m, dtype=np.float32)
-    ends = list(range(strip_steps - 1, n, strip_steps))
-    if not ends or ends[-1] != n - 1:
-        ends.append(n - 1)
-    strips, last = [], previous
-    start = 0
-    for end in ends:
-        seg = pts[start:end + 1]
-        strips.append(seg if last is None else np.vstack([last[None, :], seg]))
-        last = seg[-1]
-        start = end + 1
-    idx = np.asarray(ends)
-    rec.send_columns(L.TRAIL, indexes=time_indexes(time_ns[idx], steps[idx]),
-                     columns=rr.LineStrips3D.columns(strips=strips))
-    return last
+    pts = np.asarray(position_m, dtype=np.float32).reshape(n, 3)
+    ends = np.arange(strip_steps - 1, n, strip_steps)
+    if not len(ends) or ends[-1] != n - 1:
+        ends = np.append(ends, n - 1)
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    # each strip: the previous strip's last point (if any), then its own points
+    joint = np.concatenate([[previous is not None], np.ones(len(ends) - 1, dtype=bool)])
+    take = []
+    for s0, e0, j in zip(starts, ends, joint):
+        if j:
+            take.append(s0 - 1)
+        take.extend(range(s0, e0 + 1))
+    take = np.asarray(take)
+    flat = pts[np.maximum(take, 0)]
+    if previous is not None:
+        flat[0] = previous
+    lengths = (ends - starts + 1) + joint
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
+    strips = pa.ListArray.from_arrays(pa.array(offsets), pa.FixedSizeListArray.from_arrays(pa.array(flat.ravel()), 3))
+    column = rr.ComponentColumn(rr.LineStrips3D.descriptor_strips(), _Batch(strips))
+    rec.send_columns(L.TRAIL, indexes=time_indexes(time_ns[ends], steps[ends]), columns=[column])
+    return pts[-1].copy()
+
+
+class _Batch:
+    """An arrow array as a component batch (what ``ComponentColumn`` takes)."""
+
+    def __init__(self, array) -> None:
+        self._array = array
+
+    def as_arrow_array(self):
+        return self._array
 
 
 def send_text(rec, path: str, time_ns: Sequence[int], steps: Sequence[int], texts: Sequence[str],

@@ -156,6 +156,8 @@ class Recorder(Participant):
         self.error: BaseException | None = None
         self.batches = 0
         self.rows_written = 0
+        self.write_cpu_s = 0.0
+        """CPU time the writer thread spent converting and sending (for benchmarks)."""
         self._rows: list = []
         self._texts: dict = {}
         self._targets: list = []
@@ -354,7 +356,9 @@ class Recorder(Participant):
             if self.error is not None:
                 continue
             try:
+                t0 = time.thread_time()
                 self._write(batch)
+                self.write_cpu_s += time.thread_time() - t0
             except BaseException as exc:  # keep draining so the simulation never blocks on the queue
                 self.error = exc
                 log.exception("recording failed; the rest of the flight is not recorded")
@@ -364,12 +368,14 @@ class Recorder(Participant):
         rows = batch.rows
         n = len(rows)
         if n:
-            steps = np.fromiter((r[0] for r in rows), dtype=np.int64, count=n)
+            # one transposition in C, then one array per group (no per-row Python loop)
+            steps_t, out_t, inp_t, ref_t, *flag_t = zip(*rows)
+            steps = np.array(steps_t, dtype=np.int64)
             time_ns = steps * self._period_ns
-            out = np.array([r[1] for r in rows], dtype=np.float64)
-            inp = np.array([r[2] for r in rows], dtype=np.float64)
-            ref = np.array([r[3] for r in rows], dtype=np.float64)
-            flags = np.array([r[4:] for r in rows], dtype=np.float64)
+            out = np.array(out_t, dtype=np.float64)
+            inp = np.array(inp_t, dtype=np.float64)
+            ref = np.array(ref_t, dtype=np.float64)
+            flags = np.array(flag_t, dtype=np.float64).T
             idx = emit.time_indexes(time_ns, steps)
             for k, path in enumerate(L.INPUT_PATHS.values()):
                 emit.send_scalars(rec, path, idx, inp[:, k])
@@ -404,8 +410,8 @@ class Recorder(Participant):
 
 
 def _outputs_to_physical(out: np.ndarray) -> np.ndarray:
-    """(N, 13) outputs in mm, mm/s, steps, steps/s, rpm -> m, m/s, rad, rad/s, rpm."""
-    phys = out.copy()
+    """(N, 13) outputs in mm, mm/s, steps, steps/s, rpm -> m, m/s, rad, rad/s, rpm (in place)."""
+    phys = out
     phys[:, 0:6] /= 1e3
     phys[:, 6:12] *= _RAD_PER_STEP
     return phys

@@ -1,0 +1,176 @@
+"""Recording overhead and file size (issue 5's benchmark). Prints numbers; no pass/fail.
+
+    OPENBLAS_NUM_THREADS=1 python bench/bench_recording.py [--minutes 10] [--paced-seconds 15]
+
+1. Lockstep: the same mission (take off, then laps of a 30 m circle through the
+   waypoint buffer) flown for ``--minutes`` simulated minutes without and with
+   the recorder writing an .rrd; wall time per control step and the overhead
+   (best of ``--repeat``; the recorder's time includes closing the file).
+2. Speed-up 1: ``--paced-seconds`` of real time without and with the recorder;
+   the step path (from the first participant's before_step to the end of the
+   last after_step) per step, mean / p99 / max, and missed deadlines.
+3. File size per simulated hour, extrapolated linearly from the lockstep
+   recording (and from the paced one, before and after the compaction at close).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from model.units import Home
+from sitl.clock import make_clock
+from sitl.config import load_config
+from sitl.simulation import Participant, Simulation, build_vehicle
+from sitl.vehicle import Waypoint
+
+
+class Laps(Participant):
+    """Take off, then keep the buffer fed with points of a circle (radius 30 m, 3 m/s)."""
+
+    name = "laps"
+
+    def __init__(self, radius_mm=30000.0, points=24, speed_mm_s=3000.0):
+        self.k = 0
+        self.radius, self.points, self.speed = radius_mm, points, speed_mm_s
+
+    def start(self, sim):
+        sim.vehicle.take_off()
+
+    def before_step(self, sim):
+        v = sim.vehicle
+        if v.flying and v.may_send and v.queued < 2:
+            a = 2 * math.pi * self.k / self.points
+            self.k += 1
+            v.push_waypoint(Waypoint(self.radius * math.cos(a) - self.radius, self.radius * math.sin(a), 10000.0,
+                                     None, speed_mm_s=self.speed))
+
+
+class StepTimer(Participant):
+    """Put first and last: the step path's duration per step."""
+
+    name = "timer"
+
+    def __init__(self):
+        self.t0 = 0.0
+        self.durations = []
+        self.first = self
+
+    def before_step(self, sim):
+        if self is self.first:
+            self.t0 = time.perf_counter()
+
+    def after_step(self, sim, events):
+        if self is not self.first:
+            self.durations.append(time.perf_counter() - self.first.t0)
+
+
+class _Timed:
+    """Time spent in the recorder's start, after_step (the step path) and close."""
+
+    def __init__(self):
+        self.t = {}
+
+    def wrap(self, recorder):
+        for name in ("start", "after_step", "close"):
+            fn = getattr(recorder, name)
+
+            def timed(*a, _fn=fn, _name=name):
+                t0 = time.perf_counter()
+                try:
+                    return _fn(*a)
+                finally:
+                    self.t[_name] = self.t.get(_name, 0.0) + time.perf_counter() - t0
+
+            setattr(recorder, name, timed)
+        return recorder
+
+
+def _run(duration_s, speedup, recorder=None):
+    config = load_config(None)
+    vehicle = build_vehicle(config, home=Home(37.4106, -6.0023, 0.0))
+    first = StepTimer()
+    last = StepTimer()
+    last.first = first
+    parts = [first, Laps()] + ([recorder] if recorder is not None else []) + [last]
+    sim = Simulation(vehicle, make_clock(config.period_s, speedup), parts, duration_s=duration_s)
+    t0, c0 = time.perf_counter(), time.process_time()
+    report = sim.run()
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return wall, report, np.asarray(last.durations), cpu
+
+
+def main() -> None:
+    from sitl.recording import Recorder
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--minutes", type=float, default=10.0, help="simulated minutes in lockstep (default 10)")
+    ap.add_argument("--paced-seconds", type=float, default=15.0, help="wall seconds at speed-up 1 (default 15)")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="bench-rec-"))
+    os.environ.setdefault("XDG_CONFIG_HOME", str(tmp / "xdg-config"))
+    os.environ.setdefault("XDG_DATA_HOME", str(tmp / "xdg-data"))
+    duration = args.minutes * 60
+
+    print(f"1. lockstep, {args.minutes:g} simulated minutes ({int(duration / 0.05)} steps), best of {args.repeat}")
+    _run(10.0, 0.0, Recorder(tmp / "warmup.rrd"))  # imports and first-use costs out of the way
+    plain = [_run(duration, 0.0) for _ in range(args.repeat)]
+    base, base_cpu = min(p[0] for p in plain), min(p[3] for p in plain)
+    runs = []
+    for i in range(args.repeat):
+        timer = _Timed()
+        rec = timer.wrap(Recorder(tmp / f"lockstep{i}.rrd"))
+        wall, report, _, cpu = _run(duration, 0.0, rec)
+        runs.append((wall, cpu, timer.t, rec))
+    steps = report.steps
+    wall, cpu, t, rec = min(runs, key=lambda r: r[0])
+    size = (tmp / "lockstep0.rrd").stat().st_size
+    us = 1e6 / steps
+    print(f"   without recorder  wall {base * us:6.2f} us/step, CPU (all threads) {base_cpu * us:6.2f} us/step")
+    print(f"   with recorder     wall {wall * us:6.2f} us/step, CPU (all threads) {cpu * us:6.2f} us/step")
+    print(f"   overhead          wall {100 * (wall - base) / base:5.1f} %, CPU {100 * (cpu - base_cpu) / base_cpu:5.1f} %")
+    print(f"   of which: step path (after_step) {t['after_step'] * us:5.2f} us/step "
+          f"({100 * t['after_step'] / base:4.1f} % of a step); writer thread CPU {rec.write_cpu_s * us:5.2f} us/row; "
+          f"start {t['start'] * 1e3:.1f} ms, close {t['close'] * 1e3:.1f} ms (once per run); {rec.batches} batches")
+    marginal = (wall - t["start"] - t["close"] - base) / base
+    print(f"   per-step overhead without the one-off start/close: {100 * marginal:5.1f} %")
+
+    print(f"\n2. speed-up 1, {args.paced_seconds:g} s of real time")
+    for label, recorder in (("without recorder", None), ("with recorder", Recorder(tmp / "paced.rrd",
+                                                                                   compact=False))):
+        wall, report, d, _ = _run(args.paced_seconds, 1.0, recorder)
+        d = d * 1e6
+        print(f"   {label:17s} step path mean {d.mean():6.1f} us, p99 {np.percentile(d, 99):7.1f} us, "
+              f"max {d.max():7.1f} us; {report.missed_deadlines} missed deadlines")
+    # the batches a paced run at speed-up 1 makes (20 rows, one per wall second), reproduced in
+    # lockstep over the same simulated time, before and after the compaction at close
+    small = Recorder(tmp / "small.rrd", lockstep_batch=20, compact=False)
+    _run(duration, 0.0, small)
+    small_raw = (tmp / "small.rrd").stat().st_size
+    from sitl.recording import compact_rrd
+
+    t0 = time.perf_counter()
+    compact_rrd(tmp / "small.rrd")
+    compact_s = time.perf_counter() - t0
+    small_compact = (tmp / "small.rrd").stat().st_size
+
+    per_h = 60 / args.minutes
+    print(f"\n3. file size per simulated hour (extrapolated linearly from {args.minutes:g} simulated minutes)")
+    print(f"   lockstep recording: {size / 1e6:.2f} MB -> {size / 1e6 * per_h:.1f} MB/h")
+    print(f"   1 s batches (as paced at speed-up 1): {small_raw / 1e6 * per_h:.1f} MB/h as written, "
+          f"{small_compact / 1e6 * per_h:.1f} MB/h after the compaction at close "
+          f"(which took {compact_s:.2f} s for {args.minutes:g} min)")
+
+
+if __name__ == "__main__":
+    main()
