@@ -45,6 +45,7 @@ from sitl.errors import UserError, describe
 from sitl.recording import emit
 from sitl.recording import layout as L
 from sitl.simulation import Participant
+from sitl.vehicle import FlightPhase
 
 __all__ = ["Recorder", "find_recorder", "check_output_path", "viewer_url", "compact_rrd", "LEVELS"]
 
@@ -53,6 +54,7 @@ log = logging.getLogger("sitl.recording")
 LEVELS = ("TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL")
 _RAD_PER_STEP = 2.0 * math.pi / W360
 _NS_PER_MS = 1_000_000
+_FLYING = (FlightPhase.FLYING, FlightPhase.LANDING)
 _COMPACT_BELOW_ROWS = 512
 """Compact at close when the batches averaged fewer rows than this (paced runs)."""
 
@@ -188,6 +190,7 @@ class Recorder(Participant):
         lockstep = getattr(sim.clock, "speedup", 0.0) == 0
         self._batch_limit = self.lockstep_batch if lockstep else 1 << 30
         self._guidance = v.guidance
+        self._capacity = v.capacity
         self.rec = rec = rr.RecordingStream(L.APPLICATION_ID, recording_id=uuid.uuid4())
         sinks = []
         if self.spawn:
@@ -257,13 +260,16 @@ class Recorder(Participant):
 
     # -- the step path ------------------------------------------------------------------
     def _record_row(self, v) -> None:
+        # references only (tuples are immutable); flags derived from these in the writer
         af = v.airframe
-        self._rows.append((v.steps, af.outputs(), af.inputs(), af.reference(), af.mode == "idle",
-                           len(v.buffer), v.may_send, v.hover, v.flying, v.armed, af.saturated))
+        self._rows.append((v.steps, af.outputs(), af.inputs(), af.reference(), af.mode, len(v.buffer),
+                           v.phase, v.hover, v.armed, af.saturated))
 
     def after_step(self, sim, events) -> None:
         v = self.vehicle
-        self._record_row(v)
+        af = v.airframe
+        self._rows.append((v.steps, af.outputs(), af.inputs(), af.reference(), af.mode, len(v.buffer),
+                           v.phase, v.hover, v.armed, af.saturated))
         if events:
             self._events(v, events)
         if v.active is not self._active:
@@ -369,13 +375,18 @@ class Recorder(Participant):
         n = len(rows)
         if n:
             # one transposition in C, then one array per group (no per-row Python loop)
-            steps_t, out_t, inp_t, ref_t, *flag_t = zip(*rows)
+            steps_t, out_t, inp_t, ref_t, mode_t, queued_t, phase_t, hover_t, armed_t, sat_t = zip(*rows)
             steps = np.array(steps_t, dtype=np.int64)
             time_ns = steps * self._period_ns
             out = np.array(out_t, dtype=np.float64)
             inp = np.array(inp_t, dtype=np.float64)
             ref = np.array(ref_t, dtype=np.float64)
-            flags = np.array(flag_t, dtype=np.float64).T
+            idle = np.array([m == "idle" for m in mode_t])
+            queued = np.array(queued_t, dtype=np.float64)
+            flying = np.array([p in _FLYING for p in phase_t], dtype=np.float64)
+            flags = np.stack([queued < self._capacity, np.array(hover_t, dtype=np.float64), flying,
+                              np.array(armed_t, dtype=np.float64), np.array(sat_t, dtype=np.float64)],
+                             axis=1).astype(np.float64)
             idx = emit.time_indexes(time_ns, steps)
             for k, path in enumerate(L.INPUT_PATHS.values()):
                 emit.send_scalars(rec, path, idx, inp[:, k])
@@ -388,10 +399,10 @@ class Recorder(Participant):
             emit.send_scalars(rec, L.REFERENCE_YAW, idx, ref[:, 8] * _RAD_PER_STEP)
             d = phys[:, 0:3] - ref_pos
             err = np.stack([np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1)
-            err[flags[:, 0] > 0] = np.nan
+            err[idle] = np.nan
             emit.send_scalars(rec, L.TRACKING_ERROR, idx, err)
-            emit.send_scalars(rec, L.STATUS_FLAGS, idx, flags[:, 2:7])
-            emit.send_scalars(rec, L.STATUS_BUFFER, idx, flags[:, 1])
+            emit.send_scalars(rec, L.STATUS_FLAGS, idx, flags)
+            emit.send_scalars(rec, L.STATUS_BUFFER, idx, queued)
             emit.send_poses(rec, idx, phys[:, 0:3], phys[:, 6], phys[:, 7], phys[:, 8])
             self._trail_last = emit.send_trail(rec, time_ns, steps, phys[:, 0:3], self._trail_last)
         if batch.waypoints is not None:
