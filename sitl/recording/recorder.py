@@ -1,8 +1,9 @@
 """The recorder: a participant that streams the flight to Rerun (a file, a viewer, or both).
 
 The step path stays cheap: ``after_step`` appends one tuple of references
-(outputs, inputs, reference, a few flags) to a list -- about 0.15 us -- and
-turns the step's events, usually none, into text rows. Every batch (in
+(the airframe's outputs, inputs and reference tuples and a few attributes) to
+a list -- about 1.2 us, most of it the airframe building its tuples; the flags
+are derived later -- and turns the step's events, usually none, into text rows. Every batch (in
 lockstep every :attr:`Recorder.lockstep_batch` steps, and in any mode at least
 once per :attr:`Recorder.flush_interval_s` of wall time) is handed over to a
 writer thread through a bounded queue. The writer converts it to numpy
