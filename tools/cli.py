@@ -27,6 +27,7 @@ SUBCOMMANDS = {
                         "linear vs nonlinear responses to small input perturbations (sim_discreto.mdl)"),
     "plot": ("tools.plot", "PNG figures and a GIF animation of a recorded flight (intLog.m)"),
     "import-log": ("tools.import_log", "turn a Status Module CSV log into an .rrd recording"),
+    "bridge": ("tools.bridge", "a Bridge Module client for the DSP serial link: send commands, print frames"),
 }
 """Subcommand -> (module, one-line help)."""
 

@@ -1,0 +1,183 @@
+"""Serial ports for the PCComm link: a real device through pyserial, or a pseudo-terminal.
+
+Both kinds offer the small part of pyserial's interface the transport and
+the Bridge client use -- ``read(size)``, ``write(data)``, ``in_waiting``,
+``timeout``, ``fd``, ``name``, ``close()`` -- so the same read loop
+(``port.read(max(1, port.in_waiting))`` with a short timeout) serves both.
+
+:class:`PtyPort` is the *master* end of a new pseudo-terminal; its
+:attr:`PtyPort.path` (``/dev/pts/N``) is what the other side opens, as if it
+were a serial device. The port keeps the slave end open itself: otherwise
+the master would read EIO whenever the other side closes, and a Bridge that
+closes and reopens the device would break the link. The slave is put in raw
+mode so every byte passes unchanged (no echo, no CR/LF translation, 8 bits).
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import os
+import select
+import struct
+import termios
+import tty
+
+from sitl.errors import UserError
+
+__all__ = ["PtyPort", "open_serial", "write_all", "DEFAULT_BAUD"]
+
+DEFAULT_BAUD = 115200
+
+
+def _fionread(fd: int) -> int:
+    return struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]
+
+
+class PtyPort:
+    """The master end of a new pseudo-terminal, with a pyserial-like interface.
+
+    Parameters
+    ----------
+    timeout
+        Seconds :meth:`read` waits for the first byte (None: forever).
+
+    ``read(size)`` returns as soon as at least one byte is in (up to
+    ``size``), or ``b""`` after ``timeout``; ``write(data)`` writes
+    everything, waiting for room as needed.
+    """
+
+    def __init__(self, timeout: float | None = 0.05) -> None:
+        master, slave = os.openpty()
+        try:
+            tty.setraw(slave)  # no echo, no line editing, no CR/LF mapping: bytes pass unchanged
+            self.path = os.ttyname(slave)
+        except OSError:
+            os.close(master)
+            os.close(slave)
+            raise
+        os.set_blocking(master, False)
+        self.fd = master
+        self._slave = slave
+        self.timeout = timeout
+        self.is_open = True
+
+    @property
+    def name(self) -> str:
+        return self.path
+
+    @property
+    def in_waiting(self) -> int:
+        """Bytes written by the other side and not read yet."""
+        return _fionread(self.fd)
+
+    @property
+    def unread_by_peer(self) -> int:
+        """Bytes written here that the other side has not read (yet)."""
+        return _fionread(self._slave)
+
+    def read(self, size: int = 1) -> bytes:
+        """Up to ``size`` bytes: what is in, waiting up to ``timeout`` for the first one."""
+        ready, _, _ = select.select([self.fd], [], [], self.timeout)
+        if not ready:
+            return b""
+        try:
+            return os.read(self.fd, size)
+        except BlockingIOError:
+            return b""
+        except OSError as exc:
+            if exc.errno == errno.EIO:  # no slave open (cannot happen while we hold ours)
+                return b""
+            raise
+
+    def write(self, data: bytes) -> int:
+        """Write all of ``data`` (waits for room while the other side is not reading)."""
+        return write_all(self.fd, data, None)[0]
+
+    def discard_unread(self) -> int:
+        """Drop what the other side has not read, as a line with nobody listening loses it.
+
+        Returns the number of bytes dropped.
+        """
+        n = _fionread(self._slave)
+        termios.tcflush(self._slave, termios.TCIFLUSH)
+        return n
+
+    def reset_input_buffer(self) -> None:
+        """Drop what the other side wrote and was not read here."""
+        while True:
+            try:
+                if not os.read(self.fd, 65536):
+                    return
+            except OSError:
+                return
+
+    def close(self) -> None:
+        if self.is_open:
+            self.is_open = False
+            for fd in (self.fd, self._slave):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+
+    def __enter__(self) -> "PtyPort":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"PtyPort({self.path!r}{'' if self.is_open else ', closed'})"
+
+
+def write_all(fd: int, data: bytes, stall_s: float | None) -> tuple[int, bool]:
+    """Write ``data`` to the non-blocking ``fd``; give up if no room comes for ``stall_s`` s.
+
+    Returns ``(bytes written, stalled)``. ``stall_s`` None waits forever.
+    """
+    view = memoryview(data)
+    written = 0
+    while written < len(view):
+        try:
+            n = os.write(fd, view[written:])
+        except BlockingIOError:
+            n = 0
+        except InterruptedError:
+            continue
+        if n:
+            written += n
+            continue
+        _, ready, _ = select.select([], [fd], [], stall_s)
+        if not ready:
+            return written, True
+    return written, False
+
+
+def open_serial(path: str, baud: int = DEFAULT_BAUD, timeout: float | None = 0.05):
+    """A real serial device (or any tty path) opened with pyserial, 8N1 at ``baud``.
+
+    Raises
+    ------
+    UserError
+        The device cannot be opened (missing, busy, no permission, not a
+        serial port, unsupported baud rate); the message says which and why.
+    """
+    import serial
+
+    if not os.path.exists(path):
+        raise UserError(f"cannot open serial port {path!r}: no such device "
+                        "(give a device path such as /dev/ttyUSB0, or 'pty' to create a pseudo-terminal)")
+    try:
+        port = serial.Serial(path, baudrate=baud, bytesize=serial.EIGHTBITS, parity=serial.PARITY_NONE,
+                             stopbits=serial.STOPBITS_ONE, timeout=timeout, write_timeout=None)
+    except serial.SerialException as exc:
+        reason = os.strerror(exc.errno) if exc.errno else str(exc)
+        if "Inappropriate ioctl" in reason:
+            reason = "not a serial port or terminal"
+        hint = " (is your user in the 'dialout' group?)" if exc.errno == errno.EACCES else ""
+        raise UserError(f"cannot open serial port {path!r}: {reason}{hint}") from None
+    except (ValueError, OSError) as exc:
+        raise UserError(f"cannot open serial port {path!r} at {baud} baud: {exc}") from None
+    return port
+

@@ -1,0 +1,410 @@
+"""The ``dsp`` transport: PCComm over a serial device or a pseudo-terminal.
+
+``sitl --transport dsp --port PATH`` (``--baud N``, default 115200) opens a
+serial device with pyserial; ``--port pty`` creates a pseudo-terminal and
+prints the path a Bridge Module should open (one line on standard output:
+``DSP pseudo-terminal: /dev/pts/N``).
+
+Threads and queues (nothing is shared without one or the other):
+
+* the **reader** thread reads the port in chunks
+  (``read(max(1, in_waiting))``, 50 ms timeout), decodes them with its own
+  :class:`~protocol.dsp.Receiver` and puts the decoded frames on the inbox
+  queue, then asks the simulation (:meth:`Simulation.call_soon
+  <sitl.simulation.Simulation.call_soon>`) to service the link;
+* the **simulation** thread executes the frames (:class:`~protocol.dsp.session.DspSession`:
+  vehicle calls, acks, errors, flow control) -- as soon as they arrive when
+  the clock is paced, between two steps without stepping the physics, and in
+  any case before the next step -- and after each step sends flow control
+  and the state message; it encodes the outgoing frames and puts them on the
+  outbox, which never blocks;
+* the **writer** thread writes the outbox to the port. When it falls behind
+  (a real 115200-baud line cannot carry the full state stream at a high
+  speed-up), state frames are dropped first, oldest first, and counted;
+  acks, errors and flow control are never dropped. On a pseudo-terminal
+  nobody reads, written bytes are discarded after a stall, as a serial line
+  with nothing attached loses them, so a Bridge that closes and reopens the
+  device does not stall the simulator.
+
+The port stays open whatever the Bridge does: on a pseudo-terminal the
+transport holds the slave end itself, and a serial device that fails (a USB
+adapter unplugged) is reopened every second until it is back.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Callable
+
+from sitl.events import Event
+from sitl.simulation import Participant, Simulation
+
+from . import messages as m
+from .encoder import encode
+from .ports import DEFAULT_BAUD, PtyPort, open_serial, write_all
+from .receiver import Direction, Receiver
+from .session import DspSession
+
+__all__ = ["DspTransport", "Outbox", "TransportStats", "make_transport", "announce_stdout"]
+
+log = logging.getLogger("sitl.dsp")
+
+READ_TIMEOUT_S = 0.05
+"""How long a read waits before the reader thread checks whether to stop."""
+REOPEN_INTERVAL_S = 1.0
+"""A failed serial device is reopened this often."""
+DROP_LOG_INTERVAL_S = 10.0
+"""State-frame drops are reported at most this often (wall seconds)."""
+LINE_BACKLOG_S = 0.1
+"""On a serial device, at most this much line time of state frames waits for the writer."""
+STATE_FRAME_BYTES = 75
+"""A state frame with every group."""
+PTY_QUEUED_STATES = 1024
+"""State frames that may wait for the writer on a pseudo-terminal."""
+
+
+def announce_stdout(path: str) -> None:
+    """Print the pseudo-terminal's path on standard output, one line, flushed."""
+    print(f"DSP pseudo-terminal: {path}", file=sys.stdout, flush=True)
+
+
+@dataclass
+class TransportStats:
+    """Counters of a link (read from any thread; each is written by one thread only)."""
+
+    bytes_in: int = 0
+    frames_in: int = 0
+    bytes_out: int = 0
+    frames_out: int = 0
+    states_dropped: int = 0
+    """State frames dropped because the writer fell behind."""
+    bytes_discarded: int = 0
+    """Bytes written that nobody read (pseudo-terminal) or the device refused."""
+
+
+class Outbox:
+    """Encoded frames waiting for the writer; never blocks the producer.
+
+    At most ``max_states`` state frames wait: a new one beyond that drops the
+    oldest waiting state frame. Other frames are never dropped. Frames leave
+    in the order they were put.
+    """
+
+    def __init__(self, max_states: int = 32) -> None:
+        if max_states < 1:
+            raise ValueError(f"max_states must be >= 1, got {max_states!r}")
+        self.max_states = max_states
+        self.dropped_states = 0
+        self._frames: deque[tuple[bytes, bool]] = deque()
+        self._states = 0
+        self._closed = False
+        self._cond = threading.Condition(threading.Lock())
+
+    def put(self, frame: bytes, is_state: bool = False) -> None:
+        with self._cond:
+            if is_state:
+                if self._states >= self.max_states:
+                    self._drop_oldest_state()
+                self._states += 1
+            self._frames.append((frame, is_state))
+            self._cond.notify()
+
+    def _drop_oldest_state(self) -> None:
+        for i, (_, is_state) in enumerate(self._frames):
+            if is_state:
+                del self._frames[i]
+                self._states -= 1
+                self.dropped_states += 1
+                return
+
+    def take(self, timeout: float | None = None) -> bytes | None:
+        """Everything waiting, joined (waits up to ``timeout`` for something); None once closed and empty."""
+        with self._cond:
+            if not self._frames and not self._closed:
+                self._cond.wait(timeout)
+            if not self._frames:
+                return None if self._closed else b""
+            data = b"".join(frame for frame, _ in self._frames)
+            self._frames.clear()
+            self._states = 0
+            return data
+
+    def close(self) -> None:
+        """No more frames will come; :meth:`take` returns what is left, then None."""
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+
+    def __len__(self) -> int:
+        with self._cond:
+            return len(self._frames)
+
+
+class DspTransport(Participant):
+    """The DSP end of a PCComm link, as a simulation participant.
+
+    Parameters
+    ----------
+    port
+        A serial device path, or ``"pty"`` to create a pseudo-terminal.
+    baud
+        Baud rate of a serial device (a pseudo-terminal has none).
+    announce
+        Called with the pseudo-terminal's path once it exists (default: print
+        it on standard output); None to stay silent.
+    max_queued_states
+        State frames that may wait for the writer before the oldest is
+        dropped. Default: on a serial device, about 0.1 s of line time at
+        ``baud`` (so acks behind them wait no longer than that); on a
+        pseudo-terminal, which has no line rate, 1024 (bursts of steps after
+        a stall must not lose state frames).
+    stall_s
+        Wall seconds the writer waits for room on the port before it treats
+        the other side as absent and discards what was not read.
+    """
+
+    name = "dsp transport"
+
+    def __init__(self, port: str = "pty", *, baud: int = DEFAULT_BAUD,
+                 announce: Callable[[str], None] | None = announce_stdout,
+                 max_queued_states: int | None = None, stall_s: float = 0.5) -> None:
+        self.port_spec = port
+        self.baud = baud
+        self.announce = announce
+        self.stall_s = stall_s
+        self.stats = TransportStats()
+        self.session: DspSession | None = None
+        self._port = None
+        self._port_lock = threading.Lock()  # the writer vs the reader reopening a failed device
+        if max_queued_states is None:
+            max_queued_states = PTY_QUEUED_STATES if port == "pty" else max(
+                4, int(baud / 10 * LINE_BACKLOG_S / STATE_FRAME_BYTES))
+        self._outbox = Outbox(max_queued_states)
+        self._inbox: queue.SimpleQueue[list] = queue.SimpleQueue()
+        self._service_pending = threading.Event()
+        self._stop = threading.Event()
+        self._sim: Simulation | None = None
+        self._threads: list[threading.Thread] = []
+        self._next_drop_log = 0.0
+        self._drops_logged = 0
+
+    # -- the port -------------------------------------------------------------------------
+    @property
+    def is_pty(self) -> bool:
+        return self.port_spec == "pty"
+
+    @property
+    def path(self) -> str | None:
+        """The device path the Bridge opens (the pseudo-terminal's slave), once open."""
+        port = self._port
+        return None if port is None else (port.path if self.is_pty else port.name)
+
+    def open(self) -> None:
+        """Open the port now (idempotent); :meth:`start` does it if not done.
+
+        Raises :class:`~sitl.errors.UserError` if the device cannot be opened.
+        """
+        if self._port is not None:
+            return
+        if self.is_pty:
+            self._port = PtyPort(timeout=READ_TIMEOUT_S)
+            log.info("DSP pseudo-terminal: %s (a Bridge Module opens this path)", self._port.path)
+            if self.announce is not None:
+                self.announce(self._port.path)
+        else:
+            self._port = open_serial(self.port_spec, self.baud, timeout=READ_TIMEOUT_S)
+            log.info("DSP serial port %s open at %d baud", self.port_spec, self.baud)
+
+    # -- participant ------------------------------------------------------------------------
+    def start(self, sim: Simulation) -> None:
+        self.open()
+        self._sim = sim
+        self.session = DspSession(sim.vehicle)
+        self.session.start()
+        self._flush()
+        self._threads = [threading.Thread(target=self._read_loop, name="dsp-reader", daemon=True),
+                         threading.Thread(target=self._write_loop, name="dsp-writer", daemon=True)]
+        for t in self._threads:
+            t.start()
+
+    def before_step(self, sim: Simulation) -> None:
+        self._service()
+
+    def after_step(self, sim: Simulation, events: list[Event]) -> None:
+        self.session.after_step(events)
+        self._flush()
+
+    def close(self, sim: Simulation | None = None) -> None:
+        self._stop.set()
+        reader = self._threads[0] if self._threads else None
+        if reader is not None:
+            reader.join(timeout=2.0)
+        if self.session is not None:
+            self._service()  # answer what arrived during the last step
+        self._outbox.close()
+        if len(self._threads) > 1:
+            self._threads[1].join(timeout=2.0)
+        with self._port_lock:
+            port, self._port = self._port, None
+            if port is not None:
+                port.close()
+        s = self.stats
+        s.states_dropped = self._outbox.dropped_states
+        log.info("DSP link closed: %d frames (%d bytes) in, %d frames (%d bytes) out, "
+                 "%d state frames dropped, %d bytes discarded",
+                 s.frames_in, s.bytes_in, s.frames_out, s.bytes_out, s.states_dropped, s.bytes_discarded)
+
+    # -- simulation thread ----------------------------------------------------------------------
+    def _service_call(self, _vehicle) -> None:
+        self._service_pending.clear()
+        self._service()
+
+    def _service(self) -> None:
+        """Execute every frame the reader has decoded, then hand the answers to the writer."""
+        session = self.session
+        while True:
+            try:
+                frames = self._inbox.get_nowait()
+            except queue.Empty:
+                break
+            session.receive_all(frames)
+        self._flush()
+
+    def _flush(self) -> None:
+        outbox = self._outbox
+        for message in self.session.take_outgoing():
+            try:
+                frame = encode(message)
+            except (ValueError, TypeError):  # a bug, not the Bridge's fault: report, keep flying
+                log.exception("cannot encode %r; not sent", message)
+                continue
+            outbox.put(frame, type(message) is m.StateReport)
+            self.stats.frames_out += 1
+        if outbox.dropped_states > self._drops_logged:
+            now = time.monotonic()
+            if now >= self._next_drop_log:
+                self._next_drop_log = now + DROP_LOG_INTERVAL_S
+                log.warning("the link is slower than the state stream: %d state frames dropped so far "
+                            "(lower --speedup or the state mask, or raise --baud)", outbox.dropped_states)
+                self._drops_logged = outbox.dropped_states
+
+    # -- reader thread -----------------------------------------------------------------------------
+    def _read_loop(self) -> None:
+        receiver = Receiver(Direction.PC_TO_DSP)
+        stats = self.stats
+        while not self._stop.is_set():
+            port = self._port
+            if port is None:
+                return
+            try:
+                data = port.read(max(1, port.in_waiting))
+            except Exception as exc:  # a device unplugged, an fd gone: keep the simulator flying
+                if self._stop.is_set():
+                    return
+                self._reopen(exc)
+                continue
+            if not data:
+                continue
+            stats.bytes_in += len(data)
+            frames = receiver.feed(data)
+            if frames:
+                stats.frames_in += len(frames)
+                self._inbox.put(frames)
+                if not self._service_pending.is_set():
+                    self._service_pending.set()
+                    self._sim.call_soon(self._service_call)
+
+    def _reopen(self, exc: Exception) -> None:
+        if self.is_pty:  # our own pseudo-terminal cannot go away; do not spin if it somehow did
+            log.error("reading the DSP pseudo-terminal failed: %s", exc)
+            self._stop.wait(REOPEN_INTERVAL_S)
+            return
+        log.warning("serial port %s failed (%s); reopening every %g s", self.port_spec, exc, REOPEN_INTERVAL_S)
+        with self._port_lock:
+            port, self._port = self._port, _ClosedPort()
+        try:
+            port.close()
+        except Exception:
+            pass
+        while not self._stop.wait(REOPEN_INTERVAL_S):
+            try:
+                new = open_serial(self.port_spec, self.baud, timeout=READ_TIMEOUT_S)
+            except Exception:
+                continue
+            with self._port_lock:
+                if self._stop.is_set():
+                    new.close()
+                    return
+                self._port = new
+            log.info("serial port %s reopened", self.port_spec)
+            return
+
+    # -- writer thread ------------------------------------------------------------------------------
+    def _write_loop(self) -> None:
+        stats = self.stats
+        outbox = self._outbox
+        complained = False
+        while True:
+            data = outbox.take(timeout=1.0)
+            if data is None:
+                return
+            if not data:
+                continue
+            with self._port_lock:
+                port = self._port
+                if port is None or isinstance(port, _ClosedPort):
+                    stats.bytes_discarded += len(data)
+                    continue
+                try:
+                    written, stalled = write_all(port.fd, data, self.stall_s)
+                    if stalled and self.is_pty:
+                        # Nobody is reading: drop what is pending on the line, then carry on.
+                        stats.bytes_discarded += port.discard_unread()
+                        more, stalled = write_all(port.fd, data[written:], self.stall_s)
+                        written += more
+                        if not complained:
+                            complained = True
+                            log.info("nobody is reading %s: output is discarded until a Bridge reads it",
+                                     port.path)
+                    elif not stalled:
+                        complained = False
+                except OSError as exc:
+                    written, stalled = 0, True
+                    log.warning("writing to %s failed: %s", self.path, exc)
+            stats.bytes_out += written
+            if stalled:
+                stats.bytes_discarded += len(data) - written
+            stats.states_dropped = outbox.dropped_states
+
+
+class _ClosedPort:
+    """Stands in for a serial device being reopened: reads wait, writes are discarded."""
+
+    in_waiting = 0
+    fd = -1
+    name = "(reopening)"
+
+    def read(self, size: int = 1) -> bytes:
+        time.sleep(READ_TIMEOUT_S)
+        return b""
+
+    def close(self) -> None:
+        pass
+
+
+def make_transport(args, config) -> DspTransport:
+    """The transport ``sitl --transport dsp`` runs: ``config.serial.port`` at ``config.serial.baud``.
+
+    The port is opened here, before the simulation starts, so a path that
+    cannot be opened is a one-line error (exit status 2) and a
+    pseudo-terminal's path is printed at once.
+    """
+    transport = DspTransport(config.serial.port, baud=config.serial.baud)
+    transport.open()
+    return transport
