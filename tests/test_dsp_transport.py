@@ -455,6 +455,19 @@ def test_a_serial_device_path_is_opened_with_pyserial():
                 assert isinstance(ack, PingAck) and ack.token == 99
 
 
+def test_a_serial_device_that_goes_away_does_not_kill_the_simulator(caplog):
+    line = PtyPort()
+    with running(speedup=50, port=line.path) as r:
+        with BridgeClient(line) as bridge:
+            assert isinstance(bridge.ping(), PingAck)
+        # BridgeClient.close closed the line: the device is gone (like an unplugged USB adapter)
+        r.probe.wait_until(lambda: any("failed" in rec.getMessage() for rec in caplog.records
+                                       if rec.name == "sitl.dsp"), what="the failure noticed")
+        steps = r.on_sim(lambda v: v.steps)
+        r.probe.wait_until(lambda: r.vehicle.steps > steps + 20, what="steps going on")
+        assert r.transport.path == line.path
+
+
 def test_a_path_that_cannot_be_opened_is_a_user_error():
     from sitl.errors import UserError
 
@@ -556,7 +569,11 @@ def sitl(*args, stdin=subprocess.PIPE):
 
 
 def test_sitl_prints_the_path_injects_errors_from_the_console_and_quits_cleanly():
-    with sitl("--speedup", "20") as proc, BridgeClient.open(proc.path) as bridge:
+    with sitl("--speedup", "20") as proc:
+        for _ in range(2):  # a Bridge that closes and reopens the device
+            with BridgeClient.open(proc.path) as bridge:
+                assert isinstance(bridge.ping(), PingAck)
+        bridge = BridgeClient.open(proc.path)
         assert isinstance(bridge.ping(), PingAck)
         mark = bridge.cursor
         proc.send("e 42\n")
@@ -569,21 +586,25 @@ def test_sitl_prints_the_path_injects_errors_from_the_console_and_quits_cleanly(
         assert isinstance(bridge.ping(), PingAck)  # still running
         proc.send("q\n")
         assert proc.finish() == 0
+        bridge.close()
         proc.wait_line("err", r"DSP link closed")
         assert not [line for line in proc.lines["err"] if line and "Traceback" in line]
         assert [line for line in proc.lines["out"] if line] == [f"DSP pseudo-terminal: {proc.path}"]
 
 
-def test_sitl_stops_cleanly_on_sigterm_and_keeps_running_with_stdin_at_eof():
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_sitl_stops_cleanly_on_a_signal_and_keeps_running_with_stdin_at_eof(signum):
     with sitl("--speedup", "20", stdin=subprocess.DEVNULL) as proc, BridgeClient.open(proc.path) as bridge:
         proc.wait_line("err", r"console input ended")
         first = bridge.ping()
         bridge.wait_for(lambda m: isinstance(m, FlowControl), T)  # a repeat: a simulated second later
         second = bridge.ping()
         assert second.dsp_time_ms > first.dsp_time_ms and proc.p.poll() is None
-        proc.p.send_signal(signal.SIGTERM)
+        proc.p.send_signal(signum)
         assert proc.finish() == 0
-        proc.wait_line("err", r"stopped \(signal SIGTERM\)")
+        proc.wait_line("err", rf"stopped \(signal {signum.name}\)")
+        proc.wait_line("err", r"DSP link closed")
+        assert not [line for line in proc.lines["err"] if line and "Traceback" in line]
 
 
 def test_sitl_with_a_bad_port_exits_2_with_one_line():

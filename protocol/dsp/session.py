@@ -118,12 +118,15 @@ class DspSession:
 
     Examples
     --------
-    >>> from protocol.dsp import Ping, PingAck
-    >>> session = DspSession(vehicle)                     # doctest: +SKIP
-    >>> session.start(); session.take_outgoing()          # doctest: +SKIP
-    [FlowControl(may_send=True)]
-    >>> session.receive(Ping(7)); session.take_outgoing() # doctest: +SKIP
-    [PingAck(token=7, dsp_time_ms=0)]
+    In lockstep, with a vehicle from :func:`sitl.simulation.build_vehicle`::
+
+        session = DspSession(vehicle)
+        session.start()
+        session.take_outgoing()         # [FlowControl(may_send=True)]
+        session.receive(Ping(7))
+        session.take_outgoing()         # [PingAck(token=7, dsp_time_ms=0)]
+        vehicle.step()
+        session.after_step(vehicle.take_events())
     """
 
     def __init__(self, vehicle: Vehicle, *, flow_repeat_ms: int = FLOW_REPEAT_MS,

@@ -203,7 +203,7 @@ class DspTransport(Participant):
     def path(self) -> str | None:
         """The device path the Bridge opens (the pseudo-terminal's slave), once open."""
         port = self._port
-        return None if port is None else (port.path if self.is_pty else port.name)
+        return None if port is None else (port.path if self.is_pty else self.port_spec)
 
     def open(self) -> None:
         """Open the port now (idempotent); :meth:`start` does it if not done.
