@@ -328,7 +328,7 @@ def tools(*args, timeout=120):
     return subprocess.run([*cmd, *args], capture_output=True, text=True, timeout=timeout)
 
 
-DESIGN_COMMANDS = ["linearize", "gains", "header", "validate-linear"]
+DESIGN_COMMANDS = ["linearize", "gains", "header", "validate-linear", "experiment", "identify"]
 
 
 @pytest.mark.parametrize("command", DESIGN_COMMANDS)

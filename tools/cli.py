@@ -25,6 +25,8 @@ SUBCOMMANDS = {
     "header": ("tools.header", "a self-contained C header with the gain table and kappa() (gnrKis)"),
     "validate-linear": ("tools.validate_linear",
                         "linear vs nonlinear responses to small input perturbations (sim_discreto.mdl)"),
+    "experiment": ("tools.experiment", "fly one of the identification experiments of section 4.4.2 and log it"),
+    "identify": ("tools.identify", "estimate the model parameters from experiment logs by least squares"),
     "plot": ("tools.plot", "PNG figures and a GIF animation of a recorded flight (intLog.m)"),
     "import-log": ("tools.import_log", "turn a Status Module CSV log into an .rrd recording"),
     "bridge": ("tools.bridge", "a Bridge Module client for the DSP serial link: send commands, print frames"),

@@ -1,0 +1,678 @@
+"""``sitl-tools identify LOG...``: the model's parameters from flight logs, by least squares.
+
+Section 4.4.2 of the source proposes eight experiments and leaves the
+arithmetic to the reader. Here every step equation of the model
+(``model-notes.md``) that carries unknown parameters is linear in them once
+the logged states and inputs are known, so each is one linear least-squares
+problem over *all* the logs given (an experiment only makes its regressors
+vary; any airborne data obeys the equations):
+
+========================  =======================================================  ==============
+equation (model units)     unknowns                                                 reported
+========================  =======================================================  ==============
+rotor (Ec 4.4.1)           Wr' - Wr = k1 sth - (k2/E1^2) Wr^2 spc                   k1, k2 (E1 known)
+vertical (Ec 4.4.2)        vz' - vz = (E3/E2) g T spc Wr' / max(spc) - g T          E3/E2
+cyclic (Ec 4.4.4)          Wx = (E4x/E5x) spx,  Wy = (E4y/E5y) spy                  the ratios
+yaw (Ec 4.4.5)             Wz' - Wz = (b1 Wr'(spc - E7) + b3 (sph - E8)) W360 T     E9 = b3 max(sph),
+                                                                                     k3 = E9/(b1 max(spc) E6)
+lateral (Ec 4.4.11-12)     heading-frame a_y + 2 pi g Bx/W360 = c0 - s sph           k4 = c0/(s max(sph)),
+                                                                                     E10 = g/c0
+hover (Ecs II.2)           the averages of spc, sph, sth and Wr in the hover log     E7, E8, sth^h, E6
+========================  =======================================================  ==============
+
+The inputs in the logs are the commanded ones; the equations need the ones
+the servos applied, rebuilt with the servo lag (``servo_alpha`` of the
+configuration, or ``--servo-alpha``). Equations with a difference of a
+measured state are summed within windows of ``--window`` seconds (one free
+offset per window) rather than differenced: the sensor noise then enters once
+per sample instead of twice, and slow drifts stay bounded. Each estimate comes
+with its standard error (residual variance times the regressors' inverse
+normal matrix; derived quantities by the delta method). Without a hover log,
+E7 and E8 are also fitted in the yaw equation and E6 follows from the lift
+balance.
+
+Then the hover equations judge the set, as the source asks: lift balance
+E2 = E7 E3 E6 / max(spc), tail neutral k4 = E8 / max(sph), and the throttle
+at hover sth^h = k2/k1 (E6/E1)^2 E7 against the measured one. The proposed
+correction changes the identified values as little as their uncertainties
+allow so that all three hold exactly (least squares on the logarithms,
+weighted by the inverse variances, under the three linear constraints); the
+source's rule -- keep E6, E7, E8 and recompute E2 and k4 -- is its limit when
+the hover averages are the most certain values, and ``--correction source``
+applies it literally. A hover equation missed by more than four standard
+errors is reported: the data and the model disagree there.
+
+The configuration written (``--out FILE.toml``, a ``[model]`` section that
+``sitl --config`` loads) keeps E1, E5x, E5y, E3, the input ranges, the servo
+lag and g of the base configuration and sets E2 = E3 / (E3/E2), E4x, E4y =
+ratio * E5x, E5y; E10 is replaced by its estimate only with ``--fit-e10``
+(otherwise the source's value is kept, as it recommends).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass, field, fields, replace
+
+import numpy as np
+
+from model.params import INPUT_NAMES, HelicopterParams
+from model.units import W360
+from tools._common import positive
+from tools.flightlog import FlightLog, read_flight_log, to_model_units
+
+__all__ = ["add_arguments", "run", "identify", "Identification", "Estimate", "IDENTIFIED",
+           "model_toml"]
+
+IDENTIFIED = ("E6", "E7", "E8", "k1", "k2", "E3/E2", "E4x/E5x", "E4y/E5y", "E9", "k3", "k4")
+"""What the issue asks for, in its order (E10 is estimated too, see ``--fit-e10``)."""
+
+_RAD_PER_STEP = 2.0 * math.pi / W360
+_INPUTS = {n: i for i, n in enumerate(INPUT_NAMES)}
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A value with its standard error, where it came from, and how many samples."""
+
+    value: float
+    se: float
+    source: str
+    samples: int = 0
+
+    @property
+    def rel_se(self) -> float:
+        return abs(self.se / self.value) if self.value else math.inf
+
+
+@dataclass
+class Identification:
+    """What :func:`identify` found: raw ``estimates``, the ``corrected`` set, the hover check."""
+
+    estimates: dict[str, Estimate]
+    corrected: dict[str, float]
+    hover_raw: dict[str, float]
+    hover_z: dict[str, float]
+    params: HelicopterParams
+    notes: list[str] = field(default_factory=list)
+    logs: list[str] = field(default_factory=list)
+    correction: str = "weighted"
+    servo_alpha: float = 0.5
+
+    def warnings(self, z_max: float = 4.0) -> list[str]:
+        return [f"the {k} hover equation is missed by {v:.1f} standard errors: the data and the "
+                f"model disagree there" for k, v in self.hover_z.items() if abs(v) > z_max]
+
+
+# -- data preparation -------------------------------------------------------------------------------
+
+@dataclass
+class _Segment:
+    """A contiguous airborne stretch of one log, model units; ``ua`` the applied inputs."""
+
+    log: str
+    experiment: str
+    y: dict[str, np.ndarray]
+    ua: np.ndarray  # (n, 5)
+    valid: np.ndarray  # rows whose applied inputs are reliable and that are airborne
+
+
+def _applied(u: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    """Applied inputs from commanded ones through the lag; rows valid once a restart has settled."""
+    n = len(u)
+    ua = np.empty_like(u)
+    valid = np.zeros(n, bool)
+    burn = 0 if alpha >= 1.0 else int(math.ceil(math.log(1e-12) / math.log(1.0 - alpha)))
+    prev, since = None, 0
+    for k in range(n):
+        row = u[k]
+        if not np.all(np.isfinite(row)):
+            ua[k] = np.nan
+            prev, since = None, 0
+            continue
+        if prev is None:
+            # unknown servo positions: start from the command, trust the rows once the lag has
+            # forgotten the guess ((1 - alpha)^burn < 1e-12)
+            prev, since = row.copy(), 0
+        else:
+            prev = prev + alpha * (row - prev)
+            since += 1
+        ua[k] = prev
+        valid[k] = since >= burn
+    return ua, valid
+
+
+def _segments(log: FlightLog, period_s: float, alpha: float, min_height_mm: float) -> list[_Segment]:
+    from sitl.errors import UserError
+
+    if len(log) < 3:
+        raise UserError(f"{log.source}: {len(log)} rows: too short to identify anything")
+    dt = np.diff(log.t)
+    med = float(np.median(dt))
+    if not math.isclose(med, period_s, rel_tol=0.01):
+        raise UserError(f"{log.source}: sampled every {med * 1e3:.3g} ms, the model's period is "
+                        f"{period_s * 1e3:g} ms (--period): the discrete parameters k1, k2 are per period")
+    missing = [n for n in INPUT_NAMES if n not in log.columns]
+    if missing:
+        raise UserError(f"{log.source}: no input column(s) {', '.join(missing)}: the identification needs "
+                        "the commanded inputs spc spx spy sph sth")
+    u = np.column_stack([log.columns[n] for n in INPUT_NAMES])
+    y = {n: to_model_units(n, v) for n, v in log.columns.items() if n not in INPUT_NAMES}
+    # a gap in time (a dropped row) breaks the chain of steps: cut there
+    breaks = np.flatnonzero(np.abs(dt - period_s) > 0.25 * period_s) + 1
+    out = []
+    for lo, hi in zip(np.r_[0, breaks], np.r_[breaks, len(log)]):
+        if hi - lo < 3:
+            continue
+        ua, valid = _applied(u[lo:hi], alpha)
+        yy = {n: v[lo:hi] for n, v in y.items()}
+        if "z" in yy:
+            valid &= np.nan_to_num(yy["z"], nan=-np.inf) > min_height_mm
+        out.append(_Segment(log.source, log.name, yy, ua, valid))
+    return out
+
+
+def _windows(valid: np.ndarray, size: int):
+    """Index arrays of runs of valid rows, cut into windows of at most ``size`` rows."""
+    idx = np.flatnonzero(valid)
+    if len(idx) == 0:
+        return
+    runs = np.split(idx, np.flatnonzero(np.diff(idx) != 1) + 1)
+    for run in runs:
+        for s in range(0, len(run), size):
+            w = run[s:s + size]
+            if len(w) >= 3:
+                yield w
+
+
+class _Stack:
+    """Rows of an integrated regression: per window, y - known = offset + cumsum(phi) theta."""
+
+    def __init__(self, p: int) -> None:
+        self.p, self.Y, self.X, self.windows = p, [], [], 0
+
+    def add(self, level: np.ndarray, known: np.ndarray, phi: np.ndarray) -> None:
+        """``level`` (m,), ``known`` (m,), ``phi`` (m, p): row j's increment is known[j] + phi[j] theta
+        (row 0's is not used); the window's offset is eliminated by centring."""
+        if len(level) < 3:
+            return
+        inc_known = np.concatenate([[0.0], np.cumsum(known[1:])])
+        inc_phi = np.vstack([np.zeros((1, self.p)), np.cumsum(phi[1:], axis=0)])
+        y = level - inc_known
+        ok = np.isfinite(y) & np.all(np.isfinite(inc_phi), axis=1)
+        if ok.sum() < 3:
+            return
+        y, X = y[ok], inc_phi[ok]
+        self.Y.append(y - y.mean())
+        self.X.append(X - X.mean(axis=0))
+        self.windows += 1
+
+    def add_direct(self, y: np.ndarray, X: np.ndarray) -> None:
+        ok = np.isfinite(y) & np.all(np.isfinite(X), axis=1)
+        self.Y.append(y[ok])
+        self.X.append(X[ok])
+
+    def solve(self, what: str):
+        """(theta, covariance, samples) or None when there is nothing to fit."""
+        if not self.Y:
+            return None
+        Y, X = np.concatenate(self.Y), np.vstack(self.X)
+        n = len(Y)
+        dof = n - self.p - self.windows
+        if dof < 3:
+            return None
+        scale = np.max(np.abs(X), axis=0)
+        scale = np.where(scale > 0, scale, 1.0)
+        Xs = X / scale
+        theta_s, *_ = np.linalg.lstsq(Xs, Y, rcond=None)
+        resid = Y - Xs @ theta_s
+        s2 = float(resid @ resid) / dof
+        XtX = Xs.T @ Xs
+        if np.linalg.cond(XtX) > 1e14:
+            raise _Unidentifiable(what)
+        inv = np.linalg.inv(XtX)
+        cov = s2 * inv
+        if self.windows >= 10:
+            # Noise inside the summed regressors makes the residuals of one window correlated:
+            # the cluster-robust (sandwich) covariance over windows stays honest then.
+            meat = np.zeros_like(XtX)
+            start = 0
+            for y_w in self.Y:
+                stop = start + len(y_w)
+                g = Xs[start:stop].T @ resid[start:stop]
+                meat += np.outer(g, g)
+                start = stop
+            G = len(self.Y)
+            cov = G / (G - 1) * inv @ meat @ inv
+        cov = cov / np.outer(scale, scale)
+        return theta_s / scale, cov, n
+
+
+class _Unidentifiable(Exception):
+    pass
+
+
+# -- the estimators ---------------------------------------------------------------------------------
+
+def _need(seg: _Segment, *names) -> bool:
+    return all(n in seg.y for n in names)
+
+
+def _rotor(segs, window):
+    st = _Stack(2)
+    for s in segs:
+        if not _need(s, "Wr"):
+            continue
+        Wr = s.y["Wr"]
+        sth, spc = s.ua[:, _INPUTS["sth"]], s.ua[:, _INPUTS["spc"]]
+        prev = np.r_[np.nan, Wr[:-1]]
+        phi = np.column_stack([sth, -prev * prev * spc])
+        for w in _windows(s.valid, window):
+            st.add(Wr[w], np.zeros(len(w)), phi[w])
+    return st.solve("rotor")
+
+
+def _vertical(segs, window, p: HelicopterParams, T):
+    st = _Stack(1)
+    gT = p.gravity * T
+    for s in segs:
+        if not _need(s, "vz", "Wr"):
+            continue
+        phi = (gT / p.spc_max * s.ua[:, _INPUTS["spc"]] * s.y["Wr"])[:, None]
+        for w in _windows(s.valid, window):
+            st.add(s.y["vz"][w], np.full(len(w), -gT), phi[w])
+    return st.solve("vertical")
+
+
+def _cyclic(segs, axis: str):
+    st = _Stack(1)
+    rate, stick = ("Wx", "spx") if axis == "x" else ("Wy", "spy")
+    for s in segs:
+        if not _need(s, rate):
+            continue
+        v = s.valid
+        st.add_direct(s.y[rate][v], s.ua[v, _INPUTS[stick]][:, None])
+    return st.solve(f"cyclic {axis}")
+
+
+def _yaw(segs, window, p: HelicopterParams, T, E7=None, E8=None):
+    free = E7 is None
+    st = _Stack(4 if free else 2)
+    c = W360 * T
+    for s in segs:
+        if not _need(s, "Wz", "Wr"):
+            continue
+        Wr = s.y["Wr"]
+        spc, sph = s.ua[:, _INPUTS["spc"]], s.ua[:, _INPUTS["sph"]]
+        if free:
+            phi = c * np.column_stack([Wr * spc, Wr, sph, np.ones_like(sph)])
+        else:
+            phi = c * np.column_stack([Wr * (spc - E7), sph - E8])
+        for w in _windows(s.valid, window):
+            st.add(s.y["Wz"][w], np.zeros(len(w)), phi[w])
+    return st.solve("yaw")
+
+
+def _lateral(segs, window, p: HelicopterParams, T):
+    st = _Stack(2)
+    g = p.gravity
+    for s in segs:
+        if not _need(s, "vx", "vy", "Bx", "By", "Bz"):
+            continue
+        psi = s.y["Bz"] * _RAD_PER_STEP
+        cy, sy = np.cos(psi), np.sin(psi)
+        axh = _RAD_PER_STEP * g * s.y["By"]
+        ayk = -_RAD_PER_STEP * g * s.y["Bx"]  # the part of a_y^HCS the roll explains
+        sph = s.ua[:, _INPUTS["sph"]]
+        # v' - v = T R(Bz') [axh, ayk + c0 - s sph]
+        known_x, known_y = T * (cy * axh - sy * ayk), T * (sy * axh + cy * ayk)
+        phi_x = T * np.column_stack([-sy, sy * sph])
+        phi_y = T * np.column_stack([cy, -cy * sph])
+        for w in _windows(s.valid, window):
+            st.add(s.y["vx"][w], known_x[w], phi_x[w])
+            st.add(s.y["vy"][w], known_y[w], phi_y[w])
+    return st.solve("lateral")
+
+
+def _mean_se(x: np.ndarray, batches: int = 10) -> tuple[float, float]:
+    """Mean and its standard error by batch means (the samples are correlated in time)."""
+    x = x[np.isfinite(x)]
+    m = float(np.mean(x))
+    nb = min(batches, len(x) // 10)
+    if nb < 2:
+        return m, float(np.std(x) / math.sqrt(max(1, len(x))))
+    parts = np.array_split(x, nb)
+    means = np.array([p.mean() for p in parts])
+    return m, float(np.std(means, ddof=1) / math.sqrt(nb))
+
+
+def identify(logs: list[FlightLog], base: HelicopterParams, period_s: float, *,
+             servo_alpha: float | None = None, window_s: float = 10.0, min_height_m: float = 0.5,
+             correction: str = "weighted", fit_e10: bool = False,
+             max_rel_se: float = 0.25) -> Identification:
+    """Estimate the parameters from ``logs`` (see the module docstring); ``base`` supplies what the
+    logs cannot tell (E1, E5x, E5y, E3, E10, ranges, g) and the servo lag unless ``servo_alpha``.
+    An estimate with a relative standard error above ``max_rel_se`` is dropped (base value kept)."""
+    from sitl.errors import UserError
+
+    if correction not in ("weighted", "source", "none"):
+        raise ValueError(f"correction must be weighted, source or none, got {correction!r}")
+    alpha = base.servo_alpha if servo_alpha is None else servo_alpha
+    if not 0 < alpha <= 1:
+        raise UserError(f"servo alpha {alpha}: must be in (0, 1]")
+    T = period_s
+    window = max(3, round(window_s / T))
+    segs = [s for log in logs for s in _segments(log, T, alpha, min_height_m * 1e3)]
+    if not any(s.valid.any() for s in segs):
+        raise UserError(f"no airborne samples (z above {min_height_m:g} m) in the logs")
+    p = base
+    est: dict[str, Estimate] = {}
+    notes: list[str] = []
+    per = {}
+
+    # 1) hover: averages
+    hover = [s for s in segs if s.experiment == "hover"]
+    if hover:
+        n = sum(int(s.valid.sum()) for s in hover)
+        for name, col in (("E7", "spc"), ("E8", "sph"), ("sth_h", "sth")):
+            v = np.concatenate([s.ua[s.valid, _INPUTS[col]] for s in hover])
+            est[name] = Estimate(*_mean_se(v), "hover", n)
+        if all("Wr" in s.y for s in hover):
+            est["E6"] = Estimate(*_mean_se(np.concatenate([s.y["Wr"][s.valid] for s in hover])), "hover", n)
+    else:
+        notes.append("no hover log: E7 and E8 from the yaw equation, E6 from the lift balance")
+
+    def fit(label, fn, *a):
+        try:
+            res = fn(*a)
+        except _Unidentifiable:
+            notes.append(f"{label}: the logs do not excite it enough to separate its unknowns "
+                         "(fly the experiment that does)")
+            return None
+        if res is None:
+            notes.append(f"{label}: no usable samples (missing columns or no airborne data)")
+        return res
+
+    # 2, 3) rotor
+    r = fit("rotor equation (k1, k2)", _rotor, segs, window)
+    if r is not None:
+        th, cov, n = r
+        per["rotor"] = n
+        est["k1"] = Estimate(th[0], math.sqrt(cov[0, 0]), "rotor", n)
+        E1sq = p.E1 ** 2
+        est["k2"] = Estimate(th[1] * E1sq, math.sqrt(cov[1, 1]) * E1sq, "rotor", n)
+        est["_rotor_corr"] = Estimate(cov[0, 1] / math.sqrt(cov[0, 0] * cov[1, 1]), 0.0, "rotor", n)
+    # 4) vertical
+    r = fit("vertical equation (E3/E2)", _vertical, segs, window, p, T)
+    if r is not None:
+        th, cov, n = r
+        est["E3/E2"] = Estimate(th[0], math.sqrt(cov[0, 0]), "vertical", n)
+    # 5) cyclic
+    for axis, name in (("x", "E4x/E5x"), ("y", "E4y/E5y")):
+        r = fit(f"cyclic {axis} ({name})", _cyclic, segs, axis)
+        if r is not None:
+            th, cov, n = r
+            est[name] = Estimate(th[0], math.sqrt(cov[0, 0]), "cyclic", n)
+    # 6, 7) yaw
+    if "E7" in est and "E8" in est:
+        r = fit("yaw equation (E9, k3)", _yaw, segs, window, p, T, est["E7"].value, est["E8"].value)
+        if r is not None:
+            th, cov, n = r
+            b1, b3 = th
+            v11, v33, v13 = cov[0, 0], cov[1, 1], cov[0, 1]
+    else:
+        r = fit("yaw equation (E7, E8, E9, k3)", _yaw, segs, window, p, T)
+        if r is not None:
+            th, cov, n = r
+            b1, b2, b3, b4 = th
+            v11, v33, v13 = cov[0, 0], cov[2, 2], cov[0, 2]
+            g_e7 = np.array([b2 / b1**2, -1 / b1, 0, 0])
+            g_e8 = np.array([0, 0, b4 / b3**2, -1 / b3])
+            est["E7"] = Estimate(-b2 / b1, math.sqrt(g_e7 @ cov @ g_e7), "yaw", n)
+            est["E8"] = Estimate(-b4 / b3, math.sqrt(g_e8 @ cov @ g_e8), "yaw", n)
+    if r is not None:
+        est["E9"] = Estimate(b3 * p.sph_max, math.sqrt(v33) * p.sph_max, "yaw", n)
+        # q = E6 k3 = E9 / (b1 max spc) = b3 max sph / (b1 max spc)
+        q = b3 * p.sph_max / (b1 * p.spc_max)
+        rel_q = math.sqrt(max(0.0, v33 / b3**2 + v11 / b1**2 - 2 * v13 / (b1 * b3)))
+        est["_E6k3"] = Estimate(q, abs(q) * rel_q, "yaw", n)
+    # 8) lateral
+    r = fit("lateral equation (k4, E10)", _lateral, segs, window, p, T)
+    if r is not None:
+        th, cov, n = r
+        c0, sl = th
+        k4 = c0 / (sl * p.sph_max)
+        gk = np.array([1 / (sl * p.sph_max), -c0 / (sl**2 * p.sph_max)])
+        est["k4"] = Estimate(k4, math.sqrt(gk @ cov @ gk), "lateral", n)
+        est["E10"] = Estimate(p.gravity / c0, p.gravity / c0**2 * math.sqrt(cov[0, 0]), "lateral", n)
+    # an estimate that is not a valid value, or is mostly noise, is not an identification
+    for name in [k for k in est if k != "_rotor_corr"]:
+        e = est[name]
+        label = {"_E6k3": "E6 k3 (for k3)", "sth_h": "the hover throttle"}.get(name, name)
+        if not (math.isfinite(e.value) and math.isfinite(e.se)) or e.value <= 0:
+            notes.append(f"{label}: the fit gives {e.value:.4g}, not a valid value: the logs do not "
+                         "determine it (kept from the base configuration)")
+            del est[name]
+        elif e.rel_se > max_rel_se:
+            notes.append(f"{label}: {e.value:.4g} +- {100 * e.rel_se:.0f} %: too uncertain to use "
+                         f"(more than {100 * max_rel_se:g} %); kept from the base configuration")
+            del est[name]
+    # E6 without hover: lift balance
+    if "E6" not in est and "E7" in est and "E3/E2" in est:
+        e7, r32 = est["E7"], est["E3/E2"]
+        E6 = p.spc_max / (e7.value * r32.value)
+        est["E6"] = Estimate(E6, E6 * math.hypot(e7.rel_se, r32.rel_se), "lift balance", 0)
+        notes.append("E6 from the lift balance E6 = max(spc) / (E7 E3/E2): the lift hover check is "
+                     "then satisfied by construction")
+    if "_E6k3" in est and "E6" in est:
+        q, e6 = est["_E6k3"], est["E6"]
+        k3 = q.value / e6.value
+        est["k3"] = Estimate(k3, abs(k3) * math.hypot(q.rel_se, e6.rel_se), "yaw", q.samples)
+
+    missing = [k for k in IDENTIFIED if k not in est]
+    if missing:
+        notes.append("not identified (kept from the base configuration): " + ", ".join(missing))
+    corrected, hover_raw, hover_z = _correct(est, p, correction)
+    try:
+        params = _params(p, corrected, fit_e10 and "E10" in est, est)
+    except ValueError as exc:
+        raise UserError(f"the identified values make no valid model ({exc}); check the logs "
+                        "and the base configuration") from None
+    return Identification(estimates=est, corrected=corrected, hover_raw=hover_raw, hover_z=hover_z,
+                          params=params, notes=notes, logs=[lg.source for lg in logs], correction=correction,
+                          servo_alpha=alpha)
+
+
+def _value(est, p, name):
+    if name in est:
+        return est[name].value
+    if name == "E3/E2":
+        return p.E3 / p.E2
+    if name == "sth_h":
+        return p.hover_inputs[4]
+    return getattr(p, name)
+
+
+def _correct(est, p: HelicopterParams, mode: str):
+    """Corrected values of E6, E7, E8, k1, k2, E3/E2, k4 (and k3) satisfying the hover equations."""
+    names = ["E6", "E7", "E8", "k1", "k2", "E3/E2", "k4", "sth_h"]
+    m = np.log([_value(est, p, n) for n in names])
+    rel = np.array([est[n].rel_se if n in est else 0.0 for n in names])
+    known = np.array([n in est for n in names])
+    # log-linear hover equations A m = b
+    A = np.zeros((3, len(names)))
+    b = np.zeros(3)
+    ix = {n: i for i, n in enumerate(names)}
+    A[0, [ix["E7"], ix["E3/E2"], ix["E6"]]] = 1.0           # lift: E7 (E3/E2) E6 = max spc
+    b[0] = math.log(p.spc_max)
+    A[1, [ix["k4"], ix["E8"]]] = [1.0, -1.0]                 # tail: k4 max sph = E8
+    b[1] = -math.log(p.sph_max)
+    A[2, [ix["sth_h"], ix["k2"], ix["k1"], ix["E6"], ix["E7"]]] = [1.0, -1.0, 1.0, -2.0, -1.0]
+    b[2] = -2.0 * math.log(p.E1)                             # throttle: sth^h = k2/k1 (E6/E1)^2 E7
+    names_eq = ("lift", "tail", "throttle")
+    miss = A @ m - b
+    rows = [0, 1] + ([2] if "sth_h" in est else [])
+    # the hover residuals of the raw set, and how many standard errors they are
+    # a value the logs did not give is the base configuration's guess: let the correction move it
+    var = np.where(known, np.maximum(rel, 1e-12) ** 2, 1.0)
+    hover_raw, hover_z = {}, {}
+    for k in rows:
+        hover_raw[names_eq[k]] = float(math.expm1(miss[k]))
+        s = math.sqrt(float(A[k] ** 2 @ var))
+        hover_z[names_eq[k]] = float(miss[k] / s) if s > 0 else 0.0
+    corrected = {n: float(_value(est, p, n)) for n in names}
+    if mode == "none":
+        pass
+    elif mode == "source":
+        corrected["E3/E2"] = p.spc_max / (corrected["E7"] * corrected["E6"])
+        corrected["k4"] = corrected["E8"] / p.sph_max
+    else:
+        Ar, br = A[rows], b[rows]
+        W = np.diag(var)
+        S = Ar @ W @ Ar.T
+        m_c = m - W @ Ar.T @ np.linalg.solve(S, Ar @ m - br)
+        corrected = {n: float(math.exp(v)) for n, v in zip(names, m_c)}
+    # the yaw equation measured E6 k3: keep that product
+    q = est["_E6k3"].value if "_E6k3" in est else p.E6 * p.k3
+    corrected["k3"] = q / corrected["E6"]
+    return corrected, hover_raw, hover_z
+
+
+def _params(p: HelicopterParams, c: dict, fit_e10: bool, est) -> HelicopterParams:
+    upd = {
+        "E6": c["E6"], "E7": c["E7"], "E8": c["E8"], "k1": c["k1"], "k2": c["k2"], "k3": c["k3"],
+        "k4": c["k4"], "E2": p.E3 / c["E3/E2"],
+    }
+    if "E4x/E5x" in est:
+        upd["E4x"] = est["E4x/E5x"].value * p.E5x
+    if "E4y/E5y" in est:
+        upd["E4y"] = est["E4y/E5y"].value * p.E5y
+    if "E9" in est:
+        upd["E9"] = est["E9"].value
+    if fit_e10:
+        upd["E10"] = est["E10"].value
+    return replace(p, **{k: float(v) for k, v in upd.items()})
+
+
+def final_value(ident: Identification, name: str) -> float:
+    """The value of ``name`` (a parameter or a ratio of IDENTIFIED) in the proposed set."""
+    if "/" in name:
+        a, b = name.split("/")
+        return getattr(ident.params, a) / getattr(ident.params, b)
+    if name == "sth_h":
+        return ident.params.hover_inputs[4]
+    return getattr(ident.params, name)
+
+
+def model_toml(ident: Identification) -> str:
+    """The ``[model]`` section of the identified parameters, with the estimates as comments."""
+    from sitl.config import _toml_value
+
+    lines = ["# Model parameters identified by `sitl-tools identify` (hero-sitl) from:"]
+    lines += [f"#   {src}" for src in ident.logs]
+    lines.append(f"# servo lag alpha {ident.servo_alpha:g}; hover correction: {ident.correction}")
+    lines.append("# estimate +- standard error (source), then the value written below:")
+    for name in (*IDENTIFIED, "E10"):
+        e = ident.estimates.get(name)
+        final = final_value(ident, name)
+        if e is None:
+            lines.append(f"#   {name:<8} not identified -> {final:.6g}")
+        else:
+            lines.append(f"#   {name:<8} {e.value:.6g} +- {e.se:.2g} ({e.source}) -> {final:.6g}")
+    for w in ident.warnings():
+        lines.append(f"# WARNING: {w}")
+    lines.append("[model]")
+    for f in fields(HelicopterParams):
+        lines.append(f"{f.name} = {_toml_value(getattr(ident.params, f.name))}")
+    return "\n".join(lines) + "\n"
+
+
+# -- command line -----------------------------------------------------------------------------------
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("logs", nargs="+", metavar="LOG",
+                        help="flight logs (.csv as written by experiment or read by import-log, or .rrd); "
+                             "NAME=PATH names the experiment a log is (default: its '# experiment:' "
+                             "line, else its file name), 'hover' marking the hover log")
+    parser.add_argument("--config", metavar="FILE.toml",
+                        help="base configuration: what the logs cannot tell (E1, E5x, E5y, E3, E10, input "
+                             "ranges, g), the servo lag and the period (default: built-in)")
+    parser.add_argument("--period", type=int, metavar="MS", help="control period in ms (default 50)")
+    parser.add_argument("--servo-alpha", type=positive, metavar="A",
+                        help="servo lag of the logged vehicle (default: the configuration's)")
+    parser.add_argument("--window", type=positive, default=10.0, metavar="S",
+                        help="length of the integration windows (default 10 s)")
+    parser.add_argument("--min-height", type=float, default=0.5, metavar="M",
+                        help="ignore samples at or below this height (on or near the ground; default 0.5 m)")
+    parser.add_argument("--correction", choices=("weighted", "source", "none"), default="weighted",
+                        help="how the hover equations correct the set (default weighted)")
+    parser.add_argument("--fit-e10", action="store_true", help="also write the E10 estimate (default: keep the base E10)")
+    parser.add_argument("--out", metavar="FILE.toml", help="write the corrected set as a [model] configuration")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _parse_logs(items):
+    from tools.experiment import EXPERIMENTS
+
+    out = []
+    for item in items:
+        name, sep, path = item.partition("=")
+        if sep and name in EXPERIMENTS:
+            out.append(read_flight_log(path, name))
+        else:
+            out.append(read_flight_log(item))
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from sitl.config import load_config
+    from sitl.errors import UserError
+    from tools._common import output_path
+
+    config = load_config(args.config)
+    if args.period is not None:
+        config = config.override("dsp", period_ms=args.period)
+    if args.servo_alpha is not None and args.servo_alpha > 1:
+        raise UserError(f"--servo-alpha {args.servo_alpha}: must be in (0, 1]")
+    out = output_path(args.out, "--out") if args.out else None
+    logs = _parse_logs(args.logs)
+    ident = identify(logs, config.model, config.period_s, servo_alpha=args.servo_alpha,
+                     window_s=args.window, min_height_m=args.min_height, correction=args.correction,
+                     fit_e10=args.fit_e10)
+    if out is not None:
+        tmp = out.with_name(out.name + ".tmp")
+        tmp.write_text(model_toml(ident), encoding="utf-8")
+        tmp.replace(out)
+    if args.json:
+        print(json.dumps({
+            "estimates": {k: {"value": e.value, "se": e.se, "source": e.source, "samples": e.samples}
+                          for k, e in ident.estimates.items() if not k.startswith("_")},
+            "corrected": ident.corrected, "hover_residuals": ident.hover_raw, "hover_z": ident.hover_z,
+            "params": {f.name: getattr(ident.params, f.name) for f in fields(HelicopterParams)},
+            "notes": ident.notes, "warnings": ident.warnings(), "out": str(out) if out else None}))
+        return 0
+    print(f"identify: {len(logs)} log(s), servo lag alpha {ident.servo_alpha:g}, period {config.period_s * 1e3:g} ms")
+    print(f"  {'parameter':<9} {'estimate':>12} {'std error':>10} {'rel':>7}  {'source':<13} {'proposed':>12}")
+    for name in (*IDENTIFIED, "E10", "sth_h"):
+        e = ident.estimates.get(name)
+        final = final_value(ident, name)
+        label = "sth^h" if name == "sth_h" else name
+        if e is None:
+            print(f"  {label:<9} {'-':>12} {'':>10} {'':>7}  {'(base)':<13} {final:12.6g}")
+        else:
+            print(f"  {label:<9} {e.value:12.6g} {e.se:10.2g} {100 * e.rel_se:6.2f}%  {e.source:<13} {final:12.6g}")
+    print("  hover equations of the estimates: " + ", ".join(
+        f"{k} {100 * v:+.3f}% ({ident.hover_z[k]:+.1f} sigma)" for k, v in ident.hover_raw.items()))
+    res = ident.params.hover_residuals()
+    print(f"  hover equations of the proposed set ({ident.correction}): lift {res['lift']:+.1e}, "
+          f"tail {res['tail']:+.1e}")
+    for note in ident.notes:
+        print(f"  note: {note}")
+    for w in ident.warnings():
+        print(f"  WARNING: {w}")
+    if out is not None:
+        print(f"  wrote {out} (run it: sitl --config {out})")
+    return 0
