@@ -1,0 +1,106 @@
+"""MAVLink bytes <-> messages with pymavlink, sans IO: feed bytes, get messages; pack messages, get bytes.
+
+A :class:`Decoder` turns what one peer sent into valid messages. UDP
+datagrams are parsed each on its own (:meth:`Decoder.datagram`): a truncated
+frame at the end of one datagram is dropped with it and never glues onto
+the next. Streams (TCP, serial) keep the partial frame between reads
+(:meth:`Decoder.stream`). Garbage, truncated frames, bad CRCs and unknown
+message ids are counted in :class:`DecodeStats` and never raised: only
+frames of known messages with a correct CRC come out, and only they count as
+"valid MAVLink" for deciding whether a sender is a ground station.
+
+An :class:`Encoder` packs messages from the vehicle (system ``--id``,
+component 1) for one peer, with that peer's own sequence numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .dialect import mavlink
+
+__all__ = ["Decoder", "DecodeStats", "Encoder", "MAX_STREAM_BUFFER"]
+
+MAX_STREAM_BUFFER = 4096
+"""A stream's unparsed bytes are bounded (a MAVLink 2 frame is at most 280 bytes)."""
+
+_HEADER_V1 = mavlink.HEADER_LEN_V1
+
+
+@dataclass
+class DecodeStats:
+    """What a decoder has seen: valid messages, bad frames (garbage, CRC), unknown ids, bytes."""
+
+    messages: int = 0
+    bad: int = 0
+    unknown: int = 0
+    bytes: int = 0
+    datagrams: int = 0
+
+
+class Decoder:
+    """Parses one peer's bytes (or one endpoint's datagrams) into valid MAVLink messages."""
+
+    def __init__(self) -> None:
+        self._mav = mavlink.MAVLink(None)
+        self._mav.robust_parsing = True
+        self.stats = DecodeStats()
+
+    def _reset(self) -> None:
+        mav = self._mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = _HEADER_V1 + 2
+        mav.have_prefix_error = False
+
+    def _parse(self, data: bytes) -> list:
+        self.stats.bytes += len(data)
+        try:
+            parsed = self._mav.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on a few malformed headers even when robust
+            self.stats.bad += 1
+            self._reset()
+            return []
+        out = []
+        for msg in parsed:
+            if isinstance(msg, mavlink.MAVLink_bad_data):
+                self.stats.bad += 1
+            elif isinstance(msg, mavlink.MAVLink_unknown):
+                self.stats.unknown += 1
+            else:
+                self.stats.messages += 1
+                out.append(msg)
+        return out
+
+    def datagram(self, data: bytes) -> list:
+        """The valid messages of one UDP datagram, parsed on its own."""
+        self.stats.datagrams += 1
+        self._reset()
+        out = self._parse(data)
+        self._reset()
+        return out
+
+    def stream(self, data: bytes) -> list:
+        """The valid messages completed by ``data`` on a byte stream (partial frames kept)."""
+        out = self._parse(data)
+        mav = self._mav
+        if len(mav.buf) - mav.buf_index > MAX_STREAM_BUFFER:
+            self.stats.bad += 1
+            self._reset()
+        return out
+
+
+class Encoder:
+    """Packs the vehicle's messages for one peer (its own sequence numbers)."""
+
+    def __init__(self, system_id: int, component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1) -> None:
+        self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.messages = 0
+
+    def encode(self, msg) -> bytes:
+        """The MAVLink 2 frame of ``msg`` (advances this peer's sequence number)."""
+        mav = self._mav
+        frame = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        self.messages += 1
+        return bytes(frame)

@@ -1,0 +1,201 @@
+"""The vehicle's state as MAVLink telemetry (NED frame, MAVLink units).
+
+One :class:`Snapshot` per step in which something is due, taken from
+:meth:`Vehicle.dsp_state <sitl.vehicle.Vehicle.dsp_state>` -- what the DSP
+reports, with its sensor noise -- and turned into each message by
+:class:`TelemetryBuilder`. Conversions: the model frame is North-West-Up
+with yaw counter-clockwise; MAVLink is North-East-Down with yaw clockwise,
+so east = -west, down = -up, pitch = -pitch_model, yaw = -yaw_model (roll
+is the same). Times (``time_boot_ms``, ``time_usec``) are the vehicle's
+simulated time since start.
+
+What the model does not have is reported as a constant and documented as
+such: the battery (a full 4S pack: 16.8 V, 100 %) and the GNSS quality
+(3D fix, 12 satellites, HDOP 0.8). The SYS_STATUS health bits report every
+sensor present, enabled and healthy and the pre-arm check passed, which is
+what a ground station (MAVSDK's ``health_all_ok``/``is_armable``, QGC's
+"Ready to fly") needs to accept the vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from sitl.vehicle import DspState, FlightPhase, Vehicle
+
+from .dialect import mavlink as mav
+from .flavour import Flavour, Mode
+
+__all__ = ["Snapshot", "TelemetryBuilder", "SENSORS", "LANDED_STATE", "CAPABILITIES"]
+
+SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+           | mav.MAV_SYS_STATUS_SENSOR_3D_MAG | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+           | mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+           | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+           | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+           | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav.MAV_SYS_STATUS_AHRS | mav.MAV_SYS_STATUS_SENSOR_BATTERY
+           | mav.MAV_SYS_STATUS_PREARM_CHECK)
+"""SYS_STATUS bits: present, enabled and healthy."""
+
+LANDED_STATE = {
+    FlightPhase.LANDED: mav.MAV_LANDED_STATE_ON_GROUND,
+    FlightPhase.TAKING_OFF: mav.MAV_LANDED_STATE_TAKEOFF,
+    FlightPhase.FLYING: mav.MAV_LANDED_STATE_IN_AIR,
+    FlightPhase.LANDING: mav.MAV_LANDED_STATE_LANDING,
+}
+
+CAPABILITIES = (mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+"""AUTOPILOT_VERSION capabilities, plus the flavour's parameter encoding."""
+
+BATTERY_MV = 16800
+BATTERY_CELLS = 4
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The state of one step in MAVLink's terms (NED, SI units, degrees where MAVLink wants them)."""
+
+    time_ms: int
+    lat_e7: int
+    lon_e7: int
+    alt_amsl_mm: int
+    rel_alt_mm: int
+    north_m: float
+    east_m: float
+    down_m: float
+    vn: float
+    ve: float
+    vd: float
+    roll: float
+    pitch: float
+    yaw: float
+    rollspeed: float
+    pitchspeed: float
+    yawspeed: float
+    servos: tuple[int, ...]
+    throttle_pct: int
+    phase: FlightPhase
+    armed: bool
+
+    @property
+    def heading_deg(self) -> float:
+        return math.degrees(self.yaw) % 360.0
+
+    @property
+    def groundspeed(self) -> float:
+        return math.hypot(self.vn, self.ve)
+
+
+def _clamp(value: float, lo: int, hi: int) -> int:
+    return max(lo, min(hi, int(round(value))))
+
+
+class TelemetryBuilder:
+    """Builds the vehicle's MAVLink messages from snapshots and the link's state."""
+
+    def __init__(self, vehicle: Vehicle, flavour: Flavour) -> None:
+        self.vehicle = vehicle
+        self.flavour = flavour
+        self._bounds = vehicle.airframe.params.input_bounds
+
+    def snapshot(self) -> Snapshot:
+        v = self.vehicle
+        s: DspState = v.dsp_state()
+        home = v.home
+        x, y, _ = home.to_model(s.lat_e7 / 1e7, s.lon_e7 / 1e7, 0.0)
+        sth_lo, sth_hi = self._bounds[4]
+        throttle = 100.0 * (s.servos[4] - sth_lo) / (sth_hi - sth_lo)
+        return Snapshot(
+            time_ms=s.dsp_time_ms, lat_e7=s.lat_e7, lon_e7=s.lon_e7,
+            alt_amsl_mm=_clamp(home.alt_m * 1e3 + s.alt_mm, -2**31, 2**31 - 1), rel_alt_mm=s.alt_mm,
+            north_m=x * 1e-3, east_m=-y * 1e-3, down_m=-s.alt_mm * 1e-3,
+            vn=s.v_north_mm_s * 1e-3, ve=s.v_east_mm_s * 1e-3, vd=-s.v_up_mm_s * 1e-3,
+            roll=s.roll_rad, pitch=-s.pitch_rad, yaw=-s.yaw_rad,
+            rollspeed=s.wx_rad_s, pitchspeed=-s.wy_rad_s, yawspeed=-s.wz_rad_s,
+            servos=s.servos, throttle_pct=_clamp(throttle, 0, 100), phase=v.phase, armed=v.armed,
+        )
+
+    # -- identity -------------------------------------------------------------------------
+    def heartbeat(self, mode: Mode):
+        v = self.vehicle
+        base, custom = self.flavour.encode_mode(mode, v.armed)
+        if v.armed or v.phase is not FlightPhase.LANDED:
+            status = mav.MAV_STATE_ACTIVE
+        else:
+            status = mav.MAV_STATE_STANDBY
+        return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_HELICOPTER, self.flavour.autopilot, base, custom,
+                                             status, 3)
+
+    def autopilot_version(self):
+        f = self.flavour
+        encoding = (mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST if f.param_c_cast
+                    else mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+        uid = 0x4845524F00000000 | self.vehicle.robot_id  # "HERO" and the robot id
+        return mav.MAVLink_autopilot_version_message(CAPABILITIES | encoding, f.flight_sw_version, 0, 0, 0,
+                                                     [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)
+
+    # -- streamed state ---------------------------------------------------------------------
+    def sys_status(self, snap: Snapshot):
+        return mav.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, 0, BATTERY_MV, -1, 100,
+                                              0, 0, 0, 0, 0, 0)
+
+    def extended_sys_state(self, snap: Snapshot):
+        return mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_UNDEFINED, LANDED_STATE[snap.phase])
+
+    def global_position_int(self, snap: Snapshot):
+        hdg = _clamp(snap.heading_deg * 100.0, 0, 35999)
+        return mav.MAVLink_global_position_int_message(
+            snap.time_ms, snap.lat_e7, snap.lon_e7, snap.alt_amsl_mm, snap.rel_alt_mm,
+            _clamp(snap.vn * 100, -32768, 32767), _clamp(snap.ve * 100, -32768, 32767),
+            _clamp(snap.vd * 100, -32768, 32767), hdg)
+
+    def local_position_ned(self, snap: Snapshot):
+        return mav.MAVLink_local_position_ned_message(snap.time_ms, snap.north_m, snap.east_m, snap.down_m,
+                                                      snap.vn, snap.ve, snap.vd)
+
+    def attitude(self, snap: Snapshot):
+        return mav.MAVLink_attitude_message(snap.time_ms, snap.roll, snap.pitch, snap.yaw, snap.rollspeed,
+                                            snap.pitchspeed, snap.yawspeed)
+
+    def gps_raw_int(self, snap: Snapshot):
+        speed = snap.groundspeed
+        cog = _clamp(math.degrees(math.atan2(snap.ve, snap.vn)) % 360.0 * 100, 0, 35999) if speed > 0.2 else 0xFFFF
+        return mav.MAVLink_gps_raw_int_message(
+            snap.time_ms * 1000, mav.GPS_FIX_TYPE_3D_FIX, snap.lat_e7, snap.lon_e7, snap.alt_amsl_mm,
+            80, 120, _clamp(speed * 100, 0, 65534), cog, 12, snap.alt_amsl_mm, 500, 800, 200, 0, 0)
+
+    def vfr_hud(self, snap: Snapshot):
+        return mav.MAVLink_vfr_hud_message(snap.groundspeed, snap.groundspeed, _clamp(snap.heading_deg, 0, 359),
+                                           snap.throttle_pct, snap.alt_amsl_mm * 1e-3, -snap.vd)
+
+    def home_position(self, snap: Snapshot | None = None):
+        home = self.vehicle.home
+        time_us = self.vehicle.dsp_time_ms * 1000
+        return mav.MAVLink_home_position_message(
+            _clamp(home.lat_deg * 1e7, -900_000_000, 900_000_000),
+            _clamp(home.lon_deg * 1e7, -1_800_000_000, 1_800_000_000),
+            _clamp(home.alt_m * 1e3, -2**31, 2**31 - 1), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+            time_us)
+
+    def battery_status(self, snap: Snapshot):
+        cell = BATTERY_MV // BATTERY_CELLS
+        voltages = [cell] * BATTERY_CELLS + [0xFFFF] * (10 - BATTERY_CELLS)
+        return mav.MAVLink_battery_status_message(0, mav.MAV_BATTERY_FUNCTION_ALL, mav.MAV_BATTERY_TYPE_LIPO,
+                                                  0x7FFF, voltages, -1, -1, -1, 100, 0,
+                                                  mav.MAV_BATTERY_CHARGE_STATE_OK, [0] * 4, 0, 0)
+
+    def servo_output_raw(self, snap: Snapshot):
+        pwm = []
+        for value, (lo, hi) in zip(snap.servos, self._bounds):
+            pwm.append(_clamp(1000.0 + 1000.0 * (value - lo) / (hi - lo), 0, 0xFFFF))
+        return mav.MAVLink_servo_output_raw_message(snap.time_ms * 1000 & 0xFFFFFFFF, 0, *pwm, *([0] * 11))
+
+    @staticmethod
+    def mission_current(seq: int, total: int, state: int, in_mission_mode: bool):
+        return mav.MAVLink_mission_current_message(seq, total, state, 1 if in_mission_mode else 2)
+
+    @staticmethod
+    def statustext(severity: int, text: str):
+        return mav.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0)
