@@ -284,7 +284,9 @@ def test_flow_control_full_refused_room_and_repeated_every_second():
         ack = bridge.ping()
         answers = acks_and_errors(bridge, mark)
         assert answers == [ErrorReport(7, 0)] * 3 + [ack]
-        assert bridge.messages(FlowControl, since=mark)[0] == FlowControl(False)
+        before_ack = [m for m in bridge.messages(since=mark)[:bridge.messages(since=mark).index(ack)]
+                      if isinstance(m, FlowControl)]
+        assert before_ack[-1] == FlowControl(False)  # (a repeat of 1 may come before the waypoints)
         assert r.on_sim(lambda v: [w.x_mm for w in v.buffer]) == [1000.0 * (1 + k) for k in range(4)]
         # while nothing changes, flow control is repeated every simulated second
         wait_status(bridge, lambda s: s.queued == 4, "4 queued")
