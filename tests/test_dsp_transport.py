@@ -168,10 +168,18 @@ def test_spec_vectors_both_ways_byte_for_byte():
             bridge.wait_for(lambda m: not isinstance(m, (StateReport, FlowControl)), T, mark)
             assert bytes.fromhex(answer) in bridge.raw_bytes(), sent
         # PING token 0xDEADBEEF: the token back, and the DSP time
-        ack = bridge.request(Ping(0xDEADBEEF))
-        assert isinstance(ack, PingAck) and ack.token == 0xDEADBEEF
-        raw = bridge.raw_bytes()
-        assert bytes.fromhex("24 41 09 30 EF BE AD DE") in raw
+        mark = bridge.cursor
+        bridge.send_raw(bytes.fromhex("24 43 05 30 EF BE AD DE 50"))
+        ack = bridge.wait_for_type(PingAck, T, mark)
+        assert ack.token == 0xDEADBEEF and ack.dsp_time_ms % 50 == 0
+        assert encode(ack) in bridge.raw_bytes() and encode(ack).startswith(bytes.fromhex("24 41 09 30 EF BE AD DE"))
+        # the simulator's own state frames with mask 0x0041 have the layout of the spec's state vector
+        bridge.request(WritePort16(10000, 0x41))
+        state = bridge.wait_for_type(StateReport, T, bridge.cursor)
+        frame = encode(state)
+        assert frame.startswith(bytes.fromhex("24 53 17 41 00")) and frame in bridge.raw_bytes()
+        assert (state.position.lat_e7, state.position.lon_e7, state.position.alt_mm) == (374106000, -60023000, 0)
+        assert (state.status.flying, state.status.capacity) == (0, 1)
         # the geographic vector fills the 1-waypoint buffer: "flow control: buffer full"
         mark = bridge.cursor
         bridge.send_raw(bytes.fromhex("24 47 10 90 67 4C 16 28 1F 6C FC 10 27 00 00 00 00 00 00 6A"))
