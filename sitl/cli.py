@@ -52,7 +52,8 @@ def add_vehicle_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--period", type=int, metavar="MS", help="control period in ms (default 50)")
     g.add_argument("--seed", type=int, metavar="N", help="seed of every random draw (default 0)")
     g.add_argument("--kappa-file", metavar="FILE.npz",
-                   help="fly the gain table in FILE (sitl-tools gains); implies --kappa table")
+                   help="fly the gain table in FILE (sitl-tools gains); implies --kappa table. A table "
+                        "for another period is refused, one for other model parameters flown with a warning")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -8,7 +8,6 @@ only the design model.
 """
 
 import json
-import math
 import shutil
 import subprocess
 import sys

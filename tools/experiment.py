@@ -10,7 +10,7 @@ name                manoeuvre                                                  i
 hover               hold a hover as still as possible                          E6, E7, E8
 throttle-rotor      throttle steps, the rest held near hover                   k1
 collective-rotor    collective steps, throttle held                            k2 (E1 known)
-vertical            smooth climbs and descents on the collective               E3/E2
+vertical            smooth climbs and descents (+-3 m), flown on the loops      E3/E2
 cyclic              doublets on the cyclic x, then on the cyclic y             E4x/E5x, E4y/E5y
 tail-turn           turns on the tail rotor alone, collective held             E9
 collective-turn     turns on the collective, tail rotor held                   k3
@@ -39,15 +39,14 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from model.params import INPUT_NAMES, OUTPUT_NAMES
 from tools._common import positive
-from tools.flightlog import FlightLog, VARIABLES, from_model_units
+from tools.flightlog import FlightLog, from_model_units
 
 __all__ = ["add_arguments", "run", "EXPERIMENTS", "Experiment", "fly_experiment", "fly_all",
            "parse_noise", "NOISE_PRESETS", "PilotDesign"]
@@ -373,6 +372,8 @@ def _noise_arg(text: str) -> dict[str, float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = __doc__
     parser.add_argument("name", choices=[*EXPERIMENTS, "all"], metavar="NAME",
                         help="one of: " + ", ".join(EXPERIMENTS) + "; or all")
     parser.add_argument("--out", metavar="FILE.csv",
@@ -445,7 +446,7 @@ def run(args: argparse.Namespace) -> int:
             import_log(path, rrd)
             extra = f" and {rrd}"
         y = log.columns
-        print(f"experiment {exp.number} ({name}: {exp.title}; identifies {exp.identifies}): "
+        print(f"experiment {exp.number}, {exp.title} (identifies {exp.identifies}): "
               f"{len(log)} rows, {log.t[-1]:.1f} s -> {path}{extra}")
         print(f"  altitude {y['z'].min():.2f}..{y['z'].max():.2f} m, heading "
               f"{math.degrees(y['Bz'].min()):.0f}..{math.degrees(y['Bz'].max()):.0f} deg, "

@@ -45,6 +45,7 @@ class ClosedFormCheck:
 def check_closed_form(table, params, period_s, Q, R, rel_tol: float = 1e-9) -> ClosedFormCheck:
     """Compare every tabulated yaw and its opposite with the closed form."""
     from model.kappa import ExactKappa, SymmetryError
+    from model.units import W360
 
     try:
         exact = ExactKappa(params, period_s, Q, R)
@@ -58,7 +59,7 @@ def check_closed_form(table, params, period_s, Q, R, rel_tol: float = 1e-9) -> C
     scale = np.where(scale > 0, scale, 1.0)
     err = max(float(np.max(np.abs(table.values - pos) / scale)),
               float(np.max(np.abs(flipped - neg) / scale)))
-    n = len(np.unique(np.mod(np.concatenate([yaws, -yaws]), 4096)))
+    n = len(np.unique(np.mod(np.concatenate([yaws, -yaws]), W360)))
     return ClosedFormCheck(True, "", err, n, bool(err <= rel_tol))
 
 
@@ -85,6 +86,8 @@ def _step(text: str) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = __doc__
     parser.add_argument("--out", required=True, metavar="FILE.npz", help="where to write the table")
     parser.add_argument("--step", type=_step, default=1, metavar="N",
                         help="tabulate every N yaw steps (default 1: all 2049 yaws of 0..W360/2; "

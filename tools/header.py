@@ -12,8 +12,9 @@ double K_i_j[]`` per yaw-dependent gain (1-based indices as the source's
 which normalises any integer yaw into (-W360/2, W360/2], indexes the tables
 (interpolating linearly between samples of a coarse table exactly as
 :meth:`model.kappa.GainTable.lookup` does) and applies each gain's parity
-for negative yaws. Values are written with 17 significant digits, so the C
-gains are the Python ones bit for bit.
+for negative yaws. Values are written with 17 significant digits, so at the
+tabulated yaws the C gains are the Python ones bit for bit (between samples
+of a coarse table they agree to rounding).
 """
 
 from __future__ import annotations
@@ -154,6 +155,8 @@ static inline void kappa(int x9, double K[KIS_NU][KIS_NX])
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = __doc__
     parser.add_argument("table", metavar="FILE", help="a gain table written by sitl-tools gains")
     parser.add_argument("--out", required=True, metavar="Kis.h", help="the header to write ('-': standard output)")
 

@@ -54,7 +54,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
@@ -569,8 +568,6 @@ def final_value(ident: Identification, name: str) -> float:
 
 def model_toml(ident: Identification) -> str:
     """The ``[model]`` section of the identified parameters, with the estimates as comments."""
-    from sitl.config import _toml_value
-
     lines = ["# Model parameters identified by `sitl-tools identify` (hero-sitl) from:"]
     lines += [f"#   {src}" for src in ident.logs]
     lines.append(f"# servo lag alpha {ident.servo_alpha:g}; hover correction: {ident.correction}")
@@ -586,13 +583,16 @@ def model_toml(ident: Identification) -> str:
         lines.append(f"# WARNING: {w}")
     lines.append("[model]")
     for f in fields(HelicopterParams):
-        lines.append(f"{f.name} = {_toml_value(getattr(ident.params, f.name))}")
+        v = getattr(ident.params, f.name)
+        lines.append(f"{f.name} = {v if isinstance(v, int) else repr(float(v))}")
     return "\n".join(lines) + "\n"
 
 
 # -- command line -----------------------------------------------------------------------------------
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = __doc__
     parser.add_argument("logs", nargs="+", metavar="LOG",
                         help="flight logs (.csv as written by experiment or read by import-log, or .rrd); "
                              "NAME=PATH names the experiment a log is (default: its '# experiment:' "

@@ -68,6 +68,8 @@ def _matrix(name: str, M, rows, cols) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = __doc__
     parser.add_argument("--yaw", type=finite, default=0.0, metavar="STEPS",
                         help="heading of the hover point, steps from North counter-clockwise "
                              "(W360 = 4096 per turn; default 0, as lin0)")

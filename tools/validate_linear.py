@@ -174,6 +174,8 @@ def _amplitudes(text: str) -> tuple[float, ...]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = __doc__
     parser.add_argument("--yaw", type=finite, action="append", metavar="STEPS",
                         help="heading of the hover point (repeatable; default 0 and 700: a generic "
                              "heading exercises both the sine and cosine terms)")
