@@ -512,3 +512,44 @@ def test_lockstep_runs_are_unchanged_by_call_soon():
         return np.array(vehicle.airframe.outputs())
 
     np.testing.assert_array_equal(flight(False), flight(True))
+
+
+# --------------------------------------------------------------------------- sitl-tools bridge's command language
+
+
+@pytest.mark.parametrize("line, message", [
+    ("mask 0x7f", WritePort16(10000, 0x7F)),
+    ("state on", StateTxOn()),
+    ("STATE off", StateTxOff()),
+    ("speed 1500", WritePort32(10119, 1500)),
+    ("takeoff", WritePort16(10121, 1)),
+    ("land  # comment", WritePort16(10122, 1)),
+    ("hover", Hover()),
+    ("resume", Resume()),
+    ("clear", ClearWaypoints()),
+    ("ping 0xDEADBEEF", Ping(0xDEADBEEF)),
+    ("read 10119", ReadPort(10119)),
+    ("write16 10000 65", WritePort16(10000, 65)),
+    ("write32 10119 -1", WritePort32(10119, -1)),
+    ("geo 37.4106 -6.0023 10 0", GeoWaypoint(374106000, -60023000, 10000, 0.0)),
+    ("xyz 5 -2.5 3 1.5", CartesianWaypoint(5.0, -2.5, 3.0, 1.5)),
+])
+def test_bridge_tool_commands_encode_the_spec_messages(line, message):
+    from tools.bridge import parse_command
+
+    assert parse_command(line).message == message
+
+
+def test_bridge_tool_raw_frame_and_malformed_lines():
+    from tools.bridge import parse_command
+
+    assert parse_command("raw 24 43 01 10 AC").data == hexb("24 43 01 10 AC")
+    assert parse_command("frame C 10").data == hexb("24 43 01 10 AC")
+    assert parse_command("frame 0x5A").data == encode_frame(0x5A, b"")
+    assert parse_command("wait queued 3").arg == ("queued", 3)
+    assert parse_command("wait ack ping").arg == ("ack", 0x30)
+    assert parse_command("").kind == "empty" and parse_command("q").kind == "quit"
+    for bad in ("fly", "mask", "mask 0x10000", "state maybe", "ping -1", "geo 1 2", "raw zz", "wait soon",
+                "wait queued", "sleep -1", "write16 1", "geo 400 0 0 0"):
+        with pytest.raises(ValueError):
+            parse_command(bad)
