@@ -602,7 +602,7 @@ def test_sitl_prints_the_path_injects_errors_from_the_console_and_quits_cleanly(
         assert [line for line in proc.lines["out"] if line] == [f"DSP pseudo-terminal: {proc.path}"]
 
 
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=lambda s: s.name)
 def test_sitl_stops_cleanly_on_a_signal_and_keeps_running_with_stdin_at_eof(signum):
     with sitl("--speedup", "20", stdin=subprocess.DEVNULL) as proc, BridgeClient.open(proc.path) as bridge:
         proc.wait_line("err", r"console input ended")
