@@ -135,15 +135,31 @@ class SimThread:
 class Gcs:
     """A pymavlink ground station on its own UDP socket (udpout to the vehicle's udpin)."""
 
-    def __init__(self, port: int, system_id: int = 255, component_id: int = 190, host="127.0.0.1") -> None:
-        self.conn = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=system_id,
-                                               source_component=component_id, dialect="common")
+    def __init__(self, port: int | None = None, system_id: int = 255, component_id: int = 190,
+                 url: str | None = None) -> None:
+        url = url or f"udpout:127.0.0.1:{port}"
+        self.conn = mavutil.mavlink_connection(url, source_system=system_id, source_component=component_id,
+                                               dialect="common")
         self.mav = self.conn.mav
         self.target_system = 1
         self.backlog = []
 
+    @classmethod
+    def listening(cls, **kw) -> "Gcs":
+        """A ground station listening on a free UDP port of 127.0.0.1 (see ``port``), as QGC does on 14550."""
+        return cls(url="udpin:127.0.0.1:0", **kw)
+
+    @property
+    def port(self) -> int:
+        return self.conn.port.getsockname()[1]
+
     def close(self) -> None:
         self.conn.close()
+
+    def flush(self, seconds: float = 0.1) -> None:
+        """Forget what arrived so far (stale requests and answers)."""
+        self.backlog.clear()
+        self.collect(seconds)
 
     def heartbeat(self) -> None:
         self.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)

@@ -9,7 +9,7 @@ import struct
 
 import pytest
 
-from tests.mavlink_support import HOME, NAN, geo, item, model_xy, speed, waypoint
+from mavlink_support import HOME, NAN, geo, item, model_xy, speed, waypoint
 
 from protocol.mavlink import endpoints as ep
 from protocol.mavlink.codec import Decoder, Encoder
