@@ -15,12 +15,12 @@ import time
 
 import pytest
 
-from mavlink_support import (HOME, NAN, Gcs, LossyRelay, SimThread, geo, item, model_xy, running, speed,
+from mavlink_support import (HOME, NAN, Gcs, LossyRelay, geo, item, model_xy, running, speed,
                              wait_until, waypoint)
 
 from protocol.mavlink.codec import Decoder, Encoder
 from protocol.mavlink.dialect import mavlink as mav
-from protocol.mavlink.flavour import FLAVOURS, Mode
+from protocol.mavlink.flavour import FLAVOURS
 from protocol.mavlink.streams import DEFAULT_RATES_HZ
 from sitl.vehicle import FlightPhase
 
