@@ -569,6 +569,53 @@ def test_requests_timesync_ping_ftp_and_injected_errors():
     assert any("DSP error 42 (detail 7)" in t.text for t in h.take("STATUSTEXT"))
 
 
+def test_command_int_frames_and_standard_modes():
+    h = Harness("px4")
+
+    def command_int(command, frame, params=(0, 0, 0, 0), x=0, y=0, z=0.0):
+        h.send(mav.MAVLink_command_int_message(1, 1, frame, command, 0, 0, *params, x, y, z))
+        ack = [m for m in h.take("COMMAND_ACK") if m.command == command]
+        assert len(ack) == 1
+        return ack[0].result
+
+    assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == A
+    # COMMAND_INT's altitude follows its frame: 4 m above home, whatever the flavour's COMMAND_LONG convention
+    assert command_int(mav.MAV_CMD_NAV_TAKEOFF, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (0, 0, 0, NAN), z=4.0) == A
+    h.run_until(lambda: h.vehicle.phase is FlightPhase.FLYING, 2000)
+    assert h.vehicle.airframe.outputs()[2] == pytest.approx(4000, abs=350)
+    lat, lon = geo(HOME, 6, -4)
+    assert command_int(mav.MAV_CMD_DO_REPOSITION, mav.MAV_FRAME_GLOBAL_INT, (-1, 1, 0, NAN), lat, lon,
+                       HOME.alt_m + 7.0) == A
+    wp = h.vehicle.active or h.vehicle.buffer[0]
+    assert (wp.x_mm, wp.y_mm) == pytest.approx(model_xy(HOME, lat, lon), abs=20) and wp.z_mm == pytest.approx(7000)
+    assert command_int(mav.MAV_CMD_DO_REPOSITION, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (-1, 0, 0, 0.0),
+                       lat, lon, 3.0) == A
+    assert h.vehicle.active is None and [w.z_mm for w in h.vehicle.buffer] == [pytest.approx(3000)]  # replaced
+    assert h.command(mav.MAV_CMD_DO_SET_STANDARD_MODE, mav.MAV_STANDARD_MODE_POSITION_HOLD) == A
+    assert h.link.mode is Mode.HOLD and h.vehicle.hover
+    assert h.command(mav.MAV_CMD_DO_SET_STANDARD_MODE, 99) == D
+    assert h.command(mav.MAV_CMD_DO_SET_STANDARD_MODE, mav.MAV_STANDARD_MODE_LAND) == A
+    assert h.link.mode is Mode.LAND and h.vehicle.phase is FlightPhase.LANDING
+
+
+def test_protocol_version_handshake():
+    from pymavlink.generator.mavcrc import x25crc
+
+    h = Harness("px4")
+    for request in ((mav.MAV_CMD_REQUEST_PROTOCOL_VERSION, 1), (mav.MAV_CMD_REQUEST_MESSAGE, 300)):
+        h.link.receive("gcs", Decoder().datagram(pack(mav.MAVLink_command_long_message(1, 1, request[0], 0,
+                                                                                         request[1], 0, 0, 0, 0,
+                                                                                         0, 0)))[0], 0.0)
+        out = [msg for _, msg in h.link.take_output()]
+        assert out[0].get_type() == "COMMAND_ACK" and out[0].result == A
+        frame = Encoder(1).encode(out[1])
+        assert frame[0] == 0xFD and frame[7:10] == bytes([44, 1, 0])  # message id 300, MAVLink 2
+        crc = x25crc(frame[1:-2])
+        crc.accumulate([217])
+        assert crc.crc == frame[-2] | frame[-1] << 8
+        assert frame[10:15] == bytes([200, 0, 100, 0, 200])  # 2.0, 1.0, 2.0 (the zero hashes truncated)
+
+
 def test_messages_for_other_systems_or_components_are_ignored():
     h = Harness("px4")
     h.send(mav.MAVLink_command_long_message(2, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))

@@ -13,15 +13,48 @@ connection made in the same process (tests, tools) speaks MAVLink 2 as well.
 from __future__ import annotations
 
 import os
+import struct
 
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-__all__ = ["mavlink", "MAV_COMP_ID_AUTOPILOT1", "param_id_text", "NAN"]
+__all__ = ["mavlink", "MAV_COMP_ID_AUTOPILOT1", "param_id_text", "NAN", "ProtocolVersion",
+           "MAVLINK_MSG_ID_PROTOCOL_VERSION"]
 
 MAV_COMP_ID_AUTOPILOT1 = mavlink.MAV_COMP_ID_AUTOPILOT1
 NAN = float("nan")
+
+MAVLINK_MSG_ID_PROTOCOL_VERSION = 300
+
+
+class ProtocolVersion(mavlink.MAVLink_message):
+    """PROTOCOL_VERSION (id 300): the MAVLink 2 handshake QGroundControl asks for.
+
+    Part of MAVLink's ``standard`` set but missing from pymavlink 2.4's
+    ``common``; only sent, so only packing is defined. Wire order: the three
+    uint16 versions, then the two 8-byte hashes (CRC extra 217).
+    """
+
+    id = MAVLINK_MSG_ID_PROTOCOL_VERSION
+    msgname = "PROTOCOL_VERSION"
+    fieldnames = ["version", "min_version", "max_version", "spec_version_hash", "library_version_hash"]
+    crc_extra = 217
+    _struct = struct.Struct("<HHH8B8B")
+
+    def __init__(self, version: int = 200, min_version: int = 100, max_version: int = 200) -> None:
+        mavlink.MAVLink_message.__init__(self, self.id, self.msgname)
+        self._fieldnames = self.fieldnames
+        self._instance_field = None
+        self._instance_offset = -1
+        self.version, self.min_version, self.max_version = version, min_version, max_version
+        self.spec_version_hash = [0] * 8
+        self.library_version_hash = [0] * 8
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        payload = self._struct.pack(self.version, self.min_version, self.max_version, *self.spec_version_hash,
+                                    *self.library_version_hash)
+        return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
 
 
 def param_id_text(param_id: object) -> str:

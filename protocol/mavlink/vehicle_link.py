@@ -36,7 +36,7 @@ from sitl.vehicle import FlightPhase, Vehicle, Waypoint
 from model.units import normalize_rad, rad_to_steps
 
 from . import commands as cmds
-from .dialect import MAV_COMP_ID_AUTOPILOT1
+from .dialect import MAV_COMP_ID_AUTOPILOT1, MAVLINK_MSG_ID_PROTOCOL_VERSION, ProtocolVersion
 from .dialect import mavlink as mav
 from .executor import ARRIVED_MM, MissionExecutor, check_item
 from .flavour import Flavour, Mode
@@ -312,6 +312,9 @@ class VehicleLink:
         if c == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             after.append((peer, self.telemetry.autopilot_version()))
             return ACCEPTED
+        if c == mav.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+            after.append((peer, ProtocolVersion()))
+            return ACCEPTED
         if c == mav.MAV_CMD_REQUEST_MESSAGE:
             msg = self._requested_message(p(1), state)
             if msg is None:
@@ -339,6 +342,8 @@ class VehicleLink:
         msg_id = int(msg_id)
         if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return self.telemetry.autopilot_version()
+        if msg_id == MAVLINK_MSG_ID_PROTOCOL_VERSION:
+            return ProtocolVersion()
         if msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT:
             return self.telemetry.heartbeat(self.mode)
         if msg_id == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
