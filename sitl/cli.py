@@ -173,6 +173,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, UserError) as exc:
         print(f"sitl: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader of our output went away (``| head``)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
@@ -183,13 +186,13 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
     vehicle = build_vehicle(config, home=home, heading_rad=args.heading, robot_id=args.id,
                             gain_table=gain_table_from_args(args, config))
     participants = []
-    transport = make_transport(args.transport, args, config)
-    if transport is not None:
-        participants.append(transport)
-    if args.record or args.rerun or args.rerun_connect:
+    if args.record or args.rerun or args.rerun_connect:  # first, so the transports can log to it
         from sitl.recording import make_recorder
 
         participants.append(make_recorder(args, config, vehicle))
+    transport = make_transport(args.transport, args, config)
+    if transport is not None:
+        participants.append(transport)
     clock = make_clock(config.period_s, config.sim.speedup)
     sim = Simulation(vehicle, clock, participants, duration_s=config.sim.duration_s)
 

@@ -108,6 +108,13 @@ class Simulation:
         self._calls: queue.SimpleQueue[Callable[[Vehicle], None]] = queue.SimpleQueue()
         self._stop = threading.Event()
         self.stop_reason = ""
+        self.recorder = None
+        """The recording participant once it has started (it sets this), else None.
+
+        Transports add their own events to the recording through it
+        (``sim.recorder.log_event(text, level, source)``, ``log_error``); the
+        command lines start the recorder first so it is there for them.
+        """
 
     def call_soon(self, fn: Callable[[Vehicle], None]) -> None:
         """Run ``fn(vehicle)`` in the simulation thread before the next step (thread-safe).

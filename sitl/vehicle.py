@@ -292,23 +292,21 @@ class Vehicle:
         self._set_armed(False)
 
     def take_off(self, height_mm: float | None = None) -> None:
-        """Climb to ``height_mm`` (default: the take-off height); only on the ground."""
+        """Climb to ``height_mm`` (default: the take-off height); only on the ground. Ends a hover."""
         if self.phase is not FlightPhase.LANDED:
             raise DspError(ErrorCode.TAKEOFF_REFUSED, PORT_TAKEOFF, f"take-off refused: {self.phase.value}")
         height = self.takeoff_height_mm if height_mm is None else height_mm
         if not (math.isfinite(height) and 0 < height <= self.config.max_altitude_m * 1e3):
             raise DspError(ErrorCode.VALUE_OUT_OF_RANGE, PORT_TAKEOFF,
                            f"take-off height {height} mm outside (0, {self.config.max_altitude_m * 1e3:g}]")
+        self._clear_hover()
         self._set_armed(True)
         self._target_height_mm = height
         self._set_phase(FlightPhase.TAKING_OFF)
-        if self.hover:
-            self.airframe.hold()
-        else:
-            self.airframe.vertical(height)
+        self.airframe.vertical(height)
 
     def land(self) -> None:
-        """Land where the vehicle is, dropping every waypoint; only while flying.
+        """Land where the vehicle is, dropping every waypoint; only while flying. Ends a hover.
 
         Asking again while already landing changes nothing.
         """
@@ -317,11 +315,9 @@ class Vehicle:
         if self.phase is not FlightPhase.FLYING:
             raise DspError(ErrorCode.LANDING_REFUSED, PORT_LANDING, f"landing refused: {self.phase.value}")
         self._drop_waypoints()
+        self._clear_hover()
         self._set_phase(FlightPhase.LANDING)
-        if self.hover:
-            self.airframe.hold()
-        else:
-            self.airframe.vertical(LANDING_TARGET_MM)
+        self.airframe.vertical(LANDING_TARGET_MM)
 
     # -- hover, resume, clear -------------------------------------------------
     def set_hover(self, hover: bool) -> None:
@@ -336,6 +332,12 @@ class Vehicle:
             self.airframe.hold()
         else:
             self._resume_order()
+
+    def _clear_hover(self) -> None:
+        # take-off and landing are explicit orders: they end a hover
+        if self.hover:
+            self.hover = False
+            self._emit(ev.HoverChanged, False)
 
     def _resume_order(self) -> None:
         if self.phase is FlightPhase.TAKING_OFF:

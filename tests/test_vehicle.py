@@ -198,3 +198,15 @@ def test_force_disarm_in_the_air_stops_the_motors():
     v.disarm(force=True)
     run_until(v, lambda v: v.phase is FlightPhase.LANDED, 10)
     assert not v.armed and position(v)[2] == 0.0
+
+
+def test_landing_ends_a_hover():
+    v = make_vehicle()
+    v.set_hover(True)  # on the ground: the flag is kept, nothing moves
+    v.take_off()
+    assert not v.hover
+    run_until(v, lambda v: v.flying, 30)
+    v.set_hover(True)
+    v.land()
+    assert not v.hover and not v.dsp_state().hover
+    run_until(v, lambda v: v.phase is FlightPhase.LANDED, 40)

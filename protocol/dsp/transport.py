@@ -48,7 +48,7 @@ from sitl.simulation import Participant, Simulation
 from . import messages as m
 from .encoder import encode
 from .ports import DEFAULT_BAUD, PtyPort, open_serial, write_all
-from .receiver import Direction, Receiver
+from .receiver import Direction, FrameError, Receiver
 from .session import DspSession
 
 __all__ = ["DspTransport", "Outbox", "TransportStats", "make_transport", "announce_stdout"]
@@ -268,17 +268,28 @@ class DspTransport(Participant):
     def _service(self) -> None:
         """Execute every frame the reader has decoded, then hand the answers to the writer."""
         session = self.session
+        recorder = self._sim.recorder if self._sim is not None else None
         while True:
             try:
                 frames = self._inbox.get_nowait()
             except queue.Empty:
                 break
+            if recorder is not None:
+                for frame in frames:
+                    recorder.log_event(f"from Bridge: {frame}", "WARN" if isinstance(frame, FrameError)
+                                       else "INFO", source="dsp")
             session.receive_all(frames)
         self._flush()
 
     def _flush(self) -> None:
         outbox = self._outbox
+        recorder = self._sim.recorder if self._sim is not None else None
         for message in self.session.take_outgoing():
+            if recorder is not None and type(message) is not m.StateReport:
+                if type(message) is m.ErrorReport:
+                    recorder.log_error(message.code, message.detail, source="dsp", context="sent to the Bridge")
+                else:
+                    recorder.log_event(f"to Bridge: {message}", source="dsp")
             try:
                 frame = encode(message)
             except (ValueError, TypeError):  # a bug, not the Bridge's fault: report, keep flying
