@@ -135,8 +135,18 @@ class MavlinkTransport(Participant):
         self._sim = sim
         now = time.monotonic()
         self.link = VehicleLink(sim.vehicle, self.flavour, now)
-        for ep in self.endpoints:
-            self._open(ep, now)
+        try:
+            for ep in self.endpoints:
+                self._open(ep, now)
+        except BaseException:  # close what did open: the simulation never calls close() for us now
+            for ep in self.endpoints:
+                if ep.sock is not None:
+                    ep.sock.close()
+            for stream in list(self._streams.values()):
+                self._close_stream(stream, announce=False)
+            for fd in (self._wake_r, self._wake_w):
+                os.close(fd)
+            raise
         self._selector.register(self._wake_r, selectors.EVENT_READ, ("wake", None))
         self._thread.start()
         # streams opened at start (tcp out, serial) are announced from the IO thread's inbox
