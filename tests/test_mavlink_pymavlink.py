@@ -15,7 +15,7 @@ import time
 
 import pytest
 
-from mavlink_support import (HOME, NAN, Gcs, LossyRelay, geo, item, model_xy, running, speed,
+from mavlink_support import (HOME, NAN, Gcs, LossyRelay, SimThread, geo, item, model_xy, running, speed,
                              wait_until, waypoint)
 
 from protocol.mavlink.codec import Decoder, Encoder
@@ -259,6 +259,28 @@ def test_every_error_path():
         assert sim.vehicle.phase is FlightPhase.FLYING
         gcs.close()
         other.close()
+
+
+def test_commands_and_answers_go_into_the_recording():
+    class Recorder:
+        def __init__(self):
+            self.events = []
+
+        def log_event(self, text, level="INFO", source="transport", time_s=None):
+            self.events.append((source, level, text))
+
+    sim = SimThread()
+    sim.sim.recorder = Recorder()  # what the recording participant sets when it starts
+    with sim:
+        gcs = Gcs(sim.port())
+        gcs.connect()
+        assert gcs.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == D
+        wait_until(lambda: any("COMMAND_ACK" in t for _, _, t in sim.sim.recorder.events), 5, what="the ACK")
+        events = sim.sim.recorder.events
+        assert any(s == "mavlink" and "COMMAND_LONG" in t and t.startswith("from 127.0.0.1:") for s, _, t in events)
+        assert any(level == "WARN" and "COMMAND_ACK" in t for _, level, t in events)
+        assert not any("ATTITUDE" in t for _, _, t in events)
+        gcs.close()
 
 
 # -- robustness -------------------------------------------------------------------------------------------------------------

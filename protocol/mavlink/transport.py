@@ -63,6 +63,12 @@ RECV_BATCH = 256
 """Datagrams read from one socket before the IO thread looks at the others."""
 RECONNECT_INTERVAL_S = 1.0
 
+_RECORDED_IN = frozenset({"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "MISSION_COUNT", "MISSION_CLEAR_ALL",
+                          "MISSION_SET_CURRENT", "PARAM_SET"})
+_RECORDED_OUT = frozenset({"COMMAND_ACK", "MISSION_ACK", "STATUSTEXT", "MISSION_ITEM_REACHED"})
+"""What goes into a recording (``--record``) as text events: commands and their answers, mission
+events -- not the telemetry nor each item of a mission transfer."""
+
 
 @dataclass
 class TransportStats:
@@ -194,12 +200,15 @@ class MavlinkTransport(Participant):
 
     def _drain(self, now: float) -> None:
         link = self.link
+        recorder = self._sim.recorder if self._sim is not None else None
         while True:
             try:
                 kind, peer, payload = self._inbox.get_nowait()
             except queue.Empty:
                 return
             if kind == "msg":
+                if recorder is not None and payload.get_type() in _RECORDED_IN:
+                    recorder.log_event(f"from {_peer_name(peer)}: {payload}", source="mavlink")
                 link.receive(peer, payload, now)
             elif kind == "connected":
                 link.add_peer(peer, now, announced=True)
@@ -211,6 +220,12 @@ class MavlinkTransport(Participant):
         out = self.link.take_output()
         if not out:
             return
+        recorder = self._sim.recorder if self._sim is not None else None
+        if recorder is not None:
+            for peer, msg in out:
+                if msg.get_type() in _RECORDED_OUT:
+                    recorder.log_event(f"to {_peer_name(peer) if peer is not None else 'all'}: {msg}",
+                                       _level(msg), source="mavlink")
         peers = self.link.peers
         frames: dict[object, list[bytes]] = {}
         for peer, msg in out:
@@ -499,6 +514,26 @@ class MavlinkTransport(Participant):
                 self._connect_tcp(ep, now)
             else:
                 self._open_serial(ep, now)
+
+
+def _peer_name(peer) -> str:
+    """A peer as people read it: ``127.0.0.1:14550``, ``tcp#3``, the serial device."""
+    if isinstance(peer, tuple) and len(peer) == 2 and isinstance(peer[1], tuple):
+        return f"{peer[1][0]}:{peer[1][1]}"
+    if isinstance(peer, tuple) and len(peer) == 3:
+        return peer[2] if peer[1] == "serial" else f"tcp#{peer[2]}"
+    return str(peer)
+
+
+def _level(msg) -> str:
+    kind = msg.get_type()
+    if kind == "COMMAND_ACK":
+        return "INFO" if msg.result == 0 else "WARN"
+    if kind == "MISSION_ACK":
+        return "INFO" if msg.type == 0 else "WARN"
+    if kind == "STATUSTEXT":
+        return "ERROR" if msg.severity <= 3 else "WARN" if msg.severity == 4 else "INFO"
+    return "INFO"
 
 
 def _resolve(host: str, port: int, kind: int) -> tuple[int, tuple]:
