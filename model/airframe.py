@@ -11,6 +11,8 @@ Units: mm, mm/s, steps, steps/s, rpm, servo units, s.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from model.controller import LqrController
@@ -41,6 +43,8 @@ class Airframe:
     saturated: bool
 
     def step(self) -> None: ...
+    def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None) -> None:
+        """Fly with new guidance parameters (and servo lag, where the model has one) from now on."""
     def idle(self) -> None: ...
     def hold(self) -> None: ...
     def vertical(self, z_mm: float) -> None: ...
@@ -84,6 +88,12 @@ class MarvinAirframe(Airframe):
         # On the ground: no collective, cyclic centred, tail neutral, throttle
         # closed -- with spc = sth = 0 the rotor keeps its speed (Ec 4.4.1).
         return (float(p.spc_min), 0.0, 0.0, float(p.E8), float(p.sth_min))
+
+    def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None) -> None:
+        self.guidance.params = guidance
+        if servo_alpha is not None:
+            self.params = replace(self.params, servo_alpha=servo_alpha)
+            self.plant.set_params(self.params)
 
     # orders
     def idle(self) -> None:

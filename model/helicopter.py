@@ -40,9 +40,22 @@ class HelicopterModel:
                  inputs: tuple[float, ...] | None = None) -> None:
         if not (math.isfinite(period_s) and period_s > 0):
             raise ValueError(f"period must be a finite number of seconds > 0, got {period_s!r}")
-        self.params = params
         self.period_s = period_s
-        p, T = params, period_s
+        self.set_params(params)
+        p = params
+        self.x, self.y, self.z = float(x), float(y), float(z)
+        self.vx = self.vy = self.vz = 0.0
+        self.Bx = self.By = 0.0
+        self.Bz = normalize_steps(float(yaw_steps))
+        self.Wx = self.Wy = self.Wz = 0.0
+        self.Wr = float(p.E6 if rotor_rpm is None else rotor_rpm)
+        self.u_applied = list(params.hover_inputs if inputs is None else inputs)
+        self.on_ground = self.z <= 0.0
+
+    def set_params(self, params: HelicopterParams) -> None:
+        """Use ``params`` from the next step on (the state is kept)."""
+        self.params = p = params
+        T = self.period_s
         self._alpha = p.servo_alpha
         self._g = p.gravity
         self._gT = p.gravity * T
@@ -53,14 +66,6 @@ class HelicopterModel:
         self._c_side = p.gravity / (p.E10 * p.k4 * p.sph_max)
         self._rx = p.E4x / p.E5x
         self._ry = p.E4y / p.E5y
-        self.x, self.y, self.z = float(x), float(y), float(z)
-        self.vx = self.vy = self.vz = 0.0
-        self.Bx = self.By = 0.0
-        self.Bz = normalize_steps(float(yaw_steps))
-        self.Wx = self.Wy = self.Wz = 0.0
-        self.Wr = float(p.E6 if rotor_rpm is None else rotor_rpm)
-        self.u_applied = list(params.hover_inputs if inputs is None else inputs)
-        self.on_ground = self.z <= 0.0
 
     def step(self, u) -> None:
         """Advance one period with commanded inputs ``u`` = (spc, spx, spy, sph, sth)."""

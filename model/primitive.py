@@ -61,6 +61,11 @@ class PrimitiveAirframe(Airframe):
     def on_ground(self) -> bool:
         return self.z <= 0.0
 
+    def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None) -> None:
+        if servo_alpha is not None:
+            raise ValueError("the primitive model has no servo lag")
+        self.guidance_params = guidance
+
     def idle(self) -> None:
         self._mode, self.arrived = IDLE, False
 

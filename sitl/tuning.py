@@ -54,7 +54,7 @@ def set_tuning(vehicle: Vehicle, name: str, value: float) -> float:
     if name == "buffer_capacity":
         if value != int(value):
             raise ValueError(f"buffer_capacity must be an integer, got {value!r}")
-        vehicle.config = replace(vehicle.config, buffer_capacity=int(value))
+        vehicle.retune(buffer_capacity=int(value))
     elif name == "waypoint_speed_mm_s":
         speed = int(round(value))
         try:
@@ -67,21 +67,9 @@ def set_tuning(vehicle: Vehicle, name: str, value: float) -> float:
             raise ValueError(f"take-off height {value:g} mm outside (0, {limit:g}]")
         vehicle.takeoff_height_mm = float(value)
     elif name in _GUIDANCE:
-        guidance = replace(vehicle.guidance, **{name: float(value)})
-        vehicle.guidance = guidance
-        airframe = vehicle.airframe
-        if hasattr(airframe, "guidance_params"):  # the primitive model
-            airframe.guidance_params = guidance
-        else:  # the MARVIN airframe's two-phase guidance
-            airframe.guidance.params = guidance
+        vehicle.retune(guidance=replace(vehicle.guidance, **{name: float(value)}))
     elif name == "servo_alpha":
-        plant = getattr(vehicle.airframe, "plant", None)
-        if plant is None:
-            raise ValueError("the primitive model has no servo lag")
-        heli = replace(plant.params, servo_alpha=float(value))
-        plant.params = heli
-        plant._alpha = heli.servo_alpha  # HelicopterModel caches alpha for its step
-        vehicle.airframe.params = heli
+        vehicle.retune(servo_alpha=float(value))
     else:
         raise KeyError(name)
     return get_tuning(vehicle, name)

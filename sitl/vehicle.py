@@ -173,6 +173,7 @@ class Vehicle:
         self.takeoff_height_mm = guidance.takeoff_height_mm
         self.events: list[ev.Event] = []
         self._may_send = True
+        self._noise: tuple[float, ...] | None = None  # this step's sensor noise (mm, mm, mm, steps x3)
 
     # -- time ---------------------------------------------------------------
     @property
@@ -230,6 +231,20 @@ class Vehicle:
         if may != self._may_send:
             self._may_send = may
             self._emit(ev.FlowControlChanged, may)
+
+    def retune(self, *, buffer_capacity: int | None = None, guidance: GuidanceParams | None = None,
+               servo_alpha: float | None = None) -> None:
+        """Change settings in flight (a ground station's parameters), from the next step on.
+
+        Each value is validated by the dataclass that owns it; a refused one
+        raises ValueError and changes nothing. A smaller buffer keeps every
+        waypoint already accepted: flow control stays 0 until it has drained.
+        """
+        config = self.config if buffer_capacity is None else replace(self.config, buffer_capacity=buffer_capacity)
+        guidance = self.guidance if guidance is None else guidance
+        self.airframe.retune(guidance, servo_alpha)
+        self.config, self.guidance = config, guidance
+        self._check_flow()
 
     # -- virtual ports ----------------------------------------------------------
     def write_port(self, port: int, value: int, width: int) -> int:
@@ -470,6 +485,11 @@ class Vehicle:
                          else self.waypoint_speed_mm_s)
         af.step()
         self.steps += 1
+        d = self.disturbance
+        if d.position_noise_mm or d.attitude_noise_steps:
+            # one draw per step, whoever reads the state and however often: deterministic at any pace
+            self._noise = (*self._rng.normal(0.0, d.position_noise_mm, 3),
+                           *self._rng.normal(0.0, d.attitude_noise_steps, 3))
         phase = self.phase
         if phase is FlightPhase.TAKING_OFF and af.arrived and not self.hover:
             self._set_phase(FlightPhase.FLYING)
@@ -489,15 +509,11 @@ class Vehicle:
 
     # -- readings ---------------------------------------------------------------
     def dsp_state(self) -> DspState:
-        """The state in the DSP's units, with the configured sensor noise."""
+        """The state in the DSP's units, with this step's sensor noise (the same for every reader)."""
         x, y, z, vx, vy, vz, Bx, By, Bz, Wx, Wy, Wz, Wr = self.airframe.outputs()
-        d = self.disturbance
-        if d.position_noise_mm:
-            nx, ny, nz = self._rng.normal(0.0, d.position_noise_mm, 3)
-            x, y, z = x + nx, y + ny, z + nz
-        if d.attitude_noise_steps:
-            nb = self._rng.normal(0.0, d.attitude_noise_steps, 3)
-            Bx, By, Bz = Bx + nb[0], By + nb[1], Bz + nb[2]
+        if self._noise is not None:
+            nx, ny, nz, nbx, nby, nbz = self._noise
+            x, y, z, Bx, By, Bz = x + nx, y + ny, z + nz, Bx + nbx, By + nby, Bz + nbz
         lat, lon = self.home.to_geographic(x, y)
         servos = tuple(_clamp_int(v, -32768, 32767) for v in self.airframe.inputs())
         return DspState(

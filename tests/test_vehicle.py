@@ -2,6 +2,7 @@
 hover, take-off and landing, refusals -- for both airframes."""
 
 import math
+from dataclasses import replace
 
 import pytest
 
@@ -210,3 +211,33 @@ def test_landing_ends_a_hover():
     v.land()
     assert not v.hover and not v.dsp_state().hover
     run_until(v, lambda v: v.phase is FlightPhase.LANDED, 40)
+
+
+def test_retune_in_flight_keeps_every_accepted_waypoint():
+    v = make_vehicle(capacity=4)
+    for k in range(3):
+        v.push_waypoint(Waypoint(5000 + 1000 * k, 0, 3000, 0.0))
+    v.take_events()
+    v.retune(buffer_capacity=2)
+    assert v.queued == 3 and not v.may_send  # nothing dropped; flow control off until it drains
+    assert FlowControlChanged(0, False) in v.take_events()
+    refused(7, v.push_waypoint, Waypoint(0, 0, 3000, 0.0))
+    v.retune(guidance=replace(v.guidance, speed_cap_mm_s=500.0), servo_alpha=1.0)
+    assert v.airframe.guidance.params.speed_cap_mm_s == 500.0 and v.airframe.plant.params.servo_alpha == 1.0
+    with pytest.raises(ValueError, match="buffer_capacity"):
+        v.retune(buffer_capacity=0)
+    assert v.capacity == 2
+    with pytest.raises(ValueError, match="no servo lag"):
+        make_vehicle("primitive").retune(servo_alpha=0.5)
+
+
+def test_sensor_noise_is_one_draw_per_step_whoever_reads():
+    config = Config().override("disturbance", position_noise_mm=50.0)
+    a, b = build_vehicle(config, home=HOME), build_vehicle(config, home=HOME)
+    for _ in range(20):
+        a.step()
+        b.step()
+        first = b.dsp_state()
+        assert b.dsp_state() == first  # reading twice draws nothing new
+        if a.steps % 3 == 0:
+            assert a.dsp_state() == first  # a reader that skips steps sees the same noise
