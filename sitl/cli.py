@@ -23,16 +23,14 @@ import sys
 
 from model.airframe import AIRFRAMES
 from model.units import Home
-from sitl.config import Config, ConfigError, load_config, to_toml
+from sitl.config import DEFAULT_HOME, Config, ConfigError, load_config, to_toml
 from sitl.errors import UserError
 from sitl.transports import TRANSPORTS, make_transport
 
-__all__ = ["main", "build_parser", "config_from_args", "gain_table_from_args", "DEFAULT_HOME"]
+__all__ = ["main", "build_parser", "config_from_args", "gain_table_from_args"]
 
 log = logging.getLogger("sitl")
 
-DEFAULT_HOME = (37.4106, -6.0023, 0.0)
-"""Home when ``--home`` is not given: lat, lon (deg), alt (m)."""
 
 
 def _finite(text: str) -> float:

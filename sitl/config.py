@@ -29,7 +29,10 @@ from model.airframe import AIRFRAMES
 from model.params import ControlParams, DisturbanceParams, GuidanceParams, HelicopterParams
 from sitl.vehicle import VehicleConfig
 
-__all__ = ["ConfigError", "SimSettings", "SerialSettings", "Config", "load_config", "to_toml"]
+__all__ = ["ConfigError", "SimSettings", "SerialSettings", "Config", "load_config", "to_toml", "DEFAULT_HOME"]
+
+DEFAULT_HOME = (37.4106, -6.0023, 0.0)
+"""Home when none is given: latitude, longitude (deg), altitude (m) -- the protocol's test vectors' site."""
 
 
 class ConfigError(ValueError):

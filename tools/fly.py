@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from model.units import rad_to_steps
-from sitl.config import Config
+from sitl.config import DEFAULT_HOME, Config
 from sitl.events import WaypointReached, WaypointStarted
 from sitl.simulation import Participant, Simulation, build_vehicle
 from sitl.vehicle import FlightPhase, Waypoint
@@ -111,7 +111,6 @@ def fly_pattern(config: Config, *, pattern: str = "figure8", speed_m_s: float = 
     is flown when ``config.control.kappa`` is ``table``.
     """
     from model.units import Home
-    from sitl.cli import DEFAULT_HOME
 
     altitude_mm = config.guidance.takeoff_height_mm if altitude_m is None else altitude_m * 1e3
     points = pattern_points(pattern, size_m * 1e3, altitude_mm)
