@@ -80,3 +80,13 @@ def test_config_overrides_are_validated_like_the_file():
     with pytest.raises(ConfigError, match=r"command line: \[guidance\] takeoff_height_mm"):
         Config().override("guidance", takeoff_height_mm=-1.0)
     assert to_toml(Config().override("sim", seed=3)).count("seed = 3") == 1
+
+
+def test_starting_the_simulator_never_imports_python_control_or_matplotlib():
+    code = ("import sys; import sitl.cli, protocol.dsp.transport, protocol.mavlink.transport, sitl.recording;"
+            "from sitl.config import Config; from sitl.simulation import build_vehicle; from model.units import Home;"
+            "v = build_vehicle(Config().override('control', kappa='table'), home=Home(37.4, -6.0)); v.step();"
+            "print(sorted(m for m in ('control', 'matplotlib') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
