@@ -45,6 +45,8 @@ class Airframe:
     def step(self) -> None: ...
     def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None) -> None:
         """Fly with new guidance parameters (and servo lag, where the model has one) from now on."""
+    def set_pass_through(self, pass_through: bool) -> None:
+        """Whether the current ``goto`` may fly through its waypoint without stopping (a successor came)."""
     def idle(self) -> None: ...
     def hold(self) -> None: ...
     def vertical(self, z_mm: float) -> None: ...
@@ -94,6 +96,9 @@ class MarvinAirframe(Airframe):
         if servo_alpha is not None:
             self.params = replace(self.params, servo_alpha=servo_alpha)
             self.plant.set_params(self.params)
+
+    def set_pass_through(self, pass_through: bool) -> None:
+        self.guidance.pass_through = pass_through
 
     # orders
     def idle(self) -> None:

@@ -66,6 +66,9 @@ class PrimitiveAirframe(Airframe):
             raise ValueError("the primitive model has no servo lag")
         self.guidance_params = guidance
 
+    def set_pass_through(self, pass_through: bool) -> None:
+        """Nothing to do: the kinematic model brakes by distance alone."""
+
     def idle(self) -> None:
         self._mode, self.arrived = IDLE, False
 

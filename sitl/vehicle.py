@@ -168,7 +168,8 @@ class Vehicle:
         self.active: Waypoint | None = None
         self._last_reached = False
         self._hold_until_ms: int | None = None
-        self._leg_start: tuple[float, float] | None = None  # where the leg to the active waypoint began
+        self._leg_end: tuple[float, float] | None = None  # the last waypoint flown to: where the next leg starts
+        self._active_start: tuple[float, float] | None = None  # where the leg to the active waypoint began
         self._next_seq = 0
         self.takeoff_height_mm = guidance.takeoff_height_mm
         self.events: list[ev.Event] = []
@@ -360,7 +361,7 @@ class Vehicle:
         elif self.phase is FlightPhase.LANDING and self.armed:
             self.airframe.vertical(LANDING_TARGET_MM)
         elif self.phase is FlightPhase.FLYING and self.active is not None:
-            self._fly_to(self.active)
+            self._fly_to(self.active, self._active_start)
 
     def clear_waypoints(self) -> int:
         """Drop the queued waypoints and the active one; returns how many were dropped."""
@@ -374,7 +375,7 @@ class Vehicle:
         self.buffer.clear()
         self.active = None
         self._hold_until_ms = None
-        self._leg_start = None
+        self._leg_end = self._active_start = None
         self._last_reached = False
         if count:
             self._emit(ev.WaypointsCleared, count)
@@ -406,6 +407,10 @@ class Vehicle:
         accepted = replace(waypoint, heading_steps=heading, seq=self._next_seq)
         self._next_seq += 1
         self.buffer.append(accepted)
+        if (len(self.buffer) == 1 and self.active is not None and self.phase is FlightPhase.FLYING
+                and not self.hover and self._hold_until_ms is None):
+            # the leg being flown now has a successor: it may no longer need to stop at its end
+            self.airframe.set_pass_through(self._flows_on(self.active, self._active_start))
         self._last_reached = False
         self._emit(ev.WaypointAccepted, accepted.seq, accepted)
         self._check_flow()
@@ -427,12 +432,15 @@ class Vehicle:
         x, y, z = Home.enu_to_model(east_m, north_m, up_m)
         return Waypoint(x, y, z, rad_to_steps(normalize_rad(heading_rad)), **extra)
 
-    def _fly_to(self, wp: Waypoint) -> None:
+    def _fly_to(self, wp: Waypoint, start: tuple[float, float] | None) -> None:
+        """Order the airframe to ``wp`` on the leg that begins at ``start`` (None: where it is)."""
+        if start is None:
+            start = self.airframe.outputs()[:2]
         self.airframe.goto(wp.x_mm, wp.y_mm, wp.z_mm, wp.heading_steps, wp.acceptance_mm,
-                           self._flows_on(wp))
-        self._leg_start = (wp.x_mm, wp.y_mm)
+                           self._flows_on(wp, start))
+        self._active_start, self._leg_end = start, (wp.x_mm, wp.y_mm)
 
-    def _flows_on(self, wp: Waypoint) -> bool:
+    def _flows_on(self, wp: Waypoint, start: tuple[float, float]) -> bool:
         """Whether the flight may pass through ``wp`` without stopping at it.
 
         Only when the next waypoint is already queued, nothing holds at
@@ -448,8 +456,7 @@ class Vehicle:
         if nxt.heading_steps is not None and (wp.heading_steps is None or abs(
                 math.remainder(nxt.heading_steps - wp.heading_steps, W360)) > g.heading_tolerance_steps):
             return False
-        x, y = self._leg_start if self._leg_start is not None else self.airframe.outputs()[:2]
-        ax, ay = wp.x_mm - x, wp.y_mm - y
+        ax, ay = wp.x_mm - start[0], wp.y_mm - start[1]
         bx, by = nxt.x_mm - wp.x_mm, nxt.y_mm - wp.y_mm
         na, nb = math.hypot(ax, ay), math.hypot(bx, by)
         if na < 1e-6 or nb < 1e-6:
@@ -479,7 +486,7 @@ class Vehicle:
                 self.active = self.buffer.popleft()
                 self._emit(ev.WaypointStarted, self.active.seq, self.active)
                 self._check_flow()
-                self._fly_to(self.active)
+                self._fly_to(self.active, self._leg_end)
         active = self.active
         af.speed_mm_s = (active.speed_mm_s if active is not None and active.speed_mm_s is not None
                          else self.waypoint_speed_mm_s)

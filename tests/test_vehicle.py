@@ -241,3 +241,21 @@ def test_sensor_noise_is_one_draw_per_step_whoever_reads():
         assert b.dsp_state() == first  # reading twice draws nothing new
         if a.steps % 3 == 0:
             assert a.dsp_state() == first  # a reader that skips steps sees the same noise
+
+
+def test_a_waypoint_that_arrives_during_the_leg_lets_the_vehicle_fly_through():
+    v = make_vehicle(capacity=1)
+    v.take_off()
+    run_until(v, lambda v: v.flying, 30)
+    line = [Waypoint(4000.0 * k, 0, 3000, 0.0) for k in (1, 2, 3, 4)]
+    v.push_waypoint(line.pop(0))
+    slowest_between = math.inf
+    while not v.waypoint_reached:
+        if line and v.may_send:  # one at a time, as a slow Bridge would
+            v.push_waypoint(line.pop(0))
+        v.step()
+        x, vx = v.airframe.outputs()[0], v.airframe.outputs()[3]
+        if 5000 < x < 14000:  # past the first waypoint, before the last leg's braking
+            slowest_between = min(slowest_between, vx)
+        assert v.time_s < 80
+    assert slowest_between > 700  # it did not stop at the waypoints at 4, 8 and 12 m
