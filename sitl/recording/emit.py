@@ -111,15 +111,18 @@ def send_text(rec, path: str, time_ns: Sequence[int], steps: Sequence[int], text
                      columns=rr.TextLog.columns(text=list(texts), level=list(levels)))
 
 
-def send_waypoints(rec, time_ns: int, step: int, positions_m: np.ndarray, labels: Sequence[str]) -> None:
-    """Every waypoint received so far, as one row (the set only grows, so one row per change)."""
+def send_waypoints(rec, time_ns: Sequence[int], steps: Sequence[int], positions_m: np.ndarray,
+                   labels: Sequence[str]) -> None:
+    """One row per waypoint received, at the time it was received (only the new ones: the
+    blueprint shows the entity's whole history, so every waypoint so far stays in view)."""
     import rerun as rr
 
     pts = np.asarray(positions_m, dtype=np.float32).reshape(-1, 3)
+    n = len(pts)
     cols = rr.Points3D.columns(positions=pts, labels=list(labels),
-                               colors=np.tile(np.array([[250, 140, 20, 255]], dtype=np.uint8), (len(pts), 1)),
-                               radii=np.full(len(pts), 0.12, dtype=np.float32)).partition([len(pts)])
-    rec.send_columns(L.WAYPOINTS, indexes=time_indexes(np.array([time_ns]), np.array([step])), columns=cols)
+                               colors=np.tile(np.array([[250, 140, 20, 255]], dtype=np.uint8), (n, 1)),
+                               radii=np.full(n, 0.12, dtype=np.float32)).partition(np.ones(n, dtype=np.int64))
+    rec.send_columns(L.WAYPOINTS, indexes=time_indexes(np.asarray(time_ns), np.asarray(steps)), columns=cols)
 
 
 def send_targets(rec, time_ns: Sequence[int], steps: Sequence[int],

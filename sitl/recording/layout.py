@@ -37,7 +37,8 @@ Time series (one row per control period; this module's choice)
     ``/world/trail``               LineStrips3D, one short strip per ~0.5 s of flight appended
                                    (shown with an infinite-past visible time range)
     ``/world/home``                static point at the origin, labelled with its coordinates
-    ``/world/waypoints``           Points3D: every waypoint received so far (labels ``#seq``)
+    ``/world/waypoints``           Points3D: one row per waypoint received, at that time (labels
+                                   ``#seq``); the blueprint shows the whole history
     ``/world/target``              Boxes3D: the active waypoint's tolerance box (empty: none)
 
 Events (TextLog with levels)
@@ -207,7 +208,7 @@ def blueprint():
         rrb.VisibleTimeRange(
         STEP_TIMELINE, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())])
     scene = rrb.Spatial3DView(name="Flight (x North, y West, z Up; m)", origin=WORLD,
-                              overrides={TRAIL: trail_history})
+                              overrides={TRAIL: trail_history, WAYPOINTS: trail_history})
     left = rrb.Vertical(scene, rrb.TextLogView(name="Events", origin=EVENTS), row_shares=[3, 1])
     right = rrb.Vertical(
         series("Inputs (servo units)", INPUT_PATHS.values()),

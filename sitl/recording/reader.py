@@ -127,14 +127,15 @@ class Recording:
         return tr.t, pos, quat
 
     def waypoints(self) -> tuple[np.ndarray, list[str]]:
-        """Every waypoint received (the last row of ``/world/waypoints``): positions (N, 3) m, labels."""
+        """Every waypoint received, in order (one row of ``/world/waypoints`` each): positions (N, 3) m, labels."""
         comps = self.temporal.get(L.WAYPOINTS, {})
         pos, labels = comps.get("Points3D:positions"), comps.get("Points3D:labels")
         if pos is None or not pos.values:
             return np.empty((0, 3)), []
-        last = np.asarray(pos.values[-1], dtype=np.float64).reshape(-1, 3)
-        names = list(labels.values[-1]) if labels is not None and labels.values else [""] * len(last)
-        return last, names
+        points = np.vstack([np.asarray(v, dtype=np.float64).reshape(-1, 3) for v in pos.values])
+        names = ([name for row in labels.values for name in row] if labels is not None and labels.values
+                 else [""] * len(points))
+        return points, names
 
     def trail(self) -> np.ndarray:
         """The trail's points in order (M, 3) m, strips joined (the shared joints once)."""

@@ -123,7 +123,7 @@ class _Batch:
     rows: list
     texts: dict = field(default_factory=dict)      # source -> [(time_ns, step, text, level)]
     targets: list = field(default_factory=list)    # [(time_ns, step, box | None)]
-    waypoints: tuple | None = None                 # (time_ns, step, positions, labels)
+    waypoints: list = field(default_factory=list)  # new ones: [(time_ns, step, position m, label)]
     flush: bool = False
 
 
@@ -164,8 +164,7 @@ class Recorder(Participant):
         self._rows: list = []
         self._texts: dict = {}
         self._targets: list = []
-        self._waypoints: list = []
-        self._waypoints_dirty: tuple | None = None
+        self._new_waypoints: list = []       # received since the last flush: (time_ns, step, position m, label)
         self._pending_lock = threading.Lock()
         self._pending: list = []              # log_event from any thread: (source, text, level, time_ms|None)
         self._queue: queue.Queue = queue.Queue(maxsize=8)
@@ -284,10 +283,7 @@ class Recorder(Participant):
         if self._pending:
             self._take_pending(self.vehicle)
         batch = _Batch(self._rows, self._texts, self._targets)
-        if self._waypoints_dirty is not None:
-            t_ns, step = self._waypoints_dirty
-            batch.waypoints = (t_ns, step, [w[0] for w in self._waypoints], [w[1] for w in self._waypoints])
-            self._waypoints_dirty = None
+        batch.waypoints, self._new_waypoints = self._new_waypoints, []
         now = time.monotonic()
         batch.flush = final or now - self._last_stream_flush >= self.flush_interval_s * 0.5
         if batch.flush:
@@ -309,8 +305,8 @@ class Recorder(Participant):
             self._text("vehicle", e.time_ms, text, level)
             if isinstance(e, ev.WaypointAccepted):
                 wp = e.waypoint
-                self._waypoints.append(((wp.x_mm / 1e3, wp.y_mm / 1e3, wp.z_mm / 1e3), f"#{e.seq}"))
-                self._waypoints_dirty = (e.time_ms * _NS_PER_MS, step)
+                self._new_waypoints.append((e.time_ms * _NS_PER_MS, step,
+                                            (wp.x_mm / 1e3, wp.y_mm / 1e3, wp.z_mm / 1e3), f"#{e.seq}"))
 
     def _target(self, v) -> None:
         wp = self._active = v.active
@@ -406,9 +402,9 @@ class Recorder(Participant):
             emit.send_scalars(rec, L.STATUS_BUFFER, idx, queued)
             emit.send_poses(rec, idx, phys[:, 0:3], phys[:, 6], phys[:, 7], phys[:, 8])
             self._trail_last = emit.send_trail(rec, time_ns, steps, phys[:, 0:3], self._trail_last)
-        if batch.waypoints is not None:
-            t_ns, step, positions, labels = batch.waypoints
-            emit.send_waypoints(rec, t_ns, step, np.asarray(positions), labels)
+        if batch.waypoints:
+            t_ns, steps_w, positions, labels = zip(*batch.waypoints)
+            emit.send_waypoints(rec, t_ns, steps_w, np.asarray(positions), labels)
         if batch.targets:
             emit.send_targets(rec, [t[0] for t in batch.targets], [t[1] for t in batch.targets],
                               [t[2] for t in batch.targets])
