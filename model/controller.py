@@ -50,25 +50,29 @@ NEGLIGIBLE_GAIN = 1e-12
 """Relative size below which a gain is a rounding residue of the Riccati solve, not a gain."""
 
 
-def compile_feedback(K, u_hover):
-    """A function ``(d0..d10) -> (u0..u4)`` computing u^h - K d with K's constants inlined.
+def compile_feedback(K, u_hover, bounds):
+    """A function ``(d0..d10) -> (inputs, clamped)``: ``satura(u^h - K d, bounds)`` with K inlined.
 
     The control law runs every period; written out as straight-line
-    arithmetic it costs a fraction of a generic matrix-vector product in
-    Python. Gains smaller than NEGLIGIBLE_GAIN times the largest gain of
-    their row are rounding residues (exact zeros of the decoupled axes) and
-    are left out.
+    arithmetic -- the product, then the clamping and rounding of
+    :func:`satura` input by input -- it costs a fraction of a generic
+    matrix-vector product in Python (a test checks the two agree). Gains
+    smaller than NEGLIGIBLE_GAIN times the largest gain of their row are
+    rounding residues (exact zeros of the decoupled axes) and are left out.
     """
-    args = ", ".join(f"d{j}" for j in range(11))
-    rows = []
+    lines = [f"def feedback({', '.join(f'd{j}' for j in range(11))}):", "    clamped = False"]
     for i, row in enumerate(K):
         row = [float(k) for k in row]
         scale = max(abs(k) for k in row)
         terms = [f"{k!r} * d{j}" for j, k in enumerate(row) if abs(k) > NEGLIGIBLE_GAIN * scale]
-        rows.append(f"{float(u_hover[i])!r} - ({' + '.join(terms) or '0.0'})")
-    source = f"def feedback({args}):\n    return ({', '.join(rows)})\n"
+        lo, hi = bounds[i]
+        lines += [f"    u{i} = {float(u_hover[i])!r} - ({' + '.join(terms) or '0.0'})",
+                  f"    if u{i} < {lo!r}:", f"        u{i} = {lo!r}", "        clamped = True",
+                  f"    elif u{i} > {hi!r}:", f"        u{i} = {hi!r}", "        clamped = True"]
+    rounded = ", ".join(f"int(u{i} + 0.5) if u{i} >= 0 else -int(0.5 - u{i})" for i in range(len(K)))
+    lines.append(f"    return [{rounded}], clamped")
     namespace: dict = {}
-    exec(compile(source, "<lqr feedback>", "exec"), namespace)
+    exec(compile("\n".join(lines) + "\n", "<lqr feedback>", "exec"), namespace)
     return namespace["feedback"]
 
 
@@ -91,7 +95,7 @@ class LqrController:
         self.max_velocity_error_mm_s = max_velocity_error_mm_s
         self.u_hover = params.hover_inputs
         self.bounds = params.input_bounds
-        self._exact = (compile_feedback(kappa.K0, self.u_hover)
+        self._exact = (compile_feedback(kappa.K0, self.u_hover, self.bounds)
                        if isinstance(kappa, ExactKappa) else None)
         self.saturated = False
 
@@ -107,12 +111,12 @@ class LqrController:
         if self._exact is not None:
             psi = bz * _RAD_PER_STEP
             c, s = math.cos(psi), math.sin(psi)
-            u = self._exact(c * ex + s * ey, c * ey - s * ex, z - rz, c * evx + s * evy, c * evy - s * evx,
-                            vz - rvz, bx - rbx, by - rby, eyaw, wz - rwz, wr - rwr)
-        else:
-            d = (ex, ey, z - rz, evx, evy, vz - rvz, bx - rbx, by - rby, eyaw, wz - rwz, wr - rwr)
-            rows = self.kappa.gain(bz).tolist()
-            uh = self.u_hover
-            u = [uh[i] - sum(map(_mul, rows[i], d)) for i in range(5)]
-        out, self.saturated = satura(u, self.bounds)
+            out, self.saturated = self._exact(c * ex + s * ey, c * ey - s * ex, z - rz, c * evx + s * evy,
+                                              c * evy - s * evx, vz - rvz, bx - rbx, by - rby, eyaw,
+                                              wz - rwz, wr - rwr)
+            return out
+        d = (ex, ey, z - rz, evx, evy, vz - rvz, bx - rbx, by - rby, eyaw, wz - rwz, wr - rwr)
+        rows = self.kappa.gain(bz).tolist()
+        uh = self.u_hover
+        out, self.saturated = satura([uh[i] - sum(map(_mul, rows[i], d)) for i in range(5)], self.bounds)
         return out

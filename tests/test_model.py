@@ -200,9 +200,12 @@ def test_compiled_exact_law_equals_the_generic_matrix_product():
 
     fast, generic = LqrController(P, exact, 400.0, 700.0), LqrController(P, Generic(), 400.0, 700.0)
     rng = np.random.default_rng(1)
+    saturated = 0
     for _ in range(500):
         state = [*rng.normal(0, 800, 3), *rng.normal(0, 500, 3), *rng.normal(0, 30, 2),
                  rng.uniform(-2048, 2048), rng.normal(0, 20), 1120 + rng.normal(0, 20)]
         ref = [*rng.normal(0, 800, 3), *rng.normal(0, 500, 3), 0.0, 0.0, rng.uniform(-2048, 2048), 0.0, 1120.0]
         assert fast.actuation(state, ref) == generic.actuation(state, ref)
         assert fast.saturated == generic.saturated
+        saturated += fast.saturated
+    assert 0 < saturated < 500  # both the clamped and the linear cases were compared
