@@ -12,13 +12,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from model.units import rad_to_steps
 from sitl.config import DEFAULT_HOME, Config
 from sitl.events import WaypointReached, WaypointStarted
 from sitl.simulation import Participant, Simulation, build_vehicle

@@ -175,7 +175,6 @@ def read_recording(path: str | os.PathLike) -> Recording:
         raise RecordingError(f"{p}: no such file")
     if p.is_dir():
         raise RecordingError(f"{p}: is a directory, not an .rrd file")
-    truncated = False
     tmp = None
     try:
         try:
@@ -190,7 +189,7 @@ def read_recording(path: str | os.PathLike) -> Recording:
             with os.fdopen(fd, "wb") as out, open(p, "rb") as src:
                 out.write(src.read(cut))
             rec, parts = _read_chunks(Path(tmp), p)
-            rec.truncated = truncated = True
+            rec.truncated = True
             log.warning("%s ends abruptly (the recorder did not finish it); read up to byte %d", p, cut)
     except RecordingError:
         raise
