@@ -63,13 +63,11 @@ class TwoPhaseGuidance:
         self.rx = self.ry = self.rz = self.ryaw = 0.0
         self.rvx = self.rvy = self.rvz = 0.0
         self._carrot_speed = 0.0
-        self._initialised = False
 
     # -- orders ---------------------------------------------------------------
     def _start_from(self, state, keep_speed: bool = False) -> None:
-        if not self._initialised or self.mode == IDLE:
+        if self.mode == IDLE:  # the first order too: guidance starts idle
             self.rx, self.ry, self.rz, self.ryaw = state[0], state[1], state[2], state[8]
-            self._initialised = True
         if not keep_speed:
             self.rvx = self.rvy = self.rvz = 0.0
             self._carrot_speed = 0.0

@@ -22,6 +22,7 @@ import signal
 import sys
 
 from model.airframe import AIRFRAMES
+from model.params import ControlParams
 from model.units import Home
 from sitl.config import DEFAULT_HOME, Config, ConfigError, load_config, to_toml
 from sitl.errors import UserError
@@ -45,7 +46,7 @@ def add_vehicle_args(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("vehicle")
     g.add_argument("--config", metavar="FILE", help="TOML configuration (see --print-config)")
     g.add_argument("--model", choices=sorted(AIRFRAMES), help="airframe model (default marvin)")
-    g.add_argument("--kappa", choices=("exact", "table", "lin"),
+    g.add_argument("--kappa", choices=ControlParams.KAPPA_METHODS,
                    help="how K(yaw) is computed (default exact)")
     g.add_argument("--period", type=int, metavar="MS", help="control period in ms (default 50)")
     g.add_argument("--seed", type=int, metavar="N", help="seed of every random draw (default 0)")

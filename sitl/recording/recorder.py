@@ -267,9 +267,7 @@ class Recorder(Participant):
 
     def after_step(self, sim, events) -> None:
         v = self.vehicle
-        af = v.airframe
-        self._rows.append((v.steps, af.outputs(), af.inputs(), af.reference(), af.mode, len(v.buffer),
-                           v.phase, v.hover, v.armed, af.saturated))
+        self._record_row(v)
         if events:
             self._events(v, events)
         if v.active is not self._active:
