@@ -22,9 +22,9 @@ import time
 
 from model.helicopter import HelicopterModel
 from model.units import Home
-from sitl.config import Config
-from sitl.simulation import build_vehicle
-from sitl.vehicle import Waypoint
+from sitl.runtime.config import Config
+from sitl.runtime.simulation import build_vehicle
+from sitl.core.vehicle import Waypoint
 
 
 def rss_mb() -> float:

@@ -32,7 +32,7 @@ from protocol.dsp.bridge import BridgeClient  # noqa: E402
 
 def start_subprocess(speedup: float):
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--transport", "dsp", "--port", "pty",
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.runtime.cli", "--transport", "dsp", "--port", "pty",
                              "--speedup", str(speedup), "--log-level", "warning"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
     line = proc.stdout.readline()
@@ -45,9 +45,9 @@ def start_subprocess(speedup: float):
 def start_in_process(speedup: float, wake: bool):
     from model.units import Home
     from protocol.dsp.transport import DspTransport
-    from sitl.clock import make_clock
-    from sitl.config import Config
-    from sitl.simulation import Simulation, build_vehicle
+    from sitl.runtime.clock import make_clock
+    from sitl.runtime.config import Config
+    from sitl.runtime.simulation import Simulation, build_vehicle
 
     config = Config()
     vehicle = build_vehicle(config, home=Home(37.4106, -6.0023, 0.0))

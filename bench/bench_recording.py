@@ -28,10 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from model.units import Home
-from sitl.clock import make_clock
-from sitl.config import load_config
-from sitl.simulation import Participant, Simulation, build_vehicle
-from sitl.vehicle import Waypoint
+from sitl.runtime.clock import make_clock
+from sitl.runtime.config import load_config
+from sitl.runtime.participant import Participant
+from sitl.runtime.simulation import Simulation, build_vehicle
+from sitl.core.vehicle import Waypoint
 
 
 class Laps(Participant):
@@ -110,7 +111,7 @@ def _run(duration_s, speedup, recorder=None):
 
 
 def main() -> None:
-    from sitl.recording import Recorder
+    from sitl.runtime.recording import Recorder
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--minutes", type=float, default=10.0, help="simulated minutes in lockstep (default 10)")
@@ -157,7 +158,7 @@ def main() -> None:
     small = Recorder(tmp / "small.rrd", lockstep_batch=20, compact=False)
     _run(duration, 0.0, small)
     small_raw = (tmp / "small.rrd").stat().st_size
-    from sitl.recording import compact_rrd
+    from sitl.runtime.recording import compact_rrd
 
     t0 = time.perf_counter()
     compact_rrd(tmp / "small.rrd")

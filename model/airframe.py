@@ -1,27 +1,25 @@
 """Airframes: a flight model and its autopilot behind one interface.
 
-The vehicle's logic (``sitl.vehicle``) gives an airframe orders -- ``idle``,
+The vehicle's logic (``sitl.core.vehicle``) gives an airframe orders -- ``idle``,
 ``hold``, ``vertical``, ``goto`` -- and calls :meth:`Airframe.step` once per
 control period. Two airframes exist, chosen at start-up by name
-(:data:`AIRFRAMES`): ``marvin`` (the MARVIN-derived model flown by the LQR
-controller and the two-phase guidance, the source's UAVRealSimulator) and
-``primitive`` (the source's kinematic UAVSimulator, ``model.primitive``).
+(:data:`model.airframes.AIRFRAMES`): ``marvin`` (:mod:`model.marvin`, the
+MARVIN-derived model flown by the LQR controller and the two-phase guidance,
+the source's UAVRealSimulator) and ``primitive`` (:mod:`model.primitive`, the
+source's kinematic UAVSimulator).
+
+"Airframe" here is the flown helicopter as the DSP sees it: the physics *and*
+the on-board autopilot that turns orders into servo inputs (in ArduPilot's and
+RotorPy's SITL the word names the physics alone; here that is
+:class:`model.helicopter.HelicopterModel`, the plant).
 Units: mm, mm/s, steps, steps/s, rpm, servo units, s.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+from model.params import GuidanceParams
 
-import numpy as np
-
-from model.controller import LqrController
-from model.guidance import IDLE, TwoPhaseGuidance
-from model.helicopter import HelicopterModel
-from model.kappa import GainTable, make_kappa
-from model.params import ControlParams, DisturbanceParams, GuidanceParams, HelicopterParams
-
-__all__ = ["Airframe", "MarvinAirframe", "AIRFRAMES", "make_airframe"]
+__all__ = ["Airframe"]
 
 
 class Airframe:
@@ -59,129 +57,3 @@ class Airframe:
     def mode(self) -> str: ...
     @property
     def phase(self) -> int: ...
-
-
-class MarvinAirframe(Airframe):
-    """HelicopterModel + LqrController + TwoPhaseGuidance (+ optional gusts)."""
-
-    name = "marvin"
-
-    def __init__(self, heli: HelicopterParams, control: ControlParams, guidance: GuidanceParams,
-                 period_s: float, *, x: float = 0.0, y: float = 0.0, z: float = 0.0,
-                 yaw_steps: float = 0.0, disturbance: DisturbanceParams | None = None,
-                 rng: np.random.Generator | None = None, gain_table: GainTable | None = None) -> None:
-        self.period_s = period_s
-        self.params = heli
-        self.plant = HelicopterModel(heli, period_s, x=x, y=y, z=z, yaw_steps=yaw_steps,
-                                     inputs=self._idle_inputs(heli))
-        self.controller = LqrController(heli, make_kappa(heli, period_s, control, gain_table),
-                                        control.max_position_error_mm, control.max_velocity_error_mm_s)
-        self.guidance = TwoPhaseGuidance(guidance, period_s, heli.E6)
-        self.disturbance = disturbance or DisturbanceParams()
-        self._rng = rng if rng is not None else np.random.default_rng(0)
-        self._ref = self.guidance.reference(self.plant.state())
-        self._command = list(self._idle_inputs(heli))
-        self.saturated = False
-        if z > 0:
-            self.hold()
-
-    @staticmethod
-    def _idle_inputs(p: HelicopterParams) -> tuple[float, ...]:
-        # On the ground: no collective, cyclic centred, tail neutral, throttle
-        # closed -- with spc = sth = 0 the rotor keeps its speed (Ec 4.4.1).
-        return (float(p.spc_min), 0.0, 0.0, float(p.E8), float(p.sth_min))
-
-    def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None) -> None:
-        self.guidance.params = guidance
-        if servo_alpha is not None:
-            self.params = replace(self.params, servo_alpha=servo_alpha)
-            self.plant.set_params(self.params)
-
-    def set_pass_through(self, pass_through: bool) -> None:
-        self.guidance.pass_through = pass_through
-
-    # orders
-    def idle(self) -> None:
-        self.guidance.idle()
-
-    def hold(self) -> None:
-        self.guidance.hold(self.plant.state())
-
-    def vertical(self, z_mm: float) -> None:
-        self.guidance.vertical(self.plant.state(), z_mm)
-
-    def goto(self, x_mm, y_mm, z_mm, heading_steps, acceptance_mm=None, pass_through=False) -> None:
-        self.guidance.goto(self.plant.state(), x_mm, y_mm, z_mm, heading_steps, acceptance_mm,
-                           pass_through)
-
-    @property
-    def speed_mm_s(self) -> float:
-        return self.guidance.speed_mm_s
-
-    @speed_mm_s.setter
-    def speed_mm_s(self, value: float) -> None:
-        self.guidance.speed_mm_s = float(value)
-
-    @property
-    def arrived(self) -> bool:
-        return self.guidance.arrived
-
-    @property
-    def mode(self) -> str:
-        return self.guidance.mode
-
-    @property
-    def phase(self) -> int:
-        return self.guidance.phase
-
-    @property
-    def on_ground(self) -> bool:
-        return self.plant.on_ground
-
-    def step(self) -> None:
-        plant = self.plant
-        state = plant.state()
-        if self.guidance.mode == IDLE:
-            self._command = list(self._idle_inputs(self.params))
-            self.saturated = False
-        else:
-            self._ref = self.guidance.reference(state)
-            self._command = self.controller.actuation(state, self._ref)
-            self.saturated = self.controller.saturated
-        plant.step(self._command)
-        gust = self.disturbance.gust_mm_s2
-        if gust and not plant.on_ground:
-            ax, ay, az = self._rng.normal(0.0, gust, 3)
-            T = self.period_s
-            plant.vx += ax * T
-            plant.vy += ay * T
-            plant.vz += az * T
-
-    def outputs(self) -> tuple[float, ...]:
-        return self.plant.outputs()
-
-    def inputs(self) -> tuple[float, ...]:
-        return tuple(self._command)
-
-    def reference(self) -> tuple[float, ...]:
-        return self._ref
-
-
-def make_airframe(name: str, **kwargs) -> Airframe:
-    """The airframe called ``name`` (a key of :data:`AIRFRAMES`)."""
-    try:
-        factory = AIRFRAMES[name]
-    except KeyError:
-        raise ValueError(f"unknown model {name!r}; choose one of {sorted(AIRFRAMES)}") from None
-    return factory(**kwargs)
-
-
-def _primitive(**kwargs) -> Airframe:
-    from model.primitive import PrimitiveAirframe
-
-    kwargs.pop("control", None)
-    kwargs.pop("gain_table", None)
-    return PrimitiveAirframe(**kwargs)
-
-
-AIRFRAMES = {"marvin": MarvinAirframe, "primitive": _primitive}

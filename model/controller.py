@@ -20,11 +20,10 @@ import operator
 
 from model.kappa import ExactKappa, Kappa
 from model.params import HelicopterParams
-from model.units import W360
+from model.units import RAD_PER_STEP, W360
 
 __all__ = ["satura", "LqrController"]
 
-_RAD_PER_STEP = 2.0 * math.pi / W360
 _HALF = W360 / 2
 _mul = operator.mul
 
@@ -109,7 +108,7 @@ class LqrController:
         if eyaw > _HALF or eyaw <= -_HALF:
             eyaw = math.remainder(eyaw, W360)
         if self._exact is not None:
-            psi = bz * _RAD_PER_STEP
+            psi = bz * RAD_PER_STEP
             c, s = math.cos(psi), math.sin(psi)
             out, self.saturated = self._exact(c * ex + s * ey, c * ey - s * ex, z - rz, c * evx + s * evy,
                                               c * evy - s * evx, vz - rvz, bx - rbx, by - rby, eyaw,

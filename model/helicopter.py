@@ -10,11 +10,10 @@ from __future__ import annotations
 import math
 
 from model.params import HelicopterParams
-from model.units import W360, normalize_steps
+from model.units import RAD_PER_STEP, W360, normalize_steps
 
 __all__ = ["HelicopterModel"]
 
-_RAD_PER_STEP = 2.0 * math.pi / W360
 _HALF_TURN = W360 / 2
 
 
@@ -105,7 +104,7 @@ class HelicopterModel:
         if Bz > _HALF_TURN or Bz <= -_HALF_TURN:
             Bz = normalize_steps(Bz)
         # 9. carry roll/pitch through this step's yaw rotation
-        rot = Wz * T * _RAD_PER_STEP
+        rot = Wz * T * RAD_PER_STEP
         if rot:
             sa, ca = math.sin(rot), math.cos(rot)
             Bx = by * sa + bx * ca
@@ -114,10 +113,10 @@ class HelicopterModel:
             Bx, By = bx, by
         # 10. accelerations in the helicopter frame (small angles)
         g = self._g
-        axh = _RAD_PER_STEP * By * g
-        ayh = -_RAD_PER_STEP * Bx * g - (sph - self._sph_neutral) * self._c_side
+        axh = RAD_PER_STEP * By * g
+        ayh = -RAD_PER_STEP * Bx * g - (sph - self._sph_neutral) * self._c_side
         # 11. to the model frame
-        yaw = Bz * _RAD_PER_STEP
+        yaw = Bz * RAD_PER_STEP
         sy, cy = math.sin(yaw), math.cos(yaw)
         # 12-13. horizontal
         if on_ground:

@@ -26,7 +26,7 @@ import numpy as np
 from model.linear import linearize
 from model.lqr import lqr_gain, lqr_gains
 from model.params import STATE_NAMES, INPUT_NAMES, ControlParams, HelicopterParams
-from model.units import W360, normalize_steps
+from model.units import RAD_PER_STEP, W360, normalize_steps
 
 __all__ = [
     "Kappa", "ExactKappa", "TableKappa", "LinKappa", "SymmetryError",
@@ -35,7 +35,6 @@ __all__ = [
 ]
 
 _HALF = W360 // 2
-_RAD_PER_STEP = 2.0 * math.pi / W360
 YAW_COLUMNS = (0, 1, 3, 4)
 """Columns of K that depend on the yaw: x, y, vx, vy."""
 
@@ -53,7 +52,7 @@ def weights(control: ControlParams) -> tuple[np.ndarray, np.ndarray]:
 
 def rotation(yaw_steps: float) -> np.ndarray:
     """T(psi): the 11x11 map from model-frame errors to heading-frame errors."""
-    psi = yaw_steps * _RAD_PER_STEP
+    psi = yaw_steps * RAD_PER_STEP
     c, s = math.cos(psi), math.sin(psi)
     T = np.eye(11)
     for i, j in ((0, 1), (3, 4)):
@@ -99,7 +98,7 @@ class ExactKappa(Kappa):
 
     def gains(self, yaws) -> np.ndarray:
         """K at every yaw of ``yaws`` (steps), as an (N, 5, 11) array: the closed form, vectorised."""
-        psi = np.asarray(yaws, float).reshape(-1) * _RAD_PER_STEP
+        psi = np.asarray(yaws, float).reshape(-1) * RAD_PER_STEP
         c, s = np.cos(psi)[:, None], np.sin(psi)[:, None]
         K0 = self.K0
         out = np.repeat(K0[None], len(psi), axis=0)

@@ -19,11 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from model.params import HelicopterParams
-from model.units import W360
+from model.units import RAD_PER_STEP, W360
 
 __all__ = ["LinearModel", "linearize", "controllability_ranks"]
 
-_RAD_PER_STEP = 2.0 * math.pi / W360
 X, Y, Z, VX, VY, VZ, BX, BY, BZ, WZ, WR = range(11)
 SPC, SPX, SPY, SPH, STH = range(5)
 
@@ -101,13 +100,13 @@ def linearize(params: HelicopterParams, period_s: float, yaw_steps: float = 0.0)
     aBz[BZ] += 1.0
     # 10. accelerations in the helicopter frame
     g = p.gravity
-    aAxh, bAxh = _RAD_PER_STEP * g * aBy, _RAD_PER_STEP * g * bBy
-    aAyh = -_RAD_PER_STEP * g * aBx
-    bAyh = -_RAD_PER_STEP * g * bBx
+    aAxh, bAxh = RAD_PER_STEP * g * aBy, RAD_PER_STEP * g * bBy
+    aAyh = -RAD_PER_STEP * g * aBx
+    bAyh = -RAD_PER_STEP * g * bBx
     bAyh[SPH] -= g / (p.E10 * p.k4 * p.sph_max)
     # 11. rotate by the yaw (the accelerations are zero at hover, so the
     # derivative through Bz' vanishes)
-    psi = yaw_steps * _RAD_PER_STEP
+    psi = yaw_steps * RAD_PER_STEP
     c, s = math.cos(psi), math.sin(psi)
     aAx, bAx = c * aAxh - s * aAyh, c * bAxh - s * bAyh
     aAy, bAy = s * aAxh + c * aAyh, s * bAxh + c * bAyh

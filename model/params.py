@@ -3,7 +3,7 @@
 Every number the physics and the control law use lives in one of these frozen
 dataclasses; their defaults are the values of the source (chapter 4.4, with the
 hover corrections E2 = E7*E3*E6/max(spc) and k4 = E8/max(sph)) and of
-``model-notes.md``. Configuration files override them (``sitl.config``).
+``model-notes.md``. Configuration files override them (``sitl.runtime.config``).
 """
 
 from __future__ import annotations

@@ -17,11 +17,10 @@ import numpy as np
 from model.airframe import Airframe
 from model.guidance import GOTO, HOLD, IDLE, VERTICAL
 from model.params import DisturbanceParams, GuidanceParams, HelicopterParams
-from model.units import W360, normalize_steps
+from model.units import RAD_PER_STEP, W360, normalize_steps
 
 __all__ = ["PrimitiveAirframe", "BRAKING_TIME_S"]
 
-_RAD_PER_STEP = 2.0 * math.pi / W360
 BRAKING_TIME_S = 1.0
 """Near the target the speed is limited to distance / BRAKING_TIME_S (no overshoot)."""
 
@@ -101,7 +100,7 @@ class PrimitiveAirframe(Airframe):
             vh, self.vz = v * math.cos(alpha), v * math.sin(alpha)
             if sh > 1e-9:
                 heading = math.atan2(dy, dx)  # 0 North, counter-clockwise (x North, y West)
-                self.yaw = normalize_steps(heading / _RAD_PER_STEP)
+                self.yaw = normalize_steps(heading / RAD_PER_STEP)
                 self.vx, self.vy = vh * dx / sh, vh * dy / sh
             else:
                 self.vx = self.vy = 0.0

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 __all__ = [
     "W360",
+    "RAD_PER_STEP",
     "EARTH_RADIUS_M",
     "steps_to_rad",
     "rad_to_steps",
@@ -32,18 +33,19 @@ W360 = 4096
 EARTH_RADIUS_M = 6371e3
 """Radius of the sphere of the equirectangular projection (the source's R_veq)."""
 
-_RAD_PER_STEP = 2.0 * math.pi / W360
+RAD_PER_STEP = 2.0 * math.pi / W360
+"""Radians in one step (2 pi / W360)."""
 _HALF_TURN = W360 / 2
 
 
 def steps_to_rad(steps: float) -> float:
     """An angle or angular rate in steps (or steps/s) as radians (rad/s)."""
-    return steps * _RAD_PER_STEP
+    return steps * RAD_PER_STEP
 
 
 def rad_to_steps(rad: float) -> float:
     """An angle or angular rate in radians (rad/s) as steps (steps/s)."""
-    return rad / _RAD_PER_STEP
+    return rad / RAD_PER_STEP
 
 
 def normalize_steps(steps: float) -> float:

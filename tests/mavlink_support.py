@@ -21,9 +21,10 @@ from protocol.mavlink.dialect import mavlink as mav
 from protocol.mavlink.endpoints import parse_endpoint
 from protocol.mavlink.flavour import get_flavour
 from protocol.mavlink.transport import MavlinkTransport
-from sitl.clock import make_clock
-from sitl.config import Config
-from sitl.simulation import Participant, Simulation, build_vehicle
+from sitl.runtime.clock import make_clock
+from sitl.runtime.config import Config
+from sitl.runtime.participant import Participant
+from sitl.runtime.simulation import Simulation, build_vehicle
 
 HOME = Home(37.4106, -6.0023, 12.0)
 _KEPT = {"COMMAND_ACK", "MISSION_ACK", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST_INT", "PARAM_VALUE",

@@ -5,11 +5,11 @@ import sys
 
 import pytest
 
-from sitl.config import Config, ConfigError, load_config, to_toml
+from sitl.runtime.config import Config, ConfigError, load_config, to_toml
 
 
 def sitl(*args, timeout=60, stdin=subprocess.DEVNULL):
-    return subprocess.run([sys.executable, "-m", "sitl.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "sitl.runtime.cli", *args], capture_output=True, text=True,
                           timeout=timeout, stdin=stdin)
 
 
@@ -83,8 +83,8 @@ def test_config_overrides_are_validated_like_the_file():
 
 
 def test_starting_the_simulator_never_imports_python_control_or_matplotlib():
-    code = ("import sys; import sitl.cli, protocol.dsp.transport, protocol.mavlink.transport, sitl.recording;"
-            "from sitl.config import Config; from sitl.simulation import build_vehicle; from model.units import Home;"
+    code = ("import sys; import sitl.runtime.cli, protocol.dsp.transport, protocol.mavlink.transport, sitl.runtime.recording;"
+            "from sitl.runtime.config import Config; from sitl.runtime.simulation import build_vehicle; from model.units import Home;"
             "v = build_vehicle(Config().override('control', kappa='table'), home=Home(37.4, -6.0)); v.step();"
             "print(sorted(m for m in ('control', 'matplotlib') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

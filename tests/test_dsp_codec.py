@@ -65,7 +65,7 @@ from protocol.dsp import (
     encode,
     encode_frame,
 )
-from sitl.errors import DspError, ErrorCode
+from sitl.core.errors import DspError, ErrorCode
 
 PC = Direction.PC_TO_DSP
 DSP = Direction.DSP_TO_PC

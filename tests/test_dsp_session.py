@@ -49,11 +49,12 @@ from protocol.dsp import (
 )
 from protocol.dsp.session import DspSession, state_report
 from protocol.dsp.transport import Outbox
-from sitl.clock import LockstepClock, PacedClock
-from sitl.config import Config
-from sitl.events import ErrorInjected
-from sitl.simulation import Participant, Simulation, build_vehicle
-from sitl.vehicle import DspState, FlightPhase
+from sitl.runtime.clock import LockstepClock, PacedClock
+from sitl.runtime.config import Config
+from sitl.core.events import ErrorInjected
+from sitl.runtime.participant import Participant
+from sitl.runtime.simulation import Simulation, build_vehicle
+from sitl.core.vehicle import DspState, FlightPhase
 
 HOME = Home(37.4106, -6.0023, 0.0)
 FLUSH = bytes(256)  # completes any frame a '$' in garbage may have opened (see test_dsp_codec)
@@ -243,7 +244,7 @@ def test_each_refusal_is_one_error_frame_no_ack_nothing_changed_and_logged(caplo
     refused(WritePort16(4, 1), 5, 4)
     refused(WritePort32(10001, 1), 5, 10001)
     refused(WritePort16(10000, 0x80), 6, 10000)                         # mask with unknown bits
-    assert vehicle.state_mask == 0x7F
+    assert session.ports.state_mask == 0x7F
     refused(WritePort16(10119, 5), 6, 10119)                            # 32-bit port, 16-bit command
     refused(WritePort32(10000, 1), 6, 10000)                            # 16-bit port, 32-bit command
     refused(WritePort32(10119, 0), 6, 10119)                            # speed must be > 0

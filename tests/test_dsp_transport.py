@@ -52,12 +52,13 @@ from protocol.dsp import (
     encode_frame,
 )
 from protocol.dsp.bridge import BridgeClient
-from protocol.dsp.ports import PtyPort
+from protocol.dsp.serial_port import PtyPort
 from protocol.dsp.transport import DspTransport
-from sitl.clock import make_clock
-from sitl.config import Config
-from sitl.events import WaypointAccepted, WaypointReached, WaypointStarted
-from sitl.simulation import Participant, Simulation, build_vehicle
+from sitl.runtime.clock import make_clock
+from sitl.runtime.config import Config
+from sitl.core.events import WaypointAccepted, WaypointReached, WaypointStarted
+from sitl.runtime.participant import Participant
+from sitl.runtime.simulation import Simulation, build_vehicle
 
 HOME = Home(37.4106, -6.0023, 0.0)
 FLUSH = bytes(256)  # zeros that complete any frame a '$' in noise opened (see test_dsp_codec)
@@ -479,7 +480,7 @@ def test_a_serial_device_that_goes_away_does_not_kill_the_simulator(caplog):
 
 
 def test_a_path_that_cannot_be_opened_is_a_user_error():
-    from sitl.errors import UserError
+    from sitl.runtime.participant import UserError
 
     with pytest.raises(UserError, match="cannot open serial port '/dev/no-such-tty'"):
         DspTransport("/dev/no-such-tty").open()
@@ -564,7 +565,7 @@ class Process:
             self.p.wait(T)
 
 
-SITL = [sys.executable, "-m", "sitl.cli"]
+SITL = [sys.executable, "-m", "sitl.runtime.cli"]
 
 
 @contextmanager

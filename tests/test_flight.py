@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 
 from model.units import Home
-from sitl.clock import PacedClock
-from sitl.config import Config
-from sitl.script import Script
-from sitl.simulation import Participant, Simulation, build_vehicle
-from sitl.vehicle import Waypoint
+from sitl.runtime.clock import PacedClock
+from sitl.runtime.config import Config
+from sitl.runtime.script import Script
+from sitl.runtime.participant import Participant
+from sitl.runtime.simulation import Simulation, build_vehicle
+from sitl.core.vehicle import Waypoint
 from tools.fly import fly_pattern, path_distances
 
 
@@ -100,7 +101,7 @@ def _scenario_run(clock_factory):
 
 
 def test_same_seed_same_flight_in_lockstep_and_paced_at_speedup_20():
-    from sitl.clock import LockstepClock
+    from sitl.runtime.clock import LockstepClock
 
     lock_rows, lock_noise, _ = _scenario_run(LockstepClock)
     paced_rows, paced_noise, report = _scenario_run(lambda p: PacedClock(p, 20.0))

@@ -20,11 +20,11 @@ from protocol.mavlink.mission import MissionItem, MissionService
 from protocol.mavlink.params import make_param_table
 from protocol.mavlink.streams import DEFAULT_RATES_HZ, StreamScheduler
 from protocol.mavlink.vehicle_link import VehicleLink
-from sitl.config import Config
-from sitl.errors import UserError
-from sitl.events import WaypointAccepted
-from sitl.simulation import build_vehicle
-from sitl.vehicle import FlightPhase
+from sitl.runtime.config import Config
+from sitl.runtime.participant import UserError
+from sitl.core.events import WaypointAccepted
+from sitl.runtime.simulation import build_vehicle
+from sitl.core.vehicle import FlightPhase
 
 from pymavlink import mavutil
 

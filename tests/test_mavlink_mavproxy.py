@@ -16,7 +16,7 @@ import pytest
 from mavlink_support import HOME, geo, running, wait_until
 
 from protocol.mavlink.dialect import mavlink as mav
-from sitl.vehicle import FlightPhase
+from sitl.core.vehicle import FlightPhase
 
 MAVPROXY = shutil.which("mavproxy.py")
 pytestmark = pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy (pip install 'hero-sitl[test]') is not installed")

@@ -18,7 +18,7 @@ from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry  # noqa:
 
 from mavlink_support import HOME, running, wait_until  # noqa: E402
 
-from sitl.vehicle import FlightPhase  # noqa: E402
+from sitl.core.vehicle import FlightPhase  # noqa: E402
 
 NAN = float("nan")
 

@@ -22,7 +22,7 @@ from protocol.mavlink.codec import Decoder, Encoder
 from protocol.mavlink.dialect import mavlink as mav
 from protocol.mavlink.flavour import FLAVOURS
 from protocol.mavlink.streams import DEFAULT_RATES_HZ
-from sitl.vehicle import FlightPhase
+from sitl.core.vehicle import FlightPhase
 
 from pymavlink import mavutil
 
@@ -353,7 +353,7 @@ def test_mission_upload_survives_20_percent_loss_both_ways():
 # -- the CLI at --speedup 20 ---------------------------------------------------------------------------------------------
 def _sitl(*args, **kw):
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", MAVLINK20="1")
-    return subprocess.Popen([sys.executable, "-m", "sitl.cli", *args], stdin=subprocess.DEVNULL,
+    return subprocess.Popen([sys.executable, "-m", "sitl.runtime.cli", *args], stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, **kw)
 
 

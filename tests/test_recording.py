@@ -21,11 +21,11 @@ import pytest
 
 from model.params import INPUT_NAMES, OUTPUT_NAMES
 from model.units import W360
-from sitl.config import load_config
-from sitl.errors import UserError
-from sitl.recording import Recorder, find_recorder, layout as L, read_recording
-from sitl.recording.reader import RecordingError
-from sitl.simulation import Participant
+from sitl.runtime.config import load_config
+from sitl.runtime.participant import UserError
+from sitl.runtime.recording import Recorder, find_recorder, layout as L, read_recording
+from sitl.runtime.recording.reader import RecordingError
+from sitl.runtime.participant import Participant
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -169,7 +169,8 @@ def test_events_scene_and_transport_events_are_recorded(flight):
     flags = rec.scalars(L.STATUS_FLAGS)[1]
     assert flags[-1, 2] == 1.0 and flags[0, 2] == 0.0  # flying at the end, not at the start
     err = rec.scalars(L.TRACKING_ERROR)[1]
-    assert np.all(np.isfinite(err)) and err[:, 0].max() < 2.0  # flying all along: always tracking
+    # row 0 is the vehicle on the ground before the pattern's take-off (the recorder starts first)
+    assert np.all(np.isnan(err[0])) and np.all(np.isfinite(err[1:])) and err[1:, 0].max() < 2.0
 
 
 def test_recording_verifies_and_carries_the_blueprint(flight):
@@ -182,8 +183,8 @@ def test_recording_verifies_and_carries_the_blueprint(flight):
 
 def test_paced_recording_is_on_disk_within_a_second(tmp_path):
     """In real time the file is never more than about a second behind the simulation."""
-    from sitl.clock import make_clock
-    from sitl.simulation import Simulation, build_vehicle
+    from sitl.runtime.clock import make_clock
+    from sitl.runtime.simulation import Simulation, build_vehicle
     from model.units import Home
 
     config = load_config(None)
@@ -217,7 +218,7 @@ def test_paced_recording_is_on_disk_within_a_second(tmp_path):
 
 def _start_sitl(path: Path, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "sitl.cli", "--transport", "none", "--speedup", "5", "--duration", "60",
+        [sys.executable, "-m", "sitl.runtime.cli", "--transport", "none", "--speedup", "5", "--duration", "60",
          "--record", str(path), *extra],
         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
@@ -285,7 +286,7 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
 
 
 def _main_sitl(argv):
-    from sitl.cli import main
+    from sitl.runtime.cli import main
 
     return main(argv)
 

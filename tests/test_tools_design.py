@@ -279,7 +279,7 @@ def test_header_is_clean_cplusplus_and_unused_is_warning_free(tmp_path, table):
 # -- linearize and validate-linear ----------------------------------------------------------------
 
 def test_linearization_report_has_the_sources_study():
-    from sitl.config import Config
+    from sitl.runtime.config import Config
     from tools.linearize import linearization_report
 
     rep = linearization_report(Config(), 512.0)
@@ -404,7 +404,7 @@ def test_bad_arguments_and_files_exit_2_with_a_message(tmp_path, monkeypatch, ar
 
 def test_sitl_refuses_a_bad_kappa_file_with_status_2(tmp_path, table):
     exe = shutil.which("sitl")
-    cmd = [exe] if exe else [sys.executable, "-m", "sitl.cli"]
+    cmd = [exe] if exe else [sys.executable, "-m", "sitl.runtime.cli"]
     (tmp_path / "junk.npz").write_bytes(b"junk")
     r = subprocess.run([*cmd, "--kappa-file", str(tmp_path / "junk.npz"), "--speedup", "0", "--duration", "1"],
                        capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
@@ -420,7 +420,7 @@ def test_sitl_refuses_a_bad_kappa_file_with_status_2(tmp_path, table):
 
 def test_sitl_flies_a_kappa_file_and_warns_on_another_vehicle(tmp_path, table):
     exe = shutil.which("sitl")
-    cmd = [exe] if exe else [sys.executable, "-m", "sitl.cli"]
+    cmd = [exe] if exe else [sys.executable, "-m", "sitl.runtime.cli"]
     good = make_file(tmp_path, table)
     r = subprocess.run([*cmd, "--kappa-file", str(good), "--speedup", "0", "--duration", "2"],
                        capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)

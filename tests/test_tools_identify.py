@@ -191,7 +191,7 @@ def test_experiment_all_then_identify_then_fly_the_result(tmp_path):
     for name in IDENTIFIED:
         assert from_rrd["estimates"][name]["value"] == pytest.approx(from_csv["estimates"][name]["value"],
                                                                      rel=1e-12)
-    from sitl.config import load_config
+    from sitl.runtime.config import load_config
 
     model = load_config(out).model
     assert model.E6 == pytest.approx(vehicle.E6, rel=0.02) and model.hover_residuals()["lift"] == pytest.approx(0, abs=1e-12)

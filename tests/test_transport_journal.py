@@ -6,10 +6,10 @@ from model.units import Home
 from protocol.dsp import Ping, ReadPort, encode_frame
 from protocol.dsp.bridge import BridgeClient
 from protocol.dsp.transport import DspTransport
-from sitl.clock import make_clock
-from sitl.config import Config
-from sitl.recording import Recorder, read_recording
-from sitl.simulation import Simulation, build_vehicle
+from sitl.runtime.clock import make_clock
+from sitl.runtime.config import Config
+from sitl.runtime.recording import Recorder, read_recording
+from sitl.runtime.simulation import Simulation, build_vehicle
 
 
 def test_dsp_commands_acks_and_errors_are_recorded(tmp_path):

@@ -7,12 +7,13 @@ from dataclasses import replace
 import pytest
 
 from model.units import Home
-from sitl.config import Config
-from sitl.errors import DspError
-from sitl.events import FlowControlChanged, PhaseChanged, WaypointReached, WaypointsCleared
-from sitl.simulation import build_vehicle
-from sitl.vehicle import (FlightPhase, PORT_LANDING, PORT_STATE_MASK, PORT_TAKEOFF,
-                          PORT_WAYPOINT_SPEED, Waypoint)
+from sitl.runtime.config import Config
+from sitl.core.errors import DspError
+from sitl.core.events import FlowControlChanged, PhaseChanged, WaypointReached, WaypointsCleared
+from sitl.runtime.simulation import build_vehicle
+from sitl.core.vehicle import FlightPhase, Waypoint
+from protocol.dsp.virtual_ports import (PORT_LANDING, PORT_STATE_MASK, PORT_TAKEOFF, PORT_WAYPOINT_SPEED,
+                                        VirtualPorts)
 
 HOME = Home(37.4106, -6.0023, 0.0)
 
@@ -53,11 +54,11 @@ def test_full_mission_through_the_api(model):
     pending = [Waypoint(x, y, 3000, 0.0) for x, y in square]
     v.push_waypoint(pending.pop(0))
     assert v.queued == 1 and v.active is None
-    assert v.write_port(PORT_TAKEOFF, 1, 16) == 1
-    assert v.read_port(PORT_TAKEOFF) == 1 and not v.flying
+    assert VirtualPorts(v).write(PORT_TAKEOFF, 1, 16) == 1
+    assert VirtualPorts(v).read(PORT_TAKEOFF) == 1 and not v.flying
     events = run_until(v, lambda v: v.flying, 30)
     assert PhaseChanged(events[-1].time_ms, "taking_off", "flying") in events
-    assert v.read_port(PORT_TAKEOFF) == 0
+    assert VirtualPorts(v).read(PORT_TAKEOFF) == 0
     assert abs(position(v)[2] - 3000) <= v.guidance.tolerance_z_mm
     # feed the rest of the square respecting flow control
     reached = []
@@ -123,25 +124,26 @@ def test_clear_drops_queued_and_active_and_landing_drops_the_rest(model):
     assert any(isinstance(e, WaypointsCleared) and e.count == 3 for e in v.take_events())
     v.push_waypoint(Waypoint(5000, 0, 3000, 0.0))
     v.push_waypoint(Waypoint(6000, 0, 3000, 0.0))
-    assert v.write_port(PORT_LANDING, 1, 16) == 1
+    assert VirtualPorts(v).write(PORT_LANDING, 1, 16) == 1
     assert v.queued == 0 and v.active is None and v.flying
     run_until(v, lambda v: not v.flying, 40)
     assert v.phase is FlightPhase.LANDED and position(v)[2] == 0.0 and not v.armed
-    assert v.read_port(PORT_LANDING) == 0
+    assert VirtualPorts(v).read(PORT_LANDING) == 0
 
 
 def test_every_refusal_has_its_error_code_and_changes_nothing():
     v = make_vehicle()
-    assert refused(5, v.write_port, 12345, 1, 16).detail == 12345
-    assert refused(5, v.read_port, 9).detail == 9
-    assert refused(6, v.write_port, PORT_STATE_MASK, 0x0080, 16).detail == PORT_STATE_MASK
-    assert v.state_mask == 0x7F
-    assert refused(6, v.write_port, PORT_WAYPOINT_SPEED, 0, 32).detail == PORT_WAYPOINT_SPEED
-    assert refused(6, v.write_port, PORT_WAYPOINT_SPEED, 1500, 16).detail == PORT_WAYPOINT_SPEED
-    assert refused(6, v.write_port, PORT_TAKEOFF, 2, 16).detail == PORT_TAKEOFF
+    ports = VirtualPorts(v)
+    assert refused(5, ports.write, 12345, 1, 16).detail == 12345
+    assert refused(5, ports.read, 9).detail == 9
+    assert refused(6, ports.write, PORT_STATE_MASK, 0x0080, 16).detail == PORT_STATE_MASK
+    assert ports.state_mask == 0x7F
+    assert refused(6, ports.write, PORT_WAYPOINT_SPEED, 0, 32).detail == PORT_WAYPOINT_SPEED
+    assert refused(6, ports.write, PORT_WAYPOINT_SPEED, 1500, 16).detail == PORT_WAYPOINT_SPEED
+    assert refused(6, ports.write, PORT_TAKEOFF, 2, 16).detail == PORT_TAKEOFF
     assert v.waypoint_speed_mm_s == 1000 and v.phase is FlightPhase.LANDED
-    assert v.write_port(PORT_TAKEOFF, 0, 16) == 0 and v.phase is FlightPhase.LANDED  # 0 changes nothing
-    assert refused(9, v.land).detail == PORT_LANDING
+    assert ports.write(PORT_TAKEOFF, 0, 16) == 0 and v.phase is FlightPhase.LANDED  # 0 changes nothing
+    refused(9, v.land)
     for bad in (Waypoint(math.nan, 0, 1000), Waypoint(0, 0, -1), Waypoint(0, 0, 2e6),
                 Waypoint(3e7, 0, 1000), Waypoint(0, 0, 1000, math.inf)):
         refused(10, v.push_waypoint, bad)
@@ -149,18 +151,18 @@ def test_every_refusal_has_its_error_code_and_changes_nothing():
     refused(10, v.geo_waypoint, 374106000, -60023000, 1000, math.nan)
     assert v.queued == 0
     v.take_off()
-    assert refused(8, v.take_off).detail == PORT_TAKEOFF
-    assert refused(8, v.write_port, PORT_TAKEOFF, 1, 16).detail == PORT_TAKEOFF
+    refused(8, v.take_off)
+    assert refused(8, ports.write, PORT_TAKEOFF, 1, 16).detail == PORT_TAKEOFF
 
 
 def test_the_waypoint_speed_in_force_applies_to_the_waypoint_flown_now():
     v = make_vehicle()
     v.take_off()
     run_until(v, lambda v: v.flying, 30)
-    v.write_port(PORT_WAYPOINT_SPEED, 300, 32)
+    VirtualPorts(v).write(PORT_WAYPOINT_SPEED, 300, 32)
     v.push_waypoint(Waypoint(20_000, 0, 3000, 0.0))
     run_until(v, lambda v: position(v)[0] > 1000, 30)
-    v.write_port(PORT_WAYPOINT_SPEED, 1500, 32)  # changes the active waypoint's speed
+    VirtualPorts(v).write(PORT_WAYPOINT_SPEED, 1500, 32)  # changes the active waypoint's speed
     run_until(v, lambda v: position(v)[0] > 6000, 30)
     assert v.airframe.outputs()[3] == pytest.approx(1500, abs=150)
 
@@ -170,7 +172,7 @@ def test_a_speed_bound_to_a_waypoint_wins_over_the_port():
     v.take_off()
     run_until(v, lambda v: v.flying, 30)
     v.push_waypoint(Waypoint(20_000, 0, 3000, 0.0, speed_mm_s=600))
-    v.write_port(PORT_WAYPOINT_SPEED, 1800, 32)
+    VirtualPorts(v).write(PORT_WAYPOINT_SPEED, 1800, 32)
     run_until(v, lambda v: position(v)[0] > 5000, 40)
     assert v.airframe.outputs()[3] == pytest.approx(600, abs=60)
 

@@ -41,7 +41,7 @@ def add_design_args(parser: argparse.ArgumentParser) -> None:
 
 def design_config(args: argparse.Namespace):
     """The configuration the design tools work with (ConfigError on a bad file)."""
-    from sitl.config import load_config
+    from sitl.runtime.config import load_config
 
     config = load_config(args.config)
     if args.period is not None:
@@ -52,7 +52,7 @@ def design_config(args: argparse.Namespace):
 def load_gains(path: str, *, verify: bool = True):
     """A gain-table file, or UserError saying why it cannot be used."""
     from model.kappa_file import KappaFileError, load_kappa_file
-    from sitl.errors import UserError
+    from sitl.runtime.participant import UserError
 
     try:
         return load_kappa_file(path, verify=verify)
@@ -62,7 +62,7 @@ def load_gains(path: str, *, verify: bool = True):
 
 def output_path(path: str, what: str) -> Path:
     """``path`` as a file we can write: its folder must exist and it must not be a folder."""
-    from sitl.errors import UserError
+    from sitl.runtime.participant import UserError
 
     p = Path(path)
     if p.is_dir():

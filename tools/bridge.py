@@ -51,7 +51,7 @@ import time
 from dataclasses import asdict, dataclass
 from typing import Callable
 
-from sitl.errors import UserError
+from sitl.runtime.participant import UserError
 
 __all__ = ["add_arguments", "run", "parse_command", "Action", "format_message", "message_json", "USAGE"]
 
@@ -106,7 +106,7 @@ def parse_command(line: str) -> Action:
     """Parse one command line (see the module docstring); ``ValueError`` if malformed."""
     from protocol.dsp import messages as m
     from protocol.dsp.frames import encode_frame
-    from sitl.vehicle import PORT_LANDING, PORT_STATE_MASK, PORT_TAKEOFF, PORT_WAYPOINT_SPEED
+    from protocol.dsp.virtual_ports import PORT_LANDING, PORT_STATE_MASK, PORT_TAKEOFF, PORT_WAYPOINT_SPEED
 
     text = line.split("#", 1)[0].strip()
     words = text.split()

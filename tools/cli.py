@@ -35,8 +35,8 @@ SUBCOMMANDS = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sitl.config import ConfigError
-    from sitl.errors import UserError
+    from sitl.runtime.config import ConfigError
+    from sitl.runtime.participant import UserError
 
     parser = argparse.ArgumentParser(prog="sitl-tools", description="HERO SITL design and analysis tools.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")

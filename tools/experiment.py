@@ -266,7 +266,7 @@ def fly_experiment(name: str, vehicle, design_params, period_s: float, control, 
     physical units with the sensor ``noise`` (std per output) added.
     """
     from model.helicopter import HelicopterModel
-    from sitl.errors import UserError
+    from sitl.runtime.participant import UserError
 
     exp = EXPERIMENTS[name]
     design = PilotDesign(design_params, period_s, control)
@@ -401,7 +401,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _vehicle(args, config):
-    from sitl.config import load_config
+    from sitl.runtime.config import load_config
 
     if args.params is None:
         return config.model
@@ -409,8 +409,8 @@ def _vehicle(args, config):
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.config import load_config
-    from sitl.errors import UserError
+    from sitl.runtime.config import load_config
+    from sitl.runtime.participant import UserError
     from tools._common import output_path
     from tools.flightlog import write_csv
 
@@ -441,7 +441,7 @@ def run(args: argparse.Namespace) -> int:
             try:
                 from tools.import_log import import_log
             except ImportError:  # pragma: no cover - ships with the tools
-                raise UserError("--rrd needs sitl-tools import-log (sitl.recording)") from None
+                raise UserError("--rrd needs sitl-tools import-log (sitl.runtime.recording)") from None
             rrd = path.with_suffix(".rrd")
             import_log(path, rrd)
             extra = f" and {rrd}"

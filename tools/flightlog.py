@@ -3,7 +3,7 @@
 A :class:`FlightLog` is a time column ``t`` (s) plus any of ``spc spx spy sph
 sth`` (servo units, the *commanded* inputs), ``x y z`` (m), ``vx vy vz``
 (m/s), ``Bx By Bz`` (rad), ``Wx Wy Wz`` (rad/s), ``Wr`` (rpm) -- the units of
-the recording layout (``sitl.recording.layout``) and of the Status Module CSV
+the recording layout (``sitl.runtime.recording.layout``) and of the Status Module CSV
 that ``sitl-tools import-log`` reads. Row ``k`` holds the state at the end of
 control step ``k`` and the inputs commanded during it; row 0 is the state
 before the first step.
@@ -11,31 +11,29 @@ before the first step.
 CSV: a header row of names, then one row per sample, commas, full precision;
 trailing ``# key: value`` comment lines carry metadata (readers that skip
 ``#`` lines, like import-log's, ignore them). ``.rrd`` files are read with
-:func:`sitl.recording.read_recording`.
+:func:`sitl.runtime.recording.read_recording`.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from model.params import INPUT_NAMES, OUTPUT_NAMES
-from model.units import W360
+from model.units import RAD_PER_STEP
 
 __all__ = ["FlightLog", "VARIABLES", "read_flight_log", "write_csv", "to_model_units", "from_model_units"]
 
 VARIABLES = INPUT_NAMES + OUTPUT_NAMES
 """The 18 variables of the contract, inputs first."""
 
-_RAD_PER_STEP = 2.0 * math.pi / W360
 # model unit per physical unit
 _SCALE = {**{n: 1.0 for n in INPUT_NAMES},
           "x": 1e3, "y": 1e3, "z": 1e3, "vx": 1e3, "vy": 1e3, "vz": 1e3,
-          "Bx": 1 / _RAD_PER_STEP, "By": 1 / _RAD_PER_STEP, "Bz": 1 / _RAD_PER_STEP,
-          "Wx": 1 / _RAD_PER_STEP, "Wy": 1 / _RAD_PER_STEP, "Wz": 1 / _RAD_PER_STEP, "Wr": 1.0}
+          "Bx": 1 / RAD_PER_STEP, "By": 1 / RAD_PER_STEP, "Bz": 1 / RAD_PER_STEP,
+          "Wx": 1 / RAD_PER_STEP, "Wy": 1 / RAD_PER_STEP, "Wz": 1 / RAD_PER_STEP, "Wr": 1.0}
 
 
 @dataclass
@@ -107,7 +105,7 @@ def _read_csv(path: Path) -> FlightLog:
 
 
 def _read_csv_plain(path: Path):  # pragma: no cover - fallback only
-    from sitl.errors import UserError
+    from sitl.runtime.participant import UserError
 
     try:
         with open(path, encoding="utf-8") as fh:
@@ -122,8 +120,8 @@ def _read_csv_plain(path: Path):  # pragma: no cover - fallback only
 
 
 def _read_rrd(path: Path) -> FlightLog:
-    from sitl.errors import UserError
-    from sitl.recording import read_recording
+    from sitl.runtime.participant import UserError
+    from sitl.runtime.recording import read_recording
 
     rec = read_recording(path)
     cols, t_ref = {}, None
@@ -154,7 +152,7 @@ def read_flight_log(path: str | Path, name: str | None = None) -> FlightLog:
     ``name`` sets the experiment the log is (default: its ``# experiment:``
     comment, else the file name's stem).
     """
-    from sitl.errors import UserError
+    from sitl.runtime.participant import UserError
 
     p = Path(path)
     if not p.exists():

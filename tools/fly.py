@@ -17,10 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl.config import DEFAULT_HOME, Config
-from sitl.events import WaypointReached, WaypointStarted
-from sitl.simulation import Participant, Simulation, build_vehicle
-from sitl.vehicle import FlightPhase, Waypoint
+from sitl.runtime.config import DEFAULT_HOME, Config
+from sitl.core.events import WaypointReached, WaypointStarted
+from sitl.runtime.participant import Participant
+from sitl.runtime.simulation import Simulation, build_vehicle
+from sitl.core.vehicle import FlightPhase, Waypoint
 from tools.patterns import PATTERNS, pattern_points
 
 __all__ = ["add_arguments", "run", "PatternPilot", "FlightResult", "fly_pattern", "path_distances"]
@@ -144,7 +145,7 @@ def fly_pattern(config: Config, *, pattern: str = "figure8", speed_m_s: float = 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from sitl.cli import add_vehicle_args
+    from sitl.runtime.cli import add_vehicle_args
 
     parser.add_argument("--pattern", choices=sorted(PATTERNS), default="figure8",
                         help="figure8 (default), square or line")
@@ -161,8 +162,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.cli import config_from_args, gain_table_from_args
-    from sitl.errors import UserError
+    from sitl.runtime.cli import config_from_args, gain_table_from_args
+    from sitl.runtime.participant import UserError
 
     for name in ("speed", "size"):
         value = getattr(args, name)
@@ -172,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
     gain_table = gain_table_from_args(args, config)
     participants = []
     if args.record or args.rerun or args.rerun_connect:
-        from sitl.recording import make_recorder
+        from sitl.runtime.recording import make_recorder
 
         participants.append(make_recorder(args, config, None))
     result = fly_pattern(config, pattern=args.pattern, speed_m_s=args.speed, size_m=args.size,

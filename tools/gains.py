@@ -111,7 +111,7 @@ def _names(mask):
 def run(args: argparse.Namespace) -> int:
     from model.kappa import YAW_COLUMNS, SymmetryError
     from model.kappa_file import save_kappa_file
-    from sitl.errors import UserError
+    from sitl.runtime.participant import UserError
 
     out = output_path(args.out, "--out")
     config = design_config(args)

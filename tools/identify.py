@@ -59,7 +59,7 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 
 from model.params import INPUT_NAMES, HelicopterParams
-from model.units import W360
+from model.units import RAD_PER_STEP, W360
 from tools._common import positive
 from tools.flightlog import FlightLog, read_flight_log, to_model_units
 
@@ -69,7 +69,6 @@ __all__ = ["add_arguments", "run", "identify", "Identification", "Estimate", "ID
 IDENTIFIED = ("E6", "E7", "E8", "k1", "k2", "E3/E2", "E4x/E5x", "E4y/E5y", "E9", "k3", "k4")
 """What the issue asks for, in its order (E10 is estimated too, see ``--fit-e10``)."""
 
-_RAD_PER_STEP = 2.0 * math.pi / W360
 _INPUTS = {n: i for i, n in enumerate(INPUT_NAMES)}
 
 
@@ -145,7 +144,7 @@ def _applied(u: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _segments(log: FlightLog, period_s: float, alpha: float, min_height_mm: float) -> list[_Segment]:
-    from sitl.errors import UserError
+    from sitl.runtime.participant import UserError
 
     if len(log) < 3:
         raise UserError(f"{log.source}: {len(log)} rows: too short to identify anything")
@@ -321,10 +320,10 @@ def _lateral(segs, window, p: HelicopterParams, T):
     for s in segs:
         if not _need(s, "vx", "vy", "Bx", "By", "Bz"):
             continue
-        psi = s.y["Bz"] * _RAD_PER_STEP
+        psi = s.y["Bz"] * RAD_PER_STEP
         cy, sy = np.cos(psi), np.sin(psi)
-        axh = _RAD_PER_STEP * g * s.y["By"]
-        ayk = -_RAD_PER_STEP * g * s.y["Bx"]  # the part of a_y^HCS the roll explains
+        axh = RAD_PER_STEP * g * s.y["By"]
+        ayk = -RAD_PER_STEP * g * s.y["Bx"]  # the part of a_y^HCS the roll explains
         sph = s.ua[:, _INPUTS["sph"]]
         # v' - v = T R(Bz') [axh, ayk + c0 - s sph]
         known_x, known_y = T * (cy * axh - sy * ayk), T * (sy * axh + cy * ayk)
@@ -355,7 +354,7 @@ def identify(logs: list[FlightLog], base: HelicopterParams, period_s: float, *,
     """Estimate the parameters from ``logs`` (see the module docstring); ``base`` supplies what the
     logs cannot tell (E1, E5x, E5y, E3, E10, ranges, g) and the servo lag unless ``servo_alpha``.
     An estimate with a relative standard error above ``max_rel_se`` is dropped (base value kept)."""
-    from sitl.errors import UserError
+    from sitl.runtime.participant import UserError
 
     if correction not in ("weighted", "source", "none"):
         raise ValueError(f"correction must be weighted, source or none, got {correction!r}")
@@ -628,8 +627,8 @@ def _parse_logs(items):
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.config import load_config
-    from sitl.errors import UserError
+    from sitl.runtime.config import load_config
+    from sitl.runtime.participant import UserError
     from tools._common import output_path
 
     config = load_config(args.config)

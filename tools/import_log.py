@@ -7,7 +7,7 @@ source's MrLog.m / intLog.m input; the header may be commented with ``%`` or
 sph sth vx vy vz Bx By Bz Wx Wy Wz Wr`` are taken in the recording layout's
 physical units (servo units, m/s, rad, rad/s, rpm); any other column is kept
 as a time series under ``/log/<name>``. The result has the same layout as a
-simulated flight (``sitl.recording.layout``): the same viewer blueprint, the
+simulated flight (``sitl.runtime.recording.layout``): the same viewer blueprint, the
 same ``sitl-tools plot`` figures, so real flights and simulations are compared
 side by side.
 """
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.errors import UserError
+from sitl.runtime.participant import UserError
 
 __all__ = ["add_arguments", "run", "read_log", "import_log", "REQUIRED", "KNOWN"]
 
@@ -117,9 +117,9 @@ def import_log(csv_path, out_path) -> tuple[int, list[str]]:
     """Write the log at ``csv_path`` as an .rrd at ``out_path``; returns (rows, columns)."""
     import rerun as rr
 
-    from sitl.recording import emit
-    from sitl.recording import layout as L
-    from sitl.recording.recorder import check_output_path
+    from sitl.runtime.recording import emit
+    from sitl.runtime.recording import layout as L
+    from sitl.runtime.recording.recorder import check_output_path
 
     names, data = read_log(csv_path)
     out = check_output_path(out_path)

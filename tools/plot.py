@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.errors import UserError
+from sitl.runtime.participant import UserError
 
 __all__ = ["add_arguments", "run", "plot_recording", "decimation_mask", "FIGURES"]
 
@@ -235,8 +235,8 @@ def plot_recording(path, out_dir=None, *, decimate: float = 0.0, seed: int = 0, 
     import matplotlib
 
     matplotlib.use("Agg", force=True)
-    from sitl.recording import layout as L
-    from sitl.recording.reader import read_recording
+    from sitl.runtime.recording import layout as L
+    from sitl.runtime.recording.reader import read_recording
 
     rec = read_recording(path)
     out = Path(out_dir) if out_dir is not None else Path(path).parent / f"{Path(path).stem}_plots"

@@ -130,7 +130,7 @@ def validate_linear(params, period_s: float, yaw_steps: float = 0.0, lin=None,
 def linear_model_from_json(path: str, period_s: float):
     """A LinearModel from the JSON of ``sitl-tools linearize --json`` (UserError if malformed)."""
     from model.linear import LinearModel
-    from sitl.errors import UserError
+    from sitl.runtime.participant import UserError
 
     try:
         with open(path, encoding="utf-8") as fh:
@@ -200,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
     config = design_config(args)
     if args.matrices:
         if args.yaw:
-            from sitl.errors import UserError
+            from sitl.runtime.participant import UserError
 
             raise UserError("--yaw and --matrices exclude each other: the matrices carry their yaw")
         lin = linear_model_from_json(args.matrices, config.period_s)

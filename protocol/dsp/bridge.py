@@ -1,7 +1,7 @@
 """The ground side of a PCComm link: a small Bridge Module client over a serial port.
 
 :class:`BridgeClient` wraps an open port (a pyserial ``Serial`` or a
-:class:`~protocol.dsp.ports.PtyPort`): a reader thread decodes everything the
+:class:`~protocol.dsp.serial_port.PtyPort`): a reader thread decodes everything the
 DSP sends (acks, flow control, errors, state) into a history any thread can
 wait on, and the sending methods encode and write frames. It is what
 ``sitl-tools bridge`` drives and what the tests use::
@@ -41,7 +41,7 @@ from typing import Callable, Iterable
 
 from . import messages as m
 from .encoder import encode
-from .ports import DEFAULT_BAUD, open_serial
+from .serial_port import DEFAULT_BAUD, open_serial
 from .receiver import Direction, FrameError, Receiver
 
 __all__ = ["BridgeClient", "Received", "LinkClosed", "answers"]

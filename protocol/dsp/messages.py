@@ -31,7 +31,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, ClassVar, Union
 
-from sitl.errors import describe
+from sitl.core.errors import describe
 
 from .frames import CommandCode, StateGroup
 
@@ -292,7 +292,7 @@ class ErrorReport:
 
     @property
     def reason(self) -> str:
-        """The meaning of ``code`` (``sitl.errors.describe``)."""
+        """The meaning of ``code`` (``sitl.core.errors.describe``)."""
         return describe(self.code)
 
 

@@ -57,7 +57,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Callable, Final, Union
 
-from sitl.errors import DspError, ErrorCode, describe
+from sitl.core.errors import DspError, ErrorCode, describe
 
 from . import messages as m
 from ._layout import STATE_PLANS, layout_of

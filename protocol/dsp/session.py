@@ -3,7 +3,7 @@
 :class:`DspSession` is what the on-board DSP does with the frames the
 receiver decodes and what it sends back, with no port and no thread:
 
-* a command is executed on the :class:`~sitl.vehicle.Vehicle` and answered
+* a command is executed on the :class:`~sitl.core.vehicle.Vehicle` and answered
   by exactly one ack, or -- if the vehicle refuses it -- by exactly one
   error frame and no ack;
 * a waypoint (``G`` or ``X``) is converted by the vehicle and queued in its
@@ -41,13 +41,14 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-from sitl import events as ev
-from sitl.errors import DspError, describe
-from sitl.vehicle import Vehicle
+from sitl.core import events as ev
+from sitl.core.errors import DspError, describe
+from sitl.core.vehicle import Vehicle
 
 from . import messages as m
 from .frames import CommandCode
 from .receiver import FrameError
+from .virtual_ports import VirtualPorts
 
 __all__ = ["DspSession", "SessionStats", "state_report", "FLOW_REPEAT_MS", "FRAME_ERROR_LOG_LIMIT"]
 
@@ -61,7 +62,7 @@ FRAME_ERROR_LOG_LIMIT = 20
 
 
 def state_report(state, mask: int) -> m.StateReport:
-    """The ``S`` message carrying the groups of ``mask`` from a :class:`~sitl.vehicle.DspState`.
+    """The ``S`` message carrying the groups of ``mask`` from a :class:`~sitl.core.vehicle.DspState`.
 
     Parameters
     ----------
@@ -103,7 +104,7 @@ class SessionStats:
 
 
 class DspSession:
-    """The DSP's protocol logic around one :class:`~sitl.vehicle.Vehicle`.
+    """The DSP's protocol logic around one :class:`~sitl.core.vehicle.Vehicle`.
 
     Parameters
     ----------
@@ -118,7 +119,7 @@ class DspSession:
 
     Examples
     --------
-    In lockstep, with a vehicle from :func:`sitl.simulation.build_vehicle`::
+    In lockstep, with a vehicle from :func:`sitl.runtime.simulation.build_vehicle`::
 
         session = DspSession(vehicle)
         session.start()
@@ -137,6 +138,8 @@ class DspSession:
         self.flow_repeat_ms = flow_repeat_ms
         self.state_tx = False
         """State transmission on (``STATE_TX_ON``) or off (the start-up value)."""
+        self.ports = VirtualPorts(vehicle)
+        """The virtual ports; ``ports.state_mask`` is port 10000."""
         self.stats = SessionStats()
         self._out: list[m.DspMessage] = []
         self._flow_sent: bool | None = None
@@ -205,7 +208,7 @@ class DspSession:
         else:
             self._check_flow()
         if self.state_tx:
-            self._out.append(state_report(vehicle.dsp_state(), vehicle.state_mask))
+            self._out.append(state_report(vehicle.dsp_state(), self.ports.state_mask))
             self.stats.states += 1
 
     # -- input --------------------------------------------------------------------------
@@ -275,13 +278,13 @@ class DspSession:
 
     # -- commands: each returns its ack or raises DspError --------------------------------
     def _write16(self, c: m.WritePort16) -> m.Ack:
-        return m.WritePort16Ack(c.port, self.vehicle.write_port(c.port, c.value, 16) & 0xFFFF)
+        return m.WritePort16Ack(c.port, self.ports.write(c.port, c.value, 16) & 0xFFFF)
 
     def _write32(self, c: m.WritePort32) -> m.Ack:
-        return m.WritePort32Ack(c.port, self.vehicle.write_port(c.port, c.value, 32))
+        return m.WritePort32Ack(c.port, self.ports.write(c.port, c.value, 32))
 
     def _read(self, c: m.ReadPort) -> m.Ack:
-        return m.ReadPortAck(c.port, self.vehicle.read_port(c.port))
+        return m.ReadPortAck(c.port, self.ports.read(c.port))
 
     def _state_on(self, c: m.StateTxOn) -> m.Ack:
         self.state_tx = True

@@ -10,8 +10,8 @@ Threads and queues (nothing is shared without one or the other):
 * the **reader** thread reads the port in chunks
   (``read(max(1, in_waiting))``, 50 ms timeout), decodes them with its own
   :class:`~protocol.dsp.Receiver` and puts the decoded frames on the inbox
-  queue, then asks the simulation (:meth:`Simulation.call_soon
-  <sitl.simulation.Simulation.call_soon>`) to service the link;
+  queue, then asks the simulation (:meth:`Host.call_soon
+  <sitl.runtime.participant.Host.call_soon>`) to service the link;
 * the **simulation** thread executes the frames (:class:`~protocol.dsp.session.DspSession`:
   vehicle calls, acks, errors, flow control) -- as soon as they arrive when
   the clock is paced, between two steps without stepping the physics, and in
@@ -42,12 +42,12 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
-from sitl.events import Event
-from sitl.simulation import Participant, Simulation
+from sitl.core.events import Event
+from sitl.runtime.participant import Host, Participant
 
 from . import messages as m
 from .encoder import encode
-from .ports import DEFAULT_BAUD, PtyPort, open_serial, write_all
+from .serial_port import DEFAULT_BAUD, PtyPort, open_serial, write_all
 from .receiver import Direction, FrameError, Receiver
 from .session import DspSession
 
@@ -189,7 +189,7 @@ class DspTransport(Participant):
         self._inbox: queue.SimpleQueue[list] = queue.SimpleQueue()
         self._service_pending = threading.Event()
         self._stop = threading.Event()
-        self._sim: Simulation | None = None
+        self._sim: Host | None = None
         self._threads: list[threading.Thread] = []
         self._next_drop_log = 0.0
         self._drops_logged = 0
@@ -208,7 +208,7 @@ class DspTransport(Participant):
     def open(self) -> None:
         """Open the port now (idempotent); :meth:`start` does it if not done.
 
-        Raises :class:`~sitl.errors.UserError` if the device cannot be opened.
+        Raises :class:`~sitl.core.errors.UserError` if the device cannot be opened.
         """
         if self._port is not None:
             return
@@ -222,7 +222,7 @@ class DspTransport(Participant):
             log.info("DSP serial port %s open at %d baud", self.port_spec, self.baud)
 
     # -- participant ------------------------------------------------------------------------
-    def start(self, sim: Simulation) -> None:
+    def start(self, sim: Host) -> None:
         self.open()
         self._sim = sim
         self.session = DspSession(sim.vehicle)
@@ -233,14 +233,14 @@ class DspTransport(Participant):
         for t in self._threads:
             t.start()
 
-    def before_step(self, sim: Simulation) -> None:
+    def before_step(self, sim: Host) -> None:
         self._service()
 
-    def after_step(self, sim: Simulation, events: list[Event]) -> None:
+    def after_step(self, sim: Host, events: list[Event]) -> None:
         self.session.after_step(events)
         self._flush()
 
-    def close(self, sim: Simulation | None = None) -> None:
+    def close(self, sim: Host | None = None) -> None:
         self._stop.set()
         reader = self._threads[0] if self._threads else None
         if reader is not None:

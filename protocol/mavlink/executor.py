@@ -51,9 +51,9 @@ import math
 from dataclasses import dataclass, replace
 
 from model.units import normalize_rad, rad_to_steps
-from sitl.errors import DspError
-from sitl.events import Event, PhaseChanged, WaypointReached, WaypointStarted
-from sitl.vehicle import FlightPhase, Vehicle, Waypoint
+from sitl.core.errors import DspError
+from sitl.core.events import Event, PhaseChanged, WaypointReached, WaypointStarted
+from sitl.core.vehicle import FlightPhase, Vehicle, Waypoint
 
 from .dialect import mavlink as mav
 from .flavour import Flavour

@@ -16,7 +16,7 @@ vehicle's own, in SI units:
 ``HERO_SERVO_LAG``  1        servo lag factor alpha of the MARVIN plant (1 = none)
 ==================  =======  ================================================
 
-A PARAM_SET takes effect in the vehicle at once (:mod:`sitl.tuning`) and
+A PARAM_SET takes effect in the vehicle at once (:mod:`sitl.core.tuning`) and
 the value in force is echoed to every ground station; a refused value is
 answered with the unchanged one. Integers travel byte-wise in the float
 field (PX4, generic) or C-cast (ArduPilot), as AUTOPILOT_VERSION announces.
@@ -30,8 +30,8 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from sitl import tuning
-from sitl.vehicle import Vehicle
+from sitl.core import tuning
+from sitl.core.vehicle import Vehicle
 
 from .dialect import mavlink as mav
 from .dialect import param_id_text

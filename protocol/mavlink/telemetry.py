@@ -1,7 +1,7 @@
 """The vehicle's state as MAVLink telemetry (NED frame, MAVLink units).
 
 One :class:`Snapshot` per step in which something is due, taken from
-:meth:`Vehicle.dsp_state <sitl.vehicle.Vehicle.dsp_state>` -- what the DSP
+:meth:`Vehicle.dsp_state <sitl.core.vehicle.Vehicle.dsp_state>` -- what the DSP
 reports, with its sensor noise -- and turned into each message by
 :class:`TelemetryBuilder`. Conversions: the model frame is North-West-Up
 with yaw counter-clockwise; MAVLink is North-East-Down with yaw clockwise,
@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sitl.vehicle import DspState, FlightPhase, Vehicle
+from sitl.core.vehicle import DspState, FlightPhase, Vehicle
 
 from .dialect import mavlink as mav
 from .flavour import Flavour, Mode

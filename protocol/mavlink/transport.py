@@ -10,8 +10,8 @@ Threads and queues (nothing is shared without one or the other):
   reads, decodes with :class:`~protocol.mavlink.codec.Decoder` (each UDP
   datagram on its own; TCP and serial as streams, one decoder per
   connection), puts the valid messages on the inbox and asks the simulation
-  to service the link (:meth:`Simulation.call_soon
-  <sitl.simulation.Simulation.call_soon>`). It also writes the outbox:
+  to service the link (:meth:`Host.call_soon
+  <sitl.runtime.participant.Host.call_soon>`). It also writes the outbox:
   UDP datagrams never block (a full socket buffer drops the datagram, as a
   network would), TCP and serial keep a bounded backlog per connection.
   Senders of garbage get nothing: only a sender of valid MAVLink becomes a
@@ -42,9 +42,9 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-from sitl.errors import UserError
-from sitl.events import Event
-from sitl.simulation import Participant, Simulation
+from sitl.runtime.participant import UserError
+from sitl.core.events import Event
+from sitl.runtime.participant import Host, Participant
 
 from .codec import Decoder, Encoder
 from .endpoints import Endpoint, parse_endpoints
@@ -120,7 +120,7 @@ class MavlinkTransport(Participant):
         self.flavour = flavour
         self.stats = TransportStats()
         self.link: VehicleLink | None = None
-        self._sim: Simulation | None = None
+        self._sim: Host | None = None
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._outbox: deque = deque()
         self._encoders: dict[object, Encoder] = {}
@@ -137,7 +137,7 @@ class MavlinkTransport(Participant):
         """Where each endpoint listens or sends from (host, port) -- port 0 resolved; None for serial."""
 
     # -- participant ------------------------------------------------------------------------
-    def start(self, sim: Simulation) -> None:
+    def start(self, sim: Host) -> None:
         self._sim = sim
         now = time.monotonic()
         self.link = VehicleLink(sim.vehicle, self.flavour, now)
@@ -157,18 +157,18 @@ class MavlinkTransport(Participant):
         self._thread.start()
         # streams opened at start (tcp out, serial) are announced from the IO thread's inbox
 
-    def before_step(self, sim: Simulation) -> None:
+    def before_step(self, sim: Host) -> None:
         now = time.monotonic()
         self._drain(now)
         self.link.before_step(now)
         self._flush()
 
-    def after_step(self, sim: Simulation, events: list[Event]) -> None:
+    def after_step(self, sim: Host, events: list[Event]) -> None:
         now = time.monotonic()
         self.link.after_step(events, now)
         self._flush()
 
-    def close(self, sim: Simulation) -> None:
+    def close(self, sim: Host) -> None:
         self._stop.set()
         self._wake()
         if self._thread.is_alive():

@@ -1,7 +1,7 @@
 """The vehicle behind MAVLink, sans IO: messages from ground stations in, messages to them out.
 
 :class:`VehicleLink` is the glue between the microservices and the
-:class:`~sitl.vehicle.Vehicle`: it keeps the peers (every ground station it
+:class:`~sitl.core.vehicle.Vehicle`: it keeps the peers (every ground station it
 has heard valid MAVLink from, plus the ones configured to be told from the
 start), the flight mode, the mission (:mod:`~protocol.mavlink.mission` for
 the transfers, :mod:`~protocol.mavlink.executor` for the flight), the
@@ -30,9 +30,9 @@ import math
 import time
 from dataclasses import dataclass
 
-from sitl.errors import DspError, describe
-from sitl.events import (ArmingChanged, ErrorInjected, Event, PhaseChanged, WaypointReached)
-from sitl.vehicle import FlightPhase, Vehicle, Waypoint
+from sitl.core.errors import DspError, describe
+from sitl.core.events import (ArmingChanged, ErrorInjected, Event, PhaseChanged, WaypointReached)
+from sitl.core.vehicle import FlightPhase, Vehicle, Waypoint
 from model.units import normalize_rad, rad_to_steps
 
 from . import commands as cmds

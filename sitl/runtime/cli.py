@@ -21,12 +21,12 @@ import math
 import signal
 import sys
 
-from model.airframe import AIRFRAMES
+from model.airframes import AIRFRAMES
 from model.params import ControlParams
 from model.units import Home
-from sitl.config import DEFAULT_HOME, Config, ConfigError, load_config, to_toml
-from sitl.errors import UserError
-from sitl.transports import TRANSPORTS, make_transport
+from sitl.runtime.config import DEFAULT_HOME, Config, ConfigError, load_config, to_toml
+from sitl.runtime.participant import UserError
+from sitl.runtime.transports import TRANSPORTS, make_transport
 
 __all__ = ["main", "build_parser", "config_from_args", "gain_table_from_args"]
 
@@ -178,15 +178,15 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
-    from sitl.clock import make_clock
-    from sitl.console import Console
-    from sitl.simulation import Simulation, build_vehicle
+    from sitl.runtime.clock import make_clock
+    from sitl.runtime.console import Console
+    from sitl.runtime.simulation import Simulation, build_vehicle
 
     vehicle = build_vehicle(config, home=home, heading_rad=args.heading, robot_id=args.id,
                             gain_table=gain_table_from_args(args, config))
     participants = []
     if args.record or args.rerun or args.rerun_connect:  # first, so the transports can log to it
-        from sitl.recording import make_recorder
+        from sitl.runtime.recording import make_recorder
 
         participants.append(make_recorder(args, config, vehicle))
     transport = make_transport(args.transport, args, config)

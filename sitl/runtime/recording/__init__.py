@@ -7,7 +7,7 @@
     sitl-tools plot fig8.rrd --animate fig8.gif
     sitl-tools import-log status.csv --out real.rrd
 
-The layout (entity paths, units, timelines) is in :mod:`sitl.recording.layout`;
+The layout (entity paths, units, timelines) is in :mod:`sitl.runtime.recording.layout`;
 :class:`Recorder` is the participant; :func:`read_recording` reads a file back
 into numpy arrays. Transports log their own commands, acks and errors with
 ``find_recorder(sim).log_event(...)``.
@@ -15,7 +15,7 @@ into numpy arrays. Transports log their own commands, acks and errors with
 
 from __future__ import annotations
 
-from sitl.recording.recorder import Recorder, check_output_path, compact_rrd, find_recorder, viewer_url
+from sitl.runtime.recording.recorder import Recorder, check_output_path, compact_rrd, find_recorder, viewer_url
 
 __all__ = ["make_recorder", "Recorder", "find_recorder", "check_output_path", "viewer_url",
            "compact_rrd", "read_recording", "Recording", "RecordingError"]
@@ -24,7 +24,7 @@ __all__ = ["make_recorder", "Recorder", "find_recorder", "check_output_path", "v
 def make_recorder(args, config=None, vehicle=None) -> Recorder:
     """The recorder the command line asks for (``args.record``, ``args.rerun``, ``args.rerun_connect``).
 
-    Path and address problems are :class:`~sitl.errors.UserError` here, before anything flies.
+    Path and address problems are :class:`~sitl.core.errors.UserError` here, before anything flies.
     ``config`` and ``vehicle`` are accepted for symmetry with the transports; the recorder
     takes the vehicle from the simulation when it starts.
     """
@@ -34,7 +34,7 @@ def make_recorder(args, config=None, vehicle=None) -> Recorder:
 
 def __getattr__(name):  # the reader pulls in pyarrow: only when asked for
     if name in ("read_recording", "Recording", "RecordingError"):
-        from sitl.recording import reader
+        from sitl.runtime.recording import reader
 
         return getattr(reader, name)
     raise AttributeError(name)

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from sitl.recording import layout as L
+from sitl.runtime.recording import layout as L
 
 __all__ = ["time_indexes", "send_scalars", "send_poses", "send_trail", "send_text", "send_waypoints",
            "send_targets", "TRAIL_STEPS"]

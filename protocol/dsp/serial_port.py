@@ -23,7 +23,7 @@ import struct
 import termios
 import tty
 
-from sitl.errors import UserError
+from sitl.runtime.participant import UserError
 
 __all__ = ["PtyPort", "open_serial", "write_all", "DEFAULT_BAUD"]
 

@@ -3,7 +3,7 @@ take-off and landing, errors and DSP time -- one object driven by typed calls.
 
 This is the simulator's vehicle core. It knows nothing of bytes: the DSP and
 MAVLink transports translate their messages into these calls and report the
-:class:`~sitl.errors.DspError` a refused call raises. The semantics follow
+:class:`~sitl.core.errors.DspError` a refused call raises. The semantics follow
 ``dsp-protocol.md``: a bounded buffer whose fullness is the flow-control
 flag, the waypoint-speed port applying to the waypoint flown now, ``flying``
 set only when a take-off is complete and cleared only on touchdown.
@@ -24,24 +24,10 @@ import numpy as np
 from model.airframe import Airframe
 from model.params import DisturbanceParams, GuidanceParams
 from model.units import W360, Home, normalize_rad, normalize_steps, rad_to_steps, steps_to_rad
-from sitl import events as ev
-from sitl.errors import DspError, ErrorCode
+from sitl.core import events as ev
+from sitl.core.errors import DspError, ErrorCode
 
-__all__ = [
-    "Vehicle", "VehicleConfig", "Waypoint", "DspState", "FlightPhase",
-    "PORT_STATE_MASK", "PORT_WAYPOINT_SPEED", "PORT_TAKEOFF", "PORT_LANDING", "PORT_WIDTHS",
-    "STATE_MASK_ALL", "LANDING_TARGET_MM",
-]
-
-PORT_STATE_MASK = 10000
-PORT_WAYPOINT_SPEED = 10119
-PORT_TAKEOFF = 10121
-PORT_LANDING = 10122
-PORT_WIDTHS = {PORT_STATE_MASK: 16, PORT_WAYPOINT_SPEED: 32, PORT_TAKEOFF: 16, PORT_LANDING: 16}
-"""The virtual ports and their widths in bits."""
-
-STATE_MASK_ALL = 0x007F
-"""All seven state groups; also the default mask."""
+__all__ = ["Vehicle", "VehicleConfig", "Waypoint", "DspState", "FlightPhase", "LANDING_TARGET_MM"]
 
 PASS_THROUGH_TURN_DEG = 45.0
 """The sharpest turn a path may take at a waypoint without stopping there."""
@@ -159,7 +145,6 @@ class Vehicle:
         self._rng = rng if rng is not None else np.random.default_rng(0)
         self.period_ms = config.period_ms
         self.steps = 0
-        self.state_mask = STATE_MASK_ALL
         self.waypoint_speed_mm_s = config.default_speed_mm_s
         self.phase = FlightPhase.FLYING if not airframe.on_ground else FlightPhase.LANDED
         self.armed = self.phase is FlightPhase.FLYING
@@ -190,6 +175,16 @@ class Vehicle:
     @property
     def flying(self) -> bool:
         return self.phase in (FlightPhase.FLYING, FlightPhase.LANDING)
+
+    @property
+    def taking_off(self) -> bool:
+        """A take-off is under way (the DSP's port 10121 reads 1)."""
+        return self.phase is FlightPhase.TAKING_OFF
+
+    @property
+    def landing(self) -> bool:
+        """A landing is under way (the DSP's port 10122 reads 1)."""
+        return self.phase is FlightPhase.LANDING
 
     @property
     def capacity(self) -> int:
@@ -247,44 +242,11 @@ class Vehicle:
         self.config, self.guidance = config, guidance
         self._check_flow()
 
-    # -- virtual ports ----------------------------------------------------------
-    def write_port(self, port: int, value: int, width: int) -> int:
-        """PV_WRITE16 (width 16) or PV_WRITE32 (width 32); returns the value as stored."""
-        if port not in PORT_WIDTHS:
-            raise DspError(ErrorCode.UNKNOWN_PORT, port, f"no virtual port {port}")
-        if PORT_WIDTHS[port] != width:
-            raise DspError(ErrorCode.VALUE_OUT_OF_RANGE, port,
-                           f"port {port} is {PORT_WIDTHS[port]}-bit, written with a {width}-bit command")
-        if port == PORT_STATE_MASK:
-            if not 0 <= value <= 0xFFFF or value & ~STATE_MASK_ALL:
-                raise DspError(ErrorCode.VALUE_OUT_OF_RANGE, port,
-                               f"state mask 0x{value:04X} has bits outside 0x{STATE_MASK_ALL:04X}")
-            self.state_mask = value
-        elif port == PORT_WAYPOINT_SPEED:
-            self.set_waypoint_speed(value)
-        elif port in (PORT_TAKEOFF, PORT_LANDING):
-            if value not in (0, 1):
-                raise DspError(ErrorCode.VALUE_OUT_OF_RANGE, port, f"port {port} takes 0 or 1, got {value}")
-            if value == 1:
-                (self.take_off if port == PORT_TAKEOFF else self.land)()
-        return self.read_port(port)
-
-    def read_port(self, port: int) -> int:
-        """PV_READ: the value of a virtual port."""
-        if port == PORT_STATE_MASK:
-            return self.state_mask
-        if port == PORT_WAYPOINT_SPEED:
-            return self.waypoint_speed_mm_s
-        if port == PORT_TAKEOFF:
-            return int(self.phase is FlightPhase.TAKING_OFF)
-        if port == PORT_LANDING:
-            return int(self.phase is FlightPhase.LANDING)
-        raise DspError(ErrorCode.UNKNOWN_PORT, port, f"no virtual port {port}")
-
+    # -- settings -------------------------------------------------------------
     def set_waypoint_speed(self, speed_mm_s: int) -> None:
-        """The waypoint-speed port (10119): mm/s, > 0; applies to the waypoint flown now."""
+        """The waypoint speed (the DSP's port 10119): mm/s, > 0; applies to the waypoint flown now."""
         if not (isinstance(speed_mm_s, int) and 1 <= speed_mm_s <= 2**31 - 1):
-            raise DspError(ErrorCode.VALUE_OUT_OF_RANGE, PORT_WAYPOINT_SPEED,
+            raise DspError(ErrorCode.VALUE_OUT_OF_RANGE, 0,
                            f"waypoint speed must be 1..2^31-1 mm/s, got {speed_mm_s}")
         self.waypoint_speed_mm_s = speed_mm_s
 
@@ -292,7 +254,7 @@ class Vehicle:
     def arm(self) -> None:
         """Arm the motors; only on the ground (the DSP arms by itself on take-off)."""
         if self.phase is not FlightPhase.LANDED:
-            raise DspError(ErrorCode.TAKEOFF_REFUSED, PORT_TAKEOFF, "already in the air")
+            raise DspError(ErrorCode.TAKEOFF_REFUSED, 0, "already in the air")
         self._set_armed(True)
 
     def disarm(self, force: bool = False) -> None:
@@ -301,7 +263,7 @@ class Vehicle:
             self._set_armed(False)
             return
         if not force:
-            raise DspError(ErrorCode.LANDING_REFUSED, PORT_LANDING, "in the air: land first or force")
+            raise DspError(ErrorCode.LANDING_REFUSED, 0, "in the air: land first or force")
         self._drop_waypoints()
         self.airframe.idle()
         self._set_phase(FlightPhase.LANDING)
@@ -310,10 +272,10 @@ class Vehicle:
     def take_off(self, height_mm: float | None = None) -> None:
         """Climb to ``height_mm`` (default: the take-off height); only on the ground. Ends a hover."""
         if self.phase is not FlightPhase.LANDED:
-            raise DspError(ErrorCode.TAKEOFF_REFUSED, PORT_TAKEOFF, f"take-off refused: {self.phase.value}")
+            raise DspError(ErrorCode.TAKEOFF_REFUSED, 0, f"take-off refused: {self.phase.value}")
         height = self.takeoff_height_mm if height_mm is None else height_mm
         if not (math.isfinite(height) and 0 < height <= self.config.max_altitude_m * 1e3):
-            raise DspError(ErrorCode.VALUE_OUT_OF_RANGE, PORT_TAKEOFF,
+            raise DspError(ErrorCode.VALUE_OUT_OF_RANGE, 0,
                            f"take-off height {height} mm outside (0, {self.config.max_altitude_m * 1e3:g}]")
         self._clear_hover()
         self._set_armed(True)
@@ -329,7 +291,7 @@ class Vehicle:
         if self.phase is FlightPhase.LANDING:
             return
         if self.phase is not FlightPhase.FLYING:
-            raise DspError(ErrorCode.LANDING_REFUSED, PORT_LANDING, f"landing refused: {self.phase.value}")
+            raise DspError(ErrorCode.LANDING_REFUSED, 0, f"landing refused: {self.phase.value}")
         self._drop_waypoints()
         self._clear_hover()
         self._set_phase(FlightPhase.LANDING)
@@ -467,7 +429,7 @@ class Vehicle:
     def inject_error(self, code: int, detail: int = 0) -> None:
         """Report a DSP fault (the source's error generator).
 
-        It reaches every transport as an :class:`~sitl.events.ErrorInjected`
+        It reaches every transport as an :class:`~sitl.core.events.ErrorInjected`
         event, the vehicle's error queue, so each sends it on its channel.
         """
         if not 0 <= code <= 0xFFFF or not 0 <= detail <= 0xFFFF:

@@ -25,9 +25,9 @@ from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from model.airframe import AIRFRAMES
+from model.airframes import AIRFRAMES
 from model.params import ControlParams, DisturbanceParams, GuidanceParams, HelicopterParams
-from sitl.vehicle import VehicleConfig
+from sitl.core.vehicle import VehicleConfig
 
 __all__ = ["ConfigError", "SimSettings", "SerialSettings", "Config", "load_config", "to_toml", "DEFAULT_HOME"]
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import enum
 
-__all__ = ["ErrorCode", "DspError", "UserError", "describe"]
+__all__ = ["ErrorCode", "DspError", "describe"]
 
 
 class ErrorCode(enum.IntEnum):
@@ -68,11 +68,3 @@ class DspError(Exception):
 
     def __hash__(self) -> int:
         return hash((self.code, self.detail))
-
-
-class UserError(Exception):
-    """A mistake in what the user asked for (a path, a port, an argument).
-
-    Command-line programs report it in one line on standard error and exit
-    with status 2 -- never a traceback.
-    """

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 
-from sitl.errors import DspError
-from sitl.simulation import Participant, Simulation
-from sitl.vehicle import Vehicle
+from sitl.core.errors import DspError
+from sitl.runtime.participant import Participant, Role
+from sitl.runtime.simulation import Simulation
+from sitl.core.vehicle import Vehicle
 
 __all__ = ["Script"]
 
@@ -20,6 +21,7 @@ class Script(Participant):
     """Runs each ``(time_s, action)`` once simulated time reaches ``time_s``."""
 
     name = "script"
+    role = Role.ENVIRONMENT
 
     def __init__(self, schedule: Iterable[tuple[float, Callable[[Vehicle], object]]]) -> None:
         self._schedule = sorted(schedule, key=lambda item: item[0])

@@ -10,7 +10,7 @@ Built on ``rerun.chunk.RrdReader``. Times are simulated seconds (the
 ``sim_time`` timeline); rows are sorted by time. A file that ends abruptly
 (the simulator was killed before it could finish it) is read up to its last
 complete message, with a warning. Anything that is not a readable recording
-raises :class:`RecordingError`, a :class:`~sitl.errors.UserError` (exit 2 in
+raises :class:`RecordingError`, a :class:`~sitl.core.errors.UserError` (exit 2 in
 the command-line tools).
 """
 
@@ -26,12 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.errors import UserError
-from sitl.recording import layout as L
+from sitl.runtime.participant import UserError
+from sitl.runtime.recording import layout as L
 
 __all__ = ["read_recording", "Recording", "RecordingError", "Column"]
 
-log = logging.getLogger("sitl.recording")
+log = logging.getLogger("sitl.runtime.recording")
 
 _TRUNCATED = re.compile(r"Message payload \(start (\d+), length \d+\) exceeds file size")
 _HEADER_BYTES = 16

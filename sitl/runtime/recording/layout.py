@@ -45,7 +45,7 @@ Events (TextLog with levels)
     ``/events/vehicle``     the vehicle's events: waypoints accepted / started / reached /
                             cleared, phase changes, hover, flow control, arming, errors
     ``/events/<source>``    what a transport or tool reports through
-                            :meth:`sitl.recording.Recorder.log_event` (``dsp``, ``mavlink``, ...)
+                            :meth:`sitl.runtime.recording.Recorder.log_event` (``dsp``, ``mavlink``, ...)
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from sitl.vehicle import Vehicle
+from sitl.core.vehicle import Vehicle
 
 __all__ = ["TUNABLES", "get_tuning", "set_tuning"]
 

@@ -13,7 +13,7 @@ with the events of that step (send, record), then wait for the clock.
 
 While a paced clock waits, a :meth:`Simulation.call_soon` wakes it and the
 queued calls run at once, between two steps, without stepping the physics
-(see :mod:`sitl.clock`): a transport answers a command in well under a
+(see :mod:`sitl.runtime.clock`): a transport answers a command in well under a
 control period. In lockstep the calls run before the next step, as always.
 """
 
@@ -28,34 +28,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from model.airframe import make_airframe
+from model.airframes import make_airframe
 from model.units import Home, rad_to_steps
-from sitl.clock import Clock, make_clock
-from sitl.config import Config
-from sitl.events import Event
-from sitl.vehicle import Vehicle
+from sitl.runtime.clock import Clock, make_clock
+from sitl.runtime.config import Config
+from sitl.runtime.participant import Participant, Role
+from sitl.core.vehicle import Vehicle
 
-__all__ = ["Participant", "Simulation", "RunReport", "build_vehicle"]
+__all__ = ["Simulation", "RunReport", "build_vehicle"]
 
 log = logging.getLogger("sitl")
-
-
-class Participant:
-    """Takes part in each step; override what you need. All run in the simulation thread."""
-
-    name = "participant"
-
-    def start(self, sim: "Simulation") -> None:
-        """Open ports, start IO threads; called once before the first step."""
-
-    def before_step(self, sim: "Simulation") -> None:
-        """Apply what arrived since the last step (commands, waypoints)."""
-
-    def after_step(self, sim: "Simulation", events: list[Event]) -> None:
-        """React to the step just taken and its events (send state, record)."""
-
-    def close(self, sim: "Simulation") -> None:
-        """Release everything; called once, also after an error."""
 
 
 @dataclass(frozen=True)
@@ -103,7 +85,8 @@ class Simulation:
                  participants: Iterable[Participant] = (), duration_s: float = 0.0) -> None:
         self.vehicle = vehicle
         self.clock = clock or make_clock(vehicle.period_ms / 1000.0, 0.0)
-        self.participants = list(participants)
+        # the loop's order is the roles' (recorder first, transports last), not the caller's
+        self.participants = sorted(participants, key=lambda p: getattr(p, "role", Role.TRANSPORT))
         self.duration_s = duration_s
         self._calls: queue.SimpleQueue[Callable[[Vehicle], None]] = queue.SimpleQueue()
         self._stop = threading.Event()

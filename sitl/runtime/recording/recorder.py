@@ -28,7 +28,6 @@ and :meth:`Recorder.log_error`; they find the recorder with
 from __future__ import annotations
 
 import logging
-import math
 import os
 import queue
 import signal
@@ -40,20 +39,20 @@ from pathlib import Path
 
 import numpy as np
 
-from model.units import W360
-from sitl import events as ev
-from sitl.errors import UserError, describe
-from sitl.recording import emit
-from sitl.recording import layout as L
-from sitl.simulation import Participant
-from sitl.vehicle import FlightPhase
+from model.units import RAD_PER_STEP
+from sitl.core import events as ev
+from sitl.core.errors import describe
+from sitl.runtime.participant import UserError
+from sitl.runtime.recording import emit
+from sitl.runtime.recording import layout as L
+from sitl.runtime.participant import Participant, Role
+from sitl.core.vehicle import FlightPhase
 
 __all__ = ["Recorder", "find_recorder", "check_output_path", "viewer_url", "compact_rrd", "LEVELS"]
 
-log = logging.getLogger("sitl.recording")
+log = logging.getLogger("sitl.runtime.recording")
 
 LEVELS = ("TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL")
-_RAD_PER_STEP = 2.0 * math.pi / W360
 _NS_PER_MS = 1_000_000
 _FLYING = (FlightPhase.FLYING, FlightPhase.LANDING)
 _COMPACT_BELOW_ROWS = 512
@@ -131,13 +130,14 @@ _STOP = object()
 
 
 class Recorder(Participant):
-    """Records (and/or streams live) the simulated flight in the layout of :mod:`sitl.recording.layout`.
+    """Records (and/or streams live) the simulated flight in the layout of :mod:`sitl.runtime.recording.layout`.
 
     ``path``: the .rrd file (None: no file); ``spawn``: start a Rerun viewer and stream to it;
     ``connect``: stream to a running viewer at this address. At least one of them.
     """
 
     name = "recorder"
+    role = Role.RECORDER
 
     def __init__(self, path: str | os.PathLike | None = None, *, spawn: bool = False,
                  connect: str | None = None, flush_interval_s: float = 1.0, lockstep_batch: int = 8192,
@@ -391,7 +391,7 @@ class Recorder(Participant):
             ref_pos = ref[:, 0:3] / 1e3
             emit.send_scalars(rec, L.REFERENCE_POSITION, idx, ref_pos)
             emit.send_scalars(rec, L.REFERENCE_VELOCITY, idx, ref[:, 3:6] / 1e3)
-            emit.send_scalars(rec, L.REFERENCE_YAW, idx, ref[:, 8] * _RAD_PER_STEP)
+            emit.send_scalars(rec, L.REFERENCE_YAW, idx, ref[:, 8] * RAD_PER_STEP)
             d = phys[:, 0:3] - ref_pos
             err = np.stack([np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1)
             err[idle] = np.nan
@@ -419,7 +419,7 @@ def _outputs_to_physical(out: np.ndarray) -> np.ndarray:
     """(N, 13) outputs in mm, mm/s, steps, steps/s, rpm -> m, m/s, rad, rad/s, rpm (in place)."""
     phys = out
     phys[:, 0:6] /= 1e3
-    phys[:, 6:12] *= _RAD_PER_STEP
+    phys[:, 6:12] *= RAD_PER_STEP
     return phys
 
 
@@ -427,7 +427,7 @@ def _describe_event(e) -> tuple[str, str]:
     """A line of text and a level for a vehicle event."""
     if isinstance(e, ev.WaypointAccepted):
         wp = e.waypoint
-        heading = "keep" if wp.heading_steps is None else f"{wp.heading_steps * _RAD_PER_STEP:+.3f} rad"
+        heading = "keep" if wp.heading_steps is None else f"{wp.heading_steps * RAD_PER_STEP:+.3f} rad"
         speed = "port" if wp.speed_mm_s is None else f"{wp.speed_mm_s / 1e3:g} m/s"
         extra = f", hold {wp.hold_s:g} s" if wp.hold_s else ""
         extra += f", acceptance {wp.acceptance_mm / 1e3:g} m" if wp.acceptance_mm is not None else ""

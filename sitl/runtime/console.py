@@ -14,11 +14,11 @@ import sys
 import threading
 from typing import TextIO
 
-from sitl.simulation import Simulation
+from sitl.runtime.simulation import Simulation
 
 __all__ = ["Console", "USAGE", "parse_line"]
 
-log = logging.getLogger("sitl.console")
+log = logging.getLogger("sitl.runtime.console")
 
 USAGE = "console: 'e CODE [DETAIL]' sends DSP error CODE (0..65535), 'q' quits"
 

@@ -1,0 +1,98 @@
+"""The participant interface: what a transport, the recorder or a scenario is, and what it may touch.
+
+This module is the only part of the runtime a protocol imports. It names
+
+* :class:`Participant` -- takes part in every step of the simulation loop;
+* :class:`Host` -- what the loop offers a participant: the vehicle (the
+  core's public API), :meth:`Host.call_soon` to reach it from another
+  thread, :meth:`Host.stop`, and the event log of the recording if one is
+  running;
+* :class:`EventLog` -- the recording's text-event sink (commands, acks,
+  errors), so a transport can log to a recording without importing it;
+* :class:`UserError` -- the one exception a participant raises for a
+  mistake in what the user asked for (a path, a port, an address); command
+  lines print it in one line and exit with status 2.
+
+It imports nothing heavier than the standard library, so ground-side tools
+(``sitl-tools bridge``) may use :class:`UserError` without loading numpy.
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import TYPE_CHECKING, Any, Callable, Protocol
+
+if TYPE_CHECKING:  # the core's types, for annotations only
+    from sitl.core.events import Event
+    from sitl.core.vehicle import Vehicle
+
+__all__ = ["Participant", "Role", "Host", "EventLog", "UserError"]
+
+
+class UserError(Exception):
+    """A mistake in what the user asked for (a path, a port, an argument).
+
+    Command-line programs report it in one line on standard error and exit
+    with status 2 -- never a traceback.
+    """
+
+
+class Role(enum.IntEnum):
+    """Where a participant stands in the loop; the loop sorts by it (stable within a role).
+
+    ``RECORDER`` starts first and closes last, so every other participant
+    can log to it from its start to its close; ``ENVIRONMENT`` (wind,
+    faults, scenarios) acts before the transports apply what arrived;
+    ``TRANSPORT`` last.
+    """
+
+    RECORDER = 0
+    ENVIRONMENT = 10
+    TRANSPORT = 20
+
+
+class EventLog(Protocol):
+    """Text events into the recording (thread-safe)."""
+
+    def log_event(self, text: str, level: str = "INFO", source: str = "transport",
+                  time_s: float | None = None) -> None: ...
+
+    def log_error(self, code: int, detail: int = 0, *, source: str = "transport", context: str = "",
+                  reason: str | None = None) -> None: ...
+
+
+class Host(Protocol):
+    """What the simulation loop offers its participants."""
+
+    vehicle: "Vehicle"
+    recorder: EventLog | None
+
+    def call_soon(self, fn: Callable[["Vehicle"], Any]) -> None:
+        """Run ``fn(vehicle)`` in the simulation thread before the next step (thread-safe)."""
+
+    def stop(self, reason: str = "stopped") -> None:
+        """Ask the loop to finish after the current step (thread-safe, idempotent)."""
+
+
+class Participant:
+    """Takes part in each step; override what you need. All run in the simulation thread.
+
+    ``role`` fixes the order in which the loop starts, steps and closes the
+    participants (:class:`Role`); the loop enforces it whatever order they
+    were given in.
+    """
+
+    name = "participant"
+    role = Role.TRANSPORT
+
+    def start(self, sim: Host) -> None:
+        """Open ports, start IO threads; called once before the first step (may raise UserError)."""
+
+    def before_step(self, sim: Host) -> None:
+        """Apply what arrived since the last step (commands, waypoints)."""
+
+    def after_step(self, sim: Host, events: "list[Event]") -> None:
+        """React to the step just taken and its events (send state, record)."""
+
+    def close(self, sim: Host) -> None:
+        """Release everything; called once, also after an error."""
