@@ -172,10 +172,10 @@ def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     gain_table = gain_table_from_args(args, config)
     participants = []
-    if args.record or args.rerun or args.rerun_connect:
+    if config.recording.enabled:
         from sitl.runtime.recording import make_recorder
 
-        participants.append(make_recorder(args, config, None))
+        participants.append(make_recorder(config.recording))
     result = fly_pattern(config, pattern=args.pattern, speed_m_s=args.speed, size_m=args.size,
                          altitude_m=args.altitude, timeout_s=args.timeout, participants=participants,
                          gain_table=gain_table)

@@ -208,7 +208,7 @@ class DspTransport(Participant):
     def open(self) -> None:
         """Open the port now (idempotent); :meth:`start` does it if not done.
 
-        Raises :class:`~sitl.core.errors.UserError` if the device cannot be opened.
+        Raises :class:`~sitl.runtime.participant.UserError` if the device cannot be opened.
         """
         if self._port is not None:
             return
@@ -409,13 +409,15 @@ class _ClosedPort:
         pass
 
 
-def make_transport(args, config) -> DspTransport:
-    """The transport ``sitl --transport dsp`` runs: ``config.serial.port`` at ``config.serial.baud``.
+def make_transport(settings) -> DspTransport:
+    """The transport ``sitl --transport dsp`` runs: ``settings.port`` at ``settings.baud``.
+
+    ``settings`` is the ``[serial]`` section (:class:`sitl.runtime.config.SerialSettings`).
 
     The port is opened here, before the simulation starts, so a path that
     cannot be opened is a one-line error (exit status 2) and a
     pseudo-terminal's path is printed at once.
     """
-    transport = DspTransport(config.serial.port, baud=config.serial.baud)
+    transport = DspTransport(settings.port, baud=settings.baud)
     transport.open()
     return transport

@@ -14,7 +14,7 @@ Sans-IO modules, each testable with bytes or messages alone:
 * :mod:`~protocol.mavlink.vehicle_link` -- the glue: microservices <-> vehicle calls and events.
 
 :mod:`~protocol.mavlink.transport` is the thin IO loop around them
-(``make_transport(args, config)`` for ``sitl --transport mavlink``).
+(``make_transport(settings)`` for ``sitl --transport mavlink``).
 """
 
 from . import dialect  # noqa: F401  (sets MAVLINK20 before anything loads pymavlink)

@@ -14,7 +14,7 @@ A missing host means 127.0.0.1 (loopback); a listening endpoint may use
 port 0 to let the system choose one (it is logged). With no endpoint at all
 the transport uses :data:`DEFAULT_ENDPOINT`. Parsing is pure: names are
 resolved only when the transport opens the endpoint. A malformed endpoint
-raises :class:`~sitl.core.errors.UserError` naming it and the accepted forms.
+raises :class:`~sitl.runtime.participant.UserError` naming it and the accepted forms.
 """
 
 from __future__ import annotations

@@ -543,11 +543,14 @@ def _resolve(host: str, port: int, kind: int) -> tuple[int, tuple]:
     return family, addr
 
 
-def make_transport(args, config) -> MavlinkTransport:
-    """The transport ``sitl --transport mavlink`` asks for: its endpoints and flavour."""
-    endpoints = parse_endpoints(getattr(args, "endpoints", None) or [])
+def make_transport(settings) -> MavlinkTransport:
+    """The transport ``sitl --transport mavlink`` asks for: its endpoints and flavour.
+
+    ``settings`` is the ``[mavlink]`` section (:class:`sitl.runtime.config.MavlinkSettings`).
+    """
+    endpoints = parse_endpoints(list(settings.endpoints))
     try:
-        flavour = get_flavour(getattr(args, "flavour", None) or "px4")
+        flavour = get_flavour(settings.flavour)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     return MavlinkTransport(endpoints, flavour)

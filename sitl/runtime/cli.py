@@ -77,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     dsp.add_argument("--port", metavar="PATH", help="serial device, or 'pty' to create a pseudo-terminal")
     dsp.add_argument("--baud", type=int, metavar="N", help="baud rate (default 115200)")
     mav = parser.add_argument_group("mavlink transport")
-    mav.add_argument("--flavour", choices=("px4", "ardupilot", "generic"), default="px4",
+    mav.add_argument("--flavour", choices=("px4", "ardupilot", "generic"),
                      help="autopilot semantics the heartbeat and modes follow (default px4)")
     rec = parser.add_argument_group("recording")
     rec.add_argument("--record", metavar="FILE.rrd", help="save a Rerun recording of the flight")
@@ -109,6 +109,15 @@ def config_from_args(args: argparse.Namespace) -> Config:
                                 ("baud", getattr(args, "baud", None))) if v is not None}
     if serial:
         config = config.override("serial", **serial)
+    mavlink = {k: v for k, v in (("endpoints", tuple(getattr(args, "endpoints", None) or ()) or None),
+                                 ("flavour", getattr(args, "flavour", None))) if v is not None}
+    if mavlink:
+        config = config.override("mavlink", **mavlink)
+    recording = {k: v for k, v in (("path", getattr(args, "record", None)),
+                                   ("spawn", getattr(args, "rerun", None) or None),
+                                   ("connect", getattr(args, "rerun_connect", None))) if v is not None}
+    if recording:
+        config = config.override("recording", **recording)
     return config
 
 
@@ -185,11 +194,11 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
     vehicle = build_vehicle(config, home=home, heading_rad=args.heading, robot_id=args.id,
                             gain_table=gain_table_from_args(args, config))
     participants = []
-    if args.record or args.rerun or args.rerun_connect:  # first, so the transports can log to it
+    if config.recording.enabled:
         from sitl.runtime.recording import make_recorder
 
-        participants.append(make_recorder(args, config, vehicle))
-    transport = make_transport(args.transport, args, config)
+        participants.append(make_recorder(config.recording))
+    transport = make_transport(args.transport, config)
     if transport is not None:
         participants.append(transport)
     clock = make_clock(config.period_s, config.sim.speedup)

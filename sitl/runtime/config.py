@@ -6,7 +6,9 @@ them all)::
 
     [sim]          model, seed, speedup, duration_s
     [dsp]          VehicleConfig: buffer_capacity, period_ms, default_speed_mm_s, ...
-    [serial]       port, baud
+    [serial]       SerialSettings: the DSP transport's port and baud
+    [mavlink]      MavlinkSettings: endpoints, flavour
+    [recording]    RecordingSettings: file, live viewer
     [model]        HelicopterParams: k1 .. E10, input ranges, servo_alpha, gravity
     [control]      ControlParams: q, r, kappa
     [guidance]     GuidanceParams: tolerances, speed cap, take-off height, ...
@@ -19,6 +21,7 @@ status 2.
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import MISSING, dataclass, field, fields, replace
@@ -29,7 +32,8 @@ from model.airframes import AIRFRAMES
 from model.params import ControlParams, DisturbanceParams, GuidanceParams, HelicopterParams
 from sitl.core.vehicle import VehicleConfig
 
-__all__ = ["ConfigError", "SimSettings", "SerialSettings", "Config", "load_config", "to_toml", "DEFAULT_HOME"]
+__all__ = ["ConfigError", "SimSettings", "SerialSettings", "MavlinkSettings", "RecordingSettings", "Config",
+           "load_config", "to_toml", "DEFAULT_HOME", "DEFAULT_MAVLINK_ENDPOINT"]
 
 DEFAULT_HOME = (37.4106, -6.0023, 0.0)
 """Home when none is given: latitude, longitude (deg), altitude (m) -- the protocol's test vectors' site."""
@@ -75,6 +79,43 @@ class SerialSettings:
             raise ValueError(f"baud must be in 50..4000000, got {self.baud!r}")
 
 
+DEFAULT_MAVLINK_ENDPOINT = "udp:127.0.0.1:14550"
+"""Where ``sitl --transport mavlink`` sends when no endpoint is given: a ground station on this machine."""
+
+
+@dataclass(frozen=True)
+class MavlinkSettings:
+    """The MAVLink transport: ``endpoints`` (``udp:HOST:PORT``, ``udpin:``, ``tcpin:``, ``tcp:``,
+    or a serial device[:baud]; parsed and checked by the transport) and the autopilot
+    ``flavour`` whose heartbeat, modes and parameter names it follows."""
+
+    endpoints: tuple[str, ...] = (DEFAULT_MAVLINK_ENDPOINT,)
+    flavour: str = "px4"
+
+    def __post_init__(self) -> None:
+        if not self.endpoints:
+            raise ValueError("endpoints must name at least one endpoint, e.g. " + DEFAULT_MAVLINK_ENDPOINT)
+        if not all(isinstance(e, str) and e for e in self.endpoints):
+            raise ValueError(f"endpoints must be non-empty strings, got {self.endpoints!r}")
+        if not self.flavour:
+            raise ValueError("flavour must name an autopilot flavour (px4, ardupilot, generic)")
+
+
+@dataclass(frozen=True)
+class RecordingSettings:
+    """Recording: ``path`` of an .rrd file ("" for none), ``spawn`` a live Rerun viewer,
+    ``connect`` to a running viewer at this address ("" for none)."""
+
+    path: str = ""
+    spawn: bool = False
+    connect: str = ""
+
+    @property
+    def enabled(self) -> bool:
+        """Whether anything is to be recorded or streamed."""
+        return bool(self.path or self.spawn or self.connect)
+
+
 @dataclass(frozen=True)
 class Config:
     """Everything the simulator is configured with."""
@@ -82,6 +123,8 @@ class Config:
     sim: SimSettings = field(default_factory=SimSettings)
     dsp: VehicleConfig = field(default_factory=VehicleConfig)
     serial: SerialSettings = field(default_factory=SerialSettings)
+    mavlink: MavlinkSettings = field(default_factory=MavlinkSettings)
+    recording: RecordingSettings = field(default_factory=RecordingSettings)
     model: HelicopterParams = field(default_factory=HelicopterParams)
     control: ControlParams = field(default_factory=ControlParams)
     guidance: GuidanceParams = field(default_factory=GuidanceParams)
@@ -126,6 +169,10 @@ def _coerce(section: str, key: str, value: Any, default: Any) -> Any:
         if isinstance(value, str):
             return value
         raise ConfigError(f"{where}: expected a string")
+    if isinstance(default, tuple) and default and isinstance(default[0], str):
+        if isinstance(value, list) and all(isinstance(v, str) for v in value):
+            return tuple(value)
+        raise ConfigError(f"{where}: expected a list of strings")
     if isinstance(default, tuple):
         if isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
             return tuple(float(v) for v in value)
@@ -180,7 +227,8 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        # a TOML basic string: JSON's escapes are TOML's, but for DEL, which TOML wants escaped too
+        return json.dumps(value, ensure_ascii=False).replace("\x7f", "\\u007f")
     if isinstance(value, tuple):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     return repr(value)

@@ -1,8 +1,9 @@
 """The transports ``sitl --transport NAME`` can put in front of the vehicle.
 
-Each entry names the factory ``make_transport(args, config) -> Participant``
-of one transport; it is imported only when chosen, so starting one transport
-never loads another's dependencies.
+Each entry names the module whose ``make_transport(settings) -> Participant``
+builds the transport, and the configuration section whose dataclass it takes
+(``[serial]`` for dsp, ``[mavlink]`` for mavlink). A module is imported only
+when chosen, so starting one transport never loads another's dependencies.
 """
 
 from __future__ import annotations
@@ -13,15 +14,16 @@ __all__ = ["TRANSPORTS", "make_transport"]
 
 TRANSPORTS = {
     "none": None,
-    "dsp": "protocol.dsp.transport",
-    "mavlink": "protocol.mavlink.transport",
+    "dsp": ("protocol.dsp.transport", "serial"),
+    "mavlink": ("protocol.mavlink.transport", "mavlink"),
 }
-"""Transport name -> module with its ``make_transport`` (None: no transport)."""
+"""Transport name -> (module with its ``make_transport``, its configuration section); None: no transport."""
 
 
-def make_transport(name: str, args, config):
-    """The participant for transport ``name`` (None for ``none``)."""
-    module = TRANSPORTS[name]
-    if module is None:
+def make_transport(name: str, config):
+    """The participant for transport ``name`` built from its section of ``config`` (None for ``none``)."""
+    entry = TRANSPORTS[name]
+    if entry is None:
         return None
-    return importlib.import_module(module).make_transport(args, config)
+    module, section = entry
+    return importlib.import_module(module).make_transport(getattr(config, section))

@@ -21,15 +21,13 @@ __all__ = ["make_recorder", "Recorder", "find_recorder", "check_output_path", "v
            "compact_rrd", "read_recording", "Recording", "RecordingError"]
 
 
-def make_recorder(args, config=None, vehicle=None) -> Recorder:
-    """The recorder the command line asks for (``args.record``, ``args.rerun``, ``args.rerun_connect``).
+def make_recorder(settings) -> Recorder:
+    """The recorder the ``[recording]`` section asks for (:class:`sitl.runtime.config.RecordingSettings`).
 
-    Path and address problems are :class:`~sitl.core.errors.UserError` here, before anything flies.
-    ``config`` and ``vehicle`` are accepted for symmetry with the transports; the recorder
-    takes the vehicle from the simulation when it starts.
+    Path and address problems are :class:`~sitl.runtime.participant.UserError` here, before anything
+    flies; the recorder takes the vehicle from the simulation when it starts.
     """
-    return Recorder(getattr(args, "record", None), spawn=bool(getattr(args, "rerun", False)),
-                    connect=getattr(args, "rerun_connect", None))
+    return Recorder(settings.path or None, spawn=settings.spawn, connect=settings.connect or None)
 
 
 def __getattr__(name):  # the reader pulls in pyarrow: only when asked for

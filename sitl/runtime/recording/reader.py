@@ -10,7 +10,7 @@ Built on ``rerun.chunk.RrdReader``. Times are simulated seconds (the
 ``sim_time`` timeline); rows are sorted by time. A file that ends abruptly
 (the simulator was killed before it could finish it) is read up to its last
 complete message, with a warning. Anything that is not a readable recording
-raises :class:`RecordingError`, a :class:`~sitl.core.errors.UserError` (exit 2 in
+raises :class:`RecordingError`, a :class:`~sitl.runtime.participant.UserError` (exit 2 in
 the command-line tools).
 """
 
