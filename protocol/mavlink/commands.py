@@ -17,7 +17,14 @@ from dataclasses import dataclass
 
 from .dialect import mavlink as mav
 
-__all__ = ["Command", "CommandDeduplicator", "RETRY_WINDOW_S", "QUERIES", "ack"]
+__all__ = ["Command", "CommandDeduplicator", "Refused", "RETRY_WINDOW_S", "QUERIES", "ack", "ACCEPTED", "DENIED",
+           "TEMPORARILY_REJECTED", "UNSUPPORTED", "FAILED"]
+
+ACCEPTED = mav.MAV_RESULT_ACCEPTED
+DENIED = mav.MAV_RESULT_DENIED
+TEMPORARILY_REJECTED = mav.MAV_RESULT_TEMPORARILY_REJECTED
+UNSUPPORTED = mav.MAV_RESULT_UNSUPPORTED
+FAILED = mav.MAV_RESULT_FAILED
 
 RETRY_WINDOW_S = 3.0
 """A command repeated within this long (wall time) is a retry."""
@@ -28,6 +35,15 @@ QUERIES = frozenset({
     mav.MAV_CMD_REQUEST_PROTOCOL_VERSION,
 })
 """Commands that only ask for something: they do not end another command's retry window."""
+
+
+class Refused(Exception):
+    """A request refused: its MAV_RESULT and the reason told to the ground station (STATUSTEXT)."""
+
+    def __init__(self, result: int, reason: str) -> None:
+        super().__init__(reason)
+        self.result = result
+        self.reason = reason
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ from sitl.core.vehicle import DspState, FlightPhase, Vehicle
 from .dialect import mavlink as mav
 from .flavour import Flavour, Mode
 
-__all__ = ["Snapshot", "TelemetryBuilder", "SENSORS", "LANDED_STATE", "CAPABILITIES"]
+__all__ = ["Snapshot", "TelemetryBuilder", "BUILDERS", "SENSORS", "LANDED_STATE", "CAPABILITIES"]
 
 SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | mav.MAV_SYS_STATUS_SENSOR_3D_MAG | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
@@ -196,6 +196,28 @@ class TelemetryBuilder:
     def mission_current(seq: int, total: int, state: int, in_mission_mode: bool):
         return mav.MAVLink_mission_current_message(seq, total, state, 1 if in_mission_mode else 2)
 
+    def build(self, msg_id: int, snap: Snapshot | None = None):
+        """The streamed message ``msg_id`` (see :data:`BUILDERS`) from ``snap`` (None: taken now); None if unknown."""
+        builder = BUILDERS.get(msg_id)
+        if builder is None:
+            return None
+        return builder(self, snap if snap is not None else self.snapshot())
+
     @staticmethod
     def statustext(severity: int, text: str):
         return mav.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0)
+
+
+BUILDERS = {
+    mav.MAVLINK_MSG_ID_SYS_STATUS: TelemetryBuilder.sys_status,
+    mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: TelemetryBuilder.extended_sys_state,
+    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: TelemetryBuilder.global_position_int,
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: TelemetryBuilder.local_position_ned,
+    mav.MAVLINK_MSG_ID_ATTITUDE: TelemetryBuilder.attitude,
+    mav.MAVLINK_MSG_ID_GPS_RAW_INT: TelemetryBuilder.gps_raw_int,
+    mav.MAVLINK_MSG_ID_VFR_HUD: TelemetryBuilder.vfr_hud,
+    mav.MAVLINK_MSG_ID_HOME_POSITION: TelemetryBuilder.home_position,
+    mav.MAVLINK_MSG_ID_BATTERY_STATUS: TelemetryBuilder.battery_status,
+    mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: TelemetryBuilder.servo_output_raw,
+}
+"""Message id -> builder of the messages made from a snapshot (HEARTBEAT and MISSION_CURRENT are the link's)."""

@@ -28,8 +28,8 @@ from sitl.core.vehicle import Vehicle
 
 __all__ = ["TUNABLES", "get_tuning", "set_tuning"]
 
-_GUIDANCE = ("tolerance_xy_mm", "tolerance_z_mm", "speed_cap_mm_s", "climb_rate_mm_s")
-TUNABLES = ("buffer_capacity", "waypoint_speed_mm_s", "takeoff_height_mm", *_GUIDANCE, "servo_alpha")
+_GUIDANCE = ("takeoff_height_mm", "tolerance_xy_mm", "tolerance_z_mm", "speed_cap_mm_s", "climb_rate_mm_s")
+TUNABLES = ("buffer_capacity", "waypoint_speed_mm_s", *_GUIDANCE, "servo_alpha")
 
 
 def get_tuning(vehicle: Vehicle, name: str) -> float:
@@ -38,8 +38,6 @@ def get_tuning(vehicle: Vehicle, name: str) -> float:
         return vehicle.config.buffer_capacity
     if name == "waypoint_speed_mm_s":
         return vehicle.waypoint_speed_mm_s
-    if name == "takeoff_height_mm":
-        return vehicle.takeoff_height_mm
     if name in _GUIDANCE:
         return getattr(vehicle.guidance, name)
     if name == "servo_alpha":
@@ -65,7 +63,7 @@ def set_tuning(vehicle: Vehicle, name: str, value: float) -> float:
         limit = vehicle.config.max_altitude_m * 1e3
         if not 0 < value <= limit:
             raise ValueError(f"take-off height {value:g} mm outside (0, {limit:g}]")
-        vehicle.takeoff_height_mm = float(value)
+        vehicle.retune(guidance=replace(vehicle.guidance, takeoff_height_mm=float(value)))
     elif name in _GUIDANCE:
         vehicle.retune(guidance=replace(vehicle.guidance, **{name: float(value)}))
     elif name == "servo_alpha":

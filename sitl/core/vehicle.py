@@ -156,7 +156,6 @@ class Vehicle:
         self._leg_end: tuple[float, float] | None = None  # the last waypoint flown to: where the next leg starts
         self._active_start: tuple[float, float] | None = None  # where the leg to the active waypoint began
         self._next_seq = 0
-        self.takeoff_height_mm = guidance.takeoff_height_mm
         self.events: list[ev.Event] = []
         self._may_send = True
         self._noise: tuple[float, ...] | None = None  # this step's sensor noise (mm, mm, mm, steps x3)
@@ -185,6 +184,27 @@ class Vehicle:
     def landing(self) -> bool:
         """A landing is under way (the DSP's port 10122 reads 1)."""
         return self.phase is FlightPhase.LANDING
+
+    @property
+    def takeoff_height_mm(self) -> float:
+        """Height of a take-off without an explicit one (mm): the guidance's, its one owner."""
+        return self.guidance.takeoff_height_mm
+
+    @property
+    def queued_waypoints(self) -> tuple[Waypoint, ...]:
+        """The waypoints waiting in the buffer, oldest first (read-only copy; not the active one)."""
+        return tuple(self.buffer)
+
+    @property
+    def outstanding_waypoints(self) -> tuple[Waypoint, ...]:
+        """The active waypoint (if any) followed by the queued ones."""
+        return ((self.active,) if self.active is not None else ()) + tuple(self.buffer)
+
+    @property
+    def position_mm(self) -> tuple[float, float, float]:
+        """True position in the model frame (x North, y West, z Up; mm), without sensor noise."""
+        x, y, z = self.airframe.outputs()[:3]
+        return float(x), float(y), float(z)
 
     @property
     def capacity(self) -> int:
@@ -345,11 +365,12 @@ class Vehicle:
         return count
 
     # -- waypoints ------------------------------------------------------------
-    def push_waypoint(self, waypoint: Waypoint) -> Waypoint:
-        """Queue a waypoint (model frame); returns it with its ``seq``.
+    def check_waypoint(self, waypoint: Waypoint) -> None:
+        """Raise the DspError (error 10) :meth:`push_waypoint` would for ``waypoint``'s values; no side effects.
 
-        Error 10 if a coordinate is not finite or out of range, error 7 if the
-        buffer is full; a refused waypoint is not queued.
+        The one place for the waypoint limits: finite coordinates and heading,
+        altitude 0..``max_altitude_m``, at most ``max_distance_m`` from home,
+        a bound speed > 0. The buffer's room is not checked (that is flow control).
         """
         values = (waypoint.x_mm, waypoint.y_mm, waypoint.z_mm)
         if not all(math.isfinite(v) for v in values) or (
@@ -363,6 +384,14 @@ class Vehicle:
                            f"waypoint is more than {self.config.max_distance_m:g} m from home")
         if waypoint.speed_mm_s is not None and not (math.isfinite(waypoint.speed_mm_s) and waypoint.speed_mm_s > 0):
             raise DspError(ErrorCode.BAD_WAYPOINT, 0, f"waypoint speed {waypoint.speed_mm_s!r} is not > 0")
+
+    def push_waypoint(self, waypoint: Waypoint) -> Waypoint:
+        """Queue a waypoint (model frame); returns it with its ``seq``.
+
+        Error 10 if a coordinate is not finite or out of range, error 7 if the
+        buffer is full; a refused waypoint is not queued.
+        """
+        self.check_waypoint(waypoint)
         if not self.may_send:
             raise DspError(ErrorCode.BUFFER_FULL, 0, f"buffer full ({self.capacity} waypoints)")
         heading = None if waypoint.heading_steps is None else normalize_steps(waypoint.heading_steps)

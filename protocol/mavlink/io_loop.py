@@ -1,0 +1,516 @@
+"""The MAVLink IO thread: one selector over every socket and serial device, and nothing else.
+
+It reads, decodes with :class:`~protocol.mavlink.codec.Decoder` (each UDP
+datagram on its own; TCP and serial as streams, one decoder per
+connection) and puts typed items (:class:`Received`, :class:`Connected`,
+:class:`Gone`) on a bounded inbox -- when full the oldest item is dropped
+and counted, as the DSP's outbox does. It writes what the simulation thread
+queued: UDP datagrams never block (a full socket buffer drops the datagram,
+as a network would); TCP and serial keep a bounded backlog per connection.
+
+Nothing here blocks the loop: a ``tcp:`` connect is non-blocking and
+completes on write readiness (an unreachable server is retried every
+:data:`RECONNECT_INTERVAL_S` while the other endpoints go on), and every
+socket is non-blocking. The thread owns its sockets once started and closes
+them itself when it stops, so a :meth:`IoLoop.stop` whose join timed out
+never pulls a socket from under it.
+"""
+
+from __future__ import annotations
+
+import errno
+import itertools
+import logging
+import os
+import selectors
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from sitl.runtime.participant import UserError
+
+from .codec import Decoder
+from .endpoints import Endpoint
+
+__all__ = ["IoLoop", "IoStats", "Peer", "Received", "Connected", "Gone", "InboxItem", "MAX_DATAGRAM",
+           "MAX_BACKLOG", "MAX_INBOX", "RECONNECT_INTERVAL_S", "CONNECT_TIMEOUT_S"]
+
+log = logging.getLogger("sitl.mavlink")
+
+MAX_DATAGRAM = 1400
+"""Frames for one UDP peer are bundled into datagrams of at most this many bytes."""
+MAX_BACKLOG = 1 << 20
+"""Bytes a TCP connection or serial device may have waiting; frames beyond it are dropped."""
+MAX_INBOX = 10_000
+"""Items the inbox holds; beyond it the oldest is dropped (counted in ``IoStats.dropped_in``)."""
+RECV_BATCH = 256
+"""Datagrams read from one socket before the IO thread looks at the others."""
+RECONNECT_INTERVAL_S = 1.0
+CONNECT_TIMEOUT_S = 3.0
+"""A ``tcp:`` connect not completed after this long is abandoned and retried."""
+
+
+@dataclass(frozen=True)
+class Peer:
+    """A ground station as the transport knows it: endpoint ``index``, ``kind`` and where.
+
+    ``address`` is (host, port) for UDP, the connection number for TCP, the
+    device path for serial.
+    """
+
+    endpoint: int
+    kind: str  # "udp" | "tcp" | "serial"
+    address: object
+
+    def __str__(self) -> str:
+        if self.kind == "udp":
+            return f"{self.address[0]}:{self.address[1]}"
+        return f"tcp#{self.address}" if self.kind == "tcp" else str(self.address)
+
+
+@dataclass(frozen=True)
+class Received:
+    """A valid message from ``peer``."""
+
+    peer: Peer
+    msg: object
+
+
+@dataclass(frozen=True)
+class Connected:
+    """A configured peer appeared (a ``udp:`` target, a TCP connection, a serial device)."""
+
+    peer: Peer
+
+
+@dataclass(frozen=True)
+class Gone:
+    """A stream peer disconnected."""
+
+    peer: Peer
+
+
+InboxItem = Received | Connected | Gone
+
+
+@dataclass
+class IoStats:
+    """Counters (each written by the IO thread only)."""
+
+    datagrams_in: int = 0
+    bytes_in: int = 0
+    messages_in: int = 0
+    dropped_in: int = 0
+    bytes_out: int = 0
+    datagrams_out: int = 0
+    dropped_out: int = 0
+
+
+class _Endpoint:
+    """One open endpoint."""
+
+    def __init__(self, index: int, spec: Endpoint) -> None:
+        self.index = index
+        self.spec = spec
+        self.sock: socket.socket | None = None
+        self.decoder = Decoder()  # datagram endpoints
+        self.next_connect = 0.0
+        self.connecting: socket.socket | None = None
+        self.connect_deadline = 0.0
+        self.warned = False  # the first failure to connect is logged as a warning, the retries are not
+
+
+class _Stream:
+    """A TCP connection or a serial device: a byte stream with its decoder and backlog."""
+
+    def __init__(self, peer: Peer, endpoint: _Endpoint, sock=None, serial=None) -> None:
+        self.peer = peer
+        self.endpoint = endpoint
+        self.sock = sock
+        self.serial = serial
+        self.decoder = Decoder()
+        self.backlog = bytearray()
+
+    def fileno(self) -> int:
+        return self.sock.fileno() if self.sock is not None else self.serial.fileno()
+
+
+class IoLoop:
+    """Sockets and devices of the MAVLink endpoints; ``on_input()`` is called (IO thread) when the inbox grew."""
+
+    def __init__(self, endpoints: list[Endpoint], on_input: Callable[[], None]) -> None:
+        self.endpoints = [_Endpoint(i, spec) for i, spec in enumerate(endpoints)]
+        self.stats = IoStats()
+        self.inbox: deque[InboxItem] = deque(maxlen=MAX_INBOX)
+        self.bound: list[tuple[str, int] | None] = []
+        """Where each endpoint listens or sends from (host, port) -- port 0 resolved; None for tcp:, serial."""
+        self._on_input = on_input
+        self._outbox: deque[dict[Peer, list[bytes]]] = deque()
+        self._stop = threading.Event()
+        self._selector = selectors.DefaultSelector()
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
+        self._selector.register(self._wake_r, selectors.EVENT_READ, ("wake", None))
+        self._streams: dict[Peer, _Stream] = {}
+        self._conn_ids = itertools.count(1)
+        self._thread = threading.Thread(target=self._run, name="mavlink-io", daemon=True)
+
+    # -- life cycle (simulation thread) --------------------------------------------------------
+    def open(self) -> None:
+        """Open every endpoint (UserError naming the endpoint if one cannot be), then start the thread."""
+        now = time.monotonic()
+        try:
+            for ep in self.endpoints:
+                self._open(ep, now)
+        except BaseException:  # close what did open: nobody calls stop() for a failed start
+            self._close_all()
+            raise
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Stop the thread; it closes every socket itself. If it does not stop in time, it is left to."""
+        self._stop.set()
+        self.wake()
+        if not self._thread.is_alive():
+            if self._thread.ident is None:  # never started
+                self._close_all()
+            return
+        self._thread.join(timeout=timeout_s)
+        if self._thread.is_alive():
+            log.warning("MAVLink IO thread did not stop within %g s; it closes its sockets when it does", timeout_s)
+
+    def send(self, frames: dict[Peer, list[bytes]]) -> None:
+        """Queue ``frames`` (peer -> encoded frames) for the IO thread (never blocks)."""
+        self._outbox.append(frames)
+        self.wake()
+
+    def wake(self) -> None:
+        if self._stop.is_set() and not self._thread.is_alive():
+            return  # its pipe is closed (and the descriptor may be reused)
+        try:
+            os.write(self._wake_w, b"\x00")
+        except OSError:
+            pass  # already woken (pipe full) or closing
+
+    def _put(self, item: InboxItem) -> None:
+        if len(self.inbox) >= MAX_INBOX:
+            self.stats.dropped_in += 1  # the deque drops the oldest
+        self.inbox.append(item)
+
+    # -- opening ------------------------------------------------------------------------------------
+    def _open(self, ep: _Endpoint, now: float) -> None:
+        spec = ep.spec
+        try:
+            if spec.kind in ("udpout", "udpin"):
+                family, addr = _resolve(spec.host, spec.port, socket.SOCK_DGRAM)
+                sock = socket.socket(family, socket.SOCK_DGRAM)
+                ep.sock = sock
+                sock.setblocking(False)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+                if spec.kind == "udpin":
+                    sock.bind(addr)
+                else:
+                    sock.bind(("0.0.0.0", 0) if family == socket.AF_INET else ("::", 0))
+                self._selector.register(sock, selectors.EVENT_READ, ("udp", ep))
+                self.bound.append(sock.getsockname()[:2])
+                if spec.kind == "udpout":
+                    self._put(Connected(Peer(ep.index, "udp", tuple(addr[:2]))))
+                log.info("MAVLink %s: %s %s:%d", spec, "listening on" if spec.kind == "udpin" else "sending to",
+                         *(sock.getsockname()[:2] if spec.kind == "udpin" else addr[:2]))
+            elif spec.kind == "tcpin":
+                family, addr = _resolve(spec.host, spec.port, socket.SOCK_STREAM)
+                sock = socket.socket(family, socket.SOCK_STREAM)
+                ep.sock = sock
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                sock.bind(addr)
+                sock.listen(8)
+                sock.setblocking(False)
+                self._selector.register(sock, selectors.EVENT_READ, ("accept", ep))
+                self.bound.append(sock.getsockname()[:2])
+                log.info("MAVLink %s: serving on %s:%d", spec, *sock.getsockname()[:2])
+            elif spec.kind == "tcpout":
+                self.bound.append(None)
+                self._connect_tcp(ep, now)
+            else:
+                self.bound.append(None)
+                self._open_serial(ep, now, first=True)
+        except OSError as exc:
+            raise UserError(f"endpoint {spec}: {exc.strerror or exc}") from None
+
+    def _connect_tcp(self, ep: _Endpoint, now: float) -> None:
+        """Start a non-blocking connect; it completes in :meth:`_connected` on write readiness."""
+        spec = ep.spec
+        try:
+            family, addr = _resolve(spec.host, spec.port, socket.SOCK_STREAM)
+            sock = socket.socket(family, socket.SOCK_STREAM)
+            sock.setblocking(False)
+            code = sock.connect_ex(addr[:2])
+            if code not in (0, errno.EINPROGRESS, errno.EWOULDBLOCK, errno.EAGAIN):
+                sock.close()
+                raise OSError(code, os.strerror(code))
+        except OSError as exc:
+            self._connect_failed(ep, exc.strerror or str(exc), now)
+            return
+        ep.connecting, ep.connect_deadline = sock, now + CONNECT_TIMEOUT_S
+        self._selector.register(sock, selectors.EVENT_WRITE, ("connecting", ep))
+
+    def _connected(self, ep: _Endpoint) -> None:
+        sock, ep.connecting = ep.connecting, None
+        if sock is None:
+            return
+        self._selector.unregister(sock)
+        code = sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+        if code != 0:
+            sock.close()
+            self._connect_failed(ep, os.strerror(code), time.monotonic())
+            return
+        ep.warned = False
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._add_stream(_Stream(Peer(ep.index, "tcp", next(self._conn_ids)), ep, sock=sock))
+        log.info("MAVLink %s: connected", ep.spec)
+
+    @staticmethod
+    def _connect_failed(ep: _Endpoint, why: str, now: float) -> None:
+        if not ep.warned:
+            log.warning("MAVLink %s: %s; retrying every %g s", ep.spec, why, RECONNECT_INTERVAL_S)
+            ep.warned = True
+        ep.next_connect = now + RECONNECT_INTERVAL_S
+
+    def _open_serial(self, ep: _Endpoint, now: float, first: bool = False) -> None:
+        import serial
+
+        spec = ep.spec
+        try:
+            port = serial.Serial(spec.device, spec.baud, timeout=0, write_timeout=0)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            if first:
+                raise UserError(f"endpoint {spec}: {exc}") from None
+            ep.next_connect = now + RECONNECT_INTERVAL_S
+            return
+        self._add_stream(_Stream(Peer(ep.index, "serial", spec.device), ep, serial=port))
+        log.info("MAVLink %s: open", spec)
+
+    def _add_stream(self, stream: _Stream) -> None:
+        self._streams[stream.peer] = stream
+        self._selector.register(stream.fileno(), selectors.EVENT_READ, ("stream", stream))
+        self._put(Connected(stream.peer))
+        self._on_input()
+
+    def _close_stream(self, stream: _Stream, announce: bool = True) -> None:
+        self._streams.pop(stream.peer, None)
+        try:
+            self._selector.unregister(stream.fileno())
+        except (KeyError, ValueError, OSError):
+            pass
+        try:
+            (stream.sock or stream.serial).close()
+        except OSError:
+            pass
+        if announce:
+            self._put(Gone(stream.peer))
+            self._on_input()
+            ep = stream.endpoint
+            if ep.spec.kind in ("tcpout", "serial"):
+                ep.next_connect = time.monotonic() + RECONNECT_INTERVAL_S
+
+    def _close_all(self) -> None:
+        for ep in self.endpoints:
+            for sock in (ep.sock, ep.connecting):
+                if sock is not None:
+                    sock.close()
+            ep.sock = ep.connecting = None
+        for stream in list(self._streams.values()):
+            self._close_stream(stream, announce=False)
+        try:
+            self._selector.close()
+        except Exception:
+            pass
+        for fd in (self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    # -- the thread ------------------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            self._loop()
+        finally:
+            self._close_all()
+
+    def _loop(self) -> None:
+        sel = self._selector
+        while not self._stop.is_set():
+            try:
+                events = sel.select(timeout=RECONNECT_INTERVAL_S / 4)
+            except (OSError, ValueError):
+                if self._stop.is_set():
+                    return
+                continue
+            got = False
+            for key, mask in events:
+                kind, obj = key.data
+                try:
+                    if kind == "wake":
+                        try:
+                            while os.read(self._wake_r, 4096):
+                                pass
+                        except OSError:
+                            pass
+                    elif kind == "udp":
+                        got |= self._read_udp(obj)
+                    elif kind == "accept":
+                        self._accept(obj)
+                    elif kind == "connecting":
+                        self._connected(obj)
+                    elif kind == "stream":
+                        if mask & selectors.EVENT_READ:
+                            got |= self._read_stream(obj)
+                        if mask & selectors.EVENT_WRITE and obj.peer in self._streams:
+                            self._write_stream(obj, b"")
+                except Exception:  # one endpoint's trouble must not stop the others
+                    log.exception("MAVLink IO on %s failed", kind)
+            self._send_outbox()
+            self._reconnect()
+            if got:
+                self._on_input()
+
+    def _read_udp(self, ep: _Endpoint) -> bool:
+        got = False
+        for _ in range(RECV_BATCH):
+            try:
+                data, addr = ep.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:  # e.g. ICMP port unreachable reported on the socket
+                if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET, errno.EHOSTUNREACH, errno.ENETUNREACH):
+                    continue
+                raise
+            self.stats.datagrams_in += 1
+            self.stats.bytes_in += len(data)
+            messages = ep.decoder.datagram(data)
+            if messages:
+                peer = Peer(ep.index, "udp", tuple(addr[:2]))
+                for msg in messages:
+                    self._put(Received(peer, msg))
+                self.stats.messages_in += len(messages)
+                got = True
+        return got
+
+    def _accept(self, ep: _Endpoint) -> None:
+        while True:
+            try:
+                sock, addr = ep.sock.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            sock.setblocking(False)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._add_stream(_Stream(Peer(ep.index, "tcp", next(self._conn_ids)), ep, sock=sock))
+            log.info("MAVLink %s: connection from %s:%d", ep.spec, *addr[:2])
+
+    def _read_stream(self, stream: _Stream) -> bool:
+        try:
+            if stream.sock is not None:
+                data = stream.sock.recv(65536)
+                if not data:
+                    self._close_stream(stream)
+                    return False
+            else:
+                data = stream.serial.read(max(1, stream.serial.in_waiting))
+                if not data:
+                    return False
+        except (BlockingIOError, InterruptedError):
+            return False
+        except Exception as exc:
+            log.info("MAVLink %s: %s", stream.endpoint.spec, exc)
+            self._close_stream(stream)
+            return False
+        self.stats.bytes_in += len(data)
+        messages = stream.decoder.stream(data)
+        for msg in messages:
+            self._put(Received(stream.peer, msg))
+        self.stats.messages_in += len(messages)
+        return bool(messages)
+
+    def _send_outbox(self) -> None:
+        while self._outbox:
+            frames = self._outbox.popleft()
+            for peer, chunks in frames.items():
+                if peer.kind == "udp":
+                    self._send_udp(peer, chunks)
+                else:
+                    stream = self._streams.get(peer)
+                    if stream is not None:
+                        self._write_stream(stream, b"".join(chunks))
+
+    def _send_udp(self, peer: Peer, chunks: list[bytes]) -> None:
+        sock = self.endpoints[peer.endpoint].sock
+        datagram = bytearray()
+        for chunk in chunks + [b""]:
+            if chunk and len(datagram) + len(chunk) <= MAX_DATAGRAM:
+                datagram += chunk
+                continue
+            if datagram:
+                try:
+                    sock.sendto(datagram, peer.address)
+                    self.stats.bytes_out += len(datagram)
+                    self.stats.datagrams_out += 1
+                except OSError:  # full buffer, or nobody listening there (yet): as a network would
+                    self.stats.dropped_out += 1
+            datagram = bytearray(chunk)
+
+    def _write_stream(self, stream: _Stream, data: bytes) -> None:
+        if data:
+            if len(stream.backlog) + len(data) > MAX_BACKLOG:
+                self.stats.dropped_out += 1
+                return
+            stream.backlog += data
+        if not stream.backlog:
+            return
+        try:
+            if stream.sock is not None:
+                sent = stream.sock.send(stream.backlog)
+            else:
+                sent = stream.serial.write(bytes(stream.backlog)) or 0
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except Exception as exc:
+            log.info("MAVLink %s: %s", stream.endpoint.spec, exc)
+            self._close_stream(stream)
+            return
+        self.stats.bytes_out += sent
+        del stream.backlog[:sent]
+        events = selectors.EVENT_READ | (selectors.EVENT_WRITE if stream.backlog else 0)
+        try:
+            self._selector.modify(stream.fileno(), events, ("stream", stream))
+        except (KeyError, ValueError, OSError):
+            pass
+
+    def _reconnect(self) -> None:
+        now = time.monotonic()
+        for ep in self.endpoints:
+            if ep.connecting is not None and now >= ep.connect_deadline:
+                sock, ep.connecting = ep.connecting, None
+                self._selector.unregister(sock)
+                sock.close()
+                self._connect_failed(ep, f"no answer within {CONNECT_TIMEOUT_S:g} s", now)
+            if ep.spec.kind not in ("tcpout", "serial") or not ep.next_connect or now < ep.next_connect:
+                continue
+            ep.next_connect = 0.0
+            if ep.connecting is not None or any(s.endpoint is ep for s in self._streams.values()):
+                continue
+            if ep.spec.kind == "tcpout":
+                self._connect_tcp(ep, now)
+            else:
+                self._open_serial(ep, now)
+
+
+def _resolve(host: str, port: int, kind: int) -> tuple[int, tuple]:
+    infos = socket.getaddrinfo(host, port, socket.AF_UNSPEC, kind)
+    infos.sort(key=lambda info: info[0] != socket.AF_INET)  # IPv4 first, as ground stations expect
+    family, _, _, _, addr = infos[0]
+    return family, addr
