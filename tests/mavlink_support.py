@@ -1,5 +1,5 @@
 """Helpers of the MAVLink tests: a vehicle in a thread behind the real transport, a pymavlink
-ground station, a lossy UDP relay, bounded waits. Real sockets on 127.0.0.1 only."""
+ground station, bounded waits. Real sockets on 127.0.0.1 only."""
 
 from __future__ import annotations
 
@@ -8,8 +8,6 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 
 import math
-import random
-import socket
 import threading
 import time
 from contextlib import contextmanager
@@ -331,61 +329,6 @@ def model_xy(home: Home, lat_e7: int, lon_e7: int):
 
 def distance_mm(a, b) -> float:
     return math.hypot(a[0] - b[0], a[1] - b[1])
-
-
-class LossyRelay:
-    """A UDP relay between one ground station and the vehicle that drops a fraction of the datagrams.
-
-    The ground station sends to ``port``; the vehicle sees the relay's own
-    socket as its peer. Seeded, so the losses are reproducible.
-    """
-
-    def __init__(self, vehicle_port: int, loss: float = 0.2, seed: int = 1) -> None:
-        self.loss = loss
-        self.rng = random.Random(seed)
-        self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.front.bind(("127.0.0.1", 0))
-        self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.back.bind(("127.0.0.1", 0))
-        self.vehicle = ("127.0.0.1", vehicle_port)
-        self.client = None
-        self.port = self.front.getsockname()[1]
-        self.dropped = [0, 0]
-        self.passed = [0, 0]
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        import selectors
-
-        sel = selectors.DefaultSelector()
-        sel.register(self.front, selectors.EVENT_READ, 0)
-        sel.register(self.back, selectors.EVENT_READ, 1)
-        while not self._stop.is_set():
-            for key, _ in sel.select(timeout=0.1):
-                sock, direction = key.fileobj, key.data
-                try:
-                    data, addr = sock.recvfrom(65535)
-                except OSError:
-                    continue
-                if direction == 0:
-                    self.client = addr
-                if self.rng.random() < self.loss:
-                    self.dropped[direction] += 1
-                    continue
-                self.passed[direction] += 1
-                if direction == 0:
-                    self.back.sendto(data, self.vehicle)
-                elif self.client is not None:
-                    self.front.sendto(data, self.client)
-        sel.close()
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2)
-        self.front.close()
-        self.back.close()
 
 
 @contextmanager

@@ -36,8 +36,9 @@ A, D, TR, U, F = (mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED, mav.MAV_RESULT
 class Harness:
     """A vehicle and its link in lockstep; a ground station that talks to it in bytes."""
 
-    def __init__(self, flavour: str = "px4", config: Config | None = None, peer="gcs") -> None:
+    def __init__(self, flavour: str = "px4", config: Config | None = None, peer="gcs", speedup: float = 1.0) -> None:
         self.config = config or Config()
+        self.speedup = speedup  # wall seconds per step = period / speedup: the link's clock, injected
         self.vehicle = build_vehicle(self.config, home=HOME)
         self.link = VehicleLink(self.vehicle, FLAVOURS[flavour], now=0.0)
         self.flavour = FLAVOURS[flavour]
@@ -48,18 +49,27 @@ class Harness:
         self.decoder = Decoder()
         self.inbox: list = []
         self.other: list = []  # what went to other peers
+        self.loss = 0.0  # fraction of the messages lost each way (seeded: reproducible)
+        self.loss_rng = random.Random(11)
+        self.lost = [0, 0]  # to the vehicle, to the ground station
         self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
 
     def send(self, msg, peer=None) -> None:
         frame = msg.pack(self.gcs)
         self.gcs.seq = (self.gcs.seq + 1) % 256
-        for m in Decoder().datagram(frame):
-            self.link.receive(peer or self.peer, m, self.now)
+        if self.loss and self.loss_rng.random() < self.loss:
+            self.lost[0] += 1
+        else:
+            for m in Decoder().datagram(frame):
+                self.link.receive(peer or self.peer, m, self.now)
         self.collect()
 
     def collect(self) -> None:
         for peer, msg in self.link.take_output():
             if peer is None or peer == self.peer:
+                if self.loss and self.loss_rng.random() < self.loss:
+                    self.lost[1] += 1
+                    continue
                 self.inbox.extend(self.decoder.datagram(self.encoder.encode(msg)))
             else:
                 self.other.append((peer, msg))
@@ -69,8 +79,17 @@ class Harness:
             self.link.before_step(self.now)
             self.vehicle.step()
             self.link.after_step(self.vehicle.take_events(), self.now)
-            self.now += self.vehicle.period_ms / 1000.0
+            self.now += self.vehicle.period_ms / 1000.0 / self.speedup
             self.collect()
+
+    def run_wall(self, seconds: float) -> list:
+        """Step for ``seconds`` of the injected wall clock; every message that came meanwhile."""
+        self.inbox.clear()
+        end = self.now + seconds
+        while self.now < end - 1e-9:
+            self.step()
+        out, self.inbox = self.inbox, []
+        return out
 
     def run_until(self, cond, max_steps: int = 20000) -> int:
         for i in range(max_steps):
@@ -295,6 +314,41 @@ def test_stream_defaults_and_changes():
     assert s.interval_us(mav.MAVLINK_MSG_ID_ATTITUDE) == 100_000
 
 
+@pytest.mark.parametrize("speedup", [1.0, 10.0])
+def test_every_telemetry_message_at_its_wall_time_rate_and_adjustable(speedup):
+    h = Harness(speedup=speedup)
+    h.run_wall(0.5)
+    window = 4.0
+    counts = {}
+    for m in h.run_wall(window):
+        counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    expected = {mav.mavlink_map[i].msgname: hz for i, hz in DEFAULT_RATES_HZ.items()}
+    expected["HEARTBEAT"] = 1.0
+    for name, hz in expected.items():  # rates on the link's (wall) clock, whatever the speed-up
+        assert counts.get(name, 0) == pytest.approx(hz * window, abs=1), (name, counts)
+    got = {m.get_type(): m for m in h.run_wall(2.0)}
+    assert (got["GLOBAL_POSITION_INT"].lat, got["GLOBAL_POSITION_INT"].lon) == geo(HOME, 0, 0)
+    assert got["GLOBAL_POSITION_INT"].alt == pytest.approx(HOME.alt_m * 1000, abs=5)
+    assert got["EXTENDED_SYS_STATE"].landed_state == mav.MAV_LANDED_STATE_ON_GROUND
+    assert got["SYS_STATUS"].onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK
+    assert got["MISSION_CURRENT"].mission_state == mav.MISSION_STATE_NO_MISSION
+    att = mav.MAVLINK_MSG_ID_ATTITUDE
+
+    def attitudes(seconds):
+        return sum(m.get_type() == "ATTITUDE" for m in h.run_wall(seconds))
+
+    assert h.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, att, 500_000) == A
+    assert attitudes(3.0) == pytest.approx(6, abs=1)
+    assert h.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, att, -1) == A
+    assert attitudes(1.0) == 0
+    assert h.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, att, 0) == A
+    assert attitudes(1.0) == pytest.approx(10, abs=1)
+    h.send(mav.MAVLink_request_data_stream_message(1, 1, mav.MAV_DATA_STREAM_EXTRA1, 0, 0))
+    assert attitudes(1.0) == 0
+    assert h.command(mav.MAV_CMD_REQUEST_MESSAGE, att) == A
+    assert len(h.take("ATTITUDE")) == 1
+
+
 def test_a_late_scheduler_does_not_burst():
     s = StreamScheduler(0.0)
     s.due(0.5)
@@ -438,6 +492,77 @@ def test_one_upload_at_a_time_and_empty_fence_and_rally():
         assert out[0][1].type == mav.MAV_MISSION_ACCEPTED
     out = svc.handle("a", p(mav.MAVLink_mission_count_message(1, 1, 0, 0)), 0.0)  # count 0: a clear
     assert out[0][1].type == mav.MAV_MISSION_ACCEPTED and stored == [()]
+
+
+def _wire(m):
+    """A mission item's fields as they travel (float32 on the wire; NaN equal to NaN)."""
+    f32 = lambda v: repr(struct.unpack("<f", struct.pack("<f", v))[0])  # noqa: E731
+    return (m.seq, m.frame, m.command, m.autocontinue, f32(m.param1), f32(m.param2), f32(m.param3), f32(m.param4),
+            m.x, m.y, f32(m.z), m.mission_type)
+
+
+def _await(h: Harness, kinds, timeout_s: float):
+    """Step until a message of ``kinds`` reaches the ground station (None after ``timeout_s`` of wall clock)."""
+    end = h.now + timeout_s
+    while h.now < end:
+        for i, m in enumerate(h.inbox):
+            if m.get_type() in kinds:
+                del h.inbox[i]
+                return m
+        h.step()
+    return None
+
+
+def test_mission_upload_and_download_survive_20_percent_loss_both_ways():
+    h = Harness()
+    h.loss = 0.2
+    items = [waypoint(i, HOME, 3 * i, (i % 5) * 2, 5 + i % 3) for i in range(40)]
+    # upload as a ground station does: resend the count or the last item after its own timeout (0.3 s)
+    h.send(mav.MAVLink_mission_count_message(1, 1, len(items), 0))
+    last, ack = None, None
+    for _ in range(2000):
+        msg = _await(h, ("MISSION_REQUEST_INT", "MISSION_ACK"), 0.3)
+        if msg is None:
+            h.send(items[last] if last is not None else mav.MAVLink_mission_count_message(1, 1, len(items), 0))
+        elif msg.get_type() == "MISSION_ACK":
+            ack = msg
+            break
+        else:
+            last = msg.seq
+            h.send(items[msg.seq])
+    assert ack is not None and ack.type == mav.MAV_MISSION_ACCEPTED
+    assert h.link.missions.uploads_completed == 1
+    count = None
+    while count is None:
+        h.send(mav.MAVLink_mission_request_list_message(1, 1, 0))
+        msg = _await(h, ("MISSION_COUNT",), 0.3)
+        count = msg.count if msg is not None else None
+    down = []
+    while len(down) < count:
+        h.send(mav.MAVLink_mission_request_int_message(1, 1, len(down), 0))
+        msg = _await(h, ("MISSION_ITEM_INT",), 0.3)
+        if msg is not None and msg.seq == len(down):
+            down.append(msg)
+    assert [_wire(m) for m in down] == [_wire(m) for m in items]
+    assert h.lost[0] > 0 and h.lost[1] > 0
+
+
+def test_a_slow_ground_station_at_speedup_20_is_not_asked_again():
+    # 150 ms of wall clock per item is inside the 250 ms timeout, though it is 3 s of simulated time
+    h = Harness(speedup=20.0)
+    items = [waypoint(i, HOME, 4 * i, 0, 5) for i in range(8)]
+    h.send(mav.MAVLink_mission_count_message(1, 1, len(items), 0))
+    requested = []
+    while True:
+        msg = _await(h, ("MISSION_REQUEST_INT", "MISSION_ACK"), 1.0)
+        assert msg is not None
+        if msg.get_type() == "MISSION_ACK":
+            break
+        requested.append(msg.seq)
+        assert not [m for m in h.run_wall(0.15) if m.get_type() == "MISSION_REQUEST_INT"]  # never asked again
+        h.send(items[msg.seq])
+    assert msg.type == mav.MAV_MISSION_ACCEPTED and requested == list(range(8))
+    assert h.vehicle.time_s == pytest.approx(8 * 0.15 * 20, rel=0.1)
 
 
 def test_download_from_a_snapshot_and_legacy_items():

@@ -10,6 +10,9 @@ import shutil
 import subprocess
 import threading
 import time
+import tomllib
+from importlib import metadata
+from pathlib import Path
 
 import pytest
 
@@ -19,7 +22,28 @@ from protocol.mavlink.dialect import mavlink as mav
 from sitl.core.vehicle import FlightPhase
 
 MAVPROXY = shutil.which("mavproxy.py")
-pytestmark = pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy (pip install 'hero-sitl[test]') is not installed")
+
+
+def _test_extra_installed_but_mavproxy() -> bool:
+    """Whether every other package of the ``test`` extra is installed (so a missing MAVProxy is a broken install)."""
+    pyproject = tomllib.loads((Path(__file__).parent.parent / "pyproject.toml").read_text())
+    others = [re.split(r"[<>=!~\[ ]", req, maxsplit=1)[0] for req in pyproject["project"]["optional-dependencies"]["test"]]
+    others = [name for name in others if name.lower() != "mavproxy"]
+    try:
+        for name in others:
+            metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return False
+    return True
+
+
+@pytest.fixture(autouse=True)
+def _mavproxy_present():
+    """MAVProxy missing: a failure where the test extra is installed (CI), a skip elsewhere."""
+    if MAVPROXY is None:
+        if _test_extra_installed_but_mavproxy():
+            pytest.fail("MAVProxy is missing although the test extra is installed: pip install 'hero-sitl[test]'")
+        pytest.skip("MAVProxy (pip install 'hero-sitl[test]') is not installed")
 
 
 class MavProxy:

@@ -40,6 +40,7 @@ import math
 from dataclasses import dataclass
 
 from .dialect import mavlink as mav
+from .names import FLAVOUR_NAMES
 
 __all__ = ["Mode", "Flavour", "FLAVOURS", "get_flavour", "PX4", "ARDUPILOT", "GENERIC",
            "COPTER_MODES", "PX4_MAIN_AUTO", "PX4_SUB"]
@@ -217,6 +218,8 @@ GENERIC = Flavour(
 )
 
 FLAVOURS = {f.name: f for f in (PX4, ARDUPILOT, GENERIC)}
+if tuple(FLAVOURS) != FLAVOUR_NAMES:  # pragma: no cover - a flavour added in one place only
+    raise ImportError(f"protocol.mavlink.names.FLAVOUR_NAMES {FLAVOUR_NAMES} != the flavours {tuple(FLAVOURS)}")
 
 
 def get_flavour(name: str) -> Flavour:

@@ -28,121 +28,22 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 
 from sitl.runtime.participant import UserError
 
-from .codec import Decoder
 from .endpoints import Endpoint
+from .io_channels import (CONNECT_TIMEOUT_S, MAX_BACKLOG, MAX_INBOX, RECONNECT_INTERVAL_S, Connected,
+                          EndpointChannel, Gone, InboxItem, IoStats, Peer, Received, StreamChannel, resolve)
 
-__all__ = ["IoLoop", "IoStats", "Peer", "Received", "Connected", "Gone", "InboxItem", "MAX_DATAGRAM",
-           "MAX_BACKLOG", "MAX_INBOX", "RECONNECT_INTERVAL_S", "CONNECT_TIMEOUT_S"]
+__all__ = ["IoLoop"]
 
 log = logging.getLogger("sitl.mavlink")
-
-MAX_DATAGRAM = 1400
-"""Frames for one UDP peer are bundled into datagrams of at most this many bytes."""
-MAX_BACKLOG = 1 << 20
-"""Bytes a TCP connection or serial device may have waiting; frames beyond it are dropped."""
-MAX_INBOX = 10_000
-"""Items the inbox holds; beyond it the oldest is dropped (counted in ``IoStats.dropped_in``)."""
-RECV_BATCH = 256
-"""Datagrams read from one socket before the IO thread looks at the others."""
-RECONNECT_INTERVAL_S = 1.0
-CONNECT_TIMEOUT_S = 3.0
-"""A ``tcp:`` connect not completed after this long is abandoned and retried."""
-
-
-@dataclass(frozen=True)
-class Peer:
-    """A ground station as the transport knows it: endpoint ``index``, ``kind`` and where.
-
-    ``address`` is (host, port) for UDP, the connection number for TCP, the
-    device path for serial.
-    """
-
-    endpoint: int
-    kind: str  # "udp" | "tcp" | "serial"
-    address: object
-
-    def __str__(self) -> str:
-        if self.kind == "udp":
-            return f"{self.address[0]}:{self.address[1]}"
-        return f"tcp#{self.address}" if self.kind == "tcp" else str(self.address)
-
-
-@dataclass(frozen=True)
-class Received:
-    """A valid message from ``peer``."""
-
-    peer: Peer
-    msg: object
-
-
-@dataclass(frozen=True)
-class Connected:
-    """A configured peer appeared (a ``udp:`` target, a TCP connection, a serial device)."""
-
-    peer: Peer
-
-
-@dataclass(frozen=True)
-class Gone:
-    """A stream peer disconnected."""
-
-    peer: Peer
-
-
-InboxItem = Received | Connected | Gone
-
-
-@dataclass
-class IoStats:
-    """Counters (each written by the IO thread only)."""
-
-    datagrams_in: int = 0
-    bytes_in: int = 0
-    messages_in: int = 0
-    dropped_in: int = 0
-    bytes_out: int = 0
-    datagrams_out: int = 0
-    dropped_out: int = 0
-
-
-class _Endpoint:
-    """One open endpoint."""
-
-    def __init__(self, index: int, spec: Endpoint) -> None:
-        self.index = index
-        self.spec = spec
-        self.sock: socket.socket | None = None
-        self.decoder = Decoder()  # datagram endpoints
-        self.next_connect = 0.0
-        self.connecting: socket.socket | None = None
-        self.connect_deadline = 0.0
-        self.warned = False  # the first failure to connect is logged as a warning, the retries are not
-
-
-class _Stream:
-    """A TCP connection or a serial device: a byte stream with its decoder and backlog."""
-
-    def __init__(self, peer: Peer, endpoint: _Endpoint, sock=None, serial=None) -> None:
-        self.peer = peer
-        self.endpoint = endpoint
-        self.sock = sock
-        self.serial = serial
-        self.decoder = Decoder()
-        self.backlog = bytearray()
-
-    def fileno(self) -> int:
-        return self.sock.fileno() if self.sock is not None else self.serial.fileno()
-
 
 class IoLoop:
     """Sockets and devices of the MAVLink endpoints; ``on_input()`` is called (IO thread) when the inbox grew."""
 
     def __init__(self, endpoints: list[Endpoint], on_input: Callable[[], None]) -> None:
-        self.endpoints = [_Endpoint(i, spec) for i, spec in enumerate(endpoints)]
+        self.endpoints = [EndpointChannel(i, spec) for i, spec in enumerate(endpoints)]
         self.stats = IoStats()
         self.inbox: deque[InboxItem] = deque(maxlen=MAX_INBOX)
         self.bound: list[tuple[str, int] | None] = []
@@ -155,7 +56,7 @@ class IoLoop:
         os.set_blocking(self._wake_r, False)
         os.set_blocking(self._wake_w, False)
         self._selector.register(self._wake_r, selectors.EVENT_READ, ("wake", None))
-        self._streams: dict[Peer, _Stream] = {}
+        self._streams: dict[Peer, StreamChannel] = {}
         self._conn_ids = itertools.count(1)
         self._thread = threading.Thread(target=self._run, name="mavlink-io", daemon=True)
 
@@ -202,11 +103,11 @@ class IoLoop:
         self.inbox.append(item)
 
     # -- opening ------------------------------------------------------------------------------------
-    def _open(self, ep: _Endpoint, now: float) -> None:
+    def _open(self, ep: EndpointChannel, now: float) -> None:
         spec = ep.spec
         try:
             if spec.kind in ("udpout", "udpin"):
-                family, addr = _resolve(spec.host, spec.port, socket.SOCK_DGRAM)
+                family, addr = resolve(spec.host, spec.port, socket.SOCK_DGRAM)
                 sock = socket.socket(family, socket.SOCK_DGRAM)
                 ep.sock = sock
                 sock.setblocking(False)
@@ -222,7 +123,7 @@ class IoLoop:
                 log.info("MAVLink %s: %s %s:%d", spec, "listening on" if spec.kind == "udpin" else "sending to",
                          *(sock.getsockname()[:2] if spec.kind == "udpin" else addr[:2]))
             elif spec.kind == "tcpin":
-                family, addr = _resolve(spec.host, spec.port, socket.SOCK_STREAM)
+                family, addr = resolve(spec.host, spec.port, socket.SOCK_STREAM)
                 sock = socket.socket(family, socket.SOCK_STREAM)
                 ep.sock = sock
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -241,11 +142,11 @@ class IoLoop:
         except OSError as exc:
             raise UserError(f"endpoint {spec}: {exc.strerror or exc}") from None
 
-    def _connect_tcp(self, ep: _Endpoint, now: float) -> None:
+    def _connect_tcp(self, ep: EndpointChannel, now: float) -> None:
         """Start a non-blocking connect; it completes in :meth:`_connected` on write readiness."""
         spec = ep.spec
         try:
-            family, addr = _resolve(spec.host, spec.port, socket.SOCK_STREAM)
+            family, addr = resolve(spec.host, spec.port, socket.SOCK_STREAM)
             sock = socket.socket(family, socket.SOCK_STREAM)
             sock.setblocking(False)
             code = sock.connect_ex(addr[:2])
@@ -258,7 +159,7 @@ class IoLoop:
         ep.connecting, ep.connect_deadline = sock, now + CONNECT_TIMEOUT_S
         self._selector.register(sock, selectors.EVENT_WRITE, ("connecting", ep))
 
-    def _connected(self, ep: _Endpoint) -> None:
+    def _connected(self, ep: EndpointChannel) -> None:
         sock, ep.connecting = ep.connecting, None
         if sock is None:
             return
@@ -270,17 +171,17 @@ class IoLoop:
             return
         ep.warned = False
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._add_stream(_Stream(Peer(ep.index, "tcp", next(self._conn_ids)), ep, sock=sock))
+        self._add_stream(StreamChannel(Peer(ep.index, "tcp", next(self._conn_ids)), ep, sock=sock))
         log.info("MAVLink %s: connected", ep.spec)
 
     @staticmethod
-    def _connect_failed(ep: _Endpoint, why: str, now: float) -> None:
+    def _connect_failed(ep: EndpointChannel, why: str, now: float) -> None:
         if not ep.warned:
             log.warning("MAVLink %s: %s; retrying every %g s", ep.spec, why, RECONNECT_INTERVAL_S)
             ep.warned = True
         ep.next_connect = now + RECONNECT_INTERVAL_S
 
-    def _open_serial(self, ep: _Endpoint, now: float, first: bool = False) -> None:
+    def _open_serial(self, ep: EndpointChannel, now: float, first: bool = False) -> None:
         import serial
 
         spec = ep.spec
@@ -291,16 +192,16 @@ class IoLoop:
                 raise UserError(f"endpoint {spec}: {exc}") from None
             ep.next_connect = now + RECONNECT_INTERVAL_S
             return
-        self._add_stream(_Stream(Peer(ep.index, "serial", spec.device), ep, serial=port))
+        self._add_stream(StreamChannel(Peer(ep.index, "serial", spec.device), ep, serial=port))
         log.info("MAVLink %s: open", spec)
 
-    def _add_stream(self, stream: _Stream) -> None:
+    def _add_stream(self, stream: StreamChannel) -> None:
         self._streams[stream.peer] = stream
         self._selector.register(stream.fileno(), selectors.EVENT_READ, ("stream", stream))
         self._put(Connected(stream.peer))
         self._on_input()
 
-    def _close_stream(self, stream: _Stream, announce: bool = True) -> None:
+    def _close_stream(self, stream: StreamChannel, announce: bool = True) -> None:
         self._streams.pop(stream.peer, None)
         try:
             self._selector.unregister(stream.fileno())
@@ -362,7 +263,7 @@ class IoLoop:
                         except OSError:
                             pass
                     elif kind == "udp":
-                        got |= self._read_udp(obj)
+                        got |= obj.read_datagrams(self.stats, self._put)
                     elif kind == "accept":
                         self._accept(obj)
                     elif kind == "connecting":
@@ -379,29 +280,7 @@ class IoLoop:
             if got:
                 self._on_input()
 
-    def _read_udp(self, ep: _Endpoint) -> bool:
-        got = False
-        for _ in range(RECV_BATCH):
-            try:
-                data, addr = ep.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError as exc:  # e.g. ICMP port unreachable reported on the socket
-                if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET, errno.EHOSTUNREACH, errno.ENETUNREACH):
-                    continue
-                raise
-            self.stats.datagrams_in += 1
-            self.stats.bytes_in += len(data)
-            messages = ep.decoder.datagram(data)
-            if messages:
-                peer = Peer(ep.index, "udp", tuple(addr[:2]))
-                for msg in messages:
-                    self._put(Received(peer, msg))
-                self.stats.messages_in += len(messages)
-                got = True
-        return got
-
-    def _accept(self, ep: _Endpoint) -> None:
+    def _accept(self, ep: EndpointChannel) -> None:
         while True:
             try:
                 sock, addr = ep.sock.accept()
@@ -409,10 +288,10 @@ class IoLoop:
                 return
             sock.setblocking(False)
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self._add_stream(_Stream(Peer(ep.index, "tcp", next(self._conn_ids)), ep, sock=sock))
+            self._add_stream(StreamChannel(Peer(ep.index, "tcp", next(self._conn_ids)), ep, sock=sock))
             log.info("MAVLink %s: connection from %s:%d", ep.spec, *addr[:2])
 
-    def _read_stream(self, stream: _Stream) -> bool:
+    def _read_stream(self, stream: StreamChannel) -> bool:
         try:
             if stream.sock is not None:
                 data = stream.sock.recv(65536)
@@ -441,29 +320,13 @@ class IoLoop:
             frames = self._outbox.popleft()
             for peer, chunks in frames.items():
                 if peer.kind == "udp":
-                    self._send_udp(peer, chunks)
+                    self.endpoints[peer.endpoint].send_datagrams(peer, chunks, self.stats)
                 else:
                     stream = self._streams.get(peer)
                     if stream is not None:
                         self._write_stream(stream, b"".join(chunks))
 
-    def _send_udp(self, peer: Peer, chunks: list[bytes]) -> None:
-        sock = self.endpoints[peer.endpoint].sock
-        datagram = bytearray()
-        for chunk in chunks + [b""]:
-            if chunk and len(datagram) + len(chunk) <= MAX_DATAGRAM:
-                datagram += chunk
-                continue
-            if datagram:
-                try:
-                    sock.sendto(datagram, peer.address)
-                    self.stats.bytes_out += len(datagram)
-                    self.stats.datagrams_out += 1
-                except OSError:  # full buffer, or nobody listening there (yet): as a network would
-                    self.stats.dropped_out += 1
-            datagram = bytearray(chunk)
-
-    def _write_stream(self, stream: _Stream, data: bytes) -> None:
+    def _write_stream(self, stream: StreamChannel, data: bytes) -> None:
         if data:
             if len(stream.backlog) + len(data) > MAX_BACKLOG:
                 self.stats.dropped_out += 1
@@ -507,10 +370,3 @@ class IoLoop:
                 self._connect_tcp(ep, now)
             else:
                 self._open_serial(ep, now)
-
-
-def _resolve(host: str, port: int, kind: int) -> tuple[int, tuple]:
-    infos = socket.getaddrinfo(host, port, socket.AF_UNSPEC, kind)
-    infos.sort(key=lambda info: info[0] != socket.AF_INET)  # IPv4 first, as ground stations expect
-    family, _, _, _, addr = infos[0]
-    return family, addr

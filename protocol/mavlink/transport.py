@@ -36,7 +36,8 @@ from sitl.runtime.participant import Host, Participant, UserError
 from .codec import Encoder
 from .endpoints import Endpoint, parse_endpoints
 from .flavour import Flavour, get_flavour
-from .io_loop import MAX_BACKLOG, MAX_DATAGRAM, Connected, Gone, IoLoop, IoStats, Received
+from .io_channels import MAX_BACKLOG, MAX_DATAGRAM, Connected, Gone, IoStats, Received
+from .io_loop import IoLoop
 from .vehicle_link import VehicleLink
 
 __all__ = ["MavlinkTransport", "TransportStats", "make_transport", "MAX_DATAGRAM", "MAX_BACKLOG"]

@@ -24,6 +24,7 @@ import sys
 from model.airframes import AIRFRAMES
 from model.params import ControlParams
 from model.units import Home
+from protocol.mavlink.names import FLAVOUR_NAMES
 from sitl.runtime.config import DEFAULT_HOME, Config, ConfigError, load_config, to_toml
 from sitl.runtime.participant import UserError
 from sitl.runtime.transports import TRANSPORTS, make_transport
@@ -77,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     dsp.add_argument("--port", metavar="PATH", help="serial device, or 'pty' to create a pseudo-terminal")
     dsp.add_argument("--baud", type=int, metavar="N", help="baud rate (default 115200)")
     mav = parser.add_argument_group("mavlink transport")
-    mav.add_argument("--flavour", choices=("px4", "ardupilot", "generic"),
+    mav.add_argument("--flavour", choices=FLAVOUR_NAMES,
                      help="autopilot semantics the heartbeat and modes follow (default px4)")
     rec = parser.add_argument_group("recording")
     rec.add_argument("--record", metavar="FILE.rrd", help="save a Rerun recording of the flight")

@@ -30,6 +30,7 @@ from typing import Any
 
 from model.airframes import AIRFRAMES
 from model.params import ControlParams, DisturbanceParams, GuidanceParams, HelicopterParams
+from protocol.mavlink.names import FLAVOUR_NAMES
 from sitl.core.vehicle import VehicleConfig
 
 __all__ = ["ConfigError", "SimSettings", "SerialSettings", "MavlinkSettings", "RecordingSettings", "Config",
@@ -97,8 +98,8 @@ class MavlinkSettings:
             raise ValueError("endpoints must name at least one endpoint, e.g. " + DEFAULT_MAVLINK_ENDPOINT)
         if not all(isinstance(e, str) and e for e in self.endpoints):
             raise ValueError(f"endpoints must be non-empty strings, got {self.endpoints!r}")
-        if not self.flavour:
-            raise ValueError("flavour must name an autopilot flavour (px4, ardupilot, generic)")
+        if self.flavour not in FLAVOUR_NAMES:
+            raise ValueError(f"flavour must be one of {', '.join(FLAVOUR_NAMES)}, got {self.flavour!r}")
 
 
 @dataclass(frozen=True)
