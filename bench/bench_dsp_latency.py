@@ -4,7 +4,10 @@ Run ``python bench/bench_dsp_latency.py``. Starts ``sitl --transport dsp
 --port pty --speedup 1`` (a separate process, as a real Bridge Module would
 see it), opens the printed path with pyserial and times PING round trips:
 from writing the frame to decoding its ack. Prints median, p90, p99 and max,
-with the state stream off and on (all groups, 20 frames/s), then PV_READ.
+with the state stream off and on (all groups, 20 frames/s), then PV_READ,
+then PING right after a burst of noise that ends in a bogus frame opening
+(``24 43 FF``): the inter-byte timeout (50 ms) is what lets that PING out, so
+these round trips are 50 ms plus the reader's poll (<= 10 ms) plus the rest.
 
 ``--in-process`` runs the simulator in a thread of this process instead, and
 ``--no-wake`` (with it) disables the clock's servicing of queued calls
@@ -33,7 +36,7 @@ from protocol.dsp.bridge import BridgeClient  # noqa: E402
 def start_subprocess(speedup: float):
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     proc = subprocess.Popen([sys.executable, "-m", "sitl.runtime.cli", "--transport", "dsp", "--port", "pty",
-                             "--speedup", str(speedup), "--log-level", "warning"],
+                             "--speedup", str(speedup), "--log-level", "error"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
     line = proc.stdout.readline()
     if not line.startswith("DSP pseudo-terminal: "):
@@ -73,6 +76,23 @@ def measure(bridge: BridgeClient, make_command, count: int) -> list[float]:
     return out
 
 
+def after_noise(bridge: BridgeClient, count: int) -> list[float]:
+    """PING round trips, each sent right after 1-4096 random bytes and a bogus opening that swallows it."""
+    import numpy as np
+
+    rng = np.random.default_rng(2024)
+    out = []
+    for _ in range(count):
+        noise = rng.integers(0, 256, int(rng.integers(1, 4097)), dtype=np.uint8).tobytes()
+        bridge.send_raw(noise + bytes([0x24, 0x43, 0xFF]))
+        command = _ping(bridge)
+        t0 = time.perf_counter()
+        answer = bridge.request(command, timeout=5.0)
+        out.append(time.perf_counter() - t0)
+        assert not hasattr(answer, "reason"), answer
+    return out
+
+
 def report(name: str, seconds: list[float]) -> None:
     ms = sorted(s * 1e3 for s in seconds)
     n = len(ms)
@@ -105,6 +125,7 @@ def main() -> None:
             bridge.request(StateTxOn())
             report("PING, state stream on (all groups)", measure(bridge, lambda: _ping(bridge), args.count))
             report("PV_READ 10119, state stream on", measure(bridge, lambda: ReadPort(10119), args.count))
+            report("PING after noise + '24 43 FF', stream on", after_noise(bridge, max(10, args.count // 10)))
             pipelined(bridge, 20_000)
     finally:
         if args.in_process:

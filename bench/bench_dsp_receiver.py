@@ -6,7 +6,9 @@ multiple of the 115200-baud line rate (11520 bytes/s with 8N1) for:
 a. 4 MB of random bytes (seeded) into the DSP-side receiver;
 b. a stream of valid mixed PC->DSP frames (waypoints and commands);
 c. a stream of state frames (all groups) into the Bridge-side receiver;
-d. stream (b) fed one byte per call, as a naive serial loop would.
+d. stream (b) fed one byte per call, as a naive serial loop would;
+e. stream (b) as the transport's reader feeds it: each chunk stamped with a
+   time and followed by a poll (the inter-byte timeout's bookkeeping).
 
 Each case is fed in 4096-byte chunks (like serial reads) except (d); the best
 of a few repeats is reported. No pass/fail: these are numbers to compare.
@@ -91,16 +93,23 @@ def state_stream(n_frames: int) -> bytes:
     return b"".join(frames)
 
 
-def run(direction: Direction, data: bytes, chunk: int, repeats: int) -> tuple[float, int]:
-    """Best seconds over ``repeats`` runs, and the number of events."""
+def run(direction: Direction, data: bytes, chunk: int, repeats: int, timed: bool = False) -> tuple[float, int]:
+    """Best seconds over ``repeats`` runs, and the number of events (``timed``: stamp and poll each chunk)."""
     best = float("inf")
     count = 0
     for _ in range(repeats):
         rx = Receiver(direction)
         t0 = time.perf_counter()
         count = 0
-        for i in range(0, len(data), chunk):
-            count += len(rx.feed(data[i : i + chunk]))
+        if timed:
+            now = 0.0
+            for i in range(0, len(data), chunk):
+                count += len(rx.feed(data[i : i + chunk], now))
+                now += 0.001
+                count += len(rx.poll(now))
+        else:
+            for i in range(0, len(data), chunk):
+                count += len(rx.feed(data[i : i + chunk]))
         best = min(best, time.perf_counter() - t0)
     return best, count
 
@@ -132,6 +141,8 @@ def main() -> None:
     small = mixed[: len(mixed) // 10]
     s, n = run(Direction.PC_TO_DSP, small, 1, 1)
     report("(d) mixed frames, 1 byte per call", len(small), s, n)
+    s, n = run(Direction.PC_TO_DSP, mixed, args.chunk, args.repeats, timed=True)
+    report("(e) as (b), stamped + a poll per chunk", len(mixed), s, n)
 
 
 if __name__ == "__main__":

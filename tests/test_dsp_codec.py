@@ -3,7 +3,9 @@
 No port, no sleeps, no mocks: bytes in, events out. The spec's test vectors are
 checked both ways; framing errors 1-4, the resynchronisation rule and bounded
 buffering are provoked directly; hypothesis feeds arbitrary streams and compares
-the bulk receiver with a literal byte-at-a-time reference state machine.
+the bulk receiver with a literal byte-at-a-time reference state machine. The
+inter-byte timeout is tested with injected times (``feed(data, now_s)``,
+``poll(now_s)``): exactly, and against a timed byte-at-a-time reference.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from protocol.dsp import (
     FrameError,
     FrameType,
     GeoWaypoint,
+    INTER_BYTE_TIMEOUT_S,
     Hover,
     HoverAck,
     Ping,
@@ -394,10 +397,117 @@ def test_one_megabyte_of_random_bytes_then_ping():
     assert events[-1] == Ping(0xDEADBEEF)
     assert all(isinstance(e, FrameError) for e in events[:-1])  # noise only ever yields errors here
     # Without the flush, a frame opened late in the noise may hold the ping back;
-    # once that frame is complete (zeros after), its checksum fails and the ping is found.
+    # once that frame is complete (zeros after), its checksum fails and the ping is found
+    # (on a live line the inter-byte timeout lets it go sooner: tests above).
     rx = Receiver(PC)
     events = rx.feed(noise + encode(Ping(0xDEADBEEF))) + rx.feed(FLUSH)
     assert Ping(0xDEADBEEF) in events
+
+
+# --------------------------------------------------------------------------- the inter-byte timeout
+
+TIMEOUT = INTER_BYTE_TIMEOUT_S
+BOGUS = bytes([STX, ord("C"), 0xFF])  # what line noise left: a '$', a type, a large len
+READ_TIMEOUT = 0.010  # the transport's: how often a quiet line is polled
+
+
+def test_the_timeout_is_the_specs_50_ms_of_wall_time():
+    assert INTER_BYTE_TIMEOUT_S == 0.050
+
+
+def test_a_bogus_stx_with_a_large_len_holds_a_command_only_until_the_timeout():
+    # The bug: noise ending in 24 43 FF swallowed the next 256 bytes, so a quiet
+    # Bridge's command waited tens of seconds, then ran long after it gave up.
+    rx = Receiver(PC)
+    assert rx.feed(BOGUS, 10.0) == []
+    assert rx.feed(encode(WritePort16(10121, 1)), 10.020) == []  # inside the bogus frame's payload
+    assert rx.deadline_s == pytest.approx(10.020 + TIMEOUT)
+    assert rx.poll(10.020 + 0.0499) == []  # not 50 ms yet: the frame may still be real
+    events = rx.poll(10.020 + 0.0501)
+    assert events == [FrameError(ErrorCode.BAD_LENGTH, ord("C"), timed_out=True), WritePort16(10121, 1)]
+    assert events[0].to_error_report() == ErrorReport(3, ord("C"))  # error 3, detail: its type byte
+    assert "inter-byte timeout" in events[0].reason
+    assert rx.pending_bytes == 0 and rx.deadline_s is None
+    assert rx.poll(20.0) == []  # nothing twice
+
+
+def test_the_timer_restarts_with_every_byte_of_the_frame():
+    rx = Receiver(PC)
+    frame = encode(Ping(0xDEADBEEF))
+    t = 0.0
+    for k, byte in enumerate(frame[:-1]):  # one byte every 40 ms: slow, but never a 50 ms gap
+        assert rx.feed(bytes([byte]), t) == []
+        assert rx.poll(t + 0.040) == []
+        t += 0.040
+    assert rx.feed(frame[-1:], t) == [Ping(0xDEADBEEF)]
+
+
+def test_a_frame_stopped_mid_way_is_abandoned_and_the_next_one_decoded():
+    rx = Receiver(PC)
+    assert rx.feed(encode(WritePort32(10119, 1500))[:6], 1.0) == []  # the sender died mid-frame
+    assert rx.poll(1.051) == [FrameError(ErrorCode.BAD_LENGTH, ord("C"), timed_out=True)]
+    assert rx.feed(encode(Hover()), 5.0) == [Hover()]
+
+
+def test_a_lone_stx_times_out_with_detail_0():
+    rx = Receiver(DSP)
+    assert rx.feed(b"\x00\x11$", 0.0) == []
+    assert rx.poll(0.06) == [FrameError(ErrorCode.BAD_LENGTH, 0, timed_out=True)]
+
+
+def test_stale_frames_inside_the_abandoned_one_are_abandoned_at_the_same_poll():
+    # '$ C FF', then a command, then another bogus opening: all old bytes, none complete.
+    rx = Receiver(PC)
+    rx.feed(BOGUS + encode(Hover()) + bytes([STX, ord("X"), 0x40]) + b"\x01\x02", 0.0)
+    assert rx.poll(0.051) == [FrameError(ErrorCode.BAD_LENGTH, ord("C"), timed_out=True), Hover(),
+                              FrameError(ErrorCode.BAD_LENGTH, ord("X"), timed_out=True)]
+    assert rx.pending_bytes == 0
+
+
+def test_only_a_poll_abandons_bytes_that_come_late_continue_the_frame():
+    # A reader that was not scheduled for a while cannot tell a gap on the line from
+    # its own lateness: bytes it hands over continue the frame, whatever their time.
+    rx = Receiver(PC)
+    frame = encode(Ping(3))
+    assert rx.feed(frame[:4], 0.0) == []
+    assert rx.feed(frame[4:], 7.0) == [Ping(3)]
+
+
+def test_without_times_a_frame_never_times_out():
+    rx = Receiver(PC)
+    rx.feed(BOGUS + encode(Hover()))
+    assert rx.deadline_s is None and rx.poll(1e9) == []
+    assert rx.feed(FLUSH) == [FrameError(ErrorCode.CHECKSUM, 0), Hover()]
+
+
+def test_poll_costs_nothing_and_reset_forgets_the_timer():
+    rx = Receiver(PC)
+    assert rx.poll(0.0) == [] and rx.deadline_s is None
+    rx.feed(BOGUS, 0.0)
+    rx.reset()
+    assert rx.deadline_s is None and rx.poll(1.0) == []
+
+
+def test_one_megabyte_of_noise_then_the_bogus_opening_then_a_command_at_the_next_poll():
+    noise = np.random.default_rng(1).integers(0, 256, 1 << 20, dtype=np.uint8).tobytes()
+    rx = Receiver(PC)
+    events = []
+    t = 0.0
+    for i in range(0, len(noise), 4096):  # as a reader gets it: 4 KB chunks, no gap
+        events += rx.feed(noise[i:i + 4096], t)
+        t += 0.0004
+    events += rx.feed(BOGUS, t)
+    events += rx.feed(encode(Ping(0xDEADBEEF)), t + 0.001)
+    last_byte = t + 0.001
+    answered_at = None
+    for k in range(1, 20):  # the transport's reader: one poll per empty 10 ms read
+        out = rx.poll(last_byte + k * READ_TIMEOUT)
+        events += out
+        if Ping(0xDEADBEEF) in out:
+            answered_at = last_byte + k * READ_TIMEOUT
+            break
+    assert answered_at is not None and answered_at - last_byte <= TIMEOUT + READ_TIMEOUT + 1e-9
+    assert events.count(Ping(0xDEADBEEF)) == 1 and all(isinstance(e, FrameError) for e in events[:-1])
 
 
 # --------------------------------------------------------------------------- API manners
@@ -662,3 +772,107 @@ def test_every_message_round_trips(data, direction):
 def test_receive_data_refuses_an_int():
     with pytest.raises(TypeError):
         Receiver(PC).receive_data(5)  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------- the inter-byte timeout, properties
+
+
+def reference_timed_outcomes(schedule) -> list:
+    """A literal byte-at-a-time receiver with the inter-byte timeout.
+
+    ``schedule`` is a list of ``(time, bytes)`` (bytes arrive) and ``(time,
+    None)`` (the line is quiet up to then: a poll). Outcomes: None for a
+    checksum mismatch, ``("timeout", detail)`` for an abandoned frame, else
+    the frame's bytes.
+    """
+    hunt, read_type, read_len, read_body = range(4)
+    state, frame, remaining, last = hunt, bytearray(), 0, None
+    outcomes: list = []
+
+    def run(pending: deque) -> None:
+        nonlocal state, frame, remaining
+        while pending:
+            byte = pending.popleft()
+            if state == hunt:
+                if byte == STX:
+                    frame, state = bytearray([byte]), read_type
+            elif state == read_type:
+                frame.append(byte)
+                state = read_len
+            elif state == read_len:
+                frame.append(byte)
+                remaining, state = byte + 1, read_body
+            else:
+                frame.append(byte)
+                remaining -= 1
+                if remaining == 0:
+                    if sum(frame[1:]) % 256:
+                        outcomes.append(None)
+                        pending.extendleft(reversed(frame[1:]))
+                    else:
+                        outcomes.append(bytes(frame))
+                    state = hunt
+
+    for t, data in schedule:
+        if data is not None:
+            run(deque(data))
+            if data:  # no byte, no news: b"" is not an arrival
+                last = t
+        else:
+            while state != hunt and t - last > INTER_BYTE_TIMEOUT_S:
+                outcomes.append(("timeout", frame[1] if len(frame) > 1 else 0))
+                state = hunt
+                run(deque(frame[1:]))
+    return outcomes
+
+
+_gaps = st.sampled_from([0.0, 0.001, 0.010, 0.049, 0.0505, 0.051, 0.2, 30.0])
+# What noise leaves behind: a frame's opening ('$', a type, a len), alone or stacked.
+_opening = st.builds(lambda t, n: bytes([STX, t, n]), _frame_letters, st.integers(0, 255))
+_timed_piece = _piece | _opening | st.lists(_opening | _whole, min_size=2, max_size=4).map(b"".join)
+_timed_schedules = st.lists(st.tuples(_gaps, _timed_piece, st.booleans()), max_size=12)
+
+
+@settings(deadline=None, derandomize=True, max_examples=400)
+@given(direction=_directions, steps=_timed_schedules, tail=_gaps)
+def test_receiver_with_timeouts_matches_the_timed_byte_at_a_time_reference(direction, steps, tail):
+    schedule, t = [], 0.0
+    for gap, piece, poll_first in steps:
+        t += gap
+        if poll_first:
+            schedule.append((t, None))  # the reader found the line quiet until now
+        schedule.append((t, piece))
+    schedule.append((t + tail, None))
+    expected = []
+    for outcome in reference_timed_outcomes(schedule):
+        if outcome is None:
+            expected.append(FrameError(ErrorCode.CHECKSUM, 0))
+        elif isinstance(outcome, tuple):
+            expected.append(FrameError(ErrorCode.BAD_LENGTH, outcome[1], timed_out=True))
+        else:
+            expected += Receiver(direction).feed(outcome)
+    rx = Receiver(direction)
+    events = []
+    for when, piece in schedule:
+        events += rx.poll(when) if piece is None else rx.feed(piece, when)
+    assert _comparable(events) == _comparable(expected)
+
+
+@settings(deadline=None, derandomize=True, max_examples=300)
+@given(data=st.data(), direction=_directions, garbage=_streams | st.binary(max_size=600),
+       gap=st.sampled_from([0.0, 0.005, 0.030]))
+def test_after_any_noise_the_next_frame_is_out_by_the_first_poll_after_50_ms(data, direction, garbage, gap):
+    """What a Bridge sees: its command, sent after any noise, is decoded <= 60 ms after its last byte.
+
+    The reader is the transport's: bytes stamped when read, then one poll per
+    empty 10 ms read. No FLUSH: nothing but the timeout lets the frame out.
+    """
+    message = data.draw(MESSAGES[direction])
+    rx = Receiver(direction)
+    events = rx.feed(garbage, 0.0) + rx.feed(encode(message), gap)
+    polls = 0
+    while repr(message) not in _comparable(events):  # by repr: NaN != NaN
+        polls += 1
+        assert polls * READ_TIMEOUT <= TIMEOUT + READ_TIMEOUT + 1e-9, "held back beyond the timeout"
+        events += rx.poll(gap + polls * READ_TIMEOUT)
+    assert rx.poll(gap + 1.0) == [] or rx.pending_bytes == 0

@@ -7,6 +7,7 @@ command-line and console paths, and ``sitl-tools bridge`` against it.
 Every wait is on a condition with a bounded timeout.
 """
 
+import logging
 import math
 import os
 import re
@@ -61,7 +62,7 @@ from sitl.runtime.participant import Participant
 from sitl.runtime.simulation import Simulation, build_vehicle
 
 HOME = Home(37.4106, -6.0023, 0.0)
-FLUSH = bytes(256)  # zeros that complete any frame a '$' in noise opened (see test_dsp_codec)
+BOGUS = bytes([0x24, ord("C"), 0xFF])  # what noise leaves: a '$', a type and a large len
 T = 10.0  # wall seconds: the bound of every wait
 
 
@@ -300,7 +301,8 @@ def test_flow_control_full_refused_room_and_repeated_every_second():
         # while nothing changes, flow control is repeated every simulated second
         wait_status(bridge, lambda s: s.queued == 4, "4 queued")
         mark = bridge.cursor
-        bridge.wait_for(lambda m: isinstance(m, StateReport) and m.dsp_time_ms >= ack.dsp_time_ms + 3500, T, mark)
+        first = bridge.wait_for_type(StateReport, T, mark)  # 3.5 s from here hold three whole seconds
+        bridge.wait_for(lambda m: isinstance(m, StateReport) and m.dsp_time_ms >= first.dsp_time_ms + 3500, T, mark)
         received = bridge.received(mark)
         repeat_times = []
         for a, b in zip(received, received[1:]):
@@ -378,17 +380,33 @@ def test_each_error_code_1_to_10_provoked_and_answered():
 
 def test_one_megabyte_of_random_bytes_then_a_ping_gets_its_ack():
     noise = np.random.default_rng(1).integers(0, 256, 1 << 20, dtype=np.uint8).tobytes()
-    expected = Receiver(Direction.PC_TO_DSP).feed(noise + FLUSH)
-    assert all(isinstance(e, FrameError) for e in expected)
     with running(speedup=20) as r, r.bridge() as bridge:
         mark = bridge.cursor
-        bridge.send_raw(noise)
-        bridge.send_raw(encode(Ping(0xDEADBEEF)) + FLUSH)
-        ack = bridge.wait_for(lambda m: isinstance(m, PingAck), 30, mark).message
+        bridge.send_raw(noise + BOGUS)  # and whatever frame the noise left open: no flush after it
+        bridge.send_raw(encode(Ping(0xDEADBEEF)))
+        ack = bridge.wait_for(lambda m: isinstance(m, PingAck), T, mark).message
         assert ack.token == 0xDEADBEEF
         errors = bridge.messages(ErrorReport, since=mark)
-        assert errors == [e.to_error_report() for e in expected]  # every framing error answered, in order
-        assert isinstance(bridge.ping(7), PingAck) and r.transport.stats.bytes_in >= len(noise) + 9
+        assert {e.code for e in errors} <= {1, 2, 3, 4, 6}
+        assert ErrorReport(3, ord("C")) in errors  # the bogus opening, abandoned by the timeout
+        # every framing error answered, each once
+        assert len(errors) == r.on_sim(lambda v: r.transport.session.stats.frame_errors)
+        assert r.transport.stats.frames_timed_out >= 1
+        assert isinstance(bridge.ping(7), PingAck) and r.transport.stats.bytes_in >= len(noise) + 12
+
+
+def test_a_bogus_opening_does_not_hold_a_quiet_bridges_command_back():
+    # The bug as a Bridge saw it: noise ending in '$' 'C' 0xFF, then a quiet Bridge's
+    # take-off -- which waited for 256 more bytes, long after the Bridge gave up.
+    with running(speedup=20) as r, r.bridge() as bridge:
+        bridge.send_raw(BOGUS)
+        mark = bridge.cursor
+        answer = bridge.request(WritePort16(10121, 1), timeout=T)
+        assert answer == WritePort16Ack(10121, 1)  # the ack, not the timeout's error 3 'C'
+        assert bridge.messages(ErrorReport, since=mark) == [ErrorReport(3, ord("C"))]
+        assert r.on_sim(lambda v: v.phase.value) == "taking_off"
+        assert isinstance(bridge.ping(), PingAck)  # nothing held any more
+        assert r.transport.stats.frames_timed_out == 1
 
 
 @pytest.fixture(scope="module")
@@ -397,15 +415,50 @@ def shared():
         yield r, bridge
 
 
+_frame_letters = st.sampled_from([0x24, *b"CGXAFESZ", 0x00, 0x01, 0x10, 0x30, 0xFF])
+_structured = st.one_of(
+    st.binary(max_size=600),                                               # random bytes
+    st.builds(lambda t, n: bytes([0x24, t, n]), _frame_letters, st.integers(0, 255)),  # an opening
+    st.builds(encode_frame, _frame_letters, st.binary(max_size=40)),         # frames of any type
+    st.builds(lambda t, p: encode_frame(t, p)[:-1], _frame_letters, st.binary(max_size=40)),  # truncated
+)
+
+
 @settings(max_examples=40, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-@given(garbage=st.binary(max_size=600), token=st.integers(0, 2**32 - 1))
+@given(garbage=st.lists(_structured, max_size=6).map(b"".join), token=st.integers(0, 2**32 - 1))
 def test_garbage_never_kills_the_receiver_and_a_frame_after_it_is_decoded(shared, garbage, token):
     r, bridge = shared
     mark = bridge.cursor
-    bridge.send_raw(garbage + FLUSH + encode(Ping(token)))
+    bridge.send_raw(garbage + encode(Ping(token)))  # no flush: the inter-byte timeout lets it out
     ack = bridge.wait_for(lambda m: isinstance(m, PingAck) and m.token == token, T, mark)
     assert ack is not None and r.thread.is_alive()
+
+
+@pytest.mark.timing
+def test_after_noise_the_next_command_is_answered_within_100_ms(shared):
+    """The spec's bound, measured: write of the command's last byte -> its ack decoded here.
+
+    The ack comes after the command ran, so this bounds when it ran too. Each
+    burst ends in a bogus opening that swallows the command; only the 50 ms
+    timeout releases it. Wide margin for a loaded machine: the median must be
+    within 100 ms, every one within 300 ms (without the timeout: never).
+    """
+    r, bridge = shared
+    rng = np.random.default_rng(7)
+    latencies = []
+    for k in range(15):
+        noise = rng.integers(0, 256, int(rng.integers(1, 4096)), dtype=np.uint8).tobytes()
+        bridge.send_raw(noise + BOGUS)
+        token = 0x5000 + k
+        mark = bridge.cursor
+        sent = time.monotonic()
+        bridge.send(Ping(token))
+        ack = bridge.wait_for(lambda m: isinstance(m, PingAck) and m.token == token, T, mark)
+        latencies.append(ack.wall - sent)
+    assert np.median(latencies) < 0.100, latencies
+    assert max(latencies) < 0.300, latencies
+    assert min(latencies) >= 0.045, latencies  # it was held: the timeout, not luck, let it go
 
 
 # --------------------------------------------------------------------------- the waypoint-speed port
@@ -477,6 +530,68 @@ def test_a_serial_device_that_goes_away_does_not_kill_the_simulator(caplog):
         steps = r.on_sim(lambda v: v.steps)
         r.probe.wait_until(lambda: r.vehicle.steps > steps + 20, what="steps going on")
         assert r.transport.path == line.path
+
+
+def test_a_receiver_exception_is_logged_counted_and_the_link_keeps_listening(monkeypatch, caplog):
+    import protocol.dsp.transport as transport_module
+
+    poison = b"\xde\xad\xfa\x11"
+
+    class Flawed(Receiver):  # the real receiver, with a bug that one byte sequence triggers
+        recent = b""  # the last bytes fed, whatever the reads' split
+
+        def feed(self, data, now_s=None):
+            self.recent = (self.recent + data)[-len(poison):]
+            if self.recent == poison:
+                raise RuntimeError("a decoding bug")
+            return super().feed(data, now_s)
+
+    monkeypatch.setattr(transport_module, "Receiver", Flawed)
+    with running(speedup=20) as r, r.bridge() as bridge:
+        for k in range(3):
+            bridge.send_raw(poison)
+            r.probe.wait_until(lambda: r.transport.stats.receiver_failures == k + 1, what="the failure counted")
+            assert isinstance(bridge.ping(), PingAck)  # the reader lives on: not deaf
+        failures = [rec for rec in caplog.records if rec.name == "sitl.dsp" and "receiver failed" in rec.getMessage()]
+        assert len(failures) == 1 and failures[0].exc_info is not None  # once, with the traceback
+
+
+def test_a_serial_device_outage_is_reported_when_it_starts_and_when_it_ends(tmp_path, caplog):
+    """A USB adapter unplugged, then plugged back: a symlink stands for its stable path."""
+    device = tmp_path / "ttyUSB0"
+    line = PtyPort()
+    device.symlink_to(line.path)
+    caplog.set_level(logging.INFO, logger="sitl.dsp")
+    transport_log = lambda: [rec for rec in caplog.records if rec.name == "sitl.dsp"  # noqa: E731
+                             and rec.getMessage().startswith(f"serial port {device}")]
+    config = Config()
+    transport = DspTransport(str(device), announce=None, reopen_interval_s=0.02)
+    probe = Probe()
+    sim = Simulation(build_vehicle(config, home=HOME), make_clock(config.period_s, 50), [transport, probe])
+    thread = threading.Thread(target=sim.run, daemon=True)
+    transport.open()
+    thread.start()
+    try:
+        with BridgeClient(line) as bridge:
+            assert isinstance(bridge.ping(), PingAck)
+        device.unlink()  # unplugged: the line closed and the path gone
+        probe.wait_until(lambda: transport.stats.reopen_attempts >= 10, what="ten reopen attempts")
+        down = transport_log()
+        assert len(down) == 1 and down[0].levelno == 30, [rec.getMessage() for rec in down]
+        assert "failed" in down[0].getMessage() and "no such device" in down[0].getMessage()
+        assert transport.outage.failing and transport.stats.port_outages == 1
+        line = PtyPort()  # plugged back in
+        device.symlink_to(line.path)
+        probe.wait_until(lambda: not transport.outage.failing, what="the device reopened")
+        with BridgeClient(line) as bridge:
+            assert isinstance(bridge.ping(), PingAck)
+        lines = [rec.getMessage() for rec in transport_log()]
+        assert len(lines) == 2 and "reopened after" in lines[1], lines
+    finally:
+        sim.stop()
+        thread.join(T)
+        line.close()
+    assert not thread.is_alive()
 
 
 def test_a_path_that_cannot_be_opened_is_a_user_error():

@@ -69,7 +69,7 @@ from .messages import (
     WritePort32,
     WritePort32Ack,
 )
-from .receiver import NEED_DATA, Direction, Event, FrameError, NeedData, Receiver
+from .receiver import INTER_BYTE_TIMEOUT_S, NEED_DATA, Direction, Event, FrameError, NeedData, Receiver
 
 __all__ = [
     # framing
@@ -85,5 +85,5 @@ __all__ = [
     "Position", "Velocity", "Attitude", "AngularRates", "Rotor", "Servos", "Status", "STATE_GROUP_CLASSES",
     "StateReport", "DspMessage", "Message",
     # codec
-    "encode", "Direction", "Receiver", "FrameError", "NEED_DATA", "NeedData", "Event",
+    "encode", "Direction", "Receiver", "FrameError", "NEED_DATA", "NeedData", "Event", "INTER_BYTE_TIMEOUT_S",
 ]

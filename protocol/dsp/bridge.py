@@ -20,7 +20,15 @@ names it (error 3/4 naming its code; error 5/6/8/9 naming its port or
 code). That is exact for a client that sends one command at a time, as a
 Bridge Module does. A command broken on the line (error 1) is not matched:
 nothing says which frame it was, so :meth:`request` times out and the caller
-may send it again.
+may send it again. Nor is an error 3 whose detail is the frame type ``C``:
+the encoder never sends the empty ``C`` frame that draws it, and the
+inter-byte timeout reports it for a bogus frame that line noise opened --
+one that may have swallowed this very command, which the DSP then finds and
+answers right after.
+
+The client's own receiver applies the inter-byte timeout too (the reader
+stamps bytes with ``time.monotonic()`` and polls when a read is empty), so
+noise from the DSP side cannot hold its answers back either.
 
 Flow control. Waypoints are not acknowledged; the ``F`` flag is the only
 back-pressure. :meth:`send_waypoint` waits until the flag says there is room,
@@ -41,7 +49,7 @@ from typing import Callable, Iterable
 
 from . import messages as m
 from .encoder import encode
-from .serial_port import DEFAULT_BAUD, open_serial
+from .serial_port import DEFAULT_BAUD, READ_TIMEOUT_S, open_serial, read_chunk
 from .receiver import Direction, FrameError, Receiver
 
 __all__ = ["BridgeClient", "Received", "LinkClosed", "answers"]
@@ -74,7 +82,7 @@ def answers(command: m.Command, message) -> bool:
     if isinstance(message, m.ErrorReport):
         code, detail = message.code, message.detail
         if code in (3, 4):
-            return detail in (int(command.code), ord("C"))
+            return detail == int(command.code)
         if code in (5, 6, 8, 9):
             return detail == getattr(command, "port", None) or detail == int(command.code)
     return False
@@ -86,7 +94,7 @@ class BridgeClient:
     Parameters
     ----------
     port
-        An open port with ``read(size)`` (short timeout), ``in_waiting``,
+        An open port with ``read(size)`` (a short ``timeout``), ``in_waiting``,
         ``write(data)`` and ``close()``. The client closes it on :meth:`close`.
     history
         How many received frames are kept for :meth:`wait_for` and
@@ -123,7 +131,7 @@ class BridgeClient:
     @classmethod
     def open(cls, path: str, baud: int = DEFAULT_BAUD, **kwargs) -> "BridgeClient":
         """A client on the serial device (or pseudo-terminal) at ``path``, opened with pyserial."""
-        return cls(open_serial(path, baud, timeout=0.05), **kwargs)
+        return cls(open_serial(path, baud, timeout=READ_TIMEOUT_S), **kwargs)
 
     # -- life cycle ---------------------------------------------------------------------------
     def close(self) -> None:
@@ -155,14 +163,16 @@ class BridgeClient:
         port = self.port
         try:
             while not self._stop.is_set():
-                data = port.read(max(1, port.in_waiting))
+                data, now = read_chunk(port)
                 if data:
                     if self._raw is not None:
                         with self._cond:
                             self._raw += data
-                    events = receiver.feed(data)
-                    if events:
-                        self._deliver(events)
+                    events = receiver.feed(data, now)
+                else:
+                    events = receiver.poll(now)  # a quiet line: the inter-byte timeout
+                if events:
+                    self._deliver(events)
         except Exception as exc:  # the port failed (the simulator went away, the device was unplugged)
             if not self._stop.is_set():
                 self.error = exc

@@ -9,8 +9,27 @@ flow control, error reports and state. Usage, h11 style::
     while (event := rx.next_event()) is not NEED_DATA:
         ...                           # a message, or a FrameError
 
-or ``events = rx.feed(chunk)``. There is no IO and no clock here; ``b""`` is not
+or ``events = rx.feed(chunk)``. There is no IO here; ``b""`` is not
 end-of-stream (a serial line has none), just nothing.
+
+Time is passed in, never read
+-----------------------------
+The spec's inter-byte timeout needs wall time, which the caller supplies (so
+the receiver stays testable with any clock, and a capture can be decoded
+offline with none): ``receive_data(chunk, now_s)`` says the bytes had
+arrived by ``now_s``; ``poll(now_s)`` says no byte has arrived since the last
+chunk, up to ``now_s``. A frame that has started and whose last byte arrived
+more than :data:`INTER_BYTE_TIMEOUT_S` (50 ms) before a ``poll`` is abandoned:
+``FrameError(3, type)`` -- detail 0 if only its ``STX`` was in -- with
+``timed_out`` set, and hunting resumes at the byte right after its ``STX``,
+exactly as after a checksum mismatch, so a good frame the bogus one had
+swallowed is decoded at that poll. Frames found in those old bytes that are
+incomplete are abandoned at the same poll (no byte has come for them
+either). Only ``poll`` abandons: bytes handed to ``receive_data`` continue the
+frame whatever their time, because a reader that was not scheduled for a
+while cannot tell a gap on the line from its own lateness; a poll can (it
+reports a quiet line). A receiver fed without times (``now_s`` None) never
+times a frame out.
 
 Outcomes, per the spec's "Each completed frame yields exactly one outcome"
 --------------------------------------------------------------------------
@@ -39,9 +58,9 @@ its checksum found good, never as soon as the type byte is seen: the ``len``
 byte is needed anyway to know where the frame ends, and judging a frame before
 its checksum proves it is one would turn every stray ``'$'`` in line noise into
 a spurious "unknown frame type", and would resume hunting inside a real frame
-of a type this side does not know. The cost is that a ``'$'`` in noise makes the
-receiver wait for up to 256 further bytes before it can report error 1 and
-re-scan them; no good frame is lost by that, only delayed.
+of a type this side does not know. A ``'$'`` in noise therefore opens a frame
+that waits for up to 256 further bytes; the inter-byte timeout bounds that
+wait to 50 ms of a quiet line, and no good frame is lost by it.
 
 One decoding check goes beyond framing: a flow-control byte other than 0 or 1
 is ``FrameError(6, 'F')`` (value out of range), since ``may_send`` is a bool.
@@ -63,7 +82,13 @@ from . import messages as m
 from ._layout import STATE_PLANS, layout_of
 from .frames import STATE_GROUP_ORDER, STX, FrameType
 
-__all__ = ["Direction", "Receiver", "FrameError", "NEED_DATA", "NeedData", "Event"]
+__all__ = ["Direction", "Receiver", "FrameError", "NEED_DATA", "NeedData", "Event", "INTER_BYTE_TIMEOUT_S"]
+
+INTER_BYTE_TIMEOUT_S: Final = 0.050
+"""A started frame whose last byte is older than this (wall seconds) is abandoned (``dsp-protocol.md``).
+
+A property of the line, not of the simulation: it does not scale with the speed-up.
+"""
 
 
 class Direction(enum.Enum):
@@ -86,10 +111,15 @@ class FrameError:
 
     code: ErrorCode
     detail: int = 0
+    timed_out: bool = False
+    """The frame was abandoned by the inter-byte timeout (always error 3), not judged whole."""
 
     @property
     def reason(self) -> str:
-        """The meaning of ``code``."""
+        """The meaning of ``code`` (and, for a timed-out frame, why it was abandoned)."""
+        if self.timed_out:
+            return (f"frame abandoned: no byte for {INTER_BYTE_TIMEOUT_S * 1e3:g} ms inside it "
+                    "(inter-byte timeout)")
         return describe(self.code)
 
     def to_error_report(self) -> m.ErrorReport:
@@ -228,7 +258,7 @@ class Receiver:
         direction does not carry is error 2.
     """
 
-    __slots__ = ("_direction", "_decoders", "_tail", "_events")
+    __slots__ = ("_direction", "_decoders", "_tail", "_events", "_last_byte_s")
 
     def __init__(self, direction: Direction):
         if not isinstance(direction, Direction):
@@ -238,6 +268,7 @@ class Receiver:
         self._decoders = {int(t): d for t, d in _DECODERS[direction].items()}
         self._tail = b""  # bytes of the frame being received, from its STX; < MAX_FRAME
         self._events: deque[Event] = deque()
+        self._last_byte_s: float | None = None  # when the tail's last byte had arrived; None: unknown
 
     @property
     def direction(self) -> Direction:
@@ -249,21 +280,61 @@ class Receiver:
         """Bytes held of a frame not yet complete (0..258)."""
         return len(self._tail)
 
+    @property
+    def deadline_s(self) -> float | None:
+        """When the incomplete frame times out if no byte comes (a poll after it abandons it).
+
+        None when no frame is pending or its bytes came without a time.
+        """
+        if not self._tail or self._last_byte_s is None:
+            return None
+        return self._last_byte_s + INTER_BYTE_TIMEOUT_S
+
     def reset(self) -> None:
         """Forget the incomplete frame and every event not yet taken (e.g. after reopening the port)."""
         self._tail = b""
         self._events.clear()
+        self._last_byte_s = None
 
-    def receive_data(self, data: bytes) -> None:
-        """Push received bytes; complete frames become events for :meth:`next_event`."""
+    def receive_data(self, data: bytes, now_s: float | None = None) -> None:
+        """Push received bytes; complete frames become events for :meth:`next_event`.
+
+        ``now_s`` is when the bytes had arrived, in seconds of the caller's
+        wall clock (the one it passes to :meth:`poll`); None if unknown, and a
+        frame whose last byte came without a time is never timed out.
+        """
         if not data:
             return
+        if type(data) is not bytes:
+            data = memoryview(data).tobytes()  # not bytes(data): bytes(5) would be five zeros
+        self._scan(self._tail + data if self._tail else data)
+        self._last_byte_s = now_s
+
+    def poll(self, now_s: float) -> list[Event]:
+        """The line has been quiet up to ``now_s``: apply the inter-byte timeout; return every event now complete.
+
+        If a frame has started and its last byte arrived more than
+        :data:`INTER_BYTE_TIMEOUT_S` before ``now_s``, it is abandoned with
+        ``FrameError(3, type, timed_out=True)`` and its bytes after the
+        ``STX`` are hunted again, as after a checksum mismatch; any frame
+        left incomplete among those old bytes is abandoned too. Call it
+        whenever a read returns nothing; it costs nothing when no frame is
+        pending.
+        """
+        last = self._last_byte_s
+        if self._tail and last is not None and now_s - last > INTER_BYTE_TIMEOUT_S:
+            while self._tail:
+                stale = self._tail
+                self._events.append(FrameError(ErrorCode.BAD_LENGTH, stale[1] if len(stale) > 1 else 0, True))
+                self._tail = b""
+                self._scan(stale[1:])
+        return self._take_all()
+
+    def _scan(self, buf: bytes) -> None:
+        """Judge every complete frame in ``buf`` (the held tail and new bytes); hold the incomplete rest."""
         # Work in bulk on one bytes object: find() skips the bytes outside frames
         # in C, and a frame is judged once, when all of it is in, by one sum() of
         # its slice. Only an incomplete frame is carried over to the next call.
-        if type(data) is not bytes:
-            data = memoryview(data).tobytes()  # not bytes(data): bytes(5) would be five zeros
-        buf = self._tail + data if self._tail else data
         n = len(buf)
         find = buf.find
         append = self._events.append
@@ -301,9 +372,12 @@ class Receiver:
             return self._events.popleft()
         return NEED_DATA
 
-    def feed(self, data: bytes) -> list[Event]:
-        """Push ``data`` and return every event now complete, in order."""
-        self.receive_data(data)
+    def feed(self, data: bytes, now_s: float | None = None) -> list[Event]:
+        """Push ``data`` (arrived by ``now_s``, see :meth:`receive_data`) and return every event now complete, in order."""
+        self.receive_data(data, now_s)
+        return self._take_all()
+
+    def _take_all(self) -> list[Event]:
         events = list(self._events)
         self._events.clear()
         return events

@@ -21,13 +21,21 @@ import os
 import select
 import struct
 import termios
+import time
 import tty
 
 from sitl.runtime.participant import UserError
 
-__all__ = ["PtyPort", "open_serial", "write_all", "DEFAULT_BAUD"]
+__all__ = ["PtyPort", "open_serial", "read_chunk", "write_all", "DEFAULT_BAUD", "READ_TIMEOUT_S"]
 
 DEFAULT_BAUD = 115200
+READ_TIMEOUT_S = 0.010
+"""How long a read waits for the first byte (seconds): the default of both kinds of port.
+
+Short, because an empty read is how a reader learns that the line is quiet:
+it then polls its receiver, which abandons a frame stuck for the inter-byte
+timeout (50 ms), so such a frame is let go at most about this much late.
+"""
 
 
 def _fionread(fd: int) -> int:
@@ -47,7 +55,7 @@ class PtyPort:
     everything, waiting for room as needed.
     """
 
-    def __init__(self, timeout: float | None = 0.05) -> None:
+    def __init__(self, timeout: float | None = READ_TIMEOUT_S) -> None:
         master, slave = os.openpty()
         try:
             tty.setraw(slave)  # no echo, no line editing, no CR/LF mapping: bytes pass unchanged
@@ -131,6 +139,25 @@ class PtyPort:
         return f"PtyPort({self.path!r}{'' if self.is_open else ', closed'})"
 
 
+def read_chunk(port) -> tuple[bytes, float]:
+    """One read of ``port`` (either kind): ``(data, when)``, ``when`` in ``time.monotonic()`` seconds.
+
+    What a :class:`~protocol.dsp.receiver.Receiver` needs to know: for bytes,
+    a time by which they had all arrived (``receiver.feed(data, when)``); for
+    ``b""``, a time up to which the line was seen quiet
+    (``receiver.poll(when)``). The latter is when the read's wait began plus
+    its timeout, not when this thread got to run again: a reader kept from
+    the CPU after its wait must not take its own lateness for a quiet line.
+    """
+    before = time.monotonic()
+    data = port.read(max(1, port.in_waiting))
+    after = time.monotonic()
+    timeout = port.timeout
+    if data or timeout is None:
+        return data, after
+    return data, min(after, before + timeout)
+
+
 def write_all(fd: int, data: bytes, stall_s: float | None) -> tuple[int, bool]:
     """Write ``data`` to the non-blocking ``fd``; give up if no room comes for ``stall_s`` s.
 
@@ -154,7 +181,7 @@ def write_all(fd: int, data: bytes, stall_s: float | None) -> tuple[int, bool]:
     return written, False
 
 
-def open_serial(path: str, baud: int = DEFAULT_BAUD, timeout: float | None = 0.05):
+def open_serial(path: str, baud: int = DEFAULT_BAUD, timeout: float | None = READ_TIMEOUT_S):
     """A real serial device (or any tty path) opened with pyserial, 8N1 at ``baud``.
 
     Raises

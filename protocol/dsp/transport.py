@@ -8,10 +8,16 @@ prints the path a Bridge Module should open (one line on standard output:
 Threads and queues (nothing is shared without one or the other):
 
 * the **reader** thread reads the port in chunks
-  (``read(max(1, in_waiting))``, 50 ms timeout), decodes them with its own
-  :class:`~protocol.dsp.Receiver` and puts the decoded frames on the inbox
-  queue, then asks the simulation (:meth:`Host.call_soon
-  <sitl.runtime.participant.Host.call_soon>`) to service the link;
+  (``read(max(1, in_waiting))``, 10 ms timeout), decodes them with its own
+  :class:`~protocol.dsp.Receiver`, stamped with wall time, and puts the
+  decoded frames on the inbox queue, then asks the simulation
+  (:meth:`Host.call_soon <sitl.runtime.participant.Host.call_soon>`) to
+  service the link. A read that returns nothing polls the receiver, which
+  applies the spec's inter-byte timeout: a frame whose bytes stopped coming
+  50 ms ago is abandoned with error 3 within about 10 ms more, and the good
+  frames it had swallowed are executed. The reader never dies of what it
+  reads: an exception from the receiver is logged, counted
+  (:attr:`TransportStats.receiver_failures`) and the receiver is reset;
 * the **simulation** thread executes the frames (:class:`~protocol.dsp.session.DspSession`:
   vehicle calls, acks, errors, flow control) -- as soon as they arrive when
   the clock is paced, between two steps without stepping the physics, and in
@@ -28,12 +34,23 @@ Threads and queues (nothing is shared without one or the other):
 
 The port stays open whatever the Bridge does: on a pseudo-terminal the
 transport holds the slave end itself, and a serial device that fails (a USB
-adapter unplugged) is reopened every second until it is back.
+adapter unplugged) is reopened every second until it is back. An outage is
+reported when it changes, not on every retry: one warning when the port
+starts failing (why, and whether the first reopen failed too), one more only
+if the reason changes, and one line when it is back (after how long and how
+many attempts); the recording gets the same lines.
+
+Wall time: the reader stamps bytes with ``time.monotonic()`` of its own IO
+thread (:func:`~protocol.dsp.serial_port.read_chunk`). The inter-byte timeout is a property of the line (the spec: wall
+time, not scaled by the speed-up), so it reads the clock the bytes really
+arrive by; the sans-IO receiver takes that time as an argument and is tested
+with any clock.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import sys
 import threading
@@ -43,24 +60,24 @@ from dataclasses import dataclass
 from typing import Callable
 
 from sitl.core.events import Event
-from sitl.runtime.participant import Host, Participant
+from sitl.runtime.participant import Host, Participant, UserError
 
 from . import messages as m
 from .encoder import encode
-from .serial_port import DEFAULT_BAUD, PtyPort, open_serial, write_all
+from .serial_port import DEFAULT_BAUD, READ_TIMEOUT_S, PtyPort, open_serial, read_chunk, write_all
 from .receiver import Direction, FrameError, Receiver
 from .session import DspSession
 
-__all__ = ["DspTransport", "Outbox", "TransportStats", "make_transport", "announce_stdout"]
+__all__ = ["DspTransport", "Outbox", "TransportStats", "PortOutage", "make_transport", "announce_stdout"]
 
 log = logging.getLogger("sitl.dsp")
 
-READ_TIMEOUT_S = 0.05
-"""How long a read waits before the reader thread checks whether to stop."""
 REOPEN_INTERVAL_S = 1.0
 """A failed serial device is reopened this often."""
 DROP_LOG_INTERVAL_S = 10.0
 """State-frame drops are reported at most this often (wall seconds)."""
+FAILURE_LOG_INTERVAL_S = 10.0
+"""Receiver failures after the first are summarised at most this often (wall seconds)."""
 LINE_BACKLOG_S = 0.1
 """On a serial device, at most this much line time of state frames waits for the writer."""
 STATE_FRAME_BYTES = 75
@@ -86,6 +103,59 @@ class TransportStats:
     """State frames dropped because the writer fell behind."""
     bytes_discarded: int = 0
     """Bytes written that nobody read (pseudo-terminal) or the device refused."""
+    frames_timed_out: int = 0
+    """Frames abandoned by the inter-byte timeout (answered with error 3)."""
+    receiver_failures: int = 0
+    """Exceptions the receiver raised (a bug): each logged, its bytes dropped, reading goes on."""
+    port_outages: int = 0
+    """Times the port failed (a device unplugged); each outage is logged once, and its end."""
+    reopen_attempts: int = 0
+    """Attempts to reopen a failed serial device."""
+
+
+class PortOutage:
+    """Reports a failing port when its condition changes, never once per retry.
+
+    :meth:`failed` logs a warning when the port starts failing or the reason
+    changes; :meth:`recovered` logs one line when it is back (after how long,
+    how many attempts). ``event_log`` (if given) gets the same lines, for
+    the recording.
+    """
+
+    def __init__(self, what: str, stats: TransportStats,
+                 event_log: Callable[[str, str], None] | None = None) -> None:
+        self.what = what
+        self.stats = stats
+        self.event_log = event_log
+        self.reason: str | None = None
+        """Why the port is failing now; None while it works."""
+        self._since = 0.0
+
+    @property
+    def failing(self) -> bool:
+        return self.reason is not None
+
+    def failed(self, reason: str, context: str = "") -> None:
+        """The port fails because of ``reason``; reported if new or changed (``context`` leads the line)."""
+        if reason == self.reason:
+            return
+        if self.reason is None:
+            self.stats.port_outages += 1
+            self._since = time.monotonic()
+        self.reason = reason
+        self._report(logging.WARNING, f"{self.what}: {context}{reason}")
+
+    def recovered(self, how: str = "works again") -> None:
+        if self.reason is None:
+            return
+        self.reason = None
+        self._report(logging.INFO, f"{self.what} {how} after {time.monotonic() - self._since:.1f} s "
+                                   f"({self.stats.reopen_attempts} reopen attempts so far)")
+
+    def _report(self, level: int, text: str) -> None:
+        log.log(level, "%s", text)
+        if self.event_log is not None:
+            self.event_log(text, "WARN" if level >= logging.WARNING else "INFO")
 
 
 class Outbox:
@@ -167,18 +237,26 @@ class DspTransport(Participant):
     stall_s
         Wall seconds the writer waits for room on the port before it treats
         the other side as absent and discards what was not read.
+    reopen_interval_s
+        Wall seconds between two attempts to reopen a failed serial device.
     """
 
     name = "dsp transport"
 
     def __init__(self, port: str = "pty", *, baud: int = DEFAULT_BAUD,
                  announce: Callable[[str], None] | None = announce_stdout,
-                 max_queued_states: int | None = None, stall_s: float = 0.5) -> None:
+                 max_queued_states: int | None = None, stall_s: float = 0.5,
+                 reopen_interval_s: float = REOPEN_INTERVAL_S) -> None:
+        if not reopen_interval_s > 0:
+            raise ValueError(f"reopen_interval_s must be > 0, got {reopen_interval_s!r}")
         self.port_spec = port
         self.baud = baud
         self.announce = announce
         self.stall_s = stall_s
+        self.reopen_interval_s = reopen_interval_s
         self.stats = TransportStats()
+        self.outage = PortOutage(f"serial port {port}" if port != "pty" else "the DSP pseudo-terminal",
+                                 self.stats, self._record)
         self.session: DspSession | None = None
         self._port = None
         self._port_lock = threading.Lock()  # the writer vs the reader reopening a failed device
@@ -193,6 +271,8 @@ class DspTransport(Participant):
         self._threads: list[threading.Thread] = []
         self._next_drop_log = 0.0
         self._drops_logged = 0
+        self._next_failure_log = 0.0
+        self._failures_logged = 0
 
     # -- the port -------------------------------------------------------------------------
     @property
@@ -314,47 +394,104 @@ class DspTransport(Participant):
             if port is None:
                 return
             try:
-                data = port.read(max(1, port.in_waiting))
+                data, now = read_chunk(port)  # bytes arrived by now; none: the line was quiet until now
             except Exception as exc:  # a device unplugged, an fd gone: keep the simulator flying
                 if self._stop.is_set():
                     return
-                self._reopen(exc)
+                self._port_failed(exc)
                 continue
-            if not data:
+            if self.outage.failing and self.is_pty:
+                self.outage.recovered()
+            try:
+                if data:
+                    stats.bytes_in += len(data)
+                    frames = receiver.feed(data, now)
+                else:
+                    frames = receiver.poll(now)
+            except Exception:  # a bug in decoding: the link must not go deaf because of it
+                self._receiver_failed(receiver, len(data))
                 continue
-            stats.bytes_in += len(data)
-            frames = receiver.feed(data)
             if frames:
                 stats.frames_in += len(frames)
+                stats.frames_timed_out += sum(1 for f in frames if type(f) is FrameError and f.timed_out)
                 self._inbox.put(frames)
                 if not self._service_pending.is_set():
                     self._service_pending.set()
                     self._sim.call_soon(self._service_call)
 
-    def _reopen(self, exc: Exception) -> None:
+    def _receiver_failed(self, receiver: Receiver, n_bytes: int) -> None:
+        """Log (the first with its traceback, then a summary at most every 10 s), count, reset."""
+        self.stats.receiver_failures += 1
+        held = receiver.pending_bytes
+        receiver.reset()
+        if self._failures_logged == 0:
+            log.exception("the DSP receiver failed on %d bytes (a bug); %d held bytes dropped, reading goes on",
+                          n_bytes, held)
+        else:
+            now = time.monotonic()
+            if now < self._next_failure_log:
+                return
+            log.error("the DSP receiver has failed %d times so far (a bug); reading goes on",
+                      self.stats.receiver_failures)
+        self._failures_logged = self.stats.receiver_failures
+        self._next_failure_log = time.monotonic() + FAILURE_LOG_INTERVAL_S
+        self._record(f"DSP receiver failure (a bug), {self.stats.receiver_failures} so far", "ERROR")
+
+    def _record(self, text: str, level: str) -> None:
+        """A line into the recording, if one is running (thread-safe)."""
+        recorder = self._sim.recorder if self._sim is not None else None
+        if recorder is not None:
+            recorder.log_event(text, level, source="dsp")
+
+    def _port_failed(self, exc: Exception) -> None:
         if self.is_pty:  # our own pseudo-terminal cannot go away; do not spin if it somehow did
-            log.error("reading the DSP pseudo-terminal failed: %s", exc)
-            self._stop.wait(REOPEN_INTERVAL_S)
+            self.outage.failed(f"reading failed ({exc}); retrying every {self.reopen_interval_s:g} s")
+            self._stop.wait(self.reopen_interval_s)
             return
-        log.warning("serial port %s failed (%s); reopening every %g s", self.port_spec, exc, REOPEN_INTERVAL_S)
+        retry = f"; retrying every {self.reopen_interval_s:g} s"
         with self._port_lock:
             port, self._port = self._port, _ClosedPort()
         try:
             port.close()
         except Exception:
             pass
-        while not self._stop.wait(REOPEN_INTERVAL_S):
-            try:
-                new = open_serial(self.port_spec, self.baud, timeout=READ_TIMEOUT_S)
-            except Exception:
-                continue
-            with self._port_lock:
-                if self._stop.is_set():
-                    new.close()
-                    return
-                self._port = new
-            log.info("serial port %s reopened", self.port_spec)
+        # One report of the outage: the failure and the first reopen together.
+        new, why = self._try_reopen()
+        if new is not None:
+            self.stats.port_outages += 1
+            log.warning("serial port %s failed (%s); reopened at once", self.port_spec, exc)
+            self._install(new)
             return
+        self.outage.failed(f"cannot be reopened ({why}){retry}", context=f"failed ({exc}) and ")
+        while not self._stop.wait(self.reopen_interval_s):
+            new, why = self._try_reopen()
+            if new is None:
+                self.outage.failed(f"cannot be reopened ({why}){retry}")  # logged only if the reason changed
+                continue
+            if self._install(new):
+                self.outage.recovered("reopened")
+            return
+
+    def _try_reopen(self):
+        """``(port, None)``, or ``(None, why it cannot be opened)``."""
+        self.stats.reopen_attempts += 1
+        if not os.path.exists(self.port_spec):
+            return None, "no such device"
+        try:
+            return open_serial(self.port_spec, self.baud), None
+        except UserError as exc:
+            return None, str(exc).removeprefix(f"cannot open serial port {self.port_spec!r}: ")
+        except Exception as exc:
+            return None, str(exc) or type(exc).__name__
+
+    def _install(self, new) -> bool:
+        """Use the reopened ``new`` port; False (and close it) if the transport is stopping."""
+        with self._port_lock:
+            if self._stop.is_set():
+                new.close()
+                return False
+            self._port = new
+        return True
 
     # -- writer thread ------------------------------------------------------------------------------
     def _write_loop(self) -> None:
