@@ -23,7 +23,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from model.units import Home
+from conftest import HOME, WAIT_S, make_vehicle
 from protocol.dsp import (
     CartesianWaypoint,
     ClearWaypoints,
@@ -59,11 +59,9 @@ from sitl.runtime.clock import make_clock
 from sitl.runtime.config import Config
 from sitl.core.events import WaypointAccepted, WaypointReached, WaypointStarted
 from sitl.runtime.participant import Participant
-from sitl.runtime.simulation import Simulation, build_vehicle
+from sitl.runtime.simulation import Simulation
 
-HOME = Home(37.4106, -6.0023, 0.0)
 BOGUS = bytes([0x24, ord("C"), 0xFF])  # what noise leaves: a '$', a type and a large len
-T = 10.0  # wall seconds: the bound of every wait
 
 
 class Probe(Participant):
@@ -84,7 +82,7 @@ class Probe(Participant):
             self.events += [e for e in events if isinstance(e, (WaypointAccepted, WaypointStarted, WaypointReached))]
             self.lock.notify_all()
 
-    def wait_until(self, predicate, timeout=T, what="the condition"):
+    def wait_until(self, predicate, timeout=WAIT_S, what="the condition"):
         """Wait, re-checking after every step, until ``predicate()`` holds."""
         deadline = time.monotonic() + timeout
         with self.lock:
@@ -110,15 +108,15 @@ class Running:
         """``fn(vehicle)`` run in the simulation thread; its result."""
         done, box = threading.Event(), []
         self.sim.call_soon(lambda v: (box.append(fn(v)), done.set()))
-        assert done.wait(T)
+        assert done.wait(WAIT_S)
         return box[0]
 
 
 @contextmanager
-def running(speedup=100.0, port="pty", **dsp):
+def running(speedup=100.0, port="pty", stall_s=0.5, **dsp):
     config = Config().override("dsp", **dsp) if dsp else Config()
-    vehicle = build_vehicle(config, home=HOME)
-    transport = DspTransport(port, announce=None)
+    vehicle = make_vehicle(config=config)
+    transport = DspTransport(port, announce=None, stall_s=stall_s)
     probe = Probe()
     sim = Simulation(vehicle, make_clock(config.period_s, speedup), [transport, probe])
     errors = []
@@ -137,7 +135,7 @@ def running(speedup=100.0, port="pty", **dsp):
         assert thread.is_alive(), f"the simulation stopped: {errors}"
     finally:
         sim.stop("test done")
-        thread.join(T)
+        thread.join(WAIT_S)
     assert not thread.is_alive() and not errors, errors
 
 
@@ -145,7 +143,7 @@ def acks_and_errors(bridge, since):
     return [m for m in bridge.messages(since=since) if not isinstance(m, (StateReport, FlowControl))]
 
 
-def wait_status(bridge, pred, what, timeout=T):
+def wait_status(bridge, pred, what, timeout=WAIT_S):
     return bridge.wait_for_state(lambda s: s.status is not None and pred(s.status), timeout, what=what)
 
 
@@ -167,17 +165,17 @@ def test_spec_vectors_both_ways_byte_for_byte():
         for sent, answer in VECTOR_ANSWERS:
             mark = bridge.cursor
             bridge.send_raw(bytes.fromhex(sent))
-            bridge.wait_for(lambda m: not isinstance(m, (StateReport, FlowControl)), T, mark)
+            bridge.wait_for(lambda m: not isinstance(m, (StateReport, FlowControl)), WAIT_S, mark)
             assert bytes.fromhex(answer) in bridge.raw_bytes(), sent
         # PING token 0xDEADBEEF: the token back, and the DSP time
         mark = bridge.cursor
         bridge.send_raw(bytes.fromhex("24 43 05 30 EF BE AD DE 50"))
-        ack = bridge.wait_for_type(PingAck, T, mark)
+        ack = bridge.wait_for_type(PingAck, WAIT_S, mark)
         assert ack.token == 0xDEADBEEF and ack.dsp_time_ms % 50 == 0
         assert encode(ack) in bridge.raw_bytes() and encode(ack).startswith(bytes.fromhex("24 41 09 30 EF BE AD DE"))
         # the simulator's own state frames with mask 0x0041 have the layout of the spec's state vector
         bridge.request(WritePort16(10000, 0x41))
-        state = bridge.wait_for_type(StateReport, T, bridge.cursor)
+        state = bridge.wait_for_type(StateReport, WAIT_S, bridge.cursor)
         frame = encode(state)
         assert frame.startswith(bytes.fromhex("24 53 17 41 00")) and frame in bridge.raw_bytes()
         assert (state.position.lat_e7, state.position.lon_e7, state.position.alt_mm) == (374106000, -60023000, 0)
@@ -185,22 +183,22 @@ def test_spec_vectors_both_ways_byte_for_byte():
         # the geographic vector fills the 1-waypoint buffer: "flow control: buffer full"
         mark = bridge.cursor
         bridge.send_raw(bytes.fromhex("24 47 10 90 67 4C 16 28 1F 6C FC 10 27 00 00 00 00 00 00 6A"))
-        bridge.wait_for(lambda m: m == FlowControl(False), T, mark)
+        bridge.wait_for(lambda m: m == FlowControl(False), WAIT_S, mark)
         assert bytes.fromhex("24 46 01 00 B9") in bridge.raw_bytes()
         # the cartesian vector now finds the buffer full: error 7
         mark = bridge.cursor
         bridge.send_raw(bytes.fromhex("24 58 10 00 00 A0 40 00 00 20 C0 00 00 40 40 00 00 C0 3F 59"))
-        assert bridge.wait_for_type(ErrorReport, T, mark) == ErrorReport(7, 0)
+        assert bridge.wait_for_type(ErrorReport, WAIT_S, mark) == ErrorReport(7, 0)
         # error 1 (checksum), detail 0: the spec's error vector
         mark = bridge.cursor
         bridge.send_raw(bytes.fromhex("24 43 01 10 AB"))
-        assert bridge.wait_for_type(ErrorReport, T, mark) == ErrorReport(1, 0)
+        assert bridge.wait_for_type(ErrorReport, WAIT_S, mark) == ErrorReport(1, 0)
         assert bytes.fromhex("24 45 04 01 00 00 00 B6") in bridge.raw_bytes()
         assert r.on_sim(lambda v: (v.queued, v.waypoint_speed_mm_s, v.hover)) == (1, 1500, False)
         # PV_WRITE16 port 10121 value 1: take off
         mark = bridge.cursor
         bridge.send_raw(bytes.fromhex("24 43 05 01 89 27 01 00 06"))
-        assert bridge.wait_for_type(WritePort16Ack, T, mark) == WritePort16Ack(10121, 1)
+        assert bridge.wait_for_type(WritePort16Ack, WAIT_S, mark) == WritePort16Ack(10121, 1)
 
 
 def test_dsp_to_pc_vectors_decode_at_the_bridge_over_a_pty():
@@ -213,7 +211,7 @@ def test_dsp_to_pc_vectors_decode_at_the_bridge_over_a_pty():
     state_hex = "24 53 17 41 00 D2 04 00 00 90 67 4C 16 28 1F 6C FC D0 07 00 00 01 00 00 03 10 8C"
     with PtyPort() as dsp, BridgeClient.open(dsp.path) as bridge:
         dsp.write(b"".join(bytes.fromhex(h) for h in vectors) + bytes.fromhex(state_hex))
-        state = bridge.wait_for_type(StateReport, T, since=0)
+        state = bridge.wait_for_type(StateReport, WAIT_S, since=0)
         assert bridge.messages() == [*vectors.values(), state]
         assert state.mask == 0x41 and state.dsp_time_ms == 1234
         assert (state.position.lat_e7, state.position.lon_e7, state.position.alt_mm) == (374106000, -60023000, 2000)
@@ -234,18 +232,18 @@ def test_full_flight_driven_only_by_frames():
         assert bridge.request(WritePort16(10121, 1)) == WritePort16Ack(10121, 1)
         wait_status(bridge, lambda s: s.flying == 1, "flying")
         sent = [CartesianWaypoint(e, n, 3.0, 0.0) for e, n in square]
-        assert bridge.send_waypoints(sent[:3], timeout=T) == 3  # capacity 2: flow control makes it wait
+        assert bridge.send_waypoints(sent[:3], timeout=WAIT_S) == 3  # capacity 2: flow control makes it wait
         assert FlowControl(False) in bridge.messages(FlowControl)
         # The last one as soon as there is room (the second leg has begun), with a HOVER right behind
         # it: the vehicle stops on the second leg and keeps its waypoints.
-        bridge.wait_may_send(T)
+        bridge.wait_may_send(WAIT_S)
         mark = bridge.cursor
         bridge.send_raw(encode(sent[3]) + encode(Hover()))
-        assert bridge.wait_for_type(HoverAck, T, mark) == HoverAck()
+        assert bridge.wait_for_type(HoverAck, WAIT_S, mark) == HoverAck()
         assert not bridge.messages(ErrorReport, since=mark)
         still = bridge.wait_for_state(
             lambda s: s.status.hover == 1 and math.hypot(s.velocity.v_north_mm_s, s.velocity.v_east_mm_s) < 100,
-            T, what="holding still")
+            WAIT_S, what="holding still")
         assert (still.status.queued, still.status.waypoint_reached) == (2, 0)
         assert len(r.probe.of(WaypointStarted)) == 2  # none taken from the buffer while hovering
         assert bridge.request(Resume()) == ResumeAck()
@@ -256,8 +254,8 @@ def test_full_flight_driven_only_by_frames():
         # two more, then clear: the active one and the queued one
         mark = bridge.cursor
         for wp in (CartesianWaypoint(0.0, 8.0, 3.0, 0.0), CartesianWaypoint(0.0, 12.0, 3.0, 0.0)):
-            assert bridge.send_waypoint(wp, T) is None
-        wait_status(bridge, lambda s: s.queued == 1, "one active, one queued", T)
+            assert bridge.send_waypoint(wp, WAIT_S) is None
+        wait_status(bridge, lambda s: s.queued == 1, "one active, one queued", WAIT_S)
         assert bridge.request(ClearWaypoints()) == ClearWaypointsAck(2)
         assert bridge.request(WritePort16(10122, 1)) == WritePort16Ack(10122, 1)
         wait_status(bridge, lambda s: s.flying == 0, "landed")
@@ -301,8 +299,8 @@ def test_flow_control_full_refused_room_and_repeated_every_second():
         # while nothing changes, flow control is repeated every simulated second
         wait_status(bridge, lambda s: s.queued == 4, "4 queued")
         mark = bridge.cursor
-        first = bridge.wait_for_type(StateReport, T, mark)  # 3.5 s from here hold three whole seconds
-        bridge.wait_for(lambda m: isinstance(m, StateReport) and m.dsp_time_ms >= first.dsp_time_ms + 3500, T, mark)
+        first = bridge.wait_for_type(StateReport, WAIT_S, mark)  # 3.5 s from here hold three whole seconds
+        bridge.wait_for(lambda m: isinstance(m, StateReport) and m.dsp_time_ms >= first.dsp_time_ms + 3500, WAIT_S, mark)
         received = bridge.received(mark)
         repeat_times = []
         for a, b in zip(received, received[1:]):
@@ -316,9 +314,9 @@ def test_flow_control_full_refused_room_and_repeated_every_second():
         # take off: the first waypoint is taken, there is room again
         mark = bridge.cursor
         assert bridge.request(WritePort16(10121, 1)) == WritePort16Ack(10121, 1)
-        bridge.wait_for(lambda m: m == FlowControl(True), T, mark)
+        bridge.wait_for(lambda m: m == FlowControl(True), WAIT_S, mark)
         # the refused ones were never queued; the accepted ones are flown in order, none lost
-        assert bridge.send_waypoints(sent[4:], timeout=T) == 3
+        assert bridge.send_waypoints(sent[4:], timeout=WAIT_S) == 3
         wait_status(bridge, lambda s: s.waypoint_reached == 1, "all reached", 20)
         r.probe.wait_until(lambda: len(r.probe.of(WaypointReached)) >= 7)
         accepted = [e.waypoint.x_mm for e in r.probe.of(WaypointAccepted)]
@@ -330,7 +328,7 @@ def test_waypoints_sent_respecting_flow_control_are_never_lost_or_reordered():
     with running(speedup=200, buffer_capacity=3) as r, r.bridge() as bridge:
         assert bridge.request(WritePort16(10121, 1)) == WritePort16Ack(10121, 1)
         line = [CartesianWaypoint(0.0, 0.6 * k, 3.0, 0.0) for k in range(1, 16)]  # 0.6 m apart
-        assert bridge.send_waypoints(line, timeout=T) == len(line)
+        assert bridge.send_waypoints(line, timeout=WAIT_S) == len(line)
         assert not bridge.messages(ErrorReport)
         bridge.request(StateTxOn())
         wait_status(bridge, lambda s: s.waypoint_reached == 1, "the line flown", 20)
@@ -348,7 +346,7 @@ def test_each_error_code_1_to_10_provoked_and_answered():
         def provoke(data, code, detail):
             mark = bridge.cursor
             bridge.send_raw(data)
-            error = bridge.wait_for_type(ErrorReport, T, mark)
+            error = bridge.wait_for_type(ErrorReport, WAIT_S, mark)
             assert error == ErrorReport(code, detail), data.hex(" ")
             ack = bridge.ping()  # and nothing else came for that frame: no ack, no second error
             assert acks_and_errors(bridge, mark) == [error, ack]
@@ -384,7 +382,7 @@ def test_one_megabyte_of_random_bytes_then_a_ping_gets_its_ack():
         mark = bridge.cursor
         bridge.send_raw(noise + BOGUS)  # and whatever frame the noise left open: no flush after it
         bridge.send_raw(encode(Ping(0xDEADBEEF)))
-        ack = bridge.wait_for(lambda m: isinstance(m, PingAck), T, mark).message
+        ack = bridge.wait_for(lambda m: isinstance(m, PingAck), WAIT_S, mark).message
         assert ack.token == 0xDEADBEEF
         errors = bridge.messages(ErrorReport, since=mark)
         assert {e.code for e in errors} <= {1, 2, 3, 4, 6}
@@ -401,7 +399,7 @@ def test_a_bogus_opening_does_not_hold_a_quiet_bridges_command_back():
     with running(speedup=20) as r, r.bridge() as bridge:
         bridge.send_raw(BOGUS)
         mark = bridge.cursor
-        answer = bridge.request(WritePort16(10121, 1), timeout=T)
+        answer = bridge.request(WritePort16(10121, 1), timeout=WAIT_S)
         assert answer == WritePort16Ack(10121, 1)  # the ack, not the timeout's error 3 'C'
         assert bridge.messages(ErrorReport, since=mark) == [ErrorReport(3, ord("C"))]
         assert r.on_sim(lambda v: v.phase.value) == "taking_off"
@@ -431,7 +429,7 @@ def test_garbage_never_kills_the_receiver_and_a_frame_after_it_is_decoded(shared
     r, bridge = shared
     mark = bridge.cursor
     bridge.send_raw(garbage + encode(Ping(token)))  # no flush: the inter-byte timeout lets it out
-    ack = bridge.wait_for(lambda m: isinstance(m, PingAck) and m.token == token, T, mark)
+    ack = bridge.wait_for(lambda m: isinstance(m, PingAck) and m.token == token, WAIT_S, mark)
     assert ack is not None and r.thread.is_alive()
 
 
@@ -454,7 +452,7 @@ def test_after_noise_the_next_command_is_answered_within_100_ms(shared):
         mark = bridge.cursor
         sent = time.monotonic()
         bridge.send(Ping(token))
-        ack = bridge.wait_for(lambda m: isinstance(m, PingAck) and m.token == token, T, mark)
+        ack = bridge.wait_for(lambda m: isinstance(m, PingAck) and m.token == token, WAIT_S, mark)
         latencies.append(ack.wall - sent)
     assert np.median(latencies) < 0.100, latencies
     assert max(latencies) < 0.300, latencies
@@ -480,7 +478,7 @@ def test_waypoint_speed_port_applies_to_the_waypoint_flown_now():
                 ok = abs(math.hypot(s.velocity.v_north_mm_s, s.velocity.v_east_mm_s) - speed) < 0.05 * speed
                 run.append(ok)
                 return len(run) >= 10 and all(run[-10:])
-            bridge.wait_for_state(pred, T, what=f"cruise at {speed} mm/s")
+            bridge.wait_for_state(pred, WAIT_S, what=f"cruise at {speed} mm/s")
 
         cruising(600)
         assert bridge.request(WritePort32(10119, 1800)) == WritePort32Ack(10119, 1800)
@@ -492,7 +490,7 @@ def test_waypoint_speed_port_applies_to_the_waypoint_flown_now():
 
 
 def test_closing_and_reopening_the_bridge_end_does_not_kill_the_simulator():
-    with running(speedup=50) as r:
+    with running(speedup=50, stall_s=0.1) as r:  # give up on the absent reader sooner: no need to wait 0.5 s
         with r.bridge() as bridge:
             bridge.request(StateTxOn())
             assert isinstance(bridge.ping(), PingAck)
@@ -504,7 +502,7 @@ def test_closing_and_reopening_the_bridge_end_does_not_kill_the_simulator():
             with r.bridge() as bridge:
                 ack = bridge.ping()
                 assert isinstance(ack, PingAck)
-                assert isinstance(bridge.wait_for_type(StateReport, T), StateReport)
+                assert isinstance(bridge.wait_for_type(StateReport, WAIT_S), StateReport)
         assert r.thread.is_alive()
 
 
@@ -513,7 +511,7 @@ def test_a_serial_device_path_is_opened_with_pyserial():
         with running(speedup=50, port=line.path) as r:
             assert r.transport.path == line.path
             with BridgeClient(line) as bridge:
-                assert bridge.wait_for_type(FlowControl, T, since=0) == FlowControl(True)  # start-up
+                assert bridge.wait_for_type(FlowControl, WAIT_S, since=0) == FlowControl(True)  # start-up
                 assert bridge.request(WritePort16(10000, 0x41)) == WritePort16Ack(10000, 0x41)
                 ack = bridge.ping(99)
                 assert isinstance(ack, PingAck) and ack.token == 99
@@ -567,7 +565,7 @@ def test_a_serial_device_outage_is_reported_when_it_starts_and_when_it_ends(tmp_
     config = Config()
     transport = DspTransport(str(device), announce=None, reopen_interval_s=0.02)
     probe = Probe()
-    sim = Simulation(build_vehicle(config, home=HOME), make_clock(config.period_s, 50), [transport, probe])
+    sim = Simulation(make_vehicle(config=config), make_clock(config.period_s, 50), [transport, probe])
     thread = threading.Thread(target=sim.run, daemon=True)
     transport.open()
     thread.start()
@@ -589,7 +587,7 @@ def test_a_serial_device_outage_is_reported_when_it_starts_and_when_it_ends(tmp_
         assert len(lines) == 2 and "reopened after" in lines[1], lines
     finally:
         sim.stop()
-        thread.join(T)
+        thread.join(WAIT_S)
         line.close()
     assert not thread.is_alive()
 
@@ -601,19 +599,29 @@ def test_a_path_that_cannot_be_opened_is_a_user_error():
         DspTransport("/dev/no-such-tty").open()
 
 
+def test_the_state_stream_has_one_frame_per_control_period_of_dsp_time():
+    with running(speedup=100) as r, r.bridge() as bridge:
+        bridge.request(StateTxOn())
+        first = bridge.ping()
+        mark = bridge.cursor
+        bridge.wait_for_state(lambda s: s.dsp_time_ms >= first.dsp_time_ms + 10_000, WAIT_S, mark)
+        states = bridge.messages(StateReport, since=mark)
+        assert [s.dsp_time_ms for s in states] == list(range(states[0].dsp_time_ms, states[-1].dsp_time_ms + 1, 50))
+
+
+@pytest.mark.timing
 def test_speedup_drives_dsp_time_and_the_state_stream():
     with running(speedup=20) as r, r.bridge() as bridge:
         bridge.request(StateTxOn())
         first = bridge.ping()
         t0 = time.monotonic()
         mark = bridge.cursor
-        bridge.wait_for_state(lambda s: s.dsp_time_ms >= first.dsp_time_ms + 20_000, T, mark)  # ~1 s wall
+        bridge.wait_for_state(lambda s: s.dsp_time_ms >= first.dsp_time_ms + 5_000, WAIT_S, mark)  # ~0.25 s wall
         wall = time.monotonic() - t0
-        states = bridge.messages(StateReport, since=mark)
-        assert 0.6 < wall < 3.0  # 20 simulated seconds at x20
-        assert [s.dsp_time_ms for s in states] == list(range(states[0].dsp_time_ms, states[-1].dsp_time_ms + 1, 50))
+        assert 0.15 < wall < 1.0  # 5 simulated seconds at x20 (wide: a loaded machine)
 
 
+@pytest.mark.timing
 def test_acks_do_not_wait_for_the_next_step_at_speedup_1():
     with running(speedup=1.0) as r, r.bridge() as bridge:
         bridge.ping()
@@ -651,7 +659,7 @@ class Process:
             self.lines[name].append(None)  # end of stream
             self.cond.notify_all()
 
-    def wait_line(self, name, pattern, timeout=T):
+    def wait_line(self, name, pattern, timeout=WAIT_S):
         regex = re.compile(pattern)
         deadline = time.monotonic() + timeout
         with self.cond:
@@ -668,7 +676,7 @@ class Process:
         self.p.stdin.write(text)
         self.p.stdin.flush()
 
-    def finish(self, timeout=T):
+    def finish(self, timeout=WAIT_S):
         rc = self.p.wait(timeout)
         for t in self.threads:
             t.join(timeout)
@@ -677,7 +685,7 @@ class Process:
     def kill(self):
         if self.p.poll() is None:
             self.p.kill()
-            self.p.wait(T)
+            self.p.wait(WAIT_S)
 
 
 SITL = [sys.executable, "-m", "sitl.runtime.cli"]
@@ -703,9 +711,9 @@ def test_sitl_prints_the_path_injects_errors_from_the_console_and_quits_cleanly(
         assert isinstance(bridge.ping(), PingAck)
         mark = bridge.cursor
         proc.send("e 42\n")
-        assert bridge.wait_for_type(ErrorReport, T, mark) == ErrorReport(42, 0)
+        assert bridge.wait_for_type(ErrorReport, WAIT_S, mark) == ErrorReport(42, 0)
         proc.send("e 300 7\n")
-        bridge.wait_for(lambda m: m == ErrorReport(300, 7), T, mark)
+        bridge.wait_for(lambda m: m == ErrorReport(300, 7), WAIT_S, mark)
         proc.send("e forty-two\n")
         usage = proc.wait_line("err", r"^console: ")
         assert "e CODE" in usage
@@ -723,7 +731,7 @@ def test_sitl_stops_cleanly_on_a_signal_and_keeps_running_with_stdin_at_eof(sign
     with sitl("--speedup", "20", stdin=subprocess.DEVNULL) as proc, BridgeClient.open(proc.path) as bridge:
         proc.wait_line("err", r"console input ended")
         first = bridge.ping()
-        bridge.wait_for(lambda m: isinstance(m, FlowControl), T)  # a repeat: a simulated second later
+        bridge.wait_for(lambda m: isinstance(m, FlowControl), WAIT_S)  # a repeat: a simulated second later
         second = bridge.ping()
         assert second.dsp_time_ms > first.dsp_time_ms and proc.p.poll() is None
         proc.p.send_signal(signum)

@@ -8,12 +8,12 @@ import sys
 import numpy as np
 import pytest
 
-from model.units import Home
+from conftest import make_vehicle
 from sitl.runtime.clock import PacedClock
 from sitl.runtime.config import Config
 from sitl.runtime.script import Script
 from sitl.runtime.participant import Participant
-from sitl.runtime.simulation import Simulation, build_vehicle
+from sitl.runtime.simulation import Simulation
 from sitl.core.vehicle import Waypoint
 from tools.fly import fly_pattern, path_distances
 
@@ -45,7 +45,7 @@ def test_the_primitive_model_flies_the_same_pattern():
 
 @pytest.mark.parametrize("speed_mm_s", [1, 7, 1000, 2000, 2500, 10**6, 2**31 - 1])
 def test_no_commanded_speed_makes_it_diverge(speed_mm_s):
-    vehicle = build_vehicle(Config(), home=Home(37.4, -6.0))
+    vehicle = make_vehicle()
     vehicle.take_off()
     vehicle.set_waypoint_speed(speed_mm_s)
     for target in [(15_000, 0), (15_000, 15_000), (0, 0)]:
@@ -81,7 +81,7 @@ class Trace(Participant):
 
 def _scenario_run(clock_factory):
     config = Config().override("sim", seed=42).override("disturbance", gust_mm_s2=300.0, position_noise_mm=20.0)
-    vehicle = build_vehicle(config, home=Home(37.4106, -6.0023))
+    vehicle = make_vehicle(config=config)
     script = Script([
         (0.0, lambda v: v.take_off()),
         (1.0, lambda v: v.push_waypoint(Waypoint(2000, 1000, 3000, 300.0))),
@@ -100,19 +100,27 @@ def _scenario_run(clock_factory):
     return trace.rows, noise, report
 
 
-def test_same_seed_same_flight_in_lockstep_and_paced_at_speedup_20():
+def test_same_seed_same_flight_in_lockstep_and_paced_at_speedup_50():
     from sitl.runtime.clock import LockstepClock
 
     lock_rows, lock_noise, _ = _scenario_run(LockstepClock)
-    paced_rows, paced_noise, report = _scenario_run(lambda p: PacedClock(p, 20.0))
+    paced_rows, paced_noise, report = _scenario_run(lambda p: PacedClock(p, 50.0))
     assert len(lock_rows) == len(paced_rows) == 200
     assert lock_rows == paced_rows and lock_noise == paced_noise
-    assert report.wall_s == pytest.approx(10.0 / 20.0, rel=0.5)
     other_rows, _, _ = _scenario_run(LockstepClock)
     assert other_rows == lock_rows
     assert len(set(r[0] for r in lock_rows)) > 50  # it really flew
 
 
+@pytest.mark.timing
+def test_the_paced_clock_keeps_the_pace():
+    report = Simulation(make_vehicle(), PacedClock(0.05, 20.0), duration_s=4.0).run()
+    assert report.steps == 80
+    assert report.wall_s >= 4.0 / 20.0 - 0.01  # never ahead of its deadlines
+    assert report.wall_s < 3 * 4.0 / 20.0  # and not far behind (wide: a loaded machine)
+
+
+@pytest.mark.timing
 def test_paced_clock_counts_missed_deadlines():
     class Slow(Participant):
         def after_step(self, sim, events):
@@ -120,7 +128,7 @@ def test_paced_clock_counts_missed_deadlines():
                 import time
                 time.sleep(0.05)  # a step that overruns: simulated load, not a wait
 
-    vehicle = build_vehicle(Config(), home=Home(37.4, -6.0))
+    vehicle = make_vehicle()
     report = Simulation(vehicle, PacedClock(0.05, 10.0), [Slow()], duration_s=1.0).run()
     assert report.missed_deadlines >= 1 and report.max_lateness_s > 0.005
     assert report.steps == 20

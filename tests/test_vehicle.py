@@ -6,32 +6,13 @@ from dataclasses import replace
 
 import pytest
 
-from model.units import Home
+from conftest import HOME, make_vehicle, run_until
 from sitl.runtime.config import Config
 from sitl.core.errors import DspError
 from sitl.core.events import FlowControlChanged, PhaseChanged, WaypointReached, WaypointsCleared
-from sitl.runtime.simulation import build_vehicle
 from sitl.core.vehicle import FlightPhase, Waypoint
 from protocol.dsp.virtual_ports import (PORT_LANDING, PORT_STATE_MASK, PORT_TAKEOFF, PORT_WAYPOINT_SPEED,
                                         VirtualPorts)
-
-HOME = Home(37.4106, -6.0023, 0.0)
-
-
-def make_vehicle(model="marvin", capacity=4, **sim):
-    config = Config().override("sim", model=model, **sim).override("dsp", buffer_capacity=capacity)
-    return build_vehicle(config, home=HOME)
-
-
-def run_until(vehicle, condition, timeout_s):
-    """Step until ``condition(vehicle)``; fail if simulated ``timeout_s`` passes first."""
-    deadline = vehicle.time_s + timeout_s
-    events = []
-    while not condition(vehicle):
-        assert vehicle.time_s < deadline, f"condition not met within {timeout_s} s simulated"
-        vehicle.step()
-        events += vehicle.take_events()
-    return events
 
 
 def position(vehicle):
@@ -178,7 +159,7 @@ def test_a_speed_bound_to_a_waypoint_wins_over_the_port():
 
 
 def test_dsp_state_is_in_the_protocols_units():
-    v = make_vehicle()
+    v = make_vehicle(capacity=4)
     v.take_off()
     run_until(v, lambda v: v.flying, 30)
     v.push_waypoint(Waypoint(3000, -2000, 3000, math.pi / 2 * 4096 / (2 * math.pi)))
@@ -235,7 +216,7 @@ def test_retune_in_flight_keeps_every_accepted_waypoint():
 
 def test_sensor_noise_is_one_draw_per_step_whoever_reads():
     config = Config().override("disturbance", position_noise_mm=50.0)
-    a, b = build_vehicle(config, home=HOME), build_vehicle(config, home=HOME)
+    a, b = make_vehicle(config=config), make_vehicle(config=config)
     for _ in range(20):
         a.step()
         b.step()

@@ -2,9 +2,16 @@
 
 The simulation loop asks the clock to wait for the start of each step. Only
 the stepper advances simulated time (step index x period), so the same
-configuration and seed give the same flight at any pace. Protocol timeouts
-of the transports read :meth:`Clock.wall` (wall time), so a fast pace trips
-no ground station's failsafe.
+configuration and seed give the same flight at any pace.
+
+The clock owns simulated time and its pacing, nothing else. Timeouts that
+are properties of a line or a ground station (the DSP's 50 ms inter-byte
+timeout, a MAVLink peer's silence) are wall time by definition -- they must
+not scale with the speed-up -- and are measured where the bytes arrive: a
+transport's IO thread reads ``time.monotonic()`` and passes it to its sans-IO
+core (``Receiver.feed(data, now_s)``, ``poll(now_s)``), which is where tests
+inject any time they like. A wall clock handed out by this class would add
+nothing a test could replace: a real port's bytes arrive in real time.
 
 Paced real time uses absolute deadlines, ``t0 + k * period / speedup``: the
 loop sleeps until each deadline, and a step that ran long is repaid by not
@@ -32,7 +39,7 @@ __all__ = ["Clock", "LockstepClock", "PacedClock", "make_clock"]
 
 
 class Clock:
-    """Interface: ``start()``, ``wait_for_step(k, service)`` (False if interrupted), ``wall()``."""
+    """Interface: ``start()``, ``wait_for_step(k, service)`` (False if interrupted), ``notify()``, ``interrupt()``."""
 
     speedup = 0.0
 
@@ -43,11 +50,6 @@ class Clock:
         self._wake = threading.Event()
         self._interrupted = False
         self._t0 = time.monotonic()
-
-    @staticmethod
-    def wall() -> float:
-        """Monotonic wall time in seconds (for protocol timeouts and rates)."""
-        return time.monotonic()
 
     def start(self) -> None:
         self._t0 = time.monotonic()

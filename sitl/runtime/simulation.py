@@ -7,9 +7,24 @@ vehicle is never touched from two threads; transports do their IO in their
 own threads and hand typed events over through queues. Other threads reach
 the vehicle with :meth:`Simulation.call_soon`.
 
-Each step: run the calls queued by other threads, ``before_step`` of every
-participant (apply what arrived), ``vehicle.step()``, then ``after_step``
-with the events of that step (send, record), then wait for the clock.
+Life cycle of a run (:meth:`Simulation.run`), enforced here whatever order
+the participants were given in:
+
+1. **start**, in :class:`~sitl.runtime.participant.Role` order (recorder,
+   environment, transports; stable within a role). A participant's
+   ``start`` is all or nothing: if it raises, it has released what it had
+   opened, it is not closed, no later participant is started, the ones
+   already started are closed (step 3) and the exception propagates.
+2. **steps**: run the calls queued by other threads, ``before_step`` of
+   every participant (apply what arrived), ``vehicle.step()``, then
+   ``after_step`` with the events of that step (send, record), then wait
+   for the clock. An exception from any of them ends the run (step 3, then
+   it propagates).
+3. **close**, every started participant exactly once, in the reverse of the
+   start order (transports first, the recorder last, so everything said up
+   to the end is recorded), also after an error. A ``close`` that raises is
+   logged and named in :attr:`RunReport.close_failures`; the others are
+   still closed.
 
 While a paced clock waits, a :meth:`Simulation.call_soon` wakes it and the
 queued calls run at once, between two steps, without stepping the physics
@@ -42,13 +57,15 @@ log = logging.getLogger("sitl")
 
 @dataclass(frozen=True)
 class RunReport:
-    """How a run went: steps, simulated and wall seconds, pace, missed deadlines."""
+    """How a run went: steps, simulated and wall seconds, pace, missed deadlines, failed closes."""
 
     steps: int
     sim_time_s: float
     wall_s: float
     missed_deadlines: int
     max_lateness_s: float
+    close_failures: tuple[str, ...] = ()
+    """Names of the participants whose ``close`` raised (each logged with its traceback)."""
 
     @property
     def realtime_factor(self) -> float:
@@ -57,7 +74,8 @@ class RunReport:
     def summary(self) -> str:
         return (f"{self.steps} steps, {self.sim_time_s:.2f} s simulated in {self.wall_s:.2f} s wall "
                 f"(x{self.realtime_factor:.1f}), {self.missed_deadlines} missed deadlines"
-                + (f" (worst {self.max_lateness_s * 1e3:.1f} ms late)" if self.missed_deadlines else ""))
+                + (f" (worst {self.max_lateness_s * 1e3:.1f} ms late)" if self.missed_deadlines else "")
+                + (f"; closing failed: {', '.join(self.close_failures)}" if self.close_failures else ""))
 
 
 def build_vehicle(config: Config, *, home: Home, heading_rad: float = 0.0, robot_id: int = 1,
@@ -85,8 +103,8 @@ class Simulation:
                  participants: Iterable[Participant] = (), duration_s: float = 0.0) -> None:
         self.vehicle = vehicle
         self.clock = clock or make_clock(vehicle.period_ms / 1000.0, 0.0)
-        # the loop's order is the roles' (recorder first, transports last), not the caller's
-        self.participants = sorted(participants, key=lambda p: getattr(p, "role", Role.TRANSPORT))
+        self.participants: list[Participant] = sorted(participants, key=lambda p: getattr(p, "role", Role.TRANSPORT))
+        """In the loop's order: the roles' (recorder first, transports last), not the caller's."""
         self.duration_s = duration_s
         self._calls: queue.SimpleQueue[Callable[[Vehicle], None]] = queue.SimpleQueue()
         self._stop = threading.Event()
@@ -96,7 +114,8 @@ class Simulation:
 
         Transports add their own events to the recording through it
         (``sim.recorder.log_event(text, level, source)``, ``log_error``); the
-        command lines start the recorder first so it is there for them.
+        recorder's role starts it first and closes it last, so it is there
+        for them from their start to their close.
         """
 
     def call_soon(self, fn: Callable[[Vehicle], None]) -> None:
@@ -129,37 +148,62 @@ class Simulation:
             fn(self.vehicle)
 
     def run(self) -> RunReport:
-        """Step until ``duration_s`` of simulated time (0: until :meth:`stop`)."""
+        """Step until ``duration_s`` of simulated time (0: until :meth:`stop`); see the module's life cycle."""
         vehicle = self.vehicle
-        max_steps = round(self.duration_s * 1000 / vehicle.period_ms) if self.duration_s else None
-        started = []
         wall0 = time.monotonic()
         steps0 = vehicle.steps
+        started: list[Participant] = []
         try:
             for p in self.participants:
                 p.start(self)
                 started.append(p)
-            self.clock.start()
-            k = 0
-            while not self._stop.is_set():
-                if max_steps is not None and k >= max_steps:
-                    self.stop_reason = f"duration {self.duration_s:g} s reached"
-                    break
-                self._run_calls()
-                for p in self.participants:
-                    p.before_step(self)
-                vehicle.step()
-                events = vehicle.take_events()
-                for p in self.participants:
-                    p.after_step(self, events)
-                k += 1
-                if not self.clock.wait_for_step(k, self._run_calls):
-                    break
+            self._steps()
         finally:
-            for p in reversed(started):
-                try:
-                    p.close(self)
-                except Exception:  # one participant's failure to close must not hide the others'
-                    log.exception("closing %s failed", p.name)
-        return RunReport(vehicle.steps - steps0, (vehicle.steps - steps0) * vehicle.period_ms / 1000.0,
-                         time.monotonic() - wall0, self.clock.missed_deadlines, self.clock.max_lateness_s)
+            close_failures = self._close(started)
+        steps = vehicle.steps - steps0
+        return RunReport(steps, steps * vehicle.period_ms / 1000.0, time.monotonic() - wall0,
+                         self.clock.missed_deadlines, self.clock.max_lateness_s, close_failures)
+
+    def _steps(self) -> None:
+        """The loop proper: step until the duration is reached, :meth:`stop` or an interrupted clock."""
+        vehicle = self.vehicle
+        participants = self.participants
+        max_steps = round(self.duration_s * 1000 / vehicle.period_ms) if self.duration_s else None
+        self.clock.start()
+        k = 0
+        while not self._stop.is_set():
+            if max_steps is not None and k >= max_steps:
+                self.stop_reason = f"duration {self.duration_s:g} s reached"
+                return
+            self._run_calls()
+            for p in participants:
+                p.before_step(self)
+            vehicle.step()
+            events = vehicle.take_events()
+            for p in participants:
+                p.after_step(self, events)
+            k += 1
+            if not self.clock.wait_for_step(k, self._run_calls):
+                return
+
+    def _close(self, started: list[Participant]) -> tuple[str, ...]:
+        """Close ``started`` in reverse order, each once, whatever the others do; the names of those that failed.
+
+        An ``Exception`` from one close is logged and the next one closes; a
+        ``BaseException`` (Ctrl-C during a close) waits until every
+        participant has been closed, then propagates.
+        """
+        failed = []
+        interrupted: BaseException | None = None
+        for p in reversed(started):
+            try:
+                p.close(self)
+            except Exception:
+                log.exception("closing %s failed", p.name)
+                failed.append(p.name)
+            except BaseException as exc:
+                interrupted = interrupted or exc
+                failed.append(p.name)
+        if interrupted is not None:
+            raise interrupted
+        return tuple(failed)
