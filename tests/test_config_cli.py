@@ -9,8 +9,21 @@ from sitl.runtime.config import Config, ConfigError, load_config, to_toml
 
 
 def sitl(*args, timeout=60, stdin=subprocess.DEVNULL):
+    """The real command line, in its own process: exit status and both streams."""
     return subprocess.run([sys.executable, "-m", "sitl.runtime.cli", *args], capture_output=True, text=True,
                           timeout=timeout, stdin=stdin)
+
+
+def sitl_main(capsys, *args):
+    """The same command line through ``sitl.runtime.cli.main`` in this process: (status, stderr lines).
+
+    For the many usage and configuration errors, which are refused before
+    anything starts; one of them (and the happy paths) runs as a real process.
+    """
+    from sitl.runtime.cli import main
+
+    status = main(list(args))
+    return status, capsys.readouterr().err.strip().splitlines()
 
 
 def test_the_printed_configuration_loads_back_identically(tmp_path):
@@ -42,21 +55,29 @@ def test_command_line_flags_override_the_file(tmp_path):
     ("[wind]\nspeed = 3\n", "unknown section [wind]; allowed sections: sim, dsp"),
     ("[dsp\nperiod_ms = 1\n", "not valid TOML"),
 ])
-def test_a_bad_configuration_exits_2_naming_key_value_and_what_is_allowed(tmp_path, content, expected):
+def test_a_bad_configuration_exits_2_naming_key_value_and_what_is_allowed(tmp_path, capsys, content, expected):
     path = tmp_path / "bad.toml"
     path.write_text(content)
     with pytest.raises(ConfigError) as info:
         load_config(path)
     assert expected in str(info.value)
+    status, err = sitl_main(capsys, "--config", str(path), "--duration", "1")
+    assert status == 2 and len(err) == 1
+    assert err[0].startswith("sitl: ") and expected in err[0]
+
+
+def test_a_bad_configuration_in_the_real_process_is_one_line_and_exit_2(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("[dsp]\nbufer_capacity = 4\n")
     out = sitl("--config", str(path), "--duration", "1")
-    assert out.returncode == 2
-    assert expected in out.stderr and "Traceback" not in out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    [line] = out.stderr.strip().splitlines()
+    assert line.startswith(f"sitl: {path}: [dsp] unknown key 'bufer_capacity'; allowed keys: buffer_capacity")
 
 
-def test_a_missing_configuration_file_exits_2(tmp_path):
-    out = sitl("--config", str(tmp_path / "nowhere.toml"))
-    assert out.returncode == 2 and "cannot read configuration file" in out.stderr
+def test_a_missing_configuration_file_exits_2(tmp_path, capsys):
+    status, err = sitl_main(capsys, "--config", str(tmp_path / "nowhere.toml"))
+    assert status == 2 and len(err) == 1 and "cannot read configuration file" in err[0]
 
 
 @pytest.mark.parametrize("args, expected", [
@@ -65,9 +86,9 @@ def test_a_missing_configuration_file_exits_2(tmp_path):
     (["--period", "0"], "period_ms must be an integer in 1..1000, got 0"),
     (["--speedup", "-3"], "speedup must be 0 (lockstep) or a factor up to 10000"),
 ])
-def test_bad_flags_exit_2_with_one_clear_line(args, expected):
-    out = sitl(*args, "--duration", "1")
-    assert out.returncode == 2 and expected in out.stderr and "Traceback" not in out.stderr
+def test_bad_flags_exit_2_with_one_clear_line(capsys, args, expected):
+    status, err = sitl_main(capsys, *args, "--duration", "1")
+    assert status == 2 and len(err) == 1 and expected in err[0]
 
 
 def test_sitl_runs_for_a_duration_in_lockstep_and_reports():
