@@ -23,9 +23,10 @@ from model.params import INPUT_NAMES, OUTPUT_NAMES
 from model.units import W360
 from sitl.runtime.config import load_config
 from sitl.runtime.participant import UserError
-from sitl.runtime.recording import Recorder, find_recorder, layout as L, read_recording
+from sitl.runtime.recording import Recorder, layout as L, read_recording
 from sitl.runtime.recording.reader import RecordingError
 from sitl.runtime.participant import Participant
+from sitl.core.vehicle import Waypoint
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -45,7 +46,7 @@ def _verify(path, *extra) -> subprocess.CompletedProcess:
 
 
 class _Transport(Participant):
-    """Stands in for a transport: finds the recorder and logs a command, an ack and an error."""
+    """Stands in for a transport: logs a command, an ack and an error through ``sim.recorder``."""
 
     name = "fake transport"
 
@@ -53,7 +54,7 @@ class _Transport(Participant):
         self.found = None
 
     def start(self, sim):
-        self.found = find_recorder(sim)
+        self.found = sim.recorder  # the recorder's role starts it first: it is there already
 
     def before_step(self, sim):
         if sim.vehicle.steps == 3 and self.found is not None:
@@ -173,6 +174,71 @@ def test_events_scene_and_transport_events_are_recorded(flight):
     assert np.all(np.isnan(err[0])) and np.all(np.isfinite(err[1:])) and err[1:, 0].max() < 2.0
 
 
+class _Retuner(Participant):
+    """Queues four waypoints during the take-off, then retunes the vehicle in flight as a
+    ground station's PARAM_SET does (sitl.core.tuning): the buffer capacity down to the four
+    queued (flow control 0) and back up, and the horizontal tolerance while a waypoint is
+    active. Notes what the vehicle itself says after every step."""
+
+    name = "retuner"
+
+    def __init__(self):
+        self.said = []  # (step, may_send, queued, capacity)
+        self.tolerance_step = None
+
+    def start(self, sim):
+        sim.vehicle.take_off()
+        for k in range(4):
+            sim.vehicle.push_waypoint(Waypoint(2000.0 * (k + 1), 0.0, 3000.0, 0.0))
+
+    def before_step(self, sim):
+        from sitl.core.tuning import set_tuning
+
+        v = sim.vehicle
+        if v.steps == 5:
+            set_tuning(v, "buffer_capacity", 4)  # four queued: the buffer is full now
+        elif v.steps == 20:
+            set_tuning(v, "buffer_capacity", 16)
+        elif v.active is not None and self.tolerance_step is None:
+            set_tuning(v, "tolerance_xy_mm", 1234.0)
+            self.tolerance_step = v.steps + 1  # the box changes with the next recorded row
+
+    def after_step(self, sim, events):
+        v = sim.vehicle
+        self.said.append((v.steps, v.may_send, v.queued, v.capacity))
+        if v.steps >= 60 * 20:
+            sim.stop("enough")
+
+
+def test_retuned_buffer_and_tolerance_are_recorded_as_the_vehicle_has_them(tmp_path):
+    """Regression (issue 9 item 4): the recorder used to copy the capacity and tolerances at
+    start, so after an in-flight retune it recorded flow control 1 with the buffer full."""
+    from model.units import Home
+    from sitl.runtime.simulation import Simulation, build_vehicle
+
+    vehicle = build_vehicle(load_config(None), home=Home(37.4, -6.0, 0.0))
+    path = tmp_path / "retune.rrd"
+    retuner = _Retuner()
+    Simulation(vehicle, None, [retuner, Recorder(path, lockstep_batch=64)]).run()
+    rec = read_recording(path)
+    steps = rec.steps(L.STATUS_FLAGS)
+    flags = dict(zip(steps.tolist(), rec.scalars(L.STATUS_FLAGS)[1][:, 0]))
+    said = {step: (may, queued, cap) for step, may, queued, cap in retuner.said}
+    assert any(not may for may, _, _ in said.values()) and any(may for may, _, _ in said.values())
+    assert said[6] == (False, 4, 4) and flags[6] == 0.0  # full after the retune to 4
+    assert {step: flags[step] for step in said} == {step: float(may) for step, (may, _, _) in said.items()}
+    buffer = dict(zip(steps.tolist(), map(tuple, rec.scalars(L.STATUS_BUFFER)[1])))
+    assert {step: buffer[step] for step in said} == {step: (q, c) for step, (_, q, c) in said.items()}
+    boxes = rec.temporal[L.TARGET]["Boxes3D:half_sizes"]
+    at = dict(zip(boxes.step.tolist(), boxes.values))
+    assert retuner.tolerance_step in at
+    np.testing.assert_allclose(at[retuner.tolerance_step][0][:2], [1.234, 1.234], rtol=1e-6)
+    before = [b for s, b in at.items() if s < retuner.tolerance_step and len(b)]
+    default_xy_m = load_config(None).guidance.tolerance_xy_mm / 1e3
+    assert default_xy_m != pytest.approx(1.234)
+    assert before and before[-1][0][0] == pytest.approx(default_xy_m)  # the box before the retune
+
+
 def test_recording_verifies_and_carries_the_blueprint(flight):
     from rerun.chunk import RrdReader
 
@@ -239,19 +305,21 @@ def _wait_for_rows(path: Path, proc: subprocess.Popen, min_time_s: float, timeou
     raise AssertionError(f"{path} never reached {min_time_s} s of data")
 
 
-def test_sigterm_mid_flight_leaves_a_verified_complete_file(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_signal_mid_flight_leaves_a_verified_complete_file(tmp_path, signum):
+    name = signal.Signals(signum).name
     path = tmp_path / "term.rrd"
     proc = _start_sitl(path)
     try:
         seen = _wait_for_rows(path, proc, 2.0)
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(signum)
         _, err = proc.communicate(timeout=40)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     assert proc.returncode == 0, err
-    m = re.search(r"stopped \(signal SIGTERM\): (\d+) steps", err)
+    m = re.search(rf"stopped \(signal {name}\): (\d+) steps", err)
     assert m, err
     steps = int(m.group(1))
     done = _verify(path)
@@ -262,8 +330,35 @@ def test_sigterm_mid_flight_leaves_a_verified_complete_file(tmp_path):
     assert t[-1] >= seen
     assert rec.steps("/outputs/z")[-1] == steps  # nothing lost: every step up to the stop
     assert t[-1] == pytest.approx(steps * 0.05)
-    assert rec.events()[-1][3] == "recording finished (signal SIGTERM)"
+    assert rec.events()[-1][3] == f"recording finished (signal {name})"
     assert np.all(np.isnan(rec.scalars(L.TRACKING_ERROR)[1]))  # on the ground, idle: nothing tracked
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_signal_stops_sitl_tools_fly_with_a_verified_complete_file(tmp_path, signum):
+    """The recorder installs no handler: ``sitl-tools`` owns the signals, and the interrupt
+    unwinds through the simulation, which closes the recorder (footer written)."""
+    name = signal.Signals(signum).name
+    path = tmp_path / "fly.rrd"
+    proc = subprocess.Popen(  # a pattern far longer than the test: only the signal ends it
+        [sys.executable, "-m", "tools.cli", "fly", "--pattern", "square", "--size", "5000", "--speed", "0.2",
+         "--record", str(path)], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+    try:
+        seen = _wait_for_rows(path, proc, 20.0)
+        proc.send_signal(signum)
+        out, err = proc.communicate(timeout=40)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 128 + signum, err
+    assert err.strip().splitlines()[-1] == f"sitl-tools fly: stopped by signal {name}" and "Traceback" not in err
+    done = _verify(path)
+    assert done.returncode == 0, done.stderr
+    rec = read_recording(path)
+    assert not rec.truncated and rec.series("z")[0][-1] >= seen
+    assert rec.events()[-1][3] == f"recording finished (signal {name})"
 
 
 def test_sigkill_loses_at_most_the_last_second(tmp_path):

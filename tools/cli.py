@@ -4,6 +4,11 @@ Every subcommand is a module with ``add_arguments(parser)`` and
 ``run(args) -> int``, listed in :data:`SUBCOMMANDS` and imported only when
 chosen. A user's mistake (bad argument, missing or malformed file) is one
 line on standard error and exit status 2.
+
+SIGINT and SIGTERM interrupt the subcommand: the interrupt unwinds through
+whatever it runs (a simulation closes its participants, so a recording is
+finished with its footer), one line says so, and the exit status is
+128 + the signal's number (130, 143), as a shell reports it.
 """
 
 from __future__ import annotations
@@ -14,9 +19,22 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads: see RE
 
 import argparse
 import importlib
+import signal
 import sys
 
-__all__ = ["main", "SUBCOMMANDS"]
+__all__ = ["main", "SUBCOMMANDS", "Interrupted"]
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM arrived; ``signum`` says which."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"signal {signal.Signals(signum).name}")
+        self.signum = signum
+
+
+def _interrupt(signum, _frame):
+    raise Interrupted(signum)
 
 SUBCOMMANDS = {
     "fly": ("tools.fly", "fly a closed-loop pattern offline and report the tracking (control.m)"),
@@ -49,14 +67,21 @@ def main(argv: list[str] | None = None) -> int:
             modules[name] = importlib.import_module(module_name)
             modules[name].add_arguments(p)
     args = parser.parse_args(argv)
+    previous = {s: signal.signal(s, _interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         return modules[args.command].run(args)
     except (ConfigError, UserError) as exc:
         print(f"sitl-tools {args.command}: {exc}", file=sys.stderr)
         return 2
+    except Interrupted as exc:
+        print(f"sitl-tools {args.command}: stopped by {exc}", file=sys.stderr)
+        return 128 + exc.signum
     except BrokenPipeError:  # the reader of our output went away (``| head``): not an error of ours
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 if __name__ == "__main__":  # pragma: no cover

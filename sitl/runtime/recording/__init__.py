@@ -10,14 +10,14 @@
 The layout (entity paths, units, timelines) is in :mod:`sitl.runtime.recording.layout`;
 :class:`Recorder` is the participant; :func:`read_recording` reads a file back
 into numpy arrays. Transports log their own commands, acks and errors with
-``find_recorder(sim).log_event(...)``.
+``sim.recorder.log_event(...)`` (the recorder sets ``sim.recorder`` when it starts).
 """
 
 from __future__ import annotations
 
-from sitl.runtime.recording.recorder import Recorder, check_output_path, compact_rrd, find_recorder, viewer_url
+from sitl.runtime.recording.recorder import Recorder, check_output_path, compact_rrd, viewer_url
 
-__all__ = ["make_recorder", "Recorder", "find_recorder", "check_output_path", "viewer_url",
+__all__ = ["make_recorder", "Recorder", "check_output_path", "viewer_url",
            "compact_rrd", "read_recording", "Recording", "RecordingError"]
 
 

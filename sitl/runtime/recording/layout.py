@@ -28,7 +28,8 @@ Time series (one row per control period; this module's choice)
     ``/tracking/error``       [3D, horizontal, vertical] distance from the position to x^h, m;
                               NaN while the autopilot is idle (on the ground)
     ``/status/flags``         [flow control (1 = may send), hover, flying, armed, saturated], 0/1
-    ``/status/buffer``        waypoints queued in the DSP buffer
+    ``/status/buffer``        [queued, capacity]: waypoints in the DSP buffer and how many it holds
+                              (both as the vehicle has them that step: capacity can be retuned)
 
 3D scene (``/world``, view coordinates FLU: x North = forward, y West = left, z Up; metres)
     ``/world/helicopter``          Transform3D each control period (translation, and the
@@ -59,7 +60,7 @@ from model.params import INPUT_NAMES, OUTPUT_NAMES
 __all__ = [
     "TIMELINE", "STEP_TIMELINE", "INPUT_PATHS", "OUTPUT_PATHS", "SERIES_PATHS", "UNITS",
     "REFERENCE_POSITION", "REFERENCE_VELOCITY", "REFERENCE_YAW", "TRACKING_ERROR",
-    "STATUS_FLAGS", "STATUS_BUFFER", "FLAG_NAMES", "TRACKING_NAMES",
+    "STATUS_FLAGS", "STATUS_BUFFER", "FLAG_NAMES", "BUFFER_NAMES", "TRACKING_NAMES",
     "WORLD", "HELICOPTER", "TRAIL", "HOME", "WAYPOINTS", "TARGET", "EVENTS",
     "event_path", "quaternions", "log_static", "blueprint", "APPLICATION_ID",
 ]
@@ -88,6 +89,7 @@ TRACKING_NAMES = ("error 3D", "error horizontal", "error vertical")
 STATUS_FLAGS = "/status/flags"
 FLAG_NAMES = ("flow control", "hover", "flying", "armed", "saturated")
 STATUS_BUFFER = "/status/buffer"
+BUFFER_NAMES = ("buffer queued (waypoints)", "buffer capacity (waypoints)")
 
 WORLD = "/world"
 HELICOPTER = "/world/helicopter"
@@ -191,7 +193,7 @@ def log_static(rec, *, home=None, rotor_radius_m: float = 0.9) -> None:
     rec.log(STATUS_FLAGS, rr.SeriesLines(names=list(FLAG_NAMES),
                                          colors=[(31, 119, 180), (255, 127, 14), (44, 160, 44),
                                                  (148, 103, 189), (214, 39, 40)]), static=True)
-    rec.log(STATUS_BUFFER, rr.SeriesLines(names="buffer fill (waypoints)", colors=[(140, 86, 75)]),
+    rec.log(STATUS_BUFFER, rr.SeriesLines(names=list(BUFFER_NAMES), colors=[(140, 86, 75), (127, 127, 127)]),
             static=True)
 
 

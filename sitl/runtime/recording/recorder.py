@@ -1,9 +1,12 @@
 """The recorder: a participant that streams the flight to Rerun (a file, a viewer, or both).
 
 The step path stays cheap: ``after_step`` appends one tuple of references
-(the airframe's outputs, inputs and reference tuples and a few attributes) to
-a list -- about 1.2 us, most of it the airframe building its tuples; the flags
-are derived later -- and turns the step's events, usually none, into text rows. Every batch (in
+(the airframe's outputs, inputs and reference tuples and what the vehicle
+says of itself: buffer fill and capacity, the flow-control flag, phase,
+hover, armed, saturated) to a list -- about 1.2 us, most of it the airframe
+building its tuples -- and turns the step's events, usually none, into text
+rows. Nothing is copied from the vehicle at start: a setting retuned in
+flight (buffer capacity, tolerances) is recorded as the vehicle has it. Every batch (in
 lockstep every :attr:`Recorder.lockstep_batch` steps, and in any mode at least
 once per :attr:`Recorder.flush_interval_s` of wall time) is handed over to a
 writer thread through a bounded queue. The writer converts it to numpy
@@ -12,17 +15,19 @@ entity per batch), then flushes the stream so the file on disk is never more
 than about a second behind.
 
 Every stop path finishes the file: :meth:`Recorder.close` (always called by
-``Simulation.run``) drains the queue, flushes and disconnects, which writes
-the .rrd footer; ``sitl`` turns SIGINT/SIGTERM into a clean stop, and where
-nobody handles SIGTERM (``sitl-tools fly``) the recorder installs a handler
-that stops the simulation for the time of the run. A recording made of many
+``Simulation.run``, also when the run ends by an exception) drains the queue,
+flushes and disconnects, which writes the .rrd footer. The recorder installs
+no signal handler: the command lines own the signals (``sitl`` turns
+SIGINT/SIGTERM into a clean stop, ``sitl-tools`` into an interrupt that
+unwinds through ``Simulation.run``). A recording made of many
 small batches (paced runs flush every second) is compacted when closed into
 large chunks, atomically; if the process dies first, the file as written
 holds everything up to the last flush and is still readable.
 
 Transports and tools add their own events with :meth:`Recorder.log_event`
-and :meth:`Recorder.log_error`; they find the recorder with
-:func:`find_recorder` (``sim.recorder`` once started).
+and :meth:`Recorder.log_error` through ``sim.recorder`` (the
+:class:`~sitl.runtime.participant.EventLog` the recorder sets when it
+starts; its role makes the loop start it first and close it last).
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from __future__ import annotations
 import logging
 import os
 import queue
-import signal
+import sys
 import threading
 import time
 import uuid
@@ -48,7 +53,7 @@ from sitl.runtime.recording import layout as L
 from sitl.runtime.participant import Participant, Role
 from sitl.core.vehicle import FlightPhase
 
-__all__ = ["Recorder", "find_recorder", "check_output_path", "viewer_url", "compact_rrd", "LEVELS"]
+__all__ = ["Recorder", "check_output_path", "viewer_url", "compact_rrd", "LEVELS"]
 
 log = logging.getLogger("sitl.runtime.recording")
 
@@ -106,17 +111,6 @@ def viewer_url(addr: str) -> str:
     return f"rerun+http://{host or '127.0.0.1'}:{port}/proxy"
 
 
-def find_recorder(sim) -> "Recorder | None":
-    """The recorder taking part in ``sim``, if any (for transports that log their events)."""
-    rec = getattr(sim, "recorder", None)
-    if isinstance(rec, Recorder):
-        return rec
-    for p in getattr(sim, "participants", ()):
-        if isinstance(p, Recorder):
-            return p
-    return None
-
-
 @dataclass
 class _Batch:
     rows: list
@@ -171,7 +165,6 @@ class Recorder(Participant):
         self._writer: threading.Thread | None = None
         self._active = None
         self._closed = False
-        self._sigterm_previous = None
         self._next_flush = 0.0
         self._batch_limit = self.lockstep_batch
         self._period_ns = 50 * _NS_PER_MS
@@ -189,8 +182,6 @@ class Recorder(Participant):
         self._period_ms = v.period_ms
         lockstep = getattr(sim.clock, "speedup", 0.0) == 0
         self._batch_limit = self.lockstep_batch if lockstep else 1 << 30
-        self._guidance = v.guidance
-        self._capacity = v.capacity
         self.rec = rec = rr.RecordingStream(L.APPLICATION_ID, recording_id=uuid.uuid4())
         sinks = []
         if self.spawn:
@@ -209,68 +200,49 @@ class Recorder(Participant):
         L.log_static(rec, home=v.home)
         self._writer = threading.Thread(target=self._write_loop, name="recorder", daemon=True)
         self._writer.start()
-        self._install_sigterm(sim)
         self._next_flush = time.monotonic() + self.flush_interval_s
         self._text("vehicle", v.dsp_time_ms,
                    f"recording started: robot {v.robot_id}, {v.airframe.name or 'airframe'} model, "
                    f"period {v.period_ms} ms, {'lockstep' if lockstep else 'paced'}", "INFO")
-        self._active = v.active
+        self._active, self._tuning = v.active, v.guidance
         self._record_row(v)
-
-    def _install_sigterm(self, sim) -> None:
-        if threading.current_thread() is not threading.main_thread():
-            return
-        try:
-            if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
-                self._sigterm_previous = signal.SIG_DFL
-                signal.signal(signal.SIGTERM, lambda signum, frame: sim.stop("signal SIGTERM"))
-        except (ValueError, OSError):
-            self._sigterm_previous = None
 
     def close(self, sim) -> None:
         if self._closed or self.rec is None:
             return
         self._closed = True
-        try:
-            v = self.vehicle
-            reason = getattr(sim, "stop_reason", "") or "done"
-            self._text("vehicle", v.dsp_time_ms, f"recording finished ({reason})", "INFO")
-            self._flush(final=True)
-            self._queue.put(_STOP)
-            if self._writer is not None:
-                self._writer.join()
-            rec = self.rec
-            rec.flush(timeout_sec=10.0)
-            rec.disconnect()
-            if self.path is not None and self.compact and self.batches and \
-                    self.rows_written / self.batches < _COMPACT_BELOW_ROWS:
-                try:
-                    compact_rrd(self.path)
-                except Exception:  # the file as written is complete and valid: keep it
-                    log.exception("compacting %s failed; keeping it as written", self.path)
-            if self.error is not None:
-                log.error("recording was incomplete: %s", self.error)
-        finally:
-            if self._sigterm_previous is not None:
-                try:
-                    signal.signal(signal.SIGTERM, self._sigterm_previous)
-                except (ValueError, OSError):
-                    pass
-                self._sigterm_previous = None
+        v = self.vehicle
+        reason = getattr(sim, "stop_reason", "") or _unwinding() or "done"
+        self._text("vehicle", v.dsp_time_ms, f"recording finished ({reason})", "INFO")
+        self._flush(final=True)
+        self._queue.put(_STOP)
+        if self._writer is not None:
+            self._writer.join()
+        rec = self.rec
+        rec.flush(timeout_sec=10.0)
+        rec.disconnect()
+        if self.path is not None and self.compact and self.batches and \
+                self.rows_written / self.batches < _COMPACT_BELOW_ROWS:
+            try:
+                compact_rrd(self.path)
+            except Exception:  # the file as written is complete and valid: keep it
+                log.exception("compacting %s failed; keeping it as written", self.path)
+        if self.error is not None:
+            log.error("recording was incomplete: %s", self.error)
 
     # -- the step path ------------------------------------------------------------------
     def _record_row(self, v) -> None:
-        # references only (tuples are immutable); flags derived from these in the writer
+        # references only (tuples are immutable); what the vehicle says, converted in the writer
         af = v.airframe
-        self._rows.append((v.steps, af.outputs(), af.inputs(), af.reference(), af.mode, len(v.buffer),
-                           v.phase, v.hover, v.armed, af.saturated))
+        self._rows.append((v.steps, af.outputs(), af.inputs(), af.reference(), af.mode, v.queued, v.capacity,
+                           v.may_send, v.phase, v.hover, v.armed, af.saturated))
 
     def after_step(self, sim, events) -> None:
         v = self.vehicle
         self._record_row(v)
         if events:
             self._events(v, events)
-        if v.active is not self._active:
+        if v.active is not self._active or v.guidance is not self._tuning:
             self._target(v)
         if self._pending:
             self._take_pending(v)
@@ -307,12 +279,13 @@ class Recorder(Participant):
                                             (wp.x_mm / 1e3, wp.y_mm / 1e3, wp.z_mm / 1e3), f"#{e.seq}"))
 
     def _target(self, v) -> None:
+        """The active waypoint's tolerance box, with the tolerances the vehicle flies now."""
         wp = self._active = v.active
+        g = self._tuning = v.guidance
         t_ns = v.dsp_time_ms * _NS_PER_MS
         if wp is None:
             self._targets.append((t_ns, v.steps, None))
             return
-        g = self._guidance
         hxy = (wp.acceptance_mm if wp.acceptance_mm is not None else g.tolerance_xy_mm) / 1e3
         self._targets.append((t_ns, v.steps, (wp.x_mm / 1e3, wp.y_mm / 1e3, wp.z_mm / 1e3, hxy, hxy,
                                               g.tolerance_z_mm / 1e3, f"target #{wp.seq}")))
@@ -370,18 +343,17 @@ class Recorder(Participant):
         n = len(rows)
         if n:
             # one transposition in C, then one array per group (no per-row Python loop)
-            steps_t, out_t, inp_t, ref_t, mode_t, queued_t, phase_t, hover_t, armed_t, sat_t = zip(*rows)
+            (steps_t, out_t, inp_t, ref_t, mode_t, queued_t, capacity_t, may_send_t, phase_t, hover_t, armed_t,
+             sat_t) = zip(*rows)
             steps = np.array(steps_t, dtype=np.int64)
             time_ns = steps * self._period_ns
             out = np.array(out_t, dtype=np.float64)
             inp = np.array(inp_t, dtype=np.float64)
             ref = np.array(ref_t, dtype=np.float64)
             idle = np.array([m == "idle" for m in mode_t])
-            queued = np.array(queued_t, dtype=np.float64)
-            flying = np.array([p in _FLYING for p in phase_t], dtype=np.float64)
-            flags = np.stack([queued < self._capacity, np.array(hover_t, dtype=np.float64), flying,
-                              np.array(armed_t, dtype=np.float64), np.array(sat_t, dtype=np.float64)],
-                             axis=1).astype(np.float64)
+            buffer = np.array([queued_t, capacity_t], dtype=np.float64).T
+            flying = [p in _FLYING for p in phase_t]
+            flags = np.array([may_send_t, hover_t, flying, armed_t, sat_t], dtype=np.float64).T
             idx = emit.time_indexes(time_ns, steps)
             for k, path in enumerate(L.INPUT_PATHS.values()):
                 emit.send_scalars(rec, path, idx, inp[:, k])
@@ -397,7 +369,7 @@ class Recorder(Participant):
             err[idle] = np.nan
             emit.send_scalars(rec, L.TRACKING_ERROR, idx, err)
             emit.send_scalars(rec, L.STATUS_FLAGS, idx, flags)
-            emit.send_scalars(rec, L.STATUS_BUFFER, idx, queued)
+            emit.send_scalars(rec, L.STATUS_BUFFER, idx, buffer)
             emit.send_poses(rec, idx, phys[:, 0:3], phys[:, 6], phys[:, 7], phys[:, 8])
             self._trail_last = emit.send_trail(rec, time_ns, steps, phys[:, 0:3], self._trail_last)
         if batch.waypoints:
@@ -413,6 +385,14 @@ class Recorder(Participant):
         self.rows_written += n
         if batch.flush:
             rec.flush(timeout_sec=5.0)
+
+
+def _unwinding() -> str:
+    """What is ending the run when :meth:`Recorder.close` runs while an exception unwinds it."""
+    exc = sys.exc_info()[1]
+    if exc is None:
+        return ""
+    return str(exc) if isinstance(exc, KeyboardInterrupt) and str(exc) else f"{type(exc).__name__}: {exc}"
 
 
 def _outputs_to_physical(out: np.ndarray) -> np.ndarray:
