@@ -84,20 +84,15 @@ def send_trail(rec, time_ns: np.ndarray, steps: np.ndarray, position_m: np.ndarr
         flat[0] = previous
     lengths = (ends - starts + 1) + joint
     offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
-    strips = pa.ListArray.from_arrays(pa.array(offsets), pa.FixedSizeListArray.from_arrays(pa.array(flat.ravel()), 3))
-    column = rr.ComponentColumn(rr.LineStrips3D.descriptor_strips(), _Batch(strips))
+    # built in one go with the SDK's own arrow type for the component (nullability included: the
+    # viewer ignores a column whose physical type is not exactly the SDK's)
+    strip_type = rr.components.LineStrip3DBatch._ARROW_DATATYPE
+    strips = pa.ListArray.from_arrays(
+        pa.array(offsets), pa.FixedSizeListArray.from_arrays(pa.array(flat.ravel()), type=strip_type.value_type),
+        type=strip_type)
+    column = rr.ComponentColumn(rr.LineStrips3D.descriptor_strips(), rr.components.LineStrip3DBatch(strips, strict=True))
     rec.send_columns(L.TRAIL, indexes=time_indexes(time_ns[ends], steps[ends]), columns=[column])
     return pts[-1].copy()
-
-
-class _Batch:
-    """An arrow array as a component batch (what ``ComponentColumn`` takes)."""
-
-    def __init__(self, array) -> None:
-        self._array = array
-
-    def as_arrow_array(self):
-        return self._array
 
 
 def send_text(rec, path: str, time_ns: Sequence[int], steps: Sequence[int], texts: Sequence[str],
