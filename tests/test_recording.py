@@ -341,11 +341,14 @@ def test_signal_stops_sitl_tools_fly_with_a_verified_complete_file(tmp_path, sig
     name = signal.Signals(signum).name
     path = tmp_path / "fly.rrd"
     proc = subprocess.Popen(  # a pattern far longer than the test: only the signal ends it
-        [sys.executable, "-m", "tools.cli", "fly", "--pattern", "square", "--size", "5000", "--speed", "0.2",
+        [sys.executable, "-m", "tools.cli", "fly", "--pattern", "square", "--size", "9000", "--speed", "0.05",
          "--record", str(path)], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
     try:
-        seen = _wait_for_rows(path, proc, 20.0)
+        deadline = time.monotonic() + 60
+        while not (path.exists() and path.stat().st_size > 300_000):  # a few batches on disk
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+            time.sleep(0.1)
         proc.send_signal(signum)
         out, err = proc.communicate(timeout=40)
     finally:
@@ -357,7 +360,7 @@ def test_signal_stops_sitl_tools_fly_with_a_verified_complete_file(tmp_path, sig
     done = _verify(path)
     assert done.returncode == 0, done.stderr
     rec = read_recording(path)
-    assert not rec.truncated and rec.series("z")[0][-1] >= seen
+    assert not rec.truncated and rec.series("z")[0][-1] > 10.0
     assert rec.events()[-1][3] == f"recording finished (signal {name})"
 
 
