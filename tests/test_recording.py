@@ -165,7 +165,7 @@ def test_events_scene_and_transport_events_are_recorded(flight):
     _, x = rec.series("x")
     assert len(trail) == len(x)
     np.testing.assert_allclose(trail[:, 0], x, atol=1e-5)
-    assert rec.static[L.WORLD]["ViewCoordinates:xyz"]  # FLU declared
+    assert rec.static["/"]["ViewCoordinates:xyz"]  # FLU declared for the 3D view's space
     assert rec.static[f"{L.HELICOPTER}/rotor"]
     flags = rec.scalars(L.STATUS_FLAGS)[1]
     assert flags[-1, 2] == 1.0 and flags[0, 2] == 0.0  # flying at the end, not at the start

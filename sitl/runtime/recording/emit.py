@@ -14,12 +14,10 @@ import numpy as np
 from sitl.runtime.recording import layout as L
 
 __all__ = ["time_indexes", "send_scalars", "send_poses", "send_trail", "send_text", "send_waypoints",
-           "send_targets", "TRAIL_STEPS"]
+           "send_targets", "send_helicopter_scale", "TRAIL_STEPS"]
 
 TRAIL_STEPS = 10
 """Rows per trail strip: the trail grows in strips of this many control periods (0.5 s at 50 ms)."""
-
-TRAIL_COLOR = (40, 140, 255)
 
 
 def time_indexes(time_ns: np.ndarray, steps: np.ndarray) -> list:
@@ -113,10 +111,8 @@ def send_waypoints(rec, time_ns: Sequence[int], steps: Sequence[int], positions_
     import rerun as rr
 
     pts = np.asarray(positions_m, dtype=np.float32).reshape(-1, 3)
-    n = len(pts)
-    cols = rr.Points3D.columns(positions=pts, labels=list(labels),
-                               colors=np.tile(np.array([[250, 140, 20, 255]], dtype=np.uint8), (n, 1)),
-                               radii=np.full(n, 0.12, dtype=np.float32)).partition(np.ones(n, dtype=np.int64))
+    # colour, size and label visibility are the entity's static style (layout.log_static)
+    cols = rr.Points3D.columns(positions=pts, labels=list(labels)).partition(np.ones(len(pts), dtype=np.int64))
     rec.send_columns(L.WAYPOINTS, indexes=time_indexes(np.asarray(time_ns), np.asarray(steps)), columns=cols)
 
 
@@ -138,10 +134,24 @@ def send_targets(rec, time_ns: Sequence[int], steps: Sequence[int],
         halves.append((hx, hy, hz))
         labels.append(label)
         lengths.append(1)
-    n = len(centers)
-    cols = rr.Boxes3D.columns(
+    cols = rr.Boxes3D.columns(  # colour and line width: the entity's static style
         centers=np.asarray(centers, dtype=np.float32).reshape(-1, 3),
         half_sizes=np.asarray(halves, dtype=np.float32).reshape(-1, 3),
-        labels=labels, colors=np.tile(np.array([[250, 60, 60, 255]], dtype=np.uint8), (n, 1)),
+        labels=labels,
     ).partition(lengths)
     rec.send_columns(L.TARGET, indexes=time_indexes(np.asarray(time_ns), np.asarray(steps)), columns=cols)
+
+
+def send_helicopter_scale(rec, time_ns: int, step: int, scale: float) -> None:
+    """The helicopter's drawing scale from this time on.
+
+    Logged on each part of the drawing (their own transforms, in the body frame), not on
+    ``/world/helicopter``: a Transform3D row there without a translation would put the
+    helicopter back at the origin (the viewer resolves a transform row as a whole).
+    """
+    import rerun as rr
+
+    idx = time_indexes(np.array([time_ns]), np.array([step]))
+    for part in L.HELICOPTER_PARTS:
+        rec.send_columns(f"{L.HELICOPTER}/{part}", indexes=idx,
+                         columns=rr.Transform3D.columns(scale=np.full((1, 3), scale, dtype=np.float32)))

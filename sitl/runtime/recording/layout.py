@@ -31,16 +31,24 @@ Time series (one row per control period; this module's choice)
     ``/status/buffer``        [queued, capacity]: waypoints in the DSP buffer and how many it holds
                               (both as the vehicle has them that step: capacity can be retuned)
 
-3D scene (``/world``, view coordinates FLU: x North = forward, y West = left, z Up; metres)
+3D scene (``/world``; view coordinates, on ``/``, FLU: x North = forward, y West = left, z Up; metres)
     ``/world/helicopter``          Transform3D each control period (translation, and the
                                    rotation Rz(Bz) Ry(By) Rx(Bx) as a quaternion)
-    ``/world/helicopter/{fuselage,rotor,tail,skids,nose}``  static geometry in the body frame
+    ``/world/helicopter/{fuselage,rotor,tail,skids,nose}``  static geometry in the body frame; each
+                                   part's own Transform3D ``scale`` grows with the mission's extent
+                                   (from 30 m on) so the attitude stays readable
     ``/world/trail``               LineStrips3D, one short strip per ~0.5 s of flight appended
-                                   (shown with an infinite-past visible time range)
+                                   (shown with an infinite-past visible time range), TRAIL_COLOR
     ``/world/home``                static point at the origin, labelled with its coordinates
-    ``/world/waypoints``           Points3D: one row per waypoint received, at that time (labels
-                                   ``#seq``); the blueprint shows the whole history
-    ``/world/target``              Boxes3D: the active waypoint's tolerance box (empty: none)
+    ``/world/waypoints``           Points3D: one row per waypoint received, at that time, small
+                                   markers (labels ``#seq`` on hover, not drawn: a mission of
+                                   hundreds would bury the view); the blueprint shows the history
+    ``/world/target``              Boxes3D: the active waypoint's tolerance box, labelled
+                                   ``target #seq`` (empty: none)
+    Room reserved for the environment and fleets: ``/world/wind`` (Arrows3D), ``/world/estimate``
+    (the vehicle's estimated position, Points3D), ``/events/faults`` (TextLog); a fleet puts each
+    vehicle's whole tree under :func:`vehicle_root` (``/vehicles/<id>``) and draws it in
+    ``VEHICLE_COLORS[k]``. The blueprint's 3D view shows every spatial entity of the recording.
 
 Events (TextLog with levels)
     ``/events/vehicle``     the vehicle's events: waypoints accepted / started / reached /
@@ -52,6 +60,7 @@ Events (TextLog with levels)
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -63,6 +72,8 @@ __all__ = [
     "STATUS_FLAGS", "STATUS_BUFFER", "FLAG_NAMES", "BUFFER_NAMES", "TRACKING_NAMES",
     "WORLD", "HELICOPTER", "TRAIL", "HOME", "WAYPOINTS", "TARGET", "EVENTS",
     "event_path", "quaternions", "log_static", "blueprint", "APPLICATION_ID",
+    "INPUT_LABELS", "TRAIL_COLOR", "VEHICLE_COLORS", "WIND", "ESTIMATE", "FAULTS", "vehicle_root",
+    "SceneFrame", "helicopter_scale",
 ]
 
 APPLICATION_ID = "hero-sitl"
@@ -71,6 +82,8 @@ TIMELINE = "sim_time"
 STEP_TIMELINE = "step"
 
 INPUT_PATHS = {name: f"/inputs/{name}" for name in INPUT_NAMES}
+INPUT_LABELS = {"spc": "collective", "spx": "cyclic x", "spy": "cyclic y", "sph": "tail rotor", "sth": "throttle"}
+"""What each of the five inputs is, for legends and axis labels."""
 OUTPUT_PATHS = {name: f"/outputs/{name}" for name in OUTPUT_NAMES}
 SERIES_PATHS = {**INPUT_PATHS, **OUTPUT_PATHS}
 """Variable name -> entity path, for the 18 series of the contract."""
@@ -93,11 +106,66 @@ BUFFER_NAMES = ("buffer queued (waypoints)", "buffer capacity (waypoints)")
 
 WORLD = "/world"
 HELICOPTER = "/world/helicopter"
+HELICOPTER_PARTS = ("fuselage", "rotor", "tail", "skids", "nose")
 TRAIL = "/world/trail"
 HOME = "/world/home"
 WAYPOINTS = "/world/waypoints"
 TARGET = "/world/target"
+WIND = "/world/wind"
+ESTIMATE = "/world/estimate"
 EVENTS = "/events"
+FAULTS = "/events/faults"
+
+TRAIL_COLOR = (230, 40, 200)
+"""The trail's colour (a magenta no other part of the layout or the viewer's UI uses)."""
+VEHICLE_COLORS = ((230, 40, 200), (20, 190, 230), (250, 170, 20), (120, 220, 60), (240, 80, 60),
+                  (160, 120, 255), (250, 230, 60), (40, 220, 170))
+"""One colour per vehicle of a fleet (the first is the single vehicle's trail colour)."""
+WAYPOINT_COLOR = (250, 140, 20)
+TARGET_COLOR = (250, 60, 60)
+_UI = -1.0
+"""Radii below 0 are screen sizes in UI points (Rerun's convention): markers stay small at any zoom."""
+
+
+def vehicle_root(vehicle_id: int | None) -> str:
+    """Where a vehicle's entities live: ``""`` for the single vehicle, ``/vehicles/<id>`` in a fleet."""
+    return "" if vehicle_id is None else f"/vehicles/{int(vehicle_id)}"
+
+
+@dataclass(frozen=True)
+class SceneFrame:
+    """The box (m, model frame) the 3D view opens on: home, the take-off column and the mission."""
+
+    lo: tuple[float, float, float]
+    hi: tuple[float, float, float]
+
+    MIN_SIZE_M = 8.0
+
+    @classmethod
+    def around(cls, points, margin: float = 0.15) -> "SceneFrame":
+        """The bounding box of ``points`` (N, 3) m, always including home, grown by ``margin``."""
+        p = np.vstack([np.zeros((1, 3)), np.asarray(points, dtype=np.float64).reshape(-1, 3)])
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        pad = margin * max(float(np.max(hi - lo)), cls.MIN_SIZE_M)
+        return cls(tuple(float(v) for v in lo - pad), tuple(float(v) for v in hi + pad))
+
+    def covers(self, point) -> bool:
+        return all(lo <= v <= hi for lo, v, hi in zip(self.lo, point, self.hi))
+
+    @property
+    def size_m(self) -> float:
+        return max(max(h - l for l, h in zip(self.lo, self.hi)), self.MIN_SIZE_M)
+
+    def eye(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """(eye position, look target): from the south, above, the whole box in view, North up-screen."""
+        cx, cy, cz = ((l + h) / 2 for l, h in zip(self.lo, self.hi))
+        s = self.size_m
+        return (cx - 0.8 * s, cy - 0.3 * s, cz + 0.6 * s), (cx, cy, cz)
+
+
+def helicopter_scale(frame: SceneFrame) -> float:
+    """How much larger than life the helicopter is drawn (1 up to a 30 m scene, then with it)."""
+    return max(1.0, frame.size_m / 30.0)
 
 
 def event_path(source: str) -> str:
@@ -149,7 +217,7 @@ def log_static(rec, *, home=None, rotor_radius_m: float = 0.9) -> None:
     """The static part of the layout: view coordinates, helicopter drawing, home, series styles."""
     import rerun as rr
 
-    rec.log(WORLD, rr.ViewCoordinates.FLU, static=True)
+    rec.log("/", rr.ViewCoordinates.FLU, static=True)  # the 3D view's space is the root (fleets beside /world)
     # A MARVIN-sized helicopter (rotor 1.8 m), drawn in its body frame.
     rec.log(f"{HELICOPTER}/fuselage", rr.Ellipsoids3D(
         centers=[[0.05, 0.0, 0.0]], half_sizes=[[0.45, 0.16, 0.2]], colors=[(230, 180, 40)],
@@ -171,14 +239,19 @@ def log_static(rec, *, home=None, rotor_radius_m: float = 0.9) -> None:
     rec.log(f"{HELICOPTER}/nose", rr.Arrows3D(
         origins=[[0.5, 0.0, 0.0]], vectors=[[0.5, 0.0, 0.0]], colors=[(220, 30, 30)], radii=0.03),
         static=True)
-    rec.log(TRAIL, rr.LineStrips3D.from_fields(colors=[(40, 140, 255)], radii=[0.03]), static=True)
+    rec.log(TRAIL, rr.LineStrips3D.from_fields(colors=[TRAIL_COLOR], radii=[2.0 * _UI]), static=True)
+    rec.log(WAYPOINTS, rr.Points3D.from_fields(colors=[WAYPOINT_COLOR], radii=[3.0 * _UI], show_labels=False),
+            static=True)
+    rec.log(TARGET, rr.Boxes3D.from_fields(colors=[TARGET_COLOR], radii=[1.5 * _UI], show_labels=True),
+            static=True)
     label = "home"
     if home is not None:
         label = f"home {home.lat_deg:.7f}, {home.lon_deg:.7f}, {home.alt_m:g} m"
-    rec.log(HOME, rr.Points3D([[0.0, 0.0, 0.0]], radii=0.15, colors=[(20, 180, 60)], labels=[label]),
+    rec.log(HOME, rr.Points3D([[0.0, 0.0, 0.0]], radii=5.0 * _UI, colors=[(20, 180, 60)], labels=[label]),
             static=True)
     for name, path in SERIES_PATHS.items():
-        rec.log(path, rr.SeriesLines(names=f"{name} ({UNITS[name]})", colors=[_COLORS[name]]), static=True)
+        what = f"{INPUT_LABELS[name]} {name}" if name in INPUT_LABELS else name
+        rec.log(path, rr.SeriesLines(names=f"{what} ({UNITS[name]})", colors=[_COLORS[name]]), static=True)
     rec.log(REFERENCE_POSITION, rr.SeriesLines(names=["x^h (m)", "y^h (m)", "z^h (m)"],
                                                colors=[(31, 119, 180, 140), (255, 127, 14, 140),
                                                        (44, 160, 44, 140)], widths=1.0), static=True)
@@ -197,31 +270,52 @@ def log_static(rec, *, home=None, rotor_radius_m: float = 0.9) -> None:
             static=True)
 
 
-def blueprint():
-    """The viewer layout, like the source's figures: the 3D view beside inputs, positions,
-    attitudes and rotor speed; velocities, rates, tracking and status in tabs; the events below."""
+def blueprint(frame: SceneFrame | None = None):
+    """The viewer layout, like the source's figures: the 3D view (opened on ``frame``: from the
+    south, above, the whole mission in view) over the events, beside inputs and positions,
+    and attitudes, velocities, rates, rotor speed, tracking and status in tabs (room for every
+    legend entry). The ``sim_time``
+    timeline is active and follows the data (a finished file opens at its end: every plot full)."""
     import rerun.blueprint as rrb
 
-    def series(name, paths):
-        return rrb.TimeSeriesView(name=name, origin="/", contents=[f"+ {p}" for p in paths])
+    frame = frame or SceneFrame.around(np.zeros((0, 3)))
 
-    trail_history = rrb.VisibleTimeRanges([rrb.VisibleTimeRange(
-        TIMELINE, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()),
-        rrb.VisibleTimeRange(
-        STEP_TIMELINE, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())])
-    scene = rrb.Spatial3DView(name="Flight (x North, y West, z Up; m)", origin=WORLD,
-                              overrides={TRAIL: trail_history, WAYPOINTS: trail_history})
+    def series(name, paths, legend=rrb.Corner2D.RightTop):
+        return rrb.TimeSeriesView(name=name, origin="/", contents=[f"+ {p}" for p in paths],
+                                  plot_legend=rrb.PlotLegend(legend, visible=True))
+
+    history = rrb.VisibleTimeRanges([rrb.VisibleTimeRange(
+        timeline, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
+        for timeline in (TIMELINE, STEP_TIMELINE)])
+    eye, target = frame.eye()
+    scene = rrb.Spatial3DView(
+        name="Flight (x North, y West, z Up; m)", origin="/",
+        contents=["+ /world/**", "+ /vehicles/**"],
+        overrides={TRAIL: history, WAYPOINTS: history},
+        eye_controls=rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=eye, look_target=target,
+                                       eye_up=(0.0, 0.0, 1.0)),
+        line_grid=rrb.LineGrid3D(visible=True, spacing=_grid_spacing(frame.size_m)))
     left = rrb.Vertical(scene, rrb.TextLogView(name="Events", origin=EVENTS), row_shares=[3, 1])
     right = rrb.Vertical(
-        series("Inputs (servo units)", INPUT_PATHS.values()),
+        series("Inputs (servo units)", INPUT_PATHS.values(), rrb.Corner2D.LeftTop),
         series("Positions (m)", [OUTPUT_PATHS[n] for n in ("x", "y", "z")] + [REFERENCE_POSITION]),
-        series("Attitudes (rad)", [OUTPUT_PATHS[n] for n in ("Bx", "By", "Bz")] + [REFERENCE_YAW]),
-        series("Rotor (rpm)", [OUTPUT_PATHS["Wr"]]),
         rrb.Tabs(
+            series("Attitudes (rad)", [OUTPUT_PATHS[n] for n in ("Bx", "By", "Bz")] + [REFERENCE_YAW]),
             series("Velocities (m/s)", [OUTPUT_PATHS[n] for n in ("vx", "vy", "vz")] + [REFERENCE_VELOCITY]),
             series("Angular rates (rad/s)", [OUTPUT_PATHS[n] for n in ("Wx", "Wy", "Wz")]),
+            series("Rotor (rpm)", [OUTPUT_PATHS["Wr"]]),
             series("Tracking error (m)", [TRACKING_ERROR]),
             series("Status", [STATUS_FLAGS, STATUS_BUFFER]),
         ),
     )
-    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[1, 1]), collapse_panels=False)
+    # the side panels (blueprint tree, selection) start collapsed: the views get the room
+    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[1.1, 1]),
+                         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(timeline=TIMELINE, play_state="following", state="collapsed"))
+
+
+def _grid_spacing(size_m: float) -> float:
+    """A round grid spacing giving about ten lines across the scene."""
+    raw = size_m / 10.0
+    base = 10.0 ** math.floor(math.log10(raw))
+    return next(m * base for m in (1.0, 2.0, 5.0, 10.0) if m * base >= raw)

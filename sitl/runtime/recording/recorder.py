@@ -117,6 +117,7 @@ class _Batch:
     texts: dict = field(default_factory=dict)      # source -> [(time_ns, step, text, level)]
     targets: list = field(default_factory=list)    # [(time_ns, step, box | None)]
     waypoints: list = field(default_factory=list)  # new ones: [(time_ns, step, position m, label)]
+    frame: "L.SceneFrame | None" = None            # the mission outgrew the 3D view's frame: this one now
     flush: bool = False
 
 
@@ -171,6 +172,11 @@ class Recorder(Participant):
         self._period_ms = 50
         self._trail_last = None
         self._last_stream_flush = 0.0
+        self.frame: L.SceneFrame | None = None
+        """What the 3D view is framed on: home, the take-off column and every waypoint received."""
+        self._extent: np.ndarray | None = None   # (2, 3) m: lo and hi of those points
+        self._reframe = False
+        self._scale = 1.0  # the helicopter drawing's scale last sent
 
     # -- lifecycle ----------------------------------------------------------------
     def start(self, sim) -> None:
@@ -182,6 +188,8 @@ class Recorder(Participant):
         self._period_ms = v.period_ms
         lockstep = getattr(sim.clock, "speedup", 0.0) == 0
         self._batch_limit = self.lockstep_batch if lockstep else 1 << 30
+        self._extent = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, v.takeoff_height_mm / 1e3]])
+        self.frame = L.SceneFrame.around(self._extent)
         self.rec = rec = rr.RecordingStream(L.APPLICATION_ID, recording_id=uuid.uuid4())
         sinks = []
         if self.spawn:
@@ -192,7 +200,7 @@ class Recorder(Participant):
         if self.path is not None:
             sinks.append(rr.FileSink(str(self.path)))
         try:
-            rec.set_sinks(*sinks, default_blueprint=L.blueprint())
+            rec.set_sinks(*sinks, default_blueprint=L.blueprint(self.frame))
         except Exception as exc:  # a refused sink is the user's input (address, path)
             raise UserError(f"recording: {exc}") from None
         if self.recording_name:
@@ -254,6 +262,9 @@ class Recorder(Participant):
             self._take_pending(self.vehicle)
         batch = _Batch(self._rows, self._texts, self._targets)
         batch.waypoints, self._new_waypoints = self._new_waypoints, []
+        if self._reframe:
+            self._reframe = False
+            self.frame = batch.frame = L.SceneFrame.around(self._extent, margin=0.3)
         now = time.monotonic()
         batch.flush = final or now - self._last_stream_flush >= self.flush_interval_s * 0.5
         if batch.flush:
@@ -275,8 +286,12 @@ class Recorder(Participant):
             self._text("vehicle", e.time_ms, text, level)
             if isinstance(e, ev.WaypointAccepted):
                 wp = e.waypoint
-                self._new_waypoints.append((e.time_ms * _NS_PER_MS, step,
-                                            (wp.x_mm / 1e3, wp.y_mm / 1e3, wp.z_mm / 1e3), f"#{e.seq}"))
+                p = (wp.x_mm / 1e3, wp.y_mm / 1e3, wp.z_mm / 1e3)
+                self._new_waypoints.append((e.time_ms * _NS_PER_MS, step, p, f"#{e.seq}"))
+                if not self.frame.covers(p):
+                    np.minimum(self._extent[0], p, out=self._extent[0])
+                    np.maximum(self._extent[1], p, out=self._extent[1])
+                    self._reframe = True
 
     def _target(self, v) -> None:
         """The active waypoint's tolerance box, with the tolerances the vehicle flies now."""
@@ -375,6 +390,13 @@ class Recorder(Participant):
         if batch.waypoints:
             t_ns, steps_w, positions, labels = zip(*batch.waypoints)
             emit.send_waypoints(rec, t_ns, steps_w, np.asarray(positions), labels)
+        if batch.frame is not None:
+            rec.send_blueprint(L.blueprint(batch.frame), make_active=True, make_default=True)
+            scale = L.helicopter_scale(batch.frame)
+            if scale != self._scale:
+                self._scale = scale
+                last = rows[-1][0] if n else self.vehicle.steps
+                emit.send_helicopter_scale(rec, last * self._period_ns, last, scale)
         if batch.targets:
             emit.send_targets(rec, [t[0] for t in batch.targets], [t[1] for t in batch.targets],
                               [t[2] for t in batch.targets])
@@ -434,8 +456,9 @@ def _describe_event(e) -> tuple[str, str]:
     return repr(e), "INFO"
 
 
-def compact_rrd(path: str | os.PathLike) -> None:
-    """Rewrite a finished recording in large chunks (atomically, with the layout's blueprint)."""
+def compact_rrd(path: str | os.PathLike, frame: "L.SceneFrame | None" = None) -> None:
+    """Rewrite a finished recording in large chunks (atomically, with the layout's blueprint
+    framed on ``frame``)."""
     import rerun as rr
     from rerun.chunk import RrdReader
 
@@ -447,7 +470,7 @@ def compact_rrd(path: str | os.PathLike) -> None:
     tmp = path.with_name(path.name + ".compacting")
     rec = rr.RecordingStream(entry.application_id, recording_id=entry.recording_id, send_properties=False)
     try:
-        rec.save(str(tmp), default_blueprint=L.blueprint())
+        rec.save(str(tmp), default_blueprint=L.blueprint(frame))
         rec.send_chunks(store)
         rec.flush(timeout_sec=60.0)
     finally:
