@@ -3,6 +3,7 @@
     sitl --transport dsp --port /dev/pts/2
     sitl --transport dsp --port pty            # creates a pseudo-terminal, prints its path
     sitl --transport mavlink udp:14550
+    sitl --count 3 --transport mavlink udpin:127.0.0.1:14540   # three vehicles, on 14540..14542
 
 Exit status: 0 after a clean stop (duration reached, ``q``, Ctrl+C,
 SIGTERM), 2 for a usage or configuration error (the message names the
@@ -68,6 +69,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"home latitude, longitude (deg) and altitude (m); default {DEFAULT_HOME}")
     parser.add_argument("--heading", type=_finite, default=0.0, metavar="RAD",
                         help="initial heading, rad from North, counter-clockwise")
+    fleet = parser.add_argument_group("fleet")
+    fleet.add_argument("--count", type=int, metavar="N",
+                       help="fly N vehicles on one clock, robot ids --id, --id+1, ... (default 1)")
+    fleet.add_argument("--spacing", type=_finite, metavar="M",
+                       help="their homes lie M metres apart on a line towards the East (default 10)")
     add_vehicle_args(parser)
     parser.add_argument("--speedup", type=_finite, metavar="X",
                         help="pace relative to real time (default 1; 0 = lockstep, as fast as possible)")
@@ -118,6 +124,10 @@ def config_from_args(args: argparse.Namespace) -> Config:
                                    ("connect", getattr(args, "rerun_connect", None))) if v is not None}
     if recording:
         config = config.override("recording", **recording)
+    fleet = {k: v for k, v in (("count", getattr(args, "count", None)),
+                               ("spacing_m", getattr(args, "spacing", None))) if v is not None}
+    if fleet:
+        config = config.override("fleet", **fleet)
     return config
 
 
@@ -174,6 +184,9 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if not 1 <= args.id <= 255:
             raise UserError(f"--id {args.id}: a robot id is 1..255")
+        if args.id + config.fleet.count - 1 > 255:
+            raise UserError(f"--id {args.id} with --count {config.fleet.count}: robot ids would reach "
+                            f"{args.id + config.fleet.count - 1}; a robot id is 1..255")
         if args.endpoints and args.transport != "mavlink":
             raise UserError(f"endpoints {args.endpoints} are only for --transport mavlink")
         home = home_from_args(args)
@@ -187,6 +200,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
+    if config.fleet.count > 1:
+        from sitl.runtime.fleet_cli import run_fleet
+
+        return run_fleet(args, config, home, gain_table_from_args(args, config))
     from sitl.runtime.clock import make_clock
     from sitl.runtime.console import Console
     from sitl.runtime.simulation import Simulation, build_vehicle

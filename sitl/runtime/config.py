@@ -13,6 +13,7 @@ them all)::
     [control]      ControlParams: q, r, kappa
     [guidance]     GuidanceParams: tolerances, speed cap, take-off height, ...
     [disturbance]  DisturbanceParams: gusts and sensor noise
+    [fleet]        FleetSettings: vehicle count, home spacing or list, separation distances
 
 A bad section, key or value raises :class:`ConfigError` whose message names
 the key, the value and what is allowed; the command line turns it into exit
@@ -33,7 +34,7 @@ from model.params import ControlParams, DisturbanceParams, GuidanceParams, Helic
 from sitl.core.vehicle import VehicleConfig
 
 __all__ = ["ConfigError", "SimSettings", "SerialSettings", "MavlinkSettings", "RecordingSettings", "Config",
-           "load_config", "to_toml", "DEFAULT_HOME", "DEFAULT_MAVLINK_ENDPOINT"]
+           "FleetSettings", "load_config", "to_toml", "DEFAULT_HOME", "DEFAULT_MAVLINK_ENDPOINT"]
 
 DEFAULT_HOME = (37.4106, -6.0023, 0.0)
 """Home when none is given: latitude, longitude (deg), altitude (m) -- the protocol's test vectors' site."""
@@ -117,6 +118,41 @@ class RecordingSettings:
 
 
 @dataclass(frozen=True)
+class FleetSettings:
+    """Several vehicles on one clock (``sitl --count N``).
+
+    ``count``: vehicles (robot ids ``--id``, ``--id`` + 1, ...); ``spacing_m``: their homes
+    lie on a line towards the East, this far apart, starting at ``--home``; ``homes``: or
+    listed explicitly as ``[lat, lon, alt, lat, lon, alt, ...]`` (deg, deg, m), one triple per
+    vehicle; ``near_miss_m`` and ``collision_m``: rotor-hub distances below which two vehicles
+    are a near miss and a collision (the default collision distance is MARVIN's rotor
+    diameter, 1.8 m: the discs touch).
+    """
+
+    count: int = 1
+    spacing_m: float = 10.0
+    homes: tuple[float, ...] = ()
+    near_miss_m: float = 5.0
+    collision_m: float = 1.8
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.count <= 255:
+            raise ValueError(f"count must be 1..255 vehicles, got {self.count!r}")
+        if not (math.isfinite(self.spacing_m) and self.spacing_m >= 0):
+            raise ValueError(f"spacing_m must be a finite distance >= 0, got {self.spacing_m!r}")
+        if self.homes:
+            if len(self.homes) != 3 * self.count:
+                raise ValueError(f"homes must list {self.count} [lat, lon, alt] triples "
+                                 f"({3 * self.count} numbers) for count = {self.count}, got {len(self.homes)}")
+            if not all(math.isfinite(v) for v in self.homes):
+                raise ValueError(f"homes must be finite numbers, got {self.homes!r}")
+        if not (math.isfinite(self.collision_m) and self.collision_m > 0):
+            raise ValueError(f"collision_m must be > 0, got {self.collision_m!r}")
+        if not (math.isfinite(self.near_miss_m) and self.near_miss_m >= self.collision_m):
+            raise ValueError(f"near_miss_m must be >= collision_m ({self.collision_m:g}), got {self.near_miss_m!r}")
+
+
+@dataclass(frozen=True)
 class Config:
     """Everything the simulator is configured with."""
 
@@ -129,6 +165,7 @@ class Config:
     control: ControlParams = field(default_factory=ControlParams)
     guidance: GuidanceParams = field(default_factory=GuidanceParams)
     disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
+    fleet: FleetSettings = field(default_factory=FleetSettings)
 
     @property
     def period_s(self) -> float:

@@ -1,0 +1,214 @@
+"""Fleets in one process: members fly as they would alone, separation events, one recording, the CLI.
+
+In-process fleets run in lockstep; the ``sitl --count`` tests run the real
+process behind real ptys and UDP sockets with real clients (the Bridge tool,
+pymavlink, MAVSDK).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fleet_support import SITL, Process, free_udp_ports
+from model.units import Home
+from sitl.core.events import ErrorInjected
+from sitl.core.separation import Collision, NearMiss
+from sitl.core.vehicle import Waypoint
+from sitl.runtime.config import Config, FleetSettings, MavlinkSettings, SerialSettings
+from sitl.runtime.fleet import CRASH_ERROR, Fleet, build_fleet, fleet_homes
+from sitl.runtime.fleet_cli import vehicle_mavlink_settings, vehicle_serial_settings
+from sitl.runtime.participant import Participant, UserError
+from sitl.runtime.separation import EncounterKind, SeparationMonitor
+from sitl.runtime.simulation import Simulation, build_vehicle
+
+BASE = Home(37.4106, -6.0023, 12.0)
+
+
+class Script(Participant):
+    """Takes off at once and queues ``waypoints`` (model frame mm of its own vehicle); keeps the events."""
+
+    name = "script"
+
+    def __init__(self, waypoints=()):
+        self.waypoints = list(waypoints)
+        self.events = []
+        self.positions = []
+
+    def start(self, sim):
+        sim.vehicle.take_off()
+        for wp in self.waypoints:
+            sim.vehicle.push_waypoint(wp)
+
+    def after_step(self, sim, events):
+        self.events.extend(events)
+        self.positions.append(sim.vehicle.airframe.outputs())
+
+
+def _config(count, spacing, **fleet):
+    config = Config().override("fleet", count=count, spacing_m=spacing, **fleet)
+    return config.override("disturbance", gust_mm_s2=400.0, position_noise_mm=20.0)  # the seeds matter
+
+
+def test_homes_are_spread_towards_the_east_or_listed():
+    homes = fleet_homes(FleetSettings(count=3, spacing_m=20.0), BASE)
+    assert homes[0] == BASE
+    for k, h in enumerate(homes):
+        x, y, z = BASE.to_model(h.lat_deg, h.lon_deg, 0.0)
+        assert (x, -y / 1e3, h.alt_m) == (pytest.approx(0.0, abs=1e-6), pytest.approx(20.0 * k), BASE.alt_m)
+    listed = FleetSettings(count=2, homes=(37.0, -6.0, 1.0, 37.001, -6.0, 2.0))
+    assert fleet_homes(listed, BASE) == [Home(37.0, -6.0, 1.0), Home(37.001, -6.0, 2.0)]
+    with pytest.raises(ValueError, match="homes must list 2"):
+        FleetSettings(count=2, homes=(37.0, -6.0, 1.0))
+    with pytest.raises(ValueError, match="near_miss_m must be >= collision_m"):
+        FleetSettings(near_miss_m=1.0, collision_m=2.0)
+
+
+def test_each_member_flies_exactly_as_it_would_alone():
+    config = _config(3, 30.0)
+    legs = [[Waypoint(8000.0, 0.0, 3000.0, 0.0)], [Waypoint(0.0, 6000.0, 4000.0, 0.0)],
+            [Waypoint(-5000.0, -5000.0, 3000.0, 0.0)]]
+    members = build_fleet(config, base_home=BASE, first_id=7)
+    scripts = [Script(w) for w in legs]
+    report = Fleet(members, None, [[s] for s in scripts], duration_s=20.0).run()
+    assert report.steps == 400
+    assert [m.robot_id for m in members] == [7, 8, 9]
+    for k, (member, script) in enumerate(zip(members, scripts)):
+        alone_cfg = config.override("sim", seed=config.sim.seed + k)
+        alone = build_vehicle(alone_cfg, home=member.vehicle.home, robot_id=7 + k)
+        solo = Script(legs[k])
+        Simulation(alone, None, [solo], duration_s=20.0).run()
+        assert solo.positions == script.positions  # bit for bit
+        assert [type(e) for e in solo.events] == [type(e) for e in script.events]
+        assert not any(isinstance(e, (NearMiss, Collision)) for e in script.events)
+    # and the seeds differ between members: their gusts are not the same
+    assert scripts[0].positions[100][3] != scripts[2].positions[100][3]
+
+
+def test_separation_monitor_is_edge_triggered_with_hysteresis():
+    mon = SeparationMonitor(3, near_miss_m=5.0, collision_m=1.8)
+    still = np.zeros((3, 3))
+    far = np.array([[0.0, 0, 0], [100, 0, 0], [200, 0, 0]])
+    assert mon.update(far, still) == []
+    near = far.copy()
+    near[1] = (4.0, 0, 0)
+    (e,) = mon.update(near, still)
+    assert (e.kind, e.a, e.b, e.distance_m) == (EncounterKind.NEAR_MISS, 0, 1, pytest.approx(4.0))
+    assert mon.update(near, still) == []                      # still near: said once
+    near[1] = (5.5, 0, 0)
+    assert mon.update(near, still) == []                      # within the hysteresis band: not re-armed
+    near[1] = (4.5, 0, 0)
+    assert mon.update(near, still) == []
+    near[1] = (6.5, 0, 0)
+    assert mon.update(near, still) == []                      # beyond 1.2 x 5 m: re-armed
+    near[1] = (4.9, 0, 0)
+    assert [x.kind for x in mon.update(near, still)] == [EncounterKind.NEAR_MISS]
+    vel = np.array([[0.0, 0, 0], [-2.0, 0, 0], [0, 0, 0]])
+    near[1] = (1.0, 0, 0)
+    (c,) = mon.update(near, vel)
+    assert c.kind is EncounterKind.COLLISION and c.closing_speed_m_s == pytest.approx(2.0)
+    assert mon.update(near, vel) == []                        # a collision is reported once per pair
+    assert mon.min_separation_m.tolist() == [pytest.approx(1.0), pytest.approx(1.0), pytest.approx(100.0)]  # 2: 100 m from 1 at first
+
+
+def test_a_vehicle_flown_into_another_gives_a_near_miss_then_a_collision_on_both(tmp_path):
+    from sitl.runtime.fleet_recording import FleetRecorder, MIN_SEPARATION, SEPARATION_EVENTS
+    from sitl.runtime.recording import read_recording
+
+    config = Config().override("fleet", count=2, spacing_m=12.0)
+    members = build_fleet(config, base_home=BASE)
+    # robot 1 flies East to robot 2's hover point (12 m East = model y -12000 mm); robot 2 hovers there
+    scripts = [Script([Waypoint(0.0, -12_000.0, 3000.0, 0.0, speed_mm_s=1000.0)]), Script()]
+    recorder = FleetRecorder(tmp_path / "fleet.rrd")
+    Fleet(members, None, [[s] for s in scripts], [recorder], duration_s=40.0).run()
+    for me, other, script in ((1, 2, scripts[0]), (2, 1, scripts[1])):
+        near = [e for e in script.events if isinstance(e, NearMiss)]
+        hits = [e for e in script.events if isinstance(e, Collision)]
+        crash = [e for e in script.events if isinstance(e, ErrorInjected) and e.code == CRASH_ERROR]
+        assert len(near) == 1 and len(hits) == 1 and len(crash) == 1, script.events
+        assert near[0].other_id == other and hits[0].other_id == other
+        assert near[0].time_ms < hits[0].time_ms == crash[0].time_ms
+        assert hits[0].distance_m < 1.8 < near[0].distance_m < 5.0
+        assert crash[0].detail == round(hits[0].closing_speed_m_s * 100) > 0
+    rec = read_recording(tmp_path / "fleet.rrd")
+    texts = [text for _, _, level, text in rec.events("separation")]
+    assert any(t.startswith("near miss: robots 1 and 2") for t in texts)
+    assert any(t.startswith("collision: robots 1 and 2") for t in texts)
+    t, mins = rec.scalars(MIN_SEPARATION)
+    assert mins[0] == pytest.approx(12.0, abs=1e-6) and mins.min() < 1.8
+    for rid in (1, 2):
+        t, out = rec.scalars(f"/vehicles/{rid}/outputs")
+        assert out.shape == (801, 13)
+        assert rec.has(f"/world/vehicles/{rid}", "Transform3D:translation")
+        assert f"/vehicles/{rid}/events/vehicle" in rec.entities()
+    t1, out1 = rec.scalars("/vehicles/1/outputs")
+    pos = rec.temporal["/world/vehicles/1"]["Transform3D:translation"].values
+    # the 3D view is the common frame: robot 1's own frame is the first home's
+    np.testing.assert_allclose(np.asarray(pos[-1]).ravel(), out1[-1, 0:3], atol=1e-4)
+    pos2 = np.asarray(rec.temporal["/world/vehicles/2"]["Transform3D:translation"].values[0]).ravel()
+    np.testing.assert_allclose(pos2, [0.0, -12.0, 0.0], atol=1e-4)
+    assert SEPARATION_EVENTS == "/events/separation"
+
+
+def test_per_vehicle_mavlink_settings_follow_px4_and_ardupilot():
+    s = MavlinkSettings(endpoints=("udp:127.0.0.1:14550", "udpin:0.0.0.0:14540", "tcpin:127.0.0.1:5760",
+                                   "udpin:127.0.0.1:0", "tcp:127.0.0.1:5000"))
+    assert vehicle_mavlink_settings(s, 2).endpoints == (
+        "udpout:127.0.0.1:14550", "udpin:0.0.0.0:14542", "tcpin:127.0.0.1:5762", "udpin:127.0.0.1:0",
+        "tcpout:127.0.0.1:5000")
+    with pytest.raises(UserError, match="serial device cannot be shared"):
+        vehicle_mavlink_settings(MavlinkSettings(endpoints=("/dev/ttyUSB0:57600",)), 1)
+    with pytest.raises(UserError, match="port 65536"):
+        vehicle_mavlink_settings(MavlinkSettings(endpoints=("udpin:127.0.0.1:65535",)), 1)
+    with pytest.raises(UserError, match="use --port pty"):
+        vehicle_serial_settings(SerialSettings(port="/dev/ttyUSB0"), 0)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--count", "0"], "count must be 1..255"),
+    (["--id", "254", "--count", "3"], "robot ids would reach 256"),
+    (["--count", "2", "--transport", "dsp", "--port", "/dev/ttyS0"], "use --port pty"),
+    (["--count", "2", "--spacing", "-1"], "spacing_m must be"),
+    (["--count", "2", "--transport", "mavlink", "/dev/ttyUSB0"], "cannot be shared"),
+])
+def test_fleet_usage_errors_are_one_line_and_exit_2(args, message):
+    out = subprocess.run([*SITL, *args, "--duration", "1"], capture_output=True, text=True, timeout=60,
+                         stdin=subprocess.DEVNULL)
+    assert out.returncode == 2, out.stderr
+    lines = [line for line in out.stderr.splitlines() if line.startswith("sitl:")]
+    assert len(lines) == 1 and message in lines[0], out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_the_bridge_tool_drives_two_vehicles_over_their_two_ptys():
+    proc = Process([*SITL, "--count", "2", "--id", "4", "--transport", "dsp", "--port", "pty",
+                    "--speedup", "50"], stdin=subprocess.DEVNULL)
+    try:
+        lines = proc.wait_lines("out", r"^robot \d+ DSP pseudo-terminal: /dev/pts/\d+$", 2)
+        paths = {int(line.split()[1]): line.rsplit(" ", 1)[1] for line in lines}
+        assert sorted(paths) == [4, 5] and paths[4] != paths[5]
+        # each vehicle is sent to its own waypoint: 6 m North of its home for robot 4, 4 m up for robot 5
+        targets = {4: (0.0, 6.0, 3.0), 5: (0.0, 0.0, 4.0)}
+        tools = {rid: Process([sys.executable, "-m", "tools.cli", "bridge", "--port", paths[rid], "--state-every",
+                               "1", "--json", "--timeout", "30", "-c",
+                               f"ping {rid}; mask 0x41; state on; takeoff; wait flying; xyz {e} {n} {u} 0; "
+                               f"wait reached; quit"], stdin=subprocess.DEVNULL)
+                 for rid, (e, n, u) in targets.items()}
+        for rid, tool in tools.items():
+            assert tool.finish(90) == 0, tool.lines
+            frames = [json.loads(line) for line in tool.lines["out"] if line]
+            acks = [f for f in frames if f["kind"] == "ack"]
+            assert acks[0]["command"] == "PING" and acks[0]["token"] == rid
+            last = [f for f in frames if f["kind"] == "state"][-1]["position"]  # when reached
+            e, n, u = targets[rid]
+            home = Home(37.4106, -6.0023, 0.0) if rid == 4 else fleet_homes(FleetSettings(count=2), Home(
+                37.4106, -6.0023, 0.0))[1]
+            x, y, _ = home.to_model(last["lat_e7"] / 1e7, last["lon_e7"] / 1e7, 0.0)
+            assert math.hypot(x - n * 1e3, y + e * 1e3) < 1000 and abs(last["alt_mm"] - u * 1e3) < 500, last
+    finally:
+        proc.kill()
