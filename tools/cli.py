@@ -30,6 +30,7 @@ SUBCOMMANDS = {
     "plot": ("tools.plot", "PNG figures and a GIF animation of a recorded flight (intLog.m)"),
     "import-log": ("tools.import_log", "turn a Status Module CSV log into an .rrd recording"),
     "bridge": ("tools.bridge", "a Bridge Module client for the DSP serial link: send commands, print frames"),
+    "campaign": ("tools.campaign", "Monte-Carlo campaign of fly runs over drawn parameters: Parquet, summary, plots"),
 }
 """Subcommand -> (module, one-line help)."""
 

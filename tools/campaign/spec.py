@@ -1,0 +1,297 @@
+"""A campaign's specification (TOML): the mission, the number of runs, the distributions.
+
+::
+
+    [campaign]
+    runs = 10000            # how many runs
+    seed = 2026             # root seed: run k draws from SeedSequence(seed, spawn_key=(k,))
+    shard_size = 100        # runs per task handed to a worker (results do not depend on it)
+
+    [mission]
+    pattern = "figure8"     # figure8, square or line (sitl-tools fly --pattern)
+    speed_m_s = 1.0
+    size_m = 8.0
+    # altitude_m = 3.0, timeout_s = 300.0
+
+    [config]
+    file = "base.toml"      # optional base configuration, relative to the spec
+    [config.set]            # optional fixed overrides: "section.key" = value
+    "disturbance.position_noise_mm" = 20.0
+
+    [[parameters]]          # one table per distribution, drawn in this order
+    keys = ["model.k1", "model.E3"]   # or key = "..."; any numeric key of the configuration
+    apply = "scale"         # "scale" multiplies the base value, "value" (default) replaces it
+    dist = "uniform"        # uniform (low, high), normal (mean, std), choice (values), constant (value)
+    low = 0.9
+    high = 1.1
+    shared = false          # true: one draw for every key; false (default): one draw per key
+
+    [plots]
+    failure_map = ["model.E3.scale", "disturbance.gust_mm_s2"]   # two columns of the results
+
+Every run is the single-vehicle ``sitl-tools fly`` with a configuration:
+the base one with the fixed overrides and the run's draws applied, and
+``sim.seed`` drawn per run (column ``seed``). So run ``k`` is fully
+described by ``(spec, k)`` -- whatever backend, worker or shard flies it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sitl.runtime.config import Config, ConfigError, load_config
+from sitl.runtime.participant import UserError
+from tools.patterns import PATTERNS
+
+__all__ = ["CampaignSpec", "Mission", "Distribution", "Draw", "load_spec", "SEED_COLUMN", "DISTRIBUTIONS"]
+
+SEED_COLUMN = "seed"
+DISTRIBUTIONS = ("uniform", "normal", "choice", "constant")
+_APPLY = ("value", "scale")
+
+
+@dataclass(frozen=True)
+class Mission:
+    """What every run flies: a ``sitl-tools fly`` pattern."""
+
+    pattern: str = "figure8"
+    speed_m_s: float = 1.0
+    size_m: float = 8.0
+    altitude_m: float | None = None
+    timeout_s: float | None = None
+
+
+@dataclass(frozen=True)
+class Distribution:
+    """One ``[[parameters]]`` table: ``keys`` ("section.key"), how they are drawn and applied."""
+
+    keys: tuple[str, ...]
+    dist: str
+    args: tuple[float, ...]
+    apply: str = "value"
+    shared: bool = False
+
+    def draw(self, rng: np.random.Generator) -> float:
+        if self.dist == "uniform":
+            return float(rng.uniform(self.args[0], self.args[1]))
+        if self.dist == "normal":
+            return float(rng.normal(self.args[0], self.args[1]))
+        if self.dist == "choice":
+            return float(self.args[int(rng.integers(len(self.args)))])
+        return float(self.args[0])
+
+    def columns(self) -> list[str]:
+        """The result columns this distribution fills: the value flown, and the factor if scaled."""
+        out = []
+        for key in self.keys:
+            out.append(key)
+            if self.apply == "scale":
+                out.append(f"{key}.scale")
+        return out
+
+
+@dataclass(frozen=True)
+class Draw:
+    """What run ``run`` flies: its configuration and the values drawn for it (column -> value)."""
+
+    run: int
+    config: Config
+    values: dict[str, float]
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """A parsed spec (picklable: it travels to the workers)."""
+
+    runs: int
+    seed: int
+    shard_size: int
+    mission: Mission
+    base: Config
+    parameters: tuple[Distribution, ...]
+    failure_map: tuple[str, str] | None
+    text_hash: str
+    """SHA-256 of the spec and base configuration texts: an output folder belongs to one campaign."""
+
+    def parameter_columns(self) -> list[str]:
+        return [c for d in self.parameters for c in d.columns()]
+
+    def draw(self, run: int) -> Draw:
+        """The configuration of run ``run`` (0-based), from its own generator."""
+        if not 0 <= run < self.runs:
+            raise UserError(f"run {run}: this campaign has runs 0..{self.runs - 1}")
+        rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(run,)))
+        seed = int(rng.integers(0, 2**63 - 1))
+        config = self.base.override("sim", seed=seed)
+        values: dict[str, float] = {}
+        changes: dict[str, dict[str, Any]] = {}
+        for d in self.parameters:
+            shared = d.draw(rng) if d.shared else None
+            for key in d.keys:
+                x = shared if shared is not None else d.draw(rng)
+                section, name = key.split(".", 1)
+                base = getattr(getattr(self.base, section), name)
+                value = x * base if d.apply == "scale" else x
+                if isinstance(base, int):
+                    value = int(round(value))
+                changes.setdefault(section, {})[name] = value
+                values[key] = float(value)
+                if d.apply == "scale":
+                    values[f"{key}.scale"] = x
+        for section, kv in changes.items():
+            config = config.override(section, **kv)
+        return Draw(run, config, {SEED_COLUMN: seed, **values})
+
+
+def _need(table: dict, key: str, kind, where: str):
+    if key not in table:
+        raise UserError(f"{where}: missing {key!r}")
+    value = table[key]
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
+        raise UserError(f"{where}: {key} = {value!r} must be {kind.__name__}")
+    return value
+
+
+def _check_keys(table: dict, allowed: set[str], where: str) -> None:
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise UserError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
+
+
+def _numeric_key(config: Config, key: str, where: str) -> None:
+    section, _, name = key.partition(".")
+    part = getattr(config, section, None) if section in {f.name for f in fields(Config)} else None
+    if part is None or not name or name not in {f.name for f in fields(part)}:
+        raise UserError(f"{where}: {key!r} is not a configuration key (section.key, see sitl --print-config)")
+    value = getattr(part, name)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise UserError(f"{where}: {key} is not a number (it is {value!r}); only numeric keys can be drawn")
+
+
+def _distribution(table: dict, index: int, base: Config) -> Distribution:
+    where = f"[[parameters]] #{index + 1}"
+    _check_keys(table, {"key", "keys", "dist", "apply", "shared", "low", "high", "mean", "std", "values", "value"},
+                where)
+    if ("key" in table) == ("keys" in table):
+        raise UserError(f"{where}: give key = \"section.key\" or keys = [...], not both or neither")
+    keys = (table["key"],) if "key" in table else table["keys"]
+    if isinstance(keys, str) or not keys or not all(isinstance(k, str) for k in keys):
+        raise UserError(f"{where}: keys must be a non-empty list of \"section.key\" strings")
+    for key in keys:
+        _numeric_key(base, key, where)
+    dist = table.get("dist", "uniform")
+    if dist not in DISTRIBUTIONS:
+        raise UserError(f"{where}: dist = {dist!r}; choose one of {', '.join(DISTRIBUTIONS)}")
+    apply = table.get("apply", "value")
+    if apply not in _APPLY:
+        raise UserError(f"{where}: apply = {apply!r}; choose value or scale")
+    if dist == "uniform":
+        low, high = _need(table, "low", float, where), _need(table, "high", float, where)
+        if not (math.isfinite(low) and math.isfinite(high) and low <= high):
+            raise UserError(f"{where}: need finite low <= high, got {low}, {high}")
+        args = (low, high)
+    elif dist == "normal":
+        mean, std = _need(table, "mean", float, where), _need(table, "std", float, where)
+        if not (math.isfinite(mean) and math.isfinite(std) and std >= 0):
+            raise UserError(f"{where}: need a finite mean and std >= 0, got {mean}, {std}")
+        args = (mean, std)
+    elif dist == "choice":
+        values = table.get("values")
+        if not isinstance(values, list) or not values or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values):
+            raise UserError(f"{where}: choice needs values = [a non-empty list of finite numbers]")
+        args = tuple(float(v) for v in values)
+    else:
+        args = (_need(table, "value", float, where),)
+    shared = table.get("shared", False)
+    if not isinstance(shared, bool):
+        raise UserError(f"{where}: shared must be true or false")
+    return Distribution(tuple(keys), dist, args, apply, shared)
+
+
+def load_spec(path: str | Path) -> CampaignSpec:
+    """Parse and check the spec at ``path`` (UserError naming the problem)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise UserError(f"cannot read campaign spec {str(path)!r}: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"{path}: not valid TOML: {exc}") from None
+    _check_keys(data, {"campaign", "mission", "config", "parameters", "plots"}, str(path))
+    camp = data.get("campaign", {})
+    _check_keys(camp, {"runs", "seed", "shard_size"}, f"{path}: [campaign]")
+    runs = _need(camp, "runs", int, f"{path}: [campaign]")
+    if not 1 <= runs <= 10_000_000:
+        raise UserError(f"{path}: [campaign] runs = {runs}: must be 1..10000000")
+    seed = camp.get("seed", 0)
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise UserError(f"{path}: [campaign] seed = {seed!r}: must be an integer >= 0")
+    shard_size = camp.get("shard_size", 100)
+    if not isinstance(shard_size, int) or isinstance(shard_size, bool) or shard_size < 1:
+        raise UserError(f"{path}: [campaign] shard_size = {shard_size!r}: must be an integer >= 1")
+
+    m = data.get("mission", {})
+    _check_keys(m, {"pattern", "speed_m_s", "size_m", "altitude_m", "timeout_s"}, f"{path}: [mission]")
+    mission = Mission(**{k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v
+                         for k, v in m.items()})
+    if mission.pattern not in PATTERNS:
+        raise UserError(f"{path}: [mission] pattern = {mission.pattern!r}; choose one of {', '.join(sorted(PATTERNS))}")
+    for name in ("speed_m_s", "size_m", "altitude_m", "timeout_s"):
+        v = getattr(mission, name)
+        if v is not None and not (isinstance(v, float) and math.isfinite(v) and v > 0):
+            raise UserError(f"{path}: [mission] {name} = {v!r}: must be a number > 0")
+
+    c = data.get("config", {})
+    _check_keys(c, {"file", "set"}, f"{path}: [config]")
+    base_text = ""
+    try:
+        if "file" in c:
+            base_path = (path.parent / c["file"]).resolve()
+            base = load_config(base_path)
+            base_text = base_path.read_text(encoding="utf-8")
+        else:
+            base = Config()
+        fixed: dict[str, dict] = {}
+        for key, value in c.get("set", {}).items():
+            section, _, name = key.partition(".")
+            if section not in {f.name for f in fields(Config)} or not name:
+                raise UserError(f"{path}: [config.set] {key!r} is not a configuration key (section.key)")
+            fixed.setdefault(section, {})[name] = value
+        for section, kv in fixed.items():
+            base = base.override(section, **kv)
+    except ConfigError as exc:
+        raise UserError(f"{path}: {exc}") from None
+    parameters = tuple(_distribution(t, i, base) for i, t in enumerate(data.get("parameters", [])))
+    spec_columns = {SEED_COLUMN} | {col for d in parameters for col in d.columns()}
+
+    p = data.get("plots", {})
+    _check_keys(p, {"failure_map"}, f"{path}: [plots]")
+    failure_map = p.get("failure_map")
+    if failure_map is not None:
+        if not (isinstance(failure_map, list) and len(failure_map) == 2 and all(
+                isinstance(x, str) for x in failure_map)):
+            raise UserError(f"{path}: [plots] failure_map must name two result columns")
+        missing = [x for x in failure_map if x not in spec_columns]
+        if missing:
+            raise UserError(f"{path}: [plots] failure_map: {', '.join(missing)} is not drawn by the spec; "
+                            f"drawn columns: {', '.join(sorted(spec_columns))}")
+        failure_map = tuple(failure_map)
+    digest = hashlib.sha256((text + "\0" + base_text).encode("utf-8")).hexdigest()
+    spec = CampaignSpec(runs, seed, shard_size, mission, base, parameters, failure_map, digest)
+    try:
+        spec.draw(0)  # a distribution that cannot produce a valid configuration is said now, not per run
+    except ConfigError as exc:
+        raise UserError(f"{path}: run 0's draw is not a valid configuration: {exc}") from None
+    return spec
