@@ -35,7 +35,7 @@ from sitl.runtime.config import Config
 from sitl.runtime.participant import Participant, Role
 from sitl.core.vehicle import Vehicle
 
-__all__ = ["Simulation", "RunReport", "build_vehicle"]
+__all__ = ["Simulation", "RunReport", "build_vehicle", "random_streams"]
 
 log = logging.getLogger("sitl")
 
@@ -60,15 +60,22 @@ class RunReport:
                 + (f" (worst {self.max_lateness_s * 1e3:.1f} ms late)" if self.missed_deadlines else ""))
 
 
+def random_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """The airframe's (gusts) and the vehicle's (sensor noise) generators for ``seed``: independent
+    streams spawned from one seeded generator (the batch engine draws a vehicle's gusts from the first)."""
+    airframe_rng, sensor_rng = np.random.default_rng(seed).spawn(2)
+    return airframe_rng, sensor_rng
+
+
 def build_vehicle(config: Config, *, home: Home, heading_rad: float = 0.0, robot_id: int = 1,
                   gain_table=None) -> Vehicle:
     """The vehicle the configuration describes, on the ground at home.
 
     One seeded generator feeds every random draw: the airframe's gusts and
-    the vehicle's sensor noise get independent streams spawned from it.
+    the vehicle's sensor noise get independent streams spawned from it
+    (:func:`random_streams`).
     """
-    root = np.random.default_rng(config.sim.seed)
-    airframe_rng, sensor_rng = root.spawn(2)
+    airframe_rng, sensor_rng = random_streams(config.sim.seed)
     airframe = make_airframe(
         config.sim.model, heli=config.model, control=config.control, guidance=config.guidance,
         period_s=config.period_s, yaw_steps=rad_to_steps(heading_rad),
