@@ -17,7 +17,7 @@ Units: mm, mm/s, steps, steps/s, rpm, servo units, s.
 
 from __future__ import annotations
 
-from model.params import GuidanceParams
+from model.params import EnvelopeParams, GuidanceParams
 
 __all__ = ["Airframe"]
 
@@ -41,15 +41,21 @@ class Airframe:
     saturated: bool
 
     def step(self) -> None: ...
-    def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None) -> None:
-        """Fly with new guidance parameters (and servo lag, where the model has one) from now on."""
-    def set_pass_through(self, pass_through: bool) -> None:
-        """Whether the current ``goto`` may fly through its waypoint without stopping (a successor came)."""
+    def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None,
+               envelope: EnvelopeParams | None = None) -> None:
+        """Fly with new guidance parameters (envelope, and servo lag where the model has one) from now on.
+
+        A value the airframe cannot fly raises ValueError (with the reason) and changes nothing.
+        """
+    def set_ahead(self, ahead: tuple[tuple[float, float, float, float | None], ...]) -> None:
+        """The waypoints (x, y, z mm, heading steps or None) after the current ``goto``'s that the
+        flight may flow into without stopping, in order (empty: stop at the current one)."""
     def idle(self) -> None: ...
     def hold(self) -> None: ...
     def vertical(self, z_mm: float) -> None: ...
     def goto(self, x_mm: float, y_mm: float, z_mm: float, heading_steps: float | None,
-             acceptance_mm: float | None = None, pass_through: bool = False) -> None: ...
+             acceptance_mm: float | None = None,
+             ahead: tuple[tuple[float, float, float, float | None], ...] = ()) -> None: ...
     def outputs(self) -> tuple[float, ...]: ...
     def inputs(self) -> tuple[float, ...]: ...
     def reference(self) -> tuple[float, ...]: ...

@@ -1,4 +1,13 @@
-"""The LQR control law u = u^h - K(Bz) (x - x^h), then ``satura``.
+"""The control law: u = u^ff - K(Bz) (z - z^ref), then ``satura``.
+
+z is the state the law was designed on (:func:`model.linear.design_layout`):
+the 11 plant states; for ``lqr`` and ``lqi`` also the five inputs the servos
+apply (the servo lag, modelled here exactly as the plant has it:
+``ua += alpha (u - ua)`` with the commands this controller sent); for ``lqi``
+also the integrals of the x, y, z and yaw errors. The reference z^ref is the
+guidance's trajectory point (position, velocity, attitude, yaw, yaw rate) and
+u^ff the inputs that fly it (hover inputs plus the cyclic its attitude
+changes need), so on a trajectory the gain works on small errors.
 
 The yaw error is normalised so the turn is always the shorter one (the
 source's ``o_diff``). The horizontal position and velocity errors are limited
@@ -7,10 +16,16 @@ in magnitude (``ControlParams.max_position_error_mm`` and
 saturation: the helicopter's horizontal axes are a chain of four integrators
 (rate -> attitude -> velocity -> position) that no saturated linear feedback
 stabilises globally; with bounded outer errors the attitude loop always has
-authority left, so an overshoot or a stopped reference is recovered at a
-bounded tilt instead of diverging. Inside the limits the law is the plain LQR. With :class:`~model.kappa.ExactKappa` the gain is never
-formed: the (x, y) and (vx, vy) errors are rotated into the heading frame and
-multiplied by K(0) -- the same numbers, a fraction of the work.
+authority left, so an upset is recovered at a bounded tilt instead of
+diverging. They are a safety net: a tracked trajectory's errors stay far
+inside them. Anti-windup: the integrals do not grow while an input
+saturates (or while told not to, e.g. on the ground) and are bounded
+(``max_integral_mm_s``, ``max_integral_yaw_steps_s``).
+
+With :class:`~model.kappa.ExactKappa` the gain is never formed: the (x, y),
+(vx, vy) and integral pairs are rotated into the heading frame and
+multiplied by K(0), compiled to straight-line code -- the same numbers, a
+fraction of the work.
 """
 
 from __future__ import annotations
@@ -19,10 +34,10 @@ import math
 import operator
 
 from model.kappa import ExactKappa, Kappa
-from model.params import HelicopterParams
+from model.params import ControlParams, HelicopterParams
 from model.units import RAD_PER_STEP, W360
 
-__all__ = ["satura", "LqrController"]
+__all__ = ["satura", "compile_feedback", "LqrController", "NEGLIGIBLE_GAIN"]
 
 _HALF = W360 / 2
 _mul = operator.mul
@@ -49,23 +64,26 @@ NEGLIGIBLE_GAIN = 1e-12
 """Relative size below which a gain is a rounding residue of the Riccati solve, not a gain."""
 
 
-def compile_feedback(K, u_hover, bounds):
-    """A function ``(d0..d10) -> (inputs, clamped)``: ``satura(u^h - K d, bounds)`` with K inlined.
+def compile_feedback(K, bounds):
+    """A function ``(f0..f4, d0..d{n-1}) -> (inputs, clamped)``: ``satura(f - K d, bounds)`` with K inlined.
 
-    The control law runs every period; written out as straight-line
-    arithmetic -- the product, then the clamping and rounding of
-    :func:`satura` input by input -- it costs a fraction of a generic
-    matrix-vector product in Python (a test checks the two agree). Gains
-    smaller than NEGLIGIBLE_GAIN times the largest gain of their row are
-    rounding residues (exact zeros of the decoupled axes) and are left out.
+    ``f`` are the feedforward inputs, ``d`` the design-state deviations. The
+    control law runs every period; written out as straight-line arithmetic --
+    the product, then the clamping and rounding of :func:`satura` input by
+    input -- it costs a fraction of a generic matrix-vector product in Python
+    (a test checks the two agree). Gains smaller than NEGLIGIBLE_GAIN times
+    the largest gain of their row are rounding residues (exact zeros of the
+    decoupled axes) and are left out.
     """
-    lines = [f"def feedback({', '.join(f'd{j}' for j in range(11))}):", "    clamped = False"]
+    n = len(K[0])
+    args = [f"f{i}" for i in range(len(K))] + [f"d{j}" for j in range(n)]
+    lines = [f"def feedback({', '.join(args)}):", "    clamped = False"]
     for i, row in enumerate(K):
         row = [float(k) for k in row]
         scale = max(abs(k) for k in row)
         terms = [f"{k!r} * d{j}" for j, k in enumerate(row) if abs(k) > NEGLIGIBLE_GAIN * scale]
         lo, hi = bounds[i]
-        lines += [f"    u{i} = {float(u_hover[i])!r} - ({' + '.join(terms) or '0.0'})",
+        lines += [f"    u{i} = f{i} - ({' + '.join(terms) or '0.0'})",
                   f"    if u{i} < {lo!r}:", f"        u{i} = {lo!r}", "        clamped = True",
                   f"    elif u{i} > {hi!r}:", f"        u{i} = {hi!r}", "        clamped = True"]
     rounded = ", ".join(f"int(u{i} + 0.5) if u{i} >= 0 else -int(0.5 - u{i})" for i in range(len(K)))
@@ -76,7 +94,7 @@ def compile_feedback(K, u_hover, bounds):
 
 
 def _limited(a: float, b: float, limit: float) -> tuple[float, float]:
-    """The error pair (a, b) scaled down to magnitude ``limit`` if longer, direction kept."""
+    """The pair (a, b) scaled down to magnitude ``limit`` if longer, direction kept."""
     norm = math.hypot(a, b)
     if norm > limit:
         scale = limit / norm
@@ -85,37 +103,97 @@ def _limited(a: float, b: float, limit: float) -> tuple[float, float]:
 
 
 class LqrController:
-    """u = satura(u^h - kappa(Bz) (x - x^h)) for the 11 states (STATE_NAMES order)."""
+    """u = satura(u^ff - kappa(Bz) (z - z^ref)) on the design state of ``kappa.layout``.
 
-    def __init__(self, params: HelicopterParams, kappa: Kappa,
-                 max_position_error_mm: float = math.inf, max_velocity_error_mm_s: float = math.inf) -> None:
+    ``servos`` is the controller's model of the inputs the servos apply (the
+    lag states), ``integrals`` the four error integrals (model frame: x, y in
+    mm s, z in mm s, yaw in steps s). Call :meth:`reset` when the servos'
+    positions are known afresh (on the ground) -- it also clears the integrals.
+    """
+
+    def __init__(self, params: HelicopterParams, kappa: Kappa, period_s: float,
+                 control: ControlParams | None = None, servos=None) -> None:
+        control = control or ControlParams(law=kappa.layout.law)
         self.kappa = kappa
-        self.max_position_error_mm = max_position_error_mm
-        self.max_velocity_error_mm_s = max_velocity_error_mm_s
+        self.layout = kappa.layout
+        self.period_s = period_s
+        self.alpha = params.servo_alpha
+        self.max_position_error_mm = control.max_position_error_mm
+        self.max_velocity_error_mm_s = control.max_velocity_error_mm_s
+        self.max_integral_mm_s = control.max_integral_mm_s
+        self.max_integral_yaw_steps_s = control.max_integral_yaw_steps_s
         self.u_hover = params.hover_inputs
         self.bounds = params.input_bounds
-        self._exact = (compile_feedback(kappa.K0, self.u_hover, self.bounds)
-                       if isinstance(kappa, ExactKappa) else None)
+        self._lag = self.layout.size > 11
+        self._integral = self.layout.size > 16
+        self._exact = (compile_feedback(kappa.K0, self.bounds) if isinstance(kappa, ExactKappa) else None)
         self.saturated = False
+        self.reset(self.u_hover if servos is None else servos)
 
-    def actuation(self, state, reference) -> list[int]:
-        """Integer inputs for ``state`` tracking ``reference`` (both 11 values)."""
+    def reset(self, servos) -> None:
+        """The servos stand at ``servos`` (5 inputs); the integrals start from zero."""
+        self.servos = [float(v) for v in servos]
+        self.integrals = [0.0, 0.0, 0.0, 0.0]
+
+    def reset_on_ground(self, command) -> None:
+        """The controller is off and ``command`` goes to the servos: follow them, forget the integrals."""
+        a = self.alpha
+        ua = self.servos
+        for i in range(5):
+            ua[i] += a * (command[i] - ua[i])
+        integ = self.integrals
+        integ[0] = integ[1] = integ[2] = integ[3] = 0.0
+
+    def actuation(self, state, reference, feedforward=None, integrate: bool = True) -> list[int]:
+        """Integer inputs for ``state`` tracking ``reference`` (both 11 values, STATE_NAMES order).
+
+        ``feedforward``: the 5 inputs that fly the reference (default u^h).
+        ``integrate``: whether the integrals may grow this step (not on the ground).
+        """
         x, y, z, vx, vy, vz, bx, by, bz, wz, wr = state
         rx, ry, rz, rvx, rvy, rvz, rbx, rby, rbz, rwz, rwr = reference
+        f = self.u_hover if feedforward is None else feedforward
         ex, ey = _limited(x - rx, y - ry, self.max_position_error_mm)
         evx, evy = _limited(vx - rvx, vy - rvy, self.max_velocity_error_mm_s)
+        ez = z - rz
         eyaw = bz - rbz
         if eyaw > _HALF or eyaw <= -_HALF:
             eyaw = math.remainder(eyaw, W360)
+        d = [ex, ey, ez, evx, evy, vz - rvz, bx - rbx, by - rby, eyaw, wz - rwz, wr - rwr]
+        ua = self.servos
+        if self._lag:
+            d += [ua[0] - f[0], ua[1] - f[1], ua[2] - f[2], ua[3] - f[3], ua[4] - f[4]]
+        integ = self.integrals
+        if self._integral:
+            d += integ
         if self._exact is not None:
             psi = bz * RAD_PER_STEP
             c, s = math.cos(psi), math.sin(psi)
-            out, self.saturated = self._exact(c * ex + s * ey, c * ey - s * ex, z - rz, c * evx + s * evy,
-                                              c * evy - s * evx, vz - rvz, bx - rbx, by - rby, eyaw,
-                                              wz - rwz, wr - rwr)
-            return out
-        d = (ex, ey, z - rz, evx, evy, vz - rvz, bx - rbx, by - rby, eyaw, wz - rwz, wr - rwr)
-        rows = self.kappa.gain(bz).tolist()
-        uh = self.u_hover
-        out, self.saturated = satura([uh[i] - sum(map(_mul, rows[i], d)) for i in range(5)], self.bounds)
+            d[0], d[1] = c * ex + s * ey, c * ey - s * ex
+            d[3], d[4] = c * evx + s * evy, c * evy - s * evx
+            if self._integral:
+                ix, iy = integ[0], integ[1]
+                d[16], d[17] = c * ix + s * iy, c * iy - s * ix
+            out, clamped = self._exact(f[0], f[1], f[2], f[3], f[4], *d)
+        else:
+            rows = self.kappa.gain(bz).tolist()
+            out, clamped = satura([f[i] - sum(map(_mul, rows[i], d)) for i in range(5)], self.bounds)
+        self.saturated = clamped
+        if self._lag:
+            a = self.alpha
+            ua[0] += a * (out[0] - ua[0])
+            ua[1] += a * (out[1] - ua[1])
+            ua[2] += a * (out[2] - ua[2])
+            ua[3] += a * (out[3] - ua[3])
+            ua[4] += a * (out[4] - ua[4])
+        if self._integral and integrate and not clamped:
+            T = self.period_s
+            lim = self.max_integral_mm_s
+            ix, iy = _limited(integ[0] + T * ex, integ[1] + T * ey, lim)
+            iz = integ[2] + T * ez
+            iyaw = integ[3] + T * eyaw
+            ylim = self.max_integral_yaw_steps_s
+            integ[0], integ[1] = ix, iy
+            integ[2] = lim if iz > lim else -lim if iz < -lim else iz
+            integ[3] = ylim if iyaw > ylim else -ylim if iyaw < -ylim else iyaw
         return out

@@ -1,176 +1,546 @@
-"""The two-phase waypoint approach: a reference x^h that moves a little at a time.
+"""Guidance: the two-phase waypoint approach, flown as a smooth trajectory inside the envelope.
 
 Modes (set by the vehicle's logic):
 
 * ``idle`` -- on the ground, controller off;
-* ``hold`` -- hover around a point;
-* ``vertical`` -- climb or descend straight to a height (take-off, landing);
-* ``goto`` -- the source's two phases: (1) reach the waypoint's altitude and
-  heading while holding the horizontal position; (2) advance horizontally at
-  the commanded speed, still correcting the heading.
+* ``hold`` -- come to a smooth stop and hover there;
+* ``vertical`` -- climb or descend to a height over the point where it stops (take-off, landing);
+* ``goto`` -- the source's two phases: a leg that starts from a stop towards a
+  waypoint at another altitude or heading first (phase 1) holds its
+  horizontal position while the altitude and heading references move, until
+  the vehicle is inside the altitude tolerance and the heading tolerance of
+  the waypoint; then (phase 2) the reference flies the leg, still turning
+  the heading and moving the altitude towards the waypoint's.
 
-The reference never runs far from the vehicle: the horizontal "carrot" slows
-down and waits when it is more than ``max_lead_mm`` ahead, the altitude and
-yaw references stop at a bounded lead, and the carrot's speed is capped at
-``speed_cap_mm_s`` and ramped (acceleration ``ACCEL_MM_S2``) so any commanded
-speed, from 1 mm/s to 2^31-1 mm/s, is one the controller can follow.
-Units: mm, mm/s, steps, s.
+The horizontal reference is a point moving along a planned path: the polyline
+of the waypoints, whose corners are either stops (the vehicle's logic decides:
+a sharp turn, a hold, a change of altitude or heading that needs phase 1, or
+no successor known yet) or flown through on a circular arc tangent to both
+legs. An arc leaves the polyline by at most ``corner_deviation_mm`` and takes
+at most half of either leg, so the reference never cuts a corner by more;
+its speed is at most sqrt(lateral_accel * radius). Along the path the speed
+follows the commanded speed, clamped to the envelope's cruise speed, and
+brakes in time for every arc and stop ahead (a braking curve planned
+backwards over the known path); the acceleration changes at most at the
+envelope's jerk, so velocity is continuous and acceleration bounded. The
+altitude and yaw references are the same kind of smooth axis, with the
+envelope's climb/descent and yaw rates.
+
+Feedforward: the reference carries its velocity, yaw rate and the attitude
+its acceleration needs (small-angle model: a = 2 pi B g / W360 in the heading
+frame), and :attr:`TwoPhaseGuidance.feedforward` the inputs that fly it
+(hover inputs plus the cyclic that changes the attitude), so the LQR only
+corrects small errors. As a safety net the reference stops advancing
+(smoothly) while it is more than ``max_lead_mm`` from the vehicle.
+Units: mm, mm/s, mm/s^2, steps, steps/s, s.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 
-from model.params import GuidanceParams
-from model.units import W360
+from model.params import EnvelopeParams, GuidanceParams, HelicopterParams
+from model.units import RAD_PER_STEP, W360
 
-__all__ = ["TwoPhaseGuidance", "IDLE", "HOLD", "VERTICAL", "GOTO"]
+__all__ = ["TwoPhaseGuidance", "IDLE", "HOLD", "VERTICAL", "GOTO", "Vertex"]
 
 IDLE, HOLD, VERTICAL, GOTO = "idle", "hold", "vertical", "goto"
 
-ACCEL_MM_S2 = 700.0
-"""Acceleration and braking of the horizontal reference."""
+SPEED_TAU_S = 0.15
+"""Time constant with which a speed reference settles on its command (inside the jerk limit)."""
+STOP_TAU_S = 4 * SPEED_TAU_S
+"""The last part of every stop is an exponential approach with this time constant (critically damped)."""
+JERK_MARGIN = 0.8
+"""A speed settles as if the jerk were this fraction of its limit: discrete steps do not overshoot."""
+BRAKE_FRACTION = 0.6
+"""Braking curves are planned at this fraction of the envelope's acceleration: the rest absorbs the jerk limit."""
+SNAP_MM = 0.5
+"""A reference this close to its stop, and slower than SNAP_MM per second, is put on it."""
+FEEDFORWARD_TAU_S = 0.15
+"""Time constant of each of the two low-passes on the feedforward acceleration: the path's
+curvature steps at every arc, the cyclic that the attitude's change needs must not."""
+JERK_RISE_S = 0.25
+"""The yaw acceleration rises to its limit in this time (the yaw's jerk limit)."""
 Z_LEAD_MM = 800.0
 """Largest lead of the altitude reference over the vehicle's altitude."""
 YAW_LEAD_STEPS = 170.0
 """Largest lead of the yaw reference over the vehicle's yaw (about 15 deg)."""
 
+Vertex = tuple  # (x_mm, y_mm, z_mm, heading_steps or None)
 
-def _clamp(v: float, lo: float, hi: float) -> float:
-    return lo if v < lo else hi if v > hi else v
+
+def _speed_command(error: float, v_max: float, brake: float) -> float:
+    """Signed speed that brings a reference ``error`` away to rest: braking curve, then exponential."""
+    d = abs(error)
+    v = d / STOP_TAU_S
+    b = math.sqrt(2.0 * brake * d)
+    if b < v:
+        v = b
+    if v > v_max:
+        v = v_max
+    return v if error > 0 else -v
+
+
+def _track(v: float, a: float, v_cmd: float, accel: float, jerk: float, T: float) -> tuple[float, float]:
+    """One step of a speed that follows ``v_cmd`` with |a| <= accel and |da/dt| <= jerk: (v, a)."""
+    ev = v_cmd - v
+    if abs(ev) < 2.0 * jerk * SPEED_TAU_S * SPEED_TAU_S:
+        a_des = ev / SPEED_TAU_S
+    else:
+        a_des = math.copysign(math.sqrt(JERK_MARGIN * 2.0 * jerk * abs(ev)), ev)
+    if a_des > accel:
+        a_des = accel
+    elif a_des < -accel:
+        a_des = -accel
+    da = jerk * T
+    if a_des > a + da:
+        a += da
+    elif a_des < a - da:
+        a -= da
+    else:
+        a = a_des
+    return v + a * T, a
+
+
+def _stopping_distance(v: float, brake: float) -> float:
+    """How far a reference at speed ``v`` travels before it rests (inverse of :func:`_speed_command`)."""
+    v = abs(v)
+    return max(v * v / (2.0 * brake), v * STOP_TAU_S)
+
+
+class _Axis:
+    """A scalar reference (altitude, yaw) moved smoothly to a goal and stopped there."""
+
+    __slots__ = ("p", "v", "a", "goal")
+
+    def __init__(self, p: float) -> None:
+        self.p, self.v, self.a, self.goal = p, 0.0, 0.0, p
+
+    def reset(self, p: float) -> None:
+        self.p, self.v, self.a, self.goal = p, 0.0, 0.0, p
+
+    def stop_goal(self, brake: float) -> float:
+        """Where it comes to rest if told to stop now."""
+        return self.p + math.copysign(_stopping_distance(self.v, brake), self.v) if self.v else self.p
+
+    def step(self, error: float, v_up: float, v_down: float, accel: float, jerk: float, T: float,
+             hold: bool) -> None:
+        """Advance one period; ``error`` = goal - p (already wrapped for yaw); ``hold``: do not lead further."""
+        if error == 0.0 and self.v == 0.0 and self.a == 0.0:
+            return
+        v_cmd = 0.0 if hold else _speed_command(error, v_up if error > 0 else v_down, BRAKE_FRACTION * accel)
+        v, a = _track(self.v, self.a, v_cmd, accel, jerk, T)
+        step = v * T
+        if abs(error) < SNAP_MM * 1e-3 + abs(step) and (error > 0) == (step > 0) and abs(v) < SNAP_MM:
+            self.p += error
+            self.v = self.a = 0.0
+            return
+        self.p += step
+        self.v, self.a = v, a
+
+
+class _Piece:
+    """A line or an arc of the horizontal path, with its speed limits (mm, mm/s)."""
+
+    __slots__ = ("length", "x0", "y0", "ux", "uy", "cx", "cy", "radius", "ang0", "turn", "vlim",
+                 "stop_before", "ve", "seg_len", "vid", "z_goal", "heading")
+
+    def __init__(self, x0, y0, ux, uy, length, seg_len, vid, z_goal, heading, stop_before) -> None:
+        self.x0, self.y0, self.ux, self.uy, self.length = x0, y0, ux, uy, length
+        self.seg_len, self.vid, self.z_goal, self.heading = seg_len, vid, z_goal, heading
+        self.stop_before = stop_before
+        self.radius = 0.0
+        self.cx = self.cy = self.ang0 = 0.0
+        self.turn = 0.0
+        self.vlim = math.inf
+        self.ve = -1.0  # not planned yet
+
+    def end(self) -> tuple[float, float]:
+        return self.point(self.length)[:2]
+
+    def point(self, s: float) -> tuple[float, float, float, float]:
+        """(x, y, tangent x, tangent y) at ``s`` mm along the piece."""
+        if self.turn == 0.0:
+            return self.x0 + self.ux * s, self.y0 + self.uy * s, self.ux, self.uy
+        ang = self.ang0 + self.turn * s / self.radius
+        c, sn = math.cos(ang), math.sin(ang)
+        return (self.cx + self.radius * c, self.cy + self.radius * sn, -self.turn * sn, self.turn * c)
 
 
 class TwoPhaseGuidance:
-    """Produces the reference x^h (11 values, STATE_NAMES order) step by step.
+    """Produces the reference x^h (11 values, STATE_NAMES order) and its feedforward inputs, step by step.
 
     Call a mode method when the vehicle's order changes, then
     :meth:`reference` once per control period with the current state.
     ``arrived`` tells whether the target of ``goto``/``vertical`` is reached
     (inside the tolerance box), ``phase`` is 1 or 2 during ``goto``.
+    ``speed_mm_s`` is the commanded horizontal speed (read every step; above
+    the envelope's cruise speed it is flown at that speed).
     """
 
-    def __init__(self, params: GuidanceParams, period_s: float, hover_rpm: float) -> None:
+    def __init__(self, params: GuidanceParams, envelope: EnvelopeParams, period_s: float,
+                 heli: HelicopterParams) -> None:
         self.params = params
+        self.envelope = envelope
         self.period_s = period_s
-        self.hover_rpm = hover_rpm
+        self.hover_rpm = heli.E6
+        self.u_hover = heli.hover_inputs
+        self._att_per_accel = W360 / (2 * math.pi * heli.gravity)  # steps of tilt per mm/s^2
+        self._cyclic_per_rate = (heli.E5x / heli.E4x, heli.E5y / heli.E4y)  # servo units per step/s
         self.mode = IDLE
         self.phase = 0
         self.arrived = False
         self.speed_mm_s = 1000.0
-        self.target = (0.0, 0.0, 0.0, 0.0)
+        self.target: Vertex = (0.0, 0.0, 0.0, 0.0)
         self.acceptance_mm: float | None = None
-        self.pass_through = False
-        self.rx = self.ry = self.rz = self.ryaw = 0.0
-        self.rvx = self.rvy = self.rvz = 0.0
-        self._carrot_speed = 0.0
+        self.rx = self.ry = 0.0
+        self.rvx = self.rvy = 0.0
+        self._z = _Axis(0.0)
+        self._yaw = _Axis(0.0)
+        self._pieces: deque[_Piece] = deque()
+        self._plan: deque[tuple[int, Vertex]] = deque()  # upcoming vertices (id, vertex) of the path
+        self._next_vid = 0
+        self._s = 0.0  # progress along the current piece, mm
+        self._v = 0.0  # speed along the path, mm/s
+        self._a = 0.0  # acceleration along the path, mm/s^2
+        self._waiting = False  # holding at a stop for phase 1
+        self._target_vid = -1
+        self._leg_vid = -1  # the vertex the leg being flown leads to
+        self._ax = self._ay = 0.0  # the feedforward acceleration (smoothed twice), mm/s^2
+        self._ax1 = self._ay1 = 0.0
+        self._ff_weight = period_s / (FEEDFORWARD_TAU_S + period_s)
+        self._bx = self._by = 0.0  # the attitude it needs, steps
+        self.feedforward = list(self.u_hover)
+        self._ref = (0.0,) * 11
 
     # -- orders ---------------------------------------------------------------
-    def _start_from(self, state, keep_speed: bool = False) -> None:
+    def _start_from(self, state) -> None:
         if self.mode == IDLE:  # the first order too: guidance starts idle
-            self.rx, self.ry, self.rz, self.ryaw = state[0], state[1], state[2], state[8]
-        if not keep_speed:
-            self.rvx = self.rvy = self.rvz = 0.0
-            self._carrot_speed = 0.0
+            self._waiting = False
+            self.rx, self.ry = state[0], state[1]
+            self.rvx = self.rvy = self._v = self._a = 0.0
+            self._z.reset(state[2])
+            self._yaw.reset(state[8])
+            self._pieces.clear()
+            self._plan.clear()
+            self._s = 0.0
 
     def idle(self) -> None:
         self.mode, self.phase, self.arrived = IDLE, 0, False
+        self._ax = self._ay = self._ax1 = self._ay1 = self._bx = self._by = 0.0
+
+    def _stop_horizontally(self) -> None:
+        """Replace the path by a smooth stop along the current direction of motion."""
+        self._pieces.clear()
+        self._plan.clear()
+        self._s = 0.0
+        speed = self._v
+        if speed > 1e-9:
+            ux, uy = self.rvx / speed, self.rvy / speed
+            d = _stopping_distance(speed, BRAKE_FRACTION * self.envelope.accel_mm_s2)
+            vid = self._new_vid()
+            piece = _Piece(self.rx, self.ry, ux, uy, d, d, vid, self._z.goal, None, False)
+            self._pieces.append(piece)
+            self._plan.append((vid, (self.rx + ux * d, self.ry + uy * d, self._z.goal, None)))
+            self._replan()
+        else:
+            self._v = self._a = 0.0
 
     def hold(self, state) -> None:
-        """Hover around where the vehicle is now."""
+        """Come to a smooth stop and hover there (after a climb that arrived: at its height)."""
+        finishing_climb = self.mode == VERTICAL and self.arrived
         self._start_from(state)
-        self.rx, self.ry, self.rz, self.ryaw = state[0], state[1], state[2], state[8]
-        self.target = (self.rx, self.ry, self.rz, self.ryaw)
+        self._waiting = False
+        self._stop_horizontally()
+        brake = BRAKE_FRACTION * self.envelope.vertical_accel_mm_s2
+        if not finishing_climb:
+            self._z.goal = self._z.stop_goal(brake)
+        self._yaw.goal = self._yaw.stop_goal(BRAKE_FRACTION * self.envelope.yaw_accel_steps_s2)
+        end = self._pieces[-1].end() if self._pieces else (self.rx, self.ry)
+        self.target = (end[0], end[1], self._z.goal, self._yaw.goal)
         self.mode, self.phase, self.arrived = HOLD, 0, True
 
     def vertical(self, state, z_mm: float) -> None:
-        """Climb or descend to ``z_mm`` over the current horizontal position."""
+        """Climb or descend to ``z_mm`` over the point where the horizontal reference stops."""
         self._start_from(state)
-        self.rx, self.ry = state[0], state[1]
-        self.target = (self.rx, self.ry, z_mm, self.ryaw)
+        self._waiting = False
+        self._stop_horizontally()
+        self._z.goal = z_mm
+        end = self._pieces[-1].end() if self._pieces else (self.rx, self.ry)
+        self.target = (end[0], end[1], z_mm, self._yaw.goal)
         self.mode, self.phase, self.arrived = VERTICAL, 1, False
 
     def goto(self, state, x_mm: float, y_mm: float, z_mm: float, heading_steps: float | None,
-             acceptance_mm: float | None = None, pass_through: bool = False) -> None:
-        """Start the two-phase approach to a waypoint (heading None: keep the yaw).
+             acceptance_mm: float | None = None, ahead=()) -> None:
+        """Fly to a waypoint (heading None: keep the yaw), then through ``ahead``.
 
-        ``pass_through``: another waypoint follows, so the reference does not
-        brake at this one; flying on from a waypoint that was passed through
-        keeps the reference's speed.
+        ``ahead``: the waypoints (x, y, z, heading) that follow this one and
+        that the flight may flow into without stopping, in order; the last
+        one known is a stop until more are given (:meth:`set_ahead`). A
+        waypoint the current path already leads to keeps the path (and the
+        speed); any other starts a new path from where the reference comes to
+        rest.
         """
-        continuing = self.mode == GOTO and self.phase == 2 and self.pass_through
-        self._start_from(state, keep_speed=continuing)
-        yaw = self.ryaw if heading_steps is None else heading_steps
-        self.target = (x_mm, y_mm, z_mm, yaw)
+        self._start_from(state)
+        target = (float(x_mm), float(y_mm), float(z_mm), heading_steps)
+        found = self._find(target) if self.mode == GOTO else None
+        if found is None:  # a leg from where the path in force comes to rest
+            self._waiting = False
+            self._append(target, through=False)
+            found = self._plan[-1][0]
+        self._target_vid = found
+        self.target = (target[0], target[1], target[2], self._plan_heading(found))
         self.acceptance_mm = acceptance_mm
-        self.pass_through = pass_through
-        self.mode, self.phase, self.arrived = GOTO, 1, False
+        self.mode, self.arrived = GOTO, False
+        self.phase = 1 if self._waiting else 2
+        self.set_ahead(ahead)
+
+    def set_ahead(self, ahead) -> None:
+        """The waypoints after the target that the flight may flow into (see :meth:`goto`)."""
+        if self.mode != GOTO:
+            return
+        ids = [vid for vid, _ in self._plan]
+        try:
+            k = ids.index(self._target_vid)
+        except ValueError:
+            return
+        planned = [v for _, v in list(self._plan)[k + 1:]]
+        ahead = [(float(w[0]), float(w[1]), float(w[2]), w[3]) for w in ahead]
+        if ahead[:len(planned)] != planned:
+            return  # the chain changed behind the reference's back: keep what is planned
+        for w in ahead[len(planned):]:
+            self._append(w, through=True)
+
+    # -- planning -------------------------------------------------------------
+    def _new_vid(self) -> int:
+        self._next_vid += 1
+        return self._next_vid
+
+    def _find(self, target: Vertex) -> int | None:
+        for vid, v in self._plan:
+            if v[:3] == target[:3] and (target[3] is None or v[3] == target[3]):
+                return vid
+        return None
+
+    def _plan_heading(self, vid: int):
+        for v_id, v in self._plan:
+            if v_id == vid:
+                return self._yaw.goal if v[3] is None else v[3]
+        return self._yaw.goal
+
+    def _path_end(self) -> tuple[float, float, float, float]:
+        """(x, y, direction x, direction y) where the path ends (direction 0, 0 if none)."""
+        if not self._pieces:
+            return self.rx, self.ry, 0.0, 0.0
+        last = self._pieces[-1]
+        x, y, tx, ty = last.point(last.length)
+        return x, y, tx, ty
+
+    def _append(self, w: Vertex, through: bool) -> None:
+        """Add a leg to ``w``; ``through``: the path may round the corner where it starts."""
+        env, p = self.envelope, self.params
+        x0, y0, tx, ty = self._path_end()
+        dx, dy = w[0] - x0, w[1] - y0
+        seg = math.hypot(dx, dy)
+        vid = self._new_vid()
+        self._plan.append((vid, w))
+        heading = w[3]
+        if seg < 1e-9:  # a waypoint straight above or below: a leg of no length
+            piece = _Piece(x0, y0, tx or 1.0, ty, 0.0, 0.0, vid, w[2], heading, True)
+            piece.vlim = 0.0
+            self._pieces.append(piece)
+            self._replan()
+            return
+        ux, uy = dx / seg, dy / seg
+        corner = None
+        if through and self._pieces and (tx or ty):
+            last = self._pieces[-1]
+            cross = tx * uy - ty * ux
+            dot = max(-1.0, min(1.0, tx * ux + ty * uy))
+            theta = math.atan2(abs(cross), dot)
+            if theta < 1e-6:
+                corner = "straight"
+            elif last.turn == 0.0:
+                half = math.tan(0.5 * theta)
+                radius_dev = p.corner_deviation_mm / (1.0 / math.cos(0.5 * theta) - 1.0)
+                available = last.length - (self._s if last is self._pieces[0] else 0.0)
+                # the arc may use all of the last leg the previous corner left, but only half of the
+                # next one (its own end may be rounded too): dense waypoints become a chain of arcs
+                tangent = min(radius_dev * half, 0.5 * seg, available)
+                if tangent > 1e-3:
+                    corner = (tangent, tangent / half, math.copysign(1.0, cross), theta)
+        if corner is None:
+            stop_before = True
+            start_x, start_y, length = x0, y0, seg
+        elif corner == "straight":
+            stop_before = False
+            start_x, start_y, length = x0, y0, seg
+        else:
+            tangent, radius, turn, theta = corner
+            stop_before = False
+            last = self._pieces[-1]
+            last.length -= tangent
+            ax, ay = last.point(last.length)[:2]
+            # the centre is on the inside of the turn, a radius from the tangent point
+            cx, cy = ax - turn * ty * radius, ay + turn * tx * radius
+            arc = _Piece(ax, ay, tx, ty, radius * theta, 0.0, vid, w[2], heading, False)
+            arc.radius, arc.cx, arc.cy, arc.turn = radius, cx, cy, turn
+            arc.ang0 = math.atan2(ay - cy, ax - cx)
+            arc.vlim = math.sqrt(env.lateral_accel_mm_s2 * radius)
+            self._pieces.append(arc)
+            start_x, start_y, length = x0 + ux * tangent, y0 + uy * tangent, seg - tangent
+        line = _Piece(start_x, start_y, ux, uy, length, seg, vid, w[2], heading, stop_before)
+        line.vlim = math.inf
+        self._pieces.append(line)
+        self._replan()
+
+    def _replan(self, changed: int = 3) -> None:
+        """The braking curve, backwards from the end of the path: the speed each piece may start at.
+
+        ``ve`` of a piece is the fastest speed from which every limit ahead
+        (arcs, stops, the end) is still met on the braking curve of
+        :func:`_speed_command`. Appending only raises the speeds near the
+        end, so the pass stops where they no longer change (beyond the last
+        ``changed`` pieces).
+        """
+        brake = BRAKE_FRACTION * self.envelope.accel_mm_s2
+        ve_next = 0.0
+        for k, piece in enumerate(reversed(self._pieces)):
+            ve = 0.0 if piece.stop_before else min(
+                piece.vlim, _speed_command(_stopping_distance(ve_next, brake) + piece.length, math.inf, brake))
+            if k >= changed and ve == piece.ve:
+                break
+            piece.ve = ve_next = ve
 
     # -- one step -------------------------------------------------------------
-    def reference(self, state) -> tuple[float, ...]:
-        """Advance the reference one period and return x^h for ``state``."""
-        p, T = self.params, self.period_s
-        x, y, z, yaw = state[0], state[1], state[2], state[8]
-        tx, ty, tz, tyaw = self.target
-        mode = self.mode
-        if mode == GOTO or mode == VERTICAL:
-            if self.rz != tz:  # altitude reference: towards tz at the climb rate, bounded lead
-                rate = p.climb_rate_mm_s * T
-                stepz = _clamp(tz - self.rz, -rate, rate)
-                if abs(self.rz + stepz - z) > Z_LEAD_MM and abs(self.rz + stepz - z) > abs(self.rz - z):
-                    stepz = 0.0
-                self.rz += stepz
-                self.rvz = stepz / T
-            else:
-                self.rvz = 0.0
-            if self.ryaw != tyaw:  # yaw reference: the short way round, bounded lead
-                rate = p.yaw_rate_steps_s * T
-                stepy = _clamp(math.remainder(tyaw - self.ryaw, W360), -rate, rate)
-                lead = math.remainder(self.ryaw + stepy - yaw, W360)
-                if abs(lead) > YAW_LEAD_STEPS and abs(lead) > abs(math.remainder(self.ryaw - yaw, W360)):
-                    stepy = 0.0
-                self.ryaw = math.remainder(self.ryaw + stepy, W360)
-                if abs(math.remainder(tyaw - self.ryaw, W360)) < 1e-9:
-                    self.ryaw = tyaw
-            if mode == VERTICAL:
-                self.arrived = abs(z - tz) <= p.tolerance_z_mm
-            else:
-                if (self.phase == 1 and abs(z - tz) <= p.tolerance_z_mm
-                        and abs(math.remainder(tyaw - yaw, W360)) <= p.heading_tolerance_steps):
-                    self.phase = 2
-                if self.phase == 2:
-                    if self.rx != tx or self.ry != ty or self._carrot_speed:
-                        self._advance_carrot(x, y, tx, ty)
-                    if self.acceptance_mm is not None:
-                        inside = math.hypot(x - tx, y - ty) <= self.acceptance_mm
-                    else:
-                        inside = abs(x - tx) <= p.tolerance_xy_mm and abs(y - ty) <= p.tolerance_xy_mm
-                    self.arrived = inside and abs(z - tz) <= p.tolerance_z_mm
-        return (self.rx, self.ry, self.rz, self.rvx, self.rvy, self.rvz,
-                0.0, 0.0, self.ryaw, 0.0, self.hover_rpm)
+    def _needs_phase1_now(self) -> bool:
+        """Whether the leg that starts now, from rest, must first reach its altitude and heading."""
+        piece = self._pieces[0]
+        return (abs(piece.z_goal - self._z.p) > self.params.tolerance_z_mm or
+                (piece.heading is not None and
+                 abs(math.remainder(piece.heading - self._yaw.p, W360)) > self.params.heading_tolerance_steps))
 
-    def _advance_carrot(self, x: float, y: float, tx: float, ty: float) -> None:
-        p, T = self.params, self.period_s
-        ex, ey = tx - self.rx, ty - self.ry
-        remaining = math.hypot(ex, ey)
-        if remaining <= 1e-9:
-            self.rx, self.ry, self.rvx, self.rvy, self._carrot_speed = tx, ty, 0.0, 0.0, 0.0
+    def _advance_path(self, x: float, y: float, T: float) -> None:
+        env = self.envelope
+        pieces = self._pieces
+        piece = pieces[0]
+        if self._waiting:
             return
-        wanted = min(self.speed_mm_s, p.speed_cap_mm_s)
-        if not self.pass_through:
-            wanted = min(wanted, math.sqrt(2.0 * ACCEL_MM_S2 * remaining))
-        lead = math.hypot(self.rx - x, self.ry - y)
-        wanted *= _clamp((p.max_lead_mm - lead) / (0.5 * p.max_lead_mm), 0.0, 1.0)
-        speed = self._carrot_speed
-        dv = ACCEL_MM_S2 * T
-        speed = _clamp(wanted, speed - 2.0 * dv, speed + dv)
-        self._carrot_speed = speed
-        advance = speed * T
-        if advance >= remaining:
-            self.rx, self.ry, self.rvx, self.rvy = tx, ty, 0.0, 0.0
-            if not self.pass_through:
-                self._carrot_speed = 0.0
+        if self._s == 0.0 and self._v == 0.0 and piece.stop_before and self._needs_phase1_now():
+            self._waiting = True
+            self.phase = 1
+            self._z.goal = piece.z_goal
+            if piece.heading is not None:
+                self._yaw.goal = piece.heading
             return
-        ux, uy = ex / remaining, ey / remaining
-        self.rx += ux * advance
-        self.ry += uy * advance
-        self.rvx, self.rvy = ux * speed, uy * speed
+        rem = piece.length - self._s
+        brake = BRAKE_FRACTION * env.accel_mm_s2
+        v_cmd = min(self.speed_mm_s, env.cruise_speed_mm_s, piece.vlim)
+        stop_here = len(pieces) == 1 or pieces[1].stop_before
+        v_end = _speed_command(rem if stop_here else _stopping_distance(pieces[1].ve, brake) + rem,
+                               v_cmd, brake)
+        if v_end < v_cmd:
+            v_cmd = v_end
+        if (self.rx - x) ** 2 + (self.ry - y) ** 2 > self.params.max_lead_mm ** 2:
+            v_cmd = 0.0
+        v, a = _track(self._v, self._a, v_cmd, env.accel_mm_s2, env.jerk_mm_s3, T)
+        if v <= 0.0:
+            v = 0.0
+            if a < 0.0:
+                a = 0.0
+        s = self._s + v * T
+        if stop_here and piece.length - s < SNAP_MM and v * T < 2 * SNAP_MM + rem:
+            s = piece.length  # at the stop (the last of an exponential approach)
+        while s >= piece.length:
+            if len(pieces) == 1:  # the end of the path: rest there
+                s, v, a = piece.length, 0.0, 0.0
+                break
+            pieces.popleft()
+            if pieces[0].stop_before:  # rest, then start the next leg from the stop
+                s, v, a = 0.0, 0.0, 0.0
+                piece = pieces[0]
+                break
+            s -= piece.length
+            piece = pieces[0]
+        self._s, self._v, self._a = s, v, a
+        self._leg_vid = piece.vid
+        while self._plan and self._plan[0][0] < piece.vid:
+            self._plan.popleft()
+
+    def reference(self, state) -> tuple[float, ...]:
+        """Advance the reference one period and return x^h for ``state``; sets :attr:`feedforward`."""
+        p, env, T = self.params, self.envelope, self.period_s
+        x, y, z, yaw = state[0], state[1], state[2], state[8]
+        mode = self.mode
+        pieces = self._pieces
+        if pieces:
+            self._advance_path(x, y, T)
+            piece = pieces[0]
+            if mode == GOTO and not self._waiting:
+                self._z.goal = piece.z_goal
+                if piece.heading is not None:
+                    self._yaw.goal = piece.heading
+            px, py, tx, ty = piece.point(self._s)
+            v, a = self._v, self._a
+            self.rx, self.ry = px, py
+            self.rvx, self.rvy = tx * v, ty * v
+            ax, ay = tx * a, ty * a
+            if piece.turn:
+                c = piece.turn * v * v / piece.radius  # centripetal, towards the inside (left for +1)
+                ax -= ty * c
+                ay += tx * c
+            if len(pieces) == 1 and self._s >= piece.length and v == 0.0 and not self._waiting:
+                pieces.clear()  # at rest at the end of the path
+        else:
+            self.rvx = self.rvy = 0.0
+            ax = ay = 0.0
+        # altitude and yaw references
+        zx = self._z
+        z_err = zx.goal - zx.p
+        zx.step(z_err, env.climb_rate_mm_s, env.descent_rate_mm_s, env.vertical_accel_mm_s2, env.jerk_mm_s3, T,
+                abs(zx.p - z) > Z_LEAD_MM and (zx.p - z) * z_err > 0)
+        yx = self._yaw
+        y_err = math.remainder(yx.goal - yx.p, W360)
+        lead = math.remainder(yx.p - yaw, W360)
+        yx.step(y_err, env.yaw_rate_steps_s, env.yaw_rate_steps_s, env.yaw_accel_steps_s2,
+                env.yaw_accel_steps_s2 / JERK_RISE_S, T, abs(lead) > YAW_LEAD_STEPS and lead * y_err > 0)
+        if yx.p > W360 / 2 or yx.p <= -W360 / 2:
+            yx.p = math.remainder(yx.p, W360)
+            yx.goal = yx.p + math.remainder(yx.goal - yx.p, W360)
+        # feedforward: the acceleration, smoothed (a path of lines and arcs steps its curvature),
+        # then the attitude and the cyclic it needs
+        w = self._ff_weight
+        self._ax1 += w * (ax - self._ax1)
+        self._ay1 += w * (ay - self._ay1)
+        self._ax += w * (self._ax1 - self._ax)
+        self._ay += w * (self._ay1 - self._ay)
+        psi = yaw * RAD_PER_STEP
+        c, s = math.cos(psi), math.sin(psi)
+        k = self._att_per_accel
+        bx_ff = -k * (c * self._ay - s * self._ax)
+        by_ff = k * (c * self._ax + s * self._ay)
+        ff = self.feedforward
+        ff[1] = (bx_ff - self._bx) / T * self._cyclic_per_rate[0]
+        ff[2] = (by_ff - self._by) / T * self._cyclic_per_rate[1]
+        self._bx, self._by = bx_ff, by_ff
+        # arrival
+        tx_, ty_, tz_, _ = self.target
+        if mode == VERTICAL:
+            self.arrived = abs(z - tz_) <= p.tolerance_z_mm
+        elif mode == GOTO:
+            if self._waiting:
+                piece = pieces[0]  # waiting holds its leg in place
+                if (abs(z - piece.z_goal) <= p.tolerance_z_mm and (piece.heading is None or abs(
+                        math.remainder(piece.heading - yaw, W360)) <= p.heading_tolerance_steps)):
+                    self._waiting = False
+                    self.phase = 2
+            elif self._leg_vid >= self._target_vid:
+                if self.acceptance_mm is not None:
+                    inside = math.hypot(x - tx_, y - ty_) <= self.acceptance_mm
+                else:
+                    inside = abs(x - tx_) <= p.tolerance_xy_mm and abs(y - ty_) <= p.tolerance_xy_mm
+                self.arrived = inside and abs(z - tz_) <= p.tolerance_z_mm
+        self._ref = ref = (self.rx, self.ry, zx.p, self.rvx, self.rvy, zx.v,
+                           bx_ff, by_ff, yx.p, yx.v, self.hover_rpm)
+        return ref

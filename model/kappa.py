@@ -1,8 +1,12 @@
-"""kappa(yaw): the LQR gain K (5x11) as a function of the yaw, three ways.
+"""kappa(yaw): the LQR gain K (5 x n) as a function of the yaw, three ways.
+
+K acts on the state the control law is designed on (:func:`model.linear.design_layout`):
+the 11 plant states (``seed``), plus the five applied servo inputs of the lag
+(``lqr``), plus four integrals (``lqi``); the size of Q names the law.
 
 * :class:`ExactKappa` -- the closed form K(psi) = K(0) T(psi), where T(psi)
-  rotates the (x, y) and (vx, vy) error pairs from the model frame into the
-  helicopter's heading. Exact whenever Q is invariant under that rotation
+  rotates the (x, y) and (vx, vy) error pairs (and the integrals of x and y)
+  from the model frame into the helicopter's heading. Exact whenever Q is invariant under that rotation
   (equal x/y and vx/vy weights, no cross terms); it refuses any other Q.
 * :class:`TableKappa` -- the source's ``gnrKij``/``kappa``: a Riccati solve for
   every tabulated yaw in 0..W360/2, constants averaged, each yaw-dependent
@@ -23,9 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from model.linear import linearize
+from model.linear import design_ab, design_layout, layout_of_size
 from model.lqr import lqr_gain, lqr_gains
-from model.params import STATE_NAMES, INPUT_NAMES, ControlParams, HelicopterParams
+from model.params import INPUT_NAMES, ControlParams, HelicopterParams
 from model.units import RAD_PER_STEP, W360, normalize_steps
 
 __all__ = [
@@ -36,7 +40,7 @@ __all__ = [
 
 _HALF = W360 // 2
 YAW_COLUMNS = (0, 1, 3, 4)
-"""Columns of K that depend on the yaw: x, y, vx, vy."""
+"""Columns of K that depend on the yaw in every law: x, y, vx, vy (``lqi`` adds int_x, int_y)."""
 
 Solver = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
@@ -46,24 +50,34 @@ class SymmetryError(ValueError):
 
 
 def weights(control: ControlParams) -> tuple[np.ndarray, np.ndarray]:
-    """Q (11x11) and R (5x5) as diagonal matrices."""
-    return np.diag(np.asarray(control.q, float)), np.diag(np.asarray(control.r, float))
+    """Q (n x n, n the size of ``control.law``'s design state) and R (5x5), diagonal.
+
+    The servo lag's states are not weighted (R already penalises the
+    commands they follow); the integrals get ``control.qi``.
+    """
+    q = list(control.q)
+    if control.law in ("lqr", "lqi"):
+        q += [0.0] * len(INPUT_NAMES)
+    if control.law == "lqi":
+        q += list(control.qi)
+    return np.diag(np.asarray(q, float)), np.diag(np.asarray(control.r, float))
 
 
-def rotation(yaw_steps: float) -> np.ndarray:
-    """T(psi): the 11x11 map from model-frame errors to heading-frame errors."""
+def rotation(yaw_steps: float, n: int = 11) -> np.ndarray:
+    """T(psi): the n x n map from model-frame errors to heading-frame errors (n: the design size)."""
     psi = yaw_steps * RAD_PER_STEP
     c, s = math.cos(psi), math.sin(psi)
-    T = np.eye(11)
-    for i, j in ((0, 1), (3, 4)):
+    T = np.eye(n)
+    for i, j in layout_of_size(n).rotating:
         T[i, i], T[i, j], T[j, i], T[j, j] = c, s, -s, c
     return T
 
 
 class Kappa:
-    """Interface: ``gain(yaw_steps) -> K`` (5x11 ndarray)."""
+    """Interface: ``gain(yaw_steps) -> K`` (5 x n ndarray) on the design state ``layout``."""
 
     method = ""
+    layout = design_layout("seed")
 
     def gain(self, yaw_steps: float) -> np.ndarray:  # pragma: no cover - interface
         raise NotImplementedError
@@ -71,7 +85,9 @@ class Kappa:
 
 def _check_rotation_invariant(Q: np.ndarray) -> None:
     problems = []
-    for i, j, name in ((0, 1, "x/y"), (3, 4, "vx/vy")):
+    layout = layout_of_size(Q.shape[0])
+    for i, j in layout.rotating:
+        name = f"{layout.names[i]}/{layout.names[j]}"
         if not math.isclose(Q[i, i], Q[j, j], rel_tol=1e-12, abs_tol=0.0):
             problems.append(f"{name} weights differ ({Q[i, i]:g} vs {Q[j, j]:g})")
     off = Q - np.diag(np.diag(Q))
@@ -90,19 +106,19 @@ class ExactKappa(Kappa):
     def __init__(self, params: HelicopterParams, period_s: float, Q: np.ndarray, R: np.ndarray,
                  solver: Solver = lqr_gain) -> None:
         _check_rotation_invariant(Q)
-        lin = linearize(params, period_s, 0.0)
-        self.K0 = solver(lin.A, lin.B, Q, R)
+        self.layout = layout_of_size(Q.shape[0])
+        self.K0 = solver(*design_ab(params, period_s, 0.0, self.layout.law), Q, R)
 
     def gain(self, yaw_steps: float) -> np.ndarray:
-        return self.K0 @ rotation(yaw_steps)
+        return self.K0 @ rotation(yaw_steps, self.layout.size)
 
     def gains(self, yaws) -> np.ndarray:
-        """K at every yaw of ``yaws`` (steps), as an (N, 5, 11) array: the closed form, vectorised."""
+        """K at every yaw of ``yaws`` (steps), as an (N, 5, n) array: the closed form, vectorised."""
         psi = np.asarray(yaws, float).reshape(-1) * RAD_PER_STEP
         c, s = np.cos(psi)[:, None], np.sin(psi)[:, None]
         K0 = self.K0
         out = np.repeat(K0[None], len(psi), axis=0)
-        for i, j in ((0, 1), (3, 4)):  # (x, y) and (vx, vy): columns of K0 T(psi)
+        for i, j in self.layout.rotating:  # (x, y), (vx, vy), (int_x, int_y): columns of K0 T(psi)
             out[:, :, i] = c * K0[:, i] - s * K0[:, j]
             out[:, :, j] = s * K0[:, i] + c * K0[:, j]
         return out
@@ -113,7 +129,8 @@ class GainTable:
     """The tabulated kappa: what ``sitl-tools gains`` writes and ``--kappa-file`` loads.
 
     ``yaws`` are the tabulated integer yaws (0..W360/2 in steps of ``step``,
-    always ending at W360/2); ``values[k]`` is K at ``yaws[k]`` (5x11);
+    always ending at W360/2); ``values[k]`` is K at ``yaws[k]`` (5 x n, n the
+    design size of the law, :func:`model.linear.layout_of_size`);
     ``constant`` marks the gains that do not depend on the yaw (their value in
     ``values`` is the average over the table); ``parity`` is +1 (even),
     -1 (odd) or 0 (constant) per element.
@@ -193,13 +210,13 @@ def build_gain_table(params: HelicopterParams, period_s: float, Q: np.ndarray, R
         values, pos, neg = _solve_batched(params, period_s, Q, R, yaws, probes, progress)
     else:
         total = len(yaws) + 2 * len(probes)
-        values = np.empty((len(yaws), 5, 11))
+        values = np.empty((len(yaws), 5, Q.shape[0]))
         for k, yaw in enumerate(yaws):
-            values[k] = solver(*_ab(params, period_s, float(yaw)), Q, R)
+            values[k] = solver(*_ab(params, period_s, float(yaw), Q), Q, R)
             if progress is not None:
                 progress(k + 1, total)
-        pos = np.array([solver(*_ab(params, period_s, float(y)), Q, R) for y in probes])
-        neg = np.array([solver(*_ab(params, period_s, float(-y)), Q, R) for y in probes])
+        pos = np.array([solver(*_ab(params, period_s, float(y), Q), Q, R) for y in probes])
+        neg = np.array([solver(*_ab(params, period_s, float(-y), Q), Q, R) for y in probes])
         if progress is not None:
             progress(total, total)
     return _analyse(yaws, values, pos, neg, rel_tol)
@@ -210,12 +227,13 @@ def _solve_batched(params, period_s, Q, R, yaws, probes, progress):
     tabulated = {int(y): k for k, y in enumerate(yaws)}
     extra = [int(y) for y in probes if int(y) not in tabulated]
     todo = np.concatenate([yaws, -probes, np.array(extra, dtype=yaws.dtype)])
-    K = np.empty((len(todo), 5, 11))
+    law = layout_of_size(Q.shape[0]).law
+    K = np.empty((len(todo), 5, Q.shape[0]))
     for start in range(0, len(todo), _CHUNK):
         chunk = todo[start:start + _CHUNK]
-        lins = [linearize(params, period_s, float(y)) for y in chunk]
-        K[start:start + len(chunk)] = lqr_gains(np.stack([lin.A for lin in lins]),
-                                                np.stack([lin.B for lin in lins]), Q, R)
+        systems = [design_ab(params, period_s, float(y), law) for y in chunk]
+        K[start:start + len(chunk)] = lqr_gains(np.stack([a for a, _ in systems]),
+                                                np.stack([b for _, b in systems]), Q, R)
         if progress is not None:
             progress(start + len(chunk), len(todo))
     n = len(yaws)
@@ -236,22 +254,22 @@ def _analyse(yaws: np.ndarray, values: np.ndarray, pos: np.ndarray, neg: np.ndar
     tol = rel_tol * scale
     even = np.all(np.abs(neg - pos) <= tol, axis=0)
     odd = np.all(np.abs(neg + pos) <= tol, axis=0)
-    parity = np.zeros((5, 11), int)
+    parity = np.zeros(values.shape[1:], int)
     varying = ~constant
     parity[varying & even] = 1
     parity[varying & odd & ~even] = -1
     broken = varying & ~even & ~odd
     if broken.any():
-        names = [f"K[{INPUT_NAMES[i]},{STATE_NAMES[j]}]" for i, j in zip(*np.nonzero(broken))]
+        states = layout_of_size(values.shape[2]).names
+        names = [f"K[{INPUT_NAMES[i]},{states[j]}]" for i, j in zip(*np.nonzero(broken))]
         raise SymmetryError("these gains are neither even nor odd in the yaw, so no table over "
                             f"0..W360/2 can represent them (check Q for x/y asymmetry or cross "
                             f"terms): {', '.join(names)}")
     return GainTable(yaws=np.asarray(yaws), values=values, constant=constant, parity=parity)
 
 
-def _ab(params: HelicopterParams, period_s: float, yaw: float):
-    lin = linearize(params, period_s, yaw)
-    return lin.A, lin.B
+def _ab(params: HelicopterParams, period_s: float, yaw: float, Q: np.ndarray):
+    return design_ab(params, period_s, yaw, layout_of_size(Q.shape[0]).law)
 
 
 class TableKappa(Kappa):
@@ -261,6 +279,7 @@ class TableKappa(Kappa):
 
     def __init__(self, table: GainTable) -> None:
         self.table = table
+        self.layout = layout_of_size(table.values.shape[2])
 
     def gain(self, yaw_steps: float) -> np.ndarray:
         return self.table.lookup(int(math.floor(yaw_steps + 0.5)))
@@ -274,10 +293,10 @@ class LinKappa(Kappa):
     def __init__(self, params: HelicopterParams, period_s: float, Q: np.ndarray, R: np.ndarray,
                  solver: Solver = lqr_gain) -> None:
         self.params, self.period_s, self.Q, self.R, self.solver = params, period_s, Q, R, solver
+        self.layout = layout_of_size(Q.shape[0])
 
     def gain(self, yaw_steps: float) -> np.ndarray:
-        lin = linearize(self.params, self.period_s, yaw_steps)
-        return self.solver(lin.A, lin.B, self.Q, self.R)
+        return self.solver(*design_ab(self.params, self.period_s, yaw_steps, self.layout.law), self.Q, self.R)
 
 
 def make_kappa(params: HelicopterParams, period_s: float, control: ControlParams,

@@ -1,22 +1,24 @@
 """Gain-table files: what ``sitl-tools gains`` writes and ``--kappa-file`` loads.
 
-Format (version 1): a NumPy ``.npz`` archive (``numpy.load(path)`` opens it;
+Format (version 2): a NumPy ``.npz`` archive (``numpy.load(path)`` opens it;
 no pickled objects) with these arrays:
 
 ========== ============ ==============================================================
 key        shape/dtype  meaning
 ========== ============ ==============================================================
 format     str          ``"hero-sitl kappa table"``
-version    int          format version, 1
+version    int          format version, 2 (1: the 11-state ``seed`` law only, still read)
 w360       int          steps per turn the yaws are counted in (4096)
 yaws       (N,) int     tabulated yaws x9: 0..W360/2 by ``step``, always ending at W360/2
-values     (N, 5, 11)   K at each tabulated yaw (rows INPUT_NAMES, columns STATE_NAMES);
-                        constant gains hold their average at every yaw
-constant   (5, 11) bool the gains that do not depend on the yaw
-parity     (5, 11) int8 +1 even, -1 odd in the yaw, 0 constant
+values     (N, 5, n)    K at each tabulated yaw (rows INPUT_NAMES, columns the law's design
+                        states, ``states``); constant gains hold their average at every yaw
+constant   (5, n) bool  the gains that do not depend on the yaw
+parity     (5, n) int8  +1 even, -1 odd in the yaw, 0 constant
+states     str          the design states, space-separated (n = 11 seed, 16 lqr, 20 lqi:
+                        ``model.linear.design_layout``); absent in version 1 (11 states)
 period_s   float        control period the gains were designed for (s)
 params     str          JSON object: the HelicopterParams fields of the design model
-Q, R       (11, 11),    the LQR weights
+Q, R       (n, n),      the LQR weights (their size names the law)
            (5, 5)
 method     str          ``table`` (one Riccati solve per yaw) or ``exact`` (closed form)
 step       int          the table step
@@ -40,14 +42,16 @@ from pathlib import Path
 import numpy as np
 
 from model.kappa import TABLE_METHODS, GainTable, _sample_yaws
-from model.params import INPUT_NAMES, STATE_NAMES, HelicopterParams
+from model.linear import layout_of_size
+from model.params import INPUT_NAMES, HelicopterParams
 from model.units import W360
 
 __all__ = ["KappaFile", "KappaFileError", "save_kappa_file", "load_kappa_file", "FORMAT", "VERSION",
            "compare_design"]
 
 FORMAT = "hero-sitl kappa table"
-VERSION = 1
+VERSION = 2
+READABLE_VERSIONS = (1, 2)
 _KEYS = ("format", "version", "w360", "yaws", "values", "constant", "parity", "period_s", "params",
          "Q", "R", "method", "step", "rel_tol")
 
@@ -76,6 +80,7 @@ def save_kappa_file(path: str | Path, kf: KappaFile) -> None:
     t = kf.table
     arrays = dict(
         format=np.array(FORMAT), version=np.array(VERSION), w360=np.array(W360),
+        states=np.array(" ".join(layout_of_size(np.asarray(kf.Q).shape[0]).names)),
         yaws=np.asarray(t.yaws, np.int64), values=np.asarray(t.values, float),
         constant=np.asarray(t.constant, bool), parity=np.asarray(t.parity, np.int8),
         period_s=np.array(float(kf.period_s)), params=np.array(json.dumps(asdict(kf.params))),
@@ -138,6 +143,7 @@ def load_kappa_file(path: str | Path, *, verify: bool = True) -> KappaFile:
             if missing:
                 raise KappaFileError(f"{where}: not a hero-sitl gain table (missing {', '.join(missing)})")
             data = {k: npz[k] for k in _KEYS}
+            states_text = str(npz["states"]) if "states" in npz.files and npz["states"].shape == () else None
     except KappaFileError:
         raise
     except FileNotFoundError:
@@ -150,8 +156,21 @@ def load_kappa_file(path: str | Path, *, verify: bool = True) -> KappaFile:
         raise KappaFileError(f"{where}: not a valid .npz gain table ({exc})") from None
 
     version = _scalar(data, "version", int, where)
-    if version != VERSION:
-        raise KappaFileError(f"{where}: format version {version}; this sitl-tools reads version {VERSION}")
+    if version not in READABLE_VERSIONS:
+        raise KappaFileError(f"{where}: format version {version}; this sitl-tools reads versions "
+                             f"{', '.join(map(str, READABLE_VERSIONS))}")
+    Q_shape = data["Q"].shape
+    try:
+        layout = layout_of_size(Q_shape[0] if len(Q_shape) == 2 else -1)
+    except ValueError as exc:
+        raise KappaFileError(f"{where}: 'Q' has shape {Q_shape}: {exc}") from None
+    if version == 1 and layout.law != "seed":
+        raise KappaFileError(f"{where}: a version 1 table holds the 11-state seed law, its Q has shape {Q_shape}")
+    if version >= 2 and states_text != " ".join(layout.names):
+        raise KappaFileError(f"{where}: 'states' must name the {layout.law} law's design states "
+                             f"({' '.join(layout.names)}), got {states_text!r}")
+    n = layout.size
+    states = layout.names
     w360 = _scalar(data, "w360", int, where)
     if w360 != W360:
         raise KappaFileError(f"{where}: yaws counted in {w360} steps per turn, the model uses {W360}")
@@ -163,17 +182,17 @@ def load_kappa_file(path: str | Path, *, verify: bool = True) -> KappaFile:
     yaws = _array(data, "yaws", expected.shape, where)
     if not np.issubdtype(yaws.dtype, np.integer) or not np.array_equal(yaws, expected):
         raise KappaFileError(f"{where}: 'yaws' are not 0..{W360 // 2} in steps of {step}")
-    values = _array(data, "values", (len(expected), 5, 11), where)
+    values = _array(data, "values", (len(expected), 5, n), where)
     if not np.issubdtype(values.dtype, np.floating) or not np.all(np.isfinite(values)):
         raise KappaFileError(f"{where}: 'values' must be finite floating-point gains")
-    constant = _array(data, "constant", (5, 11), where)
+    constant = _array(data, "constant", (5, n), where)
     if constant.dtype != bool:
         raise KappaFileError(f"{where}: 'constant' must be booleans")
-    parity = _array(data, "parity", (5, 11), where)
+    parity = _array(data, "parity", (5, n), where)
     if not np.issubdtype(parity.dtype, np.integer) or not np.all(np.isin(parity, (-1, 0, 1))):
         raise KappaFileError(f"{where}: 'parity' must be -1, 0 or +1")
     if not np.array_equal(parity == 0, constant):
-        bad = [f"K[{INPUT_NAMES[i]},{STATE_NAMES[j]}]"
+        bad = [f"K[{INPUT_NAMES[i]},{states[j]}]"
                for i, j in zip(*np.nonzero((parity == 0) != constant))]
         raise KappaFileError(f"{where}: parity 0 must mark exactly the constant gains ({', '.join(bad)})")
     if np.any(np.ptp(values[:, constant], axis=0) != 0):
@@ -193,7 +212,7 @@ def load_kappa_file(path: str | Path, *, verify: bool = True) -> KappaFile:
         params = HelicopterParams(**raw)
     except (ValueError, TypeError) as exc:
         raise KappaFileError(f"{where}: bad design parameters: {exc}") from None
-    Q = np.array(_array(data, "Q", (11, 11), where), dtype=float)
+    Q = np.array(_array(data, "Q", (n, n), where), dtype=float)
     R = np.array(_array(data, "R", (5, 5), where), dtype=float)
     for name, W in (("Q", Q), ("R", R)):
         if not np.all(np.isfinite(W)) or not np.allclose(W, W.T, rtol=0, atol=0):
@@ -208,12 +227,14 @@ def load_kappa_file(path: str | Path, *, verify: bool = True) -> KappaFile:
 
 
 def _verify(kf: KappaFile, where: str) -> None:
-    from model.linear import linearize
+    from model.linear import design_ab
     from model.lqr import lqr_gain
 
     from model.kappa import ExactKappa, SymmetryError
 
     t = kf.table
+    layout = layout_of_size(kf.Q.shape[0])
+    states = layout.names
     try:
         exact = ExactKappa(kf.params, kf.period_s, kf.Q, kf.R)
     except SymmetryError:
@@ -231,14 +252,13 @@ def _verify(kf: KappaFile, where: str) -> None:
                 k, i, j = np.unravel_index(int(np.argmax(err)), err.shape)
                 raise KappaFileError(
                     f"{where}: the table is not the LQR of its own design: at yaw {sign * int(yaws[k])} "
-                    f"K[{INPUT_NAMES[i]},{STATE_NAMES[j]}] is {got[k, i, j]:.6g}, the design gives "
+                    f"K[{INPUT_NAMES[i]},{states[j]}] is {got[k, i, j]:.6g}, the design gives "
                     f"{K[k, i, j]:.6g}")
         return
     picks = sorted({int(t.yaws[k]) for k in np.linspace(1, len(t.yaws) - 2, 4).round().astype(int)})
     for yaw in [y for p in picks for y in (p, -p)]:
-        lin = linearize(kf.params, kf.period_s, float(yaw))
         try:
-            K = lqr_gain(lin.A, lin.B, kf.Q, kf.R)
+            K = lqr_gain(*design_ab(kf.params, kf.period_s, float(yaw), layout.law), kf.Q, kf.R)
         except (np.linalg.LinAlgError, ValueError) as exc:
             raise KappaFileError(f"{where}: its design (params, period, Q, R) has no LQR solution: {exc}") from None
         got = t.lookup(yaw)
@@ -248,7 +268,7 @@ def _verify(kf: KappaFile, where: str) -> None:
             i, j = np.unravel_index(int(np.argmax(err)), err.shape)
             raise KappaFileError(
                 f"{where}: the table is not the LQR of its own design: at yaw {yaw} "
-                f"K[{INPUT_NAMES[i]},{STATE_NAMES[j]}] is {got[i, j]:.6g}, the design gives {K[i, j]:.6g}")
+                f"K[{INPUT_NAMES[i]},{states[j]}] is {got[i, j]:.6g}, the design gives {K[i, j]:.6g}")
 
 
 def compare_design(kf: KappaFile, params: HelicopterParams, period_s: float,

@@ -18,10 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from model.params import HelicopterParams
+from model.params import DESIGN_LAWS, INPUT_NAMES, STATE_NAMES, HelicopterParams
 from model.units import RAD_PER_STEP, W360
 
-__all__ = ["LinearModel", "linearize", "controllability_ranks"]
+__all__ = ["LinearModel", "linearize", "controllability_ranks", "DesignLayout", "design_layout",
+           "layout_of_size", "design_ab", "LAG_NAMES", "INTEGRAL_NAMES"]
 
 X, Y, Z, VX, VY, VZ, BX, BY, BZ, WZ, WR = range(11)
 SPC, SPX, SPY, SPH, STH = range(5)
@@ -162,3 +163,84 @@ def controllability_ranks(lin: LinearModel) -> dict[str, int]:
         "Ms": int(np.linalg.matrix_rank(Ms)),
         "N": int(np.linalg.matrix_rank(N)),
     }
+
+
+LAG_NAMES = tuple(f"{n}_applied" for n in INPUT_NAMES)
+"""The servo lag's states: the inputs the servos apply (u_applied of the plant)."""
+INTEGRAL_NAMES = ("int_x", "int_y", "int_z", "int_Bz")
+"""The integral states of the ``lqi`` law: running sums of the x, y, z, yaw errors times T (mm s, steps s)."""
+
+
+@dataclass(frozen=True)
+class DesignLayout:
+    """The state vector a control law is designed on, and which pairs rotate with the yaw.
+
+    ``seed``: the 11 plant states. ``lqr``: plus the five applied servo
+    inputs (the lag). ``lqi``: plus the four integrals. ``rotating`` are the
+    (x, y)-like index pairs that kappa's rotation T(psi) turns.
+    """
+
+    law: str
+    names: tuple[str, ...]
+    rotating: tuple[tuple[int, int], ...]
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+    @property
+    def yaw_columns(self) -> tuple[int, ...]:
+        """Columns of K that depend on the yaw (those the rotation turns)."""
+        return tuple(sorted(i for pair in self.rotating for i in pair))
+
+
+_LAYOUTS = {
+    "seed": DesignLayout("seed", STATE_NAMES, ((0, 1), (3, 4))),
+    "lqr": DesignLayout("lqr", STATE_NAMES + LAG_NAMES, ((0, 1), (3, 4))),
+    "lqi": DesignLayout("lqi", STATE_NAMES + LAG_NAMES + INTEGRAL_NAMES, ((0, 1), (3, 4), (16, 17))),
+}
+
+
+def design_layout(law: str) -> DesignLayout:
+    """The layout of ``law`` (one of DESIGN_LAWS)."""
+    try:
+        return _LAYOUTS[law]
+    except KeyError:
+        raise ValueError(f"unknown control law {law!r}; choose one of {DESIGN_LAWS}") from None
+
+
+def layout_of_size(n: int) -> DesignLayout:
+    """The layout whose state has ``n`` entries (11, 16 or 20): a weight matrix names its law."""
+    for layout in _LAYOUTS.values():
+        if layout.size == n:
+            return layout
+    raise ValueError(f"no control law has {n} design states (11 seed, 16 lqr, 20 lqi)")
+
+
+def design_ab(params: HelicopterParams, period_s: float, yaw_steps: float, law: str):
+    """(A, B) of the model a law is designed on, about hover at ``yaw_steps``.
+
+    The plant applies its inputs through the servo lag before it integrates
+    (``HelicopterModel.step``): ua' = (1 - a) ua + a u, then x' = A x + B ua',
+    so with z = (x, ua): z' = [[A, (1 - a) B], [0, (1 - a) I]] z + [[a B], [a I]] u.
+    The integrals follow i' = i + T (x, y, z, Bz). ``seed`` is (A, B) itself.
+    """
+    lin = linearize(params, period_s, yaw_steps)
+    layout = design_layout(law)
+    if law == "seed":
+        return lin.A, lin.B
+    a = params.servo_alpha
+    n, m = 11, 5
+    size = layout.size
+    A = np.zeros((size, size))
+    B = np.zeros((size, m))
+    A[:n, :n] = lin.A
+    A[:n, n:n + m] = (1.0 - a) * lin.B
+    A[n:n + m, n:n + m] = (1.0 - a) * np.eye(m)
+    B[:n] = a * lin.B
+    B[n:n + m] = a * np.eye(m)
+    if law == "lqi":
+        for k, j in enumerate((X, Y, Z, BZ)):
+            A[n + m + k, n + m + k] = 1.0
+            A[n + m + k, j] = period_s
+    return A, B

@@ -18,9 +18,28 @@ from model.controller import LqrController
 from model.guidance import IDLE, TwoPhaseGuidance
 from model.helicopter import HelicopterModel
 from model.kappa import GainTable, make_kappa
-from model.params import ControlParams, DisturbanceParams, GuidanceParams, HelicopterParams
+from model.params import ControlParams, DisturbanceParams, EnvelopeParams, GuidanceParams, HelicopterParams
 
-__all__ = ["MarvinAirframe"]
+__all__ = ["MarvinAirframe", "design_controller"]
+
+
+def design_controller(heli: HelicopterParams, control: ControlParams, period_s: float,
+                      gain_table: GainTable | None = None, servos=None) -> LqrController:
+    """The controller ``control`` describes, designed on ``heli`` (with its servo lag).
+
+    Raises ValueError saying why when the design has no stabilising solution
+    (e.g. a servo lag the LQR cannot stabilise) or a given table does not fit
+    the law (its number of design states).
+    """
+    try:
+        kappa = make_kappa(heli, period_s, control, gain_table)
+    except np.linalg.LinAlgError as exc:
+        raise ValueError(f"the LQR design ({control.law}) has no stabilising solution for this model "
+                         f"(servo_alpha {heli.servo_alpha:g}): {exc}") from None
+    if kappa.layout.law != control.law:
+        raise ValueError(f"the gain table is designed for the {kappa.layout.law} law "
+                         f"({kappa.layout.size} states), the configuration's law is {control.law}")
+    return LqrController(heli, kappa, period_s, control, servos)
 
 
 class MarvinAirframe(Airframe):
@@ -31,18 +50,22 @@ class MarvinAirframe(Airframe):
     def __init__(self, heli: HelicopterParams, control: ControlParams, guidance: GuidanceParams,
                  period_s: float, *, x: float = 0.0, y: float = 0.0, z: float = 0.0,
                  yaw_steps: float = 0.0, disturbance: DisturbanceParams | None = None,
+                 envelope: EnvelopeParams | None = None,
                  rng: np.random.Generator | None = None, gain_table: GainTable | None = None) -> None:
         self.period_s = period_s
         self.params = heli
+        self.control = control
+        self._gain_table = gain_table
+        idle = self._idle_inputs(heli)
         self.plant = HelicopterModel(heli, period_s, x=x, y=y, z=z, yaw_steps=yaw_steps,
-                                     inputs=self._idle_inputs(heli))
-        self.controller = LqrController(heli, make_kappa(heli, period_s, control, gain_table),
-                                        control.max_position_error_mm, control.max_velocity_error_mm_s)
-        self.guidance = TwoPhaseGuidance(guidance, period_s, heli.E6)
+                                     inputs=heli.hover_inputs if z > 0 else idle)
+        self.controller = design_controller(heli, control, period_s, gain_table, self.plant.u_applied)
+        self.guidance = TwoPhaseGuidance(guidance, envelope or EnvelopeParams(), period_s, heli)
         self.disturbance = disturbance or DisturbanceParams()
         self._rng = rng if rng is not None else np.random.default_rng(0)
         self._ref = self.guidance.reference(self.plant.state())
-        self._command = list(self._idle_inputs(heli))
+        self._idle_command = list(idle)
+        self._command = list(idle)
         self.saturated = False
         if z > 0:
             self.hold()
@@ -53,14 +76,33 @@ class MarvinAirframe(Airframe):
         # closed -- with spc = sth = 0 the rotor keeps its speed (Ec 4.4.1).
         return (float(p.spc_min), 0.0, 0.0, float(p.E8), float(p.sth_min))
 
-    def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None) -> None:
-        self.guidance.params = guidance
-        if servo_alpha is not None:
-            self.params = replace(self.params, servo_alpha=servo_alpha)
-            self.plant.set_params(self.params)
+    def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None,
+               envelope: EnvelopeParams | None = None) -> None:
+        """New guidance, envelope or servo lag; a new lag redesigns the controller on it.
 
-    def set_pass_through(self, pass_through: bool) -> None:
-        self.guidance.pass_through = pass_through
+        ValueError (nothing changed) when the lag is out of range or the
+        design cannot stabilise it.
+        """
+        if servo_alpha is not None:
+            params = replace(self.params, servo_alpha=servo_alpha)
+            table = self._gain_table
+            if table is not None:  # a table is the design of one lag: tabulate the new one
+                from model.kappa import build_gain_table, weights
+
+                try:
+                    table = build_gain_table(params, self.period_s, *weights(self.control), step=8)
+                except np.linalg.LinAlgError as exc:
+                    raise ValueError(f"servo_alpha {servo_alpha:g}: no stabilising LQR design: {exc}") from None
+            controller = design_controller(params, self.control, self.period_s, table, self.controller.servos)
+            controller.integrals = self.controller.integrals
+            self.params, self._gain_table, self.controller = params, table, controller
+            self.plant.set_params(params)
+        self.guidance.params = guidance
+        if envelope is not None:
+            self.guidance.envelope = envelope
+
+    def set_ahead(self, ahead) -> None:
+        self.guidance.set_ahead(ahead)
 
     # orders
     def idle(self) -> None:
@@ -72,9 +114,8 @@ class MarvinAirframe(Airframe):
     def vertical(self, z_mm: float) -> None:
         self.guidance.vertical(self.plant.state(), z_mm)
 
-    def goto(self, x_mm, y_mm, z_mm, heading_steps, acceptance_mm=None, pass_through=False) -> None:
-        self.guidance.goto(self.plant.state(), x_mm, y_mm, z_mm, heading_steps, acceptance_mm,
-                           pass_through)
+    def goto(self, x_mm, y_mm, z_mm, heading_steps, acceptance_mm=None, ahead=()) -> None:
+        self.guidance.goto(self.plant.state(), x_mm, y_mm, z_mm, heading_steps, acceptance_mm, ahead)
 
     @property
     def speed_mm_s(self) -> float:
@@ -82,7 +123,7 @@ class MarvinAirframe(Airframe):
 
     @speed_mm_s.setter
     def speed_mm_s(self, value: float) -> None:
-        self.guidance.speed_mm_s = float(value)
+        self.guidance.speed_mm_s = value
 
     @property
     def arrived(self) -> bool:
@@ -101,14 +142,17 @@ class MarvinAirframe(Airframe):
         return self.plant.on_ground
 
     def step(self) -> None:
+        """Guidance -> control law -> plant (-> gusts), one period."""
         plant = self.plant
         state = plant.state()
         if self.guidance.mode == IDLE:
-            self._command = list(self._idle_inputs(self.params))
+            self._command = self._idle_command
+            self.controller.reset_on_ground(self._command)
             self.saturated = False
         else:
             self._ref = self.guidance.reference(state)
-            self._command = self.controller.actuation(state, self._ref)
+            self._command = self.controller.actuation(state, self._ref, self.guidance.feedforward,
+                                                      not plant.on_ground)
             self.saturated = self.controller.saturated
         plant.step(self._command)
         gust = self.disturbance.gust_mm_s2

@@ -15,7 +15,9 @@ __all__ = [
     "HelicopterParams",
     "ControlParams",
     "GuidanceParams",
+    "EnvelopeParams",
     "DisturbanceParams",
+    "DESIGN_LAWS",
     "INPUT_NAMES",
     "STATE_NAMES",
     "OUTPUT_NAMES",
@@ -128,25 +130,50 @@ def _default_r() -> tuple[float, ...]:
     return (1 / 120**2, 1 / 120**2, 1 / 120**2, 1 / 60**2, 1 / 120**2)
 
 
+DESIGN_LAWS = ("lqi", "lqr", "seed")
+"""The control laws :class:`ControlParams` may name (``model.design`` builds them)."""
+
+
+def _default_qi() -> tuple[float, ...]:
+    # integrals of the x, y, z [mm s] and yaw [steps s] errors: slow enough to stay out of
+    # the way of the tracking, fast enough to remove a trim error in ~10 s
+    return (1 / 400**2, 1 / 400**2, 1 / 150**2, 1 / 40**2)
+
+
 @dataclass(frozen=True)
 class ControlParams:
-    """The LQR design: diagonal weights and the kappa(yaw) method.
+    """The LQR design: diagonal weights, the control law and the kappa(yaw) method.
 
     ``q`` weights the 11 states (STATE_NAMES order, model units), ``r`` the 5
-    inputs (INPUT_NAMES order). ``kappa`` is ``exact`` (closed form
-    K(psi) = K(0) T(psi)), ``table`` (per-yaw Riccati solves over 0..W360/2,
-    extended by the symmetry detected in them, as the source's gnrKij/kappa)
-    or ``lin`` (linearise and solve at every step, as the source's lin.m).
-    ``max_position_error_mm`` and ``max_velocity_error_mm_s`` bound the
-    horizontal errors the gain sees (``model.controller``: what keeps a
-    saturated vehicle from diverging after an overshoot).
+    inputs (INPUT_NAMES order). ``law`` is one of DESIGN_LAWS:
+
+    * ``lqi`` (default) -- designed on the model with the servo lag's five
+      states, plus the integrals of the x, y, z and yaw errors weighted by
+      ``qi`` (mm s, steps s): offsets from model errors or wind are removed;
+      anti-windup freezes an integral while the inputs saturate and bounds it
+      to ``max_integral_mm_s``/``max_integral_yaw_steps_s``;
+    * ``lqr`` -- the same design without integrators (plain LQR with the lag);
+    * ``seed`` -- the source's plain LQR on the 11 states, designed without
+      the servo lag (the law the seed flew: one switch away).
+
+    ``kappa`` is ``exact`` (closed form K(psi) = K(0) T(psi)), ``table``
+    (per-yaw Riccati solves over 0..W360/2, extended by the symmetry detected
+    in them, as the source's gnrKij/kappa) or ``lin`` (linearise and solve at
+    every step, as the source's lin.m). ``max_position_error_mm`` and
+    ``max_velocity_error_mm_s`` bound the horizontal errors the gain sees
+    (``model.controller``): a safety net that keeps a saturated vehicle from
+    diverging after an upset, far above the errors of a tracked trajectory.
     """
 
     q: tuple[float, ...] = field(default_factory=_default_q)
     r: tuple[float, ...] = field(default_factory=_default_r)
+    law: str = "lqi"
+    qi: tuple[float, ...] = field(default_factory=_default_qi)
     kappa: str = "exact"
-    max_position_error_mm: float = 400.0
-    max_velocity_error_mm_s: float = 700.0
+    max_position_error_mm: float = 1500.0
+    max_velocity_error_mm_s: float = 2500.0
+    max_integral_mm_s: float = 2000.0
+    max_integral_yaw_steps_s: float = 400.0
 
     KAPPA_METHODS = ("exact", "table", "lin")
 
@@ -155,45 +182,89 @@ class ControlParams:
             raise ValueError(f"q needs 11 weights (one per state {STATE_NAMES}), got {len(self.q)}")
         if len(self.r) != 5:
             raise ValueError(f"r needs 5 weights (one per input {INPUT_NAMES}), got {len(self.r)}")
+        if len(self.qi) != 4:
+            raise ValueError(f"qi needs 4 weights (integrals of x, y, z, yaw), got {len(self.qi)}")
         for i, w in enumerate(self.q):
             if not (math.isfinite(w) and w >= 0):
                 raise ValueError(f"q[{i}] ({STATE_NAMES[i]}) must be finite and >= 0, got {w!r}")
         for i, w in enumerate(self.r):
             _positive(f"r[{i}] ({INPUT_NAMES[i]})", w)
-        for name in ("max_position_error_mm", "max_velocity_error_mm_s"):
+        for i, w in enumerate(self.qi):
+            _positive(f"qi[{i}] ({('x', 'y', 'z', 'yaw')[i]})", w)
+        for name in ("max_position_error_mm", "max_velocity_error_mm_s", "max_integral_mm_s",
+                     "max_integral_yaw_steps_s"):
             _positive(name, getattr(self, name))
+        if self.law not in DESIGN_LAWS:
+            raise ValueError(f"law must be one of {DESIGN_LAWS}, got {self.law!r}")
         if self.kappa not in self.KAPPA_METHODS:
             raise ValueError(f"kappa must be one of {self.KAPPA_METHODS}, got {self.kappa!r}")
 
 
 @dataclass(frozen=True)
 class GuidanceParams:
-    """The two-phase approach and the tolerance box (units: mm, mm/s, steps).
+    """The two-phase approach and the tolerance box (units: mm, steps).
 
     ``tolerance_xy_mm``/``tolerance_z_mm``: half-sides of the box in which a
     waypoint counts as reached. ``heading_tolerance_steps``: phase 1 (altitude
     and heading) ends when the heading error is below it and the altitude is
-    inside the box. ``speed_cap_mm_s``: the documented cap on any commanded
-    horizontal speed -- the controller follows references up to this speed
-    with bounded error, so no commanded speed can destabilise it.
-    ``max_lead_mm``: the reference never runs further ahead of the vehicle
-    than this (a reference that moves a little at a time). ``climb_rate_mm_s``
-    and ``yaw_rate_steps_s``: the rates at which altitude and heading
-    references move. ``takeoff_height_mm``: the height of a take-off.
+    inside the box. ``corner_deviation_mm``: how far the reference may leave
+    the polyline where it rounds a corner it flies through (it never cuts a
+    corner by more). ``max_lead_mm``: a safety net -- the reference stops
+    advancing (smoothly) while it is further than this from the vehicle, so
+    an upset vehicle is not left behind. ``takeoff_height_mm``: the height of
+    a take-off.
     """
 
     tolerance_xy_mm: float = 500.0
     tolerance_z_mm: float = 300.0
     heading_tolerance_steps: float = 57.0  # about 5 degrees
-    speed_cap_mm_s: float = 2000.0
-    max_lead_mm: float = 600.0
-    climb_rate_mm_s: float = 600.0
-    yaw_rate_steps_s: float = 340.0  # about 30 deg/s
+    corner_deviation_mm: float = 30.0
+    max_lead_mm: float = 1500.0
     takeoff_height_mm: float = 3000.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
             _positive(f.name, getattr(self, f.name))
+
+
+@dataclass(frozen=True)
+class EnvelopeParams:
+    """What the airframe can fly: the limits the guidance plans the reference within.
+
+    Units: mm/s, mm/s^2, mm/s^3, steps/s, steps/s^2. ``cruise_speed_mm_s``:
+    the fastest horizontal speed (a commanded speed above it is flown at it,
+    and said). ``accel_mm_s2``: horizontal acceleration and braking along the
+    path (a tilt of atan(accel/g); 2 m/s^2 is about 11.5 deg);
+    ``lateral_accel_mm_s2``: the centripetal acceleration allowed in a turn
+    (the turn's speed is sqrt(lateral_accel * radius)); ``jerk_mm_s3``: how
+    fast either acceleration may change. ``climb_rate_mm_s`` and
+    ``descent_rate_mm_s``: vertical speeds, reached with ``vertical_accel_mm_s2``.
+    ``yaw_rate_steps_s`` and ``yaw_accel_steps_s2``: heading changes.
+    Defaults: a MARVIN-class helicopter (8 m/s cruise, 30 deg/s yaw).
+    """
+
+    cruise_speed_mm_s: float = 8000.0
+    accel_mm_s2: float = 2000.0
+    lateral_accel_mm_s2: float = 2000.0
+    jerk_mm_s3: float = 4000.0
+    climb_rate_mm_s: float = 1000.0
+    descent_rate_mm_s: float = 800.0
+    vertical_accel_mm_s2: float = 1000.0
+    yaw_rate_steps_s: float = 340.0  # about 30 deg/s
+    yaw_accel_steps_s2: float = 680.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            _positive(f.name, getattr(self, f.name))
+        g = HelicopterParams().gravity
+        for name in ("accel_mm_s2", "lateral_accel_mm_s2"):
+            if getattr(self, name) > 0.5 * g:
+                raise ValueError(f"{name} must be at most g/2 = {0.5 * g:g} mm/s^2 (a tilt the "
+                                 f"small-angle model flies), got {getattr(self, name)!r}")
+
+    def clamp_speed(self, speed_mm_s: float) -> float:
+        """The horizontal speed flown when ``speed_mm_s`` is commanded."""
+        return min(speed_mm_s, self.cruise_speed_mm_s)
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ import numpy as np
 
 from model.airframe import Airframe
 from model.guidance import GOTO, HOLD, IDLE, VERTICAL
-from model.params import DisturbanceParams, GuidanceParams, HelicopterParams
+from model.params import DisturbanceParams, EnvelopeParams, GuidanceParams, HelicopterParams
 from model.units import RAD_PER_STEP, W360, normalize_steps
 
 __all__ = ["PrimitiveAirframe", "BRAKING_TIME_S"]
@@ -32,10 +32,11 @@ class PrimitiveAirframe(Airframe):
 
     def __init__(self, heli: HelicopterParams, guidance: GuidanceParams, period_s: float, *,
                  x: float = 0.0, y: float = 0.0, z: float = 0.0, yaw_steps: float = 0.0,
-                 disturbance: DisturbanceParams | None = None,
+                 disturbance: DisturbanceParams | None = None, envelope: EnvelopeParams | None = None,
                  rng: np.random.Generator | None = None) -> None:
         self.params = heli
         self.guidance_params = guidance
+        self.envelope = envelope or EnvelopeParams()
         self.period_s = period_s
         self.x, self.y, self.z = float(x), float(y), float(z)
         self.yaw = normalize_steps(float(yaw_steps))
@@ -60,12 +61,15 @@ class PrimitiveAirframe(Airframe):
     def on_ground(self) -> bool:
         return self.z <= 0.0
 
-    def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None) -> None:
+    def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None,
+               envelope: EnvelopeParams | None = None) -> None:
         if servo_alpha is not None:
             raise ValueError("the primitive model has no servo lag")
         self.guidance_params = guidance
+        if envelope is not None:
+            self.envelope = envelope
 
-    def set_pass_through(self, pass_through: bool) -> None:
+    def set_ahead(self, ahead) -> None:
         """Nothing to do: the kinematic model brakes by distance alone."""
 
     def idle(self) -> None:
@@ -79,13 +83,13 @@ class PrimitiveAirframe(Airframe):
         self._mode, self.arrived = VERTICAL, False
         self._target = (self.x, self.y, z_mm, self.yaw)
 
-    def goto(self, x_mm, y_mm, z_mm, heading_steps, acceptance_mm=None, pass_through=False) -> None:
+    def goto(self, x_mm, y_mm, z_mm, heading_steps, acceptance_mm=None, ahead=()) -> None:
         self._mode, self.arrived = GOTO, False
         self._target = (x_mm, y_mm, z_mm, self.yaw if heading_steps is None else heading_steps)
         self._acceptance = acceptance_mm
 
     def step(self) -> None:
-        T, g = self.period_s, self.guidance_params
+        T, g, env = self.period_s, self.guidance_params, self.envelope
         tx, ty, tz, tyaw = self._target
         old_yaw = self.yaw
         if self._mode == IDLE or self._mode == HOLD:
@@ -94,7 +98,7 @@ class PrimitiveAirframe(Airframe):
             dx, dy, dz = tx - self.x, ty - self.y, tz - self.z
             sh, sv = math.hypot(dx, dy), dz
             dist = math.hypot(sh, sv)
-            limit = g.climb_rate_mm_s if self._mode == VERTICAL else min(self.speed_mm_s, g.speed_cap_mm_s)
+            limit = env.climb_rate_mm_s if self._mode == VERTICAL else env.clamp_speed(self.speed_mm_s)
             v = min(limit, dist / BRAKING_TIME_S)
             alpha = math.atan2(sv, sh)
             vh, self.vz = v * math.cos(alpha), v * math.sin(alpha)

@@ -23,7 +23,7 @@ def test_figure_eight_at_1_m_s_tracks_within_30_cm():
     assert result.completed
     assert result.max_tracking_error_m <= 0.3
     assert 0 < result.mean_tracking_error_m < result.max_tracking_error_m
-    assert result.flight_time_s == pytest.approx(24.6 / 1.0, rel=0.6)  # about the path length / speed
+    assert result.flight_time_s == pytest.approx(37.7 / 1.0, rel=0.2)  # about the path length / speed
 
 
 def test_figure_eight_at_2_m_s_completes_bounded():
@@ -57,8 +57,8 @@ def test_no_commanded_speed_makes_it_diverge(speed_mm_s):
         worst_tilt = max(worst_tilt, abs(Bx), abs(By))
         worst_speed = max(worst_speed, math.hypot(vx, vy))
         assert all(math.isfinite(v) for v in vehicle.airframe.outputs())
-    cap = vehicle.guidance.speed_cap_mm_s
-    assert worst_speed < 1.3 * cap
+    cap = vehicle.envelope.cruise_speed_mm_s
+    assert worst_speed < 1.1 * cap
     assert worst_tilt < 4096 / 12  # under 30 degrees
     assert abs(z - 6000) < 1500
 

@@ -9,14 +9,15 @@ from model.controller import LqrController, satura
 from model.helicopter import HelicopterModel
 from model.kappa import (ExactKappa, LinKappa, SymmetryError, TableKappa, YAW_COLUMNS,
                          build_gain_table, weights)
-from model.linear import controllability_ranks, linearize
+from model.linear import controllability_ranks, design_ab, design_layout, linearize
 from model.lqr import closed_loop_spectral_radius, lqr_gain
-from model.params import ControlParams, HelicopterParams, GuidanceParams
+from model.params import ControlParams, EnvelopeParams, HelicopterParams
 from model.units import W360, Home, normalize_rad, normalize_steps
 
 P = HelicopterParams()
 T = 0.05
 Q, R = weights(ControlParams())
+LAW = ControlParams().law
 ALL_YAWS = range(-W360 // 2 + 1, W360 // 2 + 1)
 
 
@@ -91,9 +92,8 @@ def test_closed_loop_is_stable_at_every_integer_yaw(method, gain_table):
     kappa = ExactKappa(P, T, Q, R) if method == "exact" else TableKappa(gain_table)
     worst = 0.0
     for yaw in ALL_YAWS:
-        lin = linearize(P, T, yaw)
-        worst = max(worst, closed_loop_spectral_radius(lin.A, lin.B, kappa.gain(yaw)))
-    assert worst < 0.99
+        worst = max(worst, closed_loop_spectral_radius(*design_ab(P, T, yaw, LAW), kappa.gain(yaw)))
+    assert worst < 0.995
 
 
 @pytest.fixture(scope="module")
@@ -113,10 +113,10 @@ def test_table_agrees_with_the_closed_form_to_1e_9(gain_table):
 def test_parity_is_detected_from_the_solutions(gain_table):
     # only the x, y, vx, vy columns vary, as the source says; each is even or odd
     varying = ~gain_table.constant
-    assert set(np.nonzero(varying.any(axis=0))[0]) <= set(YAW_COLUMNS)
-    lins = {y: linearize(P, T, y) for y in (300, -300)}
-    pos = lqr_gain(lins[300].A, lins[300].B, Q, R)
-    neg = lqr_gain(lins[-300].A, lins[-300].B, Q, R)
+    assert set(np.nonzero(varying.any(axis=0))[0]) <= set(design_layout(LAW).yaw_columns)
+    assert set(YAW_COLUMNS) <= set(design_layout(LAW).yaw_columns)
+    pos = lqr_gain(*design_ab(P, T, 300, LAW), Q, R)
+    neg = lqr_gain(*design_ab(P, T, -300, LAW), Q, R)
     for i, j in zip(*np.nonzero(varying)):
         expected = 1 if math.isclose(neg[i, j], pos[i, j], rel_tol=1e-6) else -1
         assert gain_table.parity[i, j] == expected
@@ -140,7 +140,8 @@ def test_unequal_xy_weights_refuse_the_closed_form_but_tabulate_correctly():
     table = build_gain_table(P, T, unequal, R, step=32)
     lin = LinKappa(P, T, unequal, R)
     for yaw in (-1024, -512, -64, 64, 1024):  # tabulated yaws, mirrored by the detected parity
-        np.testing.assert_allclose(table.lookup(yaw), lin.gain(yaw), rtol=1e-8, atol=1e-12)
+        K = lin.gain(yaw)
+        np.testing.assert_allclose(table.lookup(yaw), K, rtol=1e-8, atol=1e-10 * np.abs(K).max())
 
 
 def test_coarse_tables_interpolate_between_samples():
@@ -159,13 +160,15 @@ def test_satura_clamps_and_rounds_to_integers():
 
 
 def test_yaw_error_goes_the_short_way_round():
-    ctl = LqrController(P, ExactKappa(P, T, Q, R))
+    kappa = ExactKappa(P, T, Q, R)
     state = [0, 0, 3000, 0, 0, 0, 0, 0, W360 / 2 - 10, 0, P.E6]
     ref = list(state)
     ref[8] = -W360 / 2 + 10  # 20 steps further counter-clockwise, across the wrap
-    u_wrap = ctl.actuation(state, ref)
+    u_wrap = LqrController(P, kappa, T).actuation(state, ref)  # a fresh controller each: it has state
     ref[8] = state[8] + 20
-    assert ctl.actuation(state, ref) == u_wrap
+    assert LqrController(P, kappa, T).actuation(state, ref) == u_wrap
+    ref[8] = state[8] - W360 + 20  # the same heading, a turn further round
+    assert LqrController(P, kappa, T).actuation(state, ref) == u_wrap
 
 
 def test_angles_and_geography_round_trip():
@@ -184,8 +187,8 @@ def test_parameters_are_validated_with_a_clear_message():
         HelicopterParams(k1=-1)
     with pytest.raises(ValueError, match="q needs 11 weights"):
         ControlParams(q=(1.0,) * 3)
-    with pytest.raises(ValueError, match="speed_cap_mm_s"):
-        GuidanceParams(speed_cap_mm_s=0)
+    with pytest.raises(ValueError, match="cruise_speed_mm_s"):
+        EnvelopeParams(cruise_speed_mm_s=0)
 
 
 def test_compiled_exact_law_equals_the_generic_matrix_product():
@@ -193,12 +196,13 @@ def test_compiled_exact_law_equals_the_generic_matrix_product():
 
     class Generic(TableKappa):
         def __init__(self):
-            pass
+            self.layout = exact.layout
 
         def gain(self, yaw_steps):
             return exact.gain(yaw_steps)
 
-    fast, generic = LqrController(P, exact, 400.0, 700.0), LqrController(P, Generic(), 400.0, 700.0)
+    bounded = ControlParams(max_position_error_mm=400.0, max_velocity_error_mm_s=700.0)
+    fast, generic = LqrController(P, exact, T, bounded), LqrController(P, Generic(), T, bounded)
     rng = np.random.default_rng(1)
     saturated = 0
     for _ in range(500):

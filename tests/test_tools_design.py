@@ -16,7 +16,7 @@ import pytest
 from model.kappa import (PARITY_PROBES, YAW_COLUMNS, ExactKappa, SymmetryError, build_gain_table,
                          weights)
 from model.kappa_file import KappaFile, KappaFileError, load_kappa_file, save_kappa_file
-from model.linear import linearize
+from model.linear import design_ab, design_layout, linearize
 from model.lqr import lqr_gain, lqr_gains
 from model.params import ControlParams, HelicopterParams
 from model.units import W360
@@ -25,6 +25,8 @@ HALF = W360 // 2
 T = 0.05
 P = HelicopterParams()
 Q, R = weights(ControlParams())
+LAW = ControlParams().law
+NX = Q.shape[0]
 
 
 def rel_rows(K, ref):
@@ -36,10 +38,9 @@ def rel_rows(K, ref):
 @pytest.fixture(scope="module")
 def dlqr_all():
     control = pytest.importorskip("control")
-    out = np.empty((HALF + 1, 5, 11))
+    out = np.empty((HALF + 1, 5, NX))
     for yaw in range(HALF + 1):
-        lin = linearize(P, T, float(yaw))
-        out[yaw] = control.dlqr(lin.A, lin.B, Q, R)[0]
+        out[yaw] = control.dlqr(*design_ab(P, T, float(yaw), LAW), Q, R)[0]
     return out
 
 
@@ -65,21 +66,23 @@ def test_exact_table_matches_dlqr_at_all_2049_yaws(dlqr_all):
 def test_negative_yaws_by_symmetry_match_dlqr(table):
     control = pytest.importorskip("control")
     for yaw in range(-HALF + 1, 0, 37):
-        lin = linearize(P, T, float(yaw))
-        assert rel_rows(table.lookup(yaw), control.dlqr(lin.A, lin.B, Q, R)[0]) <= 1e-9
+        assert rel_rows(table.lookup(yaw), control.dlqr(*design_ab(P, T, float(yaw), LAW), Q, R)[0]) <= 1e-9
 
 
 def test_parities_are_the_sources(table):
-    # K_i1, K_i2, K_i4, K_i5 (x, y, vx, vy) vary with the yaw, each even or odd; the rest constant
+    # K_i1, K_i2, K_i4, K_i5 (x, y, vx, vy) vary with the yaw, each even or odd (and with
+    # integral action the x and y integrals); the rest constant
     varying = ~table.constant
-    assert sorted(set(np.nonzero(varying)[1])) == list(YAW_COLUMNS)
-    assert varying[:, YAW_COLUMNS].all() and varying.sum() == 20
+    columns = design_layout(LAW).yaw_columns
+    assert set(YAW_COLUMNS) <= set(columns)
+    assert sorted(set(np.nonzero(varying)[1])) == list(columns)
+    assert varying[:, columns].all() and varying.sum() == 5 * len(columns)
     assert set(np.unique(table.parity[varying])) <= {-1, 1}
     assert (table.parity[table.constant] == 0).all()
     # the closed form says which: column x of K0 T(psi) is K0x cos - K0y sin, odd iff K0x = 0
     K0 = ExactKappa(P, T, Q, R).K0
     for i in range(5):
-        for x, y in ((0, 1), (3, 4)):
+        for x, y in design_layout(LAW).rotating:
             heading_y_dominates = abs(K0[i, y]) > abs(K0[i, x])
             assert table.parity[i, x] == (-1 if heading_y_dominates else 1)
             assert table.parity[i, y] == (1 if heading_y_dominates else -1)
@@ -87,18 +90,18 @@ def test_parities_are_the_sources(table):
 
 def test_batched_riccati_equals_per_yaw_solver():
     yaws = [0.0, 1.0, 511.0, 1024.0, -700.0, 2048.0]
-    lins = [linearize(P, T, y) for y in yaws]
-    K = lqr_gains(np.stack([l.A for l in lins]), np.stack([l.B for l in lins]), Q, R)
-    for k, lin in enumerate(lins):
-        assert rel_rows(K[k], lqr_gain(lin.A, lin.B, Q, R)) <= 1e-11
+    systems = [design_ab(P, T, y, LAW) for y in yaws]
+    K = lqr_gains(np.stack([a for a, _ in systems]), np.stack([b for _, b in systems]), Q, R)
+    for k, (A, B) in enumerate(systems):
+        assert rel_rows(K[k], lqr_gain(A, B, Q, R)) <= 1e-11
 
 
 def test_batched_riccati_refuses_an_unstabilisable_system():
-    lin = linearize(P, T, 0.0)
-    B = lin.B.copy()
+    A, B = design_ab(P, T, 0.0, LAW)
+    B = B.copy()
     B[:, 0] = B[:, 4] = 0.0  # no collective, no throttle: z and Wr cannot be steered
     with pytest.raises(np.linalg.LinAlgError):
-        lqr_gains(lin.A[None], B[None], Q, R)
+        lqr_gains(A[None], B[None], Q, R)
 
 
 def test_exact_and_table_methods_agree_and_per_yaw_solver_path(table):
@@ -122,7 +125,10 @@ def test_asymmetric_weights_still_tabulate_but_cross_terms_are_refused():
     Qxy = Q.copy()
     Qxy[1, 1] *= 4  # mirror-symmetric but not rotation-invariant: every gain varies, still even/odd
     t = build_gain_table(P, T, Qxy, R, step=64)
-    assert (~t.constant).sum() == 55 and set(np.unique(t.parity)) <= {-1, 1}
+    varies = ~t.constant
+    # every gain from a state the plant's dynamics touch varies; the gains from the servo-lag and
+    # integral states of decoupled axes may stay constant
+    assert varies[:, :11].all() and set(np.unique(t.parity[varies])) <= {-1, 1}
     with pytest.raises(SymmetryError):
         build_gain_table(P, T, Qxy, R, method="exact")
     Qc = Q.copy()
@@ -179,16 +185,18 @@ def _rewrite(path, **changes):
 
 
 @pytest.mark.parametrize("change, message", [
-    (lambda d: {"version": np.array(2)}, "format version 2"),
+    (lambda d: {"version": np.array(3)}, "format version 3"),
+    (lambda d: {"version": np.array(1)}, "version 1 table holds the 11-state seed law"),
+    (lambda d: {"states": np.array("x y")}, "'states' must name"),
     (lambda d: {"w360": np.array(360)}, "steps per turn"),
     (lambda d: {"values": d["values"][:-1]}, "'values' has shape"),
     (lambda d: {"step": np.array(0)}, "table step"),
-    (lambda d: {"parity": np.zeros((5, 11), np.int8)}, "parity 0 must mark exactly"),
+    (lambda d: {"parity": np.zeros((5, NX), np.int8)}, "parity 0 must mark exactly"),
     (lambda d: {"method": np.array("magic")}, "'method' must be"),
     (lambda d: {"params": np.array('{"E6": -1}')}, "bad design parameters"),
     (lambda d: {"period_s": np.array(float("nan"))}, "finite number"),
     (lambda d: {"values": d["values"] * np.where((np.arange(2049) == 700)[:, None, None]
-                                                 & (np.arange(11) == 1), 1.01, 1.0)},
+                                                 & (np.arange(NX) == 1), 1.01, 1.0)},
      r"not the LQR of its own design: at yaw 700 K\[s..,y\]"),
 ])
 def test_corrupt_kappa_files_are_refused(tmp_path, table, change, message):
@@ -253,11 +261,11 @@ def test_header_compiles_and_matches_the_python_lookup(tmp_path, step):
     for row in rows:
         K = t.lookup(int(row[0]))
         scale = np.max(np.abs(K), axis=1, keepdims=True)
-        assert np.max(np.abs(row[1:].reshape(5, 11) - K) / scale) <= 4 * np.finfo(float).eps
+        assert np.max(np.abs(row[1:].reshape(5, NX) - K) / scale) <= 4 * np.finfo(float).eps
     last = lines[-1].split()
     assert float(last[1]) == pytest.approx(t.lookup(int(last[0]))[2, 0], rel=1e-15)
     if step == 1:  # every yaw tabulated: bit for bit
-        assert all(np.array_equal(row[1:].reshape(5, 11), t.lookup(int(row[0]))) for row in rows)
+        assert all(np.array_equal(row[1:].reshape(5, NX), t.lookup(int(row[0]))) for row in rows)
 
 
 def test_header_is_clean_cplusplus_and_unused_is_warning_free(tmp_path, table):

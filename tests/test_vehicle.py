@@ -224,8 +224,8 @@ def test_retune_in_flight_keeps_every_accepted_waypoint():
     assert v.queued == 3 and not v.may_send  # nothing dropped; flow control off until it drains
     assert FlowControlChanged(0, False) in v.take_events()
     refused(7, v.push_waypoint, Waypoint(0, 0, 3000, 0.0))
-    v.retune(guidance=replace(v.guidance, speed_cap_mm_s=500.0), servo_alpha=1.0)
-    assert v.airframe.guidance.params.speed_cap_mm_s == 500.0 and v.airframe.plant.params.servo_alpha == 1.0
+    v.retune(envelope=replace(v.envelope, cruise_speed_mm_s=500.0), servo_alpha=1.0)
+    assert v.airframe.guidance.envelope.cruise_speed_mm_s == 500.0 and v.airframe.plant.params.servo_alpha == 1.0
     with pytest.raises(ValueError, match="buffer_capacity"):
         v.retune(buffer_capacity=0)
     assert v.capacity == 2

@@ -2,9 +2,28 @@
 
 Take off, fly a pattern through the vehicle's waypoint buffer (respecting
 flow control, as a Bridge Module does), report how well it tracked. Runs in
-lockstep. The tracking error is the distance from the vehicle to the
-pattern's polyline (3D), from the moment the first pattern waypoint becomes
-active until the last one is reached.
+lockstep. Figures (:class:`FlightResult`):
+
+* tracking error: the distance from the vehicle to the pattern's polyline
+  (3D), from the end of the take-off until the last waypoint is reached.
+  The take-off ends when the vehicle reports flying and has settled: its
+  altitude reference has stopped and it is within TAKEOFF_SETTLED_MM of it,
+  climbing slower than TAKEOFF_SETTLED_MM per second; only then does the
+  pilot send the pattern. The take-off's own error (distance to the vertical line it
+  climbs) is reported apart;
+* ``commanded_speed_m_s`` (what was asked) and ``cruise_speed_m_s``: the
+  vehicle's mean horizontal speed while the reference flies steadily (moving,
+  neither accelerating nor braking) -- the speed it holds on the legs;
+  a commanded speed above the envelope's cruise speed is flown at that speed
+  and said on standard error;
+* per input, the total variation per second (sum |du| / time, servo units/s)
+  and the reversals per second (changes of the direction in which the input
+  moves) over the same span: how smooth the inputs are.
+
+``--heading path`` (default) points every waypoint along the leg that
+arrives at it, so kappa(yaw) is exercised over the whole turn; ``fixed``
+keeps heading 0. With ``--record`` the figures are also written into the
+recording (an event at the end of the flight).
 """
 
 from __future__ import annotations
@@ -12,19 +31,29 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from model.params import INPUT_NAMES
+from sitl.core.events import WaypointReached
+from sitl.core.vehicle import FlightPhase, Waypoint
 from sitl.runtime.config import DEFAULT_HOME, Config
-from sitl.core.events import WaypointReached, WaypointStarted
 from sitl.runtime.participant import Participant
 from sitl.runtime.simulation import Simulation, build_vehicle
-from sitl.core.vehicle import FlightPhase, Waypoint
 from tools.patterns import PATTERNS, pattern_points
 
-__all__ = ["add_arguments", "run", "PatternPilot", "FlightResult", "fly_pattern", "path_distances"]
+__all__ = ["add_arguments", "run", "PatternPilot", "FlightResult", "fly_pattern", "path_distances",
+           "input_smoothness", "HEADINGS"]
+
+HEADINGS = ("path", "fixed")
+TAKEOFF_SETTLED_MM = 20.0
+"""The take-off is over when the vehicle flies within this of its resting altitude reference (and this many mm/s)."""
+STEADY_ACCEL_FRACTION = 0.05
+"""The reference counts as steady while its speed changes by less than this fraction of the
+envelope's acceleration (cruise speed is measured there)."""
 
 
 def path_distances(points: np.ndarray, path: np.ndarray, chunk: int = 4096) -> np.ndarray:
@@ -42,15 +71,37 @@ def path_distances(points: np.ndarray, path: np.ndarray, chunk: int = 4096) -> n
     return out
 
 
+def input_smoothness(inputs: np.ndarray, period_s: float) -> tuple[list[float], list[float]]:
+    """Per input column: total variation per second and direction reversals per second.
+
+    A reversal is a move whose direction is opposite to the previous move's
+    (steps where the input does not move are skipped).
+    """
+    duration = max(period_s, (len(inputs) - 1) * period_s)
+    du = np.diff(inputs, axis=0)
+    tv = (np.abs(du).sum(axis=0) / duration).tolist()
+    reversals = []
+    for col in du.T:
+        moves = np.sign(col[col != 0])
+        reversals.append(float(np.count_nonzero(moves[1:] != moves[:-1])) / duration)
+    return tv, reversals
+
+
 @dataclass(frozen=True)
 class FlightResult:
     pattern: str
     speed_m_s: float
+    commanded_speed_m_s: float
+    cruise_speed_m_s: float
+    envelope_cruise_m_s: float
+    heading: str
     model: str
     kappa: str
+    law: str
     completed: bool
     max_tracking_error_m: float
     mean_tracking_error_m: float
+    takeoff_max_error_m: float
     duration_s: float
     flight_time_s: float
     wall_s: float
@@ -58,10 +109,33 @@ class FlightResult:
     saturated_fraction: float
     waypoints: int
     steps: int
+    input_total_variation: dict = field(default_factory=dict)
+    input_reversals_per_s: dict = field(default_factory=dict)
+
+    def summary(self) -> str:
+        status = "completed" if self.completed else "NOT completed"
+        tv = ", ".join(f"{k} {v:.0f}" for k, v in self.input_total_variation.items())
+        rev = ", ".join(f"{k} {v:.2f}" for k, v in self.input_reversals_per_s.items())
+        return (f"{self.pattern} at {self.commanded_speed_m_s:g} m/s (heading {self.heading}, {self.model}, "
+                f"law {self.law}, kappa {self.kappa}): {status}\n"
+                f"  tracking error after take-off: max {self.max_tracking_error_m:.3f} m, "
+                f"mean {self.mean_tracking_error_m:.3f} m (take-off: max {self.takeoff_max_error_m:.3f} m)\n"
+                f"  cruise speed {self.cruise_speed_m_s:.2f} m/s (envelope {self.envelope_cruise_m_s:g} m/s)\n"
+                f"  {self.waypoints} waypoints in {self.flight_time_s:.1f} s "
+                f"({self.duration_s:.1f} s simulated in all, {self.wall_s:.3f} s wall, "
+                f"x{self.realtime_factor:.0f} real time)\n"
+                f"  inputs saturated {100 * self.saturated_fraction:.1f} % of the time\n"
+                f"  input total variation (units/s): {tv}\n"
+                f"  input reversals per s: {rev}")
 
 
 class PatternPilot(Participant):
-    """Takes off, feeds the pattern's waypoints as flow control allows, watches them reached."""
+    """Takes off, feeds the pattern's waypoints as flow control allows, logs the flight.
+
+    ``rows`` holds, for every step from the end of the take-off to the last
+    waypoint, the airframe's outputs (13), inputs (5) and reference (11);
+    ``takeoff`` the positions during the take-off.
+    """
 
     name = "pattern pilot"
 
@@ -70,89 +144,155 @@ class PatternPilot(Participant):
         self.total = len(waypoints)
         self.timeout_s = timeout_s
         self.reached = 0
-        self.positions: list[tuple[float, float, float]] = []
+        self.rows: list[tuple[float, ...]] = []
+        self.takeoff: list[tuple[float, ...]] = []
         self.saturated_steps = 0
-        self.started_ms: int | None = None
+        self.flying_ms: int | None = None  # the take-off is over (see the module docstring)
         self.finished_ms: int | None = None
+        self.on_finish = None  # called with the simulation when the flight ends
 
     def start(self, sim: Simulation) -> None:
         sim.vehicle.take_off()
 
     def before_step(self, sim: Simulation) -> None:
         v = sim.vehicle
-        if self.pending and v.may_send:
+        if self.flying_ms is not None and self.pending and v.may_send:
             v.push_waypoint(self.pending.pop(0))
 
     def after_step(self, sim: Simulation, events) -> None:
         v = sim.vehicle
+        af = v.airframe
+        if self.flying_ms is None and v.phase is FlightPhase.FLYING:
+            o, ref = af.outputs(), af.reference()
+            if (ref[5] == 0.0 and abs(o[2] - ref[2]) <= TAKEOFF_SETTLED_MM
+                    and abs(o[5]) <= TAKEOFF_SETTLED_MM):
+                self.flying_ms = v.dsp_time_ms
         for e in events:
-            if isinstance(e, WaypointStarted) and self.started_ms is None:
-                self.started_ms = e.time_ms
-            elif isinstance(e, WaypointReached):
+            if isinstance(e, WaypointReached):
                 self.reached += 1
                 if self.reached == self.total:
                     self.finished_ms = e.time_ms
                     sim.stop("pattern completed")
-        if self.started_ms is not None and self.finished_ms is None:
-            o = v.airframe.outputs()
-            self.positions.append((o[0], o[1], o[2]))
-            self.saturated_steps += v.airframe.saturated
+        if self.flying_ms is None:
+            self.takeoff.append(af.outputs()[:3])
+        elif self.finished_ms is None or self.finished_ms == v.dsp_time_ms:
+            self.rows.append(af.outputs() + af.inputs() + af.reference())
+            self.saturated_steps += af.saturated
         if v.time_s >= self.timeout_s and not sim.stopping:
             sim.stop(f"timeout after {self.timeout_s:g} s")
+        if sim.stopping and self.on_finish is not None:
+            self.on_finish(sim)
+            self.on_finish = None
+
+
+def _waypoints(points, speed_mm_s: float, heading: str) -> list[Waypoint]:
+    out, prev = [], (0.0, 0.0)
+    for x, y, z in points:
+        yaw = 0.0
+        if heading == "path":
+            yaw = math.atan2(y - prev[1], x - prev[0]) / (2 * math.pi) * 4096
+        out.append(Waypoint(x, y, z, yaw, speed_mm_s=speed_mm_s))
+        prev = (x, y)
+    return out
 
 
 def fly_pattern(config: Config, *, pattern: str = "figure8", speed_m_s: float = 1.0,
                 size_m: float = 8.0, altitude_m: float | None = None, timeout_s: float | None = None,
-                participants=(), gain_table=None) -> FlightResult:
-    """Fly ``pattern`` in lockstep with ``config`` and measure the tracking.
+                heading: str = "path", participants=(), gain_table=None) -> FlightResult:
+    """Fly ``pattern`` in lockstep with ``config`` and measure the tracking (see the module docstring).
 
     ``gain_table`` (a :class:`model.kappa.GainTable`, e.g. from ``--kappa-file``)
     is flown when ``config.control.kappa`` is ``table``.
     """
     from model.units import Home
 
+    if heading not in HEADINGS:
+        raise ValueError(f"heading must be one of {HEADINGS}, got {heading!r}")
     altitude_mm = config.guidance.takeoff_height_mm if altitude_m is None else altitude_m * 1e3
     points = pattern_points(pattern, size_m * 1e3, altitude_mm)
     speed_mm_s = speed_m_s * 1e3
-    waypoints = [Waypoint(x, y, z, 0.0, speed_mm_s=speed_mm_s) for x, y, z in points]
+    waypoints = _waypoints(points, speed_mm_s, heading)
     path = np.array([(0.0, 0.0, altitude_mm)] + list(points))
     length_mm = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
-    effective = min(speed_mm_s, config.guidance.speed_cap_mm_s)
+    envelope = config.envelope
+    flown = envelope.clamp_speed(speed_mm_s)
     if timeout_s is None:
-        timeout_s = 3.0 * length_mm / effective + 120.0
+        timeout_s = 3.0 * length_mm / min(flown, 1000.0) + 120.0
     vehicle = build_vehicle(config, home=Home(*DEFAULT_HOME), heading_rad=0.0, gain_table=gain_table)
     pilot = PatternPilot(waypoints, timeout_s)
+    period_s = config.period_s
+    figures: dict = {}
+
+    def measure(sim) -> None:
+        figures.update(_measure(pilot, path, altitude_mm, period_s, envelope.accel_mm_s2))
+        if sim.recorder is not None:
+            sim.recorder.log_event("fly: " + json.dumps(figures), "INFO", "fly")
+
+    pilot.on_finish = measure
     sim = Simulation(vehicle, None, [pilot, *participants])
     wall0 = time.perf_counter()
     report = sim.run()
     wall = time.perf_counter() - wall0
+    if not figures:
+        figures.update(_measure(pilot, path, altitude_mm, period_s, envelope.accel_mm_s2))
     completed = pilot.finished_ms is not None and vehicle.phase is FlightPhase.FLYING
-    if pilot.positions:
-        errors = path_distances(np.asarray(pilot.positions), path) / 1e3
-        max_err, mean_err = float(errors.max()), float(errors.mean())
-    else:
-        max_err = mean_err = math.nan
     flight_ms = ((pilot.finished_ms if pilot.finished_ms is not None else vehicle.dsp_time_ms)
-                 - (pilot.started_ms or 0))
+                 - (pilot.flying_ms or 0))
     return FlightResult(
-        pattern=pattern, speed_m_s=speed_m_s, model=config.sim.model, kappa=config.control.kappa,
-        completed=completed, max_tracking_error_m=max_err, mean_tracking_error_m=mean_err,
-        duration_s=report.sim_time_s, flight_time_s=flight_ms / 1e3, wall_s=wall,
+        pattern=pattern, speed_m_s=speed_m_s, commanded_speed_m_s=speed_m_s,
+        envelope_cruise_m_s=envelope.cruise_speed_mm_s / 1e3, heading=heading,
+        model=config.sim.model, kappa=config.control.kappa, law=config.control.law,
+        completed=completed, duration_s=report.sim_time_s, flight_time_s=flight_ms / 1e3, wall_s=wall,
         realtime_factor=report.sim_time_s / wall if wall > 0 else math.inf,
-        saturated_fraction=pilot.saturated_steps / max(1, len(pilot.positions)),
-        waypoints=len(waypoints), steps=report.steps,
+        saturated_fraction=pilot.saturated_steps / max(1, len(pilot.rows)),
+        waypoints=len(waypoints), steps=report.steps, **figures,
     )
 
 
+def _measure(pilot: PatternPilot, path: np.ndarray, altitude_mm: float, period_s: float,
+             accel_mm_s2: float) -> dict:
+    rows = np.asarray(pilot.rows, float).reshape(-1, 29)
+    nan = math.nan
+    out = {"max_tracking_error_m": nan, "mean_tracking_error_m": nan, "takeoff_max_error_m": nan,
+           "cruise_speed_m_s": nan, "input_total_variation": {}, "input_reversals_per_s": {}}
+    if pilot.takeoff:
+        climb = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, altitude_mm]])
+        out["takeoff_max_error_m"] = float(path_distances(np.asarray(pilot.takeoff), climb).max() / 1e3)
+    if len(rows) < 2:
+        return out
+    errors = path_distances(rows[:, :3], path) / 1e3
+    out["max_tracking_error_m"], out["mean_tracking_error_m"] = float(errors.max()), float(errors.mean())
+    speed = np.hypot(rows[:, 3], rows[:, 4])
+    ref_speed = np.hypot(rows[:, 18 + 3], rows[:, 18 + 4])
+    basis = ref_speed if np.any(ref_speed > 1.0) else speed  # the primitive model has no moving reference
+    change = np.abs(np.diff(basis, prepend=basis[0])) / period_s
+    steady = (basis > 1.0) & (change <= STEADY_ACCEL_FRACTION * accel_mm_s2)
+    if np.any(steady):
+        out["cruise_speed_m_s"] = float(speed[steady].mean() / 1e3)
+    tv, rev = input_smoothness(rows[:, 13:18], period_s)
+    out["input_total_variation"] = dict(zip(INPUT_NAMES, tv))
+    out["input_reversals_per_s"] = dict(zip(INPUT_NAMES, rev))
+    return out
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from model.params import DESIGN_LAWS
     from sitl.runtime.cli import add_vehicle_args
 
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = __doc__
     parser.add_argument("--pattern", choices=sorted(PATTERNS), default="figure8",
                         help="figure8 (default), square or line")
     parser.add_argument("--speed", type=float, default=1.0, metavar="M_S",
-                        help="commanded waypoint speed in m/s (default 1)")
+                        help="commanded waypoint speed in m/s (default 1; above the envelope's cruise "
+                             "speed it is flown at that speed, with a warning)")
     parser.add_argument("--size", type=float, default=8.0, metavar="M", help="pattern size in m (default 8)")
     parser.add_argument("--altitude", type=float, metavar="M", help="pattern altitude (default: take-off height)")
+    parser.add_argument("--heading", choices=HEADINGS, default="path",
+                        help="waypoint headings: along the path (default) or fixed at 0")
+    parser.add_argument("--law", choices=DESIGN_LAWS,
+                        help="control law (default: the configuration's, lqi): lqi, lqr (no integrators) "
+                             "or seed (the source's LQR, designed without the servo lag)")
     parser.add_argument("--timeout", type=float, metavar="S", help="give up after S simulated seconds")
     add_vehicle_args(parser)
     parser.add_argument("--record", metavar="FILE.rrd", help="save a Rerun recording of the flight")
@@ -170,23 +310,23 @@ def run(args: argparse.Namespace) -> int:
         if not (math.isfinite(value) and value > 0):
             raise UserError(f"--{name} {value}: must be a finite number > 0")
     config = config_from_args(args)
+    if args.law is not None:
+        config = config.override("control", law=args.law)
     gain_table = gain_table_from_args(args, config)
+    cruise = config.envelope.cruise_speed_mm_s / 1e3
+    if args.speed > cruise:
+        print(f"sitl-tools fly: warning: --speed {args.speed:g} m/s is above the envelope's cruise speed "
+              f"{cruise:g} m/s ([envelope] cruise_speed_mm_s): flown at {cruise:g} m/s", file=sys.stderr)
     participants = []
     if config.recording.enabled:
         from sitl.runtime.recording import make_recorder
 
         participants.append(make_recorder(config.recording))
     result = fly_pattern(config, pattern=args.pattern, speed_m_s=args.speed, size_m=args.size,
-                         altitude_m=args.altitude, timeout_s=args.timeout, participants=participants,
-                         gain_table=gain_table)
+                         altitude_m=args.altitude, timeout_s=args.timeout, heading=args.heading,
+                         participants=participants, gain_table=gain_table)
     if args.json:
-        print(json.dumps(result.__dict__))
+        print(json.dumps(asdict(result)))
     else:
-        status = "completed" if result.completed else "NOT completed"
-        print(f"{result.pattern} at {result.speed_m_s:g} m/s ({result.model}, kappa {result.kappa}): {status}\n"
-              f"  tracking error max {result.max_tracking_error_m:.3f} m, mean {result.mean_tracking_error_m:.3f} m\n"
-              f"  {result.waypoints} waypoints in {result.flight_time_s:.1f} s "
-              f"({result.duration_s:.1f} s simulated in all, {result.wall_s:.2f} s wall, "
-              f"x{result.realtime_factor:.0f} real time)\n"
-              f"  inputs saturated {100 * result.saturated_fraction:.1f} % of the time")
+        print(result.summary())
     return 0 if result.completed else 1

@@ -102,14 +102,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_design_args(parser)
 
 
-def _names(mask):
-    from model.params import INPUT_NAMES, STATE_NAMES
+def _names(mask, states):
+    from model.params import INPUT_NAMES
 
-    return [f"K[{INPUT_NAMES[i]},{STATE_NAMES[j]}]" for i, j in zip(*np.nonzero(mask))]
+    return [f"K[{INPUT_NAMES[i]},{states[j]}]" for i, j in zip(*np.nonzero(mask))]
 
 
 def run(args: argparse.Namespace) -> int:
-    from model.kappa import YAW_COLUMNS, SymmetryError
+    from model.kappa import SymmetryError
+    from model.linear import layout_of_size
     from model.kappa_file import save_kappa_file
     from sitl.runtime.participant import UserError
 
@@ -129,6 +130,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"the configuration's LQR design has no solution: {exc}") from None
     build_s = time.perf_counter() - t0
     t = kf.table
+    layout = layout_of_size(kf.Q.shape[0])
+    states = layout.names
     check = check_closed_form(t, kf.params, kf.period_s, kf.Q, kf.R, args.tol)
     varying = ~t.constant
     cols = sorted(set(np.nonzero(varying)[1].tolist()))
@@ -136,8 +139,9 @@ def run(args: argparse.Namespace) -> int:
         "out": str(out), "method": args.method, "step": args.step, "yaws": len(t.yaws),
         "build_s": build_s, "period_ms": kf.period_s * 1e3,
         "constant": int(t.constant.sum()), "varying": int(varying.sum()),
-        "odd": _names(t.parity < 0), "even": _names(t.parity > 0),
-        "varying_columns_as_source": cols == list(YAW_COLUMNS),
+        "law": layout.law, "states": list(states),
+        "odd": _names(t.parity < 0, states), "even": _names(t.parity > 0, states),
+        "varying_columns_as_source": cols == list(layout.yaw_columns),
         "closed_form_check": {"applies": check.applies, "reason": check.reason,
                               "max_rel": None if not check.applies else check.max_rel,
                               "yaws": check.yaws, "passed": check.passed},
@@ -149,17 +153,17 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        from model.params import INPUT_NAMES, STATE_NAMES
+        from model.params import INPUT_NAMES
 
-        print(f"gains: {len(t.yaws)} yaws 0..2048 (step {args.step}), method {args.method}: "
-              f"built in {build_s:.3f} s")
+        print(f"gains: {len(t.yaws)} yaws 0..2048 (step {args.step}), method {args.method}, law "
+              f"{layout.law} ({layout.size} design states): built in {build_s:.3f} s")
         print(f"  {summary['constant']} constant gains (averaged), {summary['varying']} vary with the yaw "
-              f"(columns {', '.join(STATE_NAMES[c] for c in cols)}"
-              f"{', as the source says' if summary['varying_columns_as_source'] else ''})")
-        print("  parity (+ even, - odd, . constant):")
-        print("        " + " ".join(f"{n:>2}" for n in STATE_NAMES))
+              f"(columns {', '.join(states[c] for c in cols)}"
+              f"{': those the heading rotates, as the source says' if summary['varying_columns_as_source'] else ''})")
+        print("  parity (+ even, - odd, . constant), columns in the order of the design states:")
+        print("    " + " ".join(states))
         for i, name in enumerate(INPUT_NAMES):
-            print(f"    {name:<4}" + " ".join(f"{'.+-'[int(p)]:>2}" for p in t.parity[i]))
+            print(f"    {name:<4} " + "".join(".+-"[int(p)] for p in t.parity[i]))
         if check.applies:
             print(f"  closed-form check K(psi) = K(0) T(psi) at {check.yaws} yaws: max relative "
                   f"difference {check.max_rel:.2e} (tolerance {args.tol:g}): "

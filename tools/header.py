@@ -7,7 +7,10 @@ includes): ``#define`` sizes, the constant gains, one ``static const
 double K_i_j[]`` per yaw-dependent gain (1-based indices as the source's
 ``Kij.m``: ``K_1_1`` is K[spc][x]), and
 
-    static inline void kappa(int x9, double K[5][11]);
+    static inline void kappa(int x9, double K[KIS_NU][KIS_NX]);
+
+with KIS_NX the size of the law's design state (11 for the source's law; 16
+with the servo lag's states; 20 with the integrals too: the header lists them);
 
 which normalises any integer yaw into (-W360/2, W360/2], indexes the tables
 (interpolating linearly between samples of a coarse table exactly as
@@ -48,7 +51,8 @@ def _wrap(values, indent: str = "    ", width: int = 100) -> str:
 
 def render_header(kf, source: str = "") -> str:
     """The text of the header for the KappaFile ``kf`` (``source``: the file name, for the comment)."""
-    from model.params import INPUT_NAMES, STATE_NAMES
+    from model.linear import layout_of_size
+    from model.params import INPUT_NAMES
     from model.units import W360
 
     source = "".join(c if 32 <= ord(c) < 127 else "?" for c in source).replace("*/", "*?/")
@@ -62,7 +66,9 @@ def render_header(kf, source: str = "") -> str:
     q = ", ".join(f"{v:.6g}" for v in np.diag(kf.Q))
     r = ", ".join(f"{v:.6g}" for v in np.diag(kf.R))
     diagonal = np.allclose(kf.Q, np.diag(np.diag(kf.Q))) and np.allclose(kf.R, np.diag(np.diag(kf.R)))
-    varying = [(i, j) for i in range(5) for j in range(11) if not t.constant[i, j]]
+    layout = layout_of_size(kf.Q.shape[0])
+    states, nx = layout.names, layout.size
+    varying = [(i, j) for i in range(5) for j in range(nx) if not t.constant[i, j]]
     out = []
     w = out.append
     w(f"""/* Kis.h -- the LQR gains kappa(x9) of the HERO helicopter's controller, for the DSP.
@@ -77,8 +83,10 @@ def render_header(kf, source: str = "") -> str:
  *   model: {param_text},
  *          servo_alpha={p.servo_alpha:g}, g={p.gravity:g} mm/s^2
  *
- * Control law: u = u^h - K (x - x^h), with
- *   x = ({' '.join(STATE_NAMES)}) in mm, mm/s, steps, steps/s, rpm and
+ * Control law ({layout.law}): u = u^ff - K (x - x^ref), with the design state
+ *   x = ({' '.join(states)})
+ *   in mm, mm/s, steps, steps/s, rpm (servo units for the *_applied servo positions of the lag,
+ *   mm s and steps s for the int_* error integrals) and
  *   u = ({' '.join(INPUT_NAMES)}) in servo units.
  * kappa(x9, K) fills K for the integer yaw x9 (any int; normalised into (-{half}, {half}]).
  * The {int(t.constant.sum())} gains that do not depend on the yaw are KIS_CONST; the {len(varying)} that do are
@@ -93,7 +101,7 @@ def render_header(kf, source: str = "") -> str:
 #define KIS_W360 {W360}
 #define KIS_HALF {half}
 #define KIS_NU 5
-#define KIS_NX 11
+#define KIS_NX {nx}
 #define KIS_STEP {kf.step}
 #define KIS_NYAW {nyaw} /* tabulated yaws: 0, KIS_STEP, 2 KIS_STEP, ..., and KIS_HALF */
 #define KIS_NVARYING {len(varying)}
@@ -101,12 +109,12 @@ def render_header(kf, source: str = "") -> str:
     w("/* The yaw-independent gains (0 where the gain depends on the yaw). */")
     w("static const double KIS_CONST[KIS_NU][KIS_NX] = {")
     for i in range(5):
-        row = [t.values[0, i, j] if t.constant[i, j] else 0.0 for j in range(11)]
+        row = [t.values[0, i, j] if t.constant[i, j] else 0.0 for j in range(nx)]
         w(f"    /* {INPUT_NAMES[i]} */ {{ " + ", ".join(_num(v) for v in row) + " }" + ("," if i < 4 else ""))
     w("};\n")
     for i, j in varying:
         kind = "odd" if t.parity[i, j] < 0 else "even"
-        w(f"/* K[{i}][{j}]: {INPUT_NAMES[i]} from {STATE_NAMES[j]}, {kind} in the yaw */")
+        w(f"/* K[{i}][{j}]: {INPUT_NAMES[i]} from {states[j]}, {kind} in the yaw */")
         w(f"static const double K_{i + 1}_{j + 1}[KIS_NYAW] = {{")
         w(_wrap(t.values[:, i, j]))
         w("};\n")

@@ -26,7 +26,7 @@ __all__ = ["add_arguments", "run", "linearization_report"]
 def linearization_report(config, yaw_steps: float) -> dict:
     """Everything the subcommand prints, as plain data."""
     from model.kappa import weights
-    from model.linear import controllability_ranks, linearize
+    from model.linear import controllability_ranks, design_ab, design_layout, linearize
     from model.lqr import closed_loop_spectral_radius, lqr_gain
     from model.params import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
 
@@ -35,9 +35,11 @@ def linearization_report(config, yaw_steps: float) -> dict:
     eig = np.linalg.eigvals(lin.A)
     eig = eig[np.lexsort((eig.imag, -np.abs(eig)))]
     Q, R = weights(config.control)
+    law = config.control.law
     try:
-        K = lqr_gain(lin.A, lin.B, Q, R)
-        radius = closed_loop_spectral_radius(lin.A, lin.B, K)
+        A_design, B_design = design_ab(config.model, config.period_s, yaw_steps, law)
+        K = lqr_gain(A_design, B_design, Q, R)
+        radius = closed_loop_spectral_radius(A_design, B_design, K)
         K_list = K.tolist()
     except (np.linalg.LinAlgError, ValueError):
         K_list, radius = None, None
@@ -52,6 +54,7 @@ def linearization_report(config, yaw_steps: float) -> dict:
         "controllable": ranks["M"] == lin.A.shape[0],
         "output_controllable": ranks["Ms"] == lin.C.shape[0],
         "observable": ranks["N"] == lin.A.shape[0],
+        "law": law, "design_states": list(design_layout(law).names),
         "K": K_list, "closed_loop_spectral_radius": radius,
         "hover_residuals": config.model.hover_residuals(),
     }
@@ -106,8 +109,10 @@ def run(args: argparse.Namespace) -> int:
     if rep["K"] is None:
         print("LQR: no stabilising solution for the configured weights")
     else:
-        print(_matrix("K (LQR gain, [control] q and r)", rep["K"], U, S))
-        print(f"closed-loop spectral radius max|eig(A - B K)| = {rep['closed_loop_spectral_radius']:.6f}")
+        print(_matrix(f"K (LQR gain of the {rep['law']} law, [control] q, r, qi)", rep["K"], U,
+                      rep["design_states"]))
+        print(f"closed-loop spectral radius max|eig(A - B K)| on the {rep['law']} design model "
+              f"(with the servo lag's states where the law has them) = {rep['closed_loop_spectral_radius']:.6f}")
     res = rep["hover_residuals"]
     print("hover equations: " + ", ".join(f"{k} {v:.3g}" for k, v in res.items())
           + ("  (consistent)" if all(abs(v) < 1e-9 for v in res.values()) else "  (NOT consistent)"))

@@ -13,6 +13,7 @@ from typing import Any
 __all__ = [
     "Event", "WaypointAccepted", "WaypointStarted", "WaypointReached", "WaypointsCleared",
     "PhaseChanged", "HoverChanged", "FlowControlChanged", "ArmingChanged", "ErrorInjected",
+    "SpeedClamped",
 ]
 
 
@@ -69,3 +70,13 @@ class ArmingChanged(Event):
 class ErrorInjected(Event):
     code: int
     detail: int
+
+
+@dataclass(frozen=True)
+class SpeedClamped(Event):
+    """The speed put in force (a waypoint's own, or the waypoint-speed port's) is above the
+    envelope's cruise speed: ``flown_mm_s`` is flown instead of ``requested_mm_s``. Emitted
+    once each time such a speed comes into force; the port keeps reading what was written."""
+
+    requested_mm_s: float
+    flown_mm_s: float

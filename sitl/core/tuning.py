@@ -13,8 +13,9 @@ mm/s, servo lag factor); call only from the simulation thread.
 ``takeoff_height_mm``  height of a take-off without an explicit one
 ``tolerance_xy_mm``    half-side of the tolerance box, horizontal
 ``tolerance_z_mm``     half-side of the tolerance box, vertical
-``speed_cap_mm_s``     the cap on any commanded horizontal speed
-``climb_rate_mm_s``    climb and descent rate of the altitude reference
+``cruise_speed_mm_s``  the envelope's cruise speed: the fastest horizontal speed flown
+``speed_cap_mm_s``     the same value, by its older name (MAVLink's HERO_SPEED_CAP)
+``climb_rate_mm_s``    the envelope's climb rate
 ``servo_alpha``        servo lag of the MARVIN plant (1 = none); not on the primitive model
 =====================  ======================================================
 """
@@ -28,8 +29,11 @@ from sitl.core.vehicle import Vehicle
 
 __all__ = ["TUNABLES", "get_tuning", "set_tuning"]
 
-_GUIDANCE = ("tolerance_xy_mm", "tolerance_z_mm", "speed_cap_mm_s", "climb_rate_mm_s")
-TUNABLES = ("buffer_capacity", "waypoint_speed_mm_s", "takeoff_height_mm", *_GUIDANCE, "servo_alpha")
+_GUIDANCE = ("tolerance_xy_mm", "tolerance_z_mm")
+_ENVELOPE = {"cruise_speed_mm_s": "cruise_speed_mm_s", "speed_cap_mm_s": "cruise_speed_mm_s",
+             "climb_rate_mm_s": "climb_rate_mm_s"}
+TUNABLES = ("buffer_capacity", "waypoint_speed_mm_s", "takeoff_height_mm", *_GUIDANCE, *_ENVELOPE,
+            "servo_alpha")
 
 
 def get_tuning(vehicle: Vehicle, name: str) -> float:
@@ -42,6 +46,8 @@ def get_tuning(vehicle: Vehicle, name: str) -> float:
         return vehicle.takeoff_height_mm
     if name in _GUIDANCE:
         return getattr(vehicle.guidance, name)
+    if name in _ENVELOPE:
+        return getattr(vehicle.envelope, _ENVELOPE[name])
     if name == "servo_alpha":
         return vehicle.airframe.params.servo_alpha
     raise KeyError(name)
@@ -68,6 +74,8 @@ def set_tuning(vehicle: Vehicle, name: str, value: float) -> float:
         vehicle.takeoff_height_mm = float(value)
     elif name in _GUIDANCE:
         vehicle.retune(guidance=replace(vehicle.guidance, **{name: float(value)}))
+    elif name in _ENVELOPE:
+        vehicle.retune(envelope=replace(vehicle.envelope, **{_ENVELOPE[name]: float(value)}))
     elif name == "servo_alpha":
         vehicle.retune(servo_alpha=float(value))
     else:

@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from model.airframe import Airframe
-from model.params import DisturbanceParams, GuidanceParams
+from model.params import DisturbanceParams, EnvelopeParams, GuidanceParams
 from model.units import W360, Home, normalize_rad, normalize_steps, rad_to_steps, steps_to_rad
 from sitl.core import events as ev
 from sitl.core.errors import DspError, ErrorCode
@@ -30,7 +30,7 @@ from sitl.core.errors import DspError, ErrorCode
 __all__ = ["Vehicle", "VehicleConfig", "Waypoint", "DspState", "FlightPhase", "LANDING_TARGET_MM"]
 
 PASS_THROUGH_TURN_DEG = 45.0
-"""The sharpest turn a path may take at a waypoint without stopping there."""
+"""The sharpest turn a path (or its heading) may take at a waypoint without stopping there."""
 
 LANDING_TARGET_MM = -500.0
 """A landing descends towards this height, below the ground, so touchdown is certain."""
@@ -135,11 +135,14 @@ class Vehicle:
     def __init__(self, airframe: Airframe, *, home: Home, config: VehicleConfig = VehicleConfig(),
                  guidance: GuidanceParams = GuidanceParams(),
                  disturbance: DisturbanceParams = DisturbanceParams(),
-                 rng: np.random.Generator | None = None, robot_id: int = 1) -> None:
+                 rng: np.random.Generator | None = None, robot_id: int = 1,
+                 envelope: EnvelopeParams = EnvelopeParams()) -> None:
         self.airframe = airframe
         self.home = home
         self.config = config
         self.guidance = guidance
+        self.envelope = envelope
+        self._speed_requested: float | None = None  # the speed last put in force, as asked
         self.disturbance = disturbance
         self.robot_id = robot_id
         self._rng = rng if rng is not None else np.random.default_rng(0)
@@ -229,7 +232,7 @@ class Vehicle:
             self._emit(ev.FlowControlChanged, may)
 
     def retune(self, *, buffer_capacity: int | None = None, guidance: GuidanceParams | None = None,
-               servo_alpha: float | None = None) -> None:
+               servo_alpha: float | None = None, envelope: EnvelopeParams | None = None) -> None:
         """Change settings in flight (a ground station's parameters), from the next step on.
 
         Each value is validated by the dataclass that owns it; a refused one
@@ -238,8 +241,11 @@ class Vehicle:
         """
         config = self.config if buffer_capacity is None else replace(self.config, buffer_capacity=buffer_capacity)
         guidance = self.guidance if guidance is None else guidance
-        self.airframe.retune(guidance, servo_alpha)
+        self.airframe.retune(guidance, servo_alpha, envelope)
         self.config, self.guidance = config, guidance
+        if envelope is not None:
+            self.envelope = envelope
+            self._speed_requested = None  # judge the speed in force against the new envelope
         self._check_flow()
 
     # -- settings -------------------------------------------------------------
@@ -369,10 +375,10 @@ class Vehicle:
         accepted = replace(waypoint, heading_steps=heading, seq=self._next_seq)
         self._next_seq += 1
         self.buffer.append(accepted)
-        if (len(self.buffer) == 1 and self.active is not None and self.phase is FlightPhase.FLYING
+        if (self.active is not None and self.phase is FlightPhase.FLYING
                 and not self.hover and self._hold_until_ms is None):
-            # the leg being flown now has a successor: it may no longer need to stop at its end
-            self.airframe.set_pass_through(self._flows_on(self.active, self._active_start))
+            # the leg being flown now has more successors: it may flow further before it stops
+            self.airframe.set_ahead(self._ahead(self.active, self._active_start))
         self._last_reached = False
         self._emit(ev.WaypointAccepted, accepted.seq, accepted)
         self._check_flow()
@@ -399,24 +405,36 @@ class Vehicle:
         if start is None:
             start = self.airframe.outputs()[:2]
         self.airframe.goto(wp.x_mm, wp.y_mm, wp.z_mm, wp.heading_steps, wp.acceptance_mm,
-                           self._flows_on(wp, start))
+                           self._ahead(wp, start))
         self._active_start, self._leg_end = start, (wp.x_mm, wp.y_mm)
 
-    def _flows_on(self, wp: Waypoint, start: tuple[float, float]) -> bool:
-        """Whether the flight may pass through ``wp`` without stopping at it.
+    def _ahead(self, wp: Waypoint, start: tuple[float, float]) -> tuple:
+        """The queued waypoints the flight may flow into after ``wp`` without stopping, in order,
+        as (x, y, z mm, heading steps or None): the chain of :meth:`_flows_on` through the buffer."""
+        out = []
+        for nxt in self.buffer:
+            if not self._flows_on(wp, start, nxt):
+                break
+            out.append((nxt.x_mm, nxt.y_mm, nxt.z_mm, nxt.heading_steps))
+            start, wp = (wp.x_mm, wp.y_mm), nxt
+        return tuple(out)
 
-        Only when the next waypoint is already queued, nothing holds at
-        ``wp``, the path turns by at most PASS_THROUGH_TURN_DEG there, and the
-        next leg starts without a phase 1 (same altitude and heading).
+    def _flows_on(self, wp: Waypoint, start: tuple[float, float], nxt: Waypoint) -> bool:
+        """Whether the flight may pass through ``wp`` (on the leg from ``start``) into ``nxt`` without stopping.
+
+        Only when nothing holds at ``wp``, the path turns by at most
+        PASS_THROUGH_TURN_DEG there, and the next leg needs no phase 1: the
+        same altitude (inside the tolerance box) and a heading change the
+        guidance turns on the way (at most PASS_THROUGH_TURN_DEG).
         """
-        if not self.buffer or wp.hold_s > 0:
+        if wp.hold_s > 0:
             return False
-        nxt = self.buffer[0]
         g = self.guidance
         if abs(nxt.z_mm - wp.z_mm) > g.tolerance_z_mm:
             return False
         if nxt.heading_steps is not None and (wp.heading_steps is None or abs(
-                math.remainder(nxt.heading_steps - wp.heading_steps, W360)) > g.heading_tolerance_steps):
+                math.remainder(nxt.heading_steps - wp.heading_steps, W360))
+                > PASS_THROUGH_TURN_DEG / 360.0 * W360):
             return False
         ax, ay = wp.x_mm - start[0], wp.y_mm - start[1]
         bx, by = nxt.x_mm - wp.x_mm, nxt.y_mm - wp.y_mm
@@ -450,8 +468,14 @@ class Vehicle:
                 self._check_flow()
                 self._fly_to(self.active, self._leg_end)
         active = self.active
-        af.speed_mm_s = (active.speed_mm_s if active is not None and active.speed_mm_s is not None
-                         else self.waypoint_speed_mm_s)
+        requested = (active.speed_mm_s if active is not None and active.speed_mm_s is not None
+                     else self.waypoint_speed_mm_s)
+        flown = self.envelope.clamp_speed(requested)
+        if requested != self._speed_requested:
+            self._speed_requested = requested
+            if flown < requested:
+                self._emit(ev.SpeedClamped, requested, flown)
+        af.speed_mm_s = flown
         af.step()
         self.steps += 1
         d = self.disturbance

@@ -11,7 +11,8 @@ them all)::
     [recording]    RecordingSettings: file, live viewer
     [model]        HelicopterParams: k1 .. E10, input ranges, servo_alpha, gravity
     [control]      ControlParams: q, r, kappa
-    [guidance]     GuidanceParams: tolerances, speed cap, take-off height, ...
+    [guidance]     GuidanceParams: tolerances, corner deviation, take-off height, ...
+    [envelope]     EnvelopeParams: cruise speed, accelerations, jerk, climb/descent and yaw rates
     [disturbance]  DisturbanceParams: gusts and sensor noise
 
 A bad section, key or value raises :class:`ConfigError` whose message names
@@ -29,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from model.airframes import AIRFRAMES
-from model.params import ControlParams, DisturbanceParams, GuidanceParams, HelicopterParams
+from model.params import ControlParams, DisturbanceParams, EnvelopeParams, GuidanceParams, HelicopterParams
 from sitl.core.vehicle import VehicleConfig
 
 __all__ = ["ConfigError", "SimSettings", "SerialSettings", "MavlinkSettings", "RecordingSettings", "Config",
@@ -128,6 +129,7 @@ class Config:
     model: HelicopterParams = field(default_factory=HelicopterParams)
     control: ControlParams = field(default_factory=ControlParams)
     guidance: GuidanceParams = field(default_factory=GuidanceParams)
+    envelope: EnvelopeParams = field(default_factory=EnvelopeParams)
     disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
 
     @property

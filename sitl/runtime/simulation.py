@@ -72,10 +72,10 @@ def build_vehicle(config: Config, *, home: Home, heading_rad: float = 0.0, robot
     airframe = make_airframe(
         config.sim.model, heli=config.model, control=config.control, guidance=config.guidance,
         period_s=config.period_s, yaw_steps=rad_to_steps(heading_rad),
-        disturbance=config.disturbance, rng=airframe_rng, gain_table=gain_table,
+        disturbance=config.disturbance, envelope=config.envelope, rng=airframe_rng, gain_table=gain_table,
     )
     return Vehicle(airframe, home=home, config=config.dsp, guidance=config.guidance,
-                   disturbance=config.disturbance, rng=sensor_rng, robot_id=robot_id)
+                   disturbance=config.disturbance, rng=sensor_rng, robot_id=robot_id, envelope=config.envelope)
 
 
 class Simulation:
