@@ -37,7 +37,7 @@ from model.kappa import ExactKappa, Kappa
 from model.params import ControlParams, HelicopterParams
 from model.units import RAD_PER_STEP, W360
 
-__all__ = ["satura", "compile_feedback", "LqrController", "NEGLIGIBLE_GAIN"]
+__all__ = ["satura", "compile_law", "LqrController", "NEGLIGIBLE_GAIN"]
 
 _HALF = W360 / 2
 _mul = operator.mul
@@ -64,33 +64,72 @@ NEGLIGIBLE_GAIN = 1e-12
 """Relative size below which a gain is a rounding residue of the Riccati solve, not a gain."""
 
 
-def compile_feedback(K, bounds):
-    """A function ``(f0..f4, d0..d{n-1}) -> (inputs, clamped)``: ``satura(f - K d, bounds)`` with K inlined.
+def compile_law(K0, layout, bounds, alpha: float, period_s: float, max_position_error_mm: float,
+                max_velocity_error_mm_s: float, max_integral_mm_s: float, max_integral_yaw_steps_s: float):
+    """The whole control law with kappa's closed form, as one straight-line function.
 
-    ``f`` are the feedforward inputs, ``d`` the design-state deviations. The
-    control law runs every period; written out as straight-line arithmetic --
-    the product, then the clamping and rounding of :func:`satura` input by
-    input -- it costs a fraction of a generic matrix-vector product in Python
-    (a test checks the two agree). Gains smaller than NEGLIGIBLE_GAIN times
-    the largest gain of their row are rounding residues (exact zeros of the
-    decoupled axes) and are left out.
+    ``law(state, reference, feedforward, servos, integrals, integrate) -> (inputs, clamped)``
+    does what :meth:`LqrController.actuation` does with a generic K -- bounded
+    errors, the yaw the short way round, the (x, y)-like pairs rotated into
+    the heading frame, ``satura(u^ff - K(0) d)``, then the servo model and
+    the integrals (anti-windup) updated in place -- with K(0), the bounds and
+    the limits inlined: the control law runs every period, and written out
+    this way it costs a fraction of the generic path (a test checks the two
+    agree). Gains smaller than NEGLIGIBLE_GAIN times the largest gain of
+    their row are rounding residues (exact zeros of the decoupled axes) and
+    are left out.
     """
-    n = len(K[0])
-    args = [f"f{i}" for i in range(len(K))] + [f"d{j}" for j in range(n)]
-    lines = [f"def feedback({', '.join(args)}):", "    clamped = False"]
-    for i, row in enumerate(K):
+    n = layout.size
+    lag, integral = n > 11, n > 16
+    r = repr
+    L = ["def law(state, ref, f, ua, integ, integrate):",
+         "    x, y, z, vx, vy, vz, bx, by, bz, wz, wr = state",
+         "    rx, ry, rz, rvx, rvy, rvz, rbx, rby, rbz, rwz, rwr = ref",
+         "    ex = x - rx", "    ey = y - ry", "    n2 = ex * ex + ey * ey",
+         f"    if n2 > {r(max_position_error_mm ** 2)}:",
+         f"        k = {r(float(max_position_error_mm))} / sqrt(n2)", "        ex *= k", "        ey *= k",
+         "    evx = vx - rvx", "    evy = vy - rvy", "    n2 = evx * evx + evy * evy",
+         f"    if n2 > {r(max_velocity_error_mm_s ** 2)}:",
+         f"        k = {r(float(max_velocity_error_mm_s))} / sqrt(n2)", "        evx *= k", "        evy *= k",
+         "    d8 = bz - rbz",
+         f"    if d8 > {r(_HALF)} or d8 <= {r(-_HALF)}:", f"        d8 = remainder(d8, {r(float(W360))})",
+         f"    psi = bz * {r(RAD_PER_STEP)}", "    c = cos(psi)", "    s = sin(psi)",
+         "    d0 = c * ex + s * ey", "    d1 = c * ey - s * ex", "    d2 = z - rz",
+         "    d3 = c * evx + s * evy", "    d4 = c * evy - s * evx", "    d5 = vz - rvz",
+         "    d6 = bx - rbx", "    d7 = by - rby", "    d9 = wz - rwz", "    d10 = wr - rwr",
+         "    f0, f1, f2, f3, f4 = f"]
+    if lag:
+        L += [f"    d{11 + i} = ua[{i}] - f{i}" for i in range(5)]
+    if integral:
+        L += ["    ix, iy, iz, iyaw = integ", "    d16 = c * ix + s * iy", "    d17 = c * iy - s * ix",
+              "    d18 = iz", "    d19 = iyaw"]
+    L.append("    clamped = False")
+    for i, row in enumerate(K0):
         row = [float(k) for k in row]
         scale = max(abs(k) for k in row)
         terms = [f"{k!r} * d{j}" for j, k in enumerate(row) if abs(k) > NEGLIGIBLE_GAIN * scale]
         lo, hi = bounds[i]
-        lines += [f"    u{i} = f{i} - ({' + '.join(terms) or '0.0'})",
-                  f"    if u{i} < {lo!r}:", f"        u{i} = {lo!r}", "        clamped = True",
-                  f"    elif u{i} > {hi!r}:", f"        u{i} = {hi!r}", "        clamped = True"]
-    rounded = ", ".join(f"int(u{i} + 0.5) if u{i} >= 0 else -int(0.5 - u{i})" for i in range(len(K)))
-    lines.append(f"    return [{rounded}], clamped")
-    namespace: dict = {}
-    exec(compile("\n".join(lines) + "\n", "<lqr feedback>", "exec"), namespace)
-    return namespace["feedback"]
+        L += [f"    u{i} = f{i} - ({' + '.join(terms) or '0.0'})",
+              f"    if u{i} < {lo!r}:", f"        u{i} = {lo!r}", "        clamped = True",
+              f"    elif u{i} > {hi!r}:", f"        u{i} = {hi!r}", "        clamped = True",
+              f"    o{i} = int(u{i} + 0.5) if u{i} >= 0 else -int(0.5 - u{i})"]
+    if lag:
+        L += [f"    ua[{i}] += {r(float(alpha))} * (o{i} - ua[{i}])" for i in range(5)]
+    if integral:
+        T = float(period_s)
+        lim, ylim = float(max_integral_mm_s), float(max_integral_yaw_steps_s)
+        L += ["    if integrate and not clamped:",
+              f"        ix += {r(T)} * ex", f"        iy += {r(T)} * ey", "        n2 = ix * ix + iy * iy",
+              f"        if n2 > {r(lim * lim)}:", f"            k = {r(lim)} / sqrt(n2)",
+              "            ix *= k", "            iy *= k",
+              f"        iz += {r(T)} * d2", f"        iyaw += {r(T)} * d8",
+              f"        integ[0] = ix", "        integ[1] = iy",
+              f"        integ[2] = {r(lim)} if iz > {r(lim)} else {r(-lim)} if iz < {r(-lim)} else iz",
+              f"        integ[3] = {r(ylim)} if iyaw > {r(ylim)} else {r(-ylim)} if iyaw < {r(-ylim)} else iyaw"]
+    L.append(f"    return [{', '.join(f'o{i}' for i in range(len(K0)))}], clamped")
+    namespace: dict = {"sqrt": math.sqrt, "cos": math.cos, "sin": math.sin, "remainder": math.remainder}
+    exec(compile("\n".join(L) + "\n", "<lqr law>", "exec"), namespace)
+    return namespace["law"]
 
 
 def _limited(a: float, b: float, limit: float) -> tuple[float, float]:
@@ -126,7 +165,10 @@ class LqrController:
         self.bounds = params.input_bounds
         self._lag = self.layout.size > 11
         self._integral = self.layout.size > 16
-        self._exact = (compile_feedback(kappa.K0, self.bounds) if isinstance(kappa, ExactKappa) else None)
+        self._law = (compile_law(kappa.K0, self.layout, self.bounds, self.alpha, period_s,
+                                 self.max_position_error_mm, self.max_velocity_error_mm_s,
+                                 self.max_integral_mm_s, self.max_integral_yaw_steps_s)
+                     if isinstance(kappa, ExactKappa) else None)
         self.saturated = False
         self.reset(self.u_hover if servos is None else servos)
 
@@ -150,9 +192,12 @@ class LqrController:
         ``feedforward``: the 5 inputs that fly the reference (default u^h).
         ``integrate``: whether the integrals may grow this step (not on the ground).
         """
+        f = self.u_hover if feedforward is None else feedforward
+        if self._law is not None:
+            out, self.saturated = self._law(state, reference, f, self.servos, self.integrals, integrate)
+            return out
         x, y, z, vx, vy, vz, bx, by, bz, wz, wr = state
         rx, ry, rz, rvx, rvy, rvz, rbx, rby, rbz, rwz, rwr = reference
-        f = self.u_hover if feedforward is None else feedforward
         ex, ey = _limited(x - rx, y - ry, self.max_position_error_mm)
         evx, evy = _limited(vx - rvx, vy - rvy, self.max_velocity_error_mm_s)
         ez = z - rz
@@ -166,18 +211,8 @@ class LqrController:
         integ = self.integrals
         if self._integral:
             d += integ
-        if self._exact is not None:
-            psi = bz * RAD_PER_STEP
-            c, s = math.cos(psi), math.sin(psi)
-            d[0], d[1] = c * ex + s * ey, c * ey - s * ex
-            d[3], d[4] = c * evx + s * evy, c * evy - s * evx
-            if self._integral:
-                ix, iy = integ[0], integ[1]
-                d[16], d[17] = c * ix + s * iy, c * iy - s * ix
-            out, clamped = self._exact(f[0], f[1], f[2], f[3], f[4], *d)
-        else:
-            rows = self.kappa.gain(bz).tolist()
-            out, clamped = satura([f[i] - sum(map(_mul, rows[i], d)) for i in range(5)], self.bounds)
+        rows = self.kappa.gain(bz).tolist()
+        out, clamped = satura([f[i] - sum(map(_mul, rows[i], d)) for i in range(5)], self.bounds)
         self.saturated = clamped
         if self._lag:
             a = self.alpha

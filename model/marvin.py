@@ -18,9 +18,11 @@ from model.controller import LqrController
 from model.guidance import IDLE, TwoPhaseGuidance
 from model.helicopter import HelicopterModel
 from model.kappa import GainTable, make_kappa
+from model.linear import design_ab
+from model.lqr import closed_loop_spectral_radius
 from model.params import ControlParams, DisturbanceParams, EnvelopeParams, GuidanceParams, HelicopterParams
 
-__all__ = ["MarvinAirframe", "design_controller"]
+__all__ = ["MarvinAirframe", "design_controller", "lagged_spectral_radius", "MAX_SPECTRAL_RADIUS"]
 
 
 def design_controller(heli: HelicopterParams, control: ControlParams, period_s: float,
@@ -39,7 +41,30 @@ def design_controller(heli: HelicopterParams, control: ControlParams, period_s: 
     if kappa.layout.law != control.law:
         raise ValueError(f"the gain table is designed for the {kappa.layout.law} law "
                          f"({kappa.layout.size} states), the configuration's law is {control.law}")
+    radius = lagged_spectral_radius(heli, period_s, kappa.gain(0.0))
+    if radius > MAX_SPECTRAL_RADIUS:
+        raise ValueError(
+            f"servo_alpha {heli.servo_alpha:g}: the {control.law} law does not stabilise this servo lag "
+            f"(closed-loop spectral radius {radius:.4f} with the lag, above {MAX_SPECTRAL_RADIUS:g}"
+            + (": the seed law is designed without the lag; use law lqi or lqr" if control.law == "seed" else "")
+            + ")")
     return LqrController(heli, kappa, period_s, control, servos)
+
+
+MAX_SPECTRAL_RADIUS = 0.98
+"""The largest closed-loop spectral radius (plant with its servo lag, integrators left out) a
+design is flown with: measured, the seed law flies the figure-eight at 0.966 (servo_alpha 0.25)
+and fails at 0.993 (0.2)."""
+
+
+def lagged_spectral_radius(heli: HelicopterParams, period_s: float, K) -> float:
+    """max |eig| of the plant with its servo lag under the gain K (5 x 11, 16 or 20) at yaw 0,
+    integrators left out (their slow poles are a design choice, not a margin)."""
+    A, B = design_ab(heli, period_s, 0.0, "lqr")
+    K = np.asarray(K, float)[:, :16]
+    if K.shape[1] == 11:  # designed without the lag: it ignores the servos' positions
+        K = np.hstack([K, np.zeros((5, 5))])
+    return closed_loop_spectral_radius(A, B, K)
 
 
 class MarvinAirframe(Airframe):

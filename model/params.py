@@ -18,6 +18,8 @@ __all__ = [
     "EnvelopeParams",
     "DisturbanceParams",
     "DESIGN_LAWS",
+    "SERVO_ALPHA_MIN",
+    "servo_time_constant_s",
     "INPUT_NAMES",
     "STATE_NAMES",
     "OUTPUT_NAMES",
@@ -31,6 +33,16 @@ STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "Bx", "By", "Bz", "Wz", "Wr")
 
 OUTPUT_NAMES = ("x", "y", "z", "vx", "vy", "vz", "Bx", "By", "Bz", "Wx", "Wy", "Wz", "Wr")
 """The thirteen outputs: the states plus Wx, Wy (set from the cyclic, not integrated)."""
+
+
+SERVO_ALPHA_MIN = 0.1
+"""The slowest servo lag accepted: measured, every law flies the figure-eight at 0.07 and not at 0.05
+(the inputs saturate); 0.1 keeps a margin (``tests/test_flight.py`` flies it)."""
+
+
+def servo_time_constant_s(alpha: float, period_s: float = 0.05) -> float:
+    """The time constant of the servo lag ``u_applied += alpha (u_cmd - u_applied)`` per period."""
+    return math.inf if alpha <= 0 else 0.0 if alpha >= 1 else -period_s / math.log(1.0 - alpha)
 
 
 def _positive(name: str, value: float) -> None:
@@ -89,8 +101,12 @@ class HelicopterParams:
             lo, hi = getattr(self, f"{name}_min"), getattr(self, f"{name}_max")
             if lo >= hi:
                 raise ValueError(f"{name}_min ({lo}) must be below {name}_max ({hi})")
-        if not 0 < self.servo_alpha <= 1:
-            raise ValueError(f"servo_alpha must be in (0, 1], got {self.servo_alpha!r}")
+        if not SERVO_ALPHA_MIN <= self.servo_alpha <= 1:
+            raise ValueError(
+                f"servo_alpha must be in [{SERVO_ALPHA_MIN:g}, 1], got {self.servo_alpha!r}: a slower servo "
+                f"(time constant above {servo_time_constant_s(SERVO_ALPHA_MIN):.2f} s per 50 ms step) is one "
+                "the controller cannot stabilise within the input ranges (the figure-eight saturates and "
+                "diverges), although its linear design is stable")
 
     @property
     def input_bounds(self) -> tuple[tuple[int, int], ...]:

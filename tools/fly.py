@@ -223,16 +223,21 @@ def fly_pattern(config: Config, *, pattern: str = "figure8", speed_m_s: float = 
     period_s = config.period_s
     figures: dict = {}
 
-    def measure(sim) -> None:
-        figures.update(_measure(pilot, path, altitude_mm, period_s, envelope.accel_mm_s2))
+    measuring_s = 0.0
+
+    def measure(sim) -> None:  # into the recording, while it is open (not counted as simulation time)
+        nonlocal measuring_s
         if sim.recorder is not None:
+            t0 = time.perf_counter()
+            figures.update(_measure(pilot, path, altitude_mm, period_s, envelope.accel_mm_s2))
             sim.recorder.log_event("fly: " + json.dumps(figures), "INFO", "fly")
+            measuring_s = time.perf_counter() - t0
 
     pilot.on_finish = measure
     sim = Simulation(vehicle, None, [pilot, *participants])
     wall0 = time.perf_counter()
     report = sim.run()
-    wall = time.perf_counter() - wall0
+    wall = time.perf_counter() - wall0 - measuring_s
     if not figures:
         figures.update(_measure(pilot, path, altitude_mm, period_s, envelope.accel_mm_s2))
     completed = pilot.finished_ms is not None and vehicle.phase is FlightPhase.FLYING

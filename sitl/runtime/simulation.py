@@ -31,7 +31,7 @@ import numpy as np
 from model.airframes import make_airframe
 from model.units import Home, rad_to_steps
 from sitl.runtime.clock import Clock, make_clock
-from sitl.runtime.config import Config
+from sitl.runtime.config import Config, ConfigError
 from sitl.runtime.participant import Participant, Role
 from sitl.core.vehicle import Vehicle
 
@@ -69,11 +69,14 @@ def build_vehicle(config: Config, *, home: Home, heading_rad: float = 0.0, robot
     """
     root = np.random.default_rng(config.sim.seed)
     airframe_rng, sensor_rng = root.spawn(2)
-    airframe = make_airframe(
-        config.sim.model, heli=config.model, control=config.control, guidance=config.guidance,
-        period_s=config.period_s, yaw_steps=rad_to_steps(heading_rad),
-        disturbance=config.disturbance, envelope=config.envelope, rng=airframe_rng, gain_table=gain_table,
-    )
+    try:
+        airframe = make_airframe(
+            config.sim.model, heli=config.model, control=config.control, guidance=config.guidance,
+            period_s=config.period_s, yaw_steps=rad_to_steps(heading_rad),
+            disturbance=config.disturbance, envelope=config.envelope, rng=airframe_rng, gain_table=gain_table,
+        )
+    except ValueError as exc:  # e.g. a servo lag the control law cannot stabilise: the configuration's fault
+        raise ConfigError(f"[model]/[control]: {exc}") from None
     return Vehicle(airframe, home=home, config=config.dsp, guidance=config.guidance,
                    disturbance=config.disturbance, rng=sensor_rng, robot_id=robot_id, envelope=config.envelope)
 
@@ -121,6 +124,8 @@ class Simulation:
         return self._stop.is_set()
 
     def _run_calls(self) -> None:
+        if self._calls.empty():  # the common case, without raising queue.Empty every step
+            return
         while True:
             try:
                 fn = self._calls.get_nowait()
