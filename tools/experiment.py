@@ -197,12 +197,15 @@ class PilotDesign:
     """
 
     def __init__(self, params, period_s: float, control) -> None:
+        from dataclasses import replace
+
         from model.kappa import weights
         from model.linear import linearize
 
         lin = linearize(params, period_s, 0.0)
         self.A, self.B = lin.A, lin.B
-        self.Q, self.R = weights(control)
+        # the pilot's own loops: on the 11 states (a pilot does not model the servo lag)
+        self.Q, self.R = weights(replace(control, law="seed"))
         self.trim = np.array(params.hover_inputs, float)
         self.bounds = np.array(params.input_bounds, float)
 

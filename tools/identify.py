@@ -21,8 +21,12 @@ hover (Ecs II.2)           the averages of spc, sph, sth and Wr in the hover log
 ========================  =======================================================  ==============
 
 The inputs in the logs are the commanded ones; the equations need the ones
-the servos applied, rebuilt with the servo lag (``servo_alpha`` of the
-configuration, or ``--servo-alpha``). Equations with a difference of a
+the servos applied, rebuilt with the servo lag. The lag is estimated from
+the logs (:func:`estimate_lag`: the roll and pitch rates follow the applied
+cyclic at once, so the lag that best rebuilds it from the commands is the
+servos'; a profile likelihood with its standard error), or given with
+``--servo-alpha``; logs that cannot tell it (no cyclic excitation) are an
+error, not a silent default. Equations with a difference of a
 measured state are summed within windows of ``--window`` seconds (one free
 offset per window) rather than differenced: the sensor noise then enters once
 per sample instead of twice, and slow drifts stay bounded. Each estimate comes
@@ -42,9 +46,16 @@ the hover averages are the most certain values, and ``--correction source``
 applies it literally. A hover equation missed by more than four standard
 errors is reported: the data and the model disagree there.
 
+A residual check (:func:`residual_check`) then says how much of each
+equation's signal in the logs the raw fit and the proposed set leave
+unexplained. The proposed set is *inconsistent* when a hover equation is
+missed by more than four standard errors or when it explains an equation
+clearly worse than the raw fit; then ``--out`` writes nothing, the raw fit
+and the violation are printed and the tool exits 1 -- unless ``--force``.
+
 The configuration written (``--out FILE.toml``, a ``[model]`` section that
-``sitl --config`` loads) keeps E1, E5x, E5y, E3, the input ranges, the servo
-lag and g of the base configuration and sets E2 = E3 / (E3/E2), E4x, E4y =
+``sitl --config`` loads) keeps E1, E5x, E5y, E3, the input ranges and g of
+the base configuration, writes the servo lag identified (or given) and sets E2 = E3 / (E3/E2), E4x, E4y =
 ratio * E5x, E5y; E10 is replaced by its estimate only with ``--fit-e10``
 (otherwise the source's value is kept, as it recommends).
 """
@@ -54,17 +65,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
-from model.params import INPUT_NAMES, HelicopterParams
+from model.params import INPUT_NAMES, SERVO_ALPHA_MIN, HelicopterParams
 from model.units import RAD_PER_STEP, W360
 from tools._common import positive
 from tools.flightlog import FlightLog, read_flight_log, to_model_units
 
 __all__ = ["add_arguments", "run", "identify", "Identification", "Estimate", "IDENTIFIED",
-           "model_toml"]
+           "model_toml", "estimate_lag", "residual_check", "RESIDUAL_WARN"]
 
 IDENTIFIED = ("E6", "E7", "E8", "k1", "k2", "E3/E2", "E4x/E5x", "E4y/E5y", "E9", "k3", "k4")
 """What the issue asks for, in its order (E10 is estimated too, see ``--fit-e10``)."""
@@ -99,10 +111,27 @@ class Identification:
     logs: list[str] = field(default_factory=list)
     correction: str = "weighted"
     servo_alpha: float = 0.5
+    residuals: dict[str, float] = field(default_factory=dict)  # of the proposed set (residual_check)
+    raw_residuals: dict[str, float] = field(default_factory=dict)  # of the raw fit
+
+    def inconsistencies(self, z_max: float = 4.0) -> list[str]:
+        """What makes the proposed set one the tool cannot vouch for (``run`` then writes nothing)."""
+        out = [f"the {k} hover equation is missed by {v:.1f} standard errors: the data and the "
+               f"model disagree there" for k, v in self.hover_z.items() if abs(v) > z_max]
+        for name, r in self.residuals.items():
+            raw = self.raw_residuals.get(name, math.nan)
+            if r > RESIDUAL_WARN:
+                out.append(f"the model does not explain the {name} equation of the logs: the proposed set "
+                           f"leaves {100 * r:.1f} % of its signal unexplained beyond the sensor noise (raw fit "
+                           f"{100 * raw:.1f} %; more than {100 * RESIDUAL_WARN:g} % is a model or lag that "
+                           "does not fit)")
+            elif r > max(RESIDUAL_EXCESS * raw, raw + 0.01):
+                out.append(f"the proposed set explains the {name} equation worse than the raw fit: "
+                           f"{100 * r:.1f} % of the signal unexplained, against {100 * raw:.1f} %")
+        return out
 
     def warnings(self, z_max: float = 4.0) -> list[str]:
-        return [f"the {k} hover equation is missed by {v:.1f} standard errors: the data and the "
-                f"model disagree there" for k, v in self.hover_z.items() if abs(v) > z_max]
+        return self.inconsistencies(z_max)
 
 
 # -- data preparation -------------------------------------------------------------------------------
@@ -116,6 +145,7 @@ class _Segment:
     y: dict[str, np.ndarray]
     ua: np.ndarray  # (n, 5)
     valid: np.ndarray  # rows whose applied inputs are reliable and that are airborne
+    u: np.ndarray  # (n, 5) the commanded inputs (the applied ones are rebuilt from them)
 
 
 def _applied(u: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:
@@ -169,7 +199,7 @@ def _segments(log: FlightLog, period_s: float, alpha: float, min_height_mm: floa
         yy = {n: v[lo:hi] for n, v in y.items()}
         if "z" in yy:
             valid &= np.nan_to_num(yy["z"], nan=-np.inf) > min_height_mm
-        out.append(_Segment(log.source, log.name, yy, ua, valid))
+        out.append(_Segment(log.source, log.name, yy, ua, valid, u[lo:hi]))
     return out
 
 
@@ -335,6 +365,164 @@ def _lateral(segs, window, p: HelicopterParams, T):
     return st.solve("lateral")
 
 
+LAG_GRID = np.round(np.arange(0.05, 1.0 + 1e-9, 0.025), 3)
+"""The servo lags tried first when the logs are asked for theirs (then refined between neighbours)."""
+LAG_MAX_REL_SE = 0.05
+"""A servo lag estimated less precisely than this (relative standard error) is not an estimate."""
+
+
+def _lagged(u: np.ndarray, alpha: float) -> np.ndarray:
+    """One commanded input column through the lag, as :func:`_applied` (vectorised when it is finite)."""
+    if not np.all(np.isfinite(u)):
+        return _applied(u[:, None], alpha)[0][:, 0]
+    from scipy.signal import lfilter
+
+    return lfilter([alpha], [1.0, alpha - 1.0], u, zi=[(1.0 - alpha) * u[0]])[0]
+
+
+def _lag_objective(segs, alpha: float) -> float:
+    """-2 log-likelihood (up to a constant) of the cyclic equations Wx = r spx_a, Wy = r spy_a
+    with the applied inputs rebuilt through a lag ``alpha``, on rows valid for every candidate."""
+    total = 0.0
+    for rate, stick in (("Wx", _INPUTS["spx"]), ("Wy", _INPUTS["spy"])):
+        ys, xs = [], []
+        for sg in segs:
+            if rate in sg.y:
+                ua = _lagged(sg.u[:, stick], alpha)
+                v = sg.valid & np.isfinite(sg.y[rate])
+                ys.append(sg.y[rate][v])
+                xs.append(ua[v])
+        if not ys:
+            continue
+        y, x = np.concatenate(ys), np.concatenate(xs)
+        if len(y) < 10 or not x @ x > 0:
+            continue
+        r = y - (x @ y) / (x @ x) * x
+        total += len(y) * math.log(max(float(r @ r) / len(y), 1e-300))
+    return total
+
+
+def estimate_lag(logs, period_s: float, min_height_mm: float) -> Estimate:
+    """The servo lag that best explains the roll and pitch rates the cyclic sets (Ec 4.4.4).
+
+    Wx and Wy follow the *applied* cyclic at once, so the lag that rebuilds
+    the applied inputs from the commanded ones best is the servos' (a
+    profile likelihood over alpha, on the same rows for every candidate:
+    those valid for the slowest). Its standard error comes from the
+    curvature of the profile. Raises UserError when the logs cannot tell it:
+    no cyclic excitation, or a profile too flat to give it within
+    LAG_MAX_REL_SE.
+    """
+    from sitl.runtime.participant import UserError
+
+    slowest = float(LAG_GRID[0])
+    segs = [sg for log in logs for sg in _segments(log, period_s, slowest, min_height_mm)]
+    if not any(("Wx" in sg.y or "Wy" in sg.y) and sg.valid.any() for sg in segs):
+        raise UserError("the logs cannot tell the servo lag: no roll or pitch rate (Wx, Wy) in them; "
+                        "fly the cyclic experiment, or give --servo-alpha")
+    values = [_lag_objective(segs, float(a)) for a in LAG_GRID]
+    k = int(np.argmin(values))
+    lo, hi = float(LAG_GRID[max(0, k - 1)]), float(LAG_GRID[min(len(LAG_GRID) - 1, k + 1)])
+    golden = (math.sqrt(5) - 1) / 2
+    a, b = lo, hi
+    c, d = b - golden * (b - a), a + golden * (b - a)
+    fc, fd = _lag_objective(segs, c), _lag_objective(segs, d)
+    for _ in range(20):
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - golden * (b - a)
+            fc = _lag_objective(segs, c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + golden * (b - a)
+            fd = _lag_objective(segs, d)
+    alpha = min(1.0, 0.5 * (a + b))
+    h = max(1e-4, 1e-3 * alpha)
+    f0 = _lag_objective(segs, alpha)
+    fm = _lag_objective(segs, alpha - h)
+    fp = _lag_objective(segs, min(1.0, alpha + h)) if alpha + h <= 1.0 else fm
+    curvature = (fp - 2 * f0 + fm) / (h * h)
+    se = math.sqrt(2.0 / curvature) if curvature > 0 else math.inf
+    samples = sum(int(sg.valid.sum()) for sg in segs)
+    if not se <= LAG_MAX_REL_SE * alpha:
+        raise UserError(f"the logs cannot tell the servo lag: the best fit is alpha {alpha:.3g} but its "
+                        f"standard error is {se:.2g} (more than {100 * LAG_MAX_REL_SE:g} %); fly the cyclic "
+                        "experiment (its doublets show the lag), or give --servo-alpha")
+    return Estimate(alpha, se, "cyclic (lag)", samples)
+
+
+RESIDUAL_WARN = 0.05
+"""A set that leaves more than this fraction of an equation's signal (rms, beyond the sensor noise)
+unexplained does not fit the logs (measured: the true model leaves about 2 % with typical noise; a
+servo lag 0.5 given for a true 0.35 leaves 14 % of the cyclic)."""
+RESIDUAL_EXCESS = 1.2
+"""A proposed set whose residual is this many times the raw fit's (and a point more) is inconsistent."""
+
+
+def residual_check(logs, params: HelicopterParams, period_s: float, window_s: float = 10.0,
+                   min_height_m: float = 0.5) -> dict[str, float]:
+    """How much of the logs the model ``params`` leaves unexplained, per equation.
+
+    For the rotor, vertical and yaw equations the logged level (Wr, vz, Wz)
+    is compared, over windows of ``window_s``, with the sum of the increments
+    the model predicts from the logged states and the applied inputs (rebuilt
+    with ``params.servo_alpha``); for the cyclic, the rates Wx, Wy with the
+    ones the applied cyclic sets. Returns, per equation, the rms of the
+    residual over the rms of the signal (both centred per window, pooled over
+    all logs), each with the white sensor noise taken out (estimated from
+    the residual's successive differences: a model error is smooth, noise is
+    not): 0 is a model that explains all but the noise, 1 explains nothing.
+    """
+    p, T = params, period_s
+    window = max(3, round(window_s / T))
+    segs = [sg for log in logs for sg in _segments(log, T, p.servo_alpha, min_height_m * 1e3)]
+    g = p.gravity
+    sums: dict[str, list[float]] = {}
+
+    def add(name, res, sig):
+        # white sensor noise is in both: half the mean square of successive differences of the
+        # residual estimates it (a model error is smooth), and it is taken out of both
+        ok = np.isfinite(res) & np.isfinite(sig)
+        res, sig = res[ok], sig[ok]
+        if len(res) < 3:
+            return
+        acc = sums.setdefault(name, [0.0, 0.0, 0.0])
+        dr = np.diff(res)
+        acc[0] += float(res @ res)
+        acc[1] += float(sig @ sig)
+        acc[2] += 0.5 * float(dr @ dr) * len(res) / len(dr)
+
+    for sg in segs:
+        ua, y = sg.ua, sg.y
+        spc, spx, spy, sph, sth = (ua[:, i] for i in range(5))
+        inc = {}
+        if "Wr" in y:
+            Wr = y["Wr"]
+            prev = np.r_[np.nan, Wr[:-1]]
+            inc["rotor"] = ("Wr", p.k1 * sth - p.k2 * (prev / p.E1) ** 2 * spc)
+            if "vz" in y:
+                inc["vertical"] = ("vz", spc / p.spc_max * p.E3 * g * T * Wr / p.E2 - g * T)
+            if "Wz" in y:
+                inc["yaw"] = ("Wz", ((Wr / p.E6) * (spc - p.E7) / (p.k3 * p.spc_max)
+                                     + (sph - p.E8) / p.sph_max) * p.E9 * W360 * T)
+        for name, (level_name, step) in inc.items():
+            level = y[level_name]
+            for w in _windows(sg.valid, window):
+                pred = np.concatenate([[0.0], np.cumsum(step[w][1:])])
+                meas = level[w] - level[w][0]
+                res = meas - pred
+                add(name, res - np.nanmean(res), meas - np.nanmean(meas))
+        for rate, stick, ratio in (("Wx", spx, p.E4x / p.E5x), ("Wy", spy, p.E4y / p.E5y)):
+            if rate in y:
+                v = sg.valid
+                add("cyclic", y[rate][v] - ratio * stick[v], y[rate][v])
+    out = {}
+    for name, (res2, sig2, noise2) in sums.items():
+        noise2 = min(noise2, res2)
+        out[name] = math.sqrt((res2 - noise2) / (sig2 - noise2)) if sig2 > noise2 else math.nan
+    return out
+
+
 def _mean_se(x: np.ndarray, batches: int = 10) -> tuple[float, float]:
     """Mean and its standard error by batch means (the samples are correlated in time)."""
     x = x[np.isfinite(x)]
@@ -358,17 +546,27 @@ def identify(logs: list[FlightLog], base: HelicopterParams, period_s: float, *,
 
     if correction not in ("weighted", "source", "none"):
         raise ValueError(f"correction must be weighted, source or none, got {correction!r}")
-    alpha = base.servo_alpha if servo_alpha is None else servo_alpha
+    T = period_s
+    lag = None
+    if servo_alpha is None:
+        lag = estimate_lag(logs, T, min_height_m * 1e3)
+        alpha = lag.value
+    else:
+        alpha = servo_alpha
     if not 0 < alpha <= 1:
         raise UserError(f"servo alpha {alpha}: must be in (0, 1]")
-    T = period_s
     window = max(3, round(window_s / T))
     segs = [s for log in logs for s in _segments(log, T, alpha, min_height_m * 1e3)]
     if not any(s.valid.any() for s in segs):
         raise UserError(f"no airborne samples (z above {min_height_m:g} m) in the logs")
-    p = base
+    p = replace(base, servo_alpha=alpha) if alpha >= SERVO_ALPHA_MIN else base
     est: dict[str, Estimate] = {}
     notes: list[str] = []
+    if lag is not None:
+        est["servo_alpha"] = lag
+    if alpha < SERVO_ALPHA_MIN:
+        notes.append(f"the servo lag {alpha:.3g} is below what the simulator flies ({SERVO_ALPHA_MIN:g}): "
+                     "the configuration written keeps the base one's")
     per = {}
 
     # 1) hover: averages
@@ -479,9 +677,16 @@ def identify(logs: list[FlightLog], base: HelicopterParams, period_s: float, *,
     except ValueError as exc:
         raise UserError(f"the identified values make no valid model ({exc}); check the logs "
                         "and the base configuration") from None
+    try:
+        raw_params = _params(p, {**corrected, **{k: est[k].value for k in corrected if k in est}},
+                             fit_e10 and "E10" in est, est)
+    except ValueError:
+        raw_params = None
+    residuals = residual_check(logs, params, T, window_s, min_height_m)
+    raw_residuals = residual_check(logs, raw_params, T, window_s, min_height_m) if raw_params else {}
     return Identification(estimates=est, corrected=corrected, hover_raw=hover_raw, hover_z=hover_z,
                           params=params, notes=notes, logs=[lg.source for lg in logs], correction=correction,
-                          servo_alpha=alpha)
+                          servo_alpha=alpha, residuals=residuals, raw_residuals=raw_residuals)
 
 
 def _value(est, p, name):
@@ -601,7 +806,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "ranges, g), the servo lag and the period (default: built-in)")
     parser.add_argument("--period", type=int, metavar="MS", help="control period in ms (default 50)")
     parser.add_argument("--servo-alpha", type=positive, metavar="A",
-                        help="servo lag of the logged vehicle (default: the configuration's)")
+                        help="servo lag of the logged vehicle (default: estimated from the logs' roll and "
+                             "pitch rates; the tool fails when they cannot tell it)")
     parser.add_argument("--window", type=positive, default=10.0, metavar="S",
                         help="length of the integration windows (default 10 s)")
     parser.add_argument("--min-height", type=float, default=0.5, metavar="M",
@@ -609,7 +815,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--correction", choices=("weighted", "source", "none"), default="weighted",
                         help="how the hover equations correct the set (default weighted)")
     parser.add_argument("--fit-e10", action="store_true", help="also write the E10 estimate (default: keep the base E10)")
-    parser.add_argument("--out", metavar="FILE.toml", help="write the corrected set as a [model] configuration")
+    parser.add_argument("--out", metavar="FILE.toml",
+                        help="write the corrected set as a [model] configuration (not when the tool finds "
+                             "it inconsistent with the logs: then it exits 1, unless --force)")
+    parser.add_argument("--force", action="store_true",
+                        help="write the corrected set even when a hover equation or the residual check "
+                             "flags it inconsistent (exit 0)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -641,19 +852,28 @@ def run(args: argparse.Namespace) -> int:
     ident = identify(logs, config.model, config.period_s, servo_alpha=args.servo_alpha,
                      window_s=args.window, min_height_m=args.min_height, correction=args.correction,
                      fit_e10=args.fit_e10)
-    if out is not None:
+    inconsistent = ident.inconsistencies()
+    write = out is not None and (not inconsistent or args.force)
+    if write:
         tmp = out.with_name(out.name + ".tmp")
         tmp.write_text(model_toml(ident), encoding="utf-8")
         tmp.replace(out)
+    status = 1 if inconsistent and not args.force else 0
     if args.json:
         print(json.dumps({
             "estimates": {k: {"value": e.value, "se": e.se, "source": e.source, "samples": e.samples}
                           for k, e in ident.estimates.items() if not k.startswith("_")},
+            "servo_alpha": ident.servo_alpha,
             "corrected": ident.corrected, "hover_residuals": ident.hover_raw, "hover_z": ident.hover_z,
+            "residuals": ident.residuals, "raw_residuals": ident.raw_residuals,
             "params": {f.name: getattr(ident.params, f.name) for f in fields(HelicopterParams)},
-            "notes": ident.notes, "warnings": ident.warnings(), "out": str(out) if out else None}))
-        return 0
-    print(f"identify: {len(logs)} log(s), servo lag alpha {ident.servo_alpha:g}, period {config.period_s * 1e3:g} ms")
+            "notes": ident.notes, "warnings": ident.warnings(), "inconsistent": inconsistent,
+            "out": str(out) if write else None}))
+        return status
+    lag = ident.estimates.get("servo_alpha")
+    lag_text = (f"servo lag alpha {lag.value:.4g} +- {lag.se:.2g} (estimated)" if lag is not None
+                else f"servo lag alpha {ident.servo_alpha:g} (given)")
+    print(f"identify: {len(logs)} log(s), {lag_text}, period {config.period_s * 1e3:g} ms")
     print(f"  {'parameter':<9} {'estimate':>12} {'std error':>10} {'rel':>7}  {'source':<13} {'proposed':>12}")
     for name in (*IDENTIFIED, "E10", "sth_h"):
         e = ident.estimates.get(name)
@@ -668,10 +888,16 @@ def run(args: argparse.Namespace) -> int:
     res = ident.params.hover_residuals()
     print(f"  hover equations of the proposed set ({ident.correction}): lift {res['lift']:+.1e}, "
           f"tail {res['tail']:+.1e}")
+    print("  unexplained signal (residual rms / signal rms), raw fit -> proposed set: " + ", ".join(
+        f"{k} {100 * ident.raw_residuals.get(k, math.nan):.2f}% -> {100 * v:.2f}%"
+        for k, v in ident.residuals.items()))
     for note in ident.notes:
         print(f"  note: {note}")
     for w in ident.warnings():
         print(f"  WARNING: {w}")
-    if out is not None:
+    if write:
         print(f"  wrote {out} (run it: sitl --config {out})")
-    return 0
+    elif out is not None:
+        print(f"identify: {out} NOT written: the proposed set is inconsistent with the logs (above); "
+              "the raw fit is printed; --force writes it anyway", file=sys.stderr)
+    return status
