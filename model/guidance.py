@@ -47,12 +47,8 @@ __all__ = ["TwoPhaseGuidance", "IDLE", "HOLD", "VERTICAL", "GOTO", "Vertex"]
 
 IDLE, HOLD, VERTICAL, GOTO = "idle", "hold", "vertical", "goto"
 
-SPEED_TAU_S = 0.15
-"""Time constant with which a speed reference settles on its command (inside the jerk limit)."""
-STOP_TAU_S = 4 * SPEED_TAU_S
-"""The last part of every stop is an exponential approach with this time constant (critically damped)."""
-JERK_MARGIN = 0.8
-"""A speed settles as if the jerk were this fraction of its limit: discrete steps do not overshoot."""
+STOP_TAU_S = 0.3
+"""The last part of every stop is an exponential approach with this time constant."""
 BRAKE_FRACTION = 0.6
 """Braking curves are planned at this fraction of the envelope's acceleration: the rest absorbs the jerk limit."""
 SNAP_MM = 0.5
@@ -83,16 +79,24 @@ def _speed_command(error: float, v_max: float, brake: float) -> float:
 
 
 def _track(v: float, a: float, v_cmd: float, accel: float, jerk: float, T: float) -> tuple[float, float]:
-    """One step of a speed that follows ``v_cmd`` with |a| <= accel and |da/dt| <= jerk: (v, a)."""
+    """One step of a speed that follows ``v_cmd`` with |a| <= accel and |da/dt| <= jerk: (v, a).
+
+    The acceleration aimed at is the largest from which, ramped back to zero
+    at the jerk limit step by step, the speed lands on the command (so it
+    does not overshoot it), and at most what closes the gap in one step.
+    """
     ev = v_cmd - v
-    if abs(ev) < 2.0 * jerk * SPEED_TAU_S * SPEED_TAU_S:
-        a_des = ev / SPEED_TAU_S
-    else:
-        a_des = math.copysign(math.sqrt(JERK_MARGIN * 2.0 * jerk * abs(ev)), ev)
+    d = abs(ev)
+    if d == 0.0 and a == 0.0:
+        return v, 0.0
+    half = 0.5 * T
+    a_des = jerk * (math.sqrt(half * half + 2.0 * d / jerk) - half)
+    if a_des > d / T:
+        a_des = d / T
     if a_des > accel:
         a_des = accel
-    elif a_des < -accel:
-        a_des = -accel
+    if ev < 0:
+        a_des = -a_des
     da = jerk * T
     if a_des > a + da:
         a += da
@@ -101,6 +105,17 @@ def _track(v: float, a: float, v_cmd: float, accel: float, jerk: float, T: float
     else:
         a = a_des
     return v + a * T, a
+
+
+def _ramp_lead(v: float, a: float, brake: float, jerk: float) -> float:
+    """About how far a reference at (v, a) travels while its acceleration turns round to braking.
+
+    The braking curves are planned at a constant deceleration; the jerk limit
+    makes the deceleration arrive late, so a curve is followed this much
+    earlier (it shrinks to nothing as the reference slows).
+    """
+    forward = a if v >= 0 else -a
+    return abs(v) * ((forward if forward > 0 else 0.0) + brake) / jerk
 
 
 def _stopping_distance(v: float, brake: float) -> float:
@@ -129,7 +144,12 @@ class _Axis:
         """Advance one period; ``error`` = goal - p (already wrapped for yaw); ``hold``: do not lead further."""
         if error == 0.0 and self.v == 0.0 and self.a == 0.0:
             return
-        v_cmd = 0.0 if hold else _speed_command(error, v_up if error > 0 else v_down, BRAKE_FRACTION * accel)
+        brake = BRAKE_FRACTION * accel
+        lead = _ramp_lead(self.v, self.a, brake, jerk)
+        gap = error - lead if error > lead else error + lead if error < -lead else 0.0
+        v_cmd = 0.0 if hold else _speed_command(gap, v_up if error > 0 else v_down, brake)
+        if v_cmd == 0.0 and not hold and error:
+            v_cmd = 0.5 * _speed_command(error, v_up if error > 0 else v_down, brake)
         v, a = _track(self.v, self.a, v_cmd, accel, jerk, T)
         step = v * T
         if abs(error) < SNAP_MM * 1e-3 + abs(step) and (error > 0) == (step > 0) and abs(v) < SNAP_MM:
@@ -438,8 +458,11 @@ class TwoPhaseGuidance:
         brake = BRAKE_FRACTION * env.accel_mm_s2
         v_cmd = min(self.speed_mm_s, env.cruise_speed_mm_s, piece.vlim)
         stop_here = len(pieces) == 1 or pieces[1].stop_before
-        v_end = _speed_command(rem if stop_here else _stopping_distance(pieces[1].ve, brake) + rem,
-                               v_cmd, brake)
+        ahead = rem if stop_here else _stopping_distance(pieces[1].ve, brake) + rem
+        lead = _ramp_lead(self._v, self._a, brake, env.jerk_mm_s3)
+        v_end = _speed_command(ahead - lead if ahead > lead else 0.0, v_cmd, brake)
+        if v_end == 0.0 and ahead > 0.0:  # crawl the last of it (the lead is only an estimate)
+            v_end = _speed_command(ahead, v_cmd, brake) * 0.5
         if v_end < v_cmd:
             v_cmd = v_end
         if (self.rx - x) ** 2 + (self.ry - y) ** 2 > self.params.max_lead_mm ** 2:

@@ -135,3 +135,103 @@ def test_sitl_tools_fly_prints_the_json_report():
                 "realtime_factor", "saturated_fraction"):
         assert isinstance(report[key], float) and report[key] >= 0
     assert report["completed"] is True and report["realtime_factor"] > 1
+
+
+# -- issue 11: the envelope flown, smooth inputs, honest metrics ------------------------------------
+
+@pytest.mark.parametrize("speed_m_s", [0.5, 2.0, 5.0, 8.0])
+def test_a_long_line_cruises_at_the_commanded_speed_up_to_the_envelope(speed_m_s):
+    result = fly_pattern(Config(), pattern="line", size_m=100.0, speed_m_s=speed_m_s)
+    assert result.completed
+    assert result.cruise_speed_m_s >= 0.95 * speed_m_s
+    assert result.max_tracking_error_m <= 0.2  # cross-track, from the end of the take-off
+
+
+def test_a_speed_above_the_envelope_is_flown_at_the_cruise_speed_and_said():
+    from sitl.core.events import SpeedClamped
+
+    config = Config()
+    cruise = config.envelope.cruise_speed_mm_s
+    vehicle = build_vehicle(config, home=Home(37.4, -6.0))
+    vehicle.take_off()
+    vehicle.set_waypoint_speed(20_000)
+    assert vehicle.waypoint_speed_mm_s == 20_000  # the port reads back what was written
+    vehicle.step()
+    clamps = [e for e in vehicle.take_events() if isinstance(e, SpeedClamped)]
+    assert clamps == [SpeedClamped(clamps[0].time_ms, 20_000, cruise)]
+    assert vehicle.airframe.speed_mm_s == cruise
+    vehicle.step()
+    assert not [e for e in vehicle.take_events() if isinstance(e, SpeedClamped)]  # said once
+    vehicle.set_waypoint_speed(5000)
+    vehicle.step()
+    assert not [e for e in vehicle.take_events() if isinstance(e, SpeedClamped)]
+    result = fly_pattern(config, pattern="line", size_m=100.0, speed_m_s=12.0)
+    assert result.completed and result.commanded_speed_m_s == 12.0
+    assert result.cruise_speed_m_s == pytest.approx(cruise / 1e3, rel=0.03)
+
+
+def test_fly_warns_on_stderr_when_the_speed_is_clamped():
+    out = subprocess.run([sys.executable, "-m", "tools.cli", "fly", "--pattern", "line", "--size", "20",
+                          "--speed", "15", "--json"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "above the envelope's cruise speed 8 m/s" in out.stderr and "flown at 8 m/s" in out.stderr
+    report = json.loads(out.stdout)
+    assert report["commanded_speed_m_s"] == 15.0 and report["envelope_cruise_m_s"] == 8.0
+    assert set(report["input_total_variation"]) == {"spc", "spx", "spy", "sph", "sth"}
+    assert set(report["input_reversals_per_s"]) == {"spc", "spx", "spy", "sph", "sth"}
+    assert report["heading"] == "path" and report["law"] == "lqi" and report["takeoff_max_error_m"] >= 0
+
+
+def test_figure_eight_along_the_path_tracks_within_10_cm_with_smooth_cyclic_inputs():
+    result = fly_pattern(Config(), pattern="figure8", speed_m_s=1.0, heading="path")
+    assert result.completed and result.max_tracking_error_m <= 0.10
+    assert result.input_total_variation["spx"] <= 200 and result.input_total_variation["spy"] <= 200
+    assert result.saturated_fraction == 0.0
+
+
+def test_figure_eight_at_2_m_s_within_25_cm_and_completes_up_to_the_envelope():
+    assert fly_pattern(Config(), pattern="figure8", speed_m_s=2.0).max_tracking_error_m <= 0.25
+    assert fly_pattern(Config(), pattern="figure8", speed_m_s=8.0).completed
+
+
+def test_the_slow_square_follows_its_legs_without_cutting_corners():
+    result = fly_pattern(Config(), pattern="square", speed_m_s=0.25)
+    assert result.completed and result.mean_tracking_error_m <= 0.05
+
+
+def test_heading_along_the_path_exercises_kappa_over_the_whole_turn():
+    from tools import fly as fly_module
+
+    yaws = []
+
+    class Yaw(Participant):
+        def after_step(self, sim, events):
+            yaws.append(sim.vehicle.airframe.outputs()[8])
+
+    fly_module.fly_pattern(Config(), pattern="figure8", heading="path", participants=[Yaw()])
+    assert max(yaws) - min(yaws) > 0.9 * 4096  # nearly every heading flown
+    yaws.clear()
+    fly_module.fly_pattern(Config(), pattern="figure8", heading="fixed", participants=[Yaw()])
+    assert max(abs(y) for y in yaws) < 4096 / 36  # within 10 degrees of North
+
+
+@pytest.mark.parametrize("alpha", [0.1, 0.35, 1.0])
+def test_every_accepted_servo_lag_flies_the_figure_eight(alpha):
+    result = fly_pattern(Config().override("model", servo_alpha=alpha), pattern="figure8")
+    assert result.completed and result.max_tracking_error_m < 0.2
+
+
+def test_the_seed_law_is_one_switch_away():
+    result = fly_pattern(Config().override("control", law="seed"), pattern="figure8")
+    assert result.completed and result.law == "seed"
+
+
+def test_a_servo_lag_refused_in_flight_changes_nothing():
+    from sitl.core.tuning import get_tuning, set_tuning
+
+    vehicle = build_vehicle(Config(), home=Home(37.4, -6.0))
+    with pytest.raises(ValueError, match="servo_alpha must be in"):
+        set_tuning(vehicle, "servo_alpha", 1e-9)  # MAVLink's PARAM_SET HERO_SERVO_LAG path
+    assert get_tuning(vehicle, "servo_alpha") == Config().model.servo_alpha
+    assert set_tuning(vehicle, "cruise_speed_mm_s", 5000.0) == 5000.0
+    assert get_tuning(vehicle, "speed_cap_mm_s") == 5000.0 and vehicle.airframe.guidance.envelope.cruise_speed_mm_s == 5000.0

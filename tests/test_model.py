@@ -213,3 +213,162 @@ def test_compiled_exact_law_equals_the_generic_matrix_product():
         assert fast.saturated == generic.saturated
         saturated += fast.saturated
     assert 0 < saturated < 500  # both the clamped and the linear cases were compared
+
+
+# -- the envelope, the trajectory, the servo lag in the design, integral action -----------------
+
+from model.guidance import TwoPhaseGuidance  # noqa: E402
+from model.marvin import MAX_SPECTRAL_RADIUS, MarvinAirframe, design_controller, lagged_spectral_radius  # noqa: E402
+from model.params import SERVO_ALPHA_MIN, GuidanceParams  # noqa: E402
+from tools.fly import path_distances  # noqa: E402
+
+ENV = EnvelopeParams()
+
+
+def test_the_envelope_is_configuration_with_a_marvin_class_default():
+    assert ENV.cruise_speed_mm_s >= 8000
+    assert ENV.clamp_speed(5000) == 5000 and ENV.clamp_speed(2**31 - 1) == ENV.cruise_speed_mm_s
+    with pytest.raises(ValueError, match="accel_mm_s2 must be at most g/2"):
+        EnvelopeParams(accel_mm_s2=6000)
+    with pytest.raises(ValueError, match="yaw_rate_steps_s"):
+        EnvelopeParams(yaw_rate_steps_s=-1)
+
+
+def _perfect_flight(waypoints, speed_mm_s, *, through=True, envelope=ENV, limit_s=400.0):
+    """Guidance alone, flown by a vehicle that is always on its reference; returns the references."""
+    g = TwoPhaseGuidance(GuidanceParams(), envelope, T, P)
+    state = [0.0, 0.0, 3000.0, 0, 0, 0, 0, 0, 0.0, 0, P.E6]
+    g.hold(state)
+    g.speed_mm_s = speed_mm_s
+    ahead = lambda k: tuple((*w, None) for w in waypoints[k + 1:]) if through else ()  # noqa: E731
+    k = 0
+    g.goto(state, *waypoints[0], None, None, ahead(0))
+    refs = []
+    for _ in range(int(limit_s / T)):
+        state = list(g.reference(state))
+        refs.append(state)
+        if k < len(waypoints) and g.arrived:
+            k += 1
+            if k < len(waypoints):
+                g.goto(state, *waypoints[k], None, None, ahead(k))
+        elif k == len(waypoints) and state[3] == state[4] == 0.0:
+            break  # at rest after the last one
+    assert k == len(waypoints), "the reference did not get through the waypoints"
+    return np.array(refs)
+
+
+ARC = [(10000.0 * math.cos(a) - 10000.0, 10000.0 * math.sin(a), 3000.0)
+       for a in np.linspace(0, math.pi, 25)[1:]]
+
+
+def test_the_reference_is_smooth_inside_the_envelope_and_never_cuts_a_corner():
+    refs = _perfect_flight(ARC, 20000.0)
+    v = refs[:, 3:5]
+    speed = np.hypot(*v.T)
+    assert speed.max() <= ENV.cruise_speed_mm_s * 1.001
+    dv = np.diff(v, axis=0) / T  # the acceleration: continuous velocity, bounded acceleration
+    assert np.hypot(*dv.T).max() <= math.hypot(ENV.accel_mm_s2, ENV.lateral_accel_mm_s2) * 1.01
+    dspeed = np.diff(speed) / T
+    assert np.abs(dspeed).max() <= ENV.accel_mm_s2 * 1.01
+    assert np.abs(np.diff(dspeed) / T).max() <= ENV.jerk_mm_s3 * 1.01  # along the path: bounded jerk
+    polyline = np.array([(0.0, 0.0, 3000.0), *ARC])
+    deviation = path_distances(refs[:, :3], polyline)
+    assert deviation.max() <= GuidanceParams().corner_deviation_mm + 1e-6
+    # it flies through the gentle corners: never slower, between start and end, than the turns allow
+    angle = np.arctan2(refs[:, 1], refs[:, 0] + 10000.0)
+    cruising = speed[(angle > 0.25 * math.pi) & (angle < 0.75 * math.pi)]
+    assert cruising.min() > 0.9 * math.sqrt(ENV.lateral_accel_mm_s2 * 9000.0)
+
+
+def test_a_corner_without_a_successor_is_a_stop_on_the_waypoint():
+    refs = _perfect_flight([(8000.0, 0.0, 3000.0), (8000.0, 8000.0, 3000.0)], 2000.0, through=False)
+    at_corner = np.hypot(refs[:, 0] - 8000.0, refs[:, 1]) < 1.0
+    assert at_corner.any() and np.hypot(*refs[at_corner, 3:5].T).min() == 0.0
+    square = np.array([(0.0, 0.0, 3000.0), (8000.0, 0.0, 3000.0), (8000.0, 8000.0, 3000.0)])
+    assert path_distances(refs[:, :3], square).max() < 1e-6  # the reference is on the legs
+
+
+def test_a_commanded_speed_is_flown_and_braked_for_the_stop_at_the_end():
+    refs = _perfect_flight([(60000.0, 0.0, 3000.0)], 5000.0)
+    speed = np.hypot(*refs[:, 3:5].T)
+    assert speed.max() == pytest.approx(5000.0, rel=1e-3)
+    assert speed[-1] == 0.0 and refs[-1, 0] == pytest.approx(60000.0, abs=1.0)
+
+
+@pytest.mark.parametrize("law", ["lqi", "lqr"])
+@pytest.mark.parametrize("alpha", [1.0, 0.5, 0.2, SERVO_ALPHA_MIN])
+def test_the_design_with_the_servo_lag_is_stable_for_every_accepted_alpha(law, alpha):
+    heli = HelicopterParams(servo_alpha=alpha)
+    ctl = design_controller(heli, ControlParams(law=law), T)
+    assert ctl.layout.size == (20 if law == "lqi" else 16)
+    for yaw in (0, 700, -1500):
+        assert closed_loop_spectral_radius(*design_ab(heli, T, yaw, law), ctl.kappa.gain(yaw)) < 1
+    assert lagged_spectral_radius(heli, T, ctl.kappa.gain(0.0)) <= MAX_SPECTRAL_RADIUS
+
+
+def test_a_servo_lag_the_design_cannot_stabilise_is_refused_with_the_reason():
+    with pytest.raises(ValueError, match=r"servo_alpha must be in \[0.1, 1\].*cannot stabilise"):
+        HelicopterParams(servo_alpha=1e-9)
+    # the source's law is designed without the lag: with a slow servo its loop is unstable (1.04)
+    with pytest.raises(ValueError, match="seed law does not stabilise this servo lag.*1.04"):
+        design_controller(HelicopterParams(servo_alpha=0.1), ControlParams(law="seed"), T)
+    af = MarvinAirframe(P, ControlParams(), GuidanceParams(), T, z=3000.0)
+    with pytest.raises(ValueError, match="servo_alpha"):
+        af.retune(GuidanceParams(), servo_alpha=0.01)
+    assert af.params.servo_alpha == P.servo_alpha and af.plant.params.servo_alpha == P.servo_alpha
+    af.retune(GuidanceParams(), servo_alpha=0.2)  # accepted: the controller is redesigned for it
+    assert af.controller.alpha == 0.2 and af.plant.params.servo_alpha == 0.2
+
+
+def test_the_closed_form_holds_with_the_lag_and_integral_states():
+    for law in ("lqr", "lqi"):
+        Qa, Ra = weights(ControlParams(law=law))
+        exact, lin = ExactKappa(P, T, Qa, Ra), LinKappa(P, T, Qa, Ra)
+        for yaw in (-1800, -300, 0, 911, 2048):
+            K = lin.gain(yaw)
+            np.testing.assert_allclose(exact.gain(yaw), K, rtol=1e-7, atol=1e-9 * np.abs(K).max())
+
+
+_PARAMETERS = ("k1", "k2", "k3", "k4", "E1", "E2", "E3", "E4x", "E4y", "E5x", "E5y", "E6", "E7", "E8",
+               "E9", "E10")
+
+
+def _hover_offset(law, seed, spread=0.12):
+    """Largest position (mm) and yaw (deg) error, 30..40 s into a hover, of a controller designed
+    on the nominal parameters flying a plant with each parameter off by up to +-spread."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(seed)
+    true = replace(P, **{n: getattr(P, n) * (1 + rng.uniform(-spread, spread)) for n in _PARAMETERS})
+    af = MarvinAirframe(P, ControlParams(law=law), GuidanceParams(), T, z=10_000.0, yaw_steps=300.0)
+    af.plant.set_params(true)
+    target = af.guidance.target
+    worst_mm = worst_deg = 0.0
+    for k in range(int(40 / T)):
+        af.step()
+        if k * T >= 30:
+            o = af.outputs()
+            worst_mm = max(worst_mm, math.dist(o[:3], target[:3]))
+            worst_deg = max(worst_deg, abs(math.remainder(o[8] - target[3], W360)) * 360 / W360)
+    return worst_mm, worst_deg
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_integral_action_removes_the_offsets_of_a_mismatched_model(seed):
+    worst_mm, worst_deg = _hover_offset("lqi", seed)
+    assert worst_mm <= 10.0 and worst_deg <= 0.2
+    plain_mm, plain_deg = _hover_offset("seed", seed)  # the source's law keeps an offset
+    assert plain_mm > 10.0 * max(worst_mm, 0.1) or plain_deg > 10.0 * max(worst_deg, 0.01)
+
+
+def test_integrals_do_not_wind_up_while_the_inputs_saturate():
+    ctl = design_controller(P, ControlParams(), T)
+    state = [0, 0, 3000, 0, 0, 0, 0, 0, 0, 0, P.E6]
+    far = [0, 0, 3000 + 1e6, 0, 0, 0, 0, 0, 0, 0, P.E6]  # an error that saturates the collective
+    ctl.actuation(state, far)
+    assert ctl.saturated and ctl.integrals == [0.0, 0.0, 0.0, 0.0]
+    near = [30.0, -20.0, 3010.0, 0, 0, 0, 0, 0, 5.0, 0, P.E6]
+    ctl.actuation(state, near)
+    assert not ctl.saturated and ctl.integrals[2] == pytest.approx(T * -10.0)
+    ctl.actuation(state, near, integrate=False)  # e.g. on the ground
+    assert ctl.integrals[2] == pytest.approx(T * -10.0)

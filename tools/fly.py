@@ -12,8 +12,9 @@ lockstep. Figures (:class:`FlightResult`):
   pilot send the pattern. The take-off's own error (distance to the vertical line it
   climbs) is reported apart;
 * ``commanded_speed_m_s`` (what was asked) and ``cruise_speed_m_s``: the
-  vehicle's mean horizontal speed while the reference flies steadily (moving,
-  neither accelerating nor braking) -- the speed it holds on the legs;
+  vehicle's mean horizontal speed while the reference flies steadily (neither
+  accelerating nor braking, faster than half its top speed) -- the speed it
+  holds on the legs;
   a commanded speed above the envelope's cruise speed is flown at that speed
   and said on standard error;
 * per input, the total variation per second (sum |du| / time, servo units/s)
@@ -54,6 +55,8 @@ TAKEOFF_SETTLED_MM = 20.0
 STEADY_ACCEL_FRACTION = 0.05
 """The reference counts as steady while its speed changes by less than this fraction of the
 envelope's acceleration (cruise speed is measured there)."""
+CRUISE_FRACTION = 0.5
+"""... and flies faster than this fraction of its top speed (the crawl into a stop is not cruising)."""
 
 
 def path_distances(points: np.ndarray, path: np.ndarray, chunk: int = 4096) -> np.ndarray:
@@ -271,7 +274,7 @@ def _measure(pilot: PatternPilot, path: np.ndarray, altitude_mm: float, period_s
     ref_speed = np.hypot(rows[:, 18 + 3], rows[:, 18 + 4])
     basis = ref_speed if np.any(ref_speed > 1.0) else speed  # the primitive model has no moving reference
     change = np.abs(np.diff(basis, prepend=basis[0])) / period_s
-    steady = (basis > 1.0) & (change <= STEADY_ACCEL_FRACTION * accel_mm_s2)
+    steady = ((basis > CRUISE_FRACTION * basis.max()) & (change <= STEADY_ACCEL_FRACTION * accel_mm_s2))
     if np.any(steady):
         out["cruise_speed_m_s"] = float(speed[steady].mean() / 1e3)
     tv, rev = input_smoothness(rows[:, 13:18], period_s)
