@@ -229,3 +229,65 @@ def test_bad_arguments_and_files_exit_2(tmp_path, args, message):
     r = tools(*args, cwd=tmp_path)
     assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
     assert message in r.stderr and "Traceback" not in r.stderr
+
+
+# -- the servo lag from the logs, the residual check, no inconsistent set written ------------------
+
+LAGGED = replace(perturbed(81), servo_alpha=0.35)
+
+
+@pytest.fixture(scope="module")
+def lagged_logs():
+    """The eight experiments flown on a vehicle whose servos lag with alpha 0.35 (the design: 0.5)."""
+    return fly_all(LAGGED, DESIGN, T, CONTROL, noise=NOISE_PRESETS["typical"], seed=5)
+
+
+def test_the_servo_lag_is_estimated_and_every_ratio_recovered_within_1_percent(lagged_logs):
+    ident = identify(list(lagged_logs.values()), DESIGN, T)  # not told the lag
+    lag = ident.estimates["servo_alpha"]
+    assert lag.value == pytest.approx(0.35, abs=max(4 * lag.se, 1e-4)) and lag.se < 0.01
+    assert ident.servo_alpha == lag.value and ident.params.servo_alpha == lag.value
+    _, final = errors(ident, LAGGED)
+    assert max(abs(v) for v in final.values()) < 0.01, final
+    assert not ident.inconsistencies()
+    # told the design's lag instead, the cyclic ratios come out several per cent low -- and the
+    # residual check says the model does not explain the logs
+    told = identify(list(lagged_logs.values()), DESIGN, T, servo_alpha=0.5)
+    _, wrong = errors(told, LAGGED)
+    assert wrong["E4x/E5x"] < -0.04 and wrong["E4y/E5y"] < -0.04
+    assert any("does not explain the cyclic equation" in w for w in told.inconsistencies())
+
+
+def test_logs_that_cannot_tell_the_lag_are_an_error_not_a_default(lagged_logs):
+    from sitl.runtime.participant import UserError
+    from tools.flightlog import FlightLog
+
+    blind = [FlightLog(t=log.t, columns={k: v for k, v in log.columns.items() if k not in ("Wx", "Wy")},
+                       meta=log.meta, source=log.source) for log in lagged_logs.values()]
+    with pytest.raises(UserError, match="cannot tell the servo lag.*--servo-alpha"):
+        identify(blind, DESIGN, T)
+    assert identify(blind, DESIGN, T, servo_alpha=0.35).servo_alpha == 0.35
+
+
+def test_an_inconsistent_set_is_not_written_unless_forced(tmp_path, lagged_logs):
+    paths = []
+    for name, log in lagged_logs.items():
+        write_csv(tmp_path / f"{name}.csv", log)
+        paths.append(str(tmp_path / f"{name}.csv"))
+    out = tmp_path / "model.toml"
+    r = tools("identify", *paths, "--servo-alpha", "0.5", "--out", str(out))
+    assert r.returncode == 1 and not out.exists()
+    assert "NOT written" in r.stderr and "does not explain the cyclic equation" in r.stdout
+    assert "E4x/E5x" in r.stdout  # the raw fit is reported
+    r = tools("identify", *paths, "--servo-alpha", "0.5", "--out", str(out), "--force", "--json")
+    assert r.returncode == 0 and out.exists()
+    report = json.loads(r.stdout)
+    assert report["inconsistent"] and report["residuals"]["cyclic"] > 0.05
+    out.unlink()
+    r = tools("identify", *paths, "--out", str(out), "--json")  # the lag estimated: consistent
+    assert r.returncode == 0 and out.exists(), r.stderr
+    report = json.loads(r.stdout)
+    assert report["servo_alpha"] == pytest.approx(0.35, abs=0.01) and not report["inconsistent"]
+    from sitl.runtime.config import load_config
+
+    assert load_config(out).model.servo_alpha == pytest.approx(0.35, abs=0.01)
