@@ -5,8 +5,10 @@
 Prints steps per second and the real-time factor at the configured period
 for: the bare plant step, the MARVIN airframe (plant + LQR + guidance)
 flying waypoints, the whole vehicle (DSP logic on top), for each kappa
-method; then the resident memory before and after 10^6 vehicle steps
-(flat memory means no growth). Numbers, not pass/fail.
+method; the real-time factor ``sitl-tools fly --pattern figure8`` reports
+(the simulation loop and the pattern pilot too); then the resident memory
+before and after 10^6 vehicle steps (flat memory means no growth).
+Numbers, not pass/fail.
 """
 
 from __future__ import annotations
@@ -98,6 +100,12 @@ def main() -> None:
     width = max(map(len, results))
     for name, steps_s in results.items():
         print(f"{name:<{width}}  {steps_s:>10,.0f} steps/s   x{steps_s * period:>9,.0f} real time")
+    from tools.fly import fly_pattern
+
+    fly_pattern(config, pattern="figure8")  # warm
+    factors = sorted(fly_pattern(config, pattern="figure8").realtime_factor for _ in range(5))
+    print(f"sitl-tools fly --pattern figure8 (lockstep, the whole loop), median of 5: "
+          f"x{factors[2]:,.0f} real time (best x{factors[-1]:,.0f})")
 
     v = flying_vehicle(config)
     before = rss_mb()

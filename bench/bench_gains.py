@@ -82,7 +82,8 @@ def main() -> None:
     kf = KappaFile(table=table, params=p, period_s=T, Q=Q, R=R, method="table", step=1)
     t_header = median_time(lambda: render_header(kf), args.repeat)
     print(f"  closed-form check of the table (4096 yaws):           {t_check * 1e3:8.2f} ms")
-    print(f"  rendering Kis.h (20 x 2049 gains):                    {t_header * 1e3:8.1f} ms")
+    varying = int((~table.constant).sum())
+    print(f"  rendering Kis.h ({varying} x 2049 gains, law {ControlParams().law}):         {t_header * 1e3:8.1f} ms")
 
 
 if __name__ == "__main__":

@@ -158,6 +158,8 @@ class Vehicle:
         self._hold_until_ms: int | None = None
         self._leg_end: tuple[float, float] | None = None  # the last waypoint flown to: where the next leg starts
         self._active_start: tuple[float, float] | None = None  # where the leg to the active waypoint began
+        self._chain: list[Waypoint] = []  # the queued waypoints the active one flows into (_chain_from)
+        self._chain_open = False  # the chain runs to the end of the buffer: a new waypoint may extend it
         self._next_seq = 0
         self.takeoff_height_mm = guidance.takeoff_height_mm
         self.events: list[ev.Event] = []
@@ -344,6 +346,7 @@ class Vehicle:
         self.active = None
         self._hold_until_ms = None
         self._leg_end = self._active_start = None
+        self._chain, self._chain_open = [], False
         self._last_reached = False
         if count:
             self._emit(ev.WaypointsCleared, count)
@@ -375,10 +378,18 @@ class Vehicle:
         accepted = replace(waypoint, heading_steps=heading, seq=self._next_seq)
         self._next_seq += 1
         self.buffer.append(accepted)
-        if (self.active is not None and self.phase is FlightPhase.FLYING
+        if (self.active is not None and self.phase is FlightPhase.FLYING and self._chain_open
                 and not self.hover and self._hold_until_ms is None):
-            # the leg being flown now has more successors: it may flow further before it stops
-            self.airframe.set_ahead(self._ahead(self.active, self._active_start))
+            # the leg being flown now has one more successor: it may flow further before it stops
+            chain = self._chain
+            prev = chain[-1] if chain else self.active
+            start = ((chain[-2].x_mm, chain[-2].y_mm) if len(chain) > 1 else
+                     (self.active.x_mm, self.active.y_mm) if chain else self._active_start)
+            if start is not None and self._flows_on(prev, start, accepted):
+                chain.append(accepted)
+                self.airframe.set_ahead(self._as_ahead(chain))
+            else:
+                self._chain_open = False
         self._last_reached = False
         self._emit(ev.WaypointAccepted, accepted.seq, accepted)
         self._check_flow()
@@ -404,20 +415,31 @@ class Vehicle:
         """Order the airframe to ``wp`` on the leg that begins at ``start`` (None: where it is)."""
         if start is None:
             start = self.airframe.outputs()[:2]
+        if self._chain and self._chain[0] is wp:  # flowing on: the rest of the chain still holds
+            del self._chain[0]
+        else:
+            self._chain_from(wp, start)
         self.airframe.goto(wp.x_mm, wp.y_mm, wp.z_mm, wp.heading_steps, wp.acceptance_mm,
-                           self._ahead(wp, start))
+                           self._as_ahead(self._chain))
         self._active_start, self._leg_end = start, (wp.x_mm, wp.y_mm)
 
-    def _ahead(self, wp: Waypoint, start: tuple[float, float]) -> tuple:
-        """The queued waypoints the flight may flow into after ``wp`` without stopping, in order,
-        as (x, y, z mm, heading steps or None): the chain of :meth:`_flows_on` through the buffer."""
-        out = []
+    def _chain_from(self, wp: Waypoint, start: tuple[float, float]) -> None:
+        """The queued waypoints the flight may flow into after ``wp`` without stopping, in order:
+        the chain of :meth:`_flows_on` through the head of the buffer (kept, and extended as
+        waypoints arrive, while it runs to the buffer's end)."""
+        chain = []
         for nxt in self.buffer:
             if not self._flows_on(wp, start, nxt):
                 break
-            out.append((nxt.x_mm, nxt.y_mm, nxt.z_mm, nxt.heading_steps))
+            chain.append(nxt)
             start, wp = (wp.x_mm, wp.y_mm), nxt
-        return tuple(out)
+        self._chain = chain
+        self._chain_open = len(chain) == len(self.buffer)
+
+    @staticmethod
+    def _as_ahead(chain) -> tuple:
+        """The chain as the airframe takes it: (x, y, z mm, heading steps or None) each."""
+        return tuple((w.x_mm, w.y_mm, w.z_mm, w.heading_steps) for w in chain)
 
     def _flows_on(self, wp: Waypoint, start: tuple[float, float], nxt: Waypoint) -> bool:
         """Whether the flight may pass through ``wp`` (on the leg from ``start``) into ``nxt`` without stopping.
