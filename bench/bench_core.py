@@ -5,7 +5,8 @@
 Prints steps per second and the real-time factor at the configured period
 for: the bare plant step, the MARVIN airframe (plant + LQR + guidance)
 flying waypoints, the whole vehicle (DSP logic on top), for each kappa
-method; then the resident memory before and after 10^6 vehicle steps
+method, with the truth or the Kalman estimator, in calm air or in wind and
+turbulence, and the cost per step of the estimator and of the wind; then the resident memory before and after 10^6 vehicle steps
 (flat memory means no growth). Numbers, not pass/fail.
 """
 
@@ -92,12 +93,29 @@ def main() -> None:
 
         results[f"airframe (model+LQR+guidance), kappa {kappa}"] = rate(airframe, args.steps)
         results[f"vehicle (DSP logic + airframe), kappa {kappa}"] = rate(vehicle, args.steps)
+    world = config.override("wind", speed_m_s=5.0, from_deg=270.0, turbulence="moderate")
+    for name, cfg in (("vehicle, kalman estimator, calm", config),
+                      ("vehicle, truth estimator, calm (before sensors)", config.override("estimator", kind="truth")),
+                      ("vehicle, kalman + 5 m/s wind + moderate turbulence", world)):
+        v = flying_vehicle(cfg)
+        results[name] = rate(lambda n, v=v: [keep_busy(v) or v.step() for _ in range(n)], args.steps)
+    v = flying_vehicle(world)
+    nav, wind = v.airframe.navigation, v.wind
+    command = list(config.model.hover_inputs)
+    per_step_us = {
+        "estimator update (sensors + Kalman filter)": 1e6 / rate(lambda n: [nav.update(command) for _ in range(n)],
+                                                                 args.steps),
+        "wind sample (mean + Dryden + gusts)": 1e6 / rate(lambda n: [wind.sample(0.0, 3000.0, 100.0, 0.0)
+                                                                     for _ in range(n)], args.steps),
+    }
     v = flying_vehicle(config.override("control", kappa="lin"))
     results["vehicle, kappa lin (Riccati every step)"] = rate(
         lambda n: [keep_busy(v) or v.step() for _ in range(n)], max(200, args.steps // 1000))
     width = max(map(len, results))
     for name, steps_s in results.items():
         print(f"{name:<{width}}  {steps_s:>10,.0f} steps/s   x{steps_s * period:>9,.0f} real time")
+    for name, us in per_step_us.items():
+        print(f"{name:<{width}}  {us:>10.2f} us per step")
 
     v = flying_vehicle(config)
     before = rss_mb()

@@ -17,6 +17,7 @@ Units: mm, mm/s, steps, steps/s, rpm, servo units, s.
 
 from __future__ import annotations
 
+from model.helicopter import ActuatorFaults
 from model.params import GuidanceParams
 
 __all__ = ["Airframe"]
@@ -27,7 +28,12 @@ class Airframe:
 
     Orders: :meth:`idle`, :meth:`hold`, :meth:`vertical`, :meth:`goto`;
     ``speed_mm_s`` is the horizontal speed in force (read every step).
-    Readings: :meth:`outputs` (13 values, OUTPUT_NAMES order), :meth:`inputs`
+    Environment: :meth:`set_wind` (the air at the vehicle for the next step)
+    and :meth:`set_faults` (failed actuators and sensors); a model without air
+    or without those parts ignores them.
+    Readings: :meth:`outputs` (13 values, OUTPUT_NAMES order: the truth),
+    :meth:`estimated_outputs` (the same 13 as the on-board estimator believes
+    them: what the vehicle reports and flies on), :meth:`inputs`
     (the 5 servo inputs applied last), :meth:`reference` (x^h, 11 values),
     ``arrived`` (target of goto/vertical inside the tolerance box),
     ``on_ground`` and ``saturated`` (some input clamped at the last step).
@@ -50,7 +56,13 @@ class Airframe:
     def vertical(self, z_mm: float) -> None: ...
     def goto(self, x_mm: float, y_mm: float, z_mm: float, heading_steps: float | None,
              acceptance_mm: float | None = None, pass_through: bool = False) -> None: ...
+    def set_wind(self, wx_mm_s: float, wy_mm_s: float, wz_mm_s: float) -> None:
+        """The air velocity at the vehicle (model frame, mm/s) for the next step."""
+    def set_faults(self, actuators: ActuatorFaults, sensors) -> None:
+        """Fly with these failed actuators and sensors (``model.sensors.SensorFaults``) from now on."""
     def outputs(self) -> tuple[float, ...]: ...
+    def estimated_outputs(self) -> tuple[float, ...]:
+        return self.outputs()
     def inputs(self) -> tuple[float, ...]: ...
     def reference(self) -> tuple[float, ...]: ...
     @property

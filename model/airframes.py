@@ -25,6 +25,7 @@ def make_airframe(name: str, **kwargs) -> Airframe:
 def _primitive(**kwargs) -> Airframe:
     kwargs.pop("control", None)
     kwargs.pop("gain_table", None)
+    kwargs.pop("navigation", None)
     return PrimitiveAirframe(**kwargs)
 
 

@@ -11,27 +11,32 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import numpy as np
-
 from model.airframe import Airframe
 from model.controller import LqrController
+from model.estimator import Estimator, TruthEstimator
 from model.guidance import IDLE, TwoPhaseGuidance
-from model.helicopter import HelicopterModel
+from model.helicopter import ActuatorFaults, HelicopterModel
 from model.kappa import GainTable, make_kappa
-from model.params import ControlParams, DisturbanceParams, GuidanceParams, HelicopterParams
+from model.params import ControlParams, GuidanceParams, HelicopterParams
 
 __all__ = ["MarvinAirframe"]
 
 
 class MarvinAirframe(Airframe):
-    """HelicopterModel + LqrController + TwoPhaseGuidance (+ optional gusts)."""
+    """HelicopterModel + LqrController + TwoPhaseGuidance, flown on an estimate.
+
+    ``navigation`` (:mod:`model.estimator`) is what the controller and the
+    guidance see: the plant's truth by default (``TruthEstimator``), or the
+    Kalman filter on the sensors. The wind and the actuator faults act on the
+    plant (:meth:`set_wind`, :meth:`set_faults`).
+    """
 
     name = "marvin"
 
     def __init__(self, heli: HelicopterParams, control: ControlParams, guidance: GuidanceParams,
                  period_s: float, *, x: float = 0.0, y: float = 0.0, z: float = 0.0,
-                 yaw_steps: float = 0.0, disturbance: DisturbanceParams | None = None,
-                 rng: np.random.Generator | None = None, gain_table: GainTable | None = None) -> None:
+                 yaw_steps: float = 0.0, navigation: Estimator | None = None,
+                 gain_table: GainTable | None = None) -> None:
         self.period_s = period_s
         self.params = heli
         self.plant = HelicopterModel(heli, period_s, x=x, y=y, z=z, yaw_steps=yaw_steps,
@@ -39,9 +44,9 @@ class MarvinAirframe(Airframe):
         self.controller = LqrController(heli, make_kappa(heli, period_s, control, gain_table),
                                         control.max_position_error_mm, control.max_velocity_error_mm_s)
         self.guidance = TwoPhaseGuidance(guidance, period_s, heli.E6)
-        self.disturbance = disturbance or DisturbanceParams()
-        self._rng = rng if rng is not None else np.random.default_rng(0)
-        self._ref = self.guidance.reference(self.plant.state())
+        self.navigation = navigation if navigation is not None else TruthEstimator()
+        self.navigation.attach(self.plant)
+        self._ref = self.guidance.reference(self.navigation.state())
         self._command = list(self._idle_inputs(heli))
         self.saturated = False
         if z > 0:
@@ -67,14 +72,21 @@ class MarvinAirframe(Airframe):
         self.guidance.idle()
 
     def hold(self) -> None:
-        self.guidance.hold(self.plant.state())
+        self.guidance.hold(self.navigation.state())
 
     def vertical(self, z_mm: float) -> None:
-        self.guidance.vertical(self.plant.state(), z_mm)
+        self.guidance.vertical(self.navigation.state(), z_mm)
 
     def goto(self, x_mm, y_mm, z_mm, heading_steps, acceptance_mm=None, pass_through=False) -> None:
-        self.guidance.goto(self.plant.state(), x_mm, y_mm, z_mm, heading_steps, acceptance_mm,
+        self.guidance.goto(self.navigation.state(), x_mm, y_mm, z_mm, heading_steps, acceptance_mm,
                            pass_through)
+
+    def set_wind(self, wx_mm_s: float, wy_mm_s: float, wz_mm_s: float) -> None:
+        self.plant.wind_mm_s = (wx_mm_s, wy_mm_s, wz_mm_s)
+
+    def set_faults(self, actuators: ActuatorFaults, sensors) -> None:
+        self.plant.faults = actuators
+        self.navigation.set_faults(sensors)
 
     @property
     def speed_mm_s(self) -> float:
@@ -102,7 +114,7 @@ class MarvinAirframe(Airframe):
 
     def step(self) -> None:
         plant = self.plant
-        state = plant.state()
+        state = self.navigation.state()
         if self.guidance.mode == IDLE:
             self._command = list(self._idle_inputs(self.params))
             self.saturated = False
@@ -111,16 +123,13 @@ class MarvinAirframe(Airframe):
             self._command = self.controller.actuation(state, self._ref)
             self.saturated = self.controller.saturated
         plant.step(self._command)
-        gust = self.disturbance.gust_mm_s2
-        if gust and not plant.on_ground:
-            ax, ay, az = self._rng.normal(0.0, gust, 3)
-            T = self.period_s
-            plant.vx += ax * T
-            plant.vy += ay * T
-            plant.vz += az * T
+        self.navigation.update(self._command)
 
     def outputs(self) -> tuple[float, ...]:
         return self.plant.outputs()
+
+    def estimated_outputs(self) -> tuple[float, ...]:
+        return self.navigation.outputs()
 
     def inputs(self) -> tuple[float, ...]:
         return tuple(self._command)

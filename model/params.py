@@ -15,7 +15,6 @@ __all__ = [
     "HelicopterParams",
     "ControlParams",
     "GuidanceParams",
-    "DisturbanceParams",
     "INPUT_NAMES",
     "STATE_NAMES",
     "OUTPUT_NAMES",
@@ -44,7 +43,9 @@ class HelicopterParams:
     integer input ranges (``max(spc)`` and ``max(sph)`` of the equations are
     ``spc_max`` and ``sph_max``); ``servo_alpha`` is the first-order servo lag
     ``u_applied += alpha * (u_cmd - u_applied)`` per step (1 disables it);
-    ``gravity`` is g in mm/s^2.
+    ``gravity`` is g in mm/s^2. ``drag_per_s`` (1/s, >= 0) is an addition to
+    the source's model: linear drag on the airspeed, ``dv/dt -= drag (v - wind)``
+    on every axis (``model.helicopter``); 0 gives the source's model exactly.
     """
 
     k1: float = 1 / 50
@@ -75,6 +76,7 @@ class HelicopterParams:
     sth_max: int = 1000
     servo_alpha: float = 0.5
     gravity: float = 9810.0
+    drag_per_s: float = 0.1
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -89,6 +91,8 @@ class HelicopterParams:
                 raise ValueError(f"{name}_min ({lo}) must be below {name}_max ({hi})")
         if not 0 < self.servo_alpha <= 1:
             raise ValueError(f"servo_alpha must be in (0, 1], got {self.servo_alpha!r}")
+        if not 0 <= self.drag_per_s <= 10:
+            raise ValueError(f"drag_per_s must be in 0..10 (1/s), got {self.drag_per_s!r}")
 
     @property
     def input_bounds(self) -> tuple[tuple[int, int], ...]:
@@ -194,24 +198,3 @@ class GuidanceParams:
     def __post_init__(self) -> None:
         for f in fields(self):
             _positive(f.name, getattr(self, f.name))
-
-
-@dataclass(frozen=True)
-class DisturbanceParams:
-    """Random disturbances, drawn from the simulation's seeded generator.
-
-    ``gust_mm_s2``: standard deviation of a white random acceleration added to
-    each velocity every period (wind gusts; 0 disables). ``position_noise_mm``
-    and ``attitude_noise_steps``: standard deviation of the noise on the
-    reported (sensed) position and attitude; the controller sees the truth.
-    """
-
-    gust_mm_s2: float = 0.0
-    position_noise_mm: float = 0.0
-    attitude_noise_steps: float = 0.0
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{f.name} must be finite and >= 0, got {value!r}")

@@ -5,18 +5,18 @@ speed is split by the climb angle into horizontal and vertical parts, the
 position is integrated each period, the vehicle brakes near the target and
 arrives inside the tolerance box. It implements the same
 :class:`~model.airframe.Airframe` interface as the MARVIN airframe, so either
-can be chosen at start-up. Units: mm, mm/s, steps, s.
+can be chosen at start-up. It has no air, servos or sensors: wind, faults
+and the estimator leave it unchanged (it flies on its exact state). Units:
+mm, mm/s, steps, s.
 """
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from model.airframe import Airframe
 from model.guidance import GOTO, HOLD, IDLE, VERTICAL
-from model.params import DisturbanceParams, GuidanceParams, HelicopterParams
+from model.params import GuidanceParams, HelicopterParams
 from model.units import RAD_PER_STEP, W360, normalize_steps
 
 __all__ = ["PrimitiveAirframe", "BRAKING_TIME_S"]
@@ -31,9 +31,7 @@ class PrimitiveAirframe(Airframe):
     name = "primitive"
 
     def __init__(self, heli: HelicopterParams, guidance: GuidanceParams, period_s: float, *,
-                 x: float = 0.0, y: float = 0.0, z: float = 0.0, yaw_steps: float = 0.0,
-                 disturbance: DisturbanceParams | None = None,
-                 rng: np.random.Generator | None = None) -> None:
+                 x: float = 0.0, y: float = 0.0, z: float = 0.0, yaw_steps: float = 0.0) -> None:
         self.params = heli
         self.guidance_params = guidance
         self.period_s = period_s

@@ -39,7 +39,7 @@ def test_command_line_flags_override_the_file(tmp_path):
     ("[dsp]\nbuffer_capacity = 0\n", "buffer_capacity must be an integer in 1..255, got 0"),
     ("[control]\nq = [1, 2]\n", "q needs 11 weights"),
     ("[control]\nkappa = 'magic'\n", "kappa must be one of ('exact', 'table', 'lin'), got 'magic'"),
-    ("[wind]\nspeed = 3\n", "unknown section [wind]; allowed sections: sim, dsp"),
+    ("[weather]\nspeed = 3\n", "unknown section [weather]; allowed sections: sim, dsp"),
     ("[dsp\nperiod_ms = 1\n", "not valid TOML"),
 ])
 def test_a_bad_configuration_exits_2_naming_key_value_and_what_is_allowed(tmp_path, content, expected):

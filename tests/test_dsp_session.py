@@ -320,7 +320,7 @@ def test_state_stream_follows_the_mask_and_the_control_period():
     for s in states:
         assert s.mask == 0x41 and s.position is not None and s.status is not None
         assert s.velocity is s.attitude is s.rates is s.rotor is s.servos is None
-        assert (s.position.lat_e7, s.position.lon_e7) == (374106000, -60023000)
+        assert abs(s.position.lat_e7 - 374106000) < 10 and abs(s.position.lon_e7 - -60023000) < 10  # GPS noise
         assert (s.status.flying, s.status.queued, s.status.capacity) == (0, 0, 16)
     session.receive(WritePort16(10000, 0))
     session.take_outgoing()
@@ -332,14 +332,14 @@ def test_state_stream_follows_the_mask_and_the_control_period():
     assert [m for m in step(vehicle, session, 5) if isinstance(m, StateReport)] == []
 
 
-def test_state_positions_are_the_vehicles():
+def test_state_positions_are_what_the_vehicle_believes():
     vehicle, session = make()
     session.receive_all([StateTxOn(), WritePort16(10121, 1), CartesianWaypoint(3.0, 4.0, 3.0, 0.5)])
     session.take_outgoing()
     checked = 0
     for _ in range(400):
         (s,) = [m for m in step(vehicle, session) if isinstance(m, StateReport)]
-        x, y, z = vehicle.airframe.outputs()[:3]
+        x, y, z = vehicle.airframe.estimated_outputs()[:3]
         lat, lon = HOME.to_geographic(x, y)
         assert abs(s.position.lat_e7 - lat * 1e7) <= 0.5 and abs(s.position.lon_e7 - lon * 1e7) <= 0.5
         assert abs(s.position.alt_mm - z) <= 0.5

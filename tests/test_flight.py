@@ -80,7 +80,8 @@ class Trace(Participant):
 
 
 def _scenario_run(clock_factory):
-    config = Config().override("sim", seed=42).override("disturbance", gust_mm_s2=300.0, position_noise_mm=20.0)
+    config = (Config().override("sim", seed=42).override("wind", speed_m_s=4.0, from_deg=200.0, turbulence="light")
+              .override("sensors", gps_position_noise_mm=200.0, gps_drift_mm_s=20.0, gps_latency_ms=100.0))
     vehicle = build_vehicle(config, home=Home(37.4106, -6.0023))
     script = Script([
         (0.0, lambda v: v.take_off()),

@@ -174,7 +174,11 @@ def test_a_speed_bound_to_a_waypoint_wins_over_the_port():
     v.push_waypoint(Waypoint(20_000, 0, 3000, 0.0, speed_mm_s=600))
     VirtualPorts(v).write(PORT_WAYPOINT_SPEED, 1800, 32)
     run_until(v, lambda v: position(v)[0] > 5000, 40)
-    assert v.airframe.outputs()[3] == pytest.approx(600, abs=60)
+    speeds = []  # over 2 s: it flies on a GPS-fed estimate, so the speed jitters about its mean
+    for _ in range(40):
+        v.step()
+        speeds.append(v.airframe.outputs()[3])
+    assert sum(speeds) / len(speeds) == pytest.approx(600, abs=60)
 
 
 def test_dsp_state_is_in_the_protocols_units():
@@ -184,7 +188,7 @@ def test_dsp_state_is_in_the_protocols_units():
     v.push_waypoint(Waypoint(3000, -2000, 3000, math.pi / 2 * 4096 / (2 * math.pi)))
     run_until(v, lambda v: v.waypoint_reached, 60)
     s = v.dsp_state()
-    x, y, z = position(v)
+    x, y, z = v.airframe.estimated_outputs()[:3]  # the state reported is the vehicle's estimate
     lat, lon = HOME.to_geographic(x, y)
     assert (s.lat_e7, s.lon_e7, s.alt_mm) == (round(lat * 1e7), round(lon * 1e7), round(z))
     assert s.lon_e7 > round(HOME.lon_deg * 1e7)  # y West negative -> east of home
@@ -233,16 +237,23 @@ def test_retune_in_flight_keeps_every_accepted_waypoint():
         make_vehicle("primitive").retune(servo_alpha=0.5)
 
 
-def test_sensor_noise_is_one_draw_per_step_whoever_reads():
-    config = Config().override("disturbance", position_noise_mm=50.0)
+def test_the_reported_state_is_the_estimate_and_reading_it_draws_nothing():
+    config = Config().override("sensors", gps_position_noise_mm=300.0, height_noise_mm=100.0)
     a, b = build_vehicle(config, home=HOME), build_vehicle(config, home=HOME)
-    for _ in range(20):
+    a.take_off()
+    b.take_off()
+    differs = 0
+    for _ in range(100):
         a.step()
         b.step()
         first = b.dsp_state()
         assert b.dsp_state() == first  # reading twice draws nothing new
         if a.steps % 3 == 0:
-            assert a.dsp_state() == first  # a reader that skips steps sees the same noise
+            assert a.dsp_state() == first  # a reader that skips steps sees the same state
+        believed = b.airframe.estimated_outputs()
+        assert first.alt_mm == round(believed[2])
+        differs += round(b.airframe.outputs()[2]) != first.alt_mm
+    assert differs > 50  # the truth is not what is reported
 
 
 def test_a_waypoint_that_arrives_during_the_leg_lets_the_vehicle_fly_through():

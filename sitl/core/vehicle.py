@@ -19,10 +19,9 @@ import math
 from collections import deque
 from dataclasses import dataclass, replace
 
-import numpy as np
-
 from model.airframe import Airframe
-from model.params import DisturbanceParams, GuidanceParams
+from model.params import GuidanceParams
+from model.wind import WindField
 from model.units import W360, Home, normalize_rad, normalize_steps, rad_to_steps, steps_to_rad
 from sitl.core import events as ev
 from sitl.core.errors import DspError, ErrorCode
@@ -133,16 +132,15 @@ class Vehicle:
     """
 
     def __init__(self, airframe: Airframe, *, home: Home, config: VehicleConfig = VehicleConfig(),
-                 guidance: GuidanceParams = GuidanceParams(),
-                 disturbance: DisturbanceParams = DisturbanceParams(),
-                 rng: np.random.Generator | None = None, robot_id: int = 1) -> None:
+                 guidance: GuidanceParams = GuidanceParams(), wind: WindField | None = None,
+                 robot_id: int = 1) -> None:
         self.airframe = airframe
         self.home = home
         self.config = config
         self.guidance = guidance
-        self.disturbance = disturbance
+        self.wind = wind
+        """The air the helicopter flies in (``model.wind``), None for none; sampled every step."""
         self.robot_id = robot_id
-        self._rng = rng if rng is not None else np.random.default_rng(0)
         self.period_ms = config.period_ms
         self.steps = 0
         self.waypoint_speed_mm_s = config.default_speed_mm_s
@@ -159,7 +157,7 @@ class Vehicle:
         self.takeoff_height_mm = guidance.takeoff_height_mm
         self.events: list[ev.Event] = []
         self._may_send = True
-        self._noise: tuple[float, ...] | None = None  # this step's sensor noise (mm, mm, mm, steps x3)
+        self._air_still = True  # the airframe was last told the air is still
 
     # -- time ---------------------------------------------------------------
     @property
@@ -452,13 +450,9 @@ class Vehicle:
         active = self.active
         af.speed_mm_s = (active.speed_mm_s if active is not None and active.speed_mm_s is not None
                          else self.waypoint_speed_mm_s)
+        self._blow()
         af.step()
         self.steps += 1
-        d = self.disturbance
-        if d.position_noise_mm or d.attitude_noise_steps:
-            # one draw per step, whoever reads the state and however often: deterministic at any pace
-            self._noise = (*self._rng.normal(0.0, d.position_noise_mm, 3),
-                           *self._rng.normal(0.0, d.attitude_noise_steps, 3))
         phase = self.phase
         if phase is FlightPhase.TAKING_OFF and af.arrived and not self.hover:
             self._set_phase(FlightPhase.FLYING)
@@ -476,13 +470,22 @@ class Vehicle:
             else:
                 self.active = None
 
+    def _blow(self) -> None:
+        """Tell the airframe the air at its true position for the step about to be flown."""
+        wind = self.wind
+        if wind is None or wind.quiet:
+            if not self._air_still:
+                self.airframe.set_wind(0.0, 0.0, 0.0)
+                self._air_still = True
+            return
+        x, y, z, vx, vy = self.airframe.outputs()[:5]
+        self.airframe.set_wind(*wind.sample(self.steps * self.period_ms / 1000.0, z, vx, vy))
+        self._air_still = False
+
     # -- readings ---------------------------------------------------------------
     def dsp_state(self) -> DspState:
-        """The state in the DSP's units, with this step's sensor noise (the same for every reader)."""
-        x, y, z, vx, vy, vz, Bx, By, Bz, Wx, Wy, Wz, Wr = self.airframe.outputs()
-        if self._noise is not None:
-            nx, ny, nz, nbx, nby, nbz = self._noise
-            x, y, z, Bx, By, Bz = x + nx, y + ny, z + nz, Bx + nbx, By + nby, Bz + nbz
+        """The state in the DSP's units: what the vehicle believes (its estimate), not the truth."""
+        x, y, z, vx, vy, vz, Bx, By, Bz, Wx, Wy, Wz, Wr = self.airframe.estimated_outputs()
         lat, lon = self.home.to_geographic(x, y)
         servos = tuple(_clamp_int(v, -32768, 32767) for v in self.airframe.inputs())
         return DspState(

@@ -22,6 +22,7 @@ import signal
 import sys
 
 from model.airframes import AIRFRAMES
+from model.estimator import EstimatorParams
 from model.params import ControlParams
 from model.units import Home
 from sitl.runtime.config import DEFAULT_HOME, Config, ConfigError, load_config, to_toml
@@ -50,6 +51,8 @@ def add_vehicle_args(parser: argparse.ArgumentParser) -> None:
                    help="how K(yaw) is computed (default exact)")
     g.add_argument("--period", type=int, metavar="MS", help="control period in ms (default 50)")
     g.add_argument("--seed", type=int, metavar="N", help="seed of every random draw (default 0)")
+    g.add_argument("--estimator", choices=EstimatorParams.KINDS,
+                   help="what the controller flies on: the Kalman filter on the sensors (default) or the truth")
     g.add_argument("--kappa-file", metavar="FILE.npz",
                    help="fly the gain table in FILE (sitl-tools gains); implies --kappa table. A table "
                         "for another period is refused, one for other model parameters flown with a warning")
@@ -101,6 +104,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
         config = config.override("dsp", period_ms=args.period)
     if args.kappa is not None:
         config = config.override("control", kappa=args.kappa)
+    if getattr(args, "estimator", None) is not None:
+        config = config.override("estimator", kind=args.estimator)
     if getattr(args, "kappa_file", None) is not None:
         if args.kappa not in (None, "table"):
             raise UserError(f"--kappa-file flies a table; it cannot be combined with --kappa {args.kappa}")

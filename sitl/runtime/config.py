@@ -12,7 +12,9 @@ them all)::
     [model]        HelicopterParams: k1 .. E10, input ranges, servo_alpha, gravity
     [control]      ControlParams: q, r, kappa
     [guidance]     GuidanceParams: tolerances, speed cap, take-off height, ...
-    [disturbance]  DisturbanceParams: gusts and sensor noise
+    [wind]         WindParams: mean wind, turbulence (model.wind)
+    [sensors]      SensorParams: GPS, AHRS, rotor-speed and height sensors (model.sensors)
+    [estimator]    EstimatorParams: truth or the Kalman filter, its process noise (model.estimator)
 
 A bad section, key or value raises :class:`ConfigError` whose message names
 the key, the value and what is allowed; the command line turns it into exit
@@ -29,7 +31,10 @@ from pathlib import Path
 from typing import Any
 
 from model.airframes import AIRFRAMES
-from model.params import ControlParams, DisturbanceParams, GuidanceParams, HelicopterParams
+from model.estimator import EstimatorParams
+from model.params import ControlParams, GuidanceParams, HelicopterParams
+from model.sensors import SensorParams
+from model.wind import WindParams
 from sitl.core.vehicle import VehicleConfig
 
 __all__ = ["ConfigError", "SimSettings", "SerialSettings", "MavlinkSettings", "RecordingSettings", "Config",
@@ -128,7 +133,9 @@ class Config:
     model: HelicopterParams = field(default_factory=HelicopterParams)
     control: ControlParams = field(default_factory=ControlParams)
     guidance: GuidanceParams = field(default_factory=GuidanceParams)
-    disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
+    wind: WindParams = field(default_factory=WindParams)
+    sensors: SensorParams = field(default_factory=SensorParams)
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
 
     @property
     def period_s(self) -> float:
@@ -216,6 +223,9 @@ def load_config(path: str | Path | None) -> Config:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
     parts = {}
     for section, table in data.items():
+        if section == "disturbance":
+            raise ConfigError(f"{path}: [disturbance] is gone: white-noise gusts became [wind] turbulence "
+                              "and the reported-state noise became [sensors] (see sitl --print-config)")
         if section not in _SECTIONS:
             raise ConfigError(f"{path}: unknown section [{section}]; allowed sections: "
                               + ", ".join(_SECTIONS))

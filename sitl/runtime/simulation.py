@@ -29,15 +29,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from model.airframes import make_airframe
+from model.estimator import make_estimator
 from model.units import Home, rad_to_steps
+from model.wind import WindField
 from sitl.runtime.clock import Clock, make_clock
 from sitl.runtime.config import Config
 from sitl.runtime.participant import Participant, Role
 from sitl.core.vehicle import Vehicle
 
-__all__ = ["Simulation", "RunReport", "build_vehicle"]
+__all__ = ["Simulation", "RunReport", "build_vehicle", "RANDOM_STREAMS"]
 
 log = logging.getLogger("sitl")
+
+RANDOM_STREAMS = ("sensors", "wind", "faults")
+"""The independent random streams spawned from ``[sim] seed``, in spawn order (append only)."""
 
 
 @dataclass(frozen=True)
@@ -64,18 +69,21 @@ def build_vehicle(config: Config, *, home: Home, heading_rad: float = 0.0, robot
                   gain_table=None) -> Vehicle:
     """The vehicle the configuration describes, on the ground at home.
 
-    One seeded generator feeds every random draw: the airframe's gusts and
-    the vehicle's sensor noise get independent streams spawned from it.
+    One seed feeds every random draw: the turbulence and the sensor noise
+    get independent streams spawned from it (:data:`RANDOM_STREAMS`), so
+    changing one never changes the other.
     """
-    root = np.random.default_rng(config.sim.seed)
-    airframe_rng, sensor_rng = root.spawn(2)
+    streams = dict(zip(RANDOM_STREAMS, np.random.SeedSequence(config.sim.seed).spawn(len(RANDOM_STREAMS))))
+    navigation = make_estimator(config.estimator, config.sensors, config.model, config.period_s,
+                                np.random.default_rng(streams["sensors"]))
     airframe = make_airframe(
         config.sim.model, heli=config.model, control=config.control, guidance=config.guidance,
-        period_s=config.period_s, yaw_steps=rad_to_steps(heading_rad),
-        disturbance=config.disturbance, rng=airframe_rng, gain_table=gain_table,
+        period_s=config.period_s, yaw_steps=rad_to_steps(heading_rad), navigation=navigation,
+        gain_table=gain_table,
     )
-    return Vehicle(airframe, home=home, config=config.dsp, guidance=config.guidance,
-                   disturbance=config.disturbance, rng=sensor_rng, robot_id=robot_id)
+    wind = WindField(config.wind, config.period_s, np.random.default_rng(streams["wind"]))
+    return Vehicle(airframe, home=home, config=config.dsp, guidance=config.guidance, wind=wind,
+                   robot_id=robot_id)
 
 
 class Simulation:

@@ -1,0 +1,302 @@
+"""What the autopilot believes: the state the controller and the guidance fly on.
+
+Two estimators behind one small interface (:class:`Estimator`), chosen by
+``[estimator] kind`` (``sitl --estimator truth|kalman``):
+
+* ``truth`` (:class:`TruthEstimator`): the plant's exact state, no sensors --
+  the behaviour before sensors existed, for control design.
+* ``kalman`` (:class:`KalmanEstimator`): a Kalman filter on the model the
+  controller already has, fed with the inputs and the sensors
+  (:mod:`model.sensors`).
+
+The Kalman filter. *Predict*: the on-board copy of the MARVIN model
+(:class:`~model.helicopter.HelicopterModel` with the nominal parameters, calm
+air, no faults) is stepped with the commanded inputs -- its own servo lag
+included -- from the current estimate, plus an estimated *disturbance
+acceleration* (x, y, z; mm/s^2, a random walk) that stands for everything the
+model lacks: the drag of the wind above all (``wind ~= disturbance /
+drag_per_s``, :meth:`KalmanEstimator.wind_estimate_mm_s`), so a steady wind
+biases neither the position nor the velocity estimate. *Correct*: each
+reading updates the states it measures with the steady-state Kalman gain of
+the linearised model (:mod:`model.linear`) at hover, which decouples into
+small blocks whose gains are computed once at start-up by iterating the
+Riccati equation over one GPS cycle (a periodic filter: the GPS comes every
+few steps, the AHRS, rotor-speed sensor and altimeter every step):
+
+* horizontal, per axis: position, velocity, disturbance <- GPS position and velocity;
+* vertical: height, climb rate, disturbance <- altimeter (every step), GPS height and climb rate;
+* roll and pitch, each: angle <- AHRS angle;
+* yaw: heading, yaw rate <- AHRS heading, yaw-rate gyro;
+* rotor: speed <- rotor-speed sensor.
+
+A late GPS sample (``gps_latency_ms``) is compared with the estimate of the
+time it was taken and the correction applied now. A failed sensor simply
+stops correcting its block (the estimate then runs on the model alone: a lost
+GPS drifts with the disturbance estimate; a frozen one pulls the estimate
+towards its stale fix). Constant gains cost a few multiplications per step
+(``bench/bench_core.py`` prints the cost); their price is a slower
+re-convergence after an outage than a time-varying filter would have.
+Units: the model's (mm, mm/s, steps, steps/s, rpm).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from model.helicopter import HelicopterModel
+from model.params import HelicopterParams
+from model.units import W360
+from model.sensors import NO_SENSOR_FAULTS, SensorFaults, SensorParams, SensorSuite
+
+__all__ = ["EstimatorParams", "Estimator", "TruthEstimator", "KalmanEstimator", "make_estimator",
+           "periodic_kalman_gains"]
+
+_MIN_VARIANCE = 1.0
+"""Floor on a reading's variance (its units squared): a noiseless sensor still leaves the filter a model."""
+
+
+@dataclass(frozen=True)
+class EstimatorParams:
+    """The ``[estimator]`` section.
+
+    ``kind``: ``kalman`` or ``truth``. The Kalman filter's process noise
+    (standard deviations per sqrt(s), model units): ``accel_noise_mm_s2``
+    (unmodelled acceleration), ``disturbance_noise_mm_s3`` (how fast the
+    disturbance acceleration -- the wind's drag -- may change),
+    ``attitude_noise_steps`` (roll and pitch), ``yaw_accel_noise_steps_s2``,
+    ``rotor_noise_rpm``.
+    """
+
+    kind: str = "kalman"
+    accel_noise_mm_s2: float = 100.0
+    disturbance_noise_mm_s3: float = 20.0
+    attitude_noise_steps: float = 5.0
+    yaw_accel_noise_steps_s2: float = 200.0
+    rotor_noise_rpm: float = 50.0
+
+    KINDS = ("kalman", "truth")
+
+    def __post_init__(self) -> None:
+        if self.kind not in self.KINDS:
+            raise ValueError(f"kind must be one of {self.KINDS}, got {self.kind!r}")
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name != "kind" and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{f.name} must be a finite number > 0, got {value!r}")
+
+
+class Estimator:
+    """The interface: bound to a plant, updated after every plant step.
+
+    :meth:`state` (11 states) and :meth:`outputs` (13 outputs) are the
+    estimate; :meth:`update` takes the inputs commanded for the step just
+    flown; :meth:`set_faults` the failed sensors.
+    """
+
+    name = ""
+
+    def attach(self, plant: HelicopterModel) -> None: ...
+    def state(self) -> tuple[float, ...]: ...
+    def outputs(self) -> tuple[float, ...]: ...
+    def update(self, command) -> None: ...
+    def set_faults(self, faults: SensorFaults) -> None:
+        """Fly on these failed sensors from the next step (the truth has none to lose)."""
+    def wind_estimate_mm_s(self) -> tuple[float, float, float] | None:
+        """The air velocity the estimator infers (model frame, mm/s), None if it does not."""
+        return None
+
+
+class TruthEstimator(Estimator):
+    """The plant's exact state (no sensors): today's behaviour, for design work."""
+
+    name = "truth"
+
+    def attach(self, plant: HelicopterModel) -> None:
+        self.plant = plant
+        self.state = plant.state  # type: ignore[method-assign]
+        self.outputs = plant.outputs  # type: ignore[method-assign]
+
+    def update(self, command) -> None:
+        pass
+
+
+def periodic_kalman_gains(A, Q, phases, iterations: int = 4000) -> list[np.ndarray | None]:
+    """Steady-state gains of a Kalman filter whose readings repeat with a period.
+
+    ``phases`` lists, for each step of one period, ``(H, R)`` of the readings
+    of that step (None: none). The Riccati recursion is iterated over whole
+    periods until it settles; returns the gain of each phase (None where no
+    reading comes).
+    """
+    A, Q = np.asarray(A, float), np.asarray(Q, float)
+    n = A.shape[0]
+    P = np.array(Q, copy=True) + np.eye(n)
+    gains: list[np.ndarray | None] = []
+    for _ in range(iterations):
+        previous = P.copy()
+        gains = []
+        for phase in phases:
+            P = A @ P @ A.T + Q
+            if phase is None:
+                gains.append(None)
+                continue
+            H, R = np.atleast_2d(np.asarray(phase[0], float)), np.atleast_2d(np.asarray(phase[1], float))
+            K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+            P = (np.eye(n) - K @ H) @ P
+            P = 0.5 * (P + P.T)
+            gains.append(K)
+        if np.allclose(P, previous, rtol=1e-10, atol=1e-12):
+            break
+    return gains
+
+
+def _var(sigma: float) -> float:
+    return max(sigma * sigma, _MIN_VARIANCE)
+
+
+class KalmanEstimator(Estimator):
+    """The steady-state Kalman filter on the on-board model (see the module's docstring)."""
+
+    name = "kalman"
+
+    def __init__(self, heli: HelicopterParams, period_s: float, params: EstimatorParams,
+                 sensors: SensorSuite) -> None:
+        self.heli = heli
+        self.period_s = period_s
+        self.params = params
+        self.sensors = sensors
+        self.disturbance = [0.0, 0.0, 0.0]
+        self._latency = sensors.params.gps_latency_steps(period_s)
+        self._history: deque[tuple[float, ...]] = deque(maxlen=self._latency + 1)
+        self._since_gps = 0
+        self._gains(heli, period_s, params, sensors.params)
+
+    def _gains(self, heli: HelicopterParams, T: float, e: EstimatorParams, s: SensorParams) -> None:
+        c = heli.drag_per_s
+        every = s.gps_every_steps(T)
+        qa, qd = e.accel_noise_mm_s2 ** 2 * T, e.disturbance_noise_mm_s3 ** 2 * T
+        # position, velocity, disturbance: p' = p + v' T, v' = v (1 - cT) + d T
+        A = [[1.0, T * (1 - c * T), T * T], [0.0, 1 - c * T, T], [0.0, 0.0, 1.0]]
+        Q = np.array([[T * T * qa, T * qa, 0.0], [T * qa, qa, 0.0], [0.0, 0.0, qd]])
+        gps = ([[1, 0, 0], [0, 1, 0]], np.diag([_var(s.gps_position_noise_mm), _var(s.gps_velocity_noise_mm_s)]))
+        self.k_horizontal = periodic_kalman_gains(A, Q, [gps] + [None] * (every - 1))[0].tolist()
+        height = ([[1, 0, 0]], [[_var(s.height_noise_mm)]])
+        both = ([[1, 0, 0], [1, 0, 0], [0, 1, 0]],
+                np.diag([_var(s.height_noise_mm), _var(s.gps_position_noise_mm), _var(s.gps_velocity_noise_mm_s)]))
+        vertical = periodic_kalman_gains(A, Q, [both] + [height] * (every - 1))
+        self.k_vertical_gps = vertical[0].tolist()
+        self.k_vertical = [k[:, 0].tolist() for k in vertical]  # by steps since the last GPS sample
+        self.k_vertical_alone = periodic_kalman_gains(A, Q, [height])[0][:, 0].tolist()
+        k_att = periodic_kalman_gains([[1.0]], [[e.attitude_noise_steps ** 2 * T]],
+                                      [([[1.0]], [[_var(s.attitude_noise_steps)]])])[0]
+        self.k_attitude = float(k_att[0, 0])
+        qy = e.yaw_accel_noise_steps_s2 ** 2 * T
+        k_yaw = periodic_kalman_gains([[1.0, T], [0.0, 1.0]], [[T * T * qy, T * qy], [T * qy, qy]],
+                                      [(np.eye(2), np.diag([_var(s.attitude_noise_steps),
+                                                            _var(s.rate_noise_steps_s)]))])[0]
+        self.k_yaw = k_yaw.tolist()
+        a_wr = 1.0 - 2.0 * heli.k2 * heli.E6 * heli.E7 / heli.E1 ** 2
+        k_rot = periodic_kalman_gains([[a_wr]], [[e.rotor_noise_rpm ** 2 * T]],
+                                      [([[1.0]], [[_var(s.rotor_noise_rpm)]])])[0]
+        self.k_rotor = float(k_rot[0, 0])
+
+    def attach(self, plant: HelicopterModel) -> None:
+        self.plant = plant
+        model = self.model = HelicopterModel(plant.params, plant.period_s, inputs=tuple(plant.u_applied))
+        model.set_state(plant.state())
+        self.disturbance = [0.0, 0.0, 0.0]
+        self._history.clear()
+
+    def set_faults(self, faults: SensorFaults) -> None:
+        self.sensors.faults = faults
+
+    def state(self) -> tuple[float, ...]:
+        return self.model.state()
+
+    def outputs(self) -> tuple[float, ...]:
+        return self.model.outputs()
+
+    def wind_estimate_mm_s(self) -> tuple[float, float, float] | None:
+        c = self.heli.drag_per_s
+        if c <= 0:
+            return None
+        dx, dy, dz = self.disturbance
+        return dx / c, dy / c, dz / c
+
+    def update(self, command) -> None:
+        """Predict with ``command`` (the inputs just commanded), then correct with this step's readings."""
+        m = self.model
+        sensors = self.sensors
+        sensors.measure(self.plant)
+        T = self.period_s
+        d = self.disturbance
+        m.step(command)
+        if m.on_ground:
+            d[0] = d[1] = d[2] = 0.0
+        else:
+            dx, dy, dz = d
+            m.vx += dx * T
+            m.vy += dy * T
+            m.vz += dz * T
+            m.x += dx * T * T
+            m.y += dy * T * T
+            m.z += dz * T * T
+        if self._latency:
+            self._history.append((m.x, m.y, m.z, m.vx, m.vy, m.vz))
+        if sensors.gps_new:
+            past = self._history[0] if self._latency else (m.x, m.y, m.z, m.vx, m.vy, m.vz)
+            gx, gy, gz, gvx, gvy, gvz = sensors.gps
+            (k00, k01), (k10, k11), (k20, k21) = self.k_horizontal
+            epx, evx, epy, evy = gx - past[0], gvx - past[3], gy - past[1], gvy - past[4]
+            m.x += k00 * epx + k01 * evx
+            m.vx += k10 * epx + k11 * evx
+            m.y += k00 * epy + k01 * evy
+            m.vy += k10 * epy + k11 * evy
+            if not m.on_ground:
+                d[0] += k20 * epx + k21 * evx
+                d[1] += k20 * epy + k21 * evy
+            eh, eg, ev = sensors.height_mm - m.z, gz - past[2], gvz - past[5]
+            kv = self.k_vertical_gps
+            m.z += kv[0][0] * eh + kv[0][1] * eg + kv[0][2] * ev
+            m.vz += kv[1][0] * eh + kv[1][1] * eg + kv[1][2] * ev
+            if not m.on_ground:
+                d[2] += kv[2][0] * eh + kv[2][1] * eg + kv[2][2] * ev
+            self._since_gps = 1
+        else:
+            since = self._since_gps
+            if since < len(self.k_vertical):
+                kv = self.k_vertical[since]
+                self._since_gps = since + 1
+            else:
+                kv = self.k_vertical_alone
+            eh = sensors.height_mm - m.z
+            m.z += kv[0] * eh
+            m.vz += kv[1] * eh
+            if not m.on_ground:
+                d[2] += kv[2] * eh
+        if sensors.attitude_ok:
+            bx, by, bz = sensors.attitude
+            ka = self.k_attitude
+            m.Bx += ka * (bx - m.Bx)
+            m.By += ka * (by - m.By)
+            ey = math.remainder(bz - m.Bz, W360)
+            er = sensors.rates[2] - m.Wz
+            ky = self.k_yaw
+            m.Bz = math.remainder(m.Bz + ky[0][0] * ey + ky[0][1] * er, W360)
+            m.Wz += ky[1][0] * ey + ky[1][1] * er
+        if sensors.rotor_ok:
+            m.Wr += self.k_rotor * (sensors.rotor_rpm - m.Wr)
+        if m.z < 0.0:
+            m.z = 0.0
+
+
+def make_estimator(params: EstimatorParams, sensors: SensorParams, heli: HelicopterParams, period_s: float,
+                   rng: np.random.Generator) -> Estimator:
+    """The estimator ``params.kind`` names, with its sensors drawing noise from ``rng``."""
+    if params.kind == "truth":
+        return TruthEstimator()
+    return KalmanEstimator(heli, period_s, params, SensorSuite(sensors, period_s, rng))

@@ -1,0 +1,121 @@
+"""Sensors and the estimator in the loop: the controller flies on what the vehicle believes."""
+
+import math
+
+import numpy as np
+import pytest
+
+from model.estimator import KalmanEstimator, TruthEstimator, periodic_kalman_gains
+from model.helicopter import HelicopterModel
+from model.params import HelicopterParams
+from model.sensors import GpsFault, SensorFaults, SensorParams, SensorSuite
+from model.units import Home
+from sitl.runtime.config import Config
+from sitl.runtime.simulation import build_vehicle
+from test_wind import hover_error_mm
+
+T = 0.05
+HOME = Home(37.4106, -6.0023)
+QUIET = dict(gps_position_noise_mm=0.0, gps_velocity_noise_mm_s=0.0, attitude_noise_steps=0.0,
+             rate_noise_steps_s=0.0, rotor_noise_rpm=0.0, height_noise_mm=0.0)
+
+
+def moving_plant():
+    heli = HelicopterModel(HelicopterParams(), T, z=5000.0)
+    heli.vx, heli.vy = 1000.0, -500.0
+    return heli
+
+
+def test_gps_comes_at_its_rate_and_late_by_its_latency():
+    sensors = SensorSuite(SensorParams(gps_rate_hz=5.0, gps_latency_ms=150.0, **QUIET), T, np.random.default_rng(0))
+    plant = moving_plant()
+    xs, arrivals = [], []
+    for k in range(40):
+        plant.step(HelicopterParams().hover_inputs)
+        xs.append(plant.x)
+        sensors.measure(plant)
+        if sensors.gps_new:
+            arrivals.append(k)
+            assert sensors.gps[0] == pytest.approx(xs[k - 3])  # taken 3 periods (150 ms) ago
+    assert arrivals == list(range(3, 40, 4))
+
+
+def test_gps_faults_lost_frozen_noisy():
+    sensors = SensorSuite(SensorParams(gps_position_noise_mm=10.0), T, np.random.default_rng(0))
+    plant = moving_plant()
+    fixes = []
+    for k in range(60):
+        plant.step(HelicopterParams().hover_inputs)
+        if k == 20:
+            sensors.faults = SensorFaults(gps=GpsFault.LOST)
+        if k == 32:
+            sensors.faults = SensorFaults(gps=GpsFault.FROZEN)
+        if k == 44:
+            sensors.faults = SensorFaults(gps=GpsFault.NOISY)
+        sensors.measure(plant)
+        if sensors.gps_new:
+            fixes.append((k, sensors.gps[0] - plant.x))
+    ks = [k for k, _ in fixes]
+    assert not [k for k in ks if 20 <= k < 32]  # lost: nothing comes
+    frozen = [e for k, e in fixes if 32 <= k < 44]
+    assert len(frozen) == 3 and frozen[1] < frozen[0] - 150  # the same fix while the vehicle moves on
+    assert max(abs(e) for k, e in fixes if k >= 44) > 5 * max(abs(e) for k, e in fixes if k < 20)
+
+
+def test_periodic_gains_match_the_scalar_riccati_solution():
+    q, r = 4.0, 9.0
+    (k,) = periodic_kalman_gains([[1.0]], [[q]], [([[1.0]], [[r]])])
+    p_prior = (q + math.sqrt(q * q + 4 * q * r)) / 2  # P- = P + q with P = P- r / (P- + r)
+    assert k[0, 0] == pytest.approx(p_prior / (p_prior + r))
+    gains = periodic_kalman_gains([[1.0]], [[q]], [([[1.0]], [[r]]), None, None])
+    assert gains[1] is None and gains[2] is None and gains[0][0, 0] > k[0, 0]  # rarer readings weigh more
+
+
+def test_truth_keeps_the_plants_state():
+    v = build_vehicle(Config().override("estimator", kind="truth"), home=HOME)
+    assert isinstance(v.airframe.navigation, TruthEstimator)
+    v.take_off()
+    for _ in range(100):
+        v.step()
+        assert v.airframe.estimated_outputs() == v.airframe.outputs()
+
+
+def test_the_kalman_estimate_stays_close_to_the_truth_in_flight():
+    v = build_vehicle(Config().override("sim", seed=5), home=HOME)
+    assert isinstance(v.airframe.navigation, KalmanEstimator)
+    v.take_off()
+    errors = []
+    for k in range(int(30 / T)):
+        v.step()
+        if k > 100:
+            t, e = v.airframe.outputs(), v.airframe.estimated_outputs()
+            errors.append([e[i] - t[i] for i in (0, 1, 2, 3, 4, 6, 7, 8, 12)])
+    rms = np.sqrt(np.mean(np.square(errors), axis=0))
+    assert max(rms[:3]) < 20.0  # mm: better than one GPS fix (20 mm)
+    assert max(rms[3:5]) < 50.0  # mm/s: better than the GPS velocity (50 mm/s)
+    assert max(rms[5:8]) < 1.0 and rms[8] < 5.0  # steps, rpm
+
+
+def test_gps_noise_of_half_a_metre_at_5_hz_reaches_the_controller_and_hover_holds_within_half_a_metre():
+    noisy = Config().override("sensors", gps_position_noise_mm=500.0, gps_rate_hz=5.0)
+    assert hover_error_mm(noisy) <= 500.0
+    assert hover_error_mm(noisy) != hover_error_mm(Config())  # the controller sees the noise now
+
+
+def test_a_late_gps_is_compared_with_the_estimate_of_its_time():
+    late = Config().override("sensors", gps_latency_ms=200.0, gps_position_noise_mm=100.0)
+    assert hover_error_mm(late) <= 200.0
+
+
+def test_without_gps_the_estimate_drifts_slowly():
+    v = build_vehicle(Config(), home=HOME)
+    v.take_off()
+    while not v.flying:
+        v.step()
+    v.airframe.set_faults(v.airframe.plant.faults, SensorFaults(gps=GpsFault.LOST))
+    for _ in range(int(10 / T)):
+        v.step()
+    t, e = v.airframe.outputs(), v.airframe.estimated_outputs()
+    # dead reckoning on the model for 10 s: the velocity error at the loss (tens of mm/s) integrates
+    assert math.hypot(t[0] - e[0], t[1] - e[1]) < 2500.0
+    assert abs(t[2] - e[2]) < 100.0  # the altimeter still holds the height
