@@ -45,6 +45,8 @@ class Airframe:
     arrived: bool
     on_ground: bool
     saturated: bool
+    touchdown_mm_s: float = 0.0
+    """Vertical speed (mm/s, <= 0) with which the last step reached the ground; 0 if it did not."""
 
     def step(self) -> None: ...
     def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None) -> None:

@@ -112,6 +112,10 @@ class MarvinAirframe(Airframe):
     def on_ground(self) -> bool:
         return self.plant.on_ground
 
+    @property
+    def touchdown_mm_s(self) -> float:
+        return self.plant.touchdown_mm_s
+
     def step(self) -> None:
         plant = self.plant
         state = self.navigation.state()

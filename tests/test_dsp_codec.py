@@ -56,6 +56,7 @@ from protocol.dsp import (
     StateTxOn,
     StateTxOnAck,
     Status,
+    Health,
     Velocity,
     WritePort16,
     WritePort16Ack,
@@ -200,6 +201,7 @@ ROUND_TRIP = [
             rotor=Rotor(0xFFFF),
             servos=Servos(-0x8000, 0x7FFF, 0, 1, -1),
             status=Status(0, 1, 1, 255, 255),
+            health=Health(0xFFFF, 3),
         ),
     ),
 ] + [
@@ -212,6 +214,7 @@ ROUND_TRIP = [
         ("rotor", Rotor),
         ("servos", Servos),
         ("status", Status),
+        ("health", Health),
     ]
 ]
 
@@ -456,7 +459,8 @@ OUT_OF_RANGE = [
     pytest.param(PingAck(1, -1), "PingAck.dsp_time_ms", id="ping-ack-time-negative"),
     pytest.param(ErrorReport(70000, 0), "ErrorReport.code", id="error-code-too-big"),
     pytest.param(FlowControl(2), "FlowControl.may_send", id="flow-not-bool"),  # type: ignore[arg-type]
-    pytest.param(StateReport(0x80, 0), "unknown group bits", id="state-unknown-mask-bit"),
+    pytest.param(StateReport(0x100, 0), "unknown group bits", id="state-unknown-mask-bit"),
+    pytest.param(StateReport(0x80, 0), "health is None", id="state-health-bit-without-group"),
     pytest.param(StateReport(0x10000, 0), "StateReport.mask", id="state-mask-too-big"),
     pytest.param(StateReport(0x01, 0), "position is None", id="state-bit-without-group"),
     pytest.param(StateReport(0x00, 0, rotor=Rotor(1)), "lacks bit", id="state-group-without-bit"),

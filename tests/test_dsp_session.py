@@ -243,7 +243,7 @@ def test_each_refusal_is_one_error_frame_no_ack_nothing_changed_and_logged(caplo
     refused(ReadPort(9999), 5, 9999)                                     # unknown port
     refused(WritePort16(4, 1), 5, 4)
     refused(WritePort32(10001, 1), 5, 10001)
-    refused(WritePort16(10000, 0x80), 6, 10000)                         # mask with unknown bits
+    refused(WritePort16(10000, 0x100), 6, 10000)                        # mask with unknown bits (0x80: health)
     assert session.ports.state_mask == 0x7F
     refused(WritePort16(10119, 5), 6, 10119)                            # 32-bit port, 16-bit command
     refused(WritePort32(10000, 1), 6, 10000)                            # 16-bit port, 32-bit command

@@ -357,7 +357,7 @@ def test_each_error_code_1_to_10_provoked_and_answered():
         provoke(encode_frame(ord("X"), bytes(15)), 3, ord("X"))                     # waypoint of 15 bytes
         provoke(encode_frame(ord("C"), b"\x42"), 4, 0x42)                           # unknown command
         provoke(encode(ReadPort(10120)), 5, 10120)                                  # unknown port
-        provoke(encode(WritePort16(10000, 0xFF)), 6, 10000)                         # mask bits unknown
+        provoke(encode(WritePort16(10000, 0x1FF)), 6, 10000)                        # mask bits unknown
         assert bridge.request(ReadPort(10000)) == ReadPortAck(10000, 0x7F)         # mask unchanged
         provoke(encode(WritePort32(10119, 0)), 6, 10119)                            # speed 0
         provoke(encode(WritePort16(10122, 1)), 9, 10122)                            # land on the ground

@@ -136,8 +136,10 @@ def test_every_refusal_has_its_error_code_and_changes_nothing():
     ports = VirtualPorts(v)
     assert refused(5, ports.write, 12345, 1, 16).detail == 12345
     assert refused(5, ports.read, 9).detail == 9
-    assert refused(6, ports.write, PORT_STATE_MASK, 0x0080, 16).detail == PORT_STATE_MASK
+    assert refused(6, ports.write, PORT_STATE_MASK, 0x0100, 16).detail == PORT_STATE_MASK
     assert ports.state_mask == 0x7F
+    assert ports.write(PORT_STATE_MASK, 0x00FF, 16) == 0x00FF  # bit 7, the health group, is valid
+    ports.write(PORT_STATE_MASK, 0x7F, 16)
     assert refused(6, ports.write, PORT_WAYPOINT_SPEED, 0, 32).detail == PORT_WAYPOINT_SPEED
     assert refused(6, ports.write, PORT_WAYPOINT_SPEED, 1500, 16).detail == PORT_WAYPOINT_SPEED
     assert refused(6, ports.write, PORT_TAKEOFF, 2, 16).detail == PORT_TAKEOFF

@@ -63,6 +63,7 @@ from .messages import (
     StateTxOn,
     StateTxOnAck,
     Status,
+    Health,
     Velocity,
     WritePort16,
     WritePort16Ack,
@@ -82,7 +83,7 @@ __all__ = [
     # DSP -> PC
     "Ack", "WritePort16Ack", "WritePort32Ack", "ReadPortAck", "StateTxOnAck", "StateTxOffAck", "HoverAck",
     "ResumeAck", "ClearWaypointsAck", "PingAck", "ACK_CLASSES", "FlowControl", "ErrorReport",
-    "Position", "Velocity", "Attitude", "AngularRates", "Rotor", "Servos", "Status", "STATE_GROUP_CLASSES",
+    "Position", "Velocity", "Attitude", "AngularRates", "Rotor", "Servos", "Status", "Health", "STATE_GROUP_CLASSES",
     "StateReport", "DspMessage", "Message",
     # codec
     "encode", "Direction", "Receiver", "FrameError", "NEED_DATA", "NeedData", "Event",

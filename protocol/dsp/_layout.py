@@ -124,4 +124,4 @@ def _plan(mask: int) -> StatePlan:
 
 
 STATE_PLANS: dict[int, StatePlan] = {mask: _plan(mask) for mask in range(ALL_STATE_GROUPS + 1)}
-"""The plan of every valid mask (0x00..0x7F)."""
+"""The plan of every valid mask (0x00..0xFF)."""

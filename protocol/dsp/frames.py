@@ -94,6 +94,7 @@ class StateGroup(enum.IntFlag):
     ROTOR = 0x0010
     SERVOS = 0x0020
     STATUS = 0x0040
+    HEALTH = 0x0080
 
 
 STATE_GROUP_ORDER = (
@@ -104,14 +105,15 @@ STATE_GROUP_ORDER = (
     StateGroup.ROTOR,
     StateGroup.SERVOS,
     StateGroup.STATUS,
+    StateGroup.HEALTH,
 )
 """The groups in bit order, which is also their order in a state payload."""
 
-ALL_STATE_GROUPS = 0x007F
-"""Every known group bit; a mask with any other bit set is invalid."""
+ALL_STATE_GROUPS = 0x00FF
+"""Every known group bit (bit 7: the health group); a mask with any other bit set is invalid."""
 
 DEFAULT_STATE_MASK = 0x007F
-"""The state mask at DSP start-up: all groups."""
+"""The state mask at DSP start-up: the source's groups (all but health), so an old Bridge sees its frames."""
 
 
 def checksum(frame_type: int, payload: bytes) -> int:

@@ -70,6 +70,7 @@ __all__ = [
     "Rotor",
     "Servos",
     "Status",
+    "Health",
     "StateReport",
     "DspMessage",
     "Message",
@@ -366,6 +367,21 @@ class Status:
 
 
 @dataclass(frozen=True, slots=True)
+class Health:
+    """State group bit 7 (an addition to the source's protocol).
+
+    ``faults`` (u16): bit set = fault active -- 0 GPS lost, 1 attitude
+    sensor, 2 rotor-speed sensor, 3 collective servo, 4 cyclic-x servo,
+    5 cyclic-y servo, 6 tail-rotor servo (or tail rotor), 7 throttle servo,
+    8 engine out, 9 ground link lost, 10 crashed; ``failsafe`` (u8): 0 none,
+    1 hover, 2 landing, 3 returning home.
+    """
+
+    faults: int = _wire("u16")
+    failsafe: int = _wire("u8")
+
+
+@dataclass(frozen=True, slots=True)
 class StateReport:
     """An ``S`` frame: ``mask`` (u16), ``dsp_time_ms`` (u32), then the groups whose bit is set.
 
@@ -383,6 +399,7 @@ class StateReport:
     rotor: Rotor | None = None
     servos: Servos | None = None
     status: Status | None = None
+    health: Health | None = None
 
     @classmethod
     def of(
@@ -396,9 +413,10 @@ class StateReport:
         rotor: Rotor | None = None,
         servos: Servos | None = None,
         status: Status | None = None,
+        health: Health | None = None,
     ) -> StateReport:
         """A report carrying exactly the groups given, with the matching mask."""
-        groups = (position, velocity, attitude, rates, rotor, servos, status)
+        groups = (position, velocity, attitude, rates, rotor, servos, status, health)
         mask = 0
         for bit, group in zip(STATE_GROUP_CLASSES, groups):
             if group is not None:
@@ -442,5 +460,6 @@ STATE_GROUP_CLASSES: dict[StateGroup, type] = {
     StateGroup.ROTOR: Rotor,
     StateGroup.SERVOS: Servos,
     StateGroup.STATUS: Status,
+    StateGroup.HEALTH: Health,
 }
 """The record class of each state group, in bit order (= the order of :class:`StateReport`'s groups)."""

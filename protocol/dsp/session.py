@@ -20,7 +20,19 @@ receiver decodes and what it sends back, with no port and no thread:
   state message per control period, carrying the groups of the state mask
   (virtual port 10000);
 * an error injected into the vehicle (the console's ``e CODE``) is sent as an
-  error frame.
+  error frame;
+* the vehicle's health is reported as ``dsp-protocol.md`` specifies: the
+  health state group (bit 7), error 20 once when a fault appears and 21
+  once when it clears (detail: its bit), 22 once when a failsafe engages
+  (detail: its stage), 23 once at a crash (detail: vertical speed at impact
+  in cm/s, 0 for a tilt); after a crash every command but PING, PV_READ and
+  STATE_TX_ON/OFF, and every waypoint, is refused with error 24 (detail: the
+  port written, the command code or the frame type);
+* while the ground link is failed (an injected loss) everything is dropped,
+  both ways: frames received are not executed, nothing is sent;
+* with ``[failsafe] dsp_link_timeout_s`` > 0 (opt-in), no frame from the PC
+  for that long engages the vehicle's ground-link failsafe (hover, then
+  ``dsp_link_action``); the watch starts with the first frame.
 
 Feed it with :meth:`DspSession.receive` (any time between steps) and
 :meth:`DspSession.after_step` (after each ``vehicle.step()``, with that
@@ -45,12 +57,15 @@ from sitl.core import events as ev
 from sitl.core.errors import DspError, describe
 from sitl.core.vehicle import Vehicle
 
+from sitl.core.errors import ErrorCode
+
 from . import messages as m
-from .frames import CommandCode
+from .frames import ALL_STATE_GROUPS, CommandCode, FrameType
 from .receiver import FrameError
 from .virtual_ports import VirtualPorts
 
-__all__ = ["DspSession", "SessionStats", "state_report", "FLOW_REPEAT_MS", "FRAME_ERROR_LOG_LIMIT"]
+__all__ = ["DspSession", "SessionStats", "state_report", "FLOW_REPEAT_MS", "FRAME_ERROR_LOG_LIMIT", "LINK_NAME",
+           "ALLOWED_AFTER_CRASH"]
 
 log = logging.getLogger("sitl.dsp")
 
@@ -59,6 +74,12 @@ FLOW_REPEAT_MS = 1000
 
 FRAME_ERROR_LOG_LIMIT = 20
 """At most this many framing errors are logged one by one per second of wall time."""
+
+LINK_NAME = "dsp"
+"""The name this link is watched under by the vehicle's ground-link failsafe."""
+
+ALLOWED_AFTER_CRASH = (m.Ping, m.ReadPort, m.StateTxOn, m.StateTxOff)
+"""The only commands a crashed DSP still executes."""
 
 
 def state_report(state, mask: int) -> m.StateReport:
@@ -69,10 +90,10 @@ def state_report(state, mask: int) -> m.StateReport:
     state
         ``vehicle.dsp_state()``: the state in the protocol's units.
     mask
-        The state mask (virtual port 10000); bits outside 0x7F are ignored.
+        The state mask (virtual port 10000); bits outside ``ALL_STATE_GROUPS`` are ignored.
     """
     return m.StateReport(
-        mask & 0x7F,
+        mask & ALL_STATE_GROUPS,
         state.dsp_time_ms & 0xFFFFFFFF,
         m.Position(state.lat_e7, state.lon_e7, state.alt_mm) if mask & 0x01 else None,
         m.Velocity(state.v_north_mm_s, state.v_east_mm_s, state.v_up_mm_s) if mask & 0x02 else None,
@@ -82,6 +103,7 @@ def state_report(state, mask: int) -> m.StateReport:
         m.Servos(*state.servos) if mask & 0x20 else None,
         m.Status(int(state.flying), int(state.waypoint_reached), int(state.hover),
                  min(state.queued, 255), min(state.capacity, 255)) if mask & 0x40 else None,
+        m.Health(state.faults & 0xFFFF, state.failsafe) if mask & 0x80 else None,
     )
 
 
@@ -101,6 +123,10 @@ class SessionStats:
     errors_injected: int = 0
     states: int = 0
     flow_controls: int = 0
+    health_reports: int = 0
+    """Errors 20..23 sent (faults, failsafes, the crash)."""
+    dropped: int = 0
+    """Frames received and messages not sent while the ground link was failed."""
 
 
 class DspSession:
@@ -162,8 +188,14 @@ class DspSession:
 
     # -- output -------------------------------------------------------------------------
     def take_outgoing(self) -> list[m.DspMessage]:
-        """The messages to send since the last call, in the order they must go on the wire."""
+        """The messages to send since the last call, in the order they must go on the wire.
+
+        Nothing while the ground link is failed: what would have been sent is dropped.
+        """
         out, self._out = self._out, []
+        if out and self.vehicle.link_down:
+            self.stats.dropped += len(out)
+            return []
         return out
 
     def _send_flow(self, may_send: bool) -> None:
@@ -180,6 +212,9 @@ class DspSession:
     def start(self) -> None:
         """Start-up: the first flow control, and the repeat scheduled a second later."""
         self._send_flow(self.vehicle.may_send)
+        timeout_s = self.vehicle.failsafe_params.dsp_link_timeout_s
+        if timeout_s > 0:
+            self.vehicle.watch_ground_link(LINK_NAME, timeout_s, self.vehicle.failsafe_params.dsp_link_action)
         now = self.vehicle.dsp_time_ms
         self._next_flow_ms = now - now % self.flow_repeat_ms + self.flow_repeat_ms
 
@@ -201,6 +236,8 @@ class DspSession:
                 log.info("sending injected DSP error %d (detail %d): %s",
                          event.code, event.detail, describe(event.code))
                 self._out.append(m.ErrorReport(event.code, event.detail))
+            elif isinstance(event, (ev.FaultChanged, ev.FailsafeEngaged, ev.Crashed)):
+                self._report_health(event)
         now = vehicle.dsp_time_ms
         if now >= self._next_flow_ms:
             self._send_flow(vehicle.may_send)
@@ -212,8 +249,34 @@ class DspSession:
             self.stats.states += 1
 
     # -- input --------------------------------------------------------------------------
+    def _report_health(self, event: ev.Event) -> None:
+        if isinstance(event, ev.FaultChanged):
+            code = ErrorCode.FAULT_DETECTED if event.active else ErrorCode.FAULT_CLEARED
+            report = m.ErrorReport(code, event.bit)
+            log.warning("fault %s %s: error %d (detail %d)", event.name,
+                        "detected" if event.active else "cleared", code, event.bit)
+        elif isinstance(event, ev.FailsafeEngaged):
+            report = m.ErrorReport(ErrorCode.FAILSAFE_ENGAGED, event.action)
+            log.warning("failsafe engaged: %s (%s): error 22 (detail %d)", event.name, event.cause, event.action)
+        else:
+            cm_s = min(int(round(event.impact_mm_s / 10.0)), 0xFFFF)
+            report = m.ErrorReport(ErrorCode.CRASHED, cm_s)
+            log.error("crashed (impact %.2f m/s, tilt %.0f deg): error 23 (detail %d)",
+                      event.impact_mm_s / 1000.0, event.tilt_deg, cm_s)
+        self.stats.health_reports += 1
+        self._out.append(report)
+
     def receive(self, message: m.PcMessage | FrameError) -> None:
         """Execute one decoded frame (or answer one framing error) now."""
+        vehicle = self.vehicle
+        if vehicle.link_down:  # the injected ground-link loss: the frame never arrived
+            self.stats.dropped += 1
+            return
+        if not isinstance(message, FrameError):
+            vehicle.ground_link_heard(LINK_NAME)
+            if vehicle.crashed and not isinstance(message, ALLOWED_AFTER_CRASH):
+                self._refuse_after_crash(message)
+                return
         handler = self._handlers.get(type(message))
         if handler is not None:
             self.stats.commands += 1
@@ -236,6 +299,20 @@ class DspSession:
         """:meth:`receive` each of ``messages`` in order."""
         for message in messages:
             self.receive(message)
+
+    def _refuse_after_crash(self, message: m.PcMessage) -> None:
+        if isinstance(message, (m.WritePort16, m.WritePort32)):
+            detail, what = message.port, f"write of port {message.port}"
+        elif isinstance(message, m.Command):
+            detail, what = int(message.code), f"command {CommandCode(message.code).name}"
+        else:
+            frame = FrameType.GEO_WAYPOINT if isinstance(message, m.GeoWaypoint) else FrameType.CARTESIAN_WAYPOINT
+            detail, what = int(frame), f"waypoint {message}"
+        if isinstance(message, m.Command):
+            self.stats.commands += 1
+        else:
+            self.stats.waypoints_refused += 1
+        self._refuse(DspError(ErrorCode.REFUSED_CRASHED, detail), what)
 
     def _refuse(self, exc: DspError, what: str) -> None:
         self.stats.refusals += 1

@@ -16,7 +16,7 @@ __all__ = ["ErrorCode", "DspError", "describe"]
 
 
 class ErrorCode(enum.IntEnum):
-    """Error codes 1..10 of the DSP protocol; 11..300 are reserved for DSP faults."""
+    """Error codes 1..10 and 20..24 of the DSP protocol; the rest of 11..300 is reserved for DSP faults."""
 
     CHECKSUM = 1
     UNKNOWN_FRAME_TYPE = 2
@@ -28,6 +28,11 @@ class ErrorCode(enum.IntEnum):
     TAKEOFF_REFUSED = 8
     LANDING_REFUSED = 9
     BAD_WAYPOINT = 10
+    FAULT_DETECTED = 20
+    FAULT_CLEARED = 21
+    FAILSAFE_ENGAGED = 22
+    CRASHED = 23
+    REFUSED_CRASHED = 24
 
 
 _MEANINGS = {
@@ -41,6 +46,11 @@ _MEANINGS = {
     ErrorCode.TAKEOFF_REFUSED: "take-off refused: not on the ground",
     ErrorCode.LANDING_REFUSED: "landing refused: not flying",
     ErrorCode.BAD_WAYPOINT: "waypoint refused: coordinates not finite or out of range",
+    ErrorCode.FAULT_DETECTED: "fault detected",
+    ErrorCode.FAULT_CLEARED: "fault cleared",
+    ErrorCode.FAILSAFE_ENGAGED: "failsafe engaged",
+    ErrorCode.CRASHED: "crashed: touchdown faster than the crash speed, or tilt beyond the crash angle",
+    ErrorCode.REFUSED_CRASHED: "command refused: the vehicle has crashed",
 }
 
 

@@ -13,6 +13,7 @@ from typing import Any
 __all__ = [
     "Event", "WaypointAccepted", "WaypointStarted", "WaypointReached", "WaypointsCleared",
     "PhaseChanged", "HoverChanged", "FlowControlChanged", "ArmingChanged", "ErrorInjected",
+    "FaultChanged", "FailsafeEngaged", "FailsafeEnded", "Crashed", "WindChanged",
 ]
 
 
@@ -69,3 +70,47 @@ class ArmingChanged(Event):
 class ErrorInjected(Event):
     code: int
     detail: int
+
+
+@dataclass(frozen=True)
+class FaultChanged(Event):
+    """A bit of the health group's ``faults`` (``sitl.core.faults.HealthBit``) came on or went off."""
+
+    bit: int
+    active: bool
+    name: str
+
+
+@dataclass(frozen=True)
+class FailsafeEngaged(Event):
+    """A failsafe reached ``action`` (1 hover, 2 landing, 3 returning home; ``name``) because of ``cause``."""
+
+    action: int
+    name: str
+    cause: str
+
+
+@dataclass(frozen=True)
+class FailsafeEnded(Event):
+    """A hovering failsafe ended because its cause went away (the vehicle keeps hovering)."""
+
+    name: str
+    cause: str
+
+
+@dataclass(frozen=True)
+class Crashed(Event):
+    """The vehicle crashed: touchdown at ``impact_mm_s`` (vertical, > 0; 0 if the tilt) or ``tilt_deg``."""
+
+    impact_mm_s: float
+    tilt_deg: float
+
+
+@dataclass(frozen=True)
+class WindChanged(Event):
+    """The mean wind or the turbulence changed, or a gust was added (``text`` says how)."""
+
+    speed_m_s: float
+    from_deg: float
+    turbulence: str
+    text: str

@@ -21,12 +21,19 @@ from dataclasses import dataclass, replace
 
 from model.airframe import Airframe
 from model.params import GuidanceParams
-from model.wind import WindField
+from model.wind import Gust, WindField, WindParams
 from model.units import W360, Home, normalize_rad, normalize_steps, rad_to_steps, steps_to_rad
 from sitl.core import events as ev
 from sitl.core.errors import DspError, ErrorCode
+from sitl.core.failsafe import TRANSITIONS, FailsafeAction, FailsafeCause, FailsafeParams, LinkAction
+from sitl.core.faults import Failure, FailureType, FailureUnit, FaultSet, HealthBit
 
 __all__ = ["Vehicle", "VehicleConfig", "Waypoint", "DspState", "FlightPhase", "LANDING_TARGET_MM"]
+
+_STRENGTH = {FailsafeAction.NONE: 0, FailsafeAction.HOVER: 1, FailsafeAction.RETURNING: 2, FailsafeAction.LANDING: 3}
+"""Which failsafe stage overrides which: land > return home > hover."""
+_CRITICAL = (FailureUnit.ENGINE, FailureUnit.TAIL_ROTOR, FailureUnit.ATTITUDE_SENSOR)
+"""Failures that leave no choice but to land at once."""
 
 PASS_THROUGH_TURN_DEG = 45.0
 """The sharpest turn a path may take at a waypoint without stopping there."""
@@ -118,6 +125,20 @@ class DspState:
     hover: bool
     queued: int
     capacity: int
+    faults: int = 0
+    """The health group's fault bits (``sitl.core.faults.HealthBit``)."""
+    failsafe: int = 0
+    """The health group's failsafe stage (``sitl.core.failsafe.FailsafeAction``)."""
+
+
+@dataclass
+class _LinkWatch:
+    """A ground link whose silence for ``timeout_ms`` counts as lost (from its first frame on)."""
+
+    timeout_ms: int
+    action: LinkAction
+    last_ms: int | None = None
+    lost: bool = False
 
 
 def _clamp_int(value: float, lo: int, hi: int) -> int:
@@ -133,7 +154,7 @@ class Vehicle:
 
     def __init__(self, airframe: Airframe, *, home: Home, config: VehicleConfig = VehicleConfig(),
                  guidance: GuidanceParams = GuidanceParams(), wind: WindField | None = None,
-                 robot_id: int = 1) -> None:
+                 failsafe: FailsafeParams = FailsafeParams(), robot_id: int = 1) -> None:
         self.airframe = airframe
         self.home = home
         self.config = config
@@ -158,6 +179,18 @@ class Vehicle:
         self.events: list[ev.Event] = []
         self._may_send = True
         self._air_still = True  # the airframe was last told the air is still
+        self.failsafe_params = failsafe
+        self.faults = FaultSet()
+        """The failures injected and in force (``sitl.core.faults``)."""
+        self.failsafe = FailsafeAction.NONE
+        """The failsafe stage reached (the health group's ``failsafe``)."""
+        self.failsafe_cause: FailsafeCause | None = None
+        self.crashed = False
+        """Crashed: motors off, every command refused until restart."""
+        self._failsafe_next_ms: int | None = None
+        self._failure_ends_ms: dict = {}
+        self._links: dict[str, _LinkWatch] = {}
+        self._health = 0
 
     # -- time ---------------------------------------------------------------
     @property
@@ -243,6 +276,7 @@ class Vehicle:
     # -- settings -------------------------------------------------------------
     def set_waypoint_speed(self, speed_mm_s: int) -> None:
         """The waypoint speed (the DSP's port 10119): mm/s, > 0; applies to the waypoint flown now."""
+        self._refuse_if_crashed()
         if not (isinstance(speed_mm_s, int) and 1 <= speed_mm_s <= 2**31 - 1):
             raise DspError(ErrorCode.VALUE_OUT_OF_RANGE, 0,
                            f"waypoint speed must be 1..2^31-1 mm/s, got {speed_mm_s}")
@@ -251,6 +285,7 @@ class Vehicle:
     # -- arming, take-off and landing -------------------------------------------
     def arm(self) -> None:
         """Arm the motors; only on the ground (the DSP arms by itself on take-off)."""
+        self._refuse_if_crashed()
         if self.phase is not FlightPhase.LANDED:
             raise DspError(ErrorCode.TAKEOFF_REFUSED, 0, "already in the air")
         self._set_armed(True)
@@ -269,6 +304,7 @@ class Vehicle:
 
     def take_off(self, height_mm: float | None = None) -> None:
         """Climb to ``height_mm`` (default: the take-off height); only on the ground. Ends a hover."""
+        self._refuse_if_crashed()
         if self.phase is not FlightPhase.LANDED:
             raise DspError(ErrorCode.TAKEOFF_REFUSED, 0, f"take-off refused: {self.phase.value}")
         height = self.takeoff_height_mm if height_mm is None else height_mm
@@ -286,6 +322,7 @@ class Vehicle:
 
         Asking again while already landing changes nothing.
         """
+        self._refuse_if_crashed()
         if self.phase is FlightPhase.LANDING:
             return
         if self.phase is not FlightPhase.FLYING:
@@ -298,6 +335,7 @@ class Vehicle:
     # -- hover, resume, clear -------------------------------------------------
     def set_hover(self, hover: bool) -> None:
         """HOVER (True): hold around the current position, keep all waypoints; RESUME (False)."""
+        self._refuse_if_crashed()
         if hover == self.hover:
             return
         self.hover = hover
@@ -325,6 +363,7 @@ class Vehicle:
 
     def clear_waypoints(self) -> int:
         """Drop the queued waypoints and the active one; returns how many were dropped."""
+        self._refuse_if_crashed()
         count = self._drop_waypoints()
         if self.phase is FlightPhase.FLYING:
             self.airframe.hold()
@@ -349,6 +388,7 @@ class Vehicle:
         Error 10 if a coordinate is not finite or out of range, error 7 if the
         buffer is full; a refused waypoint is not queued.
         """
+        self._refuse_if_crashed()
         values = (waypoint.x_mm, waypoint.y_mm, waypoint.z_mm)
         if not all(math.isfinite(v) for v in values) or (
                 waypoint.heading_steps is not None and not math.isfinite(waypoint.heading_steps)):
@@ -438,7 +478,7 @@ class Vehicle:
     def step(self) -> None:
         """Advance one control period: take a waypoint if due, fly, update flags."""
         af = self.airframe
-        if self.phase is FlightPhase.FLYING and not self.hover:
+        if self.phase is FlightPhase.FLYING and not self.hover and self.failsafe is not FailsafeAction.RETURNING:
             if self._hold_until_ms is not None and self.dsp_time_ms >= self._hold_until_ms:
                 self._hold_until_ms = None
                 self.active = None
@@ -453,6 +493,8 @@ class Vehicle:
         self._blow()
         af.step()
         self.steps += 1
+        if self.phase is not FlightPhase.LANDED:
+            self._detect_crash()
         phase = self.phase
         if phase is FlightPhase.TAKING_OFF and af.arrived and not self.hover:
             self._set_phase(FlightPhase.FLYING)
@@ -469,6 +511,12 @@ class Vehicle:
                 self._hold_until_ms = self.dsp_time_ms + int(round(active.hold_s * 1000))
             else:
                 self.active = None
+        if self._failure_ends_ms or self._links:
+            self._expire_and_watch()
+        if self.failsafe is not FailsafeAction.NONE or self._health:
+            if self.failsafe is FailsafeAction.RETURNING and af.arrived:
+                self._engage(FailsafeAction.LANDING, self.failsafe_cause)
+            self._check_failsafes()
 
     def _blow(self) -> None:
         """Tell the airframe the air at its true position for the step about to be flown."""
@@ -506,4 +554,200 @@ class Vehicle:
             hover=self.hover,
             queued=min(len(self.buffer), 255),
             capacity=self.capacity,
+            faults=self._health,
+            failsafe=int(self.failsafe),
         )
+
+    # -- the air ---------------------------------------------------------------------
+    def change_wind(self, params: WindParams) -> None:
+        """Mean wind and turbulence from the next step on (the gusts already blowing go on)."""
+        self._air().set(params)
+        self._emit(ev.WindChanged, params.speed_m_s, params.from_deg, params.turbulence,
+                   f"wind {params.speed_m_s:g} m/s from {params.from_deg:g} deg, turbulence {params.turbulence}")
+
+    def add_gust(self, gust: Gust) -> None:
+        """A (1 - cos) gust, blowing from its start time."""
+        wind = self._air()
+        wind.add_gust(gust)
+        p = wind.params
+        self._emit(ev.WindChanged, p.speed_m_s, p.from_deg, p.turbulence,
+                   f"gust {gust.amplitude_m_s:g} m/s from {gust.from_deg:g} deg for {gust.duration_s:g} s")
+
+    def _air(self) -> WindField:
+        if self.wind is None:
+            raise ValueError("this vehicle was built without air (no WindField): build it with build_vehicle")
+        return self.wind
+
+    # -- failures, failsafes, crash ------------------------------------------------
+    @property
+    def health_bits(self) -> int:
+        """The health group's ``faults``: failures in force, a lost ground link, the crash."""
+        bits = self.faults.health_bits()
+        if any(w.lost for w in self._links.values()):
+            bits |= 1 << HealthBit.GROUND_LINK
+        if self.crashed:
+            bits |= 1 << HealthBit.CRASHED
+        return bits
+
+    @property
+    def link_down(self) -> bool:
+        """An injected ground-link loss is in force: every transport drops everything, both ways."""
+        return (FailureUnit.GROUND_LINK, 0) in self.faults.active
+
+    def inject_failure(self, failure: Failure) -> None:
+        """Make ``failure`` happen now (replacing one of the same unit and instance)."""
+        self.faults.active[failure.key] = failure
+        if failure.duration_s is not None:
+            self._failure_ends_ms[failure.key] = self.dsp_time_ms + int(round(failure.duration_s * 1000))
+        else:
+            self._failure_ends_ms.pop(failure.key, None)
+        self._faults_changed()
+
+    def clear_failure(self, unit: FailureUnit, instance: int = 0) -> bool:
+        """End the failure of ``unit`` (servo ``instance``); returns whether there was one."""
+        found = self.faults.active.pop((unit, instance), None) is not None
+        self._failure_ends_ms.pop((unit, instance), None)
+        if found:
+            self._faults_changed()
+        return found
+
+    def clear_failures(self) -> int:
+        """End every failure; returns how many there were."""
+        count = len(self.faults.active)
+        self.faults.active.clear()
+        self._failure_ends_ms.clear()
+        if count:
+            self._faults_changed()
+        return count
+
+    def watch_ground_link(self, name: str, timeout_s: float, action: LinkAction) -> None:
+        """Count the ground link ``name`` as lost after ``timeout_s`` without :meth:`ground_link_heard`.
+
+        The watch starts with the first frame heard; its loss engages the
+        link failsafe, whose last stage is ``action``.
+        """
+        if not (math.isfinite(timeout_s) and timeout_s > 0):
+            raise ValueError(f"a link timeout must be > 0 s, got {timeout_s!r}")
+        self._links[name] = _LinkWatch(int(round(timeout_s * 1000)), LinkAction(action))
+
+    def ground_link_heard(self, name: str) -> None:
+        """The ground link ``name`` delivered a frame (a heartbeat) now."""
+        watch = self._links.get(name)
+        if watch is not None:
+            watch.last_ms = self.dsp_time_ms
+            if watch.lost:
+                watch.lost = False
+                self._health_changed()
+                self._check_failsafes()
+
+    def _refuse_if_crashed(self) -> None:
+        if self.crashed:
+            raise DspError(ErrorCode.REFUSED_CRASHED, 0, "the vehicle has crashed: restart the simulator")
+
+    def _faults_changed(self) -> None:
+        self.airframe.set_faults(self.faults.actuators(), self.faults.sensors())
+        self._health_changed()
+        self._check_failsafes()
+
+    def _health_changed(self) -> None:
+        new = self.health_bits
+        changed, self._health = new ^ self._health, new
+        for bit in HealthBit:
+            if changed & (1 << bit):
+                self._emit(ev.FaultChanged, int(bit), bool(new & (1 << bit)), bit.name.lower())
+
+    def _expire_and_watch(self) -> None:
+        now = self.dsp_time_ms
+        for key, end in list(self._failure_ends_ms.items()):
+            if now >= end:
+                self.clear_failure(*key)
+        lost = False
+        for watch in self._links.values():
+            silent = watch.last_ms is not None and now - watch.last_ms >= watch.timeout_ms
+            if silent != watch.lost:
+                watch.lost, lost = silent, True
+        if lost:
+            self._health_changed()
+
+    def _link_lost(self) -> bool:
+        return self.link_down or any(w.lost for w in self._links.values())
+
+    def _link_action(self) -> FailsafeAction:
+        actions = {w.action for w in self._links.values() if w.lost}
+        if not actions and self._links:
+            actions = {w.action for w in self._links.values()}
+        rtl = LinkAction.RTL in actions and LinkAction.LAND not in actions
+        return FailsafeAction.RETURNING if rtl else FailsafeAction.LANDING
+
+    def _check_failsafes(self) -> None:
+        """Engage, advance or end the failsafes (see ``sitl.core.failsafe``)."""
+        if self.crashed:
+            return
+        if self.phase is FlightPhase.LANDED:
+            self.failsafe, self.failsafe_cause, self._failsafe_next_ms = FailsafeAction.NONE, None, None
+            return
+        causes = []
+        if any(self.faults.has(unit) for unit in _CRITICAL):
+            causes.append(FailsafeCause.CRITICAL_FAILURE)
+        gps = self.faults.active.get((FailureUnit.GPS, 0))
+        if gps is not None and gps.type is not FailureType.NOISY:
+            causes.append(FailsafeCause.GPS_LOST)
+        if self._link_lost():
+            causes.append(FailsafeCause.LINK_LOST)
+        if self.failsafe is FailsafeAction.HOVER:
+            if self.failsafe_cause not in causes:
+                self._emit(ev.FailsafeEnded, self.failsafe.name.lower(), self.failsafe_cause.value)
+                self.failsafe, self.failsafe_cause, self._failsafe_next_ms = FailsafeAction.NONE, None, None
+            elif self._failsafe_next_ms is not None and self.dsp_time_ms >= self._failsafe_next_ms:
+                nxt = self._link_action() if self.failsafe_cause is FailsafeCause.LINK_LOST else FailsafeAction.LANDING
+                self._engage(nxt, self.failsafe_cause)
+        for cause in causes:
+            stage = TRANSITIONS[cause][0]
+            if _STRENGTH[stage] > _STRENGTH[self.failsafe] and self.phase is not FlightPhase.LANDING:
+                self._engage(stage, cause)
+
+    def _engage(self, action: FailsafeAction, cause: FailsafeCause | None) -> None:
+        af = self.airframe
+        if action is FailsafeAction.HOVER:
+            if not self.hover:
+                self.set_hover(True)
+            delay = getattr(self.failsafe_params, TRANSITIONS[cause][1])
+            self._failsafe_next_ms = self.dsp_time_ms + int(round(delay * 1000))
+        elif action is FailsafeAction.LANDING:
+            self._drop_waypoints()
+            self._clear_hover()
+            self._set_phase(FlightPhase.LANDING)
+            af.vertical(LANDING_TARGET_MM)
+            self._failsafe_next_ms = None
+        else:  # return home at the height flown, then land
+            self._drop_waypoints()
+            self._clear_hover()
+            self._set_phase(FlightPhase.FLYING)
+            af.goto(0.0, 0.0, max(af.estimated_outputs()[2], 1000.0), None)
+            self._failsafe_next_ms = None
+        self.failsafe, self.failsafe_cause = action, cause
+        self._emit(ev.FailsafeEngaged, int(action), action.name.lower(), cause.value if cause else "")
+
+    def _detect_crash(self) -> None:
+        af = self.airframe
+        touchdown = af.touchdown_mm_s
+        p = self.failsafe_params
+        if touchdown < -p.crash_speed_m_s * 1000.0:
+            self._crash(-touchdown, 0.0)
+            return
+        Bx, By = af.outputs()[6:8]
+        tilt_deg = max(abs(Bx), abs(By)) * 360.0 / W360
+        if tilt_deg > p.crash_angle_deg:
+            self._crash(0.0, tilt_deg)
+
+    def _crash(self, impact_mm_s: float, tilt_deg: float) -> None:
+        """Crashed: motors off, waypoints dropped, every command refused from now on."""
+        self._drop_waypoints()
+        self._clear_hover()
+        self.airframe.idle()
+        self._set_phase(FlightPhase.LANDED)
+        self._set_armed(False)
+        self.failsafe, self.failsafe_cause, self._failsafe_next_ms = FailsafeAction.NONE, None, None
+        self.crashed = True
+        self._emit(ev.Crashed, impact_mm_s, tilt_deg)
+        self._health_changed()

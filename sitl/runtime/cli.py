@@ -76,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="pace relative to real time (default 1; 0 = lockstep, as fast as possible)")
     parser.add_argument("--duration", type=_finite, metavar="S",
                         help="stop after S simulated seconds (default: run until stopped)")
+    parser.add_argument("--scenario", metavar="FILE.toml",
+                        help="a timeline of wind changes, failures, clears and ground commands at simulated "
+                             "times ([[event]] time_s = S, do = \"fail gps off\"; see sitl.runtime.scenario)")
     dsp = parser.add_argument_group("dsp transport")
     dsp.add_argument("--port", metavar="PATH", help="serial device, or 'pty' to create a pseudo-terminal")
     dsp.add_argument("--baud", type=int, metavar="N", help="baud rate (default 115200)")
@@ -203,6 +206,10 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
         from sitl.runtime.recording import make_recorder
 
         participants.append(make_recorder(config.recording))
+    if args.scenario is not None:
+        from sitl.runtime.scenario import load_scenario
+
+        participants.append(load_scenario(args.scenario))
     transport = make_transport(args.transport, config)
     if transport is not None:
         participants.append(transport)

@@ -15,6 +15,7 @@ them all)::
     [wind]         WindParams: mean wind, turbulence (model.wind)
     [sensors]      SensorParams: GPS, AHRS, rotor-speed and height sensors (model.sensors)
     [estimator]    EstimatorParams: truth or the Kalman filter, its process noise (model.estimator)
+    [failsafe]     FailsafeParams: crash detection, GPS-loss and ground-link-loss failsafes (sitl.core.failsafe)
 
 A bad section, key or value raises :class:`ConfigError` whose message names
 the key, the value and what is allowed; the command line turns it into exit
@@ -35,6 +36,7 @@ from model.estimator import EstimatorParams
 from model.params import ControlParams, GuidanceParams, HelicopterParams
 from model.sensors import SensorParams
 from model.wind import WindParams
+from sitl.core.failsafe import FailsafeParams
 from sitl.core.vehicle import VehicleConfig
 
 __all__ = ["ConfigError", "SimSettings", "SerialSettings", "MavlinkSettings", "RecordingSettings", "Config",
@@ -136,6 +138,7 @@ class Config:
     wind: WindParams = field(default_factory=WindParams)
     sensors: SensorParams = field(default_factory=SensorParams)
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    failsafe: FailsafeParams = field(default_factory=FailsafeParams)
 
     @property
     def period_s(self) -> float:

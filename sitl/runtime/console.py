@@ -1,10 +1,18 @@
-"""The operator's console on standard input (the source's error generator).
+"""The operator's console on standard input: failures, wind, ground commands, DSP errors.
 
-``e CODE [DETAIL]`` sends DSP error CODE (any 0..65535; 1..300 are the DSP's)
-to the ground side through every transport; ``q`` stops the simulator
-cleanly. End of input (run in the background, under a service manager,
-``< /dev/null``) does not stop anything; a malformed line gets a one-line
-usage message on standard error.
+Every line is an action of :mod:`sitl.runtime.scenario` (the same language as
+a scenario file), run in the simulation thread as soon as the loop can::
+
+    fail gps off          fail servo 2 stuck     fail engine     fail link 10
+    clear all             clear gps              wind 6 270 moderate
+    gust 4 2 270          e CODE [DETAIL]        take_off   land   hover   resume
+
+``e CODE [DETAIL]`` sends DSP error CODE (any 0..65535; 1..300 are the
+DSP's) through every transport, as the source's error generator; ``q``
+stops the simulator cleanly. End of input (run in the background, under a
+service manager, ``< /dev/null``) does not stop anything; a malformed line
+gets a one-line message on standard error naming what is wrong, and a
+refused one (e.g. ``land`` on the ground) the vehicle's reason.
 """
 
 from __future__ import annotations
@@ -14,30 +22,15 @@ import sys
 import threading
 from typing import TextIO
 
+from sitl.core.errors import DspError
+from sitl.runtime.scenario import GRAMMAR, Action, ActionError, parse_action
 from sitl.runtime.simulation import Simulation
 
-__all__ = ["Console", "USAGE", "parse_line"]
+__all__ = ["Console", "USAGE"]
 
 log = logging.getLogger("sitl.runtime.console")
 
-USAGE = "console: 'e CODE [DETAIL]' sends DSP error CODE (0..65535), 'q' quits"
-
-
-def parse_line(line: str) -> tuple[str, tuple[int, ...]] | None:
-    """('error', (code, detail)), ('quit', ()), ('empty', ()) or None if malformed."""
-    words = line.split()
-    if not words:
-        return ("empty", ())
-    if words == ["q"] or words == ["quit"]:
-        return ("quit", ())
-    if words[0] == "e" and len(words) in (2, 3):
-        try:
-            numbers = tuple(int(w, 0) for w in words[1:])
-        except ValueError:
-            return None
-        if all(0 <= n <= 0xFFFF for n in numbers):
-            return ("error", numbers + (0,) * (3 - len(words)))
-    return None
+USAGE = f"console: 'q' quits; actions: {GRAMMAR}"
 
 
 class Console:
@@ -52,22 +45,32 @@ class Console:
     def start(self) -> None:
         self._thread.start()
 
+    def _apply(self, action: Action):
+        def run(vehicle) -> None:
+            try:
+                action.apply(vehicle)
+            except DspError as exc:
+                print(f"console: {action.text}: refused: {exc.reason}", file=self.err, flush=True)
+                log.warning("console %r refused: %s", action.text, exc)
+        return run
+
     def _run(self) -> None:
         try:
             for line in self.stream:
-                parsed = parse_line(line)
-                if parsed is None:
-                    print(USAGE, file=self.err, flush=True)
-                    log.warning("malformed console line %r", line.strip())
+                words = line.split()
+                if not words:
                     continue
-                kind, numbers = parsed
-                if kind == "quit":
+                if words in (["q"], ["quit"]):
                     self.sim.stop("quit from the console")
                     return
-                if kind == "error":
-                    code, detail = numbers
-                    log.info("injecting DSP error %d (detail %d)", code, detail)
-                    self.sim.call_soon(lambda v, c=code, d=detail: v.inject_error(c, d))
+                try:
+                    action = parse_action(line)
+                except ActionError as exc:
+                    print(f"console: {line.strip()!r}: {exc}", file=self.err, flush=True)
+                    log.warning("malformed console line %r: %s", line.strip(), exc)
+                    continue
+                log.info("console: %s", action.text)
+                self.sim.call_soon(self._apply(action))
         except (OSError, ValueError):  # stdin closed or not readable: nothing to read
             return
         log.info("console input ended; the simulator keeps running (stop it with a signal)")

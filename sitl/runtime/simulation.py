@@ -83,7 +83,7 @@ def build_vehicle(config: Config, *, home: Home, heading_rad: float = 0.0, robot
     )
     wind = WindField(config.wind, config.period_s, np.random.default_rng(streams["wind"]))
     return Vehicle(airframe, home=home, config=config.dsp, guidance=config.guidance, wind=wind,
-                   robot_id=robot_id)
+                   failsafe=config.failsafe, robot_id=robot_id)
 
 
 class Simulation:
