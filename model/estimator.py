@@ -27,7 +27,9 @@ few steps, the AHRS, rotor-speed sensor and altimeter every step):
 * vertical: height, climb rate, disturbance <- altimeter (every step), GPS height and climb rate;
 * roll and pitch, each: angle <- AHRS angle;
 * yaw: heading, yaw rate <- AHRS heading, yaw-rate gyro;
-* rotor: speed <- rotor-speed sensor.
+* rotor: speed <- rotor-speed sensor;
+* on the ground (the skid switch) the vehicle is at rest where it was: no
+  position, height or velocity correction, no disturbance.
 
 A late GPS sample (``gps_latency_ms``) is compared with the estimate of the
 time it was taken and the correction applied now. A failed sensor simply
@@ -247,7 +249,11 @@ class KalmanEstimator(Estimator):
             m.z += dz * T * T
         if self._latency:
             self._history.append((m.x, m.y, m.z, m.vx, m.vy, m.vz))
-        if sensors.gps_new:
+        if sensors.on_ground:  # weight on the skids: at rest on the ground, where it was
+            m.z = m.vx = m.vy = m.vz = 0.0
+            d[0] = d[1] = d[2] = 0.0
+            self._since_gps = len(self.k_vertical)
+        elif sensors.gps_new:
             past = self._history[0] if self._latency else (m.x, m.y, m.z, m.vx, m.vy, m.vz)
             gx, gy, gz, gvx, gvy, gvz = sensors.gps
             (k00, k01), (k10, k11), (k20, k21) = self.k_horizontal

@@ -15,6 +15,7 @@ units and frame (mm, mm/s, steps, steps/s, rpm; x North, y West, z Up):
   constant bias; every step.
 * **Rotor speed** (``rotor_rpm``) and **height** above ground (``height_mm``,
   a laser or sonar altimeter), white noise, every step.
+* **Skid switch** (``on_ground``): weight on the skids, exact.
 
 Failed sensors (:class:`SensorFaults`, set by the vehicle core): a lost GPS
 sends nothing (``gps_new`` stays false), a frozen one repeats its last
@@ -132,6 +133,7 @@ class SensorSuite:
         self.rotor_ok = True
         self.rotor_rpm = 0.0
         self.height_mm = 0.0
+        self.on_ground = True
 
     def _noise(self) -> list[float]:
         """Twelve unit normal deviates (one row); rows are drawn in blocks."""
@@ -154,6 +156,7 @@ class SensorSuite:
         self.rotor_ok = not f.rotor_speed
         self.rotor_rpm = plant.Wr + p.rotor_noise_rpm * n[6]
         self.height_mm = plant.z + p.height_noise_mm * n[7]
+        self.on_ground = plant.on_ground
         self._gps(plant)
         self._steps += 1
 

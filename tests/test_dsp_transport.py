@@ -66,7 +66,7 @@ T = 10.0  # wall seconds: the bound of every wait
 
 
 class Probe(Participant):
-    """Records, in the simulation thread, what the vehicle did: positions by DSP time, waypoint events."""
+    """Records, in the simulation thread, what the vehicle did: believed positions by DSP time, waypoint events."""
 
     name = "probe"
 
@@ -77,7 +77,7 @@ class Probe(Participant):
 
     def after_step(self, sim, events):
         v = sim.vehicle
-        x, y, z = v.airframe.outputs()[:3]
+        x, y, z = v.airframe.estimated_outputs()[:3]  # what it reports: its estimate
         with self.lock:
             self.positions[v.dsp_time_ms] = (x, y, z)
             self.events += [e for e in events if isinstance(e, (WaypointAccepted, WaypointStarted, WaypointReached))]
@@ -263,7 +263,7 @@ def test_full_flight_driven_only_by_frames():
         landed = r.on_sim(lambda v: (v.phase.value, v.queued, v.active))
         assert landed == ("landed", 0, None)
         assert not [m for m in bridge.messages(ErrorReport, since=0)], "no refusal in a clean flight"
-        # the positions in the state messages are the vehicle's, at the same DSP time
+        # the positions in the state messages are the vehicle's estimate, at the same DSP time
         states = bridge.messages(StateReport)
         assert len(states) > 200
         r.probe.wait_until(lambda: states[-1].dsp_time_ms in r.probe.positions)
