@@ -65,6 +65,9 @@ class Airframe:
     def outputs(self) -> tuple[float, ...]: ...
     def estimated_outputs(self) -> tuple[float, ...]:
         return self.outputs()
+    def estimated_wind_mm_s(self) -> tuple[float, float, float] | None:
+        """The air velocity (model frame, mm/s) the autopilot infers; None if it infers none."""
+        return None
     def inputs(self) -> tuple[float, ...]: ...
     def reference(self) -> tuple[float, ...]: ...
     @property

@@ -135,6 +135,9 @@ class MarvinAirframe(Airframe):
     def estimated_outputs(self) -> tuple[float, ...]:
         return self.navigation.outputs()
 
+    def estimated_wind_mm_s(self) -> tuple[float, float, float] | None:
+        return self.navigation.wind_estimate_mm_s()
+
     def inputs(self) -> tuple[float, ...]:
         return tuple(self._command)
 

@@ -179,6 +179,7 @@ class Vehicle:
         self.events: list[ev.Event] = []
         self._may_send = True
         self._air_still = True  # the airframe was last told the air is still
+        self._air_mm_s = (0.0, 0.0, 0.0)
         self.failsafe_params = failsafe
         self.faults = FaultSet()
         """The failures injected and in force (``sitl.core.faults``)."""
@@ -435,7 +436,7 @@ class Vehicle:
     def _fly_to(self, wp: Waypoint, start: tuple[float, float] | None) -> None:
         """Order the airframe to ``wp`` on the leg that begins at ``start`` (None: where it is)."""
         if start is None:
-            start = self.airframe.outputs()[:2]
+            start = self.airframe.estimated_outputs()[:2]  # where it believes it is
         self.airframe.goto(wp.x_mm, wp.y_mm, wp.z_mm, wp.heading_steps, wp.acceptance_mm,
                            self._flows_on(wp, start))
         self._active_start, self._leg_end = start, (wp.x_mm, wp.y_mm)
@@ -524,11 +525,22 @@ class Vehicle:
         if wind is None or wind.quiet:
             if not self._air_still:
                 self.airframe.set_wind(0.0, 0.0, 0.0)
-                self._air_still = True
+                self._air_still, self._air_mm_s = True, (0.0, 0.0, 0.0)
             return
         x, y, z, vx, vy = self.airframe.outputs()[:5]
-        self.airframe.set_wind(*wind.sample(self.steps * self.period_ms / 1000.0, z, vx, vy))
+        air = self._air_mm_s = wind.sample(self.steps * self.period_ms / 1000.0, z, vx, vy)
+        self.airframe.set_wind(*air)
         self._air_still = False
+
+    @property
+    def wind_mm_s(self) -> tuple[float, float, float]:
+        """The air velocity the helicopter flew in during the last step (truth; model frame, mm/s)."""
+        return self._air_mm_s
+
+    @property
+    def estimated_wind_mm_s(self) -> tuple[float, float, float] | None:
+        """The air velocity the on-board estimator infers (model frame, mm/s); None without one."""
+        return self.airframe.estimated_wind_mm_s()
 
     # -- readings ---------------------------------------------------------------
     def dsp_state(self) -> DspState:
