@@ -45,7 +45,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-__all__ = ["WindParams", "Gust", "WindField", "TURBULENCE_W20_KT", "turbulence_scales",
+__all__ = ["WindParams", "Gust", "WindField", "TURBULENCE_W20_KT", "turbulence_scales", "mean_wind_mm_s",
            "MIN_AIRSPEED_M_S", "KNOT_M_S", "FT_M"]
 
 KNOT_M_S = 1852.0 / 3600.0
@@ -127,6 +127,11 @@ def _from_to_model(speed_mm_s: float, from_deg: float) -> tuple[float, float]:
     return -speed_mm_s * math.cos(a), speed_mm_s * math.sin(a)
 
 
+def mean_wind_mm_s(params: WindParams) -> tuple[float, float, float]:
+    """The mean wind of ``params`` as a model-frame air velocity (x North, y West, z Up; mm/s)."""
+    return (*_from_to_model(params.speed_m_s * 1000.0, params.from_deg), 0.0)
+
+
 def turbulence_scales(params: WindParams, height_m: float) -> tuple[float, float, float, float]:
     """(sigma_uv, sigma_w) in m/s and (L_uv, L_w) in m at ``height_m`` for ``params``' turbulence."""
     if params.turbulence == "none":
@@ -180,7 +185,7 @@ class WindField:
         """Use ``params`` from now on (mean wind and turbulence; the filters keep their state)."""
         self.params = params
         self._scales_at = math.nan
-        self.mean_mm_s = (*_from_to_model(params.speed_m_s * 1000.0, params.from_deg), 0.0)
+        self.mean_mm_s = mean_wind_mm_s(params)
         if params.turbulence == "none":
             self._u = self._v1 = self._v2 = self._w1 = self._w2 = 0.0
             self.turbulence_mm_s = (0.0, 0.0, 0.0)

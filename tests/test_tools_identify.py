@@ -158,6 +158,25 @@ def test_a_recorded_closed_loop_flight_identifies_exactly(tmp_path):
     ident = identify([read_flight_log(tmp_path / "f8.rrd")], DESIGN, T)
     for name in IDENTIFIED:
         assert ident.estimates[name].value == pytest.approx(truth(DESIGN, name), rel=1e-6), name
+    assert ident.estimates["drag_per_s"].value == pytest.approx(DESIGN.drag_per_s, rel=1e-6)
+
+
+def test_the_drag_is_identified_from_a_flight_in_a_known_wind(tmp_path):
+    """A figure-eight in a steady 4 m/s northerly, the wind given to identify; a wrong wind biases it."""
+    pytest.importorskip("rerun")
+    config = tmp_path / "windy.toml"
+    config.write_text("[wind]\nspeed_m_s = 4.0\nfrom_deg = 0.0\n[model]\ndrag_per_s = 0.15\n")
+    r = tools("fly", "--pattern", "figure8", "--config", str(config), "--record", str(tmp_path / "w.rrd"))
+    assert r.returncode == 0, r.stderr
+    log = read_flight_log(tmp_path / "w.rrd")
+    ident = identify([log], DESIGN, T, wind_mm_s=(-4000.0, 0.0, 0.0))  # blowing South
+    assert ident.estimates["drag_per_s"].value == pytest.approx(0.15, rel=1e-6)
+    assert ident.params.drag_per_s == pytest.approx(0.15, rel=1e-6)
+    calm = identify([log], DESIGN, T)
+    assert abs(calm.estimates["drag_per_s"].value - 0.15) > 0.01
+    r = tools("identify", str(tmp_path / "w.rrd"), "--wind", "4", "0", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["params"]["drag_per_s"] == pytest.approx(0.15, rel=1e-6)
 
 
 # -- the console scripts ------------------------------------------------------------------------------

@@ -12,13 +12,19 @@ equation (model units)     unknowns                                             
 ========================  =======================================================  ==============
 rotor (Ec 4.4.1)           Wr' - Wr = k1 sth - (k2/E1^2) Wr^2 spc                   k1, k2 (E1 known)
 vertical (Ec 4.4.2)        vz' - vz = (E3/E2) g T spc Wr' / max(spc) - g T          E3/E2
+                             - drag (vz - wind_z) T
 cyclic (Ec 4.4.4)          Wx = (E4x/E5x) spx,  Wy = (E4y/E5y) spy                  the ratios
 yaw (Ec 4.4.5)             Wz' - Wz = (b1 Wr'(spc - E7) + b3 (sph - E8)) W360 T     E9 = b3 max(sph),
                                                                                      k3 = E9/(b1 max(spc) E6)
 lateral (Ec 4.4.11-12)     heading-frame a_y + 2 pi g Bx/W360 = c0 - s sph           k4 = c0/(s max(sph)),
-                                                                                     E10 = g/c0
+                           (with - drag (v - wind) on both horizontal axes)         E10 = g/c0, drag_per_s
 hover (Ecs II.2)           the averages of spc, sph, sth and Wr in the hover log     E7, E8, sth^h, E6
 ========================  =======================================================  ==============
+
+The drag on the airspeed (``drag_per_s``, an addition to the source's model)
+needs the wind the flight was flown in: ``--wind SPEED FROM`` (m/s, degrees it
+blows from; default calm air) -- any flight with some horizontal speed
+identifies it, a flight in a known wind too.
 
 The inputs in the logs are the commanded ones; the equations need the ones
 the servos applied, rebuilt with the servo lag (``servo_alpha`` of the
@@ -67,7 +73,7 @@ __all__ = ["add_arguments", "run", "identify", "Identification", "Estimate", "ID
            "model_toml"]
 
 IDENTIFIED = ("E6", "E7", "E8", "k1", "k2", "E3/E2", "E4x/E5x", "E4y/E5y", "E9", "k3", "k4")
-"""What the issue asks for, in its order (E10 is estimated too, see ``--fit-e10``)."""
+"""What the issue asks for, in its order (E10 is estimated too, see ``--fit-e10``; and the drag, ``drag_per_s``)."""
 
 _INPUTS = {n: i for i, n in enumerate(INPUT_NAMES)}
 
@@ -273,13 +279,18 @@ def _rotor(segs, window):
     return st.solve("rotor")
 
 
-def _vertical(segs, window, p: HelicopterParams, T):
-    st = _Stack(1)
+def _previous(x: np.ndarray) -> np.ndarray:
+    return np.r_[np.nan, x[:-1]]
+
+
+def _vertical(segs, window, p: HelicopterParams, T, wind_mm_s):
+    st = _Stack(2)
     gT = p.gravity * T
     for s in segs:
         if not _need(s, "vz", "Wr"):
             continue
-        phi = (gT / p.spc_max * s.ua[:, _INPUTS["spc"]] * s.y["Wr"])[:, None]
+        phi = np.column_stack([gT / p.spc_max * s.ua[:, _INPUTS["spc"]] * s.y["Wr"],
+                               -T * (_previous(s.y["vz"]) - wind_mm_s[2])])
         for w in _windows(s.valid, window):
             st.add(s.y["vz"][w], np.full(len(w), -gT), phi[w])
     return st.solve("vertical")
@@ -314,8 +325,8 @@ def _yaw(segs, window, p: HelicopterParams, T, E7=None, E8=None):
     return st.solve("yaw")
 
 
-def _lateral(segs, window, p: HelicopterParams, T):
-    st = _Stack(2)
+def _lateral(segs, window, p: HelicopterParams, T, wind_mm_s):
+    st = _Stack(3)
     g = p.gravity
     for s in segs:
         if not _need(s, "vx", "vy", "Bx", "By", "Bz"):
@@ -327,8 +338,10 @@ def _lateral(segs, window, p: HelicopterParams, T):
         sph = s.ua[:, _INPUTS["sph"]]
         # v' - v = T R(Bz') [axh, ayk + c0 - s sph]
         known_x, known_y = T * (cy * axh - sy * ayk), T * (sy * axh + cy * ayk)
-        phi_x = T * np.column_stack([-sy, sy * sph])
-        phi_y = T * np.column_stack([cy, -cy * sph])
+        drag_x = -(_previous(s.y["vx"]) - wind_mm_s[0])
+        drag_y = -(_previous(s.y["vy"]) - wind_mm_s[1])
+        phi_x = T * np.column_stack([-sy, sy * sph, drag_x])
+        phi_y = T * np.column_stack([cy, -cy * sph, drag_y])
         for w in _windows(s.valid, window):
             st.add(s.y["vx"][w], known_x[w], phi_x[w])
             st.add(s.y["vy"][w], known_y[w], phi_y[w])
@@ -350,9 +363,10 @@ def _mean_se(x: np.ndarray, batches: int = 10) -> tuple[float, float]:
 def identify(logs: list[FlightLog], base: HelicopterParams, period_s: float, *,
              servo_alpha: float | None = None, window_s: float = 10.0, min_height_m: float = 0.5,
              correction: str = "weighted", fit_e10: bool = False,
-             max_rel_se: float = 0.25) -> Identification:
+             max_rel_se: float = 0.25, wind_mm_s: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Identification:
     """Estimate the parameters from ``logs`` (see the module docstring); ``base`` supplies what the
-    logs cannot tell (E1, E5x, E5y, E3, E10, ranges, g) and the servo lag unless ``servo_alpha``.
+    logs cannot tell (E1, E5x, E5y, E3, E10, ranges, g) and the servo lag unless ``servo_alpha``;
+    ``wind_mm_s`` is the steady wind the logs were flown in (model frame, mm/s).
     An estimate with a relative standard error above ``max_rel_se`` is dropped (base value kept)."""
     from sitl.runtime.participant import UserError
 
@@ -404,7 +418,7 @@ def identify(logs: list[FlightLog], base: HelicopterParams, period_s: float, *,
         est["k2"] = Estimate(th[1] * E1sq, math.sqrt(cov[1, 1]) * E1sq, "rotor", n)
         est["_rotor_corr"] = Estimate(cov[0, 1] / math.sqrt(cov[0, 0] * cov[1, 1]), 0.0, "rotor", n)
     # 4) vertical
-    r = fit("vertical equation (E3/E2)", _vertical, segs, window, p, T)
+    r = fit("vertical equation (E3/E2, drag)", _vertical, segs, window, p, T, wind_mm_s)
     if r is not None:
         th, cov, n = r
         est["E3/E2"] = Estimate(th[0], math.sqrt(cov[0, 0]), "vertical", n)
@@ -438,10 +452,12 @@ def identify(logs: list[FlightLog], base: HelicopterParams, period_s: float, *,
         rel_q = math.sqrt(max(0.0, v33 / b3**2 + v11 / b1**2 - 2 * v13 / (b1 * b3)))
         est["_E6k3"] = Estimate(q, abs(q) * rel_q, "yaw", n)
     # 8) lateral
-    r = fit("lateral equation (k4, E10)", _lateral, segs, window, p, T)
+    r = fit("lateral equation (k4, E10, drag)", _lateral, segs, window, p, T, wind_mm_s)
     if r is not None:
         th, cov, n = r
-        c0, sl = th
+        c0, sl, drag = th
+        est["drag_per_s"] = Estimate(drag, math.sqrt(cov[2, 2]), "lateral", n)
+        cov = cov[:2, :2]
         k4 = c0 / (sl * p.sph_max)
         gk = np.array([1 / (sl * p.sph_max), -c0 / (sl**2 * p.sph_max)])
         est["k4"] = Estimate(k4, math.sqrt(gk @ cov @ gk), "lateral", n)
@@ -552,6 +568,8 @@ def _params(p: HelicopterParams, c: dict, fit_e10: bool, est) -> HelicopterParam
         upd["E9"] = est["E9"].value
     if fit_e10:
         upd["E10"] = est["E10"].value
+    if "drag_per_s" in est:
+        upd["drag_per_s"] = est["drag_per_s"].value
     return replace(p, **{k: float(v) for k, v in upd.items()})
 
 
@@ -571,7 +589,7 @@ def model_toml(ident: Identification) -> str:
     lines += [f"#   {src}" for src in ident.logs]
     lines.append(f"# servo lag alpha {ident.servo_alpha:g}; hover correction: {ident.correction}")
     lines.append("# estimate +- standard error (source), then the value written below:")
-    for name in (*IDENTIFIED, "E10"):
+    for name in (*IDENTIFIED, "drag_per_s", "E10"):
         e = ident.estimates.get(name)
         final = final_value(ident, name)
         if e is None:
@@ -609,6 +627,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--correction", choices=("weighted", "source", "none"), default="weighted",
                         help="how the hover equations correct the set (default weighted)")
     parser.add_argument("--fit-e10", action="store_true", help="also write the E10 estimate (default: keep the base E10)")
+    parser.add_argument("--wind", type=float, nargs=2, metavar=("SPEED", "FROM"),
+                        help="the steady wind the logs were flown in: m/s, degrees it blows from (default calm)")
     parser.add_argument("--out", metavar="FILE.toml", help="write the corrected set as a [model] configuration")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -638,9 +658,17 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--servo-alpha {args.servo_alpha}: must be in (0, 1]")
     out = output_path(args.out, "--out") if args.out else None
     logs = _parse_logs(args.logs)
+    wind = (0.0, 0.0, 0.0)
+    if args.wind is not None:
+        from model.wind import WindParams, mean_wind_mm_s
+
+        try:
+            wind = mean_wind_mm_s(WindParams(speed_m_s=args.wind[0], from_deg=args.wind[1]))
+        except ValueError as exc:
+            raise UserError(f"--wind: {exc}") from None
     ident = identify(logs, config.model, config.period_s, servo_alpha=args.servo_alpha,
                      window_s=args.window, min_height_m=args.min_height, correction=args.correction,
-                     fit_e10=args.fit_e10)
+                     fit_e10=args.fit_e10, wind_mm_s=wind)
     if out is not None:
         tmp = out.with_name(out.name + ".tmp")
         tmp.write_text(model_toml(ident), encoding="utf-8")
@@ -655,7 +683,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"identify: {len(logs)} log(s), servo lag alpha {ident.servo_alpha:g}, period {config.period_s * 1e3:g} ms")
     print(f"  {'parameter':<9} {'estimate':>12} {'std error':>10} {'rel':>7}  {'source':<13} {'proposed':>12}")
-    for name in (*IDENTIFIED, "E10", "sth_h"):
+    for name in (*IDENTIFIED, "drag_per_s", "E10", "sth_h"):
         e = ident.estimates.get(name)
         final = final_value(ident, name)
         label = "sth^h" if name == "sth_h" else name
