@@ -125,6 +125,9 @@ class SensorSuite:
         self._drift = [0.0, 0.0, 0.0]
         self._drift_step = params.gps_drift_mm_s * math.sqrt(period_s * self.gps_every)
         self._steps = 0
+        self._attitude_noise = (params.attitude_noise_steps, params.rate_noise_steps_s, params.attitude_bias_steps,
+                                params.rate_bias_steps_s)
+        self._rotor_noise, self._height_noise = params.rotor_noise_rpm, params.height_noise_mm
         self.gps_new = False
         self.gps: tuple[float, ...] = (0.0,) * 6
         self.attitude_ok = True
@@ -146,18 +149,24 @@ class SensorSuite:
 
     def measure(self, plant) -> None:
         """This step's readings of ``plant`` (a :class:`~model.helicopter.HelicopterModel`)."""
-        p, f = self.params, self.faults
-        n = self._noise()
-        sa, sr = p.attitude_noise_steps, p.rate_noise_steps_s
-        ba, br = p.attitude_bias_steps, p.rate_bias_steps_s
+        f = self.faults
+        if self._row >= len(self._rows):
+            self._rows = self._rng.standard_normal((_BLOCK_ROWS, 12)).tolist()
+            self._row = 0
+        n0, n1, n2, n3, n4, n5, n6, n7 = self._rows[self._row][:8]
+        self._row += 1
+        sa, sr, ba, br = self._attitude_noise
         self.attitude_ok = not f.attitude
-        self.attitude = (plant.Bx + ba + sa * n[0], plant.By + ba + sa * n[1], plant.Bz + sa * n[2])
-        self.rates = (plant.Wx + br + sr * n[3], plant.Wy + br + sr * n[4], plant.Wz + br + sr * n[5])
+        self.attitude = (plant.Bx + ba + sa * n0, plant.By + ba + sa * n1, plant.Bz + sa * n2)
+        self.rates = (plant.Wx + br + sr * n3, plant.Wy + br + sr * n4, plant.Wz + br + sr * n5)
         self.rotor_ok = not f.rotor_speed
-        self.rotor_rpm = plant.Wr + p.rotor_noise_rpm * n[6]
-        self.height_mm = plant.z + p.height_noise_mm * n[7]
+        self.rotor_rpm = plant.Wr + self._rotor_noise * n6
+        self.height_mm = plant.z + self._height_noise * n7
         self.on_ground = plant.on_ground
-        self._gps(plant)
+        if self._steps % self.gps_every == 0 or self._in_flight:
+            self._gps(plant)
+        else:
+            self.gps_new = False
         self._steps += 1
 
     def _gps(self, plant) -> None:
