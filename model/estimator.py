@@ -107,6 +107,8 @@ class Estimator:
     def update(self, command) -> None: ...
     def set_faults(self, faults: SensorFaults) -> None:
         """Fly on these failed sensors from the next step (the truth has none to lose)."""
+    def set_params(self, heli: HelicopterParams) -> None:
+        """The on-board model's parameters changed (a retune in flight, e.g. the servo lag)."""
     def wind_estimate_mm_s(self) -> tuple[float, float, float] | None:
         """The air velocity the estimator infers (model frame, mm/s), None if it does not."""
         return None
@@ -215,6 +217,9 @@ class KalmanEstimator(Estimator):
 
     def set_faults(self, faults: SensorFaults) -> None:
         self.sensors.faults = faults
+
+    def set_params(self, heli: HelicopterParams) -> None:
+        self.model.set_params(heli)
 
     def state(self) -> tuple[float, ...]:
         return self.model.state()

@@ -63,6 +63,7 @@ class MarvinAirframe(Airframe):
         if servo_alpha is not None:
             self.params = replace(self.params, servo_alpha=servo_alpha)
             self.plant.set_params(self.params)
+            self.navigation.set_params(self.params)
 
     def set_pass_through(self, pass_through: bool) -> None:
         self.guidance.pass_through = pass_through

@@ -119,3 +119,9 @@ def test_without_gps_the_estimate_drifts_slowly():
     # dead reckoning on the model for 10 s: the velocity error at the loss (tens of mm/s) integrates
     assert math.hypot(t[0] - e[0], t[1] - e[1]) < 2500.0
     assert abs(t[2] - e[2]) < 100.0  # the altimeter still holds the height
+
+
+def test_a_retuned_servo_lag_reaches_the_on_board_model():
+    v = build_vehicle(Config(), home=HOME)
+    v.retune(servo_alpha=0.8)
+    assert v.airframe.navigation.model.params.servo_alpha == v.airframe.plant.params.servo_alpha == 0.8
