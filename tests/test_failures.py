@@ -399,3 +399,31 @@ def test_the_health_group_test_vector():
     report = StateReport.of(1000, health=Health(0x0201, 1))
     assert encode(report).hex(" ").upper() == "24 53 09 80 00 E8 03 00 00 01 02 01 35"
     assert Receiver(Direction.DSP_TO_PC).feed(encode(report)) == [report]
+
+
+@pytest.mark.parametrize(("px4", "unit", "instance", "failure"), [
+    ((4, 1, 0), FailureUnit.GPS, 0, Failure(FailureUnit.GPS)),  # MAVSDK: GPS off
+    ((4, 2, 1), FailureUnit.GPS, 0, Failure(FailureUnit.GPS, FailureType.STUCK)),
+    ((4, 3, 0), FailureUnit.GPS, 0, Failure(FailureUnit.GPS, FailureType.NOISY)),
+    ((4, 0, 0), FailureUnit.GPS, 0, None),  # OK: clear it
+    ((0, 1, 0), FailureUnit.ATTITUDE_SENSOR, 0, Failure(FailureUnit.ATTITUDE_SENSOR)),
+    ((101, 1, 1), FailureUnit.ENGINE, 0, Failure(FailureUnit.ENGINE)),
+    ((101, 1, 2), FailureUnit.TAIL_ROTOR, 0, Failure(FailureUnit.TAIL_ROTOR)),
+    ((102, 2, 3), FailureUnit.SERVO, 3, Failure(FailureUnit.SERVO, FailureType.STUCK, 3)),
+    ((102, 5, 5), FailureUnit.SERVO, 5, Failure(FailureUnit.SERVO, FailureType.SLOW, 5)),
+    ((105, 1, 0), FailureUnit.GROUND_LINK, 0, Failure(FailureUnit.GROUND_LINK)),
+])
+def test_px4_failure_injection_maps_to_this_helicopters_failures(px4, unit, instance, failure):
+    from sitl.core.faults import from_px4
+
+    request = from_px4(*px4)
+    assert (request.unit, request.instance, request.failure) == (unit, instance, failure)
+
+
+@pytest.mark.parametrize("px4", [(3, 1, 0), (100, 1, 0), (4, 6, 0), (4, 5, 0), (102, 1, 2), (102, 2, 0),
+                                 (101, 2, 1), (4, 1, 3)])
+def test_px4_combinations_this_helicopter_lacks_are_unsupported(px4):
+    from sitl.core.faults import from_px4
+
+    with pytest.raises(UnsupportedFailure):
+        from_px4(*px4)

@@ -34,7 +34,7 @@ from model.helicopter import ActuatorFaults
 from model.sensors import GpsFault, SensorFaults
 
 __all__ = ["FailureUnit", "FailureType", "Failure", "HealthBit", "UnsupportedFailure", "FaultSet",
-           "SUPPORTED", "SERVO_NAMES"]
+           "SUPPORTED", "SERVO_NAMES", "Px4Request", "from_px4"]
 
 
 class FailureUnit(str, enum.Enum):
@@ -168,3 +168,60 @@ class FaultSet:
                                                  FailureType.NOISY: GpsFault.NOISY}[gps.type]
         return SensorFaults(gps=mode, attitude=(FailureUnit.ATTITUDE_SENSOR, 0) in self.active,
                             rotor_speed=(FailureUnit.ROTOR_SPEED_SENSOR, 0) in self.active)
+
+
+# -- PX4's failure injection (MAV_CMD_INJECT_FAILURE) --------------------------------------------
+
+_PX4_UNITS = {
+    0: FailureUnit.ATTITUDE_SENSOR,  # FAILURE_UNIT_SENSOR_GYRO
+    1: FailureUnit.ATTITUDE_SENSOR,  # FAILURE_UNIT_SENSOR_ACCEL
+    2: FailureUnit.ATTITUDE_SENSOR,  # FAILURE_UNIT_SENSOR_MAG (the AHRS's heading)
+    4: FailureUnit.GPS,  # FAILURE_UNIT_SENSOR_GPS
+    101: FailureUnit.ENGINE,  # FAILURE_UNIT_SYSTEM_MOTOR: instance 1 the engine, 2 the tail rotor
+    102: FailureUnit.SERVO,  # FAILURE_UNIT_SYSTEM_SERVO: instance 1..5
+    105: FailureUnit.GROUND_LINK,  # FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL
+}
+_PX4_TYPES = {1: FailureType.OFF, 2: FailureType.STUCK, 3: FailureType.NOISY, 4: FailureType.NOISY,
+              5: FailureType.SLOW}
+"""FAILURE_TYPE_OFF, _STUCK, _GARBAGE and _WRONG (both noise here), _SLOW; 0 (_OK) clears."""
+
+
+@dataclass(frozen=True)
+class Px4Request:
+    """What a ``MAV_CMD_INJECT_FAILURE`` asks: inject ``failure``, or (``failure`` None) clear ``unit``/``instance``."""
+
+    unit: FailureUnit
+    instance: int
+    failure: Failure | None
+
+
+def from_px4(unit: int, failure_type: int, instance: int) -> Px4Request:
+    """Translate PX4's (failure_unit, failure_type, instance) -- params 1..3 of the command, as
+    MAVSDK's failure plugin sends them -- into this helicopter's failure; :class:`UnsupportedFailure`
+    for a unit, type or instance it does not have (the command's answer is then UNSUPPORTED).
+
+    Instance 0 means "all" in PX4: accepted where there is one (sensors, the link, the engine).
+    """
+    try:
+        ours = _PX4_UNITS[int(unit)]
+    except KeyError:
+        raise UnsupportedFailure(f"failure unit {unit} does not exist on this helicopter") from None
+    instance = int(instance)
+    if ours is FailureUnit.ENGINE:
+        if instance not in (0, 1, 2):
+            raise UnsupportedFailure(f"motor {instance}: 1 is the engine, 2 the tail rotor")
+        ours, instance = (FailureUnit.TAIL_ROTOR, 0) if instance == 2 else (FailureUnit.ENGINE, 0)
+    elif ours is FailureUnit.SERVO:
+        if not 1 <= instance <= 5:
+            raise UnsupportedFailure(f"servo {instance}: servos are 1..5 (0, all of them, is not supported)")
+    elif instance not in (0, 1):
+        raise UnsupportedFailure(f"{ours.value} has one instance, got {instance}")
+    else:
+        instance = 0
+    if int(failure_type) == 0:
+        return Px4Request(ours, instance, None)
+    try:
+        kind = _PX4_TYPES[int(failure_type)]
+    except KeyError:
+        raise UnsupportedFailure(f"failure type {failure_type} is not supported") from None
+    return Px4Request(ours, instance, Failure(ours, kind, instance))
