@@ -427,3 +427,21 @@ def test_px4_combinations_this_helicopter_lacks_are_unsupported(px4):
 
     with pytest.raises(UnsupportedFailure):
         from_px4(*px4)
+
+
+def test_an_injected_link_loss_is_noticed_only_by_a_link_watch():
+    vehicle, session = make()  # no DSP link timeout: the vehicle cannot tell the link is gone
+    session.receive(Ping(1))
+    fly(vehicle, session)
+    vehicle.inject_failure(Failure(FailureUnit.GROUND_LINK))
+    step(vehicle, session, int(30 / T))
+    assert vehicle.failsafe is FailsafeAction.NONE and vehicle.flying
+    assert vehicle.health_bits == 1 << HealthBit.GROUND_LINK  # the simulator reports what it injects
+    watched, session = make(dsp_link_timeout_s=2.0, link_hover_s=60.0)
+    fly(watched, session)
+    session.receive(Ping(1))  # the watch starts
+    watched.inject_failure(Failure(FailureUnit.GROUND_LINK))
+    step(watched, session, 39)  # 1.95 s of silence
+    assert watched.failsafe is FailsafeAction.NONE
+    step(watched, session, 2)
+    assert watched.failsafe is FailsafeAction.HOVER and watched.hover

@@ -10,12 +10,13 @@ health group's ``failsafe`` byte (:class:`FailsafeAction`: 0 none, 1 hover,
   off) -> land at once;
 * **GPS lost** (off or stuck) -> hover on the estimate (attitude and height
   hold; the position dead-reckons) -> after ``gps_land_after_s`` land;
-* **ground link lost** -- injected, or no frame/heartbeat from a watched
-  ground link for its timeout (DSP: ``dsp_link_timeout_s``, opt-in, 0 = off,
-  because the source's Bridge may stay silent while a queue is flown;
-  MAVLink: ``mavlink_link_timeout_s``, ``COM_DL_LOSS_T``) -> hover -> after
+* **ground link lost** -- no frame/heartbeat from a watched ground link for
+  its timeout (DSP: ``dsp_link_timeout_s``, opt-in, 0 = off, because the
+  source's Bridge may stay silent while a queue is flown; MAVLink:
+  ``mavlink_link_timeout_s``, as ``COM_DL_LOSS_T``) -> hover -> after
   ``link_hover_s`` the link's action: ``land`` or ``rtl`` (return home at the
-  current height, then land).
+  current height, then land). An injected link loss is noticed only this
+  way: it silences the links, as a real outage would.
 
 A failsafe only engages in the air and never interrupts a landing already
 under way. If its cause goes away while it is still hovering, it ends (the

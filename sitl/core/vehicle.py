@@ -682,12 +682,15 @@ class Vehicle:
             self._health_changed()
 
     def _link_lost(self) -> bool:
-        return self.link_down or any(w.lost for w in self._links.values())
+        """A watched ground link has been silent for its timeout.
+
+        An injected loss (``link_down``) is not detected by itself: it only
+        silences the links, which their watches then notice.
+        """
+        return any(w.lost for w in self._links.values())
 
     def _link_action(self) -> FailsafeAction:
         actions = {w.action for w in self._links.values() if w.lost}
-        if not actions and self._links:
-            actions = {w.action for w in self._links.values()}
         rtl = LinkAction.RTL in actions and LinkAction.LAND not in actions
         return FailsafeAction.RETURNING if rtl else FailsafeAction.LANDING
 
