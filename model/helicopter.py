@@ -57,10 +57,6 @@ class ActuatorFaults:
         if not 0 < self.slow_alpha <= 1:
             raise ValueError(f"slow_alpha must be in (0, 1], got {self.slow_alpha!r}")
 
-    @property
-    def any(self) -> bool:
-        return bool(self.stuck or self.slow or self.tail_rotor_lost or self.engine_out)
-
 
 NO_ACTUATOR_FAULTS = ActuatorFaults()
 

@@ -41,7 +41,7 @@ __all__ = ["Simulation", "RunReport", "build_vehicle", "RANDOM_STREAMS"]
 
 log = logging.getLogger("sitl")
 
-RANDOM_STREAMS = ("sensors", "wind", "faults")
+RANDOM_STREAMS = ("sensors", "wind")
 """The independent random streams spawned from ``[sim] seed``, in spawn order (append only)."""
 
 
