@@ -212,6 +212,8 @@ def test_the_cli_runs_a_scenario_file(tmp_path):
                           "--duration", "20"], capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
     assert out.returncode == 0, out.stderr
     assert re.search(r"s\.toml at 1\.00 s: fail engine", out.stderr)
+    assert re.search(r"1\.0\d s: fault engine detected", out.stderr)
+    assert re.search(r"failsafe engaged: landing \(flight-critical failure\)", out.stderr)
     bad = tmp_path / "bad.toml"
     bad.write_text('[[event]]\ntime_s = 0\ndo = "fly"\n')
     out = subprocess.run([sys.executable, "-m", "sitl.runtime.cli", "--scenario", str(bad)],

@@ -206,6 +206,9 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
         from sitl.runtime.recording import make_recorder
 
         participants.append(make_recorder(config.recording))
+    from sitl.runtime.health_log import HealthLog
+
+    participants.append(HealthLog())
     if args.scenario is not None:
         from sitl.runtime.scenario import load_scenario
 
