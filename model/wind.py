@@ -185,8 +185,11 @@ class WindField:
         """Use ``params`` from now on (mean wind and turbulence; the filters keep their state)."""
         self.params = params
         self._scales_at = math.nan
-        self.mean_mm_s = mean_wind_mm_s(params)
-        if params.turbulence == "none":
+        self.mean_mm_s = mx, my, _ = mean_wind_mm_s(params)
+        self._turbulent = params.turbulence != "none"
+        speed = math.hypot(mx, my)
+        self._along = (mx / speed, my / speed) if speed > 0 else (1.0, 0.0)  # u's direction (North when calm)
+        if not self._turbulent:
             self._u = self._v1 = self._v2 = self._w1 = self._w2 = 0.0
             self.turbulence_mm_s = (0.0, 0.0, 0.0)
 
@@ -219,12 +222,11 @@ class WindField:
         """
         mx, my, _ = self.mean_mm_s
         wx, wy, wz = mx, my, 0.0
-        p = self.params
-        if p.turbulence != "none":
+        if self._turbulent:
             airspeed = max(math.hypot(vx_mm_s - mx, vy_mm_s - my) / 1000.0, MIN_AIRSPEED_M_S)
             h = round(z_mm / (1000.0 * HEIGHT_QUANTUM_M)) if z_mm > 0 else 0
             if h != self._scales_at:
-                self._scales = turbulence_scales(p, h * HEIGHT_QUANTUM_M)
+                self._scales = turbulence_scales(self.params, h * HEIGHT_QUANTUM_M)
                 self._scales_at = h
             s_uv, s_w, l_uv, l_w = self._scales
             n0, n1, n2 = self._noise()
@@ -241,8 +243,7 @@ class WindField:
             self._w2 = aw * self._w2 + (1.0 - aw) * w1
             w = s_w * _lead_lag_gain(aw) * (_SQRT3 * self._w1 + (1.0 - _SQRT3) * self._w2)
             # u along the mean wind (North when calm), v to its left, in the model frame
-            speed = math.hypot(mx, my)
-            cu, su = (mx / speed, my / speed) if speed > 0 else (1.0, 0.0)
+            cu, su = self._along
             tx, ty, tz = (self._u * cu - v * su) * 1000.0, (self._u * su + v * cu) * 1000.0, w * 1000.0
             self.turbulence_mm_s = (tx, ty, tz)
             wx, wy, wz = wx + tx, wy + ty, wz + tz
