@@ -15,12 +15,13 @@ import numpy as np
 
 from model.airframe import Airframe
 from model.controller import LqrController
+from model.estimator import Estimator, TruthEstimator
 from model.guidance import IDLE, TwoPhaseGuidance
-from model.helicopter import HelicopterModel
+from model.helicopter import ActuatorFaults, HelicopterModel
 from model.kappa import GainTable, make_kappa
 from model.linear import design_ab
 from model.lqr import closed_loop_spectral_radius
-from model.params import ControlParams, DisturbanceParams, EnvelopeParams, GuidanceParams, HelicopterParams
+from model.params import ControlParams, EnvelopeParams, GuidanceParams, HelicopterParams
 
 __all__ = ["MarvinAirframe", "design_controller", "lagged_spectral_radius", "MAX_SPECTRAL_RADIUS"]
 
@@ -68,15 +69,20 @@ def lagged_spectral_radius(heli: HelicopterParams, period_s: float, K) -> float:
 
 
 class MarvinAirframe(Airframe):
-    """HelicopterModel + LqrController + TwoPhaseGuidance (+ optional gusts)."""
+    """HelicopterModel + LqrController + TwoPhaseGuidance, flown on an estimate.
+
+    ``navigation`` (:mod:`model.estimator`) is what the controller and the
+    guidance see: the plant's truth by default (``TruthEstimator``), or the
+    Kalman filter on the sensors. The wind and the actuator faults act on the
+    plant (:meth:`set_wind`, :meth:`set_faults`).
+    """
 
     name = "marvin"
 
     def __init__(self, heli: HelicopterParams, control: ControlParams, guidance: GuidanceParams,
                  period_s: float, *, x: float = 0.0, y: float = 0.0, z: float = 0.0,
-                 yaw_steps: float = 0.0, disturbance: DisturbanceParams | None = None,
-                 envelope: EnvelopeParams | None = None,
-                 rng: np.random.Generator | None = None, gain_table: GainTable | None = None) -> None:
+                 yaw_steps: float = 0.0, navigation: Estimator | None = None,
+                 envelope: EnvelopeParams | None = None, gain_table: GainTable | None = None) -> None:
         self.period_s = period_s
         self.params = heli
         self.control = control
@@ -86,9 +92,9 @@ class MarvinAirframe(Airframe):
                                      inputs=heli.hover_inputs if z > 0 else idle)
         self.controller = design_controller(heli, control, period_s, gain_table, self.plant.u_applied)
         self.guidance = TwoPhaseGuidance(guidance, envelope or EnvelopeParams(), period_s, heli)
-        self.disturbance = disturbance or DisturbanceParams()
-        self._rng = rng if rng is not None else np.random.default_rng(0)
-        self._ref = self.guidance.reference(self.plant.state())
+        self.navigation = navigation if navigation is not None else TruthEstimator()
+        self.navigation.attach(self.plant)
+        self._ref = self.guidance.reference(self.navigation.state())
         self._idle_command = list(idle)
         self._command = list(idle)
         self.saturated = False
@@ -122,6 +128,7 @@ class MarvinAirframe(Airframe):
             controller.integrals = self.controller.integrals
             self.params, self._gain_table, self.controller = params, table, controller
             self.plant.set_params(params)
+            self.navigation.set_params(params)
         self.guidance.params = guidance
         if envelope is not None:
             self.guidance.envelope = envelope
@@ -134,13 +141,20 @@ class MarvinAirframe(Airframe):
         self.guidance.idle()
 
     def hold(self) -> None:
-        self.guidance.hold(self.plant.state())
+        self.guidance.hold(self.navigation.state())
 
     def vertical(self, z_mm: float) -> None:
-        self.guidance.vertical(self.plant.state(), z_mm)
+        self.guidance.vertical(self.navigation.state(), z_mm)
 
     def goto(self, x_mm, y_mm, z_mm, heading_steps, acceptance_mm=None, ahead=()) -> None:
-        self.guidance.goto(self.plant.state(), x_mm, y_mm, z_mm, heading_steps, acceptance_mm, ahead)
+        self.guidance.goto(self.navigation.state(), x_mm, y_mm, z_mm, heading_steps, acceptance_mm, ahead)
+
+    def set_wind(self, wx_mm_s: float, wy_mm_s: float, wz_mm_s: float) -> None:
+        self.plant.wind_mm_s = (wx_mm_s, wy_mm_s, wz_mm_s)
+
+    def set_faults(self, actuators: ActuatorFaults, sensors) -> None:
+        self.plant.faults = actuators
+        self.navigation.set_faults(sensors)
 
     @property
     def speed_mm_s(self) -> float:
@@ -166,10 +180,14 @@ class MarvinAirframe(Airframe):
     def on_ground(self) -> bool:
         return self.plant.on_ground
 
+    @property
+    def touchdown_mm_s(self) -> float:
+        return self.plant.touchdown_mm_s
+
     def step(self) -> None:
-        """Guidance -> control law -> plant (-> gusts), one period."""
+        """Guidance and control law on the estimate -> plant (in its wind) -> estimator, one period."""
         plant = self.plant
-        state = plant.state()
+        state = self.navigation.state()
         if self.guidance.mode == IDLE:
             self._command = self._idle_command
             self.controller.reset_on_ground(self._command)
@@ -180,16 +198,16 @@ class MarvinAirframe(Airframe):
                                                       not plant.on_ground)
             self.saturated = self.controller.saturated
         plant.step(self._command)
-        gust = self.disturbance.gust_mm_s2
-        if gust and not plant.on_ground:
-            ax, ay, az = self._rng.normal(0.0, gust, 3)
-            T = self.period_s
-            plant.vx += ax * T
-            plant.vy += ay * T
-            plant.vz += az * T
+        self.navigation.update(self._command)
 
     def outputs(self) -> tuple[float, ...]:
         return self.plant.outputs()
+
+    def estimated_outputs(self) -> tuple[float, ...]:
+        return self.navigation.outputs()
+
+    def estimated_wind_mm_s(self) -> tuple[float, float, float] | None:
+        return self.navigation.wind_estimate_mm_s()
 
     def inputs(self) -> tuple[float, ...]:
         return tuple(self._command)

@@ -16,7 +16,6 @@ __all__ = [
     "ControlParams",
     "GuidanceParams",
     "EnvelopeParams",
-    "DisturbanceParams",
     "DESIGN_LAWS",
     "SERVO_ALPHA_MIN",
     "servo_time_constant_s",
@@ -58,7 +57,9 @@ class HelicopterParams:
     integer input ranges (``max(spc)`` and ``max(sph)`` of the equations are
     ``spc_max`` and ``sph_max``); ``servo_alpha`` is the first-order servo lag
     ``u_applied += alpha * (u_cmd - u_applied)`` per step (1 disables it);
-    ``gravity`` is g in mm/s^2.
+    ``gravity`` is g in mm/s^2. ``drag_per_s`` (1/s, >= 0) is an addition to
+    the source's model: linear drag on the airspeed, ``dv/dt -= drag (v - wind)``
+    on every axis (``model.helicopter``); 0 gives the source's model exactly.
     """
 
     k1: float = 1 / 50
@@ -89,6 +90,7 @@ class HelicopterParams:
     sth_max: int = 1000
     servo_alpha: float = 0.5
     gravity: float = 9810.0
+    drag_per_s: float = 0.1
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -107,6 +109,8 @@ class HelicopterParams:
                 f"(time constant above {servo_time_constant_s(SERVO_ALPHA_MIN):.2f} s per 50 ms step) is one "
                 "the controller cannot stabilise within the input ranges (the figure-eight saturates and "
                 "diverges), although its linear design is stable")
+        if not 0 <= self.drag_per_s <= 10:
+            raise ValueError(f"drag_per_s must be in 0..10 (1/s), got {self.drag_per_s!r}")
 
     @property
     def input_bounds(self) -> tuple[tuple[int, int], ...]:
@@ -282,23 +286,3 @@ class EnvelopeParams:
         """The horizontal speed flown when ``speed_mm_s`` is commanded."""
         return min(speed_mm_s, self.cruise_speed_mm_s)
 
-
-@dataclass(frozen=True)
-class DisturbanceParams:
-    """Random disturbances, drawn from the simulation's seeded generator.
-
-    ``gust_mm_s2``: standard deviation of a white random acceleration added to
-    each velocity every period (wind gusts; 0 disables). ``position_noise_mm``
-    and ``attitude_noise_steps``: standard deviation of the noise on the
-    reported (sensed) position and attitude; the controller sees the truth.
-    """
-
-    gust_mm_s2: float = 0.0
-    position_noise_mm: float = 0.0
-    attitude_noise_steps: float = 0.0
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{f.name} must be finite and >= 0, got {value!r}")

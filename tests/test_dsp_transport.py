@@ -65,7 +65,7 @@ BOGUS = bytes([0x24, ord("C"), 0xFF])  # what noise leaves: a '$', a type and a 
 
 
 class Probe(Participant):
-    """Records, in the simulation thread, what the vehicle did: positions by DSP time, waypoint events."""
+    """Records, in the simulation thread, what the vehicle did: believed positions by DSP time, waypoint events."""
 
     name = "probe"
 
@@ -76,7 +76,7 @@ class Probe(Participant):
 
     def after_step(self, sim, events):
         v = sim.vehicle
-        x, y, z = v.airframe.outputs()[:3]
+        x, y, z = v.airframe.estimated_outputs()[:3]  # what it reports: its estimate
         with self.lock:
             self.positions[v.dsp_time_ms] = (x, y, z)
             self.events += [e for e in events if isinstance(e, (WaypointAccepted, WaypointStarted, WaypointReached))]
@@ -262,7 +262,7 @@ def test_full_flight_driven_only_by_frames():
         landed = r.on_sim(lambda v: (v.phase.value, v.queued, v.active))
         assert landed == ("landed", 0, None)
         assert not [m for m in bridge.messages(ErrorReport, since=0)], "no refusal in a clean flight"
-        # the positions in the state messages are the vehicle's, at the same DSP time
+        # the positions in the state messages are the vehicle's estimate, at the same DSP time
         states = bridge.messages(StateReport)
         assert len(states) > 200
         r.probe.wait_until(lambda: states[-1].dsp_time_ms in r.probe.positions)
@@ -357,7 +357,7 @@ def test_each_error_code_1_to_10_provoked_and_answered():
         provoke(encode_frame(ord("X"), bytes(15)), 3, ord("X"))                     # waypoint of 15 bytes
         provoke(encode_frame(ord("C"), b"\x42"), 4, 0x42)                           # unknown command
         provoke(encode(ReadPort(10120)), 5, 10120)                                  # unknown port
-        provoke(encode(WritePort16(10000, 0xFF)), 6, 10000)                         # mask bits unknown
+        provoke(encode(WritePort16(10000, 0x1FF)), 6, 10000)                        # mask bits unknown
         assert bridge.request(ReadPort(10000)) == ReadPortAck(10000, 0x7F)         # mask unchanged
         provoke(encode(WritePort32(10119, 0)), 6, 10119)                            # speed 0
         provoke(encode(WritePort16(10122, 1)), 9, 10122)                            # land on the ground

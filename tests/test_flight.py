@@ -80,7 +80,8 @@ class Trace(Participant):
 
 
 def _scenario_run(clock_factory):
-    config = Config().override("sim", seed=42).override("disturbance", gust_mm_s2=300.0, position_noise_mm=20.0)
+    config = (Config().override("sim", seed=42).override("wind", speed_m_s=4.0, from_deg=200.0, turbulence="light")
+              .override("sensors", gps_position_noise_mm=200.0, gps_drift_mm_s=20.0, gps_latency_ms=100.0))
     vehicle = make_vehicle(config=config)
     script = Script([
         (0.0, lambda v: v.take_off()),
@@ -160,7 +161,7 @@ def test_a_speed_above_the_envelope_is_flown_at_the_cruise_speed_and_said():
 
     config = Config()
     cruise = config.envelope.cruise_speed_mm_s
-    vehicle = build_vehicle(config, home=Home(37.4, -6.0))
+    vehicle = make_vehicle(config=config)
     vehicle.take_off()
     vehicle.set_waypoint_speed(20_000)
     assert vehicle.waypoint_speed_mm_s == 20_000  # the port reads back what was written
@@ -237,7 +238,7 @@ def test_the_seed_law_is_one_switch_away():
 def test_a_servo_lag_refused_in_flight_changes_nothing():
     from sitl.core.tuning import get_tuning, set_tuning
 
-    vehicle = build_vehicle(Config(), home=Home(37.4, -6.0))
+    vehicle = make_vehicle(config=Config())
     with pytest.raises(ValueError, match="servo_alpha must be in"):
         set_tuning(vehicle, "servo_alpha", 1e-9)  # MAVLink's PARAM_SET HERO_SERVO_LAG path
     assert get_tuning(vehicle, "servo_alpha") == Config().model.servo_alpha

@@ -44,15 +44,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from model.airframes import make_airframe
+from model.estimator import make_estimator
 from model.units import Home, rad_to_steps
+from model.wind import WindField
 from sitl.runtime.clock import Clock, make_clock
 from sitl.runtime.config import Config, ConfigError
 from sitl.runtime.participant import Participant, Role
 from sitl.core.vehicle import Vehicle
 
-__all__ = ["Simulation", "RunReport", "build_vehicle", "random_streams"]
+__all__ = ["Simulation", "RunReport", "build_vehicle", "RANDOM_STREAMS", "random_streams"]
 
 log = logging.getLogger("sitl")
+
+RANDOM_STREAMS = ("sensors", "wind")
+"""The independent random streams spawned from ``[sim] seed``, in spawn order (append only)."""
 
 
 @dataclass(frozen=True)
@@ -78,32 +83,35 @@ class RunReport:
                 + (f"; closing failed: {', '.join(self.close_failures)}" if self.close_failures else ""))
 
 
-def random_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
-    """The airframe's (gusts) and the vehicle's (sensor noise) generators for ``seed``: independent
-    streams spawned from one seeded generator (the batch engine draws a vehicle's gusts from the first)."""
-    airframe_rng, sensor_rng = np.random.default_rng(seed).spawn(2)
-    return airframe_rng, sensor_rng
+def random_streams(seed: int) -> dict[str, np.random.Generator]:
+    """One independent generator per name of :data:`RANDOM_STREAMS`, all spawned from ``seed``
+    (the batch engine draws a vehicle's streams from here too, so its twin meets the same draws)."""
+    children = np.random.SeedSequence(seed).spawn(len(RANDOM_STREAMS))
+    return {name: np.random.default_rng(child) for name, child in zip(RANDOM_STREAMS, children)}
 
 
 def build_vehicle(config: Config, *, home: Home, heading_rad: float = 0.0, robot_id: int = 1,
                   gain_table=None) -> Vehicle:
     """The vehicle the configuration describes, on the ground at home.
 
-    One seeded generator feeds every random draw: the airframe's gusts and
-    the vehicle's sensor noise get independent streams spawned from it
-    (:func:`random_streams`).
+    One seed feeds every random draw: the turbulence and the sensor noise
+    get independent streams spawned from it (:func:`random_streams`), so
+    changing one never changes the other.
     """
-    airframe_rng, sensor_rng = random_streams(config.sim.seed)
+    streams = random_streams(config.sim.seed)
+    navigation = make_estimator(config.estimator, config.sensors, config.model, config.period_s,
+                                streams["sensors"])
     try:
         airframe = make_airframe(
             config.sim.model, heli=config.model, control=config.control, guidance=config.guidance,
-            period_s=config.period_s, yaw_steps=rad_to_steps(heading_rad),
-            disturbance=config.disturbance, envelope=config.envelope, rng=airframe_rng, gain_table=gain_table,
+            period_s=config.period_s, yaw_steps=rad_to_steps(heading_rad), navigation=navigation,
+            envelope=config.envelope, gain_table=gain_table,
         )
     except ValueError as exc:  # e.g. a servo lag the control law cannot stabilise: the configuration's fault
         raise ConfigError(f"[model]/[control]: {exc}") from None
-    return Vehicle(airframe, home=home, config=config.dsp, guidance=config.guidance,
-                   disturbance=config.disturbance, rng=sensor_rng, robot_id=robot_id, envelope=config.envelope)
+    wind = WindField(config.wind, config.period_s, streams["wind"])
+    return Vehicle(airframe, home=home, config=config.dsp, guidance=config.guidance, wind=wind,
+                   failsafe=config.failsafe, robot_id=robot_id, envelope=config.envelope)
 
 
 class Simulation:
