@@ -4,7 +4,8 @@ from protocol.dsp import ErrorReport, Health, PingAck, StateTxOn, StateTxOnAck, 
 from protocol.dsp.bridge import BridgeClient
 from sitl.core.failsafe import FailsafeAction
 from sitl.core.faults import HealthBit
-from test_dsp_transport import T, sitl
+from conftest import WAIT_S as T
+from test_dsp_transport import sitl
 
 
 def take_off_with_health(bridge):

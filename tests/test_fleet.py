@@ -52,7 +52,8 @@ class Script(Participant):
 
 def _config(count, spacing, **fleet):
     config = Config().override("fleet", count=count, spacing_m=spacing, **fleet)
-    return config.override("disturbance", gust_mm_s2=400.0, position_noise_mm=20.0)  # the seeds matter
+    return (config.override("wind", speed_m_s=3.0, turbulence="light")  # the seeds matter
+            .override("sensors", gps_position_noise_mm=200.0))
 
 
 def test_homes_are_spread_towards_the_east_or_listed():
