@@ -36,8 +36,11 @@ PING barrier tells whether the DSP queued it. ``wait ...`` conditions on the
 status (flying, reached, ...) need the status group in the state mask and
 the state stream on.
 
-Exit status: 0; 1 if a command or wait timed out or the link closed; 2 for a
-port that cannot be opened or (in a script) a malformed command.
+Exit status (so a script can tell what happened): 0 when every command was
+acknowledged and every wait met; 3 when the DSP refused a command or a waypoint
+(an error frame; the rest ran); 1 when a command or wait timed out or the
+link closed (the simulator stopped), which wins over 3; 2 for a port that
+cannot be opened or (in a script) a malformed command.
 """
 
 from __future__ import annotations
@@ -53,12 +56,41 @@ from typing import Callable
 
 from sitl.runtime.participant import UserError
 
-__all__ = ["add_arguments", "run", "parse_command", "Action", "format_message", "message_json", "USAGE"]
+__all__ = ["add_arguments", "run", "parse_command", "Action", "format_message", "message_json", "help_text",
+           "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE", "EXIT_REFUSED"]
 
-USAGE = ("commands: mask V | state on|off | speed MM_S | takeoff | land | hover | resume | clear | "
-         "ping [TOKEN] | read PORT | write16 PORT V | write32 PORT V | geo LAT LON ALT_M [HDG] | "
-         "xyz E N U [HDG] | raw HEX.. | frame TYPE [HEX..] | wait ack|error|flow|state|flying|landed|"
-         "reached|hover|queued N | sleep S | timeout S | help | quit")
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_REFUSED = 0, 1, 2, 3
+"""Exit statuses (see the module docstring)."""
+
+_HELP = """\
+commands (numbers decimal or 0x hex; with -c, several separated by ';'):
+  state on|off              start / stop the state stream
+  mask VALUE                which groups the state carries (port 10000); add the bits:
+{mask_bits}
+  takeoff | land            take off to the take-off height / land (ports 10121, 10122)
+  geo LAT LON ALT_M [HDG]   waypoint: degrees, metres above home, heading in rad
+  xyz EAST NORTH UP [HDG]   waypoint: metres from home
+  speed MM_S                waypoint speed (port 10119), mm/s
+  hover | resume | clear    hold position / fly on / drop the queued waypoints
+  ping [TOKEN]              PING (answered in order: a barrier)
+  read PORT | write16 PORT VALUE | write32 PORT VALUE     virtual ports
+  raw HEX...                bytes as they are, e.g. raw 24 43 01 10 AC
+  frame TYPE [HEX...]       a frame with its checksum computed, e.g. frame C 10
+  wait ack [COMMAND] | wait error [CODE] | wait flow [0|1] | wait state
+  wait flying | wait landed | wait reached | wait hover | wait queued N
+                            (the status waits need the status bit 0x40 in the mask and state on)
+  sleep SECONDS | timeout SECONDS (how long commands and waits wait; default 10)
+  help | quit"""
+
+
+def help_text() -> str:
+    """The interactive ``help``: every command on its own line, the state-mask bits spelled out."""
+    from protocol.dsp.frames import DEFAULT_STATE_MASK, StateGroup
+
+    bits = [f"0x{int(g):02x} {g.name.lower()}" for g in StateGroup]
+    rows = ["  ".join(f"{b:<13}" for b in bits[i:i + 4]).rstrip() for i in range(0, len(bits), 4)]
+    rows.append(f"e.g. mask 0x41 = position + status; default 0x{DEFAULT_STATE_MASK:02x}")
+    return _HELP.format(mask_bits="\n".join(" " * 30 + r for r in rows))
 
 _WAITS = ("ack", "error", "flow", "state", "flying", "landed", "reached", "hover", "queued")
 
@@ -349,6 +381,9 @@ class BridgeSession:
         self.timeout = timeout
         self.respect_flow = respect_flow
         self.failures = 0
+        """Commands or waits that timed out, and a link that closed."""
+        self.refusals = 0
+        """Commands and waypoints the DSP refused (an error frame)."""
 
     def execute(self, action: Action) -> bool:
         """Run one action; False when it asks to quit."""
@@ -360,14 +395,16 @@ class BridgeSession:
             if action.kind == "quit":
                 return False
             if action.kind == "help":
-                self.printer.note(USAGE)
+                self.printer.note(help_text())
             elif action.kind == "send":
                 message = action.message if action.message is not None else m.Ping(client.next_token())
                 answer = client.request(message, self.timeout)
                 if isinstance(answer, m.ErrorReport):
+                    self.refusals += 1
                     self.printer.note(f"{action.text!r} refused: error {answer.code} ({answer.reason})")
             elif action.kind == "waypoint":
                 refusal = client.send_waypoint(action.message, self.timeout, self.respect_flow)
+                self.refusals += refusal is not None
                 self.printer.note(f"{action.text!r}: " + ("queued" if refusal is None else
                                                           f"refused, error {refusal.code} ({refusal.reason})"))
             elif action.kind == "raw":
@@ -385,7 +422,15 @@ class BridgeSession:
             self.failures += 1
             self.printer.note(f"{action.text!r}: {exc}")
             return False
+        except OSError as exc:  # the port went away under a write (the simulator stopped)
+            self.failures += 1
+            self.printer.note(f"{action.text!r}: the link closed ({exc}); has the simulator stopped?")
+            return False
         return True
+
+    @property
+    def exit_status(self) -> int:
+        return EXIT_FAILED if self.failures else EXIT_REFUSED if self.refusals else EXIT_OK
 
     def _wait(self, what: str, arg) -> None:
         from protocol.dsp import messages as m
@@ -489,7 +534,8 @@ def run(args: argparse.Namespace) -> int:
         client.close()
     if client.error is not None:
         printer.note(f"link closed: {client.error}")
-    return 1 if session.failures else 0
+        session.failures += 1
+    return session.exit_status
 
 
 if __name__ == "__main__":  # pragma: no cover

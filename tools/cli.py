@@ -2,8 +2,10 @@
 
 Every subcommand is a module with ``add_arguments(parser)`` and
 ``run(args) -> int``, listed in :data:`SUBCOMMANDS` and imported only when
-chosen. A user's mistake (bad argument, missing or malformed file) is one
-line on standard error and exit status 2.
+chosen. A user's mistake (bad argument, missing or malformed file, a path
+that cannot be written, a request the DSP refuses) is one line on standard
+error and exit status 2 -- never a traceback. Help texts are the modules'
+docstrings with their reST markup turned into plain text.
 
 SIGINT and SIGTERM interrupt the subcommand: the interrupt unwinds through
 whatever it runs (a simulation closes its participants, so a recording is
@@ -19,10 +21,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads: see RE
 
 import argparse
 import importlib
+import re
 import signal
 import sys
 
-__all__ = ["main", "SUBCOMMANDS", "Interrupted"]
+__all__ = ["main", "SUBCOMMANDS", "Interrupted", "plain_text"]
 
 
 class Interrupted(KeyboardInterrupt):
@@ -35,6 +38,18 @@ class Interrupted(KeyboardInterrupt):
 
 def _interrupt(signum, _frame):
     raise Interrupted(signum)
+
+
+_ROLE = re.compile(r":[a-z]+:`~?([^`<]*?)(?:\s*<[^>]*>)?`")
+_LITERAL = re.compile(r"``([^`]+)``")
+
+
+def plain_text(text: str | None) -> str | None:
+    """reST as a person reads it in a terminal: ``:class:`~a.b.C``` -> ``C``, ````x```` -> ``x``."""
+    if not text:
+        return text
+    text = _ROLE.sub(lambda m: m.group(1).rsplit(".", 1)[-1] if "~" in m.group(0) else m.group(1), text)
+    return _LITERAL.sub(r"\1", text)
 
 SUBCOMMANDS = {
     "fly": ("tools.fly", "fly a closed-loop pattern offline and report the tracking (control.m)"),
@@ -53,6 +68,7 @@ SUBCOMMANDS = {
 
 
 def main(argv: list[str] | None = None) -> int:
+    from sitl.core.errors import DspError
     from sitl.runtime.config import ConfigError
     from sitl.runtime.participant import UserError
 
@@ -66,12 +82,20 @@ def main(argv: list[str] | None = None) -> int:
         if name == chosen:
             modules[name] = importlib.import_module(module_name)
             modules[name].add_arguments(p)
+            p.description, p.epilog = plain_text(p.description), plain_text(p.epilog)
+            for action in p._actions:
+                action.help = plain_text(action.help)
     args = parser.parse_args(argv)
     previous = {s: signal.signal(s, _interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         return modules[args.command].run(args)
-    except (ConfigError, UserError) as exc:
+    except (ConfigError, UserError, DspError) as exc:
         print(f"sitl-tools {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        if exc.filename is None:
+            raise
+        print(f"sitl-tools {args.command}: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     except Interrupted as exc:
         print(f"sitl-tools {args.command}: stopped by {exc}", file=sys.stderr)

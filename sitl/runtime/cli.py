@@ -1,12 +1,16 @@
 """``sitl``: run the simulated HERO helicopter behind a transport.
 
-    sitl --transport dsp --port /dev/pts/2
+    sitl                                       # MAVLink to udp:127.0.0.1:14550 (QGroundControl)
     sitl --transport dsp --port pty            # creates a pseudo-terminal, prints its path
-    sitl --transport mavlink udp:14550
+    sitl --transport dsp --port /dev/pts/2
+    sitl --transport none --record flight.rrd  # nobody to talk to: fly alone
+
+Without ``--transport`` the simulator speaks MAVLink to udp:127.0.0.1:14550,
+where a ground station listens (as PX4's and ArduPilot's SITLs do).
 
 Exit status: 0 after a clean stop (duration reached, ``q``, Ctrl+C,
 SIGTERM), 2 for a usage or configuration error (the message names the
-problem), 1 if the simulator failed.
+problem), 1 if the simulator failed or a recording it was asked for failed.
 """
 
 from __future__ import annotations
@@ -32,10 +36,16 @@ __all__ = ["main", "build_parser", "config_from_args", "gain_table_from_args"]
 
 log = logging.getLogger("sitl")
 
+DEFAULT_TRANSPORT = "mavlink"
+"""What ``sitl`` runs behind without ``--transport``: something a ground station finds by itself."""
 
 
 def _finite(text: str) -> float:
-    value = float(text)
+    """argparse type: a finite float (its messages name the value, not this function)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
     return value
@@ -57,9 +67,13 @@ def add_vehicle_args(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="sitl", description="Software-in-the-loop simulator of the HERO helicopter and its DSP.")
-    parser.add_argument("--transport", choices=sorted(TRANSPORTS), default="none",
-                        help="what the ground side talks to: dsp (PCComm serial), mavlink, none")
+        prog="sitl", description="Software-in-the-loop simulator of the HERO helicopter and its DSP.",
+        epilog="Exit status: 0 after a clean stop, 2 for a usage or configuration error, 1 if the "
+               "simulator or a recording failed.")
+    parser.add_argument("--transport", choices=sorted(TRANSPORTS), default=DEFAULT_TRANSPORT,
+                        help=f"what the ground side talks to: mavlink (the default: sends to "
+                             f"udp:127.0.0.1:14550, where QGroundControl listens), dsp (PCComm serial; "
+                             f"with --port pty a pseudo-terminal), none (nothing: fly alone, e.g. to record)")
     parser.add_argument("endpoints", nargs="*", metavar="ENDPOINT",
                         help="mavlink endpoints: udp:HOST:PORT (default udp:127.0.0.1:14550), "
                              "udpin:, tcpin:, tcp:, or a serial device[:baud]")
@@ -176,10 +190,21 @@ def main(argv: list[str] | None = None) -> int:
             raise UserError(f"--id {args.id}: a robot id is 1..255")
         if args.endpoints and args.transport != "mavlink":
             raise UserError(f"endpoints {args.endpoints} are only for --transport mavlink")
+        if args.flavour is not None and args.transport != "mavlink":
+            raise UserError(f"--flavour {args.flavour} is only for --transport mavlink "
+                            f"(this run uses --transport {args.transport})")
+        for name in ("port", "baud"):
+            if getattr(args, name) is not None and args.transport != "dsp":
+                raise UserError(f"--{name} is only for --transport dsp (this run uses --transport {args.transport})")
         home = home_from_args(args)
         return _run(args, config, home)
     except (ConfigError, UserError) as exc:
         print(f"sitl: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a path of the user's that cannot be read or written
+        if exc.filename is None:
+            raise
+        print(f"sitl: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # the reader of our output went away (``| head``)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
@@ -194,10 +219,12 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
     vehicle = build_vehicle(config, home=home, heading_rad=args.heading, robot_id=args.id,
                             gain_table=gain_table_from_args(args, config))
     participants = []
+    recorder = None
     if config.recording.enabled:
         from sitl.runtime.recording import make_recorder
 
-        participants.append(make_recorder(config.recording))
+        recorder = make_recorder(config.recording)
+        participants.append(recorder)
     transport = make_transport(args.transport, config)
     if transport is not None:
         participants.append(transport)
@@ -215,6 +242,9 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
              "lockstep" if config.sim.speedup == 0 else f"speed-up {config.sim.speedup:g}", args.transport)
     report = sim.run()
     log.info("stopped (%s): %s", sim.stop_reason or "done", report.summary())
+    if recorder is not None and recorder.error is not None:
+        print(f"sitl: the recording failed: {recorder.error}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -144,6 +144,10 @@ class Recorder(Participant):
         self.path = check_output_path(path) if path is not None else None
         self.url = viewer_url(connect) if connect else None
         self.spawn = spawn
+        if spawn:
+            _check_display()
+        if self.url:
+            _check_listening(self.url)
         self.spawn_port = spawn_port
         self.flush_interval_s = flush_interval_s
         self.lockstep_batch = max(1, int(lockstep_batch))
@@ -177,6 +181,8 @@ class Recorder(Participant):
         self._extent: np.ndarray | None = None   # (2, 3) m: lo and hi of those points
         self._reframe = False
         self._scale = 1.0  # the helicopter drawing's scale last sent
+        self._sim = None
+        self._viewer_warned = False
 
     # -- lifecycle ----------------------------------------------------------------
     def start(self, sim) -> None:
@@ -190,6 +196,7 @@ class Recorder(Participant):
         self._batch_limit = self.lockstep_batch if lockstep else 1 << 30
         self._extent = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, v.takeoff_height_mm / 1e3]])
         self.frame = L.SceneFrame.around(self._extent)
+        self._sim = sim
         self.rec = rec = rr.RecordingStream(L.APPLICATION_ID, recording_id=uuid.uuid4())
         sinks = []
         if self.spawn:
@@ -227,16 +234,16 @@ class Recorder(Participant):
         if self._writer is not None:
             self._writer.join()
         rec = self.rec
-        rec.flush(timeout_sec=10.0)
+        self._flush_stream(10.0)
         rec.disconnect()
-        if self.path is not None and self.compact and self.batches and \
+        if self.error is None and self.path is not None and self.compact and self.batches and \
                 self.rows_written / self.batches < _COMPACT_BELOW_ROWS:
             try:
                 compact_rrd(self.path)
             except Exception:  # the file as written is complete and valid: keep it
                 log.exception("compacting %s failed; keeping it as written", self.path)
         if self.error is not None:
-            log.error("recording was incomplete: %s", self.error)
+            log.error("the recording is incomplete: %s", self.error)
 
     # -- the step path ------------------------------------------------------------------
     def _record_row(self, v) -> None:
@@ -348,9 +355,8 @@ class Recorder(Participant):
                 t0 = time.thread_time()
                 self._write(batch)
                 self.write_cpu_s += time.thread_time() - t0
-            except BaseException as exc:  # keep draining so the simulation never blocks on the queue
-                self.error = exc
-                log.exception("recording failed; the rest of the flight is not recorded")
+            except Exception as exc:  # keep draining so the simulation never blocks on the queue
+                self._fail(exc)
 
     def _write(self, batch: _Batch) -> None:
         rec = self.rec
@@ -406,7 +412,66 @@ class Recorder(Participant):
         self.batches += 1
         self.rows_written += n
         if batch.flush:
-            rec.flush(timeout_sec=5.0)
+            self._flush_stream(_VIEWER_FLUSH_S if (self.url or self.spawn) else 5.0)
+
+    def _flush_stream(self, timeout_s: float) -> None:
+        """Flush every sink. A viewer that does not keep up (or went away) is warned about once
+        and costs at most ``timeout_s``; a sink that broke (the file: disk full) fails the recording."""
+        try:
+            self.rec.flush(timeout_sec=timeout_s)
+        except Exception as exc:
+            if "timed out" in str(exc) and (self.url or self.spawn):
+                if not self._viewer_warned:
+                    self._viewer_warned = True
+                    log.warning("recording: the Rerun viewer is not keeping up or has gone away (%s); "
+                                "what it misses is buffered%s", _first_line(exc),
+                                "; the file is unaffected" if self.path is not None else "")
+                return
+            self._fail(exc)
+
+    def _fail(self, exc: BaseException) -> None:
+        """The recording broke (a write failed): say so in one line and stop the run, which asked for it."""
+        if self.error is not None:
+            return
+        self.error = exc
+        where = f" to {self.path}" if self.path is not None else ""
+        log.error("recording%s failed: %s; stopping", where, _first_line(exc))
+        if self._sim is not None:
+            self._sim.stop(f"recording failed: {_first_line(exc)}")
+
+
+_VIEWER_FLUSH_S = 0.25
+"""How long a flush waits for a viewer link before going on (the file is flushed regardless)."""
+_PROBE_S = 0.5
+"""How long ``--rerun-connect`` waits for the viewer's port to answer at start."""
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def _check_display() -> None:
+    """A spawned viewer opens a window: refuse at once where there is no display to open it on."""
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise UserError("--rerun: no display to open a viewer window on (DISPLAY and WAYLAND_DISPLAY are "
+                        "unset); use --record FILE.rrd, or --rerun-connect HOST:PORT to a viewer elsewhere")
+
+
+def _check_listening(url: str) -> None:
+    """Refuse at once (within :data:`_PROBE_S`) when nothing listens at the viewer's address."""
+    import socket
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(url.replace("rerun+", "", 1).replace("rerun://", "http://", 1))
+    host, port = parts.hostname or "127.0.0.1", parts.port or (443 if parts.scheme == "https" else 80)
+    try:
+        with socket.create_connection((host, port), timeout=_PROBE_S):
+            pass
+    except OSError as exc:
+        reason = "timed out" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc)).lower()
+        raise UserError(f"--rerun-connect {host}:{port}: no Rerun viewer answers there ({reason}); "
+                        f"start one first (rerun) or leave the option out") from None
 
 
 def _unwinding() -> str:
