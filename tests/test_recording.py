@@ -542,3 +542,43 @@ def test_two_recordings_in_one_process_do_not_collide(tmp_path):
     assert ra.recording_id != rb.recording_id
     assert len(ra.series("x")[0]) == a.vehicle.steps + 1
     assert len(rb.series("x")[0]) == b.vehicle.steps + 1
+
+
+def test_plot_of_a_cut_recording_says_so(flight, tmp_path, capsys):
+    """A file cut mid-message (as kill -9 leaves it) is plotted as far as it goes, and plot says so."""
+    data = flight["path"].read_bytes()
+    cut = tmp_path / "cut.rrd"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    assert _main_tools(["plot", str(cut), "--out", str(tmp_path / "figs")]) == 0
+    err = capsys.readouterr().err
+    assert f"sitl-tools plot: {cut} ends abruptly" in err and "plotted up to t =" in err
+    assert (tmp_path / "figs" / "positions.png").exists()
+
+
+def test_envelope_thins_a_long_series_and_keeps_every_peak():
+    from tools.plot import envelope
+
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=(200_000, 2))
+    v[123_457, 0], v[7, 1] = 50.0, -40.0
+    idx = envelope(len(v), v, max_points=2000)
+    assert len(idx) <= 2002 and idx[0] == 0 and idx[-1] == len(v) - 1 and np.all(np.diff(idx) > 0)
+    assert 123_457 in idx and 7 in idx
+    np.testing.assert_array_equal(envelope(100, v[:100]), np.arange(100))
+
+
+def test_status_plot_has_one_row_per_flag_and_named_references(flight, tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    from tools import plot as P
+
+    assert P._REFERENCE_OVERLAY["/outputs/y"][2] == "y^h" and P._REFERENCE_OVERLAY["/outputs/Bz"][2] == "Bz^h"
+    assert [label for _, label in P.FIGURES["inputs"][1]] == [
+        "spc (collective)", "spx (cyclic x)", "spy (cyclic y)", "sph (tail rotor)", "sth (throttle)"]
+    written = P.plot_recording(flight["path"], tmp_path / "figs")
+    from PIL import Image
+
+    with Image.open(tmp_path / "figs" / "status.png") as im:  # six rows: taller than wide-ish panels
+        assert im.size[1] >= 700
+    assert any(p.stem == "status" for p in written)

@@ -8,6 +8,13 @@ series the file holds), a ground track with the altitude, and with
 probability P (0..1, uniformly at random, ``--seed`` for the draw), the same
 instants for every variable, so long logs plot fast. Matplotlib runs on the
 Agg backend: no window ever opens.
+
+Long recordings plot in bounded memory: only the time series and the
+waypoints are read (not the 3D trail, poses or events), each series is held
+as one array, and a series longer than :data:`MAX_POINTS` is drawn through its
+min/max envelope (every peak kept), so an 8-hour flight plots in well under a
+gigabyte. A recording that ends abruptly (the simulator was killed) is
+plotted as far as it goes, and the command says so.
 """
 
 from __future__ import annotations
@@ -19,12 +26,17 @@ from pathlib import Path
 import numpy as np
 
 from sitl.runtime.participant import UserError
+from sitl.runtime.recording.layout import FLAG_NAMES, INPUT_LABELS
 
-__all__ = ["add_arguments", "run", "plot_recording", "decimation_mask", "FIGURES"]
+__all__ = ["add_arguments", "run", "plot_recording", "decimation_mask", "envelope", "FIGURES", "MAX_POINTS"]
+
+MAX_POINTS = 20_000
+"""A series with more points than this is drawn through its min/max envelope."""
+MAX_WAYPOINT_LABELS = 24
+"""The ground track labels at most about this many waypoints (the first, the last, evenly between)."""
 
 FIGURES = {
-    "inputs": ("Inputs", [("/inputs/spc", "spc"), ("/inputs/spx", "spx"), ("/inputs/spy", "spy"),
-                          ("/inputs/sph", "sph"), ("/inputs/sth", "sth")], "servo units"),
+    "inputs": ("Inputs", [(f"/inputs/{n}", f"{n} ({INPUT_LABELS[n]})") for n in INPUT_LABELS], "servo units"),
     "positions": ("Positions", [("/outputs/x", "x"), ("/outputs/y", "y"), ("/outputs/z", "z")], "m"),
     "velocities": ("Velocities", [("/outputs/vx", "vx"), ("/outputs/vy", "vy"), ("/outputs/vz", "vz")], "m/s"),
     "attitudes": ("Attitudes", [("/outputs/Bx", "Bx (roll)"), ("/outputs/By", "By (pitch)"),
@@ -34,10 +46,33 @@ FIGURES = {
 }
 """Figure name -> (title, [(entity, label)], unit): one subplot per variable."""
 
-_REFERENCE_OVERLAY = {"/outputs/x": ("/reference/position", 0), "/outputs/y": ("/reference/position", 1),
-                      "/outputs/z": ("/reference/position", 2), "/outputs/vx": ("/reference/velocity", 0),
-                      "/outputs/vy": ("/reference/velocity", 1), "/outputs/vz": ("/reference/velocity", 2),
-                      "/outputs/Bz": ("/reference/yaw", None)}
+_REFERENCE_OVERLAY = {"/outputs/x": ("/reference/position", 0, "x^h"),
+                      "/outputs/y": ("/reference/position", 1, "y^h"),
+                      "/outputs/z": ("/reference/position", 2, "z^h"),
+                      "/outputs/vx": ("/reference/velocity", 0, "vx^h"),
+                      "/outputs/vy": ("/reference/velocity", 1, "vy^h"),
+                      "/outputs/vz": ("/reference/velocity", 2, "vz^h"),
+                      "/outputs/Bz": ("/reference/yaw", None, "Bz^h")}
+"""Output -> (reference entity, column, the reference's name) drawn dashed on its panel."""
+
+
+def envelope(n: int, values: np.ndarray, max_points: int = MAX_POINTS) -> np.ndarray:
+    """Indices of at most ~``max_points`` of ``n`` samples keeping each bucket's min and max
+    (of every column of ``values``), in order: the drawn line keeps every peak."""
+    if n <= max_points:
+        return np.arange(n)
+    v = np.asarray(values, dtype=np.float64).reshape(n, -1)
+    buckets = max(1, max_points // (2 * v.shape[1]))
+    size = -(-n // buckets)
+    pad = buckets * size - n
+    keep = [np.array([0, n - 1])]
+    for k in range(v.shape[1]):
+        col = np.concatenate([v[:, k], np.full(pad, np.nan)]).reshape(buckets, size)
+        finite = ~np.all(np.isnan(col), axis=1)
+        base = np.arange(buckets)[finite] * size
+        keep.append(base + np.nanargmin(col[finite], axis=1))
+        keep.append(base + np.nanargmax(col[finite], axis=1))
+    return np.unique(np.concatenate(keep))
 
 
 def decimation_mask(n: int, fraction: float, seed: int) -> np.ndarray:
@@ -56,20 +91,26 @@ class _Data:
     def __init__(self, rec, fraction: float, seed: int) -> None:
         self.rec = rec
         paths = rec.scalar_paths()
-        all_t = np.unique(np.concatenate([rec.scalars(p)[0] for p in paths])) if paths else np.empty(0)
-        keep = decimation_mask(len(all_t), fraction, seed)
-        self.kept_t = all_t[keep]
-        self.total = len(all_t)
+        if fraction > 0 and paths:  # the same instants dropped in every series: draw on their union
+            all_t = np.unique(np.concatenate([rec.scalars(p)[0] for p in paths]))
+            self.kept_t = all_t[decimation_mask(len(all_t), fraction, seed)]
+        else:
+            decimation_mask(0, fraction, seed)  # checks the fraction
+            self.kept_t = None
         self._cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     def get(self, path: str):
+        """(t, values) of a series at the kept instants, thinned for drawing; None if absent."""
         if path not in self._cache:
             if path not in self.rec.temporal or "Scalars:scalars" not in self.rec.temporal[path]:
                 self._cache[path] = None
             else:
                 t, v = self.rec.scalars(path)
-                m = np.isin(t, self.kept_t)
-                self._cache[path] = (t[m], v[m])
+                if self.kept_t is not None:
+                    m = np.isin(t, self.kept_t)
+                    t, v = t[m], v[m]
+                idx = envelope(len(t), v)
+                self._cache[path] = (t[idx], v[idx])
         return self._cache[path]
 
 
@@ -99,10 +140,12 @@ def _time_figure(data: _Data, title: str, rows: list, out: Path, name: str, writ
             for k in range(v.shape[1]):
                 ax.plot(t, v[:, k], lw=1.0, label=names[k] if k < len(names) else f"{label}[{k}]")
         overlay = _REFERENCE_OVERLAY.get(path)
-        if overlay is not None and data.get(overlay[0]) is not None:
+        if overlay is not None and data.get(overlay[0]) is None:
+            overlay = None
+        if overlay is not None:
             tr, vr = data.get(overlay[0])
             ax.plot(tr, vr if overlay[1] is None else vr[:, overlay[1]], lw=0.9, ls="--", color="0.4",
-                    label="reference x^h")
+                    label=f"reference {overlay[2]}")
         ax.set_ylabel(f"{label}\n({unit})" if unit else label, fontsize=8)
         ax.grid(True, alpha=0.3)
         if v.ndim > 1 or overlay is not None:
@@ -111,6 +154,45 @@ def _time_figure(data: _Data, title: str, rows: list, out: Path, name: str, writ
     fig.suptitle(title)
     fig.tight_layout()
     _save(fig, out, name, written)
+
+
+def _status_figure(data: _Data, out: Path, written: list, dpi: int) -> None:
+    """Each status flag on its own row (0/1 steps), then the buffer's fill and capacity."""
+    import matplotlib.pyplot as plt
+    from sitl.runtime.recording import layout as L
+
+    flags, buffer = data.get(L.STATUS_FLAGS), data.get(L.STATUS_BUFFER)
+    if flags is None and buffer is None:
+        return
+    names = list(FLAG_NAMES) if flags is not None else []
+    rows = len(names) + (buffer is not None)
+    fig, axes = plt.subplots(rows, 1, sharex=True, figsize=(10, 0.9 * len(names) + 2.2 * (buffer is not None) + 1),
+                             dpi=dpi, squeeze=False, gridspec_kw={"height_ratios": [1] * len(names)
+                                                                  + ([2.5] if buffer is not None else [])})
+    for k, name in enumerate(names):
+        ax = axes[k, 0]
+        t, v = flags
+        ax.step(t, v[:, k], where="post", lw=1.0, color=f"C{k}")
+        ax.fill_between(t, 0, v[:, k], step="post", alpha=0.25, color=f"C{k}")
+        ax.set_ylim(-0.15, 1.15)
+        ax.set_yticks([0, 1])
+        ax.set_ylabel(name, rotation=0, ha="right", va="center", fontsize=8)
+        ax.grid(True, alpha=0.3)
+    if buffer is not None:
+        ax = axes[-1, 0]
+        t, v = buffer
+        v = v.reshape(len(t), -1)
+        labels = data.rec.series_names(L.STATUS_BUFFER)
+        for k in range(v.shape[1]):
+            ax.step(t, v[:, k], where="post", lw=1.0, ls="-" if k == 0 else "--",
+                    label=labels[k] if k < len(labels) else f"buffer[{k}]")
+        ax.set_ylabel("buffer\n(waypoints)", fontsize=8)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel("simulated time (s)")
+    fig.suptitle("Status")
+    fig.tight_layout()
+    _save(fig, out, "status", written)
 
 
 def _ground_track(data: _Data, out: Path, written: list, dpi: int) -> None:
@@ -127,8 +209,11 @@ def _ground_track(data: _Data, out: Path, written: list, dpi: int) -> None:
     top.plot([0], [0], "k^", label="home")
     wps, labels = data.rec.waypoints()
     if len(wps):
-        top.plot(-wps[:, 1], wps[:, 0], "x", color="tab:orange", ms=8, label="waypoints")
-        for (wx, wy, _), lab in zip(wps, labels):
+        top.plot(-wps[:, 1], wps[:, 0], "x", color="tab:orange", ms=6 if len(wps) > 100 else 8,
+                 label=f"waypoints ({len(wps)})")
+        every = max(1, -(-len(wps) // MAX_WAYPOINT_LABELS))
+        for i in sorted(set(range(0, len(wps), every)) | {len(wps) - 1}):
+            (wx, wy, _), lab = wps[i], labels[i]
             top.annotate(lab, (-wy, wx), fontsize=7, xytext=(3, 3), textcoords="offset points")
     top.set_xlabel("East = -y (m)")
     top.set_ylabel("North = x (m)")
@@ -230,15 +315,20 @@ def _animate(data: _Data, path: Path, frames: int, fps: int, dpi: int) -> int:
 
 
 def plot_recording(path, out_dir=None, *, decimate: float = 0.0, seed: int = 0, animate=None,
-                   frames: int = 150, fps: int = 10, dpi: int = 100) -> list[Path]:
-    """Write the figures (and the animation) of the recording at ``path``; returns the files."""
+                   frames: int = 150, fps: int = 10, dpi: int = 100, notes=None) -> list[Path]:
+    """Write the figures (and the animation) of the recording at ``path``; returns the files.
+
+    ``notes(text)`` hears what a reader should know about the plots (a truncated file, a
+    figure left out for want of its data); default: nothing is said.
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=True)
     from sitl.runtime.recording import layout as L
     from sitl.runtime.recording.reader import read_recording
 
-    rec = read_recording(path)
+    rec = read_recording(path, select=lambda entity, component: component == "Scalars:scalars"
+                         or entity == L.WAYPOINTS)
     out = Path(out_dir) if out_dir is not None else Path(path).parent / f"{Path(path).stem}_plots"
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: exists and is not a directory")
@@ -265,8 +355,7 @@ def plot_recording(path, out_dir=None, *, decimate: float = 0.0, seed: int = 0, 
                  [(L.TRACKING_ERROR, "tracking error", "m"), (L.REFERENCE_POSITION, "x^h", "m"),
                   (L.REFERENCE_VELOCITY, "v^h", "m/s"), (L.REFERENCE_YAW, "Bz^h", "rad")],
                  out, "tracking", written, dpi)
-    _time_figure(data, "Status", [(L.STATUS_FLAGS, "flags", "0/1"), (L.STATUS_BUFFER, "buffer", "waypoints")],
-                 out, "status", written, dpi)
+    _status_figure(data, out, written, dpi)
     shown.update((L.TRACKING_ERROR, L.REFERENCE_POSITION, L.REFERENCE_VELOCITY, L.REFERENCE_YAW,
                   L.STATUS_FLAGS, L.STATUS_BUFFER))
     others = [p for p in rec.scalar_paths() if p not in shown]
@@ -274,6 +363,16 @@ def plot_recording(path, out_dir=None, *, decimate: float = 0.0, seed: int = 0, 
         _time_figure(data, "Other recorded variables", [(p, p.rsplit("/", 1)[-1], "") for p in others[k:k + 6]],
                      out, f"other_{k // 6 + 1}", written, dpi)
     _ground_track(data, out, written, dpi)
+    if notes is not None:
+        if rec.truncated:
+            end = max((rec.scalars(p)[0][-1] for p in rec.scalar_paths() if len(rec.scalars(p)[0])), default=0.0)
+            notes(f"{path} ends abruptly (the simulator stopped without finishing it): plotted up to "
+                  f"t = {end:.1f} s, the last data flushed")
+        missing = [name for name in (*FIGURES, "tracking", "status", "ground_track")
+                   if not any(w.stem == name for w in written)]
+        if missing:
+            notes(f"no figure for {', '.join(missing)}: the recording holds no data for "
+                  f"{'them' if len(missing) > 1 else 'it'}")
     if animate is not None:
         _animate(data, Path(animate), frames, fps, dpi)
         written.append(Path(animate))
@@ -297,8 +396,11 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--decimate {args.decimate}: must be in [0, 1)")
     if args.fps < 1 or args.dpi < 20:
         raise UserError("--fps must be >= 1 and --dpi >= 20")
+    import sys
+
     written = plot_recording(args.file, args.out, decimate=args.decimate, seed=args.seed, animate=args.animate,
-                             frames=args.frames, fps=args.fps, dpi=args.dpi)
+                             frames=args.frames, fps=args.fps, dpi=args.dpi,
+                             notes=lambda text: print(f"sitl-tools plot: {text}", file=sys.stderr))
     for path in written:
         print(path)
     return 0

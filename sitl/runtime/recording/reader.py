@@ -41,13 +41,25 @@ class RecordingError(UserError):
     """The file is missing or is not a readable Rerun recording."""
 
 
-@dataclass
 class Column:
-    """One component of one entity over time: ``values[i]`` is the component batch of row ``i``."""
+    """One component of one entity over time: ``values[i]`` is the component batch of row ``i``.
 
-    time_ns: np.ndarray
-    step: np.ndarray | None
-    values: list  # per row: a numpy array (numbers) or a list (strings)
+    Time series of fixed width (every ``Scalars`` entity the layout writes) are held as one
+    (N, k) array, ``block``, not as N small arrays: an 8-hour recording stays a few hundred MB.
+    """
+
+    __slots__ = ("time_ns", "step", "block", "_values")
+
+    def __init__(self, time_ns: np.ndarray, step: np.ndarray | None, values: list | None = None,
+                 block: np.ndarray | None = None) -> None:
+        self.time_ns, self.step, self.block, self._values = time_ns, step, block, values
+
+    @property
+    def values(self) -> list:
+        """Per row: a numpy array (numbers) or a list (strings)."""
+        if self._values is None:
+            self._values = list(self.block)
+        return self._values
 
     @property
     def t(self) -> np.ndarray:
@@ -83,6 +95,9 @@ class Recording:
         col = self.temporal.get(path, {}).get("Scalars:scalars")
         if col is None:
             raise KeyError(f"{self.path}: no time series at {path}")
+        if col.block is not None:
+            values = col.block.astype(np.float64, copy=False)
+            return col.t, (values[:, 0] if values.shape[1] == 1 else values)
         lengths = {len(v) for v in col.values}
         if lengths == {1}:
             values = np.fromiter((v[0] for v in col.values), dtype=np.float64, count=len(col.values))
@@ -168,8 +183,12 @@ class Recording:
         return out
 
 
-def read_recording(path: str | os.PathLike) -> Recording:
-    """Read an .rrd file (the first recording in it) into a :class:`Recording`."""
+def read_recording(path: str | os.PathLike, select=None) -> Recording:
+    """Read an .rrd file (the first recording in it) into a :class:`Recording`.
+
+    ``select(entity, component) -> bool`` reads only the columns it accepts (e.g. only the
+    time series, for plots of long recordings); None reads everything.
+    """
     p = Path(path)
     if not p.exists():
         raise RecordingError(f"{p}: no such file")
@@ -178,7 +197,7 @@ def read_recording(path: str | os.PathLike) -> Recording:
     tmp = None
     try:
         try:
-            rec, parts = _read_chunks(p, p)
+            rec, parts = _read_chunks(p, p, select)
         except Exception as exc:
             m = _TRUNCATED.search(str(exc))
             if not m:
@@ -188,7 +207,7 @@ def read_recording(path: str | os.PathLike) -> Recording:
             fd, tmp = tempfile.mkstemp(suffix=".rrd")
             with os.fdopen(fd, "wb") as out, open(p, "rb") as src:
                 out.write(src.read(cut))
-            rec, parts = _read_chunks(Path(tmp), p)
+            rec, parts = _read_chunks(Path(tmp), p, select)
             rec.truncated = True
             log.warning("%s ends abruptly (the recorder did not finish it); read up to byte %d", p, cut)
     except RecordingError:
@@ -201,22 +220,33 @@ def read_recording(path: str | os.PathLike) -> Recording:
                 os.unlink(tmp)
             except OSError:
                 pass
-    for entity, comps in parts.items():
-        for name, pieces in comps.items():
-            time_ns = np.concatenate([pc[0] for pc in pieces])
+    joined: dict = {}
+    for entity in list(parts):
+        comps = parts.pop(entity)  # each part freed once joined: the peak is the result plus one entity
+        for name in list(comps):
+            pieces = comps.pop(name)
+            time_ns = _shared(joined, np.concatenate([pc[0] for pc in pieces]))
             steps = [pc[1] for pc in pieces]
-            step = np.concatenate(steps) if all(s is not None for s in steps) else None
-            values = [v for pc in pieces for v in pc[2]]
+            step = _shared(joined, np.concatenate(steps)) if all(s is not None for s in steps) else None
+            blocks = [pc[2] for pc in pieces]
+            widths = {b.shape[1] for b in blocks if isinstance(b, np.ndarray)}
+            if len(widths) == 1 and all(isinstance(b, np.ndarray) for b in blocks):
+                block, values = np.concatenate(blocks), None
+            else:
+                block, values = None, [v for b in blocks for v in (list(b) if isinstance(b, np.ndarray) else b)]
             order = np.argsort(time_ns, kind="stable")
             if not np.all(order[:-1] < order[1:]):
-                values = [values[i] for i in order]
                 time_ns = time_ns[order]
                 step = step[order] if step is not None else None
-            rec.temporal.setdefault(entity, {})[name] = Column(time_ns, step, values)
+                if block is not None:
+                    block = block[order]
+                else:
+                    values = [values[i] for i in order]
+            rec.temporal.setdefault(entity, {})[name] = Column(time_ns, step, values, block)
     return rec
 
 
-def _read_chunks(source: Path, name: Path) -> tuple[Recording, dict]:
+def _read_chunks(source: Path, name: Path, select=None) -> tuple[Recording, dict]:
     from rerun.chunk import RrdReader
 
     with warnings.catch_warnings():
@@ -228,8 +258,9 @@ def _read_chunks(source: Path, name: Path) -> tuple[Recording, dict]:
         entry = recordings[0]
         rec = Recording(name, entry.application_id, entry.recording_id)
         parts: dict[str, dict[str, list]] = {}
+        shared: dict = {}
         for chunk in reader.stream(store=entry):
-            _take_chunk(chunk, rec, parts)
+            _take_chunk(chunk, rec, parts, select, shared)
     return rec, parts
 
 
@@ -258,18 +289,19 @@ def _to_python(array) -> list:
             out.append([_fixed(v.values) if pa.types.is_fixed_size_list(v.values.type)
                         else v.values.to_numpy(zero_copy_only=False) for v in values])
         else:
-            out.append(values.to_numpy(zero_copy_only=False))
+            out.append(np.array(values.to_numpy(zero_copy_only=False)))
     return out
 
 
 def _fixed(values) -> np.ndarray:
     """A fixed_size_list<number>[k] arrow array as an (N, k) numpy array."""
     k = values.type.list_size
-    return np.asarray(values.flatten().to_numpy(zero_copy_only=False)).reshape(len(values), k)
+    return np.array(values.flatten().to_numpy(zero_copy_only=False)).reshape(len(values), k)
 
 
-def _scalars_fast(array) -> list | None:
-    """list<double> with one value a row (the common case) without a per-row Python loop."""
+def _scalars_fast(array) -> np.ndarray | list | None:
+    """list<double> rows without a per-row Python loop: an (N, k) array when every row has k
+    values (the layout's time series), a list of arrays when they differ, None if not numbers."""
     import pyarrow as pa
     import pyarrow.compute as pc
 
@@ -279,13 +311,23 @@ def _scalars_fast(array) -> list | None:
         return None
     lengths = pc.list_value_length(array).to_numpy(zero_copy_only=False)
     flat = array.flatten().to_numpy(zero_copy_only=False).astype(np.float64)
-    if len(lengths) and np.all(lengths == lengths[0]):
-        k = int(lengths[0])
-        return list(flat.reshape(len(lengths), k)) if k else [np.empty(0)] * len(lengths)
+    if len(lengths) and np.all(lengths == lengths[0]) and lengths[0] > 0:
+        return flat.reshape(len(lengths), int(lengths[0]))
     return list(np.split(flat, np.cumsum(lengths)[:-1]))
 
 
-def _take_chunk(chunk, rec: Recording, parts: dict) -> None:
+def _shared(cache: dict, a: np.ndarray) -> np.ndarray:
+    """``a``, or an equal array seen before (kept once; read-only, since it is shared)."""
+    a.flags.writeable = False
+    key = (a.dtype.str, len(a), int(a[0]) if len(a) else 0, int(a[-1]) if len(a) else 0)
+    for seen in cache.get(key, ()):
+        if np.array_equal(seen, a):
+            return seen
+    cache.setdefault(key, []).append(a)
+    return a
+
+
+def _take_chunk(chunk, rec: Recording, parts: dict, select=None, shared: dict | None = None) -> None:
     import pyarrow as pa
 
     batch = chunk.to_record_batch()
@@ -300,11 +342,17 @@ def _take_chunk(chunk, rec: Recording, parts: dict) -> None:
                     row = col[len(col) - 1]
                     comps[f.name] = row.values.to_pylist() if row.is_valid else []
         return
-    time_ns = batch.column(names.index(L.TIMELINE)).cast(pa.int64()).to_numpy(zero_copy_only=False)
-    step = (batch.column(names.index(L.STEP_TIMELINE)).to_numpy(zero_copy_only=False).astype(np.int64)
+    # copies, not views (a view would keep the chunk's whole decoded message alive), shared
+    # between the entities logged with the same indexes (every time series of one batch)
+    time_ns = _shared(shared, np.array(batch.column(names.index(L.TIMELINE)).cast(pa.int64())
+                                       .to_numpy(zero_copy_only=False)))
+    step = (_shared(shared, np.array(batch.column(names.index(L.STEP_TIMELINE)).to_numpy(zero_copy_only=False),
+                                     dtype=np.int64))
             if L.STEP_TIMELINE in names else None)
     for i, f in enumerate(batch.schema):
         if not (f.metadata and f.metadata.get(b"rerun:kind") == b"data"):
+            continue
+        if select is not None and not select(entity, f.name):
             continue
         col = batch.column(i)
         values = _scalars_fast(col)
