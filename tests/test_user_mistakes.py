@@ -1,0 +1,151 @@
+"""A user's mistakes get one clear line and exit status 2 (1 for a failure at run time), never
+a traceback: the invocations issue 14 found, and the ones around them."""
+
+from __future__ import annotations
+
+import os
+import resource
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.timeout(180)
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _env(tmp_path: Path, **extra) -> dict:
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(ROOT), **extra}
+    for name in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME"):
+        (tmp_path / name).mkdir(exist_ok=True)
+        env[name] = str(tmp_path / name)
+    return env
+
+
+def _run(tmp_path, module: str, *args, env=None, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", module, *args], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120, stdin=subprocess.DEVNULL, env=env or _env(tmp_path), **kw)
+
+
+def _one_line(done: subprocess.CompletedProcess, prefix: str, *words: str) -> str:
+    lines = [line for line in done.stderr.splitlines() if line.startswith(prefix)]
+    assert "Traceback" not in done.stderr, done.stderr
+    assert len(lines) == 1, done.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def gain_file(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("gains")
+    done = _run(folder, "tools.cli", "gains", "--out", str(folder / "kis.npz"))
+    assert done.returncode == 0, done.stderr
+    return folder / "kis.npz"
+
+
+@pytest.mark.parametrize("args, words", [
+    (["fly", "--altitude", "-3"], ["sitl-tools fly:", "waypoint altitude -3 m outside 0..1000 m"]),
+    (["plot", "FIXTURE.rrd", "--out", "/proc/figs"], ["sitl-tools plot:", "/proc/figs"]),
+    (["gains", "--out", "/proc/x.npz"], ["sitl-tools gains:", "/proc/x.npz"]),
+    (["header", "GAINS", "--out", "/proc/x.h"], ["sitl-tools header:", "/proc/x.h"]),
+])
+def test_the_tracebacks_issue_14_found_are_one_line_and_exit_2(tmp_path, gain_file, args, words):
+    if "FIXTURE.rrd" in args:
+        rec = tmp_path / "line.rrd"
+        assert _run(tmp_path, "tools.cli", "fly", "--pattern", "line", "--size", "2", "--record", str(rec)).returncode == 0
+        args = [str(rec) if a == "FIXTURE.rrd" else a for a in args]
+    args = [str(gain_file) if a == "GAINS" else a for a in args]
+    done = _run(tmp_path, "tools.cli", *args)
+    assert done.returncode == 2, done.stderr
+    _one_line(done, "sitl-tools ", *words)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--transport", "dsp", "--flavour", "px4", "--duration", "1"], ["--flavour px4 is only for --transport mavlink"]),
+    (["--port", "pty", "--duration", "1"], ["--port is only for --transport dsp"]),
+    (["--heading", "abc"], ["argument --heading: 'abc' is not a number"]),
+    (["--transport", "none", "--rerun", "--duration", "1"], ["--rerun: no display"]),
+])
+def test_sitl_mistakes_are_one_line_and_exit_2(tmp_path, args, words):
+    env = _env(tmp_path)
+    env.pop("DISPLAY", None)
+    env.pop("WAYLAND_DISPLAY", None)
+    done = _run(tmp_path, "sitl.runtime.cli", *args, env=env)
+    assert done.returncode == 2, done.stderr
+    line = _one_line(done, "sitl", *words)
+    assert "_finite" not in line
+
+
+def test_a_viewer_that_is_not_there_is_refused_at_once(tmp_path):
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    from sitl.runtime.participant import UserError
+    from sitl.runtime.recording import Recorder
+
+    t0 = time.monotonic()
+    with pytest.raises(UserError, match=rf"--rerun-connect 127.0.0.1:{port}: no Rerun viewer answers there"):
+        Recorder(connect=f"127.0.0.1:{port}")
+    assert time.monotonic() - t0 < 5.0  # bounded (0.5 s probe), not the gRPC client's retries
+    done = _run(tmp_path, "sitl.runtime.cli", "--transport", "none", "--rerun-connect", f"127.0.0.1:{port}",
+                "--duration", "1")
+    assert done.returncode == 2
+    _one_line(done, "sitl:", "no Rerun viewer answers there")
+
+
+def test_a_recording_that_fails_mid_run_exits_1_in_one_line(tmp_path):
+    limit = 300_000  # bytes a file may grow to: the recording fails like a full disk
+
+    def small_files():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    done = subprocess.run([sys.executable, "-m", "sitl.runtime.cli", "--transport", "none", "--speedup", "0",
+                           "--duration", "600", "--record", str(tmp_path / "big.rrd")], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL, env=_env(tmp_path),
+                          preexec_fn=small_files)
+    assert done.returncode == 1, done.stderr
+    assert "Traceback" not in done.stderr
+    assert "sitl: the recording failed:" in done.stderr
+    assert "stopped (recording failed:" in done.stderr  # the run stopped: nobody flies unrecorded
+
+
+def test_the_bridge_says_so_when_the_simulator_goes_away(tmp_path):
+    env = _env(tmp_path)
+    sim = subprocess.Popen([sys.executable, "-m", "sitl.runtime.cli", "--transport", "dsp", "--port", "pty"],
+                           cwd=tmp_path, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                           stderr=subprocess.DEVNULL, text=True)
+    try:
+        first = sim.stdout.readline()
+        assert first.startswith("DSP pseudo-terminal: "), first
+        path = first.split(": ", 1)[1].strip()
+        bridge = subprocess.Popen([sys.executable, "-m", "tools.cli", "bridge", "--port", path, "--state-every", "0"],
+                                  cwd=tmp_path, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True)
+        bridge.stdin.write("ping 1\n")
+        bridge.stdin.flush()
+        assert bridge.stdout.readline().startswith("ack PING")  # the link works
+        sim.send_signal(signal.SIGTERM)
+        assert sim.wait(timeout=30) == 0
+        out, err = bridge.communicate("ping 2\nping 3\n", timeout=60)
+    finally:
+        for p in (sim,):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert bridge.returncode == 1, err
+    assert "Traceback" not in err
+    assert "link closed" in err or "the link closed" in err
+
+
+def test_help_texts_carry_no_rest_markup(tmp_path):
+    for sub in ("gains", "header", "identify", "experiment", "linearize", "validate-linear", "bridge", "plot"):
+        done = _run(tmp_path, "tools.cli", sub, "--help")
+        assert done.returncode == 0, (sub, done.stderr)
+        for markup in (":class:", ":func:", ":mod:", ":meth:", "``"):
+            assert markup not in done.stdout, (sub, markup)
