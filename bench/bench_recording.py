@@ -11,6 +11,10 @@
    last after_step) per step, mean / p99 / max, and missed deadlines.
 3. File size per simulated hour, extrapolated linearly from the lockstep
    recording (and from the paced one, before and after the compaction at close).
+4. Memory over ``--hours`` simulated hours recorded in lockstep: the process's
+   RSS sampled every simulated quarter hour, its growth per hour after the first;
+   then ``sitl-tools plot`` of that recording: its peak RSS and wall time.
+5. The budgets (issue 14) beside the numbers measured.
 """
 
 from __future__ import annotations
@@ -20,7 +24,11 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
+import json
 import math
+import resource
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -96,13 +104,37 @@ class _Timed:
         return recorder
 
 
-def _run(duration_s, speedup, recorder=None):
+class RssSampler(Participant):
+    """The process's resident set size (MiB) every ``every_s`` simulated seconds."""
+
+    name = "rss"
+
+    def __init__(self, every_s: float = 900.0) -> None:
+        self.every_s = every_s
+        self.samples: list[tuple[float, float]] = []
+        self._page = os.sysconf("SC_PAGE_SIZE")
+
+    def after_step(self, sim, events):
+        t = sim.vehicle.time_s
+        if not self.samples or t - self.samples[-1][0] >= self.every_s:
+            with open("/proc/self/statm") as f:
+                self.samples.append((t, int(f.read().split()[1]) * self._page / 2**20))
+
+    def growth_mib_per_h(self) -> float:
+        """RSS growth per simulated hour from the end of the first hour (start-up and warm-up excluded)."""
+        late = [(t, r) for t, r in self.samples if t >= 3600.0]
+        if len(late) < 2:
+            return math.nan
+        return (late[-1][1] - late[0][1]) / ((late[-1][0] - late[0][0]) / 3600.0)
+
+
+def _run(duration_s, speedup, recorder=None, extra=()):
     config = load_config(None)
     vehicle = build_vehicle(config, home=Home(37.4106, -6.0023, 0.0))
     first = StepTimer()
     last = StepTimer()
     last.first = first
-    parts = [first, Laps()] + ([recorder] if recorder is not None else []) + [last]
+    parts = [first, Laps(), *extra] + ([recorder] if recorder is not None else []) + [last]
     sim = Simulation(vehicle, make_clock(config.period_s, speedup), parts, duration_s=duration_s)
     t0, c0 = time.perf_counter(), time.process_time()
     report = sim.run()
@@ -117,7 +149,15 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=10.0, help="simulated minutes in lockstep (default 10)")
     ap.add_argument("--paced-seconds", type=float, default=15.0, help="wall seconds at speed-up 1 (default 15)")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--hours", type=float, default=8.0, help="simulated hours of the memory run (default 8)")
+    ap.add_argument("--memory-run", metavar="FILE.rrd|none", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.memory_run:  # one memory run in this (fresh) process: print its RSS samples
+        sampler = RssSampler()
+        recorder = None if args.memory_run == "none" else Recorder(args.memory_run)
+        _run(args.hours * 3600, 0.0, recorder, extra=[sampler])
+        print(json.dumps(sampler.samples))
+        return
     tmp = Path(tempfile.mkdtemp(prefix="bench-rec-"))
     os.environ.setdefault("XDG_CONFIG_HOME", str(tmp / "xdg-config"))
     os.environ.setdefault("XDG_DATA_HOME", str(tmp / "xdg-data"))
@@ -171,6 +211,36 @@ def main() -> None:
     print(f"   1 s batches (as paced at speed-up 1): {small_raw / 1e6 * per_h:.1f} MB/h as written, "
           f"{small_compact / 1e6 * per_h:.1f} MB/h after the compaction at close "
           f"(which took {compact_s:.2f} s for {args.minutes:g} min)")
+
+    print(f"\n4. memory over {args.hours:g} simulated hours, lockstep, RSS every simulated 15 min "
+          f"(each run in a fresh process)")
+    rss = {}
+    for label, flag in (("without recorder", "none"), ("with recorder", str(tmp / "long.rrd"))):
+        done = subprocess.run([sys.executable, __file__, "--memory-run", flag, "--hours", str(args.hours)],
+                              capture_output=True, text=True, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+        samples = json.loads(done.stdout.strip().splitlines()[-1])
+        sampler = rss[label] = RssSampler()
+        sampler.samples = [tuple(x) for x in samples]
+        print(f"   {label:17s} RSS {sampler.samples[0][1]:6.1f} -> {sampler.samples[-1][1]:6.1f} MiB, "
+              f"growth after the first hour {sampler.growth_mib_per_h():+5.2f} MiB/h")
+    long_mb = (tmp / "long.rrd").stat().st_size / 1e6
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "tools.cli", "plot", str(tmp / "long.rrd"), "--out",
+                           str(tmp / "long_plots")], capture_output=True, text=True,
+                          env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    plot_s = time.perf_counter() - t0
+    plot_peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**10
+    print(f"   sitl-tools plot of that {long_mb:.0f} MB recording: exit {done.returncode}, peak RSS "
+          f"{plot_peak:.0f} MiB, {plot_s:.1f} s wall")
+
+    print("\n5. budgets (issue 14)")
+    step_share = 100 * t["after_step"] / base
+    print(f"   recording on the lockstep step path: {step_share:.1f} % of a step (after_step; budget < 25 %); "
+          f"all threads, CPU: {100 * (cpu - base_cpu) / base_cpu:.1f} %")
+    print(f"   paced file: {small_compact / 1e6 * per_h:.1f} MB per simulated hour (budget < 50)")
+    print(f"   RSS growth recorded: {rss['with recorder'].growth_mib_per_h():+.2f} MiB/h "
+          f"(without: {rss['without recorder'].growth_mib_per_h():+.2f}; budget: flat)")
+    print(f"   plot of {args.hours:g} h: {plot_peak:.0f} MiB (budget < 1024)")
 
 
 if __name__ == "__main__":

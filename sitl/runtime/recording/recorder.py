@@ -2,9 +2,10 @@
 
 The step path stays cheap: ``after_step`` appends one tuple of references
 (the airframe's outputs, inputs and reference tuples and what the vehicle
-says of itself: buffer fill and capacity, the flow-control flag, phase,
-hover, armed, saturated) to a list -- about 1.2 us, most of it the airframe
-building its tuples -- and turns the step's events, usually none, into text
+says of itself: buffer fill, its configuration (so the capacity of that
+step), the flow-control flag, phase, hover, armed, saturated) to a list --
+a few microseconds, most of it the airframe building its tuples and the
+vehicle's properties -- and turns the step's events, usually none, into text
 rows. Nothing is copied from the vehicle at start: a setting retuned in
 flight (buffer capacity, tolerances) is recorded as the vehicle has it. Every batch (in
 lockstep every :attr:`Recorder.lockstep_batch` steps, and in any mode at least
@@ -23,6 +24,15 @@ unwinds through ``Simulation.run``). A recording made of many
 small batches (paced runs flush every second) is compacted when closed into
 large chunks, atomically; if the process dies first, the file as written
 holds everything up to the last flush and is still readable.
+
+Failures: a viewer that cannot be there is refused when the recorder is made
+(``--rerun`` without a display, ``--rerun-connect`` to an address where
+nothing answers within half a second) with a
+:class:`~sitl.runtime.participant.UserError`; a viewer that falls behind or
+goes away later costs one warning and at most a quarter second per flush of
+the writer thread, never the loop's pace. A sink that breaks (the file: disk
+full) fails the recording: one line in the log, :attr:`Recorder.error` set,
+and the run is stopped (it asked for a recording); ``sitl`` then exits 1.
 
 Transports and tools add their own events with :meth:`Recorder.log_event`
 and :meth:`Recorder.log_error` through ``sim.recorder`` (the
@@ -174,6 +184,7 @@ class Recorder(Participant):
         self._batch_limit = self.lockstep_batch
         self._period_ns = 50 * _NS_PER_MS
         self._period_ms = 50
+        self._clock_mask = 0
         self._trail_last = None
         self._last_stream_flush = 0.0
         self.frame: L.SceneFrame | None = None
@@ -194,6 +205,7 @@ class Recorder(Participant):
         self._period_ms = v.period_ms
         lockstep = getattr(sim.clock, "speedup", 0.0) == 0
         self._batch_limit = self.lockstep_batch if lockstep else 1 << 30
+        self._clock_mask = 31 if lockstep else 0  # lockstep reads the wall clock every 32nd step only
         self._extent = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, v.takeoff_height_mm / 1e3]])
         self.frame = L.SceneFrame.around(self._extent)
         self._sim = sim
@@ -249,7 +261,8 @@ class Recorder(Participant):
     def _record_row(self, v) -> None:
         # references only (tuples are immutable); what the vehicle says, converted in the writer
         af = v.airframe
-        self._rows.append((v.steps, af.outputs(), af.inputs(), af.reference(), af.mode, v.queued, v.capacity,
+        # (the vehicle's config is immutable and replaced on a retune: that step's capacity is in it)
+        self._rows.append((v.steps, af.outputs(), af.inputs(), af.reference(), af.mode, v.queued, v.config,
                            v.may_send, v.phase, v.hover, v.armed, af.saturated))
 
     def after_step(self, sim, events) -> None:
@@ -261,7 +274,8 @@ class Recorder(Participant):
             self._target(v)
         if self._pending:
             self._take_pending(v)
-        if len(self._rows) >= self._batch_limit or time.monotonic() >= self._next_flush:
+        n = len(self._rows)
+        if n >= self._batch_limit or (not n & self._clock_mask and time.monotonic() >= self._next_flush):
             self._flush()
 
     def _flush(self, final: bool = False) -> None:
@@ -364,8 +378,9 @@ class Recorder(Participant):
         n = len(rows)
         if n:
             # one transposition in C, then one array per group (no per-row Python loop)
-            (steps_t, out_t, inp_t, ref_t, mode_t, queued_t, capacity_t, may_send_t, phase_t, hover_t, armed_t,
+            (steps_t, out_t, inp_t, ref_t, mode_t, queued_t, config_t, may_send_t, phase_t, hover_t, armed_t,
              sat_t) = zip(*rows)
+            capacity_t = [c.buffer_capacity for c in config_t]
             steps = np.array(steps_t, dtype=np.int64)
             time_ns = steps * self._period_ns
             out = np.array(out_t, dtype=np.float64)
