@@ -9,7 +9,7 @@ import struct
 
 import pytest
 
-from mavlink_support import HOME, NAN, geo, item, model_xy, speed, waypoint
+from mavlink_support import HOME, NAN, Harness, geo, item, model_xy, speed, waypoint
 
 from protocol.mavlink import endpoints as ep
 from protocol.mavlink.codec import Decoder, Encoder
@@ -19,7 +19,6 @@ from protocol.mavlink.flavour import ARDUPILOT, FLAVOURS, GENERIC, PX4, Mode
 from protocol.mavlink.mission import MissionItem, MissionService
 from protocol.mavlink.params import make_param_table
 from protocol.mavlink.streams import DEFAULT_RATES_HZ, StreamScheduler
-from protocol.mavlink.vehicle_link import VehicleLink
 from sitl.runtime.config import Config
 from sitl.runtime.participant import UserError
 from sitl.core.events import WaypointAccepted
@@ -30,117 +29,6 @@ from pymavlink import mavutil
 
 A, D, TR, U, F = (mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED, mav.MAV_RESULT_TEMPORARILY_REJECTED,
                   mav.MAV_RESULT_UNSUPPORTED, mav.MAV_RESULT_FAILED)
-
-
-# -- harness ----------------------------------------------------------------------------------
-class Harness:
-    """A vehicle and its link in lockstep; a ground station that talks to it in bytes."""
-
-    def __init__(self, flavour: str = "px4", config: Config | None = None, peer="gcs", speedup: float = 1.0) -> None:
-        self.config = config or Config()
-        self.speedup = speedup  # wall seconds per step = period / speedup: the link's clock, injected
-        self.vehicle = build_vehicle(self.config, home=HOME)
-        self.link = VehicleLink(self.vehicle, FLAVOURS[flavour], now=0.0)
-        self.flavour = FLAVOURS[flavour]
-        self.now = 0.0
-        self.peer = peer
-        self.gcs = mav.MAVLink(None, srcSystem=255, srcComponent=190)
-        self.encoder = Encoder(1)
-        self.decoder = Decoder()
-        self.inbox: list = []
-        self.other: list = []  # what went to other peers
-        self.loss = 0.0  # fraction of the messages lost each way (seeded: reproducible)
-        self.loss_rng = random.Random(11)
-        self.lost = [0, 0]  # to the vehicle, to the ground station
-        self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-
-    def send(self, msg, peer=None) -> None:
-        frame = msg.pack(self.gcs)
-        self.gcs.seq = (self.gcs.seq + 1) % 256
-        if self.loss and self.loss_rng.random() < self.loss:
-            self.lost[0] += 1
-        else:
-            for m in Decoder().datagram(frame):
-                self.link.receive(peer or self.peer, m, self.now)
-        self.collect()
-
-    def collect(self) -> None:
-        for peer, msg in self.link.take_output():
-            if peer is None or peer == self.peer:
-                if self.loss and self.loss_rng.random() < self.loss:
-                    self.lost[1] += 1
-                    continue
-                self.inbox.extend(self.decoder.datagram(self.encoder.encode(msg)))
-            else:
-                self.other.append((peer, msg))
-
-    def step(self, n: int = 1) -> None:
-        for _ in range(n):
-            self.link.before_step(self.now)
-            self.vehicle.step()
-            self.link.after_step(self.vehicle.take_events(), self.now)
-            self.now += self.vehicle.period_ms / 1000.0 / self.speedup
-            self.collect()
-
-    def run_wall(self, seconds: float) -> list:
-        """Step for ``seconds`` of the injected wall clock; every message that came meanwhile."""
-        self.inbox.clear()
-        end = self.now + seconds
-        while self.now < end - 1e-9:
-            self.step()
-        out, self.inbox = self.inbox, []
-        return out
-
-    def run_until(self, cond, max_steps: int = 20000) -> int:
-        for i in range(max_steps):
-            if cond():
-                return i
-            self.step()
-        raise AssertionError("condition not reached")
-
-    def take(self, kind: str) -> list:
-        out = [m for m in self.inbox if m.get_type() == kind]
-        self.inbox = [m for m in self.inbox if m.get_type() != kind]
-        return out
-
-    def command(self, command: int, *params, confirmation: int = 0) -> int:
-        p = list(params) + [0.0] * (7 - len(params))
-        self.send(mav.MAVLink_command_long_message(1, 1, command, confirmation, *p))
-        acks = [m for m in self.take("COMMAND_ACK") if m.command == command]
-        assert len(acks) == 1, acks
-        assert (acks[0].target_system, acks[0].target_component) == (255, 190)
-        return acks[0].result
-
-    def mode(self, name: str) -> int:
-        if self.flavour is ARDUPILOT:
-            from protocol.mavlink.flavour import COPTER_MODES
-            return self.command(mav.MAV_CMD_DO_SET_MODE, 1, COPTER_MODES[name])
-        base, main, sub = mavutil.px4_map[name]
-        return self.command(mav.MAV_CMD_DO_SET_MODE, base, main, sub)
-
-    def upload(self, items) -> int:
-        self.send(mav.MAVLink_mission_count_message(1, 1, len(items), 0))
-        for _ in range(len(items) + 1):
-            acks = self.take("MISSION_ACK")
-            if acks:
-                return acks[-1].type
-            requests = self.take("MISSION_REQUEST_INT")
-            assert requests, "no request"
-            self.send(items[requests[-1].seq])
-        acks = self.take("MISSION_ACK")
-        return acks[-1].type
-
-    def takeoff_to_hold(self) -> None:
-        assert self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == A
-        if self.flavour is ARDUPILOT:
-            assert self.mode("GUIDED") == A
-            assert self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 3.0) == A
-        else:
-            assert self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == A
-        self.run_until(lambda: self.vehicle.phase is FlightPhase.FLYING, 2000)
-
-    def reached(self) -> list[int]:
-        return [m.seq for m in self.take("MISSION_ITEM_REACHED")]
 
 
 def pack(msg, system=255, component=190, seq=0) -> bytes:

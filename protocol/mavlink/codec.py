@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 from .dialect import mavlink
 
-__all__ = ["Decoder", "DecodeStats", "Encoder", "MAX_STREAM_BUFFER"]
+__all__ = ["Decoder", "DecodeStats", "Encoder", "MAX_STREAM_BUFFER", "fits_the_wire"]
 
 MAX_STREAM_BUFFER = 4096
 """A stream's unparsed bytes are bounded (a MAVLink 2 frame is at most 280 bytes)."""
@@ -104,3 +104,29 @@ class Encoder:
         mav.seq = (mav.seq + 1) & 0xFF
         self.messages += 1
         return bytes(frame)
+
+
+_INT_RANGES = {"int8_t": (-2**7, 2**7 - 1), "uint8_t": (0, 2**8 - 1), "int16_t": (-2**15, 2**15 - 1),
+               "uint16_t": (0, 2**16 - 1), "int32_t": (-2**31, 2**31 - 1), "uint32_t": (0, 2**32 - 1),
+               "int64_t": (-2**63, 2**63 - 1), "uint64_t": (0, 2**64 - 1)}
+_INT_FIELDS: dict[type, tuple[tuple[str, int, int], ...]] = {}
+
+
+def fits_the_wire(msg) -> bool:
+    """Whether every integer field of ``msg`` is an int within its wire type's range.
+
+    Always true of a decoded message; a message built in Python (a test, a
+    tool in the same process) may carry anything, and is then not valid MAVLink.
+    """
+    cls = type(msg)
+    checks = _INT_FIELDS.get(cls)
+    if checks is None:
+        types = dict(zip(cls.fieldnames, cls.fieldtypes))
+        lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+        checks = _INT_FIELDS[cls] = tuple((name, *_INT_RANGES[kind]) for name, kind in types.items()
+                                          if kind in _INT_RANGES and not lengths.get(name))
+    for name, lo, hi in checks:
+        value = getattr(msg, name, None)
+        if not isinstance(value, int) or not lo <= value <= hi:
+            return False
+    return True

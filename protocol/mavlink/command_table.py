@@ -32,7 +32,14 @@ if TYPE_CHECKING:
     from .peers import PeerState
     from .vehicle_link import VehicleLink
 
-__all__ = ["CommandContext", "Handler", "COMMAND_HANDLERS"]
+__all__ = ["CommandContext", "Handler", "COMMAND_HANDLERS", "MAX_MESSAGE_ID", "MAX_INTERVAL_US"]
+
+MAX_MESSAGE_ID = (1 << 24) - 1
+"""MAVLink 2 message ids are 24-bit."""
+MAX_INTERVAL_MESSAGE_ID = 0xFFFF
+"""MESSAGE_INTERVAL carries the id as uint16."""
+MAX_INTERVAL_US = 2**31 - 1
+"""MESSAGE_INTERVAL carries the interval as int32 microseconds."""
 
 
 @dataclass
@@ -158,9 +165,15 @@ def _protocol_version(link: "VehicleLink", ctx: CommandContext) -> int:
     return ACCEPTED
 
 
+def _message_id(value: float, limit: int = MAX_MESSAGE_ID) -> int:
+    """A message id parameter as an int, refused (DENIED) unless an integer in 0..``limit``."""
+    if not (math.isfinite(value) and value == int(value) and 0 <= value <= limit):
+        raise Refused(DENIED, f"message id {value!r} is not an integer in 0..{limit}")
+    return int(value)
+
+
 def _request_message(link: "VehicleLink", ctx: CommandContext) -> int:
-    msg_id = ctx.p(1)
-    msg = link.requested_message(int(msg_id)) if math.isfinite(msg_id) else None
+    msg = link.requested_message(_message_id(ctx.p(1)))
     if msg is None:
         return UNSUPPORTED
     ctx.replies.append((None if ctx.p(7) == 2.0 else ctx.peer, msg))
@@ -168,18 +181,16 @@ def _request_message(link: "VehicleLink", ctx: CommandContext) -> int:
 
 
 def _set_message_interval(link: "VehicleLink", ctx: CommandContext) -> int:
-    msg_id, interval = ctx.p(1), ctx.p(2)
-    if not (math.isfinite(msg_id) and math.isfinite(interval)) or interval < -1:
-        raise Refused(DENIED, f"message interval {msg_id!r}/{interval!r} invalid")
-    if int(msg_id) == mav.MAVLINK_MSG_ID_HEARTBEAT:
+    msg_id, interval = _message_id(ctx.p(1), MAX_INTERVAL_MESSAGE_ID), ctx.p(2)
+    if not (math.isfinite(interval) and (interval in (-1.0, 0.0) or 0 < interval <= MAX_INTERVAL_US)):
+        raise Refused(DENIED, f"message interval {interval!r} us is not -1, 0 or in (0, {MAX_INTERVAL_US}]")
+    if msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT:
         raise Refused(DENIED, "HEARTBEAT is always 1 Hz")
-    return ACCEPTED if ctx.state.streams.set_interval(int(msg_id), interval, ctx.now) else UNSUPPORTED
+    return ACCEPTED if ctx.state.streams.set_interval(msg_id, interval, ctx.now) else UNSUPPORTED
 
 
 def _get_message_interval(link: "VehicleLink", ctx: CommandContext) -> int:
-    if not math.isfinite(ctx.p(1)):
-        raise Refused(DENIED, "message id is not a number")
-    msg_id = int(ctx.p(1))
+    msg_id = _message_id(ctx.p(1), MAX_INTERVAL_MESSAGE_ID)
     ctx.replies.append((ctx.peer, mav.MAVLink_message_interval_message(msg_id, ctx.state.streams.interval_us(msg_id))))
     return ACCEPTED
 

@@ -201,7 +201,9 @@ class TelemetryBuilder:
         builder = BUILDERS.get(msg_id)
         if builder is None:
             return None
-        return builder(self, snap if snap is not None else self.snapshot())
+        if snap is None:
+            snap = self.snapshot()
+        return builder(self, snap)
 
     @staticmethod
     def statustext(severity: int, text: str):

@@ -70,6 +70,9 @@ class MavlinkTransport(Participant):
         self._sim: Host | None = None
         self._encoders: dict[object, Encoder] = {}
         self._service_pending = threading.Event()
+        self.encode_failures = 0
+        """Messages the link produced that could not be packed: logged once per type, counted, not sent."""
+        self._failed_types: set[str] = set()
 
     @property
     def stats(self) -> IoStats:
@@ -153,11 +156,24 @@ class MavlinkTransport(Participant):
                 encoder = self._encoders.get(target)
                 if encoder is None:
                     encoder = self._encoders[target] = Encoder(self.link.system_id)
-                frames.setdefault(target, []).append(encoder.encode(msg))
+                try:
+                    frame = encoder.encode(msg)
+                except Exception:  # a field out of its wire range: this message is lost, the vehicle flies on
+                    self._encode_failed(msg)
+                    continue
+                frames.setdefault(target, []).append(frame)
         for peer in [p for p in self._encoders if p not in peers]:
             del self._encoders[peer]
         if frames:
             self.io.send(frames)
+
+
+    def _encode_failed(self, msg) -> None:
+        self.encode_failures += 1
+        kind = msg.get_type()
+        if kind not in self._failed_types:
+            self._failed_types.add(kind)
+            log.exception("MAVLink %s could not be packed (%s); dropped (logged once per message type)", kind, msg)
 
 
 def _level(msg) -> str:

@@ -30,6 +30,7 @@ from sitl.core.vehicle import FlightPhase, Vehicle
 
 from . import commands as cmds
 from . import ftp
+from .codec import fits_the_wire
 from .command_table import COMMAND_HANDLERS, CommandContext
 from .commands import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Refused
 from .dialect import MAV_COMP_ID_AUTOPILOT1, MAVLINK_MSG_ID_PROTOCOL_VERSION, ProtocolVersion
@@ -79,6 +80,9 @@ class VehicleLink:
         self._next_expiry = now + 1.0
         self.received = 0
         self.ignored = 0
+        self.errors = 0
+        """Messages whose handling failed inside the vehicle (a bug: logged, counted, the peer unanswered)."""
+        self._failed_builds: set[int] = set()
 
     @property
     def mode(self) -> Mode:
@@ -123,9 +127,13 @@ class VehicleLink:
         handler = self.MESSAGE_HANDLERS.get(kind)
         if handler is None:
             return
+        if not fits_the_wire(msg):  # only possible for a message built in Python, never one decoded
+            self.ignored += 1
+            return
         try:
             handler(self, peer, state, msg, now)
         except Exception:  # a bug must not take the simulator down; the peer sees no answer
+            self.errors += 1
             log.exception("MAVLink %s from %s failed", kind, peer)
         self._flight_notices()
 
@@ -144,6 +152,7 @@ class VehicleLink:
             self._text(mav.MAV_SEVERITY_WARNING, exc.reason, peer)
             ctx.replies.clear()
         except Exception:
+            self.errors += 1
             log.exception("MAVLink command %d failed", cmd.command)
             result = FAILED
             ctx.replies.clear()
@@ -289,7 +298,7 @@ class VehicleLink:
             if not due:
                 continue
             if snap is None:
-                snap = self.telemetry.snapshot()
+                snap = self._snapshot()
             for msg_id in due:
                 msg = self._build(msg_id, snap)
                 if msg is not None:
@@ -307,10 +316,31 @@ class VehicleLink:
             elif isinstance(notice, Text):
                 self._text(notice.severity, notice.text)
 
+    def _snapshot(self):
+        try:
+            return self.telemetry.snapshot()
+        except Exception:  # a state no message can carry (NaN from a diverged model): no telemetry, no crash
+            self._build_failed(-1)
+            return None
+
     def _build(self, msg_id: int, snap):
-        """The message ``msg_id`` now (``snap``: this step's snapshot, taken if None and needed)."""
-        if msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT:
-            return self.telemetry.heartbeat(self.mode)
-        if msg_id == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
-            return self._mission_current()
-        return self.telemetry.build(msg_id, snap)
+        """The message ``msg_id`` now (``snap``: this step's snapshot, taken if None and needed).
+
+        None if the vehicle has no such message or its state cannot be put
+        into it (logged once per message, counted in :attr:`errors`).
+        """
+        try:
+            if msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT:
+                return self.telemetry.heartbeat(self.mode)
+            if msg_id == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
+                return self._mission_current()
+            return self.telemetry.build(msg_id, snap)
+        except Exception:
+            self._build_failed(msg_id)
+            return None
+
+    def _build_failed(self, msg_id: int) -> None:
+        self.errors += 1
+        if msg_id not in self._failed_builds:
+            self._failed_builds.add(msg_id)
+            log.exception("MAVLink telemetry %s could not be built", "snapshot" if msg_id < 0 else msg_id)
