@@ -156,6 +156,7 @@ class Harness:
         self.loss = 0.0  # fraction of the messages lost each way (seeded: reproducible)
         self.loss_rng = random.Random(11)
         self.lost = [0, 0]  # to the vehicle, to the ground station
+        self.last_heartbeat = 0.0
         self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
 
     def send(self, msg, peer=None) -> None:
@@ -180,6 +181,9 @@ class Harness:
 
     def step(self, n: int = 1) -> None:
         for _ in range(n):
+            if self.now - self.last_heartbeat >= 1.0:  # a ground station's 1 Hz heartbeat keeps its streams
+                self.last_heartbeat = self.now
+                self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
             self.link.before_step(self.now)
             self.vehicle.step()
             self.link.after_step(self.vehicle.take_events(), self.now)
@@ -258,6 +262,7 @@ class Gcs:
         self.mav = self.conn.mav
         self.target_system = 1
         self.backlog = []
+        self._last_heartbeat = 0.0
 
     @classmethod
     def listening(cls, **kw) -> "Gcs":
@@ -277,7 +282,13 @@ class Gcs:
         self.collect(seconds)
 
     def heartbeat(self) -> None:
+        self._last_heartbeat = time.monotonic()
         self.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    def _keep_alive(self) -> None:
+        """The 1 Hz heartbeat of a ground station (the vehicle streams only to peers it hears)."""
+        if time.monotonic() - self._last_heartbeat >= 1.0:
+            self.heartbeat()
 
     def connect(self, timeout: float = 10.0):
         """Say hello and wait for the vehicle's heartbeat."""
@@ -303,6 +314,7 @@ class Gcs:
             left = deadline - time.monotonic()
             if left <= 0:
                 return None
+            self._keep_alive()
             msg = self.conn.recv_match(blocking=True, timeout=min(left, 0.2))
             if msg is None or msg.get_type() == "BAD_DATA":
                 continue
@@ -316,6 +328,7 @@ class Gcs:
         out = []
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
+            self._keep_alive()
             msg = self.conn.recv_match(blocking=True, timeout=0.1)
             if msg is not None and msg.get_type() != "BAD_DATA":
                 out.append(msg)

@@ -97,10 +97,18 @@ class Encoder:
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.messages = 0
 
-    def encode(self, msg) -> bytes:
-        """The MAVLink 2 frame of ``msg`` (advances this peer's sequence number)."""
+    def encode(self, msg, mavlink1: bool = False) -> bytes:
+        """The frame of ``msg`` (advances this peer's sequence number): MAVLink 2, or 1 for a MAVLink 1 peer.
+
+        A message MAVLink 1 cannot carry (id above 255) encodes to ``b""`` for a MAVLink 1 peer.
+        """
         mav = self._mav
-        frame = msg.pack(mav)
+        if mavlink1:
+            if msg.id > 255:
+                return b""
+            frame = msg.pack(mav, force_mavlink1=True)
+        else:
+            frame = msg.pack(mav)
         mav.seq = (mav.seq + 1) & 0xFF
         self.messages += 1
         return bytes(frame)

@@ -19,7 +19,7 @@ from .endpoints import Endpoint
 
 __all__ = ["Peer", "Received", "Connected", "Gone", "InboxItem", "IoStats", "EndpointChannel", "StreamChannel",
            "resolve", "MAX_DATAGRAM", "MAX_BACKLOG", "MAX_INBOX", "RECV_BATCH", "RECONNECT_INTERVAL_S",
-           "CONNECT_TIMEOUT_S"]
+           "CONNECT_TIMEOUT_S", "TCP_BACKLOG", "MAX_TCP_PEERS", "local_address_towards"]
 
 MAX_DATAGRAM = 1400
 """Frames for one UDP peer are bundled into datagrams of at most this many bytes."""
@@ -31,6 +31,10 @@ RECV_BATCH = 256
 """Datagrams read from one socket before the IO thread looks at the others."""
 RECONNECT_INTERVAL_S = 1.0
 CONNECT_TIMEOUT_S = 3.0
+TCP_BACKLOG = 128
+"""Connections a ``tcpin:`` endpoint queues before accepting them (all pending are accepted each loop)."""
+MAX_TCP_PEERS = 16
+"""TCP ground stations connected at once; a further connection is closed at once, with one log line per burst."""
 """A ``tcp:`` connect not completed after this long is abandoned and retried."""
 
 
@@ -88,6 +92,7 @@ class IoStats:
     bytes_out: int = 0
     datagrams_out: int = 0
     dropped_out: int = 0
+    refused_connections: int = 0
 
 
 class EndpointChannel:
@@ -101,6 +106,7 @@ class EndpointChannel:
         self.next_connect = 0.0
         self.connecting: socket.socket | None = None
         self.connect_deadline = 0.0
+        self.refusing = False  # a burst of connections beyond MAX_TCP_PEERS is being refused (logged once)
         self.warned = False  # the first failure to connect is logged as a warning, the retries are not
 
     def read_datagrams(self, stats: "IoStats", put: Callable[["InboxItem"], None]) -> bool:
@@ -165,3 +171,17 @@ def resolve(host: str, port: int, kind: int) -> tuple[int, tuple]:
     infos.sort(key=lambda info: info[0] != socket.AF_INET)  # IPv4 first, as ground stations expect
     family, _, _, _, addr = infos[0]
     return family, addr
+
+
+def local_address_towards(family: int, addr: tuple) -> str:
+    """The local address of the interface that reaches ``addr`` (127.0.0.1 for a loopback target).
+
+    A ``udp:`` endpoint's socket binds there, so it listens on that
+    interface only -- never on every interface.
+    """
+    probe = socket.socket(family, socket.SOCK_DGRAM)
+    try:
+        probe.connect(addr)  # UDP: only a route lookup, nothing is sent
+        return probe.getsockname()[0]
+    finally:
+        probe.close()

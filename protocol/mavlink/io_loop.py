@@ -32,8 +32,9 @@ from collections.abc import Callable
 from sitl.runtime.participant import UserError
 
 from .endpoints import Endpoint
-from .io_channels import (CONNECT_TIMEOUT_S, MAX_BACKLOG, MAX_INBOX, RECONNECT_INTERVAL_S, Connected,
-                          EndpointChannel, Gone, InboxItem, IoStats, Peer, Received, StreamChannel, resolve)
+from .io_channels import (CONNECT_TIMEOUT_S, MAX_BACKLOG, MAX_INBOX, MAX_TCP_PEERS, RECONNECT_INTERVAL_S,
+                          TCP_BACKLOG, Connected, EndpointChannel, Gone, InboxItem, IoStats, Peer, Received,
+                          StreamChannel, local_address_towards, resolve)
 
 __all__ = ["IoLoop"]
 
@@ -115,7 +116,7 @@ class IoLoop:
                 if spec.kind == "udpin":
                     sock.bind(addr)
                 else:
-                    sock.bind(("0.0.0.0", 0) if family == socket.AF_INET else ("::", 0))
+                    sock.bind((local_address_towards(family, addr), 0))
                 self._selector.register(sock, selectors.EVENT_READ, ("udp", ep))
                 self.bound.append(sock.getsockname()[:2])
                 if spec.kind == "udpout":
@@ -128,7 +129,7 @@ class IoLoop:
                 ep.sock = sock
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                 sock.bind(addr)
-                sock.listen(8)
+                sock.listen(TCP_BACKLOG)
                 sock.setblocking(False)
                 self._selector.register(sock, selectors.EVENT_READ, ("accept", ep))
                 self.bound.append(sock.getsockname()[:2])
@@ -281,11 +282,24 @@ class IoLoop:
                 self._on_input()
 
     def _accept(self, ep: EndpointChannel) -> None:
+        """Accept every pending connection; beyond MAX_TCP_PEERS each is closed at once (logged once per burst)."""
         while True:
             try:
                 sock, addr = ep.sock.accept()
             except (BlockingIOError, InterruptedError):
+                ep.refusing = False
                 return
+            except OSError as exc:  # e.g. EMFILE: out of descriptors; the next loop tries again
+                log.warning("MAVLink %s: accept failed: %s", ep.spec, exc.strerror or exc)
+                return
+            if sum(s.peer.kind == "tcp" for s in self._streams.values()) >= MAX_TCP_PEERS:
+                sock.close()
+                self.stats.refused_connections += 1
+                if not ep.refusing:
+                    ep.refusing = True
+                    log.warning("MAVLink %s: connection from %s:%d refused: %d TCP ground stations connected "
+                                "already (the most)", ep.spec, *addr[:2], MAX_TCP_PEERS)
+                continue
             sock.setblocking(False)
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self._add_stream(StreamChannel(Peer(ep.index, "tcp", next(self._conn_ids)), ep, sock=sock))

@@ -288,8 +288,16 @@ class MissionService:
         up.requested_at = now
         return [self._request(up)]
 
-    def forget_peer(self, peer) -> None:
-        """A peer went away: its download snapshot and any upload of its are dropped."""
+    def busy(self, peer) -> bool:
+        """Whether ``peer`` has an upload in progress."""
+        return self.upload is not None and self.upload.peer == peer
+
+    def forget_peer(self, peer) -> list:
+        """A peer went away: its download snapshot is dropped, its upload cancelled (the MISSION_ACK to send)."""
         self._snapshots.pop(peer, None)
-        if self.upload is not None and self.upload.peer == peer:
-            self._abandon("the ground station went away")
+        up = self.upload
+        if up is None or up.peer != peer:
+            return []
+        self._abandon("the ground station went away")
+        return [(peer, mav.MAVLink_mission_ack_message(up.sysid, up.compid, mav.MAV_MISSION_OPERATION_CANCELLED,
+                                                       MISSION))]

@@ -46,6 +46,34 @@ log = logging.getLogger("sitl.mavlink")
 
 TransportStats = IoStats
 
+SILENT_BUDGET = (10_000, 20_000)
+"""What a heard peer that sends no HEARTBEAT may receive: bytes per second on average, bytes at once.
+
+With its streams stopped after :data:`~protocol.mavlink.peers.STREAM_GRACE_S`, this bounds what any
+request sequence from a silent (possibly spoofed) sender can make the vehicle send it."""
+LIVE_BUDGET = (200_000, 200_000)
+"""The same for a heard peer that sends HEARTBEATs (a ground station: all streams at their fastest fit).
+Frames beyond a budget are dropped, counted in ``MavlinkTransport.budget_drops``; configured peers have none."""
+
+
+class _Budget:
+    """A token bucket of bytes (wall time)."""
+
+    __slots__ = ("tokens", "at")
+
+    def __init__(self, now: float) -> None:
+        self.tokens = float(SILENT_BUDGET[1])
+        self.at = now
+
+    def take(self, size: int, now: float, budget: tuple[int, int]) -> bool:
+        rate, burst = budget
+        self.tokens = min(float(burst), self.tokens + (now - self.at) * rate)
+        self.at = now
+        if size > self.tokens:
+            return False
+        self.tokens -= size
+        return True
+
 _RECORDED_IN = frozenset({"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "MISSION_COUNT", "MISSION_CLEAR_ALL",
                           "MISSION_SET_CURRENT", "PARAM_SET"})
 _RECORDED_OUT = frozenset({"COMMAND_ACK", "MISSION_ACK", "STATUSTEXT", "MISSION_ITEM_REACHED"})
@@ -70,6 +98,9 @@ class MavlinkTransport(Participant):
         self._sim: Host | None = None
         self._encoders: dict[object, Encoder] = {}
         self._service_pending = threading.Event()
+        self._budgets: dict[object, _Budget] = {}
+        self.budget_drops = 0
+        """Frames not sent because their (heard) peer had used its byte budget."""
         self.encode_failures = 0
         """Messages the link produced that could not be packed: logged once per type, counted, not sent."""
         self._failed_types: set[str] = set()
@@ -149,21 +180,34 @@ class MavlinkTransport(Participant):
                     recorder.log_event(f"to {peer if peer is not None else 'all'}: {msg}", _level(msg),
                                        source="mavlink")
         peers = self.link.peers
+        now = self.clock()
         frames: dict[object, list[bytes]] = {}
         for peer, msg in out:
-            targets = peers if peer is None else ((peer,) if peer in peers else ())
+            targets = peers if peer is None else (peer,)  # an explicit peer: also one just dropped (its goodbye)
             for target in targets:
+                state = peers.get(target)
                 encoder = self._encoders.get(target)
                 if encoder is None:
                     encoder = self._encoders[target] = Encoder(self.link.system_id)
                 try:
-                    frame = encoder.encode(msg)
+                    frame = encoder.encode(msg, mavlink1=state is not None and state.mavlink1)
                 except Exception:  # a field out of its wire range: this message is lost, the vehicle flies on
                     self._encode_failed(msg)
                     continue
+                if not frame:
+                    continue
+                if state is None or not state.announced:
+                    budget = self._budgets.get(target)
+                    if budget is None:
+                        budget = self._budgets[target] = _Budget(now)
+                    live = state is not None and state.streaming(now)
+                    if not budget.take(len(frame), now, LIVE_BUDGET if live else SILENT_BUDGET):
+                        self.budget_drops += 1
+                        continue
                 frames.setdefault(target, []).append(frame)
         for peer in [p for p in self._encoders if p not in peers]:
             del self._encoders[peer]
+            self._budgets.pop(peer, None)
         if frames:
             self.io.send(frames)
 

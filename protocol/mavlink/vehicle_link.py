@@ -73,7 +73,7 @@ class VehicleLink:
             self._home_item if flavour.mission_home_slot else None)
         self.params = make_param_table(flavour)
         self.dedup = cmds.CommandDeduplicator()
-        self.peers = PeerTable(self._forget_peer)
+        self.peers = PeerTable(self._forget_peer, self.missions.busy)
         self.commands = dict(COMMAND_HANDLERS)
         """MAV_CMD -> handler of this link (see :mod:`~protocol.mavlink.command_table`)."""
         self._out: list[tuple[object, object]] = []
@@ -89,7 +89,7 @@ class VehicleLink:
         return self.flight.mode
 
     # -- peers -----------------------------------------------------------------------------
-    def add_peer(self, peer, now: float, announced: bool = False) -> PeerState:
+    def add_peer(self, peer, now: float, announced: bool = False) -> PeerState | None:
         """A ground station to send to: ``announced`` ones (configured) get telemetry before they speak."""
         return self.peers.add(peer, now, announced)
 
@@ -97,7 +97,8 @@ class VehicleLink:
         self.peers.remove(peer)
 
     def _forget_peer(self, peer) -> None:
-        self.missions.forget_peer(peer)
+        for out_peer, out in self.missions.forget_peer(peer):
+            self._send(out_peer, out)  # a cancelled upload is told, never left to time out
         self.dedup.forget_peer(peer)
 
     # -- output ----------------------------------------------------------------------------
@@ -115,9 +116,14 @@ class VehicleLink:
     # -- input -----------------------------------------------------------------------------
     def receive(self, peer, msg, now: float) -> None:
         """Handle one valid message from ``peer`` (never raises for anything the peer sent)."""
-        state = self.peers.heard(peer, now)
-        self.received += 1
         kind = msg.get_type()
+        frame = getattr(msg, "_msgbuf", None)
+        state = self.peers.heard(peer, now, heartbeat=kind == "HEARTBEAT",
+                                 mavlink1=bool(frame) and frame[0] == mav.PROTOCOL_MARKER_V1)
+        self.received += 1
+        if state is None:  # the table is full of live ground stations
+            self.ignored += 1
+            return
         if kind in _TARGETED:
             target = getattr(msg, "target_system", 0)
             component = getattr(msg, "target_component", 0)
@@ -294,6 +300,8 @@ class VehicleLink:
         self.service(now)
         snap = None
         for state in self.peers.states():
+            if not state.streaming(now):
+                continue
             due = state.streams.due(now)
             if not due:
                 continue
