@@ -140,17 +140,22 @@ class SimThread:
 class Harness:
     """A vehicle and its link in lockstep; a ground station that talks to it in bytes."""
 
-    def __init__(self, flavour: str = "px4", config: Config | None = None, peer="gcs", speedup: float = 1.0) -> None:
+    def __init__(self, flavour: str = "px4", config: Config | None = None, peer="gcs", speedup: float = 1.0,
+                 authority=None, epoch: float = 1.7e9) -> None:
         self.config = config or Config()
         self.speedup = speedup  # wall seconds per step = period / speedup: the link's clock, injected
         self.vehicle = build_vehicle(self.config, home=HOME)
-        self.link = VehicleLink(self.vehicle, FLAVOURS[flavour], now=0.0)
+        self.link = VehicleLink(self.vehicle, FLAVOURS[flavour], now=0.0, authority=authority)
+        self.epoch = epoch  # Unix time of the injected wall clock at now = 0
+        signing = self.link.authority.signing
+        self.rx = Decoder(signing, lambda: self.epoch + self.now)  # the vehicle's decoder: signatures checked
         self.flavour = FLAVOURS[flavour]
         self.now = 0.0
         self.peer = peer
         self.gcs = mav.MAVLink(None, srcSystem=255, srcComponent=190)
-        self.encoder = Encoder(1)
+        self.encoder = Encoder(1, signing=signing, epoch=lambda: self.epoch + self.now)
         self.decoder = Decoder()
+        self.frames: list[bytes] = []  # every frame the vehicle sent this ground station
         self.inbox: list = []
         self.other: list = []  # what went to other peers
         self.loss = 0.0  # fraction of the messages lost each way (seeded: reproducible)
@@ -165,7 +170,7 @@ class Harness:
         if self.loss and self.loss_rng.random() < self.loss:
             self.lost[0] += 1
         else:
-            for m in Decoder().datagram(frame):
+            for m in self.rx.datagram(frame):
                 self.link.receive(peer or self.peer, m, self.now)
         self.collect()
 
@@ -175,7 +180,10 @@ class Harness:
                 if self.loss and self.loss_rng.random() < self.loss:
                     self.lost[1] += 1
                     continue
-                self.inbox.extend(self.decoder.datagram(self.encoder.encode(msg)))
+                frame = self.encoder.encode(msg)
+                self.frames.append(frame)
+                del self.frames[:-500]
+                self.inbox.extend(self.decoder.datagram(frame))
             else:
                 self.other.append((peer, msg))
 

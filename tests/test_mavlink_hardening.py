@@ -4,17 +4,21 @@ allows; real sockets on 127.0.0.1 for the bindings and the TCP listener."""
 
 from __future__ import annotations
 
+import hashlib
 import socket
 
 from mavlink_support import HOME, Gcs, Harness, running, wait_until, waypoint
 
+from protocol.mavlink.authority import Authority, parse_gcs_address
 from protocol.mavlink.dialect import mavlink as mav
 from protocol.mavlink.endpoints import parse_endpoint
 from protocol.mavlink.flavour import PX4
 from protocol.mavlink.io_channels import MAX_TCP_PEERS, Peer
 from protocol.mavlink.peers import MAX_PEERS, STREAM_GRACE_S
+from protocol.mavlink.signing import Signing, SigningParser, signing_timestamp
 from protocol.mavlink.transport import SILENT_BUDGET, MavlinkTransport
 from protocol.mavlink.vehicle_link import VehicleLink
+from sitl.core.vehicle import FlightPhase
 from sitl.runtime.config import Config
 from sitl.runtime.simulation import build_vehicle
 
@@ -137,3 +141,103 @@ def test_a_burst_of_tcp_connections_is_accepted_and_bounded():
         for s in socks:
             s.close()
         gcs.close()
+
+
+# -- command authority: signing ------------------------------------------------------------------------------------
+KEY = hashlib.sha256(b"hero passphrase").digest()
+
+
+def _signed_harness(**kw) -> Harness:
+    return Harness(authority=Authority(Signing(KEY, frozenset({0}))), **kw)
+
+
+def _sign(h: Harness, key: bytes = KEY) -> None:
+    s = h.gcs.signing
+    s.secret_key, s.sign_outgoing, s.link_id = key, True, 1
+    s.timestamp = signing_timestamp(h.epoch + h.now)
+
+
+def test_with_a_key_unsigned_and_badly_signed_frames_have_no_authority():
+    h = _signed_harness()
+    assert any(m.get_type() == "HEARTBEAT" for m in h.run_wall(1.5))  # telemetry all the same
+    assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_DENIED
+    assert any("unsigned" in t.text for t in h.take("STATUSTEXT"))
+    h.send(mav.MAVLink_param_set_message(1, 1, b"HERO_CLIMB", 0.9, mav.MAV_PARAM_TYPE_REAL32))
+    (error,) = h.take("PARAM_ERROR")
+    assert error.error == mav.MAV_PARAM_ERROR_PERMISSION_DENIED and error.param_id == "HERO_CLIMB"
+    h.send(mav.MAVLink_mission_count_message(1, 1, 3, 0))
+    assert h.take("MISSION_ACK")[-1].type == mav.MAV_MISSION_DENIED
+    h.send(mav.MAVLink_mission_request_list_message(1, 1, 0))
+    assert h.take("MISSION_COUNT")  # reading is allowed
+    _sign(h, hashlib.sha256(b"another key").digest())
+    assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_DENIED
+    assert h.rx.stats.bad_signature > 0 and h.rx.stats.unsigned > 0
+    _sign(h)
+    assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == A and h.vehicle.armed
+    assert h.link.refused >= 4 and not h.vehicle.phase is FlightPhase.FLYING
+
+
+def test_replies_are_signed_and_replays_refused():
+    h = _signed_harness()
+    _sign(h)
+    assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == A
+    checker = SigningParser(None)
+    checker.signing.secret_key = KEY
+    checker.robust_parsing = True
+    frames = [f for f in h.frames if f[0] == 0xFD]
+    assert frames and all(f[2] & mav.MAVLINK_IFLAG_SIGNED for f in frames)
+    got = [m for f in frames for m in (checker.parse_buffer(f) or [])]
+    assert got and all(m._signed for m in got)
+    # the same signed frame again (a replay): its timestamp is not newer, so it has no authority
+    disarm = mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+    frame = disarm.pack(h.gcs)
+    for m in h.rx.datagram(frame):
+        h.link.receive(h.peer, m, h.now)
+    h.collect()
+    assert h.take("COMMAND_ACK")[-1].result == A and not h.vehicle.armed
+    assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == A
+    for m in h.rx.datagram(frame):  # replayed
+        h.link.receive(h.peer, m, h.now)
+    h.collect()
+    assert h.take("COMMAND_ACK")[-1].result == mav.MAV_RESULT_DENIED and h.vehicle.armed
+
+
+def test_a_forged_future_timestamp_does_not_lock_out_the_ground_station():
+    h = _signed_harness()
+    _sign(h)
+    forged = bytearray(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(h.gcs))
+    forged[-12:-6] = (2**47).to_bytes(6, "little")  # far future, and the signature no longer matches
+    for m in h.rx.datagram(bytes(forged)):
+        h.link.receive(h.peer, m, h.now)
+    assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == A
+
+
+def test_setup_signing_only_over_a_trusted_link():
+    h = Harness(authority=Authority(Signing(None, frozenset({0}))))
+    setup = mav.MAVLink_setup_signing_message(1, 1, list(KEY), signing_timestamp(h.epoch))
+    h.send(setup, peer=Peer(1, "udp", ("127.0.0.1", 5000)))  # endpoint 1: not trusted
+    assert not h.link.authority.signing.enabled
+    h.send(setup, peer=Peer(0, "udp", ("127.0.0.1", 5001)))
+    assert h.link.authority.signing.key == KEY
+    assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_DENIED  # now unsigned is refused
+    _sign(h)
+    assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == A
+
+
+# -- command authority: the allow-list -------------------------------------------------------------------------------
+def test_only_allowed_ground_stations_command_and_force_disarm():
+    allowed = Peer(0, "udp", ("127.0.0.1", 14550))
+    stranger = Peer(0, "udp", ("127.0.0.1", 14551))
+    h = Harness(authority=Authority(addresses=(parse_gcs_address("127.0.0.1:14550"),)), peer=allowed)
+    h.takeoff_to_hold()
+    h.peer = stranger
+    h.send(_heartbeat())
+    assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == mav.MAV_RESULT_DENIED
+    assert h.vehicle.phase is FlightPhase.FLYING
+    h.send(mav.MAVLink_param_set_message(1, 1, b"HERO_CLIMB", 0.9, mav.MAV_PARAM_TYPE_REAL32))
+    assert h.take("PARAM_ERROR") and h.vehicle.guidance.climb_rate_mm_s != 900
+    h.peer = allowed
+    assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0) == mav.MAV_RESULT_DENIED  # no magic: refused
+    assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == A and not h.vehicle.armed
+    by_id = Harness(authority=Authority(system_ids=frozenset({254})))
+    assert by_id.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_DENIED  # the harness is 255

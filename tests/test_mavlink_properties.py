@@ -1,7 +1,8 @@
 """Property tests of the sans-IO link (hypothesis, derandomised): arbitrary messages of every type the
 vehicle handles, every field at its extremes (NaN, +-inf, +-1e38, wire min/max, out of wire range where
 pymavlink's Python API lets a value through), in every flavour, mode and phase. Whatever arrives, the link
-never fails inside, every command gets exactly one COMMAND_ACK, and every message it sends encodes."""
+never fails inside, every command gets exactly one COMMAND_ACK (DENIED for a sender without authority), and
+every message it sends encodes."""
 
 from __future__ import annotations
 
@@ -14,7 +15,9 @@ from hypothesis import strategies as st
 
 from mavlink_support import HOME, NAN, Harness, waypoint
 
-from protocol.mavlink.codec import fits_the_wire
+from protocol.mavlink.authority import Authority, parse_gcs_address
+from protocol.mavlink.codec import Encoder, fits_the_wire
+from protocol.mavlink.io_channels import Peer
 from protocol.mavlink.command_table import COMMAND_HANDLERS
 from protocol.mavlink.dialect import mavlink as mav
 from protocol.mavlink.vehicle_link import VehicleLink
@@ -72,10 +75,14 @@ STATES = ("landed", "armed", "taking_off", "hold", "mission", "guided", "rtl", "
 _HARNESSES: dict[str, Harness] = {}
 
 
+STRANGER = Peer(0, "udp", ("127.0.0.2", 9))
+"""A sender outside the allow-list: telemetry, no authority."""
+
+
 def _harness(flavour: str) -> Harness:
     h = _HARNESSES.get(flavour)
     if h is None:
-        h = _HARNESSES[flavour] = Harness(flavour)
+        h = _HARNESSES[flavour] = Harness(flavour, authority=Authority(addresses=(parse_gcs_address("127.0.0.1"),)))
     return h
 
 
@@ -109,7 +116,8 @@ def _ground(h: Harness) -> None:
 def _drive(h: Harness, state: str) -> None:
     """Put the vehicle and the link in ``state`` with ordinary commands, as a new ground station."""
     _restore(h)
-    h.peer = f"gcs{h.vehicle.steps}"  # no retry memory, no transfer of an earlier example's station
+    # a new allowed station: no retry memory, no transfer of an earlier example's station
+    h.peer = Peer(0, "udp", ("127.0.0.1", 1024 + h.vehicle.steps % 60000))
     h.inbox.clear()
     h.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
     _ground(h)
@@ -148,15 +156,15 @@ def _drive(h: Harness, state: str) -> None:
     h.step(3)
 
 
-def _deliver(h: Harness, msg) -> None:
+def _deliver(h: Harness, msg, peer) -> None:
     """``msg`` as a ground station sends it: packed when its fields fit the wire, else as pymavlink builds it."""
     try:
-        h.send(msg)
+        h.send(msg, peer=peer)
         return
     except (struct.error, OverflowError, ValueError, TypeError, AttributeError, UnicodeError):
         pass
     msg._header = mav.MAVLink_header(msg.id, srcSystem=255, srcComponent=190)
-    h.link.receive(h.peer, msg, h.now)
+    h.link.receive(peer, msg, h.now)
     h.collect()
 
 
@@ -167,15 +175,23 @@ def test_any_message_in_any_mode_and_phase_is_answered_and_encodes(flavour, stat
     h = _harness(flavour)
     _drive(h, state)
     errors = h.link.errors
+    encoder = Encoder(1)
     for msg in batch:
-        h.inbox.clear()
-        _deliver(h, msg)  # h.collect encodes every message the link sends: an unencodable one raises here
-        acks = [m for m in h.inbox if m.get_type() == "COMMAND_ACK"]
-        if (msg.get_type() in ("COMMAND_LONG", "COMMAND_INT") and fits_the_wire(msg)
-                and msg.target_system in (0, 1) and msg.target_component in (0, 1)):
-            assert len(acks) == 1 and acks[0].command == msg.command, (msg, acks)
-        elif msg.get_type() != "SET_MODE":
-            assert acks == [], (msg, acks)
+        for sender in (STRANGER, h.peer):  # without authority, then with it
+            h.inbox.clear()
+            h.other.clear()
+            _deliver(h, msg, sender)  # h.collect encodes what the link sends its peer: unencodable ones raise
+            answers = h.inbox if sender == h.peer else [m for p, m in h.other if p == sender]
+            for m in answers:
+                encoder.encode(m)
+            acks = [m for m in answers if m.get_type() == "COMMAND_ACK"]
+            if (msg.get_type() in ("COMMAND_LONG", "COMMAND_INT") and fits_the_wire(msg)
+                    and msg.target_system in (0, 1) and msg.target_component in (0, 1)):
+                assert len(acks) == 1 and acks[0].command == msg.command, (msg, acks)
+                if sender == STRANGER:
+                    assert acks[0].result == mav.MAV_RESULT_DENIED
+            elif msg.get_type() != "SET_MODE":
+                assert acks == [], (msg, acks)
         h.step(2)
     assert h.link.errors == errors, "a message failed inside the link (see the log)"
 

@@ -11,13 +11,20 @@ frames of known messages with a correct CRC come out, and only they count as
 
 An :class:`Encoder` packs messages from the vehicle (system ``--id``,
 component 1) for one peer, with that peer's own sequence numbers.
+
+Both take the vehicle's :class:`~protocol.mavlink.signing.Signing` and a
+wall clock (Unix seconds, injected): with a key, every frame out is signed
+and every message in says whether its signature was good (``_signed``, as
+pymavlink sets it); unsigned and badly signed ones are counted.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from .dialect import mavlink
+from .signing import Signing, SigningParser, signing_timestamp
 
 __all__ = ["Decoder", "DecodeStats", "Encoder", "MAX_STREAM_BUFFER", "fits_the_wire"]
 
@@ -36,14 +43,23 @@ class DecodeStats:
     unknown: int = 0
     bytes: int = 0
     datagrams: int = 0
+    unsigned: int = 0
+    bad_signature: int = 0
+
+
+def _accept_all(_mav, _msg_id) -> bool:
+    return True  # the link decides what an unsigned message may do, not the parser
 
 
 class Decoder:
     """Parses one peer's bytes (or one endpoint's datagrams) into valid MAVLink messages."""
 
-    def __init__(self) -> None:
-        self._mav = mavlink.MAVLink(None)
+    def __init__(self, signing: Signing | None = None, epoch: Callable[[], float] | None = None) -> None:
+        self._signing = signing
+        self._epoch = epoch
+        self._mav = SigningParser(None) if signing is not None else mavlink.MAVLink(None)
         self._mav.robust_parsing = True
+        self._mav.signing.allow_unsigned_callback = _accept_all
         self.stats = DecodeStats()
 
     def _reset(self) -> None:
@@ -53,8 +69,18 @@ class Decoder:
         mav.expected_length = _HEADER_V1 + 2
         mav.have_prefix_error = False
 
+    def _sync_signing(self) -> None:
+        signing, state = self._signing, self._mav.signing
+        if signing.key != state.secret_key:
+            state.secret_key = signing.key
+            state.stream_timestamps.clear()
+        if signing.key is not None:
+            state.timestamp = max(state.timestamp, signing.initial_timestamp, signing_timestamp(self._epoch()))
+
     def _parse(self, data: bytes) -> list:
         self.stats.bytes += len(data)
+        if self._signing is not None:
+            self._sync_signing()
         try:
             parsed = self._mav.parse_buffer(data) or []
         except Exception:  # pymavlink raises on a few malformed headers even when robust
@@ -69,6 +95,11 @@ class Decoder:
                 self.stats.unknown += 1
             else:
                 self.stats.messages += 1
+                if self._mav.signing.secret_key is not None and not msg._signed:
+                    if msg._header.incompat_flags & mavlink.MAVLINK_IFLAG_SIGNED:
+                        self.stats.bad_signature += 1
+                    else:
+                        self.stats.unsigned += 1
                 out.append(msg)
         return out
 
@@ -93,8 +124,12 @@ class Decoder:
 class Encoder:
     """Packs the vehicle's messages for one peer (its own sequence numbers)."""
 
-    def __init__(self, system_id: int, component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1) -> None:
+    def __init__(self, system_id: int, component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1,
+                 signing: Signing | None = None, epoch: Callable[[], float] | None = None, link_id: int = 0) -> None:
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._mav.signing.link_id = link_id & 0xFF
+        self._signing = signing
+        self._epoch = epoch
         self.messages = 0
 
     def encode(self, msg, mavlink1: bool = False) -> bytes:
@@ -103,6 +138,14 @@ class Encoder:
         A message MAVLink 1 cannot carry (id above 255) encodes to ``b""`` for a MAVLink 1 peer.
         """
         mav = self._mav
+        signing = self._signing
+        key = signing.key if signing is not None else None
+        if key is not None:
+            state = mav.signing
+            state.secret_key, state.sign_outgoing = key, True
+            state.timestamp = max(state.timestamp + 1, signing.initial_timestamp, signing_timestamp(self._epoch()))
+        else:
+            mav.signing.sign_outgoing = False
         if mavlink1:
             if msg.id > 255:
                 return b""

@@ -49,6 +49,13 @@ class Peer:
     endpoint: int
     kind: str  # "udp" | "tcp" | "serial"
     address: object
+    remote: tuple | None = None
+    """The (host, port) a TCP connection comes from or goes to."""
+
+    @property
+    def host_port(self) -> tuple | None:
+        """Where the ground station is on the network (None for serial)."""
+        return self.address if self.kind == "udp" else self.remote
 
     def __str__(self) -> str:
         if self.kind == "udp":
@@ -98,11 +105,11 @@ class IoStats:
 class EndpointChannel:
     """One endpoint: its socket (UDP, TCP listener), its datagram decoder, its connect state."""
 
-    def __init__(self, index: int, spec: Endpoint) -> None:
+    def __init__(self, index: int, spec: Endpoint, decoder: Decoder) -> None:
         self.index = index
         self.spec = spec
         self.sock: socket.socket | None = None
-        self.decoder = Decoder()  # datagram endpoints
+        self.decoder = decoder  # datagram endpoints
         self.next_connect = 0.0
         self.connecting: socket.socket | None = None
         self.connect_deadline = 0.0
@@ -154,12 +161,12 @@ class EndpointChannel:
 class StreamChannel:
     """A TCP connection or a serial device: a byte stream with its decoder and backlog."""
 
-    def __init__(self, peer: Peer, endpoint: EndpointChannel, sock=None, serial=None) -> None:
+    def __init__(self, peer: Peer, endpoint: EndpointChannel, decoder: Decoder, sock=None, serial=None) -> None:
         self.peer = peer
         self.endpoint = endpoint
         self.sock = sock
         self.serial = serial
-        self.decoder = Decoder()
+        self.decoder = decoder
         self.backlog = bytearray()
 
     def fileno(self) -> int:

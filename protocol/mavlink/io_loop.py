@@ -31,6 +31,7 @@ from collections.abc import Callable
 
 from sitl.runtime.participant import UserError
 
+from .codec import Decoder
 from .endpoints import Endpoint
 from .io_channels import (CONNECT_TIMEOUT_S, MAX_BACKLOG, MAX_INBOX, MAX_TCP_PEERS, RECONNECT_INTERVAL_S,
                           TCP_BACKLOG, Connected, EndpointChannel, Gone, InboxItem, IoStats, Peer, Received,
@@ -41,10 +42,15 @@ __all__ = ["IoLoop"]
 log = logging.getLogger("sitl.mavlink")
 
 class IoLoop:
-    """Sockets and devices of the MAVLink endpoints; ``on_input()`` is called (IO thread) when the inbox grew."""
+    """Sockets and devices of the MAVLink endpoints; ``on_input()`` is called (IO thread) when the inbox grew.
 
-    def __init__(self, endpoints: list[Endpoint], on_input: Callable[[], None]) -> None:
-        self.endpoints = [EndpointChannel(i, spec) for i, spec in enumerate(endpoints)]
+    ``decoder()`` makes the decoder of each endpoint and connection (with the vehicle's signing).
+    """
+
+    def __init__(self, endpoints: list[Endpoint], on_input: Callable[[], None],
+                 decoder: Callable[[], Decoder] = Decoder) -> None:
+        self._decoder = decoder
+        self.endpoints = [EndpointChannel(i, spec, decoder()) for i, spec in enumerate(endpoints)]
         self.stats = IoStats()
         self.inbox: deque[InboxItem] = deque(maxlen=MAX_INBOX)
         self.bound: list[tuple[str, int] | None] = []
@@ -172,7 +178,9 @@ class IoLoop:
             return
         ep.warned = False
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._add_stream(StreamChannel(Peer(ep.index, "tcp", next(self._conn_ids)), ep, sock=sock))
+        remote = tuple(sock.getpeername()[:2])
+        peer = Peer(ep.index, "tcp", next(self._conn_ids), remote)
+        self._add_stream(StreamChannel(peer, ep, self._decoder(), sock=sock))
         log.info("MAVLink %s: connected", ep.spec)
 
     @staticmethod
@@ -193,7 +201,7 @@ class IoLoop:
                 raise UserError(f"endpoint {spec}: {exc}") from None
             ep.next_connect = now + RECONNECT_INTERVAL_S
             return
-        self._add_stream(StreamChannel(Peer(ep.index, "serial", spec.device), ep, serial=port))
+        self._add_stream(StreamChannel(Peer(ep.index, "serial", spec.device), ep, self._decoder(), serial=port))
         log.info("MAVLink %s: open", spec)
 
     def _add_stream(self, stream: StreamChannel) -> None:
@@ -302,7 +310,8 @@ class IoLoop:
                 continue
             sock.setblocking(False)
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self._add_stream(StreamChannel(Peer(ep.index, "tcp", next(self._conn_ids)), ep, sock=sock))
+            peer = Peer(ep.index, "tcp", next(self._conn_ids), tuple(addr[:2]))
+            self._add_stream(StreamChannel(peer, ep, self._decoder(), sock=sock))
             log.info("MAVLink %s: connection from %s:%d", ep.spec, *addr[:2])
 
     def _read_stream(self, stream: StreamChannel) -> bool:

@@ -33,9 +33,11 @@ import time
 from sitl.core.events import Event
 from sitl.runtime.participant import Host, Participant, UserError
 
-from .codec import Encoder
-from .endpoints import Endpoint, parse_endpoints
+from .authority import Authority, parse_gcs_address
+from .codec import Decoder, Encoder
+from .endpoints import Endpoint, parse_endpoint, parse_endpoints
 from .flavour import Flavour, get_flavour
+from .signing import KeyFileError, Signing, load_key
 from .io_channels import MAX_BACKLOG, MAX_DATAGRAM, Connected, Gone, IoStats, Received
 from .io_loop import IoLoop
 from .vehicle_link import VehicleLink
@@ -90,10 +92,15 @@ class MavlinkTransport(Participant):
 
     name = "mavlink"
 
-    def __init__(self, endpoints: list[Endpoint], flavour: Flavour, clock=time.monotonic) -> None:
+    def __init__(self, endpoints: list[Endpoint], flavour: Flavour, clock=time.monotonic, epoch=time.time,
+                 authority: Authority | None = None) -> None:
         self.flavour = flavour
         self.clock = clock
-        self.io = IoLoop(endpoints, self._request_service)
+        self.epoch = epoch
+        """Wall-clock Unix time (s): signing timestamps, SYSTEM_TIME."""
+        self.authority = authority if authority is not None else Authority()
+        signing = self.authority.signing
+        self.io = IoLoop(endpoints, self._request_service, lambda: Decoder(signing, epoch))
         self.link: VehicleLink | None = None
         self._sim: Host | None = None
         self._encoders: dict[object, Encoder] = {}
@@ -121,7 +128,7 @@ class MavlinkTransport(Participant):
     # -- participant ------------------------------------------------------------------------
     def start(self, sim: Host) -> None:
         self._sim = sim
-        self.link = VehicleLink(sim.vehicle, self.flavour, self.clock())
+        self.link = VehicleLink(sim.vehicle, self.flavour, self.clock(), self.authority)
         self.io.open()
 
     def before_step(self, sim: Host) -> None:
@@ -188,7 +195,9 @@ class MavlinkTransport(Participant):
                 state = peers.get(target)
                 encoder = self._encoders.get(target)
                 if encoder is None:
-                    encoder = self._encoders[target] = Encoder(self.link.system_id)
+                    encoder = self._encoders[target] = Encoder(self.link.system_id, signing=self.authority.signing,
+                                                               epoch=self.epoch,
+                                                               link_id=getattr(target, "endpoint", 0))
                 try:
                     frame = encoder.encode(msg, mavlink1=state is not None and state.mavlink1)
                 except Exception:  # a field out of its wire range: this message is lost, the vehicle flies on
@@ -239,6 +248,21 @@ def make_transport(settings) -> MavlinkTransport:
     endpoints = parse_endpoints(list(settings.endpoints))
     try:
         flavour = get_flavour(settings.flavour)
-    except ValueError as exc:
+        key = load_key(settings.signing_key) if settings.signing_key else None
+        addresses = tuple(parse_gcs_address(a) for a in settings.gcs)
+    except (ValueError, KeyFileError) as exc:
         raise UserError(str(exc)) from None
-    return MavlinkTransport(endpoints, flavour)
+    names = [str(e) for e in endpoints]
+    trusted = set()
+    for text in settings.signing_trusted:
+        name = str(parse_endpoint(text))
+        if name not in names:
+            raise UserError(f"signing-trusted endpoint {text!r} is not one of the endpoints {names}")
+        trusted.add(names.index(name))
+    signing = Signing(key, frozenset(trusted))
+    authority = Authority(signing, addresses, frozenset(settings.gcs_sysids))
+    if not authority.open:
+        log.info("MAVLink authority: %s%s%s", "signed frames only; " if key else "",
+                 f"ground stations {', '.join(settings.gcs)}; " if addresses else "",
+                 f"system ids {sorted(settings.gcs_sysids)}" if settings.gcs_sysids else "")
+    return MavlinkTransport(endpoints, flavour, authority=authority)

@@ -30,10 +30,11 @@ from sitl.core.vehicle import FlightPhase, Vehicle
 
 from . import commands as cmds
 from . import ftp
+from .authority import WRITES, Authority
 from .codec import fits_the_wire
 from .command_table import COMMAND_HANDLERS, CommandContext
 from .commands import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Refused
-from .dialect import MAV_COMP_ID_AUTOPILOT1, MAVLINK_MSG_ID_PROTOCOL_VERSION, ProtocolVersion
+from .dialect import MAV_COMP_ID_AUTOPILOT1, MAVLINK_MSG_ID_PROTOCOL_VERSION, ProtocolVersion, param_id_text
 from .dialect import mavlink as mav
 from .flavour import Flavour, Mode
 from .flight import Flight
@@ -50,7 +51,7 @@ log = logging.getLogger("sitl.mavlink")
 _TARGETED = {"COMMAND_LONG", "COMMAND_INT", "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT",
              "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_REQUEST_LIST", "MISSION_ACK",
              "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ",
-             "PARAM_SET", "REQUEST_DATA_STREAM", "FILE_TRANSFER_PROTOCOL"}
+             "PARAM_SET", "REQUEST_DATA_STREAM", "FILE_TRANSFER_PROTOCOL", "SETUP_SIGNING"}
 """Messages with target_system/target_component: ignored unless addressed to this vehicle (or broadcast)."""
 
 _MISSION_PROTOCOL = frozenset({"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST",
@@ -60,8 +61,10 @@ _MISSION_PROTOCOL = frozenset({"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_IN
 class VehicleLink:
     """MAVLink front-end of one vehicle (simulation thread only); its system id is the vehicle's robot id."""
 
-    def __init__(self, vehicle: Vehicle, flavour: Flavour, now: float) -> None:
+    def __init__(self, vehicle: Vehicle, flavour: Flavour, now: float, authority: Authority | None = None) -> None:
         self.vehicle = vehicle
+        self.authority = authority if authority is not None else Authority()
+        """Who may change the vehicle (:mod:`~protocol.mavlink.authority`)."""
         self.flavour = flavour
         self.system_id = vehicle.robot_id
         self.telemetry = TelemetryBuilder(vehicle, flavour)
@@ -80,6 +83,9 @@ class VehicleLink:
         self._next_expiry = now + 1.0
         self.received = 0
         self.ignored = 0
+        self.refused = 0
+        """Writes refused for want of authority."""
+        self._refused_peers: set = set()
         self.errors = 0
         """Messages whose handling failed inside the vehicle (a bug: logged, counted, the peer unanswered)."""
         self._failed_builds: set[int] = set()
@@ -136,12 +142,48 @@ class VehicleLink:
         if not fits_the_wire(msg):  # only possible for a message built in Python, never one decoded
             self.ignored += 1
             return
+        if kind in WRITES and not (kind == "SETUP_SIGNING" and self.authority.trusted(peer)) \
+                and not self.authority.allows(peer, msg):
+            self._refuse(peer, msg)
+            return
         try:
             handler(self, peer, state, msg, now)
         except Exception:  # a bug must not take the simulator down; the peer sees no answer
             self.errors += 1
             log.exception("MAVLink %s from %s failed", kind, peer)
         self._flight_notices()
+
+    def _refuse(self, peer, msg) -> None:
+        """A write from a peer without authority: refused as its protocol refuses, told once per peer."""
+        self.refused += 1
+        kind = msg.get_type()
+        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            self._send(peer, cmds.ack(cmds.Command.from_message(msg), DENIED))
+        elif kind == "SET_MODE" and self.flavour.ack_set_mode_message:
+            self._send(peer, mav.MAVLink_command_ack_message(mav.MAVLINK_MSG_ID_SET_MODE, DENIED, 0, 0, sysid, compid))
+        elif kind == "PARAM_SET":
+            name = param_id_text(msg.param_id)
+            self._send(peer, mav.MAVLink_param_error_message(sysid, compid, name.encode("ascii", "replace"),
+                                                             self.params.index.get(name, -1),
+                                                             mav.MAV_PARAM_ERROR_PERMISSION_DENIED))
+        elif kind in ("MISSION_COUNT", "MISSION_CLEAR_ALL", "MISSION_WRITE_PARTIAL_LIST"):
+            self._send(peer, mav.MAVLink_mission_ack_message(sysid, compid, mav.MAV_MISSION_DENIED,
+                                                             getattr(msg, "mission_type", 0)))
+        if peer not in self._refused_peers:
+            self._refused_peers.add(peer)
+            reason = self.authority.why_not()
+            log.warning("MAVLink peer %s: %s (%s; logged once per peer)", peer, reason, kind)
+            self._text(mav.MAV_SEVERITY_WARNING, reason, peer)
+
+    def _on_setup_signing(self, peer, state: PeerState, msg, now: float) -> None:
+        if not self.authority.trusted(peer):
+            self._refuse(peer, msg)
+            return
+        self.authority.signing.set_key(bytes(msg.secret_key), msg.initial_timestamp)
+        on = self.authority.signing.enabled
+        log.warning("MAVLink signing %s by SETUP_SIGNING from %s (a trusted link)", "key set" if on else "off", peer)
+        self._text(mav.MAV_SEVERITY_NOTICE, "Signing key set" if on else "Signing off", peer)
 
     def _on_command(self, peer, state: PeerState, msg, now: float) -> None:
         cmd = cmds.Command.from_message(msg)
@@ -234,6 +276,7 @@ class VehicleLink:
         "PARAM_REQUEST_LIST": _on_param_request_list, "PARAM_REQUEST_READ": _on_param_request_read,
         "PARAM_SET": _on_param_set, "SET_MODE": _on_set_mode, "REQUEST_DATA_STREAM": _on_request_data_stream,
         "TIMESYNC": _on_timesync, "PING": _on_ping, "FILE_TRANSFER_PROTOCOL": _on_ftp,
+        "SETUP_SIGNING": _on_setup_signing,
     }
     """Message type -> handler; any other type only counts as being heard."""
 

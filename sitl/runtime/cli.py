@@ -80,6 +80,15 @@ def build_parser() -> argparse.ArgumentParser:
     mav = parser.add_argument_group("mavlink transport")
     mav.add_argument("--flavour", choices=FLAVOUR_NAMES,
                      help="autopilot semantics the heartbeat and modes follow (default px4)")
+    mav.add_argument("--signing-key", metavar="FILE",
+                     help="MAVLink 2 signing: a file with a passphrase or 64 hex digits; unsigned frames "
+                          "then carry no authority, every frame sent is signed")
+    mav.add_argument("--signing-trusted", action="append", metavar="ENDPOINT",
+                     help="an endpoint over which SETUP_SIGNING may set the key (repeatable)")
+    mav.add_argument("--gcs", action="append", metavar="ADDR[:PORT]",
+                     help="a ground station with command authority (repeatable); others get telemetry only")
+    mav.add_argument("--gcs-sysid", action="append", type=int, metavar="N",
+                     help="a system id with command authority (repeatable)")
     rec = parser.add_argument_group("recording")
     rec.add_argument("--record", metavar="FILE.rrd", help="save a Rerun recording of the flight")
     rec.add_argument("--rerun", action="store_true", help="stream live to a Rerun viewer (spawned)")
@@ -111,7 +120,11 @@ def config_from_args(args: argparse.Namespace) -> Config:
     if serial:
         config = config.override("serial", **serial)
     mavlink = {k: v for k, v in (("endpoints", tuple(getattr(args, "endpoints", None) or ()) or None),
-                                 ("flavour", getattr(args, "flavour", None))) if v is not None}
+                                 ("flavour", getattr(args, "flavour", None)),
+                                 ("signing_key", getattr(args, "signing_key", None)),
+                                 ("signing_trusted", _tuple(getattr(args, "signing_trusted", None))),
+                                 ("gcs", _tuple(getattr(args, "gcs", None))),
+                                 ("gcs_sysids", _tuple(getattr(args, "gcs_sysid", None)))) if v is not None}
     if mavlink:
         config = config.override("mavlink", **mavlink)
     recording = {k: v for k, v in (("path", getattr(args, "record", None)),
@@ -120,6 +133,10 @@ def config_from_args(args: argparse.Namespace) -> Config:
     if recording:
         config = config.override("recording", **recording)
     return config
+
+
+def _tuple(values):
+    return tuple(values) if values else None
 
 
 def gain_table_from_args(args: argparse.Namespace, config: Config):

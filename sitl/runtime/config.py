@@ -88,16 +88,27 @@ DEFAULT_MAVLINK_ENDPOINT = "udp:127.0.0.1:14550"
 class MavlinkSettings:
     """The MAVLink transport: ``endpoints`` (``udp:HOST:PORT``, ``udpin:``, ``tcpin:``, ``tcp:``,
     or a serial device[:baud]; parsed and checked by the transport) and the autopilot
-    ``flavour`` whose heartbeat, modes and parameter names it follows."""
+    ``flavour`` whose heartbeat, modes and parameter names it follows; who has command authority
+    (``signing_key``, ``signing_trusted``, ``gcs``, ``gcs_sysids``: see protocol/mavlink/authority.py)."""
 
     endpoints: tuple[str, ...] = (DEFAULT_MAVLINK_ENDPOINT,)
     flavour: str = "px4"
+    signing_key: str = ""
+    """A key file ("" for none): 64 hex digits, or a passphrase (SHA-256, as MAVProxy's ``signing key``)."""
+    signing_trusted: tuple[str, ...] = ()
+    """Endpoints (as written in ``endpoints``) over which SETUP_SIGNING may set or change the key."""
+    gcs: tuple[str, ...] = ()
+    """Without a key: the ground stations (ADDR or ADDR:PORT) with authority; empty: everyone."""
+    gcs_sysids: tuple[int, ...] = ()
+    """The system ids with authority; empty: any."""
 
     def __post_init__(self) -> None:
         if not self.endpoints:
             raise ValueError("endpoints must name at least one endpoint, e.g. " + DEFAULT_MAVLINK_ENDPOINT)
         if not all(isinstance(e, str) and e for e in self.endpoints):
             raise ValueError(f"endpoints must be non-empty strings, got {self.endpoints!r}")
+        if not all(isinstance(i, int) and 1 <= i <= 255 for i in self.gcs_sysids):
+            raise ValueError(f"gcs_sysids must be system ids 1..255, got {self.gcs_sysids!r}")
         if self.flavour not in FLAVOUR_NAMES:
             raise ValueError(f"flavour must be one of {', '.join(FLAVOUR_NAMES)}, got {self.flavour!r}")
 
@@ -152,8 +163,13 @@ def _default_of(f) -> Any:
     return f.default_factory()  # type: ignore[misc]
 
 
-def _coerce(section: str, key: str, value: Any, default: Any) -> Any:
+def _coerce(section: str, key: str, value: Any, default: Any, annotation: str = "") -> Any:
     where = f"[{section}] {key} = {value!r}"
+    if annotation in ("tuple[str, ...]", "tuple[int, ...]"):  # lists that may default to empty
+        kind = str if annotation == "tuple[str, ...]" else int
+        if isinstance(value, list) and all(isinstance(v, kind) and not isinstance(v, bool) for v in value):
+            return tuple(value)
+        raise ConfigError(f"{where}: expected a list of {'strings' if kind is str else 'integers'}")
     if isinstance(default, bool):
         if isinstance(value, bool):
             return value
@@ -198,7 +214,7 @@ def _section(section: str, table: Any, source: str):
         if key not in known:
             raise ConfigError(f"{source}: [{section}] unknown key {key!r}; allowed keys: "
                               + ", ".join(known))
-        values[key] = _coerce(section, key, value, _default_of(known[key]))
+        values[key] = _coerce(section, key, value, _default_of(known[key]), str(known[key].type))
     return _build(section, cls, values, source)
 
 
