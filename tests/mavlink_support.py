@@ -72,10 +72,11 @@ class SimThread:
     """A Simulation with the MAVLink transport, run in a background thread."""
 
     def __init__(self, endpoints=("udpin:127.0.0.1:0",), flavour="px4", speedup=10.0, config=None,
-                 home=HOME, robot_id=1, extra=()) -> None:
+                 home=HOME, robot_id=1, extra=(), authority=None) -> None:
         self.config = config or Config()
         self.vehicle = build_vehicle(self.config, home=home, robot_id=robot_id)
-        self.transport = MavlinkTransport([parse_endpoint(e) for e in endpoints], get_flavour(flavour))
+        self.transport = MavlinkTransport([parse_endpoint(e) for e in endpoints], get_flavour(flavour),
+                                          authority=authority)
         self.observer = Observer()
         self.sim = Simulation(self.vehicle, make_clock(self.config.period_s, speedup),
                               [self.transport, self.observer, *extra])

@@ -3,6 +3,7 @@ change mode, arm, take off, fly the mission to its end, land -- the ArduPilot fl
 
 from __future__ import annotations
 
+import hashlib
 import os
 import queue
 import re
@@ -16,9 +17,11 @@ from pathlib import Path
 
 import pytest
 
-from mavlink_support import HOME, geo, running, wait_until
+from mavlink_support import HOME, Gcs, geo, running, wait_until
 
+from protocol.mavlink.authority import Authority
 from protocol.mavlink.dialect import mavlink as mav
+from protocol.mavlink.signing import Signing, load_key
 from sitl.core.vehicle import FlightPhase
 
 MAVPROXY = shutil.which("mavproxy.py")
@@ -53,7 +56,7 @@ class MavProxy:
         env = dict(os.environ, HOME=str(home_dir), MAVLINK20="1")
         self.proc = subprocess.Popen(
             [MAVPROXY, f"--master={master}", "--no-state", "--nowait", "--source-system=255",
-             "--default-modules=link,wp,mode,arm,cmdlong,param,misc"],
+             "--default-modules=link,wp,mode,arm,cmdlong,param,misc,signing"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
             cwd=str(home_dir))
         self.lines: queue.Queue[str] = queue.Queue()
@@ -118,14 +121,27 @@ def _waypoint_file(path) -> int:
     return len(lines) - 1
 
 
-def test_mavproxy_scripted_flight(tmp_path):
+PASSPHRASE = "hero-signing-test"
+
+
+def test_mavproxy_scripted_flight_with_signing(tmp_path):
+    """Signing on: unsigned, MAVProxy gets telemetry and parameters but its commands are DENIED;
+    with ``signing key`` (the same passphrase) it flies the whole mission."""
     wp_file = tmp_path / "square.txt"
     count = _waypoint_file(wp_file)
-    with running(flavour="ardupilot", speedup=10) as sim:
+    key_file = tmp_path / "key.txt"
+    key_file.write_text(PASSPHRASE + "\n")
+    authority = Authority(Signing(load_key(str(key_file))))
+    with running(flavour="ardupilot", speedup=10, authority=authority) as sim:
         proxy = MavProxy(f"udpout:127.0.0.1:{sim.port()}", tmp_path)
         try:
             proxy.expect(r"online system 1|Detected vehicle 1", 30)
             proxy.expect(r"Received \d+ parameters", 30)
+            proxy.send("arm throttle")
+            proxy.expect(r"COMPONENT_ARM_DISARM: DENIED", 10)
+            assert not sim.probe(lambda v: v.armed)
+            proxy.send(f"signing key {PASSPHRASE}")
+            proxy.expect(r"Setup signing key", 10)
 
             proxy.send(f"wp load {wp_file}")
             proxy.expect(rf"Loaded {count} waypoint", 10)
@@ -154,5 +170,32 @@ def test_mavproxy_scripted_flight(tmp_path):
             proxy.expect(r"Mode LAND", 10)
             proxy.expect(r"DISARMED", 60)
             assert sim.probe(lambda v: (v.phase, v.armed)) == (FlightPhase.LANDED, False)
+            assert sim.transport.endpoints[0].decoder.stats.unsigned > 0
         finally:
             proxy.close()
+
+
+def test_mavproxy_signing_setup_over_a_trusted_link(tmp_path):
+    """No key at start; the endpoint is trusted, so MAVProxy's ``signing setup`` sets it; from then on an
+    unsigned ground station is refused while MAVProxy, signing, commands."""
+    with running(flavour="ardupilot", speedup=10, authority=Authority(Signing(None, frozenset({0})))) as sim:
+        proxy = MavProxy(f"udpout:127.0.0.1:{sim.port()}", tmp_path)
+        try:
+            proxy.expect(r"online system 1|Detected vehicle 1", 30)
+            proxy.send(f"signing setup {PASSPHRASE}")
+            proxy.expect(r"Setup signing key", 10)
+            wait_until(lambda: sim.link(lambda link: link.authority.signing.enabled), 10, what="the key set")
+            assert sim.link(lambda link: link.authority.signing.key) == load_key_text(PASSPHRASE)
+            proxy.send("arm throttle")
+            proxy.expect(r"ARMED", 10)
+            gcs = Gcs(sim.port())
+            gcs.connect()
+            assert gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == mav.MAV_RESULT_DENIED
+            assert sim.probe(lambda v: v.armed)
+            gcs.close()
+        finally:
+            proxy.close()
+
+
+def load_key_text(passphrase: str) -> bytes:
+    return hashlib.sha256(passphrase.encode()).digest()
