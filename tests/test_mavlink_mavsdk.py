@@ -107,3 +107,19 @@ def test_mavsdk_flies_a_mission(flavour, sdk):
         wait_until(lambda: telemetry.landed_state() == LandedState.ON_GROUND and not telemetry.armed(), 30,
                    what="landed")
         assert sim.probe(lambda v: v.phase) is FlightPhase.LANDED
+
+
+def test_mavsdk_sees_a_clean_rejection_for_an_out_of_range_parameter(sdk):
+    from mavsdk.plugins.param import ParamError
+
+    with running(speedup=10) as sim:
+        sdk.add_any_connection(f"udpout://127.0.0.1:{sim.port()}")
+        drone = sdk.first_autopilot(15.0)
+        assert drone is not None
+        param = Param(drone)
+        with pytest.raises(ParamError) as refused:
+            param.set_param_float("HERO_CLIMB", 1e6)
+        assert "VALUE_OUT_OF_RANGE" in str(refused.value), str(refused.value)  # not TIMEOUT: PARAM_ERROR reached it
+        assert sim.probe(lambda v: v.guidance.climb_rate_mm_s) == pytest.approx(600.0)
+        param.set_param_float("HERO_CLIMB", 0.9)
+        assert sim.probe(lambda v: v.guidance.climb_rate_mm_s) == pytest.approx(900.0)

@@ -18,6 +18,9 @@ go to (reposition) AUTO / LOITER           GUIDED (4)              AUTO / LOITER
 after a take-off   hold                    stays guided            hold
 take-off altitude  MIS_TAKEOFF_ALT (m)     PILOT_TKOFF_ALT (cm)    MIS_TAKEOFF_ALT (m)
 cruise speed       MPC_XY_CRUISE (m/s)     WPNAV_SPEED (cm/s)      MPC_XY_CRUISE (m/s)
+return altitude    RTL_RETURN_ALT (m)      RTL_ALT (cm)            RTL_RETURN_ALT (m)
+arming checks      --                      ARMING_CHECK            --
+SYS_STATUS fence   --                      present, healthy        --
 NAV_TAKEOFF alt    above mean sea level    above home              above home
 take-off command   any mode, arms itself   guided mode, armed      any mode, arms itself
 mission seq 0      first item              home slot, never flown  first item
@@ -109,6 +112,13 @@ class Flavour:
     ack_set_mode_message: bool
     """Answer the SET_MODE message with a COMMAND_ACK (ArduPilot does)."""
     flight_sw_version: int
+    return_alt_param: str = "RTL_RETURN_ALT"
+    return_alt_param_scale: float = 1.0
+    """Parameter units per metre."""
+    arming_check_param: bool = False
+    """The flavour has ArduPilot's ARMING_CHECK (MAVProxy's ``arm check`` reads it)."""
+    geofence_in_sys_status: bool = False
+    """SYS_STATUS reports the geofence present, enabled and healthy (ArduPilot does; MAVProxy checks it)."""
     initial_mode: Mode = Mode.HOLD
 
     # -- heartbeat ---------------------------------------------------------------
@@ -206,6 +216,7 @@ ARDUPILOT = Flavour(
     takeoff_command_amsl=False, takeoff_needs_guided_and_armed=True, after_takeoff=Mode.GUIDED,
     mission_home_slot=True, mission_needs_takeoff_item=True, param_c_cast=True,
     ack_set_mode_message=True, flight_sw_version=(4 << 24) | (5 << 16) | (0 << 8) | 255,
+    return_alt_param="RTL_ALT", return_alt_param_scale=100.0, arming_check_param=True, geofence_in_sys_status=True,
     initial_mode=Mode.HOLD,
 )
 GENERIC = Flavour(

@@ -32,6 +32,7 @@ from .executor import MissionExecutor
 from .flavour import Flavour, Mode
 from .mission_items import ARRIVED_MM, Notice, Text
 from .modes import MODE_REQUEST, Action, ModeMachine, Request
+from .params import LinkSettings
 
 __all__ = ["Flight", "FlightTag", "FORCE_DISARM_MAGIC"]
 
@@ -39,12 +40,15 @@ log = logging.getLogger("sitl.mavlink")
 
 FORCE_DISARM_MAGIC = 21196.0
 """COMPONENT_ARM_DISARM param2 that forces a disarm in the air (PX4 and ArduPilot)."""
+TAKEOFF_SLACK = 3.0
+"""A take-off may take this many times its height over the climb rate (+30 s) before it is reported failed."""
 
 
 class FlightTag(enum.Enum):
     """Tags of the waypoints the modes push (the mission's carry a MissionTag)."""
 
     GUIDED = "guided"
+    RTL_CLIMB = "rtl_climb"
     RTL = "rtl"
 
 
@@ -56,6 +60,10 @@ class Flight:
         self.flavour = flavour
         self.executor = MissionExecutor(vehicle, flavour)
         self.machine = ModeMachine(flavour.initial_mode)
+        self.settings = LinkSettings()
+        """The front-end's own parameters (return altitude, ARMING_CHECK)."""
+        self._takeoff_deadline_s: float | None = None
+        self._takeoff_started_s = 0.0
         self.notices: list[Notice] = []
         self._actions = {
             Action.NOTHING: lambda: None, Action.HOLD: self._hold, Action.START_MISSION: self._start_mission,
@@ -142,6 +150,7 @@ class Flight:
         self._unhover()
 
     def _return_now(self) -> None:
+        """Climb to the return altitude (if below it), fly home at it, then land (on HOME_REACHED)."""
         self._return_mode()
         v = self.vehicle
         self._clear_buffer()
@@ -149,7 +158,28 @@ class Flight:
         if math.hypot(x, y) <= ARRIVED_MM:
             v.land()
             return
-        v.push_waypoint(Waypoint(0.0, 0.0, max(z, 0.0), None, tag=FlightTag.RTL))
+        cruise = max(z, self.settings.return_alt_mm, 0.0)
+        cruise = min(cruise, v.config.max_altitude_m * 1e3)
+        if cruise - z > v.guidance.tolerance_z_mm:
+            v.push_waypoint(Waypoint(x, y, cruise, None, tag=FlightTag.RTL_CLIMB))
+        v.push_waypoint(Waypoint(0.0, 0.0, cruise, None, tag=FlightTag.RTL))
+
+    def _watch_takeoff(self) -> None:
+        """A take-off not complete by its deadline is reported and held: never an ACCEPTED take-off left hanging."""
+        v = self.vehicle
+        if v.phase is not FlightPhase.TAKING_OFF:
+            self._takeoff_deadline_s = None
+            return
+        if self._takeoff_deadline_s is None:
+            target = v.takeoff_target_mm or v.takeoff_height_mm
+            self._takeoff_started_s = v.time_s
+            self._takeoff_deadline_s = v.time_s + TAKEOFF_SLACK * target / v.guidance.climb_rate_mm_s + 30.0
+        elif v.time_s > self._takeoff_deadline_s and not v.hover:
+            self._text(mav.MAV_SEVERITY_CRITICAL,
+                       f"Takeoff failed: at {v.position_mm[2] / 1e3:.1f} m of {(v.takeoff_target_mm or 0) / 1e3:.1f}"
+                       f" m after {v.time_s - self._takeoff_started_s:.0f} s; holding. Check HERO_CLIMB, "
+                       f"HERO_TOL_Z, HERO_SERVO_LAG")
+            self._react(Request.HOLD)
 
     def _guided(self) -> None:
         # hover where it is, or go on to the point a paused reposition was flying to
@@ -270,7 +300,8 @@ class Flight:
 
     # -- the step --------------------------------------------------------------------------------------
     def before_step(self) -> None:
-        """Feed the mission (mission mode, not holding)."""
+        """Feed the mission (mission mode, not holding); watch a take-off's progress."""
+        self._watch_takeoff()
         if self.machine.mode is Mode.MISSION and not self.vehicle.hover:
             self.executor.pump()
 

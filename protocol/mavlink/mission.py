@@ -129,7 +129,7 @@ class MissionService:
     ``current_seq()`` is the item being flown (the ``current`` flag of
     downloads); ``home_item()``, if given, is what an empty mission
     downloads as (ArduPilot's home at seq 0); ``statustext(severity, text)``
-    builds a STATUSTEXT.
+    builds what stands for a STATUSTEXT in the output (the link chunks long texts).
     """
 
     def __init__(self, check_item: CheckItem, on_replace: Callable[[tuple], None],
@@ -243,7 +243,7 @@ class MissionService:
             self.uploads_failed += 1
             log.info("mission upload refused at item %d: %s", item.seq, reason)
             return [self._ack(peer, msg, result),
-                    (peer, self.statustext(mav.MAV_SEVERITY_ERROR, f"Mission item {item.seq}: {reason}"[:50])),
+                    (peer, self.statustext(mav.MAV_SEVERITY_ERROR, f"Mission item {item.seq}: {reason}")),
                     (peer, self.statustext(mav.MAV_SEVERITY_ERROR, "Mission rejected; kept the old one"))]
         up.items.append(item)
         up.requested_at = now

@@ -1,26 +1,36 @@
-"""The MAVLink parameter protocol: list, read and set the vehicle's parameters.
+"""The MAVLink parameter protocol: list, read and set the vehicle's parameters, each with a range and a unit.
 
-Two names follow the chosen flavour, because clients hard-code them (see
-:mod:`protocol.mavlink.flavour`): the take-off altitude (``MIS_TAKEOFF_ALT``
-in m for PX4, ``PILOT_TKOFF_ALT`` in cm for ArduPilot) and the cruise speed
-(``MPC_XY_CRUISE`` in m/s, ``WPNAV_SPEED`` in cm/s). The rest are this
-vehicle's own, in SI units:
+Some names follow the chosen flavour, because clients hard-code them (see
+:mod:`protocol.mavlink.flavour`); the rest are this vehicle's own:
 
-==================  =======  ================================================
-``HERO_BUF_CAP``    int32    waypoint buffer capacity (1..255)
-``HERO_TKOFF_H``    m        take-off height (the same value as the flavour's)
-``HERO_TOL_XY``     m        tolerance box, horizontal half-side
-``HERO_TOL_Z``      m        tolerance box, vertical half-side
-``HERO_SPEED_CAP``  m/s      cap on any commanded horizontal speed
-``HERO_CLIMB``      m/s      climb and descent rate
-``HERO_SERVO_LAG``  1        servo lag factor alpha of the MARVIN plant (1 = none)
-==================  =======  ================================================
+==================  ===========  ===================  =====================================================
+name                unit         range                meaning
+==================  ===========  ===================  =====================================================
+``MIS_TAKEOFF_ALT`` m            0.5 .. 100           take-off height (PX4, generic; ``PILOT_TKOFF_ALT``
+                                                      in cm, 50 .. 10000, for ArduPilot)
+``MPC_XY_CRUISE``   m/s          0.1 .. 20            waypoint speed (``WPNAV_SPEED``, cm/s, for ArduPilot)
+``RTL_RETURN_ALT``  m            0 .. 100             return altitude above home; 0: the current one
+                                                      (``RTL_ALT``, cm, 0 .. 10000, for ArduPilot)
+``ARMING_CHECK``    bitmask      0 .. 2^20            ArduPilot only: accepted, every check passes here
+``HERO_BUF_CAP``    waypoints    1 .. 255             waypoint buffer capacity
+``HERO_TKOFF_H``    m            0.5 .. 100           take-off height (the same value as the flavour's)
+``HERO_TOL_XY``     m            0.1 .. 10            tolerance box, horizontal half-side
+``HERO_TOL_Z``      m            0.05 .. 5            tolerance box, vertical half-side
+``HERO_SPEED_CAP``  m/s          0.1 .. 5             cap on any commanded horizontal speed
+``HERO_CLIMB``      m/s          0.1 .. 3             climb and descent rate
+``HERO_SERVO_LAG``  1            0.1 .. 1             servo lag factor alpha of the MARVIN plant (1 = none)
+==================  ===========  ===================  =====================================================
 
-A PARAM_SET takes effect in the vehicle at once (:mod:`sitl.core.tuning`) and
-the value in force is echoed to every ground station; a refused value is
-answered with the unchanged one. Integers travel byte-wise in the float
-field (PX4, generic) or C-cast (ArduPilot), as AUTOPILOT_VERSION announces.
-Unknown names get no answer, as on PX4 and ArduPilot.
+Within these ranges every take-off completes (tests/test_mavlink_params.py
+flies each extreme); a take-off that still does not complete in time is
+reported and held (:mod:`~protocol.mavlink.flight`). A PARAM_SET takes
+effect at once (:mod:`sitl.core.tuning`) and the value in force is echoed to
+every ground station. A value out of range, not a number or of the wrong
+kind is refused: PARAM_ERROR (VALUE_OUT_OF_RANGE; DOES_NOT_EXIST for an
+unknown name) so clients report a clean rejection, the full reason in
+STATUSTEXT (chunked), and the unchanged PARAM_VALUE. Integers travel
+byte-wise in the float field (PX4, generic) or C-cast (ArduPilot), as
+AUTOPILOT_VERSION announces.
 """
 
 from __future__ import annotations
@@ -43,14 +53,26 @@ REAL32 = mav.MAV_PARAM_TYPE_REAL32
 INT32 = mav.MAV_PARAM_TYPE_INT32
 
 
+@dataclass
+class LinkSettings:
+    """Settings the MAVLink front-end owns itself (not the vehicle's): in wire-independent units."""
+
+    return_alt_mm: float = 10_000.0
+    """RTL climbs to this height above home first (0: returns at the current altitude)."""
+    arming_check: int = 1
+
+
 @dataclass(frozen=True)
 class ParamDef:
-    """One parameter: its wire name and type, and its value in wire units."""
+    """One parameter: its wire name and type, its value in wire units, its range (wire units) and unit."""
 
     name: str
     type: int
     get: Callable[[Vehicle], float]
     set: Callable[[Vehicle, float], None]
+    lo: float
+    hi: float
+    unit: str
 
 
 def _tunable(name: str, scale: float) -> tuple[Callable, Callable]:
@@ -109,7 +131,9 @@ class ParamTable:
         d = self.defs[i]
         value = self.decode(d, wire_value)
         if not math.isfinite(value):
-            return i, f"{d.name}: {wire_value!r} is not a valid value"
+            return i, f"{d.name}: {wire_value!r} is not a valid value; range {d.lo:g}..{d.hi:g} {d.unit}"
+        if not d.lo <= value <= d.hi:
+            return i, f"{d.name}: {value:g} {d.unit} is outside its range {d.lo:g}..{d.hi:g} {d.unit}"
         try:
             d.set(vehicle, value)
         except (ValueError, TypeError) as exc:
@@ -117,19 +141,34 @@ class ParamTable:
         return i, None
 
 
-def make_param_table(flavour: Flavour) -> ParamTable:
-    """The parameters ``flavour``'s clients expect, then the vehicle's own."""
+def _setting(settings: LinkSettings, name: str, scale: float, kind=float) -> tuple[Callable, Callable]:
+    return (lambda v: getattr(settings, name) / scale,
+            lambda v, value: setattr(settings, name, kind(value * scale)))
+
+
+def make_param_table(flavour: Flavour, settings: LinkSettings | None = None) -> ParamTable:
+    """The parameters ``flavour``'s clients expect, then the vehicle's own (see the module docstring)."""
+    settings = settings if settings is not None else LinkSettings()
     tk = flavour.takeoff_param_scale
     cr = flavour.cruise_param_scale
+    rt = flavour.return_alt_param_scale
+    tk_unit, cr_unit, rt_unit = ("m", "m/s", "m") if tk == 1 else ("cm", "cm/s", "cm")
     defs = [
-        ParamDef(flavour.takeoff_param, REAL32, *_tunable("takeoff_height_mm", 1000.0 / tk)),
-        ParamDef(flavour.cruise_param, REAL32, *_tunable("waypoint_speed_mm_s", 1000.0 / cr)),
-        ParamDef("HERO_BUF_CAP", INT32, *_tunable("buffer_capacity", 1.0)),
-        ParamDef("HERO_TKOFF_H", REAL32, *_tunable("takeoff_height_mm", 1000.0)),
-        ParamDef("HERO_TOL_XY", REAL32, *_tunable("tolerance_xy_mm", 1000.0)),
-        ParamDef("HERO_TOL_Z", REAL32, *_tunable("tolerance_z_mm", 1000.0)),
-        ParamDef("HERO_SPEED_CAP", REAL32, *_tunable("speed_cap_mm_s", 1000.0)),
-        ParamDef("HERO_CLIMB", REAL32, *_tunable("climb_rate_mm_s", 1000.0)),
-        ParamDef("HERO_SERVO_LAG", REAL32, *_tunable("servo_alpha", 1.0)),
+        ParamDef(flavour.takeoff_param, REAL32, *_tunable("takeoff_height_mm", 1000.0 / tk), 0.5 * tk, 100 * tk,
+                 tk_unit),
+        ParamDef(flavour.cruise_param, REAL32, *_tunable("waypoint_speed_mm_s", 1000.0 / cr), 0.1 * cr, 20 * cr,
+                 cr_unit),
+        ParamDef(flavour.return_alt_param, REAL32, *_setting(settings, "return_alt_mm", 1000.0 / rt), 0.0, 100 * rt,
+                 rt_unit),
+        ParamDef("HERO_BUF_CAP", INT32, *_tunable("buffer_capacity", 1.0), 1, 255, "waypoints"),
+        ParamDef("HERO_TKOFF_H", REAL32, *_tunable("takeoff_height_mm", 1000.0), 0.5, 100.0, "m"),
+        ParamDef("HERO_TOL_XY", REAL32, *_tunable("tolerance_xy_mm", 1000.0), 0.1, 10.0, "m"),
+        ParamDef("HERO_TOL_Z", REAL32, *_tunable("tolerance_z_mm", 1000.0), 0.05, 5.0, "m"),
+        ParamDef("HERO_SPEED_CAP", REAL32, *_tunable("speed_cap_mm_s", 1000.0), 0.1, 5.0, "m/s"),
+        ParamDef("HERO_CLIMB", REAL32, *_tunable("climb_rate_mm_s", 1000.0), 0.1, 3.0, "m/s"),
+        ParamDef("HERO_SERVO_LAG", REAL32, *_tunable("servo_alpha", 1.0), 0.1, 1.0, "1"),
     ]
+    if flavour.arming_check_param:
+        defs.insert(3, ParamDef("ARMING_CHECK", INT32, *_setting(settings, "arming_check", 1.0, int), 0, 2**20,
+                                "bitmask"))
     return ParamTable(defs, c_cast=flavour.param_c_cast)

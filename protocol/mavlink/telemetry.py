@@ -49,6 +49,8 @@ CAPABILITIES = (mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mav.MAV_PROTOCOL_CAP
                 | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
 """AUTOPILOT_VERSION capabilities, plus the flavour's parameter encoding."""
 
+STATUSTEXT_CHUNK = 50
+"""Characters of STATUSTEXT's text field."""
 BATTERY_MV = 16800
 BATTERY_CELLS = 4
 
@@ -99,6 +101,7 @@ class TelemetryBuilder:
         self.vehicle = vehicle
         self.flavour = flavour
         self._bounds = vehicle.airframe.params.input_bounds
+        self._text_id = 0  # the id of the last chunked STATUSTEXT
 
     def snapshot(self) -> Snapshot:
         v = self.vehicle
@@ -205,9 +208,18 @@ class TelemetryBuilder:
             snap = self.snapshot()
         return builder(self, snap)
 
-    @staticmethod
-    def statustext(severity: int, text: str):
-        return mav.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0)
+    def statustext(self, severity: int, text: str) -> list:
+        """STATUSTEXT of ``text``: one message up to 50 characters, else chunks of 50 sharing an id (1..65535)
+        with chunk_seq 0, 1, ... -- the last one shorter than 50, an empty one if the text fills them all."""
+        data = text.encode("ascii", "replace")
+        if len(data) <= STATUSTEXT_CHUNK:
+            return [mav.MAVLink_statustext_message(severity, data, 0, 0)]
+        self._text_id = self._text_id % 0xFFFF + 1
+        chunks = [data[i:i + STATUSTEXT_CHUNK] for i in range(0, len(data), STATUSTEXT_CHUNK)]
+        if len(chunks[-1]) == STATUSTEXT_CHUNK:
+            chunks.append(b"")
+        chunks = chunks[:256]  # chunk_seq is a uint8
+        return [mav.MAVLink_statustext_message(severity, chunk, self._text_id, seq) for seq, chunk in enumerate(chunks)]
 
 
 BUILDERS = {

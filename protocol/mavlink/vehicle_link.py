@@ -72,9 +72,9 @@ class VehicleLink:
         self.executor = self.flight.executor
         self.missions = MissionService(
             lambda item, count: check_item(item, count, vehicle, flavour), self._mission_replaced,
-            lambda: self.executor.current, self.telemetry.statustext,
+            lambda: self.executor.current, Text,
             self._home_item if flavour.mission_home_slot else None)
-        self.params = make_param_table(flavour)
+        self.params = make_param_table(flavour, self.flight.settings)
         self.dedup = cmds.CommandDeduplicator()
         self.peers = PeerTable(self._forget_peer, self.missions.busy)
         self.commands = dict(COMMAND_HANDLERS)
@@ -103,8 +103,7 @@ class VehicleLink:
         self.peers.remove(peer)
 
     def _forget_peer(self, peer) -> None:
-        for out_peer, out in self.missions.forget_peer(peer):
-            self._send(out_peer, out)  # a cancelled upload is told, never left to time out
+        self._forward(self.missions.forget_peer(peer))  # a cancelled upload is told, never left to time out
         self.dedup.forget_peer(peer)
 
     # -- output ----------------------------------------------------------------------------
@@ -112,7 +111,17 @@ class VehicleLink:
         self._out.append((peer, msg))
 
     def _text(self, severity: int, text: str, peer=None) -> None:
-        self._out.append((peer, self.telemetry.statustext(severity, text)))
+        """STATUSTEXT ``text`` to ``peer`` (None: every peer), in chunks when longer than 50 characters."""
+        for msg in self.telemetry.statustext(severity, text):
+            self._out.append((peer, msg))
+
+    def _forward(self, out: list) -> None:
+        """What a microservice returned: messages, and Text notices to turn into STATUSTEXT."""
+        for out_peer, msg in out:
+            if isinstance(msg, Text):
+                self._text(msg.severity, msg.text, out_peer)
+            else:
+                self._send(out_peer, msg)
 
     def take_output(self) -> list[tuple[object, object]]:
         """What to send since the last call: ``(peer, message)``, peer None for every peer."""
@@ -211,8 +220,7 @@ class VehicleLink:
             self.dedup.remember(peer, cmd, result, now)
 
     def _on_mission(self, peer, state: PeerState, msg, now: float) -> None:
-        for out_peer, out in self.missions.handle(peer, msg, now):
-            self._send(out_peer, out)
+        self._forward(self.missions.handle(peer, msg, now))
 
     def _on_mission_set_current(self, peer, state: PeerState, msg, now: float) -> None:
         self.set_current(msg.seq, False)
@@ -228,14 +236,18 @@ class VehicleLink:
 
     def _on_param_set(self, peer, state: PeerState, msg, now: float) -> None:
         i, reason = self.params.set(self.vehicle, msg.param_id, msg.param_value)
-        if reason is not None:
-            self._text(mav.MAV_SEVERITY_WARNING, reason, peer)
-        if i is None:
-            return
-        if reason is not None:
-            self._send(peer, self.params.value_message(self.vehicle, i))
-        else:
+        if reason is None:
             self._send(None, self.params.value_message(self.vehicle, i))
+            return
+        # refused: PARAM_ERROR (what clients report), the whole reason, and the value still in force
+        error = mav.MAV_PARAM_ERROR_DOES_NOT_EXIST if i is None else mav.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
+        name = param_id_text(msg.param_id)
+        self._send(peer, mav.MAVLink_param_error_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                         name.encode("ascii", "replace"),
+                                                         -1 if i is None else i, error))
+        self._text(mav.MAV_SEVERITY_WARNING, reason, peer)
+        if i is not None:
+            self._send(peer, self.params.value_message(self.vehicle, i))
 
     def _on_set_mode(self, peer, state: PeerState, msg, now: float) -> None:
         if msg.target_system not in (0, self.system_id):
@@ -332,8 +344,7 @@ class VehicleLink:
 
     def service(self, now: float) -> None:
         """Between steps: protocol timers (mission re-requests)."""
-        for peer, msg in self.missions.poll(now):
-            self._send(peer, msg)
+        self._forward(self.missions.poll(now))
 
     def after_step(self, events: list[Event], now: float) -> None:
         """React to the step's events and send the telemetry that is due."""

@@ -191,6 +191,11 @@ class Vehicle:
         return self.guidance.takeoff_height_mm
 
     @property
+    def takeoff_target_mm(self) -> float | None:
+        """The height the take-off under way climbs to (mm); None when not taking off."""
+        return self._target_height_mm if self.phase is FlightPhase.TAKING_OFF else None
+
+    @property
     def queued_waypoints(self) -> tuple[Waypoint, ...]:
         """The waypoints waiting in the buffer, oldest first (read-only copy; not the active one)."""
         return tuple(self.buffer)
