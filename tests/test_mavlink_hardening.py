@@ -7,7 +7,9 @@ from __future__ import annotations
 import hashlib
 import socket
 
-from mavlink_support import HOME, Gcs, Harness, running, wait_until, waypoint
+import pytest
+
+from mavlink_support import HOME, NAN, Gcs, Harness, running, wait_until, waypoint
 
 from protocol.mavlink.authority import Authority, parse_gcs_address
 from protocol.mavlink.dialect import mavlink as mav
@@ -16,7 +18,8 @@ from protocol.mavlink.flavour import PX4
 from protocol.mavlink.io_channels import MAX_TCP_PEERS, Peer
 from protocol.mavlink.peers import MAX_PEERS, STREAM_GRACE_S
 from protocol.mavlink.signing import Signing, SigningParser, signing_timestamp
-from protocol.mavlink.transport import SILENT_BUDGET, MavlinkTransport
+from protocol.mavlink.codec import Decoder
+from protocol.mavlink.transport import SILENT_BUDGET, MavlinkTransport, code_version_hash
 from protocol.mavlink.vehicle_link import VehicleLink
 from sitl.core.vehicle import FlightPhase
 from sitl.runtime.config import Config
@@ -241,3 +244,68 @@ def test_only_allowed_ground_stations_command_and_force_disarm():
     assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == A and not h.vehicle.armed
     by_id = Harness(authority=Authority(system_ids=frozenset({254})))
     assert by_id.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_DENIED  # the harness is 255
+
+
+# -- interoperability -----------------------------------------------------------------------------------------------
+def test_system_time_altitude_and_the_version_hash():
+    h = Harness(flavour="ardupilot")
+    h.link.telemetry.unix_offset_s = 1.7e9
+    got = {m.get_type(): m for m in h.run_wall(2.0)}
+    assert got["SYSTEM_TIME"].time_unix_usec == pytest.approx((1.7e9 + h.now) * 1e6, abs=2e6)
+    assert got["SYSTEM_TIME"].time_boot_ms > 0
+    alt = got["ALTITUDE"]
+    assert alt.altitude_amsl == pytest.approx(HOME.alt_m, abs=0.1) and alt.altitude_relative == pytest.approx(0, abs=0.1)
+    status = got["SYS_STATUS"]
+    assert status.onboard_control_sensors_health & mav.MAV_SYS_STATUS_GEOFENCE  # no false "fence breach"
+    assert not status.onboard_control_sensors_present & mav.MAV_SYS_STATUS_GEOFENCE
+    version = code_version_hash()
+    assert len(version) == 8 and any(version)
+    versioned = Harness(flavour="px4")
+    versioned.link.telemetry.version_hash = list(version)
+    assert versioned.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == A
+    assert bytes(versioned.take("AUTOPILOT_VERSION")[0].flight_custom_version) == version
+
+
+@pytest.mark.parametrize("flavour, name, scale", [("px4", "RTL_RETURN_ALT", 1.0), ("ardupilot", "RTL_ALT", 100.0)])
+def test_rtl_climbs_to_the_return_altitude_first(flavour, name, scale):
+    h = Harness(flavour=flavour)
+    h.takeoff_to_hold()
+    assert h.command(mav.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, *geo_deg(HOME, 12, 0), HOME.alt_m + 3) == A
+    h.run_until(lambda: h.vehicle.position_mm[0] > 11_000, 4000)
+    table = h.link.params
+    d = table.defs[table.index[name]]
+    h.send(mav.MAVLink_param_set_message(1, 1, name.encode(), table.encode(d, 8.0 * scale), d.type))
+    assert table.decode(d, h.take("PARAM_VALUE")[0].param_value) == pytest.approx(8.0 * scale)
+    assert h.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH) == A
+    track = []
+    h.run_until(lambda: track.append(h.vehicle.position_mm) or h.vehicle.phase is FlightPhase.LANDED, 20_000)
+    top = max(range(len(track)), key=lambda i: track[i][2])
+    assert track[top][2] == pytest.approx(8000, abs=400)
+    assert track[top][0] > 10_000  # it climbed before flying home ...
+    assert abs(track[-1][0]) < 1000 and abs(track[-1][1]) < 1000  # ... and landed there
+
+
+def test_a_mavlink1_peer_is_answered_in_mavlink1():
+    clock = _FakeClock()
+    transport = MavlinkTransport([parse_endpoint("udpin:127.0.0.1:0")], PX4, clock=clock)
+    transport.link = VehicleLink(build_vehicle(Config(), home=HOME), PX4, clock())
+    old = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+    frame = mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0).pack(
+        old, force_mavlink1=True)
+    assert frame[0] == 0xFE
+    peer = Peer(0, "udp", ("127.0.0.1", 40001))
+    (msg,) = Decoder().datagram(frame)
+    transport.link.receive(peer, msg, 0.0)
+    transport.link.receive(peer, Decoder().datagram(mav.MAVLink_command_long_message(
+        1, 1, mav.MAV_CMD_REQUEST_PROTOCOL_VERSION, 0, 0, 0, 0, 0, 0, 0, 0).pack(old, force_mavlink1=True))[0], 0.0)
+    transport._flush()
+    frames = transport.io._outbox.popleft()[peer]
+    assert frames and all(f[0] == 0xFE for f in frames)  # COMMAND_ACKs, AUTOPILOT_VERSION; PROTOCOL_VERSION (300) cannot
+    kinds = [m.get_type() for f in frames for m in Decoder().datagram(f)]
+    assert kinds.count("COMMAND_ACK") == 2 and "AUTOPILOT_VERSION" in kinds
+    transport.io.stop()
+
+
+def geo_deg(home, north_m, east_m):
+    lat, lon = home.to_geographic(north_m * 1e3, -east_m * 1e3)
+    return lat, lon

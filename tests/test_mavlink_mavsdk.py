@@ -63,6 +63,14 @@ def test_mavsdk_flies_a_mission(flavour, sdk):
         assert telemetry.landed_state() == LandedState.ON_GROUND and not telemetry.armed()
         assert telemetry.flight_mode() == FlightMode.HOLD
         assert telemetry.battery().remaining_percent > 0
+        # SYSTEM_TIME, ALTITUDE and the return altitude parameter of each flavour
+        wait_until(lambda: telemetry.unix_epoch_time() > 1_600_000_000 * 10**6, 10, what="unix epoch time")
+        wait_until(lambda: not math.isnan(telemetry.altitude().altitude_amsl_m), 10, what="ALTITUDE")
+        assert telemetry.altitude().altitude_amsl_m == pytest.approx(HOME.alt_m, abs=0.2)
+        if flavour != "generic":  # MAVSDK knows PX4's and ArduPilot's names only
+            action.set_return_to_launch_altitude(12.0)
+            assert action.get_return_to_launch_altitude() == pytest.approx(12.0)
+            assert sim.link(lambda link: link.flight.settings.return_alt_mm) == pytest.approx(12000)
 
         # take-off altitude: a parameter on PX4 (MIS_TAKEOFF_ALT), kept by MAVSDK for the others
         action.set_takeoff_altitude(4.0)

@@ -115,6 +115,8 @@ class Flavour:
     return_alt_param: str = "RTL_RETURN_ALT"
     return_alt_param_scale: float = 1.0
     """Parameter units per metre."""
+    return_alt_param_int: bool = False
+    """The return altitude is an integer parameter (ArduPilot's RTL_ALT is an int32 in cm)."""
     arming_check_param: bool = False
     """The flavour has ArduPilot's ARMING_CHECK (MAVProxy's ``arm check`` reads it)."""
     geofence_in_sys_status: bool = False
@@ -216,7 +218,7 @@ ARDUPILOT = Flavour(
     takeoff_command_amsl=False, takeoff_needs_guided_and_armed=True, after_takeoff=Mode.GUIDED,
     mission_home_slot=True, mission_needs_takeoff_item=True, param_c_cast=True,
     ack_set_mode_message=True, flight_sw_version=(4 << 24) | (5 << 16) | (0 << 8) | 255,
-    return_alt_param="RTL_ALT", return_alt_param_scale=100.0, arming_check_param=True, geofence_in_sys_status=True,
+    return_alt_param="RTL_ALT", return_alt_param_scale=100.0, return_alt_param_int=True, arming_check_param=True, geofence_in_sys_status=True,
     initial_mode=Mode.HOLD,
 )
 GENERIC = Flavour(

@@ -10,11 +10,16 @@ is the same). Times (``time_boot_ms``, ``time_usec``) are the vehicle's
 simulated time since start.
 
 What the model does not have is reported as a constant and documented as
-such: the battery (a full 4S pack: 16.8 V, 100 %) and the GNSS quality
-(3D fix, 12 satellites, HDOP 0.8). The SYS_STATUS health bits report every
-sensor present, enabled and healthy and the pre-arm check passed, which is
-what a ground station (MAVSDK's ``health_all_ok``/``is_armable``, QGC's
-"Ready to fly") needs to accept the vehicle.
+such: the battery (a full 4S pack: 16.8 V, 100 %), the GNSS quality
+(3D fix, 12 satellites, HDOP 0.8) and the terrain (flat, at home's
+altitude). SYSTEM_TIME carries the wall clock's Unix time (as a real
+autopilot's GPS-disciplined clock would) and the simulated time since
+boot. The SYS_STATUS health bits report every sensor present, enabled and
+healthy and the pre-arm check passed, which is what a ground station
+(MAVSDK's ``health_all_ok``/``is_armable``, QGC's "Ready to fly") needs to
+accept the vehicle; the ArduPilot flavour also reports the geofence
+healthy, as ArduPilot does without a fence (MAVProxy says "fence breach"
+otherwise).
 """
 
 from __future__ import annotations
@@ -97,9 +102,15 @@ def _clamp(value: float, lo: int, hi: int) -> int:
 class TelemetryBuilder:
     """Builds the vehicle's MAVLink messages from snapshots and the link's state."""
 
-    def __init__(self, vehicle: Vehicle, flavour: Flavour) -> None:
+    def __init__(self, vehicle: Vehicle, flavour: Flavour, version_hash: bytes = bytes(8)) -> None:
         self.vehicle = vehicle
         self.flavour = flavour
+        self.version_hash = list(version_hash[:8].ljust(8, b"\0"))
+        """AUTOPILOT_VERSION's flight_custom_version: the first 8 bytes of the running code's hash."""
+        self.unix_offset_s = 0.0
+        """Unix time minus the link's wall clock (set by the link): SYSTEM_TIME's epoch time."""
+        self.now = 0.0
+        """The link's wall clock at the last step (s)."""
         self._bounds = vehicle.airframe.params.input_bounds
         self._text_id = 0  # the id of the last chunked STATUSTEXT
 
@@ -137,12 +148,24 @@ class TelemetryBuilder:
                     else mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
         uid = 0x4845524F00000000 | self.vehicle.robot_id  # "HERO" and the robot id
         return mav.MAVLink_autopilot_version_message(CAPABILITIES | encoding, f.flight_sw_version, 0, 0, 0,
-                                                     [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)
+                                                     self.version_hash, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)
 
     # -- streamed state ---------------------------------------------------------------------
     def sys_status(self, snap: Snapshot):
-        return mav.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, 0, BATTERY_MV, -1, 100,
+        health = SENSORS | (mav.MAV_SYS_STATUS_GEOFENCE if self.flavour.geofence_in_sys_status else 0)
+        return mav.MAVLink_sys_status_message(SENSORS, SENSORS, health, 0, BATTERY_MV, -1, 100,
                                               0, 0, 0, 0, 0, 0)
+
+    def system_time(self, snap: Snapshot):
+        """Wall-clock Unix time (us) and the vehicle's time since boot (ms, simulated)."""
+        unix_us = max(0, int((self.now + self.unix_offset_s) * 1e6))
+        return mav.MAVLink_system_time_message(unix_us, snap.time_ms)
+
+    def altitude(self, snap: Snapshot):
+        """ALTITUDE: AMSL, local (above home), relative; the terrain is flat at home's altitude."""
+        amsl = snap.alt_amsl_mm * 1e-3
+        rel = snap.rel_alt_mm * 1e-3
+        return mav.MAVLink_altitude_message(snap.time_ms * 1000, amsl, amsl, rel, rel, rel, rel)
 
     def extended_sys_state(self, snap: Snapshot):
         return mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_UNDEFINED, LANDED_STATE[snap.phase])
@@ -233,5 +256,7 @@ BUILDERS = {
     mav.MAVLINK_MSG_ID_HOME_POSITION: TelemetryBuilder.home_position,
     mav.MAVLINK_MSG_ID_BATTERY_STATUS: TelemetryBuilder.battery_status,
     mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: TelemetryBuilder.servo_output_raw,
+    mav.MAVLINK_MSG_ID_SYSTEM_TIME: TelemetryBuilder.system_time,
+    mav.MAVLINK_MSG_ID_ALTITUDE: TelemetryBuilder.altitude,
 }
 """Message id -> builder of the messages made from a snapshot (HEARTBEAT and MISSION_CURRENT are the link's)."""

@@ -26,9 +26,12 @@ valid MAVLink to any endpoint from its first valid message.
 
 from __future__ import annotations
 
+import hashlib
 import logging
+import subprocess
 import threading
 import time
+from pathlib import Path
 
 from sitl.core.events import Event
 from sitl.runtime.participant import Host, Participant, UserError
@@ -128,7 +131,9 @@ class MavlinkTransport(Participant):
     # -- participant ------------------------------------------------------------------------
     def start(self, sim: Host) -> None:
         self._sim = sim
-        self.link = VehicleLink(sim.vehicle, self.flavour, self.clock(), self.authority)
+        now = self.clock()
+        self.link = VehicleLink(sim.vehicle, self.flavour, now, self.authority, unix_offset_s=self.epoch() - now,
+                                version_hash=code_version_hash())
         self.io.open()
 
     def before_step(self, sim: Host) -> None:
@@ -227,6 +232,27 @@ class MavlinkTransport(Participant):
         if kind not in self._failed_types:
             self._failed_types.add(kind)
             log.exception("MAVLink %s could not be packed (%s); dropped (logged once per message type)", kind, msg)
+
+
+def code_version_hash() -> bytes:
+    """What AUTOPILOT_VERSION reports as the build: the git commit of the running code when it is a clean
+    checkout, else the SHA-256 of its source files (sitl, protocol, model) -- 8 bytes either way."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        out = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                             capture_output=True, text=True, timeout=2)
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              timeout=2)
+        if out.returncode == 0 and head.returncode == 0 and not out.stdout.strip():
+            return bytes.fromhex(head.stdout.strip())[:8]
+    except (OSError, subprocess.SubprocessError, ValueError):
+        pass
+    digest = hashlib.sha256()
+    for package in ("sitl", "protocol", "model"):
+        for path in sorted((root / package).rglob("*.py")):
+            digest.update(path.relative_to(root).as_posix().encode())
+            digest.update(path.read_bytes())
+    return digest.digest()[:8]
 
 
 def _level(msg) -> str:

@@ -61,13 +61,17 @@ _MISSION_PROTOCOL = frozenset({"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_IN
 class VehicleLink:
     """MAVLink front-end of one vehicle (simulation thread only); its system id is the vehicle's robot id."""
 
-    def __init__(self, vehicle: Vehicle, flavour: Flavour, now: float, authority: Authority | None = None) -> None:
+    def __init__(self, vehicle: Vehicle, flavour: Flavour, now: float, authority: Authority | None = None, *,
+                 unix_offset_s: float = 0.0, version_hash: bytes = bytes(8)) -> None:
+        """``unix_offset_s``: Unix time minus ``now`` (SYSTEM_TIME); ``version_hash``: AUTOPILOT_VERSION's."""
         self.vehicle = vehicle
         self.authority = authority if authority is not None else Authority()
         """Who may change the vehicle (:mod:`~protocol.mavlink.authority`)."""
         self.flavour = flavour
         self.system_id = vehicle.robot_id
-        self.telemetry = TelemetryBuilder(vehicle, flavour)
+        self.telemetry = TelemetryBuilder(vehicle, flavour, version_hash)
+        self.telemetry.unix_offset_s = unix_offset_s
+        self.telemetry.now = now
         self.flight = Flight(vehicle, flavour)
         self.executor = self.flight.executor
         self.missions = MissionService(
@@ -348,6 +352,7 @@ class VehicleLink:
 
     def after_step(self, events: list[Event], now: float) -> None:
         """React to the step's events and send the telemetry that is due."""
+        self.telemetry.now = now
         if events:
             self.flight.on_events(events)
             self._flight_notices()
