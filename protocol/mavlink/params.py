@@ -123,6 +123,16 @@ class ParamTable:
             return param_index if param_index < len(self.defs) else None
         return self.index.get(param_id_text(param_id))
 
+    def check(self, name: str, value: float) -> str | None:
+        """None if ``value`` (wire units, decoded) is a value parameter ``name`` can take, else why not."""
+        i = self.index.get(name)
+        if i is None:
+            return f"unknown parameter {name!r}"
+        d = self.defs[i]
+        if not (math.isfinite(value) and d.lo <= value <= d.hi):
+            return f"{d.name}: {value:g} {d.unit} is outside its range {d.lo:g}..{d.hi:g} {d.unit}"
+        return None
+
     def set(self, vehicle: Vehicle, param_id, wire_value: float) -> tuple[int | None, str | None]:
         """PARAM_SET: apply it; returns (index or None if unknown, refusal reason or None)."""
         i = self.index.get(param_id_text(param_id))

@@ -41,6 +41,7 @@ from .codec import Decoder, Encoder
 from .endpoints import Endpoint, parse_endpoint, parse_endpoints
 from .flavour import Flavour, get_flavour
 from .signing import KeyFileError, Signing, load_key
+from .state_store import StateError, StateFile
 from .io_channels import MAX_BACKLOG, MAX_DATAGRAM, Connected, Gone, IoStats, Received
 from .io_loop import IoLoop
 from .vehicle_link import VehicleLink
@@ -108,9 +109,12 @@ class MavlinkTransport(Participant):
         self._sim: Host | None = None
         self._encoders: dict[object, Encoder] = {}
         self._service_pending = threading.Event()
+        self._state: StateFile | None = None
+        self._wipe = False
         self._budgets: dict[object, _Budget] = {}
         self.budget_drops = 0
         """Frames not sent because their (heard) peer had used its byte budget."""
+        self.state_failures = 0
         self.encode_failures = 0
         """Messages the link produced that could not be packed: logged once per type, counted, not sent."""
         self._failed_types: set[str] = set()
@@ -128,12 +132,39 @@ class MavlinkTransport(Participant):
         """Where each endpoint listens or sends from (host, port); None for tcp: and serial."""
         return self.io.bound
 
+    def persist_to(self, state: StateFile, wipe: bool = False) -> None:
+        """Keep the parameters set over MAVLink and the mission in ``state`` (``wipe``: start clean)."""
+        self._state, self._wipe = state, wipe
+
+    def _start_state(self) -> None:
+        state_file = self._state
+        try:
+            if self._wipe:
+                state_file.wipe()
+            stored = state_file.load()
+            if stored is not None:
+                self.link.restore(stored, str(state_file.path))
+                log.info("MAVLink state from %s: %d parameters, %d mission items", state_file.path,
+                         len(stored.params), len(stored.mission))
+        except StateError as exc:
+            raise UserError(str(exc)) from None
+        self.link.on_change = self._save_state
+
+    def _save_state(self) -> None:
+        try:
+            self._state.save(self.link.stored_state())
+        except OSError as exc:  # the vehicle flies on; the next change tries again
+            self.state_failures += 1
+            log.error("MAVLink state file %s not written: %s", self._state.path, exc.strerror or exc)
+
     # -- participant ------------------------------------------------------------------------
     def start(self, sim: Host) -> None:
         self._sim = sim
         now = self.clock()
         self.link = VehicleLink(sim.vehicle, self.flavour, now, self.authority, unix_offset_s=self.epoch() - now,
                                 version_hash=code_version_hash())
+        if self._state is not None:
+            self._start_state()
         self.io.open()
 
     def before_step(self, sim: Host) -> None:

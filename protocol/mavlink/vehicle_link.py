@@ -42,6 +42,7 @@ from .mission import MissionItem, MissionService
 from .mission_items import CurrentChanged, ItemReached, Text, check_item
 from .params import make_param_table
 from .peers import PeerState, PeerTable
+from .state_store import StateError, StoredState
 from .telemetry import TelemetryBuilder
 
 __all__ = ["VehicleLink"]
@@ -87,6 +88,10 @@ class VehicleLink:
         self._next_expiry = now + 1.0
         self.received = 0
         self.ignored = 0
+        self.params_set: dict[str, float] = {}
+        """Parameters set over MAVLink (wire units): what ``--state`` keeps."""
+        self.on_change = None
+        """Called (no arguments) after a parameter set or a mission replaced: the transport persists."""
         self.refused = 0
         """Writes refused for want of authority."""
         self._refused_peers: set = set()
@@ -241,6 +246,10 @@ class VehicleLink:
     def _on_param_set(self, peer, state: PeerState, msg, now: float) -> None:
         i, reason = self.params.set(self.vehicle, msg.param_id, msg.param_value)
         if reason is None:
+            d = self.params.defs[i]
+            self.params_set.pop(d.name, None)
+            self.params_set[d.name] = float(d.get(self.vehicle))
+            self._changed()
             self._send(None, self.params.value_message(self.vehicle, i))
             return
         # refused: PARAM_ERROR (what clients report), the whole reason, and the value still in force
@@ -326,6 +335,43 @@ class VehicleLink:
         if was_running and self.executor.flyable and self.vehicle.phase is not FlightPhase.LANDING:
             self.executor.start()
         self._send(None, self._mission_current())
+        self._changed()
+
+    def _changed(self) -> None:
+        if self.on_change is not None:
+            self.on_change()
+
+    # -- what survives a restart ------------------------------------------------------------------
+    def stored_state(self) -> StoredState:
+        """The parameters set over MAVLink and the stored mission (see :mod:`~protocol.mavlink.state_store`)."""
+        return StoredState(self.flavour.name, self.system_id, tuple(self.params_set.items()), self.missions.items)
+
+    def restore(self, state: StoredState, where: str) -> None:
+        """Load ``state`` at start, all of it after checking all of it (StateError if anything does not fit)."""
+        if (state.flavour, state.system_id) != (self.flavour.name, self.system_id):
+            raise StateError(f"state file {where} belongs to a {state.flavour} vehicle with system id "
+                             f"{state.system_id}, not this {self.flavour.name} vehicle {self.system_id}")
+        for name, value in state.params:
+            reason = self.params.check(name, value)
+            if reason is not None:
+                raise StateError(f"state file {where}: {reason}")
+        for item in state.mission:
+            problem = check_item(item, len(state.mission), self.vehicle, self.flavour)
+            if problem is not None or item.seq != state.mission.index(item):
+                raise StateError(f"state file {where}: mission item {item.seq}: "
+                                 f"{problem[1] if problem else 'out of sequence'}")
+        for name, value in state.params:
+            d = self.params.defs[self.params.index[name]]
+            try:
+                d.set(self.vehicle, value)
+            except (ValueError, TypeError) as exc:
+                raise StateError(f"state file {where}: {name}: {exc}") from None
+            self.params_set[name] = value
+        on_change, self.on_change = self.on_change, None
+        try:
+            self.missions.replace(state.mission)
+        finally:
+            self.on_change = on_change
 
     def _home_item(self) -> MissionItem:
         home = self.vehicle.home

@@ -89,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="a ground station with command authority (repeatable); others get telemetry only")
     mav.add_argument("--gcs-sysid", action="append", type=int, metavar="N",
                      help="a system id with command authority (repeatable)")
+    mav.add_argument("--state", metavar="FILE",
+                     help="keep the parameters set over MAVLink and the mission in FILE across restarts")
+    mav.add_argument("--wipe", action="store_true", help="with --state: start clean (the file is removed)")
     rec = parser.add_argument_group("recording")
     rec.add_argument("--record", metavar="FILE.rrd", help="save a Rerun recording of the flight")
     rec.add_argument("--rerun", action="store_true", help="stream live to a Rerun viewer (spawned)")
@@ -104,7 +107,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
     config = load_config(args.config)
     sim = {k: v for k, v in (("model", args.model), ("seed", args.seed),
                              ("speedup", getattr(args, "speedup", None)),
-                             ("duration_s", getattr(args, "duration", None))) if v is not None}
+                             ("duration_s", getattr(args, "duration", None)),
+                             ("state", getattr(args, "state", None))) if v is not None}
     if sim:
         config = config.override("sim", **sim)
     if args.period is not None:
@@ -217,6 +221,14 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
 
         participants.append(make_recorder(config.recording))
     transport = make_transport(args.transport, config)
+    if config.sim.state:
+        if args.transport != "mavlink":
+            raise UserError(f"--state {config.sim.state}: only the MAVLink transport keeps state")
+        from protocol.mavlink.state_store import StateFile
+
+        transport.persist_to(StateFile(config.sim.state), wipe=args.wipe)
+    elif args.wipe:
+        raise UserError("--wipe starts a --state file clean: give --state FILE too")
     if transport is not None:
         participants.append(transport)
     clock = make_clock(config.period_s, config.sim.speedup)

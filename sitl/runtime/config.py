@@ -48,12 +48,14 @@ class ConfigError(ValueError):
 class SimSettings:
     """``model``: the airframe (marvin or primitive); ``seed``: of every random
     draw; ``speedup``: 0 for lockstep, else the pace relative to real time;
-    ``duration_s``: stop after this much simulated time (0: run until stopped)."""
+    ``duration_s``: stop after this much simulated time (0: run until stopped); ``state``: see below."""
 
     model: str = "marvin"
     seed: int = 0
     speedup: float = 1.0
     duration_s: float = 0.0
+    state: str = ""
+    """A file keeping what ground stations set (MAVLink parameters, the mission) across restarts; "" for none."""
 
     def __post_init__(self) -> None:
         if self.model not in AIRFRAMES:
