@@ -29,16 +29,16 @@ from sitl.core.events import Event
 from sitl.core.vehicle import FlightPhase, Vehicle
 
 from . import commands as cmds
-from . import ftp
 from .authority import WRITES, Authority
 from .codec import fits_the_wire
-from .command_table import COMMAND_HANDLERS, CommandContext
-from .commands import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Refused
-from .dialect import MAV_COMP_ID_AUTOPILOT1, MAVLINK_MSG_ID_PROTOCOL_VERSION, ProtocolVersion, param_id_text
+from .command_table import COMMAND_HANDLERS
+from .commands import FAILED, Refused
+from .dialect import MAV_COMP_ID_AUTOPILOT1, MAVLINK_MSG_ID_PROTOCOL_VERSION, ProtocolVersion
 from .dialect import mavlink as mav
 from .flavour import Flavour, Mode
 from .flight import Flight
 from .mission import MissionItem, MissionService
+from .message_handlers import MESSAGE_HANDLERS, refuse
 from .mission_items import CurrentChanged, ItemReached, Text, check_item
 from .params import make_param_table
 from .peers import PeerState, PeerTable
@@ -55,12 +55,12 @@ _TARGETED = {"COMMAND_LONG", "COMMAND_INT", "MISSION_COUNT", "MISSION_ITEM", "MI
              "PARAM_SET", "REQUEST_DATA_STREAM", "FILE_TRANSFER_PROTOCOL", "SETUP_SIGNING"}
 """Messages with target_system/target_component: ignored unless addressed to this vehicle (or broadcast)."""
 
-_MISSION_PROTOCOL = frozenset({"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST",
-                               "MISSION_REQUEST_INT", "MISSION_REQUEST_LIST", "MISSION_ACK", "MISSION_CLEAR_ALL"})
-
 
 class VehicleLink:
     """MAVLink front-end of one vehicle (simulation thread only); its system id is the vehicle's robot id."""
+
+    MESSAGE_HANDLERS = MESSAGE_HANDLERS
+    """Message type -> handler (:mod:`~protocol.mavlink.message_handlers`); other types only count as heard."""
 
     def __init__(self, vehicle: Vehicle, flavour: Flavour, now: float, authority: Authority | None = None, *,
                  unix_offset_s: float = 0.0, version_hash: bytes = bytes(8)) -> None:
@@ -94,7 +94,7 @@ class VehicleLink:
         """Called (no arguments) after a parameter set or a mission replaced: the transport persists."""
         self.refused = 0
         """Writes refused for want of authority."""
-        self._refused_peers: set = set()
+        self.refused_peers: set = set()
         self.errors = 0
         """Messages whose handling failed inside the vehicle (a bug: logged, counted, the peer unanswered)."""
         self._failed_builds: set[int] = set()
@@ -112,25 +112,27 @@ class VehicleLink:
         self.peers.remove(peer)
 
     def _forget_peer(self, peer) -> None:
-        self._forward(self.missions.forget_peer(peer))  # a cancelled upload is told, never left to time out
+        self.forward(self.missions.forget_peer(peer))  # a cancelled upload is told, never left to time out
         self.dedup.forget_peer(peer)
+        self.refused_peers.discard(peer)
 
     # -- output ----------------------------------------------------------------------------
-    def _send(self, peer, msg) -> None:
+    def send(self, peer, msg) -> None:
+        """Queue ``msg`` for ``peer`` (None: every peer)."""
         self._out.append((peer, msg))
 
-    def _text(self, severity: int, text: str, peer=None) -> None:
+    def text(self, severity: int, text: str, peer=None) -> None:
         """STATUSTEXT ``text`` to ``peer`` (None: every peer), in chunks when longer than 50 characters."""
         for msg in self.telemetry.statustext(severity, text):
             self._out.append((peer, msg))
 
-    def _forward(self, out: list) -> None:
+    def forward(self, out: list) -> None:
         """What a microservice returned: messages, and Text notices to turn into STATUSTEXT."""
         for out_peer, msg in out:
             if isinstance(msg, Text):
-                self._text(msg.severity, msg.text, out_peer)
+                self.text(msg.severity, msg.text, out_peer)
             else:
-                self._send(out_peer, msg)
+                self.send(out_peer, msg)
 
     def take_output(self) -> list[tuple[object, object]]:
         """What to send since the last call: ``(peer, message)``, peer None for every peer."""
@@ -154,7 +156,7 @@ class VehicleLink:
             if target not in (0, self.system_id) or component not in (0, MAV_COMP_ID_AUTOPILOT1):
                 self.ignored += 1
                 return
-        handler = self.MESSAGE_HANDLERS.get(kind)
+        handler = MESSAGE_HANDLERS.get(kind)
         if handler is None:
             return
         if not fits_the_wire(msg):  # only possible for a message built in Python, never one decoded
@@ -162,7 +164,7 @@ class VehicleLink:
             return
         if kind in WRITES and not (kind == "SETUP_SIGNING" and self.authority.trusted(peer)) \
                 and not self.authority.allows(peer, msg):
-            self._refuse(peer, msg)
+            refuse(self, peer, msg)
             return
         try:
             handler(self, peer, state, msg, now)
@@ -170,140 +172,6 @@ class VehicleLink:
             self.errors += 1
             log.exception("MAVLink %s from %s failed", kind, peer)
         self._flight_notices()
-
-    def _refuse(self, peer, msg) -> None:
-        """A write from a peer without authority: refused as its protocol refuses, told once per peer."""
-        self.refused += 1
-        kind = msg.get_type()
-        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
-        if kind in ("COMMAND_LONG", "COMMAND_INT"):
-            self._send(peer, cmds.ack(cmds.Command.from_message(msg), DENIED))
-        elif kind == "SET_MODE" and self.flavour.ack_set_mode_message:
-            self._send(peer, mav.MAVLink_command_ack_message(mav.MAVLINK_MSG_ID_SET_MODE, DENIED, 0, 0, sysid, compid))
-        elif kind == "PARAM_SET":
-            name = param_id_text(msg.param_id)
-            self._send(peer, mav.MAVLink_param_error_message(sysid, compid, name.encode("ascii", "replace"),
-                                                             self.params.index.get(name, -1),
-                                                             mav.MAV_PARAM_ERROR_PERMISSION_DENIED))
-        elif kind in ("MISSION_COUNT", "MISSION_CLEAR_ALL", "MISSION_WRITE_PARTIAL_LIST"):
-            self._send(peer, mav.MAVLink_mission_ack_message(sysid, compid, mav.MAV_MISSION_DENIED,
-                                                             getattr(msg, "mission_type", 0)))
-        if peer not in self._refused_peers:
-            self._refused_peers.add(peer)
-            reason = self.authority.why_not()
-            log.warning("MAVLink peer %s: %s (%s; logged once per peer)", peer, reason, kind)
-            self._text(mav.MAV_SEVERITY_WARNING, reason, peer)
-
-    def _on_setup_signing(self, peer, state: PeerState, msg, now: float) -> None:
-        if not self.authority.trusted(peer):
-            self._refuse(peer, msg)
-            return
-        self.authority.signing.set_key(bytes(msg.secret_key), msg.initial_timestamp)
-        on = self.authority.signing.enabled
-        log.warning("MAVLink signing %s by SETUP_SIGNING from %s (a trusted link)", "key set" if on else "off", peer)
-        self._text(mav.MAV_SEVERITY_NOTICE, "Signing key set" if on else "Signing off", peer)
-
-    def _on_command(self, peer, state: PeerState, msg, now: float) -> None:
-        cmd = cmds.Command.from_message(msg)
-        result = self.dedup.retry_result(peer, cmd, now)
-        if result is not None:
-            self._send(peer, cmds.ack(cmd, result))
-            return
-        ctx = CommandContext(peer, state, cmd, now)
-        handler = self.commands.get(cmd.command)
-        try:
-            result = UNSUPPORTED if handler is None else handler(self, ctx)
-        except (Refused, DspError) as exc:
-            result = exc.result if isinstance(exc, Refused) else DENIED
-            self._text(mav.MAV_SEVERITY_WARNING, exc.reason, peer)
-            ctx.replies.clear()
-        except Exception:
-            self.errors += 1
-            log.exception("MAVLink command %d failed", cmd.command)
-            result = FAILED
-            ctx.replies.clear()
-        self._send(peer, cmds.ack(cmd, result))
-        for out_peer, out in ctx.replies:
-            self._send(out_peer, out)
-        if result == ACCEPTED:
-            self.dedup.remember(peer, cmd, result, now)
-
-    def _on_mission(self, peer, state: PeerState, msg, now: float) -> None:
-        self._forward(self.missions.handle(peer, msg, now))
-
-    def _on_mission_set_current(self, peer, state: PeerState, msg, now: float) -> None:
-        self.set_current(msg.seq, False)
-
-    def _on_param_request_list(self, peer, state: PeerState, msg, now: float) -> None:
-        for value in self.params.all_values(self.vehicle):
-            self._send(peer, value)
-
-    def _on_param_request_read(self, peer, state: PeerState, msg, now: float) -> None:
-        i = self.params.lookup(msg.param_id, msg.param_index)
-        if i is not None:
-            self._send(peer, self.params.value_message(self.vehicle, i))
-
-    def _on_param_set(self, peer, state: PeerState, msg, now: float) -> None:
-        i, reason = self.params.set(self.vehicle, msg.param_id, msg.param_value)
-        if reason is None:
-            d = self.params.defs[i]
-            self.params_set.pop(d.name, None)
-            self.params_set[d.name] = float(d.get(self.vehicle))
-            self._changed()
-            self._send(None, self.params.value_message(self.vehicle, i))
-            return
-        # refused: PARAM_ERROR (what clients report), the whole reason, and the value still in force
-        error = mav.MAV_PARAM_ERROR_DOES_NOT_EXIST if i is None else mav.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
-        name = param_id_text(msg.param_id)
-        self._send(peer, mav.MAVLink_param_error_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                         name.encode("ascii", "replace"),
-                                                         -1 if i is None else i, error))
-        self._text(mav.MAV_SEVERITY_WARNING, reason, peer)
-        if i is not None:
-            self._send(peer, self.params.value_message(self.vehicle, i))
-
-    def _on_set_mode(self, peer, state: PeerState, msg, now: float) -> None:
-        if msg.target_system not in (0, self.system_id):
-            return
-        mode = self.flavour.decode_custom_mode(msg.base_mode, msg.custom_mode)
-        try:
-            if mode is None:
-                raise Refused(DENIED, "Mode not available")
-            result = self.flight.enter(mode)
-        except (Refused, DspError) as exc:
-            result = exc.result if isinstance(exc, Refused) else DENIED
-            self._text(mav.MAV_SEVERITY_WARNING, exc.reason, peer)
-        if self.flavour.ack_set_mode_message:
-            self._send(peer, mav.MAVLink_command_ack_message(mav.MAVLINK_MSG_ID_SET_MODE, result, 0, 0,
-                                                             msg.get_srcSystem(), msg.get_srcComponent()))
-
-    def _on_request_data_stream(self, peer, state: PeerState, msg, now: float) -> None:
-        state.streams.request_data_stream(msg.req_stream_id, msg.req_message_rate, bool(msg.start_stop), now)
-
-    def _on_timesync(self, peer, state: PeerState, msg, now: float) -> None:
-        if msg.tc1 == 0:
-            self._send(peer, mav.MAVLink_timesync_message(max(1, int(now * 1e9)), msg.ts1))
-
-    def _on_ping(self, peer, state: PeerState, msg, now: float) -> None:
-        if msg.target_system == 0:
-            self._send(peer, mav.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
-                                                      msg.get_srcComponent()))
-
-    def _on_ftp(self, peer, state: PeerState, msg, now: float) -> None:
-        reply = ftp.nak(msg)
-        if reply is not None:
-            self._send(peer, reply)
-
-    MESSAGE_HANDLERS = {
-        "COMMAND_LONG": _on_command, "COMMAND_INT": _on_command,
-        **dict.fromkeys(_MISSION_PROTOCOL, _on_mission),
-        "MISSION_SET_CURRENT": _on_mission_set_current,
-        "PARAM_REQUEST_LIST": _on_param_request_list, "PARAM_REQUEST_READ": _on_param_request_read,
-        "PARAM_SET": _on_param_set, "SET_MODE": _on_set_mode, "REQUEST_DATA_STREAM": _on_request_data_stream,
-        "TIMESYNC": _on_timesync, "PING": _on_ping, "FILE_TRANSFER_PROTOCOL": _on_ftp,
-        "SETUP_SIGNING": _on_setup_signing,
-    }
-    """Message type -> handler; any other type only counts as being heard."""
 
     # -- answers the command table asks for -------------------------------------------------------
     def requested_message(self, msg_id: int):
@@ -324,9 +192,9 @@ class VehicleLink:
         if reason is not None:
             if raise_refusal:
                 raise Refused(FAILED, reason)
-            self._text(mav.MAV_SEVERITY_WARNING, reason)
+            self.text(mav.MAV_SEVERITY_WARNING, reason)
             return
-        self._send(None, self._mission_current())
+        self.send(None, self.mission_current())
 
     def _mission_replaced(self, items: tuple) -> None:
         """An upload completed (or a clear): the executor loads it; a running mission restarts on it."""
@@ -334,10 +202,11 @@ class VehicleLink:
         self.executor.load(items)
         if was_running and self.executor.flyable and self.vehicle.phase is not FlightPhase.LANDING:
             self.executor.start()
-        self._send(None, self._mission_current())
-        self._changed()
+        self.send(None, self.mission_current())
+        self.changed()
 
-    def _changed(self) -> None:
+    def changed(self) -> None:
+        """What ``--state`` keeps changed."""
         if self.on_change is not None:
             self.on_change()
 
@@ -378,7 +247,7 @@ class VehicleLink:
         return MissionItem(0, mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_NAV_WAYPOINT, 0, 1, 0.0, 0.0, 0.0, 0.0,
                            int(round(home.lat_deg * 1e7)), int(round(home.lon_deg * 1e7)), float(home.alt_m))
 
-    def _mission_current(self):
+    def mission_current(self):
         ex = self.executor
         seq = ex.current if ex.flyable else 0
         return self.telemetry.mission_current(seq, ex.total, ex.state, self.mode is Mode.MISSION)
@@ -389,12 +258,12 @@ class VehicleLink:
         try:
             self.flight.before_step()
         except DspError as exc:
-            self._text(mav.MAV_SEVERITY_ERROR, exc.reason)
+            self.text(mav.MAV_SEVERITY_ERROR, exc.reason)
         self._flight_notices()
 
     def service(self, now: float) -> None:
         """Between steps: protocol timers (mission re-requests)."""
-        self._forward(self.missions.poll(now))
+        self.forward(self.missions.poll(now))
 
     def after_step(self, events: list[Event], now: float) -> None:
         """React to the step's events and send the telemetry that is due."""
@@ -415,7 +284,7 @@ class VehicleLink:
             for msg_id in due:
                 msg = self._build(msg_id, snap)
                 if msg is not None:
-                    self._send(state.peer, msg)
+                    self.send(state.peer, msg)
         if now >= self._next_expiry:
             self._next_expiry = now + 1.0
             self.peers.expire(now)
@@ -423,11 +292,11 @@ class VehicleLink:
     def _flight_notices(self) -> None:
         for notice in self.flight.take_notices():
             if isinstance(notice, ItemReached):
-                self._send(None, mav.MAVLink_mission_item_reached_message(notice.seq))
+                self.send(None, mav.MAVLink_mission_item_reached_message(notice.seq))
             elif isinstance(notice, CurrentChanged):
-                self._send(None, self._mission_current())
+                self.send(None, self.mission_current())
             elif isinstance(notice, Text):
-                self._text(notice.severity, notice.text)
+                self.text(notice.severity, notice.text)
 
     def _snapshot(self):
         try:
@@ -446,7 +315,7 @@ class VehicleLink:
             if msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT:
                 return self.telemetry.heartbeat(self.mode)
             if msg_id == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
-                return self._mission_current()
+                return self.mission_current()
             return self.telemetry.build(msg_id, snap)
         except Exception:
             self._build_failed(msg_id)
