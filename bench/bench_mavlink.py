@@ -9,7 +9,10 @@ with two pymavlink ground stations listening on loopback (the vehicle's two
 * mission upload time for 100 and 1,000 items;
 * the vehicle process's CPU use while it streams the default telemetry to the
   two ground stations, from ``/proc/PID/stat`` over 10 s, next to the same
-  simulator with no transport.
+  simulator with no transport;
+* what MAVLink 2 signing costs: packing and checking one frame signed and
+  unsigned (in-process), and command-to-ack latency again with
+  ``--signing-key`` and a signing ground station.
 
     python bench/bench_mavlink.py [--commands N] [--cpu-seconds S]
 """
@@ -105,6 +108,56 @@ def upload(conn, n: int) -> float:
         conn.mav.send(items[m.seq])
 
 
+def signing_cost(n: int = 20000) -> None:
+    """Microseconds to pack and to check one frame, without and with a signing key (in-process)."""
+    from protocol.mavlink.codec import Decoder, Encoder
+    from protocol.mavlink.signing import Signing
+
+    key = Signing(bytes(range(32)))
+    msg = mav.MAVLink_global_position_int_message(1, 374106000, -60023000, 12000, 0, 0, 0, 0, 0)
+    results = {}
+    for name, signing in (("unsigned", None), ("signed", key)):
+        enc = Encoder(1, signing=signing, epoch=time.time)
+        t0 = time.perf_counter()
+        frames = [enc.encode(msg) for _ in range(n)]
+        packed = (time.perf_counter() - t0) / n
+        dec = Decoder(signing, time.time)
+        t0 = time.perf_counter()
+        for frame in frames:
+            dec.datagram(frame)
+        checked = (time.perf_counter() - t0) / n
+        results[name] = (packed, checked)
+    (pu, cu), (ps, cs) = results["unsigned"], results["signed"]
+    print(f"signing cost per frame (GLOBAL_POSITION_INT, {n} frames): pack {pu * 1e6:.1f} -> {ps * 1e6:.1f} us, "
+          f"parse {cu * 1e6:.1f} -> {cs * 1e6:.1f} us (+{(ps - pu) * 1e6:.1f} / +{(cs - cu) * 1e6:.1f} us)")
+
+
+def signed_latency(n: int) -> None:
+    import tempfile
+
+    from protocol.mavlink.signing import load_key
+
+    with tempfile.NamedTemporaryFile("w", suffix=".key", delete=False) as f:
+        f.write("bench passphrase\n")
+    key = load_key(f.name)
+    gcs = listener()
+    gcs.setup_signing(key, sign_outgoing=True)
+    proc = start_sitl("--transport", "mavlink", f"udp:127.0.0.1:{gcs.port.getsockname()[1]}", "--speedup", "1",
+                      "--signing-key", f.name)
+    try:
+        if gcs.wait_heartbeat(timeout=30) is None:
+            raise RuntimeError("no heartbeat from sitl: " + proc.stderr.read())
+        time.sleep(1.0)
+        lat = latency(gcs, n)
+        print(f"command -> ack latency with signing ({len(lat)} COMMAND_LONG, both ways signed): "
+              f"median {statistics.median(lat) * 1e3:.2f} ms, p99 {percentile(lat, 0.99) * 1e3:.2f} ms")
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+        gcs.close()
+        os.unlink(f.name)
+
+
 def percentile(values: list[float], q: float) -> float:
     values = sorted(values)
     return values[min(len(values) - 1, int(round(q * (len(values) - 1))))]
@@ -170,6 +223,10 @@ def main() -> int:
     finally:
         base.terminate()
         base.wait(timeout=10)
+
+    # 4. signing
+    signing_cost()
+    signed_latency(max(50, args.commands // 2))
     return 0
 
 
