@@ -35,9 +35,14 @@ def _mission(n: int):
 
 
 def _set_climb(gcs: Gcs, value: float) -> bool:
-    gcs.mav.param_set_send(1, 1, b"HERO_CLIMB", value, mav.MAV_PARAM_TYPE_REAL32)
-    echo = gcs.recv("PARAM_VALUE", timeout=2, cond=lambda m: m.param_id == "HERO_CLIMB")
-    return echo is not None and abs(echo.param_value - value) < 1e-6
+    """PARAM_SET as ground stations do it: sent again until the value comes back (at most 3 times)."""
+    for _ in range(3):
+        gcs.mav.param_set_send(1, 1, b"HERO_CLIMB", value, mav.MAV_PARAM_TYPE_REAL32)
+        echo = gcs.recv("PARAM_VALUE", timeout=2,
+                        cond=lambda m: m.param_id == "HERO_CLIMB" and abs(m.param_value - value) < 1e-6)
+        if echo is not None:
+            return True
+    return False
 
 
 def _observed(path) -> tuple:

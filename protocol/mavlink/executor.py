@@ -37,9 +37,9 @@ from sitl.core.vehicle import FlightPhase, Vehicle, Waypoint
 from .dialect import mavlink as mav
 from .flavour import Flavour
 from .mission import MissionItem
-from .mission_items import (ARRIVED_MM, CHANGE_SPEED, JUMP, LAND, RTL, TAKEOFF, CurrentChanged, FeedContext,
-                            FEEDING, ItemReached, MissionTag, Notice, Stage, StageKind, Text, context_at, height_mm,
-                            item_waypoint, next_nav_command, speed_after)
+from .mission_items import (ARRIVED_MM, CHANGE_SPEED, FEEDING, JUMP, LAND, RTL, TAKEOFF, CurrentChanged,
+                            FeedContext, ItemReached, MissionTag, Notice, Stage, StageKind, Text, context_at,
+                            first_outstanding_context, height_mm, item_waypoint, next_nav_command, past_do_item)
 
 __all__ = ["MissionExecutor"]
 
@@ -196,19 +196,8 @@ class MissionExecutor:
                 return
             item = self.items[c.seq]
             cmd = item.command
-            if cmd == CHANGE_SPEED:
-                self.cursor = replace(c, seq=c.seq + 1, speed_mm_s=speed_after(item, c.speed_mm_s),
-                                      pending=c.pending + (c.seq,))
-                continue
-            if cmd == JUMP:
-                jumps = dict(c.jumps)
-                left = jumps.get(c.seq, int(item.param2))
-                if left != 0:
-                    jumps[c.seq] = left - 1 if left > 0 else -1
-                    nxt = int(item.param1)
-                else:
-                    nxt = c.seq + 1
-                self.cursor = replace(c, seq=nxt, jumps=tuple(sorted(jumps.items())), pending=c.pending + (c.seq,))
+            if cmd in (CHANGE_SPEED, JUMP):
+                self.cursor = past_do_item(item, c)
                 continue
             if v.phase is FlightPhase.LANDED:
                 if not self._take_off(item):
@@ -340,17 +329,11 @@ class MissionExecutor:
                     self.climbing = None
 
     # -- helpers ---------------------------------------------------------------------------------
-    def _tags(self):
-        return (wp.tag for wp in self.vehicle.outstanding_waypoints)
-
     def _ours_outstanding(self) -> bool:
-        return any(isinstance(t, MissionTag) for t in self._tags())
+        return first_outstanding_context(self.vehicle) is not None
 
     def _first_outstanding_context(self) -> FeedContext | None:
-        for t in self._tags():
-            if isinstance(t, MissionTag):
-                return replace(t.context, pending=())
-        return None
+        return first_outstanding_context(self.vehicle)
 
     def _drop_ours(self) -> None:
         if self._ours_outstanding():

@@ -10,6 +10,7 @@ serial device with its decoder and bounded backlog. Used by the IO thread only.
 from __future__ import annotations
 
 import errno
+import logging
 import socket
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,6 +21,8 @@ from .endpoints import Endpoint
 __all__ = ["Peer", "Received", "Connected", "Gone", "InboxItem", "IoStats", "EndpointChannel", "StreamChannel",
            "resolve", "MAX_DATAGRAM", "MAX_BACKLOG", "MAX_INBOX", "RECV_BATCH", "RECONNECT_INTERVAL_S",
            "CONNECT_TIMEOUT_S", "TCP_BACKLOG", "MAX_TCP_PEERS", "local_address_towards"]
+
+log = logging.getLogger("sitl.mavlink")
 
 MAX_DATAGRAM = 1400
 """Frames for one UDP peer are bundled into datagrams of at most this many bytes."""
@@ -116,6 +119,32 @@ class EndpointChannel:
         self.refusing = False  # a burst of connections beyond MAX_TCP_PEERS is being refused (logged once)
         self.warned = False  # the first failure to connect is logged as a warning, the retries are not
 
+    def open_datagram(self) -> tuple | None:
+        """Open a ``udpin:`` socket where written, or a ``udp:`` one on the interface reaching its target
+        (returned, the configured peer); OSError if it cannot be."""
+        spec = self.spec
+        family, addr = resolve(spec.host, spec.port, socket.SOCK_DGRAM)
+        sock = self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        sock.setblocking(False)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        if spec.kind == "udpin":
+            sock.bind(addr)
+            log.info("MAVLink %s: listening on %s:%d", spec, *sock.getsockname()[:2])
+            return None
+        sock.bind((local_address_towards(family, addr), 0))
+        log.info("MAVLink %s: sending to %s:%d from %s:%d", spec, *addr[:2], *sock.getsockname()[:2])
+        return tuple(addr[:2])
+
+    def open_listener(self) -> None:
+        """Open a ``tcpin:`` listening socket (backlog TCP_BACKLOG); OSError if it cannot be."""
+        family, addr = resolve(self.spec.host, self.spec.port, socket.SOCK_STREAM)
+        sock = self.sock = socket.socket(family, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(addr)
+        sock.listen(TCP_BACKLOG)
+        sock.setblocking(False)
+        log.info("MAVLink %s: serving on %s:%d", self.spec, *sock.getsockname()[:2])
+
     def read_datagrams(self, stats: "IoStats", put: Callable[["InboxItem"], None]) -> bool:
         """Read what is waiting (at most RECV_BATCH datagrams); True if a valid message came."""
         ep = self
@@ -171,6 +200,52 @@ class StreamChannel:
 
     def fileno(self) -> int:
         return self.sock.fileno() if self.sock is not None else self.serial.fileno()
+
+    def read(self, stats: IoStats, put: Callable[[InboxItem], None]) -> bool | None:
+        """Read what is waiting and put its messages; True if any came, None if the stream is closed or broken."""
+        try:
+            if self.sock is not None:
+                data = self.sock.recv(65536)
+                if not data:
+                    return None
+            else:
+                data = self.serial.read(max(1, self.serial.in_waiting))
+                if not data:
+                    return False
+        except (BlockingIOError, InterruptedError):
+            return False
+        except Exception as exc:
+            log.info("MAVLink %s: %s", self.endpoint.spec, exc)
+            return None
+        stats.bytes_in += len(data)
+        messages = self.decoder.stream(data)
+        for msg in messages:
+            put(Received(self.peer, msg))
+        stats.messages_in += len(messages)
+        return bool(messages)
+
+    def write(self, data: bytes, stats: IoStats) -> bool:
+        """Queue ``data`` (dropped, counted, beyond MAX_BACKLOG) and send what the device takes; False if broken."""
+        if data:
+            if len(self.backlog) + len(data) > MAX_BACKLOG:
+                stats.dropped_out += 1
+                return True
+            self.backlog += data
+        if not self.backlog:
+            return True
+        try:
+            if self.sock is not None:
+                sent = self.sock.send(self.backlog)
+            else:
+                sent = self.serial.write(bytes(self.backlog)) or 0
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except Exception as exc:
+            log.info("MAVLink %s: %s", self.endpoint.spec, exc)
+            return False
+        stats.bytes_out += sent
+        del self.backlog[:sent]
+        return True
 
 
 def resolve(host: str, port: int, kind: int) -> tuple[int, tuple]:

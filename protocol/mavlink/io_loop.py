@@ -33,9 +33,9 @@ from sitl.runtime.participant import UserError
 
 from .codec import Decoder
 from .endpoints import Endpoint
-from .io_channels import (CONNECT_TIMEOUT_S, MAX_BACKLOG, MAX_INBOX, MAX_TCP_PEERS, RECONNECT_INTERVAL_S,
-                          TCP_BACKLOG, Connected, EndpointChannel, Gone, InboxItem, IoStats, Peer, Received,
-                          StreamChannel, local_address_towards, resolve)
+from .io_channels import (CONNECT_TIMEOUT_S, MAX_INBOX, MAX_TCP_PEERS, RECONNECT_INTERVAL_S,
+                          Connected, EndpointChannel, Gone, InboxItem, IoStats, Peer, StreamChannel,
+                          resolve)
 
 __all__ = ["IoLoop"]
 
@@ -114,32 +114,15 @@ class IoLoop:
         spec = ep.spec
         try:
             if spec.kind in ("udpout", "udpin"):
-                family, addr = resolve(spec.host, spec.port, socket.SOCK_DGRAM)
-                sock = socket.socket(family, socket.SOCK_DGRAM)
-                ep.sock = sock
-                sock.setblocking(False)
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-                if spec.kind == "udpin":
-                    sock.bind(addr)
-                else:
-                    sock.bind((local_address_towards(family, addr), 0))
-                self._selector.register(sock, selectors.EVENT_READ, ("udp", ep))
-                self.bound.append(sock.getsockname()[:2])
-                if spec.kind == "udpout":
-                    self._put(Connected(Peer(ep.index, "udp", tuple(addr[:2]))))
-                log.info("MAVLink %s: %s %s:%d", spec, "listening on" if spec.kind == "udpin" else "sending to",
-                         *(sock.getsockname()[:2] if spec.kind == "udpin" else addr[:2]))
+                target = ep.open_datagram()
+                self._selector.register(ep.sock, selectors.EVENT_READ, ("udp", ep))
+                self.bound.append(ep.sock.getsockname()[:2])
+                if target is not None:
+                    self._put(Connected(Peer(ep.index, "udp", target)))
             elif spec.kind == "tcpin":
-                family, addr = resolve(spec.host, spec.port, socket.SOCK_STREAM)
-                sock = socket.socket(family, socket.SOCK_STREAM)
-                ep.sock = sock
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                sock.bind(addr)
-                sock.listen(TCP_BACKLOG)
-                sock.setblocking(False)
-                self._selector.register(sock, selectors.EVENT_READ, ("accept", ep))
-                self.bound.append(sock.getsockname()[:2])
-                log.info("MAVLink %s: serving on %s:%d", spec, *sock.getsockname()[:2])
+                ep.open_listener()
+                self._selector.register(ep.sock, selectors.EVENT_READ, ("accept", ep))
+                self.bound.append(ep.sock.getsockname()[:2])
             elif spec.kind == "tcpout":
                 self.bound.append(None)
                 self._connect_tcp(ep, now)
@@ -315,28 +298,11 @@ class IoLoop:
             log.info("MAVLink %s: connection from %s:%d", ep.spec, *addr[:2])
 
     def _read_stream(self, stream: StreamChannel) -> bool:
-        try:
-            if stream.sock is not None:
-                data = stream.sock.recv(65536)
-                if not data:
-                    self._close_stream(stream)
-                    return False
-            else:
-                data = stream.serial.read(max(1, stream.serial.in_waiting))
-                if not data:
-                    return False
-        except (BlockingIOError, InterruptedError):
-            return False
-        except Exception as exc:
-            log.info("MAVLink %s: %s", stream.endpoint.spec, exc)
+        got = stream.read(self.stats, self._put)
+        if got is None:
             self._close_stream(stream)
             return False
-        self.stats.bytes_in += len(data)
-        messages = stream.decoder.stream(data)
-        for msg in messages:
-            self._put(Received(stream.peer, msg))
-        self.stats.messages_in += len(messages)
-        return bool(messages)
+        return got
 
     def _send_outbox(self) -> None:
         while self._outbox:
@@ -350,26 +316,9 @@ class IoLoop:
                         self._write_stream(stream, b"".join(chunks))
 
     def _write_stream(self, stream: StreamChannel, data: bytes) -> None:
-        if data:
-            if len(stream.backlog) + len(data) > MAX_BACKLOG:
-                self.stats.dropped_out += 1
-                return
-            stream.backlog += data
-        if not stream.backlog:
-            return
-        try:
-            if stream.sock is not None:
-                sent = stream.sock.send(stream.backlog)
-            else:
-                sent = stream.serial.write(bytes(stream.backlog)) or 0
-        except (BlockingIOError, InterruptedError):
-            sent = 0
-        except Exception as exc:
-            log.info("MAVLink %s: %s", stream.endpoint.spec, exc)
+        if not stream.write(data, self.stats):
             self._close_stream(stream)
             return
-        self.stats.bytes_out += sent
-        del stream.backlog[:sent]
         events = selectors.EVENT_READ | (selectors.EVENT_WRITE if stream.backlog else 0)
         try:
             self._selector.modify(stream.fileno(), events, ("stream", stream))

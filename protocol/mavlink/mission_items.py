@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from model.units import normalize_rad, rad_to_steps
 
@@ -51,7 +51,7 @@ from .mission import GLOBAL_FRAMES, MissionItem
 
 __all__ = ["check_item", "height_mm", "FeedContext", "MissionTag", "SUPPORTED_COMMANDS", "NAV_COMMANDS",
            "WAYPOINT", "LOITER_TIME", "RTL", "LAND", "TAKEOFF", "DELAY", "JUMP", "CHANGE_SPEED", "ARRIVED_MM",
-           "speed_after", "item_waypoint", "next_nav_command", "context_at", "Notice", "ItemReached",
+           "speed_after", "item_waypoint", "past_do_item", "first_outstanding_context", "next_nav_command", "context_at", "Notice", "ItemReached",
            "CurrentChanged", "Text", "Stage", "StageKind", "FEEDING"]
 
 WAYPOINT = mav.MAV_CMD_NAV_WAYPOINT
@@ -213,6 +213,27 @@ def item_waypoint(item: MissionItem, context: FeedContext, vehicle: Vehicle) -> 
         hold = item.param1
     return Waypoint(x, y, z, heading, speed_mm_s=context.speed_mm_s, hold_s=hold, acceptance_mm=acceptance,
                     tag=MissionTag(context.seq, context))
+
+
+def past_do_item(item: MissionItem, c: FeedContext) -> FeedContext:
+    """The feed after a DO_CHANGE_SPEED (its speed bound from now on) or a DO_JUMP (its counter, its target)."""
+    pending = c.pending + (c.seq,)
+    if item.command == CHANGE_SPEED:
+        return replace(c, seq=c.seq + 1, speed_mm_s=speed_after(item, c.speed_mm_s), pending=pending)
+    jumps = dict(c.jumps)
+    left = jumps.get(c.seq, int(item.param2))
+    if left == 0:
+        return replace(c, seq=c.seq + 1, pending=pending)
+    jumps[c.seq] = left - 1 if left > 0 else -1
+    return replace(c, seq=int(item.param1), jumps=tuple(sorted(jumps.items())), pending=pending)
+
+
+def first_outstanding_context(vehicle: Vehicle) -> FeedContext | None:
+    """The feed context of the first mission waypoint still active or queued in the vehicle (None if none)."""
+    for wp in vehicle.outstanding_waypoints:
+        if isinstance(wp.tag, MissionTag):
+            return replace(wp.tag.context, pending=())
+    return None
 
 
 def next_nav_command(items: tuple[MissionItem, ...], seq: int) -> int | None:
