@@ -15,7 +15,8 @@ from protocol.mavlink.authority import Authority, parse_gcs_address
 from protocol.mavlink.dialect import mavlink as mav
 from protocol.mavlink.endpoints import parse_endpoint
 from protocol.mavlink.flavour import PX4
-from protocol.mavlink.io_channels import MAX_TCP_PEERS, Peer
+from protocol.mavlink.io_channels import MAX_INBOX, MAX_TCP_PEERS, Gone, Peer
+from protocol.mavlink.io_loop import IoLoop
 from protocol.mavlink.peers import MAX_PEERS, STREAM_GRACE_S
 from protocol.mavlink.signing import Signing, SigningParser, signing_timestamp
 from protocol.mavlink.codec import Decoder
@@ -309,3 +310,44 @@ def test_a_mavlink1_peer_is_answered_in_mavlink1():
 def geo_deg(home, north_m, east_m):
     lat, lon = home.to_geographic(north_m * 1e3, -east_m * 1e3)
     return lat, lon
+
+
+# -- the IO thread ---------------------------------------------------------------------------------------------------
+def test_the_inbox_is_bounded_dropping_the_oldest():
+    io = IoLoop([parse_endpoint("udpin:127.0.0.1:0")], lambda: None)
+    for i in range(MAX_INBOX + 5):
+        io._put(Gone(Peer(0, "udp", ("127.0.0.1", i))))
+    assert len(io.inbox) == MAX_INBOX and io.stats.dropped_in == 5
+    assert io.inbox[0].peer.address == ("127.0.0.1", 5)  # the five oldest went
+    io.stop()  # never started: closes what it has
+
+
+def test_an_unreachable_tcp_server_does_not_stall_the_other_endpoints():
+    closed = socket.socket()
+    closed.bind(("127.0.0.1", 0))
+    port = closed.getsockname()[1]
+    closed.close()  # nothing listens there: every connect is refused, and retried
+    with running(endpoints=(f"tcp:127.0.0.1:{port}", "udpin:127.0.0.1:0")) as sim:
+        gcs = Gcs(sim.port(1))
+        gcs.connect()
+        for _ in range(5):
+            assert gcs.command(mav.MAV_CMD_GET_HOME_POSITION).result == A
+        assert sim.transport.endpoints[0].warned  # the failure was told once
+        server = socket.socket()
+        server.bind(("127.0.0.1", port))
+        server.listen(1)
+        server.settimeout(10)
+        conn, _ = server.accept()  # the retry connects as soon as the server is there
+        conn.settimeout(5)
+        assert Decoder().stream(conn.recv(4096)) or Decoder().stream(conn.recv(4096))
+        conn.close()
+        server.close()
+        gcs.close()
+
+
+def test_stop_closes_every_socket_once_the_thread_has_ended():
+    io = IoLoop([parse_endpoint("udpin:127.0.0.1:0"), parse_endpoint("tcpin:127.0.0.1:0")], lambda: None)
+    io.open()
+    socks = [ep.sock for ep in io.endpoints]
+    io.stop()
+    assert all(s.fileno() == -1 for s in socks) and all(ep.sock is None for ep in io.endpoints)

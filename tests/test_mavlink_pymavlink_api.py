@@ -15,6 +15,11 @@ PARSER_STATE = ("buf", "buf_index", "expected_length", "have_prefix_error", "rob
 """MAVLink parser attributes :class:`~protocol.mavlink.codec.Decoder` resets between datagrams."""
 MESSAGE_INTERNALS = ("_pack", "_fieldnames", "_instance_field", "_instance_offset")
 """MAVLink_message internals :class:`~protocol.mavlink.dialect.ProtocolVersion` defines or calls."""
+DECODED_INTERNALS = ("_signed", "_msgbuf", "_header")
+"""What a decoded message carries that the link reads: signature verdict, raw frame (MAVLink 1 or 2), header."""
+SIGNING_STATE = ("secret_key", "timestamp", "link_id", "sign_outgoing", "allow_unsigned_callback",
+                 "stream_timestamps")
+"""pymavlink's signing state, set by protocol/mavlink/codec.py and signing.py."""
 
 
 def test_the_parser_state_the_decoder_resets_exists():
@@ -33,6 +38,17 @@ def test_the_message_internals_protocol_version_uses_exist():
     (decoded,) = [m for m in Decoder().datagram(frame)] or [None]
     # common has no PROTOCOL_VERSION: it decodes as an unknown id, but the frame itself must be well formed
     assert decoded is None and frame[0] == 0xFD and frame[7:10] == bytes([44, 1, 0])
+
+
+def test_the_decoded_message_and_signing_internals_exist():
+    parser = mav.MAVLink(None)
+    missing = [name for name in SIGNING_STATE if not hasattr(parser.signing, name)]
+    assert missing == [], f"pymavlink's MAVLinkSigning no longer has {missing}: fix protocol/mavlink/codec.py"
+    assert callable(getattr(parser, "check_signature", None)), "SigningParser overrides MAVLink.check_signature"
+    (msg,) = Decoder().datagram(Encoder(1).encode(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)))
+    missing = [name for name in DECODED_INTERNALS if not hasattr(msg, name)]
+    assert missing == [], f"decoded pymavlink messages no longer carry {missing}: fix vehicle_link/authority"
+    assert msg._signed is False and msg._msgbuf[0] == 0xFD and hasattr(msg._header, "incompat_flags")
 
 
 def test_a_reset_decoder_parses_the_next_datagram_on_its_own():
