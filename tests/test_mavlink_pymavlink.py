@@ -371,6 +371,12 @@ def test_cli_at_speedup_20_keeps_protocol_timeouts_on_wall_time():
     (["--transport", "mavlink", "bogus:1"], "unknown kind 'bogus'"),
     (["--transport", "mavlink", "udp:127.0.0.1:99999"], "outside 1..65535"),
     (["--transport", "mavlink", "--flavour", "px4", "udp:1:2:3"], "expected HOST:PORT"),
+    (["--transport", "mavlink", "--wipe"], "give --state FILE too"),
+    (["--transport", "dsp", "--state", "s.json"], "only the MAVLink transport keeps state"),
+    (["--transport", "mavlink", "--gcs", "1.2.3.4:99999"], "is not 1..65535"),
+    (["--transport", "mavlink", "--signing-trusted", "udpin:127.0.0.1:7"], "is not one of the endpoints"),
+    (["--transport", "mavlink", "--gcs-sysid", "300"], "system ids 1..255"),
+    (["--transport", "mavlink", "--signing-key", "/nonexistent/key"], "signing key file /nonexistent/key"),
 ])
 def test_cli_bad_endpoints_exit_2(args, message):
     proc = _sitl(*args, "--duration", "1")

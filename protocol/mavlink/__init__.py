@@ -17,11 +17,15 @@ Sans-IO modules, each testable with bytes or messages alone:
 * :mod:`~protocol.mavlink.peers` -- the ground stations and their telemetry schedules;
 * :mod:`~protocol.mavlink.params` -- the parameter protocol;
 * :mod:`~protocol.mavlink.ftp` -- MAVLink FTP's NAK (the vehicle has no files);
-* :mod:`~protocol.mavlink.vehicle_link` -- the front door: messages routed to the above.
+* :mod:`~protocol.mavlink.authority`, :mod:`~protocol.mavlink.signing` -- who may command: MAVLink 2
+  signing, the ground-station allow-list;
+* :mod:`~protocol.mavlink.message_handlers` -- one handler per message type;
+* :mod:`~protocol.mavlink.vehicle_link` -- the front door: messages routed to the above, telemetry out.
 
 :mod:`~protocol.mavlink.transport` is the participant around them
 (``make_transport(settings)`` for ``sitl --transport mavlink``), with the IO
-thread in :mod:`~protocol.mavlink.io_loop` and :mod:`~protocol.mavlink.io_channels`.
+thread in :mod:`~protocol.mavlink.io_loop` and :mod:`~protocol.mavlink.io_channels`,
+and ``--state`` in :mod:`~protocol.mavlink.state_store` (file IO, at start and on change).
 
 This package imports nothing on its own: :mod:`~protocol.mavlink.names`
 (the ``--flavour`` choices) loads without pymavlink; every module that

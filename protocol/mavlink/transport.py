@@ -21,7 +21,14 @@ Threads and queues (nothing is shared without one or the other):
 Who hears the vehicle: the target of a ``udp:`` endpoint, a ``tcp:`` server
 it connected to and a serial device from the start; every ground station
 connected to a ``tcpin:`` endpoint from its connection; every sender of
-valid MAVLink to any endpoint from its first valid message.
+valid MAVLink to any endpoint from its first valid message (streams while it
+sends HEARTBEATs, see :mod:`~protocol.mavlink.peers`). What a heard peer is
+sent is capped by a byte budget (:data:`SILENT_BUDGET`, :data:`LIVE_BUDGET`);
+who may command is the :class:`~protocol.mavlink.authority.Authority`'s
+(signing, allow-list). The transport owns the clocks: ``clock`` (monotonic
+wall time, every protocol timer) and ``epoch`` (Unix time: signing
+timestamps, SYSTEM_TIME) are passed to the sans-IO parts, never read there.
+One instance per vehicle; its system id is the vehicle's robot id.
 """
 
 from __future__ import annotations

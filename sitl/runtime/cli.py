@@ -220,15 +220,15 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
         from sitl.runtime.recording import make_recorder
 
         participants.append(make_recorder(config.recording))
+    if config.sim.state and args.transport != "mavlink":
+        raise UserError(f"--state {config.sim.state}: only the MAVLink transport keeps state")
+    if getattr(args, "wipe", False) and not config.sim.state:
+        raise UserError("--wipe starts a --state file clean: give --state FILE too")
     transport = make_transport(args.transport, config)
     if config.sim.state:
-        if args.transport != "mavlink":
-            raise UserError(f"--state {config.sim.state}: only the MAVLink transport keeps state")
         from protocol.mavlink.state_store import StateFile
 
         transport.persist_to(StateFile(config.sim.state), wipe=args.wipe)
-    elif args.wipe:
-        raise UserError("--wipe starts a --state file clean: give --state FILE too")
     if transport is not None:
         participants.append(transport)
     clock = make_clock(config.period_s, config.sim.speedup)
