@@ -108,25 +108,26 @@ def upload(conn, n: int) -> float:
         conn.mav.send(items[m.seq])
 
 
-def signing_cost(n: int = 20000) -> None:
+def signing_cost(n: int = 10000) -> None:
     """Microseconds to pack and to check one frame, without and with a signing key (in-process)."""
     from protocol.mavlink.codec import Decoder, Encoder
     from protocol.mavlink.signing import Signing
 
     key = Signing(bytes(range(32)))
     msg = mav.MAVLink_global_position_int_message(1, 374106000, -60023000, 12000, 0, 0, 0, 0, 0)
-    results = {}
-    for name, signing in (("unsigned", None), ("signed", key)):
-        enc = Encoder(1, signing=signing, epoch=time.time)
-        t0 = time.perf_counter()
-        frames = [enc.encode(msg) for _ in range(n)]
-        packed = (time.perf_counter() - t0) / n
-        dec = Decoder(signing, time.time)
-        t0 = time.perf_counter()
-        for frame in frames:
-            dec.datagram(frame)
-        checked = (time.perf_counter() - t0) / n
-        results[name] = (packed, checked)
+    results = {"unsigned": (1.0, 1.0), "signed": (1.0, 1.0)}
+    for _ in range(5):  # alternating rounds, the best of each: a shared machine's noise left out
+        for name, signing in (("unsigned", None), ("signed", key)):
+            enc = Encoder(1, signing=signing, epoch=time.time)
+            t0 = time.perf_counter()
+            frames = [enc.encode(msg) for _ in range(n)]
+            packed = (time.perf_counter() - t0) / n
+            dec = Decoder(signing, time.time)
+            t0 = time.perf_counter()
+            for frame in frames:
+                dec.datagram(frame)
+            checked = (time.perf_counter() - t0) / n
+            results[name] = (min(results[name][0], packed), min(results[name][1], checked))
     (pu, cu), (ps, cs) = results["unsigned"], results["signed"]
     print(f"signing cost per frame (GLOBAL_POSITION_INT, {n} frames): pack {pu * 1e6:.1f} -> {ps * 1e6:.1f} us, "
           f"parse {cu * 1e6:.1f} -> {cs * 1e6:.1f} us (+{(ps - pu) * 1e6:.1f} / +{(cs - cu) * 1e6:.1f} us)")
