@@ -45,6 +45,11 @@ def _set_climb(gcs: Gcs, value: float) -> bool:
     return False
 
 
+def _climb(k: int) -> float:
+    """The HERO_CLIMB of write ``k``: a new in-range value each time (0.5 .. 2.49 m/s)."""
+    return round(0.5 + 0.01 * (k % 200), 4)
+
+
 def _observed(path) -> tuple:
     state = StateFile(str(path)).load()
     if state is None:
@@ -66,7 +71,7 @@ def test_sigkill_during_writes_leaves_the_old_state_or_the_new_one(tmp_path):
             while time.monotonic() < deadline:
                 climb, items = states[-1]
                 if k % 2:
-                    climb = round(0.5 + 0.01 * k, 4)
+                    climb = _climb(k)
                     pending = (climb, items)
                     ok = _set_climb(gcs, climb)
                 else:
@@ -78,14 +83,14 @@ def test_sigkill_during_writes_leaves_the_old_state_or_the_new_one(tmp_path):
                 states.append(pending)
                 k += 1
             # one more write in flight, and the kill lands somewhere in it
-            gcs.mav.param_set_send(1, 1, b"HERO_CLIMB", round(0.5 + 0.01 * k, 4), mav.MAV_PARAM_TYPE_REAL32)
+            gcs.mav.param_set_send(1, 1, b"HERO_CLIMB", _climb(k), mav.MAV_PARAM_TYPE_REAL32)
             time.sleep(rng.uniform(0.0, 0.01))  # the random moment of the kill, not a wait for a condition
         finally:
             proc.send_signal(signal.SIGKILL)
             proc.wait(timeout=10)
             gcs.close()
         found = _observed(path)
-        in_flight = (round(0.5 + 0.01 * k, 4), states[-1][1])
+        in_flight = (_climb(k), states[-1][1])
         assert found in (states[-1], in_flight), (kill, found, states[-3:])
         if found == in_flight:
             states.append(in_flight)

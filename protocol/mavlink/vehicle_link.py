@@ -1,7 +1,9 @@
 """The vehicle behind MAVLink, sans IO: messages from ground stations in, messages to them out.
 
-:class:`VehicleLink` is the front door of one vehicle. It routes each valid
-message by type (:data:`VehicleLink.MESSAGE_HANDLERS`) to the microservice
+:class:`VehicleLink` is the front door of one vehicle. It checks who sent
+each valid message (a peer table slot; authority for the writes, see
+:mod:`~protocol.mavlink.authority`), routes it by type to its handler
+(:mod:`~protocol.mavlink.message_handlers`) and so to the microservice
 that owns it -- the peer table (:mod:`~protocol.mavlink.peers`), the
 command table (:mod:`~protocol.mavlink.command_table`), the modes and the
 vehicle calls behind them (:mod:`~protocol.mavlink.flight`, with the mode
