@@ -132,7 +132,7 @@ def test_mavproxy_scripted_flight_with_signing(tmp_path):
     key_file = tmp_path / "key.txt"
     key_file.write_text(PASSPHRASE + "\n")
     authority = Authority(Signing(load_key(str(key_file))))
-    with running(flavour="ardupilot", speedup=10, authority=authority) as sim:
+    with running(flavour="ardupilot", speedup=25, authority=authority) as sim:
         proxy = MavProxy(f"udpout:127.0.0.1:{sim.port()}", tmp_path)
         try:
             proxy.expect(r"online system 1|Detected vehicle 1", 30)

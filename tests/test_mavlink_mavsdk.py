@@ -48,7 +48,7 @@ def sdk():
 
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot", "generic"])
 def test_mavsdk_flies_a_mission(flavour, sdk):
-    with running(flavour=flavour, speedup=10) as sim:
+    with running(flavour=flavour, speedup=25) as sim:
         sdk.add_any_connection(f"udpout://127.0.0.1:{sim.port()}")
         drone = sdk.first_autopilot(15.0)
         assert drone is not None and drone.is_connected()
