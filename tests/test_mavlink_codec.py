@@ -823,3 +823,25 @@ def test_rtl_and_land_modes_and_forced_disarm():
     assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == A  # forced: it falls
     assert not h.vehicle.armed
     h.run_until(lambda: h.vehicle.phase is FlightPhase.LANDED, 4000)
+
+
+# -- the mode machine ---------------------------------------------------------------------------------------------
+def test_the_mode_machine_has_a_transition_for_every_ground_request_and_errors_on_impossible_ones():
+    from protocol.mavlink.commands import Refused
+    from protocol.mavlink.modes import TRANSITIONS, ModeError, ModeMachine, Request
+
+    ground = [r for r in Request if r not in (Request.ARMED, Request.AIRBORNE, Request.HOME_REACHED)]
+    for mode in Mode:
+        for phase in FlightPhase:
+            for request in ground:
+                assert (mode, phase, request) in TRANSITIONS, (mode, phase, request)
+    machine = ModeMachine(Mode.HOLD)
+    with pytest.raises(ModeError):
+        machine.plan(FlightPhase.FLYING, Request.ARMED)  # armed in the air: impossible, not a fall-through
+    with pytest.raises(Refused) as refused:
+        machine.plan(FlightPhase.LANDING, Request.MISSION)
+    assert "cannot be aborted" in refused.value.reason
+    assert machine.commit(Request.PAUSE, Mode.HOLD) is None and machine.resume is None  # HOLD already
+    machine.mode = Mode.MISSION
+    assert machine.commit(Request.PAUSE, Mode.HOLD) is Mode.MISSION and machine.resume is Mode.MISSION
+    assert machine.commit(Request.LAND, Mode.LAND) is Mode.HOLD and machine.resume is None

@@ -71,7 +71,9 @@ class Flight:
             Action.LAND_MODE: self._land_mode, Action.LAND_NOW: self._land_now,
             Action.RETURN_MODE: self._return_mode, Action.RETURN_NOW: self._return_now,
             Action.GUIDED: self._guided, Action.AFTER_TAKEOFF: self._after_takeoff, Action.RESUME: self._resume,
+            Action.COMMANDED_TAKEOFF: self._commanded_takeoff,
         }
+        self._commanded_height_mm: float | None = None
 
     @property
     def mode(self) -> Mode:
@@ -259,11 +261,14 @@ class Flight:
             limit = v.config.max_altitude_m
             if not 0 < height_m <= limit:
                 raise Refused(DENIED, f"take-off altitude {height_m:g} m outside (0, {limit:g}]")
+        self._commanded_height_mm = None if height_m is None else height_m * 1e3
+        return self.request(Request.TAKEOFF_COMMAND)
+
+    def _commanded_takeoff(self) -> None:
         self._leave_mission()
-        if self.machine.mode is not Mode.GUIDED or not self.flavour.takeoff_needs_guided_and_armed:
-            self._set_mode(Mode.TAKEOFF)
-        self._take_off(None if height_m is None else height_m * 1e3)
-        return ACCEPTED
+        self._take_off(self._commanded_height_mm)
+        if self.machine.mode is Mode.GUIDED and not self.flavour.takeoff_needs_guided_and_armed:
+            self._set_mode(Mode.TAKEOFF)  # the table leaves guided to this action: only ArduPilot stays guided
 
     def go_to(self, waypoint: Waypoint) -> int:
         """DO_REPOSITION: guided mode, flying to ``waypoint`` (checked by the vehicle first)."""

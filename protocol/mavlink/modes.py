@@ -43,6 +43,8 @@ class Request(enum.Enum):
     """DO_PAUSE_CONTINUE 0: hold, remembering the mode to resume."""
     CONTINUE = "continue"
     """DO_PAUSE_CONTINUE 1: back to the remembered mode (nothing if none)."""
+    TAKEOFF_COMMAND = "takeoff_command"
+    """NAV_TAKEOFF: take off now (to the height the command gives)."""
     ARMED = "armed"
     """The vehicle was armed by a ground station."""
     AIRBORNE = "airborne"
@@ -70,6 +72,7 @@ class Action(enum.Enum):
     GUIDED = "guided"
     AFTER_TAKEOFF = "after_takeoff"  # the flavour's mode after a take-off
     RESUME = "resume"                # the mode a pause remembered
+    COMMANDED_TAKEOFF = "commanded_takeoff"  # NAV_TAKEOFF: leave the mission, climb
 
 
 @dataclass(frozen=True)
@@ -118,6 +121,12 @@ _NOTHING = Transition(Action.NOTHING)
 
 TRANSITIONS: dict[tuple[Mode, FlightPhase, Request], Transition] = {
     **{(m, p, r): t for m in Mode for (p, r), t in _MODE_REQUESTS.items()},
+    # NAV_TAKEOFF: on the ground only; take-off mode, except that guided stays guided where the flavour
+    # takes off in guided (ArduPilot): the action decides then
+    **{(m, _LANDED, Request.TAKEOFF_COMMAND): Transition(Action.COMMANDED_TAKEOFF,
+                                                          None if m is Mode.GUIDED else Mode.TAKEOFF) for m in Mode},
+    **{(m, p, Request.TAKEOFF_COMMAND): _refuse(f"take-off refused: {p.value}")
+       for m in Mode for p in (_TAKING_OFF, _FLYING, _LANDING)},
     # continue: only a pause has something to resume
     **{(m, p, Request.CONTINUE): Transition(Action.RESUME) if m is Mode.HOLD else _NOTHING
        for m, p in product(Mode, FlightPhase)},
