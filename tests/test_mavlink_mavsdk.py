@@ -16,7 +16,7 @@ from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E4
 from mavsdk.plugins.param import Param  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry  # noqa: E402
 
-from mavlink_support import HOME, running, wait_until  # noqa: E402
+from mavlink_support import HOME, SimThread, running, wait_until  # noqa: E402
 
 from sitl.core.vehicle import FlightPhase  # noqa: E402
 
@@ -131,3 +131,36 @@ def test_mavsdk_sees_a_clean_rejection_for_an_out_of_range_parameter(sdk):
         assert sim.probe(lambda v: v.guidance.climb_rate_mm_s) == pytest.approx(600.0)
         param.set_param_float("HERO_CLIMB", 0.9)
         assert sim.probe(lambda v: v.guidance.climb_rate_mm_s) == pytest.approx(900.0)
+
+
+def test_mavsdk_finds_its_mission_and_parameters_after_a_restart_with_state(tmp_path):
+    from protocol.mavlink.state_store import StateFile
+
+    path = tmp_path / "vehicle.json"
+    items = [_item(6, 0, 4, speed_m_s=1.5), _item(6, 6, 5)]
+
+    def session(check):
+        sim = SimThread(speedup=10)
+        sim.transport.persist_to(StateFile(str(path)))
+        sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        try:
+            with sim:
+                sdk.add_any_connection(f"udpout://127.0.0.1:{sim.port()}")
+                drone = sdk.first_autopilot(15.0)
+                assert drone is not None
+                check(drone)
+        finally:
+            sdk.destroy()
+
+    def write(drone):
+        Mission(drone).upload_mission(MissionPlan(items))
+        Param(drone).set_param_float("HERO_CLIMB", 0.8)
+
+    def read(drone):
+        downloaded = Mission(drone).download_mission().mission_items
+        assert len(downloaded) == len(items) and all(_same(a, b) for a, b in zip(items, downloaded))
+        assert Param(drone).get_param_float("HERO_CLIMB") == pytest.approx(0.8)
+
+    session(write)
+    assert path.exists()
+    session(read)

@@ -4,10 +4,10 @@ Sections and their keys are the fields of the dataclasses that use them, so
 every default lives in exactly one place (``sitl --print-config`` prints
 them all)::
 
-    [sim]          model, seed, speedup, duration_s
+    [sim]          model, seed, speedup, duration_s, state
     [dsp]          VehicleConfig: buffer_capacity, period_ms, default_speed_mm_s, ...
     [serial]       SerialSettings: the DSP transport's port and baud
-    [mavlink]      MavlinkSettings: endpoints, flavour
+    [mavlink]      MavlinkSettings: endpoints, flavour, signing and ground-station authority
     [recording]    RecordingSettings: file, live viewer
     [model]        HelicopterParams: k1 .. E10, input ranges, servo_alpha, gravity
     [control]      ControlParams: q, r, kappa
