@@ -171,7 +171,11 @@ class MavlinkTransport(Participant):
         self.link = VehicleLink(sim.vehicle, self.flavour, now, self.authority, unix_offset_s=self.epoch() - now,
                                 version_hash=code_version_hash())
         if self._state is not None:
-            self._start_state()
+            try:
+                self._start_state()
+            except BaseException:  # a refused state file: nothing opened yet but the IO loop's own pipe
+                self.io.stop()
+                raise
         self.io.open()
 
     def before_step(self, sim: Host) -> None:

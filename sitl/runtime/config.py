@@ -30,7 +30,7 @@ from typing import Any
 
 from model.airframes import AIRFRAMES
 from model.params import ControlParams, DisturbanceParams, GuidanceParams, HelicopterParams
-from protocol.mavlink.names import FLAVOUR_NAMES
+from protocol.mavlink.names import DEFAULT_FLAVOUR, FLAVOUR_NAMES
 from sitl.core.vehicle import VehicleConfig
 
 __all__ = ["ConfigError", "SimSettings", "SerialSettings", "MavlinkSettings", "RecordingSettings", "Config",
@@ -94,7 +94,7 @@ class MavlinkSettings:
     (``signing_key``, ``signing_trusted``, ``gcs``, ``gcs_sysids``: see protocol/mavlink/authority.py)."""
 
     endpoints: tuple[str, ...] = (DEFAULT_MAVLINK_ENDPOINT,)
-    flavour: str = "px4"
+    flavour: str = DEFAULT_FLAVOUR
     signing_key: str = ""
     """A key file ("" for none): 64 hex digits, or a passphrase (SHA-256, as MAVProxy's ``signing key``)."""
     signing_trusted: tuple[str, ...] = ()
