@@ -142,6 +142,8 @@ def test_mavproxy_scripted_flight_with_signing(tmp_path):
             assert not sim.probe(lambda v: v.armed)
             proxy.send(f"signing key {PASSPHRASE}")
             proxy.expect(r"Setup signing key", 10)
+            proxy.send("param show ARMING_CHECK")  # what MAVProxy's arm check reads
+            proxy.expect(r"ARMING_CHECK\s+1", 10)
 
             proxy.send(f"wp load {wp_file}")
             proxy.expect(rf"Loaded {count} waypoint", 10)
@@ -171,6 +173,7 @@ def test_mavproxy_scripted_flight_with_signing(tmp_path):
             proxy.expect(r"DISARMED", 60)
             assert sim.probe(lambda v: (v.phase, v.armed)) == (FlightPhase.LANDED, False)
             assert sim.transport.endpoints[0].decoder.stats.unsigned > 0
+            assert not [line for line in proxy.seen if "fence breach" in line]  # SYS_STATUS as ArduPilot's
         finally:
             proxy.close()
 
