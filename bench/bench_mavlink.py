@@ -136,7 +136,7 @@ def signing_cost(n: int = 10000) -> None:
 def signed_latency(n: int) -> None:
     import tempfile
 
-    from protocol.mavlink.signing import load_key
+    from protocol.mavlink.transport import load_key
 
     with tempfile.NamedTemporaryFile("w", suffix=".key", delete=False) as f:
         f.write("bench passphrase\n")

@@ -21,7 +21,8 @@ from mavlink_support import HOME, Gcs, geo, running, wait_until
 
 from protocol.mavlink.authority import Authority
 from protocol.mavlink.dialect import mavlink as mav
-from protocol.mavlink.signing import Signing, load_key
+from protocol.mavlink.signing import Signing
+from protocol.mavlink.transport import load_key
 from sitl.core.vehicle import FlightPhase
 
 MAVPROXY = shutil.which("mavproxy.py")

@@ -1,6 +1,7 @@
 """MAVLink 2 message signing (the spec's SHA-256 scheme, on pymavlink's signing support), sans IO.
 
-With a key (``--signing-key FILE`` or ``[mavlink] signing_key``) every frame
+With a key (``--signing-key FILE`` or ``[mavlink] signing_key``, read by
+:func:`protocol.mavlink.transport.load_key`) every frame
 the vehicle sends is signed, and a frame that arrives unsigned or badly
 signed carries no authority (:mod:`~protocol.mavlink.authority`). The key
 file holds either 64 hexadecimal digits (the 32-byte key itself) or a
@@ -22,11 +23,10 @@ from __future__ import annotations
 import hashlib
 import hmac
 import re
-from pathlib import Path
 
 from .dialect import mavlink
 
-__all__ = ["Signing", "SigningParser", "load_key", "signing_timestamp", "EPOCH_2015", "KeyFileError"]
+__all__ = ["Signing", "SigningParser", "key_from_text", "signing_timestamp", "EPOCH_2015", "KeyFileError"]
 
 EPOCH_2015 = 1420070400
 """2015-01-01T00:00:00Z, the origin of signing timestamps (Unix seconds)."""
@@ -43,14 +43,11 @@ def signing_timestamp(epoch_s: float) -> int:
     return max(0, int((epoch_s - EPOCH_2015) * 1e5))
 
 
-def load_key(path: str) -> bytes:
-    """The 32-byte key in ``path``: 64 hex digits, or a passphrase (SHA-256 of its first line)."""
-    try:
-        text = Path(path).read_text(encoding="utf-8").strip()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise KeyFileError(f"signing key file {path}: {getattr(exc, 'strerror', None) or exc}") from None
+def key_from_text(text: str, where: str) -> bytes:
+    """The 32-byte key a key file's ``text`` holds: 64 hex digits, or a passphrase (SHA-256 of its first line)."""
+    text = text.strip()
     if not text:
-        raise KeyFileError(f"signing key file {path} is empty: write a passphrase or 64 hex digits in it")
+        raise KeyFileError(f"signing key file {where} is empty: write a passphrase or 64 hex digits in it")
     if re.fullmatch(r"[0-9a-fA-F]{64}", text):
         return bytes.fromhex(text)
     return hashlib.sha256(text.splitlines()[0].encode("utf-8")).digest()

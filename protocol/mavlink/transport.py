@@ -47,13 +47,14 @@ from .authority import Authority, parse_gcs_address
 from .codec import Decoder, Encoder
 from .endpoints import Endpoint, parse_endpoint, parse_endpoints
 from .flavour import Flavour, get_flavour
-from .signing import KeyFileError, Signing, load_key
+from .signing import KeyFileError, Signing, key_from_text
 from .state_store import StateError, StateFile
 from .io_channels import MAX_BACKLOG, MAX_DATAGRAM, Connected, Gone, IoStats, Received
 from .io_loop import IoLoop
 from .vehicle_link import VehicleLink
 
-__all__ = ["MavlinkTransport", "TransportStats", "make_transport", "MAX_DATAGRAM", "MAX_BACKLOG"]
+__all__ = ["MavlinkTransport", "TransportStats", "make_transport", "load_key", "code_version_hash", "MAX_DATAGRAM",
+           "MAX_BACKLOG", "SILENT_BUDGET", "LIVE_BUDGET"]
 
 log = logging.getLogger("sitl.mavlink")
 
@@ -274,6 +275,15 @@ class MavlinkTransport(Participant):
         if kind not in self._failed_types:
             self._failed_types.add(kind)
             log.exception("MAVLink %s could not be packed (%s); dropped (logged once per message type)", kind, msg)
+
+
+def load_key(path: str) -> bytes:
+    """The signing key in the file ``path`` (see :func:`~protocol.mavlink.signing.key_from_text`)."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise KeyFileError(f"signing key file {path}: {getattr(exc, 'strerror', None) or exc}") from None
+    return key_from_text(text, path)
 
 
 def code_version_hash() -> bytes:
