@@ -129,7 +129,7 @@ class MissionService:
     ``current_seq()`` is the item being flown (the ``current`` flag of
     downloads); ``home_item()``, if given, is what an empty mission
     downloads as (ArduPilot's home at seq 0); ``statustext(severity, text)``
-    builds a STATUSTEXT.
+    builds what stands for a STATUSTEXT in the output (the link chunks long texts).
     """
 
     def __init__(self, check_item: CheckItem, on_replace: Callable[[tuple], None],
@@ -243,7 +243,7 @@ class MissionService:
             self.uploads_failed += 1
             log.info("mission upload refused at item %d: %s", item.seq, reason)
             return [self._ack(peer, msg, result),
-                    (peer, self.statustext(mav.MAV_SEVERITY_ERROR, f"Mission item {item.seq}: {reason}"[:50])),
+                    (peer, self.statustext(mav.MAV_SEVERITY_ERROR, f"Mission item {item.seq}: {reason}")),
                     (peer, self.statustext(mav.MAV_SEVERITY_ERROR, "Mission rejected; kept the old one"))]
         up.items.append(item)
         up.requested_at = now
@@ -288,8 +288,16 @@ class MissionService:
         up.requested_at = now
         return [self._request(up)]
 
-    def forget_peer(self, peer) -> None:
-        """A peer went away: its download snapshot and any upload of its are dropped."""
+    def busy(self, peer) -> bool:
+        """Whether ``peer`` has an upload in progress."""
+        return self.upload is not None and self.upload.peer == peer
+
+    def forget_peer(self, peer) -> list:
+        """A peer went away: its download snapshot is dropped, its upload cancelled (the MISSION_ACK to send)."""
         self._snapshots.pop(peer, None)
-        if self.upload is not None and self.upload.peer == peer:
-            self._abandon("the ground station went away")
+        up = self.upload
+        if up is None or up.peer != peer:
+            return []
+        self._abandon("the ground station went away")
+        return [(peer, mav.MAVLink_mission_ack_message(up.sysid, up.compid, mav.MAV_MISSION_OPERATION_CANCELLED,
+                                                       MISSION))]

@@ -106,6 +106,18 @@ def build_parser() -> argparse.ArgumentParser:
     mav = parser.add_argument_group("mavlink transport")
     mav.add_argument("--flavour", choices=FLAVOUR_NAMES,
                      help="autopilot semantics the heartbeat and modes follow (default px4)")
+    mav.add_argument("--signing-key", metavar="FILE",
+                     help="MAVLink 2 signing: a file with a passphrase or 64 hex digits; unsigned frames "
+                          "then carry no authority, every frame sent is signed")
+    mav.add_argument("--signing-trusted", action="append", metavar="ENDPOINT",
+                     help="an endpoint over which SETUP_SIGNING may set the key (repeatable)")
+    mav.add_argument("--gcs", action="append", metavar="ADDR[:PORT]",
+                     help="a ground station with command authority (repeatable); others get telemetry only")
+    mav.add_argument("--gcs-sysid", action="append", type=int, metavar="N",
+                     help="a system id with command authority (repeatable)")
+    mav.add_argument("--state", metavar="FILE",
+                     help="keep the parameters set over MAVLink and the mission in FILE across restarts")
+    mav.add_argument("--wipe", action="store_true", help="with --state: start clean (the file is removed)")
     rec = parser.add_argument_group("recording")
     rec.add_argument("--record", metavar="FILE.rrd", help="save a Rerun recording of the flight")
     rec.add_argument("--rerun", action="store_true", help="stream live to a Rerun viewer (spawned)")
@@ -121,7 +133,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
     config = load_config(args.config)
     sim = {k: v for k, v in (("model", args.model), ("seed", args.seed),
                              ("speedup", getattr(args, "speedup", None)),
-                             ("duration_s", getattr(args, "duration", None))) if v is not None}
+                             ("duration_s", getattr(args, "duration", None)),
+                             ("state", getattr(args, "state", None))) if v is not None}
     if sim:
         config = config.override("sim", **sim)
     if args.period is not None:
@@ -139,7 +152,11 @@ def config_from_args(args: argparse.Namespace) -> Config:
     if serial:
         config = config.override("serial", **serial)
     mavlink = {k: v for k, v in (("endpoints", tuple(getattr(args, "endpoints", None) or ()) or None),
-                                 ("flavour", getattr(args, "flavour", None))) if v is not None}
+                                 ("flavour", getattr(args, "flavour", None)),
+                                 ("signing_key", getattr(args, "signing_key", None)),
+                                 ("signing_trusted", _tuple(getattr(args, "signing_trusted", None))),
+                                 ("gcs", _tuple(getattr(args, "gcs", None))),
+                                 ("gcs_sysids", _tuple(getattr(args, "gcs_sysid", None)))) if v is not None}
     if mavlink:
         config = config.override("mavlink", **mavlink)
     recording = {k: v for k, v in (("path", getattr(args, "record", None)),
@@ -152,6 +169,10 @@ def config_from_args(args: argparse.Namespace) -> Config:
     if fleet:
         config = config.override("fleet", **fleet)
     return config
+
+
+def _tuple(values):
+    return tuple(values) if values else None
 
 
 def gain_table_from_args(args: argparse.Namespace, config: Config):
@@ -258,7 +279,15 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
         from sitl.runtime.scenario import load_scenario
 
         participants.append(load_scenario(args.scenario))
+    if config.sim.state and args.transport != "mavlink":
+        raise UserError(f"--state {config.sim.state}: only the MAVLink transport keeps state")
+    if getattr(args, "wipe", False) and not config.sim.state:
+        raise UserError("--wipe starts a --state file clean: give --state FILE too")
     transport = make_transport(args.transport, config)
+    if config.sim.state:
+        from protocol.mavlink.state_store import StateFile
+
+        transport.persist_to(StateFile(config.sim.state), wipe=args.wipe)
     if transport is not None:
         participants.append(transport)
     clock = make_clock(config.period_s, config.sim.speedup)
