@@ -192,3 +192,32 @@ def test_an_output_folder_belongs_to_one_campaign(reference, tmp_path):
     other = write_spec(tmp_path, runs=5)
     out = campaign(other, "--out", reference / "out")
     assert out.returncode == 2 and "holds another campaign" in out.stderr
+
+
+def test_the_batch_engine_gives_the_single_path_s_rows(tmp_path):
+    text = (write_spec(tmp_path, runs=16, shard_size=6).read_text()
+            .replace('[[parameters]]\nkey = "dsp.period_ms"\ndist = "choice"\nvalues = [50, 50, 40]\n', ""))
+    assert "period_ms" not in text  # the batch flies one period
+    (tmp_path / "spec.toml").write_text(text)
+    for engine in ("single", "batch"):
+        out = campaign(tmp_path / "spec.toml", "--out", tmp_path / engine, "--engine", engine, "--workers", "2",
+                       "--no-plots")
+        assert out.returncode == 0, out.stderr
+        assert f"engine {engine}" in out.stdout
+    single = pq.read_table(tmp_path / "single" / "runs.parquet").to_pylist()
+    batch = pq.read_table(tmp_path / "batch" / "runs.parquet").to_pylist()
+    assert len(batch) == len(single) == 16 and any(r["failed"] for r in single)
+    for a, b in zip(single, batch):
+        assert a.keys() == b.keys()
+        for key, value in a.items():
+            if isinstance(value, float):
+                assert b[key] == pytest.approx(value, abs=1e-6, nan_ok=True), (a["run"], key)
+            else:
+                assert b[key] == value, (a["run"], key)
+
+
+def test_the_batch_engine_refuses_what_it_cannot_draw(tmp_path):
+    (tmp_path / "g.toml").write_text("[campaign]\nruns = 3\n[[parameters]]\nkey = \"guidance.max_lead_mm\"\n"
+                                     "low = 500.0\nhigh = 700.0\n")
+    out = campaign(tmp_path / "g.toml", "--out", tmp_path / "out", "--engine", "batch")
+    assert out.returncode == 2 and "not guidance.max_lead_mm; use --engine single" in out.stderr

@@ -24,7 +24,8 @@ from sitl.runtime.simulation import Simulation, build_vehicle
 from sitl.core.vehicle import FlightPhase, Waypoint
 from tools.patterns import PATTERNS, pattern_points
 
-__all__ = ["add_arguments", "run", "PatternPilot", "FlightResult", "fly_pattern", "path_distances"]
+__all__ = ["add_arguments", "run", "PatternPilot", "FlightResult", "FlightPlan", "flight_plan", "fly_pattern",
+           "path_distances"]
 
 
 def path_distances(points: np.ndarray, path: np.ndarray, chunk: int = 4096) -> np.ndarray:
@@ -101,6 +102,31 @@ class PatternPilot(Participant):
             sim.stop(f"timeout after {self.timeout_s:g} s")
 
 
+@dataclass(frozen=True)
+class FlightPlan:
+    """What a pattern flight flies: its waypoints, the polyline the tracking is measured against
+    (home at the pattern's altitude, then the waypoints; mm) and when it gives up (s)."""
+
+    waypoints: list[Waypoint]
+    path_mm: np.ndarray
+    timeout_s: float
+
+
+def flight_plan(config: Config, *, pattern: str = "figure8", speed_m_s: float = 1.0, size_m: float = 8.0,
+                altitude_m: float | None = None, timeout_s: float | None = None) -> FlightPlan:
+    """The plan :func:`fly_pattern` flies (the batch engine flies the same one)."""
+    altitude_mm = config.guidance.takeoff_height_mm if altitude_m is None else altitude_m * 1e3
+    points = pattern_points(pattern, size_m * 1e3, altitude_mm)
+    speed_mm_s = speed_m_s * 1e3
+    waypoints = [Waypoint(x, y, z, 0.0, speed_mm_s=speed_mm_s) for x, y, z in points]
+    path = np.array([(0.0, 0.0, altitude_mm)] + list(points))
+    length_mm = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
+    effective = min(speed_mm_s, config.guidance.speed_cap_mm_s)
+    if timeout_s is None:
+        timeout_s = 3.0 * length_mm / effective + 120.0
+    return FlightPlan(waypoints, path, timeout_s)
+
+
 def fly_pattern(config: Config, *, pattern: str = "figure8", speed_m_s: float = 1.0,
                 size_m: float = 8.0, altitude_m: float | None = None, timeout_s: float | None = None,
                 participants=(), gain_table=None) -> FlightResult:
@@ -111,15 +137,9 @@ def fly_pattern(config: Config, *, pattern: str = "figure8", speed_m_s: float = 
     """
     from model.units import Home
 
-    altitude_mm = config.guidance.takeoff_height_mm if altitude_m is None else altitude_m * 1e3
-    points = pattern_points(pattern, size_m * 1e3, altitude_mm)
-    speed_mm_s = speed_m_s * 1e3
-    waypoints = [Waypoint(x, y, z, 0.0, speed_mm_s=speed_mm_s) for x, y, z in points]
-    path = np.array([(0.0, 0.0, altitude_mm)] + list(points))
-    length_mm = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
-    effective = min(speed_mm_s, config.guidance.speed_cap_mm_s)
-    if timeout_s is None:
-        timeout_s = 3.0 * length_mm / effective + 120.0
+    plan = flight_plan(config, pattern=pattern, speed_m_s=speed_m_s, size_m=size_m, altitude_m=altitude_m,
+                       timeout_s=timeout_s)
+    waypoints, path, timeout_s = plan.waypoints, plan.path_mm, plan.timeout_s
     vehicle = build_vehicle(config, home=Home(*DEFAULT_HOME), heading_rad=0.0, gain_table=gain_table)
     pilot = PatternPilot(waypoints, timeout_s)
     sim = Simulation(vehicle, None, [pilot, *participants])

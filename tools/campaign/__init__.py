@@ -4,10 +4,14 @@
     sitl-tools campaign fig8.toml --out runs/fig8 --backend dask --scheduler tcp://10.0.0.5:8786
     sitl-tools campaign fig8.toml --out runs/fig8 --rerun-worst 5 # and record the 5 worst as .rrd
     sitl-tools campaign fig8.toml --out runs/fig8 --run 1234      # fly run 1234 alone, print its row
+    sitl-tools campaign fig8.toml --out runs/fig8 --engine batch  # each shard as one batch of vehicles
 
 The spec (:mod:`tools.campaign.spec`) names the mission, the number of runs
 and the distributions; every run is ``sitl-tools fly`` with the configuration
-drawn for it (:mod:`tools.campaign.runs`). Shards of runs go to a backend
+drawn for it (:mod:`tools.campaign.runs`), or with ``--engine batch`` each
+shard's runs at once through the batch engine (:mod:`sitl.core.batch`, the
+same flights to 1e-6 m; ``--run`` and ``--rerun-worst`` always use the
+single-vehicle path). Shards of runs go to a backend
 (:mod:`tools.campaign.backends`); each finished shard is saved at once, so
 running the same command again resumes an interrupted campaign. Then the
 results table, the summary and the plots (:mod:`tools.campaign.results`).
@@ -67,6 +71,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("spec", metavar="SPEC.toml", help="the campaign: mission, runs, distributions")
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="output folder (created; an interrupted campaign's folder resumes it)")
+    from tools.campaign.runs import ENGINES
+
+    parser.add_argument("--engine", choices=ENGINES, default="single",
+                        help="single: each run through sitl-tools fly (default); batch: each shard's runs "
+                             "stepped together as arrays")
     parser.add_argument("--backend", choices=sorted(BACKENDS), default="local",
                         help="local processes (default) or a Dask distributed cluster")
     parser.add_argument("--workers", type=int, metavar="N",
@@ -98,8 +107,11 @@ def run(args: argparse.Namespace) -> int:
         return 0
     from tools.campaign.backends import BACKENDS
     from tools.campaign.results import OutputFolder, plot, summarise
+    from tools.campaign.runs import check_batchable
 
-    folder = OutputFolder(args.out, spec, Path(args.spec).read_text(encoding="utf-8"))
+    if args.engine == "batch":
+        check_batchable(spec)
+    folder = OutputFolder(args.out, spec, Path(args.spec).read_text(encoding="utf-8"), args.engine)
     shards = folder.shard_runs()
     done = folder.done_shards() & set(shards)
     pending = {i: runs for i, runs in shards.items() if i not in done}
@@ -118,7 +130,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     if pending:
         try:
-            BACKENDS[args.backend](spec, pending, on_result, workers=args.workers, scheduler=args.scheduler)
+            BACKENDS[args.backend](spec, pending, on_result, workers=args.workers, scheduler=args.scheduler,
+                                   engine=args.engine)
         except KeyboardInterrupt:
             print(f"\ninterrupted: {counts['runs']} of {spec.runs} runs saved in {folder.path}; "
                   "run the same command to resume", file=sys.stderr)
@@ -135,7 +148,8 @@ def run(args: argparse.Namespace) -> int:
     sys.stdout.write(text)
     flown = spec.runs - done_runs
     if flown:
-        print(f"{flown} runs flown in {wall:.1f} s wall ({flown / wall:.0f} runs/s, backend {args.backend})")
+        print(f"{flown} runs flown in {wall:.1f} s wall ({flown / wall:.0f} runs/s, backend {args.backend}, "
+              f"engine {args.engine})")
     if args.rerun_worst:
         return _rerun_worst(spec, table, folder.path, args.rerun_worst, log)
     return 0

@@ -42,8 +42,8 @@ OnResult = Callable[[ShardResult], None]
 
 
 def run_local(spec: CampaignSpec, shards: dict[int, list[int]], on_result: OnResult, *,
-              workers: int | None = None, scheduler: str | None = None) -> None:
-    """Fly ``shards`` (index -> runs) in a pool of local processes."""
+              workers: int | None = None, scheduler: str | None = None, engine: str = "single") -> None:
+    """Fly ``shards`` (index -> runs) in a pool of local processes, each shard with ``engine``."""
     if scheduler:
         raise UserError("--scheduler is for --backend dask")
     workers = workers or os.cpu_count() or 1
@@ -52,7 +52,7 @@ def run_local(spec: CampaignSpec, shards: dict[int, list[int]], on_result: OnRes
     context = multiprocessing.get_context("spawn")  # no inherited threads or locks of this process
     while remaining:
         pool = ProcessPoolExecutor(max_workers=min(workers, len(remaining)), mp_context=context)
-        futures = {pool.submit(run_shard, spec, i, runs): i for i, runs in remaining.items()}
+        futures = {pool.submit(run_shard, spec, i, runs, engine): i for i, runs in remaining.items()}
         try:
             pending = set(futures)
             while pending:
@@ -73,7 +73,7 @@ def run_local(spec: CampaignSpec, shards: dict[int, list[int]], on_result: OnRes
 
 
 def run_dask(spec: CampaignSpec, shards: dict[int, list[int]], on_result: OnResult, *,
-             workers: int | None = None, scheduler: str | None = None) -> None:
+             workers: int | None = None, scheduler: str | None = None, engine: str = "single") -> None:
     """Fly ``shards`` on a Dask distributed cluster (a running one at ``scheduler``, else a local one)."""
     try:
         from distributed import Client, LocalCluster, as_completed
@@ -92,7 +92,8 @@ def run_dask(spec: CampaignSpec, shards: dict[int, list[int]], on_result: OnResu
                                    processes=True, dashboard_address=None)
             client = Client(cluster)
         with client:
-            futures = [client.submit(run_shard, spec, i, runs, key=f"hero-campaign-{spec.text_hash[:16]}-{i}",
+            futures = [client.submit(run_shard, spec, i, runs, engine,
+                                     key=f"hero-campaign-{spec.text_hash[:16]}-{engine}-{i}",
                                      pure=False, retries=DASK_RETRIES)
                        for i, runs in shards.items()]
             for fut in as_completed(futures):

@@ -2,7 +2,7 @@
 
 ::
 
-    DIR/campaign.json        the spec's hash, runs, shard size (an output folder is one campaign's)
+    DIR/campaign.json        the spec's hash, runs, shard size, engine (an output folder is one campaign's)
     DIR/spec.toml            a copy of the spec
     DIR/shards/NNNNNN.parquet  one per finished shard (written atomically: resume skips them)
     DIR/runs.parquet         every run, in run order (the contract: identical bytes whatever the
@@ -55,7 +55,7 @@ def to_table(spec: CampaignSpec, rows: list[dict]):
 class OutputFolder:
     """The folder of one campaign; creating it for another campaign's spec is refused."""
 
-    def __init__(self, path: str | Path, spec: CampaignSpec, spec_text: str) -> None:
+    def __init__(self, path: str | Path, spec: CampaignSpec, spec_text: str, engine: str = "single") -> None:
         self.path = Path(path)
         self.spec = spec
         self.shards_dir = self.path / "shards"
@@ -64,15 +64,15 @@ class OutputFolder:
             raise UserError(f"--out {self.path}: is a file, not a folder")
         if not self.path.parent.exists():
             raise UserError(f"--out {self.path}: folder {self.path.parent} does not exist")
-        mine = {"spec_sha256": spec.text_hash, "runs": spec.runs, "shard_size": spec.shard_size}
+        mine = {"spec_sha256": spec.text_hash, "runs": spec.runs, "shard_size": spec.shard_size, "engine": engine}
         if manifest.exists():
             try:
                 theirs = json.loads(manifest.read_text())
             except (OSError, ValueError):
                 raise UserError(f"--out {self.path}: campaign.json is unreadable; use another folder") from None
             if theirs != mine:
-                raise UserError(f"--out {self.path} holds another campaign (a different spec or base "
-                                "configuration); give a new folder")
+                raise UserError(f"--out {self.path} holds another campaign (a different spec, base "
+                                f"configuration or engine: {theirs.get('engine', 'single')}); give a new folder")
         elif self.path.exists() and any(self.path.iterdir()):
             raise UserError(f"--out {self.path}: folder is not empty and holds no campaign; give a new folder")
         self.shards_dir.mkdir(parents=True, exist_ok=True)
