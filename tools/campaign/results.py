@@ -32,6 +32,8 @@ __all__ = ["OutputFolder", "columns", "to_table", "summarise", "wilson_interval"
 PERCENTILES = (5, 25, 50, 75, 95, 99)
 SUMMARY_METRICS = ("max_tracking_error_m", "mean_tracking_error_m", "flight_time_s", "saturated_fraction")
 _TAIL = ("crashed", "failed", "min_separation_m", "error")
+MAP_CELLS_FROM = 500
+"""From this many runs the failure map shows the failure rate per cell instead of every run."""
 _Z95 = 1.959963984540054
 
 
@@ -204,11 +206,15 @@ def plot(spec: CampaignSpec, table, folder: Path) -> list[Path]:
     written = []
     meta = {"Software": None}  # no version string: the same results give the same bytes
     fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
+    spread = []
     for name, label in (("max_tracking_error_m", "max"), ("mean_tracking_error_m", "mean")):
         v = np.sort(np.asarray(table.column(name), dtype=np.float64))
         v = v[np.isfinite(v)]
         if len(v):
             ax.step(v, np.arange(1, len(v) + 1) / len(v), where="post", label=f"{label} tracking error")
+            spread += [v[0], v[-1]]
+    if spread and min(spread) > 0 and max(spread) / min(spread) > 20:
+        ax.set_xscale("log")  # errors over decades: a linear axis would squeeze the good runs into a line
     ax.set_xlabel("tracking error (m)")
     ax.set_ylabel("fraction of runs")
     ax.set_ylim(0, 1.02)
@@ -226,24 +232,26 @@ def plot(spec: CampaignSpec, table, folder: Path) -> list[Path]:
         cx, cy = spec.failure_map
         x = np.asarray(table.column(cx), dtype=np.float64)
         y = np.asarray(table.column(cy), dtype=np.float64)
-        fig, ax = plt.subplots(figsize=(7, 5), dpi=110)
+        fig, ax = plt.subplots(figsize=(7.5, 5), dpi=110)
         ok = ~failed
-        ax.scatter(x[ok], y[ok], s=6, c="tab:blue", alpha=0.35, linewidths=0, label=f"flew ({int(ok.sum())})")
-        ax.scatter(x[failed], y[failed], s=14, c="tab:red", marker="x", label=f"failed ({int(failed.sum())})")
-        bins = 12
-        if len(x) >= 4 * bins:  # the failure rate per cell, as shading behind the points
+        bins = 16
+        if len(x) >= MAP_CELLS_FROM:  # many runs: the failure rate per cell says more than the points
             xe = np.linspace(np.nanmin(x), np.nanmax(x), bins + 1)
             ye = np.linspace(np.nanmin(y), np.nanmax(y), bins + 1)
             total, _, _ = np.histogram2d(x, y, bins=(xe, ye))
             bad, _, _ = np.histogram2d(x[failed], y[failed], bins=(xe, ye))
             with np.errstate(invalid="ignore", divide="ignore"):
                 rate = np.where(total > 0, bad / total, np.nan)
-            mesh = ax.pcolormesh(xe, ye, rate.T, cmap="Reds", vmin=0, vmax=1, alpha=0.45, zorder=0)
+            mesh = ax.pcolormesh(xe, ye, rate.T, cmap="Reds", vmin=0, vmax=1)
             fig.colorbar(mesh, ax=ax, label="failure rate per cell")
+            ax.set_title(f"failure rate over the drawn parameters ({int(failed.sum())} of {len(x)} runs failed)")
+        else:
+            ax.scatter(x[ok], y[ok], s=10, c="tab:blue", alpha=0.6, linewidths=0, label=f"flew ({int(ok.sum())})")
+            ax.scatter(x[failed], y[failed], s=18, c="tab:red", marker="x", label=f"failed ({int(failed.sum())})")
+            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0))
+            ax.set_title("failures over the drawn parameters")
         ax.set_xlabel(cx)
         ax.set_ylabel(cy)
-        ax.legend(loc="upper right")
-        ax.set_title("failures over the drawn parameters")
         path = folder / "failure_map.png"
         fig.tight_layout()
         fig.savefig(path, metadata=meta)
