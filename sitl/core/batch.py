@@ -95,7 +95,7 @@ def _header() -> str:
     return "\n".join(lines) + "\n"
 
 
-_FLAGS = ("-O2", "-std=gnu11", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off")
+_FLAGS = ("-O2", "-std=gnu11", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-math-errno")
 
 
 def load_kernel() -> ctypes.CDLL:
@@ -121,7 +121,7 @@ def load_kernel() -> ctypes.CDLL:
     dll = ctypes.CDLL(str(lib))
     f = dll.batch_step
     f.restype = ctypes.c_int64
-    f.argtypes = ([ctypes.c_int64, ctypes.c_int32] + [ctypes.c_void_p] * 8 + [ctypes.c_int32, ctypes.c_void_p,
+    f.argtypes = ([ctypes.c_int64, ctypes.c_int32] + [ctypes.c_void_p] * 9 + [ctypes.c_int32, ctypes.c_void_p,
                                                                                ctypes.c_int32])
     return dll
 
@@ -244,6 +244,13 @@ class BatchFlight:
         if track and path_mm is None:
             raise ValueError("track=True needs the path the tracking error is measured against")
         self.path = np.ascontiguousarray(np.zeros((2, 3)) if path_mm is None else np.asarray(path_mm, np.float64))
+        if len(self.path) != self.m + 1:
+            raise ValueError(f"the path has {len(self.path)} points; a flight of {self.m} waypoints measures against "
+                             f"{self.m + 1} (where it starts, then the waypoints)")
+        ends = self.path[1:] - self.path[:-1]
+        # a sphere around each segment (centre, radius): the kernel skips segments that cannot be nearest
+        self._spheres = np.ascontiguousarray(np.column_stack([(self.path[:-1] + self.path[1:]) / 2,
+                                                              np.linalg.norm(ends, axis=1) / 2]))
         # the plant at home on the ground (MarvinAirframe.__init__), then Vehicle.take_off (guidance.vertical)
         S = self.S
         yaw = normalize_steps(float(yaw_steps))
@@ -270,7 +277,8 @@ class BatchFlight:
         timeouts = np.broadcast_to(np.asarray(timeouts_s, dtype=np.float64), (n,))
         I[i["TIMEOUT_STEPS"]] = [_timeout_steps(t, period_ms) for t in timeouts]
         self._args = [ctypes.c_void_p(a.ctypes.data) for a in (self._state, self._flags, self._params, self.G,
-                                                                self._gains, self._terms, self.W, self.path)]
+                                                                self._gains, self._terms, self.W, self.path,
+                                                                self._spheres)]
 
     _s = {name: k for k, name in enumerate(S_FIELDS)}
     _i = {name: k for k, name in enumerate(I_FIELDS)}

@@ -82,8 +82,11 @@ static void advance_carrot(double *S, int32_t *I, const double *G, int64_t n, in
     }
     double wanted = pymin(SV(S_SPEED), G[G_SPEED_CAP]);
     if (!IV(I_PASS)) wanted = pymin(wanted, sqrt(2.0 * G[G_ACCEL] * remaining));
-    double lead = hypot(SV(S_RX) - x, SV(S_RY) - y);
-    wanted *= clampd((G[G_MAX_LEAD] - lead) / (0.5 * G[G_MAX_LEAD]), 0.0, 1.0);
+    double lx = SV(S_RX) - x, ly = SV(S_RY) - y, half = 0.5 * G[G_MAX_LEAD];
+    if (lx * lx + ly * ly >= half * half * (1.0 - 1e-9)) {  /* closer than half the lead the factor is 1 */
+        double lead = hypot(lx, ly);
+        wanted *= clampd((G[G_MAX_LEAD] - lead) / (0.5 * G[G_MAX_LEAD]), 0.0, 1.0);
+    }
     double speed = SV(S_CARROT);
     double dv = G[G_ACCEL] * T;
     speed = clampd(wanted, speed - 2.0 * dv, speed + dv);
@@ -237,18 +240,30 @@ static void plant_step(double *S, int32_t *I, const double *P, double T, int64_t
     IV(I_ON_GROUND) = on_ground;
 }
 
-/* tools.fly.path_distances for one point: distance to the polyline path (m + 1 points) */
-static double path_distance(const double *path, int points, double x, double y, double z) {
-    double best = INFINITY;
+static double segment_distance(const double *a, double x, double y, double z) {
+    const double *b = a + 3;
+    double abx = b[0] - a[0], aby = b[1] - a[1], abz = b[2] - a[2];
+    double len2 = abx * abx + aby * aby + abz * abz;
+    if (!(len2 > 0)) len2 = 1.0;
+    double t = ((x - a[0]) * abx + (y - a[1]) * aby + (z - a[2]) * abz) / len2;
+    t = clampd(t, 0.0, 1.0);
+    double dx = x - (a[0] + t * abx), dy = y - (a[1] + t * aby), dz = z - (a[2] + t * abz);
+    return sqrt(dx * dx + dy * dy + dz * dz);
+}
+
+/* tools.fly.path_distances for one point: the distance to the nearest segment of the polyline path
+ * (m + 1 points). Starts at segment `first`; a segment whose bounding sphere (spheres: centre and
+ * radius per segment) lies clearly farther than the best so far cannot be nearer and is skipped, so
+ * the minimum is the same as over every segment. */
+static double path_distance(const double *path, const double *spheres, int points, int first,
+                            double x, double y, double z) {
+    double best = segment_distance(path + 3 * first, x, y, z);
     for (int k = 0; k + 1 < points; k++) {
-        const double *a = path + 3 * k, *b = a + 3;
-        double abx = b[0] - a[0], aby = b[1] - a[1], abz = b[2] - a[2];
-        double len2 = abx * abx + aby * aby + abz * abz;
-        if (!(len2 > 0)) len2 = 1.0;
-        double t = ((x - a[0]) * abx + (y - a[1]) * aby + (z - a[2]) * abz) / len2;
-        t = clampd(t, 0.0, 1.0);
-        double dx = x - (a[0] + t * abx), dy = y - (a[1] + t * aby), dz = z - (a[2] + t * abz);
-        double dist = sqrt(dx * dx + dy * dy + dz * dz);
+        if (k == first) continue;
+        const double *c = spheres + 4 * k;
+        double dx = x - c[0], dy = y - c[1], dz = z - c[2], reach = best + c[3];
+        if (dx * dx + dy * dy + dz * dz > reach * reach * (1.0 + 1e-9) + 1e-6) continue;
+        double dist = segment_distance(path + 3 * k, x, y, z);
         if (dist < best) best = dist;
     }
     return best;
@@ -258,8 +273,8 @@ static double path_distance(const double *path, int points, double x, double y, 
  * which I_DRAW are used (the caller refills a used-up block before the step); W: m waypoints (x, y, z, heading, acceptance; NaN: none);
  * path: the polyline the tracking error is measured against (m + 1 points); track: measure it. */
 int64_t batch_step(int64_t n, int32_t m, double *S, int32_t *I, const double *P, const double *G,
-                   const double *K, const int32_t *terms, const double *W, const double *path, int32_t track,
-                   const double *gusts, int32_t gust_block) {
+                   const double *K, const int32_t *terms, const double *W, const double *path,
+                   const double *spheres, int32_t track, const double *gusts, int32_t gust_block) {
     int64_t active_count = 0;
     double T = G[G_T];
     int capacity = (int)G[G_CAPACITY];
@@ -317,7 +332,8 @@ int64_t batch_step(int64_t n, int32_t m, double *S, int32_t *I, const double *P,
         /* the pattern pilot's after_step: measure while the pattern is flown */
         if (IV(I_START_STEP) >= 0 && !finished) {
             if (track) {
-                double e = path_distance(path, m + 1, SV(S_X), SV(S_Y), SV(S_Z));
+                int first = IV(I_POPPED) > 0 ? IV(I_POPPED) - 1 : 0;  /* the leg flown now */
+                double e = path_distance(path, spheres, m + 1, first, SV(S_X), SV(S_Y), SV(S_Z));
                 if (e > SV(S_ERR_MAX)) SV(S_ERR_MAX) = e;
                 SV(S_ERR_SUM) += e;
             }
