@@ -212,3 +212,20 @@ def test_the_bridge_tool_drives_two_vehicles_over_their_two_ptys():
             assert math.hypot(x - n * 1e3, y + e * 1e3) < 1000 and abs(last["alt_mm"] - u * 1e3) < 500, last
     finally:
         proc.kill()
+
+
+def test_every_started_participant_is_closed_once_and_a_failing_close_is_named():
+    class Closing(Participant):
+        def __init__(self, name, fail=False):
+            self.name, self.fail, self.closed = name, fail, 0
+
+        def close(self, sim):
+            self.closed += 1
+            if self.fail:
+                raise RuntimeError("boom")
+
+    members = build_fleet(Config().override("fleet", count=2), base_home=BASE)
+    ps = [[Closing("a", fail=True)], [Closing("b")]]
+    report = Fleet(members, None, ps, duration_s=0.5).run()
+    assert report.steps == 10 and [p[0].closed for p in ps] == [1, 1]
+    assert report.close_failures == ("a of robot 1",)

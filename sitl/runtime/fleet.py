@@ -16,6 +16,12 @@ a DSP transport its pty.
 Fleet-wide participants (:class:`FleetParticipant`: the fleet recorder)
 see the whole fleet and the separation encounters of each step.
 
+Life cycle as :class:`~sitl.runtime.simulation.Simulation`'s: the fleet
+participants start first, then each vehicle's participants (in role order);
+a start is all or nothing; every started participant is closed once, in
+reverse order, also after an error, a failing close named in
+``RunReport.close_failures``.
+
 One step of the fleet: run the queued calls, every ``before_step``, step
 every vehicle (in index order), measure the separation in the common frame
 (the first home's model frame), raise the crash error 23 on both vehicles
@@ -318,15 +324,29 @@ class Fleet:
                 if not self.clock.wait_for_step(k, self._run_calls):
                     break
         finally:
-            for p, host in reversed(started):
-                try:
-                    p.close(host)
-                except Exception:  # one participant's failure to close must not hide the others'
-                    log.exception("closing %s of robot %d failed", p.name, host.vehicle.robot_id)
-            for fp in reversed(started_fleet):
-                try:
-                    fp.close(self)
-                except Exception:
-                    log.exception("closing %s failed", fp.name)
+            close_failures = self._close(started, started_fleet)
         return RunReport(k, k * self.period_ms / 1000.0, time.monotonic() - wall0,
-                         self.clock.missed_deadlines, self.clock.max_lateness_s)
+                         self.clock.missed_deadlines, self.clock.max_lateness_s, close_failures)
+
+    def _close(self, started: list[tuple[Participant, VehicleHost]],
+               started_fleet: list[FleetParticipant]) -> tuple[str, ...]:
+        """Close every started participant once, in reverse start order (vehicles' first, the fleet
+        recorder last), whatever the others do; as :meth:`Simulation._close
+        <sitl.runtime.simulation.Simulation>`: an Exception is logged and named, a BaseException
+        (Ctrl-C) propagates once everything is closed."""
+        failed = []
+        interrupted: BaseException | None = None
+        closers = [(f"{p.name} of robot {host.vehicle.robot_id}", p.close, host) for p, host in reversed(started)]
+        closers += [(fp.name, fp.close, self) for fp in reversed(started_fleet)]
+        for name, close, arg in closers:
+            try:
+                close(arg)
+            except Exception:
+                log.exception("closing %s failed", name)
+                failed.append(name)
+            except BaseException as exc:
+                interrupted = interrupted or exc
+                failed.append(name)
+        if interrupted is not None:
+            raise interrupted
+        return tuple(failed)
