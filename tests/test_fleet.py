@@ -117,7 +117,7 @@ def test_separation_monitor_is_edge_triggered_with_hysteresis():
 
 
 def test_a_vehicle_flown_into_another_gives_a_near_miss_then_a_collision_on_both(tmp_path):
-    from sitl.runtime.fleet_recording import FleetRecorder, MIN_SEPARATION, SEPARATION_EVENTS
+    from sitl.runtime.fleet_recording import MIN_SEPARATION, FleetRecorder
     from sitl.runtime.recording import read_recording
 
     config = Config().override("fleet", count=2, spacing_m=12.0)
@@ -142,17 +142,17 @@ def test_a_vehicle_flown_into_another_gives_a_near_miss_then_a_collision_on_both
     t, mins = rec.scalars(MIN_SEPARATION)
     assert mins[0] == pytest.approx(12.0, abs=1e-6) and mins.min() < 1.8
     for rid in (1, 2):
-        t, out = rec.scalars(f"/vehicles/{rid}/outputs")
-        assert out.shape == (801, 13)
-        assert rec.has(f"/world/vehicles/{rid}", "Transform3D:translation")
+        t, x = rec.scalars(f"/vehicles/{rid}/outputs/x")
+        assert x.shape == (801,)
+        assert rec.has(f"/vehicles/{rid}/inputs/spc") and rec.has(f"/vehicles/{rid}/outputs/Wr")
+        assert rec.has(f"/vehicles/{rid}/world/helicopter", "Transform3D:translation")
         assert f"/vehicles/{rid}/events/vehicle" in rec.entities()
-    t1, out1 = rec.scalars("/vehicles/1/outputs")
-    pos = rec.temporal["/world/vehicles/1"]["Transform3D:translation"].values
-    # the 3D view is the common frame: robot 1's own frame is the first home's
-    np.testing.assert_allclose(np.asarray(pos[-1]).ravel(), out1[-1, 0:3], atol=1e-4)
-    pos2 = np.asarray(rec.temporal["/world/vehicles/2"]["Transform3D:translation"].values[0]).ravel()
-    np.testing.assert_allclose(pos2, [0.0, -12.0, 0.0], atol=1e-4)
-    assert SEPARATION_EVENTS == "/events/separation"
+    # each helicopter moves in its own frame; its world sits at its home in the common (first home's) frame
+    t1, y1 = rec.scalars("/vehicles/1/outputs/y")
+    pos = rec.temporal["/vehicles/1/world/helicopter"]["Transform3D:translation"].values
+    assert np.asarray(pos[-1]).ravel()[1] == pytest.approx(y1[-1], abs=1e-4)
+    home2 = np.asarray(rec.static["/vehicles/2/world"]["Transform3D:translation"][0]).ravel()
+    np.testing.assert_allclose(home2, [0.0, -12.0, 0.0], atol=1e-4)
 
 
 def test_per_vehicle_mavlink_settings_follow_px4_and_ardupilot():

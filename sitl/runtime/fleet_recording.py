@@ -1,16 +1,20 @@
 """One Rerun recording of a whole fleet: every vehicle under ``/vehicles/<id>/``, one 3D view.
 
-Layout (timelines ``sim_time`` and ``step`` as in :mod:`sitl.runtime.recording.layout`):
+The layout's own convention (:mod:`sitl.runtime.recording.layout`: a fleet puts each
+vehicle's tree under ``vehicle_root(id)`` and draws it in ``VEHICLE_COLORS[k]``), with the
+layout's entity names below each root (timelines ``sim_time`` and ``step``):
 
-``/world/vehicles/<id>``           Transform3D per control period: the vehicle's true position in the
-                                   fleet's common frame (the first home's model frame: x North, y West,
-                                   z Up, m) and its attitude; a static helicopter marker below it
-``/world/homes``                   static points: every home, labelled with its robot id
-``/vehicles/<id>/outputs``         the 13 outputs (x .. Wr) in physical units, the vehicle's own frame
-``/vehicles/<id>/inputs``          the 5 inputs, servo units
-``/vehicles/<id>/events/<source>`` the vehicle's events (``vehicle``) and its transports' (``dsp``, ``mavlink``)
-``/events/separation``             near misses (WARN) and collisions (ERROR) between vehicles
-``/fleet/min_separation``          the smallest hub distance between any two vehicles, m
+``/vehicles/<id>/world``                 static Transform3D: where this vehicle's home lies in the
+                                         fleet's common frame (the first home's model frame: x North,
+                                         y West, z Up, m), so every vehicle shows in one 3D view
+``/vehicles/<id>/world/home``            static point, labelled with the robot id
+``/vehicles/<id>/world/helicopter``      Transform3D per control period, in the vehicle's own frame,
+                                         with a helicopter drawn below it in the vehicle's colour
+``/vehicles/<id>/outputs/{x..Wr}``       the 13 outputs, physical units (as ``/outputs/...`` alone)
+``/vehicles/<id>/inputs/{spc..sth}``     the 5 inputs, servo units
+``/vehicles/<id>/events/<source>``       the vehicle's events (``vehicle``) and its transports'
+``/events/separation``                   near misses (WARN) and collisions (ERROR) between vehicles
+``/fleet/min_separation``                the smallest hub distance between any two vehicles, m
 
 The step path appends references to a list; a writer thread turns each
 batch (every :attr:`FleetRecorder.flush_interval_s` of wall time, or every
@@ -40,31 +44,29 @@ from sitl.runtime.recording import layout as L
 from sitl.runtime.recording.recorder import LEVELS, _describe_event, check_output_path, viewer_url
 from sitl.runtime.separation import Encounter, EncounterKind
 
-__all__ = ["FleetRecorder", "make_fleet_recorder", "vehicle_path", "SEPARATION_EVENTS", "MIN_SEPARATION",
-           "FLEET_WORLD"]
+__all__ = ["FleetRecorder", "make_fleet_recorder", "vehicle_path", "SEPARATION_EVENTS", "MIN_SEPARATION"]
 
 log = logging.getLogger("sitl.fleet")
 
-FLEET_WORLD = "/world"
 SEPARATION_EVENTS = "/events/separation"
 MIN_SEPARATION = "/fleet/min_separation"
 _NS_PER_MS = 1_000_000
 _STOP = object()
-_PALETTE = [(230, 180, 40), (31, 119, 180), (214, 39, 40), (44, 160, 44), (148, 103, 189),
-            (255, 127, 14), (140, 86, 75), (227, 119, 194), (23, 190, 207), (188, 189, 34)]
 
 
 def vehicle_path(robot_id: int, part: str = "") -> str:
-    """``/vehicles/<id>`` or ``/vehicles/<id>/<part>``."""
-    return f"/vehicles/{robot_id}" + (f"/{part}" if part else "")
+    """``/vehicles/<id>`` or ``/vehicles/<id>/<part>`` (``part`` without its leading slash)."""
+    return L.vehicle_root(robot_id) + (f"/{part.lstrip('/')}" if part else "")
 
 
 def _blueprint(ids: Sequence[int]):
     import rerun.blueprint as rrb
 
-    scene = rrb.Spatial3DView(name="Fleet (x North, y West, z Up; m)", origin=FLEET_WORLD)
+    scene = rrb.Spatial3DView(name="Fleet (x North, y West, z Up; m)", origin="/",
+                              contents=["+ /vehicles/**"])
     sep = rrb.TimeSeriesView(name="Minimum separation (m)", origin="/", contents=[f"+ {MIN_SEPARATION}"])
-    heights = rrb.TimeSeriesView(name="Outputs", origin="/", contents=[f"+ /vehicles/*/outputs"])
+    heights = rrb.TimeSeriesView(name="Heights (m)", origin="/",
+                                 contents=[f"+ {vehicle_path(i, L.OUTPUT_PATHS['z'])}" for i in ids])
     events = rrb.TextLogView(name="Events", origin="/", contents=["+ /events/**", "+ /vehicles/**"])
     return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(scene, events, row_shares=[3, 1]),
                                         rrb.Vertical(sep, heights)), collapse_panels=False)
@@ -119,22 +121,23 @@ class FleetRecorder(FleetParticipant):
             rec.set_sinks(*sinks, default_blueprint=_blueprint(self._ids))
         except Exception as exc:
             raise UserError(f"recording: {exc}") from None
-        rec.log(FLEET_WORLD, rr.ViewCoordinates.FLU, static=True)
-        homes = np.array([m.offset_mm for m in fleet.members], dtype=np.float32) / 1e3
-        rec.log(f"{FLEET_WORLD}/homes", rr.Points3D(homes, radii=0.15, colors=[(20, 180, 60)],
-                                                    labels=[f"home {i}" for i in self._ids]), static=True)
-        for k, rid in enumerate(self._ids):
-            color = _PALETTE[k % len(_PALETTE)]
-            base = f"{FLEET_WORLD}/vehicles/{rid}"
-            rec.log(f"{base}/fuselage", rr.Ellipsoids3D(centers=[[0.05, 0.0, 0.0]], half_sizes=[[0.45, 0.16, 0.2]],
+        rec.log("/", rr.ViewCoordinates.FLU, static=True)
+        for k, member in enumerate(fleet.members):
+            rid = member.robot_id
+            color = L.VEHICLE_COLORS[k % len(L.VEHICLE_COLORS)]
+            world = vehicle_path(rid, L.WORLD)
+            rec.log(world, rr.Transform3D(translation=[v / 1e3 for v in member.offset_mm]), static=True)
+            rec.log(vehicle_path(rid, L.HOME), rr.Points3D([[0.0, 0.0, 0.0]], radii=0.15, colors=[(20, 180, 60)],
+                                                           labels=[f"home {rid}"]), static=True)
+            heli = vehicle_path(rid, L.HELICOPTER)
+            rec.log(f"{heli}/fuselage", rr.Ellipsoids3D(centers=[[0.05, 0.0, 0.0]], half_sizes=[[0.45, 0.16, 0.2]],
                                                         colors=[color], fill_mode="Solid", labels=[f"robot {rid}"],
                                                         show_labels=True), static=True)
-            rec.log(f"{base}/rotor", rr.Ellipsoids3D(centers=[[0.0, 0.0, 0.33]], half_sizes=[[0.9, 0.9, 0.01]],
+            rec.log(f"{heli}/rotor", rr.Ellipsoids3D(centers=[[0.0, 0.0, 0.33]], half_sizes=[[0.9, 0.9, 0.01]],
                                                      colors=[(120, 120, 120, 90)], fill_mode="Solid"), static=True)
-            rec.log(vehicle_path(rid, "outputs"), rr.SeriesLines(
-                names=[f"{rid} {n} ({L.UNITS[n]})" for n in OUTPUT_NAMES]), static=True)
-            rec.log(vehicle_path(rid, "inputs"), rr.SeriesLines(
-                names=[f"{rid} {n} (servo units)" for n in INPUT_NAMES]), static=True)
+            for name, path in L.SERIES_PATHS.items():
+                rec.log(vehicle_path(rid, path), rr.SeriesLines(names=f"{rid} {name} ({L.UNITS[name]})",
+                                                                colors=[color]), static=True)
         rec.log(MIN_SEPARATION, rr.SeriesLines(names="minimum separation (m)", colors=[(214, 39, 40)]), static=True)
         fleet.recorder = self
         self._writer = threading.Thread(target=self._write_loop, name="fleet-recorder", daemon=True)
@@ -142,7 +145,7 @@ class FleetRecorder(FleetParticipant):
         self._next_flush = time.monotonic() + self.flush_interval_s
         for m in fleet.members:
             v = m.vehicle
-            self._text(vehicle_path(v.robot_id, "events/vehicle"), 0,
+            self._text(vehicle_path(v.robot_id, L.event_path("vehicle")), 0,
                        f"recording started: robot {v.robot_id}, home {v.home.lat_deg:.7f} {v.home.lon_deg:.7f}",
                        "INFO")
         self._record_row(fleet)
@@ -164,10 +167,9 @@ class FleetRecorder(FleetParticipant):
 
     # -- the step path ----------------------------------------------------------------------
     def _record_row(self, fleet: Fleet) -> None:
-        pos, _ = fleet.positions_m()
         members = fleet.members
         self._steps = members[0].vehicle.steps
-        self._rows.append((self._steps, pos, [m.vehicle.airframe.outputs() for m in members],
+        self._rows.append((self._steps, [m.vehicle.airframe.outputs() for m in members],
                            [m.vehicle.airframe.inputs() for m in members], fleet.monitor.current_min_m))
 
     def after_step(self, fleet: Fleet, events: Sequence[list[Event]], encounters: list[Encounter]) -> None:
@@ -175,7 +177,7 @@ class FleetRecorder(FleetParticipant):
         for rid, evs in zip(self._ids, events):
             for e in evs:
                 text, level = _describe(e)
-                self._text(vehicle_path(rid, "events/vehicle"), e.time_ms, text, level)
+                self._text(vehicle_path(rid, L.event_path("vehicle")), e.time_ms, text, level)
         t_ms = self._steps * self._period_ms
         for e in encounters:
             a, b = self._ids[e.a], self._ids[e.b]
@@ -201,8 +203,7 @@ class FleetRecorder(FleetParticipant):
         level = "WARN" if level == "WARNING" else (level if level in LEVELS else "INFO")
         time_ms = None if time_s is None else int(round(time_s * 1000))
         with self._lock:
-            self._pending.append((L.event_path(source).replace(L.EVENTS, vehicle_path(robot_id, "events"), 1),
-                                  str(text), level, time_ms))
+            self._pending.append((vehicle_path(robot_id, L.event_path(source)), str(text), level, time_ms))
 
     def log_event(self, text: str, level: str = "INFO", source: str = "fleet", time_s: float | None = None) -> None:
         """A fleet-wide event under ``/events/<source>`` (thread-safe)."""
@@ -254,20 +255,21 @@ class FleetRecorder(FleetParticipant):
 
         rec = self.rec
         if rows:
-            steps_t, pos_t, out_t, inp_t, min_t = zip(*rows)
+            steps_t, out_t, inp_t, min_t = zip(*rows)
             steps = np.array(steps_t, dtype=np.int64)
             idx = emit.time_indexes(steps * self._period_ms * _NS_PER_MS, steps)
-            pos = np.array(pos_t, dtype=np.float64)            # (n, N, 3) m, common frame
             out = np.array(out_t, dtype=np.float64)            # (n, N, 13) model units
             inp = np.array(inp_t, dtype=np.float64)            # (n, N, 5)
             out[:, :, 0:6] /= 1e3
             out[:, :, 6:12] *= RAD_PER_STEP
             for k, rid in enumerate(self._ids):
-                rec.send_columns(f"{FLEET_WORLD}/vehicles/{rid}", indexes=idx, columns=rr.Transform3D.columns(
-                    translation=pos[:, k, :].astype(np.float32),
+                rec.send_columns(vehicle_path(rid, L.HELICOPTER), indexes=idx, columns=rr.Transform3D.columns(
+                    translation=out[:, k, 0:3].astype(np.float32),
                     quaternion=L.quaternions(out[:, k, 6], out[:, k, 7], out[:, k, 8]).astype(np.float32)))
-                emit.send_scalars(rec, vehicle_path(rid, "outputs"), idx, out[:, k, :])
-                emit.send_scalars(rec, vehicle_path(rid, "inputs"), idx, inp[:, k, :])
+                for j, path in enumerate(L.OUTPUT_PATHS.values()):
+                    emit.send_scalars(rec, vehicle_path(rid, path), idx, out[:, k, j])
+                for j, path in enumerate(L.INPUT_PATHS.values()):
+                    emit.send_scalars(rec, vehicle_path(rid, path), idx, inp[:, k, j])
             mins = np.array(min_t, dtype=np.float64)
             if np.isfinite(mins).any():
                 emit.send_scalars(rec, MIN_SEPARATION, idx, mins)
