@@ -33,18 +33,16 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from model.units import RAD_PER_STEP  # noqa: E402
 from sitl.core.batch import BatchFlight  # noqa: E402
 from sitl.runtime.config import Config  # noqa: E402
-from tools.patterns import pattern_points  # noqa: E402
+from tools.fly import flight_plan  # noqa: E402
 
 
 def figure8_batch(count: int, track: bool, config: Config | None = None) -> BatchFlight:
     c = config or Config()
-    alt = c.guidance.takeoff_height_mm
-    pts = pattern_points("figure8", 8000.0, alt)
-    path = np.array([(0.0, 0.0, alt)] + list(pts))
+    plan = flight_plan(c, pattern="figure8", speed_m_s=1.0, size_m=8.0)
     return BatchFlight(c.model, count, control=c.control, guidance=c.guidance, period_s=c.period_s,
-                       waypoints=[(x, y, z, 0.0, None) for x, y, z in pts], speeds_mm_s=1000.0, timeouts_s=300.0,
-                       takeoff_height_mm=alt, buffer_capacity=c.dsp.buffer_capacity,
-                       default_speed_mm_s=c.dsp.default_speed_mm_s, path_mm=path, track=track)
+                       waypoints=plan.waypoints, speeds_mm_s=1000.0, timeouts_s=plan.timeout_s,
+                       takeoff_height_mm=c.guidance.takeoff_height_mm, buffer_capacity=c.dsp.buffer_capacity,
+                       default_speed_mm_s=c.dsp.default_speed_mm_s, path_mm=plan.path_mm, track=track)
 
 
 def rate(count: int, steps: int, track: bool) -> tuple[float, int]:

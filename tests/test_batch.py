@@ -10,8 +10,8 @@ from sitl.core.batch import BatchFlight
 from sitl.runtime.config import Config
 from sitl.runtime.participant import Participant
 from sitl.runtime.simulation import random_streams
-from tools.fly import fly_pattern
-from tools.patterns import pattern_points
+from sitl.core.vehicle import Waypoint
+from tools.fly import flight_plan, fly_pattern
 
 TOLERANCE_MM = 1e-3  # 1e-6 m
 
@@ -41,18 +41,14 @@ def _configs(count, seed, gust=(0.0, 0.0), alpha=None):
     return out
 
 
-def _fly_both(configs, pattern, speed_m_s, size_m=8.0):
+def _fly_both(configs, pattern, speed_m_s, size_m=8.0, waypoints=None):
     c0 = configs[0]
-    alt = c0.guidance.takeoff_height_mm
-    points = pattern_points(pattern, size_m * 1e3, alt)
-    path = np.array([(0.0, 0.0, alt)] + list(points))
-    length = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
-    timeout = 3.0 * length / min(speed_m_s * 1e3, c0.guidance.speed_cap_mm_s) + 120.0
+    plan = flight_plan(c0, pattern=pattern, speed_m_s=speed_m_s, size_m=size_m, waypoints=waypoints)
     batch = BatchFlight([c.model for c in configs], len(configs), control=c0.control, guidance=c0.guidance,
-                        period_s=c0.period_s, waypoints=[(x, y, z, 0.0, None) for x, y, z in points],
-                        speeds_mm_s=speed_m_s * 1e3, timeouts_s=timeout, takeoff_height_mm=alt,
+                        period_s=c0.period_s, waypoints=plan.waypoints, speeds_mm_s=speed_m_s * 1e3,
+                        timeouts_s=plan.timeout_s, takeoff_height_mm=c0.guidance.takeoff_height_mm,
                         buffer_capacity=c0.dsp.buffer_capacity, default_speed_mm_s=c0.dsp.default_speed_mm_s,
-                        path_mm=path, gusts_mm_s2=[c.disturbance.gust_mm_s2 for c in configs],
+                        path_mm=plan.path_mm, gusts_mm_s2=[c.disturbance.gust_mm_s2 for c in configs],
                         gust_rngs=[random_streams(c.sim.seed)[0] for c in configs])
     trajectory = []
     while batch.step():
@@ -61,7 +57,8 @@ def _fly_both(configs, pattern, speed_m_s, size_m=8.0):
     results = batch.results()
     for k, config in enumerate(configs):
         trace = Trace()
-        single = fly_pattern(config, pattern=pattern, speed_m_s=speed_m_s, size_m=size_m, participants=[trace])
+        single = fly_pattern(config, pattern=pattern, speed_m_s=speed_m_s, size_m=size_m, participants=[trace],
+                             waypoints=waypoints)
         mine = np.array(trace.outputs)
         assert results.steps[k] == len(mine) == single.steps
         np.testing.assert_allclose(trajectory[:len(mine), k, :], mine, rtol=0, atol=TOLERANCE_MM)
@@ -86,9 +83,17 @@ def test_without_servo_lag():
     _fly_both(_configs(3, seed=5, alpha=1.0), "square", 1.0)
 
 
+def test_waypoints_with_their_own_speed_heading_and_acceptance_agree_too():
+    waypoints = [Waypoint(6000.0, 0.0, 4000.0, None, speed_mm_s=2000.0),
+                 Waypoint(6000.0, -6000.0, 4000.0, 1024.0, acceptance_mm=800.0),
+                 Waypoint(0.0, -6000.0, 3000.0, None, speed_mm_s=500.0),
+                 Waypoint(0.0, 0.0, 3000.0, -1024.0)]
+    _fly_both(_configs(3, seed=21), "file:test", 1.2, waypoints=waypoints)
+
+
 def test_what_the_batch_cannot_fly_is_refused():
     c = Config().override("control", kappa="table")
-    kw = dict(control=c.control, guidance=c.guidance, period_s=0.05, waypoints=[(1000.0, 0.0, 3000.0, 0.0, None)],
+    kw = dict(control=c.control, guidance=c.guidance, period_s=0.05, waypoints=[Waypoint(1000.0, 0.0, 3000.0, 0.0)],
               speeds_mm_s=1000.0, timeouts_s=60.0, takeoff_height_mm=3000.0, buffer_capacity=16,
               default_speed_mm_s=1000, track=False)
     with pytest.raises(ValueError, match="kappa = 'exact'"):
@@ -98,3 +103,6 @@ def test_what_the_batch_cannot_fly_is_refused():
         BatchFlight(c.model, 2, gusts_mm_s2=100.0, **kw)
     with pytest.raises(ValueError, match="3 parameter sets for 2"):
         BatchFlight([c.model] * 3, 2, **kw)
+    kw["waypoints"] = [Waypoint(1000.0, 0.0, 3000.0, 0.0, hold_s=2.0)]
+    with pytest.raises(ValueError, match="holds at waypoints"):
+        BatchFlight(c.model, 2, **kw)

@@ -221,3 +221,68 @@ def test_the_batch_engine_refuses_what_it_cannot_draw(tmp_path):
                                      "low = 500.0\nhigh = 700.0\n")
     out = campaign(tmp_path / "g.toml", "--out", tmp_path / "out", "--engine", "batch")
     assert out.returncode == 2 and "not guidance.max_lead_mm; use --engine single" in out.stderr
+
+
+WPL = """QGC WPL 110
+0\t1\t0\t16\t0\t0\t0\t0\t37.4106000\t-6.0023000\t0.0\t1
+1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t4.0\t1
+2\t0\t3\t16\t0\t0\t0\t0\t{a[0]:.7f}\t{a[1]:.7f}\t4.0\t1
+3\t0\t3\t178\t1\t2.0\t-1\t0\t0\t0\t0\t1
+4\t0\t3\t16\t0\t1.0\t0\t90\t{b[0]:.7f}\t{b[1]:.7f}\t5.0\t1
+5\t0\t0\t16\t0\t0\t0\tnan\t{c[0]:.7f}\t{c[1]:.7f}\t4.0\t1
+"""
+
+
+def _wpl(folder):
+    from model.units import Home
+    from sitl.runtime.config import DEFAULT_HOME
+
+    home = Home(*DEFAULT_HOME)
+    geo = [home.to_geographic(n * 1e3, -e * 1e3) for n, e in ((8, 0), (8, 8), (0, 0))]
+    path = folder / "square.waypoints"
+    path.write_text(WPL.format(a=geo[0], b=geo[1], c=geo[2]))
+    return path, home
+
+
+def test_a_qgc_wpl_mission_file_is_read_as_the_mavlink_front_end_reads_items(tmp_path):
+    from tools.waypoint_file import load_waypoint_file
+
+    path, home = _wpl(tmp_path)
+    a, b, c = load_waypoint_file(path, home)
+    # 1e-7 deg in the file is about 11 mm
+    assert (a.x_mm, a.y_mm, a.z_mm, a.speed_mm_s) == (pytest.approx(8000, abs=6), pytest.approx(0, abs=6), 4000, None)
+    assert b.speed_mm_s == 2000.0 and b.acceptance_mm == 1000.0 and b.z_mm == 5000.0
+    assert b.heading_steps == pytest.approx(-1024.0)  # 90 deg clockwise (East) is -90 deg in the model frame
+    assert c.heading_steps is None and c.z_mm == pytest.approx(4000.0) and c.speed_mm_s == 2000.0
+
+
+@pytest.mark.parametrize("text, message", [
+    ("QGC WPL 100\n", "not a QGC WPL 110 file"),
+    ("QGC WPL 110\n1\t0\t3\t16\t0\t0\t0\t0\t37.4\t-6.0\n", ":2: expected 12 columns"),
+    ("QGC WPL 110\n1\t0\t3\t183\t0\t0\t0\t0\t0\t0\t0\t1\n", ":2: command 183 is not flown here"),
+    ("QGC WPL 110\n1\t0\t1\t16\t0\t0\t0\t0\t1\t2\t3\t1\n", ":2: frame 1 is not a global frame"),
+    ("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t37.4\t-6.0\t0\t1\n", "no NAV_WAYPOINT item to fly"),
+])
+def test_mission_file_errors_name_the_line(tmp_path, text, message):
+    (tmp_path / "m.waypoints").write_text(text)
+    (tmp_path / "spec.toml").write_text('[campaign]\nruns = 2\n[mission]\nfile = "m.waypoints"\n')
+    out = campaign(tmp_path / "spec.toml", "--out", tmp_path / "out")
+    assert out.returncode == 2 and message in out.stderr, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_a_campaign_flies_a_mission_file_through_both_engines(tmp_path):
+    _wpl(tmp_path)
+    (tmp_path / "spec.toml").write_text(
+        '[campaign]\nruns = 6\nseed = 3\nshard_size = 3\n[mission]\nfile = "square.waypoints"\nspeed_m_s = 1.0\n'
+        '[[parameters]]\nkeys = ["model.E3", "model.E9"]\napply = "scale"\nlow = 0.9\nhigh = 1.1\n')
+    rows = {}
+    for engine in ("single", "batch"):
+        out = campaign(tmp_path / "spec.toml", "--out", tmp_path / engine, "--engine", engine, "--no-plots")
+        assert out.returncode == 0, out.stderr
+        rows[engine] = pq.read_table(tmp_path / engine / "runs.parquet").to_pylist()
+    assert all(r["pattern"] == "file:square.waypoints" and r["waypoints"] == 3 for r in rows["single"])
+    assert sum(r["completed"] for r in rows["single"]) >= 4
+    for a, b in zip(rows["single"], rows["batch"]):
+        assert b["max_tracking_error_m"] == pytest.approx(a["max_tracking_error_m"], abs=1e-6)
+        assert (b["completed"], b["steps"]) == (a["completed"], a["steps"])

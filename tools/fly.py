@@ -13,7 +13,7 @@ import argparse
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -113,13 +113,22 @@ class FlightPlan:
 
 
 def flight_plan(config: Config, *, pattern: str = "figure8", speed_m_s: float = 1.0, size_m: float = 8.0,
-                altitude_m: float | None = None, timeout_s: float | None = None) -> FlightPlan:
-    """The plan :func:`fly_pattern` flies (the batch engine flies the same one)."""
-    altitude_mm = config.guidance.takeoff_height_mm if altitude_m is None else altitude_m * 1e3
-    points = pattern_points(pattern, size_m * 1e3, altitude_mm)
+                altitude_m: float | None = None, timeout_s: float | None = None,
+                waypoints: list[Waypoint] | None = None) -> FlightPlan:
+    """The plan :func:`fly_pattern` flies (the batch engine flies the same one): ``pattern``'s
+    waypoints, or ``waypoints`` given (a mission file's; those without a speed fly ``speed_m_s``)."""
     speed_mm_s = speed_m_s * 1e3
-    waypoints = [Waypoint(x, y, z, 0.0, speed_mm_s=speed_mm_s) for x, y, z in points]
-    path = np.array([(0.0, 0.0, altitude_mm)] + list(points))
+    if waypoints is None:
+        altitude_mm = config.guidance.takeoff_height_mm if altitude_m is None else altitude_m * 1e3
+        points = pattern_points(pattern, size_m * 1e3, altitude_mm)
+        waypoints = [Waypoint(x, y, z, 0.0, speed_mm_s=speed_mm_s) for x, y, z in points]
+        start = (0.0, 0.0, altitude_mm)
+    else:
+        waypoints = [w if w.speed_mm_s is not None else replace(w, speed_mm_s=speed_mm_s) for w in waypoints]
+        points = [(w.x_mm, w.y_mm, w.z_mm) for w in waypoints]
+        start = (0.0, 0.0, config.guidance.takeoff_height_mm)
+        speed_mm_s = min(w.speed_mm_s for w in waypoints)
+    path = np.array([start] + list(points))
     length_mm = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
     effective = min(speed_mm_s, config.guidance.speed_cap_mm_s)
     if timeout_s is None:
@@ -129,8 +138,9 @@ def flight_plan(config: Config, *, pattern: str = "figure8", speed_m_s: float = 
 
 def fly_pattern(config: Config, *, pattern: str = "figure8", speed_m_s: float = 1.0,
                 size_m: float = 8.0, altitude_m: float | None = None, timeout_s: float | None = None,
-                participants=(), gain_table=None) -> FlightResult:
-    """Fly ``pattern`` in lockstep with ``config`` and measure the tracking.
+                participants=(), gain_table=None, waypoints: list[Waypoint] | None = None) -> FlightResult:
+    """Fly ``pattern`` (or ``waypoints``, ``pattern`` then only names them) in lockstep with
+    ``config`` and measure the tracking.
 
     ``gain_table`` (a :class:`model.kappa.GainTable`, e.g. from ``--kappa-file``)
     is flown when ``config.control.kappa`` is ``table``.
@@ -138,7 +148,7 @@ def fly_pattern(config: Config, *, pattern: str = "figure8", speed_m_s: float = 
     from model.units import Home
 
     plan = flight_plan(config, pattern=pattern, speed_m_s=speed_m_s, size_m=size_m, altitude_m=altitude_m,
-                       timeout_s=timeout_s)
+                       timeout_s=timeout_s, waypoints=waypoints)
     waypoints, path, timeout_s = plan.waypoints, plan.path_mm, plan.timeout_s
     vehicle = build_vehicle(config, home=Home(*DEFAULT_HOME), heading_rad=0.0, gain_table=gain_table)
     pilot = PatternPilot(waypoints, timeout_s)

@@ -50,7 +50,7 @@ from model.guidance import ACCEL_MM_S2, YAW_LEAD_STEPS, Z_LEAD_MM
 from model.kappa import ExactKappa, weights
 from model.params import ControlParams, GuidanceParams, HelicopterParams
 from model.units import RAD_PER_STEP, normalize_steps
-from sitl.core.vehicle import PASS_THROUGH_TURN_DEG
+from sitl.core.vehicle import PASS_THROUGH_TURN_DEG, Waypoint
 
 __all__ = ["BatchFlight", "BatchResults", "BatchUnavailable", "load_kernel",
            "S_FIELDS", "I_FIELDS", "P_FIELDS", "G_FIELDS"]
@@ -161,14 +161,15 @@ def _gain(p: HelicopterParams, T: float, control: ControlParams) -> np.ndarray:
 
 class BatchFlight:
     """N vehicles, each taking off from its home (model frame origin, yaw ``yaw_steps``) and flying
-    ``waypoints`` (model frame mm; heading steps or None; acceptance mm or None).
+    ``waypoints`` (:class:`~sitl.core.vehicle.Waypoint`, model frame; no holds: ``hold_s`` 0).
 
     Parameters
     ----------
     params
         One :class:`HelicopterParams` for all, or one per vehicle (each gets its own LQR gain).
     speeds_mm_s, timeouts_s
-        The waypoint speed and the give-up time of each vehicle (scalars broadcast).
+        The waypoint speed of each vehicle (for waypoints without their own) and its give-up
+        time (scalars broadcast).
     gusts_mm_s2, gust_rngs
         Each vehicle's white-noise gust sigma (``[disturbance] gust_mm_s2``; scalar broadcast) and,
         where it is not 0, the generator its gusts are drawn from.
@@ -179,7 +180,7 @@ class BatchFlight:
 
     def __init__(self, params: HelicopterParams | Sequence[HelicopterParams], count: int, *,
                  control: ControlParams, guidance: GuidanceParams, period_s: float,
-                 waypoints: Sequence[tuple[float, float, float, float | None, float | None]],
+                 waypoints: Sequence[Waypoint],
                  speeds_mm_s, timeouts_s, takeoff_height_mm: float, buffer_capacity: int,
                  default_speed_mm_s: float, path_mm=None, track: bool = True, yaw_steps: float = 0.0,
                  gusts_mm_s2=0.0, gust_rngs: Sequence[np.random.Generator] | None = None) -> None:
@@ -190,6 +191,8 @@ class BatchFlight:
             raise ValueError(f"{len(params_list)} parameter sets for {count} vehicles")
         if not waypoints:
             raise ValueError("a batch flight needs at least one waypoint")
+        if any(w.hold_s > 0 for w in waypoints):
+            raise ValueError("the batch engine does not fly holds at waypoints (hold_s > 0)")
         self.count = n = count
         self.period_s = T = period_s
         self._kernel = load_kernel()
@@ -237,8 +240,10 @@ class BatchFlight:
                   "CAPACITY": float(buffer_capacity), "PASS_COS": math.cos(math.radians(PASS_THROUGH_TURN_DEG)),
                   "DEFAULT_SPEED": float(default_speed_mm_s)}
         self.G = np.array([shared[name] for name in G_FIELDS], dtype=np.float64)
-        self.W = np.array([(x, y, z, math.nan if h is None else normalize_steps(h), math.nan if a is None else a)
-                           for x, y, z, h, a in waypoints], dtype=np.float64)
+        nan = math.nan
+        self.W = np.array([(w.x_mm, w.y_mm, w.z_mm, nan if w.heading_steps is None else normalize_steps(w.heading_steps),
+                            nan if w.acceptance_mm is None else w.acceptance_mm,
+                            nan if w.speed_mm_s is None else w.speed_mm_s) for w in waypoints], dtype=np.float64)
         self.m = len(self.W)
         self.track = bool(track)
         if track and path_mm is None:

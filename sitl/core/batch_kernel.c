@@ -10,6 +10,7 @@
 #include <stdint.h>
 
 #define W360 4096.0
+#define W_COLS 6
 #define HALF_TURN 2048.0
 #define RAD_PER_STEP (2.0 * M_PI / W360)
 
@@ -34,7 +35,7 @@ static double normalize_steps(double steps) {
 /* sitl.core.vehicle.Vehicle._flows_on for waypoint a flown from (sx, sy), next waypoint b (or none) */
 static int flows_on(const double *W, int a, int b, double sx, double sy, const double *G) {
     if (b < 0) return 0;
-    const double *wa = W + 5 * a, *wb = W + 5 * b;
+    const double *wa = W + W_COLS * a, *wb = W + W_COLS * b;
     if (fabs(wb[2] - wa[2]) > G[G_TOL_Z]) return 0;
     if (!isnan(wb[3]) && (isnan(wa[3]) || fabs(remainder(wb[3] - wa[3], W360)) > G[G_HEADING_TOL])) return 0;
     double ax = wa[0] - sx, ay = wa[1] - sy, bx = wb[0] - wa[0], by = wb[1] - wa[1];
@@ -59,7 +60,7 @@ static void hold(double *S, int32_t *I, int64_t n, int64_t i) {
 
 static void fly_to(double *S, int32_t *I, const double *W, const double *G, int64_t n, int64_t i,
                    int a, double sx, double sy) {
-    const double *w = W + 5 * a;
+    const double *w = W + W_COLS * a;
     int next = IV(I_PUSHED) > IV(I_POPPED) ? IV(I_POPPED) : -1;
     int pass = flows_on(W, a, next, sx, sy, G);
     int continuing = IV(I_GMODE) == MODE_GOTO && IV(I_GPHASE) == 2 && IV(I_PASS);
@@ -299,7 +300,12 @@ int64_t batch_step(int64_t n, int32_t m, double *S, int32_t *I, const double *P,
             IV(I_HAS_LEG) = 1;
             if (IV(I_START_STEP) < 0) IV(I_START_STEP) = IV(I_STEPS);
         }
-        SV(S_SPEED) = IV(I_ACTIVE) >= 0 ? PV(P_WP_SPEED) : G[G_DEFAULT_SPEED];
+        if (IV(I_ACTIVE) >= 0) {  /* the waypoint's own speed, else the vehicle's */
+            double own = W[W_COLS * IV(I_ACTIVE) + 5];
+            SV(S_SPEED) = isnan(own) ? PV(P_WP_SPEED) : own;
+        } else {
+            SV(S_SPEED) = G[G_DEFAULT_SPEED];
+        }
         /* MarvinAirframe.step */
         double u[5];
         if (IV(I_GMODE) == MODE_IDLE) {

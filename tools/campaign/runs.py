@@ -76,7 +76,8 @@ def run_one(spec: CampaignSpec, run: int, participants=()) -> tuple[dict, float]
     watch = CrashWatch()
     m = spec.mission
     result = fly_pattern(draw.config, pattern=m.pattern, speed_m_s=m.speed_m_s, size_m=m.size_m,
-                         altitude_m=m.altitude_m, timeout_s=m.timeout_s, participants=[watch, *participants])
+                         altitude_m=m.altitude_m, timeout_s=m.timeout_s, participants=[watch, *participants],
+                         waypoints=m.waypoint_list)
     metrics = {name: getattr(result, name) for name in METRIC_COLUMNS}
     row = {"run": run, **draw.values, **metrics, "crashed": watch.crashed,
            "failed": (not result.completed) or watch.crashed, "min_separation_m": math.nan, "error": ""}
@@ -107,6 +108,9 @@ def check_batchable(spec: CampaignSpec) -> None:
     from sitl.runtime.participant import UserError
 
     base = spec.base
+    if spec.mission.waypoints is not None and any(w.hold_s > 0 for w in spec.mission.waypoints):
+        raise UserError("--engine batch does not fly holds at waypoints (the mission file's param1); "
+                        "use --engine single")
     if base.sim.model != "marvin" or base.control.kappa != "exact":
         raise UserError("--engine batch flies the marvin model with kappa = 'exact'; this spec's base "
                         f"configuration has model {base.sim.model!r}, kappa {base.control.kappa!r}")
@@ -136,12 +140,10 @@ def run_shard_batch(spec: CampaignSpec, shard: int, runs: list[int]) -> ShardRes
         m = spec.mission
         c0 = draws[0].config
         plan = flight_plan(c0, pattern=m.pattern, speed_m_s=m.speed_m_s, size_m=m.size_m, altitude_m=m.altitude_m,
-                           timeout_s=m.timeout_s)
+                           timeout_s=m.timeout_s, waypoints=m.waypoint_list)
         batch = BatchFlight([d.config.model for d in draws], len(draws), control=c0.control, guidance=c0.guidance,
                             period_s=c0.period_s,
-                            waypoints=[(w.x_mm, w.y_mm, w.z_mm, w.heading_steps, w.acceptance_mm)
-                                       for w in plan.waypoints],
-                            speeds_mm_s=m.speed_m_s * 1e3, timeouts_s=plan.timeout_s,
+                            waypoints=plan.waypoints, speeds_mm_s=m.speed_m_s * 1e3, timeouts_s=plan.timeout_s,
                             takeoff_height_mm=c0.guidance.takeoff_height_mm,
                             buffer_capacity=c0.dsp.buffer_capacity, default_speed_mm_s=c0.dsp.default_speed_mm_s,
                             path_mm=plan.path_mm, gusts_mm_s2=[d.config.disturbance.gust_mm_s2 for d in draws],

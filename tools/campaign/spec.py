@@ -12,6 +12,8 @@
     speed_m_s = 1.0
     size_m = 8.0
     # altitude_m = 3.0, timeout_s = 300.0
+    # or: file = "survey.waypoints"  -- a QGC WPL 110 file (tools/waypoint_file.py), relative to
+    # the spec, about the default home; speed_m_s then flies the items without a DO_CHANGE_SPEED
 
     [config]
     file = "base.toml"      # optional base configuration, relative to the spec
@@ -59,13 +61,20 @@ _APPLY = ("value", "scale")
 
 @dataclass(frozen=True)
 class Mission:
-    """What every run flies: a ``sitl-tools fly`` pattern."""
+    """What every run flies: a ``sitl-tools fly`` pattern, or the waypoints of a mission file
+    (then ``pattern`` is ``file:NAME``, the name the results give it)."""
 
     pattern: str = "figure8"
     speed_m_s: float = 1.0
     size_m: float = 8.0
     altitude_m: float | None = None
     timeout_s: float | None = None
+    waypoints: tuple | None = None
+    """The mission file's waypoints (:class:`sitl.core.vehicle.Waypoint`, model frame), or None."""
+
+    @property
+    def waypoint_list(self) -> list | None:
+        return None if self.waypoints is None else list(self.waypoints)
 
 
 @dataclass(frozen=True)
@@ -242,11 +251,27 @@ def load_spec(path: str | Path) -> CampaignSpec:
     if not isinstance(shard_size, int) or isinstance(shard_size, bool) or shard_size < 1:
         raise UserError(f"{path}: [campaign] shard_size = {shard_size!r}: must be an integer >= 1")
 
-    m = data.get("mission", {})
-    _check_keys(m, {"pattern", "speed_m_s", "size_m", "altitude_m", "timeout_s"}, f"{path}: [mission]")
+    m = dict(data.get("mission", {}))
+    _check_keys(m, {"pattern", "speed_m_s", "size_m", "altitude_m", "timeout_s", "file"}, f"{path}: [mission]")
+    mission_file = m.pop("file", None)
+    waypoints = None
+    mission_text = ""
+    if mission_file is not None:
+        clash = sorted({"pattern", "size_m", "altitude_m"} & set(m))
+        if clash or not isinstance(mission_file, str):
+            raise UserError(f"{path}: [mission] file = {mission_file!r} names the mission; it cannot be combined "
+                            f"with {', '.join(clash) or 'a non-string'}")
+        from model.units import Home
+        from sitl.runtime.config import DEFAULT_HOME
+        from tools.waypoint_file import load_waypoint_file
+
+        mission_path = (path.parent / mission_file).resolve()
+        waypoints = tuple(load_waypoint_file(mission_path, Home(*DEFAULT_HOME)))
+        mission_text = mission_path.read_text(encoding="utf-8")
+        m["pattern"] = f"file:{Path(mission_file).name}"
     mission = Mission(**{k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v
-                         for k, v in m.items()})
-    if mission.pattern not in PATTERNS:
+                         for k, v in m.items()}, waypoints=waypoints)
+    if waypoints is None and mission.pattern not in PATTERNS:
         raise UserError(f"{path}: [mission] pattern = {mission.pattern!r}; choose one of {', '.join(sorted(PATTERNS))}")
     for name in ("speed_m_s", "size_m", "altitude_m", "timeout_s"):
         v = getattr(mission, name)
@@ -288,7 +313,7 @@ def load_spec(path: str | Path) -> CampaignSpec:
             raise UserError(f"{path}: [plots] failure_map: {', '.join(missing)} is not drawn by the spec; "
                             f"drawn columns: {', '.join(sorted(spec_columns))}")
         failure_map = tuple(failure_map)
-    digest = hashlib.sha256((text + "\0" + base_text).encode("utf-8")).hexdigest()
+    digest = hashlib.sha256((text + "\0" + base_text + "\0" + mission_text).encode("utf-8")).hexdigest()
     spec = CampaignSpec(runs, seed, shard_size, mission, base, parameters, failure_map, digest)
     try:
         spec.draw(0)  # a distribution that cannot produce a valid configuration is said now, not per run
