@@ -15,7 +15,7 @@ import sys
 import numpy as np
 import pytest
 
-from fleet_support import SITL, Process, free_udp_ports
+from fleet_support import SITL, Process
 from model.units import Home
 from sitl.core.events import ErrorInjected
 from sitl.core.separation import Collision, NearMiss

@@ -32,7 +32,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from model.params import INPUT_NAMES, OUTPUT_NAMES
 from model.units import RAD_PER_STEP
 from sitl.core.events import Event
 from sitl.core.separation import Collision, NearMiss
