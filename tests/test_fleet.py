@@ -151,6 +151,9 @@ def test_a_vehicle_flown_into_another_gives_a_near_miss_then_a_collision_on_both
     t1, y1 = rec.scalars("/vehicles/1/outputs/y")
     pos = rec.temporal["/vehicles/1/world/helicopter"]["Transform3D:translation"].values
     assert np.asarray(pos[-1]).ravel()[1] == pytest.approx(y1[-1], abs=1e-4)
+    strips = rec.temporal["/vehicles/1/world/trail"]["LineStrips3D:strips"].values
+    flown = np.concatenate([np.asarray(s, dtype=float).reshape(-1, 3) for s in strips])
+    assert flown[:, 1].min() == pytest.approx(y1.min(), abs=1e-3)  # the trail goes where robot 1 went
     home2 = np.asarray(rec.static["/vehicles/2/world"]["Transform3D:translation"][0]).ravel()
     np.testing.assert_allclose(home2, [0.0, -12.0, 0.0], atol=1e-4)
 

@@ -10,6 +10,7 @@ layout's entity names below each root (timelines ``sim_time`` and ``step``):
 ``/vehicles/<id>/world/home``            static point, labelled with the robot id
 ``/vehicles/<id>/world/helicopter``      Transform3D per control period, in the vehicle's own frame,
                                          with a helicopter drawn below it in the vehicle's colour
+``/vehicles/<id>/world/trail``           the path flown (the layout's trail, in the vehicle's colour)
 ``/vehicles/<id>/outputs/{x..Wr}``       the 13 outputs, physical units (as ``/outputs/...`` alone)
 ``/vehicles/<id>/inputs/{spc..sth}``     the 5 inputs, servo units
 ``/vehicles/<id>/events/<source>``       the vehicle's events (``vehicle``) and its transports'
@@ -61,8 +62,11 @@ def vehicle_path(robot_id: int, part: str = "") -> str:
 def _blueprint(ids: Sequence[int]):
     import rerun.blueprint as rrb
 
-    scene = rrb.Spatial3DView(name="Fleet (x North, y West, z Up; m)", origin="/",
-                              contents=["+ /vehicles/**"])
+    history = rrb.VisibleTimeRanges([rrb.VisibleTimeRange(
+        timeline, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
+        for timeline in (L.TIMELINE, L.STEP_TIMELINE)])
+    scene = rrb.Spatial3DView(name="Fleet (x North, y West, z Up; m)", origin="/", contents=["+ /vehicles/**"],
+                              overrides={vehicle_path(i, L.TRAIL): history for i in ids})
     sep = rrb.TimeSeriesView(name="Minimum separation (m)", origin="/", contents=[f"+ {MIN_SEPARATION}"])
     heights = rrb.TimeSeriesView(name="Heights (m)", origin="/",
                                  contents=[f"+ {vehicle_path(i, L.OUTPUT_PATHS['z'])}" for i in ids])
@@ -99,12 +103,14 @@ class FleetRecorder(FleetParticipant):
         self._next_flush = 0.0
         self._period_ms = 50
         self._steps = 0
+        self._trail_last: list = []
 
     # -- lifecycle -----------------------------------------------------------------------
     def start(self, fleet: Fleet) -> None:
         import rerun as rr
 
         self._ids = [m.robot_id for m in fleet.members]
+        self._trail_last = [None] * len(self._ids)
         self._period_ms = fleet.period_ms
         self._batch_limit = self.lockstep_batch if getattr(fleet.clock, "speedup", 0.0) == 0 else 1 << 30
         self.rec = rec = rr.RecordingStream(L.APPLICATION_ID, recording_id=uuid.uuid4())
@@ -134,6 +140,8 @@ class FleetRecorder(FleetParticipant):
                                                         show_labels=True), static=True)
             rec.log(f"{heli}/rotor", rr.Ellipsoids3D(centers=[[0.0, 0.0, 0.33]], half_sizes=[[0.9, 0.9, 0.01]],
                                                      colors=[(120, 120, 120, 90)], fill_mode="Solid"), static=True)
+            rec.log(vehicle_path(rid, L.TRAIL), rr.LineStrips3D.from_fields(colors=[color], radii=[-2.0]),
+                    static=True)  # radius in UI points, as the single vehicle's trail
             for name, path in L.SERIES_PATHS.items():
                 rec.log(vehicle_path(rid, path), rr.SeriesLines(names=f"{rid} {name} ({L.UNITS[name]})",
                                                                 colors=[color]), static=True)
@@ -256,7 +264,8 @@ class FleetRecorder(FleetParticipant):
         if rows:
             steps_t, out_t, inp_t, min_t = zip(*rows)
             steps = np.array(steps_t, dtype=np.int64)
-            idx = emit.time_indexes(steps * self._period_ms * _NS_PER_MS, steps)
+            time_ns = steps * self._period_ms * _NS_PER_MS
+            idx = emit.time_indexes(time_ns, steps)
             out = np.array(out_t, dtype=np.float64)            # (n, N, 13) model units
             inp = np.array(inp_t, dtype=np.float64)            # (n, N, 5)
             out[:, :, 0:6] /= 1e3
@@ -269,6 +278,8 @@ class FleetRecorder(FleetParticipant):
                     emit.send_scalars(rec, vehicle_path(rid, path), idx, out[:, k, j])
                 for j, path in enumerate(L.INPUT_PATHS.values()):
                     emit.send_scalars(rec, vehicle_path(rid, path), idx, inp[:, k, j])
+                self._trail_last[k] = emit.send_trail(rec, time_ns, steps, out[:, k, 0:3], self._trail_last[k],
+                                                      path=vehicle_path(rid, L.TRAIL))
             mins = np.array(min_t, dtype=np.float64)
             if np.isfinite(mins).any():
                 emit.send_scalars(rec, MIN_SEPARATION, idx, mins)

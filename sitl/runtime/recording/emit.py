@@ -52,9 +52,10 @@ def send_poses(rec, indexes: list, position_m: np.ndarray, roll: np.ndarray, pit
 
 
 def send_trail(rec, time_ns: np.ndarray, steps: np.ndarray, position_m: np.ndarray,
-               previous: np.ndarray | None, strip_steps: int = TRAIL_STEPS) -> np.ndarray | None:
+               previous: np.ndarray | None, strip_steps: int = TRAIL_STEPS, path: str = L.TRAIL) -> np.ndarray | None:
     """Append the trail: the new points in strips of ``strip_steps`` rows, each logged at the
     time of its last point and starting from the point before it (so the trail is continuous).
+    ``path``: the trail's entity (a fleet's vehicle has its own under its root).
 
     Returns the last point, to pass as ``previous`` next time. Nothing already sent is re-sent.
     """
@@ -89,7 +90,7 @@ def send_trail(rec, time_ns: np.ndarray, steps: np.ndarray, position_m: np.ndarr
         pa.array(offsets), pa.FixedSizeListArray.from_arrays(pa.array(flat.ravel()), type=strip_type.value_type),
         type=strip_type)
     column = rr.ComponentColumn(rr.LineStrips3D.descriptor_strips(), rr.components.LineStrip3DBatch(strips, strict=True))
-    rec.send_columns(L.TRAIL, indexes=time_indexes(time_ns[ends], steps[ends]), columns=[column])
+    rec.send_columns(path, indexes=time_indexes(time_ns[ends], steps[ends]), columns=[column])
     return pts[-1].copy()
 
 
