@@ -232,3 +232,26 @@ def test_every_started_participant_is_closed_once_and_a_failing_close_is_named()
     report = Fleet(members, None, ps, duration_s=0.5).run()
     assert report.steps == 10 and [p[0].closed for p in ps] == [1, 1]
     assert report.close_failures == ("a of robot 1",)
+
+
+def test_the_console_s_error_goes_to_every_vehicle():
+    import io
+
+    from sitl.runtime.clock import make_clock
+    from sitl.runtime.console import Console
+
+    class StopOnError(Script):
+        def after_step(self, sim, events):
+            super().after_step(sim, events)
+            if any(isinstance(e, ErrorInjected) for e in events):
+                sim.stop("error seen")
+
+    members = build_fleet(Config().override("fleet", count=3), base_home=BASE)
+    scripts = [StopOnError() for _ in members]
+    # paced, so the loop is still running when the console's line arrives (bounded: 60 s simulated)
+    fleet = Fleet(members, make_clock(0.05, 20.0), [[s] for s in scripts], duration_s=60.0)
+    Console(fleet, stream=io.StringIO("e 42 7\n"), err=io.StringIO()).start()
+    fleet.run()
+    assert fleet.stop_reason == "error seen"
+    for s in scripts:
+        assert [(e.code, e.detail) for e in s.events if isinstance(e, ErrorInjected)] == [(42, 7)]
