@@ -123,16 +123,16 @@ def numpy_rate(count: int, steps: int) -> float:
     return n * steps / (time.process_time() - t0)
 
 
-def _worker(args) -> tuple[int, float, float]:
-    """Vehicle-steps done and the wall interval (start, end) they took, in one worker process."""
+def _worker(args) -> tuple[int, float, float, float]:
+    """Vehicle-steps done, the wall interval (start, end) and the CPU seconds they took, in one worker."""
     count, steps = args
     b = figure8_batch(count, False)
     b.step()
     done = 0
-    t0 = time.time()
+    t0, c0 = time.time(), time.process_time()
     for _ in range(steps):
         done += b.step()
-    return done, t0, time.time()
+    return done, t0, time.time(), time.process_time() - c0
 
 
 def main() -> int:
@@ -150,14 +150,17 @@ def main() -> int:
     print(f"  numpy, plant + control law only (no guidance):              {np_rate / 1e6:6.2f} M vehicle-steps/s")
     print(f"  memory: {held / n:.0f} bytes per vehicle ({held / 1e6:.1f} MB for {n})")
     ctx = multiprocessing.get_context("spawn")
-    throughput = {}
+    throughput, per_cpu = {}, {}
     for workers in (1, 2):
         with ctx.Pool(workers) as pool:
             parts = pool.map(_worker, [(n, steps)] * workers)
         span = max(p[2] for p in parts) - min(p[1] for p in parts)  # wall time: the workers share the machine
         throughput[workers] = sum(p[0] for p in parts) / span
+        per_cpu[workers] = sum(p[0] for p in parts) / sum(p[3] for p in parts)
     print(f"  wall-clock throughput: one worker process {throughput[1] / 1e6:.2f} M/s, two "
           f"{throughput[2] / 1e6:.2f} M/s: x{throughput[2] / throughput[1]:.2f}")
+    print(f"  per CPU second: one worker alone {per_cpu[1] / 1e6:.2f} M/s, each of two at once "
+          f"{per_cpu[2] / 1e6:.2f} M/s: on two idle cores two workers would give x{2 * per_cpu[2] / per_cpu[1]:.2f}")
     load = os.getloadavg()[0]
     print(f"  (rates above are per CPU second; cores here: {os.cpu_count()}, load average now {load:.1f})")
     return 0 if math.isfinite(full) else 1
