@@ -286,3 +286,29 @@ def test_a_campaign_flies_a_mission_file_through_both_engines(tmp_path):
     for a, b in zip(rows["single"], rows["batch"]):
         assert b["max_tracking_error_m"] == pytest.approx(a["max_tracking_error_m"], abs=1e-6)
         assert (b["completed"], b["steps"]) == (a["completed"], a["steps"])
+
+
+def test_on_a_terminal_a_progress_bar_shows_the_runs_and_an_eta(tmp_path):
+    import pty
+
+    spec = write_spec(tmp_path, runs=6, shard_size=2)
+    master, slave = pty.openpty()
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    proc = subprocess.Popen([*TOOLS, "campaign", str(spec), "--out", str(tmp_path / "out"), "--workers", "1",
+                             "--no-plots"], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=slave, env=env)
+    os.close(slave)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # the terminal closed with the process
+            break
+        if not chunk:
+            break
+        seen += chunk
+    proc.wait(120)
+    os.close(master)
+    assert proc.returncode == 0
+    text = seen.decode()
+    assert "campaign [" in text and "6/6 runs" in text and "ETA" in text and "elapsed" in text
+    assert "2/6 runs" in text  # drawn as shards finish, not only at the end
