@@ -156,11 +156,15 @@ class VehicleHost:
         self._fleet = fleet
         self.index = index
         self.vehicle = fleet.members[index].vehicle
+        self._log: tuple[FleetEventLog | None, EventLog | None] = (None, None)
 
     @property
     def recorder(self) -> EventLog | None:
+        """The fleet recorder's log as this vehicle's (its events filed under it); None without one."""
         rec = self._fleet.recorder
-        return None if rec is None else _VehicleEventLog(rec, self.vehicle.robot_id)
+        if rec is not self._log[0]:  # asked every step by the transports: one view per recorder
+            self._log = (rec, None if rec is None else _VehicleEventLog(rec, self.vehicle.robot_id))
+        return self._log[1]
 
     @property
     def clock(self) -> Clock:
