@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import subprocess
 import sys
 
@@ -188,9 +189,11 @@ def test_fleet_usage_errors_are_one_line_and_exit_2(args, message):
     assert "Traceback" not in out.stderr
 
 
-def test_the_bridge_tool_drives_two_vehicles_over_their_two_ptys():
+def test_the_bridge_tool_drives_two_vehicles_over_their_two_ptys(tmp_path):
+    from sitl.runtime.recording import read_recording
+
     proc = Process([*SITL, "--count", "2", "--id", "4", "--transport", "dsp", "--port", "pty",
-                    "--speedup", "50"], stdin=subprocess.DEVNULL)
+                    "--speedup", "50", "--record", str(tmp_path / "fleet.rrd")], stdin=subprocess.DEVNULL)
     try:
         lines = proc.wait_lines("out", r"^robot \d+ DSP pseudo-terminal: /dev/pts/\d+$", 2)
         paths = {int(line.split()[1]): line.rsplit(" ", 1)[1] for line in lines}
@@ -213,6 +216,14 @@ def test_the_bridge_tool_drives_two_vehicles_over_their_two_ptys():
                 37.4106, -6.0023, 0.0))[1]
             x, y, _ = home.to_model(last["lat_e7"] / 1e7, last["lon_e7"] / 1e7, 0.0)
             assert math.hypot(x - n * 1e3, y + e * 1e3) < 1000 and abs(last["alt_mm"] - u * 1e3) < 500, last
+        proc.p.send_signal(signal.SIGTERM)
+        assert proc.finish() == 0
+        # each vehicle's DSP traffic is filed under it in the one recording
+        rec = read_recording(tmp_path / "fleet.rrd")
+        for rid in (4, 5):
+            texts = [str(t) for t in rec.temporal[f"/vehicles/{rid}/events/dsp"]["TextLog:text"].values]
+            assert any(f"from Bridge: Ping(token={rid})" in t for t in texts), texts[:5]
+            assert not any(f"Ping(token={9 - rid})" in t for t in texts)  # not the other vehicle's
     finally:
         proc.kill()
 
