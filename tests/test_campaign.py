@@ -178,7 +178,7 @@ def test_rerun_worst_records_the_worst_runs_with_the_same_numbers(reference, tmp
     ("[campaign]\nruns = 3\n[mission]\npattern = \"circle\"\n", "pattern = 'circle'"),
     ("[campaign]\nruns = 3\n[wind]\n", "unknown key(s) wind"),
     ("[campaign]\nruns = 3\n[[parameters]]\nkey = \"model.servo_alpha\"\ndist = \"constant\"\nvalue = 7.0\n",
-     "run 0's draw is not a valid configuration"),
+     "none of the first 3 runs draws a valid configuration"),
 ])
 def test_spec_errors_are_one_line_and_exit_2(tmp_path, text, message):
     (tmp_path / "bad.toml").write_text(text)
@@ -312,3 +312,19 @@ def test_on_a_terminal_a_progress_bar_shows_the_runs_and_an_eta(tmp_path):
     text = seen.decode()
     assert "campaign [" in text and "6/6 runs" in text and "ETA" in text and "elapsed" in text
     assert "2/6 runs" in text  # drawn as shards finish, not only at the end
+
+
+def test_runs_whose_draw_is_refused_are_rows_and_the_campaign_goes_on(tmp_path):
+    (tmp_path / "spec.toml").write_text(
+        '[campaign]\nruns = 12\nseed = 1\nshard_size = 4\n[mission]\npattern = "line"\nsize_m = 4.0\n'
+        '[[parameters]]\nkey = "model.servo_alpha"\ndist = "choice"\nvalues = [0.5, 7.0]\n')
+    out = campaign(tmp_path / "spec.toml", "--out", tmp_path / "out", "--workers", "2", "--no-plots")
+    assert out.returncode == 0, out.stderr
+    rows = pq.read_table(tmp_path / "out" / "runs.parquet").to_pylist()
+    refused = [r for r in rows if r["error"]]
+    flown = [r for r in rows if not r["error"]]
+    assert refused and flown
+    assert all(r["failed"] and not r["completed"] and "servo_alpha" in r["error"] for r in refused)
+    assert all(r["model.servo_alpha"] == 7.0 for r in refused)  # what was drawn, to see what was refused
+    assert all(r["model.servo_alpha"] == 0.5 and r["completed"] for r in flown)
+    assert f"({len(refused)} drawn configurations refused)" in out.stdout

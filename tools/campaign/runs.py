@@ -19,7 +19,7 @@ from dataclasses import dataclass, fields
 from sitl.core.events import ErrorInjected
 from sitl.runtime.config import ConfigError
 from sitl.runtime.participant import Participant
-from tools.campaign.spec import CampaignSpec
+from tools.campaign.spec import SEED_COLUMN, CampaignSpec
 from tools.fly import FlightResult, fly_pattern
 
 __all__ = ["run_one", "run_shard", "run_shard_batch", "check_batchable", "ENGINES", "ShardResult", "METRIC_COLUMNS",
@@ -69,9 +69,10 @@ def run_one(spec: CampaignSpec, run: int, participants=()) -> tuple[dict, float]
     t0 = time.perf_counter()
     try:
         draw = spec.draw(run)
-    except ConfigError as exc:
-        row = {"run": run, **{c: math.nan for c in spec.parameter_columns()}, "seed": 0, **_empty_metrics(spec),
-               "crashed": False, "failed": True, "min_separation_m": math.nan, "error": str(exc)}
+    except ConfigError as exc:  # the row keeps what was drawn, to show which values were refused
+        drawn = {k: (v if k == SEED_COLUMN else float(v)) for k, v in spec.draw_values(run).items()}
+        row = {"run": run, **drawn, **_empty_metrics(spec), "crashed": False, "failed": True,
+               "min_separation_m": math.nan, "error": str(exc)}
         return row, time.perf_counter() - t0
     watch = CrashWatch()
     m = spec.mission

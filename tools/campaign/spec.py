@@ -132,15 +132,12 @@ class CampaignSpec:
     def parameter_columns(self) -> list[str]:
         return [c for d in self.parameters for c in d.columns()]
 
-    def draw(self, run: int) -> Draw:
-        """The configuration of run ``run`` (0-based), from its own generator."""
+    def draw_values(self, run: int) -> dict[str, float]:
+        """What run ``run`` (0-based) draws, from its own generator: ``seed`` and each column's value."""
         if not 0 <= run < self.runs:
             raise UserError(f"run {run}: this campaign has runs 0..{self.runs - 1}")
         rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(run,)))
-        seed = int(rng.integers(0, 2**63 - 1))
-        config = self.base.override("sim", seed=seed)
-        values: dict[str, float] = {}
-        changes: dict[str, dict[str, Any]] = {}
+        values: dict[str, float] = {SEED_COLUMN: int(rng.integers(0, 2**63 - 1))}
         for d in self.parameters:
             shared = d.draw(rng) if d.shared else None
             for key in d.keys:
@@ -148,15 +145,23 @@ class CampaignSpec:
                 section, name = key.split(".", 1)
                 base = getattr(getattr(self.base, section), name)
                 value = x * base if d.apply == "scale" else x
-                if isinstance(base, int):
-                    value = int(round(value))
-                changes.setdefault(section, {})[name] = value
-                values[key] = float(value)
+                values[key] = int(round(value)) if isinstance(base, int) else value
                 if d.apply == "scale":
                     values[f"{key}.scale"] = x
+        return values
+
+    def draw(self, run: int) -> Draw:
+        """The configuration of run ``run`` (ConfigError if the draw is not a valid one)."""
+        values = self.draw_values(run)
+        config = self.base.override("sim", seed=values[SEED_COLUMN])
+        changes: dict[str, dict[str, Any]] = {}
+        for key, value in values.items():
+            if key != SEED_COLUMN and not key.endswith(".scale"):
+                section, name = key.split(".", 1)
+                changes.setdefault(section, {})[name] = value
         for section, kv in changes.items():
             config = config.override(section, **kv)
-        return Draw(run, config, {SEED_COLUMN: seed, **values})
+        return Draw(run, config, {k: (v if k == SEED_COLUMN else float(v)) for k, v in values.items()})
 
 
 def _need(table: dict, key: str, kind, where: str):
@@ -315,8 +320,23 @@ def load_spec(path: str | Path) -> CampaignSpec:
         failure_map = tuple(failure_map)
     digest = hashlib.sha256((text + "\0" + base_text + "\0" + mission_text).encode("utf-8")).hexdigest()
     spec = CampaignSpec(runs, seed, shard_size, mission, base, parameters, failure_map, digest)
-    try:
-        spec.draw(0)  # a distribution that cannot produce a valid configuration is said now, not per run
-    except ConfigError as exc:
-        raise UserError(f"{path}: run 0's draw is not a valid configuration: {exc}") from None
+    _check_draws(spec, path)
     return spec
+
+
+DRAWS_CHECKED = 20
+"""Runs drawn when a spec is loaded: if none of them is a valid configuration, the spec is refused."""
+
+
+def _check_draws(spec: CampaignSpec, path: Path) -> None:
+    """A spec whose draws are never a valid configuration is a mistake said now; one whose draws
+    sometimes are not is a campaign whose refused runs are rows (``error``)."""
+    first = None
+    for run in range(min(spec.runs, DRAWS_CHECKED)):
+        try:
+            spec.draw(run)
+            return
+        except ConfigError as exc:
+            first = first or exc
+    raise UserError(f"{path}: none of the first {min(spec.runs, DRAWS_CHECKED)} runs draws a valid "
+                    f"configuration: {first}")
