@@ -104,6 +104,11 @@ def run_fleet(args, config: Config, home: Home, gain_table) -> int:
     fleet = Fleet(members, make_clock(config.period_s, config.sim.speedup), participants, fleet_participants,
                   near_miss_m=config.fleet.near_miss_m, collision_m=config.fleet.collision_m,
                   duration_s=config.sim.duration_s)
+    fleet.monitor.observe(fleet.positions_m()[0])
+    if fleet.monitor.current_min_m < config.fleet.collision_m:
+        log.warning("two homes are %.2f m apart, closer than the collision distance (%g m): those vehicles "
+                    "collide at the first step; use a larger --spacing", fleet.monitor.current_min_m,
+                    config.fleet.collision_m)
 
     def on_signal(signum, _frame):
         fleet.stop(f"signal {signal.Signals(signum).name}")
