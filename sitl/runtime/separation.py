@@ -87,7 +87,7 @@ class SeparationMonitor:
             for a, b in zip(*np.nonzero(mask)):
                 dv = velocity_m_s[b] - velocity_m_s[a]
                 r = position_m[b] - position_m[a]
-                closing = -float(np.dot(dv, r)) / max(float(dist[a, b]), 1e-9)
+                closing = -float(np.dot(dv, r)) / max(float(dist[a, b]), 1e-9) + 0.0  # no "-0.00"
                 out.append(Encounter(kind, int(a), int(b), float(dist[a, b]), closing))
             state[mask] = new_state
         return out
