@@ -83,7 +83,7 @@ def test_run_k_flown_alone_gives_the_same_numbers(reference, tmp_path):
     spec_path = reference / "spec.toml"
     rows = pq.read_table(reference / "out" / "runs.parquet").to_pylist()
     k = worst_runs(pq.read_table(reference / "out" / "runs.parquet"), 1)[0]
-    out = subprocess.run([*TOOLS, "campaign", str(spec_path), "--out", str(tmp_path / "x"), "--run", str(k)],
+    out = subprocess.run([*TOOLS, "campaign", str(spec_path), "--run", str(k)],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     alone = json.loads(out.stdout)
@@ -186,6 +186,12 @@ def test_spec_errors_are_one_line_and_exit_2(tmp_path, text, message):
     assert out.returncode == 2, out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("sitl-tools campaign:") and message in lines[0], out.stderr
+
+
+def test_a_campaign_needs_its_output_folder(tmp_path):
+    out = campaign(write_spec(tmp_path, runs=2))
+    assert out.returncode == 2 and out.stderr.strip() == ("sitl-tools campaign: --out DIR is required "
+                                                          "(the campaign's output folder)")
 
 
 def test_an_output_folder_belongs_to_one_campaign(reference, tmp_path):

@@ -69,8 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from tools.campaign.backends import BACKENDS
 
     parser.add_argument("spec", metavar="SPEC.toml", help="the campaign: mission, runs, distributions")
-    parser.add_argument("--out", required=True, metavar="DIR",
-                        help="output folder (created; an interrupted campaign's folder resumes it)")
+    parser.add_argument("--out", metavar="DIR",
+                        help="output folder (created; an interrupted campaign's folder resumes it); "
+                             "required but with --run")
     from tools.campaign.runs import ENGINES
 
     parser.add_argument("--engine", choices=ENGINES, default="single",
@@ -105,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
         row, _ = run_one(spec, args.run)
         print(json.dumps(row, allow_nan=True))
         return 0
+    if args.out is None:
+        raise UserError("--out DIR is required (the campaign's output folder)")
     from tools.campaign.backends import BACKENDS
     from tools.campaign.results import OutputFolder, plot, summarise
     from tools.campaign.runs import check_batchable
