@@ -3,7 +3,7 @@
     sitl-tools campaign fig8.toml --out runs/fig8                 # every core of this machine
     sitl-tools campaign fig8.toml --out runs/fig8 --backend dask --scheduler tcp://10.0.0.5:8786
     sitl-tools campaign fig8.toml --out runs/fig8 --rerun-worst 5 # and record the 5 worst as .rrd
-    sitl-tools campaign fig8.toml --out runs/fig8 --run 1234      # fly run 1234 alone, print its row
+    sitl-tools campaign fig8.toml --run 1234                      # fly run 1234 alone, print its row
     sitl-tools campaign fig8.toml --out runs/fig8 --engine batch  # each shard as one batch of vehicles
 
 The spec (:mod:`tools.campaign.spec`) names the mission, the number of runs
