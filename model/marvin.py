@@ -15,34 +15,88 @@ import numpy as np
 
 from model.airframe import Airframe
 from model.controller import LqrController
+from model.estimator import Estimator, TruthEstimator
 from model.guidance import IDLE, TwoPhaseGuidance
-from model.helicopter import HelicopterModel
+from model.helicopter import ActuatorFaults, HelicopterModel
 from model.kappa import GainTable, make_kappa
-from model.params import ControlParams, DisturbanceParams, GuidanceParams, HelicopterParams
+from model.linear import design_ab
+from model.lqr import closed_loop_spectral_radius
+from model.params import ControlParams, EnvelopeParams, GuidanceParams, HelicopterParams
 
-__all__ = ["MarvinAirframe"]
+__all__ = ["MarvinAirframe", "design_controller", "lagged_spectral_radius", "MAX_SPECTRAL_RADIUS"]
+
+
+def design_controller(heli: HelicopterParams, control: ControlParams, period_s: float,
+                      gain_table: GainTable | None = None, servos=None) -> LqrController:
+    """The controller ``control`` describes, designed on ``heli`` (with its servo lag).
+
+    Raises ValueError saying why when the design has no stabilising solution
+    (e.g. a servo lag the LQR cannot stabilise) or a given table does not fit
+    the law (its number of design states).
+    """
+    try:
+        kappa = make_kappa(heli, period_s, control, gain_table)
+    except np.linalg.LinAlgError as exc:
+        raise ValueError(f"the LQR design ({control.law}) has no stabilising solution for this model "
+                         f"(servo_alpha {heli.servo_alpha:g}): {exc}") from None
+    if kappa.layout.law != control.law:
+        raise ValueError(f"the gain table is designed for the {kappa.layout.law} law "
+                         f"({kappa.layout.size} states), the configuration's law is {control.law}")
+    radius = lagged_spectral_radius(heli, period_s, kappa.gain(0.0))
+    if radius > MAX_SPECTRAL_RADIUS:
+        raise ValueError(
+            f"servo_alpha {heli.servo_alpha:g}: the {control.law} law does not stabilise this servo lag "
+            f"(closed-loop spectral radius {radius:.4f} with the lag, above {MAX_SPECTRAL_RADIUS:g}"
+            + (": the seed law is designed without the lag; use law lqi or lqr" if control.law == "seed" else "")
+            + ")")
+    return LqrController(heli, kappa, period_s, control, servos)
+
+
+MAX_SPECTRAL_RADIUS = 0.98
+"""The largest closed-loop spectral radius (plant with its servo lag, integrators left out) a
+design is flown with: measured, the seed law flies the figure-eight at 0.966 (servo_alpha 0.25)
+and fails at 0.993 (0.2)."""
+
+
+def lagged_spectral_radius(heli: HelicopterParams, period_s: float, K) -> float:
+    """max |eig| of the plant with its servo lag under the gain K (5 x 11, 16 or 20) at yaw 0,
+    integrators left out (their slow poles are a design choice, not a margin)."""
+    A, B = design_ab(heli, period_s, 0.0, "lqr")
+    K = np.asarray(K, float)[:, :16]
+    if K.shape[1] == 11:  # designed without the lag: it ignores the servos' positions
+        K = np.hstack([K, np.zeros((5, 5))])
+    return closed_loop_spectral_radius(A, B, K)
 
 
 class MarvinAirframe(Airframe):
-    """HelicopterModel + LqrController + TwoPhaseGuidance (+ optional gusts)."""
+    """HelicopterModel + LqrController + TwoPhaseGuidance, flown on an estimate.
+
+    ``navigation`` (:mod:`model.estimator`) is what the controller and the
+    guidance see: the plant's truth by default (``TruthEstimator``), or the
+    Kalman filter on the sensors. The wind and the actuator faults act on the
+    plant (:meth:`set_wind`, :meth:`set_faults`).
+    """
 
     name = "marvin"
 
     def __init__(self, heli: HelicopterParams, control: ControlParams, guidance: GuidanceParams,
                  period_s: float, *, x: float = 0.0, y: float = 0.0, z: float = 0.0,
-                 yaw_steps: float = 0.0, disturbance: DisturbanceParams | None = None,
-                 rng: np.random.Generator | None = None, gain_table: GainTable | None = None) -> None:
+                 yaw_steps: float = 0.0, navigation: Estimator | None = None,
+                 envelope: EnvelopeParams | None = None, gain_table: GainTable | None = None) -> None:
         self.period_s = period_s
         self.params = heli
+        self.control = control
+        self._gain_table = gain_table
+        idle = self._idle_inputs(heli)
         self.plant = HelicopterModel(heli, period_s, x=x, y=y, z=z, yaw_steps=yaw_steps,
-                                     inputs=self._idle_inputs(heli))
-        self.controller = LqrController(heli, make_kappa(heli, period_s, control, gain_table),
-                                        control.max_position_error_mm, control.max_velocity_error_mm_s)
-        self.guidance = TwoPhaseGuidance(guidance, period_s, heli.E6)
-        self.disturbance = disturbance or DisturbanceParams()
-        self._rng = rng if rng is not None else np.random.default_rng(0)
-        self._ref = self.guidance.reference(self.plant.state())
-        self._command = list(self._idle_inputs(heli))
+                                     inputs=heli.hover_inputs if z > 0 else idle)
+        self.controller = design_controller(heli, control, period_s, gain_table, self.plant.u_applied)
+        self.guidance = TwoPhaseGuidance(guidance, envelope or EnvelopeParams(), period_s, heli)
+        self.navigation = navigation if navigation is not None else TruthEstimator()
+        self.navigation.attach(self.plant)
+        self._ref = self.guidance.reference(self.navigation.state())
+        self._idle_command = list(idle)
+        self._command = list(idle)
         self.saturated = False
         if z > 0:
             self.hold()
@@ -53,28 +107,54 @@ class MarvinAirframe(Airframe):
         # closed -- with spc = sth = 0 the rotor keeps its speed (Ec 4.4.1).
         return (float(p.spc_min), 0.0, 0.0, float(p.E8), float(p.sth_min))
 
-    def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None) -> None:
-        self.guidance.params = guidance
-        if servo_alpha is not None:
-            self.params = replace(self.params, servo_alpha=servo_alpha)
-            self.plant.set_params(self.params)
+    def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None,
+               envelope: EnvelopeParams | None = None) -> None:
+        """New guidance, envelope or servo lag; a new lag redesigns the controller on it.
 
-    def set_pass_through(self, pass_through: bool) -> None:
-        self.guidance.pass_through = pass_through
+        ValueError (nothing changed) when the lag is out of range or the
+        design cannot stabilise it.
+        """
+        if servo_alpha is not None:
+            params = replace(self.params, servo_alpha=servo_alpha)
+            table = self._gain_table
+            if table is not None:  # a table is the design of one lag: tabulate the new one
+                from model.kappa import build_gain_table, weights
+
+                try:
+                    table = build_gain_table(params, self.period_s, *weights(self.control), step=8)
+                except np.linalg.LinAlgError as exc:
+                    raise ValueError(f"servo_alpha {servo_alpha:g}: no stabilising LQR design: {exc}") from None
+            controller = design_controller(params, self.control, self.period_s, table, self.controller.servos)
+            controller.integrals = self.controller.integrals
+            self.params, self._gain_table, self.controller = params, table, controller
+            self.plant.set_params(params)
+            self.navigation.set_params(params)
+        self.guidance.params = guidance
+        if envelope is not None:
+            self.guidance.envelope = envelope
+
+    def set_ahead(self, ahead) -> None:
+        self.guidance.set_ahead(ahead)
 
     # orders
     def idle(self) -> None:
         self.guidance.idle()
 
     def hold(self) -> None:
-        self.guidance.hold(self.plant.state())
+        self.guidance.hold(self.navigation.state())
 
     def vertical(self, z_mm: float) -> None:
-        self.guidance.vertical(self.plant.state(), z_mm)
+        self.guidance.vertical(self.navigation.state(), z_mm)
 
-    def goto(self, x_mm, y_mm, z_mm, heading_steps, acceptance_mm=None, pass_through=False) -> None:
-        self.guidance.goto(self.plant.state(), x_mm, y_mm, z_mm, heading_steps, acceptance_mm,
-                           pass_through)
+    def goto(self, x_mm, y_mm, z_mm, heading_steps, acceptance_mm=None, ahead=()) -> None:
+        self.guidance.goto(self.navigation.state(), x_mm, y_mm, z_mm, heading_steps, acceptance_mm, ahead)
+
+    def set_wind(self, wx_mm_s: float, wy_mm_s: float, wz_mm_s: float) -> None:
+        self.plant.wind_mm_s = (wx_mm_s, wy_mm_s, wz_mm_s)
+
+    def set_faults(self, actuators: ActuatorFaults, sensors) -> None:
+        self.plant.faults = actuators
+        self.navigation.set_faults(sensors)
 
     @property
     def speed_mm_s(self) -> float:
@@ -82,7 +162,7 @@ class MarvinAirframe(Airframe):
 
     @speed_mm_s.setter
     def speed_mm_s(self, value: float) -> None:
-        self.guidance.speed_mm_s = float(value)
+        self.guidance.speed_mm_s = value
 
     @property
     def arrived(self) -> bool:
@@ -100,27 +180,34 @@ class MarvinAirframe(Airframe):
     def on_ground(self) -> bool:
         return self.plant.on_ground
 
+    @property
+    def touchdown_mm_s(self) -> float:
+        return self.plant.touchdown_mm_s
+
     def step(self) -> None:
+        """Guidance and control law on the estimate -> plant (in its wind) -> estimator, one period."""
         plant = self.plant
-        state = plant.state()
+        state = self.navigation.state()
         if self.guidance.mode == IDLE:
-            self._command = list(self._idle_inputs(self.params))
+            self._command = self._idle_command
+            self.controller.reset_on_ground(self._command)
             self.saturated = False
         else:
             self._ref = self.guidance.reference(state)
-            self._command = self.controller.actuation(state, self._ref)
+            self._command = self.controller.actuation(state, self._ref, self.guidance.feedforward,
+                                                      not plant.on_ground)
             self.saturated = self.controller.saturated
         plant.step(self._command)
-        gust = self.disturbance.gust_mm_s2
-        if gust and not plant.on_ground:
-            ax, ay, az = self._rng.normal(0.0, gust, 3)
-            T = self.period_s
-            plant.vx += ax * T
-            plant.vy += ay * T
-            plant.vz += az * T
+        self.navigation.update(self._command)
 
     def outputs(self) -> tuple[float, ...]:
         return self.plant.outputs()
+
+    def estimated_outputs(self) -> tuple[float, ...]:
+        return self.navigation.outputs()
+
+    def estimated_wind_mm_s(self) -> tuple[float, float, float] | None:
+        return self.navigation.wind_estimate_mm_s()
 
     def inputs(self) -> tuple[float, ...]:
         return tuple(self._command)

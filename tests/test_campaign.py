@@ -36,16 +36,17 @@ def test_results_hold_every_fly_metric_and_the_draws(reference):
     table = pq.read_table(reference / "out" / "runs.parquet")
     assert table.num_rows == 24 and table.column("run").to_pylist() == list(range(24))
     names = set(table.column_names)
-    assert {f.name for f in __import__("dataclasses").fields(FlightResult)} - names == {"wall_s", "realtime_factor"}
+    assert {f.name for f in __import__("dataclasses").fields(FlightResult)} - names == {
+        "wall_s", "realtime_factor", "input_total_variation", "input_reversals_per_s"}  # those two: per input
     assert {"completed", "crashed", "failed", "min_separation_m", "seed", "error", "model.k1", "model.k1.scale",
-            "disturbance.gust_mm_s2", "dsp.period_ms"} <= names
+            "wind.speed_m_s", "dsp.period_ms", "input_total_variation.spx", "input_reversals_per_s.sth"} <= names
     rows = table.to_pylist()
     for r in rows:
         assert 0.9 <= r["model.E3.scale"] <= 1.1 and r["model.E3"] == pytest.approx(1.5 * r["model.E3.scale"])
-        assert r["dsp.period_ms"] in (40.0, 50.0) and 0 <= r["disturbance.gust_mm_s2"] <= 9000
+        assert r["dsp.period_ms"] in (40.0, 50.0) and 0 <= r["wind.speed_m_s"] <= 45
         assert r["failed"] == (not r["completed"] or r["crashed"]) and r["error"] == ""
     assert len({r["seed"] for r in rows}) == 24
-    assert any(r["failed"] for r in rows) and any(not r["failed"] for r in rows)  # the gusts span the edge
+    assert any(r["failed"] for r in rows) and any(not r["failed"] for r in rows)  # the wind spans the edge
 
 
 def test_summary_has_percentiles_and_a_wilson_interval(reference):
@@ -200,35 +201,6 @@ def test_an_output_folder_belongs_to_one_campaign(reference, tmp_path):
     assert out.returncode == 2 and "holds another campaign" in out.stderr
 
 
-def test_the_batch_engine_gives_the_single_path_s_rows(tmp_path):
-    text = (write_spec(tmp_path, runs=16, shard_size=6).read_text()
-            .replace('[[parameters]]\nkey = "dsp.period_ms"\ndist = "choice"\nvalues = [50, 50, 40]\n', ""))
-    assert "period_ms" not in text  # the batch flies one period
-    (tmp_path / "spec.toml").write_text(text)
-    for engine in ("single", "batch"):
-        out = campaign(tmp_path / "spec.toml", "--out", tmp_path / engine, "--engine", engine, "--workers", "2",
-                       "--no-plots")
-        assert out.returncode == 0, out.stderr
-        assert f"engine {engine}" in out.stdout
-    single = pq.read_table(tmp_path / "single" / "runs.parquet").to_pylist()
-    batch = pq.read_table(tmp_path / "batch" / "runs.parquet").to_pylist()
-    assert len(batch) == len(single) == 16 and any(r["failed"] for r in single)
-    for a, b in zip(single, batch):
-        assert a.keys() == b.keys()
-        for key, value in a.items():
-            if isinstance(value, float):
-                assert b[key] == pytest.approx(value, abs=1e-6, nan_ok=True), (a["run"], key)
-            else:
-                assert b[key] == value, (a["run"], key)
-
-
-def test_the_batch_engine_refuses_what_it_cannot_draw(tmp_path):
-    (tmp_path / "g.toml").write_text("[campaign]\nruns = 3\n[[parameters]]\nkey = \"guidance.max_lead_mm\"\n"
-                                     "low = 500.0\nhigh = 700.0\n")
-    out = campaign(tmp_path / "g.toml", "--out", tmp_path / "out", "--engine", "batch")
-    assert out.returncode == 2 and "not guidance.max_lead_mm; use --engine single" in out.stderr
-
-
 WPL = """QGC WPL 110
 0\t1\t0\t16\t0\t0\t0\t0\t37.4106000\t-6.0023000\t0.0\t1
 1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t4.0\t1
@@ -277,22 +249,20 @@ def test_mission_file_errors_name_the_line(tmp_path, text, message):
     assert len(out.stderr.strip().splitlines()) == 1
 
 
-def test_a_campaign_flies_a_mission_file_through_both_engines(tmp_path):
+def test_a_campaign_flies_a_mission_file(tmp_path):
     _wpl(tmp_path)
     (tmp_path / "spec.toml").write_text(
-        '[campaign]\nruns = 6\nseed = 3\nshard_size = 3\n[mission]\nfile = "square.waypoints"\nspeed_m_s = 1.0\n'
-        '[[parameters]]\nkeys = ["model.E3", "model.E9"]\napply = "scale"\nlow = 0.9\nhigh = 1.1\n')
-    rows = {}
-    for engine in ("single", "batch"):
-        out = campaign(tmp_path / "spec.toml", "--out", tmp_path / engine, "--engine", engine, "--no-plots")
-        assert out.returncode == 0, out.stderr
-        rows[engine] = pq.read_table(tmp_path / engine / "runs.parquet").to_pylist()
-    assert all(r["pattern"] == "file:square.waypoints" and r["waypoints"] == 3 for r in rows["single"])
-    assert sum(r["completed"] for r in rows["single"]) >= 4
-    for a, b in zip(rows["single"], rows["batch"]):
-        assert b["max_tracking_error_m"] == pytest.approx(a["max_tracking_error_m"], abs=1e-6)
-        assert (b["completed"], b["steps"]) == (a["completed"], a["steps"])
-
+        '[campaign]\nruns = 4\nseed = 3\nshard_size = 2\n[mission]\nfile = "square.waypoints"\nspeed_m_s = 1.0\n'
+        '[[parameters]]\nkeys = ["model.E3", "model.E9"]\napply = "scale"\nlow = 0.95\nhigh = 1.05\n')
+    out = campaign(tmp_path / "spec.toml", "--out", tmp_path / "out", "--no-plots")
+    assert out.returncode == 0, out.stderr
+    rows = pq.read_table(tmp_path / "out" / "runs.parquet").to_pylist()
+    assert all(r["pattern"] == "file:square.waypoints" and r["waypoints"] == 3 for r in rows)
+    assert all(r["completed"] for r in rows)
+    k = 2
+    alone = json.loads(subprocess.run([*TOOLS, "campaign", str(tmp_path / "spec.toml"), "--run", str(k)],
+                                      capture_output=True, text=True, timeout=120).stdout)
+    assert alone["max_tracking_error_m"] == pytest.approx(rows[k]["max_tracking_error_m"], abs=1e-6)
 
 def test_on_a_terminal_a_progress_bar_shows_the_runs_and_an_eta(tmp_path):
     import pty

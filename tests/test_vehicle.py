@@ -117,8 +117,10 @@ def test_every_refusal_has_its_error_code_and_changes_nothing():
     ports = VirtualPorts(v)
     assert refused(5, ports.write, 12345, 1, 16).detail == 12345
     assert refused(5, ports.read, 9).detail == 9
-    assert refused(6, ports.write, PORT_STATE_MASK, 0x0080, 16).detail == PORT_STATE_MASK
+    assert refused(6, ports.write, PORT_STATE_MASK, 0x0100, 16).detail == PORT_STATE_MASK
     assert ports.state_mask == 0x7F
+    assert ports.write(PORT_STATE_MASK, 0x00FF, 16) == 0x00FF  # bit 7, the health group, is valid
+    ports.write(PORT_STATE_MASK, 0x7F, 16)
     assert refused(6, ports.write, PORT_WAYPOINT_SPEED, 0, 32).detail == PORT_WAYPOINT_SPEED
     assert refused(6, ports.write, PORT_WAYPOINT_SPEED, 1500, 16).detail == PORT_WAYPOINT_SPEED
     assert refused(6, ports.write, PORT_TAKEOFF, 2, 16).detail == PORT_TAKEOFF
@@ -155,7 +157,11 @@ def test_a_speed_bound_to_a_waypoint_wins_over_the_port():
     v.push_waypoint(Waypoint(20_000, 0, 3000, 0.0, speed_mm_s=600))
     VirtualPorts(v).write(PORT_WAYPOINT_SPEED, 1800, 32)
     run_until(v, lambda v: position(v)[0] > 5000, 40)
-    assert v.airframe.outputs()[3] == pytest.approx(600, abs=60)
+    speeds = []  # over 2 s: it flies on a GPS-fed estimate, so the speed jitters about its mean
+    for _ in range(40):
+        v.step()
+        speeds.append(v.airframe.outputs()[3])
+    assert sum(speeds) / len(speeds) == pytest.approx(600, abs=60)
 
 
 def test_dsp_state_is_in_the_protocols_units():
@@ -165,7 +171,7 @@ def test_dsp_state_is_in_the_protocols_units():
     v.push_waypoint(Waypoint(3000, -2000, 3000, math.pi / 2 * 4096 / (2 * math.pi)))
     run_until(v, lambda v: v.waypoint_reached, 60)
     s = v.dsp_state()
-    x, y, z = position(v)
+    x, y, z = v.airframe.estimated_outputs()[:3]  # the state reported is the vehicle's estimate
     lat, lon = HOME.to_geographic(x, y)
     assert (s.lat_e7, s.lon_e7, s.alt_mm) == (round(lat * 1e7), round(lon * 1e7), round(z))
     assert s.lon_e7 > round(HOME.lon_deg * 1e7)  # y West negative -> east of home
@@ -205,8 +211,8 @@ def test_retune_in_flight_keeps_every_accepted_waypoint():
     assert v.queued == 3 and not v.may_send  # nothing dropped; flow control off until it drains
     assert FlowControlChanged(0, False) in v.take_events()
     refused(7, v.push_waypoint, Waypoint(0, 0, 3000, 0.0))
-    v.retune(guidance=replace(v.guidance, speed_cap_mm_s=500.0), servo_alpha=1.0)
-    assert v.airframe.guidance.params.speed_cap_mm_s == 500.0 and v.airframe.plant.params.servo_alpha == 1.0
+    v.retune(envelope=replace(v.envelope, cruise_speed_mm_s=500.0), servo_alpha=1.0)
+    assert v.airframe.guidance.envelope.cruise_speed_mm_s == 500.0 and v.airframe.plant.params.servo_alpha == 1.0
     with pytest.raises(ValueError, match="buffer_capacity"):
         v.retune(buffer_capacity=0)
     assert v.capacity == 2
@@ -214,16 +220,23 @@ def test_retune_in_flight_keeps_every_accepted_waypoint():
         make_vehicle("primitive").retune(servo_alpha=0.5)
 
 
-def test_sensor_noise_is_one_draw_per_step_whoever_reads():
-    config = Config().override("disturbance", position_noise_mm=50.0)
+def test_the_reported_state_is_the_estimate_and_reading_it_draws_nothing():
+    config = Config().override("sensors", gps_position_noise_mm=300.0, height_noise_mm=100.0)
     a, b = make_vehicle(config=config), make_vehicle(config=config)
-    for _ in range(20):
+    a.take_off()
+    b.take_off()
+    differs = 0
+    for _ in range(100):
         a.step()
         b.step()
         first = b.dsp_state()
         assert b.dsp_state() == first  # reading twice draws nothing new
         if a.steps % 3 == 0:
-            assert a.dsp_state() == first  # a reader that skips steps sees the same noise
+            assert a.dsp_state() == first  # a reader that skips steps sees the same state
+        believed = b.airframe.estimated_outputs()
+        assert first.alt_mm == round(believed[2])
+        differs += round(b.airframe.outputs()[2]) != first.alt_mm
+    assert differs > 50  # the truth is not what is reported
 
 
 def test_a_waypoint_that_arrives_during_the_leg_lets_the_vehicle_fly_through():

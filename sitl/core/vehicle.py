@@ -19,18 +19,24 @@ import math
 from collections import deque
 from dataclasses import dataclass, replace
 
-import numpy as np
-
 from model.airframe import Airframe
-from model.params import DisturbanceParams, GuidanceParams
+from model.params import EnvelopeParams, GuidanceParams
+from model.wind import Gust, WindField, WindParams
 from model.units import W360, Home, normalize_rad, normalize_steps, rad_to_steps, steps_to_rad
 from sitl.core import events as ev
 from sitl.core.errors import DspError, ErrorCode
+from sitl.core.failsafe import TRANSITIONS, FailsafeAction, FailsafeCause, FailsafeParams, LinkAction
+from sitl.core.faults import Failure, FailureType, FailureUnit, FaultSet, HealthBit
 
 __all__ = ["Vehicle", "VehicleConfig", "Waypoint", "DspState", "FlightPhase", "LANDING_TARGET_MM"]
 
+_STRENGTH = {FailsafeAction.NONE: 0, FailsafeAction.HOVER: 1, FailsafeAction.RETURNING: 2, FailsafeAction.LANDING: 3}
+"""Which failsafe stage overrides which: land > return home > hover."""
+_CRITICAL = (FailureUnit.ENGINE, FailureUnit.TAIL_ROTOR, FailureUnit.ATTITUDE_SENSOR)
+"""Failures that leave no choice but to land at once."""
+
 PASS_THROUGH_TURN_DEG = 45.0
-"""The sharpest turn a path may take at a waypoint without stopping there."""
+"""The sharpest turn a path (or its heading) may take at a waypoint without stopping there."""
 
 LANDING_TARGET_MM = -500.0
 """A landing descends towards this height, below the ground, so touchdown is certain."""
@@ -119,6 +125,20 @@ class DspState:
     hover: bool
     queued: int
     capacity: int
+    faults: int = 0
+    """The health group's fault bits (``sitl.core.faults.HealthBit``)."""
+    failsafe: int = 0
+    """The health group's failsafe stage (``sitl.core.failsafe.FailsafeAction``)."""
+
+
+@dataclass
+class _LinkWatch:
+    """A ground link whose silence for ``timeout_ms`` counts as lost (from its first frame on)."""
+
+    timeout_ms: int
+    action: LinkAction
+    last_ms: int | None = None
+    lost: bool = False
 
 
 def _clamp_int(value: float, lo: int, hi: int) -> int:
@@ -133,16 +153,18 @@ class Vehicle:
     """
 
     def __init__(self, airframe: Airframe, *, home: Home, config: VehicleConfig = VehicleConfig(),
-                 guidance: GuidanceParams = GuidanceParams(),
-                 disturbance: DisturbanceParams = DisturbanceParams(),
-                 rng: np.random.Generator | None = None, robot_id: int = 1) -> None:
+                 guidance: GuidanceParams = GuidanceParams(), wind: WindField | None = None,
+                 failsafe: FailsafeParams = FailsafeParams(), robot_id: int = 1,
+                 envelope: EnvelopeParams = EnvelopeParams()) -> None:
         self.airframe = airframe
         self.home = home
         self.config = config
         self.guidance = guidance
-        self.disturbance = disturbance
+        self.envelope = envelope
+        self._speed_requested: float | None = None  # the speed last put in force, as asked
+        self.wind = wind
+        """The air the helicopter flies in (``model.wind``), None for none; sampled every step."""
         self.robot_id = robot_id
-        self._rng = rng if rng is not None else np.random.default_rng(0)
         self.period_ms = config.period_ms
         self.steps = 0
         self.waypoint_speed_mm_s = config.default_speed_mm_s
@@ -155,10 +177,25 @@ class Vehicle:
         self._hold_until_ms: int | None = None
         self._leg_end: tuple[float, float] | None = None  # the last waypoint flown to: where the next leg starts
         self._active_start: tuple[float, float] | None = None  # where the leg to the active waypoint began
+        self._chain: list[Waypoint] = []  # the queued waypoints the active one flows into (_chain_from)
+        self._chain_open = False  # the chain runs to the end of the buffer: a new waypoint may extend it
         self._next_seq = 0
         self.events: list[ev.Event] = []
         self._may_send = True
-        self._noise: tuple[float, ...] | None = None  # this step's sensor noise (mm, mm, mm, steps x3)
+        self._air_still = True  # the airframe was last told the air is still
+        self._air_mm_s = (0.0, 0.0, 0.0)
+        self.failsafe_params = failsafe
+        self.faults = FaultSet()
+        """The failures injected and in force (``sitl.core.faults``)."""
+        self.failsafe = FailsafeAction.NONE
+        """The failsafe stage reached (the health group's ``failsafe``)."""
+        self.failsafe_cause: FailsafeCause | None = None
+        self.crashed = False
+        """Crashed: motors off, every command refused until restart."""
+        self._failsafe_next_ms: int | None = None
+        self._failure_ends_ms: dict = {}
+        self._links: dict[str, _LinkWatch] = {}
+        self._health = 0
 
     # -- time ---------------------------------------------------------------
     @property
@@ -202,8 +239,9 @@ class Vehicle:
 
     @property
     def position_mm(self) -> tuple[float, float, float]:
-        """True position in the model frame (x North, y West, z Up; mm), without sensor noise."""
-        x, y, z = self.airframe.outputs()[:3]
+        """Where the vehicle believes it is (its estimate; the truth with ``--estimator truth``):
+        model frame, x North, y West, z Up, mm. What every ground-facing report uses."""
+        x, y, z = self.airframe.estimated_outputs()[:3]
         return float(x), float(y), float(z)
 
     @property
@@ -249,7 +287,7 @@ class Vehicle:
             self._emit(ev.FlowControlChanged, may)
 
     def retune(self, *, buffer_capacity: int | None = None, guidance: GuidanceParams | None = None,
-               servo_alpha: float | None = None) -> None:
+               servo_alpha: float | None = None, envelope: EnvelopeParams | None = None) -> None:
         """Change settings in flight (a ground station's parameters), from the next step on.
 
         Each value is validated by the dataclass that owns it; a refused one
@@ -258,13 +296,17 @@ class Vehicle:
         """
         config = self.config if buffer_capacity is None else replace(self.config, buffer_capacity=buffer_capacity)
         guidance = self.guidance if guidance is None else guidance
-        self.airframe.retune(guidance, servo_alpha)
+        self.airframe.retune(guidance, servo_alpha, envelope)
         self.config, self.guidance = config, guidance
+        if envelope is not None:
+            self.envelope = envelope
+            self._speed_requested = None  # judge the speed in force against the new envelope
         self._check_flow()
 
     # -- settings -------------------------------------------------------------
     def set_waypoint_speed(self, speed_mm_s: int) -> None:
         """The waypoint speed (the DSP's port 10119): mm/s, > 0; applies to the waypoint flown now."""
+        self._refuse_if_crashed()
         if not (isinstance(speed_mm_s, int) and 1 <= speed_mm_s <= 2**31 - 1):
             raise DspError(ErrorCode.VALUE_OUT_OF_RANGE, 0,
                            f"waypoint speed must be 1..2^31-1 mm/s, got {speed_mm_s}")
@@ -273,6 +315,7 @@ class Vehicle:
     # -- arming, take-off and landing -------------------------------------------
     def arm(self) -> None:
         """Arm the motors; only on the ground (the DSP arms by itself on take-off)."""
+        self._refuse_if_crashed()
         if self.phase is not FlightPhase.LANDED:
             raise DspError(ErrorCode.TAKEOFF_REFUSED, 0, "already in the air")
         self._set_armed(True)
@@ -291,6 +334,7 @@ class Vehicle:
 
     def take_off(self, height_mm: float | None = None) -> None:
         """Climb to ``height_mm`` (default: the take-off height); only on the ground. Ends a hover."""
+        self._refuse_if_crashed()
         if self.phase is not FlightPhase.LANDED:
             raise DspError(ErrorCode.TAKEOFF_REFUSED, 0, f"take-off refused: {self.phase.value}")
         height = self.takeoff_height_mm if height_mm is None else height_mm
@@ -308,6 +352,7 @@ class Vehicle:
 
         Asking again while already landing changes nothing.
         """
+        self._refuse_if_crashed()
         if self.phase is FlightPhase.LANDING:
             return
         if self.phase is not FlightPhase.FLYING:
@@ -320,6 +365,7 @@ class Vehicle:
     # -- hover, resume, clear -------------------------------------------------
     def set_hover(self, hover: bool) -> None:
         """HOVER (True): hold around the current position, keep all waypoints; RESUME (False)."""
+        self._refuse_if_crashed()
         if hover == self.hover:
             return
         self.hover = hover
@@ -347,6 +393,7 @@ class Vehicle:
 
     def clear_waypoints(self) -> int:
         """Drop the queued waypoints and the active one; returns how many were dropped."""
+        self._refuse_if_crashed()
         count = self._drop_waypoints()
         if self.phase is FlightPhase.FLYING:
             self.airframe.hold()
@@ -358,6 +405,7 @@ class Vehicle:
         self.active = None
         self._hold_until_ms = None
         self._leg_end = self._active_start = None
+        self._chain, self._chain_open = [], False
         self._last_reached = False
         if count:
             self._emit(ev.WaypointsCleared, count)
@@ -372,6 +420,7 @@ class Vehicle:
         altitude 0..``max_altitude_m``, at most ``max_distance_m`` from home,
         a bound speed > 0. The buffer's room is not checked (that is flow control).
         """
+        self._refuse_if_crashed()
         values = (waypoint.x_mm, waypoint.y_mm, waypoint.z_mm)
         if not all(math.isfinite(v) for v in values) or (
                 waypoint.heading_steps is not None and not math.isfinite(waypoint.heading_steps)):
@@ -398,10 +447,18 @@ class Vehicle:
         accepted = replace(waypoint, heading_steps=heading, seq=self._next_seq)
         self._next_seq += 1
         self.buffer.append(accepted)
-        if (len(self.buffer) == 1 and self.active is not None and self.phase is FlightPhase.FLYING
+        if (self.active is not None and self.phase is FlightPhase.FLYING and self._chain_open
                 and not self.hover and self._hold_until_ms is None):
-            # the leg being flown now has a successor: it may no longer need to stop at its end
-            self.airframe.set_pass_through(self._flows_on(self.active, self._active_start))
+            # the leg being flown now has one more successor: it may flow further before it stops
+            chain = self._chain
+            prev = chain[-1] if chain else self.active
+            start = ((chain[-2].x_mm, chain[-2].y_mm) if len(chain) > 1 else
+                     (self.active.x_mm, self.active.y_mm) if chain else self._active_start)
+            if start is not None and self._flows_on(prev, start, accepted):
+                chain.append(accepted)
+                self.airframe.set_ahead(self._as_ahead(chain))
+            else:
+                self._chain_open = False
         self._last_reached = False
         self._emit(ev.WaypointAccepted, accepted.seq, accepted)
         self._check_flow()
@@ -426,26 +483,49 @@ class Vehicle:
     def _fly_to(self, wp: Waypoint, start: tuple[float, float] | None) -> None:
         """Order the airframe to ``wp`` on the leg that begins at ``start`` (None: where it is)."""
         if start is None:
-            start = self.airframe.outputs()[:2]
+            start = self.airframe.estimated_outputs()[:2]  # where it believes it is
+        if self._chain and self._chain[0] is wp:  # flowing on: the rest of the chain still holds
+            del self._chain[0]
+        else:
+            self._chain_from(wp, start)
         self.airframe.goto(wp.x_mm, wp.y_mm, wp.z_mm, wp.heading_steps, wp.acceptance_mm,
-                           self._flows_on(wp, start))
+                           self._as_ahead(self._chain))
         self._active_start, self._leg_end = start, (wp.x_mm, wp.y_mm)
 
-    def _flows_on(self, wp: Waypoint, start: tuple[float, float]) -> bool:
-        """Whether the flight may pass through ``wp`` without stopping at it.
+    def _chain_from(self, wp: Waypoint, start: tuple[float, float]) -> None:
+        """The queued waypoints the flight may flow into after ``wp`` without stopping, in order:
+        the chain of :meth:`_flows_on` through the head of the buffer (kept, and extended as
+        waypoints arrive, while it runs to the buffer's end)."""
+        chain = []
+        for nxt in self.buffer:
+            if not self._flows_on(wp, start, nxt):
+                break
+            chain.append(nxt)
+            start, wp = (wp.x_mm, wp.y_mm), nxt
+        self._chain = chain
+        self._chain_open = len(chain) == len(self.buffer)
 
-        Only when the next waypoint is already queued, nothing holds at
-        ``wp``, the path turns by at most PASS_THROUGH_TURN_DEG there, and the
-        next leg starts without a phase 1 (same altitude and heading).
+    @staticmethod
+    def _as_ahead(chain) -> tuple:
+        """The chain as the airframe takes it: (x, y, z mm, heading steps or None) each."""
+        return tuple((w.x_mm, w.y_mm, w.z_mm, w.heading_steps) for w in chain)
+
+    def _flows_on(self, wp: Waypoint, start: tuple[float, float], nxt: Waypoint) -> bool:
+        """Whether the flight may pass through ``wp`` (on the leg from ``start``) into ``nxt`` without stopping.
+
+        Only when nothing holds at ``wp``, the path turns by at most
+        PASS_THROUGH_TURN_DEG there, and the next leg needs no phase 1: the
+        same altitude (inside the tolerance box) and a heading change the
+        guidance turns on the way (at most PASS_THROUGH_TURN_DEG).
         """
-        if not self.buffer or wp.hold_s > 0:
+        if wp.hold_s > 0:
             return False
-        nxt = self.buffer[0]
         g = self.guidance
         if abs(nxt.z_mm - wp.z_mm) > g.tolerance_z_mm:
             return False
         if nxt.heading_steps is not None and (wp.heading_steps is None or abs(
-                math.remainder(nxt.heading_steps - wp.heading_steps, W360)) > g.heading_tolerance_steps):
+                math.remainder(nxt.heading_steps - wp.heading_steps, W360))
+                > PASS_THROUGH_TURN_DEG / 360.0 * W360):
             return False
         ax, ay = wp.x_mm - start[0], wp.y_mm - start[1]
         bx, by = nxt.x_mm - wp.x_mm, nxt.y_mm - wp.y_mm
@@ -469,7 +549,7 @@ class Vehicle:
     def step(self) -> None:
         """Advance one control period: take a waypoint if due, fly, update flags."""
         af = self.airframe
-        if self.phase is FlightPhase.FLYING and not self.hover:
+        if self.phase is FlightPhase.FLYING and not self.hover and self.failsafe is not FailsafeAction.RETURNING:
             if self._hold_until_ms is not None and self.dsp_time_ms >= self._hold_until_ms:
                 self._hold_until_ms = None
                 self.active = None
@@ -479,15 +559,19 @@ class Vehicle:
                 self._check_flow()
                 self._fly_to(self.active, self._leg_end)
         active = self.active
-        af.speed_mm_s = (active.speed_mm_s if active is not None and active.speed_mm_s is not None
-                         else self.waypoint_speed_mm_s)
+        requested = (active.speed_mm_s if active is not None and active.speed_mm_s is not None
+                     else self.waypoint_speed_mm_s)
+        flown = self.envelope.clamp_speed(requested)
+        if requested != self._speed_requested:
+            self._speed_requested = requested
+            if flown < requested:
+                self._emit(ev.SpeedClamped, requested, flown)
+        af.speed_mm_s = flown
+        self._blow()
         af.step()
         self.steps += 1
-        d = self.disturbance
-        if d.position_noise_mm or d.attitude_noise_steps:
-            # one draw per step, whoever reads the state and however often: deterministic at any pace
-            self._noise = (*self._rng.normal(0.0, d.position_noise_mm, 3),
-                           *self._rng.normal(0.0, d.attitude_noise_steps, 3))
+        if self.phase is not FlightPhase.LANDED:
+            self._detect_crash()
         phase = self.phase
         if phase is FlightPhase.TAKING_OFF and af.arrived and not self.hover:
             self._set_phase(FlightPhase.FLYING)
@@ -504,14 +588,40 @@ class Vehicle:
                 self._hold_until_ms = self.dsp_time_ms + int(round(active.hold_s * 1000))
             else:
                 self.active = None
+        if self._failure_ends_ms or self._links:
+            self._expire_and_watch()
+        if self.failsafe is not FailsafeAction.NONE or self._health:
+            if self.failsafe is FailsafeAction.RETURNING and af.arrived:
+                self._engage(FailsafeAction.LANDING, self.failsafe_cause)
+            self._check_failsafes()
+
+    def _blow(self) -> None:
+        """Tell the airframe the air at its true position for the step about to be flown."""
+        wind = self.wind
+        if wind is None or wind.quiet:
+            if not self._air_still:
+                self.airframe.set_wind(0.0, 0.0, 0.0)
+                self._air_still, self._air_mm_s = True, (0.0, 0.0, 0.0)
+            return
+        x, y, z, vx, vy = self.airframe.outputs()[:5]
+        air = self._air_mm_s = wind.sample(self.steps * self.period_ms / 1000.0, z, vx, vy)
+        self.airframe.set_wind(*air)
+        self._air_still = False
+
+    @property
+    def wind_mm_s(self) -> tuple[float, float, float]:
+        """The air velocity the helicopter flew in during the last step (truth; model frame, mm/s)."""
+        return self._air_mm_s
+
+    @property
+    def estimated_wind_mm_s(self) -> tuple[float, float, float] | None:
+        """The air velocity the on-board estimator infers (model frame, mm/s); None without one."""
+        return self.airframe.estimated_wind_mm_s()
 
     # -- readings ---------------------------------------------------------------
     def dsp_state(self) -> DspState:
-        """The state in the DSP's units, with this step's sensor noise (the same for every reader)."""
-        x, y, z, vx, vy, vz, Bx, By, Bz, Wx, Wy, Wz, Wr = self.airframe.outputs()
-        if self._noise is not None:
-            nx, ny, nz, nbx, nby, nbz = self._noise
-            x, y, z, Bx, By, Bz = x + nx, y + ny, z + nz, Bx + nbx, By + nby, Bz + nbz
+        """The state in the DSP's units: what the vehicle believes (its estimate), not the truth."""
+        x, y, z, vx, vy, vz, Bx, By, Bz, Wx, Wy, Wz, Wr = self.airframe.estimated_outputs()
         lat, lon = self.home.to_geographic(x, y)
         servos = tuple(_clamp_int(v, -32768, 32767) for v in self.airframe.inputs())
         return DspState(
@@ -532,4 +642,203 @@ class Vehicle:
             hover=self.hover,
             queued=min(len(self.buffer), 255),
             capacity=self.capacity,
+            faults=self._health,
+            failsafe=int(self.failsafe),
         )
+
+    # -- the air ---------------------------------------------------------------------
+    def change_wind(self, params: WindParams) -> None:
+        """Mean wind and turbulence from the next step on (the gusts already blowing go on)."""
+        self._air().set(params)
+        self._emit(ev.WindChanged, params.speed_m_s, params.from_deg, params.turbulence,
+                   f"wind {params.speed_m_s:g} m/s from {params.from_deg:g} deg, turbulence {params.turbulence}")
+
+    def add_gust(self, gust: Gust) -> None:
+        """A (1 - cos) gust, blowing from its start time."""
+        wind = self._air()
+        wind.add_gust(gust)
+        p = wind.params
+        self._emit(ev.WindChanged, p.speed_m_s, p.from_deg, p.turbulence,
+                   f"gust {gust.amplitude_m_s:g} m/s from {gust.from_deg:g} deg for {gust.duration_s:g} s")
+
+    def _air(self) -> WindField:
+        if self.wind is None:
+            raise ValueError("this vehicle was built without air (no WindField): build it with build_vehicle")
+        return self.wind
+
+    # -- failures, failsafes, crash ------------------------------------------------
+    @property
+    def health_bits(self) -> int:
+        """The health group's ``faults``: failures in force, a lost ground link, the crash."""
+        bits = self.faults.health_bits()
+        if any(w.lost for w in self._links.values()):
+            bits |= 1 << HealthBit.GROUND_LINK
+        if self.crashed:
+            bits |= 1 << HealthBit.CRASHED
+        return bits
+
+    @property
+    def link_down(self) -> bool:
+        """An injected ground-link loss is in force: every transport drops everything, both ways."""
+        return (FailureUnit.GROUND_LINK, 0) in self.faults.active
+
+    def inject_failure(self, failure: Failure) -> None:
+        """Make ``failure`` happen now (replacing one of the same unit and instance)."""
+        self.faults.active[failure.key] = failure
+        if failure.duration_s is not None:
+            self._failure_ends_ms[failure.key] = self.dsp_time_ms + int(round(failure.duration_s * 1000))
+        else:
+            self._failure_ends_ms.pop(failure.key, None)
+        self._faults_changed()
+
+    def clear_failure(self, unit: FailureUnit, instance: int = 0) -> bool:
+        """End the failure of ``unit`` (servo ``instance``); returns whether there was one."""
+        found = self.faults.active.pop((unit, instance), None) is not None
+        self._failure_ends_ms.pop((unit, instance), None)
+        if found:
+            self._faults_changed()
+        return found
+
+    def clear_failures(self) -> int:
+        """End every failure; returns how many there were."""
+        count = len(self.faults.active)
+        self.faults.active.clear()
+        self._failure_ends_ms.clear()
+        if count:
+            self._faults_changed()
+        return count
+
+    def watch_ground_link(self, name: str, timeout_s: float, action: LinkAction) -> None:
+        """Count the ground link ``name`` as lost after ``timeout_s`` without :meth:`ground_link_heard`.
+
+        The watch starts with the first frame heard; its loss engages the
+        link failsafe, whose last stage is ``action``.
+        """
+        if not (math.isfinite(timeout_s) and timeout_s > 0):
+            raise ValueError(f"a link timeout must be > 0 s, got {timeout_s!r}")
+        self._links[name] = _LinkWatch(int(round(timeout_s * 1000)), LinkAction(action))
+
+    def ground_link_heard(self, name: str) -> None:
+        """The ground link ``name`` delivered a frame (a heartbeat) now."""
+        watch = self._links.get(name)
+        if watch is not None:
+            watch.last_ms = self.dsp_time_ms
+            if watch.lost:
+                watch.lost = False
+                self._health_changed()
+                self._check_failsafes()
+
+    def _refuse_if_crashed(self) -> None:
+        if self.crashed:
+            raise DspError(ErrorCode.REFUSED_CRASHED, 0, "the vehicle has crashed: restart the simulator")
+
+    def _faults_changed(self) -> None:
+        self.airframe.set_faults(self.faults.actuators(), self.faults.sensors())
+        self._health_changed()
+        self._check_failsafes()
+
+    def _health_changed(self) -> None:
+        new = self.health_bits
+        changed, self._health = new ^ self._health, new
+        for bit in HealthBit:
+            if changed & (1 << bit):
+                self._emit(ev.FaultChanged, int(bit), bool(new & (1 << bit)), bit.name.lower())
+
+    def _expire_and_watch(self) -> None:
+        now = self.dsp_time_ms
+        for key, end in list(self._failure_ends_ms.items()):
+            if now >= end:
+                self.clear_failure(*key)
+        lost = False
+        for watch in self._links.values():
+            silent = watch.last_ms is not None and now - watch.last_ms >= watch.timeout_ms
+            if silent != watch.lost:
+                watch.lost, lost = silent, True
+        if lost:
+            self._health_changed()
+
+    def _link_lost(self) -> bool:
+        """A watched ground link has been silent for its timeout.
+
+        An injected loss (``link_down``) is not detected by itself: it only
+        silences the links, which their watches then notice.
+        """
+        return any(w.lost for w in self._links.values())
+
+    def _link_action(self) -> FailsafeAction:
+        actions = {w.action for w in self._links.values() if w.lost}
+        rtl = LinkAction.RTL in actions and LinkAction.LAND not in actions
+        return FailsafeAction.RETURNING if rtl else FailsafeAction.LANDING
+
+    def _check_failsafes(self) -> None:
+        """Engage, advance or end the failsafes (see ``sitl.core.failsafe``)."""
+        if self.crashed:
+            return
+        if self.phase is FlightPhase.LANDED:
+            self.failsafe, self.failsafe_cause, self._failsafe_next_ms = FailsafeAction.NONE, None, None
+            return
+        causes = []
+        if any(self.faults.has(unit) for unit in _CRITICAL):
+            causes.append(FailsafeCause.CRITICAL_FAILURE)
+        gps = self.faults.active.get((FailureUnit.GPS, 0))
+        if gps is not None and gps.type is not FailureType.NOISY:
+            causes.append(FailsafeCause.GPS_LOST)
+        if self._link_lost():
+            causes.append(FailsafeCause.LINK_LOST)
+        if self.failsafe is FailsafeAction.HOVER:
+            if self.failsafe_cause not in causes:
+                self._emit(ev.FailsafeEnded, self.failsafe.name.lower(), self.failsafe_cause.value)
+                self.failsafe, self.failsafe_cause, self._failsafe_next_ms = FailsafeAction.NONE, None, None
+            elif self._failsafe_next_ms is not None and self.dsp_time_ms >= self._failsafe_next_ms:
+                nxt = self._link_action() if self.failsafe_cause is FailsafeCause.LINK_LOST else FailsafeAction.LANDING
+                self._engage(nxt, self.failsafe_cause)
+        for cause in causes:
+            stage = TRANSITIONS[cause][0]
+            if _STRENGTH[stage] > _STRENGTH[self.failsafe] and self.phase is not FlightPhase.LANDING:
+                self._engage(stage, cause)
+
+    def _engage(self, action: FailsafeAction, cause: FailsafeCause | None) -> None:
+        af = self.airframe
+        if action is FailsafeAction.HOVER:
+            if not self.hover:
+                self.set_hover(True)
+            delay = getattr(self.failsafe_params, TRANSITIONS[cause][1])
+            self._failsafe_next_ms = self.dsp_time_ms + int(round(delay * 1000))
+        elif action is FailsafeAction.LANDING:
+            self._drop_waypoints()
+            self._clear_hover()
+            self._set_phase(FlightPhase.LANDING)
+            af.vertical(LANDING_TARGET_MM)
+            self._failsafe_next_ms = None
+        else:  # return home at the height flown, then land
+            self._drop_waypoints()
+            self._clear_hover()
+            self._set_phase(FlightPhase.FLYING)
+            af.goto(0.0, 0.0, max(af.estimated_outputs()[2], 1000.0), None)
+            self._failsafe_next_ms = None
+        self.failsafe, self.failsafe_cause = action, cause
+        self._emit(ev.FailsafeEngaged, int(action), action.name.lower(), cause.value if cause else "")
+
+    def _detect_crash(self) -> None:
+        af = self.airframe
+        touchdown = af.touchdown_mm_s
+        p = self.failsafe_params
+        if touchdown < -p.crash_speed_m_s * 1000.0:
+            self._crash(-touchdown, 0.0)
+            return
+        Bx, By = af.outputs()[6:8]
+        tilt_deg = max(abs(Bx), abs(By)) * 360.0 / W360
+        if tilt_deg > p.crash_angle_deg:
+            self._crash(0.0, tilt_deg)
+
+    def _crash(self, impact_mm_s: float, tilt_deg: float) -> None:
+        """Crashed: motors off, waypoints dropped, every command refused from now on."""
+        self._drop_waypoints()
+        self._clear_hover()
+        self.airframe.idle()
+        self._set_phase(FlightPhase.LANDED)
+        self._set_armed(False)
+        self.failsafe, self.failsafe_cause, self._failsafe_next_ms = FailsafeAction.NONE, None, None
+        self.crashed = True
+        self._emit(ev.Crashed, impact_mm_s, tilt_deg)
+        self._health_changed()

@@ -23,6 +23,7 @@ import signal
 import sys
 
 from model.airframes import AIRFRAMES
+from model.estimator import EstimatorParams
 from model.params import ControlParams
 from model.units import Home
 from protocol.mavlink.names import FLAVOUR_NAMES
@@ -52,6 +53,8 @@ def add_vehicle_args(parser: argparse.ArgumentParser) -> None:
                    help="how K(yaw) is computed (default exact)")
     g.add_argument("--period", type=int, metavar="MS", help="control period in ms (default 50)")
     g.add_argument("--seed", type=int, metavar="N", help="seed of every random draw (default 0)")
+    g.add_argument("--estimator", choices=EstimatorParams.KINDS,
+                   help="what the controller flies on: the Kalman filter on the sensors (default) or the truth")
     g.add_argument("--kappa-file", metavar="FILE.npz",
                    help="fly the gain table in FILE (sitl-tools gains); implies --kappa table. A table "
                         "for another period is refused, one for other model parameters flown with a warning")
@@ -80,6 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="pace relative to real time (default 1; 0 = lockstep, as fast as possible)")
     parser.add_argument("--duration", type=_finite, metavar="S",
                         help="stop after S simulated seconds (default: run until stopped)")
+    parser.add_argument("--scenario", metavar="FILE.toml",
+                        help="a timeline of wind changes, failures, clears and ground commands at simulated "
+                             "times ([[event]] time_s = S, do = \"fail gps off\"; see sitl.runtime.scenario)")
     dsp = parser.add_argument_group("dsp transport")
     dsp.add_argument("--port", metavar="PATH", help="serial device, or 'pty' to create a pseudo-terminal")
     dsp.add_argument("--baud", type=int, metavar="N", help="baud rate (default 115200)")
@@ -108,6 +114,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
         config = config.override("dsp", period_ms=args.period)
     if args.kappa is not None:
         config = config.override("control", kappa=args.kappa)
+    if getattr(args, "estimator", None) is not None:
+        config = config.override("estimator", kind=args.estimator)
     if getattr(args, "kappa_file", None) is not None:
         if args.kappa not in (None, "table"):
             raise UserError(f"--kappa-file flies a table; it cannot be combined with --kappa {args.kappa}")
@@ -216,6 +224,13 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
         from sitl.runtime.recording import make_recorder
 
         participants.append(make_recorder(config.recording))
+    from sitl.runtime.health_log import HealthLog
+
+    participants.append(HealthLog())
+    if args.scenario is not None:
+        from sitl.runtime.scenario import load_scenario
+
+        participants.append(load_scenario(args.scenario))
     transport = make_transport(args.transport, config)
     if transport is not None:
         participants.append(transport)

@@ -11,8 +11,12 @@ them all)::
     [recording]    RecordingSettings: file, live viewer
     [model]        HelicopterParams: k1 .. E10, input ranges, servo_alpha, gravity
     [control]      ControlParams: q, r, kappa
-    [guidance]     GuidanceParams: tolerances, speed cap, take-off height, ...
-    [disturbance]  DisturbanceParams: gusts and sensor noise
+    [guidance]     GuidanceParams: tolerances, corner deviation, take-off height, ...
+    [envelope]     EnvelopeParams: cruise speed, accelerations, jerk, climb/descent and yaw rates
+    [wind]         WindParams: mean wind, turbulence (model.wind)
+    [sensors]      SensorParams: GPS, AHRS, rotor-speed and height sensors (model.sensors)
+    [estimator]    EstimatorParams: truth or the Kalman filter, its process noise (model.estimator)
+    [failsafe]     FailsafeParams: crash detection, GPS-loss and ground-link-loss failsafes (sitl.core.failsafe)
     [fleet]        FleetSettings: vehicle count, home spacing or list, separation distances
 
 A bad section, key or value raises :class:`ConfigError` whose message names
@@ -30,8 +34,12 @@ from pathlib import Path
 from typing import Any
 
 from model.airframes import AIRFRAMES
-from model.params import ControlParams, DisturbanceParams, GuidanceParams, HelicopterParams
+from model.estimator import EstimatorParams
+from model.params import ControlParams, EnvelopeParams, GuidanceParams, HelicopterParams
+from model.sensors import SensorParams
+from model.wind import WindParams
 from protocol.mavlink.names import FLAVOUR_NAMES
+from sitl.core.failsafe import FailsafeParams
 from sitl.core.vehicle import VehicleConfig
 
 __all__ = ["ConfigError", "SimSettings", "SerialSettings", "MavlinkSettings", "RecordingSettings", "Config",
@@ -165,7 +173,11 @@ class Config:
     model: HelicopterParams = field(default_factory=HelicopterParams)
     control: ControlParams = field(default_factory=ControlParams)
     guidance: GuidanceParams = field(default_factory=GuidanceParams)
-    disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
+    envelope: EnvelopeParams = field(default_factory=EnvelopeParams)
+    wind: WindParams = field(default_factory=WindParams)
+    sensors: SensorParams = field(default_factory=SensorParams)
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    failsafe: FailsafeParams = field(default_factory=FailsafeParams)
     fleet: FleetSettings = field(default_factory=FleetSettings)
 
     @property
@@ -254,6 +266,9 @@ def load_config(path: str | Path | None) -> Config:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
     parts = {}
     for section, table in data.items():
+        if section == "disturbance":
+            raise ConfigError(f"{path}: [disturbance] is gone: white-noise gusts became [wind] turbulence "
+                              "and the reported-state noise became [sensors] (see sitl --print-config)")
         if section not in _SECTIONS:
             raise ConfigError(f"{path}: unknown section [{section}]; allowed sections: "
                               + ", ".join(_SECTIONS))

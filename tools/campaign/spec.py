@@ -11,14 +11,14 @@
     pattern = "figure8"     # figure8, square or line (sitl-tools fly --pattern)
     speed_m_s = 1.0
     size_m = 8.0
-    # altitude_m = 3.0, timeout_s = 300.0
+    # altitude_m = 3.0, timeout_s = 300.0, heading = "path" (or "fixed", as sitl-tools fly --heading)
     # or: file = "survey.waypoints"  -- a QGC WPL 110 file (tools/waypoint_file.py), relative to
     # the spec, about the default home; speed_m_s then flies the items without a DO_CHANGE_SPEED
 
     [config]
     file = "base.toml"      # optional base configuration, relative to the spec
     [config.set]            # optional fixed overrides: "section.key" = value
-    "disturbance.position_noise_mm" = 20.0
+    "wind.turbulence" = "moderate"
 
     [[parameters]]          # one table per distribution, drawn in this order
     keys = ["model.k1", "model.E3"]   # or key = "..."; any numeric key of the configuration
@@ -29,7 +29,7 @@
     shared = false          # true: one draw for every key; false (default): one draw per key
 
     [plots]
-    failure_map = ["model.E3.scale", "disturbance.gust_mm_s2"]   # two columns of the results
+    failure_map = ["model.E3.scale", "wind.speed_m_s"]   # two columns of the results
 
 Every run is the single-vehicle ``sitl-tools fly`` with a configuration:
 the base one with the fixed overrides and the run's draws applied, and
@@ -50,6 +50,7 @@ import numpy as np
 
 from sitl.runtime.config import Config, ConfigError, load_config
 from sitl.runtime.participant import UserError
+from tools.fly import HEADINGS
 from tools.patterns import PATTERNS
 
 __all__ = ["CampaignSpec", "Mission", "Distribution", "Draw", "load_spec", "SEED_COLUMN", "DISTRIBUTIONS"]
@@ -69,6 +70,7 @@ class Mission:
     size_m: float = 8.0
     altitude_m: float | None = None
     timeout_s: float | None = None
+    heading: str = "path"
     waypoints: tuple | None = None
     """The mission file's waypoints (:class:`sitl.core.vehicle.Waypoint`, model frame), or None."""
 
@@ -257,7 +259,8 @@ def load_spec(path: str | Path) -> CampaignSpec:
         raise UserError(f"{path}: [campaign] shard_size = {shard_size!r}: must be an integer >= 1")
 
     m = dict(data.get("mission", {}))
-    _check_keys(m, {"pattern", "speed_m_s", "size_m", "altitude_m", "timeout_s", "file"}, f"{path}: [mission]")
+    _check_keys(m, {"pattern", "speed_m_s", "size_m", "altitude_m", "timeout_s", "heading", "file"},
+                f"{path}: [mission]")
     mission_file = m.pop("file", None)
     waypoints = None
     mission_text = ""
@@ -276,6 +279,8 @@ def load_spec(path: str | Path) -> CampaignSpec:
         m["pattern"] = f"file:{Path(mission_file).name}"
     mission = Mission(**{k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v
                          for k, v in m.items()}, waypoints=waypoints)
+    if mission.heading not in HEADINGS:
+        raise UserError(f"{path}: [mission] heading = {mission.heading!r}; choose one of {', '.join(HEADINGS)}")
     if waypoints is None and mission.pattern not in PATTERNS:
         raise UserError(f"{path}: [mission] pattern = {mission.pattern!r}; choose one of {', '.join(sorted(PATTERNS))}")
     for name in ("speed_m_s", "size_m", "altitude_m", "timeout_s"):
