@@ -84,8 +84,7 @@ class RunReport:
 
 
 def random_streams(seed: int) -> dict[str, np.random.Generator]:
-    """One independent generator per name of :data:`RANDOM_STREAMS`, all spawned from ``seed``
-    (the batch engine draws a vehicle's streams from here too, so its twin meets the same draws)."""
+    """One independent generator per name of :data:`RANDOM_STREAMS`, all spawned from ``seed``."""
     children = np.random.SeedSequence(seed).spawn(len(RANDOM_STREAMS))
     return {name: np.random.default_rng(child) for name, child in zip(RANDOM_STREAMS, children)}
 
