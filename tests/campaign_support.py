@@ -28,18 +28,27 @@ low = 0.9
 high = 1.1
 
 [[parameters]]
-key = "disturbance.gust_mm_s2"
+key = "wind.speed_m_s"
 dist = "uniform"
 low = 0.0
-high = 9000.0
+high = 45.0
+
+[[parameters]]
+key = "wind.from_deg"
+dist = "uniform"
+low = 0.0
+high = 360.0
 
 [[parameters]]
 key = "dsp.period_ms"
 dist = "choice"
 values = [50, 50, 40]
 
+[config.set]
+"wind.turbulence" = "severe"
+
 [plots]
-failure_map = ["model.E3.scale", "disturbance.gust_mm_s2"]
+failure_map = ["model.E3.scale", "wind.speed_m_s"]
 """
 
 

@@ -36,16 +36,17 @@ def test_results_hold_every_fly_metric_and_the_draws(reference):
     table = pq.read_table(reference / "out" / "runs.parquet")
     assert table.num_rows == 24 and table.column("run").to_pylist() == list(range(24))
     names = set(table.column_names)
-    assert {f.name for f in __import__("dataclasses").fields(FlightResult)} - names == {"wall_s", "realtime_factor"}
+    assert {f.name for f in __import__("dataclasses").fields(FlightResult)} - names == {
+        "wall_s", "realtime_factor", "input_total_variation", "input_reversals_per_s"}  # those two: per input
     assert {"completed", "crashed", "failed", "min_separation_m", "seed", "error", "model.k1", "model.k1.scale",
-            "disturbance.gust_mm_s2", "dsp.period_ms"} <= names
+            "wind.speed_m_s", "dsp.period_ms", "input_total_variation.spx", "input_reversals_per_s.sth"} <= names
     rows = table.to_pylist()
     for r in rows:
         assert 0.9 <= r["model.E3.scale"] <= 1.1 and r["model.E3"] == pytest.approx(1.5 * r["model.E3.scale"])
-        assert r["dsp.period_ms"] in (40.0, 50.0) and 0 <= r["disturbance.gust_mm_s2"] <= 9000
+        assert r["dsp.period_ms"] in (40.0, 50.0) and 0 <= r["wind.speed_m_s"] <= 45
         assert r["failed"] == (not r["completed"] or r["crashed"]) and r["error"] == ""
     assert len({r["seed"] for r in rows}) == 24
-    assert any(r["failed"] for r in rows) and any(not r["failed"] for r in rows)  # the gusts span the edge
+    assert any(r["failed"] for r in rows) and any(not r["failed"] for r in rows)  # the wind spans the edge
 
 
 def test_summary_has_percentiles_and_a_wilson_interval(reference):
@@ -83,7 +84,7 @@ def test_run_k_flown_alone_gives_the_same_numbers(reference, tmp_path):
     spec_path = reference / "spec.toml"
     rows = pq.read_table(reference / "out" / "runs.parquet").to_pylist()
     k = worst_runs(pq.read_table(reference / "out" / "runs.parquet"), 1)[0]
-    out = subprocess.run([*TOOLS, "campaign", str(spec_path), "--out", str(tmp_path / "x"), "--run", str(k)],
+    out = subprocess.run([*TOOLS, "campaign", str(spec_path), "--run", str(k)],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     alone = json.loads(out.stdout)
@@ -178,7 +179,7 @@ def test_rerun_worst_records_the_worst_runs_with_the_same_numbers(reference, tmp
     ("[campaign]\nruns = 3\n[mission]\npattern = \"circle\"\n", "pattern = 'circle'"),
     ("[campaign]\nruns = 3\n[wind]\n", "unknown key(s) wind"),
     ("[campaign]\nruns = 3\n[[parameters]]\nkey = \"model.servo_alpha\"\ndist = \"constant\"\nvalue = 7.0\n",
-     "run 0's draw is not a valid configuration"),
+     "none of the first 3 runs draws a valid configuration"),
 ])
 def test_spec_errors_are_one_line_and_exit_2(tmp_path, text, message):
     (tmp_path / "bad.toml").write_text(text)
@@ -188,7 +189,118 @@ def test_spec_errors_are_one_line_and_exit_2(tmp_path, text, message):
     assert len(lines) == 1 and lines[0].startswith("sitl-tools campaign:") and message in lines[0], out.stderr
 
 
+def test_a_campaign_needs_its_output_folder(tmp_path):
+    out = campaign(write_spec(tmp_path, runs=2))
+    assert out.returncode == 2 and out.stderr.strip() == ("sitl-tools campaign: --out DIR is required "
+                                                          "(the campaign's output folder)")
+
+
 def test_an_output_folder_belongs_to_one_campaign(reference, tmp_path):
     other = write_spec(tmp_path, runs=5)
     out = campaign(other, "--out", reference / "out")
     assert out.returncode == 2 and "holds another campaign" in out.stderr
+
+
+WPL = """QGC WPL 110
+0\t1\t0\t16\t0\t0\t0\t0\t37.4106000\t-6.0023000\t0.0\t1
+1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t4.0\t1
+2\t0\t3\t16\t0\t0\t0\t0\t{a[0]:.7f}\t{a[1]:.7f}\t4.0\t1
+3\t0\t3\t178\t1\t2.0\t-1\t0\t0\t0\t0\t1
+4\t0\t3\t16\t0\t1.0\t0\t90\t{b[0]:.7f}\t{b[1]:.7f}\t5.0\t1
+5\t0\t0\t16\t0\t0\t0\tnan\t{c[0]:.7f}\t{c[1]:.7f}\t4.0\t1
+"""
+
+
+def _wpl(folder):
+    from model.units import Home
+    from sitl.runtime.config import DEFAULT_HOME
+
+    home = Home(*DEFAULT_HOME)
+    geo = [home.to_geographic(n * 1e3, -e * 1e3) for n, e in ((8, 0), (8, 8), (0, 0))]
+    path = folder / "square.waypoints"
+    path.write_text(WPL.format(a=geo[0], b=geo[1], c=geo[2]))
+    return path, home
+
+
+def test_a_qgc_wpl_mission_file_is_read_as_the_mavlink_front_end_reads_items(tmp_path):
+    from tools.waypoint_file import load_waypoint_file
+
+    path, home = _wpl(tmp_path)
+    a, b, c = load_waypoint_file(path, home)
+    # 1e-7 deg in the file is about 11 mm
+    assert (a.x_mm, a.y_mm, a.z_mm, a.speed_mm_s) == (pytest.approx(8000, abs=6), pytest.approx(0, abs=6), 4000, None)
+    assert b.speed_mm_s == 2000.0 and b.acceptance_mm == 1000.0 and b.z_mm == 5000.0
+    assert b.heading_steps == pytest.approx(-1024.0)  # 90 deg clockwise (East) is -90 deg in the model frame
+    assert c.heading_steps is None and c.z_mm == pytest.approx(4000.0) and c.speed_mm_s == 2000.0
+
+
+@pytest.mark.parametrize("text, message", [
+    ("QGC WPL 100\n", "not a QGC WPL 110 file"),
+    ("QGC WPL 110\n1\t0\t3\t16\t0\t0\t0\t0\t37.4\t-6.0\n", ":2: expected 12 columns"),
+    ("QGC WPL 110\n1\t0\t3\t183\t0\t0\t0\t0\t0\t0\t0\t1\n", ":2: command 183 is not flown here"),
+    ("QGC WPL 110\n1\t0\t1\t16\t0\t0\t0\t0\t1\t2\t3\t1\n", ":2: frame 1 is not a global frame"),
+    ("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t37.4\t-6.0\t0\t1\n", "no NAV_WAYPOINT item to fly"),
+])
+def test_mission_file_errors_name_the_line(tmp_path, text, message):
+    (tmp_path / "m.waypoints").write_text(text)
+    (tmp_path / "spec.toml").write_text('[campaign]\nruns = 2\n[mission]\nfile = "m.waypoints"\n')
+    out = campaign(tmp_path / "spec.toml", "--out", tmp_path / "out")
+    assert out.returncode == 2 and message in out.stderr, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_a_campaign_flies_a_mission_file(tmp_path):
+    _wpl(tmp_path)
+    (tmp_path / "spec.toml").write_text(
+        '[campaign]\nruns = 4\nseed = 3\nshard_size = 2\n[mission]\nfile = "square.waypoints"\nspeed_m_s = 1.0\n'
+        '[[parameters]]\nkeys = ["model.E3", "model.E9"]\napply = "scale"\nlow = 0.95\nhigh = 1.05\n')
+    out = campaign(tmp_path / "spec.toml", "--out", tmp_path / "out", "--no-plots")
+    assert out.returncode == 0, out.stderr
+    rows = pq.read_table(tmp_path / "out" / "runs.parquet").to_pylist()
+    assert all(r["pattern"] == "file:square.waypoints" and r["waypoints"] == 3 for r in rows)
+    assert all(r["completed"] for r in rows)
+    k = 2
+    alone = json.loads(subprocess.run([*TOOLS, "campaign", str(tmp_path / "spec.toml"), "--run", str(k)],
+                                      capture_output=True, text=True, timeout=120).stdout)
+    assert alone["max_tracking_error_m"] == pytest.approx(rows[k]["max_tracking_error_m"], abs=1e-6)
+
+def test_on_a_terminal_a_progress_bar_shows_the_runs_and_an_eta(tmp_path):
+    import pty
+
+    spec = write_spec(tmp_path, runs=6, shard_size=2)
+    master, slave = pty.openpty()
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    proc = subprocess.Popen([*TOOLS, "campaign", str(spec), "--out", str(tmp_path / "out"), "--workers", "1",
+                             "--no-plots"], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=slave, env=env)
+    os.close(slave)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # the terminal closed with the process
+            break
+        if not chunk:
+            break
+        seen += chunk
+    proc.wait(120)
+    os.close(master)
+    assert proc.returncode == 0
+    text = seen.decode()
+    assert "campaign [" in text and "6/6 runs" in text and "ETA" in text and "elapsed" in text
+    assert "2/6 runs" in text  # drawn as shards finish, not only at the end
+
+
+def test_runs_whose_draw_is_refused_are_rows_and_the_campaign_goes_on(tmp_path):
+    (tmp_path / "spec.toml").write_text(
+        '[campaign]\nruns = 12\nseed = 1\nshard_size = 4\n[mission]\npattern = "line"\nsize_m = 4.0\n'
+        '[[parameters]]\nkey = "model.servo_alpha"\ndist = "choice"\nvalues = [0.5, 7.0]\n')
+    out = campaign(tmp_path / "spec.toml", "--out", tmp_path / "out", "--workers", "2", "--no-plots")
+    assert out.returncode == 0, out.stderr
+    rows = pq.read_table(tmp_path / "out" / "runs.parquet").to_pylist()
+    refused = [r for r in rows if r["error"]]
+    flown = [r for r in rows if not r["error"]]
+    assert refused and flown
+    assert all(r["failed"] and not r["completed"] and "servo_alpha" in r["error"] for r in refused)
+    assert all(r["model.servo_alpha"] == 7.0 for r in refused)  # what was drawn, to see what was refused
+    assert all(r["model.servo_alpha"] == 0.5 and r["completed"] for r in flown)
+    assert f"({len(refused)} drawn configurations refused)" in out.stdout
