@@ -24,6 +24,7 @@ from sitl.core.vehicle import FlightPhase, Waypoint
 from .commands import ACCEPTED, DENIED, TEMPORARILY_REJECTED, UNSUPPORTED, Command, Refused
 from .dialect import ProtocolVersion
 from .dialect import mavlink as mav
+from .failure_injection import inject_failure
 from .flight import FORCE_DISARM_MAGIC, FlightTag
 from .flavour import Mode
 from .modes import Request
@@ -202,5 +203,6 @@ COMMAND_HANDLERS: dict[int, Handler] = {
     mav.MAV_CMD_REQUEST_MESSAGE: _request_message,
     mav.MAV_CMD_SET_MESSAGE_INTERVAL: _set_message_interval,
     mav.MAV_CMD_GET_MESSAGE_INTERVAL: _get_message_interval,
+    mav.MAV_CMD_INJECT_FAILURE: inject_failure,
 }
 """MAV_CMD -> handler: every command the vehicle executes."""

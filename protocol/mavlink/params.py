@@ -70,6 +70,13 @@ class ParamTable:
     def __len__(self) -> int:
         return len(self.defs)
 
+    def add(self, d: ParamDef) -> None:
+        """One more parameter, at the end (a microservice's own, e.g. ``SYS_FAILURE_EN``)."""
+        if d.name in self.index:
+            raise ValueError(f"parameter {d.name} defined twice")
+        self.index[d.name] = len(self.defs)
+        self.defs.append(d)
+
     def encode(self, d: ParamDef, value: float) -> float:
         """The float that carries ``value`` of ``d`` in PARAM_VALUE/PARAM_SET."""
         if d.type == REAL32:

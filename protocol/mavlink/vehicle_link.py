@@ -35,6 +35,7 @@ from .commands import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Refused
 from .dialect import MAV_COMP_ID_AUTOPILOT1, MAVLINK_MSG_ID_PROTOCOL_VERSION, ProtocolVersion
 from .dialect import mavlink as mav
 from .flavour import Flavour, Mode
+from .failure_injection import FailureInjection
 from .flight import Flight
 from .mission import MissionItem, MissionService
 from .mission_items import CurrentChanged, ItemReached, Text, check_item
@@ -42,7 +43,7 @@ from .params import make_param_table
 from .peers import PeerState, PeerTable
 from .telemetry import TelemetryBuilder
 
-__all__ = ["VehicleLink"]
+__all__ = ["VehicleLink", "LINK_WATCH"]
 
 log = logging.getLogger("sitl.mavlink")
 
@@ -51,6 +52,10 @@ _TARGETED = {"COMMAND_LONG", "COMMAND_INT", "MISSION_COUNT", "MISSION_ITEM", "MI
              "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ",
              "PARAM_SET", "REQUEST_DATA_STREAM", "FILE_TRANSFER_PROTOCOL"}
 """Messages with target_system/target_component: ignored unless addressed to this vehicle (or broadcast)."""
+
+LINK_WATCH = "mavlink"
+"""The vehicle's ground-link watch of MAVLink (``[failsafe] mavlink_link_timeout_s``): fed by ground-station
+HEARTBEATs, as PX4's ``COM_DL_LOSS_T`` is."""
 
 _MISSION_PROTOCOL = frozenset({"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST",
                                "MISSION_REQUEST_INT", "MISSION_REQUEST_LIST", "MISSION_ACK", "MISSION_CLEAR_ALL"})
@@ -71,6 +76,12 @@ class VehicleLink:
             lambda: self.executor.current, self.telemetry.statustext,
             self._home_item if flavour.mission_home_slot else None)
         self.params = make_param_table(flavour)
+        self.failure_injection = FailureInjection()
+        """MAV_CMD_INJECT_FAILURE's switch (``SYS_FAILURE_EN``), see :mod:`~protocol.mavlink.failure_injection`."""
+        self.params.add(self.failure_injection.param())
+        failsafe = vehicle.failsafe_params
+        if failsafe.mavlink_link_timeout_s > 0:
+            vehicle.watch_ground_link(LINK_WATCH, failsafe.mavlink_link_timeout_s, failsafe.mavlink_link_action)
         self.dedup = cmds.CommandDeduplicator()
         self.peers = PeerTable(self._forget_peer)
         self.commands = dict(COMMAND_HANDLERS)
@@ -79,6 +90,8 @@ class VehicleLink:
         self._next_expiry = now + 1.0
         self.received = 0
         self.ignored = 0
+        self.dropped = 0
+        """Messages in and out lost to an injected ground-link failure (``vehicle.link_down``)."""
 
     @property
     def mode(self) -> Mode:
@@ -104,13 +117,28 @@ class VehicleLink:
         self._out.append((peer, self.telemetry.statustext(severity, text)))
 
     def take_output(self) -> list[tuple[object, object]]:
-        """What to send since the last call: ``(peer, message)``, peer None for every peer."""
+        """What to send since the last call: ``(peer, message)``, peer None for every peer.
+
+        Nothing while an injected ground-link failure is in force: what would have gone is dropped.
+        """
         out, self._out = self._out, []
+        if out and self.vehicle.link_down:
+            self.dropped += len(out)
+            return []
         return out
 
     # -- input -----------------------------------------------------------------------------
     def receive(self, peer, msg, now: float) -> None:
-        """Handle one valid message from ``peer`` (never raises for anything the peer sent)."""
+        """Handle one valid message from ``peer`` (never raises for anything the peer sent).
+
+        A ground station's HEARTBEAT feeds the vehicle's link watch; while an injected ground-link
+        failure is in force the message never arrived.
+        """
+        if self.vehicle.link_down:
+            self.dropped += 1
+            return
+        if msg.get_type() == "HEARTBEAT" and msg.type == mav.MAV_TYPE_GCS:
+            self.vehicle.ground_link_heard(LINK_WATCH)
         state = self.peers.heard(peer, now)
         self.received += 1
         kind = msg.get_type()
@@ -265,7 +293,8 @@ class VehicleLink:
 
     # -- the step ---------------------------------------------------------------------------
     def before_step(self, now: float) -> None:
-        """Apply what is due before the vehicle steps: the mission feed."""
+        """Apply what is due before the vehicle steps: failures accepted since the last step, the mission feed."""
+        self.failure_injection.apply_pending(self.vehicle)
         try:
             self.flight.before_step()
         except DspError as exc:
