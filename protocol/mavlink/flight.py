@@ -23,13 +23,15 @@ import logging
 import math
 
 from sitl.core.errors import DspError, describe
-from sitl.core.events import ArmingChanged, ErrorInjected, Event, PhaseChanged, WaypointReached
+from sitl.core.events import ArmingChanged, ErrorInjected, Event, FailsafeEngaged, PhaseChanged, WaypointReached
+from sitl.core.failsafe import FailsafeAction
 from sitl.core.vehicle import FlightPhase, Vehicle, Waypoint
 
 from .commands import ACCEPTED, DENIED, TEMPORARILY_REJECTED, Refused
 from .dialect import mavlink as mav
 from .executor import MissionExecutor
 from .flavour import Flavour, Mode
+from .health import event_text
 from .mission_items import ARRIVED_MM, Notice, Text
 from .modes import MODE_REQUEST, Action, ModeMachine, Request
 
@@ -293,3 +295,23 @@ class Flight:
                 self._text(mav.MAV_SEVERITY_INFO, "Armed" if e.armed else "Disarmed")
             elif isinstance(e, ErrorInjected):
                 self._text(mav.MAV_SEVERITY_ERROR, f"DSP error {e.code} (detail {e.detail}): {describe(e.code)}")
+            else:
+                if isinstance(e, FailsafeEngaged):
+                    self._follow_failsafe(FailsafeAction(e.action))
+                notice = event_text(e)
+                if notice is not None:
+                    self.notices.append(notice)
+
+    def _follow_failsafe(self, action: FailsafeAction) -> None:
+        """The vehicle engaged a failsafe stage by itself: the mode reported follows it, as PX4's does
+        (hold; land; return, which stays the mode through its landing). The mission stops feeding."""
+        if action is FailsafeAction.HOVER:
+            if self.machine.mode is Mode.MISSION:
+                self.executor.pause()
+            self._set_mode(Mode.HOLD)
+        elif action is FailsafeAction.RETURNING:
+            self._leave_mission()
+            self._set_mode(Mode.RTL)
+        elif action is FailsafeAction.LANDING and self.machine.mode is not Mode.RTL:
+            self._leave_mission()
+            self._set_mode(Mode.LAND)

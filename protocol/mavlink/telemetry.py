@@ -14,7 +14,9 @@ such: the battery (a full 4S pack: 16.8 V, 100 %) and the GNSS quality
 (3D fix, 12 satellites, HDOP 0.8). The SYS_STATUS health bits report every
 sensor present, enabled and healthy and the pre-arm check passed, which is
 what a ground station (MAVSDK's ``health_all_ok``/``is_armable``, QGC's
-"Ready to fly") needs to accept the vehicle.
+"Ready to fly") needs to accept the vehicle -- until something fails: what
+has failed, HEARTBEAT's system status, the GPS fix and WIND_COV come from
+:mod:`~protocol.mavlink.health`.
 """
 
 from __future__ import annotations
@@ -26,17 +28,12 @@ from sitl.core.vehicle import DspState, FlightPhase, Vehicle
 
 from .dialect import mavlink as mav
 from .flavour import Flavour, Mode
+from .health import PRESENT, gps_fix, sensor_health, system_status, wind_cov
 
 __all__ = ["Snapshot", "TelemetryBuilder", "BUILDERS", "SENSORS", "LANDED_STATE", "CAPABILITIES"]
 
-SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-           | mav.MAV_SYS_STATUS_SENSOR_3D_MAG | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-           | mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-           | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-           | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-           | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav.MAV_SYS_STATUS_AHRS | mav.MAV_SYS_STATUS_SENSOR_BATTERY
-           | mav.MAV_SYS_STATUS_PREARM_CHECK)
-"""SYS_STATUS bits: present, enabled and healthy."""
+SENSORS = PRESENT
+"""SYS_STATUS bits: present and enabled (healthy unless something failed, :func:`~protocol.mavlink.health.sensor_health`)."""
 
 LANDED_STATE = {
     FlightPhase.LANDED: mav.MAV_LANDED_STATE_ON_GROUND,
@@ -121,12 +118,8 @@ class TelemetryBuilder:
     def heartbeat(self, mode: Mode):
         v = self.vehicle
         base, custom = self.flavour.encode_mode(mode, v.armed)
-        if v.armed or v.phase is not FlightPhase.LANDED:
-            status = mav.MAV_STATE_ACTIVE
-        else:
-            status = mav.MAV_STATE_STANDBY
         return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_HELICOPTER, self.flavour.autopilot, base, custom,
-                                             status, 3)
+                                             system_status(v), 3)
 
     def autopilot_version(self):
         f = self.flavour
@@ -138,11 +131,15 @@ class TelemetryBuilder:
 
     # -- streamed state ---------------------------------------------------------------------
     def sys_status(self, snap: Snapshot):
-        return mav.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, 0, BATTERY_MV, -1, 100,
+        return mav.MAVLink_sys_status_message(SENSORS, SENSORS, sensor_health(self.vehicle), 0, BATTERY_MV, -1, 100,
                                               0, 0, 0, 0, 0, 0)
 
     def extended_sys_state(self, snap: Snapshot):
         return mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_UNDEFINED, LANDED_STATE[snap.phase])
+
+    def wind_cov(self, snap: Snapshot):
+        """WIND_COV: the wind the vehicle estimates (see :func:`~protocol.mavlink.health.wind_cov`)."""
+        return wind_cov(self.vehicle, snap.time_ms * 1000, snap.alt_amsl_mm * 1e-3)
 
     def global_position_int(self, snap: Snapshot):
         hdg = _clamp(snap.heading_deg * 100.0, 0, 35999)
@@ -160,11 +157,17 @@ class TelemetryBuilder:
                                             snap.pitchspeed, snap.yawspeed)
 
     def gps_raw_int(self, snap: Snapshot):
+        """The receiver: its fix with the GPS failure in force; without a fix, no position (zeros) nor velocity."""
+        fix = gps_fix(self.vehicle)
+        if not fix.has_fix:
+            return mav.MAVLink_gps_raw_int_message(snap.time_ms * 1000, fix.fix_type, 0, 0, 0, fix.eph_cm, fix.epv_cm,
+                                                   0xFFFF, 0xFFFF, fix.satellites, 0, 0, 0, 0, 0, 0)
         speed = snap.groundspeed
         cog = _clamp(math.degrees(math.atan2(snap.ve, snap.vn)) % 360.0 * 100, 0, 35999) if speed > 0.2 else 0xFFFF
         return mav.MAVLink_gps_raw_int_message(
-            snap.time_ms * 1000, mav.GPS_FIX_TYPE_3D_FIX, snap.lat_e7, snap.lon_e7, snap.alt_amsl_mm,
-            80, 120, _clamp(speed * 100, 0, 65534), cog, 12, snap.alt_amsl_mm, 500, 800, 200, 0, 0)
+            snap.time_ms * 1000, fix.fix_type, snap.lat_e7, snap.lon_e7, snap.alt_amsl_mm,
+            fix.eph_cm, fix.epv_cm, _clamp(speed * 100, 0, 65534), cog, fix.satellites, snap.alt_amsl_mm,
+            fix.h_acc_mm, fix.v_acc_mm, 200, 0, 0)
 
     def vfr_hud(self, snap: Snapshot):
         return mav.MAVLink_vfr_hud_message(snap.groundspeed, snap.groundspeed, _clamp(snap.heading_deg, 0, 359),
@@ -211,6 +214,7 @@ class TelemetryBuilder:
 BUILDERS = {
     mav.MAVLINK_MSG_ID_SYS_STATUS: TelemetryBuilder.sys_status,
     mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: TelemetryBuilder.extended_sys_state,
+    mav.MAVLINK_MSG_ID_WIND_COV: TelemetryBuilder.wind_cov,
     mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: TelemetryBuilder.global_position_int,
     mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: TelemetryBuilder.local_position_ned,
     mav.MAVLINK_MSG_ID_ATTITUDE: TelemetryBuilder.attitude,
