@@ -38,6 +38,7 @@ from .commands import FAILED, Refused
 from .dialect import MAV_COMP_ID_AUTOPILOT1, MAVLINK_MSG_ID_PROTOCOL_VERSION, ProtocolVersion
 from .dialect import mavlink as mav
 from .flavour import Flavour, Mode
+from .failure_injection import FailureInjection
 from .flight import Flight
 from .mission import MissionItem, MissionService
 from .message_handlers import MESSAGE_HANDLERS, refuse
@@ -47,7 +48,7 @@ from .peers import PeerState, PeerTable
 from .state_store import StateError, StoredState
 from .telemetry import TelemetryBuilder
 
-__all__ = ["VehicleLink"]
+__all__ = ["VehicleLink", "LINK_WATCH"]
 
 log = logging.getLogger("sitl.mavlink")
 
@@ -56,6 +57,10 @@ _TARGETED = {"COMMAND_LONG", "COMMAND_INT", "MISSION_COUNT", "MISSION_ITEM", "MI
              "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ",
              "PARAM_SET", "REQUEST_DATA_STREAM", "FILE_TRANSFER_PROTOCOL", "SETUP_SIGNING"}
 """Messages with target_system/target_component: ignored unless addressed to this vehicle (or broadcast)."""
+
+LINK_WATCH = "mavlink"
+"""The vehicle's ground-link watch of MAVLink (``[failsafe] mavlink_link_timeout_s``): fed by ground-station
+HEARTBEATs, as PX4's ``COM_DL_LOSS_T`` is."""
 
 
 class VehicleLink:
@@ -82,6 +87,12 @@ class VehicleLink:
             lambda: self.executor.current, Text,
             self._home_item if flavour.mission_home_slot else None)
         self.params = make_param_table(flavour, self.flight.settings)
+        self.failure_injection = FailureInjection()
+        """MAV_CMD_INJECT_FAILURE's switch (``SYS_FAILURE_EN``), see :mod:`~protocol.mavlink.failure_injection`."""
+        self.params.add(self.failure_injection.param())
+        failsafe = vehicle.failsafe_params
+        if failsafe.mavlink_link_timeout_s > 0:
+            vehicle.watch_ground_link(LINK_WATCH, failsafe.mavlink_link_timeout_s, failsafe.mavlink_link_action)
         self.dedup = cmds.CommandDeduplicator()
         self.peers = PeerTable(self._forget_peer, self.missions.busy)
         self.commands = dict(COMMAND_HANDLERS)
@@ -100,6 +111,8 @@ class VehicleLink:
         self.errors = 0
         """Messages whose handling failed inside the vehicle (a bug: logged, counted, the peer unanswered)."""
         self._failed_builds: set[int] = set()
+        self.dropped = 0
+        """Messages in and out lost to an injected ground-link failure (``vehicle.link_down``)."""
 
     @property
     def mode(self) -> Mode:
@@ -137,13 +150,28 @@ class VehicleLink:
                 self.send(out_peer, msg)
 
     def take_output(self) -> list[tuple[object, object]]:
-        """What to send since the last call: ``(peer, message)``, peer None for every peer."""
+        """What to send since the last call: ``(peer, message)``, peer None for every peer.
+
+        Nothing while an injected ground-link failure is in force: what would have gone is dropped.
+        """
         out, self._out = self._out, []
+        if out and self.vehicle.link_down:
+            self.dropped += len(out)
+            return []
         return out
 
     # -- input -----------------------------------------------------------------------------
     def receive(self, peer, msg, now: float) -> None:
-        """Handle one valid message from ``peer`` (never raises for anything the peer sent)."""
+        """Handle one valid message from ``peer`` (never raises for anything the peer sent).
+
+        A ground station's HEARTBEAT feeds the vehicle's link watch; while an injected ground-link
+        failure is in force the message never arrived.
+        """
+        if self.vehicle.link_down:
+            self.dropped += 1
+            return
+        if msg.get_type() == "HEARTBEAT" and msg.type == mav.MAV_TYPE_GCS:
+            self.vehicle.ground_link_heard(LINK_WATCH)
         kind = msg.get_type()
         frame = getattr(msg, "_msgbuf", None)
         state = self.peers.heard(peer, now, heartbeat=kind == "HEARTBEAT",
@@ -256,7 +284,8 @@ class VehicleLink:
 
     # -- the step ---------------------------------------------------------------------------
     def before_step(self, now: float) -> None:
-        """Apply what is due before the vehicle steps: the mission feed."""
+        """Apply what is due before the vehicle steps: failures accepted since the last step, the mission feed."""
+        self.failure_injection.apply_pending(self.vehicle)
         try:
             self.flight.before_step()
         except DspError as exc:
