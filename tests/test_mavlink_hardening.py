@@ -239,7 +239,7 @@ def test_only_allowed_ground_stations_command_and_force_disarm():
     assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == mav.MAV_RESULT_DENIED
     assert h.vehicle.phase is FlightPhase.FLYING
     h.send(mav.MAVLink_param_set_message(1, 1, b"HERO_CLIMB", 0.9, mav.MAV_PARAM_TYPE_REAL32))
-    assert h.take("PARAM_ERROR") and h.vehicle.guidance.climb_rate_mm_s != 900
+    assert h.take("PARAM_ERROR") and h.vehicle.envelope.climb_rate_mm_s != 900
     h.peer = allowed
     assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0) == mav.MAV_RESULT_DENIED  # no magic: refused
     assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == A and not h.vehicle.armed

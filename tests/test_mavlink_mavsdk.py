@@ -125,12 +125,13 @@ def test_mavsdk_sees_a_clean_rejection_for_an_out_of_range_parameter(sdk):
         drone = sdk.first_autopilot(15.0)
         assert drone is not None
         param = Param(drone)
+        before = sim.probe(lambda v: v.envelope.climb_rate_mm_s)
         with pytest.raises(ParamError) as refused:
             param.set_param_float("HERO_CLIMB", 1e6)
         assert "VALUE_OUT_OF_RANGE" in str(refused.value), str(refused.value)  # not TIMEOUT: PARAM_ERROR reached it
-        assert sim.probe(lambda v: v.guidance.climb_rate_mm_s) == pytest.approx(600.0)
+        assert sim.probe(lambda v: v.envelope.climb_rate_mm_s) == pytest.approx(before)
         param.set_param_float("HERO_CLIMB", 0.9)
-        assert sim.probe(lambda v: v.guidance.climb_rate_mm_s) == pytest.approx(900.0)
+        assert sim.probe(lambda v: v.envelope.climb_rate_mm_s) == pytest.approx(900.0)
 
 
 def test_mavsdk_finds_its_mission_and_parameters_after_a_restart_with_state(tmp_path):

@@ -12,6 +12,7 @@ from protocol.mavlink.dialect import mavlink as mav
 from protocol.mavlink.flavour import FLAVOURS
 from protocol.mavlink.params import make_param_table
 from sitl.core import tuning
+from sitl.core.faults import Failure, FailureType, FailureUnit
 from sitl.core.vehicle import FlightPhase
 
 A = mav.MAV_RESULT_ACCEPTED
@@ -95,7 +96,8 @@ def test_long_statustext_is_chunked_per_the_spec():
 
 def test_a_takeoff_that_cannot_complete_is_reported_and_held():
     h = Harness()
-    tuning.set_tuning(h.vehicle, "servo_alpha", 1e-9)  # outside the parameter's range: only the Python API allows it
+    # the collective servo stuck where the vehicle rests: no lift, so no take-off can complete
+    h.vehicle.inject_failure(Failure(FailureUnit.SERVO, FailureType.STUCK, instance=1))
     assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == A
     assert h.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == A
     h.run_until(lambda: any("Takeoff failed" in t.text for t in h.inbox if t.get_type() == "STATUSTEXT"), 10_000)

@@ -53,7 +53,7 @@ class FailureInjection:
 
     def param(self) -> ParamDef:
         """``SYS_FAILURE_EN`` for the link's parameter table."""
-        return ParamDef(ENABLE_PARAM, INT32, lambda v: float(self.enabled), self._set_enabled)
+        return ParamDef(ENABLE_PARAM, INT32, lambda v: float(self.enabled), self._set_enabled, 0, 1, "0 or 1")
 
     def _set_enabled(self, vehicle: "Vehicle", value: float) -> None:
         if value not in (0.0, 1.0):
