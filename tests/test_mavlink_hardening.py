@@ -280,9 +280,9 @@ def test_rtl_climbs_to_the_return_altitude_first(flavour, name, scale):
     assert h.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH) == A
     track = []
     h.run_until(lambda: track.append(h.vehicle.position_mm) or h.vehicle.phase is FlightPhase.LANDED, 20_000)
-    top = max(range(len(track)), key=lambda i: track[i][2])
-    assert track[top][2] == pytest.approx(8000, abs=400)
-    assert track[top][0] > 10_000  # it climbed before flying home ...
+    assert max(p[2] for p in track) == pytest.approx(8000, abs=400)
+    up = next(i for i, p in enumerate(track) if p[2] >= 7600)  # the return altitude reached (less the box)
+    assert track[up][0] > 10_000  # it climbed before flying home ...
     assert abs(track[-1][0]) < 1000 and abs(track[-1][1]) < 1000  # ... and landed there
 
 

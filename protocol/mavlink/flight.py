@@ -165,8 +165,15 @@ class Flight:
         cruise = max(z, self.settings.return_alt_mm, 0.0)
         cruise = min(cruise, v.config.max_altitude_m * 1e3)
         if cruise - z > v.guidance.tolerance_z_mm:
+            # the climb is a stage of its own (as PX4's and ArduPilot's RTL): home is queued only once
+            # the return altitude is reached, so no planner may fly the two legs as one
             v.push_waypoint(Waypoint(x, y, cruise, None, tag=FlightTag.RTL_CLIMB))
-        v.push_waypoint(Waypoint(0.0, 0.0, cruise, None, tag=FlightTag.RTL))
+        else:
+            self._fly_home(cruise)
+
+    def _fly_home(self, cruise_mm: float) -> None:
+        """RTL's second stage: home at the return altitude, then land (on HOME_REACHED)."""
+        self.vehicle.push_waypoint(Waypoint(0.0, 0.0, cruise_mm, None, tag=FlightTag.RTL))
 
     def _watch_takeoff(self) -> None:
         """A take-off not complete by its deadline is reported and held: never an ACCEPTED take-off left hanging."""
@@ -325,8 +332,12 @@ class Flight:
                 elif e.new == FlightPhase.LANDING:
                     self._text(mav.MAV_SEVERITY_INFO, "Landing")
             elif isinstance(e, WaypointReached):
-                if e.waypoint.tag is FlightTag.RTL and self.vehicle.phase is FlightPhase.FLYING:
+                if self.vehicle.phase is not FlightPhase.FLYING:
+                    continue
+                if e.waypoint.tag is FlightTag.RTL:
                     self._react(Request.HOME_REACHED)
+                elif e.waypoint.tag is FlightTag.RTL_CLIMB:
+                    self._fly_home(e.waypoint.z_mm)
             elif isinstance(e, ArmingChanged):
                 self._text(mav.MAV_SEVERITY_INFO, "Armed" if e.armed else "Disarmed")
             elif isinstance(e, ErrorInjected):
