@@ -47,7 +47,7 @@ __all__ = ["TwoPhaseGuidance", "IDLE", "HOLD", "VERTICAL", "GOTO", "Vertex"]
 
 IDLE, HOLD, VERTICAL, GOTO = "idle", "hold", "vertical", "goto"
 
-STOP_TAU_S = 0.3
+STOP_TAU_S = 0.15
 """The last part of every stop is an exponential approach with this time constant."""
 BRAKE_FRACTION = 0.6
 """Braking curves are planned at this fraction of the envelope's acceleration: the rest absorbs the jerk limit."""
