@@ -235,3 +235,22 @@ def test_a_servo_lag_refused_in_flight_changes_nothing():
     assert get_tuning(vehicle, "servo_alpha") == Config().model.servo_alpha
     assert set_tuning(vehicle, "cruise_speed_mm_s", 5000.0) == 5000.0
     assert get_tuning(vehicle, "speed_cap_mm_s") == 5000.0 and vehicle.airframe.guidance.envelope.cruise_speed_mm_s == 5000.0
+
+
+def test_the_fly_figures_are_in_the_recording(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "data"))
+    from sitl.runtime.recording.reader import read_recording
+
+    rrd = tmp_path / "line.rrd"
+    out = subprocess.run([sys.executable, "-m", "tools.cli", "fly", "--pattern", "line", "--size", "10",
+                          "--speed", "20", "--record", str(rrd), "--json"], capture_output=True, text=True,
+                         timeout=180)
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    [(_, _, _, text)] = read_recording(rrd).events("fly")
+    recorded = json.loads(text.removeprefix("fly: "))
+    for key in ("max_tracking_error_m", "cruise_speed_m_s", "input_total_variation", "takeoff_max_error_m"):
+        assert recorded[key] == report[key]
+    clamps = [line for _, _, _, line in read_recording(rrd).events("vehicle") if "SpeedClamped" in line]
+    assert clamps and "requested_mm_s=20000" in clamps[0]
