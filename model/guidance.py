@@ -460,11 +460,12 @@ class TwoPhaseGuidance:
         stop_here = len(pieces) == 1 or pieces[1].stop_before
         ahead = rem if stop_here else _stopping_distance(pieces[1].ve, brake) + rem
         lead = _ramp_lead(self._v, self._a, brake, env.jerk_mm_s3)
-        v_end = _speed_command(ahead - lead if ahead > lead else 0.0, v_cmd, brake)
-        if v_end == 0.0 and ahead > 0.0:  # crawl the last of it (the lead is only an estimate)
-            v_end = _speed_command(ahead, v_cmd, brake) * 0.5
-        if v_end < v_cmd:
-            v_cmd = v_end
+        if ahead - lead < _stopping_distance(v_cmd, brake):  # else the braking curve is above v_cmd
+            v_end = _speed_command(ahead - lead if ahead > lead else 0.0, v_cmd, brake)
+            if v_end == 0.0 and ahead > 0.0:  # crawl the last of it (the lead is only an estimate)
+                v_end = _speed_command(ahead, v_cmd, brake) * 0.5
+            if v_end < v_cmd:
+                v_cmd = v_end
         if (self.rx - x) ** 2 + (self.ry - y) ** 2 > self.params.max_lead_mm ** 2:
             v_cmd = 0.0
         v, a = _track(self._v, self._a, v_cmd, env.accel_mm_s2, env.jerk_mm_s3, T)
@@ -520,17 +521,19 @@ class TwoPhaseGuidance:
             ax = ay = 0.0
         # altitude and yaw references
         zx = self._z
-        z_err = zx.goal - zx.p
-        zx.step(z_err, env.climb_rate_mm_s, env.descent_rate_mm_s, env.vertical_accel_mm_s2, env.jerk_mm_s3, T,
-                abs(zx.p - z) > Z_LEAD_MM and (zx.p - z) * z_err > 0)
+        if zx.goal != zx.p or zx.v or zx.a:  # (an axis at rest on its goal stays there)
+            z_err = zx.goal - zx.p
+            zx.step(z_err, env.climb_rate_mm_s, env.descent_rate_mm_s, env.vertical_accel_mm_s2,
+                    env.jerk_mm_s3, T, abs(zx.p - z) > Z_LEAD_MM and (zx.p - z) * z_err > 0)
         yx = self._yaw
-        y_err = math.remainder(yx.goal - yx.p, W360)
-        lead = math.remainder(yx.p - yaw, W360)
-        yx.step(y_err, env.yaw_rate_steps_s, env.yaw_rate_steps_s, env.yaw_accel_steps_s2,
-                env.yaw_accel_steps_s2 / JERK_RISE_S, T, abs(lead) > YAW_LEAD_STEPS and lead * y_err > 0)
-        if yx.p > W360 / 2 or yx.p <= -W360 / 2:
-            yx.p = math.remainder(yx.p, W360)
-            yx.goal = yx.p + math.remainder(yx.goal - yx.p, W360)
+        if yx.goal != yx.p or yx.v or yx.a:
+            y_err = math.remainder(yx.goal - yx.p, W360)
+            lead = math.remainder(yx.p - yaw, W360)
+            yx.step(y_err, env.yaw_rate_steps_s, env.yaw_rate_steps_s, env.yaw_accel_steps_s2,
+                    env.yaw_accel_steps_s2 / JERK_RISE_S, T, abs(lead) > YAW_LEAD_STEPS and lead * y_err > 0)
+            if yx.p > W360 / 2 or yx.p <= -W360 / 2:
+                yx.p = math.remainder(yx.p, W360)
+                yx.goal = yx.p + math.remainder(yx.goal - yx.p, W360)
         # feedforward: the acceleration, smoothed (a path of lines and arcs steps its curvature),
         # then the attitude and the cyclic it needs
         w = self._ff_weight
