@@ -164,11 +164,11 @@ class _Piece:
     """A line or an arc of the horizontal path, with its speed limits (mm, mm/s)."""
 
     __slots__ = ("length", "x0", "y0", "ux", "uy", "cx", "cy", "radius", "ang0", "turn", "vlim",
-                 "stop_before", "ve", "seg_len", "vid", "z_goal", "heading")
+                 "stop_before", "ve", "vid", "z_goal", "heading")
 
-    def __init__(self, x0, y0, ux, uy, length, seg_len, vid, z_goal, heading, stop_before) -> None:
+    def __init__(self, x0, y0, ux, uy, length, vid, z_goal, heading, stop_before) -> None:
         self.x0, self.y0, self.ux, self.uy, self.length = x0, y0, ux, uy, length
-        self.seg_len, self.vid, self.z_goal, self.heading = seg_len, vid, z_goal, heading
+        self.vid, self.z_goal, self.heading = vid, z_goal, heading
         self.stop_before = stop_before
         self.radius = 0.0
         self.cx = self.cy = self.ang0 = 0.0
@@ -260,7 +260,7 @@ class TwoPhaseGuidance:
             ux, uy = self.rvx / speed, self.rvy / speed
             d = _stopping_distance(speed, BRAKE_FRACTION * self.envelope.accel_mm_s2)
             vid = self._new_vid()
-            piece = _Piece(self.rx, self.ry, ux, uy, d, d, vid, self._z.goal, None, False)
+            piece = _Piece(self.rx, self.ry, ux, uy, d, vid, self._z.goal, None, False)
             self._pieces.append(piece)
             self._plan.append((vid, (self.rx + ux * d, self.ry + uy * d, self._z.goal, None)))
             self._replan()
@@ -367,7 +367,8 @@ class TwoPhaseGuidance:
         self._plan.append((vid, w))
         heading = w[3]
         if seg < 1e-9:  # a waypoint straight above or below: a leg of no length
-            piece = _Piece(x0, y0, tx or 1.0, ty, 0.0, 0.0, vid, w[2], heading, True)
+            ux, uy = (tx, ty) if (tx or ty) else (1.0, 0.0)  # a direction for a leg that does not move
+            piece = _Piece(x0, y0, ux, uy, 0.0, vid, w[2], heading, True)
             piece.vlim = 0.0
             self._pieces.append(piece)
             self._replan()
@@ -404,13 +405,13 @@ class TwoPhaseGuidance:
             ax, ay = last.point(last.length)[:2]
             # the centre is on the inside of the turn, a radius from the tangent point
             cx, cy = ax - turn * ty * radius, ay + turn * tx * radius
-            arc = _Piece(ax, ay, tx, ty, radius * theta, 0.0, vid, w[2], heading, False)
+            arc = _Piece(ax, ay, tx, ty, radius * theta, vid, w[2], heading, False)
             arc.radius, arc.cx, arc.cy, arc.turn = radius, cx, cy, turn
             arc.ang0 = math.atan2(ay - cy, ax - cx)
             arc.vlim = math.sqrt(env.lateral_accel_mm_s2 * radius)
             self._pieces.append(arc)
             start_x, start_y, length = x0 + ux * tangent, y0 + uy * tangent, seg - tangent
-        line = _Piece(start_x, start_y, ux, uy, length, seg, vid, w[2], heading, stop_before)
+        line = _Piece(start_x, start_y, ux, uy, length, vid, w[2], heading, stop_before)
         line.vlim = math.inf
         self._pieces.append(line)
         self._replan()

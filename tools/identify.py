@@ -413,6 +413,8 @@ def estimate_lag(logs, period_s: float, min_height_mm: float) -> Estimate:
     no cyclic excitation, or a profile too flat to give it within
     LAG_MAX_REL_SE.
     """
+    from scipy.optimize import minimize_scalar
+
     from sitl.runtime.participant import UserError
 
     slowest = float(LAG_GRID[0])
@@ -423,20 +425,9 @@ def estimate_lag(logs, period_s: float, min_height_mm: float) -> Estimate:
     values = [_lag_objective(segs, float(a)) for a in LAG_GRID]
     k = int(np.argmin(values))
     lo, hi = float(LAG_GRID[max(0, k - 1)]), float(LAG_GRID[min(len(LAG_GRID) - 1, k + 1)])
-    golden = (math.sqrt(5) - 1) / 2
-    a, b = lo, hi
-    c, d = b - golden * (b - a), a + golden * (b - a)
-    fc, fd = _lag_objective(segs, c), _lag_objective(segs, d)
-    for _ in range(20):
-        if fc < fd:
-            b, d, fd = d, c, fc
-            c = b - golden * (b - a)
-            fc = _lag_objective(segs, c)
-        else:
-            a, c, fc = c, d, fd
-            d = a + golden * (b - a)
-            fd = _lag_objective(segs, d)
-    alpha = min(1.0, 0.5 * (a + b))
+    best = minimize_scalar(lambda a: _lag_objective(segs, a), bounds=(lo, hi), method="bounded",
+                           options={"xatol": 1e-10})
+    alpha = min(1.0, float(best.x))
     h = max(1e-4, 1e-3 * alpha)
     f0 = _lag_objective(segs, alpha)
     fm = _lag_objective(segs, alpha - h)
