@@ -17,6 +17,7 @@ Units: mm, mm/s, steps, steps/s, rpm, servo units, s.
 
 from __future__ import annotations
 
+from model.helicopter import ActuatorFaults
 from model.params import EnvelopeParams, GuidanceParams
 
 __all__ = ["Airframe"]
@@ -27,7 +28,12 @@ class Airframe:
 
     Orders: :meth:`idle`, :meth:`hold`, :meth:`vertical`, :meth:`goto`;
     ``speed_mm_s`` is the horizontal speed in force (read every step).
-    Readings: :meth:`outputs` (13 values, OUTPUT_NAMES order), :meth:`inputs`
+    Environment: :meth:`set_wind` (the air at the vehicle for the next step)
+    and :meth:`set_faults` (failed actuators and sensors); a model without air
+    or without those parts ignores them.
+    Readings: :meth:`outputs` (13 values, OUTPUT_NAMES order: the truth),
+    :meth:`estimated_outputs` (the same 13 as the on-board estimator believes
+    them: what the vehicle reports and flies on), :meth:`inputs`
     (the 5 servo inputs applied last), :meth:`reference` (x^h, 11 values),
     ``arrived`` (target of goto/vertical inside the tolerance box),
     ``on_ground`` and ``saturated`` (some input clamped at the last step).
@@ -39,6 +45,8 @@ class Airframe:
     arrived: bool
     on_ground: bool
     saturated: bool
+    touchdown_mm_s: float = 0.0
+    """Vertical speed (mm/s, <= 0) with which the last step reached the ground; 0 if it did not."""
 
     def step(self) -> None: ...
     def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None,
@@ -56,7 +64,16 @@ class Airframe:
     def goto(self, x_mm: float, y_mm: float, z_mm: float, heading_steps: float | None,
              acceptance_mm: float | None = None,
              ahead: tuple[tuple[float, float, float, float | None], ...] = ()) -> None: ...
+    def set_wind(self, wx_mm_s: float, wy_mm_s: float, wz_mm_s: float) -> None:
+        """The air velocity at the vehicle (model frame, mm/s) for the next step."""
+    def set_faults(self, actuators: ActuatorFaults, sensors) -> None:
+        """Fly with these failed actuators and sensors (``model.sensors.SensorFaults``) from now on."""
     def outputs(self) -> tuple[float, ...]: ...
+    def estimated_outputs(self) -> tuple[float, ...]:
+        return self.outputs()
+    def estimated_wind_mm_s(self) -> tuple[float, float, float] | None:
+        """The air velocity (model frame, mm/s) the autopilot infers; None if it infers none."""
+        return None
     def inputs(self) -> tuple[float, ...]: ...
     def reference(self) -> tuple[float, ...]: ...
     @property

@@ -63,13 +63,14 @@ from .messages import (
     StateTxOn,
     StateTxOnAck,
     Status,
+    Health,
     Velocity,
     WritePort16,
     WritePort16Ack,
     WritePort32,
     WritePort32Ack,
 )
-from .receiver import NEED_DATA, Direction, Event, FrameError, NeedData, Receiver
+from .receiver import INTER_BYTE_TIMEOUT_S, NEED_DATA, Direction, Event, FrameError, NeedData, Receiver
 
 __all__ = [
     # framing
@@ -82,8 +83,8 @@ __all__ = [
     # DSP -> PC
     "Ack", "WritePort16Ack", "WritePort32Ack", "ReadPortAck", "StateTxOnAck", "StateTxOffAck", "HoverAck",
     "ResumeAck", "ClearWaypointsAck", "PingAck", "ACK_CLASSES", "FlowControl", "ErrorReport",
-    "Position", "Velocity", "Attitude", "AngularRates", "Rotor", "Servos", "Status", "STATE_GROUP_CLASSES",
+    "Position", "Velocity", "Attitude", "AngularRates", "Rotor", "Servos", "Status", "Health", "STATE_GROUP_CLASSES",
     "StateReport", "DspMessage", "Message",
     # codec
-    "encode", "Direction", "Receiver", "FrameError", "NEED_DATA", "NeedData", "Event",
+    "encode", "Direction", "Receiver", "FrameError", "NEED_DATA", "NeedData", "Event", "INTER_BYTE_TIMEOUT_S",
 ]

@@ -14,12 +14,10 @@ import numpy as np
 from sitl.runtime.recording import layout as L
 
 __all__ = ["time_indexes", "send_scalars", "send_poses", "send_trail", "send_text", "send_waypoints",
-           "send_targets", "TRAIL_STEPS"]
+           "send_targets", "send_helicopter_scale", "TRAIL_STEPS"]
 
 TRAIL_STEPS = 10
 """Rows per trail strip: the trail grows in strips of this many control periods (0.5 s at 50 ms)."""
-
-TRAIL_COLOR = (40, 140, 255)
 
 
 def time_indexes(time_ns: np.ndarray, steps: np.ndarray) -> list:
@@ -84,20 +82,15 @@ def send_trail(rec, time_ns: np.ndarray, steps: np.ndarray, position_m: np.ndarr
         flat[0] = previous
     lengths = (ends - starts + 1) + joint
     offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
-    strips = pa.ListArray.from_arrays(pa.array(offsets), pa.FixedSizeListArray.from_arrays(pa.array(flat.ravel()), 3))
-    column = rr.ComponentColumn(rr.LineStrips3D.descriptor_strips(), _Batch(strips))
+    # built in one go with the SDK's own arrow type for the component (nullability included: the
+    # viewer ignores a column whose physical type is not exactly the SDK's)
+    strip_type = rr.components.LineStrip3DBatch._ARROW_DATATYPE
+    strips = pa.ListArray.from_arrays(
+        pa.array(offsets), pa.FixedSizeListArray.from_arrays(pa.array(flat.ravel()), type=strip_type.value_type),
+        type=strip_type)
+    column = rr.ComponentColumn(rr.LineStrips3D.descriptor_strips(), rr.components.LineStrip3DBatch(strips, strict=True))
     rec.send_columns(L.TRAIL, indexes=time_indexes(time_ns[ends], steps[ends]), columns=[column])
     return pts[-1].copy()
-
-
-class _Batch:
-    """An arrow array as a component batch (what ``ComponentColumn`` takes)."""
-
-    def __init__(self, array) -> None:
-        self._array = array
-
-    def as_arrow_array(self):
-        return self._array
 
 
 def send_text(rec, path: str, time_ns: Sequence[int], steps: Sequence[int], texts: Sequence[str],
@@ -118,10 +111,8 @@ def send_waypoints(rec, time_ns: Sequence[int], steps: Sequence[int], positions_
     import rerun as rr
 
     pts = np.asarray(positions_m, dtype=np.float32).reshape(-1, 3)
-    n = len(pts)
-    cols = rr.Points3D.columns(positions=pts, labels=list(labels),
-                               colors=np.tile(np.array([[250, 140, 20, 255]], dtype=np.uint8), (n, 1)),
-                               radii=np.full(n, 0.12, dtype=np.float32)).partition(np.ones(n, dtype=np.int64))
+    # colour, size and label visibility are the entity's static style (layout.log_static)
+    cols = rr.Points3D.columns(positions=pts, labels=list(labels)).partition(np.ones(len(pts), dtype=np.int64))
     rec.send_columns(L.WAYPOINTS, indexes=time_indexes(np.asarray(time_ns), np.asarray(steps)), columns=cols)
 
 
@@ -143,10 +134,24 @@ def send_targets(rec, time_ns: Sequence[int], steps: Sequence[int],
         halves.append((hx, hy, hz))
         labels.append(label)
         lengths.append(1)
-    n = len(centers)
-    cols = rr.Boxes3D.columns(
+    cols = rr.Boxes3D.columns(  # colour and line width: the entity's static style
         centers=np.asarray(centers, dtype=np.float32).reshape(-1, 3),
         half_sizes=np.asarray(halves, dtype=np.float32).reshape(-1, 3),
-        labels=labels, colors=np.tile(np.array([[250, 60, 60, 255]], dtype=np.uint8), (n, 1)),
+        labels=labels,
     ).partition(lengths)
     rec.send_columns(L.TARGET, indexes=time_indexes(np.asarray(time_ns), np.asarray(steps)), columns=cols)
+
+
+def send_helicopter_scale(rec, time_ns: int, step: int, scale: float) -> None:
+    """The helicopter's drawing scale from this time on.
+
+    Logged on each part of the drawing (their own transforms, in the body frame), not on
+    ``/world/helicopter``: a Transform3D row there without a translation would put the
+    helicopter back at the origin (the viewer resolves a transform row as a whole).
+    """
+    import rerun as rr
+
+    idx = time_indexes(np.array([time_ns]), np.array([step]))
+    for part in L.HELICOPTER_PARTS:
+        rec.send_columns(f"{L.HELICOPTER}/{part}", indexes=idx,
+                         columns=rr.Transform3D.columns(scale=np.full((1, 3), scale, dtype=np.float32)))
