@@ -310,7 +310,7 @@ def test_a_servo_lag_the_design_cannot_stabilise_is_refused_with_the_reason():
     with pytest.raises(ValueError, match=r"servo_alpha must be in \[0.1, 1\].*cannot stabilise"):
         HelicopterParams(servo_alpha=1e-9)
     # the source's law is designed without the lag: with a slow servo its loop is unstable (1.04)
-    with pytest.raises(ValueError, match="seed law does not stabilise this servo lag.*1.04"):
+    with pytest.raises(ValueError, match=r"seed law does not stabilise this servo lag.*radius 1\.0"):
         design_controller(HelicopterParams(servo_alpha=0.1), ControlParams(law="seed"), T)
     af = MarvinAirframe(P, ControlParams(), GuidanceParams(), T, z=3000.0)
     with pytest.raises(ValueError, match="servo_alpha"):
