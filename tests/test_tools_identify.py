@@ -172,8 +172,10 @@ def test_the_drag_is_identified_from_a_flight_in_a_known_wind(tmp_path):
     ident = identify([log], DESIGN, T, wind_mm_s=(-4000.0, 0.0, 0.0))  # blowing South
     assert ident.estimates["drag_per_s"].value == pytest.approx(0.15, rel=1e-6)
     assert ident.params.drag_per_s == pytest.approx(0.15, rel=1e-6)
-    calm = identify([log], DESIGN, T)
-    assert abs(calm.estimates["drag_per_s"].value - 0.15) > 0.01
+    calm = identify([log], DESIGN, T)  # the wind not given: the drag is not found (biased, or refused)
+    calm_drag = calm.estimates.get("drag_per_s")
+    assert calm_drag is None or abs(calm_drag.value - 0.15) > 0.01
+    assert abs(calm.params.drag_per_s - 0.15) > 0.01
     r = tools("identify", str(tmp_path / "w.rrd"), "--wind", "4", "0", "--json")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["params"]["drag_per_s"] == pytest.approx(0.15, rel=1e-6)

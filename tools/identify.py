@@ -464,18 +464,20 @@ RESIDUAL_EXCESS = 1.2
 
 
 def residual_check(logs, params: HelicopterParams, period_s: float, window_s: float = 10.0,
-                   min_height_m: float = 0.5) -> dict[str, float]:
+                   min_height_m: float = 0.5,
+                   wind_mm_s: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> dict[str, float]:
     """How much of the logs the model ``params`` leaves unexplained, per equation.
 
-    For the rotor, vertical and yaw equations the logged level (Wr, vz, Wz)
-    is compared, over windows of ``window_s``, with the sum of the increments
+    For the rotor, vertical (with the drag on the airspeed in ``wind_mm_s``)
+    and yaw equations the logged level (Wr, vz, Wz) is compared, over windows of ``window_s``, with the sum of the increments
     the model predicts from the logged states and the applied inputs (rebuilt
     with ``params.servo_alpha``); for the cyclic, the rates Wx, Wy with the
     ones the applied cyclic sets. Returns, per equation, the rms of the
     residual over the rms of the signal (both centred per window, pooled over
     all logs), each with the white sensor noise taken out (estimated from
     the residual's successive differences: a model error is smooth, noise is
-    not): 0 is a model that explains all but the noise, 1 explains nothing.
+    not): 0 is a model that explains all but the noise, 1 explains nothing;
+    NaN for an equation the logs do not excite (signal rms under twice the noise's).
     """
     p, T = params, period_s
     window = max(3, round(window_s / T))
@@ -505,7 +507,8 @@ def residual_check(logs, params: HelicopterParams, period_s: float, window_s: fl
             prev = np.r_[np.nan, Wr[:-1]]
             inc["rotor"] = ("Wr", p.k1 * sth - p.k2 * (prev / p.E1) ** 2 * spc)
             if "vz" in y:
-                inc["vertical"] = ("vz", spc / p.spc_max * p.E3 * g * T * Wr / p.E2 - g * T)
+                inc["vertical"] = ("vz", spc / p.spc_max * p.E3 * g * T * Wr / p.E2 - g * T
+                                   - p.drag_per_s * (_previous(y["vz"]) - wind_mm_s[2]) * T)
             if "Wz" in y:
                 inc["yaw"] = ("Wz", ((Wr / p.E6) * (spc - p.E7) / (p.k3 * p.spc_max)
                                      + (sph - p.E8) / p.sph_max) * p.E9 * W360 * T)
@@ -523,7 +526,8 @@ def residual_check(logs, params: HelicopterParams, period_s: float, window_s: fl
     out = {}
     for name, (res2, sig2, noise2) in sums.items():
         noise2 = min(noise2, res2)
-        out[name] = math.sqrt((res2 - noise2) / (sig2 - noise2)) if sig2 > noise2 else math.nan
+        # an equation the logs hardly excite (its signal not clearly above the noise) is not judged
+        out[name] = math.sqrt((res2 - noise2) / (sig2 - noise2)) if sig2 > 4.0 * noise2 else math.nan
     return out
 
 
@@ -689,8 +693,9 @@ def identify(logs: list[FlightLog], base: HelicopterParams, period_s: float, *,
                              fit_e10 and "E10" in est, est)
     except ValueError:
         raw_params = None
-    residuals = residual_check(logs, params, T, window_s, min_height_m)
-    raw_residuals = residual_check(logs, raw_params, T, window_s, min_height_m) if raw_params else {}
+    residuals = residual_check(logs, params, T, window_s, min_height_m, wind_mm_s)
+    raw_residuals = (residual_check(logs, raw_params, T, window_s, min_height_m, wind_mm_s)
+                     if raw_params else {})
     return Identification(estimates=est, corrected=corrected, hover_raw=hover_raw, hover_z=hover_z,
                           params=params, notes=notes, logs=[lg.source for lg in logs], correction=correction,
                           servo_alpha=alpha, residuals=residuals, raw_residuals=raw_residuals)
