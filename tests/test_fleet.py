@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from fleet_support import SITL, Process, free_udp_ports
+from fleet_support import SITL, Process
 from model.units import Home
 from sitl.core.events import ErrorInjected
 from sitl.core.separation import Collision, NearMiss
@@ -118,7 +119,7 @@ def test_separation_monitor_is_edge_triggered_with_hysteresis():
 
 
 def test_a_vehicle_flown_into_another_gives_a_near_miss_then_a_collision_on_both(tmp_path):
-    from sitl.runtime.fleet_recording import FleetRecorder, MIN_SEPARATION, SEPARATION_EVENTS
+    from sitl.runtime.fleet_recording import MIN_SEPARATION, FleetRecorder
     from sitl.runtime.recording import read_recording
 
     config = Config().override("fleet", count=2, spacing_m=12.0)
@@ -143,17 +144,20 @@ def test_a_vehicle_flown_into_another_gives_a_near_miss_then_a_collision_on_both
     t, mins = rec.scalars(MIN_SEPARATION)
     assert mins[0] == pytest.approx(12.0, abs=1e-6) and mins.min() < 1.8
     for rid in (1, 2):
-        t, out = rec.scalars(f"/vehicles/{rid}/outputs")
-        assert out.shape == (801, 13)
-        assert rec.has(f"/world/vehicles/{rid}", "Transform3D:translation")
+        t, x = rec.scalars(f"/vehicles/{rid}/outputs/x")
+        assert x.shape == (801,)
+        assert rec.has(f"/vehicles/{rid}/inputs/spc") and rec.has(f"/vehicles/{rid}/outputs/Wr")
+        assert rec.has(f"/vehicles/{rid}/world/helicopter", "Transform3D:translation")
         assert f"/vehicles/{rid}/events/vehicle" in rec.entities()
-    t1, out1 = rec.scalars("/vehicles/1/outputs")
-    pos = rec.temporal["/world/vehicles/1"]["Transform3D:translation"].values
-    # the 3D view is the common frame: robot 1's own frame is the first home's
-    np.testing.assert_allclose(np.asarray(pos[-1]).ravel(), out1[-1, 0:3], atol=1e-4)
-    pos2 = np.asarray(rec.temporal["/world/vehicles/2"]["Transform3D:translation"].values[0]).ravel()
-    np.testing.assert_allclose(pos2, [0.0, -12.0, 0.0], atol=1e-4)
-    assert SEPARATION_EVENTS == "/events/separation"
+    # each helicopter moves in its own frame; its world sits at its home in the common (first home's) frame
+    t1, y1 = rec.scalars("/vehicles/1/outputs/y")
+    pos = rec.temporal["/vehicles/1/world/helicopter"]["Transform3D:translation"].values
+    assert np.asarray(pos[-1]).ravel()[1] == pytest.approx(y1[-1], abs=1e-4)
+    strips = rec.temporal["/vehicles/1/world/trail"]["LineStrips3D:strips"].values
+    flown = np.concatenate([np.asarray(s, dtype=float).reshape(-1, 3) for s in strips])
+    assert flown[:, 1].min() == pytest.approx(y1.min(), abs=1e-3)  # the trail goes where robot 1 went
+    home2 = np.asarray(rec.static["/vehicles/2/world"]["Transform3D:translation"][0]).ravel()
+    np.testing.assert_allclose(home2, [0.0, -12.0, 0.0], atol=1e-4)
 
 
 def test_per_vehicle_mavlink_settings_follow_px4_and_ardupilot():
@@ -186,9 +190,11 @@ def test_fleet_usage_errors_are_one_line_and_exit_2(args, message):
     assert "Traceback" not in out.stderr
 
 
-def test_the_bridge_tool_drives_two_vehicles_over_their_two_ptys():
+def test_the_bridge_tool_drives_two_vehicles_over_their_two_ptys(tmp_path):
+    from sitl.runtime.recording import read_recording
+
     proc = Process([*SITL, "--count", "2", "--id", "4", "--transport", "dsp", "--port", "pty",
-                    "--speedup", "50"], stdin=subprocess.DEVNULL)
+                    "--speedup", "50", "--record", str(tmp_path / "fleet.rrd")], stdin=subprocess.DEVNULL)
     try:
         lines = proc.wait_lines("out", r"^robot \d+ DSP pseudo-terminal: /dev/pts/\d+$", 2)
         paths = {int(line.split()[1]): line.rsplit(" ", 1)[1] for line in lines}
@@ -211,5 +217,53 @@ def test_the_bridge_tool_drives_two_vehicles_over_their_two_ptys():
                 37.4106, -6.0023, 0.0))[1]
             x, y, _ = home.to_model(last["lat_e7"] / 1e7, last["lon_e7"] / 1e7, 0.0)
             assert math.hypot(x - n * 1e3, y + e * 1e3) < 1000 and abs(last["alt_mm"] - u * 1e3) < 500, last
+        proc.p.send_signal(signal.SIGTERM)
+        assert proc.finish() == 0
+        # each vehicle's DSP traffic is filed under it in the one recording
+        rec = read_recording(tmp_path / "fleet.rrd")
+        for rid in (4, 5):
+            texts = [str(t) for t in rec.temporal[f"/vehicles/{rid}/events/dsp"]["TextLog:text"].values]
+            assert any(f"from Bridge: Ping(token={rid})" in t for t in texts), texts[:5]
+            assert not any(f"Ping(token={9 - rid})" in t for t in texts)  # not the other vehicle's
     finally:
         proc.kill()
+
+
+def test_every_started_participant_is_closed_once_and_a_failing_close_is_named():
+    class Closing(Participant):
+        def __init__(self, name, fail=False):
+            self.name, self.fail, self.closed = name, fail, 0
+
+        def close(self, sim):
+            self.closed += 1
+            if self.fail:
+                raise RuntimeError("boom")
+
+    members = build_fleet(Config().override("fleet", count=2), base_home=BASE)
+    ps = [[Closing("a", fail=True)], [Closing("b")]]
+    report = Fleet(members, None, ps, duration_s=0.5).run()
+    assert report.steps == 10 and [p[0].closed for p in ps] == [1, 1]
+    assert report.close_failures == ("a of robot 1",)
+
+
+def test_the_console_s_error_goes_to_every_vehicle():
+    import io
+
+    from sitl.runtime.clock import make_clock
+    from sitl.runtime.console import Console
+
+    class StopOnError(Script):
+        def after_step(self, sim, events):
+            super().after_step(sim, events)
+            if any(isinstance(e, ErrorInjected) for e in events):
+                sim.stop("error seen")
+
+    members = build_fleet(Config().override("fleet", count=3), base_home=BASE)
+    scripts = [StopOnError() for _ in members]
+    # paced, so the loop is still running when the console's line arrives (bounded: 60 s simulated)
+    fleet = Fleet(members, make_clock(0.05, 20.0), [[s] for s in scripts], duration_s=60.0)
+    Console(fleet, stream=io.StringIO("e 42 7\n"), err=io.StringIO()).start()
+    fleet.run()
+    assert fleet.stop_reason == "error seen"
+    for s in scripts:
+        assert [(e.code, e.detail) for e in s.events if isinstance(e, ErrorInjected)] == [(42, 7)]

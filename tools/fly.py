@@ -34,7 +34,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -201,20 +201,28 @@ def _waypoints(points, speed_mm_s: float, heading: str) -> list[Waypoint]:
 
 def fly_pattern(config: Config, *, pattern: str = "figure8", speed_m_s: float = 1.0,
                 size_m: float = 8.0, altitude_m: float | None = None, timeout_s: float | None = None,
-                heading: str = "path", participants=(), gain_table=None) -> FlightResult:
+                heading: str = "path", participants=(), gain_table=None,
+                waypoints: list[Waypoint] | None = None) -> FlightResult:
     """Fly ``pattern`` in lockstep with ``config`` and measure the tracking (see the module docstring).
 
     ``gain_table`` (a :class:`model.kappa.GainTable`, e.g. from ``--kappa-file``)
-    is flown when ``config.control.kappa`` is ``table``.
+    is flown when ``config.control.kappa`` is ``table``. ``waypoints`` (a mission file's, model
+    frame) are flown instead of the pattern, which then only names them; those without a speed
+    fly ``speed_m_s``, and the take-off height is the altitude the tracking path starts at.
     """
     from model.units import Home
 
     if heading not in HEADINGS:
         raise ValueError(f"heading must be one of {HEADINGS}, got {heading!r}")
-    altitude_mm = config.guidance.takeoff_height_mm if altitude_m is None else altitude_m * 1e3
-    points = pattern_points(pattern, size_m * 1e3, altitude_mm)
     speed_mm_s = speed_m_s * 1e3
-    waypoints = _waypoints(points, speed_mm_s, heading)
+    if waypoints is None:
+        altitude_mm = config.guidance.takeoff_height_mm if altitude_m is None else altitude_m * 1e3
+        points = pattern_points(pattern, size_m * 1e3, altitude_mm)
+        waypoints = _waypoints(points, speed_mm_s, heading)
+    else:
+        altitude_mm = config.guidance.takeoff_height_mm
+        waypoints = [w if w.speed_mm_s is not None else replace(w, speed_mm_s=speed_mm_s) for w in waypoints]
+        points = [(w.x_mm, w.y_mm, w.z_mm) for w in waypoints]
     path = np.array([(0.0, 0.0, altitude_mm)] + list(points))
     length_mm = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
     envelope = config.envelope

@@ -10,11 +10,18 @@ is the same). Times (``time_boot_ms``, ``time_usec``) are the vehicle's
 simulated time since start.
 
 What the model does not have is reported as a constant and documented as
-such: the battery (a full 4S pack: 16.8 V, 100 %) and the GNSS quality
-(3D fix, 12 satellites, HDOP 0.8). The SYS_STATUS health bits report every
-sensor present, enabled and healthy and the pre-arm check passed, which is
-what a ground station (MAVSDK's ``health_all_ok``/``is_armable``, QGC's
-"Ready to fly") needs to accept the vehicle.
+such: the battery (a full 4S pack: 16.8 V, 100 %), the GNSS quality
+(3D fix, 12 satellites, HDOP 0.8) and the terrain (flat, at home's
+altitude). SYSTEM_TIME carries the wall clock's Unix time (as a real
+autopilot's GPS-disciplined clock would) and the simulated time since
+boot. The SYS_STATUS health bits report every sensor present, enabled and
+healthy and the pre-arm check passed, which is what a ground station
+(MAVSDK's ``health_all_ok``/``is_armable``, QGC's "Ready to fly") needs to
+accept the vehicle; the ArduPilot flavour also reports the geofence
+healthy, as ArduPilot does without a fence (MAVProxy says "fence breach"
+otherwise) -- until something fails: what
+has failed, HEARTBEAT's system status, the GPS fix and WIND_COV come from
+:mod:`~protocol.mavlink.health`.
 """
 
 from __future__ import annotations
@@ -26,17 +33,12 @@ from sitl.core.vehicle import DspState, FlightPhase, Vehicle
 
 from .dialect import mavlink as mav
 from .flavour import Flavour, Mode
+from .health import PRESENT, gps_fix, sensor_health, system_status, wind_cov
 
 __all__ = ["Snapshot", "TelemetryBuilder", "BUILDERS", "SENSORS", "LANDED_STATE", "CAPABILITIES"]
 
-SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-           | mav.MAV_SYS_STATUS_SENSOR_3D_MAG | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-           | mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-           | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-           | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-           | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav.MAV_SYS_STATUS_AHRS | mav.MAV_SYS_STATUS_SENSOR_BATTERY
-           | mav.MAV_SYS_STATUS_PREARM_CHECK)
-"""SYS_STATUS bits: present, enabled and healthy."""
+SENSORS = PRESENT
+"""SYS_STATUS bits: present and enabled (healthy unless something failed, :func:`~protocol.mavlink.health.sensor_health`)."""
 
 LANDED_STATE = {
     FlightPhase.LANDED: mav.MAV_LANDED_STATE_ON_GROUND,
@@ -49,6 +51,8 @@ CAPABILITIES = (mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mav.MAV_PROTOCOL_CAP
                 | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
 """AUTOPILOT_VERSION capabilities, plus the flavour's parameter encoding."""
 
+STATUSTEXT_CHUNK = 50
+"""Characters of STATUSTEXT's text field."""
 BATTERY_MV = 16800
 BATTERY_CELLS = 4
 
@@ -95,10 +99,17 @@ def _clamp(value: float, lo: int, hi: int) -> int:
 class TelemetryBuilder:
     """Builds the vehicle's MAVLink messages from snapshots and the link's state."""
 
-    def __init__(self, vehicle: Vehicle, flavour: Flavour) -> None:
+    def __init__(self, vehicle: Vehicle, flavour: Flavour, version_hash: bytes = bytes(8)) -> None:
         self.vehicle = vehicle
         self.flavour = flavour
+        self.version_hash = list(version_hash[:8].ljust(8, b"\0"))
+        """AUTOPILOT_VERSION's flight_custom_version: the first 8 bytes of the running code's hash."""
+        self.unix_offset_s = 0.0
+        """Unix time minus the link's wall clock (set by the link): SYSTEM_TIME's epoch time."""
+        self.now = 0.0
+        """The link's wall clock at the last step (s)."""
         self._bounds = vehicle.airframe.params.input_bounds
+        self._text_id = 0  # the id of the last chunked STATUSTEXT
 
     def snapshot(self) -> Snapshot:
         v = self.vehicle
@@ -121,12 +132,8 @@ class TelemetryBuilder:
     def heartbeat(self, mode: Mode):
         v = self.vehicle
         base, custom = self.flavour.encode_mode(mode, v.armed)
-        if v.armed or v.phase is not FlightPhase.LANDED:
-            status = mav.MAV_STATE_ACTIVE
-        else:
-            status = mav.MAV_STATE_STANDBY
         return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_HELICOPTER, self.flavour.autopilot, base, custom,
-                                             status, 3)
+                                             system_status(v), 3)
 
     def autopilot_version(self):
         f = self.flavour
@@ -134,15 +141,31 @@ class TelemetryBuilder:
                     else mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
         uid = 0x4845524F00000000 | self.vehicle.robot_id  # "HERO" and the robot id
         return mav.MAVLink_autopilot_version_message(CAPABILITIES | encoding, f.flight_sw_version, 0, 0, 0,
-                                                     [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)
+                                                     self.version_hash, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)
 
     # -- streamed state ---------------------------------------------------------------------
     def sys_status(self, snap: Snapshot):
-        return mav.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, 0, BATTERY_MV, -1, 100,
+        health = sensor_health(self.vehicle) | (mav.MAV_SYS_STATUS_GEOFENCE if self.flavour.geofence_in_sys_status else 0)
+        return mav.MAVLink_sys_status_message(SENSORS, SENSORS, health, 0, BATTERY_MV, -1, 100,
                                               0, 0, 0, 0, 0, 0)
+
+    def system_time(self, snap: Snapshot):
+        """Wall-clock Unix time (us) and the vehicle's time since boot (ms, simulated)."""
+        unix_us = max(0, int((self.now + self.unix_offset_s) * 1e6))
+        return mav.MAVLink_system_time_message(unix_us, snap.time_ms)
+
+    def altitude(self, snap: Snapshot):
+        """ALTITUDE: AMSL, local (above home), relative; the terrain is flat at home's altitude."""
+        amsl = snap.alt_amsl_mm * 1e-3
+        rel = snap.rel_alt_mm * 1e-3
+        return mav.MAVLink_altitude_message(snap.time_ms * 1000, amsl, amsl, rel, rel, rel, rel)
 
     def extended_sys_state(self, snap: Snapshot):
         return mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_UNDEFINED, LANDED_STATE[snap.phase])
+
+    def wind_cov(self, snap: Snapshot):
+        """WIND_COV: the wind the vehicle estimates (see :func:`~protocol.mavlink.health.wind_cov`)."""
+        return wind_cov(self.vehicle, snap.time_ms * 1000, snap.alt_amsl_mm * 1e-3)
 
     def global_position_int(self, snap: Snapshot):
         hdg = _clamp(snap.heading_deg * 100.0, 0, 35999)
@@ -160,11 +183,17 @@ class TelemetryBuilder:
                                             snap.pitchspeed, snap.yawspeed)
 
     def gps_raw_int(self, snap: Snapshot):
+        """The receiver: its fix with the GPS failure in force; without a fix, no position (zeros) nor velocity."""
+        fix = gps_fix(self.vehicle)
+        if not fix.has_fix:
+            return mav.MAVLink_gps_raw_int_message(snap.time_ms * 1000, fix.fix_type, 0, 0, 0, fix.eph_cm, fix.epv_cm,
+                                                   0xFFFF, 0xFFFF, fix.satellites, 0, 0, 0, 0, 0, 0)
         speed = snap.groundspeed
         cog = _clamp(math.degrees(math.atan2(snap.ve, snap.vn)) % 360.0 * 100, 0, 35999) if speed > 0.2 else 0xFFFF
         return mav.MAVLink_gps_raw_int_message(
-            snap.time_ms * 1000, mav.GPS_FIX_TYPE_3D_FIX, snap.lat_e7, snap.lon_e7, snap.alt_amsl_mm,
-            80, 120, _clamp(speed * 100, 0, 65534), cog, 12, snap.alt_amsl_mm, 500, 800, 200, 0, 0)
+            snap.time_ms * 1000, fix.fix_type, snap.lat_e7, snap.lon_e7, snap.alt_amsl_mm,
+            fix.eph_cm, fix.epv_cm, _clamp(speed * 100, 0, 65534), cog, fix.satellites, snap.alt_amsl_mm,
+            fix.h_acc_mm, fix.v_acc_mm, 200, 0, 0)
 
     def vfr_hud(self, snap: Snapshot):
         return mav.MAVLink_vfr_hud_message(snap.groundspeed, snap.groundspeed, _clamp(snap.heading_deg, 0, 359),
@@ -201,16 +230,28 @@ class TelemetryBuilder:
         builder = BUILDERS.get(msg_id)
         if builder is None:
             return None
-        return builder(self, snap if snap is not None else self.snapshot())
+        if snap is None:
+            snap = self.snapshot()
+        return builder(self, snap)
 
-    @staticmethod
-    def statustext(severity: int, text: str):
-        return mav.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0)
+    def statustext(self, severity: int, text: str) -> list:
+        """STATUSTEXT of ``text``: one message up to 50 characters, else chunks of 50 sharing an id (1..65535)
+        with chunk_seq 0, 1, ... -- the last one shorter than 50, an empty one if the text fills them all."""
+        data = text.encode("ascii", "replace")
+        if len(data) <= STATUSTEXT_CHUNK:
+            return [mav.MAVLink_statustext_message(severity, data, 0, 0)]
+        self._text_id = self._text_id % 0xFFFF + 1
+        chunks = [data[i:i + STATUSTEXT_CHUNK] for i in range(0, len(data), STATUSTEXT_CHUNK)]
+        if len(chunks[-1]) == STATUSTEXT_CHUNK:
+            chunks.append(b"")
+        chunks = chunks[:256]  # chunk_seq is a uint8
+        return [mav.MAVLink_statustext_message(severity, chunk, self._text_id, seq) for seq, chunk in enumerate(chunks)]
 
 
 BUILDERS = {
     mav.MAVLINK_MSG_ID_SYS_STATUS: TelemetryBuilder.sys_status,
     mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: TelemetryBuilder.extended_sys_state,
+    mav.MAVLINK_MSG_ID_WIND_COV: TelemetryBuilder.wind_cov,
     mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: TelemetryBuilder.global_position_int,
     mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: TelemetryBuilder.local_position_ned,
     mav.MAVLINK_MSG_ID_ATTITUDE: TelemetryBuilder.attitude,
@@ -219,5 +260,7 @@ BUILDERS = {
     mav.MAVLINK_MSG_ID_HOME_POSITION: TelemetryBuilder.home_position,
     mav.MAVLINK_MSG_ID_BATTERY_STATUS: TelemetryBuilder.battery_status,
     mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: TelemetryBuilder.servo_output_raw,
+    mav.MAVLINK_MSG_ID_SYSTEM_TIME: TelemetryBuilder.system_time,
+    mav.MAVLINK_MSG_ID_ALTITUDE: TelemetryBuilder.altitude,
 }
 """Message id -> builder of the messages made from a snapshot (HEARTBEAT and MISSION_CURRENT are the link's)."""

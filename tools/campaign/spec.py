@@ -11,12 +11,14 @@
     pattern = "figure8"     # figure8, square or line (sitl-tools fly --pattern)
     speed_m_s = 1.0
     size_m = 8.0
-    # altitude_m = 3.0, timeout_s = 300.0
+    # altitude_m = 3.0, timeout_s = 300.0, heading = "path" (or "fixed", as sitl-tools fly --heading)
+    # or: file = "survey.waypoints"  -- a QGC WPL 110 file (tools/waypoint_file.py), relative to
+    # the spec, about the default home; speed_m_s then flies the items without a DO_CHANGE_SPEED
 
     [config]
     file = "base.toml"      # optional base configuration, relative to the spec
     [config.set]            # optional fixed overrides: "section.key" = value
-    "disturbance.position_noise_mm" = 20.0
+    "wind.turbulence" = "moderate"
 
     [[parameters]]          # one table per distribution, drawn in this order
     keys = ["model.k1", "model.E3"]   # or key = "..."; any numeric key of the configuration
@@ -27,7 +29,7 @@
     shared = false          # true: one draw for every key; false (default): one draw per key
 
     [plots]
-    failure_map = ["model.E3.scale", "disturbance.gust_mm_s2"]   # two columns of the results
+    failure_map = ["model.E3.scale", "wind.speed_m_s"]   # two columns of the results
 
 Every run is the single-vehicle ``sitl-tools fly`` with a configuration:
 the base one with the fixed overrides and the run's draws applied, and
@@ -48,6 +50,7 @@ import numpy as np
 
 from sitl.runtime.config import Config, ConfigError, load_config
 from sitl.runtime.participant import UserError
+from tools.fly import HEADINGS
 from tools.patterns import PATTERNS
 
 __all__ = ["CampaignSpec", "Mission", "Distribution", "Draw", "load_spec", "SEED_COLUMN", "DISTRIBUTIONS"]
@@ -59,13 +62,21 @@ _APPLY = ("value", "scale")
 
 @dataclass(frozen=True)
 class Mission:
-    """What every run flies: a ``sitl-tools fly`` pattern."""
+    """What every run flies: a ``sitl-tools fly`` pattern, or the waypoints of a mission file
+    (then ``pattern`` is ``file:NAME``, the name the results give it)."""
 
     pattern: str = "figure8"
     speed_m_s: float = 1.0
     size_m: float = 8.0
     altitude_m: float | None = None
     timeout_s: float | None = None
+    heading: str = "path"
+    waypoints: tuple | None = None
+    """The mission file's waypoints (:class:`sitl.core.vehicle.Waypoint`, model frame), or None."""
+
+    @property
+    def waypoint_list(self) -> list | None:
+        return None if self.waypoints is None else list(self.waypoints)
 
 
 @dataclass(frozen=True)
@@ -123,15 +134,12 @@ class CampaignSpec:
     def parameter_columns(self) -> list[str]:
         return [c for d in self.parameters for c in d.columns()]
 
-    def draw(self, run: int) -> Draw:
-        """The configuration of run ``run`` (0-based), from its own generator."""
+    def draw_values(self, run: int) -> dict[str, float]:
+        """What run ``run`` (0-based) draws, from its own generator: ``seed`` and each column's value."""
         if not 0 <= run < self.runs:
             raise UserError(f"run {run}: this campaign has runs 0..{self.runs - 1}")
         rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(run,)))
-        seed = int(rng.integers(0, 2**63 - 1))
-        config = self.base.override("sim", seed=seed)
-        values: dict[str, float] = {}
-        changes: dict[str, dict[str, Any]] = {}
+        values: dict[str, float] = {SEED_COLUMN: int(rng.integers(0, 2**63 - 1))}
         for d in self.parameters:
             shared = d.draw(rng) if d.shared else None
             for key in d.keys:
@@ -139,15 +147,23 @@ class CampaignSpec:
                 section, name = key.split(".", 1)
                 base = getattr(getattr(self.base, section), name)
                 value = x * base if d.apply == "scale" else x
-                if isinstance(base, int):
-                    value = int(round(value))
-                changes.setdefault(section, {})[name] = value
-                values[key] = float(value)
+                values[key] = int(round(value)) if isinstance(base, int) else value
                 if d.apply == "scale":
                     values[f"{key}.scale"] = x
+        return values
+
+    def draw(self, run: int) -> Draw:
+        """The configuration of run ``run`` (ConfigError if the draw is not a valid one)."""
+        values = self.draw_values(run)
+        config = self.base.override("sim", seed=values[SEED_COLUMN])
+        changes: dict[str, dict[str, Any]] = {}
+        for key, value in values.items():
+            if key != SEED_COLUMN and not key.endswith(".scale"):
+                section, name = key.split(".", 1)
+                changes.setdefault(section, {})[name] = value
         for section, kv in changes.items():
             config = config.override(section, **kv)
-        return Draw(run, config, {SEED_COLUMN: seed, **values})
+        return Draw(run, config, {k: (v if k == SEED_COLUMN else float(v)) for k, v in values.items()})
 
 
 def _need(table: dict, key: str, kind, where: str):
@@ -242,11 +258,30 @@ def load_spec(path: str | Path) -> CampaignSpec:
     if not isinstance(shard_size, int) or isinstance(shard_size, bool) or shard_size < 1:
         raise UserError(f"{path}: [campaign] shard_size = {shard_size!r}: must be an integer >= 1")
 
-    m = data.get("mission", {})
-    _check_keys(m, {"pattern", "speed_m_s", "size_m", "altitude_m", "timeout_s"}, f"{path}: [mission]")
+    m = dict(data.get("mission", {}))
+    _check_keys(m, {"pattern", "speed_m_s", "size_m", "altitude_m", "timeout_s", "heading", "file"},
+                f"{path}: [mission]")
+    mission_file = m.pop("file", None)
+    waypoints = None
+    mission_text = ""
+    if mission_file is not None:
+        clash = sorted({"pattern", "size_m", "altitude_m"} & set(m))
+        if clash or not isinstance(mission_file, str):
+            raise UserError(f"{path}: [mission] file = {mission_file!r} names the mission; it cannot be combined "
+                            f"with {', '.join(clash) or 'a non-string'}")
+        from model.units import Home
+        from sitl.runtime.config import DEFAULT_HOME
+        from tools.waypoint_file import load_waypoint_file
+
+        mission_path = (path.parent / mission_file).resolve()
+        waypoints = tuple(load_waypoint_file(mission_path, Home(*DEFAULT_HOME)))
+        mission_text = mission_path.read_text(encoding="utf-8")
+        m["pattern"] = f"file:{Path(mission_file).name}"
     mission = Mission(**{k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v
-                         for k, v in m.items()})
-    if mission.pattern not in PATTERNS:
+                         for k, v in m.items()}, waypoints=waypoints)
+    if mission.heading not in HEADINGS:
+        raise UserError(f"{path}: [mission] heading = {mission.heading!r}; choose one of {', '.join(HEADINGS)}")
+    if waypoints is None and mission.pattern not in PATTERNS:
         raise UserError(f"{path}: [mission] pattern = {mission.pattern!r}; choose one of {', '.join(sorted(PATTERNS))}")
     for name in ("speed_m_s", "size_m", "altitude_m", "timeout_s"):
         v = getattr(mission, name)
@@ -288,10 +323,25 @@ def load_spec(path: str | Path) -> CampaignSpec:
             raise UserError(f"{path}: [plots] failure_map: {', '.join(missing)} is not drawn by the spec; "
                             f"drawn columns: {', '.join(sorted(spec_columns))}")
         failure_map = tuple(failure_map)
-    digest = hashlib.sha256((text + "\0" + base_text).encode("utf-8")).hexdigest()
+    digest = hashlib.sha256((text + "\0" + base_text + "\0" + mission_text).encode("utf-8")).hexdigest()
     spec = CampaignSpec(runs, seed, shard_size, mission, base, parameters, failure_map, digest)
-    try:
-        spec.draw(0)  # a distribution that cannot produce a valid configuration is said now, not per run
-    except ConfigError as exc:
-        raise UserError(f"{path}: run 0's draw is not a valid configuration: {exc}") from None
+    _check_draws(spec, path)
     return spec
+
+
+DRAWS_CHECKED = 20
+"""Runs drawn when a spec is loaded: if none of them is a valid configuration, the spec is refused."""
+
+
+def _check_draws(spec: CampaignSpec, path: Path) -> None:
+    """A spec whose draws are never a valid configuration is a mistake said now; one whose draws
+    sometimes are not is a campaign whose refused runs are rows (``error``)."""
+    first = None
+    for run in range(min(spec.runs, DRAWS_CHECKED)):
+        try:
+            spec.draw(run)
+            return
+        except ConfigError as exc:
+            first = first or exc
+    raise UserError(f"{path}: none of the first {min(spec.runs, DRAWS_CHECKED)} runs draws a valid "
+                    f"configuration: {first}")

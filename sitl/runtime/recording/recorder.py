@@ -2,9 +2,10 @@
 
 The step path stays cheap: ``after_step`` appends one tuple of references
 (the airframe's outputs, inputs and reference tuples and what the vehicle
-says of itself: buffer fill and capacity, the flow-control flag, phase,
-hover, armed, saturated) to a list -- about 1.2 us, most of it the airframe
-building its tuples -- and turns the step's events, usually none, into text
+says of itself: buffer fill, its configuration (so the capacity of that
+step), the flow-control flag, phase, hover, armed, saturated) to a list --
+a few microseconds, most of it the airframe building its tuples and the
+vehicle's properties -- and turns the step's events, usually none, into text
 rows. Nothing is copied from the vehicle at start: a setting retuned in
 flight (buffer capacity, tolerances) is recorded as the vehicle has it. Every batch (in
 lockstep every :attr:`Recorder.lockstep_batch` steps, and in any mode at least
@@ -23,6 +24,15 @@ unwinds through ``Simulation.run``). A recording made of many
 small batches (paced runs flush every second) is compacted when closed into
 large chunks, atomically; if the process dies first, the file as written
 holds everything up to the last flush and is still readable.
+
+Failures: a viewer that cannot be there is refused when the recorder is made
+(``--rerun`` without a display, ``--rerun-connect`` to an address where
+nothing answers within half a second) with a
+:class:`~sitl.runtime.participant.UserError`; a viewer that falls behind or
+goes away later costs one warning and at most a quarter second per flush of
+the writer thread, never the loop's pace. A sink that breaks (the file: disk
+full) fails the recording: one line in the log, :attr:`Recorder.error` set,
+and the run is stopped (it asked for a recording); ``sitl`` then exits 1.
 
 Transports and tools add their own events with :meth:`Recorder.log_event`
 and :meth:`Recorder.log_error` through ``sim.recorder`` (the
@@ -144,6 +154,10 @@ class Recorder(Participant):
         self.path = check_output_path(path) if path is not None else None
         self.url = viewer_url(connect) if connect else None
         self.spawn = spawn
+        if spawn:
+            _check_display()
+        if self.url:
+            _check_listening(self.url)
         self.spawn_port = spawn_port
         self.flush_interval_s = flush_interval_s
         self.lockstep_batch = max(1, int(lockstep_batch))
@@ -170,6 +184,7 @@ class Recorder(Participant):
         self._batch_limit = self.lockstep_batch
         self._period_ns = 50 * _NS_PER_MS
         self._period_ms = 50
+        self._clock_mask = 0
         self._trail_last = None
         self._last_stream_flush = 0.0
         self.frame: L.SceneFrame | None = None
@@ -177,6 +192,8 @@ class Recorder(Participant):
         self._extent: np.ndarray | None = None   # (2, 3) m: lo and hi of those points
         self._reframe = False
         self._scale = 1.0  # the helicopter drawing's scale last sent
+        self._sim = None
+        self._viewer_warned = False
 
     # -- lifecycle ----------------------------------------------------------------
     def start(self, sim) -> None:
@@ -188,8 +205,10 @@ class Recorder(Participant):
         self._period_ms = v.period_ms
         lockstep = getattr(sim.clock, "speedup", 0.0) == 0
         self._batch_limit = self.lockstep_batch if lockstep else 1 << 30
+        self._clock_mask = 31 if lockstep else 0  # lockstep reads the wall clock every 32nd step only
         self._extent = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, v.takeoff_height_mm / 1e3]])
         self.frame = L.SceneFrame.around(self._extent)
+        self._sim = sim
         self.rec = rec = rr.RecordingStream(L.APPLICATION_ID, recording_id=uuid.uuid4())
         sinks = []
         if self.spawn:
@@ -227,22 +246,23 @@ class Recorder(Participant):
         if self._writer is not None:
             self._writer.join()
         rec = self.rec
-        rec.flush(timeout_sec=10.0)
+        self._flush_stream(10.0)
         rec.disconnect()
-        if self.path is not None and self.compact and self.batches and \
+        if self.error is None and self.path is not None and self.compact and self.batches and \
                 self.rows_written / self.batches < _COMPACT_BELOW_ROWS:
             try:
                 compact_rrd(self.path)
             except Exception:  # the file as written is complete and valid: keep it
                 log.exception("compacting %s failed; keeping it as written", self.path)
         if self.error is not None:
-            log.error("recording was incomplete: %s", self.error)
+            log.error("the recording is incomplete: %s", self.error)
 
     # -- the step path ------------------------------------------------------------------
     def _record_row(self, v) -> None:
         # references only (tuples are immutable); what the vehicle says, converted in the writer
         af = v.airframe
-        self._rows.append((v.steps, af.outputs(), af.inputs(), af.reference(), af.mode, v.queued, v.capacity,
+        # (the vehicle's config is immutable and replaced on a retune: that step's capacity is in it)
+        self._rows.append((v.steps, af.outputs(), af.inputs(), af.reference(), af.mode, v.queued, v.config,
                            v.may_send, v.phase, v.hover, v.armed, af.saturated))
 
     def after_step(self, sim, events) -> None:
@@ -254,7 +274,8 @@ class Recorder(Participant):
             self._target(v)
         if self._pending:
             self._take_pending(v)
-        if len(self._rows) >= self._batch_limit or time.monotonic() >= self._next_flush:
+        n = len(self._rows)
+        if n >= self._batch_limit or (not n & self._clock_mask and time.monotonic() >= self._next_flush):
             self._flush()
 
     def _flush(self, final: bool = False) -> None:
@@ -348,9 +369,8 @@ class Recorder(Participant):
                 t0 = time.thread_time()
                 self._write(batch)
                 self.write_cpu_s += time.thread_time() - t0
-            except BaseException as exc:  # keep draining so the simulation never blocks on the queue
-                self.error = exc
-                log.exception("recording failed; the rest of the flight is not recorded")
+            except Exception as exc:  # keep draining so the simulation never blocks on the queue
+                self._fail(exc)
 
     def _write(self, batch: _Batch) -> None:
         rec = self.rec
@@ -358,8 +378,9 @@ class Recorder(Participant):
         n = len(rows)
         if n:
             # one transposition in C, then one array per group (no per-row Python loop)
-            (steps_t, out_t, inp_t, ref_t, mode_t, queued_t, capacity_t, may_send_t, phase_t, hover_t, armed_t,
+            (steps_t, out_t, inp_t, ref_t, mode_t, queued_t, config_t, may_send_t, phase_t, hover_t, armed_t,
              sat_t) = zip(*rows)
+            capacity_t = [c.buffer_capacity for c in config_t]
             steps = np.array(steps_t, dtype=np.int64)
             time_ns = steps * self._period_ns
             out = np.array(out_t, dtype=np.float64)
@@ -406,7 +427,66 @@ class Recorder(Participant):
         self.batches += 1
         self.rows_written += n
         if batch.flush:
-            rec.flush(timeout_sec=5.0)
+            self._flush_stream(_VIEWER_FLUSH_S if (self.url or self.spawn) else 5.0)
+
+    def _flush_stream(self, timeout_s: float) -> None:
+        """Flush every sink. A viewer that does not keep up (or went away) is warned about once
+        and costs at most ``timeout_s``; a sink that broke (the file: disk full) fails the recording."""
+        try:
+            self.rec.flush(timeout_sec=timeout_s)
+        except Exception as exc:
+            if "timed out" in str(exc) and (self.url or self.spawn):
+                if not self._viewer_warned:
+                    self._viewer_warned = True
+                    log.warning("recording: the Rerun viewer is not keeping up or has gone away (%s); "
+                                "what it misses is buffered%s", _first_line(exc),
+                                "; the file is unaffected" if self.path is not None else "")
+                return
+            self._fail(exc)
+
+    def _fail(self, exc: BaseException) -> None:
+        """The recording broke (a write failed): say so in one line and stop the run, which asked for it."""
+        if self.error is not None:
+            return
+        self.error = exc
+        where = f" to {self.path}" if self.path is not None else ""
+        log.error("recording%s failed: %s; stopping", where, _first_line(exc))
+        if self._sim is not None:
+            self._sim.stop(f"recording failed: {_first_line(exc)}")
+
+
+_VIEWER_FLUSH_S = 0.25
+"""How long a flush waits for a viewer link before going on (the file is flushed regardless)."""
+_PROBE_S = 0.5
+"""How long ``--rerun-connect`` waits for the viewer's port to answer at start."""
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def _check_display() -> None:
+    """A spawned viewer opens a window: refuse at once where there is no display to open it on."""
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise UserError("--rerun: no display to open a viewer window on (DISPLAY and WAYLAND_DISPLAY are "
+                        "unset); use --record FILE.rrd, or --rerun-connect HOST:PORT to a viewer elsewhere")
+
+
+def _check_listening(url: str) -> None:
+    """Refuse at once (within :data:`_PROBE_S`) when nothing listens at the viewer's address."""
+    import socket
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(url.replace("rerun+", "", 1).replace("rerun://", "http://", 1))
+    host, port = parts.hostname or "127.0.0.1", parts.port or (443 if parts.scheme == "https" else 80)
+    try:
+        with socket.create_connection((host, port), timeout=_PROBE_S):
+            pass
+    except OSError as exc:
+        reason = "timed out" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc)).lower()
+        raise UserError(f"--rerun-connect {host}:{port}: no Rerun viewer answers there ({reason}); "
+                        f"start one first (rerun) or leave the option out") from None
 
 
 def _unwinding() -> str:
