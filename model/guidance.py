@@ -47,7 +47,7 @@ __all__ = ["TwoPhaseGuidance", "IDLE", "HOLD", "VERTICAL", "GOTO", "Vertex"]
 
 IDLE, HOLD, VERTICAL, GOTO = "idle", "hold", "vertical", "goto"
 
-STOP_TAU_S = 0.3
+STOP_TAU_S = 0.15
 """The last part of every stop is an exponential approach with this time constant."""
 BRAKE_FRACTION = 0.6
 """Braking curves are planned at this fraction of the envelope's acceleration: the rest absorbs the jerk limit."""
@@ -164,11 +164,11 @@ class _Piece:
     """A line or an arc of the horizontal path, with its speed limits (mm, mm/s)."""
 
     __slots__ = ("length", "x0", "y0", "ux", "uy", "cx", "cy", "radius", "ang0", "turn", "vlim",
-                 "stop_before", "ve", "seg_len", "vid", "z_goal", "heading")
+                 "stop_before", "ve", "vid", "z_goal", "heading")
 
-    def __init__(self, x0, y0, ux, uy, length, seg_len, vid, z_goal, heading, stop_before) -> None:
+    def __init__(self, x0, y0, ux, uy, length, vid, z_goal, heading, stop_before) -> None:
         self.x0, self.y0, self.ux, self.uy, self.length = x0, y0, ux, uy, length
-        self.seg_len, self.vid, self.z_goal, self.heading = seg_len, vid, z_goal, heading
+        self.vid, self.z_goal, self.heading = vid, z_goal, heading
         self.stop_before = stop_before
         self.radius = 0.0
         self.cx = self.cy = self.ang0 = 0.0
@@ -260,7 +260,7 @@ class TwoPhaseGuidance:
             ux, uy = self.rvx / speed, self.rvy / speed
             d = _stopping_distance(speed, BRAKE_FRACTION * self.envelope.accel_mm_s2)
             vid = self._new_vid()
-            piece = _Piece(self.rx, self.ry, ux, uy, d, d, vid, self._z.goal, None, False)
+            piece = _Piece(self.rx, self.ry, ux, uy, d, vid, self._z.goal, None, False)
             self._pieces.append(piece)
             self._plan.append((vid, (self.rx + ux * d, self.ry + uy * d, self._z.goal, None)))
             self._replan()
@@ -367,7 +367,8 @@ class TwoPhaseGuidance:
         self._plan.append((vid, w))
         heading = w[3]
         if seg < 1e-9:  # a waypoint straight above or below: a leg of no length
-            piece = _Piece(x0, y0, tx or 1.0, ty, 0.0, 0.0, vid, w[2], heading, True)
+            ux, uy = (tx, ty) if (tx or ty) else (1.0, 0.0)  # a direction for a leg that does not move
+            piece = _Piece(x0, y0, ux, uy, 0.0, vid, w[2], heading, True)
             piece.vlim = 0.0
             self._pieces.append(piece)
             self._replan()
@@ -404,13 +405,13 @@ class TwoPhaseGuidance:
             ax, ay = last.point(last.length)[:2]
             # the centre is on the inside of the turn, a radius from the tangent point
             cx, cy = ax - turn * ty * radius, ay + turn * tx * radius
-            arc = _Piece(ax, ay, tx, ty, radius * theta, 0.0, vid, w[2], heading, False)
+            arc = _Piece(ax, ay, tx, ty, radius * theta, vid, w[2], heading, False)
             arc.radius, arc.cx, arc.cy, arc.turn = radius, cx, cy, turn
             arc.ang0 = math.atan2(ay - cy, ax - cx)
             arc.vlim = math.sqrt(env.lateral_accel_mm_s2 * radius)
             self._pieces.append(arc)
             start_x, start_y, length = x0 + ux * tangent, y0 + uy * tangent, seg - tangent
-        line = _Piece(start_x, start_y, ux, uy, length, seg, vid, w[2], heading, stop_before)
+        line = _Piece(start_x, start_y, ux, uy, length, vid, w[2], heading, stop_before)
         line.vlim = math.inf
         self._pieces.append(line)
         self._replan()
@@ -460,11 +461,12 @@ class TwoPhaseGuidance:
         stop_here = len(pieces) == 1 or pieces[1].stop_before
         ahead = rem if stop_here else _stopping_distance(pieces[1].ve, brake) + rem
         lead = _ramp_lead(self._v, self._a, brake, env.jerk_mm_s3)
-        v_end = _speed_command(ahead - lead if ahead > lead else 0.0, v_cmd, brake)
-        if v_end == 0.0 and ahead > 0.0:  # crawl the last of it (the lead is only an estimate)
-            v_end = _speed_command(ahead, v_cmd, brake) * 0.5
-        if v_end < v_cmd:
-            v_cmd = v_end
+        if ahead - lead < _stopping_distance(v_cmd, brake):  # else the braking curve is above v_cmd
+            v_end = _speed_command(ahead - lead if ahead > lead else 0.0, v_cmd, brake)
+            if v_end == 0.0 and ahead > 0.0:  # crawl the last of it (the lead is only an estimate)
+                v_end = _speed_command(ahead, v_cmd, brake) * 0.5
+            if v_end < v_cmd:
+                v_cmd = v_end
         if (self.rx - x) ** 2 + (self.ry - y) ** 2 > self.params.max_lead_mm ** 2:
             v_cmd = 0.0
         v, a = _track(self._v, self._a, v_cmd, env.accel_mm_s2, env.jerk_mm_s3, T)
@@ -520,17 +522,19 @@ class TwoPhaseGuidance:
             ax = ay = 0.0
         # altitude and yaw references
         zx = self._z
-        z_err = zx.goal - zx.p
-        zx.step(z_err, env.climb_rate_mm_s, env.descent_rate_mm_s, env.vertical_accel_mm_s2, env.jerk_mm_s3, T,
-                abs(zx.p - z) > Z_LEAD_MM and (zx.p - z) * z_err > 0)
+        if zx.goal != zx.p or zx.v or zx.a:  # (an axis at rest on its goal stays there)
+            z_err = zx.goal - zx.p
+            zx.step(z_err, env.climb_rate_mm_s, env.descent_rate_mm_s, env.vertical_accel_mm_s2,
+                    env.jerk_mm_s3, T, abs(zx.p - z) > Z_LEAD_MM and (zx.p - z) * z_err > 0)
         yx = self._yaw
-        y_err = math.remainder(yx.goal - yx.p, W360)
-        lead = math.remainder(yx.p - yaw, W360)
-        yx.step(y_err, env.yaw_rate_steps_s, env.yaw_rate_steps_s, env.yaw_accel_steps_s2,
-                env.yaw_accel_steps_s2 / JERK_RISE_S, T, abs(lead) > YAW_LEAD_STEPS and lead * y_err > 0)
-        if yx.p > W360 / 2 or yx.p <= -W360 / 2:
-            yx.p = math.remainder(yx.p, W360)
-            yx.goal = yx.p + math.remainder(yx.goal - yx.p, W360)
+        if yx.goal != yx.p or yx.v or yx.a:
+            y_err = math.remainder(yx.goal - yx.p, W360)
+            lead = math.remainder(yx.p - yaw, W360)
+            yx.step(y_err, env.yaw_rate_steps_s, env.yaw_rate_steps_s, env.yaw_accel_steps_s2,
+                    env.yaw_accel_steps_s2 / JERK_RISE_S, T, abs(lead) > YAW_LEAD_STEPS and lead * y_err > 0)
+            if yx.p > W360 / 2 or yx.p <= -W360 / 2:
+                yx.p = math.remainder(yx.p, W360)
+                yx.goal = yx.p + math.remainder(yx.goal - yx.p, W360)
         # feedforward: the acceleration, smoothed (a path of lines and arcs steps its curvature),
         # then the attitude and the cyclic it needs
         w = self._ff_weight
