@@ -309,8 +309,11 @@ def test_the_design_with_the_servo_lag_is_stable_for_every_accepted_alpha(law, a
 def test_a_servo_lag_the_design_cannot_stabilise_is_refused_with_the_reason():
     with pytest.raises(ValueError, match=r"servo_alpha must be in \[0.1, 1\].*cannot stabilise"):
         HelicopterParams(servo_alpha=1e-9)
-    # the source's law is designed without the lag: with a slow servo its loop is unstable (1.04)
+    # the source's law is designed without the lag: with a slow servo its loop is unstable (1.04 on
+    # the source's drag-free model, where issue 11 measured it; the default drag damps it to 1.039)
     with pytest.raises(ValueError, match="seed law does not stabilise this servo lag.*1.04"):
+        design_controller(HelicopterParams(servo_alpha=0.1, drag_per_s=0.0), ControlParams(law="seed"), T)
+    with pytest.raises(ValueError, match="seed law does not stabilise this servo lag.*1.03"):
         design_controller(HelicopterParams(servo_alpha=0.1), ControlParams(law="seed"), T)
     af = MarvinAirframe(P, ControlParams(), GuidanceParams(), T, z=3000.0)
     with pytest.raises(ValueError, match="servo_alpha"):

@@ -172,8 +172,15 @@ def test_the_drag_is_identified_from_a_flight_in_a_known_wind(tmp_path):
     ident = identify([log], DESIGN, T, wind_mm_s=(-4000.0, 0.0, 0.0))  # blowing South
     assert ident.estimates["drag_per_s"].value == pytest.approx(0.15, rel=1e-6)
     assert ident.params.drag_per_s == pytest.approx(0.15, rel=1e-6)
+    # told calm air, the fit cannot give the true drag: it is biased or (on the smooth envelope
+    # trajectory, whose steady legs leave the wind's drag and the side force confounded) so
+    # uncertain that the tool refuses it and keeps the base value
     calm = identify([log], DESIGN, T)
-    assert abs(calm.estimates["drag_per_s"].value - 0.15) > 0.01
+    if "drag_per_s" in calm.estimates:
+        assert abs(calm.estimates["drag_per_s"].value - 0.15) > 0.01
+    else:
+        assert any(n.startswith("drag_per_s") and "too uncertain" in n for n in calm.notes), calm.notes
+        assert calm.params.drag_per_s == DESIGN.drag_per_s
     r = tools("identify", str(tmp_path / "w.rrd"), "--wind", "4", "0", "--json")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["params"]["drag_per_s"] == pytest.approx(0.15, rel=1e-6)

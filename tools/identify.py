@@ -472,14 +472,23 @@ RESIDUAL_EXCESS = 1.2
 """A proposed set whose residual is this many times the raw fit's (and a point more) is inconsistent."""
 
 
+def _decayed_sum(forcing: np.ndarray, decay: float) -> np.ndarray:
+    """q_i = decay q_(i-1) + forcing_i from q_(-1) = 0 (a cumulative sum that forgets)."""
+    from scipy.signal import lfilter
+
+    return lfilter([1.0], [1.0, -decay], forcing)
+
+
 def residual_check(logs, params: HelicopterParams, period_s: float, window_s: float = 10.0,
-                   min_height_m: float = 0.5) -> dict[str, float]:
+                   min_height_m: float = 0.5,
+                   wind_mm_s: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> dict[str, float]:
     """How much of the logs the model ``params`` leaves unexplained, per equation.
 
     For the rotor, vertical and yaw equations the logged level (Wr, vz, Wz)
     is compared, over windows of ``window_s``, with the sum of the increments
     the model predicts from the logged states and the applied inputs (rebuilt
-    with ``params.servo_alpha``); for the cyclic, the rates Wx, Wy with the
+    with ``params.servo_alpha``; the vertical with the drag in ``wind_mm_s``,
+    model frame, mm/s); for the cyclic, the rates Wx, Wy with the
     ones the applied cyclic sets. Returns, per equation, the rms of the
     residual over the rms of the signal (both centred per window, pooled over
     all logs), each with the white sensor noise taken out (estimated from
@@ -512,16 +521,22 @@ def residual_check(logs, params: HelicopterParams, period_s: float, window_s: fl
         if "Wr" in y:
             Wr = y["Wr"]
             prev = np.r_[np.nan, Wr[:-1]]
-            inc["rotor"] = ("Wr", p.k1 * sth - p.k2 * (prev / p.E1) ** 2 * spc)
-            if "vz" in y:
-                inc["vertical"] = ("vz", spc / p.spc_max * p.E3 * g * T * Wr / p.E2 - g * T)
+            inc["rotor"] = ("Wr", p.k1 * sth - p.k2 * (prev / p.E1) ** 2 * spc, 1.0)
+            if "vz" in y:  # vz' = (1 - drag T) vz + lift - g T + drag wind_z T: the drag as a decay
+                decay = 1.0 - p.drag_per_s * T
+                inc["vertical"] = ("vz", spc / p.spc_max * p.E3 * g * T * Wr / p.E2 - g * T
+                                   + p.drag_per_s * wind_mm_s[2] * T, decay)
             if "Wz" in y:
                 inc["yaw"] = ("Wz", ((Wr / p.E6) * (spc - p.E7) / (p.k3 * p.spc_max)
-                                     + (sph - p.E8) / p.sph_max) * p.E9 * W360 * T)
-        for name, (level_name, step) in inc.items():
+                                     + (sph - p.E8) / p.sph_max) * p.E9 * W360 * T, 1.0)
+        for name, (level_name, step, decay) in inc.items():
             level = y[level_name]
             for w in _windows(sg.valid, window):
-                pred = np.concatenate([[0.0], np.cumsum(step[w][1:])])
+                # the level the model predicts from the window's first sample (simulated, so the
+                # noise of the logged level enters once, not at every step)
+                forcing = step[w][1:] + (decay - 1.0) * level[w][0]
+                pred = np.concatenate([[0.0], np.cumsum(forcing) if decay == 1.0
+                                       else _decayed_sum(forcing, decay)])
                 meas = level[w] - level[w][0]
                 res = meas - pred
                 add(name, res - np.nanmean(res), meas - np.nanmean(meas))
@@ -698,8 +713,8 @@ def identify(logs: list[FlightLog], base: HelicopterParams, period_s: float, *,
                              fit_e10 and "E10" in est, est)
     except ValueError:
         raw_params = None
-    residuals = residual_check(logs, params, T, window_s, min_height_m)
-    raw_residuals = residual_check(logs, raw_params, T, window_s, min_height_m) if raw_params else {}
+    residuals = residual_check(logs, params, T, window_s, min_height_m, wind_mm_s)
+    raw_residuals = residual_check(logs, raw_params, T, window_s, min_height_m, wind_mm_s) if raw_params else {}
     return Identification(estimates=est, corrected=corrected, hover_raw=hover_raw, hover_z=hover_z,
                           params=params, notes=notes, logs=[lg.source for lg in logs], correction=correction,
                           servo_alpha=alpha, residuals=residuals, raw_residuals=raw_residuals)
