@@ -71,14 +71,21 @@ class EstimatorParams:
     disturbance acceleration -- the wind's drag -- may change),
     ``attitude_noise_steps`` (roll and pitch), ``yaw_accel_noise_steps_s2``,
     ``rotor_noise_rpm``.
+
+    Defaults (measured, README): the on-board model is the plant's, so little
+    unmodelled acceleration (10 mm/s^2 per sqrt(s)) and attitude change (1 step
+    per sqrt(s)) are left to the filter -- the disturbance state takes the
+    wind's drag --, which keeps the estimate smooth: at 100 mm/s^2 and 5 steps
+    the GPS and AHRS noise went through to the cyclic (520 units/s of total
+    variation on the 1 m/s figure-eight instead of ~150 on the truth).
     """
 
     kind: str = "kalman"
-    accel_noise_mm_s2: float = 100.0
+    accel_noise_mm_s2: float = 10.0
     disturbance_noise_mm_s3: float = 20.0
-    attitude_noise_steps: float = 5.0
+    attitude_noise_steps: float = 1.0
     yaw_accel_noise_steps_s2: float = 200.0
-    rotor_noise_rpm: float = 50.0
+    rotor_noise_rpm: float = 10.0
 
     KINDS = ("kalman", "truth")
 

@@ -28,7 +28,9 @@ envelope's climb/descent and yaw rates.
 
 Feedforward: the reference carries its velocity, yaw rate and the attitude
 its acceleration needs (small-angle model: a = 2 pi B g / W360 in the heading
-frame), and :attr:`TwoPhaseGuidance.feedforward` the inputs that fly it
+frame) -- the path's acceleration plus the drag on the reference's velocity
+(``drag_per_s``: the airspeed in calm air; a steady wind's share is left
+to the integral action) --, and :attr:`TwoPhaseGuidance.feedforward` the inputs that fly it
 (hover inputs plus the cyclic that changes the attitude), so the LQR only
 corrects small errors. As a safety net the reference stops advancing
 (smoothly) while it is more than ``max_lead_mm`` from the vehicle.
@@ -55,7 +57,8 @@ SNAP_MM = 0.5
 """A reference this close to its stop, and slower than SNAP_MM per second, is put on it."""
 FEEDFORWARD_TAU_S = 0.15
 """Time constant of each of the two low-passes on the feedforward acceleration: the path's
-curvature steps at every arc, the cyclic that the attitude's change needs must not."""
+curvature steps at every arc, the cyclic that the attitude's change needs must not. The
+acceleration along the path is continuous and is led by the filters' delay (2 tau)."""
 JERK_RISE_S = 0.25
 """The yaw acceleration rises to its limit in this time (the yaw's jerk limit)."""
 Z_LEAD_MM = 800.0
@@ -207,6 +210,7 @@ class TwoPhaseGuidance:
         self.hover_rpm = heli.E6
         self.u_hover = heli.hover_inputs
         self._att_per_accel = W360 / (2 * math.pi * heli.gravity)  # steps of tilt per mm/s^2
+        self._drag_per_s = heli.drag_per_s  # the tilt that holds a speed against the drag
         self._cyclic_per_rate = (heli.E5x / heli.E4x, heli.E5y / heli.E4y)  # servo units per step/s
         self.mode = IDLE
         self.phase = 0
@@ -229,6 +233,7 @@ class TwoPhaseGuidance:
         self._leg_vid = -1  # the vertex the leg being flown leads to
         self._ax = self._ay = 0.0  # the feedforward acceleration (smoothed twice), mm/s^2
         self._ax1 = self._ay1 = 0.0
+        self._ax_along = self._ay_along = 0.0  # along the path and against the drag, the last step's
         self._ff_weight = period_s / (FEEDFORWARD_TAU_S + period_s)
         self._bx = self._by = 0.0  # the attitude it needs, steps
         self.feedforward = list(self.u_hover)
@@ -249,6 +254,7 @@ class TwoPhaseGuidance:
     def idle(self) -> None:
         self.mode, self.phase, self.arrived = IDLE, 0, False
         self._ax = self._ay = self._ax1 = self._ay1 = self._bx = self._by = 0.0
+        self._ax_along = self._ay_along = 0.0
 
     def _stop_horizontally(self) -> None:
         """Replace the path by a smooth stop along the current direction of motion."""
@@ -508,16 +514,17 @@ class TwoPhaseGuidance:
             v, a = self._v, self._a
             self.rx, self.ry = px, py
             self.rvx, self.rvy = tx * v, ty * v
-            ax, ay = tx * a, ty * a
+            # along the path (jerk-limited, so continuous) and against the drag
+            ax, ay = tx * a + self._drag_per_s * self.rvx, ty * a + self._drag_per_s * self.rvy
+            cx = cy = 0.0
             if piece.turn:
                 c = piece.turn * v * v / piece.radius  # centripetal, towards the inside (left for +1)
-                ax -= ty * c
-                ay += tx * c
+                cx, cy = -ty * c, tx * c
             if len(pieces) == 1 and self._s >= piece.length and v == 0.0 and not self._waiting:
                 pieces.clear()  # at rest at the end of the path
         else:
             self.rvx = self.rvy = 0.0
-            ax = ay = 0.0
+            ax = ay = cx = cy = 0.0
         # altitude and yaw references
         zx = self._z
         z_err = zx.goal - zx.p
@@ -534,15 +541,22 @@ class TwoPhaseGuidance:
         # feedforward: the acceleration, smoothed (a path of lines and arcs steps its curvature),
         # then the attitude and the cyclic it needs
         w = self._ff_weight
-        self._ax1 += w * (ax - self._ax1)
-        self._ay1 += w * (ay - self._ay1)
+        # the along-path part is continuous (jerk-limited) and gets a lead of the two low-passes'
+        # delay (2 tau times its rate of change): smoothed, but not late at the start of a leg
+        lead = 2.0 * FEEDFORWARD_TAU_S / T
+        ux = cx + ax + lead * (ax - self._ax_along)
+        uy = cy + ay + lead * (ay - self._ay_along)
+        self._ax_along, self._ay_along = ax, ay
+        self._ax1 += w * (ux - self._ax1)
+        self._ay1 += w * (uy - self._ay1)
         self._ax += w * (self._ax1 - self._ax)
         self._ay += w * (self._ay1 - self._ay)
+        ax, ay = self._ax, self._ay
         psi = yaw * RAD_PER_STEP
         c, s = math.cos(psi), math.sin(psi)
         k = self._att_per_accel
-        bx_ff = -k * (c * self._ay - s * self._ax)
-        by_ff = k * (c * self._ax + s * self._ay)
+        bx_ff = -k * (c * ay - s * ax)
+        by_ff = k * (c * ax + s * ay)
         ff = self.feedforward
         ff[1] = (bx_ff - self._bx) / T * self._cyclic_per_rate[0]
         ff[2] = (by_ff - self._by) / T * self._cyclic_per_rate[1]

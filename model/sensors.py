@@ -73,20 +73,26 @@ class SensorParams:
     ``attitude_noise_steps``, ``attitude_bias_steps`` (roll and pitch),
     ``rate_noise_steps_s``, ``rate_bias_steps_s``, ``rotor_noise_rpm``,
     ``height_noise_mm``.
+
+    Defaults: a MARVIN-class research helicopter's navigation set -- an RTK
+    GPS at 10 Hz (1 cm, 2 cm/s), a tactical-grade AHRS (0.5 step = 0.04 deg,
+    1 step/s = 0.09 deg/s), a 2 rpm rotor tachometer and a 1 cm laser
+    altimeter. Chosen by measurement (README, "Wind, sensors and the
+    estimator"): with coarser sensors the estimate's noise reaches the cyclic.
     """
 
-    gps_rate_hz: float = 5.0
+    gps_rate_hz: float = 10.0
     gps_latency_ms: float = 0.0
-    gps_position_noise_mm: float = 20.0
-    gps_velocity_noise_mm_s: float = 50.0
+    gps_position_noise_mm: float = 10.0
+    gps_velocity_noise_mm_s: float = 20.0
     gps_drift_mm_s: float = 0.0
     gps_noisy_factor: float = 20.0
-    attitude_noise_steps: float = 1.0
+    attitude_noise_steps: float = 0.5
     attitude_bias_steps: float = 0.0
-    rate_noise_steps_s: float = 5.0
+    rate_noise_steps_s: float = 1.0
     rate_bias_steps_s: float = 0.0
-    rotor_noise_rpm: float = 5.0
-    height_noise_mm: float = 20.0
+    rotor_noise_rpm: float = 2.0
+    height_noise_mm: float = 10.0
 
     def __post_init__(self) -> None:
         for f in fields(self):

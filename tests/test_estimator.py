@@ -41,7 +41,7 @@ def test_gps_comes_at_its_rate_and_late_by_its_latency():
 
 
 def test_gps_faults_lost_frozen_noisy():
-    sensors = SensorSuite(SensorParams(gps_position_noise_mm=10.0), T, np.random.default_rng(0))
+    sensors = SensorSuite(SensorParams(gps_rate_hz=5.0, gps_position_noise_mm=10.0), T, np.random.default_rng(0))
     plant = moving_plant()
     fixes = []
     for k in range(60):
@@ -91,8 +91,9 @@ def test_the_kalman_estimate_stays_close_to_the_truth_in_flight():
             t, e = v.airframe.outputs(), v.airframe.estimated_outputs()
             errors.append([e[i] - t[i] for i in (0, 1, 2, 3, 4, 6, 7, 8, 12)])
     rms = np.sqrt(np.mean(np.square(errors), axis=0))
-    assert max(rms[:3]) < 20.0  # mm: better than one GPS fix (20 mm)
-    assert max(rms[3:5]) < 50.0  # mm/s: better than the GPS velocity (50 mm/s)
+    gps = SensorParams()
+    assert max(rms[:3]) < gps.gps_position_noise_mm  # mm: better than one GPS fix
+    assert max(rms[3:5]) < gps.gps_velocity_noise_mm_s  # mm/s: better than the GPS velocity
     assert max(rms[5:8]) < 1.0 and rms[8] < 5.0  # steps, rpm
 
 

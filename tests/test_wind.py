@@ -129,8 +129,9 @@ def test_hover_in_a_steady_5_m_s_wind_holds_within_10_cm_on_the_truth():
 
 
 def test_hover_in_a_steady_5_m_s_wind_on_the_kalman_estimate():
-    # no integral action yet (the flight-envelope issue adds it): the offset is the LQR's steady error
-    assert hover_error_mm(Config().override("wind", speed_m_s=5.0, from_deg=270.0)) <= 150.0
+    # issue 12's figure, flown on the estimate: the LQI's integrals remove the steady offset
+    assert Config().control.law == "lqi"
+    assert hover_error_mm(Config().override("wind", speed_m_s=5.0, from_deg=270.0)) <= 100.0
 
 
 def test_figure_eight_in_5_m_s_wind_with_moderate_turbulence():
