@@ -58,7 +58,7 @@ SNAP_MM = 0.5
 FEEDFORWARD_TAU_S = 0.15
 """Time constant of each of the two low-passes on the feedforward acceleration: the path's
 curvature steps at every arc, the cyclic that the attitude's change needs must not. The
-acceleration along the path is continuous and is led by the filters' delay (2 tau)."""
+acceleration along the path (jerk-limited, continuous) is led by the filters' delay (2 tau)."""
 JERK_RISE_S = 0.25
 """The yaw acceleration rises to its limit in this time (the yaw's jerk limit)."""
 Z_LEAD_MM = 800.0
@@ -233,7 +233,7 @@ class TwoPhaseGuidance:
         self._leg_vid = -1  # the vertex the leg being flown leads to
         self._ax = self._ay = 0.0  # the feedforward acceleration (smoothed twice), mm/s^2
         self._ax1 = self._ay1 = 0.0
-        self._ax_along = self._ay_along = 0.0  # along the path and against the drag, the last step's
+        self._ax_along = self._ay_along = 0.0  # the last step's acceleration along the path, mm/s^2
         self._ff_weight = period_s / (FEEDFORWARD_TAU_S + period_s)
         self._bx = self._by = 0.0  # the attitude it needs, steps
         self.feedforward = list(self.u_hover)
@@ -514,12 +514,12 @@ class TwoPhaseGuidance:
             v, a = self._v, self._a
             self.rx, self.ry = px, py
             self.rvx, self.rvy = tx * v, ty * v
-            # along the path (jerk-limited, so continuous) and against the drag
-            ax, ay = tx * a + self._drag_per_s * self.rvx, ty * a + self._drag_per_s * self.rvy
-            cx = cy = 0.0
+            ax, ay = tx * a, ty * a  # along the path: jerk-limited, so continuous
+            cx, cy = self._drag_per_s * self.rvx, self._drag_per_s * self.rvy  # against the drag
             if piece.turn:
                 c = piece.turn * v * v / piece.radius  # centripetal, towards the inside (left for +1)
-                cx, cy = -ty * c, tx * c
+                cx -= ty * c
+                cy += tx * c
             if len(pieces) == 1 and self._s >= piece.length and v == 0.0 and not self._waiting:
                 pieces.clear()  # at rest at the end of the path
         else:
@@ -542,7 +542,8 @@ class TwoPhaseGuidance:
         # then the attitude and the cyclic it needs
         w = self._ff_weight
         # the along-path part is continuous (jerk-limited) and gets a lead of the two low-passes'
-        # delay (2 tau times its rate of change): smoothed, but not late at the start of a leg
+        # delay (2 tau times its rate of change): smoothed, but not late at the start of a leg;
+        # the drag's and the curvature's rates of change step at every arc and get none
         lead = 2.0 * FEEDFORWARD_TAU_S / T
         ux = cx + ax + lead * (ax - self._ax_along)
         uy = cy + ay + lead * (ay - self._ay_along)

@@ -90,10 +90,16 @@ def test_mavsdk_flies_three_vehicles_with_three_missions_at_once():
         for k, (telemetry, action, mission) in enumerate(drones):
             wait_until(mission.is_mission_finished, 90, interval=0.05, what=f"mission {k + 1} finished")
             north, east, alt = plans[k][-1]
-            pos = telemetry.position()
-            x, y, _ = homes[k].to_model(pos.latitude_deg, pos.longitude_deg, 0.0)
-            assert math.hypot(x - north * 1e3, y + east * 1e3) <= 1500
-            assert pos.relative_altitude_m == pytest.approx(alt, abs=0.5)
+
+            def miss_mm(t=telemetry, home=homes[k], north=north, east=east):
+                pos = t.position()
+                x, y, _ = home.to_model(pos.latitude_deg, pos.longitude_deg, 0.0)
+                return math.hypot(x - north * 1e3, y + east * 1e3)
+
+            # the last item is reached on entering its 1 m acceptance radius, still braking on the
+            # smooth trajectory (as PX4 reports it); the vehicle then comes to rest on its own target
+            wait_until(lambda: miss_mm() <= 500, 15, interval=0.05, what=f"vehicle {k + 1} at its target")
+            assert telemetry.position().relative_altitude_m == pytest.approx(alt, abs=0.5)
     finally:
         for sdk in sdks:
             sdk.destroy()
