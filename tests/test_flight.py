@@ -198,6 +198,14 @@ def test_figure_eight_along_the_path_tracks_within_10_cm_with_smooth_cyclic_inpu
     assert result.saturated_fraction == 0.0
 
 
+@pytest.mark.xfail(strict=True, reason="issue 11's <= 1 reversal/s is not met: each of the figure-eight's 64 "
+                   "corners steps the curvature (about 1.7/s at 1 m/s) and the estimate's GPS noise adds more "
+                   "(measured spx 8.3, spy 8.6/s on the Kalman estimate, 3.9, 5.6 on the truth)")
+def test_figure_eight_cyclic_inputs_reverse_at_most_once_a_second():
+    result = fly_pattern(Config(), pattern="figure8", speed_m_s=1.0, heading="path")
+    assert result.input_reversals_per_s["spx"] <= 1.0 and result.input_reversals_per_s["spy"] <= 1.0
+
+
 def test_figure_eight_at_2_m_s_within_25_cm_and_completes_up_to_the_envelope():
     assert fly_pattern(Config(), pattern="figure8", speed_m_s=2.0).max_tracking_error_m <= 0.25
     assert fly_pattern(Config(), pattern="figure8", speed_m_s=8.0).completed
