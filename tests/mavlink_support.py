@@ -37,6 +37,11 @@ _KEPT = {"COMMAND_ACK", "MISSION_ACK", "MISSION_COUNT", "MISSION_ITEM_INT", "MIS
 NAN = float("nan")
 
 
+def geo_deg(home, north_m: float, east_m: float) -> tuple[float, float]:
+    """Latitude and longitude (deg) of the point ``north_m``, ``east_m`` from ``home``."""
+    return home.to_geographic(north_m * 1e3, -east_m * 1e3)
+
+
 def wait_until(predicate, timeout: float, interval: float = 0.02, what: str = "condition"):
     """Poll ``predicate`` until it returns something truthy; AssertionError after ``timeout`` s."""
     deadline = time.monotonic() + timeout

@@ -9,7 +9,7 @@ import socket
 
 import pytest
 
-from mavlink_support import HOME, NAN, Gcs, Harness, running, wait_until, waypoint
+from mavlink_support import HOME, NAN, Gcs, Harness, geo_deg, running, wait_until, waypoint
 
 from protocol.mavlink.authority import Authority, parse_gcs_address
 from protocol.mavlink.dialect import mavlink as mav
@@ -305,11 +305,6 @@ def test_a_mavlink1_peer_is_answered_in_mavlink1():
     kinds = [m.get_type() for f in frames for m in Decoder().datagram(f)]
     assert kinds.count("COMMAND_ACK") == 2 and "AUTOPILOT_VERSION" in kinds
     transport.io.stop()
-
-
-def geo_deg(home, north_m, east_m):
-    lat, lon = home.to_geographic(north_m * 1e3, -east_m * 1e3)
-    return lat, lon
 
 
 # -- the IO thread ---------------------------------------------------------------------------------------------------

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from sitl.core import events as ev
 from sitl.core.failsafe import FailsafeAction, FailsafeCause
 from sitl.core.faults import FailureType, FailureUnit, HealthBit
+from sitl.core.separation import Collision, NearMiss
 from sitl.core.vehicle import FlightPhase, Vehicle
 
 from .dialect import mavlink as mav
@@ -132,7 +133,8 @@ def wind_cov(vehicle: Vehicle, time_us: int, alt_amsl_m: float):
 
 
 def event_text(event: ev.Event) -> Text | None:
-    """The STATUSTEXT a fault, failsafe, crash or wind event is told with (None for other events)."""
+    """The STATUSTEXT a fault, failsafe, crash, wind, speed-clamp or separation event is told with
+    (None for other events)."""
     if isinstance(event, ev.FaultChanged):
         name = event.name.replace("_", " ")
         if event.active:
@@ -150,4 +152,11 @@ def event_text(event: ev.Event) -> Text | None:
         return Text(mav.MAV_SEVERITY_EMERGENCY, f"Crashed: tilt {event.tilt_deg:.0f} deg")
     if isinstance(event, ev.WindChanged):
         return Text(mav.MAV_SEVERITY_INFO, event.text.capitalize())
+    if isinstance(event, ev.SpeedClamped):
+        return Text(mav.MAV_SEVERITY_NOTICE, f"Speed {event.requested_mm_s / 1e3:g} m/s above the envelope: "
+                                             f"flying {event.flown_mm_s / 1e3:g} m/s")
+    if isinstance(event, NearMiss):
+        return Text(mav.MAV_SEVERITY_WARNING, event.describe().capitalize())
+    if isinstance(event, Collision):
+        return Text(mav.MAV_SEVERITY_CRITICAL, event.describe().capitalize())
     return None
