@@ -10,8 +10,9 @@ type with ``list<T>`` where ``T`` is the SDK's datatype for the component type
 named in the column's metadata.
 
 Recordings walked: a lockstep flight with transport events and an error, a
-paced one compacted at close, an imported Status Module log. Fleet and fault
-recordings join :data:`RECORDINGS` when those land.
+paced one compacted at close, an imported Status Module log, a flight in wind
+with a GPS failure, its failsafe and a wind change (estimate, wind arrows,
+health). Fleet recordings join :data:`RECORDINGS` when those land.
 """
 
 from __future__ import annotations
@@ -111,8 +112,14 @@ def _imported_log(tmp: Path) -> Path:
     return tmp / "status.rrd"
 
 
+def _fault_flight(tmp: Path) -> Path:
+    from recording_faults_support import record_fault_flight
+
+    return record_fault_flight(tmp)
+
+
 RECORDINGS = {"lockstep flight": _lockstep_flight, "paced, compacted": _paced_compacted,
-              "imported log": _imported_log}
+              "imported log": _imported_log, "faults and wind": _fault_flight}
 """The kinds of recording the project makes: name -> maker(tmp folder) -> .rrd path."""
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from sitl.runtime.recording import layout as L
 
 __all__ = ["time_indexes", "send_scalars", "send_poses", "send_trail", "send_text", "send_waypoints",
-           "send_targets", "send_helicopter_scale", "TRAIL_STEPS"]
+           "send_targets", "send_helicopter_scale", "send_points", "send_arrows", "TRAIL_STEPS"]
 
 TRAIL_STEPS = 10
 """Rows per trail strip: the trail grows in strips of this many control periods (0.5 s at 50 ms)."""
@@ -91,6 +91,27 @@ def send_trail(rec, time_ns: np.ndarray, steps: np.ndarray, position_m: np.ndarr
     column = rr.ComponentColumn(rr.LineStrips3D.descriptor_strips(), rr.components.LineStrip3DBatch(strips, strict=True))
     rec.send_columns(L.TRAIL, indexes=time_indexes(time_ns[ends], steps[ends]), columns=[column])
     return pts[-1].copy()
+
+
+def send_points(rec, path: str, indexes: list, positions_m: np.ndarray) -> None:
+    """One point per row (m); colour and size are the entity's static style."""
+    import rerun as rr
+
+    pts = np.asarray(positions_m, dtype=np.float32).reshape(-1, 3)
+    rec.send_columns(path, indexes=indexes,
+                     columns=rr.Points3D.columns(positions=pts).partition(np.ones(len(pts), dtype=np.int64)))
+
+
+def send_arrows(rec, path: str, indexes: list, origins_m: np.ndarray, vectors_m: np.ndarray) -> None:
+    """One arrow per row from ``origins_m`` along ``vectors_m`` (m); a row whose vector is not finite
+    is empty (no arrow). Colour and size are the entity's static style."""
+    import rerun as rr
+
+    origins = np.asarray(origins_m, dtype=np.float32).reshape(-1, 3)
+    vectors = np.asarray(vectors_m, dtype=np.float32).reshape(-1, 3)
+    drawn = np.isfinite(vectors).all(axis=1)
+    cols = rr.Arrows3D.columns(vectors=vectors[drawn], origins=origins[drawn]).partition(drawn.astype(np.int64))
+    rec.send_columns(path, indexes=indexes, columns=cols)
 
 
 def send_text(rec, path: str, time_ns: Sequence[int], steps: Sequence[int], texts: Sequence[str],

@@ -30,6 +30,15 @@ Time series (one row per control period; this module's choice)
     ``/status/flags``         [flow control (1 = may send), hover, flying, armed, saturated], 0/1
     ``/status/buffer``        [queued, capacity]: waypoints in the DSP buffer and how many it holds
                               (both as the vehicle has them that step: capacity can be retuned)
+    ``/status/health``        [faults, failsafe]: the health group's fault bits as a number
+                              (``sitl.core.faults.HealthBit``: 1 GPS, 2 attitude sensor, ... 1024 crashed)
+                              and its failsafe stage (0 none, 1 hover, 2 landing, 3 returning home)
+    ``/estimate/position``    [x, y, z] the on-board estimator believes, m (beside ``/outputs``' truth)
+    ``/estimate/velocity``    [vx, vy, vz] estimated, m/s
+    ``/estimate/attitude``    [Bx, By, Bz] estimated, rad
+    ``/estimate/error``       [3D, horizontal, vertical] distance from the estimated to the true position, m
+    ``/wind/true``            [x, y, z] the air velocity the helicopter flew in (model frame), m/s
+    ``/wind/estimate``        [x, y, z] the air velocity the estimator infers, m/s (NaN: it infers none)
 
 3D scene (``/world``; view coordinates, on ``/``, FLU: x North = forward, y West = left, z Up; metres)
     ``/world/helicopter``          Transform3D each control period (translation, and the
@@ -45,14 +54,20 @@ Time series (one row per control period; this module's choice)
                                    hundreds would bury the view); the blueprint shows the history
     ``/world/target``              Boxes3D: the active waypoint's tolerance box, labelled
                                    ``target #seq`` (empty: none)
-    Room reserved for the environment and fleets: ``/world/wind`` (Arrows3D), ``/world/estimate``
-    (the vehicle's estimated position, Points3D), ``/events/faults`` (TextLog); a fleet puts each
-    vehicle's whole tree under :func:`vehicle_root` (``/vehicles/<id>``) and draws it in
-    ``VEHICLE_COLORS[k]``. The blueprint's 3D view shows every spatial entity of the recording.
+    ``/world/estimate``            Points3D every WIND_EVERY_STEPS control periods: where the vehicle
+                                   believes it is (ESTIMATE_COLOR; the history stays in view)
+    ``/world/wind``                Arrows3D every WIND_EVERY_STEPS periods: the true air velocity at
+                                   the helicopter (1 m of arrow per m/s), WIND_COLOR
+    ``/world/wind_estimate``       Arrows3D, the same for the estimated wind, from the estimated
+                                   position, WIND_ESTIMATE_COLOR (empty when the estimator infers none)
+    A fleet puts each vehicle's whole tree under :func:`vehicle_root` (``/vehicles/<id>``) and draws
+    it in ``VEHICLE_COLORS[k]``. The blueprint's 3D view shows every spatial entity of the recording.
 
 Events (TextLog with levels)
     ``/events/vehicle``     the vehicle's events: waypoints accepted / started / reached /
                             cleared, phase changes, hover, flow control, arming, errors
+    ``/events/faults``      failures injected and cleared, failsafes engaged and ended, the crash,
+                            wind changes and gusts (WARN, ERROR/CRITICAL, INFO)
     ``/events/<source>``    what a transport or tool reports through
                             :meth:`sitl.runtime.recording.Recorder.log_event` (``dsp``, ``mavlink``, ...)
 """
@@ -73,7 +88,8 @@ __all__ = [
     "WORLD", "HELICOPTER", "TRAIL", "HOME", "WAYPOINTS", "TARGET", "EVENTS",
     "event_path", "quaternions", "log_static", "blueprint", "APPLICATION_ID",
     "INPUT_LABELS", "TRAIL_COLOR", "VEHICLE_COLORS", "WIND", "ESTIMATE", "FAULTS", "vehicle_root",
-    "SceneFrame", "helicopter_scale",
+    "SceneFrame", "helicopter_scale", "WIND_ESTIMATE", "STATUS_HEALTH", "HEALTH_NAMES", "ESTIMATE_POSITION",
+    "ESTIMATE_VELOCITY", "ESTIMATE_ATTITUDE", "ESTIMATE_ERROR", "WIND_TRUE", "WIND_ESTIMATED", "WIND_EVERY_STEPS",
 ]
 
 APPLICATION_ID = "hero-sitl"
@@ -103,6 +119,14 @@ STATUS_FLAGS = "/status/flags"
 FLAG_NAMES = ("flow control", "hover", "flying", "armed", "saturated")
 STATUS_BUFFER = "/status/buffer"
 BUFFER_NAMES = ("buffer queued (waypoints)", "buffer capacity (waypoints)")
+STATUS_HEALTH = "/status/health"
+HEALTH_NAMES = ("faults (health bits)", "failsafe stage")
+ESTIMATE_POSITION = "/estimate/position"
+ESTIMATE_VELOCITY = "/estimate/velocity"
+ESTIMATE_ATTITUDE = "/estimate/attitude"
+ESTIMATE_ERROR = "/estimate/error"
+WIND_TRUE = "/wind/true"
+WIND_ESTIMATED = "/wind/estimate"
 
 WORLD = "/world"
 HELICOPTER = "/world/helicopter"
@@ -113,6 +137,9 @@ WAYPOINTS = "/world/waypoints"
 TARGET = "/world/target"
 WIND = "/world/wind"
 ESTIMATE = "/world/estimate"
+WIND_ESTIMATE = "/world/wind_estimate"
+WIND_EVERY_STEPS = 10
+"""The estimate's point and the wind arrows are drawn at the control periods that are multiples of this."""
 EVENTS = "/events"
 FAULTS = "/events/faults"
 
@@ -123,6 +150,9 @@ VEHICLE_COLORS = ((230, 40, 200), (20, 190, 230), (250, 170, 20), (120, 220, 60)
 """One colour per vehicle of a fleet (the first is the single vehicle's trail colour)."""
 WAYPOINT_COLOR = (250, 140, 20)
 TARGET_COLOR = (250, 60, 60)
+ESTIMATE_COLOR = (20, 190, 230)
+WIND_COLOR = (90, 160, 255)
+WIND_ESTIMATE_COLOR = (255, 200, 40)
 _UI = -1.0
 """Radii below 0 are screen sizes in UI points (Rerun's convention): markers stay small at any zoom."""
 
@@ -244,6 +274,9 @@ def log_static(rec, *, home=None, rotor_radius_m: float = 0.9) -> None:
             static=True)
     rec.log(TARGET, rr.Boxes3D.from_fields(colors=[TARGET_COLOR], radii=[1.5 * _UI], show_labels=True),
             static=True)
+    rec.log(ESTIMATE, rr.Points3D.from_fields(colors=[ESTIMATE_COLOR], radii=[2.0 * _UI]), static=True)
+    rec.log(WIND, rr.Arrows3D.from_fields(colors=[WIND_COLOR], radii=[1.5 * _UI]), static=True)
+    rec.log(WIND_ESTIMATE, rr.Arrows3D.from_fields(colors=[WIND_ESTIMATE_COLOR], radii=[1.5 * _UI]), static=True)
     label = "home"
     if home is not None:
         label = f"home {home.lat_deg:.7f}, {home.lon_deg:.7f}, {home.alt_m:g} m"
@@ -268,6 +301,19 @@ def log_static(rec, *, home=None, rotor_radius_m: float = 0.9) -> None:
                                                  (148, 103, 189), (214, 39, 40)]), static=True)
     rec.log(STATUS_BUFFER, rr.SeriesLines(names=list(BUFFER_NAMES), colors=[(140, 86, 75), (127, 127, 127)]),
             static=True)
+    rec.log(STATUS_HEALTH, rr.SeriesLines(names=list(HEALTH_NAMES), colors=[(214, 39, 40), (148, 103, 189)]),
+            static=True)
+    xyz = [(31, 119, 180, 160), (255, 127, 14, 160), (44, 160, 44, 160)]
+    for path, names in ((ESTIMATE_POSITION, ["x est (m)", "y est (m)", "z est (m)"]),
+                        (ESTIMATE_VELOCITY, ["vx est (m/s)", "vy est (m/s)", "vz est (m/s)"]),
+                        (ESTIMATE_ATTITUDE, ["Bx est (rad)", "By est (rad)", "Bz est (rad)"]),
+                        (WIND_TRUE, ["wind x (m/s)", "wind y (m/s)", "wind z (m/s)"])):
+        rec.log(path, rr.SeriesLines(names=names, colors=xyz, widths=1.0), static=True)
+    rec.log(WIND_ESTIMATED, rr.SeriesLines(names=["wind x est (m/s)", "wind y est (m/s)", "wind z est (m/s)"],
+                                           colors=[(31, 119, 180, 100), (255, 127, 14, 100), (44, 160, 44, 100)],
+                                           widths=2.0), static=True)
+    rec.log(ESTIMATE_ERROR, rr.SeriesLines(names=[f"estimate {n} (m)" for n in TRACKING_NAMES],
+                                           colors=[(214, 39, 40), (31, 119, 180), (44, 160, 44)]), static=True)
 
 
 def blueprint(frame: SceneFrame | None = None):
@@ -291,21 +337,26 @@ def blueprint(frame: SceneFrame | None = None):
     scene = rrb.Spatial3DView(
         name="Flight (x North, y West, z Up; m)", origin="/",
         contents=["+ /world/**", "+ /vehicles/**"],
-        overrides={TRAIL: history, WAYPOINTS: history},
+        overrides={TRAIL: history, WAYPOINTS: history, ESTIMATE: history},
         eye_controls=rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=eye, look_target=target,
                                        eye_up=(0.0, 0.0, 1.0)),
         line_grid=rrb.LineGrid3D(visible=True, spacing=_grid_spacing(frame.size_m)))
     left = rrb.Vertical(scene, rrb.TextLogView(name="Events", origin=EVENTS), row_shares=[3, 1])
     right = rrb.Vertical(
         series("Inputs (servo units)", INPUT_PATHS.values(), rrb.Corner2D.LeftTop),
-        series("Positions (m)", [OUTPUT_PATHS[n] for n in ("x", "y", "z")] + [REFERENCE_POSITION]),
+        series("Positions (m)", [OUTPUT_PATHS[n] for n in ("x", "y", "z")] + [REFERENCE_POSITION,
+                                                                                ESTIMATE_POSITION]),
         rrb.Tabs(
-            series("Attitudes (rad)", [OUTPUT_PATHS[n] for n in ("Bx", "By", "Bz")] + [REFERENCE_YAW]),
-            series("Velocities (m/s)", [OUTPUT_PATHS[n] for n in ("vx", "vy", "vz")] + [REFERENCE_VELOCITY]),
+            series("Attitudes (rad)", [OUTPUT_PATHS[n] for n in ("Bx", "By", "Bz")] + [REFERENCE_YAW,
+                                                                                     ESTIMATE_ATTITUDE]),
+            series("Velocities (m/s)", [OUTPUT_PATHS[n] for n in ("vx", "vy", "vz")] + [REFERENCE_VELOCITY,
+                                                                                      ESTIMATE_VELOCITY]),
             series("Angular rates (rad/s)", [OUTPUT_PATHS[n] for n in ("Wx", "Wy", "Wz")]),
             series("Rotor (rpm)", [OUTPUT_PATHS["Wr"]]),
             series("Tracking error (m)", [TRACKING_ERROR]),
-            series("Status", [STATUS_FLAGS, STATUS_BUFFER]),
+            series("Estimate error (m)", [ESTIMATE_ERROR]),
+            series("Wind (m/s)", [WIND_TRUE, WIND_ESTIMATED]),
+            series("Status", [STATUS_FLAGS, STATUS_BUFFER, STATUS_HEALTH]),
         ),
     )
     # the side panels (blueprint tree, selection) start collapsed: the views get the room

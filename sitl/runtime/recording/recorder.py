@@ -1,9 +1,10 @@
 """The recorder: a participant that streams the flight to Rerun (a file, a viewer, or both).
 
 The step path stays cheap: ``after_step`` appends one tuple of references
-(the airframe's outputs, inputs and reference tuples and what the vehicle
+(the airframe's outputs -- the truth --, its estimated outputs, inputs and
+reference tuples, the true and the estimated wind, and what the vehicle
 says of itself: buffer fill and capacity, the flow-control flag, phase,
-hover, armed, saturated) to a list -- about 1.2 us, most of it the airframe
+hover, armed, saturated, health bits and failsafe stage) to a list -- about 1.2 us, most of it the airframe
 building its tuples -- and turns the step's events, usually none, into text
 rows. Nothing is copied from the vehicle at start: a setting retuned in
 flight (buffer capacity, tolerances) is recorded as the vehicle has it. Every batch (in
@@ -60,6 +61,10 @@ log = logging.getLogger("sitl.runtime.recording")
 LEVELS = ("TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL")
 _NS_PER_MS = 1_000_000
 _FLYING = (FlightPhase.FLYING, FlightPhase.LANDING)
+_NO_WIND = (np.nan, np.nan, np.nan)
+"""The estimated wind of a step whose estimator infers none."""
+_FAULT_EVENTS = (ev.FaultChanged, ev.FailsafeEngaged, ev.FailsafeEnded, ev.Crashed, ev.WindChanged)
+"""Events recorded on ``/events/faults`` rather than ``/events/vehicle``."""
 _COMPACT_BELOW_ROWS = 512
 """Compact at close when the batches averaged fewer rows than this (paced runs)."""
 
@@ -243,7 +248,8 @@ class Recorder(Participant):
         # references only (tuples are immutable); what the vehicle says, converted in the writer
         af = v.airframe
         self._rows.append((v.steps, af.outputs(), af.inputs(), af.reference(), af.mode, v.queued, v.capacity,
-                           v.may_send, v.phase, v.hover, v.armed, af.saturated))
+                           v.may_send, v.phase, v.hover, v.armed, af.saturated, af.estimated_outputs(),
+                           v.wind_mm_s, v.estimated_wind_mm_s, v.health_bits, v.failsafe))
 
     def after_step(self, sim, events) -> None:
         v = self.vehicle
@@ -283,7 +289,7 @@ class Recorder(Participant):
         step = v.steps
         for e in events:
             text, level = _describe_event(e)
-            self._text("vehicle", e.time_ms, text, level)
+            self._text("faults" if isinstance(e, _FAULT_EVENTS) else "vehicle", e.time_ms, text, level)
             if isinstance(e, ev.WaypointAccepted):
                 wp = e.waypoint
                 p = (wp.x_mm / 1e3, wp.y_mm / 1e3, wp.z_mm / 1e3)
@@ -359,7 +365,7 @@ class Recorder(Participant):
         if n:
             # one transposition in C, then one array per group (no per-row Python loop)
             (steps_t, out_t, inp_t, ref_t, mode_t, queued_t, capacity_t, may_send_t, phase_t, hover_t, armed_t,
-             sat_t) = zip(*rows)
+             sat_t, est_t, wind_t, wind_est_t, faults_t, failsafe_t) = zip(*rows)
             steps = np.array(steps_t, dtype=np.int64)
             time_ns = steps * self._period_ns
             out = np.array(out_t, dtype=np.float64)
@@ -385,6 +391,24 @@ class Recorder(Participant):
             emit.send_scalars(rec, L.TRACKING_ERROR, idx, err)
             emit.send_scalars(rec, L.STATUS_FLAGS, idx, flags)
             emit.send_scalars(rec, L.STATUS_BUFFER, idx, buffer)
+            emit.send_scalars(rec, L.STATUS_HEALTH, idx, np.array([faults_t, failsafe_t], dtype=np.float64).T)
+            est = _outputs_to_physical(np.array(est_t, dtype=np.float64))
+            emit.send_scalars(rec, L.ESTIMATE_POSITION, idx, est[:, 0:3])
+            emit.send_scalars(rec, L.ESTIMATE_VELOCITY, idx, est[:, 3:6])
+            emit.send_scalars(rec, L.ESTIMATE_ATTITUDE, idx, est[:, 6:9])
+            d = est[:, 0:3] - phys[:, 0:3]
+            emit.send_scalars(rec, L.ESTIMATE_ERROR, idx, np.stack(
+                [np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1))
+            wind = np.array(wind_t, dtype=np.float64) / 1e3
+            wind_est = np.array([_NO_WIND if w is None else w for w in wind_est_t], dtype=np.float64) / 1e3
+            emit.send_scalars(rec, L.WIND_TRUE, idx, wind)
+            emit.send_scalars(rec, L.WIND_ESTIMATED, idx, wind_est)
+            drawn = steps % L.WIND_EVERY_STEPS == 0
+            if drawn.any():
+                sub = emit.time_indexes(time_ns[drawn], steps[drawn])
+                emit.send_points(rec, L.ESTIMATE, sub, est[drawn, 0:3])
+                emit.send_arrows(rec, L.WIND, sub, phys[drawn, 0:3], wind[drawn])
+                emit.send_arrows(rec, L.WIND_ESTIMATE, sub, est[drawn, 0:3], wind_est[drawn])
             emit.send_poses(rec, idx, phys[:, 0:3], phys[:, 6], phys[:, 7], phys[:, 8])
             self._trail_last = emit.send_trail(rec, time_ns, steps, phys[:, 0:3], self._trail_last)
         if batch.waypoints:
@@ -453,6 +477,18 @@ def _describe_event(e) -> tuple[str, str]:
         return ("armed" if e.armed else "disarmed"), "INFO"
     if isinstance(e, ev.ErrorInjected):
         return f"DSP error {e.code} (detail {e.detail}): {describe(e.code)}", "ERROR"
+    if isinstance(e, ev.FaultChanged):
+        name = e.name.replace("_", " ")
+        return (f"fault: {name} (health bit {e.bit})", "ERROR") if e.active else (f"fault cleared: {name}", "INFO")
+    if isinstance(e, ev.FailsafeEngaged):
+        return f"failsafe {e.name} (stage {e.action}): {e.cause}", "CRITICAL"
+    if isinstance(e, ev.FailsafeEnded):
+        return f"failsafe {e.name} ended: {e.cause} gone", "WARN"
+    if isinstance(e, ev.Crashed):
+        how = f"touchdown at {e.impact_mm_s / 1e3:.2f} m/s" if e.impact_mm_s > 0 else f"tilt {e.tilt_deg:.0f} deg"
+        return f"crashed: {how}; motors off, commands refused", "CRITICAL"
+    if isinstance(e, ev.WindChanged):
+        return e.text, "INFO"
     return repr(e), "INFO"
 
 
