@@ -27,6 +27,7 @@ from sitl.core.failsafe import FailsafeAction, FailsafeCause, FailsafeParams
 from sitl.core.faults import Failure, FailureType, FailureUnit
 from sitl.core.vehicle import FlightPhase
 from sitl.runtime.config import Config
+from sitl.runtime.recording import Recorder, layout as L, read_recording
 from model.wind import WindParams
 
 GPS = mav.MAV_SYS_STATUS_SENSOR_GPS
@@ -226,9 +227,10 @@ class _Heartbeats:
         self.stop()
 
 
-def test_pymavlink_heartbeat_loss_holds_then_returns_home_and_lands():
+def test_pymavlink_heartbeat_loss_holds_then_returns_home_and_lands(tmp_path):
     config = Config(failsafe=FailsafeParams(mavlink_link_timeout_s=5.0, link_hover_s=3.0, mavlink_link_action="rtl"))
-    with running(flavour="px4", speedup=10, config=config) as sim:
+    recorder = Recorder(tmp_path / "link_loss.rrd")
+    with running(flavour="px4", speedup=10, config=config, extra=(recorder,)) as sim:
         gcs = Gcs(sim.port())
         try:
             gcs.connect()
@@ -269,6 +271,14 @@ def test_pymavlink_heartbeat_loss_holds_then_returns_home_and_lands():
             assert sim.link(lambda link: link.mode) is Mode.RTL
         finally:
             gcs.close()
+    # and recorded: the failsafe's stages on /events/faults, the failsafe stage series
+    recording = read_recording(tmp_path / "link_loss.rrd")
+    texts = [text for _, _, _, text in recording.events("faults")]
+    assert "failsafe hover (stage 1): ground link lost" in texts
+    assert "failsafe returning (stage 3): ground link lost" in texts
+    assert any(text.startswith("fault: ground link") for text in texts)
+    _, health = recording.scalars(L.STATUS_HEALTH)
+    assert {1, 3} <= set(health[:, 1].astype(int))
 
 
 def test_injected_ground_link_loss_silences_mavlink_both_ways():
