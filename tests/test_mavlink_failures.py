@@ -6,7 +6,9 @@
   the helicopter does not have; SYS_STATUS, HEARTBEAT, GPS_RAW_INT, WIND_COV and STATUSTEXT say
   what failed and what the wind is;
 * pymavlink: the ground station's HEARTBEATs stop -> after [failsafe] mavlink_link_timeout_s
-  (simulated time) the vehicle holds, then returns home and lands.
+  (simulated time) the vehicle holds, then returns home and lands; recorded;
+* the same in lockstep, sans IO (the real codec, a VehicleLink stepped with its vehicle): the timeout
+  to the step, the modes that follow the failsafes, the link coming back.
 """
 
 from __future__ import annotations
@@ -14,7 +16,6 @@ from __future__ import annotations
 import math
 import struct
 import threading
-import time
 
 import pytest
 
@@ -300,3 +301,125 @@ def test_injected_ground_link_loss_silences_mavlink_both_ways():
             assert gcs.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION).result == 0
         finally:
             gcs.close()
+
+
+# -- the same link failsafe in lockstep, sans IO: exact simulated timing, the modes that follow it -------
+
+class _LockstepGcs:
+    """A ground station's messages packed and decoded by the real codec, fed to a VehicleLink stepped
+    in lockstep with its vehicle (the wall time passed to the link is the simulated time)."""
+
+    def __init__(self, vehicle, flavour: str = "px4") -> None:
+        from protocol.mavlink.codec import Decoder, Encoder
+        from protocol.mavlink.flavour import get_flavour
+        from protocol.mavlink.vehicle_link import VehicleLink
+
+        self.vehicle = vehicle
+        self.link = VehicleLink(vehicle, get_flavour(flavour), 0.0)
+        self.link.add_peer("gcs", 0.0, announced=True)
+        self._encoder, self._decoder = Encoder(255, 190), Decoder()
+        self.out: list = []
+        self.last_heartbeat_s: float | None = None
+
+    def send(self, msg) -> None:
+        for decoded in self._decoder.datagram(self._encoder.encode(msg)):
+            self.link.receive("gcs", decoded, self.vehicle.time_s)
+        self.out += [m for _, m in self.link.take_output()]
+
+    def command(self, command: int, *params) -> int:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(mav.MAVLink_command_long_message(1, 1, command, 0, *p))
+        return next(m.result for m in reversed(self.out) if m.get_type() == "COMMAND_ACK" and m.command == command)
+
+    def heartbeat(self) -> None:
+        self.last_heartbeat_s = self.vehicle.time_s
+        self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+
+    def step(self, heartbeat_every_s: float | None = None) -> list:
+        v, link = self.vehicle, self.link
+        if heartbeat_every_s is not None and v.steps % round(heartbeat_every_s * 1000 / v.period_ms) == 0:
+            self.heartbeat()
+        link.before_step(v.time_s)
+        v.step()
+        events = v.take_events()
+        link.after_step(events, v.time_s)
+        self.out += [m for _, m in link.take_output()]
+        return events
+
+    def texts(self) -> list[str]:
+        return [m.text for m in self.out if m.get_type() == "STATUSTEXT"]
+
+
+def test_lockstep_link_failsafe_exact_timing_and_modes():
+    from model.units import Home
+    from sitl.runtime.simulation import build_vehicle
+
+    config = Config(failsafe=FailsafeParams(mavlink_link_timeout_s=5.0, link_hover_s=3.0, mavlink_link_action="rtl"))
+    vehicle = build_vehicle(config, home=Home(37.4, -6.0, 0.0))
+    gcs = _LockstepGcs(vehicle)
+    gcs.heartbeat()
+    assert gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+    assert gcs.command(mav.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, 5.0) == mav.MAV_RESULT_ACCEPTED
+    while vehicle.phase is not FlightPhase.FLYING:
+        gcs.step(heartbeat_every_s=1.0)
+    lat, lon = vehicle.home.to_geographic(10000.0, 0.0)
+    assert gcs.command(mav.MAV_CMD_DO_REPOSITION, -1.0, 0.0, 0.0, math.nan, lat, lon, 5.0) == 0
+    for _ in range(int(30 / 0.05)):
+        gcs.step(heartbeat_every_s=1.0)
+    assert vehicle.failsafe is FailsafeAction.NONE and gcs.link.mode is Mode.GUIDED
+    last_heard_s = gcs.last_heartbeat_s
+    engaged = []
+    while vehicle.phase is not FlightPhase.LANDED:
+        engaged += [e for e in gcs.step() if isinstance(e, FailsafeEngaged)]
+        assert vehicle.time_s < 120, "not landed in 120 s"
+    hover, returning, landing = engaged
+    assert (hover.action, returning.action, landing.action) == (FailsafeAction.HOVER, FailsafeAction.RETURNING,
+                                                                FailsafeAction.LANDING)
+    assert hover.time_ms - round(last_heard_s * 1000) == 5000  # the timeout, to the step
+    assert returning.time_ms - hover.time_ms == 3000
+    x, y, _ = vehicle.airframe.outputs()[:3]
+    assert math.hypot(x, y) < 1000.0 and not vehicle.crashed
+    assert gcs.link.mode is Mode.RTL  # the return's landing stays RTL, as PX4's
+    hb = gcs.link.telemetry.heartbeat(gcs.link.mode)
+    assert hb.system_status == mav.MAV_STATE_CRITICAL  # on the ground, the link still lost
+    assert {"Failsafe: hold (ground link lost)", "Failsafe: return home (ground link lost)",
+            "Failsafe: land (ground link lost)", "Fault: ground link"} <= set(gcs.texts())
+    # the ground station speaks again: the link is back, the fault clears, the vehicle is on standby
+    gcs.heartbeat()
+    gcs.step()
+    assert vehicle.health_bits == 0 and "Fault cleared: ground link" in gcs.texts()
+    assert gcs.link.telemetry.heartbeat(gcs.link.mode).system_status == mav.MAV_STATE_STANDBY
+
+
+def test_lockstep_gps_failsafe_modes_hold_then_land_and_a_critical_failure_lands_at_once():
+    from model.units import Home
+    from sitl.runtime.simulation import build_vehicle
+
+    config = Config(failsafe=FailsafeParams(gps_land_after_s=4.0))
+    vehicle = build_vehicle(config, home=Home(37.4, -6.0, 0.0))
+    gcs = _LockstepGcs(vehicle)
+    assert gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert gcs.command(mav.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, 5.0) == 0
+    while vehicle.phase is not FlightPhase.FLYING:
+        gcs.step()
+    gcs.send(mav.MAVLink_param_set_message(1, 1, b"SYS_FAILURE_EN", _int_param(1), mav.MAV_PARAM_TYPE_INT32))
+    assert gcs.command(mav.MAV_CMD_INJECT_FAILURE, mav.FAILURE_UNIT_SENSOR_GPS, mav.FAILURE_TYPE_STUCK, 0) == 0
+    gcs.step()
+    assert gcs.link.mode is Mode.HOLD and vehicle.failsafe is FailsafeAction.HOVER
+    for _ in range(int(4.0 / 0.05)):
+        gcs.step()
+    assert gcs.link.mode is Mode.LAND and vehicle.phase is FlightPhase.LANDING
+    assert gcs.link.telemetry.heartbeat(gcs.link.mode).system_status == mav.MAV_STATE_CRITICAL
+    # a flight-critical failure (the tail rotor, PX4's motor 2) lands at once: LAND mode, EMERGENCY
+    vehicle2 = build_vehicle(config, home=Home(37.4, -6.0, 0.0))
+    gcs2 = _LockstepGcs(vehicle2)
+    gcs2.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    gcs2.command(mav.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, 5.0)
+    while vehicle2.phase is not FlightPhase.FLYING:
+        gcs2.step()
+    gcs2.send(mav.MAVLink_param_set_message(1, 1, b"SYS_FAILURE_EN", _int_param(1), mav.MAV_PARAM_TYPE_INT32))
+    assert gcs2.command(mav.MAV_CMD_INJECT_FAILURE, mav.FAILURE_UNIT_SYSTEM_MOTOR, mav.FAILURE_TYPE_OFF, 2) == 0
+    gcs2.step()
+    assert gcs2.link.mode is Mode.LAND and vehicle2.failsafe is FailsafeAction.LANDING
+    assert gcs2.link.telemetry.heartbeat(gcs2.link.mode).system_status == mav.MAV_STATE_EMERGENCY
+    assert "Fault: tail rotor" in gcs2.texts() and "Failsafe: land (flight-critical failure)" in gcs2.texts()

@@ -24,7 +24,7 @@ import math
 
 from sitl.core.errors import DspError, describe
 from sitl.core.events import ArmingChanged, ErrorInjected, Event, FailsafeEngaged, PhaseChanged, WaypointReached
-from sitl.core.failsafe import FailsafeAction
+from sitl.core.failsafe import FailsafeAction, FailsafeCause
 from sitl.core.vehicle import FlightPhase, Vehicle, Waypoint
 
 from .commands import ACCEPTED, DENIED, TEMPORARILY_REJECTED, Refused
@@ -297,14 +297,15 @@ class Flight:
                 self._text(mav.MAV_SEVERITY_ERROR, f"DSP error {e.code} (detail {e.detail}): {describe(e.code)}")
             else:
                 if isinstance(e, FailsafeEngaged):
-                    self._follow_failsafe(FailsafeAction(e.action))
+                    self._follow_failsafe(FailsafeAction(e.action), e.cause)
                 notice = event_text(e)
                 if notice is not None:
                     self.notices.append(notice)
 
-    def _follow_failsafe(self, action: FailsafeAction) -> None:
+    def _follow_failsafe(self, action: FailsafeAction, cause: str) -> None:
         """The vehicle engaged a failsafe stage by itself: the mode reported follows it, as PX4's does
-        (hold; land; return, which stays the mode through its landing). The mission stops feeding."""
+        (hold; land; return, which stays the mode through the landing that ends a link-loss return).
+        The mission stops feeding."""
         if action is FailsafeAction.HOVER:
             if self.machine.mode is Mode.MISSION:
                 self.executor.pause()
@@ -312,6 +313,7 @@ class Flight:
         elif action is FailsafeAction.RETURNING:
             self._leave_mission()
             self._set_mode(Mode.RTL)
-        elif action is FailsafeAction.LANDING and self.machine.mode is not Mode.RTL:
+        elif action is FailsafeAction.LANDING and not (self.machine.mode is Mode.RTL
+                                                       and cause == FailsafeCause.LINK_LOST.value):
             self._leave_mission()
             self._set_mode(Mode.LAND)
