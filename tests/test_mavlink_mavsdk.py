@@ -16,7 +16,7 @@ from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E4
 from mavsdk.plugins.param import Param  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry  # noqa: E402
 
-from mavlink_support import HOME, running, wait_until  # noqa: E402
+from mavlink_support import HOME, SimThread, running, wait_until  # noqa: E402
 
 from sitl.core.vehicle import FlightPhase  # noqa: E402
 
@@ -48,7 +48,7 @@ def sdk():
 
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot", "generic"])
 def test_mavsdk_flies_a_mission(flavour, sdk):
-    with running(flavour=flavour, speedup=10) as sim:
+    with running(flavour=flavour, speedup=25) as sim:
         sdk.add_any_connection(f"udpout://127.0.0.1:{sim.port()}")
         drone = sdk.first_autopilot(15.0)
         assert drone is not None and drone.is_connected()
@@ -63,6 +63,14 @@ def test_mavsdk_flies_a_mission(flavour, sdk):
         assert telemetry.landed_state() == LandedState.ON_GROUND and not telemetry.armed()
         assert telemetry.flight_mode() == FlightMode.HOLD
         assert telemetry.battery().remaining_percent > 0
+        # SYSTEM_TIME, ALTITUDE and the return altitude parameter of each flavour
+        wait_until(lambda: telemetry.unix_epoch_time() > 1_600_000_000 * 10**6, 10, what="unix epoch time")
+        wait_until(lambda: not math.isnan(telemetry.altitude().altitude_amsl_m), 10, what="ALTITUDE")
+        assert telemetry.altitude().altitude_amsl_m == pytest.approx(HOME.alt_m, abs=0.2)
+        if flavour != "generic":  # MAVSDK knows PX4's and ArduPilot's names only
+            action.set_return_to_launch_altitude(12.0)
+            assert action.get_return_to_launch_altitude() == pytest.approx(12.0)
+            assert sim.link(lambda link: link.flight.settings.return_alt_mm) == pytest.approx(12000)
 
         # take-off altitude: a parameter on PX4 (MIS_TAKEOFF_ALT), kept by MAVSDK for the others
         action.set_takeoff_altitude(4.0)
@@ -107,3 +115,52 @@ def test_mavsdk_flies_a_mission(flavour, sdk):
         wait_until(lambda: telemetry.landed_state() == LandedState.ON_GROUND and not telemetry.armed(), 30,
                    what="landed")
         assert sim.probe(lambda v: v.phase) is FlightPhase.LANDED
+
+
+def test_mavsdk_sees_a_clean_rejection_for_an_out_of_range_parameter(sdk):
+    from mavsdk.plugins.param import ParamError
+
+    with running(speedup=10) as sim:
+        sdk.add_any_connection(f"udpout://127.0.0.1:{sim.port()}")
+        drone = sdk.first_autopilot(15.0)
+        assert drone is not None
+        param = Param(drone)
+        with pytest.raises(ParamError) as refused:
+            param.set_param_float("HERO_CLIMB", 1e6)
+        assert "VALUE_OUT_OF_RANGE" in str(refused.value), str(refused.value)  # not TIMEOUT: PARAM_ERROR reached it
+        assert sim.probe(lambda v: v.guidance.climb_rate_mm_s) == pytest.approx(600.0)
+        param.set_param_float("HERO_CLIMB", 0.9)
+        assert sim.probe(lambda v: v.guidance.climb_rate_mm_s) == pytest.approx(900.0)
+
+
+def test_mavsdk_finds_its_mission_and_parameters_after_a_restart_with_state(tmp_path):
+    from protocol.mavlink.state_store import StateFile
+
+    path = tmp_path / "vehicle.json"
+    items = [_item(6, 0, 4, speed_m_s=1.5), _item(6, 6, 5)]
+
+    def session(check):
+        sim = SimThread(speedup=10)
+        sim.transport.persist_to(StateFile(str(path)))
+        sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        try:
+            with sim:
+                sdk.add_any_connection(f"udpout://127.0.0.1:{sim.port()}")
+                drone = sdk.first_autopilot(15.0)
+                assert drone is not None
+                check(drone)
+        finally:
+            sdk.destroy()
+
+    def write(drone):
+        Mission(drone).upload_mission(MissionPlan(items))
+        Param(drone).set_param_float("HERO_CLIMB", 0.8)
+
+    def read(drone):
+        downloaded = Mission(drone).download_mission().mission_items
+        assert len(downloaded) == len(items) and all(_same(a, b) for a, b in zip(items, downloaded))
+        assert Param(drone).get_param_float("HERO_CLIMB") == pytest.approx(0.8)
+
+    session(write)
+    assert path.exists()
+    session(read)

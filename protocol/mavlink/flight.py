@@ -34,6 +34,7 @@ from .flavour import Flavour, Mode
 from .health import event_text
 from .mission_items import ARRIVED_MM, Notice, Text
 from .modes import MODE_REQUEST, Action, ModeMachine, Request
+from .params import LinkSettings
 
 __all__ = ["Flight", "FlightTag", "FORCE_DISARM_MAGIC"]
 
@@ -41,12 +42,15 @@ log = logging.getLogger("sitl.mavlink")
 
 FORCE_DISARM_MAGIC = 21196.0
 """COMPONENT_ARM_DISARM param2 that forces a disarm in the air (PX4 and ArduPilot)."""
+TAKEOFF_SLACK = 3.0
+"""A take-off may take this many times its height over the climb rate (+30 s) before it is reported failed."""
 
 
 class FlightTag(enum.Enum):
     """Tags of the waypoints the modes push (the mission's carry a MissionTag)."""
 
     GUIDED = "guided"
+    RTL_CLIMB = "rtl_climb"
     RTL = "rtl"
 
 
@@ -58,6 +62,10 @@ class Flight:
         self.flavour = flavour
         self.executor = MissionExecutor(vehicle, flavour)
         self.machine = ModeMachine(flavour.initial_mode)
+        self.settings = LinkSettings()
+        """The front-end's own parameters (return altitude, ARMING_CHECK)."""
+        self._takeoff_deadline_s: float | None = None
+        self._takeoff_started_s = 0.0
         self.notices: list[Notice] = []
         self._actions = {
             Action.NOTHING: lambda: None, Action.HOLD: self._hold, Action.START_MISSION: self._start_mission,
@@ -65,7 +73,9 @@ class Flight:
             Action.LAND_MODE: self._land_mode, Action.LAND_NOW: self._land_now,
             Action.RETURN_MODE: self._return_mode, Action.RETURN_NOW: self._return_now,
             Action.GUIDED: self._guided, Action.AFTER_TAKEOFF: self._after_takeoff, Action.RESUME: self._resume,
+            Action.COMMANDED_TAKEOFF: self._commanded_takeoff,
         }
+        self._commanded_height_mm: float | None = None
 
     @property
     def mode(self) -> Mode:
@@ -144,6 +154,7 @@ class Flight:
         self._unhover()
 
     def _return_now(self) -> None:
+        """Climb to the return altitude (if below it), fly home at it, then land (on HOME_REACHED)."""
         self._return_mode()
         v = self.vehicle
         self._clear_buffer()
@@ -151,7 +162,28 @@ class Flight:
         if math.hypot(x, y) <= ARRIVED_MM:
             v.land()
             return
-        v.push_waypoint(Waypoint(0.0, 0.0, max(z, 0.0), None, tag=FlightTag.RTL))
+        cruise = max(z, self.settings.return_alt_mm, 0.0)
+        cruise = min(cruise, v.config.max_altitude_m * 1e3)
+        if cruise - z > v.guidance.tolerance_z_mm:
+            v.push_waypoint(Waypoint(x, y, cruise, None, tag=FlightTag.RTL_CLIMB))
+        v.push_waypoint(Waypoint(0.0, 0.0, cruise, None, tag=FlightTag.RTL))
+
+    def _watch_takeoff(self) -> None:
+        """A take-off not complete by its deadline is reported and held: never an ACCEPTED take-off left hanging."""
+        v = self.vehicle
+        if v.phase is not FlightPhase.TAKING_OFF:
+            self._takeoff_deadline_s = None
+            return
+        if self._takeoff_deadline_s is None:
+            target = v.takeoff_target_mm or v.takeoff_height_mm
+            self._takeoff_started_s = v.time_s
+            self._takeoff_deadline_s = v.time_s + TAKEOFF_SLACK * target / v.envelope.climb_rate_mm_s + 30.0
+        elif v.time_s > self._takeoff_deadline_s and not v.hover:
+            self._text(mav.MAV_SEVERITY_CRITICAL,
+                       f"Takeoff failed: at {v.position_mm[2] / 1e3:.1f} m of {(v.takeoff_target_mm or 0) / 1e3:.1f}"
+                       f" m after {v.time_s - self._takeoff_started_s:.0f} s; holding. Check HERO_CLIMB, "
+                       f"HERO_TOL_Z, HERO_SERVO_LAG")
+            self._react(Request.HOLD)
 
     def _guided(self) -> None:
         # hover where it is, or go on to the point a paused reposition was flying to
@@ -231,11 +263,14 @@ class Flight:
             limit = v.config.max_altitude_m
             if not 0 < height_m <= limit:
                 raise Refused(DENIED, f"take-off altitude {height_m:g} m outside (0, {limit:g}]")
+        self._commanded_height_mm = None if height_m is None else height_m * 1e3
+        return self.request(Request.TAKEOFF_COMMAND)
+
+    def _commanded_takeoff(self) -> None:
         self._leave_mission()
-        if self.machine.mode is not Mode.GUIDED or not self.flavour.takeoff_needs_guided_and_armed:
-            self._set_mode(Mode.TAKEOFF)
-        self._take_off(None if height_m is None else height_m * 1e3)
-        return ACCEPTED
+        self._take_off(self._commanded_height_mm)
+        if self.machine.mode is Mode.GUIDED and not self.flavour.takeoff_needs_guided_and_armed:
+            self._set_mode(Mode.TAKEOFF)  # the table leaves guided to this action: only ArduPilot stays guided
 
     def go_to(self, waypoint: Waypoint) -> int:
         """DO_REPOSITION: guided mode, flying to ``waypoint`` (checked by the vehicle first)."""
@@ -272,7 +307,8 @@ class Flight:
 
     # -- the step --------------------------------------------------------------------------------------
     def before_step(self) -> None:
-        """Feed the mission (mission mode, not holding)."""
+        """Feed the mission (mission mode, not holding); watch a take-off's progress."""
+        self._watch_takeoff()
         if self.machine.mode is Mode.MISSION and not self.vehicle.hover:
             self.executor.pump()
 

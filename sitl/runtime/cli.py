@@ -1,13 +1,17 @@
 """``sitl``: run the simulated HERO helicopter behind a transport.
 
-    sitl --transport dsp --port /dev/pts/2
+    sitl                                       # MAVLink to udp:127.0.0.1:14550 (QGroundControl)
     sitl --transport dsp --port pty            # creates a pseudo-terminal, prints its path
-    sitl --transport mavlink udp:14550
+    sitl --transport dsp --port /dev/pts/2
     sitl --count 3 --transport mavlink udpin:127.0.0.1:14540   # three vehicles, on 14540..14542
+    sitl --transport none --record flight.rrd  # nobody to talk to: fly alone
+
+Without ``--transport`` the simulator speaks MAVLink to udp:127.0.0.1:14550,
+where a ground station listens (as PX4's and ArduPilot's SITLs do).
 
 Exit status: 0 after a clean stop (duration reached, ``q``, Ctrl+C,
 SIGTERM), 2 for a usage or configuration error (the message names the
-problem), 1 if the simulator failed.
+problem), 1 if the simulator failed or a recording it was asked for failed.
 """
 
 from __future__ import annotations
@@ -35,10 +39,16 @@ __all__ = ["main", "build_parser", "config_from_args", "gain_table_from_args"]
 
 log = logging.getLogger("sitl")
 
+DEFAULT_TRANSPORT = "mavlink"
+"""What ``sitl`` runs behind without ``--transport``: something a ground station finds by itself."""
 
 
 def _finite(text: str) -> float:
-    value = float(text)
+    """argparse type: a finite float (its messages name the value, not this function)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
     return value
@@ -62,9 +72,13 @@ def add_vehicle_args(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="sitl", description="Software-in-the-loop simulator of the HERO helicopter and its DSP.")
-    parser.add_argument("--transport", choices=sorted(TRANSPORTS), default="none",
-                        help="what the ground side talks to: dsp (PCComm serial), mavlink, none")
+        prog="sitl", description="Software-in-the-loop simulator of the HERO helicopter and its DSP.",
+        epilog="Exit status: 0 after a clean stop, 2 for a usage or configuration error, 1 if the "
+               "simulator or a recording failed.")
+    parser.add_argument("--transport", choices=sorted(TRANSPORTS), default=DEFAULT_TRANSPORT,
+                        help=f"what the ground side talks to: mavlink (the default: sends to "
+                             f"udp:127.0.0.1:14550, where QGroundControl listens), dsp (PCComm serial; "
+                             f"with --port pty a pseudo-terminal), none (nothing: fly alone, e.g. to record)")
     parser.add_argument("endpoints", nargs="*", metavar="ENDPOINT",
                         help="mavlink endpoints: udp:HOST:PORT (default udp:127.0.0.1:14550), "
                              "udpin:, tcpin:, tcp:, or a serial device[:baud]")
@@ -92,6 +106,18 @@ def build_parser() -> argparse.ArgumentParser:
     mav = parser.add_argument_group("mavlink transport")
     mav.add_argument("--flavour", choices=FLAVOUR_NAMES,
                      help="autopilot semantics the heartbeat and modes follow (default px4)")
+    mav.add_argument("--signing-key", metavar="FILE",
+                     help="MAVLink 2 signing: a file with a passphrase or 64 hex digits; unsigned frames "
+                          "then carry no authority, every frame sent is signed")
+    mav.add_argument("--signing-trusted", action="append", metavar="ENDPOINT",
+                     help="an endpoint over which SETUP_SIGNING may set the key (repeatable)")
+    mav.add_argument("--gcs", action="append", metavar="ADDR[:PORT]",
+                     help="a ground station with command authority (repeatable); others get telemetry only")
+    mav.add_argument("--gcs-sysid", action="append", type=int, metavar="N",
+                     help="a system id with command authority (repeatable)")
+    mav.add_argument("--state", metavar="FILE",
+                     help="keep the parameters set over MAVLink and the mission in FILE across restarts")
+    mav.add_argument("--wipe", action="store_true", help="with --state: start clean (the file is removed)")
     rec = parser.add_argument_group("recording")
     rec.add_argument("--record", metavar="FILE.rrd", help="save a Rerun recording of the flight")
     rec.add_argument("--rerun", action="store_true", help="stream live to a Rerun viewer (spawned)")
@@ -107,7 +133,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
     config = load_config(args.config)
     sim = {k: v for k, v in (("model", args.model), ("seed", args.seed),
                              ("speedup", getattr(args, "speedup", None)),
-                             ("duration_s", getattr(args, "duration", None))) if v is not None}
+                             ("duration_s", getattr(args, "duration", None)),
+                             ("state", getattr(args, "state", None))) if v is not None}
     if sim:
         config = config.override("sim", **sim)
     if args.period is not None:
@@ -125,7 +152,11 @@ def config_from_args(args: argparse.Namespace) -> Config:
     if serial:
         config = config.override("serial", **serial)
     mavlink = {k: v for k, v in (("endpoints", tuple(getattr(args, "endpoints", None) or ()) or None),
-                                 ("flavour", getattr(args, "flavour", None))) if v is not None}
+                                 ("flavour", getattr(args, "flavour", None)),
+                                 ("signing_key", getattr(args, "signing_key", None)),
+                                 ("signing_trusted", _tuple(getattr(args, "signing_trusted", None))),
+                                 ("gcs", _tuple(getattr(args, "gcs", None))),
+                                 ("gcs_sysids", _tuple(getattr(args, "gcs_sysid", None)))) if v is not None}
     if mavlink:
         config = config.override("mavlink", **mavlink)
     recording = {k: v for k, v in (("path", getattr(args, "record", None)),
@@ -138,6 +169,10 @@ def config_from_args(args: argparse.Namespace) -> Config:
     if fleet:
         config = config.override("fleet", **fleet)
     return config
+
+
+def _tuple(values):
+    return tuple(values) if values else None
 
 
 def gain_table_from_args(args: argparse.Namespace, config: Config):
@@ -198,10 +233,21 @@ def main(argv: list[str] | None = None) -> int:
                             f"{args.id + config.fleet.count - 1}; a robot id is 1..255")
         if args.endpoints and args.transport != "mavlink":
             raise UserError(f"endpoints {args.endpoints} are only for --transport mavlink")
+        if args.flavour is not None and args.transport != "mavlink":
+            raise UserError(f"--flavour {args.flavour} is only for --transport mavlink "
+                            f"(this run uses --transport {args.transport})")
+        for name in ("port", "baud"):
+            if getattr(args, name) is not None and args.transport != "dsp":
+                raise UserError(f"--{name} is only for --transport dsp (this run uses --transport {args.transport})")
         home = home_from_args(args)
         return _run(args, config, home)
     except (ConfigError, UserError) as exc:
         print(f"sitl: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a path of the user's that cannot be read or written
+        if exc.filename is None:
+            raise
+        print(f"sitl: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # the reader of our output went away (``| head``)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
@@ -220,10 +266,12 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
     vehicle = build_vehicle(config, home=home, heading_rad=args.heading, robot_id=args.id,
                             gain_table=gain_table_from_args(args, config))
     participants = []
+    recorder = None
     if config.recording.enabled:
         from sitl.runtime.recording import make_recorder
 
-        participants.append(make_recorder(config.recording))
+        recorder = make_recorder(config.recording)
+        participants.append(recorder)
     from sitl.runtime.health_log import HealthLog
 
     participants.append(HealthLog())
@@ -231,7 +279,15 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
         from sitl.runtime.scenario import load_scenario
 
         participants.append(load_scenario(args.scenario))
+    if config.sim.state and args.transport != "mavlink":
+        raise UserError(f"--state {config.sim.state}: only the MAVLink transport keeps state")
+    if getattr(args, "wipe", False) and not config.sim.state:
+        raise UserError("--wipe starts a --state file clean: give --state FILE too")
     transport = make_transport(args.transport, config)
+    if config.sim.state:
+        from protocol.mavlink.state_store import StateFile
+
+        transport.persist_to(StateFile(config.sim.state), wipe=args.wipe)
     if transport is not None:
         participants.append(transport)
     clock = make_clock(config.period_s, config.sim.speedup)
@@ -248,6 +304,9 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
              "lockstep" if config.sim.speedup == 0 else f"speed-up {config.sim.speedup:g}", args.transport)
     report = sim.run()
     log.info("stopped (%s): %s", sim.stop_reason or "done", report.summary())
+    if recorder is not None and recorder.error is not None:
+        print(f"sitl: the recording failed: {recorder.error}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -3,7 +3,7 @@
     sitl-tools campaign fig8.toml --out runs/fig8                 # every core of this machine
     sitl-tools campaign fig8.toml --out runs/fig8 --backend dask --scheduler tcp://10.0.0.5:8786
     sitl-tools campaign fig8.toml --out runs/fig8 --rerun-worst 5 # and record the 5 worst as .rrd
-    sitl-tools campaign fig8.toml --out runs/fig8 --run 1234      # fly run 1234 alone, print its row
+    sitl-tools campaign fig8.toml --run 1234                      # fly run 1234 alone, print its row
 
 The spec (:mod:`tools.campaign.spec`) names the mission, the number of runs
 and the distributions; every run is ``sitl-tools fly`` with the configuration
@@ -65,8 +65,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from tools.campaign.backends import BACKENDS
 
     parser.add_argument("spec", metavar="SPEC.toml", help="the campaign: mission, runs, distributions")
-    parser.add_argument("--out", required=True, metavar="DIR",
-                        help="output folder (created; an interrupted campaign's folder resumes it)")
+    parser.add_argument("--out", metavar="DIR",
+                        help="output folder (created; an interrupted campaign's folder resumes it); "
+                             "required but with --run")
     parser.add_argument("--backend", choices=sorted(BACKENDS), default="local",
                         help="local processes (default) or a Dask distributed cluster")
     parser.add_argument("--workers", type=int, metavar="N",
@@ -96,9 +97,10 @@ def run(args: argparse.Namespace) -> int:
         row, _ = run_one(spec, args.run)
         print(json.dumps(row, allow_nan=True))
         return 0
+    if args.out is None:
+        raise UserError("--out DIR is required (the campaign's output folder)")
     from tools.campaign.backends import BACKENDS
     from tools.campaign.results import OutputFolder, plot, summarise
-
     folder = OutputFolder(args.out, spec, Path(args.spec).read_text(encoding="utf-8"))
     shards = folder.shard_runs()
     done = folder.done_shards() & set(shards)
