@@ -19,6 +19,8 @@ name                unit         range                meaning
 ``HERO_SPEED_CAP``  m/s          0.1 .. 20            the envelope's cruise speed: the cap on any commanded speed
 ``HERO_CLIMB``      m/s          0.1 .. 3             climb and descent rate
 ``HERO_SERVO_LAG``  1            0.1 .. 1             servo lag factor alpha of the MARVIN plant (1 = none)
+``SYS_FAILURE_EN``  boolean      0 .. 1               MAV_CMD_INJECT_FAILURE allowed (PX4's name; default 0;
+                                                      :mod:`~protocol.mavlink.failure_injection`)
 ==================  ===========  ===================  =====================================================
 
 Within these ranges every take-off completes (tests/test_mavlink_params.py
