@@ -21,15 +21,19 @@ import pytest
 
 from mavlink_support import Gcs, running, wait_until
 
+from model.units import Home
+from model.wind import WindParams
+from protocol.mavlink.codec import Decoder, Encoder
 from protocol.mavlink.dialect import mavlink as mav
-from protocol.mavlink.flavour import Mode
+from protocol.mavlink.flavour import Mode, get_flavour
+from protocol.mavlink.vehicle_link import VehicleLink
 from sitl.core.events import FailsafeEngaged, FaultChanged, PhaseChanged
 from sitl.core.failsafe import FailsafeAction, FailsafeCause, FailsafeParams
 from sitl.core.faults import Failure, FailureType, FailureUnit
 from sitl.core.vehicle import FlightPhase
 from sitl.runtime.config import Config
 from sitl.runtime.recording import Recorder, layout as L, read_recording
-from model.wind import WindParams
+from sitl.runtime.simulation import build_vehicle
 
 GPS = mav.MAV_SYS_STATUS_SENSOR_GPS
 MOTORS = mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
@@ -310,10 +314,6 @@ class _LockstepGcs:
     in lockstep with its vehicle (the wall time passed to the link is the simulated time)."""
 
     def __init__(self, vehicle, flavour: str = "px4") -> None:
-        from protocol.mavlink.codec import Decoder, Encoder
-        from protocol.mavlink.flavour import get_flavour
-        from protocol.mavlink.vehicle_link import VehicleLink
-
         self.vehicle = vehicle
         self.link = VehicleLink(vehicle, get_flavour(flavour), 0.0)
         self.link.add_peer("gcs", 0.0, announced=True)
@@ -351,9 +351,6 @@ class _LockstepGcs:
 
 
 def test_lockstep_link_failsafe_exact_timing_and_modes():
-    from model.units import Home
-    from sitl.runtime.simulation import build_vehicle
-
     config = Config(failsafe=FailsafeParams(mavlink_link_timeout_s=5.0, link_hover_s=3.0, mavlink_link_action="rtl"))
     vehicle = build_vehicle(config, home=Home(37.4, -6.0, 0.0))
     gcs = _LockstepGcs(vehicle)
@@ -392,9 +389,6 @@ def test_lockstep_link_failsafe_exact_timing_and_modes():
 
 
 def test_lockstep_gps_failsafe_modes_hold_then_land_and_a_critical_failure_lands_at_once():
-    from model.units import Home
-    from sitl.runtime.simulation import build_vehicle
-
     config = Config(failsafe=FailsafeParams(gps_land_after_s=4.0))
     vehicle = build_vehicle(config, home=Home(37.4, -6.0, 0.0))
     gcs = _LockstepGcs(vehicle)

@@ -674,7 +674,13 @@ class Vehicle:
     # -- failures, failsafes, crash ------------------------------------------------
     @property
     def health_bits(self) -> int:
-        """The health group's ``faults``: failures in force, a lost ground link, the crash."""
+        """The health group's ``faults``: failures in force, a lost ground link, the crash.
+
+        Kept up to date at every change (each one is a ``FaultChanged`` event), so reading it is
+        free: the recorder reads it every step, the transports with every report."""
+        return self._health
+
+    def _current_health_bits(self) -> int:
         bits = self.faults.health_bits()
         if any(w.lost for w in self._links.values()):
             bits |= 1 << HealthBit.GROUND_LINK
@@ -743,7 +749,7 @@ class Vehicle:
         self._check_failsafes()
 
     def _health_changed(self) -> None:
-        new = self.health_bits
+        new = self._current_health_bits()
         changed, self._health = new ^ self._health, new
         for bit in HealthBit:
             if changed & (1 << bit):
