@@ -53,12 +53,10 @@ class FailureInjection:
 
     def param(self) -> ParamDef:
         """``SYS_FAILURE_EN`` for the link's parameter table."""
-        return ParamDef(ENABLE_PARAM, INT32, lambda v: float(self.enabled), self._set_enabled, 0, 1, "0 or 1")
+        return ParamDef(ENABLE_PARAM, INT32, lambda v: float(self.enabled), self._set_enabled, 0, 1, "boolean")
 
     def _set_enabled(self, vehicle: "Vehicle", value: float) -> None:
-        if value not in (0.0, 1.0):
-            raise ValueError(f"{value:g} is not 0 (disabled) or 1 (enabled)")
-        self.enabled = value == 1.0
+        self.enabled = value == 1.0  # the table has checked the range: 0 or 1
 
     def apply_pending(self, vehicle: "Vehicle") -> None:
         for failure in self.pending:

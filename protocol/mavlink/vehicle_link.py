@@ -164,15 +164,17 @@ class VehicleLink:
     def receive(self, peer, msg, now: float) -> None:
         """Handle one valid message from ``peer`` (never raises for anything the peer sent).
 
-        A ground station's HEARTBEAT feeds the vehicle's link watch; while an injected ground-link
-        failure is in force the message never arrived.
+        A ground station's HEARTBEAT feeds the vehicle's link watch -- only one that has authority
+        (signed when signing is on, from an allowed address or system id): a spoofed heartbeat must not
+        hold off the link failsafe. While an injected ground-link failure is in force the message never
+        arrived.
         """
         if self.vehicle.link_down:
             self.dropped += 1
             return
-        if msg.get_type() == "HEARTBEAT" and msg.type == mav.MAV_TYPE_GCS:
-            self.vehicle.ground_link_heard(LINK_WATCH)
         kind = msg.get_type()
+        if kind == "HEARTBEAT" and msg.type == mav.MAV_TYPE_GCS and self.authority.allows(peer, msg):
+            self.vehicle.ground_link_heard(LINK_WATCH)
         frame = getattr(msg, "_msgbuf", None)
         state = self.peers.heard(peer, now, heartbeat=kind == "HEARTBEAT",
                                  mavlink1=bool(frame) and frame[0] == mav.PROTOCOL_MARKER_V1)
