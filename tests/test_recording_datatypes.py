@@ -10,8 +10,10 @@ type with ``list<T>`` where ``T`` is the SDK's datatype for the component type
 named in the column's metadata.
 
 Recordings walked: a lockstep flight with transport events and an error, a
-paced one compacted at close, an imported Status Module log. Fleet and fault
-recordings join :data:`RECORDINGS` when those land.
+paced one compacted at close, an imported Status Module log, a flight with wind,
+a sensor failure and a DSP fault from a scenario (``sitl --scenario``), and a
+fleet of two (``sitl --count 2``). A new kind of recording joins
+:data:`RECORDINGS`.
 """
 
 from __future__ import annotations
@@ -111,8 +113,34 @@ def _imported_log(tmp: Path) -> Path:
     return tmp / "status.rrd"
 
 
+def _sitl(tmp: Path, name: str, *args: str) -> Path:
+    import os
+    import subprocess
+    import sys
+
+    path = tmp / name
+    root = Path(__file__).resolve().parent.parent
+    done = subprocess.run([sys.executable, "-m", "sitl.runtime.cli", "--transport", "none", "--speedup", "0",
+                           "--record", str(path), *args], cwd=tmp, capture_output=True, text=True, timeout=120,
+                          stdin=subprocess.DEVNULL, env={**os.environ, "PYTHONPATH": str(root)})
+    assert done.returncode == 0, done.stderr[-2000:]
+    return path
+
+
+def _wind_and_faults(tmp: Path) -> Path:
+    scenario = tmp / "faults.toml"
+    scenario.write_text("".join(f'[[event]]\ntime_s = {t}\ndo = "{do}"\n' for t, do in (
+        (0.0, "take_off"), (3.0, "wind 5 90 moderate"), (6.0, "fail gps noisy"), (8.0, "fail servo 2 slow"),
+        (10.0, "clear all"), (12.0, "e 42"))))
+    return _sitl(tmp, "faults.rrd", "--duration", "20", "--scenario", str(scenario))
+
+
+def _fleet(tmp: Path) -> Path:
+    return _sitl(tmp, "fleet.rrd", "--count", "2", "--duration", "20")
+
+
 RECORDINGS = {"lockstep flight": _lockstep_flight, "paced, compacted": _paced_compacted,
-              "imported log": _imported_log}
+              "imported log": _imported_log, "wind and faults": _wind_and_faults, "fleet": _fleet}
 """The kinds of recording the project makes: name -> maker(tmp folder) -> .rrd path."""
 
 
