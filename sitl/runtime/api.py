@@ -18,10 +18,10 @@ by the operating system and reported on :attr:`Simulator.links` once
 collide. :meth:`Simulator.stop` stops the loop, closes every port and finishes
 the recording; it is idempotent and also runs on leaving a ``with`` block.
 
-``vehicles`` is the fleet size: one :class:`VehicleLink` per vehicle, robot ids
-1..N. Only one vehicle is simulated until fleets land (a larger number is
-refused with :class:`~sitl.runtime.participant.UserError`, not silently
-ignored).
+``vehicles`` is the fleet size: N vehicles on one clock (the fleet ``sitl
+--count N`` runs: homes ``spacing_m`` apart, robot ids 1..N, seeds seed..seed+N-1,
+separation watched), each behind its own transports, one :class:`VehicleLink`
+per vehicle in :attr:`Simulator.links`; the recording holds the whole fleet.
 
 Mistakes in the arguments (an unknown transport, a bad path or endpoint) are
 :class:`~sitl.runtime.participant.UserError` raised by the constructor or
@@ -83,7 +83,7 @@ class _Ready(Participant):
 
 
 class Simulator:
-    """One simulated HERO (or, when fleets land, N of them) in a background thread.
+    """One simulated HERO, or a fleet of them, in a background thread.
 
     Parameters
     ----------
@@ -92,7 +92,9 @@ class Simulator:
     speedup:
         1 = real time (default), 10 = ten times faster, 0 = lockstep (as fast as possible).
     vehicles:
-        How many vehicles (robot ids 1..N); 1 for now.
+        How many vehicles (robot ids 1..N): more than one is a fleet.
+    spacing_m:
+        A fleet's homes this far apart (default the configuration's ``[fleet] spacing_m``).
     config:
         A :class:`~sitl.runtime.config.Config`, a path to a TOML file, or None for the defaults.
     seed:
@@ -110,14 +112,15 @@ class Simulator:
     duration_s:
         Stop by itself after this much simulated time (0: only :meth:`stop`).
     participants:
-        Extra participants (scenarios, observers) for the loop.
+        Extra participants (scenarios, observers) for the loop (of vehicle 1 in a fleet).
     """
 
     def __init__(self, *, transport: str | Sequence[str] = "mavlink", speedup: float = 1.0, vehicles: int = 1,
                  config: Config | str | os.PathLike | None = None, seed: int | None = None,
                  endpoints: Sequence[str] | None = None, flavour: str | None = None, dsp_port: str = "pty",
                  record: str | os.PathLike | None = None, home: tuple[float, float, float] | None = None,
-                 duration_s: float = 0.0, participants: Iterable[Participant] = ()) -> None:
+                 duration_s: float = 0.0, participants: Iterable[Participant] = (),
+                 spacing_m: float | None = None) -> None:
         names = (transport,) if isinstance(transport, str) else tuple(transport)
         unknown = [n for n in names if n not in TRANSPORT_NAMES]
         if unknown or not names:
@@ -125,8 +128,6 @@ class Simulator:
         self.transports = tuple(n for n in names if n != "none")
         if not (isinstance(vehicles, int) and vehicles >= 1):
             raise UserError(f"vehicles {vehicles!r}: a fleet has 1 or more vehicles")
-        if vehicles > 1:
-            raise UserError(f"vehicles {vehicles}: this version simulates one vehicle (fleets are not in yet)")
         if not (isinstance(speedup, (int, float)) and speedup >= 0):
             raise UserError(f"speedup {speedup!r}: must be >= 0 (0 = lockstep)")
         base = config if isinstance(config, Config) else self._load(config)
@@ -142,6 +143,9 @@ class Simulator:
                 cfg = cfg.override("serial", port=dsp_port)
             if record is not None:
                 cfg = cfg.override("recording", path=os.fspath(record))
+            if vehicles > 1:
+                cfg = cfg.override("fleet", count=vehicles,
+                                   **({"spacing_m": float(spacing_m)} if spacing_m is not None else {}))
         except (ConfigError, ValueError) as exc:
             raise UserError(str(exc)) from None
         self.config = cfg
@@ -152,7 +156,7 @@ class Simulator:
         self._thread: threading.Thread | None = None
         self._sim = None
         self._parts: list[Participant] = []
-        self._by_name: dict[str, Participant] = {}
+        self._by_name: list[dict[str, Participant]] = []
         self._error: BaseException | None = None
         self.report = None
         """The run's :class:`~sitl.runtime.simulation.RunReport`, once stopped."""
@@ -171,38 +175,17 @@ class Simulator:
         if self._thread is not None:
             raise RuntimeError("this Simulator was started already (make a new one)")
         from model.units import Home
-        from sitl.runtime.clock import make_clock
-        from sitl.runtime.simulation import Simulation, build_vehicle
-        from sitl.runtime.transports import make_transport
 
         try:
             home = Home(*self.home)
         except (TypeError, ValueError) as exc:
             raise UserError(f"home {self.home!r}: {exc}") from None
-        vehicle = build_vehicle(self.config, home=home, robot_id=1)
-        parts: list[Participant] = []
-        if self.config.recording.enabled:
-            from sitl.runtime.recording import make_recorder
-
-            self.recorder = make_recorder(self.config.recording)
-            parts.append(self.recorder)
-        self._by_name = {}
-        for name in self.transports:
-            if name == "dsp":  # the pseudo-terminal's path is reported on links, not printed
-                from protocol.dsp.transport import DspTransport
-
-                transport = DspTransport(self.config.serial.port, baud=self.config.serial.baud, announce=None)
-                transport.open()
-            else:
-                transport = make_transport(name, self.config)
-            self._by_name[name] = transport
-            parts.append(transport)
-        parts.extend(self._extra)
         ready = _Ready()
-        parts.append(ready)
-        self._parts = parts
-        self._sim = sim = Simulation(vehicle, make_clock(self.config.period_s, self.config.sim.speedup), parts,
-                                     duration_s=self.config.sim.duration_s)
+        if self.vehicle_count == 1:
+            sim = self._build_one(home, ready)
+        else:
+            sim = self._build_fleet(home, ready)
+        self._sim = sim
 
         def run() -> None:
             try:
@@ -222,6 +205,65 @@ class Simulator:
             self._thread.join(timeout)
             raise error
         return self
+
+    def _transport(self, name: str, config: Config) -> Participant:
+        from sitl.runtime.transports import make_transport
+
+        if name == "dsp":  # the pseudo-terminal's path is reported on links, not printed
+            from protocol.dsp.transport import DspTransport
+
+            transport = DspTransport(config.serial.port, baud=config.serial.baud, announce=None)
+            transport.open()
+            return transport
+        return make_transport(name, config)
+
+    def _build_one(self, home, ready: _Ready):
+        from sitl.runtime.clock import make_clock
+        from sitl.runtime.simulation import Simulation, build_vehicle
+
+        vehicle = build_vehicle(self.config, home=home, robot_id=1)
+        parts: list[Participant] = []
+        if self.config.recording.enabled:
+            from sitl.runtime.recording import make_recorder
+
+            self.recorder = make_recorder(self.config.recording)
+            parts.append(self.recorder)
+        by_name = {name: self._transport(name, self.config) for name in self.transports}
+        self._by_name = [by_name]
+        parts += [*by_name.values(), *self._extra, ready]
+        self._parts = parts
+        return Simulation(vehicle, make_clock(self.config.period_s, self.config.sim.speedup), parts,
+                          duration_s=self.config.sim.duration_s)
+
+    def _build_fleet(self, home, ready: _Ready):
+        from sitl.runtime.clock import make_clock
+        from sitl.runtime.fleet import Fleet, build_fleet
+        from sitl.runtime.fleet_cli import vehicle_config
+
+        cfg = self.config
+        try:
+            members = build_fleet(cfg, base_home=home)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+        fleet_parts = []
+        if cfg.recording.enabled:
+            from sitl.runtime.fleet_recording import make_fleet_recorder
+
+            self.recorder = make_fleet_recorder(cfg.recording)
+            fleet_parts.append(self.recorder)
+        per_vehicle: list[list[Participant]] = []
+        self._by_name = []
+        for k in range(len(members)):
+            by_name = {}
+            for name in self.transports:
+                by_name[name] = self._transport(name, vehicle_config(name, cfg, k))
+            self._by_name.append(by_name)
+            per_vehicle.append(list(by_name.values()) + (list(self._extra) if k == 0 else []))
+        per_vehicle[-1].append(ready)  # the fleet starts its vehicles' participants in order: this one last
+        self._parts = [p for ps in per_vehicle for p in ps]
+        return Fleet(members, make_clock(cfg.period_s, cfg.sim.speedup), per_vehicle, fleet_parts,
+                     near_miss_m=cfg.fleet.near_miss_m, collision_m=cfg.fleet.collision_m,
+                     duration_s=cfg.sim.duration_s)
 
     def stop(self, timeout: float = 30.0):
         """Stop the loop, close every port, finish the recording; the run's report (idempotent).
@@ -254,11 +296,15 @@ class Simulator:
     # -- where to reach it -----------------------------------------------------------------------
     @property
     def links(self) -> list[VehicleLink]:
-        """One :class:`VehicleLink` per vehicle (after :meth:`start`)."""
+        """One :class:`VehicleLink` per vehicle, robot ids 1..N (after :meth:`start`)."""
         if self._sim is None:
             raise RuntimeError("start() the simulator first")
-        dsp = self._by_name["dsp"].path if "dsp" in self._by_name else None
-        mav = self._by_name.get("mavlink")
+        return [self._link(k + 1, by_name) for k, by_name in enumerate(self._by_name)]
+
+    @staticmethod
+    def _link(robot_id: int, by_name: dict) -> VehicleLink:
+        dsp = by_name["dsp"].path if "dsp" in by_name else None
+        mav = by_name.get("mavlink")
         addresses: tuple[tuple[str, int], ...] = ()
         url = None
         if mav is not None:
@@ -268,15 +314,16 @@ class Simulator:
             if listening:
                 kind, (host, port) = listening[0]
                 url = f"{'udpout' if kind == 'udpin' else 'tcp'}:{host}:{port}"
-        return [VehicleLink(1, dsp, addresses, url)]
+        return VehicleLink(robot_id, dsp, addresses, url)
 
     @property
     def link(self) -> VehicleLink:
         """The first (or only) vehicle's :class:`VehicleLink`."""
         return self.links[0]
 
-    def call(self, fn: Callable[[Any], Any], timeout: float = 10.0) -> Any:
-        """``fn(vehicle)`` run in the simulation thread (between two steps); its result or its exception."""
+    def call(self, fn: Callable[[Any], Any], timeout: float = 10.0, robot_id: int = 1) -> Any:
+        """``fn(vehicle)`` run in the simulation thread (between two steps) on vehicle ``robot_id``;
+        its result or its exception."""
         if not self.running:
             raise RuntimeError("the simulator is not running")
         done = threading.Event()
@@ -290,7 +337,12 @@ class Simulator:
             finally:
                 done.set()
 
-        self._sim.call_soon(run)
+        if not 1 <= robot_id <= self.vehicle_count:
+            raise ValueError(f"robot_id {robot_id}: this simulator has vehicles 1..{self.vehicle_count}")
+        if self.vehicle_count == 1:
+            self._sim.call_soon(run)
+        else:
+            self._sim.call_on(robot_id - 1, run)
         if not done.wait(timeout):
             raise TimeoutError(f"the simulation thread did not run the call within {timeout:g} s")
         if "error" in box:
