@@ -175,7 +175,7 @@ class Flight:
         if self._takeoff_deadline_s is None:
             target = v.takeoff_target_mm or v.takeoff_height_mm
             self._takeoff_started_s = v.time_s
-            self._takeoff_deadline_s = v.time_s + TAKEOFF_SLACK * target / v.guidance.climb_rate_mm_s + 30.0
+            self._takeoff_deadline_s = v.time_s + TAKEOFF_SLACK * target / v.envelope.climb_rate_mm_s + 30.0
         elif v.time_s > self._takeoff_deadline_s and not v.hover:
             self._text(mav.MAV_SEVERITY_CRITICAL,
                        f"Takeoff failed: at {v.position_mm[2] / 1e3:.1f} m of {(v.takeoff_target_mm or 0) / 1e3:.1f}"
