@@ -10,7 +10,8 @@ simulator started as README's DSP section does, with the path it printed. README
 block (the Simulator API) runs too; its example test runs in tests/test_pytest_plugin.py.
 
 Not run, and why (:data:`EXCLUDED`): the whole test suite (this test is part of it), a
-serial device (``/dev/ttyUSB0``), a window (``rerun FILE``), an interactive MAVProxy session.
+serial device (``/dev/ttyUSB0``), a window (``rerun FILE``), an interactive MAVProxy session,
+the 10,000-flight campaign benchmark, and the campaign lines written with placeholders.
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ EXCLUDED = {
     "/dev/ttyUSB0": "needs a serial device",
     "rerun fig8.rrd": "opens a viewer window (needs a display); tests/test_viewer.py opens the file in a browser",
     "mavproxy.py": "an interactive MAVProxy session (tests/test_mavlink_mavproxy.py scripts one)",
+    "figure8_10k.toml": "a 10,000-flight campaign: a benchmark of minutes of CPU (tests/test_campaign.py runs small ones)",
+    "SPEC.toml": "placeholders for the reader's own campaign (SPEC.toml, DIR, HOST)",
 }
 """A piece of a command line -> why that command is not run here."""
 
@@ -130,8 +133,10 @@ class _Server:
         import threading
 
         self.command = command
-        self.proc = subprocess.Popen(["bash", "-c", f"exec {command}"], cwd=folder, env=env, stdin=subprocess.DEVNULL,
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        # its own process group: Ctrl+C reaches the whole line (bash and, after an '&&', the simulator)
+        self.proc = subprocess.Popen(["bash", "-c", command], cwd=folder, env=env, stdin=subprocess.DEVNULL,
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     start_new_session=True)
         self.lines: list[str] = []
         self._reader = threading.Thread(target=lambda: self.lines.extend(iter(self.proc.stdout.readline, "")),
                                         daemon=True)
@@ -142,7 +147,7 @@ class _Server:
 
     def stop(self) -> int:
         if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
+            os.killpg(self.proc.pid, signal.SIGINT)
         try:
             return self.proc.wait(timeout=30)
         except subprocess.TimeoutExpired:
