@@ -231,20 +231,21 @@ class WindField:
             s_uv, s_w, l_uv, l_w = self._scales
             n0, n1, n2 = self._noise()
             T = self.period_s
-            a = math.exp(-T * airspeed / l_uv)
-            self._u = a * self._u + math.sqrt(1.0 - a * a) * s_uv * n0
+            exp = math.exp
+            a = exp(-T * airspeed / l_uv)
+            u = self._u = a * self._u + math.sqrt(1.0 - a * a) * s_uv * n0
             v1 = self._v1
-            self._v1 = a * v1 + n1
-            self._v2 = a * self._v2 + (1.0 - a) * v1
-            v = s_uv * _lead_lag_gain(a) * (_SQRT3 * self._v1 + (1.0 - _SQRT3) * self._v2)
-            aw = math.exp(-T * airspeed / l_w)
+            v1_next = self._v1 = a * v1 + n1
+            v2 = self._v2 = a * self._v2 + (1.0 - a) * v1
+            v = s_uv * _lead_lag_gain(a) * (_SQRT3 * v1_next + (1.0 - _SQRT3) * v2)
+            aw = exp(-T * airspeed / l_w)
             w1 = self._w1
-            self._w1 = aw * w1 + n2
-            self._w2 = aw * self._w2 + (1.0 - aw) * w1
-            w = s_w * _lead_lag_gain(aw) * (_SQRT3 * self._w1 + (1.0 - _SQRT3) * self._w2)
+            w1_next = self._w1 = aw * w1 + n2
+            w2 = self._w2 = aw * self._w2 + (1.0 - aw) * w1
+            w = s_w * _lead_lag_gain(aw) * (_SQRT3 * w1_next + (1.0 - _SQRT3) * w2)
             # u along the mean wind (North when calm), v to its left, in the model frame
             cu, su = self._along
-            tx, ty, tz = (self._u * cu - v * su) * 1000.0, (self._u * su + v * cu) * 1000.0, w * 1000.0
+            tx, ty, tz = (u * cu - v * su) * 1000.0, (u * su + v * cu) * 1000.0, w * 1000.0
             self.turbulence_mm_s = (tx, ty, tz)
             wx, wy, wz = wx + tx, wy + ty, wz + tz
         if self.gusts:
