@@ -10,8 +10,7 @@ simulator started as README's DSP section does, with the path it printed. README
 block (the Simulator API) runs too; its example test runs in tests/test_pytest_plugin.py.
 
 Not run, and why (:data:`EXCLUDED`): the whole test suite (this test is part of it), a
-serial device (``/dev/ttyUSB0``), a window (``rerun FILE``), an interactive MAVProxy session,
-the 10,000-flight campaign benchmark, and the campaign lines written with placeholders.
+serial device (``/dev/ttyUSB0``), a window (``rerun FILE``) and an interactive MAVProxy session.
 """
 
 from __future__ import annotations
@@ -36,8 +35,6 @@ EXCLUDED = {
     "/dev/ttyUSB0": "needs a serial device",
     "rerun fig8.rrd": "opens a viewer window (needs a display); tests/test_viewer.py opens the file in a browser",
     "mavproxy.py": "an interactive MAVProxy session (tests/test_mavlink_mavproxy.py scripts one)",
-    "figure8_10k.toml": "a 10,000-flight campaign: a benchmark of minutes of CPU (tests/test_campaign.py runs small ones)",
-    "SPEC.toml": "placeholders for the reader's own campaign (SPEC.toml, DIR, HOST)",
 }
 """A piece of a command line -> why that command is not run here."""
 

@@ -3,32 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from pathlib import Path
 
+from sitl.runtime.argtypes import finite, positive
+
 __all__ = ["add_design_args", "design_config", "load_gains", "ProgressBar", "finite", "positive",
            "output_path"]
-
-
-def finite(text: str) -> float:
-    """argparse type: a finite number."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
-    return value
-
-
-def positive(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    value = finite(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
-    return value
 
 
 def add_design_args(parser: argparse.ArgumentParser) -> None:

@@ -22,7 +22,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads: see RE
 
 import argparse
 import logging
-import math
 import signal
 import sys
 
@@ -31,7 +30,8 @@ from model.estimator import EstimatorParams
 from model.params import ControlParams
 from model.units import Home
 from protocol.mavlink.names import FLAVOUR_NAMES
-from sitl.runtime.config import DEFAULT_HOME, Config, ConfigError, load_config, to_toml
+from sitl.runtime.argtypes import finite
+from sitl.runtime.config import DEFAULT_HOME, DEFAULT_MAVLINK_ENDPOINT, Config, ConfigError, load_config, to_toml
 from sitl.runtime.participant import UserError
 from sitl.runtime.transports import TRANSPORTS, make_transport
 
@@ -41,17 +41,6 @@ log = logging.getLogger("sitl")
 
 DEFAULT_TRANSPORT = "mavlink"
 """What ``sitl`` runs behind without ``--transport``: something a ground station finds by itself."""
-
-
-def _finite(text: str) -> float:
-    """argparse type: a finite float (its messages name the value, not this function)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
-    return value
 
 
 def add_vehicle_args(parser: argparse.ArgumentParser) -> None:
@@ -77,25 +66,25 @@ def build_parser() -> argparse.ArgumentParser:
                "simulator or a recording failed.")
     parser.add_argument("--transport", choices=sorted(TRANSPORTS), default=DEFAULT_TRANSPORT,
                         help=f"what the ground side talks to: mavlink (the default: sends to "
-                             f"udp:127.0.0.1:14550, where QGroundControl listens), dsp (PCComm serial; "
-                             f"with --port pty a pseudo-terminal), none (nothing: fly alone, e.g. to record)")
+                             f"{DEFAULT_MAVLINK_ENDPOINT}, where QGroundControl listens), dsp (PCComm serial; "
+                             "with --port pty a pseudo-terminal), none (nothing: fly alone, e.g. to record)")
     parser.add_argument("endpoints", nargs="*", metavar="ENDPOINT",
-                        help="mavlink endpoints: udp:HOST:PORT (default udp:127.0.0.1:14550), "
+                        help=f"mavlink endpoints: udp:HOST:PORT (default {DEFAULT_MAVLINK_ENDPOINT}), "
                              "udpin:, tcpin:, tcp:, or a serial device[:baud]")
     parser.add_argument("--id", type=int, default=1, metavar="N", help="robot (system) id, 1..255")
-    parser.add_argument("--home", type=_finite, nargs=3, metavar=("LAT", "LON", "ALT"),
+    parser.add_argument("--home", type=finite, nargs=3, metavar=("LAT", "LON", "ALT"),
                         help=f"home latitude, longitude (deg) and altitude (m); default {DEFAULT_HOME}")
-    parser.add_argument("--heading", type=_finite, default=0.0, metavar="RAD",
+    parser.add_argument("--heading", type=finite, default=0.0, metavar="RAD",
                         help="initial heading, rad from North, counter-clockwise")
     fleet = parser.add_argument_group("fleet")
     fleet.add_argument("--count", type=int, metavar="N",
                        help="fly N vehicles on one clock, robot ids --id, --id+1, ... (default 1)")
-    fleet.add_argument("--spacing", type=_finite, metavar="M",
+    fleet.add_argument("--spacing", type=finite, metavar="M",
                        help="their homes lie M metres apart on a line towards the East (default 10)")
     add_vehicle_args(parser)
-    parser.add_argument("--speedup", type=_finite, metavar="X",
+    parser.add_argument("--speedup", type=finite, metavar="X",
                         help="pace relative to real time (default 1; 0 = lockstep, as fast as possible)")
-    parser.add_argument("--duration", type=_finite, metavar="S",
+    parser.add_argument("--duration", type=finite, metavar="S",
                         help="stop after S simulated seconds (default: run until stopped)")
     parser.add_argument("--scenario", metavar="FILE.toml",
                         help="a timeline of wind changes, failures, clears and ground commands at simulated "
