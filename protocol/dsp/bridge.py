@@ -137,6 +137,12 @@ class BridgeClient:
     def close(self) -> None:
         """Stop the reader and close the port (idempotent)."""
         self._stop.set()
+        cancel = getattr(self.port, "cancel_read", None)  # the reader stops now, not at its read's timeout
+        if cancel is not None:
+            try:
+                cancel()
+            except Exception:
+                pass
         if self._thread is not threading.current_thread():
             self._thread.join(timeout=2.0)
         try:
@@ -163,7 +169,7 @@ class BridgeClient:
         port = self.port
         try:
             while not self._stop.is_set():
-                data, now = read_chunk(port)
+                data, now = read_chunk(port, receiver.pending_bytes > 0)
                 if data:
                     if self._raw is not None:
                         with self._cond:

@@ -2,7 +2,7 @@
 
 Both kinds offer the small part of pyserial's interface the transport and
 the Bridge client use -- ``read(size)``, ``write(data)``, ``in_waiting``,
-``timeout``, ``fd``, ``name``, ``close()`` -- so the same read loop
+``timeout``, ``cancel_read()``, ``fd``, ``name``, ``close()`` -- so the same read loop
 (``port.read(max(1, port.in_waiting))`` with a short timeout) serves both.
 
 :class:`PtyPort` is the *master* end of a new pseudo-terminal; its
@@ -26,15 +26,22 @@ import tty
 
 from sitl.runtime.participant import UserError
 
-__all__ = ["PtyPort", "open_serial", "read_chunk", "write_all", "DEFAULT_BAUD", "READ_TIMEOUT_S"]
+__all__ = ["PtyPort", "open_serial", "read_chunk", "write_all", "DEFAULT_BAUD", "READ_TIMEOUT_S",
+           "POLL_TIMEOUT_S"]
 
 DEFAULT_BAUD = 115200
-READ_TIMEOUT_S = 0.010
-"""How long a read waits for the first byte (seconds): the default of both kinds of port.
+READ_TIMEOUT_S = 0.050
+"""How long a read waits for the first byte while no frame is half-read (seconds; both kinds of port).
+
+It bounds how soon a reader thread notices that it must stop.
+"""
+POLL_TIMEOUT_S = 0.010
+"""How long a read waits while a frame is half-read (seconds; see :func:`read_chunk`).
 
 Short, because an empty read is how a reader learns that the line is quiet:
 it then polls its receiver, which abandons a frame stuck for the inter-byte
 timeout (50 ms), so such a frame is let go at most about this much late.
+An idle link is not woken this often.
 """
 
 
@@ -67,6 +74,9 @@ class PtyPort:
         os.set_blocking(master, False)
         self.fd = master
         self._slave = slave
+        self._cancel_r, self._cancel_w = os.pipe()  # cancel_read() wakes a waiting read
+        os.set_blocking(self._cancel_r, False)
+        os.set_blocking(self._cancel_w, False)
         self.timeout = timeout
         self.is_open = True
 
@@ -85,8 +95,14 @@ class PtyPort:
         return _fionread(self._slave)
 
     def read(self, size: int = 1) -> bytes:
-        """Up to ``size`` bytes: what is in, waiting up to ``timeout`` for the first one."""
-        ready, _, _ = select.select([self.fd], [], [], self.timeout)
+        """Up to ``size`` bytes: what is in, waiting up to ``timeout`` for the first one (or a :meth:`cancel_read`)."""
+        ready, _, _ = select.select([self.fd, self._cancel_r], [], [], self.timeout)
+        if self._cancel_r in ready:
+            try:
+                os.read(self._cancel_r, 64)
+            except BlockingIOError:
+                pass
+            return b""
         if not ready:
             return b""
         try:
@@ -97,6 +113,14 @@ class PtyPort:
             if exc.errno == errno.EIO:  # no slave open (cannot happen while we hold ours)
                 return b""
             raise
+
+    def cancel_read(self) -> None:
+        """Make a :meth:`read` waiting in another thread return ``b""`` now (as pyserial's; thread-safe)."""
+        if self.is_open:
+            try:
+                os.write(self._cancel_w, b"x")
+            except (BlockingIOError, OSError):
+                pass
 
     def write(self, data: bytes) -> int:
         """Write all of ``data`` (waits for room while the other side is not reading)."""
@@ -123,7 +147,7 @@ class PtyPort:
     def close(self) -> None:
         if self.is_open:
             self.is_open = False
-            for fd in (self.fd, self._slave):
+            for fd in (self.fd, self._slave, self._cancel_r, self._cancel_w):
                 try:
                     os.close(fd)
                 except OSError:
@@ -139,7 +163,7 @@ class PtyPort:
         return f"PtyPort({self.path!r}{'' if self.is_open else ', closed'})"
 
 
-def read_chunk(port) -> tuple[bytes, float]:
+def read_chunk(port, frame_pending: bool) -> tuple[bytes, float]:
     """One read of ``port`` (either kind): ``(data, when)``, ``when`` in ``time.monotonic()`` seconds.
 
     What a :class:`~protocol.dsp.receiver.Receiver` needs to know: for bytes,
@@ -148,12 +172,19 @@ def read_chunk(port) -> tuple[bytes, float]:
     (``receiver.poll(when)``). The latter is when the read's wait began plus
     its timeout, not when this thread got to run again: a reader kept from
     the CPU after its wait must not take its own lateness for a quiet line.
+
+    ``frame_pending`` (the receiver holds a half-read frame) sets the port's
+    timeout to :data:`POLL_TIMEOUT_S`, else to :data:`READ_TIMEOUT_S`; the
+    reader owns the port, and a change costs no system call on a pty and
+    none on a pyserial port whose settings are unchanged.
     """
+    timeout = POLL_TIMEOUT_S if frame_pending else READ_TIMEOUT_S
+    if port.timeout != timeout:
+        port.timeout = timeout
     before = time.monotonic()
     data = port.read(max(1, port.in_waiting))
     after = time.monotonic()
-    timeout = port.timeout
-    if data or timeout is None:
+    if data:
         return data, after
     return data, min(after, before + timeout)
 

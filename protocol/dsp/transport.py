@@ -8,7 +8,8 @@ prints the path a Bridge Module should open (one line on standard output:
 Threads and queues (nothing is shared without one or the other):
 
 * the **reader** thread reads the port in chunks
-  (``read(max(1, in_waiting))``, 10 ms timeout), decodes them with its own
+  (``read(max(1, in_waiting))``, 50 ms timeout, 10 ms while a frame is
+  half-read: :func:`~protocol.dsp.serial_port.read_chunk`), decodes them with its own
   :class:`~protocol.dsp.Receiver`, stamped with wall time, and puts the
   decoded frames on the inbox queue, then asks the simulation
   (:meth:`Host.call_soon <sitl.runtime.participant.Host.call_soon>`) to
@@ -322,6 +323,7 @@ class DspTransport(Participant):
 
     def close(self, sim: Host | None = None) -> None:
         self._stop.set()
+        _cancel_read(self._port)  # the reader stops now, not at the end of its read's timeout
         reader = self._threads[0] if self._threads else None
         if reader is not None:
             reader.join(timeout=2.0)
@@ -394,7 +396,8 @@ class DspTransport(Participant):
             if port is None:
                 return
             try:
-                data, now = read_chunk(port)  # bytes arrived by now; none: the line was quiet until now
+                # bytes arrived by now; none: the line was quiet until now
+                data, now = read_chunk(port, receiver.pending_bytes > 0)
             except Exception as exc:  # a device unplugged, an fd gone: keep the simulator flying
                 if self._stop.is_set():
                     return
@@ -529,6 +532,16 @@ class DspTransport(Participant):
             if stalled:
                 stats.bytes_discarded += len(data) - written
             stats.states_dropped = outbox.dropped_states
+
+
+def _cancel_read(port) -> None:
+    """Wake a read of ``port`` waiting in another thread, if the port can (pyserial on POSIX, PtyPort)."""
+    cancel = getattr(port, "cancel_read", None)
+    if cancel is not None:
+        try:
+            cancel()
+        except Exception:  # a port that failed: its reader is not waiting in it
+            pass
 
 
 class _ClosedPort:
