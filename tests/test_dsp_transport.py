@@ -407,6 +407,46 @@ def test_a_bogus_opening_does_not_hold_a_quiet_bridges_command_back():
         assert r.transport.stats.frames_timed_out == 1
 
 
+def test_after_a_fuzz_burst_of_random_and_structured_frames_a_mission_flies():
+    """Noise and frames of every kind (broken, truncated, unknown, harmless valid ones), then a mission."""
+    rng = np.random.default_rng(11)
+    pieces = []
+    for k in range(3000):
+        kind = k % 6
+        if kind == 0:
+            pieces.append(rng.integers(0, 256, int(rng.integers(1, 64)), dtype=np.uint8).tobytes())
+        elif kind == 1:  # a frame of a random type and payload, checksum right
+            pieces.append(encode_frame(int(rng.choice(list(b"CGXAFESZ$"))), rng.bytes(int(rng.integers(0, 40)))))
+        elif kind == 2:  # truncated
+            frame = encode(GeoWaypoint(374106000, -60023000, 3000, 0.0))
+            pieces.append(frame[: int(rng.integers(1, len(frame)))])
+        elif kind == 3:  # broken checksum
+            frame = bytearray(encode(Ping(int(rng.integers(0, 2**32)))))
+            frame[-1] ^= 0x5A
+            pieces.append(bytes(frame))
+        elif kind == 4:  # harmless valid commands
+            pieces.append(encode(ReadPort(10119)) + encode(Ping(int(rng.integers(0, 2**32)))))
+        else:  # a bogus opening
+            pieces.append(bytes([0x24, int(rng.choice(list(b"CGX"))), int(rng.integers(0, 256))]))
+    burst = b"".join(pieces) + BOGUS
+    with running(speedup=100, buffer_capacity=4) as r, r.bridge() as bridge:
+        bridge.send_raw(burst)
+        assert isinstance(bridge.ping(0xF00D, timeout=WAIT_S), PingAck)  # answered, and nothing held
+        assert r.transport.stats.bytes_in >= len(burst)
+        assert r.on_sim(lambda v: (v.phase.value, v.queued)) == ("landed", 0)  # the fuzz flew nothing
+        bridge.request(WritePort16(10000, 0x40))
+        bridge.request(StateTxOn())
+        assert bridge.request(WritePort16(10121, 1)) == WritePort16Ack(10121, 1)
+        wait_status(bridge, lambda s: s.flying == 1, "flying")
+        assert bridge.send_waypoints([CartesianWaypoint(2.0, 2.0, 3.0, 0.0), CartesianWaypoint(0.0, 0.0, 3.0, 0.0)],
+                                     timeout=WAIT_S) == 2
+        wait_status(bridge, lambda s: s.waypoint_reached == 1 and s.queued == 0, "the mission flown", 20)
+        r.probe.wait_until(lambda: len(r.probe.of(WaypointReached)) >= 2)
+        assert bridge.request(WritePort16(10122, 1)) == WritePort16Ack(10122, 1)
+        wait_status(bridge, lambda s: s.flying == 0, "landed")
+        assert r.transport.stats.receiver_failures == 0
+
+
 @pytest.fixture(scope="module")
 def shared():
     with running(speedup=20) as r, r.bridge() as bridge:
@@ -581,10 +621,10 @@ def test_a_serial_device_outage_is_reported_when_it_starts_and_when_it_ends(tmp_
         line = PtyPort()  # plugged back in
         device.symlink_to(line.path)
         probe.wait_until(lambda: not transport.outage.failing, what="the device reopened")
-        with BridgeClient(line) as bridge:
+        with BridgeClient(line) as bridge:  # (closing it unplugs the device again: check before that)
             assert isinstance(bridge.ping(), PingAck)
-        lines = [rec.getMessage() for rec in transport_log()]
-        assert len(lines) == 2 and "reopened after" in lines[1], lines
+            lines = [rec.getMessage() for rec in transport_log()]
+            assert len(lines) == 2 and "reopened after" in lines[1], lines
     finally:
         sim.stop()
         thread.join(WAIT_S)
