@@ -227,8 +227,9 @@ def test_full_flight_driven_only_by_frames():
     with running(speedup=100, buffer_capacity=2) as r, r.bridge() as bridge:
         assert bridge.request(WritePort16(10000, 0x7F)) == WritePort16Ack(10000, 0x7F)
         assert bridge.request(StateTxOn()) == StateTxOnAck()
-        assert bridge.request(WritePort32(10119, 1500)) == WritePort32Ack(10119, 1500)
-        assert bridge.request(ReadPort(10119)) == ReadPortAck(10119, 1500)
+        # 0.6 m/s: a 4 m leg lasts ~7 s of DSP time (67 ms wall), room for a loaded machine's Bridge
+        assert bridge.request(WritePort32(10119, 600)) == WritePort32Ack(10119, 600)
+        assert bridge.request(ReadPort(10119)) == ReadPortAck(10119, 600)
         assert bridge.request(WritePort16(10121, 1)) == WritePort16Ack(10121, 1)
         wait_status(bridge, lambda s: s.flying == 1, "flying")
         sent = [CartesianWaypoint(e, n, 3.0, 0.0) for e, n in square]
@@ -251,11 +252,15 @@ def test_full_flight_driven_only_by_frames():
         r.probe.wait_until(lambda: len(r.probe.of(WaypointReached)) >= 4)
         flown = [(e.waypoint.x_mm, e.waypoint.y_mm) for e in r.probe.of(WaypointReached)]
         assert flown == [pytest.approx((n * 1e3, -e * 1e3)) for e, n in square]
-        # two more, then clear: the active one and the queued one
+        # two more, slowly (the first leg lasts ~27 s of DSP time: no race with a loaded machine),
+        # hold them with a HOVER, then clear: the active one and the queued one
         mark = bridge.cursor
+        assert bridge.request(WritePort32(10119, 300)) == WritePort32Ack(10119, 300)
         for wp in (CartesianWaypoint(0.0, 8.0, 3.0, 0.0), CartesianWaypoint(0.0, 12.0, 3.0, 0.0)):
             assert bridge.send_waypoint(wp, WAIT_S) is None
         wait_status(bridge, lambda s: s.queued == 1, "one active, one queued", WAIT_S)
+        assert bridge.request(Hover()) == HoverAck()
+        assert r.on_sim(lambda v: (v.active is not None, v.queued)) == (True, 1)
         assert bridge.request(ClearWaypoints()) == ClearWaypointsAck(2)
         assert bridge.request(WritePort16(10122, 1)) == WritePort16Ack(10122, 1)
         wait_status(bridge, lambda s: s.flying == 0, "landed")
