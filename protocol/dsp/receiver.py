@@ -5,11 +5,12 @@ waypoints. ``Receiver(Direction.DSP_TO_PC)`` is the Bridge side: it decodes acks
 flow control, error reports and state. Usage, h11 style::
 
     rx = Receiver(Direction.PC_TO_DSP)
-    rx.receive_data(chunk)            # any number of bytes, any split
+    rx.receive_data(chunk, now_s)     # any number of bytes, any split, and when they had arrived
     while (event := rx.next_event()) is not NEED_DATA:
         ...                           # a message, or a FrameError
 
-or ``events = rx.feed(chunk)``. There is no IO here; ``b""`` is not
+or ``events = rx.feed(chunk, now_s)``; and ``events = rx.poll(now_s)`` whenever a
+read finds the line quiet. There is no IO here; ``b""`` is not
 end-of-stream (a serial line has none), just nothing.
 
 Time is passed in, never read
