@@ -86,7 +86,11 @@ class Participant:
     role = Role.TRANSPORT
 
     def start(self, sim: Host) -> None:
-        """Open ports, start IO threads; called once before the first step (may raise UserError)."""
+        """Open ports, start IO threads; called once before the first step (may raise UserError).
+
+        All or nothing: if it raises, it has released what it had opened, for
+        the loop does not close a participant whose start failed.
+        """
 
     def before_step(self, sim: Host) -> None:
         """Apply what arrived since the last step (commands, waypoints)."""
@@ -95,4 +99,4 @@ class Participant:
         """React to the step just taken and its events (send state, record)."""
 
     def close(self, sim: Host) -> None:
-        """Release everything; called once, also after an error."""
+        """Release everything; called once if :meth:`start` returned, in reverse start order, also after an error."""
