@@ -582,3 +582,25 @@ def test_status_plot_has_one_row_per_flag_and_named_references(flight, tmp_path)
     with Image.open(tmp_path / "figs" / "status.png") as im:  # six rows: taller than wide-ish panels
         assert im.size[1] >= 700
     assert any(p.stem == "status" for p in written)
+
+
+def test_every_event_kind_is_logged_as_readable_text():
+    from sitl.core import events as ev
+    from sitl.core.separation import Collision, NearMiss
+    from sitl.core.vehicle import Waypoint
+    from sitl.runtime.recording.recorder import describe_event
+
+    assert describe_event(ev.SpeedClamped(0, 12000.0, 8000.0)) == (
+        "speed 12 m/s above the envelope: flying 8 m/s", "WARN")
+    assert describe_event(NearMiss(0, 2, 3.5)) == ("near miss: robot 2 at 3.50 m", "WARN")
+    assert describe_event(Collision(0, 2, 1.2, 4.0))[1] == "ERROR"
+    kinds = [c for c in vars(ev).values() if isinstance(c, type) and issubclass(c, ev.Event) and c is not ev.Event]
+    for kind in kinds:  # none falls back to its repr
+        fields = {f: 0 for f in kind.__dataclass_fields__ if f != "time_ms"}
+        for name in ("old", "new", "name", "cause", "text", "turbulence"):
+            if name in fields:
+                fields[name] = "x"
+        if "waypoint" in fields:
+            fields["waypoint"] = Waypoint(0.0, 0.0, 0.0)
+        text, _ = describe_event(kind(0, **fields))
+        assert not text.startswith(kind.__name__ + "("), kind

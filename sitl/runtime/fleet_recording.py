@@ -35,13 +35,12 @@ import numpy as np
 
 from model.units import RAD_PER_STEP
 from sitl.core.events import Event
-from sitl.core.separation import Collision, NearMiss
 from sitl.runtime.config import RecordingSettings
 from sitl.runtime.fleet import Fleet, FleetParticipant
 from sitl.runtime.participant import UserError
 from sitl.runtime.recording import emit
 from sitl.runtime.recording import layout as L
-from sitl.runtime.recording.recorder import LEVELS, _describe_event, check_output_path, viewer_url
+from sitl.runtime.recording.recorder import LEVELS, check_output_path, describe_event, viewer_url
 from sitl.runtime.separation import Encounter, EncounterKind
 
 __all__ = ["FleetRecorder", "make_fleet_recorder", "vehicle_path", "SEPARATION_EVENTS", "MIN_SEPARATION"]
@@ -183,7 +182,7 @@ class FleetRecorder(FleetParticipant):
         self._record_row(fleet)
         for rid, evs in zip(self._ids, events):
             for e in evs:
-                text, level = _describe(e)
+                text, level = describe_event(e)
                 self._text(vehicle_path(rid, L.event_path("vehicle")), e.time_ms, text, level)
         t_ms = self._steps * self._period_ms
         for e in encounters:
@@ -287,14 +286,6 @@ class FleetRecorder(FleetParticipant):
             emit.send_text(rec, path, [t[0] for t in rows_t], [t[1] for t in rows_t],
                            [t[2] for t in rows_t], [t[3] for t in rows_t])
         rec.flush(timeout_sec=5.0)
-
-
-def _describe(e: Event) -> tuple[str, str]:
-    if isinstance(e, Collision):
-        return e.describe(), "ERROR"
-    if isinstance(e, NearMiss):
-        return e.describe(), "WARN"
-    return _describe_event(e)
 
 
 def make_fleet_recorder(settings: RecordingSettings) -> FleetRecorder:

@@ -58,11 +58,11 @@ import numpy as np
 from model.units import RAD_PER_STEP
 from sitl.core import events as ev
 from sitl.core.errors import describe
-from sitl.runtime.participant import UserError
+from sitl.core.separation import Collision, NearMiss
+from sitl.core.vehicle import FlightPhase
+from sitl.runtime.participant import Participant, Role, UserError
 from sitl.runtime.recording import emit
 from sitl.runtime.recording import layout as L
-from sitl.runtime.participant import Participant, Role
-from sitl.core.vehicle import FlightPhase
 
 __all__ = ["Recorder", "check_output_path", "viewer_url", "compact_rrd", "LEVELS"]
 
@@ -309,7 +309,7 @@ class Recorder(Participant):
     def _events(self, v, events) -> None:
         step = v.steps
         for e in events:
-            text, level = _describe_event(e)
+            text, level = describe_event(e)
             self._text("faults" if isinstance(e, _FAULT_EVENTS) else "vehicle", e.time_ms, text, level)
             if isinstance(e, ev.WaypointAccepted):
                 wp = e.waypoint
@@ -529,8 +529,8 @@ def _outputs_to_physical(out: np.ndarray) -> np.ndarray:
     return phys
 
 
-def _describe_event(e) -> tuple[str, str]:
-    """A line of text and a level for a vehicle event."""
+def describe_event(e) -> tuple[str, str]:
+    """A line of text and a level (one of :data:`LEVELS`) for a vehicle event, as the recording logs it."""
     if isinstance(e, ev.WaypointAccepted):
         wp = e.waypoint
         heading = "keep" if wp.heading_steps is None else f"{wp.heading_steps * RAD_PER_STEP:+.3f} rad"
@@ -569,6 +569,13 @@ def _describe_event(e) -> tuple[str, str]:
         return f"crashed: {how}; motors off, commands refused", "CRITICAL"
     if isinstance(e, ev.WindChanged):
         return e.text, "INFO"
+    if isinstance(e, ev.SpeedClamped):
+        return (f"speed {e.requested_mm_s / 1e3:g} m/s above the envelope: flying {e.flown_mm_s / 1e3:g} m/s",
+                "WARN")
+    if isinstance(e, Collision):
+        return e.describe(), "ERROR"
+    if isinstance(e, NearMiss):
+        return e.describe(), "WARN"
     return repr(e), "INFO"
 
 
