@@ -281,5 +281,5 @@ def test_the_fly_figures_are_in_the_recording(tmp_path, monkeypatch):
     recorded = json.loads(text.removeprefix("fly: "))
     for key in ("max_tracking_error_m", "cruise_speed_m_s", "input_total_variation", "takeoff_max_error_m"):
         assert recorded[key] == report[key]
-    clamps = [line for _, _, _, line in read_recording(rrd).events("vehicle") if "SpeedClamped" in line]
-    assert clamps and "requested_mm_s=20000" in clamps[0]
+    clamps = [line for _, _, _, line in read_recording(rrd).events("vehicle") if "above the envelope" in line]
+    assert clamps and clamps[0] == "speed 20 m/s above the envelope: flying 8 m/s"

@@ -28,7 +28,6 @@ import logging
 import queue
 import threading
 import time
-import uuid
 from collections.abc import Sequence
 
 import numpy as np
@@ -40,7 +39,7 @@ from sitl.runtime.fleet import Fleet, FleetParticipant
 from sitl.runtime.participant import UserError
 from sitl.runtime.recording import emit
 from sitl.runtime.recording import layout as L
-from sitl.runtime.recording.recorder import LEVELS, check_output_path, describe_event, viewer_url
+from sitl.runtime.recording.recorder import LEVELS, check_output_path, describe_event, open_stream, viewer_url
 from sitl.runtime.separation import Encounter, EncounterKind
 
 __all__ = ["FleetRecorder", "make_fleet_recorder", "vehicle_path", "SEPARATION_EVENTS", "MIN_SEPARATION"]
@@ -112,19 +111,7 @@ class FleetRecorder(FleetParticipant):
         self._trail_last = [None] * len(self._ids)
         self._period_ms = fleet.period_ms
         self._batch_limit = self.lockstep_batch if getattr(fleet.clock, "speedup", 0.0) == 0 else 1 << 30
-        self.rec = rec = rr.RecordingStream(L.APPLICATION_ID, recording_id=uuid.uuid4())
-        sinks = []
-        if self.spawn:
-            rec.spawn(port=self.spawn_port, connect=False)
-            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{self.spawn_port}/proxy"))
-        if self.url:
-            sinks.append(rr.GrpcSink(self.url))
-        if self.path is not None:
-            sinks.append(rr.FileSink(str(self.path)))
-        try:
-            rec.set_sinks(*sinks, default_blueprint=_blueprint(self._ids))
-        except Exception as exc:
-            raise UserError(f"recording: {exc}") from None
+        self.rec = rec = open_stream(self.path, self.spawn, self.spawn_port, self.url, _blueprint(self._ids))
         rec.log("/", rr.ViewCoordinates.FLU, static=True)
         for k, member in enumerate(fleet.members):
             rid = member.robot_id

@@ -202,8 +202,6 @@ class Recorder(Participant):
 
     # -- lifecycle ----------------------------------------------------------------
     def start(self, sim) -> None:
-        import rerun as rr
-
         self.vehicle = v = sim.vehicle
         sim.recorder = self
         self._period_ns = v.period_ms * _NS_PER_MS
@@ -214,19 +212,7 @@ class Recorder(Participant):
         self._extent = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, v.takeoff_height_mm / 1e3]])
         self.frame = L.SceneFrame.around(self._extent)
         self._sim = sim
-        self.rec = rec = rr.RecordingStream(L.APPLICATION_ID, recording_id=uuid.uuid4())
-        sinks = []
-        if self.spawn:
-            rec.spawn(port=self.spawn_port, connect=False)
-            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{self.spawn_port}/proxy"))
-        if self.url:
-            sinks.append(rr.GrpcSink(self.url))
-        if self.path is not None:
-            sinks.append(rr.FileSink(str(self.path)))
-        try:
-            rec.set_sinks(*sinks, default_blueprint=L.blueprint(self.frame))
-        except Exception as exc:  # a refused sink is the user's input (address, path)
-            raise UserError(f"recording: {exc}") from None
+        self.rec = rec = open_stream(self.path, self.spawn, self.spawn_port, self.url, L.blueprint(self.frame))
         if self.recording_name:
             rec.send_recording_name(self.recording_name)
         L.log_static(rec, home=v.home)
@@ -527,6 +513,30 @@ def _outputs_to_physical(out: np.ndarray) -> np.ndarray:
     phys[:, 0:6] /= 1e3
     phys[:, 6:12] *= RAD_PER_STEP
     return phys
+
+
+def open_stream(path, spawn: bool, spawn_port: int, url: str | None, blueprint):
+    """A new recording stream sending to the file ``path`` (None: none), a viewer spawned on
+    ``spawn_port`` and/or the viewer at ``url``, with ``blueprint`` as its default layout.
+
+    A sink Rerun refuses (an address, a path) is the user's input: :class:`UserError`.
+    """
+    import rerun as rr
+
+    rec = rr.RecordingStream(L.APPLICATION_ID, recording_id=uuid.uuid4())
+    sinks = []
+    if spawn:
+        rec.spawn(port=spawn_port, connect=False)
+        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{spawn_port}/proxy"))
+    if url:
+        sinks.append(rr.GrpcSink(url))
+    if path is not None:
+        sinks.append(rr.FileSink(str(path)))
+    try:
+        rec.set_sinks(*sinks, default_blueprint=blueprint)
+    except Exception as exc:
+        raise UserError(f"recording: {exc}") from None
+    return rec
 
 
 def describe_event(e) -> tuple[str, str]:
