@@ -1,5 +1,6 @@
 """Shared test set-up: one BLAS thread, no test touches the user's home config, and the
-constants and factories the vehicle, flight and DSP tests share.
+constants, factories and helpers the vehicle, flight, DSP and fleet tests share
+(a vehicle stepped with its DSP session; a subprocess whose output is waited on).
 
 Tests import the helpers by name (``from conftest import HOME, make_vehicle,
 run_until``): pytest puts ``tests/`` on the path, and this module is loaded
@@ -7,6 +8,10 @@ once, before any test module.
 """
 
 import os
+import re
+import subprocess
+import threading
+import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads (see README)
 
@@ -59,3 +64,93 @@ def _isolated_xdg(tmp_path_factory, monkeypatch):
         path.mkdir(parents=True, exist_ok=True)
         monkeypatch.setenv(name, str(path))
     monkeypatch.setenv("RERUN_STRICT", "0")
+
+
+def step(vehicle, session, n=1):
+    """Step ``vehicle`` ``n`` times in lockstep with its DSP ``session``; what the session sent."""
+    out = []
+    for _ in range(n):
+        vehicle.step()
+        session.after_step(vehicle.take_events())
+        out += session.take_outgoing()
+    return out
+
+
+def step_until(vehicle, session, condition, timeout_s):
+    """:func:`step` until ``condition(vehicle)``; fail if ``timeout_s`` simulated seconds pass first."""
+    out = []
+    deadline = vehicle.time_s + timeout_s
+    while not condition(vehicle):
+        assert vehicle.time_s < deadline, f"not within {timeout_s} s simulated"
+        out += step(vehicle, session)
+    return out
+
+
+class Process:
+    """A subprocess whose output lines are collected by threads and waited on with a condition."""
+
+    def __init__(self, args, stdin=subprocess.PIPE, env=None, wait_s=WAIT_S):
+        self.wait_s = wait_s
+        """The bound of every wait that names none (wall seconds)."""
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1", **(env or {}))
+        self.p = subprocess.Popen(args, stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  text=True, env=env)
+        self.lines = {"out": [], "err": []}
+        self.cond = threading.Condition()
+        self.threads = [threading.Thread(target=self._collect, args=(name, stream), daemon=True)
+                        for name, stream in (("out", self.p.stdout), ("err", self.p.stderr))]
+        for t in self.threads:
+            t.start()
+
+    def _collect(self, name, stream):
+        for line in stream:
+            with self.cond:
+                self.lines[name].append(line.rstrip("\n"))
+                self.cond.notify_all()
+        with self.cond:
+            self.lines[name].append(None)  # end of stream
+            self.cond.notify_all()
+
+    def wait_line(self, name, pattern, timeout=None):
+        """The first line of std``name`` matching ``pattern`` (AssertionError after ``timeout``)."""
+        regex = re.compile(pattern)
+        deadline = time.monotonic() + (self.wait_s if timeout is None else timeout)
+        with self.cond:
+            while True:
+                for line in self.lines[name]:
+                    if line is not None and regex.search(line):
+                        return line
+                left = deadline - time.monotonic()
+                assert left > 0 and None not in self.lines[name], \
+                    f"no {pattern!r} on std{name}: {self.lines[name]}"
+                self.cond.wait(left)
+
+    def wait_lines(self, name, pattern, count, timeout=None):
+        """The first ``count`` lines of std``name`` matching ``pattern`` (AssertionError after ``timeout``)."""
+        regex = re.compile(pattern)
+        deadline = time.monotonic() + (self.wait_s if timeout is None else timeout)
+        with self.cond:
+            while True:
+                found = [line for line in self.lines[name] if line is not None and regex.search(line)]
+                if len(found) >= count:
+                    return found[:count]
+                left = deadline - time.monotonic()
+                assert left > 0 and None not in self.lines[name], \
+                    f"no {count} x {pattern!r} on std{name}: {self.lines}"
+                self.cond.wait(left)
+
+    def send(self, text):
+        self.p.stdin.write(text)
+        self.p.stdin.flush()
+
+    def finish(self, timeout=None):
+        timeout = self.wait_s if timeout is None else timeout
+        rc = self.p.wait(timeout)
+        for t in self.threads:
+            t.join(timeout)
+        return rc
+
+    def kill(self):
+        if self.p.poll() is None:
+            self.p.kill()
+            self.p.wait(self.wait_s)

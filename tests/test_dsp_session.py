@@ -17,6 +17,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from conftest import step, step_until
 from model.units import Home, rad_to_steps
 from protocol.dsp import (
     CartesianWaypoint,
@@ -73,24 +74,6 @@ def feed(session, data: bytes, rx=None):
     rx = rx or Receiver(Direction.PC_TO_DSP)
     session.receive_all(rx.feed(data))
     return session.take_outgoing()
-
-
-def step(vehicle, session, n=1):
-    out = []
-    for _ in range(n):
-        vehicle.step()
-        session.after_step(vehicle.take_events())
-        out += session.take_outgoing()
-    return out
-
-
-def step_until(vehicle, session, condition, timeout_s):
-    out = []
-    deadline = vehicle.time_s + timeout_s
-    while not condition(vehicle):
-        assert vehicle.time_s < deadline, f"not within {timeout_s} s simulated"
-        out += step(vehicle, session)
-    return out
 
 
 def fly(vehicle, session):

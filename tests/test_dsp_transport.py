@@ -9,8 +9,6 @@ Every wait is on a condition with a bounded timeout.
 
 import logging
 import math
-import os
-import re
 import signal
 import subprocess
 import sys
@@ -23,15 +21,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import HOME, WAIT_S, make_vehicle
+from conftest import HOME, WAIT_S, Process, make_vehicle
 from protocol.dsp import (
     CartesianWaypoint,
     ClearWaypoints,
     ClearWaypointsAck,
-    Direction,
     ErrorReport,
     FlowControl,
-    FrameError,
     GeoWaypoint,
     Hover,
     HoverAck,
@@ -679,58 +675,6 @@ def test_acks_do_not_wait_for_the_next_step_at_speedup_1():
 
 
 # --------------------------------------------------------------------------- the real sitl process
-
-
-class Process:
-    """A subprocess whose output lines are collected by threads and waited on with a condition."""
-
-    def __init__(self, args, stdin=subprocess.PIPE):
-        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-        self.p = subprocess.Popen(args, stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                  text=True, env=env)
-        self.lines = {"out": [], "err": []}
-        self.cond = threading.Condition()
-        self.threads = [threading.Thread(target=self._collect, args=(name, stream), daemon=True)
-                        for name, stream in (("out", self.p.stdout), ("err", self.p.stderr))]
-        for t in self.threads:
-            t.start()
-
-    def _collect(self, name, stream):
-        for line in stream:
-            with self.cond:
-                self.lines[name].append(line.rstrip("\n"))
-                self.cond.notify_all()
-        with self.cond:
-            self.lines[name].append(None)  # end of stream
-            self.cond.notify_all()
-
-    def wait_line(self, name, pattern, timeout=WAIT_S):
-        regex = re.compile(pattern)
-        deadline = time.monotonic() + timeout
-        with self.cond:
-            while True:
-                for line in self.lines[name]:
-                    if line is not None and regex.search(line):
-                        return line
-                left = deadline - time.monotonic()
-                assert left > 0 and None not in self.lines[name], \
-                    f"no {pattern!r} on std{name}: {self.lines[name]}"
-                self.cond.wait(left)
-
-    def send(self, text):
-        self.p.stdin.write(text)
-        self.p.stdin.flush()
-
-    def finish(self, timeout=WAIT_S):
-        rc = self.p.wait(timeout)
-        for t in self.threads:
-            t.join(timeout)
-        return rc
-
-    def kill(self):
-        if self.p.poll() is None:
-            self.p.kill()
-            self.p.wait(WAIT_S)
 
 
 SITL = [sys.executable, "-m", "sitl.runtime.cli"]

@@ -6,14 +6,14 @@ import re
 
 import pytest
 
+from conftest import step, step_until
 from model.units import Home
 from protocol.dsp import (CartesianWaypoint, ClearWaypoints, ErrorReport, Health, Hover, Ping, PingAck, ReadPort,
-                          ReadPortAck, StateReport, StateTxOff, StateTxOn, WritePort16, WritePort32, encode)
+                          StateReport, StateTxOff, StateTxOn, WritePort16, WritePort32, encode)
 from protocol.dsp.receiver import Direction, Receiver
 from protocol.dsp.session import DspSession
 from sitl.core.errors import DspError
-from sitl.core.events import Crashed, FailsafeEngaged, FaultChanged
-from sitl.core.failsafe import FailsafeAction, FailsafeParams
+from sitl.core.failsafe import FailsafeAction
 from sitl.core.faults import Failure, FailureType, FailureUnit, HealthBit, UnsupportedFailure
 from sitl.core.vehicle import FlightPhase
 from sitl.runtime.clock import LockstepClock, PacedClock
@@ -33,24 +33,6 @@ def make(**failsafe):
     session.start()
     session.take_outgoing()
     return vehicle, session
-
-
-def step(vehicle, session, n=1):
-    out = []
-    for _ in range(n):
-        vehicle.step()
-        session.after_step(vehicle.take_events())
-        out += session.take_outgoing()
-    return out
-
-
-def step_until(vehicle, session, condition, timeout_s):
-    out = []
-    deadline = vehicle.time_s + timeout_s
-    while not condition(vehicle):
-        assert vehicle.time_s < deadline, f"not within {timeout_s} s simulated"
-        out += step(vehicle, session)
-    return out
 
 
 def fly(vehicle, session, height_m=3.0):
