@@ -12,8 +12,10 @@ multiply-add: each product is rounded as Python rounds it), and
 ``-fno-math-errno`` (sqrt inlined; it sets no errno Python would look at).
 
 Layouts: a kernel object's state is a flat float64 array whose slots are
-named in Python (:func:`register_layout`); the build writes them as
-``#define`` lines into ``layout.h``, so C and Python read one definition.
+named in Python, in a module ``model/kernel/<name>_layout.py`` that calls
+:func:`register_layout`; the build imports every such module and writes the
+slots as ``#define`` lines into ``layout.h``, so C and Python read one
+definition.
 ``HERO_SITL_KERNEL=python`` in the environment forces the Python path.
 """
 
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import importlib
 import os
 import subprocess
 import tempfile
@@ -48,8 +51,8 @@ def kernel_enabled() -> bool:
 def register_layout(prefix: str, fields: tuple[str, ...]) -> dict[str, int]:
     """Name the slots of a flat float64 state: ``PREFIX_FIELD`` -> index, and ``PREFIX_COUNT``.
 
-    Call at import time of the module that owns the layout, before
-    :func:`load_library`. Returns ``{field: index}`` for the Python side.
+    Called at import time by the ``*_layout.py`` module that owns the layout.
+    Returns ``{field: index}`` for the Python side.
     """
     if _LIBRARY is not None and _LAYOUTS.get(prefix) != fields:
         raise RuntimeError(f"layout {prefix} registered after the kernel was loaded")
@@ -85,6 +88,8 @@ def load_library() -> ctypes.CDLL:
     with _LOCK:
         if _LIBRARY is not None:
             return _LIBRARY
+        for module in sorted(_HERE.glob("*_layout.py")):
+            importlib.import_module(f"model.kernel.{module.stem}")
         header = _header()
         sources = {p.name: p.read_text(encoding="utf-8") for p in _sources()}
         headers = {p.name: p.read_text(encoding="utf-8") for p in sorted(_HERE.glob("*.h")) if p.name != "layout.h"}
