@@ -28,7 +28,7 @@ class Airframe:
 
     Orders: :meth:`idle`, :meth:`hold`, :meth:`vertical`, :meth:`goto`;
     ``speed_mm_s`` is the horizontal speed in force (read every step).
-    Environment: :meth:`set_wind` (the air at the vehicle for the next step)
+    Environment: :meth:`fly_in` (the wind field it flies in, sampled every step)
     and :meth:`set_faults` (failed actuators and sensors); a model without air
     or without those parts ignores them.
     Readings: :meth:`outputs` (13 values, OUTPUT_NAMES order: the truth),
@@ -49,6 +49,11 @@ class Airframe:
     """Vertical speed (mm/s, <= 0) with which the last step reached the ground; 0 if it did not."""
 
     def step(self) -> None: ...
+    @property
+    def tilt_steps(self) -> float:
+        """The larger of the true roll and pitch magnitudes (steps): what a crash is judged by."""
+        bx, by = self.outputs()[6:8]
+        return max(abs(bx), abs(by))
     def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None,
                envelope: EnvelopeParams | None = None) -> None:
         """Fly with new guidance parameters (envelope, and servo lag where the model has one) from now on.
@@ -64,8 +69,11 @@ class Airframe:
     def goto(self, x_mm: float, y_mm: float, z_mm: float, heading_steps: float | None,
              acceptance_mm: float | None = None,
              ahead: tuple[tuple[float, float, float, float | None], ...] = ()) -> None: ...
-    def set_wind(self, wx_mm_s: float, wy_mm_s: float, wz_mm_s: float) -> None:
-        """The air velocity at the vehicle (model frame, mm/s) for the next step."""
+    def fly_in(self, wind) -> None:
+        """Fly in ``wind`` (a :class:`model.wind.WindField`, None for still air) from the next step:
+        the airframe samples it at its true position every step. A model without air ignores it."""
+    air_mm_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """The air velocity (model frame, mm/s) the last step was flown in (truth)."""
     def set_faults(self, actuators: ActuatorFaults, sensors) -> None:
         """Fly with these failed actuators and sensors (``model.sensors.SensorFaults``) from now on."""
     def outputs(self) -> tuple[float, ...]: ...

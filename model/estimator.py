@@ -145,22 +145,28 @@ def periodic_kalman_gains(A, Q, phases, iterations: int = 4000) -> list[np.ndarr
     """
     A, Q = np.asarray(A, float), np.asarray(Q, float)
     n = A.shape[0]
-    P = np.array(Q, copy=True) + np.eye(n)
+    At, eye = A.T, np.eye(n)
+    readings = [None if phase is None else
+                (np.atleast_2d(np.asarray(phase[0], float)), np.atleast_2d(np.asarray(phase[1], float)))
+                for phase in phases]
+    readings = [None if r is None else (r[0], r[0].T, r[1]) for r in readings]
+    inv, absolute, every = np.linalg.inv, np.abs, np.all
+    P = np.array(Q, copy=True) + eye
     gains: list[np.ndarray | None] = []
     for _ in range(iterations):
-        previous = P.copy()
+        previous = P
         gains = []
-        for phase in phases:
-            P = A @ P @ A.T + Q
-            if phase is None:
+        for reading in readings:
+            P = A @ P @ At + Q
+            if reading is None:
                 gains.append(None)
                 continue
-            H, R = np.atleast_2d(np.asarray(phase[0], float)), np.atleast_2d(np.asarray(phase[1], float))
-            K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
-            P = (np.eye(n) - K @ H) @ P
+            H, Ht, R = reading
+            K = P @ Ht @ inv(H @ P @ Ht + R)
+            P = (eye - K @ H) @ P
             P = 0.5 * (P + P.T)
             gains.append(K)
-        if np.allclose(P, previous, rtol=1e-10, atol=1e-12):
+        if every(absolute(P - previous) <= 1e-12 + 1e-10 * absolute(previous)):  # np.allclose's test
             break
     return gains
 

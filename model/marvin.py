@@ -74,7 +74,7 @@ class MarvinAirframe(Airframe):
     ``navigation`` (:mod:`model.estimator`) is what the controller and the
     guidance see: the plant's truth by default (``TruthEstimator``), or the
     Kalman filter on the sensors. The wind and the actuator faults act on the
-    plant (:meth:`set_wind`, :meth:`set_faults`).
+    plant (:meth:`fly_in`, :meth:`set_faults`).
     """
 
     name = "marvin"
@@ -98,6 +98,11 @@ class MarvinAirframe(Airframe):
         self._idle_command = list(idle)
         self._command = list(idle)
         self.saturated = False
+        self.wind = None
+        self.air_mm_s = (0.0, 0.0, 0.0)
+        self._air_moving = False
+        self._steps = 0
+        self._period_ms = round(period_s * 1000)
         if z > 0:
             self.hold()
 
@@ -149,8 +154,21 @@ class MarvinAirframe(Airframe):
     def goto(self, x_mm, y_mm, z_mm, heading_steps, acceptance_mm=None, ahead=()) -> None:
         self.guidance.goto(self.navigation.state(), x_mm, y_mm, z_mm, heading_steps, acceptance_mm, ahead)
 
-    def set_wind(self, wx_mm_s: float, wy_mm_s: float, wz_mm_s: float) -> None:
-        self.plant.wind_mm_s = (wx_mm_s, wy_mm_s, wz_mm_s)
+    def fly_in(self, wind) -> None:
+        self.wind = wind
+
+    def _blow(self) -> None:
+        """The air at the true position for the step about to be flown (the wind's time: steps flown)."""
+        wind = self.wind
+        if wind is None or wind.quiet:
+            if self._air_moving:
+                self.plant.wind_mm_s = self.air_mm_s = (0.0, 0.0, 0.0)
+                self._air_moving = False
+            return
+        plant = self.plant
+        air = self.air_mm_s = wind.sample(self._steps * self._period_ms / 1000.0, plant.z, plant.vx, plant.vy)
+        self.plant.wind_mm_s = air
+        self._air_moving = True
 
     def set_faults(self, actuators: ActuatorFaults, sensors) -> None:
         self.plant.faults = actuators
@@ -184,8 +202,15 @@ class MarvinAirframe(Airframe):
     def touchdown_mm_s(self) -> float:
         return self.plant.touchdown_mm_s
 
+    @property
+    def tilt_steps(self) -> float:
+        plant = self.plant
+        bx, by = abs(plant.Bx), abs(plant.By)
+        return bx if bx > by else by
+
     def step(self) -> None:
-        """Guidance and control law on the estimate -> plant (in its wind) -> estimator, one period."""
+        """The air at the vehicle -> guidance and control law on the estimate -> plant -> estimator, one period."""
+        self._blow()
         plant = self.plant
         state = self.navigation.state()
         if self.guidance.mode == IDLE:
@@ -199,6 +224,7 @@ class MarvinAirframe(Airframe):
             self.saturated = self.controller.saturated
         plant.step(self._command)
         self.navigation.update(self._command)
+        self._steps += 1
 
     def outputs(self) -> tuple[float, ...]:
         return self.plant.outputs()

@@ -38,6 +38,8 @@ _CRITICAL = (FailureUnit.ENGINE, FailureUnit.TAIL_ROTOR, FailureUnit.ATTITUDE_SE
 PASS_THROUGH_TURN_DEG = 45.0
 """The sharpest turn a path (or its heading) may take at a waypoint without stopping there."""
 
+_STEPS_PER_DEG = W360 / 360.0
+
 LANDING_TARGET_MM = -500.0
 """A landing descends towards this height, below the ground, so touchdown is certain."""
 
@@ -48,6 +50,10 @@ class FlightPhase(str, enum.Enum):
     FLYING = "flying"
     LANDING = "landing"
 
+
+_FLYING, _LANDED, _TAKING_OFF, _LANDING = (FlightPhase.FLYING, FlightPhase.LANDED, FlightPhase.TAKING_OFF,
+                                           FlightPhase.LANDING)
+_NO_FAILSAFE, _RETURNING = FailsafeAction.NONE, FailsafeAction.RETURNING
 
 @dataclass(frozen=True)
 class VehicleConfig:
@@ -163,7 +169,9 @@ class Vehicle:
         self.envelope = envelope
         self._speed_requested: float | None = None  # the speed last put in force, as asked
         self.wind = wind
-        """The air the helicopter flies in (``model.wind``), None for none; sampled every step."""
+        """The air the helicopter flies in (``model.wind``), None for none; the airframe samples it
+        every step (:meth:`~model.airframe.Airframe.fly_in`)."""
+        airframe.fly_in(wind)
         self.robot_id = robot_id
         self.period_ms = config.period_ms
         self.steps = 0
@@ -182,8 +190,6 @@ class Vehicle:
         self._next_seq = 0
         self.events: list[ev.Event] = []
         self._may_send = True
-        self._air_still = True  # the airframe was last told the air is still
-        self._air_mm_s = (0.0, 0.0, 0.0)
         self.failsafe_params = failsafe
         self.faults = FaultSet()
         """The failures injected and in force (``sitl.core.faults``)."""
@@ -553,8 +559,15 @@ class Vehicle:
     # -- one control period -------------------------------------------------------
     def step(self) -> None:
         """Advance one control period: take a waypoint if due, fly, update flags."""
-        af = self.airframe
-        if self.phase is FlightPhase.FLYING and not self.hover and self.failsafe is not FailsafeAction.RETURNING:
+        self.begin_step()
+        self.airframe.step()
+        self.steps += 1
+        self.end_step()
+
+    def begin_step(self) -> None:
+        """The first half of :meth:`step`, before the airframe flies: take the next waypoint
+        when one is due and put the speed it asks for in force."""
+        if self.phase is _FLYING and not self.hover and self.failsafe is not _RETURNING:
             if self._hold_until_ms is not None and self.dsp_time_ms >= self._hold_until_ms:
                 self._hold_until_ms = None
                 self.active = None
@@ -566,27 +579,33 @@ class Vehicle:
         active = self.active
         requested = (active.speed_mm_s if active is not None and active.speed_mm_s is not None
                      else self.waypoint_speed_mm_s)
-        flown = self.envelope.clamp_speed(requested)
         if requested != self._speed_requested:
             self._speed_requested = requested
+            flown = self.envelope.clamp_speed(requested)
             if flown < requested:
                 self._emit(ev.SpeedClamped, requested, flown)
-        af.speed_mm_s = flown
-        self._blow()
-        af.step()
-        self.steps += 1
-        if self.phase is not FlightPhase.LANDED:
-            self._detect_crash()
+            self.airframe.speed_mm_s = flown
+
+    def end_step(self) -> None:
+        """The second half of :meth:`step`, after the airframe has flown (``steps`` counted):
+        crash, take-off, landing and arrival, failure expiry, ground-link watches, failsafes."""
+        af = self.airframe
         phase = self.phase
-        if phase is FlightPhase.TAKING_OFF and af.arrived and not self.hover:
-            self._set_phase(FlightPhase.FLYING)
-            af.hold()
-        elif phase is FlightPhase.LANDING and af.on_ground:
-            af.idle()
-            self._set_phase(FlightPhase.LANDED)
-            self._set_armed(False)
-        elif (phase is FlightPhase.FLYING and active is not None and self._hold_until_ms is None
+        if phase is not _LANDED:
+            self._detect_crash()
+            phase = self.phase
+        if phase is _TAKING_OFF:
+            if af.arrived and not self.hover:
+                self._set_phase(FlightPhase.FLYING)
+                af.hold()
+        elif phase is _LANDING:
+            if af.on_ground:
+                af.idle()
+                self._set_phase(FlightPhase.LANDED)
+                self._set_armed(False)
+        elif (phase is _FLYING and self.active is not None and self._hold_until_ms is None
               and not self.hover and af.arrived):
+            active = self.active
             self._emit(ev.WaypointReached, active.seq, active)
             self._last_reached = True
             if active.hold_s > 0:
@@ -595,28 +614,15 @@ class Vehicle:
                 self.active = None
         if self._failure_ends_ms or self._links:
             self._expire_and_watch()
-        if self.failsafe is not FailsafeAction.NONE or self._health:
-            if self.failsafe is FailsafeAction.RETURNING and af.arrived:
+        if self.failsafe is not _NO_FAILSAFE or self._health:
+            if self.failsafe is _RETURNING and af.arrived:
                 self._engage(FailsafeAction.LANDING, self.failsafe_cause)
             self._check_failsafes()
-
-    def _blow(self) -> None:
-        """Tell the airframe the air at its true position for the step about to be flown."""
-        wind = self.wind
-        if wind is None or wind.quiet:
-            if not self._air_still:
-                self.airframe.set_wind(0.0, 0.0, 0.0)
-                self._air_still, self._air_mm_s = True, (0.0, 0.0, 0.0)
-            return
-        x, y, z, vx, vy = self.airframe.outputs()[:5]
-        air = self._air_mm_s = wind.sample(self.steps * self.period_ms / 1000.0, z, vx, vy)
-        self.airframe.set_wind(*air)
-        self._air_still = False
 
     @property
     def wind_mm_s(self) -> tuple[float, float, float]:
         """The air velocity the helicopter flew in during the last step (truth; model frame, mm/s)."""
-        return self._air_mm_s
+        return self.airframe.air_mm_s
 
     @property
     def estimated_wind_mm_s(self) -> tuple[float, float, float] | None:
@@ -832,15 +838,14 @@ class Vehicle:
 
     def _detect_crash(self) -> None:
         af = self.airframe
-        touchdown = af.touchdown_mm_s
         p = self.failsafe_params
+        touchdown = af.touchdown_mm_s
         if touchdown < -p.crash_speed_m_s * 1000.0:
             self._crash(-touchdown, 0.0)
             return
-        Bx, By = af.outputs()[6:8]
-        tilt_deg = max(abs(Bx), abs(By)) * 360.0 / W360
-        if tilt_deg > p.crash_angle_deg:
-            self._crash(0.0, tilt_deg)
+        tilt = af.tilt_steps
+        if tilt > p.crash_angle_deg * _STEPS_PER_DEG:
+            self._crash(0.0, tilt / _STEPS_PER_DEG)
 
     def _crash(self, impact_mm_s: float, tilt_deg: float) -> None:
         """Crashed: motors off, waypoints dropped, every command refused from now on."""
