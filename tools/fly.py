@@ -42,6 +42,7 @@ from model.params import INPUT_NAMES
 from sitl.core.events import WaypointReached
 from sitl.core.vehicle import FlightPhase, Waypoint
 from sitl.runtime.config import DEFAULT_HOME, Config
+from sitl.runtime.batch import LOG_COLUMNS, BatchRun, Lane, log_row
 from sitl.runtime.participant import Participant
 from sitl.runtime.simulation import Simulation, build_vehicle
 from tools.patterns import PATTERNS, pattern_points
@@ -135,9 +136,12 @@ class FlightResult:
 class PatternPilot(Participant):
     """Takes off, feeds the pattern's waypoints as flow control allows, logs the flight.
 
-    ``rows`` holds, for every step from the end of the take-off to the last
-    waypoint, the airframe's outputs (13), inputs (5) and reference (11);
-    ``takeoff`` the positions during the take-off.
+    Under :class:`~sitl.runtime.simulation.Simulation` it logs a
+    :data:`~sitl.runtime.batch.LOG_COLUMNS` row after every step itself;
+    under :class:`~sitl.runtime.batch.BatchRun` the run keeps the log and the
+    pilot runs only when it has something to do (:meth:`attention_step`).
+    ``flying_step``: the steps flown when the take-off was over (see the
+    module docstring); ``finished_ms``: when the last waypoint was reached.
     """
 
     name = "pattern pilot"
@@ -147,11 +151,13 @@ class PatternPilot(Participant):
         self.total = len(waypoints)
         self.timeout_s = timeout_s
         self.reached = 0
-        self.rows: list[tuple[float, ...]] = []
-        self.takeoff: list[tuple[float, ...]] = []
-        self.saturated_steps = 0
+        self._rows: list[tuple[float, ...]] = []
+        self._log: np.ndarray | None = None
+        self.flying_step: int | None = None
         self.flying_ms: int | None = None  # the take-off is over (see the module docstring)
         self.finished_ms: int | None = None
+        self.last_step = 0
+        self._timeout_step: int | None = None
         self.on_finish = None  # called with the simulation when the flight ends
 
     def start(self, sim: Simulation) -> None:
@@ -165,27 +171,65 @@ class PatternPilot(Participant):
     def after_step(self, sim: Simulation, events) -> None:
         v = sim.vehicle
         af = v.airframe
+        self.last_step = v.steps
         if self.flying_ms is None and v.phase is FlightPhase.FLYING:
             o, ref = af.outputs(), af.reference()
             if (ref[5] == 0.0 and abs(o[2] - ref[2]) <= TAKEOFF_SETTLED_MM
                     and abs(o[5]) <= TAKEOFF_SETTLED_MM):
-                self.flying_ms = v.dsp_time_ms
+                self.flying_ms, self.flying_step = v.dsp_time_ms, v.steps
         for e in events:
             if isinstance(e, WaypointReached):
                 self.reached += 1
                 if self.reached == self.total:
                     self.finished_ms = e.time_ms
                     sim.stop("pattern completed")
-        if self.flying_ms is None:
-            self.takeoff.append(af.outputs()[:3])
-        elif self.finished_ms is None or self.finished_ms == v.dsp_time_ms:
-            self.rows.append(af.outputs() + af.inputs() + af.reference())
-            self.saturated_steps += af.saturated
+        log = getattr(sim, "log", None)
+        if log is not None:
+            self._log = log
+        else:
+            self._rows.append(log_row(af))
         if v.time_s >= self.timeout_s and not sim.stopping:
             sim.stop(f"timeout after {self.timeout_s:g} s")
         if sim.stopping and self.on_finish is not None:
             self.on_finish(sim)
             self.on_finish = None
+
+    def attention_step(self, sim) -> float:
+        v = sim.vehicle
+        if (self.flying_ms is None and v.phase is FlightPhase.FLYING) or (
+                self.flying_ms is not None and self.pending and v.may_send):
+            return v.steps + 1
+        if self._timeout_step is None:  # the first steps count whose time reaches the timeout
+            period = v.period_ms
+            k = max(0, math.ceil(self.timeout_s * 1000.0 / period) - 1)
+            while k * period / 1000.0 < self.timeout_s:
+                k += 1
+            self._timeout_step = k
+        return self._timeout_step
+
+    def flight_log(self) -> np.ndarray:
+        """Every step's LOG_COLUMNS row, from the first step to the last flown (steps x columns)."""
+        if self._log is not None:
+            return self._log[:self.last_step]
+        return np.asarray(self._rows, float).reshape(-1, len(LOG_COLUMNS))
+
+    @property
+    def tracked(self) -> np.ndarray:
+        """The rows from the end of the take-off to the end of the flight (none if it never ended)."""
+        if self.flying_step is None:
+            return np.zeros((0, len(LOG_COLUMNS)))
+        return self.flight_log()[self.flying_step - 1:]
+
+    @property
+    def takeoff(self) -> np.ndarray:
+        """The true positions (mm) during the take-off (every step before its end)."""
+        log = self.flight_log()
+        end = self.flying_step - 1 if self.flying_step is not None else len(log)
+        return log[:end, :3]
+
+    @property
+    def saturated_steps(self) -> int:
+        return int(self.tracked[:, LOG_COLUMNS.index("saturated")].sum())
 
 
 def _waypoints(points, speed_mm_s: float, heading: str) -> list[Waypoint]:
@@ -245,9 +289,14 @@ def fly_pattern(config: Config, *, pattern: str = "figure8", speed_m_s: float = 
             measuring_s = time.perf_counter() - t0
 
     pilot.on_finish = measure
-    sim = Simulation(vehicle, None, [pilot, *participants])
+    riders = [pilot, *participants]
     wall0 = time.perf_counter()
-    report = sim.run()
+    if all(type(p).attention_step is not Participant.attention_step for p in riders):
+        # every participant says when it needs to run: fly the steps between on the airframe alone
+        max_steps = math.ceil(timeout_s * 1000.0 / vehicle.period_ms) + 1
+        report = BatchRun([Lane(vehicle, riders)], max_steps).run()[0]
+    else:
+        report = Simulation(vehicle, None, riders).run()
     wall = time.perf_counter() - wall0 - measuring_s
     if not figures:
         figures.update(_measure(pilot, path, altitude_mm, period_s, envelope.accel_mm_s2))
@@ -260,32 +309,36 @@ def fly_pattern(config: Config, *, pattern: str = "figure8", speed_m_s: float = 
         model=config.sim.model, kappa=config.control.kappa, law=config.control.law,
         completed=completed, duration_s=report.sim_time_s, flight_time_s=flight_ms / 1e3, wall_s=wall,
         realtime_factor=report.sim_time_s / wall if wall > 0 else math.inf,
-        saturated_fraction=pilot.saturated_steps / max(1, len(pilot.rows)),
+        saturated_fraction=pilot.saturated_steps / max(1, len(pilot.tracked)),
         waypoints=len(waypoints), steps=report.steps, **figures,
     )
 
 
+_X, _VX, _SPC, _REF_VX = (LOG_COLUMNS.index(c) for c in ("x", "vx", "spc", "ref_vx"))
+
+
 def _measure(pilot: PatternPilot, path: np.ndarray, altitude_mm: float, period_s: float,
              accel_mm_s2: float) -> dict:
-    rows = np.asarray(pilot.rows, float).reshape(-1, 29)
+    rows = pilot.tracked
     nan = math.nan
     out = {"max_tracking_error_m": nan, "mean_tracking_error_m": nan, "takeoff_max_error_m": nan,
            "cruise_speed_m_s": nan, "input_total_variation": {}, "input_reversals_per_s": {}}
-    if pilot.takeoff:
+    takeoff = pilot.takeoff
+    if len(takeoff):
         climb = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, altitude_mm]])
-        out["takeoff_max_error_m"] = float(path_distances(np.asarray(pilot.takeoff), climb).max() / 1e3)
+        out["takeoff_max_error_m"] = float(path_distances(takeoff, climb).max() / 1e3)
     if len(rows) < 2:
         return out
-    errors = path_distances(rows[:, :3], path) / 1e3
+    errors = path_distances(rows[:, _X:_X + 3], path) / 1e3
     out["max_tracking_error_m"], out["mean_tracking_error_m"] = float(errors.max()), float(errors.mean())
-    speed = np.hypot(rows[:, 3], rows[:, 4])
-    ref_speed = np.hypot(rows[:, 18 + 3], rows[:, 18 + 4])
+    speed = np.hypot(rows[:, _VX], rows[:, _VX + 1])
+    ref_speed = np.hypot(rows[:, _REF_VX], rows[:, _REF_VX + 1])
     basis = ref_speed if np.any(ref_speed > 1.0) else speed  # the primitive model has no moving reference
     change = np.abs(np.diff(basis, prepend=basis[0])) / period_s
     steady = ((basis > CRUISE_FRACTION * basis.max()) & (change <= STEADY_ACCEL_FRACTION * accel_mm_s2))
     if np.any(steady):
         out["cruise_speed_m_s"] = float(speed[steady].mean() / 1e3)
-    tv, rev = input_smoothness(rows[:, 13:18], period_s)
+    tv, rev = input_smoothness(rows[:, _SPC:_SPC + 5], period_s)
     out["input_total_variation"] = dict(zip(INPUT_NAMES, tv))
     out["input_reversals_per_s"] = dict(zip(INPUT_NAMES, rev))
     return out

@@ -28,7 +28,7 @@ from sitl.core.errors import DspError, ErrorCode
 from sitl.core.failsafe import TRANSITIONS, FailsafeAction, FailsafeCause, FailsafeParams, LinkAction
 from sitl.core.faults import Failure, FailureType, FailureUnit, FaultSet, HealthBit
 
-__all__ = ["Vehicle", "VehicleConfig", "Waypoint", "DspState", "FlightPhase", "LANDING_TARGET_MM"]
+__all__ = ["Vehicle", "Watch", "VehicleConfig", "Waypoint", "DspState", "FlightPhase", "LANDING_TARGET_MM"]
 
 _STRENGTH = {FailsafeAction.NONE: 0, FailsafeAction.HOVER: 1, FailsafeAction.RETURNING: 2, FailsafeAction.LANDING: 3}
 """Which failsafe stage overrides which: land > return home > hover."""
@@ -149,6 +149,27 @@ class _LinkWatch:
 
 def _clamp_int(value: float, lo: int, hi: int) -> int:
     return max(lo, min(hi, int(round(value))))
+
+
+@dataclass(frozen=True)
+class Watch:
+    """When a vehicle's logic must run again (:meth:`Vehicle.watch`); steps count as ``Vehicle.steps``.
+
+    After each step the logic (:meth:`Vehicle.end_step`, then the next
+    :meth:`Vehicle.begin_step`) must run when ``at_step`` steps have been
+    flown (``math.inf``: never by itself), when ``arrived`` is set and the
+    airframe arrived, when ``ground`` is set and it is on the ground, or when
+    ``crash`` is set and the step touched down faster than
+    ``crash_speed_mm_s`` or tilted beyond ``crash_tilt_steps``. Otherwise
+    the logic would do nothing and the step may be flown by the airframe alone.
+    """
+
+    arrived: bool
+    ground: bool
+    crash: bool
+    at_step: float
+    crash_speed_mm_s: float
+    crash_tilt_steps: float
 
 
 class Vehicle:
@@ -586,6 +607,36 @@ class Vehicle:
                 self._emit(ev.SpeedClamped, requested, flown)
             self.airframe.speed_mm_s = flown
 
+    def watch(self) -> "Watch":
+        """What the next :meth:`step` can act on besides the airframe's flags (see :class:`Watch`).
+
+        Between two calls of its logic an event-driven loop steps only the
+        airframe (:mod:`sitl.runtime.batch`): this says after which step the
+        logic must run again. Call it after :meth:`begin_step` (and any call
+        that changes the vehicle), before the airframe flies the step.
+        """
+        phase, hover, failsafe = self.phase, self.hover, self.failsafe
+        period = self.period_ms
+        next_step = self.steps + 1
+        at = math.inf
+        flying = phase is _FLYING and not hover and failsafe is not _RETURNING
+        if flying and self._hold_until_ms is not None:
+            at = -(-self._hold_until_ms // period)  # the steps after which begin_step ends the hold
+        elif flying and self.active is None and self.buffer:
+            at = next_step  # begin_step takes a waypoint
+        active = self.active
+        requested = (active.speed_mm_s if active is not None and active.speed_mm_s is not None
+                     else self.waypoint_speed_mm_s)
+        if requested != self._speed_requested or failsafe is not _NO_FAILSAFE or self._health or self._links:
+            at = next_step
+        for end in self._failure_ends_ms.values():
+            at = min(at, -(-end // period))
+        arrived = ((phase is _TAKING_OFF and not hover) or failsafe is _RETURNING or
+                   (phase is _FLYING and active is not None and self._hold_until_ms is None and not hover))
+        p = self.failsafe_params
+        return Watch(arrived=arrived, ground=phase is _LANDING, crash=phase is not _LANDED, at_step=at,
+                     crash_speed_mm_s=p.crash_speed_m_s * 1000.0, crash_tilt_steps=p.crash_angle_deg * _STEPS_PER_DEG)
+
     def end_step(self) -> None:
         """The second half of :meth:`step`, after the airframe has flown (``steps`` counted):
         crash, take-off, landing and arrival, failure expiry, ground-link watches, failsafes."""
@@ -844,7 +895,7 @@ class Vehicle:
             self._crash(-touchdown, 0.0)
             return
         tilt = af.tilt_steps
-        if tilt > p.crash_angle_deg * _STEPS_PER_DEG:
+        if tilt > p.crash_angle_deg * _STEPS_PER_DEG:  # (Watch.crash_tilt_steps)
             self._crash(0.0, tilt / _STEPS_PER_DEG)
 
     def _crash(self, impact_mm_s: float, tilt_deg: float) -> None:

@@ -100,3 +100,15 @@ class Participant:
 
     def close(self, sim: Host) -> None:
         """Release everything; called once if :meth:`start` returned, in reverse start order, also after an error."""
+
+    def attention_step(self, sim: Host) -> float:
+        """The next ``vehicle.steps`` after which this participant must run, if no event comes first.
+
+        An event-driven loop (:mod:`sitl.runtime.batch`) runs a vehicle's
+        participants only after the steps in which its logic acts (events) or
+        one of them asks to: ``math.inf`` means "only on events", the current
+        ``sim.vehicle.steps + 1`` "after the next step too". The default asks
+        for every step, so a participant that does not override it is run
+        exactly as :class:`~sitl.runtime.simulation.Simulation` runs it.
+        """
+        return sim.vehicle.steps + 1

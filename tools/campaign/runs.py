@@ -64,6 +64,9 @@ class CrashWatch(Participant):
             if isinstance(e, ErrorInjected) and e.code == CRASH_CODE:
                 self.crashed = True
 
+    def attention_step(self, sim) -> float:
+        return math.inf  # events only
+
 
 @dataclass(frozen=True)
 class ShardResult:
