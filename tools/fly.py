@@ -47,7 +47,8 @@ from sitl.runtime.participant import Participant
 from sitl.runtime.simulation import Simulation, build_vehicle
 from tools.patterns import PATTERNS, pattern_points
 
-__all__ = ["add_arguments", "run", "PatternPilot", "FlightResult", "fly_pattern", "path_distances",
+__all__ = ["add_arguments", "run", "PatternPilot", "PatternFlight", "FlightResult", "plan_pattern", "fly_pattern",
+           "fly_patterns", "path_distances",
            "input_smoothness", "HEADINGS"]
 
 HEADINGS = ("path", "fixed")
@@ -243,75 +244,120 @@ def _waypoints(points, speed_mm_s: float, heading: str) -> list[Waypoint]:
     return out
 
 
-def fly_pattern(config: Config, *, pattern: str = "figure8", speed_m_s: float = 1.0,
-                size_m: float = 8.0, altitude_m: float | None = None, timeout_s: float | None = None,
-                heading: str = "path", participants=(), gain_table=None,
-                waypoints: list[Waypoint] | None = None) -> FlightResult:
-    """Fly ``pattern`` in lockstep with ``config`` and measure the tracking (see the module docstring).
+class PatternFlight:
+    """One pattern flight made ready (:func:`plan_pattern`): its vehicle, pilot and riders, and
+    what its figures are measured against; :meth:`result` turns how it ended into a FlightResult."""
 
-    ``gain_table`` (a :class:`model.kappa.GainTable`, e.g. from ``--kappa-file``)
-    is flown when ``config.control.kappa`` is ``table``. ``waypoints`` (a mission file's, model
-    frame) are flown instead of the pattern, which then only names them; those without a speed
-    fly ``speed_m_s``, and the take-off height is the altitude the tracking path starts at.
-    """
-    from model.units import Home
+    def __init__(self, config: Config, *, pattern: str, speed_m_s: float, size_m: float,
+                 altitude_m: float | None, timeout_s: float | None, heading: str, participants,
+                 gain_table, waypoints: list[Waypoint] | None) -> None:
+        from model.units import Home
 
-    if heading not in HEADINGS:
-        raise ValueError(f"heading must be one of {HEADINGS}, got {heading!r}")
-    speed_mm_s = speed_m_s * 1e3
-    if waypoints is None:
-        altitude_mm = config.guidance.takeoff_height_mm if altitude_m is None else altitude_m * 1e3
-        points = pattern_points(pattern, size_m * 1e3, altitude_mm)
-        waypoints = _waypoints(points, speed_mm_s, heading)
-    else:
-        altitude_mm = config.guidance.takeoff_height_mm
-        waypoints = [w if w.speed_mm_s is not None else replace(w, speed_mm_s=speed_mm_s) for w in waypoints]
-        points = [(w.x_mm, w.y_mm, w.z_mm) for w in waypoints]
-    path = np.array([(0.0, 0.0, altitude_mm)] + list(points))
-    length_mm = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
-    envelope = config.envelope
-    flown = envelope.clamp_speed(speed_mm_s)
-    if timeout_s is None:
-        timeout_s = 3.0 * length_mm / min(flown, 1000.0) + 120.0
-    vehicle = build_vehicle(config, home=Home(*DEFAULT_HOME), heading_rad=0.0, gain_table=gain_table)
-    pilot = PatternPilot(waypoints, timeout_s)
-    period_s = config.period_s
-    figures: dict = {}
+        if heading not in HEADINGS:
+            raise ValueError(f"heading must be one of {HEADINGS}, got {heading!r}")
+        self.config, self.pattern, self.speed_m_s, self.heading = config, pattern, speed_m_s, heading
+        speed_mm_s = speed_m_s * 1e3
+        if waypoints is None:
+            altitude_mm = config.guidance.takeoff_height_mm if altitude_m is None else altitude_m * 1e3
+            points = pattern_points(pattern, size_m * 1e3, altitude_mm)
+            waypoints = _waypoints(points, speed_mm_s, heading)
+        else:
+            altitude_mm = config.guidance.takeoff_height_mm
+            waypoints = [w if w.speed_mm_s is not None else replace(w, speed_mm_s=speed_mm_s) for w in waypoints]
+            points = [(w.x_mm, w.y_mm, w.z_mm) for w in waypoints]
+        self.waypoints, self.altitude_mm = waypoints, altitude_mm
+        self.path = np.array([(0.0, 0.0, altitude_mm)] + list(points))
+        length_mm = float(np.sum(np.linalg.norm(np.diff(self.path, axis=0), axis=1)))
+        flown = config.envelope.clamp_speed(speed_mm_s)
+        if timeout_s is None:
+            timeout_s = 3.0 * length_mm / min(flown, 1000.0) + 120.0
+        self.vehicle = build_vehicle(config, home=Home(*DEFAULT_HOME), heading_rad=0.0, gain_table=gain_table)
+        self.pilot = PatternPilot(waypoints, timeout_s)
+        self.max_steps = math.ceil(timeout_s * 1000.0 / self.vehicle.period_ms) + 1
+        """A bound the pilot's timeout always stops the flight within."""
+        self.figures: dict = {}
+        self.measuring_s = 0.0
+        self.pilot.on_finish = self._measure_into_recording
+        self.riders = [self.pilot, *participants]
 
-    measuring_s = 0.0
+    @property
+    def event_driven(self) -> bool:
+        """Every rider says when it needs to run (so :class:`~sitl.runtime.batch.BatchRun` may fly it)."""
+        return all(type(p).attention_step is not Participant.attention_step for p in self.riders)
 
-    def measure(sim) -> None:  # into the recording, while it is open (not counted as simulation time)
-        nonlocal measuring_s
+    def _figures(self) -> dict:
+        return _measure(self.pilot, self.path, self.altitude_mm, self.config.period_s,
+                        self.config.envelope.accel_mm_s2)
+
+    def _measure_into_recording(self, sim) -> None:  # while it is open (not counted as simulation time)
         if sim.recorder is not None:
             t0 = time.perf_counter()
-            figures.update(_measure(pilot, path, altitude_mm, period_s, envelope.accel_mm_s2))
-            sim.recorder.log_event("fly: " + json.dumps(figures), "INFO", "fly")
-            measuring_s = time.perf_counter() - t0
+            self.figures.update(self._figures())
+            sim.recorder.log_event("fly: " + json.dumps(self.figures), "INFO", "fly")
+            self.measuring_s = time.perf_counter() - t0
 
-    pilot.on_finish = measure
-    riders = [pilot, *participants]
+    def result(self, sim_time_s: float, steps: int, wall_s: float) -> FlightResult:
+        """The figures of the flight that ended after ``steps`` (``wall_s``: its share of the wall time)."""
+        pilot, vehicle, config = self.pilot, self.vehicle, self.config
+        wall = wall_s - self.measuring_s
+        if not self.figures:
+            self.figures.update(self._figures())
+        completed = pilot.finished_ms is not None and vehicle.phase is FlightPhase.FLYING
+        flight_ms = ((pilot.finished_ms if pilot.finished_ms is not None else vehicle.dsp_time_ms)
+                     - (pilot.flying_ms or 0))
+        return FlightResult(
+            pattern=self.pattern, speed_m_s=self.speed_m_s, commanded_speed_m_s=self.speed_m_s,
+            envelope_cruise_m_s=config.envelope.cruise_speed_mm_s / 1e3, heading=self.heading,
+            model=config.sim.model, kappa=config.control.kappa, law=config.control.law,
+            completed=completed, duration_s=sim_time_s, flight_time_s=flight_ms / 1e3, wall_s=wall,
+            realtime_factor=sim_time_s / wall if wall > 0 else math.inf,
+            saturated_fraction=pilot.saturated_steps / max(1, len(pilot.tracked)),
+            waypoints=len(self.waypoints), steps=steps, **self.figures,
+        )
+
+
+def plan_pattern(config: Config, *, pattern: str = "figure8", speed_m_s: float = 1.0,
+                 size_m: float = 8.0, altitude_m: float | None = None, timeout_s: float | None = None,
+                 heading: str = "path", participants=(), gain_table=None,
+                 waypoints: list[Waypoint] | None = None) -> PatternFlight:
+    """A pattern flight ready to fly (the arguments of :func:`fly_pattern`)."""
+    return PatternFlight(config, pattern=pattern, speed_m_s=speed_m_s, size_m=size_m, altitude_m=altitude_m,
+                         timeout_s=timeout_s, heading=heading, participants=participants, gain_table=gain_table,
+                         waypoints=waypoints)
+
+
+def fly_pattern(config: Config, **kwargs) -> FlightResult:
+    """Fly ``pattern`` in lockstep with ``config`` and measure the tracking (see the module docstring).
+
+    Keywords as :func:`plan_pattern`: ``pattern``, ``speed_m_s``, ``size_m``,
+    ``altitude_m``, ``timeout_s``, ``heading``, ``participants``,
+    ``gain_table`` (a :class:`model.kappa.GainTable`, e.g. from
+    ``--kappa-file``, flown when ``config.control.kappa`` is ``table``),
+    ``waypoints`` (a mission file's, model frame, flown instead of the
+    pattern, which then only names them; those without a speed fly
+    ``speed_m_s``, and the take-off height is the altitude the tracking path
+    starts at). When every participant says when it needs to run the flight
+    is event-driven (:mod:`sitl.runtime.batch`), else stepped by
+    :class:`~sitl.runtime.simulation.Simulation`: the same flight either way.
+    """
+    flight = plan_pattern(config, **kwargs)
     wall0 = time.perf_counter()
-    if all(type(p).attention_step is not Participant.attention_step for p in riders):
-        # every participant says when it needs to run: fly the steps between on the airframe alone
-        max_steps = math.ceil(timeout_s * 1000.0 / vehicle.period_ms) + 1
-        report = BatchRun([Lane(vehicle, riders)], max_steps).run()[0]
+    if flight.event_driven:
+        report = BatchRun([Lane(flight.vehicle, flight.riders)], flight.max_steps).run()[0]
     else:
-        report = Simulation(vehicle, None, riders).run()
-    wall = time.perf_counter() - wall0 - measuring_s
-    if not figures:
-        figures.update(_measure(pilot, path, altitude_mm, period_s, envelope.accel_mm_s2))
-    completed = pilot.finished_ms is not None and vehicle.phase is FlightPhase.FLYING
-    flight_ms = ((pilot.finished_ms if pilot.finished_ms is not None else vehicle.dsp_time_ms)
-                 - (pilot.flying_ms or 0))
-    return FlightResult(
-        pattern=pattern, speed_m_s=speed_m_s, commanded_speed_m_s=speed_m_s,
-        envelope_cruise_m_s=envelope.cruise_speed_mm_s / 1e3, heading=heading,
-        model=config.sim.model, kappa=config.control.kappa, law=config.control.law,
-        completed=completed, duration_s=report.sim_time_s, flight_time_s=flight_ms / 1e3, wall_s=wall,
-        realtime_factor=report.sim_time_s / wall if wall > 0 else math.inf,
-        saturated_fraction=pilot.saturated_steps / max(1, len(pilot.tracked)),
-        waypoints=len(waypoints), steps=report.steps, **figures,
-    )
+        report = Simulation(flight.vehicle, None, flight.riders).run()
+    return flight.result(report.sim_time_s, report.steps, time.perf_counter() - wall0)
+
+
+def fly_patterns(flights: list[PatternFlight]) -> list[FlightResult]:
+    """Fly event-driven ``flights`` together in one :class:`~sitl.runtime.batch.BatchRun` (their
+    airframes stepped as one group); each flies exactly as alone. Wall time is shared out evenly."""
+    if not all(f.event_driven for f in flights):
+        raise ValueError("fly_patterns flies event-driven flights only (participants with attention_step)")
+    wall0 = time.perf_counter()
+    reports = BatchRun([Lane(f.vehicle, f.riders) for f in flights], max(f.max_steps for f in flights)).run()
+    share = (time.perf_counter() - wall0) / len(flights)
+    return [f.result(r.sim_time_s, r.steps, share) for f, r in zip(flights, reports)]
 
 
 _X, _VX, _SPC, _REF_VX = (LOG_COLUMNS.index(c) for c in ("x", "vx", "spc", "ref_vx"))

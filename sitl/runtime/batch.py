@@ -168,9 +168,8 @@ class BatchRun:
             for lane in lanes:
                 for p in reversed(lane.participants):
                     p.close(lane)
-        period = lanes[0].vehicle.period_ms
-        return [LaneReport(lane.vehicle.steps, lane.vehicle.steps * period / 1000.0, lane.stop_reason)
-                for lane in lanes]
+        return [LaneReport(lane.vehicle.steps, lane.vehicle.steps * lane.vehicle.period_ms / 1000.0,
+                           lane.stop_reason) for lane in lanes]
 
     def _begin(self, i: int, lane: Lane) -> None:
         """Lane ``i``'s logic before the next step, and the watch the group flies it under."""

@@ -21,7 +21,9 @@ from sitl.core.events import ErrorInjected
 from sitl.runtime.config import ConfigError
 from sitl.runtime.participant import Participant
 from tools.campaign.spec import SEED_COLUMN, CampaignSpec
-from tools.fly import FlightResult, fly_pattern
+from sitl.runtime.batch import BatchRun, Lane
+from sitl.runtime.simulation import Simulation
+from tools.fly import FlightResult, fly_patterns, plan_pattern
 
 __all__ = ["run_one", "run_shard", "ShardResult", "METRIC_COLUMNS", "TIMING_FIELDS", "CRASH_CODE", "CrashWatch",
            "flatten_metrics"]
@@ -85,33 +87,58 @@ def _empty_metrics(spec: CampaignSpec) -> dict:
     return out
 
 
+def _refused_row(spec: CampaignSpec, run: int, exc: ConfigError) -> dict:
+    """The row of a run whose drawn configuration was refused: what was drawn, and why."""
+    drawn = {k: (v if k == SEED_COLUMN else float(v)) for k, v in spec.draw_values(run).items()}
+    return {"run": run, **drawn, **_empty_metrics(spec), "crashed": False, "failed": True,
+            "min_separation_m": math.nan, "error": str(exc)}
+
+
+def _plan(spec: CampaignSpec, draw, participants=()):
+    m = spec.mission
+    watch = CrashWatch()
+    flight = plan_pattern(draw.config, pattern=m.pattern, speed_m_s=m.speed_m_s, size_m=m.size_m,
+                          altitude_m=m.altitude_m, timeout_s=m.timeout_s, heading=m.heading,
+                          participants=[watch, *participants], waypoints=m.waypoint_list)
+    return flight, watch
+
+
+def _row(run: int, draw, result: FlightResult, watch: CrashWatch) -> dict:
+    return {"run": run, **draw.values, **flatten_metrics(result), "crashed": watch.crashed,
+            "failed": (not result.completed) or watch.crashed, "min_separation_m": math.nan, "error": ""}
+
+
 def run_one(spec: CampaignSpec, run: int, participants=()) -> tuple[dict, float]:
-    """Fly run ``run``; its result row and the wall seconds it took. ``participants`` ride along
-    (a recorder, for ``--rerun-worst``); they observe and change nothing."""
+    """Fly run ``run`` alone; its result row and the wall seconds it took. ``participants`` ride
+    along (a recorder, for ``--rerun-worst``); they observe and change nothing."""
     t0 = time.perf_counter()
     try:
         draw = spec.draw(run)
+        flight, watch = _plan(spec, draw, participants)
     except ConfigError as exc:  # the row keeps what was drawn, to show which values were refused
-        drawn = {k: (v if k == SEED_COLUMN else float(v)) for k, v in spec.draw_values(run).items()}
-        row = {"run": run, **drawn, **_empty_metrics(spec), "crashed": False, "failed": True,
-               "min_separation_m": math.nan, "error": str(exc)}
-        return row, time.perf_counter() - t0
-    watch = CrashWatch()
-    m = spec.mission
-    result = fly_pattern(draw.config, pattern=m.pattern, speed_m_s=m.speed_m_s, size_m=m.size_m,
-                         altitude_m=m.altitude_m, timeout_s=m.timeout_s, heading=m.heading,
-                         participants=[watch, *participants], waypoints=m.waypoint_list)
-    metrics = flatten_metrics(result)
-    row = {"run": run, **draw.values, **metrics, "crashed": watch.crashed,
-           "failed": (not result.completed) or watch.crashed, "min_separation_m": math.nan, "error": ""}
-    return row, time.perf_counter() - t0
+        return _refused_row(spec, run, exc), time.perf_counter() - t0
+    if flight.event_driven:
+        report = BatchRun([Lane(flight.vehicle, flight.riders)], flight.max_steps).run()[0]
+    else:
+        report = Simulation(flight.vehicle, None, flight.riders).run()
+    result = flight.result(report.sim_time_s, report.steps, time.perf_counter() - t0)
+    return _row(run, draw, result, watch), time.perf_counter() - t0
 
 
 def run_shard(spec: CampaignSpec, shard: int, runs: list[int]) -> ShardResult:
-    """Fly ``runs`` one after the other (on whatever worker this is called)."""
-    rows, wall = [], 0.0
+    """Fly ``runs`` together (on whatever worker this is called): every run's vehicle in one
+    event-driven batch (:func:`tools.fly.fly_patterns`), each flying exactly as it would alone."""
+    t0 = time.perf_counter()
+    rows: dict[int, dict] = {}
+    planned = []
     for run in runs:
-        row, seconds = run_one(spec, run)
-        rows.append(row)
-        wall += seconds
-    return ShardResult(shard, rows, wall)
+        try:
+            draw = spec.draw(run)
+            planned.append((run, draw, *_plan(spec, draw)))
+        except ConfigError as exc:
+            rows[run] = _refused_row(spec, run, exc)
+    if planned:
+        results = fly_patterns([flight for _, _, flight, _ in planned])
+        for (run, draw, _, watch), result in zip(planned, results):
+            rows[run] = _row(run, draw, result, watch)
+    return ShardResult(shard, [rows[run] for run in runs], time.perf_counter() - t0)
