@@ -1,0 +1,115 @@
+/* The Kalman estimator: model/estimator.py KalmanEstimator.update, line by line (the
+ * sensors' measure first, as the Python calls it; then predict, then correct).
+ *
+ *   int hero_estimator_update(double *es, const double *ec, const double *mc, double *ss,
+ *                             const double *sc, const double *plant, const double *command);
+ *       es: EST_COUNT state slots (estimator_layout.py), the on-board model at es + EST_MODEL0;
+ *       ec: ESTC_COUNT constants followed by 3 * ec[ESTC_NKV] per-phase vertical gains;
+ *       mc: the on-board model's plant constants (PLANTC_*); ss, sc: the sensors' state and
+ *       constants (sensors_layout.py), measured here; plant: the true plant's state;
+ *       command: the 5 inputs just commanded. Returns hero_sensors_measure's value (the noise
+ *       rows left), or HERO_NEED_NOISE with nothing changed.
+ *   void hero_estimator_bench(double *es, const double *ec, const double *mc, double *ss,
+ *                             const double *sc, const double *plant, const double *command, long n);
+ *       n updates, the sensors' noise block reused from its start when used up (timing only).
+ * The truth estimator has no code: its estimate is the plant's own state array.
+ */
+#include "physics.h"
+
+#define HISTORY ((EST_COUNT - EST_H0) / 6)
+
+int hero_estimator_update(double *es, const double *ec, const double *mc, double *ss,
+                          const double *sc, const double *plant, const double *command) {
+    int left = hero_sensors_measure(ss, sc, plant);
+    if (left < 0) return left;
+    double *m = es + EST_MODEL0;
+    double T = ec[ESTC_T];
+    double *d = es + EST_D0;
+    hero_plant_step(m, mc, command);
+    int model_on_ground = m[PLANT_ON_GROUND] != 0.0;
+    if (model_on_ground) {
+        d[0] = d[1] = d[2] = 0.0;
+    } else {
+        double dx = d[0], dy = d[1], dz = d[2];
+        m[PLANT_VX] += dx * T;
+        m[PLANT_VY] += dy * T;
+        m[PLANT_VZ] += dz * T;
+        m[PLANT_X] += dx * T * T;
+        m[PLANT_Y] += dy * T * T;
+        m[PLANT_Z] += dz * T * T;
+    }
+    int latency = (int)ec[ESTC_LATENCY];
+    int head = (int)es[EST_H_HEAD], hlen = (int)es[EST_H_LEN];
+    if (latency) {  /* deque(maxlen=latency + 1).append */
+        if (hlen == latency + 1) { head = (head + 1) % HISTORY; hlen--; }
+        double *h = es + EST_H0 + ((head + hlen) % HISTORY) * 6;
+        h[0] = m[PLANT_X]; h[1] = m[PLANT_Y]; h[2] = m[PLANT_Z];
+        h[3] = m[PLANT_VX]; h[4] = m[PLANT_VY]; h[5] = m[PLANT_VZ];
+        hlen++;
+        es[EST_H_HEAD] = head; es[EST_H_LEN] = hlen;
+    }
+    int nkv = (int)ec[ESTC_NKV];
+    if (ss[SENS_ON_GROUND] != 0.0) {
+        m[PLANT_Z] = m[PLANT_VX] = m[PLANT_VY] = m[PLANT_VZ] = 0.0;
+        d[0] = d[1] = d[2] = 0.0;
+        es[EST_SINCE] = nkv;
+    } else if (ss[SENS_GPS_NEW] != 0.0) {
+        double past[6];
+        if (latency) {
+            const double *h = es + EST_H0 + head * 6;
+            for (int i = 0; i < 6; i++) past[i] = h[i];
+        } else {
+            past[0] = m[PLANT_X]; past[1] = m[PLANT_Y]; past[2] = m[PLANT_Z];
+            past[3] = m[PLANT_VX]; past[4] = m[PLANT_VY]; past[5] = m[PLANT_VZ];
+        }
+        const double *gps = ss + SENS_GPS0;
+        double k00 = ec[ESTC_KH00], k01 = ec[ESTC_KH01], k10 = ec[ESTC_KH10], k11 = ec[ESTC_KH11];
+        double k20 = ec[ESTC_KH20], k21 = ec[ESTC_KH21];
+        double epx = gps[0] - past[0], evx = gps[3] - past[3], epy = gps[1] - past[1], evy = gps[4] - past[4];
+        m[PLANT_X] += k00 * epx + k01 * evx;
+        m[PLANT_VX] += k10 * epx + k11 * evx;
+        m[PLANT_Y] += k00 * epy + k01 * evy;
+        m[PLANT_VY] += k10 * epy + k11 * evy;
+        if (!model_on_ground) {
+            d[0] += k20 * epx + k21 * evx;
+            d[1] += k20 * epy + k21 * evy;
+        }
+        double eh = ss[SENS_HEIGHT] - m[PLANT_Z], eg = gps[2] - past[2], ev = gps[5] - past[5];
+        const double *kv = ec + ESTC_KVG00;
+        m[PLANT_Z] += kv[0] * eh + kv[1] * eg + kv[2] * ev;
+        m[PLANT_VZ] += kv[3] * eh + kv[4] * eg + kv[5] * ev;
+        if (!model_on_ground) d[2] += kv[6] * eh + kv[7] * eg + kv[8] * ev;
+        es[EST_SINCE] = 1.0;
+    } else {
+        int since = (int)es[EST_SINCE];
+        const double *kv;
+        if (since < nkv) {
+            kv = ec + ESTC_COUNT + 3 * since;
+            es[EST_SINCE] = since + 1;
+        } else {
+            kv = ec + ESTC_KVA0;
+        }
+        double eh = ss[SENS_HEIGHT] - m[PLANT_Z];
+        m[PLANT_Z] += kv[0] * eh;
+        m[PLANT_VZ] += kv[1] * eh;
+        if (!model_on_ground) d[2] += kv[2] * eh;
+    }
+    if (ss[SENS_ATT_OK] != 0.0) {
+        double ka = ec[ESTC_KATT];
+        m[PLANT_BX] += ka * (ss[SENS_ATT0] - m[PLANT_BX]);
+        m[PLANT_BY] += ka * (ss[SENS_ATT1] - m[PLANT_BY]);
+        double ey = remainder(ss[SENS_ATT2] - m[PLANT_BZ], HERO_W360);
+        double er = ss[SENS_RATE2] - m[PLANT_WZ];
+        m[PLANT_BZ] = remainder(m[PLANT_BZ] + ec[ESTC_KY00] * ey + ec[ESTC_KY01] * er, HERO_W360);
+        m[PLANT_WZ] += ec[ESTC_KY10] * ey + ec[ESTC_KY11] * er;
+    }
+    if (ss[SENS_ROTOR_OK] != 0.0) m[PLANT_WR] += ec[ESTC_KROT] * (ss[SENS_ROTOR] - m[PLANT_WR]);
+    if (m[PLANT_Z] < 0.0) m[PLANT_Z] = 0.0;
+    return left;
+}
+
+void hero_estimator_bench(double *es, const double *ec, const double *mc, double *ss,
+                          const double *sc, const double *plant, const double *command, long n) {
+    for (long k = 0; k < n; k++)
+        if (hero_estimator_update(es, ec, mc, ss, sc, plant, command) < 2) ss[SENS_ROW] = 0.0;
+}

@@ -1,0 +1,26 @@
+"""Slots of the compiled Kalman estimator (``estimator.c``): state ``EST_*``, constants ``ESTC_*``.
+
+State (per vehicle): the on-board model (a whole plant state, ``EST_MODEL0`` is its
+``PLANT_X``), the disturbance acceleration (x, y, z; mm/s^2), the steps since the last GPS
+sample, and the history of predicted positions and velocities a late GPS sample is compared
+with (a ring of ``HISTORY`` entries of 6; the GPS latency in steps must be below it).
+Constants: the steady-state gains (model.estimator.KalmanEstimator._gains), the latency,
+and ``NKV`` (the number of per-phase vertical gains, one per step of a GPS cycle) whose
+``3 * NKV`` values follow the ``ESTC_COUNT`` named slots. Vehicles with the same sensors,
+estimator parameters, drag and period may share them. The on-board model's own constants
+are a plant constants array (``plant_layout.CONST``), passed apart.
+"""
+
+from model.kernel.build import register_layout
+from model.kernel.plant_layout import STATE as PLANT_STATE
+
+HISTORY = 8
+STATE = register_layout("EST", (
+    *(f"MODEL{k}" for k in range(len(PLANT_STATE))), "D0", "D1", "D2", "SINCE", "H_HEAD", "H_LEN",
+    *(f"H{k}" for k in range(6 * HISTORY)),
+))
+CONST = register_layout("ESTC", (
+    "T", "KH00", "KH01", "KH10", "KH11", "KH20", "KH21",
+    "KVG00", "KVG01", "KVG02", "KVG10", "KVG11", "KVG12", "KVG20", "KVG21", "KVG22",
+    "KVA0", "KVA1", "KVA2", "KATT", "KY00", "KY01", "KY10", "KY11", "KROT", "LATENCY", "NKV",
+))

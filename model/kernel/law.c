@@ -1,0 +1,118 @@
+/* The LQR control law with ExactKappa: model/controller.py compile_law's generated code
+ * (LqrController.actuation), satura, the servo model and the integrals with anti-windup,
+ * and LqrController.reset_on_ground -- line by line.
+ *
+ *   int hero_law_actuation(double *ls, const double *lc, const double *x, const double *ref,
+ *                          const double *ff, int integrate);
+ *       ls: LAW_COUNT state slots (law_layout.py), updated in place; the command is left in
+ *           ls[LAW_CMD0..LAW_CMD4] (integers as doubles), ls[LAW_SATURATED] says if it clamped;
+ *       lc: LAWC_COUNT constants; x: the 11 states (STATE_NAMES order, e.g. a plant state
+ *           array at PLANT_X); ref: the 11 reference values; ff: the 5 feedforward inputs;
+ *       integrate: whether the integrals may grow this step. Returns 1 if an input was clamped.
+ *   void hero_law_reset_on_ground(double *ls, const double *lc, const double *command);
+ *       the controller is off and `command` (5 inputs) goes to the servos.
+ *   void hero_law_bench(double *ls, const double *lc, const double *x, const double *ref,
+ *                       const double *ff, long n);
+ *       n calls of hero_law_actuation with the same arguments (integrating).
+ */
+#include "physics.h"
+/* the row stride of K(0) in the constants (law_layout.MAX_STATES) */
+#define HERO_LAW_MAX_STATES ((LAWC_COUNT - LAWC_K0) / 5)
+
+int hero_law_actuation(double *ls, const double *lc, const double *x, const double *ref,
+                       const double *ff, int integrate) {
+    int n = (int)lc[LAWC_N];
+    int lag = n > 11, integral = n > 16;
+    double d[HERO_LAW_MAX_STATES];
+    double ex = x[0] - ref[0];
+    double ey = x[1] - ref[1];
+    double n2 = ex * ex + ey * ey;
+    if (n2 > lc[LAWC_MAX_POS2]) {
+        double k = lc[LAWC_MAX_POS] / sqrt(n2);
+        ex *= k; ey *= k;
+    }
+    double evx = x[3] - ref[3];
+    double evy = x[4] - ref[4];
+    n2 = evx * evx + evy * evy;
+    if (n2 > lc[LAWC_MAX_VEL2]) {
+        double k = lc[LAWC_MAX_VEL] / sqrt(n2);
+        evx *= k; evy *= k;
+    }
+    double d8 = x[8] - ref[8];
+    if (d8 > HERO_HALF_TURN || d8 <= -HERO_HALF_TURN) d8 = remainder(d8, HERO_W360);
+    double psi = x[8] * HERO_RAD_PER_STEP;
+    double c = cos(psi), s = sin(psi);
+    d[0] = c * ex + s * ey;
+    d[1] = c * ey - s * ex;
+    d[2] = x[2] - ref[2];
+    d[3] = c * evx + s * evy;
+    d[4] = c * evy - s * evx;
+    d[5] = x[5] - ref[5];
+    d[6] = x[6] - ref[6];
+    d[7] = x[7] - ref[7];
+    d[8] = d8;
+    d[9] = x[9] - ref[9];
+    d[10] = x[10] - ref[10];
+    double *ua = ls + LAW_SERVO0;
+    if (lag) for (int i = 0; i < 5; i++) d[11 + i] = ua[i] - ff[i];
+    double ix = 0.0, iy = 0.0, iz = 0.0, iyaw = 0.0;
+    if (integral) {
+        ix = ls[LAW_INT_X]; iy = ls[LAW_INT_Y]; iz = ls[LAW_INT_Z]; iyaw = ls[LAW_INT_YAW];
+        d[16] = c * ix + s * iy;
+        d[17] = c * iy - s * ix;
+        d[18] = iz;
+        d[19] = iyaw;
+    }
+    int clamped = 0;
+    double o[5];
+    for (int i = 0; i < 5; i++) {
+        const double *row = lc + LAWC_K0 + i * HERO_LAW_MAX_STATES;
+        /* f - (t0 + t1 + ...) over the gains compile_law keeps (nonzero here); f - 0.0 if none */
+        double sum = 0.0;
+        int first = 1;
+        for (int j = 0; j < n; j++) {
+            if (row[j] == 0.0) continue;
+            double t = row[j] * d[j];
+            if (first) { sum = t; first = 0; } else sum = sum + t;
+        }
+        double ui = ff[i] - sum;
+        if (ui < lc[LAWC_LO0 + i]) { ui = lc[LAWC_LO0 + i]; clamped = 1; }
+        else if (ui > lc[LAWC_HI0 + i]) { ui = lc[LAWC_HI0 + i]; clamped = 1; }
+        o[i] = hero_round_half_away(ui);
+    }
+    if (lag) {
+        double a = lc[LAWC_ALPHA];
+        for (int i = 0; i < 5; i++) ua[i] += a * (o[i] - ua[i]);
+    }
+    if (integral && integrate && !clamped) {
+        double T = lc[LAWC_T], lim = lc[LAWC_MAX_INT], ylim = lc[LAWC_MAX_INT_YAW];
+        ix += T * ex;
+        iy += T * ey;
+        n2 = ix * ix + iy * iy;
+        if (n2 > lc[LAWC_MAX_INT2]) {
+            double k = lim / sqrt(n2);
+            ix *= k; iy *= k;
+        }
+        iz += T * d[2];
+        iyaw += T * d8;
+        ls[LAW_INT_X] = ix;
+        ls[LAW_INT_Y] = iy;
+        ls[LAW_INT_Z] = iz > lim ? lim : iz < -lim ? -lim : iz;
+        ls[LAW_INT_YAW] = iyaw > ylim ? ylim : iyaw < -ylim ? -ylim : iyaw;
+    }
+    for (int i = 0; i < 5; i++) ls[LAW_CMD0 + i] = o[i];
+    ls[LAW_SATURATED] = clamped;
+    return clamped;
+}
+
+void hero_law_reset_on_ground(double *ls, const double *lc, const double *command) {
+    double a = lc[LAWC_ALPHA];
+    double *ua = ls + LAW_SERVO0;
+    for (int i = 0; i < 5; i++) ua[i] += a * (command[i] - ua[i]);
+    ls[LAW_INT_X] = ls[LAW_INT_Y] = ls[LAW_INT_Z] = ls[LAW_INT_YAW] = 0.0;
+}
+
+void hero_law_bench(double *ls, const double *lc, const double *x, const double *ref,
+                    const double *ff, long n) {
+    for (long k = 0; k < n; k++) hero_law_actuation(ls, lc, x, ref, ff, 1);
+}

@@ -1,0 +1,95 @@
+/* Shared helpers of the compiled physics (plant.c, law.c, sensors.c, estimator.c, wind.c):
+ * each one reproduces a Python operation bit for bit (CPython 3.11 on glibc), as the
+ * comment beside it says. Compiled without fast-math and without FMA contraction
+ * (model/kernel/build.py), so every + - * / rounds as Python's floats do. */
+#pragma once
+#include <math.h>
+#include "layout.h"
+
+#define HERO_W360 4096.0
+#define HERO_HALF_TURN 2048.0
+/* model.units.RAD_PER_STEP = 2.0 * math.pi / W360 (folded by the compiler with IEEE rounding) */
+#define HERO_RAD_PER_STEP (2.0 * M_PI / 4096.0)
+/* math.radians multiplies by pi / 180 */
+#define HERO_DEG_TO_RAD (M_PI / 180.0)
+/* returned by a function that needs more normal deviates than its block holds: nothing was changed */
+#define HERO_NEED_NOISE (-1)
+
+/* model.units.normalize_steps: math.fmod, then one turn added or taken away */
+static inline double hero_normalize_steps(double steps) {
+    double w = fmod(steps, HERO_W360);
+    if (w > HERO_HALF_TURN) w -= HERO_W360;
+    else if (w <= -HERO_HALF_TURN) w += HERO_W360;
+    return w;
+}
+
+/* model.controller.satura's rounding of a clamped input: int(v + 0.5) if v >= 0 else -int(0.5 - v)
+ * (int() truncates; done in integers so a rounded zero is +0.0, as Python's int 0 is) */
+static inline double hero_round_half_away(double v) {
+    return v >= 0 ? (double)(long long)(v + 0.5) : (double)(-(long long)(0.5 - v));
+}
+
+/* Python's min(a, b) and max(a, b) of two floats: the first unless the second is strictly smaller / larger */
+static inline double hero_py_min(double a, double b) { return b < a ? b : a; }
+static inline double hero_py_max(double a, double b) { return b > a ? b : a; }
+
+/* math.hypot(a, b) of CPython 3.10/3.11 (Modules/mathmodule.c vector_norm): scaling by a power
+ * of two, Veltkamp splitting into exact squares, three compensated accumulators and one
+ * correction step of the square root. libm's hypot differs from it in the last bit. */
+static inline double hero_py_hypot(double a, double b) {
+    const double T27 = 134217729.0; /* 2**27 + 1 */
+    double v[2] = {fabs(a), fabs(b)};
+    double mx = 0.0;
+    if (v[0] > mx) mx = v[0];
+    if (v[1] > mx) mx = v[1];
+    if (isinf(mx)) return mx;
+    if (isnan(a) || isnan(b)) return NAN;
+    if (mx == 0.0) return mx;
+    int max_e;
+    frexp(mx, &max_e);
+    if (max_e < -1023) { /* subnormal: CPython divides by DBL_MIN and recurses */
+        return 2.2250738585072014e-308 * hero_py_hypot(v[0] / 2.2250738585072014e-308,
+                                                       v[1] / 2.2250738585072014e-308);
+    }
+    double scale = ldexp(1.0, -max_e);
+    double csum = 1.0, frac1 = 0.0, frac2 = 0.0, frac3 = 0.0, x, t, hi, lo, old;
+    for (int i = 0; i < 2; i++) {
+        x = v[i] * scale;
+        t = x * T27;
+        hi = t - (t - x);
+        lo = x - hi;
+        x = hi * hi;
+        old = csum;
+        csum += x;
+        frac1 += (old - csum) + x;
+        x = 2.0 * hi * lo;
+        old = csum;
+        csum += x;
+        frac2 += (old - csum) + x;
+        frac3 += lo * lo;
+    }
+    double h = sqrt(csum - 1.0 + (frac1 + frac2 + frac3));
+    x = h;
+    t = x * T27;
+    hi = t - (t - x);
+    lo = x - hi;
+    x = -hi * hi;
+    old = csum;
+    csum += x;
+    frac1 += (old - csum) + x;
+    x = -2.0 * hi * lo;
+    old = csum;
+    csum += x;
+    frac2 += (old - csum) + x;
+    x = -lo * lo;
+    old = csum;
+    csum += x;
+    frac3 += (old - csum) + x;
+    x = csum - 1.0 + (frac1 + frac2 + frac3);
+    return (h + x / (2.0 * h)) / scale;
+}
+
+/* the plant (plant.c); the estimator steps its on-board copy with it */
+void hero_plant_step(double *s, const double *c, const double *u);
+/* the sensors (sensors.c); the estimator reads them with it */
+int hero_sensors_measure(double *ss, const double *sc, const double *plant);
