@@ -14,7 +14,7 @@ are a plant constants array (``plant_layout.CONST``), passed apart.
 from model.kernel.build import register_layout
 from model.kernel.plant_layout import STATE as PLANT_STATE
 
-HISTORY = 8
+HISTORY = 4
 STATE = register_layout("EST", (
     *(f"MODEL{k}" for k in range(len(PLANT_STATE))), "D0", "D1", "D2", "SINCE", "H_HEAD", "H_LEN",
     *(f"H{k}" for k in range(6 * HISTORY)),

@@ -23,7 +23,9 @@ sequentially, so the deviates are the very same numbers at any block size).
 from __future__ import annotations
 
 import ctypes
+import functools
 import math
+import struct
 
 import numpy as np
 
@@ -66,6 +68,10 @@ _SIGNATURES = {
     "hero_hypot": (_d, [_d, _d]),
 }
 _READY: list[ctypes.CDLL] = []
+# struct moves many doubles between Python and a ctypes buffer faster than slicing it
+_pack5, _pack27 = struct.Struct("5d").pack_into, struct.Struct("27d").pack_into
+_unpack3, _unpack5 = struct.Struct("3d").unpack_from, struct.Struct("5d").unpack_from
+_unpack11, _unpack13 = struct.Struct("11d").unpack_from, struct.Struct("13d").unpack_from
 
 
 def library() -> ctypes.CDLL:
@@ -125,11 +131,11 @@ class CompiledHelicopterModel:
         if not (math.isfinite(period_s) and period_s > 0):
             raise ValueError(f"period must be a finite number of seconds > 0, got {period_s!r}")
         self._lib = lib = library()
-        self._step = lib.hero_plant_step
         self._s = _Slots(len(_P), state)
         self._c = _Slots(len(_PC), constants, "constants")
         self._u = (ctypes.c_double * 5)()
-        self._u_address = ctypes.addressof(self._u)
+        self._step = functools.partial(lib.hero_plant_step, self._s.address, self._c.address,
+                                       ctypes.addressof(self._u))
         self.period_s = period_s
         self.set_params(params)
         v = self._s.view
@@ -161,8 +167,8 @@ class CompiledHelicopterModel:
 
     def step(self, u) -> None:
         """Advance one period with commanded inputs ``u`` = (spc, spx, spy, sph, sth)."""
-        self._u[0:5] = u
-        self._step(self._s.address, self._c.address, self._u_address)
+        _pack5(self._u, 0, *u)
+        self._step()
 
     x = _slot(_P["X"])
     y = _slot(_P["Y"])
@@ -225,12 +231,12 @@ class CompiledHelicopterModel:
 
     def state(self) -> tuple[float, ...]:
         """The 11 states (x, y, z, vx, vy, vz, Bx, By, Bz, Wz, Wr)."""
-        return tuple(self._s.view[0:11])
+        return _unpack11(self._s.view, 0)
 
     def outputs(self) -> tuple[float, ...]:
         """The 13 outputs (x, y, z, vx, vy, vz, Bx, By, Bz, Wx, Wy, Wz, Wr)."""
-        v = self._s.view[0:13]
-        return (v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8], v[11], v[12], v[9], v[10])
+        v = _unpack13(self._s.view, 0)
+        return (*v[:9], v[11], v[12], v[9], v[10])
 
     def set_state(self, state) -> None:
         """Overwrite the 11 states (STATE_NAMES order)."""
@@ -259,7 +265,7 @@ class CompiledLqrController:
             raise KernelUnavailable(f"the compiled control law flies ExactKappa only, not {type(kappa).__name__}")
         control = control or ControlParams(law=kappa.layout.law)
         lib = library()
-        self._actuate, self._reset_on_ground = lib.hero_law_actuation, lib.hero_law_reset_on_ground
+        self._reset_on_ground = lib.hero_law_reset_on_ground
         self.kappa = kappa
         self.layout = kappa.layout
         self.period_s = period_s
@@ -275,6 +281,9 @@ class CompiledLqrController:
         self._io = (ctypes.c_double * 27)()  # state 11, reference 11, feedforward 5
         base = ctypes.addressof(self._io)
         self._io_addresses = (base, base + 8 * 11, base + 8 * 22)
+        self._actuate = functools.partial(lib.hero_law_actuation, self._s.address, self._c.address,
+                                          *self._io_addresses)
+        self._cmd_offset = 8 * _L["CMD0"]
         self._fill_constants(kappa.K0)
         self._s.view[0:len(_L)] = [0.0] * len(_L)
         self.reset(self.u_hover if servos is None else servos)
@@ -336,20 +345,14 @@ class CompiledLqrController:
 
     def reset_on_ground(self, command) -> None:
         """The controller is off and ``command`` goes to the servos: follow them, forget the integrals."""
-        io = self._io
-        io[22:27] = command
+        _pack5(self._io, 8 * 22, *command)
         self._reset_on_ground(self._s.address, self._c.address, self._io_addresses[2])
 
     def actuation(self, state, reference, feedforward=None, integrate: bool = True) -> list[int]:
         """Integer inputs for ``state`` tracking ``reference`` (both 11 values, STATE_NAMES order)."""
-        io = self._io
-        io[0:11] = state
-        io[11:22] = reference
-        io[22:27] = self.u_hover if feedforward is None else feedforward
-        a = self._io_addresses
-        self._actuate(self._s.address, self._c.address, a[0], a[1], a[2], bool(integrate))
-        k = _L["CMD0"]
-        return [int(v) for v in self._s.view[k:k + 5]]
+        _pack27(self._io, 0, *state, *reference, *(self.u_hover if feedforward is None else feedforward))
+        self._actuate(bool(integrate))
+        return list(map(int, _unpack5(self._s.view, self._cmd_offset)))
 
 
 # -- the sensors -------------------------------------------------------------------------------
@@ -395,17 +398,22 @@ class CompiledSensorSuite:
         v[_S["ATT_OK"]] = v[_S["ROTOR_OK"]] = v[_S["ON_GROUND"]] = 1.0
         v[_S["ROW"]] = sensors_layout.NOISE_ROWS
         self._faults = NO_SENSOR_FAULTS
+        rows, cols = sensors_layout.NOISE_ROWS, sensors_layout.NOISE_COLUMNS
+        self._block = self._s.array[_S["NOISE0"]:_S["NOISE0"] + rows * cols].reshape(rows, cols)
+        self._draws: dict[int, np.ndarray] = {}  # rows drawn at a refill -> a buffer of that many rows of 12
         self._refill()
 
     def _refill(self) -> None:
         """Move the unused rows to the front and fill the rest from the generator, rows of 12 as the Python draws."""
         a = self._s.array
-        rows, cols = sensors_layout.NOISE_ROWS, sensors_layout.NOISE_COLUMNS
         row = int(a[_S["ROW"]])
-        block = a[_S["NOISE0"]:_S["NOISE0"] + rows * cols].reshape(rows, cols)
-        left = rows - row
-        block[:left] = block[row:].copy()
-        block[left:] = self._rng.standard_normal((rows - left, sensors_layout.NOISE_ROW_DRAWN))[:, :cols]
+        block, left = self._block, sensors_layout.NOISE_ROWS - row
+        block[:left] = block[row:]
+        draws = self._draws.get(row)
+        if draws is None:
+            draws = self._draws[row] = np.empty((row, sensors_layout.NOISE_ROW_DRAWN))
+        self._rng.standard_normal(out=draws)
+        block[left:] = draws[:, :sensors_layout.NOISE_COLUMNS]
         a[_S["ROW"]] = 0.0
 
     @property
@@ -526,6 +534,9 @@ class CompiledKalmanEstimator(Estimator):
                                                      state=self._s.array[m0:m0 + len(_P)],
                                                      constants=self._model_constants)
         model.set_state(plant.state())
+        sensors = self.sensors
+        self._args = (self._s.address, self._c.address, model._c.address, sensors._s.address, sensors._c.address,
+                      plant._s.address, self._cmd_address)
         v = self._s.view
         v[_E["D0"]] = v[_E["D1"]] = v[_E["D2"]] = 0.0
         v[_E["H_HEAD"]] = v[_E["H_LEN"]] = 0.0  # the history cleared; the steps since the GPS kept
@@ -557,13 +568,11 @@ class CompiledKalmanEstimator(Estimator):
 
     def update(self, command) -> None:
         """Predict with ``command`` (the inputs just commanded), then correct with this step's readings."""
-        self._cmd[0:5] = command
-        sensors = self.sensors
-        args = (self._s.address, self._c.address, self.model._c.address, sensors._s.address, sensors._c.address,
-                self.plant._s.address, self._cmd_address)
+        _pack5(self._cmd, 0, *command)
+        args = self._args
         left = self._update(*args)
         if left < sensors_layout.ROWS_PER_STEP:
-            sensors._refill()
+            self.sensors._refill()
             if left < 0:
                 self._update(*args)
 
@@ -596,16 +605,17 @@ class CompiledWindField:
         self._air = (ctypes.c_double * 3)()
         self._air_address = ctypes.addressof(self._air)
         self.set(params)
+        rows = wind_layout.NOISE_ROWS
+        self._block = self._s.array[_W["NOISE0"]:_W["NOISE0"] + 3 * rows].reshape(rows, 3)
         self._refill()
 
     def _refill(self) -> None:
+        """Move the unused rows to the front and fill the rest from the generator (rows of 3, as model.wind)."""
         a = self._s.array
-        rows = wind_layout.NOISE_ROWS
         row = int(a[_W["ROW"]])
-        block = a[_W["NOISE0"]:_W["NOISE0"] + 3 * rows].reshape(rows, 3)
-        left = rows - row
-        block[:left] = block[row:].copy()
-        block[left:] = self._rng.standard_normal((rows - left, 3))
+        block, left = self._block, wind_layout.NOISE_ROWS - row
+        block[:left] = block[row:]
+        self._rng.standard_normal(out=block[left:])
         a[_W["ROW"]] = 0.0
 
     def set(self, params: WindParams) -> None:
@@ -665,4 +675,4 @@ class CompiledWindField:
             self._refill()
             if left < 0:
                 self._sample(*args)
-        return tuple(self._air)
+        return _unpack3(self._air, 0)
