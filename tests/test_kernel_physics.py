@@ -17,6 +17,7 @@ from __future__ import annotations
 import copy
 import math
 import struct
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -273,8 +274,8 @@ class Track(Participant):
 
     def start(self, sim) -> None:
         af = sim.vehicle.airframe
-        self.kinds = (type(af.plant), type(af.controller), type(af.navigation), type(af.navigation.sensors),
-                      type(sim.vehicle.wind))
+        self.kinds = (type(af.plant), type(af.controller), type(af.navigation),
+                      type(getattr(af.navigation, "sensors", None)), type(sim.vehicle.wind))
 
     def after_step(self, sim, events) -> None:
         af = sim.vehicle.airframe
@@ -343,8 +344,9 @@ def compiled_flight(monkeypatch, config, **kwargs) -> np.ndarray:
         mp.setattr(estimator_module, "KalmanEstimator", CompiledKalmanEstimator)
         mp.setattr(simulation_module, "WindField", CompiledWindField)
         rows, kinds = flight(config, **kwargs)
-    assert kinds == (CompiledHelicopterModel, CompiledLqrController, CompiledKalmanEstimator, CompiledSensorSuite,
-                     CompiledWindField)
+    navigation = ((CompiledKalmanEstimator, CompiledSensorSuite) if config.estimator.kind == "kalman"
+                  else (estimator_module.TruthEstimator, type(None)))
+    assert kinds == (CompiledHelicopterModel, CompiledLqrController, *navigation, CompiledWindField)
     return rows
 
 
@@ -356,9 +358,23 @@ def flight(config, *, timeline=None, **kwargs) -> tuple[np.ndarray, tuple]:
     return np.array(track.rows), track.kinds
 
 
-@pytest.mark.parametrize("windy", [False, True], ids=["default", "windy-failures"])
-def test_compiled_airframe_flies_the_python_flight(monkeypatch, windy):
-    config = windy_config() if windy else Config()
+def other_law(law: str, alpha: float) -> Config:
+    """A law of another design size (seed 11, lqr 16 states), flown on the truth."""
+    return Config().override("control", law=law).override("model", servo_alpha=alpha).override("estimator",
+                                                                                                kind="truth")
+
+
+@pytest.mark.parametrize("law, alpha", [("seed", 1.0), ("lqr", 0.5)])
+def test_other_laws_every_call_agrees(monkeypatch, law, alpha):
+    shadows = Shadows(monkeypatch)
+    assert fly_pattern(other_law(law, alpha), pattern="figure8", speed_m_s=1.0).completed
+    assert shadows.calls["law"] > 500 and shadows.calls["estimator"] == 0
+
+
+@pytest.mark.parametrize("case", ["default", "windy-failures", "seed-truth"])
+def test_compiled_airframe_flies_the_python_flight(monkeypatch, case):
+    windy = case == "windy-failures"
+    config = {"default": Config(), "windy-failures": windy_config(), "seed-truth": other_law("seed", 1.0)}[case]
     kwargs = {"timeline": failure_timeline(), "timeout_s": 60.0} if windy else {}
     python, _ = flight(config, **kwargs)
     compiled = compiled_flight(monkeypatch, config, **kwargs)
@@ -436,3 +452,80 @@ def test_hypot_agrees_on_many_random_pairs():
                             rng.uniform(-5000, 5000, (20000, 2))])
     hypot = physics.library().hero_hypot
     assert all(hypot(a, b) == math.hypot(a, b) for a, b in pairs.tolist())
+
+
+def test_a_tabulated_kappa_stays_in_python():
+    from model.kappa import build_gain_table, make_kappa, weights
+    config = Config()
+    table = build_gain_table(config.model, config.period_s, *weights(config.control), step=256)
+    kappa = make_kappa(config.model, config.period_s, replace(config.control, kappa="table"), table)
+    with pytest.raises(KernelUnavailable, match="ExactKappa only"):
+        CompiledLqrController(config.model, kappa, config.period_s, config.control)
+
+
+errors = st.floats(-1e5, 1e5, allow_nan=False)
+
+
+@settings(max_examples=400, deadline=None)
+@given(law=st.sampled_from(["lqi", "lqr", "seed"]), state=st.lists(errors, min_size=11, max_size=11),
+       reference=st.lists(errors, min_size=11, max_size=11), yaw=st.floats(-2048.0, 2048.0),
+       ryaw=st.floats(-2048.0, 2048.0), ff=st.lists(st.floats(-2000, 2000), min_size=5, max_size=5),
+       integrals=st.lists(st.floats(-5e4, 5e4), min_size=4, max_size=4), integrate=st.booleans())
+def test_law_agrees_on_any_errors(law, state, reference, yaw, ryaw, ff, integrals, integrate):
+    """Errors beyond the limits, any yaw (the short way round), integrals at their bounds, clamping."""
+    config = Config().override("control", law=law)
+    python = design_controller_cached(law)
+    compiled = CompiledLqrController(config.model, python.kappa, config.period_s, config.control)
+    state[8], reference[8] = yaw, ryaw
+    for _ in range(3):
+        python.integrals, compiled.integrals = list(integrals), list(integrals)
+        out = python.actuation(state, reference, ff, integrate)
+        assert compiled.actuation(state, reference, ff, integrate) == out
+        assert compiled.saturated == python.saturated
+        assert bits([*compiled.servos, *compiled.integrals]) == bits([*python.servos, *python.integrals])
+        compiled.servos = python.servos
+        integrals = python.integrals
+
+
+_DESIGNS: dict = {}
+
+
+def design_controller_cached(law: str):
+    """A fresh Python controller of ``law`` (the design, the slow part, done once per law)."""
+    config = Config().override("control", law=law)
+    if law not in _DESIGNS:
+        _DESIGNS[law] = marvin_module.design_controller(config.model, config.control, config.period_s)
+    python = _DESIGNS[law]
+    python.reset(config.model.hover_inputs)
+    return python
+
+
+@settings(max_examples=60, deadline=None)
+@given(rate=st.sampled_from([1.0, 4.0, 10.0, 20.0]), latency=st.sampled_from([0.0, 50.0, 150.0]),
+       drift=st.sampled_from([0.0, 3.0]), z0=st.sampled_from([0.0, 2000.0]), seed=st.integers(0, 2**32 - 1),
+       faults=st.lists(st.tuples(st.sampled_from(list(sensors_module.GpsFault)), st.booleans(), st.booleans()),
+                       min_size=4, max_size=4))
+def test_sensors_and_estimator_agree_for_any_sensor_set(rate, latency, drift, z0, seed, faults):
+    params = sensors_module.SensorParams(gps_rate_hz=rate, gps_latency_ms=latency, gps_drift_mm_s=drift)
+    heli, T = HelicopterParams(), 0.05
+    plant, scratch = helicopter_module.HelicopterModel(heli, T, z=z0), CompiledHelicopterModel(heli, T)
+    estimate = estimator_module.EstimatorParams()
+    python = estimator_module.KalmanEstimator(heli, T, estimate,
+                                              sensors_module.SensorSuite(params, T, np.random.default_rng(seed)))
+    compiled = CompiledKalmanEstimator(heli, T, estimate, CompiledSensorSuite(params, T, np.random.default_rng(seed)))
+    load_plant(scratch, plant)
+    python.attach(plant)
+    compiled.attach(scratch)
+    for k in range(200):
+        if k % 50 == 0:
+            f = sensors_module.SensorFaults(*faults[k // 50])
+            python.set_faults(f)
+            compiled.set_faults(f)
+        u = (760 + k % 7, (k % 11) - 5, 3 - k % 5, 360 + k % 3, 650)
+        plant.step(u)
+        load_plant(scratch, plant)
+        python.update(u)
+        compiled.update(u)
+        assert bits(plant_values(compiled.model)) == bits(plant_values(python.model))
+        assert bits(compiled.disturbance) == bits(python.disturbance)
+        assert bits(sensor_values(compiled.sensors)) == bits(sensor_values(python.sensors))

@@ -13,7 +13,7 @@ vehicles with the same ``[sensors]`` and period may share them.
 
 from model.kernel.build import register_layout
 
-GPS_QUEUE = 2
+GPS_QUEUE = 4
 """GPS samples in flight at most: latency // (steps between samples) + 1 must not exceed it."""
 NOISE_ROWS = 8
 NOISE_COLUMNS = len(register_layout("SENSROW", tuple(f"N{k}" for k in range(9))))
