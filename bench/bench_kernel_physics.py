@@ -22,7 +22,6 @@ import time
 
 import numpy as np
 
-from model.controller import LqrController
 from model.estimator import KalmanEstimator
 from model.helicopter import HelicopterModel
 from model.kernel import estimator_layout, law_layout, plant_layout, sensors_layout, wind_layout
@@ -62,7 +61,7 @@ def main() -> None:
     rows = []
 
     py_plant, c_plant = HelicopterModel(heli, T, z=3000.0), CompiledHelicopterModel(heli, T, z=3000.0)
-    u_c = (np.array(u, float))
+    u_c = np.array(u, float)
     rows.append(("plant step", per_call_us(loop(lambda: py_plant.step(u)), calls),
                  per_call_us(loop(lambda: c_plant.step(u)), calls),
                  per_call_us(lambda n: lib.hero_plant_bench(c_plant._s.address, c_plant._c.address,
