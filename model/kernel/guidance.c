@@ -1,0 +1,744 @@
+/* The two-phase guidance of model/guidance.py (TwoPhaseGuidance, _Axis, _Piece and the
+ * module functions), ported line by line: the same operations in the same order, so the
+ * results are Python's bit for bit.
+ *
+ * State: one flat double array per guidance (layout GD, then the ring of path pieces, GP,
+ * then the ring of plan vertices, GV: see guidance_layout.py); settings: one const array
+ * (GS). No globals, no allocation: every function works on the arrays it is given, so a
+ * batch calls them per vehicle on rows of one big array.
+ *
+ * Python -> C: None (a heading, an acceptance radius) is NaN; min(a, b) is "b < a ? b : a"
+ * and max(a, b) "b > a ? b : a" (Python keeps the first on ties and with NaN; fmin/fmax do
+ * not); truthiness of a float is "!= 0" (NaN is true in both); math.remainder is C's
+ * remainder (both exact); math.hypot is CPython's own correctly-scaled algorithm (py_hypot
+ * below), not libm's; x ** 2 is libm's pow, as CPython calls it.
+ *
+ * Capacity: the orders that add legs (goto, set_ahead) first count the pieces and vertices
+ * they may add (one piece for goto's own leg, two -- an arc and a line -- for each new
+ * waypoint ahead, one vertex each) and, when the rings are too small, change nothing and
+ * return the piece capacity they would need (> 0); 0 is success.
+ */
+#include <math.h>
+#include <stdint.h>
+#include "layout.h"
+
+_Static_assert(GD_Z_V == GD_Z_P + GA_V && GD_Z_A == GD_Z_P + GA_A && GD_Z_GOAL == GD_Z_P + GA_GOAL,
+               "the altitude axis is GA-shaped");
+_Static_assert(GD_YAW_V == GD_YAW_P + GA_V && GD_YAW_A == GD_YAW_P + GA_A &&
+               GD_YAW_GOAL == GD_YAW_P + GA_GOAL, "the yaw axis is GA-shaped");
+
+/* -- Python's arithmetic ------------------------------------------------------------------ */
+
+static inline double py_min(double a, double b) { return b < a ? b : a; }
+static inline double py_max(double a, double b) { return b > a ? b : a; }
+
+/* x ** 2 as CPython's float_pow computes it (libm pow; the volatile exponent keeps the
+ * compiler from turning it into x * x). */
+static inline double py_square(double x) {
+    volatile double two = 2.0;
+    return pow(x, two);
+}
+
+/* a * b exactly, as hi + lo (Veltkamp split; no FMA: -ffp-contract=off). */
+static inline void exact_mul(double a, double b, double *hi, double *lo) {
+    double ca = 134217729.0 * a, cb = 134217729.0 * b;
+    double ah = ca - (ca - a), al = a - ah;
+    double bh = cb - (cb - b), bl = b - bh;
+    double p = ah * bh;
+    double q = ah * bl + al * bh;
+    double z = p + q;
+    *hi = z;
+    *lo = p - z + q + al * bl;
+}
+
+/* math.hypot(x, y) of CPython >= 3.10: scaled to [0.5, 1), squares and sums kept exactly
+ * with their rounding errors, one differential correction of the square root. */
+static double py_hypot(double x, double y) {
+    double v[2] = {fabs(x), fabs(y)};
+    double m = v[0];
+    if (v[1] > m) m = v[1];
+    if (isinf(v[0]) || isinf(v[1])) return INFINITY;
+    if (isnan(v[0]) || isnan(v[1])) return NAN;
+    if (m == 0.0) return m;
+    int e;
+    frexp(m, &e);
+    double outer = 1.0;
+    if (e < -1023) {  /* subnormal: bring to normal range first */
+        v[0] /= 2.2250738585072014e-308;
+        v[1] /= 2.2250738585072014e-308;
+        outer = 2.2250738585072014e-308;
+        frexp(m / 2.2250738585072014e-308, &e);
+    }
+    double scale = ldexp(1.0, -e);
+    double csum = 1.0, frac1 = 0.0, frac2 = 0.0, hi, lo;
+    for (int i = 0; i < 2; i++) {
+        double t = v[i] * scale;
+        exact_mul(t, t, &hi, &lo);
+        double s = csum + hi;
+        frac2 += hi - (s - csum);
+        csum = s;
+        frac1 += lo;
+    }
+    double h = sqrt(csum - 1.0 + (frac1 + frac2));
+    exact_mul(-h, h, &hi, &lo);
+    double s = csum + hi;
+    frac2 += hi - (s - csum);
+    csum = s;
+    frac1 += lo;
+    double r = csum - 1.0 + (frac1 + frac2);
+    h += r / (2.0 * h);
+    return outer * (h / scale);
+}
+
+/* -- the module functions ----------------------------------------------------------------- */
+
+static double speed_command(double error, double v_max, double brake, const double *gs) {
+    double d = fabs(error);
+    double v = d / gs[GS_STOP_TAU];
+    double b = sqrt(2.0 * brake * d);
+    if (b < v) v = b;
+    if (v > v_max) v = v_max;
+    return error > 0 ? v : -v;
+}
+
+static void track(double v, double a, double v_cmd, double accel, double jerk, double T,
+                  double *v_out, double *a_out) {
+    double ev = v_cmd - v;
+    double d = fabs(ev);
+    if (d == 0.0 && a == 0.0) {
+        *v_out = v;
+        *a_out = 0.0;
+        return;
+    }
+    double half = 0.5 * T;
+    double a_des = jerk * (sqrt(half * half + 2.0 * d / jerk) - half);
+    if (a_des > d / T) a_des = d / T;
+    if (a_des > accel) a_des = accel;
+    if (ev < 0) a_des = -a_des;
+    double da = jerk * T;
+    if (a_des > a + da) a += da;
+    else if (a_des < a - da) a -= da;
+    else a = a_des;
+    *v_out = v + a * T;
+    *a_out = a;
+}
+
+static double ramp_lead(double v, double a, double brake, double jerk) {
+    double forward = v >= 0 ? a : -a;
+    return fabs(v) * ((forward > 0 ? forward : 0.0) + brake) / jerk;
+}
+
+static double stopping_distance(double v, double brake, const double *gs) {
+    v = fabs(v);
+    return py_max(v * v / (2.0 * brake), v * gs[GS_STOP_TAU]);
+}
+
+/* -- _Axis (ax: GA-shaped) ---------------------------------------------------------------- */
+
+static void axis_reset(double *ax, double p) {
+    ax[GA_P] = p;
+    ax[GA_V] = 0.0;
+    ax[GA_A] = 0.0;
+    ax[GA_GOAL] = p;
+}
+
+static double axis_stop_goal(const double *ax, double brake, const double *gs) {
+    return ax[GA_V] != 0 ? ax[GA_P] + copysign(stopping_distance(ax[GA_V], brake, gs), ax[GA_V]) : ax[GA_P];
+}
+
+static void axis_step(double *ax, double error, double v_up, double v_down, double accel, double jerk,
+                      double T, int hold, const double *gs) {
+    if (error == 0.0 && ax[GA_V] == 0.0 && ax[GA_A] == 0.0) return;
+    double brake = gs[GS_BRAKE_FRACTION] * accel;
+    double lead = ramp_lead(ax[GA_V], ax[GA_A], brake, jerk);
+    double gap = error > lead ? error - lead : error < -lead ? error + lead : 0.0;
+    double v_cmd = hold ? 0.0 : speed_command(gap, error > 0 ? v_up : v_down, brake, gs);
+    if (v_cmd == 0.0 && !hold && error != 0)
+        v_cmd = 0.5 * speed_command(error, error > 0 ? v_up : v_down, brake, gs);
+    double v, a;
+    track(ax[GA_V], ax[GA_A], v_cmd, accel, jerk, T, &v, &a);
+    double step = v * T;
+    if (fabs(error) < gs[GS_SNAP] * 1e-3 + fabs(step) && (error > 0) == (step > 0) && fabs(v) < gs[GS_SNAP]) {
+        ax[GA_P] += error;
+        ax[GA_V] = ax[GA_A] = 0.0;
+        return;
+    }
+    ax[GA_P] += step;
+    ax[GA_V] = v;
+    ax[GA_A] = a;
+}
+
+/* -- the rings ---------------------------------------------------------------------------- */
+
+static inline int piece_len(const double *g) { return (int)g[GD_PIECE_LEN]; }
+static inline int plan_len(const double *g) { return (int)g[GD_PLAN_LEN]; }
+
+/* The k-th piece from the front (k = -1: the last). */
+static inline double *piece_at(double *g, int k) {
+    int cap = (int)g[GD_PIECE_CAP];
+    if (k < 0) k += piece_len(g);
+    return g + GD_COUNT + (((int)g[GD_PIECE_HEAD] + k) % cap) * GP_COUNT;
+}
+
+static inline double *plan_at(double *g, int k) {
+    int cap = (int)g[GD_PIECE_CAP], plan_cap = (int)g[GD_PLAN_CAP];
+    if (k < 0) k += plan_len(g);
+    return g + GD_COUNT + cap * GP_COUNT + (((int)g[GD_PLAN_HEAD] + k) % plan_cap) * GV_COUNT;
+}
+
+static void pieces_clear(double *g) { g[GD_PIECE_HEAD] = g[GD_PIECE_LEN] = 0.0; }
+static void plan_clear(double *g) { g[GD_PLAN_HEAD] = g[GD_PLAN_LEN] = 0.0; }
+
+static void pieces_popleft(double *g) {
+    g[GD_PIECE_HEAD] = (double)(((int)g[GD_PIECE_HEAD] + 1) % (int)g[GD_PIECE_CAP]);
+    g[GD_PIECE_LEN] -= 1.0;
+}
+
+static void plan_popleft(double *g) {
+    g[GD_PLAN_HEAD] = (double)(((int)g[GD_PLAN_HEAD] + 1) % (int)g[GD_PLAN_CAP]);
+    g[GD_PLAN_LEN] -= 1.0;
+}
+
+/* _Piece(x0, y0, ux, uy, length, vid, z_goal, heading, stop_before), appended to the path. */
+static double *piece_append(double *g, double x0, double y0, double ux, double uy, double length, double vid,
+                            double z_goal, double heading, int stop_before) {
+    g[GD_PIECE_LEN] += 1.0;
+    double *p = piece_at(g, -1);
+    p[GP_X0] = x0;
+    p[GP_Y0] = y0;
+    p[GP_UX] = ux;
+    p[GP_UY] = uy;
+    p[GP_LENGTH] = length;
+    p[GP_VID] = vid;
+    p[GP_Z_GOAL] = z_goal;
+    p[GP_HEADING] = heading;
+    p[GP_STOP_BEFORE] = stop_before ? 1.0 : 0.0;
+    p[GP_RADIUS] = 0.0;
+    p[GP_CX] = p[GP_CY] = p[GP_ANG0] = 0.0;
+    p[GP_TURN] = 0.0;
+    p[GP_VLIM] = INFINITY;
+    p[GP_VE] = -1.0;  /* not planned yet */
+    return p;
+}
+
+static void plan_append(double *g, double vid, double x, double y, double z, double heading) {
+    g[GD_PLAN_LEN] += 1.0;
+    double *v = plan_at(g, -1);
+    v[GV_VID] = vid;
+    v[GV_X] = x;
+    v[GV_Y] = y;
+    v[GV_Z] = z;
+    v[GV_HEADING] = heading;
+}
+
+/* _Piece.point: (x, y, tangent x, tangent y) at s mm along the piece. */
+static void piece_point(const double *p, double s, double *x, double *y, double *tx, double *ty) {
+    if (p[GP_TURN] == 0.0) {
+        *x = p[GP_X0] + p[GP_UX] * s;
+        *y = p[GP_Y0] + p[GP_UY] * s;
+        *tx = p[GP_UX];
+        *ty = p[GP_UY];
+        return;
+    }
+    double ang = p[GP_ANG0] + p[GP_TURN] * s / p[GP_RADIUS];
+    double c = cos(ang), sn = sin(ang);
+    *x = p[GP_CX] + p[GP_RADIUS] * c;
+    *y = p[GP_CY] + p[GP_RADIUS] * sn;
+    *tx = -p[GP_TURN] * sn;
+    *ty = p[GP_TURN] * c;
+}
+
+/* -- planning ----------------------------------------------------------------------------- */
+
+static double new_vid(double *g) {
+    g[GD_NEXT_VID] += 1.0;
+    return g[GD_NEXT_VID];
+}
+
+/* Python's "heading is None or a == b" for two stored headings (NaN: None). */
+static inline int same_heading(double a, double b) { return (isnan(a) && isnan(b)) || a == b; }
+
+/* _find: the id of the first plan vertex at the target (and its heading unless None), or -1. */
+static double plan_find(double *g, double x, double y, double z, double heading) {
+    int n = plan_len(g);
+    for (int k = 0; k < n; k++) {
+        const double *v = plan_at(g, k);
+        if (v[GV_X] == x && v[GV_Y] == y && v[GV_Z] == z && (isnan(heading) || v[GV_HEADING] == heading))
+            return v[GV_VID];
+    }
+    return -1.0;
+}
+
+/* ids.index(vid): the position of a vertex in the plan, or -1. */
+static int plan_index(double *g, double vid) {
+    int n = plan_len(g);
+    for (int k = 0; k < n; k++)
+        if (plan_at(g, k)[GV_VID] == vid) return k;
+    return -1;
+}
+
+static double plan_heading(double *g, double vid) {
+    int n = plan_len(g);
+    for (int k = 0; k < n; k++) {
+        const double *v = plan_at(g, k);
+        if (v[GV_VID] == vid) return isnan(v[GV_HEADING]) ? g[GD_YAW_GOAL] : v[GV_HEADING];
+    }
+    return g[GD_YAW_GOAL];
+}
+
+static void path_end(double *g, double *x, double *y, double *tx, double *ty) {
+    if (piece_len(g) == 0) {
+        *x = g[GD_RX];
+        *y = g[GD_RY];
+        *tx = *ty = 0.0;
+        return;
+    }
+    const double *last = piece_at(g, -1);
+    piece_point(last, last[GP_LENGTH], x, y, tx, ty);
+}
+
+/* _replan: the braking curve, backwards from the end of the path. */
+static void replan(double *g, const double *gs) {
+    const int changed = 3;
+    double brake = gs[GS_BRAKE_FRACTION] * gs[GS_ACCEL];
+    double ve_next = 0.0;
+    int n = piece_len(g);
+    for (int k = 0; k < n; k++) {
+        double *piece = piece_at(g, n - 1 - k);
+        double ve = piece[GP_STOP_BEFORE] != 0 ? 0.0 : py_min(
+            piece[GP_VLIM],
+            speed_command(stopping_distance(ve_next, brake, gs) + piece[GP_LENGTH], INFINITY, brake, gs));
+        if (k >= changed && ve == piece[GP_VE]) break;
+        piece[GP_VE] = ve_next = ve;
+    }
+}
+
+/* _append: a leg to w = (x, y, z, heading); through: the path may round the corner where it starts. */
+static void append_leg(double *g, const double *gs, const double *w, int through) {
+    double x0, y0, tx, ty;
+    path_end(g, &x0, &y0, &tx, &ty);
+    double dx = w[0] - x0, dy = w[1] - y0;
+    double seg = py_hypot(dx, dy);
+    double vid = new_vid(g);
+    plan_append(g, vid, w[0], w[1], w[2], w[3]);
+    double heading = w[3];
+    if (seg < 1e-9) {  /* a waypoint straight above or below: a leg of no length */
+        double ux = 1.0, uy = 0.0;
+        if (tx != 0 || ty != 0) {
+            ux = tx;
+            uy = ty;
+        }
+        double *piece = piece_append(g, x0, y0, ux, uy, 0.0, vid, w[2], heading, 1);
+        piece[GP_VLIM] = 0.0;
+        replan(g, gs);
+        return;
+    }
+    double ux = dx / seg, uy = dy / seg;
+    enum { CORNER_NONE, CORNER_STRAIGHT, CORNER_ARC } corner = CORNER_NONE;
+    double tangent = 0.0, radius = 0.0, turn = 0.0, theta = 0.0;
+    if (through && piece_len(g) > 0 && (tx != 0 || ty != 0)) {
+        const double *last = piece_at(g, -1);
+        double cross = tx * uy - ty * ux;
+        double dot = py_max(-1.0, py_min(1.0, tx * ux + ty * uy));
+        double th = atan2(fabs(cross), dot);
+        if (th < 1e-6) {
+            corner = CORNER_STRAIGHT;
+        } else if (last[GP_TURN] == 0.0) {
+            double half = tan(0.5 * th);
+            double radius_dev = gs[GS_CORNER_DEVIATION] / (1.0 / cos(0.5 * th) - 1.0);
+            double available = last[GP_LENGTH] - (piece_len(g) == 1 ? g[GD_S] : 0.0);
+            double t = py_min(py_min(radius_dev * half, 0.5 * seg), available);
+            if (t > 1e-3) {
+                corner = CORNER_ARC;
+                tangent = t;
+                radius = t / half;
+                turn = copysign(1.0, cross);
+                theta = th;
+            }
+        }
+    }
+    int stop_before;
+    double start_x, start_y, length;
+    if (corner == CORNER_NONE) {
+        stop_before = 1;
+        start_x = x0, start_y = y0, length = seg;
+    } else if (corner == CORNER_STRAIGHT) {
+        stop_before = 0;
+        start_x = x0, start_y = y0, length = seg;
+    } else {
+        stop_before = 0;
+        double *last = piece_at(g, -1);
+        last[GP_LENGTH] -= tangent;
+        double ax, ay, atx, aty;
+        piece_point(last, last[GP_LENGTH], &ax, &ay, &atx, &aty);
+        /* the centre is on the inside of the turn, a radius from the tangent point */
+        double cx = ax - turn * ty * radius, cy = ay + turn * tx * radius;
+        double *arc = piece_append(g, ax, ay, tx, ty, radius * theta, vid, w[2], heading, 0);
+        arc[GP_RADIUS] = radius;
+        arc[GP_CX] = cx;
+        arc[GP_CY] = cy;
+        arc[GP_TURN] = turn;
+        arc[GP_ANG0] = atan2(ay - cy, ax - cx);
+        arc[GP_VLIM] = sqrt(gs[GS_LATERAL_ACCEL] * radius);
+        start_x = x0 + ux * tangent, start_y = y0 + uy * tangent, length = seg - tangent;
+    }
+    double *line = piece_append(g, start_x, start_y, ux, uy, length, vid, w[2], heading, stop_before);
+    line[GP_VLIM] = INFINITY;
+    replan(g, gs);
+}
+
+/* How many of the n waypoints ahead (4 doubles each) set_ahead would append after the plan's
+ * vertex at position k: the chain must continue what is planned after it, else none. */
+static int ahead_new(double *g, int k, int n, const double *ahead) {
+    int planned = plan_len(g) - k - 1;
+    if (n < planned) return 0;
+    for (int i = 0; i < planned; i++) {
+        const double *v = plan_at(g, k + 1 + i), *w = ahead + 4 * i;
+        if (!(v[GV_X] == w[0] && v[GV_Y] == w[1] && v[GV_Z] == w[2] && same_heading(v[GV_HEADING], w[3])))
+            return 0;
+    }
+    return n - planned;
+}
+
+/* 0 when the rings hold `pieces` pieces and `vertices` vertices, else the piece capacity needed. */
+static int room(const double *g, int pieces, int vertices) {
+    if (pieces <= (int)g[GD_PIECE_CAP] && vertices <= (int)g[GD_PLAN_CAP]) return 0;
+    return pieces > vertices - 1 ? pieces : vertices - 1;
+}
+
+/* -- orders ------------------------------------------------------------------------------- */
+
+static void start_from(double *g, const double *state) {
+    if (g[GD_MODE] == GM_IDLE) {  /* the first order too: guidance starts idle */
+        g[GD_WAITING] = 0.0;
+        g[GD_RX] = state[0];
+        g[GD_RY] = state[1];
+        g[GD_RVX] = g[GD_RVY] = g[GD_V] = g[GD_A] = 0.0;
+        axis_reset(g + GD_Z_P, state[2]);
+        axis_reset(g + GD_YAW_P, state[8]);
+        pieces_clear(g);
+        plan_clear(g);
+        g[GD_S] = 0.0;
+    }
+}
+
+static void stop_horizontally(double *g, const double *gs) {
+    pieces_clear(g);
+    plan_clear(g);
+    g[GD_S] = 0.0;
+    double speed = g[GD_V];
+    if (speed > 1e-9) {
+        double ux = g[GD_RVX] / speed, uy = g[GD_RVY] / speed;
+        double d = stopping_distance(speed, gs[GS_BRAKE_FRACTION] * gs[GS_ACCEL], gs);
+        double vid = new_vid(g);
+        piece_append(g, g[GD_RX], g[GD_RY], ux, uy, d, vid, g[GD_Z_GOAL], NAN, 0);
+        plan_append(g, vid, g[GD_RX] + ux * d, g[GD_RY] + uy * d, g[GD_Z_GOAL], NAN);
+        replan(g, gs);
+    } else {
+        g[GD_V] = g[GD_A] = 0.0;
+    }
+}
+
+static void stop_end(double *g, double *x, double *y) {
+    if (piece_len(g) > 0) {
+        const double *last = piece_at(g, -1);
+        double tx, ty;
+        piece_point(last, last[GP_LENGTH], x, y, &tx, &ty);
+    } else {
+        *x = g[GD_RX];
+        *y = g[GD_RY];
+    }
+}
+
+/* Length of a state array with rings for piece_capacity pieces (and piece_capacity + 1 vertices). */
+int hero_guidance_size(int piece_capacity) {
+    return GD_COUNT + piece_capacity * GP_COUNT + (piece_capacity + 1) * GV_COUNT;
+}
+
+/* TwoPhaseGuidance.__init__: g must hold hero_guidance_size(piece_capacity) doubles.
+ * Returns 0, or 1 when piece_capacity < 1 (a stop needs one piece). */
+int hero_guidance_init(double *g, const double *gs, int piece_capacity) {
+    if (piece_capacity < 1) return 1;
+    for (int k = 0; k < hero_guidance_size(piece_capacity); k++) g[k] = 0.0;
+    g[GD_MODE] = GM_IDLE;
+    g[GD_PHASE] = 0.0;
+    g[GD_ARRIVED] = 0.0;
+    g[GD_SPEED] = 1000.0;
+    g[GD_TARGET_X] = g[GD_TARGET_Y] = g[GD_TARGET_Z] = g[GD_TARGET_HEADING] = 0.0;
+    g[GD_ACCEPTANCE] = NAN;
+    axis_reset(g + GD_Z_P, 0.0);
+    axis_reset(g + GD_YAW_P, 0.0);
+    g[GD_NEXT_VID] = 0.0;
+    g[GD_TARGET_VID] = g[GD_LEG_VID] = -1.0;
+    for (int k = 0; k < 5; k++) g[GD_FF0 + k] = gs[GS_U_HOVER0 + k];
+    g[GD_PIECE_CAP] = piece_capacity;
+    g[GD_PLAN_CAP] = piece_capacity + 1;
+    return 0;
+}
+
+void hero_guidance_idle(double *g) {
+    g[GD_MODE] = GM_IDLE;
+    g[GD_PHASE] = 0.0;
+    g[GD_ARRIVED] = 0.0;
+    g[GD_AX] = g[GD_AY] = g[GD_AX1] = g[GD_AY1] = g[GD_BX] = g[GD_BY] = 0.0;
+    g[GD_AX_ALONG] = g[GD_AY_ALONG] = 0.0;
+}
+
+/* hold(state): come to a smooth stop and hover there. state: the 11-value x. */
+void hero_guidance_hold(double *g, const double *gs, const double *state) {
+    int finishing_climb = g[GD_MODE] == GM_VERTICAL && g[GD_ARRIVED] != 0;
+    start_from(g, state);
+    g[GD_WAITING] = 0.0;
+    stop_horizontally(g, gs);
+    double brake = gs[GS_BRAKE_FRACTION] * gs[GS_VERTICAL_ACCEL];
+    if (!finishing_climb) g[GD_Z_GOAL] = axis_stop_goal(g + GD_Z_P, brake, gs);
+    g[GD_YAW_GOAL] = axis_stop_goal(g + GD_YAW_P, gs[GS_BRAKE_FRACTION] * gs[GS_YAW_ACCEL], gs);
+    double ex, ey;
+    stop_end(g, &ex, &ey);
+    g[GD_TARGET_X] = ex;
+    g[GD_TARGET_Y] = ey;
+    g[GD_TARGET_Z] = g[GD_Z_GOAL];
+    g[GD_TARGET_HEADING] = g[GD_YAW_GOAL];
+    g[GD_MODE] = GM_HOLD;
+    g[GD_PHASE] = 0.0;
+    g[GD_ARRIVED] = 1.0;
+}
+
+/* vertical(state, z_mm): climb or descend over the point where the horizontal reference stops. */
+void hero_guidance_vertical(double *g, const double *gs, const double *state, double z_mm) {
+    start_from(g, state);
+    g[GD_WAITING] = 0.0;
+    stop_horizontally(g, gs);
+    g[GD_Z_GOAL] = z_mm;
+    double ex, ey;
+    stop_end(g, &ex, &ey);
+    g[GD_TARGET_X] = ex;
+    g[GD_TARGET_Y] = ey;
+    g[GD_TARGET_Z] = z_mm;
+    g[GD_TARGET_HEADING] = g[GD_YAW_GOAL];
+    g[GD_MODE] = GM_VERTICAL;
+    g[GD_PHASE] = 1.0;
+    g[GD_ARRIVED] = 0.0;
+}
+
+/* set_ahead(ahead): n waypoints (x, y, z, heading or NaN) after the target. 0, or the piece
+ * capacity needed (nothing changed). */
+int hero_guidance_set_ahead(double *g, const double *gs, int n, const double *ahead) {
+    if (g[GD_MODE] != GM_GOTO) return 0;
+    int k = plan_index(g, g[GD_TARGET_VID]);
+    if (k < 0) return 0;
+    int fresh = ahead_new(g, k, n, ahead);
+    int need = room(g, piece_len(g) + 2 * fresh, plan_len(g) + fresh);
+    if (need) return need;
+    for (int i = n - fresh; i < n; i++) append_leg(g, gs, ahead + 4 * i, 1);
+    return 0;
+}
+
+/* goto(state, x, y, z, heading or NaN, acceptance or NaN, ahead): 0, or the piece capacity
+ * needed (nothing changed). */
+int hero_guidance_goto(double *g, const double *gs, const double *state, double x_mm, double y_mm, double z_mm,
+                       double heading, double acceptance, int n_ahead, const double *ahead) {
+    /* what the rings must hold, counted on the state as _start_from leaves it */
+    int idle = g[GD_MODE] == GM_IDLE;
+    int pieces = idle ? 0 : piece_len(g), vertices = idle ? 0 : plan_len(g);
+    double found = g[GD_MODE] == GM_GOTO ? plan_find(g, x_mm, y_mm, z_mm, heading) : -1.0;
+    int fresh = found < 0 ? n_ahead : ahead_new(g, plan_index(g, found), n_ahead, ahead);
+    int legs = found < 0 ? 1 : 0;
+    int need = room(g, pieces + legs + 2 * fresh, vertices + legs + fresh);
+    if (need) return need;
+    start_from(g, state);
+    double target[4] = {x_mm, y_mm, z_mm, heading};
+    if (found < 0) {  /* a leg from where the path in force comes to rest */
+        g[GD_WAITING] = 0.0;
+        append_leg(g, gs, target, 0);
+        found = plan_at(g, -1)[GV_VID];
+    }
+    g[GD_TARGET_VID] = found;
+    g[GD_TARGET_X] = x_mm;
+    g[GD_TARGET_Y] = y_mm;
+    g[GD_TARGET_Z] = z_mm;
+    g[GD_TARGET_HEADING] = plan_heading(g, found);
+    g[GD_ACCEPTANCE] = acceptance;
+    g[GD_MODE] = GM_GOTO;
+    g[GD_ARRIVED] = 0.0;
+    g[GD_PHASE] = g[GD_WAITING] != 0 ? 1.0 : 2.0;
+    return hero_guidance_set_ahead(g, gs, n_ahead, ahead);
+}
+
+/* -- one step ----------------------------------------------------------------------------- */
+
+static int needs_phase1_now(double *g, const double *gs) {
+    const double *piece = piece_at(g, 0);
+    return (fabs(piece[GP_Z_GOAL] - g[GD_Z_P]) > gs[GS_TOLERANCE_Z] ||
+            (!isnan(piece[GP_HEADING]) &&
+             fabs(remainder(piece[GP_HEADING] - g[GD_YAW_P], gs[GS_W360])) > gs[GS_HEADING_TOLERANCE]));
+}
+
+static void advance_path(double *g, const double *gs, double x, double y, double T) {
+    double *piece = piece_at(g, 0);
+    if (g[GD_WAITING] != 0) return;
+    if (g[GD_S] == 0.0 && g[GD_V] == 0.0 && piece[GP_STOP_BEFORE] != 0 && needs_phase1_now(g, gs)) {
+        g[GD_WAITING] = 1.0;
+        g[GD_PHASE] = 1.0;
+        g[GD_Z_GOAL] = piece[GP_Z_GOAL];
+        if (!isnan(piece[GP_HEADING])) g[GD_YAW_GOAL] = piece[GP_HEADING];
+        return;
+    }
+    double rem = piece[GP_LENGTH] - g[GD_S];
+    double brake = gs[GS_BRAKE_FRACTION] * gs[GS_ACCEL];
+    double v_cmd = py_min(py_min(g[GD_SPEED], gs[GS_CRUISE_SPEED]), piece[GP_VLIM]);
+    int stop_here = piece_len(g) == 1 || piece_at(g, 1)[GP_STOP_BEFORE] != 0;
+    double ahead = stop_here ? rem : stopping_distance(piece_at(g, 1)[GP_VE], brake, gs) + rem;
+    double lead = ramp_lead(g[GD_V], g[GD_A], brake, gs[GS_JERK]);
+    if (ahead - lead < stopping_distance(v_cmd, brake, gs)) {  /* else the braking curve is above v_cmd */
+        double v_end = speed_command(ahead > lead ? ahead - lead : 0.0, v_cmd, brake, gs);
+        if (v_end == 0.0 && ahead > 0.0)  /* crawl the last of it (the lead is only an estimate) */
+            v_end = speed_command(ahead, v_cmd, brake, gs) * 0.5;
+        if (v_end < v_cmd) v_cmd = v_end;
+    }
+    if (py_square(g[GD_RX] - x) + py_square(g[GD_RY] - y) > py_square(gs[GS_MAX_LEAD])) v_cmd = 0.0;
+    double v, a;
+    track(g[GD_V], g[GD_A], v_cmd, gs[GS_ACCEL], gs[GS_JERK], T, &v, &a);
+    if (v <= 0.0) {
+        v = 0.0;
+        if (a < 0.0) a = 0.0;
+    }
+    double s = g[GD_S] + v * T;
+    if (stop_here && piece[GP_LENGTH] - s < gs[GS_SNAP] && v * T < 2 * gs[GS_SNAP] + rem)
+        s = piece[GP_LENGTH];  /* at the stop (the last of an exponential approach) */
+    while (s >= piece[GP_LENGTH]) {
+        if (piece_len(g) == 1) {  /* the end of the path: rest there */
+            s = piece[GP_LENGTH];
+            v = a = 0.0;
+            break;
+        }
+        pieces_popleft(g);
+        if (piece_at(g, 0)[GP_STOP_BEFORE] != 0) {  /* rest, then start the next leg from the stop */
+            s = v = a = 0.0;
+            piece = piece_at(g, 0);
+            break;
+        }
+        s -= piece[GP_LENGTH];
+        piece = piece_at(g, 0);
+    }
+    g[GD_S] = s;
+    g[GD_V] = v;
+    g[GD_A] = a;
+    g[GD_LEG_VID] = piece[GP_VID];
+    while (plan_len(g) > 0 && plan_at(g, 0)[GV_VID] < piece[GP_VID]) plan_popleft(g);
+}
+
+/* reference(state): advance one period; writes x^h to GD_REF0..10 and the feedforward inputs
+ * to GD_FF0..4 (only FF1 and FF2, the cyclic, change). state: the 11-value x (reads x, y, z, Bz). */
+void hero_guidance_reference(double *g, const double *gs, const double *state) {
+    double T = gs[GS_PERIOD];
+    double x = state[0], y = state[1], z = state[2], yaw = state[8];
+    double mode = g[GD_MODE];
+    double ax, ay, cx, cy;
+    if (piece_len(g) > 0) {
+        advance_path(g, gs, x, y, T);
+        double *piece = piece_at(g, 0);
+        if (mode == GM_GOTO && g[GD_WAITING] == 0) {
+            g[GD_Z_GOAL] = piece[GP_Z_GOAL];
+            if (!isnan(piece[GP_HEADING])) g[GD_YAW_GOAL] = piece[GP_HEADING];
+        }
+        double px, py, tx, ty;
+        piece_point(piece, g[GD_S], &px, &py, &tx, &ty);
+        double v = g[GD_V], a = g[GD_A];
+        g[GD_RX] = px;
+        g[GD_RY] = py;
+        g[GD_RVX] = tx * v;
+        g[GD_RVY] = ty * v;
+        ax = tx * a;  /* along the path: jerk-limited, so continuous */
+        ay = ty * a;
+        cx = gs[GS_DRAG_PER_S] * g[GD_RVX];  /* against the drag */
+        cy = gs[GS_DRAG_PER_S] * g[GD_RVY];
+        if (piece[GP_TURN] != 0) {
+            double c = piece[GP_TURN] * v * v / piece[GP_RADIUS];  /* centripetal, towards the inside */
+            cx -= ty * c;
+            cy += tx * c;
+        }
+        if (piece_len(g) == 1 && g[GD_S] >= piece[GP_LENGTH] && v == 0.0 && g[GD_WAITING] == 0)
+            pieces_clear(g);  /* at rest at the end of the path */
+    } else {
+        g[GD_RVX] = g[GD_RVY] = 0.0;
+        ax = ay = cx = cy = 0.0;
+    }
+    /* altitude and yaw references */
+    double *zx = g + GD_Z_P;
+    if (zx[GA_GOAL] != zx[GA_P] || zx[GA_V] != 0 || zx[GA_A] != 0) {
+        double z_err = zx[GA_GOAL] - zx[GA_P];
+        int hold = fabs(zx[GA_P] - z) > gs[GS_Z_LEAD] && (zx[GA_P] - z) * z_err > 0;
+        axis_step(zx, z_err, gs[GS_CLIMB_RATE], gs[GS_DESCENT_RATE], gs[GS_VERTICAL_ACCEL], gs[GS_JERK], T,
+                  hold, gs);
+    }
+    double *yx = g + GD_YAW_P;
+    if (yx[GA_GOAL] != yx[GA_P] || yx[GA_V] != 0 || yx[GA_A] != 0) {
+        double w360 = gs[GS_W360];
+        double y_err = remainder(yx[GA_GOAL] - yx[GA_P], w360);
+        double lead = remainder(yx[GA_P] - yaw, w360);
+        int hold = fabs(lead) > gs[GS_YAW_LEAD] && lead * y_err > 0;
+        axis_step(yx, y_err, gs[GS_YAW_RATE], gs[GS_YAW_RATE], gs[GS_YAW_ACCEL],
+                  gs[GS_YAW_ACCEL] / gs[GS_JERK_RISE], T, hold, gs);
+        if (yx[GA_P] > w360 / 2 || yx[GA_P] <= -w360 / 2) {
+            yx[GA_P] = remainder(yx[GA_P], w360);
+            yx[GA_GOAL] = yx[GA_P] + remainder(yx[GA_GOAL] - yx[GA_P], w360);
+        }
+    }
+    /* feedforward: the acceleration, smoothed twice, then the attitude and the cyclic it needs */
+    double w = gs[GS_FF_WEIGHT];
+    double lead = 2.0 * gs[GS_FEEDFORWARD_TAU] / T;
+    double ux = cx + ax + lead * (ax - g[GD_AX_ALONG]);
+    double uy = cy + ay + lead * (ay - g[GD_AY_ALONG]);
+    g[GD_AX_ALONG] = ax;
+    g[GD_AY_ALONG] = ay;
+    g[GD_AX1] += w * (ux - g[GD_AX1]);
+    g[GD_AY1] += w * (uy - g[GD_AY1]);
+    g[GD_AX] += w * (g[GD_AX1] - g[GD_AX]);
+    g[GD_AY] += w * (g[GD_AY1] - g[GD_AY]);
+    ax = g[GD_AX];
+    ay = g[GD_AY];
+    double psi = yaw * gs[GS_RAD_PER_STEP];
+    double c = cos(psi), s = sin(psi);
+    double k = gs[GS_ATT_PER_ACCEL];
+    double bx_ff = -k * (c * ay - s * ax);
+    double by_ff = k * (c * ax + s * ay);
+    g[GD_FF1] = (bx_ff - g[GD_BX]) / T * gs[GS_CYCLIC_PER_RATE_X];
+    g[GD_FF2] = (by_ff - g[GD_BY]) / T * gs[GS_CYCLIC_PER_RATE_Y];
+    g[GD_BX] = bx_ff;
+    g[GD_BY] = by_ff;
+    /* arrival */
+    double tx_ = g[GD_TARGET_X], ty_ = g[GD_TARGET_Y], tz_ = g[GD_TARGET_Z];
+    if (mode == GM_VERTICAL) {
+        g[GD_ARRIVED] = fabs(z - tz_) <= gs[GS_TOLERANCE_Z] ? 1.0 : 0.0;
+    } else if (mode == GM_GOTO) {
+        if (g[GD_WAITING] != 0) {
+            const double *piece = piece_at(g, 0);  /* waiting holds its leg in place */
+            if (fabs(z - piece[GP_Z_GOAL]) <= gs[GS_TOLERANCE_Z] &&
+                (isnan(piece[GP_HEADING]) ||
+                 fabs(remainder(piece[GP_HEADING] - yaw, gs[GS_W360])) <= gs[GS_HEADING_TOLERANCE])) {
+                g[GD_WAITING] = 0.0;
+                g[GD_PHASE] = 2.0;
+            }
+        } else if (g[GD_LEG_VID] >= g[GD_TARGET_VID]) {
+            int inside;
+            if (!isnan(g[GD_ACCEPTANCE]))
+                inside = py_hypot(x - tx_, y - ty_) <= g[GD_ACCEPTANCE];
+            else
+                inside = fabs(x - tx_) <= gs[GS_TOLERANCE_XY] && fabs(y - ty_) <= gs[GS_TOLERANCE_XY];
+            g[GD_ARRIVED] = inside && fabs(z - tz_) <= gs[GS_TOLERANCE_Z] ? 1.0 : 0.0;
+        }
+    }
+    double *ref = g + GD_REF0;
+    ref[0] = g[GD_RX];
+    ref[1] = g[GD_RY];
+    ref[2] = zx[GA_P];
+    ref[3] = g[GD_RVX];
+    ref[4] = g[GD_RVY];
+    ref[5] = zx[GA_V];
+    ref[6] = bx_ff;
+    ref[7] = by_ff;
+    ref[8] = yx[GA_P];
+    ref[9] = yx[GA_V];
+    ref[10] = gs[GS_HOVER_RPM];
+}

@@ -1,0 +1,292 @@
+"""The two-phase guidance flown by the compiled kernel: a drop-in for :class:`model.guidance.TwoPhaseGuidance`.
+
+:class:`CompiledGuidance` takes the same constructor arguments, has the same
+public attributes and methods, and returns the same values bit for bit
+(``guidance.c`` is a line-by-line port; ``tests/test_kernel_guidance.py``
+flies both). Its whole state is one float64 array (:mod:`model.kernel.guidance_layout`)
+-- its own, or a caller's slice, so a batch owns one N x size array -- and
+its settings a second one, rewritten when ``params`` or ``envelope`` is
+assigned. :class:`~model.kernel.build.KernelUnavailable` from the constructor
+means the kernel cannot be built here: use the Python class.
+
+Sizing: the path is a ring of pieces. An order adds at most one piece for the
+goto's own leg and two (an arc and a line) per new waypoint ahead, and the
+path keeps the legs not yet flown; :func:`piece_capacity` sizes the ring for
+chains of up to ``max_ahead`` waypoints ahead: ``4 * (max_ahead + 1) + 2``
+pieces (a whole chain not yet flown when the next order's whole chain
+arrives, plus a stop). An order that would not fit changes nothing and raises
+:class:`GuidanceCapacityError`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+
+import numpy as np
+
+from model import guidance as _py
+from model.kernel.build import load_library
+from model.kernel.guidance_layout import GD, GS, MODES
+from model.params import EnvelopeParams, GuidanceParams, HelicopterParams
+from model.units import RAD_PER_STEP, W360
+
+__all__ = ["CompiledGuidance", "GuidanceCapacityError", "piece_capacity", "state_size", "write_settings",
+           "DEFAULT_MAX_AHEAD"]
+
+DEFAULT_MAX_AHEAD = 16
+"""Longest chain of waypoints ahead sized for by default: the vehicle's default buffer (16 waypoints)."""
+
+_MODE_NAMES = tuple(getattr(_py, name) for name in MODES)  # code k -> model.guidance's mode string
+GS_COUNT = len(GS)
+_REF = slice(GD["REF0"], GD["REF0"] + 11)
+_FF = slice(GD["FF0"], GD["FF0"] + 5)
+_P = ctypes.c_void_p
+_D = ctypes.c_double
+_I = ctypes.c_int
+
+
+class GuidanceCapacityError(RuntimeError):
+    """An order would need more path pieces than the guidance's ring holds (nothing was changed)."""
+
+
+def piece_capacity(max_ahead: int) -> int:
+    """Pieces of path ring that chains of up to ``max_ahead`` waypoints ahead need (module docstring)."""
+    if max_ahead < 0:
+        raise ValueError(f"max_ahead must be >= 0, got {max_ahead!r}")
+    return 4 * (max_ahead + 1) + 2
+
+
+def _library() -> ctypes.CDLL:
+    lib = load_library()
+    if not getattr(lib, "_guidance_typed", False):
+        lib.hero_guidance_size.argtypes = [_I]
+        lib.hero_guidance_size.restype = _I
+        lib.hero_guidance_init.argtypes = [_P, _P, _I]
+        lib.hero_guidance_init.restype = _I
+        lib.hero_guidance_idle.argtypes = [_P]
+        lib.hero_guidance_idle.restype = None
+        lib.hero_guidance_hold.argtypes = [_P, _P, _P]
+        lib.hero_guidance_hold.restype = None
+        lib.hero_guidance_vertical.argtypes = [_P, _P, _P, _D]
+        lib.hero_guidance_vertical.restype = None
+        lib.hero_guidance_goto.argtypes = [_P, _P, _P, _D, _D, _D, _D, _D, _I, _P]
+        lib.hero_guidance_goto.restype = _I
+        lib.hero_guidance_set_ahead.argtypes = [_P, _P, _I, _P]
+        lib.hero_guidance_set_ahead.restype = _I
+        lib.hero_guidance_reference.argtypes = [_P, _P, _P]
+        lib.hero_guidance_reference.restype = None
+        lib._guidance_typed = True
+    return lib
+
+
+def state_size(capacity: int) -> int:
+    """Doubles in the state of one guidance whose path ring holds ``capacity`` pieces."""
+    return _library().hero_guidance_size(capacity)
+
+
+def write_settings(out: np.ndarray, params: GuidanceParams, envelope: EnvelopeParams, period_s: float,
+                   heli: HelicopterParams) -> np.ndarray:
+    """Fill the ``GS`` settings array ``out`` (GS_COUNT doubles) as TwoPhaseGuidance derives them; returns it."""
+    _write_params(out, params)
+    _write_envelope(out, envelope)
+    s = GS
+    out[s["PERIOD"]] = period_s
+    out[s["HOVER_RPM"]] = heli.E6
+    out[s["U_HOVER0"]:s["U_HOVER0"] + 5] = heli.hover_inputs
+    out[s["ATT_PER_ACCEL"]] = W360 / (2 * math.pi * heli.gravity)
+    out[s["DRAG_PER_S"]] = heli.drag_per_s
+    out[s["CYCLIC_PER_RATE_X"]] = heli.E5x / heli.E4x
+    out[s["CYCLIC_PER_RATE_Y"]] = heli.E5y / heli.E4y
+    out[s["FF_WEIGHT"]] = period_s / (_py.FEEDFORWARD_TAU_S + period_s)
+    out[s["STOP_TAU"]] = _py.STOP_TAU_S
+    out[s["BRAKE_FRACTION"]] = _py.BRAKE_FRACTION
+    out[s["SNAP"]] = _py.SNAP_MM
+    out[s["FEEDFORWARD_TAU"]] = _py.FEEDFORWARD_TAU_S
+    out[s["JERK_RISE"]] = _py.JERK_RISE_S
+    out[s["Z_LEAD"]] = _py.Z_LEAD_MM
+    out[s["YAW_LEAD"]] = _py.YAW_LEAD_STEPS
+    out[s["W360"]] = W360
+    out[s["RAD_PER_STEP"]] = RAD_PER_STEP
+    return out
+
+
+def _write_params(out: np.ndarray, p: GuidanceParams) -> None:
+    out[GS["TOLERANCE_XY"]] = p.tolerance_xy_mm
+    out[GS["TOLERANCE_Z"]] = p.tolerance_z_mm
+    out[GS["HEADING_TOLERANCE"]] = p.heading_tolerance_steps
+    out[GS["CORNER_DEVIATION"]] = p.corner_deviation_mm
+    out[GS["MAX_LEAD"]] = p.max_lead_mm
+
+
+def _write_envelope(out: np.ndarray, e: EnvelopeParams) -> None:
+    out[GS["CRUISE_SPEED"]] = e.cruise_speed_mm_s
+    out[GS["ACCEL"]] = e.accel_mm_s2
+    out[GS["LATERAL_ACCEL"]] = e.lateral_accel_mm_s2
+    out[GS["JERK"]] = e.jerk_mm_s3
+    out[GS["CLIMB_RATE"]] = e.climb_rate_mm_s
+    out[GS["DESCENT_RATE"]] = e.descent_rate_mm_s
+    out[GS["VERTICAL_ACCEL"]] = e.vertical_accel_mm_s2
+    out[GS["YAW_RATE"]] = e.yaw_rate_steps_s
+    out[GS["YAW_ACCEL"]] = e.yaw_accel_steps_s2
+
+
+def _heading(value) -> float:
+    return math.nan if value is None else float(value)
+
+
+class CompiledGuidance:
+    """:class:`model.guidance.TwoPhaseGuidance` in C (same arguments, attributes, methods and values).
+
+    ``max_ahead``: the longest chain of waypoints ahead the ring is sized for
+    (:func:`piece_capacity`). ``state``: a caller's contiguous float64 array
+    of at least :func:`state_size` doubles to keep the state in (e.g. a row
+    of a batch's N x size array); by default the guidance allocates its own.
+    """
+
+    def __init__(self, params: GuidanceParams, envelope: EnvelopeParams, period_s: float,
+                 heli: HelicopterParams, *, max_ahead: int = DEFAULT_MAX_AHEAD,
+                 state: np.ndarray | None = None) -> None:
+        lib = _library()
+        capacity = piece_capacity(max_ahead)
+        size = lib.hero_guidance_size(capacity)
+        if state is None:
+            state = np.zeros(size)
+        elif (state.dtype != np.float64 or state.ndim != 1 or not state.flags.c_contiguous
+              or not state.flags.writeable or state.size < size):
+            raise ValueError(f"state must be a writable contiguous float64 vector of at least {size} values")
+        self._settings = np.zeros(GS_COUNT)
+        write_settings(self._settings, params, envelope, period_s, heli)
+        self._params, self._envelope = params, envelope
+        self.period_s = period_s
+        self.hover_rpm = heli.E6
+        self.u_hover = heli.hover_inputs
+        self.max_ahead = max_ahead
+        self.state = state
+        self._g = memoryview(state)  # element access as Python floats, without numpy scalars
+        self._ref = self._g[_REF]
+        self._ff = self._g[_FF]
+        self._gp = state.ctypes.data
+        self._sp = self._settings.ctypes.data
+        self._x = (_D * 11)()
+        self._xp = ctypes.addressof(self._x)
+        self._lib = lib
+        self._reference = lib.hero_guidance_reference
+        lib.hero_guidance_init(self._gp, self._sp, capacity)
+
+    # -- settings ---------------------------------------------------------------
+    @property
+    def params(self) -> GuidanceParams:
+        return self._params
+
+    @params.setter
+    def params(self, value: GuidanceParams) -> None:
+        _write_params(self._settings, value)
+        self._params = value
+
+    @property
+    def envelope(self) -> EnvelopeParams:
+        return self._envelope
+
+    @envelope.setter
+    def envelope(self, value: EnvelopeParams) -> None:
+        _write_envelope(self._settings, value)
+        self._envelope = value
+
+    # -- the public state -------------------------------------------------------
+    @property
+    def mode(self) -> str:
+        return _MODE_NAMES[int(self._g[GD["MODE"]])]
+
+    @property
+    def phase(self) -> int:
+        return int(self._g[GD["PHASE"]])
+
+    @property
+    def arrived(self) -> bool:
+        return self._g[GD["ARRIVED"]] != 0.0
+
+    @property
+    def speed_mm_s(self) -> float:
+        return self._g[GD["SPEED"]]
+
+    @speed_mm_s.setter
+    def speed_mm_s(self, value: float) -> None:
+        self._g[GD["SPEED"]] = value
+
+    @property
+    def target(self) -> tuple:
+        g = self._g
+        return (g[GD["TARGET_X"]], g[GD["TARGET_Y"]], g[GD["TARGET_Z"]], g[GD["TARGET_HEADING"]])
+
+    @property
+    def acceptance_mm(self) -> float | None:
+        value = self._g[GD["ACCEPTANCE"]]
+        return None if math.isnan(value) else value
+
+    @property
+    def feedforward(self) -> list[float]:
+        return self._ff.tolist()
+
+    @property
+    def rx(self) -> float:
+        return self._g[GD["RX"]]
+
+    @property
+    def ry(self) -> float:
+        return self._g[GD["RY"]]
+
+    @property
+    def rvx(self) -> float:
+        return self._g[GD["RVX"]]
+
+    @property
+    def rvy(self) -> float:
+        return self._g[GD["RVY"]]
+
+    # -- orders -----------------------------------------------------------------
+    def _state(self, state) -> int:
+        self._x[:] = state
+        return self._xp
+
+    def _check(self, need: int) -> None:
+        if need:
+            raise GuidanceCapacityError(
+                f"the guidance path would need {need} pieces, its ring holds {piece_capacity(self.max_ahead)} "
+                f"(sized for max_ahead={self.max_ahead}; see model.kernel.guidance.piece_capacity)")
+
+    @staticmethod
+    def _ahead(ahead) -> tuple[int, ctypes.Array | None]:
+        flat = [v for w in ahead for v in (float(w[0]), float(w[1]), float(w[2]), _heading(w[3]))]
+        return len(flat) // 4, (_D * len(flat))(*flat) if flat else None
+
+    def idle(self) -> None:
+        self._lib.hero_guidance_idle(self._gp)
+
+    def hold(self, state) -> None:
+        """Come to a smooth stop and hover there (see TwoPhaseGuidance.hold)."""
+        self._lib.hero_guidance_hold(self._gp, self._sp, self._state(state))
+
+    def vertical(self, state, z_mm: float) -> None:
+        """Climb or descend to ``z_mm`` over the point where the horizontal reference stops."""
+        self._lib.hero_guidance_vertical(self._gp, self._sp, self._state(state), z_mm)
+
+    def goto(self, state, x_mm: float, y_mm: float, z_mm: float, heading_steps: float | None,
+             acceptance_mm: float | None = None, ahead=()) -> None:
+        """Fly to a waypoint, then through ``ahead`` (see TwoPhaseGuidance.goto)."""
+        n, flat = self._ahead(ahead)
+        self._check(self._lib.hero_guidance_goto(
+            self._gp, self._sp, self._state(state), float(x_mm), float(y_mm), float(z_mm), _heading(heading_steps),
+            math.nan if acceptance_mm is None else float(acceptance_mm), n, flat))
+
+    def set_ahead(self, ahead) -> None:
+        """The waypoints after the target that the flight may flow into."""
+        n, flat = self._ahead(ahead)
+        self._check(self._lib.hero_guidance_set_ahead(self._gp, self._sp, n, flat))
+
+    def reference(self, state) -> tuple[float, ...]:
+        """Advance the reference one period and return x^h for ``state``; sets :attr:`feedforward`."""
+        self._x[:] = state
+        self._reference(self._gp, self._sp, self._xp)
+        return tuple(self._ref.tolist())
+

@@ -1,0 +1,72 @@
+"""The flat float64 layouts of the compiled guidance (:mod:`model.kernel.guidance`, ``guidance.c``).
+
+One guidance is one state array (``GD``) followed by its two ring buffers, and
+reads one settings array (``GS``)::
+
+    [ GD_COUNT scalars | piece_capacity x GP_COUNT (pieces) | (piece_capacity + 1) x GV_COUNT (plan) ]
+
+``hero_guidance_size(piece_capacity)`` is that length. Integers, flags and
+modes are stored as doubles; a heading or an acceptance radius that is None
+in :class:`model.guidance.TwoPhaseGuidance` is NaN here.
+
+* ``GD``: the scalar state: the mode (a ``GM`` code), phase, arrival, the
+  commanded speed, target, the reference point, the altitude and yaw axes
+  (each ``GA``-shaped: p, v, a, goal), the path progress, the feedforward
+  filters, the outputs of the last :func:`reference` (``REF0..REF10``, the
+  11-value x^h, and ``FF0..FF4``, the feedforward inputs), and the rings'
+  capacity, head and length.
+* ``GP``: one piece of the horizontal path (a line or an arc: ``_Piece``).
+* ``GV``: one upcoming vertex of the plan: its id and (x, y, z, heading).
+* ``GS``: the settings: GuidanceParams, EnvelopeParams, the period, the
+  helicopter's derived constants, and the guidance module's constants (read
+  from :mod:`model.guidance`, so each is defined once).
+* ``GM``: the mode codes (``GM_IDLE`` = 0 ...), in the order of
+  :data:`MODES`.
+"""
+
+from __future__ import annotations
+
+from model.kernel.build import register_layout
+
+__all__ = ["GD", "GP", "GV", "GS", "GA", "GM", "MODES"]
+
+MODES = ("IDLE", "HOLD", "VERTICAL", "GOTO")
+"""The modes as the C names them; code k is ``MODES[k]`` (``model.guidance``'s name in lower case)."""
+
+GM = register_layout("GM", MODES)
+
+GA = register_layout("GA", ("P", "V", "A", "GOAL"))
+
+GD = register_layout("GD", (
+    "MODE", "PHASE", "ARRIVED", "SPEED",
+    "TARGET_X", "TARGET_Y", "TARGET_Z", "TARGET_HEADING", "ACCEPTANCE",
+    "RX", "RY", "RVX", "RVY",
+    "Z_P", "Z_V", "Z_A", "Z_GOAL",
+    "YAW_P", "YAW_V", "YAW_A", "YAW_GOAL",
+    "NEXT_VID", "S", "V", "A", "WAITING", "TARGET_VID", "LEG_VID",
+    "AX", "AY", "AX1", "AY1", "AX_ALONG", "AY_ALONG", "BX", "BY",
+    *(f"FF{k}" for k in range(5)),
+    *(f"REF{k}" for k in range(11)),
+    "PIECE_CAP", "PIECE_HEAD", "PIECE_LEN", "PLAN_CAP", "PLAN_HEAD", "PLAN_LEN",
+))
+
+GP = register_layout("GP", (
+    "LENGTH", "X0", "Y0", "UX", "UY", "CX", "CY", "RADIUS", "ANG0", "TURN", "VLIM",
+    "STOP_BEFORE", "VE", "VID", "Z_GOAL", "HEADING",
+))
+
+GV = register_layout("GV", ("VID", "X", "Y", "Z", "HEADING"))
+
+GS = register_layout("GS", (
+    # GuidanceParams
+    "TOLERANCE_XY", "TOLERANCE_Z", "HEADING_TOLERANCE", "CORNER_DEVIATION", "MAX_LEAD",
+    # EnvelopeParams
+    "CRUISE_SPEED", "ACCEL", "LATERAL_ACCEL", "JERK", "CLIMB_RATE", "DESCENT_RATE",
+    "VERTICAL_ACCEL", "YAW_RATE", "YAW_ACCEL",
+    # the period and the helicopter's constants
+    "PERIOD", "HOVER_RPM", *(f"U_HOVER{k}" for k in range(5)), "ATT_PER_ACCEL", "DRAG_PER_S",
+    "CYCLIC_PER_RATE_X", "CYCLIC_PER_RATE_Y", "FF_WEIGHT",
+    # model.guidance's and model.units' constants
+    "STOP_TAU", "BRAKE_FRACTION", "SNAP", "FEEDFORWARD_TAU", "JERK_RISE", "Z_LEAD", "YAW_LEAD",
+    "W360", "RAD_PER_STEP",
+))
