@@ -1,0 +1,368 @@
+"""The compiled guidance (``model/kernel/guidance.c`` behind CompiledGuidance) flies as model.guidance does, bit for bit.
+
+Real flights are flown with the Python guidance, each call it gets (orders,
+attribute changes, reference steps with the state they are given) recorded;
+the recording is then replayed into a fresh TwoPhaseGuidance and a fresh
+CompiledGuidance, and after every call the returned reference, the
+feedforward and every public attribute must have the same bits. A
+hypothesis test does the same with random orders and random states.
+"""
+
+from __future__ import annotations
+
+import math
+from contextlib import contextmanager
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+import model.marvin
+from model.guidance import TwoPhaseGuidance
+from model.kernel.build import KernelUnavailable, load_library
+from model.params import EnvelopeParams, GuidanceParams, HelicopterParams
+from sitl.core.faults import Failure, FailureType, FailureUnit
+from sitl.core.vehicle import Waypoint
+from sitl.runtime.config import Config
+from sitl.runtime.participant import Participant
+from sitl.runtime.script import Script
+from sitl.runtime.simulation import Simulation, build_vehicle
+from tools.fly import fly_pattern
+
+from conftest import HOME
+
+try:
+    load_library()
+except KernelUnavailable as exc:  # no C compiler here: the Python guidance is what flies
+    pytest.skip(f"compiled kernel unavailable: {exc}", allow_module_level=True)
+
+from model.kernel.guidance import CompiledGuidance, GuidanceCapacityError, piece_capacity, state_size  # noqa: E402
+
+PERIOD_S = 0.05
+
+
+class RecordingGuidance(TwoPhaseGuidance):
+    """The Python guidance, logging every call from outside with its arguments (and each reference it returns)."""
+
+    def __init__(self, *args) -> None:
+        self.__dict__["trace"] = [("init", args)]
+        self.__dict__["_inside"] = True
+        super().__init__(*args)
+        self.__dict__["_inside"] = False
+
+    def __setattr__(self, name, value) -> None:
+        if not self._inside and name in ("speed_mm_s", "params", "envelope"):
+            self.trace.append(("set", name, value))
+        super().__setattr__(name, value)
+
+    @contextmanager
+    def _call(self, entry):
+        if self._inside:
+            yield
+            return
+        self.trace.append(entry)
+        self.__dict__["_inside"] = True
+        try:
+            yield
+        finally:
+            self.__dict__["_inside"] = False
+
+    def idle(self):
+        with self._call(("idle",)):
+            super().idle()
+
+    def hold(self, state):
+        with self._call(("hold", tuple(state))):
+            super().hold(state)
+
+    def vertical(self, state, z_mm):
+        with self._call(("vertical", tuple(state), z_mm)):
+            super().vertical(state, z_mm)
+
+    def goto(self, state, x_mm, y_mm, z_mm, heading_steps, acceptance_mm=None, ahead=()):
+        ahead = tuple(ahead)
+        with self._call(("goto", tuple(state), x_mm, y_mm, z_mm, heading_steps, acceptance_mm, ahead)):
+            super().goto(state, x_mm, y_mm, z_mm, heading_steps, acceptance_mm, ahead)
+
+    def set_ahead(self, ahead):
+        ahead = tuple(ahead)
+        with self._call(("set_ahead", ahead)):
+            super().set_ahead(ahead)
+
+    def reference(self, state):
+        ref = super().reference(state)
+        if not self._inside:
+            self.trace.append(("reference", tuple(state), ref))
+        return ref
+
+
+@contextmanager
+def recorded_guidance():
+    """Every MarvinAirframe built inside flies a RecordingGuidance; yields the list of their traces."""
+    traces = []
+
+    class Recording(RecordingGuidance):
+        def __init__(self, *args):
+            super().__init__(*args)
+            traces.append(self.trace)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(model.marvin, "TwoPhaseGuidance", Recording)
+        yield traces
+
+
+def _bits(value):
+    """``value`` with every number as the hex of its float: equal iff bit for bit the same."""
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, (int, float)):
+        return float(value).hex()
+    return tuple(_bits(v) for v in value)
+
+
+def observe(g) -> tuple:
+    """Everything public a caller of the guidance reads."""
+    return (g.mode, g.phase, g.arrived, g.speed_mm_s, g.target, g.acceptance_mm, tuple(g.feedforward),
+            g.rx, g.ry, g.rvx, g.rvy)
+
+
+def apply(g, entry):
+    """One recorded call on guidance ``g``; the reference it returns, else None."""
+    kind, *args = entry
+    if kind == "reference":
+        return g.reference(args[0])
+    if kind == "set":
+        setattr(g, args[0], args[1])
+    else:
+        getattr(g, kind)(*args)
+    return None
+
+
+def replay(trace, **compiled):
+    """Replay ``trace`` into a fresh Python and compiled guidance, asserting the same bits after each call.
+
+    The Python replay must also return what the flight got (the trace holds
+    every input). Returns the number of reference steps compared.
+    """
+    kind, args = trace[0]
+    assert kind == "init"
+    py = TwoPhaseGuidance(*args)
+    c = CompiledGuidance(*args, **compiled)
+    assert _bits(observe(c)) == _bits(observe(py))
+    steps = 0
+    for k, entry in enumerate(trace[1:], 1):
+        ref_py, ref_c = apply(py, entry), apply(c, entry)
+        if entry[0] == "reference":
+            assert ref_py == entry[2], f"call {k}: the Python replay left the flight"
+            assert type(ref_c) is tuple
+            if _bits(ref_c) != _bits(ref_py):
+                diff = max(abs(a - b) for a, b in zip(ref_c, ref_py))
+                pytest.fail(f"call {k} ({entry[0]}): reference differs by up to {diff:g}\n{ref_c}\n{ref_py}")
+            steps += 1
+        assert _bits(observe(c)) == _bits(observe(py)), f"call {k} ({entry[0]})"
+    return steps
+
+
+def _kinds(trace) -> set[str]:
+    return {entry[0] if entry[0] != "set" else f"set {entry[1]}" for entry in trace}
+
+
+# -- flights ----------------------------------------------------------------------------
+
+class Retune(Participant):
+    """Changes the envelope and the guidance parameters in flight at given times."""
+
+    def __init__(self, schedule) -> None:
+        self.schedule = sorted(schedule, key=lambda item: item[0])
+
+    def before_step(self, sim) -> None:
+        while self.schedule and sim.vehicle.time_s >= self.schedule[0][0]:
+            _, change = self.schedule.pop(0)
+            sim.vehicle.retune(**change)
+
+
+FLIGHTS = {
+    "figure8 1 m/s": dict(pattern="figure8", speed_m_s=1.0),
+    "figure8 5 m/s, fixed heading": dict(pattern="figure8", speed_m_s=5.0, heading="fixed"),
+    "square 0.25 m/s": dict(pattern="square", speed_m_s=0.25, size_m=4.0),
+    "square 2 m/s": dict(pattern="square", speed_m_s=2.0),
+    "line 60 m at 8 m/s": dict(pattern="line", speed_m_s=8.0, size_m=60.0),
+}
+
+
+@pytest.mark.parametrize("name", sorted(FLIGHTS))
+def test_patterns_fly_the_same_bits(name):
+    with recorded_guidance() as traces:
+        result = fly_pattern(Config(), **FLIGHTS[name])
+    assert result.completed
+    (trace,) = traces
+    assert {"vertical", "goto", "reference"} <= _kinds(trace)
+    assert replay(trace) > 200
+
+
+def test_retuned_in_flight_at_changing_speeds_the_same_bits():
+    speeds = [1000.0, 3000.0, 500.0, 6000.0, 2000.0]
+    waypoints = [Waypoint(x, y, 3000.0, None, speed_mm_s=speeds[k % len(speeds)])
+                 for k, (x, y) in enumerate([(3000, 0), (6000, 600), (9000, 2000), (11000, 4500), (11000, 8000),
+                                             (6000, 8000), (3000, 7000), (0, 4000), (0, 0)])]
+    retune = Retune([
+        (12.0, dict(envelope=replace(EnvelopeParams(), lateral_accel_mm_s2=800.0, jerk_mm_s3=2500.0))),
+        (20.0, dict(guidance=replace(GuidanceParams(), corner_deviation_mm=120.0, max_lead_mm=900.0))),
+        (28.0, dict(envelope=replace(EnvelopeParams(), cruise_speed_mm_s=2500.0, yaw_rate_steps_s=200.0))),
+    ])
+    with recorded_guidance() as traces:
+        result = fly_pattern(Config(), pattern="mission", waypoints=waypoints, participants=[retune])
+    assert result.completed and not retune.schedule
+    (trace,) = traces
+    assert {"set params", "set envelope", "set speed_mm_s", "set_ahead"} <= _kinds(trace)
+    replay(trace)
+
+
+def _two_phase_mission(vehicle) -> Script:
+    """Take-off, legs that change altitude and heading (phase 1 first), a hover in motion,
+    a chain flowed through and cleared, acceptance radii, speed changes, a stuck servo, a landing."""
+    def push(*wps):
+        return lambda v: [v.push_waypoint(w) for w in wps]
+
+    def fail(v):
+        v.inject_failure(Failure(FailureUnit.SERVO, FailureType.STUCK, 2))
+
+    return Script([
+        (0.0, lambda v: v.take_off()),
+        (8.0, push(Waypoint(4000, 0, 5000, 1024.0), Waypoint(4000, 4000, 5000, -2000.0, acceptance_mm=800.0))),
+        (20.0, lambda v: v.set_waypoint_speed(3000)),
+        (20.0, push(*[Waypoint(4000 + 2500 * k, 4000 + 300 * (k % 2), 5000, None) for k in (1, 2)])),
+        (21.0, lambda v: v.set_hover(True)),
+        (22.0, lambda v: v.set_hover(False)),
+        *[(22.5 + 0.4 * k, push(Waypoint(4000 + 2500 * k, 4000 + 300 * (k % 2), 5000, None))) for k in range(3, 8)],
+        (29.0, lambda v: v.clear_waypoints()),
+        (31.0, push(Waypoint(0, 0, 2500, 2047.0, speed_mm_s=1500.0), Waypoint(-3000, 2000, 2500, None),
+                    Waypoint(-3000, 2000, 4000, None))),
+        (32.0, fail),
+        (34.0, lambda v: v.clear_failures()),
+        (70.0, lambda v: v.land()),
+    ])
+
+
+def test_take_off_two_phase_legs_hover_clear_failure_and_landing_the_same_bits():
+    config = (Config().override("sim", seed=7).override("wind", speed_m_s=4.0, from_deg=120.0,
+                                                          turbulence="moderate"))
+    with recorded_guidance() as traces:
+        vehicle = build_vehicle(config, home=HOME)
+        script = _two_phase_mission(vehicle)
+        Simulation(vehicle, None, [script], duration_s=95.0).run()
+    assert not script.refusals and script.done
+    (trace,) = traces
+    assert {"vertical", "hold", "goto", "set_ahead", "set speed_mm_s", "reference"} <= _kinds(trace)
+    assert any(e[0] == "goto" and e[6] is not None for e in trace)  # an acceptance radius
+    assert any(e[0] == "goto" and e[5] is None for e in trace)  # a waypoint that keeps the yaw
+    replay(trace)
+
+
+def test_a_guidance_over_rows_of_a_batch_array_flies_alone():
+    with recorded_guidance() as traces:
+        fly_pattern(Config(), pattern="square", speed_m_s=2.0, size_m=4.0)
+        fly_pattern(Config(), pattern="figure8", speed_m_s=2.0, size_m=4.0)
+    size = state_size(piece_capacity(16))
+    batch = np.full((3, size + 5), 7.0)  # rows longer than needed: the tail must stay untouched
+    for row, trace in zip(batch, traces):
+        replay(trace, state=row[:size])
+    assert np.all(batch[:, size:] == 7.0) and np.all(batch[2] == 7.0)
+
+
+# -- random orders and states -------------------------------------------------------------
+
+coordinate = st.floats(-20_000.0, 20_000.0, allow_nan=False).map(lambda v: round(v, 1))
+heading = st.one_of(st.none(), st.floats(-2047.0, 2048.0, allow_nan=False))
+vertex = st.tuples(coordinate, coordinate, st.sampled_from([2000.0, 3000.0, 3000.0, 3200.0, 5000.0]), heading)
+order = st.one_of(
+    st.tuples(st.just("goto"), vertex, st.one_of(st.none(), st.floats(100.0, 3000.0)),
+              st.lists(vertex, max_size=5)),
+    st.tuples(st.just("extend"), st.lists(vertex, min_size=1, max_size=3)),
+    st.tuples(st.just("hold")),
+    st.tuples(st.just("vertical"), st.floats(0.0, 8000.0)),
+    st.tuples(st.just("idle")),
+    st.tuples(st.just("speed"), st.floats(100.0, 12_000.0)),
+    st.tuples(st.just("params"), st.floats(1.0, 200.0), st.floats(200.0, 3000.0)),
+    st.tuples(st.just("envelope"), st.floats(500.0, 9000.0), st.floats(300.0, 4900.0), st.floats(100.0, 600.0)),
+)
+state_noise = st.tuples(st.floats(-1500.0, 1500.0), st.floats(-1500.0, 1500.0), st.floats(-600.0, 600.0),
+                        st.floats(-300.0, 300.0))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(order, st.integers(0, 120), state_noise), min_size=1, max_size=12), st.randoms())
+def test_random_orders_and_states_give_the_same_bits(script, rnd):
+    heli = HelicopterParams()
+    args = (GuidanceParams(), EnvelopeParams(), PERIOD_S, heli)
+    py, c = TwoPhaseGuidance(*args), CompiledGuidance(*args, max_ahead=64)
+    state = [0.0] * 11
+    chain = []
+    for (kind, *values), steps, (dx, dy, dz, dyaw) in script:
+        for g in (py, c):
+            if kind == "goto":
+                (x, y, z, h), acceptance, ahead = values
+                g.goto(tuple(state), x, y, z, h, acceptance, ahead)
+                chain = list(ahead)
+            elif kind == "extend":
+                g.set_ahead(chain + values[0])
+            elif kind in ("hold", "vertical"):
+                getattr(g, kind)(tuple(state), *values)
+            elif kind == "idle":
+                g.idle()
+            elif kind == "speed":
+                g.speed_mm_s = values[0]
+            elif kind == "params":
+                g.params = replace(g.params, corner_deviation_mm=values[0], max_lead_mm=values[1])
+            else:
+                g.envelope = replace(g.envelope, cruise_speed_mm_s=values[0], lateral_accel_mm_s2=values[1],
+                                     yaw_rate_steps_s=values[2])
+        if kind == "extend":
+            chain = chain + values[0]
+        assert _bits(observe(c)) == _bits(observe(py))
+        for _ in range(steps):
+            ref = py.reference(tuple(state))
+            assert _bits(c.reference(tuple(state))) == _bits(ref)
+            assert _bits(observe(c)) == _bits(observe(py))
+            # the vehicle near its reference, off by a random amount that drifts
+            state = list(ref)
+            state[0] += dx * rnd.random()
+            state[1] += dy * rnd.random()
+            state[2] += dz * rnd.random()
+            state[8] = math.remainder(ref[8] + dyaw * rnd.random(), 4096)
+
+
+# -- capacity and availability ----------------------------------------------------------------
+
+def test_an_order_beyond_the_ring_changes_nothing_and_says_so():
+    args = (GuidanceParams(), EnvelopeParams(), PERIOD_S, HelicopterParams())
+    g = CompiledGuidance(*args, max_ahead=1)
+    state = (0.0, 0.0, 3000.0) + (0.0,) * 8
+    g.hold(state)
+    g.goto(state, 1000.0, 0.0, 3000.0, None, None, [(2000.0, 500.0, 3000.0, None)])
+    before = g.state.copy()
+    long_chain = [(2000.0 + 1000.0 * k, 500.0 * ((k + 1) % 2), 3000.0, None) for k in range(12)]  # the planned one first
+    with pytest.raises(GuidanceCapacityError, match=r"would need \d+ pieces, its ring holds 10"):
+        g.set_ahead(long_chain)
+    with pytest.raises(GuidanceCapacityError, match="max_ahead=1"):
+        g.goto(state, -5000.0, 0.0, 3000.0, None, None, long_chain)
+    assert np.array_equal(g.state, before, equal_nan=True)  # (None headings are NaN)
+    py = TwoPhaseGuidance(*args)
+    py.hold(state)
+    py.goto(state, 1000.0, 0.0, 3000.0, None, None, [(2000.0, 500.0, 3000.0, None)])
+    for _ in range(200):  # and it flies on as before
+        assert _bits(g.reference(state)) == _bits(py.reference(state))
+
+
+def test_a_state_array_too_small_is_refused():
+    args = (GuidanceParams(), EnvelopeParams(), PERIOD_S, HelicopterParams())
+    with pytest.raises(ValueError, match="at least"):
+        CompiledGuidance(*args, max_ahead=4, state=np.zeros(state_size(piece_capacity(4)) - 1))
+
+
+def test_the_kernel_switched_off_raises_kernel_unavailable(monkeypatch):
+    monkeypatch.setenv("HERO_SITL_KERNEL", "python")
+    with pytest.raises(KernelUnavailable):
+        CompiledGuidance(GuidanceParams(), EnvelopeParams(), PERIOD_S, HelicopterParams())
+
