@@ -273,13 +273,15 @@ def test_a_guidance_over_rows_of_a_batch_array_flies_alone():
 
 # -- random orders and states -------------------------------------------------------------
 
-coordinate = st.floats(-20_000.0, 20_000.0, allow_nan=False).map(lambda v: round(v, 1))
-heading = st.one_of(st.none(), st.floats(-2047.0, 2048.0, allow_nan=False))
-vertex = st.tuples(coordinate, coordinate, st.sampled_from([2000.0, 3000.0, 3000.0, 3200.0, 5000.0]), heading)
+offset = st.one_of(st.just(0.0), st.floats(-1.0, 1.0), st.floats(-1500.0, 1500.0), st.floats(-8000.0, 8000.0))
+climb = st.sampled_from([0.0, 0.0, 0.0, 100.0, -250.0, 400.0, 2000.0, -1500.0])
+heading = st.one_of(st.none(), st.just("same"), st.floats(-2047.0, 2048.0, allow_nan=False))
+step = st.tuples(offset, offset, climb, heading)  # a waypoint relative to the one before
 order = st.one_of(
-    st.tuples(st.just("goto"), vertex, st.one_of(st.none(), st.floats(100.0, 3000.0)),
-              st.lists(vertex, max_size=5)),
-    st.tuples(st.just("extend"), st.lists(vertex, min_size=1, max_size=3)),
+    st.tuples(st.just("goto"), st.lists(step, min_size=1, max_size=6), st.one_of(st.none(), st.floats(100.0, 3000.0))),
+    st.tuples(st.just("next")),  # on to the first waypoint ahead, as the vehicle's logic flows on
+    st.tuples(st.just("extend"), st.lists(step, min_size=1, max_size=3)),
+    st.tuples(st.just("other chain"), st.lists(step, max_size=7)),
     st.tuples(st.just("hold")),
     st.tuples(st.just("vertical"), st.floats(0.0, 8000.0)),
     st.tuples(st.just("idle")),
@@ -287,50 +289,83 @@ order = st.one_of(
     st.tuples(st.just("params"), st.floats(1.0, 200.0), st.floats(200.0, 3000.0)),
     st.tuples(st.just("envelope"), st.floats(500.0, 9000.0), st.floats(300.0, 4900.0), st.floats(100.0, 600.0)),
 )
-state_noise = st.tuples(st.floats(-1500.0, 1500.0), st.floats(-1500.0, 1500.0), st.floats(-600.0, 600.0),
-                        st.floats(-300.0, 300.0))
+vehicle = st.tuples(st.floats(-2500.0, 2500.0), st.floats(-2500.0, 2500.0), st.floats(-1500.0, 1500.0),
+                    st.floats(-600.0, 600.0), st.booleans())  # off the reference by up to this; or stuck
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(st.tuples(order, st.integers(0, 120), state_noise), min_size=1, max_size=12), st.randoms())
+def _chain(start, steps) -> list:
+    """Waypoints (x, y, z, heading or None) from ``start`` by the relative ``steps``."""
+    out, (x, y, z, h) = [], start
+    for dx, dy, dz, dh in steps:
+        x, y, z = x + dx, y + dy, max(0.0, z + dz)
+        h = h if dh == "same" else dh
+        out.append((x, y, z, h))
+    return out
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(order, st.integers(0, 150), vehicle), min_size=1, max_size=12), st.randoms())
 def test_random_orders_and_states_give_the_same_bits(script, rnd):
-    heli = HelicopterParams()
-    args = (GuidanceParams(), EnvelopeParams(), PERIOD_S, heli)
+    args = (GuidanceParams(), EnvelopeParams(), PERIOD_S, HelicopterParams())
     py, c = TwoPhaseGuidance(*args), CompiledGuidance(*args, max_ahead=64)
     state = [0.0] * 11
     chain = []
-    for (kind, *values), steps, (dx, dy, dz, dyaw) in script:
-        for g in (py, c):
-            if kind == "goto":
-                (x, y, z, h), acceptance, ahead = values
-                g.goto(tuple(state), x, y, z, h, acceptance, ahead)
-                chain = list(ahead)
-            elif kind == "extend":
-                g.set_ahead(chain + values[0])
-            elif kind in ("hold", "vertical"):
-                getattr(g, kind)(tuple(state), *values)
-            elif kind == "idle":
-                g.idle()
-            elif kind == "speed":
-                g.speed_mm_s = values[0]
-            elif kind == "params":
-                g.params = replace(g.params, corner_deviation_mm=values[0], max_lead_mm=values[1])
-            else:
-                g.envelope = replace(g.envelope, cruise_speed_mm_s=values[0], lateral_accel_mm_s2=values[1],
-                                     yaw_rate_steps_s=values[2])
-        if kind == "extend":
-            chain = chain + values[0]
-        assert _bits(observe(c)) == _bits(observe(py))
+    for (kind, *values), steps, (dx, dy, dz, dyaw, stuck) in script:
+        orders = []
+        if kind == "goto":
+            wps = _chain(py.target, values[0])
+            orders.append(("goto", tuple(state), *wps[0], values[1], wps[1:]))
+            chain = wps[1:]
+        elif kind == "next" and chain:
+            orders.append(("goto", tuple(state), *chain[0], None, chain[1:]))
+            chain = chain[1:]
+        elif kind == "extend":
+            chain = chain + _chain(chain[-1] if chain else py.target, values[0])
+            orders.append(("set_ahead", chain))
+        elif kind == "other chain":
+            chain = _chain(py.target, values[0])
+            orders.append(("set_ahead", chain))
+        elif kind in ("hold", "vertical", "idle"):
+            orders.append((kind, *([tuple(state)] if kind != "idle" else []), *values))
+        elif kind == "speed":
+            orders.append(("set", "speed_mm_s", values[0]))
+        elif kind == "params":
+            orders.append(("set", "params", replace(py.params, corner_deviation_mm=values[0], max_lead_mm=values[1])))
+        elif kind == "envelope":
+            orders.append(("set", "envelope", replace(py.envelope, cruise_speed_mm_s=values[0],
+                                                      lateral_accel_mm_s2=values[1], yaw_rate_steps_s=values[2])))
+        for entry in orders:
+            apply(py, entry)
+            apply(c, entry)
+            assert _bits(observe(c)) == _bits(observe(py))
         for _ in range(steps):
             ref = py.reference(tuple(state))
             assert _bits(c.reference(tuple(state))) == _bits(ref)
             assert _bits(observe(c)) == _bits(observe(py))
-            # the vehicle near its reference, off by a random amount that drifts
-            state = list(ref)
-            state[0] += dx * rnd.random()
-            state[1] += dy * rnd.random()
-            state[2] += dz * rnd.random()
-            state[8] = math.remainder(ref[8] + dyaw * rnd.random(), 4096)
+            if not stuck:  # the vehicle near its reference, off by a random amount
+                state = list(ref)
+                state[0] += dx * rnd.random()
+                state[1] += dy * rnd.random()
+                state[2] += dz * rnd.random()
+                state[8] = math.remainder(ref[8] + dyaw * rnd.random(), 4096)
+
+
+def test_a_chain_changed_behind_the_references_back_keeps_the_plan_in_both():
+    args = (GuidanceParams(), EnvelopeParams(), PERIOD_S, HelicopterParams())
+    state = (0.0, 0.0, 3000.0) + (0.0,) * 8
+    chain = [(3000.0, 200.0, 3000.0, None), (6000.0, 0.0, 3000.0, 100.0)]
+    trace = [("init", args), ("hold", state), ("goto", state, 0.0, 3000.0, 3000.0, None, None, chain)]
+    trace += [("reference", state, None)] * 20
+    trace += [("set_ahead", [chain[0], (6000.0, 0.0, 3000.0, None), (9000.0, 0.0, 3000.0, None)])]  # other heading
+    trace += [("set_ahead", chain[:1])]  # shorter than what is planned
+    trace += [("set_ahead", chain + [(9000.0, 0.0, 3000.0, None)])]  # the same chain, one more
+    py, c = TwoPhaseGuidance(*args), CompiledGuidance(*args)
+    for entry in trace[1:]:
+        assert _bits(apply(c, entry)) == _bits(apply(py, entry))
+        assert _bits(observe(c)) == _bits(observe(py))
+    assert [v for _, v in py._plan] == [(0.0, 3000.0, 3000.0, None)] + chain + [(9000.0, 0.0, 3000.0, None)]
+    for _ in range(600):
+        assert _bits(c.reference(state)) == _bits(py.reference(state))
 
 
 # -- capacity and availability ----------------------------------------------------------------
