@@ -10,8 +10,9 @@
  * Python -> C: None (a heading, an acceptance radius) is NaN; min(a, b) is "b < a ? b : a"
  * and max(a, b) "b > a ? b : a" (Python keeps the first on ties and with NaN; fmin/fmax do
  * not); truthiness of a float is "!= 0" (NaN is true in both); math.remainder is C's
- * remainder (both exact); math.hypot is CPython's own correctly-scaled algorithm (py_hypot
- * below), not libm's; x ** 2 is libm's pow, as CPython calls it.
+ * remainder (both exact); math.hypot is CPython's own algorithm (py_hypot below: libm's
+ * hypot differs in the last bit for about 1 argument pair in 500); x ** 2 is libm's pow, as
+ * CPython calls it (py_square).
  *
  * Capacity: the orders that add legs (goto, set_ahead) first count the pieces and vertices
  * they may add (one piece for goto's own leg, two -- an arc and a line -- for each new
@@ -32,11 +33,21 @@ _Static_assert(GD_YAW_V == GD_YAW_P + GA_V && GD_YAW_A == GD_YAW_P + GA_A &&
 static inline double py_min(double a, double b) { return b < a ? b : a; }
 static inline double py_max(double a, double b) { return b > a ? b : a; }
 
-/* x ** 2 as CPython's float_pow computes it (libm pow; the volatile exponent keeps the
- * compiler from turning it into x * x). */
-static inline double py_square(double x) {
+/* x ** 2 as CPython's float_pow computes it: libm's pow, which is not always x * x (glibc's
+ * differs in the last bit for about 1 argument in 1200); the volatile exponent keeps the
+ * compiler from turning it into x * x. */
+static double py_square(double x) {
     volatile double two = 2.0;
     return pow(x, two);
+}
+
+/* Python's "dx ** 2 + dy ** 2 > r ** 2". pow(x, 2) is within an ulp of x * x, so the products
+ * decide unless the two sides are within 1e-12 of each other; only then is pow called. */
+static int beyond(double dx, double dy, double r) {
+    double d = dx * dx + dy * dy, l = r * r;
+    if (d > l * (1.0 + 1e-12)) return 1;
+    if (d < l * (1.0 - 1e-12)) return 0;
+    return py_square(dx) + py_square(dy) > py_square(r);
 }
 
 /* a * b exactly, as hi + lo (Veltkamp split; no FMA: -ffp-contract=off). */
@@ -173,29 +184,33 @@ static void axis_step(double *ax, double error, double v_up, double v_down, doub
 static inline int piece_len(const double *g) { return (int)g[GD_PIECE_LEN]; }
 static inline int plan_len(const double *g) { return (int)g[GD_PLAN_LEN]; }
 
+/* The slot of the k-th entry (0 <= k < capacity) of a ring whose first is at head. */
+static inline int slot(int head, int k, int cap) {
+    int i = head + k;
+    return i >= cap ? i - cap : i;
+}
+
 /* The k-th piece from the front (k = -1: the last). */
 static inline double *piece_at(double *g, int k) {
-    int cap = (int)g[GD_PIECE_CAP];
     if (k < 0) k += piece_len(g);
-    return g + GD_COUNT + (((int)g[GD_PIECE_HEAD] + k) % cap) * GP_COUNT;
+    return g + GD_COUNT + slot((int)g[GD_PIECE_HEAD], k, (int)g[GD_PIECE_CAP]) * GP_COUNT;
 }
 
 static inline double *plan_at(double *g, int k) {
-    int cap = (int)g[GD_PIECE_CAP], plan_cap = (int)g[GD_PLAN_CAP];
     if (k < 0) k += plan_len(g);
-    return g + GD_COUNT + cap * GP_COUNT + (((int)g[GD_PLAN_HEAD] + k) % plan_cap) * GV_COUNT;
+    return g + GD_COUNT + (int)g[GD_PIECE_CAP] * GP_COUNT + slot((int)g[GD_PLAN_HEAD], k, (int)g[GD_PLAN_CAP]) * GV_COUNT;
 }
 
 static void pieces_clear(double *g) { g[GD_PIECE_HEAD] = g[GD_PIECE_LEN] = 0.0; }
 static void plan_clear(double *g) { g[GD_PLAN_HEAD] = g[GD_PLAN_LEN] = 0.0; }
 
 static void pieces_popleft(double *g) {
-    g[GD_PIECE_HEAD] = (double)(((int)g[GD_PIECE_HEAD] + 1) % (int)g[GD_PIECE_CAP]);
+    g[GD_PIECE_HEAD] = slot((int)g[GD_PIECE_HEAD], 1, (int)g[GD_PIECE_CAP]);
     g[GD_PIECE_LEN] -= 1.0;
 }
 
 static void plan_popleft(double *g) {
-    g[GD_PLAN_HEAD] = (double)(((int)g[GD_PLAN_HEAD] + 1) % (int)g[GD_PLAN_CAP]);
+    g[GD_PLAN_HEAD] = slot((int)g[GD_PLAN_HEAD], 1, (int)g[GD_PLAN_CAP]);
     g[GD_PLAN_LEN] -= 1.0;
 }
 
@@ -596,7 +611,7 @@ static void advance_path(double *g, const double *gs, double x, double y, double
             v_end = speed_command(ahead, v_cmd, brake, gs) * 0.5;
         if (v_end < v_cmd) v_cmd = v_end;
     }
-    if (py_square(g[GD_RX] - x) + py_square(g[GD_RY] - y) > py_square(gs[GS_MAX_LEAD])) v_cmd = 0.0;
+    if (beyond(g[GD_RX] - x, g[GD_RY] - y, gs[GS_MAX_LEAD])) v_cmd = 0.0;
     double v, a;
     track(g[GD_V], g[GD_A], v_cmd, gs[GS_ACCEL], gs[GS_JERK], T, &v, &a);
     if (v <= 0.0) {
