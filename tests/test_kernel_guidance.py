@@ -368,6 +368,25 @@ def test_a_chain_changed_behind_the_references_back_keeps_the_plan_in_both():
         assert _bits(c.reference(state)) == _bits(py.reference(state))
 
 
+def test_a_vehicle_on_the_max_lead_bound_is_judged_as_python_squares():
+    """Within 1e-12 of the safety net's bound the C squares with libm's pow, as Python's ``**`` does."""
+    args = (GuidanceParams(), EnvelopeParams(), PERIOD_S, HelicopterParams())
+    lead = GuidanceParams().max_lead_mm
+    py, c = TwoPhaseGuidance(*args), CompiledGuidance(*args)
+    state = (0.0, 0.0, 3000.0) + (0.0,) * 8
+    for g in (py, c):
+        g.hold(state)
+        g.goto(state, 30_000.0, 10_000.0, 3000.0, None)
+    beyond = set()
+    for k in range(600):
+        ref = py.reference(state)
+        assert _bits(c.reference(state)) == _bits(ref)
+        e = (k % 9 - 4) * 1.1e-16  # a few ulps either side of the bound
+        state = (ref[0] - lead * (1 + e) * 0.6, ref[1] - lead * (1 + e) * 0.8) + ref[2:]
+        beyond.add((ref[0] - state[0]) ** 2 + (ref[1] - state[1]) ** 2 > lead ** 2)
+    assert beyond == {True, False}
+
+
 # -- capacity and availability ----------------------------------------------------------------
 
 def test_an_order_beyond_the_ring_changes_nothing_and_says_so():

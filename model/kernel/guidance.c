@@ -643,9 +643,9 @@ static void advance_path(double *g, const double *gs, double x, double y, double
     while (plan_len(g) > 0 && plan_at(g, 0)[GV_VID] < piece[GP_VID]) plan_popleft(g);
 }
 
-/* reference(state): advance one period; writes x^h to GD_REF0..10 and the feedforward inputs
- * to GD_FF0..4 (only FF1 and FF2, the cyclic, change). state: the 11-value x (reads x, y, z, Bz). */
-void hero_guidance_reference(double *g, const double *gs, const double *state) {
+/* reference(state) with cos and sin of the state's yaw (psi = Bz * RAD_PER_STEP) given: the LQR
+ * computes the same two, so a step that runs both needs them once. */
+void hero_guidance_reference_cs(double *g, const double *gs, const double *state, double c, double s) {
     double T = gs[GS_PERIOD];
     double x = state[0], y = state[1], z = state[2], yaw = state[8];
     double mode = g[GD_MODE];
@@ -669,9 +669,9 @@ void hero_guidance_reference(double *g, const double *gs, const double *state) {
         cx = gs[GS_DRAG_PER_S] * g[GD_RVX];  /* against the drag */
         cy = gs[GS_DRAG_PER_S] * g[GD_RVY];
         if (piece[GP_TURN] != 0) {
-            double c = piece[GP_TURN] * v * v / piece[GP_RADIUS];  /* centripetal, towards the inside */
-            cx -= ty * c;
-            cy += tx * c;
+            double cen = piece[GP_TURN] * v * v / piece[GP_RADIUS];  /* centripetal, towards the inside */
+            cx -= ty * cen;
+            cy += tx * cen;
         }
         if (piece_len(g) == 1 && g[GD_S] >= piece[GP_LENGTH] && v == 0.0 && g[GD_WAITING] == 0)
             pieces_clear(g);  /* at rest at the end of the path */
@@ -713,8 +713,6 @@ void hero_guidance_reference(double *g, const double *gs, const double *state) {
     g[GD_AY] += w * (g[GD_AY1] - g[GD_AY]);
     ax = g[GD_AX];
     ay = g[GD_AY];
-    double psi = yaw * gs[GS_RAD_PER_STEP];
-    double c = cos(psi), s = sin(psi);
     double k = gs[GS_ATT_PER_ACCEL];
     double bx_ff = -k * (c * ay - s * ax);
     double by_ff = k * (c * ax + s * ay);
@@ -756,4 +754,11 @@ void hero_guidance_reference(double *g, const double *gs, const double *state) {
     ref[8] = yx[GA_P];
     ref[9] = yx[GA_V];
     ref[10] = gs[GS_HOVER_RPM];
+}
+
+/* reference(state): advance one period; writes x^h to GD_REF0..10 and the feedforward inputs
+ * to GD_FF0..4 (only FF1 and FF2, the cyclic, change). state: the 11-value x (reads x, y, z, Bz). */
+void hero_guidance_reference(double *g, const double *gs, const double *state) {
+    double psi = state[8] * gs[GS_RAD_PER_STEP];
+    hero_guidance_reference_cs(g, gs, state, cos(psi), sin(psi));
 }

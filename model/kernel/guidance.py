@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import struct
 
 import numpy as np
 
@@ -39,8 +40,12 @@ DEFAULT_MAX_AHEAD = 16
 
 _MODE_NAMES = tuple(getattr(_py, name) for name in MODES)  # code k -> model.guidance's mode string
 GS_COUNT = len(GS)
-_REF = slice(GD["REF0"], GD["REF0"] + 11)
-_FF = slice(GD["FF0"], GD["FF0"] + 5)
+_STATE = struct.Struct("11d")  # the vehicle's state x in, and the reference x^h out
+_FEEDFORWARD = struct.Struct("5d")
+_REF_AT, _FF_AT = 8 * GD["REF0"], 8 * GD["FF0"]  # byte offsets in the state
+_MODE, _PHASE, _ARRIVED, _SPEED, _ACCEPTANCE = (GD[k] for k in ("MODE", "PHASE", "ARRIVED", "SPEED", "ACCEPTANCE"))
+_TARGET = GD["TARGET_X"]
+_RX, _RY, _RVX, _RVY = (GD[k] for k in ("RX", "RY", "RVX", "RVY"))
 _P = ctypes.c_void_p
 _D = ctypes.c_double
 _I = ctypes.c_int
@@ -164,12 +169,11 @@ class CompiledGuidance:
         self.max_ahead = max_ahead
         self.state = state
         self._g = memoryview(state)  # element access as Python floats, without numpy scalars
-        self._ref = self._g[_REF]
-        self._ff = self._g[_FF]
-        self._gp = state.ctypes.data
-        self._sp = self._settings.ctypes.data
+        # ctypes pointer objects made once: passing them costs a third of converting ints per call
+        self._gp = ctypes.c_void_p(state.ctypes.data)
+        self._sp = ctypes.c_void_p(self._settings.ctypes.data)
         self._x = (_D * 11)()
-        self._xp = ctypes.addressof(self._x)
+        self._xp = ctypes.c_void_p(ctypes.addressof(self._x))
         self._lib = lib
         self._reference = lib.hero_guidance_reference
         lib.hero_guidance_init(self._gp, self._sp, capacity)
@@ -196,57 +200,56 @@ class CompiledGuidance:
     # -- the public state -------------------------------------------------------
     @property
     def mode(self) -> str:
-        return _MODE_NAMES[int(self._g[GD["MODE"]])]
+        return _MODE_NAMES[int(self._g[_MODE])]
 
     @property
     def phase(self) -> int:
-        return int(self._g[GD["PHASE"]])
+        return int(self._g[_PHASE])
 
     @property
     def arrived(self) -> bool:
-        return self._g[GD["ARRIVED"]] != 0.0
+        return self._g[_ARRIVED] != 0.0
 
     @property
     def speed_mm_s(self) -> float:
-        return self._g[GD["SPEED"]]
+        return self._g[_SPEED]
 
     @speed_mm_s.setter
     def speed_mm_s(self, value: float) -> None:
-        self._g[GD["SPEED"]] = value
+        self._g[_SPEED] = value
 
     @property
     def target(self) -> tuple:
-        g = self._g
-        return (g[GD["TARGET_X"]], g[GD["TARGET_Y"]], g[GD["TARGET_Z"]], g[GD["TARGET_HEADING"]])
+        return tuple(self._g[_TARGET:_TARGET + 4].tolist())
 
     @property
     def acceptance_mm(self) -> float | None:
-        value = self._g[GD["ACCEPTANCE"]]
+        value = self._g[_ACCEPTANCE]
         return None if math.isnan(value) else value
 
     @property
     def feedforward(self) -> list[float]:
-        return self._ff.tolist()
+        return list(_FEEDFORWARD.unpack_from(self.state, _FF_AT))
 
     @property
     def rx(self) -> float:
-        return self._g[GD["RX"]]
+        return self._g[_RX]
 
     @property
     def ry(self) -> float:
-        return self._g[GD["RY"]]
+        return self._g[_RY]
 
     @property
     def rvx(self) -> float:
-        return self._g[GD["RVX"]]
+        return self._g[_RVX]
 
     @property
     def rvy(self) -> float:
-        return self._g[GD["RVY"]]
+        return self._g[_RVY]
 
     # -- orders -----------------------------------------------------------------
-    def _state(self, state) -> int:
-        self._x[:] = state
+    def _state(self, state) -> ctypes.c_void_p:
+        _STATE.pack_into(self._x, 0, *state)
         return self._xp
 
     def _check(self, need: int) -> None:
@@ -286,7 +289,7 @@ class CompiledGuidance:
 
     def reference(self, state) -> tuple[float, ...]:
         """Advance the reference one period and return x^h for ``state``; sets :attr:`feedforward`."""
-        self._x[:] = state
+        _STATE.pack_into(self._x, 0, *state)
         self._reference(self._gp, self._sp, self._xp)
-        return tuple(self._ref.tolist())
+        return _STATE.unpack_from(self.state, _REF_AT)
 
