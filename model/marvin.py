@@ -27,8 +27,9 @@ __all__ = ["MarvinAirframe", "design_controller", "lagged_spectral_radius", "MAX
 
 
 def design_controller(heli: HelicopterParams, control: ControlParams, period_s: float,
-                      gain_table: GainTable | None = None, servos=None) -> LqrController:
-    """The controller ``control`` describes, designed on ``heli`` (with its servo lag).
+                      gain_table: GainTable | None = None, servos=None, controller_class=LqrController):
+    """The controller ``control`` describes, designed on ``heli`` (with its servo lag): a
+    ``controller_class`` (LqrController or its compiled twin) flying the designed kappa.
 
     Raises ValueError saying why when the design has no stabilising solution
     (e.g. a servo lag the LQR cannot stabilise) or a given table does not fit
@@ -49,7 +50,7 @@ def design_controller(heli: HelicopterParams, control: ControlParams, period_s: 
             f"(closed-loop spectral radius {radius:.4f} with the lag, above {MAX_SPECTRAL_RADIUS:g}"
             + (": the seed law is designed without the lag; use law lqi or lqr" if control.law == "seed" else "")
             + ")")
-    return LqrController(heli, kappa, period_s, control, servos)
+    return controller_class(heli, kappa, period_s, control, servos)
 
 
 MAX_SPECTRAL_RADIUS = 0.98
@@ -78,6 +79,11 @@ class MarvinAirframe(Airframe):
     """
 
     name = "marvin"
+    _plant_class = HelicopterModel
+    _controller_class = LqrController
+
+    def _guidance(self, params: GuidanceParams, envelope: EnvelopeParams, period_s: float, heli: HelicopterParams):
+        return TwoPhaseGuidance(params, envelope, period_s, heli)
 
     def __init__(self, heli: HelicopterParams, control: ControlParams, guidance: GuidanceParams,
                  period_s: float, *, x: float = 0.0, y: float = 0.0, z: float = 0.0,
@@ -88,10 +94,11 @@ class MarvinAirframe(Airframe):
         self.control = control
         self._gain_table = gain_table
         idle = self._idle_inputs(heli)
-        self.plant = HelicopterModel(heli, period_s, x=x, y=y, z=z, yaw_steps=yaw_steps,
-                                     inputs=heli.hover_inputs if z > 0 else idle)
-        self.controller = design_controller(heli, control, period_s, gain_table, self.plant.u_applied)
-        self.guidance = TwoPhaseGuidance(guidance, envelope or EnvelopeParams(), period_s, heli)
+        self.plant = self._plant_class(heli, period_s, x=x, y=y, z=z, yaw_steps=yaw_steps,
+                                       inputs=heli.hover_inputs if z > 0 else idle)
+        self.controller = design_controller(heli, control, period_s, gain_table, self.plant.u_applied,
+                                            self._controller_class)
+        self.guidance = self._guidance(guidance, envelope or EnvelopeParams(), period_s, heli)
         self.navigation = navigation if navigation is not None else TruthEstimator()
         self.navigation.attach(self.plant)
         self._ref = self.guidance.reference(self.navigation.state())
@@ -129,7 +136,8 @@ class MarvinAirframe(Airframe):
                     table = build_gain_table(params, self.period_s, *weights(self.control), step=8)
                 except np.linalg.LinAlgError as exc:
                     raise ValueError(f"servo_alpha {servo_alpha:g}: no stabilising LQR design: {exc}") from None
-            controller = design_controller(params, self.control, self.period_s, table, self.controller.servos)
+            controller = design_controller(params, self.control, self.period_s, table, self.controller.servos,
+                                           self._controller_class)
             controller.integrals = self.controller.integrals
             self.params, self._gain_table, self.controller = params, table, controller
             self.plant.set_params(params)

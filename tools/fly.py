@@ -153,7 +153,7 @@ class PatternPilot(Participant):
         self.timeout_s = timeout_s
         self.reached = 0
         self._rows: list[tuple[float, ...]] = []
-        self._log: np.ndarray | None = None
+        self._host = None  # what the pilot flew in (a Lane keeps the flight log)
         self.flying_step: int | None = None
         self.flying_ms: int | None = None  # the take-off is over (see the module docstring)
         self.finished_ms: int | None = None
@@ -184,10 +184,11 @@ class PatternPilot(Participant):
                 if self.reached == self.total:
                     self.finished_ms = e.time_ms
                     sim.stop("pattern completed")
-        log = getattr(sim, "log", None)
-        if log is not None:
-            self._log = log
-        else:
+        if v.crashed and not sim.stopping:
+            sim.stop("crashed")
+        if self._host is None:
+            self._host = sim
+        if not hasattr(sim, "log"):  # the event-driven run keeps the log itself
             self._rows.append(log_row(af))
         if v.time_s >= self.timeout_s and not sim.stopping:
             sim.stop(f"timeout after {self.timeout_s:g} s")
@@ -210,8 +211,9 @@ class PatternPilot(Participant):
 
     def flight_log(self) -> np.ndarray:
         """Every step's LOG_COLUMNS row, from the first step to the last flown (steps x columns)."""
-        if self._log is not None:
-            return self._log[:self.last_step]
+        log = getattr(self._host, "log", None)
+        if log is not None:
+            return log[:self.last_step]
         return np.asarray(self._rows, float).reshape(-1, len(LOG_COLUMNS))
 
     @property
@@ -271,7 +273,8 @@ class PatternFlight:
         flown = config.envelope.clamp_speed(speed_mm_s)
         if timeout_s is None:
             timeout_s = 3.0 * length_mm / min(flown, 1000.0) + 120.0
-        self.vehicle = build_vehicle(config, home=Home(*DEFAULT_HOME), heading_rad=0.0, gain_table=gain_table)
+        self.vehicle = build_vehicle(config, home=Home(*DEFAULT_HOME), heading_rad=0.0, gain_table=gain_table,
+                                     max_ahead=config.dsp.buffer_capacity)  # fly never retunes the buffer
         self.pilot = PatternPilot(waypoints, timeout_s)
         self.max_steps = math.ceil(timeout_s * 1000.0 / self.vehicle.period_ms) + 1
         """A bound the pilot's timeout always stops the flight within."""

@@ -175,6 +175,7 @@ class CompiledGuidance:
         self._x = (_D * 11)()
         self._xp = ctypes.c_void_p(ctypes.addressof(self._x))
         self._lib = lib
+        self._ahead_buffer = (_D * (4 * max(1, max_ahead)))()  # the chain ahead, as goto/set_ahead pass it
         self._reference = lib.hero_guidance_reference
         lib.hero_guidance_init(self._gp, self._sp, capacity)
 
@@ -258,10 +259,19 @@ class CompiledGuidance:
                 f"the guidance path would need {need} pieces, its ring holds {piece_capacity(self.max_ahead)} "
                 f"(sized for max_ahead={self.max_ahead}; see model.kernel.guidance.piece_capacity)")
 
-    @staticmethod
-    def _ahead(ahead) -> tuple[int, ctypes.Array | None]:
-        flat = [v for w in ahead for v in (float(w[0]), float(w[1]), float(w[2]), _heading(w[3]))]
-        return len(flat) // 4, (_D * len(flat))(*flat) if flat else None
+    def _ahead(self, ahead) -> tuple[int, ctypes.Array | None]:
+        n = len(ahead)
+        if not n:
+            return 0, None
+        if n > len(self._ahead_buffer) // 4:
+            self._ahead_buffer = (_D * (4 * n))()
+        buffer = self._ahead_buffer
+        k = 0
+        for w in ahead:
+            heading = w[3]
+            buffer[k:k + 4] = (w[0], w[1], w[2], math.nan if heading is None else heading)
+            k += 4
+        return n, buffer
 
     def idle(self) -> None:
         self._lib.hero_guidance_idle(self._gp)

@@ -18,6 +18,7 @@ import enum
 import math
 from collections import deque
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 from model.airframe import Airframe
 from model.params import EnvelopeParams, GuidanceParams
@@ -28,7 +29,7 @@ from sitl.core.errors import DspError, ErrorCode
 from sitl.core.failsafe import TRANSITIONS, FailsafeAction, FailsafeCause, FailsafeParams, LinkAction
 from sitl.core.faults import Failure, FailureType, FailureUnit, FaultSet, HealthBit
 
-__all__ = ["Vehicle", "Watch", "VehicleConfig", "Waypoint", "DspState", "FlightPhase", "LANDING_TARGET_MM"]
+__all__ = ["Vehicle", "Watch", "MAX_BUFFER_CAPACITY", "VehicleConfig", "Waypoint", "DspState", "FlightPhase", "LANDING_TARGET_MM"]
 
 _STRENGTH = {FailsafeAction.NONE: 0, FailsafeAction.HOVER: 1, FailsafeAction.RETURNING: 2, FailsafeAction.LANDING: 3}
 """Which failsafe stage overrides which: land > return home > hover."""
@@ -39,6 +40,8 @@ PASS_THROUGH_TURN_DEG = 45.0
 """The sharpest turn a path (or its heading) may take at a waypoint without stopping there."""
 
 _STEPS_PER_DEG = W360 / 360.0
+MAX_BUFFER_CAPACITY = 255
+"""The most waypoints the buffer may be configured to hold (the DSP's queued count is a byte)."""
 
 LANDING_TARGET_MM = -500.0
 """A landing descends towards this height, below the ground, so touchdown is certain."""
@@ -73,8 +76,9 @@ class VehicleConfig:
     max_altitude_m: float = 1000.0
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.buffer_capacity, int) and 1 <= self.buffer_capacity <= 255):
-            raise ValueError(f"buffer_capacity must be an integer in 1..255, got {self.buffer_capacity!r}")
+        if not (isinstance(self.buffer_capacity, int) and 1 <= self.buffer_capacity <= MAX_BUFFER_CAPACITY):
+            raise ValueError(f"buffer_capacity must be an integer in 1..{MAX_BUFFER_CAPACITY}, "
+                             f"got {self.buffer_capacity!r}")
         if not (isinstance(self.period_ms, int) and 1 <= self.period_ms <= 1000):
             raise ValueError(f"period_ms must be an integer in 1..1000, got {self.period_ms!r}")
         if not (isinstance(self.default_speed_mm_s, int) and 1 <= self.default_speed_mm_s <= 2**31 - 1):
@@ -151,8 +155,7 @@ def _clamp_int(value: float, lo: int, hi: int) -> int:
     return max(lo, min(hi, int(round(value))))
 
 
-@dataclass(frozen=True)
-class Watch:
+class Watch(NamedTuple):
     """When a vehicle's logic must run again (:meth:`Vehicle.watch`); steps count as ``Vehicle.steps``.
 
     After each step the logic (:meth:`Vehicle.end_step`, then the next
@@ -634,8 +637,8 @@ class Vehicle:
         arrived = ((phase is _TAKING_OFF and not hover) or failsafe is _RETURNING or
                    (phase is _FLYING and active is not None and self._hold_until_ms is None and not hover))
         p = self.failsafe_params
-        return Watch(arrived=arrived, ground=phase is _LANDING, crash=phase is not _LANDED, at_step=at,
-                     crash_speed_mm_s=p.crash_speed_m_s * 1000.0, crash_tilt_steps=p.crash_angle_deg * _STEPS_PER_DEG)
+        return Watch(arrived, phase is _LANDING, phase is not _LANDED, at,
+                     p.crash_speed_m_s * 1000.0, p.crash_angle_deg * _STEPS_PER_DEG)
 
     def end_step(self) -> None:
         """The second half of :meth:`step`, after the airframe has flown (``steps`` counted):

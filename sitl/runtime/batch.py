@@ -59,8 +59,15 @@ class Lane:
         self.participants = list(participants)
         self.stop_reason = ""
         self.stopping = False
-        self.log: np.ndarray | None = None
-        """The flight log so far (rows x LOG_COLUMNS; row k after step k + 1), set by the run."""
+        self._logs: np.ndarray | None = None  # the group's logs, this lane's row of them (set by the run)
+        self._index = 0
+
+    @property
+    def log(self) -> np.ndarray | None:
+        """The flight log so far (rows x LOG_COLUMNS; row k after step k + 1); None before the run."""
+        if self._logs is None:
+            return None
+        return self._logs[self._index, :min(self.vehicle.steps, self._logs.shape[1])]
 
     def stop(self, reason: str = "stopped") -> None:
         """End this lane's flight after the current step (the others fly on)."""
@@ -92,11 +99,15 @@ class SteppedGroup:
         self.steps = np.zeros(n, dtype=np.int64)
         self._watches: list = [None] * n
 
+    def step_count(self, i: int) -> int:
+        """The steps airframe ``i`` has flown."""
+        return int(self.steps[i])
+
     def set_watch(self, i: int, watch, at_step: float) -> None:
         """Lane ``i``'s vehicle watch, with ``at_step`` the earliest step its participants ask for too."""
         self._watches[i] = (watch, min(watch.at_step, at_step))
 
-    def fly(self, lanes: np.ndarray) -> np.ndarray:
+    def fly(self, lanes: np.ndarray) -> list[int]:
         """Step the airframes of ``lanes`` together until some need their logic; their indices."""
         airframes, logs, steps, watches = self.airframes, self.logs, self.steps, self._watches
         capacity = logs.shape[1]
@@ -115,11 +126,15 @@ class SteppedGroup:
                                           or af.tilt_steps > watch.crash_tilt_steps))):
                     flagged.append(i)
             if flagged:
-                return np.array(flagged, dtype=np.int64)
+                return flagged
 
 
 def make_group(airframes: Sequence, log_steps: int):
-    """The group that steps ``airframes``."""
+    """The group that steps ``airframes``: compiled when every one is (model.kernel), else Python."""
+    if airframes and all(getattr(af, "compiled", False) for af in airframes):
+        from model.kernel.airframe import CompiledGroup
+
+        return CompiledGroup(airframes, log_steps)
     return SteppedGroup(airframes, log_steps)
 
 
@@ -140,6 +155,7 @@ class BatchRun:
     def run(self) -> list[LaneReport]:
         lanes, group = self.lanes, self.group
         for i, lane in enumerate(lanes):
+            lane._logs, lane._index = group.logs, i
             for p in lane.participants:
                 p.start(lane)
             self._begin(i, lane)
@@ -147,11 +163,10 @@ class BatchRun:
         try:
             while flying.size:
                 stopped = []
-                for i in group.fly(flying).tolist():
+                for i in group.fly(flying):
                     lane = lanes[i]
                     vehicle = lane.vehicle
-                    vehicle.steps = int(group.steps[i])
-                    lane.log = group.logs[i, :min(vehicle.steps, group.logs.shape[1])]
+                    vehicle.steps = group.step_count(i)
                     vehicle.end_step()
                     events = vehicle.take_events()
                     for p in lane.participants:

@@ -4,7 +4,7 @@ Sections and their keys are the fields of the dataclasses that use them, so
 every default lives in exactly one place (``sitl --print-config`` prints
 them all)::
 
-    [sim]          model, seed, speedup, duration_s, state
+    [sim]          model, seed, speedup, duration_s, state, kernel
     [dsp]          VehicleConfig: buffer_capacity, period_ms, default_speed_mm_s, ...
     [serial]       SerialSettings: the DSP transport's port and baud
     [mavlink]      MavlinkSettings: endpoints, flavour, signing and ground-station authority
@@ -53,11 +53,18 @@ class ConfigError(ValueError):
     """A configuration the simulator cannot run with; the message says what and why."""
 
 
+KERNELS = ("auto", "python", "compiled")
+"""``[sim] kernel``: where the marvin airframe's steps are computed (SimSettings)."""
+
+
 @dataclass(frozen=True)
 class SimSettings:
     """``model``: the airframe (marvin or primitive); ``seed``: of every random
     draw; ``speedup``: 0 for lockstep, else the pace relative to real time;
-    ``duration_s``: stop after this much simulated time (0: run until stopped); ``state``: see below."""
+    ``duration_s``: stop after this much simulated time (0: run until stopped); ``state``: see below;
+    ``kernel``: ``auto`` flies the marvin airframe in the compiled kernel (:mod:`model.kernel`) when it
+    can be built and holds the configuration, else in Python; ``python`` always in Python (the same
+    numbers, slower); ``compiled`` refuses to start without the kernel."""
 
     model: str = "marvin"
     seed: int = 0
@@ -65,8 +72,11 @@ class SimSettings:
     duration_s: float = 0.0
     state: str = ""
     """A file keeping what ground stations set (MAVLink parameters, the mission) across restarts; "" for none."""
+    kernel: str = "auto"
 
     def __post_init__(self) -> None:
+        if self.kernel not in KERNELS:
+            raise ValueError(f"kernel must be one of {list(KERNELS)}, got {self.kernel!r}")
         if self.model not in AIRFRAMES:
             raise ValueError(f"model must be one of {sorted(AIRFRAMES)}, got {self.model!r}")
         if not 0 <= self.seed < 2**63:

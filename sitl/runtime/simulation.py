@@ -44,13 +44,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from model.airframes import make_airframe
-from model.estimator import make_estimator
+from model.estimator import TruthEstimator, make_estimator
+from model.kernel.build import KernelUnavailable, kernel_enabled
 from model.units import Home, rad_to_steps
 from model.wind import WindField
 from sitl.runtime.clock import Clock, make_clock
 from sitl.runtime.config import Config, ConfigError
 from sitl.runtime.participant import Participant, Role
-from sitl.core.vehicle import Vehicle
+from sitl.core.vehicle import MAX_BUFFER_CAPACITY, Vehicle
 
 __all__ = ["Simulation", "RunReport", "build_vehicle", "RANDOM_STREAMS", "random_streams"]
 
@@ -90,27 +91,61 @@ def random_streams(seed: int) -> dict[str, np.random.Generator]:
 
 
 def build_vehicle(config: Config, *, home: Home, heading_rad: float = 0.0, robot_id: int = 1,
-                  gain_table=None) -> Vehicle:
+                  gain_table=None, max_ahead: int = MAX_BUFFER_CAPACITY) -> Vehicle:
     """The vehicle the configuration describes, on the ground at home.
 
     One seed feeds every random draw: the turbulence and the sensor noise
     get independent streams spawned from it (:func:`random_streams`), so
-    changing one never changes the other.
+    changing one never changes the other. ``[sim] kernel`` says whether the
+    marvin airframe flies in the compiled kernel (the same numbers); its path is sized for
+    ``max_ahead`` waypoints ahead (the most the buffer may ever hold, unless the caller knows
+    it will not be retuned).
     """
-    streams = random_streams(config.sim.seed)
-    navigation = make_estimator(config.estimator, config.sensors, config.model, config.period_s,
-                                streams["sensors"])
     try:
-        airframe = make_airframe(
-            config.sim.model, heli=config.model, control=config.control, guidance=config.guidance,
-            period_s=config.period_s, yaw_steps=rad_to_steps(heading_rad), navigation=navigation,
-            envelope=config.envelope, gain_table=gain_table,
-        )
-    except ValueError as exc:  # e.g. a servo lag the control law cannot stabilise: the configuration's fault
-        raise ConfigError(f"[model]/[control]: {exc}") from None
-    wind = WindField(config.wind, config.period_s, streams["wind"])
+        navigation, airframe, wind = _compiled_parts(config, heading_rad, gain_table, max_ahead)
+    except KernelUnavailable as exc:
+        if config.sim.kernel == "compiled":
+            raise ConfigError(f"[sim] kernel = \"compiled\": {exc}") from None
+        navigation = airframe = wind = None
+    if airframe is None:
+        streams = random_streams(config.sim.seed)  # afresh: a refused compiled build may have drawn
+        navigation = make_estimator(config.estimator, config.sensors, config.model, config.period_s,
+                                    streams["sensors"])
+        airframe = _airframe(config, make_airframe, heading_rad, navigation, gain_table)
+        wind = WindField(config.wind, config.period_s, streams["wind"])
     return Vehicle(airframe, home=home, config=config.dsp, guidance=config.guidance, wind=wind,
                    failsafe=config.failsafe, robot_id=robot_id, envelope=config.envelope)
+
+
+def _airframe(config: Config, factory, heading_rad: float, navigation, gain_table, **extra):
+    try:
+        return factory(config.sim.model, heli=config.model, control=config.control, guidance=config.guidance,
+                       period_s=config.period_s, yaw_steps=rad_to_steps(heading_rad), navigation=navigation,
+                       envelope=config.envelope, gain_table=gain_table, **extra)
+    except ValueError as exc:  # e.g. a servo lag the control law cannot stabilise: the configuration's fault
+        raise ConfigError(f"[model]/[control]: {exc}") from None
+
+
+def _compiled_parts(config: Config, heading_rad: float, gain_table, max_ahead: int):
+    """(navigation, airframe, wind) in the compiled kernel; (None,) * 3 when not asked for or not
+    a compiled model; raises KernelUnavailable when asked for and it cannot hold the configuration."""
+    if config.sim.kernel == "python" or config.sim.model != "marvin" or not kernel_enabled():
+        return None, None, None
+    from model.kernel.airframe import CompiledMarvinAirframe
+    from model.kernel.physics import CompiledKalmanEstimator, CompiledSensorSuite, CompiledWindField
+
+    streams = random_streams(config.sim.seed)
+    if config.estimator.kind == "truth":
+        navigation = TruthEstimator()
+    else:
+        sensors = CompiledSensorSuite(config.sensors, config.period_s, streams["sensors"])
+        navigation = CompiledKalmanEstimator(config.model, config.period_s, config.estimator, sensors)
+
+    def factory(name, **kwargs):
+        return CompiledMarvinAirframe(**kwargs)
+
+    airframe = _airframe(config, factory, heading_rad, navigation, gain_table, max_ahead=max_ahead)
+    return navigation, airframe, CompiledWindField(config.wind, config.period_s, streams["wind"])
 
 
 class Simulation:

@@ -1,0 +1,144 @@
+/* The MARVIN airframe's step (model/marvin.py MarvinAirframe.step with its _blow), composed
+ * from the compiled parts in the same order, and a group of them stepped together.
+ *
+ *   air at the true position (wind.c) -> guidance on the estimate (guidance.c)
+ *   -> control law (law.c) or, idle, the idle inputs -> plant (plant.c)
+ *   -> sensors and Kalman filter (sensors.c, estimator.c; none for the truth)
+ *
+ * struct hero_airframe holds the addresses of one airframe's arrays (state and
+ * constants of each part, see the *_layout.py modules); the Python side
+ * (model/kernel/airframe.py) fills it. No globals, no allocation.
+ *
+ *   int  hero_airframe_step(const hero_airframe *a);
+ *       one step; returns the refills the next step needs (HERO_REFILL_* bits: the
+ *       owner refills those noise blocks from their generators before stepping again)
+ *   long hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs,
+ *                       const double *watch, double *logs, long log_steps,
+ *                       long *flagged, long *n_flagged, long *refill, long *n_refill);
+ *       steps lanes[0..n) (indices into afs and into the AW_COUNT-wide rows of watch)
+ *       round after round until after some round a lane needs its logic (its watch,
+ *       sitl/core/vehicle.py Watch) or a refill; each step appends a row of
+ *       sitl/runtime/batch.py LOG_COLUMNS to the lane's log (log_steps rows each, kept
+ *       while there is room). A lane that needs a refill before its next step is not
+ *       stepped again in this call. Returns the rounds flown.
+ */
+#include <math.h>
+#include "layout.h"
+
+int hero_sensors_measure(double *ss, const double *sc, const double *plant);
+int hero_estimator_update(double *es, const double *ec, const double *mc, double *ss,
+                          const double *sc, const double *plant, const double *command);
+int hero_wind_sample(double *ws, const double *wc, double time_s, double z_mm,
+                     double vx_mm_s, double vy_mm_s, double *air);
+void hero_plant_step(double *s, const double *c, const double *u);
+int hero_law_actuation(double *ls, const double *lc, const double *x, const double *ref,
+                       const double *ff, int integrate);
+void hero_law_reset_on_ground(double *ls, const double *lc, const double *command);
+void hero_guidance_reference(double *g, const double *gs, const double *state);
+
+#define HERO_REFILL_SENSORS 1
+#define HERO_REFILL_WIND 2
+#define SENSOR_ROWS_PER_STEP 2 /* model/kernel/sensors_layout.py ROWS_PER_STEP */
+#define WIND_ROWS_PER_STEP 1
+#define LOG_WIDTH 13
+
+typedef struct {
+    double *af;
+    double *plant; const double *plant_c;
+    double *law; const double *law_c;
+    double *guid; const double *guid_s;
+    double *est; const double *est_c; const double *model_c; /* est NULL: the truth estimator */
+    double *sens; const double *sens_c;
+    double *wind; const double *wind_c;                      /* wind NULL: still air */
+    long sens_rows, wind_rows;                               /* the noise blocks' sizes in rows */
+} hero_airframe;
+
+static int wind_quiet(const double *w) {
+    /* WindField.quiet: no mean wind (a mean is 0 only for speed 0), no turbulence, no gust */
+    return w[WIND_MEAN_X] == 0.0 && w[WIND_MEAN_Y] == 0.0 && w[WIND_KIND] == 0.0 && w[WIND_N_GUSTS] == 0.0;
+}
+
+int hero_airframe_step(const hero_airframe *a) {
+    double *af = a->af, *plant = a->plant;
+    int refill = 0;
+    /* _blow */
+    if (a->wind == 0 || wind_quiet(a->wind)) {
+        if (af[AF_AIR_MOVING] != 0.0) {
+            plant[PLANT_WIND_X] = plant[PLANT_WIND_Y] = plant[PLANT_WIND_Z] = 0.0;
+            af[AF_AIR_X] = af[AF_AIR_Y] = af[AF_AIR_Z] = 0.0;
+            af[AF_AIR_MOVING] = 0.0;
+        }
+    } else {
+        double time_s = (double)((long long)af[AF_STEPS] * (long long)af[AF_PERIOD_MS]) / 1000.0;
+        hero_wind_sample(a->wind, a->wind_c, time_s, plant[PLANT_Z], plant[PLANT_VX], plant[PLANT_VY],
+                         af + AF_AIR_X);
+        plant[PLANT_WIND_X] = af[AF_AIR_X];
+        plant[PLANT_WIND_Y] = af[AF_AIR_Y];
+        plant[PLANT_WIND_Z] = af[AF_AIR_Z];
+        af[AF_AIR_MOVING] = 1.0;
+    }
+    const double *state = a->est ? a->est + EST_MODEL0 : plant + PLANT_X;
+    double *cmd = af + AF_CMD0;
+    if (a->guid[GD_MODE] == GM_IDLE) {
+        for (int i = 0; i < 5; i++) cmd[i] = af[AF_IDLE0 + i];
+        hero_law_reset_on_ground(a->law, a->law_c, cmd);
+        af[AF_SATURATED] = 0.0;
+    } else {
+        hero_guidance_reference(a->guid, a->guid_s, state);
+        int clamped = hero_law_actuation(a->law, a->law_c, state, a->guid + GD_REF0, a->guid + GD_FF0,
+                                         plant[PLANT_ON_GROUND] == 0.0);
+        for (int i = 0; i < 5; i++) cmd[i] = a->law[LAW_CMD0 + i];
+        af[AF_SATURATED] = clamped ? 1.0 : 0.0;
+    }
+    hero_plant_step(plant, a->plant_c, cmd);
+    if (a->est) {
+        hero_estimator_update(a->est, a->est_c, a->model_c, a->sens, a->sens_c, plant, cmd);
+        if (a->sens_rows - (long)a->sens[SENS_ROW] < SENSOR_ROWS_PER_STEP) refill |= HERO_REFILL_SENSORS;
+    }
+    if (a->wind && a->wind_rows - (long)a->wind[WIND_ROW] < WIND_ROWS_PER_STEP) refill |= HERO_REFILL_WIND;
+    af[AF_STEPS] += 1.0;
+    return refill;
+}
+
+static int needs_logic(const hero_airframe *a, const double *w) {
+    const double *af = a->af, *plant = a->plant;
+    if (af[AF_STEPS] >= w[AW_AT_STEP]) return 1;
+    if (w[AW_ARRIVED] != 0.0 && a->guid[GD_ARRIVED] != 0.0) return 1;
+    if (w[AW_GROUND] != 0.0 && plant[PLANT_ON_GROUND] != 0.0) return 1;
+    if (w[AW_CRASH] != 0.0) {
+        if (plant[PLANT_TOUCHDOWN] < -w[AW_CRASH_SPEED]) return 1;
+        double bx = fabs(plant[PLANT_BX]), by = fabs(plant[PLANT_BY]);
+        if ((bx > by ? bx : by) > w[AW_CRASH_TILT]) return 1;
+    }
+    return 0;
+}
+
+static void log_row(const hero_airframe *a, double *log, long log_steps) {
+    long k = (long)a->af[AF_STEPS] - 1;
+    if (k < 0 || k >= log_steps) return;
+    const double *p = a->plant, *af = a->af;
+    double *row = log + k * LOG_WIDTH;
+    row[0] = p[PLANT_X]; row[1] = p[PLANT_Y]; row[2] = p[PLANT_Z]; row[3] = p[PLANT_VX]; row[4] = p[PLANT_VY];
+    for (int i = 0; i < 5; i++) row[5 + i] = af[AF_CMD0 + i];
+    row[10] = a->guid[GD_REF0 + 3]; row[11] = a->guid[GD_REF0 + 4];
+    row[12] = af[AF_SATURATED];
+}
+
+long hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs, const double *watch,
+                    double *logs, long log_steps, long *flagged, long *n_flagged, long *refill, long *n_refill) {
+    long rounds = 0, nf = 0, nr = 0;
+    while (nf == 0 && nr == 0) {
+        for (long j = 0; j < n; j++) {
+            long i = lanes[j];
+            const hero_airframe *a = afs[i];
+            int need = hero_airframe_step(a);
+            log_row(a, logs + i * log_steps * LOG_WIDTH, log_steps);
+            if (needs_logic(a, watch + i * AW_COUNT)) flagged[nf++] = i;
+            if (need) refill[nr++] = i;
+        }
+        rounds++;
+    }
+    *n_flagged = nf;
+    *n_refill = nr;
+    return rounds;
+}

@@ -1,0 +1,235 @@
+"""The MARVIN airframe flown by the compiled kernel: one C call a step, and groups of them.
+
+:class:`CompiledMarvinAirframe` is :class:`model.marvin.MarvinAirframe` whose
+parts are the compiled twins (:mod:`model.kernel.physics`,
+:mod:`model.kernel.guidance`) and whose :meth:`~CompiledMarvinAirframe.step`
+is ``hero_airframe_step`` (``airframe.c``): the air, the guidance, the law,
+the plant and the estimator of one step in one call, the same numbers as the
+Python airframe bit for bit (tests/test_kernel_airframe.py). Orders, readings
+and retuning go through the parts' wrappers, as in the Python airframe.
+
+:class:`CompiledGroup` steps many of them together for
+:class:`sitl.runtime.batch.BatchRun` (``hero_group_fly``), with the same
+interface as :class:`sitl.runtime.batch.SteppedGroup`.
+
+What the kernel does not hold (a tabulated or re-linearised kappa, a GPS
+latency beyond its queues, a Python wind field) raises
+:class:`~model.kernel.build.KernelUnavailable` when the airframe is built; the
+caller (:func:`sitl.runtime.simulation.build_vehicle`) then builds the Python one.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import struct
+
+import numpy as np
+
+from model.kernel import airframe_layout, guidance_layout, sensors_layout, wind_layout
+from model.kernel.build import KernelUnavailable, load_library
+from model.kernel.guidance import DEFAULT_MAX_AHEAD, CompiledGuidance
+from model.kernel.physics import (CompiledHelicopterModel, CompiledKalmanEstimator, CompiledLqrController,
+                                  CompiledWindField)
+from model.marvin import MarvinAirframe
+from model.estimator import TruthEstimator
+
+__all__ = ["CompiledMarvinAirframe", "CompiledGroup", "REFILL_SENSORS", "REFILL_WIND"]
+
+_AF, _AW = airframe_layout.STATE, airframe_layout.WATCH
+_vp, _l = ctypes.c_void_p, ctypes.c_long
+_unpack5 = struct.Struct("5d").unpack_from
+_unpack3 = struct.Struct("3d").unpack_from
+_unpack11 = struct.Struct("11d").unpack_from
+_REF_AT = 8 * guidance_layout.GD["REF0"]
+_SENSOR_ROW, _WIND_ROW = sensors_layout.STATE["ROW"], wind_layout.STATE["ROW"]
+
+
+class _Addresses(ctypes.Structure):
+    """``hero_airframe`` of airframe.c: the addresses of one airframe's arrays."""
+
+    _fields_ = [(name, _vp) for name in ("af", "plant", "plant_c", "law", "law_c", "guid", "guid_s", "est", "est_c",
+                                          "model_c", "sens", "sens_c", "wind", "wind_c")] + [
+        ("sens_rows", _l), ("wind_rows", _l)]
+
+
+def _library() -> ctypes.CDLL:
+    lib = load_library()
+    lib.hero_airframe_step.restype, lib.hero_airframe_step.argtypes = ctypes.c_int, [_vp]
+    lib.hero_group_fly.restype = _l
+    lib.hero_group_fly.argtypes = [_l, _vp, _vp, _vp, _vp, _l, _vp, _vp, _vp, _vp]
+    return lib
+
+
+REFILL_SENSORS, REFILL_WIND = 1, 2
+"""hero_airframe_step's bits: the noise block to refill before the next step."""
+
+
+class CompiledMarvinAirframe(MarvinAirframe):
+    """MarvinAirframe in C (the same constructor; ``navigation`` a TruthEstimator or a
+    CompiledKalmanEstimator; :meth:`fly_in` takes a CompiledWindField)."""
+
+    compiled = True
+    _plant_class = CompiledHelicopterModel
+    _controller_class = CompiledLqrController
+
+    def _guidance(self, params, envelope, period_s, heli):
+        return CompiledGuidance(params, envelope, period_s, heli, max_ahead=self._max_ahead)
+
+    def __init__(self, heli, control, guidance, period_s, *, max_ahead: int = DEFAULT_MAX_AHEAD, **kwargs) -> None:
+        if control.kappa != "exact":
+            raise KernelUnavailable(f"the compiled law flies the exact kappa, not {control.kappa!r}")
+        navigation = kwargs.get("navigation")
+        if navigation is not None and not isinstance(navigation, (TruthEstimator, CompiledKalmanEstimator)):
+            raise KernelUnavailable(f"the compiled airframe flies on the truth or the compiled Kalman filter, "
+                                    f"not {type(navigation).__name__}")
+        self._lib = _library()
+        self._max_ahead = max_ahead
+        self._af = np.zeros(len(_AF))
+        self._view = (ctypes.c_double * len(_AF)).from_address(self._af.ctypes.data)
+        self._addresses = _Addresses()
+        self._address = ctypes.addressof(self._addresses)
+        super().__init__(heli, control, guidance, period_s, **kwargs)
+        v = self._view
+        v[_AF["PERIOD_MS"]] = self._period_ms
+        v[_AF["IDLE0"]:_AF["IDLE0"] + 5] = self._idle_command
+        v[_AF["CMD0"]:_AF["CMD0"] + 5] = self._idle_command
+        self._wire()
+
+    def _wire(self) -> None:
+        """Point hero_airframe at the parts' arrays (again after a part was replaced)."""
+        a = self._addresses
+        a.af = self._af.ctypes.data
+        a.plant, a.plant_c = self.plant._s.address, self.plant._c.address
+        a.law, a.law_c = self.controller._s.address, self.controller._c.address
+        a.guid, a.guid_s = self.guidance.state.ctypes.data, self.guidance._settings.ctypes.data
+        nav = self.navigation
+        if isinstance(nav, CompiledKalmanEstimator):
+            a.est, a.est_c, a.model_c = nav._s.address, nav._c.address, nav.model._c.address
+            a.sens, a.sens_c = nav.sensors._s.address, nav.sensors._c.address
+            a.sens_rows = sensors_layout.NOISE_ROWS
+        else:
+            a.est = a.est_c = a.model_c = a.sens = a.sens_c = None
+        wind = self.wind
+        if wind is not None:
+            a.wind, a.wind_c, a.wind_rows = wind._s.address, wind._c.address, wind_layout.NOISE_ROWS
+        else:
+            a.wind = a.wind_c = None
+
+    # -- the air ----------------------------------------------------------------------
+    def fly_in(self, wind) -> None:
+        if wind is not None and not isinstance(wind, CompiledWindField):
+            raise TypeError(f"the compiled airframe flies in a CompiledWindField, not {type(wind).__name__}")
+        self.wind = wind
+        if hasattr(self, "_addresses") and self._addresses.af:
+            self._wire()
+
+    @property
+    def air_mm_s(self) -> tuple[float, float, float]:
+        return _unpack3(self._view, 8 * _AF["AIR_X"])
+
+    @air_mm_s.setter
+    def air_mm_s(self, value) -> None:  # MarvinAirframe.__init__ says "still air"
+        self._view[_AF["AIR_X"]:_AF["AIR_X"] + 3] = list(value)
+
+    # -- one step -----------------------------------------------------------------------
+    def step(self) -> None:
+        need = self._lib.hero_airframe_step(self._address)
+        if need:
+            self.refill(need)
+
+    def refill(self, need: int) -> None:
+        """Refill the noise blocks hero_airframe_step asked for (its REFILL_* bits)."""
+        if need & REFILL_SENSORS:
+            self.navigation.sensors._refill()
+        if need & REFILL_WIND:
+            self.wind._refill()
+
+    @property
+    def _steps(self) -> int:
+        return int(self._view[_AF["STEPS"]])
+
+    @_steps.setter
+    def _steps(self, value: int) -> None:
+        self._view[_AF["STEPS"]] = value
+
+    @property
+    def saturated(self) -> bool:
+        return self._view[_AF["SATURATED"]] != 0.0
+
+    @saturated.setter
+    def saturated(self, value: bool) -> None:
+        self._view[_AF["SATURATED"]] = 1.0 if value else 0.0
+
+    def inputs(self) -> tuple[float, ...]:
+        return _unpack5(self._view, 8 * _AF["CMD0"])
+
+    def reference(self) -> tuple[float, ...]:
+        return _unpack11(self.guidance.state, _REF_AT)
+
+    def retune(self, guidance, servo_alpha=None, envelope=None) -> None:
+        super().retune(guidance, servo_alpha, envelope)
+        self._wire()  # a new lag is a new controller
+
+
+class CompiledGroup:
+    """:class:`sitl.runtime.batch.SteppedGroup` for compiled airframes: ``hero_group_fly`` steps them."""
+
+    def __init__(self, airframes, log_steps: int) -> None:
+        n = len(airframes)
+        self._lib = _library()
+        self.airframes = list(airframes)
+        self.logs = np.zeros((n, max(1, log_steps), 13))
+        self._log_steps = self.logs.shape[1]
+        self._watch = np.zeros((n, len(_AW)))
+        self._watch[:, _AW["AT_STEP"]] = math.inf
+        self._pointers = (ctypes.c_void_p * n)(*[af._address for af in airframes])
+        self._flagged = np.zeros(n, dtype=np.int64)
+        self._refill = np.zeros(n, dtype=np.int64)
+        self._counts = np.zeros(2, dtype=np.int64)
+        self._lanes = np.zeros(n, dtype=np.int64)
+        c = self._counts.ctypes.data
+        self._count_view = (ctypes.c_long * 2).from_address(c)
+        self._lanes_given = None
+        self._args = (self._lanes.ctypes.data, ctypes.addressof(self._pointers), self._watch.ctypes.data,
+                      self.logs.ctypes.data, self._log_steps, self._flagged.ctypes.data, c,
+                      self._refill.ctypes.data, c + 8)  # hero_group_fly's arguments after n, made once
+
+    def step_count(self, i: int) -> int:
+        """The steps airframe ``i`` has flown."""
+        return int(self.airframes[i]._view[_AF["STEPS"]])
+
+    def set_watch(self, i: int, watch, at_step: float) -> None:
+        w = self._watch[i]
+        w[_AW["AT_STEP"]] = min(watch.at_step, at_step)
+        w[_AW["ARRIVED"]], w[_AW["GROUND"]], w[_AW["CRASH"]] = watch.arrived, watch.ground, watch.crash
+        w[_AW["CRASH_SPEED"]], w[_AW["CRASH_TILT"]] = watch.crash_speed_mm_s, watch.crash_tilt_steps
+
+    def fly(self, lanes: np.ndarray) -> list[int]:
+        if lanes is not self._lanes_given:  # (BatchRun hands the same array until a lane stops)
+            self._lanes[:len(lanes)] = lanes
+            self._lanes_given = lanes
+        n = len(lanes)
+        counts, fly, args = self._count_view, self._lib.hero_group_fly, self._args
+        while True:
+            fly(n, *args)
+            if counts[1]:
+                airframes = self.airframes
+                for i in self._refill[:counts[1]].tolist():
+                    af = airframes[i]
+                    af.refill(_needs(af))
+            if counts[0]:
+                return self._flagged[:counts[0]].tolist()
+
+
+def _needs(af: CompiledMarvinAirframe) -> int:
+    """The REFILL_* bits of ``af``'s noise blocks that cannot feed another step."""
+    need = 0
+    nav = af.navigation
+    if isinstance(nav, CompiledKalmanEstimator):
+        if sensors_layout.NOISE_ROWS - int(nav.sensors._s.view[_SENSOR_ROW]) < sensors_layout.ROWS_PER_STEP:
+            need |= REFILL_SENSORS
+    wind = af.wind
+    if wind is not None and wind_layout.NOISE_ROWS - int(wind._s.view[_WIND_ROW]) < 1:
+        need |= REFILL_WIND
+    return need

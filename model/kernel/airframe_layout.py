@@ -1,0 +1,20 @@
+"""Slots of the composed airframe (``airframe.c``): its own state ``AF_*`` and a lane's watch ``AW_*``.
+
+``AF``: the steps flown (the wind's clock: ``STEPS * PERIOD_MS / 1000`` s), the
+control period in ms, the idle inputs, the command sent last (5), whether an
+input saturated, whether the air was moving at the last step and the air it was
+(model frame, mm/s), and whether the estimator is the truth (1) or the Kalman
+filter (0).
+
+``AW``: what makes a lane of a group need its logic after a step
+(:class:`sitl.core.vehicle.Watch`): the steps after which it must run (inf:
+never), the arrived / ground / crash flags, the crash thresholds.
+"""
+
+from model.kernel.build import register_layout
+
+STATE = register_layout("AF", (
+    "STEPS", "PERIOD_MS", "IDLE0", "IDLE1", "IDLE2", "IDLE3", "IDLE4",
+    "CMD0", "CMD1", "CMD2", "CMD3", "CMD4", "SATURATED", "AIR_MOVING", "AIR_X", "AIR_Y", "AIR_Z",
+))
+WATCH = register_layout("AW", ("AT_STEP", "ARRIVED", "GROUND", "CRASH", "CRASH_SPEED", "CRASH_TILT"))

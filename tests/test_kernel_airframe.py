@@ -1,0 +1,116 @@
+"""The compiled airframe (model.kernel.airframe) flies what the Python airframe flies, bit for bit."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+
+import pytest
+
+from conftest import HOME, make_config
+from model.kernel.airframe import CompiledMarvinAirframe
+from model.marvin import MarvinAirframe
+from model.wind import Gust
+from sitl.core.faults import Failure, FailureType, FailureUnit
+from sitl.runtime.config import ConfigError
+from sitl.runtime.participant import Participant
+from sitl.runtime.simulation import build_vehicle
+from tools.fly import fly_pattern, fly_patterns, plan_pattern
+
+MACHINE = ("wall_s", "realtime_factor")
+
+
+def _figures(result) -> dict:
+    out = asdict(result)
+    for key in MACHINE:
+        out.pop(key)
+    return out
+
+
+class Scripted(Participant):
+    """Changes the vehicle at given steps (failures, clears, gusts, wind), saying when."""
+
+    def __init__(self, actions) -> None:
+        self.actions = dict(actions)
+
+    def before_step(self, sim) -> None:
+        action = self.actions.pop(sim.vehicle.steps, None)
+        if action is not None and not sim.vehicle.crashed:  # a crashed vehicle refuses everything
+            action(sim.vehicle)
+
+    def attention_step(self, sim) -> float:
+        return min(self.actions, default=math.inf)
+
+
+def _script():
+    from model.wind import WindParams
+
+    return [Scripted({
+        120: lambda v: v.inject_failure(Failure(FailureUnit.GPS, FailureType.NOISY)),
+        200: lambda v: v.add_gust(Gust(start_s=v.time_s + 0.5, amplitude_m_s=4.0, duration_s=2.0, from_deg=45.0)),
+        260: lambda v: v.inject_failure(Failure(FailureUnit.SERVO, FailureType.SLOW, instance=3)),
+        330: lambda v: v.change_wind(WindParams(speed_m_s=3.0, from_deg=10.0, turbulence="light")),
+        470: lambda v: v.clear_failures(),
+    })]
+
+
+@pytest.mark.parametrize("estimator", ["kalman", "truth"])
+@pytest.mark.parametrize("law", ["lqi", "lqr", "seed"])
+def test_the_figure_eight_flies_the_same_in_c_and_in_python(estimator, law):
+    config = make_config().override("estimator", kind=estimator).override("control", law=law)
+    if law == "seed":
+        config = config.override("model", servo_alpha=0.5)
+    compiled = fly_pattern(config)
+    python = fly_pattern(config.override("sim", kernel="python"))
+    assert compiled.completed
+    assert _figures(compiled) == _figures(python)
+
+
+def test_wind_gusts_failures_and_a_wind_change_fly_the_same_in_c_and_in_python():
+    config = make_config().override("wind", speed_m_s=5.0, from_deg=200.0, turbulence="moderate")
+    compiled = fly_pattern(config, participants=_script())
+    python = fly_pattern(config.override("sim", kernel="python"), participants=_script())
+    assert _figures(compiled) == _figures(python)
+
+
+def test_the_states_agree_step_by_step_through_take_off_flight_and_landing():
+    config = make_config().override("wind", speed_m_s=4.0, turbulence="light")
+    a = build_vehicle(config, home=HOME)
+    b = build_vehicle(config.override("sim", kernel="python"), home=HOME)
+    assert isinstance(a.airframe, CompiledMarvinAirframe) and type(b.airframe) is MarvinAirframe
+    for v in (a, b):
+        v.take_off()
+    from sitl.core.vehicle import Waypoint
+
+    for k in range(900):
+        if k == 200:
+            for v in (a, b):
+                v.push_waypoint(Waypoint(3000.0, -2000.0, 4000.0, 512.0))
+        if k == 600:
+            for v in (a, b):
+                v.land()
+        a.step()
+        b.step()
+        assert a.airframe.outputs() == b.airframe.outputs(), k
+        assert a.airframe.estimated_outputs() == b.airframe.estimated_outputs(), k
+        assert tuple(a.airframe.inputs()) == tuple(b.airframe.inputs()), k
+        assert a.airframe.reference() == b.airframe.reference(), k
+        assert a.wind_mm_s == b.wind_mm_s, k
+        assert [type(e).__name__ for e in a.take_events()] == [type(e).__name__ for e in b.take_events()], k
+    assert a.phase is b.phase
+
+
+def test_flights_flown_together_in_one_compiled_group_fly_as_alone():
+    configs = [make_config(seed=s).override("wind", speed_m_s=float(s), turbulence="moderate") for s in range(4)]
+    together = fly_patterns([plan_pattern(c) for c in configs])
+    alone = [fly_pattern(c.override("sim", kernel="python")) for c in configs]
+    assert [_figures(r) for r in together] == [_figures(r) for r in alone]
+
+
+def test_what_the_kernel_cannot_hold_falls_back_to_python_or_is_refused_when_asked_for():
+    table = make_config().override("control", kappa="lin")
+    assert type(build_vehicle(table, home=HOME).airframe) is MarvinAirframe
+    with pytest.raises(ConfigError, match="kernel"):
+        build_vehicle(table.override("sim", kernel="compiled"), home=HOME)
+    with pytest.raises(ValueError, match="kernel must be one of"):
+        make_config(kernel="fortran")
