@@ -9,7 +9,9 @@ CompiledGuidance (the ctypes call, the state copied in and the tuple out)
 and for the bare ctypes call; nanoseconds per step with the same C code in a
 C loop (one guidance, and a batch of N guidances over the rows of one
 array, each stepped once per period, as a batch engine calls it); and the
-bytes of state per guidance for a few ring sizes. Numbers, not pass/fail.
+bytes of state per guidance for a few ring sizes; and the real-time factor of
+``sitl-tools fly --pattern figure8`` (lockstep, default configuration) with
+either guidance in the airframe (best of 5). Numbers, not pass/fail.
 """
 
 from __future__ import annotations
@@ -27,10 +29,13 @@ from pathlib import Path
 
 import numpy as np
 
+import model.marvin
 from model.guidance import TwoPhaseGuidance
 from model.kernel import build
 from model.kernel.guidance import CompiledGuidance, piece_capacity, state_size
 from model.params import EnvelopeParams, GuidanceParams, HelicopterParams
+from sitl.runtime.config import Config
+from tools.fly import fly_pattern
 from tools.patterns import pattern_points
 
 PERIOD_S = 0.05
@@ -134,6 +139,10 @@ def main() -> None:
     for n in (2, 4, 8, 16, 64):
         cap = piece_capacity(n)
         print(f"state per guidance, max_ahead {n}: {cap} pieces, {state_size(cap) * 8} bytes")
+    for name, guidance in (("Python", TwoPhaseGuidance), ("compiled", CompiledGuidance)):
+        model.marvin.TwoPhaseGuidance = guidance
+        factor = max(fly_pattern(Config(), pattern="figure8", speed_m_s=1.0).realtime_factor for _ in range(5))
+        print(f"fly --pattern figure8 with the {name} guidance: real-time factor {factor:.0f}")
 
 
 def _timed(fn, rows, size, sp, vehicles, steps, n, flat) -> float:

@@ -260,6 +260,29 @@ def test_take_off_two_phase_legs_hover_clear_failure_and_landing_the_same_bits()
     replay(trace)
 
 
+class Rows(Participant):
+    """The airframe's outputs, inputs and reference after every step."""
+
+    def __init__(self) -> None:
+        self.rows = []
+
+    def after_step(self, sim, events) -> None:
+        af = sim.vehicle.airframe
+        self.rows.append(af.outputs() + af.inputs() + af.reference())
+
+
+def test_the_airframe_flying_the_compiled_guidance_flies_the_same_flight():
+    flights = []
+    for guidance in (TwoPhaseGuidance, CompiledGuidance):
+        rows = Rows()
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(model.marvin, "TwoPhaseGuidance", guidance)
+            result = fly_pattern(Config(), pattern="figure8", speed_m_s=2.0, participants=[rows])
+        assert result.completed
+        flights.append((_bits(rows.rows), result.max_tracking_error_m, result.mean_tracking_error_m))
+    assert flights[0] == flights[1]
+
+
 def test_a_guidance_over_rows_of_a_batch_array_flies_alone():
     with recorded_guidance() as traces:
         fly_pattern(Config(), pattern="square", speed_m_s=2.0, size_m=4.0)
