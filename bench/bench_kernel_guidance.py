@@ -45,10 +45,8 @@ HERE = Path(__file__).resolve().parent
 # The C loops: each step gives every guidance the state "on its reference" (x, y, z, yaw of
 # the last reference) and, when one has arrived at the end of the chain, orders the chain again.
 HARNESS = r"""
+#include "guidance.h"
 #include "layout.h"
-int hero_guidance_goto(double *, const double *, const double *, double, double, double, double, double,
-                       int, const double *);
-void hero_guidance_reference(double *, const double *, const double *);
 
 static void restart(double *g, const double *gs, double *x, int n, const double *chain) {
     hero_guidance_goto(g, gs, x, chain[0], chain[1], chain[2], chain[3], 0.0 / 0.0, n - 1, chain + 4);
@@ -95,8 +93,9 @@ def harness() -> ctypes.CDLL:
     (folder / "layout.h").write_text(build._header())
     (folder / "harness.c").write_text(HARNESS)
     out = folder / "harness.so"
-    subprocess.run([os.environ.get("CC", "cc"), *build.FLAGS, "-I", str(folder), "-o", str(out),
-                    str(Path(build.__file__).parent / "guidance.c"), str(folder / "harness.c"), "-lm"], check=True)
+    kernel = Path(build.__file__).parent
+    subprocess.run([os.environ.get("CC", "cc"), *build.FLAGS, "-I", str(folder), "-I", str(kernel), "-o", str(out),
+                    str(kernel / "guidance.c"), str(folder / "harness.c"), "-lm"], check=True)
     return ctypes.CDLL(str(out))
 
 

@@ -20,7 +20,7 @@
  * return the piece capacity they would need (> 0); 0 is success.
  */
 #include <math.h>
-#include <stdint.h>
+#include "guidance.h"
 #include "layout.h"
 
 _Static_assert(GD_Z_V == GD_Z_P + GA_V && GD_Z_A == GD_Z_P + GA_A && GD_Z_GOAL == GD_Z_P + GA_GOAL,
