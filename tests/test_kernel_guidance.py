@@ -143,14 +143,14 @@ def replay(trace, **compiled):
     """Replay ``trace`` into a fresh Python and compiled guidance, asserting the same bits after each call.
 
     The Python replay must also return what the flight got (the trace holds
-    every input). Returns the number of reference steps compared.
+    every input). Returns the (mode, phase) of every reference step compared.
     """
     kind, args = trace[0]
     assert kind == "init"
     py = TwoPhaseGuidance(*args)
     c = CompiledGuidance(*args, **compiled)
     assert _bits(observe(c)) == _bits(observe(py))
-    steps = 0
+    steps = []
     for k, entry in enumerate(trace[1:], 1):
         ref_py, ref_c = apply(py, entry), apply(c, entry)
         if entry[0] == "reference":
@@ -159,7 +159,7 @@ def replay(trace, **compiled):
             if _bits(ref_c) != _bits(ref_py):
                 diff = max(abs(a - b) for a, b in zip(ref_c, ref_py))
                 pytest.fail(f"call {k} ({entry[0]}): reference differs by up to {diff:g}\n{ref_c}\n{ref_py}")
-            steps += 1
+            steps.append((py.mode, py.phase))
         assert _bits(observe(c)) == _bits(observe(py)), f"call {k} ({entry[0]})"
     return steps
 
@@ -198,7 +198,7 @@ def test_patterns_fly_the_same_bits(name):
     assert result.completed
     (trace,) = traces
     assert {"vertical", "goto", "reference"} <= _kinds(trace)
-    assert replay(trace) > 200
+    assert {("vertical", 1), ("hold", 0), ("goto", 2)} <= set(replay(trace))
 
 
 def test_retuned_in_flight_at_changing_speeds_the_same_bits():
@@ -257,7 +257,7 @@ def test_take_off_two_phase_legs_hover_clear_failure_and_landing_the_same_bits()
     assert {"vertical", "hold", "goto", "set_ahead", "set speed_mm_s", "reference"} <= _kinds(trace)
     assert any(e[0] == "goto" and e[6] is not None for e in trace)  # an acceptance radius
     assert any(e[0] == "goto" and e[5] is None for e in trace)  # a waypoint that keeps the yaw
-    replay(trace)
+    assert {("vertical", 1), ("hold", 0), ("goto", 1), ("goto", 2), ("idle", 0)} <= set(replay(trace))
 
 
 class Rows(Participant):
