@@ -1,4 +1,4 @@
-"""The compiled guidance (``model/kernel/guidance.c`` behind CompiledGuidance) flies as model.guidance does, bit for bit.
+"""The compiled guidance (``model/kernel/guidance.c``, CompiledGuidance) flies as model.guidance does, bit for bit.
 
 Real flights are flown with the Python guidance, each call it gets (orders,
 attribute changes, reference steps with the state they are given) recorded;
@@ -219,9 +219,9 @@ def test_retuned_in_flight_at_changing_speeds_the_same_bits():
     replay(trace)
 
 
-def _two_phase_mission(vehicle) -> Script:
-    """Take-off, legs that change altitude and heading (phase 1 first), a hover in motion,
-    a chain flowed through and cleared, acceptance radii, speed changes, a stuck servo, a landing."""
+def _two_phase_mission() -> Script:
+    """Take-off (with a hover in the climb), legs that change altitude and heading (phase 1 first), a hover
+    in motion, a chain flowed through and cleared, acceptance radii, speed changes, a stuck servo, a landing."""
     def push(*wps):
         return lambda v: [v.push_waypoint(w) for w in wps]
 
@@ -230,6 +230,8 @@ def _two_phase_mission(vehicle) -> Script:
 
     return Script([
         (0.0, lambda v: v.take_off()),
+        (1.0, lambda v: v.set_hover(True)),  # a hold during the climb, then the climb again
+        (2.0, lambda v: v.set_hover(False)),
         (8.0, push(Waypoint(4000, 0, 5000, 1024.0), Waypoint(4000, 4000, 5000, -2000.0, acceptance_mm=800.0))),
         (20.0, lambda v: v.set_waypoint_speed(3000)),
         (20.0, push(*[Waypoint(4000 + 2500 * k, 4000 + 300 * (k % 2), 5000, None) for k in (1, 2)])),
@@ -250,7 +252,7 @@ def test_take_off_two_phase_legs_hover_clear_failure_and_landing_the_same_bits()
                                                           turbulence="moderate"))
     with recorded_guidance() as traces:
         vehicle = build_vehicle(config, home=HOME)
-        script = _two_phase_mission(vehicle)
+        script = _two_phase_mission()
         Simulation(vehicle, None, [script], duration_s=95.0).run()
     assert not script.refusals and script.done
     (trace,) = traces
@@ -419,7 +421,8 @@ def test_an_order_beyond_the_ring_changes_nothing_and_says_so():
     g.hold(state)
     g.goto(state, 1000.0, 0.0, 3000.0, None, None, [(2000.0, 500.0, 3000.0, None)])
     before = g.state.copy()
-    long_chain = [(2000.0 + 1000.0 * k, 500.0 * ((k + 1) % 2), 3000.0, None) for k in range(12)]  # the planned one first
+    # the planned waypoint first, then eleven more
+    long_chain = [(2000.0 + 1000.0 * k, 500.0 * ((k + 1) % 2), 3000.0, None) for k in range(12)]
     with pytest.raises(GuidanceCapacityError, match=r"would need \d+ pieces, its ring holds 10"):
         g.set_ahead(long_chain)
     with pytest.raises(GuidanceCapacityError, match="max_ahead=1"):

@@ -198,7 +198,8 @@ static inline double *piece_at(double *g, int k) {
 
 static inline double *plan_at(double *g, int k) {
     if (k < 0) k += plan_len(g);
-    return g + GD_COUNT + (int)g[GD_PIECE_CAP] * GP_COUNT + slot((int)g[GD_PLAN_HEAD], k, (int)g[GD_PLAN_CAP]) * GV_COUNT;
+    return g + GD_COUNT + (int)g[GD_PIECE_CAP] * GP_COUNT
+             + slot((int)g[GD_PLAN_HEAD], k, (int)g[GD_PLAN_CAP]) * GV_COUNT;
 }
 
 static void pieces_clear(double *g) { g[GD_PIECE_HEAD] = g[GD_PIECE_LEN] = 0.0; }
