@@ -2,8 +2,8 @@
  * module functions), ported line by line: the same operations in the same order, so the
  * results are Python's bit for bit.
  *
- * State: one flat double array per guidance (layout GD, then the ring of path pieces, GP,
- * then the ring of plan vertices, GV: see guidance_layout.py); settings: one const array
+ * State: one flat double array per guidance (layout GD, then the ring of path pieces, GDP,
+ * then the ring of plan vertices, GDV: see guidance_layout.py); settings: one const array
  * (GS). No globals, no allocation: every function works on the arrays it is given, so a
  * batch calls them per vehicle on rows of one big array.
  *
@@ -23,10 +23,10 @@
 #include "guidance.h"
 #include "layout.h"
 
-_Static_assert(GD_Z_V == GD_Z_P + GA_V && GD_Z_A == GD_Z_P + GA_A && GD_Z_GOAL == GD_Z_P + GA_GOAL,
-               "the altitude axis is GA-shaped");
-_Static_assert(GD_YAW_V == GD_YAW_P + GA_V && GD_YAW_A == GD_YAW_P + GA_A &&
-               GD_YAW_GOAL == GD_YAW_P + GA_GOAL, "the yaw axis is GA-shaped");
+_Static_assert(GD_Z_V == GD_Z_P + GDA_V && GD_Z_A == GD_Z_P + GDA_A && GD_Z_GOAL == GD_Z_P + GDA_GOAL,
+               "the altitude axis is GDA-shaped");
+_Static_assert(GD_YAW_V == GD_YAW_P + GDA_V && GD_YAW_A == GD_YAW_P + GDA_A &&
+               GD_YAW_GOAL == GD_YAW_P + GDA_GOAL, "the yaw axis is GDA-shaped");
 
 /* -- Python's arithmetic ------------------------------------------------------------------ */
 
@@ -144,39 +144,39 @@ static double stopping_distance(double v, double brake, const double *gs) {
     return py_max(v * v / (2.0 * brake), v * gs[GS_STOP_TAU]);
 }
 
-/* -- _Axis (ax: GA-shaped) ---------------------------------------------------------------- */
+/* -- _Axis (ax: GDA-shaped) ---------------------------------------------------------------- */
 
 static void axis_reset(double *ax, double p) {
-    ax[GA_P] = p;
-    ax[GA_V] = 0.0;
-    ax[GA_A] = 0.0;
-    ax[GA_GOAL] = p;
+    ax[GDA_P] = p;
+    ax[GDA_V] = 0.0;
+    ax[GDA_A] = 0.0;
+    ax[GDA_GOAL] = p;
 }
 
 static double axis_stop_goal(const double *ax, double brake, const double *gs) {
-    return ax[GA_V] != 0 ? ax[GA_P] + copysign(stopping_distance(ax[GA_V], brake, gs), ax[GA_V]) : ax[GA_P];
+    return ax[GDA_V] != 0 ? ax[GDA_P] + copysign(stopping_distance(ax[GDA_V], brake, gs), ax[GDA_V]) : ax[GDA_P];
 }
 
 static void axis_step(double *ax, double error, double v_up, double v_down, double accel, double jerk,
                       double T, int hold, const double *gs) {
-    if (error == 0.0 && ax[GA_V] == 0.0 && ax[GA_A] == 0.0) return;
+    if (error == 0.0 && ax[GDA_V] == 0.0 && ax[GDA_A] == 0.0) return;
     double brake = gs[GS_BRAKE_FRACTION] * accel;
-    double lead = ramp_lead(ax[GA_V], ax[GA_A], brake, jerk);
+    double lead = ramp_lead(ax[GDA_V], ax[GDA_A], brake, jerk);
     double gap = error > lead ? error - lead : error < -lead ? error + lead : 0.0;
     double v_cmd = hold ? 0.0 : speed_command(gap, error > 0 ? v_up : v_down, brake, gs);
     if (v_cmd == 0.0 && !hold && error != 0)
         v_cmd = 0.5 * speed_command(error, error > 0 ? v_up : v_down, brake, gs);
     double v, a;
-    track(ax[GA_V], ax[GA_A], v_cmd, accel, jerk, T, &v, &a);
+    track(ax[GDA_V], ax[GDA_A], v_cmd, accel, jerk, T, &v, &a);
     double step = v * T;
     if (fabs(error) < gs[GS_SNAP] * 1e-3 + fabs(step) && (error > 0) == (step > 0) && fabs(v) < gs[GS_SNAP]) {
-        ax[GA_P] += error;
-        ax[GA_V] = ax[GA_A] = 0.0;
+        ax[GDA_P] += error;
+        ax[GDA_V] = ax[GDA_A] = 0.0;
         return;
     }
-    ax[GA_P] += step;
-    ax[GA_V] = v;
-    ax[GA_A] = a;
+    ax[GDA_P] += step;
+    ax[GDA_V] = v;
+    ax[GDA_A] = a;
 }
 
 /* -- the rings ---------------------------------------------------------------------------- */
@@ -193,13 +193,13 @@ static inline int slot(int head, int k, int cap) {
 /* The k-th piece from the front (k = -1: the last). */
 static inline double *piece_at(double *g, int k) {
     if (k < 0) k += piece_len(g);
-    return g + GD_COUNT + slot((int)g[GD_PIECE_HEAD], k, (int)g[GD_PIECE_CAP]) * GP_COUNT;
+    return g + GD_COUNT + slot((int)g[GD_PIECE_HEAD], k, (int)g[GD_PIECE_CAP]) * GDP_COUNT;
 }
 
 static inline double *plan_at(double *g, int k) {
     if (k < 0) k += plan_len(g);
-    return g + GD_COUNT + (int)g[GD_PIECE_CAP] * GP_COUNT
-             + slot((int)g[GD_PLAN_HEAD], k, (int)g[GD_PLAN_CAP]) * GV_COUNT;
+    return g + GD_COUNT + (int)g[GD_PIECE_CAP] * GDP_COUNT
+             + slot((int)g[GD_PLAN_HEAD], k, (int)g[GD_PLAN_CAP]) * GDV_COUNT;
 }
 
 static void pieces_clear(double *g) { g[GD_PIECE_HEAD] = g[GD_PIECE_LEN] = 0.0; }
@@ -220,48 +220,48 @@ static double *piece_append(double *g, double x0, double y0, double ux, double u
                             double z_goal, double heading, int stop_before) {
     g[GD_PIECE_LEN] += 1.0;
     double *p = piece_at(g, -1);
-    p[GP_X0] = x0;
-    p[GP_Y0] = y0;
-    p[GP_UX] = ux;
-    p[GP_UY] = uy;
-    p[GP_LENGTH] = length;
-    p[GP_VID] = vid;
-    p[GP_Z_GOAL] = z_goal;
-    p[GP_HEADING] = heading;
-    p[GP_STOP_BEFORE] = stop_before ? 1.0 : 0.0;
-    p[GP_RADIUS] = 0.0;
-    p[GP_CX] = p[GP_CY] = p[GP_ANG0] = 0.0;
-    p[GP_TURN] = 0.0;
-    p[GP_VLIM] = INFINITY;
-    p[GP_VE] = -1.0;  /* not planned yet */
+    p[GDP_X0] = x0;
+    p[GDP_Y0] = y0;
+    p[GDP_UX] = ux;
+    p[GDP_UY] = uy;
+    p[GDP_LENGTH] = length;
+    p[GDP_VID] = vid;
+    p[GDP_Z_GOAL] = z_goal;
+    p[GDP_HEADING] = heading;
+    p[GDP_STOP_BEFORE] = stop_before ? 1.0 : 0.0;
+    p[GDP_RADIUS] = 0.0;
+    p[GDP_CX] = p[GDP_CY] = p[GDP_ANG0] = 0.0;
+    p[GDP_TURN] = 0.0;
+    p[GDP_VLIM] = INFINITY;
+    p[GDP_VE] = -1.0;  /* not planned yet */
     return p;
 }
 
 static void plan_append(double *g, double vid, double x, double y, double z, double heading) {
     g[GD_PLAN_LEN] += 1.0;
     double *v = plan_at(g, -1);
-    v[GV_VID] = vid;
-    v[GV_X] = x;
-    v[GV_Y] = y;
-    v[GV_Z] = z;
-    v[GV_HEADING] = heading;
+    v[GDV_VID] = vid;
+    v[GDV_X] = x;
+    v[GDV_Y] = y;
+    v[GDV_Z] = z;
+    v[GDV_HEADING] = heading;
 }
 
 /* _Piece.point: (x, y, tangent x, tangent y) at s mm along the piece. */
 static void piece_point(const double *p, double s, double *x, double *y, double *tx, double *ty) {
-    if (p[GP_TURN] == 0.0) {
-        *x = p[GP_X0] + p[GP_UX] * s;
-        *y = p[GP_Y0] + p[GP_UY] * s;
-        *tx = p[GP_UX];
-        *ty = p[GP_UY];
+    if (p[GDP_TURN] == 0.0) {
+        *x = p[GDP_X0] + p[GDP_UX] * s;
+        *y = p[GDP_Y0] + p[GDP_UY] * s;
+        *tx = p[GDP_UX];
+        *ty = p[GDP_UY];
         return;
     }
-    double ang = p[GP_ANG0] + p[GP_TURN] * s / p[GP_RADIUS];
+    double ang = p[GDP_ANG0] + p[GDP_TURN] * s / p[GDP_RADIUS];
     double c = cos(ang), sn = sin(ang);
-    *x = p[GP_CX] + p[GP_RADIUS] * c;
-    *y = p[GP_CY] + p[GP_RADIUS] * sn;
-    *tx = -p[GP_TURN] * sn;
-    *ty = p[GP_TURN] * c;
+    *x = p[GDP_CX] + p[GDP_RADIUS] * c;
+    *y = p[GDP_CY] + p[GDP_RADIUS] * sn;
+    *tx = -p[GDP_TURN] * sn;
+    *ty = p[GDP_TURN] * c;
 }
 
 /* -- planning ----------------------------------------------------------------------------- */
@@ -279,8 +279,8 @@ static double plan_find(double *g, double x, double y, double z, double heading)
     int n = plan_len(g);
     for (int k = 0; k < n; k++) {
         const double *v = plan_at(g, k);
-        if (v[GV_X] == x && v[GV_Y] == y && v[GV_Z] == z && (isnan(heading) || v[GV_HEADING] == heading))
-            return v[GV_VID];
+        if (v[GDV_X] == x && v[GDV_Y] == y && v[GDV_Z] == z && (isnan(heading) || v[GDV_HEADING] == heading))
+            return v[GDV_VID];
     }
     return -1.0;
 }
@@ -289,7 +289,7 @@ static double plan_find(double *g, double x, double y, double z, double heading)
 static int plan_index(double *g, double vid) {
     int n = plan_len(g);
     for (int k = 0; k < n; k++)
-        if (plan_at(g, k)[GV_VID] == vid) return k;
+        if (plan_at(g, k)[GDV_VID] == vid) return k;
     return -1;
 }
 
@@ -297,7 +297,7 @@ static double plan_heading(double *g, double vid) {
     int n = plan_len(g);
     for (int k = 0; k < n; k++) {
         const double *v = plan_at(g, k);
-        if (v[GV_VID] == vid) return isnan(v[GV_HEADING]) ? g[GD_YAW_GOAL] : v[GV_HEADING];
+        if (v[GDV_VID] == vid) return isnan(v[GDV_HEADING]) ? g[GD_YAW_GOAL] : v[GDV_HEADING];
     }
     return g[GD_YAW_GOAL];
 }
@@ -310,7 +310,7 @@ static void path_end(double *g, double *x, double *y, double *tx, double *ty) {
         return;
     }
     const double *last = piece_at(g, -1);
-    piece_point(last, last[GP_LENGTH], x, y, tx, ty);
+    piece_point(last, last[GDP_LENGTH], x, y, tx, ty);
 }
 
 /* _replan: the braking curve, backwards from the end of the path. */
@@ -321,11 +321,11 @@ static void replan(double *g, const double *gs) {
     int n = piece_len(g);
     for (int k = 0; k < n; k++) {
         double *piece = piece_at(g, n - 1 - k);
-        double ve = piece[GP_STOP_BEFORE] != 0 ? 0.0 : py_min(
-            piece[GP_VLIM],
-            speed_command(stopping_distance(ve_next, brake, gs) + piece[GP_LENGTH], INFINITY, brake, gs));
-        if (k >= changed && ve == piece[GP_VE]) break;
-        piece[GP_VE] = ve_next = ve;
+        double ve = piece[GDP_STOP_BEFORE] != 0 ? 0.0 : py_min(
+            piece[GDP_VLIM],
+            speed_command(stopping_distance(ve_next, brake, gs) + piece[GDP_LENGTH], INFINITY, brake, gs));
+        if (k >= changed && ve == piece[GDP_VE]) break;
+        piece[GDP_VE] = ve_next = ve;
     }
 }
 
@@ -345,7 +345,7 @@ static void append_leg(double *g, const double *gs, const double *w, int through
             uy = ty;
         }
         double *piece = piece_append(g, x0, y0, ux, uy, 0.0, vid, w[2], heading, 1);
-        piece[GP_VLIM] = 0.0;
+        piece[GDP_VLIM] = 0.0;
         replan(g, gs);
         return;
     }
@@ -359,10 +359,10 @@ static void append_leg(double *g, const double *gs, const double *w, int through
         double th = atan2(fabs(cross), dot);
         if (th < 1e-6) {
             corner = CORNER_STRAIGHT;
-        } else if (last[GP_TURN] == 0.0) {
+        } else if (last[GDP_TURN] == 0.0) {
             double half = tan(0.5 * th);
             double radius_dev = gs[GS_CORNER_DEVIATION] / (1.0 / cos(0.5 * th) - 1.0);
-            double available = last[GP_LENGTH] - (piece_len(g) == 1 ? g[GD_S] : 0.0);
+            double available = last[GDP_LENGTH] - (piece_len(g) == 1 ? g[GD_S] : 0.0);
             double t = py_min(py_min(radius_dev * half, 0.5 * seg), available);
             if (t > 1e-3) {
                 corner = CORNER_ARC;
@@ -384,22 +384,22 @@ static void append_leg(double *g, const double *gs, const double *w, int through
     } else {
         stop_before = 0;
         double *last = piece_at(g, -1);
-        last[GP_LENGTH] -= tangent;
+        last[GDP_LENGTH] -= tangent;
         double ax, ay, atx, aty;
-        piece_point(last, last[GP_LENGTH], &ax, &ay, &atx, &aty);
+        piece_point(last, last[GDP_LENGTH], &ax, &ay, &atx, &aty);
         /* the centre is on the inside of the turn, a radius from the tangent point */
         double cx = ax - turn * ty * radius, cy = ay + turn * tx * radius;
         double *arc = piece_append(g, ax, ay, tx, ty, radius * theta, vid, w[2], heading, 0);
-        arc[GP_RADIUS] = radius;
-        arc[GP_CX] = cx;
-        arc[GP_CY] = cy;
-        arc[GP_TURN] = turn;
-        arc[GP_ANG0] = atan2(ay - cy, ax - cx);
-        arc[GP_VLIM] = sqrt(gs[GS_LATERAL_ACCEL] * radius);
+        arc[GDP_RADIUS] = radius;
+        arc[GDP_CX] = cx;
+        arc[GDP_CY] = cy;
+        arc[GDP_TURN] = turn;
+        arc[GDP_ANG0] = atan2(ay - cy, ax - cx);
+        arc[GDP_VLIM] = sqrt(gs[GS_LATERAL_ACCEL] * radius);
         start_x = x0 + ux * tangent, start_y = y0 + uy * tangent, length = seg - tangent;
     }
     double *line = piece_append(g, start_x, start_y, ux, uy, length, vid, w[2], heading, stop_before);
-    line[GP_VLIM] = INFINITY;
+    line[GDP_VLIM] = INFINITY;
     replan(g, gs);
 }
 
@@ -410,7 +410,7 @@ static int ahead_new(double *g, int k, int n, const double *ahead) {
     if (n < planned) return 0;
     for (int i = 0; i < planned; i++) {
         const double *v = plan_at(g, k + 1 + i), *w = ahead + 4 * i;
-        if (!(v[GV_X] == w[0] && v[GV_Y] == w[1] && v[GV_Z] == w[2] && same_heading(v[GV_HEADING], w[3])))
+        if (!(v[GDV_X] == w[0] && v[GDV_Y] == w[1] && v[GDV_Z] == w[2] && same_heading(v[GDV_HEADING], w[3])))
             return 0;
     }
     return n - planned;
@@ -425,7 +425,7 @@ static int room(const double *g, int pieces, int vertices) {
 /* -- orders ------------------------------------------------------------------------------- */
 
 static void start_from(double *g, const double *state) {
-    if (g[GD_MODE] == GM_IDLE) {  /* the first order too: guidance starts idle */
+    if (g[GD_MODE] == GDM_IDLE) {  /* the first order too: guidance starts idle */
         g[GD_WAITING] = 0.0;
         g[GD_RX] = state[0];
         g[GD_RY] = state[1];
@@ -459,7 +459,7 @@ static void stop_end(double *g, double *x, double *y) {
     if (piece_len(g) > 0) {
         const double *last = piece_at(g, -1);
         double tx, ty;
-        piece_point(last, last[GP_LENGTH], x, y, &tx, &ty);
+        piece_point(last, last[GDP_LENGTH], x, y, &tx, &ty);
     } else {
         *x = g[GD_RX];
         *y = g[GD_RY];
@@ -468,7 +468,7 @@ static void stop_end(double *g, double *x, double *y) {
 
 /* Length of a state array with rings for piece_capacity pieces (and piece_capacity + 1 vertices). */
 int hero_guidance_size(int piece_capacity) {
-    return GD_COUNT + piece_capacity * GP_COUNT + (piece_capacity + 1) * GV_COUNT;
+    return GD_COUNT + piece_capacity * GDP_COUNT + (piece_capacity + 1) * GDV_COUNT;
 }
 
 /* TwoPhaseGuidance.__init__: g must hold hero_guidance_size(piece_capacity) doubles.
@@ -476,7 +476,7 @@ int hero_guidance_size(int piece_capacity) {
 int hero_guidance_init(double *g, const double *gs, int piece_capacity) {
     if (piece_capacity < 1) return 1;
     for (int k = 0; k < hero_guidance_size(piece_capacity); k++) g[k] = 0.0;
-    g[GD_MODE] = GM_IDLE;
+    g[GD_MODE] = GDM_IDLE;
     g[GD_PHASE] = 0.0;
     g[GD_ARRIVED] = 0.0;
     g[GD_SPEED] = 1000.0;
@@ -493,7 +493,7 @@ int hero_guidance_init(double *g, const double *gs, int piece_capacity) {
 }
 
 void hero_guidance_idle(double *g) {
-    g[GD_MODE] = GM_IDLE;
+    g[GD_MODE] = GDM_IDLE;
     g[GD_PHASE] = 0.0;
     g[GD_ARRIVED] = 0.0;
     g[GD_AX] = g[GD_AY] = g[GD_AX1] = g[GD_AY1] = g[GD_BX] = g[GD_BY] = 0.0;
@@ -502,7 +502,7 @@ void hero_guidance_idle(double *g) {
 
 /* hold(state): come to a smooth stop and hover there. state: the 11-value x. */
 void hero_guidance_hold(double *g, const double *gs, const double *state) {
-    int finishing_climb = g[GD_MODE] == GM_VERTICAL && g[GD_ARRIVED] != 0;
+    int finishing_climb = g[GD_MODE] == GDM_VERTICAL && g[GD_ARRIVED] != 0;
     start_from(g, state);
     g[GD_WAITING] = 0.0;
     stop_horizontally(g, gs);
@@ -515,7 +515,7 @@ void hero_guidance_hold(double *g, const double *gs, const double *state) {
     g[GD_TARGET_Y] = ey;
     g[GD_TARGET_Z] = g[GD_Z_GOAL];
     g[GD_TARGET_HEADING] = g[GD_YAW_GOAL];
-    g[GD_MODE] = GM_HOLD;
+    g[GD_MODE] = GDM_HOLD;
     g[GD_PHASE] = 0.0;
     g[GD_ARRIVED] = 1.0;
 }
@@ -532,7 +532,7 @@ void hero_guidance_vertical(double *g, const double *gs, const double *state, do
     g[GD_TARGET_Y] = ey;
     g[GD_TARGET_Z] = z_mm;
     g[GD_TARGET_HEADING] = g[GD_YAW_GOAL];
-    g[GD_MODE] = GM_VERTICAL;
+    g[GD_MODE] = GDM_VERTICAL;
     g[GD_PHASE] = 1.0;
     g[GD_ARRIVED] = 0.0;
 }
@@ -540,7 +540,7 @@ void hero_guidance_vertical(double *g, const double *gs, const double *state, do
 /* set_ahead(ahead): n waypoints (x, y, z, heading or NaN) after the target. 0, or the piece
  * capacity needed (nothing changed). */
 int hero_guidance_set_ahead(double *g, const double *gs, int n, const double *ahead) {
-    if (g[GD_MODE] != GM_GOTO) return 0;
+    if (g[GD_MODE] != GDM_GOTO) return 0;
     int k = plan_index(g, g[GD_TARGET_VID]);
     if (k < 0) return 0;
     int fresh = ahead_new(g, k, n, ahead);
@@ -555,9 +555,9 @@ int hero_guidance_set_ahead(double *g, const double *gs, int n, const double *ah
 int hero_guidance_goto(double *g, const double *gs, const double *state, double x_mm, double y_mm, double z_mm,
                        double heading, double acceptance, int n_ahead, const double *ahead) {
     /* what the rings must hold, counted on the state as _start_from leaves it */
-    int idle = g[GD_MODE] == GM_IDLE;
+    int idle = g[GD_MODE] == GDM_IDLE;
     int pieces = idle ? 0 : piece_len(g), vertices = idle ? 0 : plan_len(g);
-    double found = g[GD_MODE] == GM_GOTO ? plan_find(g, x_mm, y_mm, z_mm, heading) : -1.0;
+    double found = g[GD_MODE] == GDM_GOTO ? plan_find(g, x_mm, y_mm, z_mm, heading) : -1.0;
     int fresh = found < 0 ? n_ahead : ahead_new(g, plan_index(g, found), n_ahead, ahead);
     int legs = found < 0 ? 1 : 0;
     int need = room(g, pieces + legs + 2 * fresh, vertices + legs + fresh);
@@ -567,7 +567,7 @@ int hero_guidance_goto(double *g, const double *gs, const double *state, double 
     if (found < 0) {  /* a leg from where the path in force comes to rest */
         g[GD_WAITING] = 0.0;
         append_leg(g, gs, target, 0);
-        found = plan_at(g, -1)[GV_VID];
+        found = plan_at(g, -1)[GDV_VID];
     }
     g[GD_TARGET_VID] = found;
     g[GD_TARGET_X] = x_mm;
@@ -575,7 +575,7 @@ int hero_guidance_goto(double *g, const double *gs, const double *state, double 
     g[GD_TARGET_Z] = z_mm;
     g[GD_TARGET_HEADING] = plan_heading(g, found);
     g[GD_ACCEPTANCE] = acceptance;
-    g[GD_MODE] = GM_GOTO;
+    g[GD_MODE] = GDM_GOTO;
     g[GD_ARRIVED] = 0.0;
     g[GD_PHASE] = g[GD_WAITING] != 0 ? 1.0 : 2.0;
     return hero_guidance_set_ahead(g, gs, n_ahead, ahead);
@@ -585,26 +585,26 @@ int hero_guidance_goto(double *g, const double *gs, const double *state, double 
 
 static int needs_phase1_now(double *g, const double *gs) {
     const double *piece = piece_at(g, 0);
-    return (fabs(piece[GP_Z_GOAL] - g[GD_Z_P]) > gs[GS_TOLERANCE_Z] ||
-            (!isnan(piece[GP_HEADING]) &&
-             fabs(remainder(piece[GP_HEADING] - g[GD_YAW_P], gs[GS_W360])) > gs[GS_HEADING_TOLERANCE]));
+    return (fabs(piece[GDP_Z_GOAL] - g[GD_Z_P]) > gs[GS_TOLERANCE_Z] ||
+            (!isnan(piece[GDP_HEADING]) &&
+             fabs(remainder(piece[GDP_HEADING] - g[GD_YAW_P], gs[GS_W360])) > gs[GS_HEADING_TOLERANCE]));
 }
 
 static void advance_path(double *g, const double *gs, double x, double y, double T) {
     double *piece = piece_at(g, 0);
     if (g[GD_WAITING] != 0) return;
-    if (g[GD_S] == 0.0 && g[GD_V] == 0.0 && piece[GP_STOP_BEFORE] != 0 && needs_phase1_now(g, gs)) {
+    if (g[GD_S] == 0.0 && g[GD_V] == 0.0 && piece[GDP_STOP_BEFORE] != 0 && needs_phase1_now(g, gs)) {
         g[GD_WAITING] = 1.0;
         g[GD_PHASE] = 1.0;
-        g[GD_Z_GOAL] = piece[GP_Z_GOAL];
-        if (!isnan(piece[GP_HEADING])) g[GD_YAW_GOAL] = piece[GP_HEADING];
+        g[GD_Z_GOAL] = piece[GDP_Z_GOAL];
+        if (!isnan(piece[GDP_HEADING])) g[GD_YAW_GOAL] = piece[GDP_HEADING];
         return;
     }
-    double rem = piece[GP_LENGTH] - g[GD_S];
+    double rem = piece[GDP_LENGTH] - g[GD_S];
     double brake = gs[GS_BRAKE_FRACTION] * gs[GS_ACCEL];
-    double v_cmd = py_min(py_min(g[GD_SPEED], gs[GS_CRUISE_SPEED]), piece[GP_VLIM]);
-    int stop_here = piece_len(g) == 1 || piece_at(g, 1)[GP_STOP_BEFORE] != 0;
-    double ahead = stop_here ? rem : stopping_distance(piece_at(g, 1)[GP_VE], brake, gs) + rem;
+    double v_cmd = py_min(py_min(g[GD_SPEED], gs[GS_CRUISE_SPEED]), piece[GDP_VLIM]);
+    int stop_here = piece_len(g) == 1 || piece_at(g, 1)[GDP_STOP_BEFORE] != 0;
+    double ahead = stop_here ? rem : stopping_distance(piece_at(g, 1)[GDP_VE], brake, gs) + rem;
     double lead = ramp_lead(g[GD_V], g[GD_A], brake, gs[GS_JERK]);
     if (ahead - lead < stopping_distance(v_cmd, brake, gs)) {  /* else the braking curve is above v_cmd */
         double v_end = speed_command(ahead > lead ? ahead - lead : 0.0, v_cmd, brake, gs);
@@ -620,28 +620,28 @@ static void advance_path(double *g, const double *gs, double x, double y, double
         if (a < 0.0) a = 0.0;
     }
     double s = g[GD_S] + v * T;
-    if (stop_here && piece[GP_LENGTH] - s < gs[GS_SNAP] && v * T < 2 * gs[GS_SNAP] + rem)
-        s = piece[GP_LENGTH];  /* at the stop (the last of an exponential approach) */
-    while (s >= piece[GP_LENGTH]) {
+    if (stop_here && piece[GDP_LENGTH] - s < gs[GS_SNAP] && v * T < 2 * gs[GS_SNAP] + rem)
+        s = piece[GDP_LENGTH];  /* at the stop (the last of an exponential approach) */
+    while (s >= piece[GDP_LENGTH]) {
         if (piece_len(g) == 1) {  /* the end of the path: rest there */
-            s = piece[GP_LENGTH];
+            s = piece[GDP_LENGTH];
             v = a = 0.0;
             break;
         }
         pieces_popleft(g);
-        if (piece_at(g, 0)[GP_STOP_BEFORE] != 0) {  /* rest, then start the next leg from the stop */
+        if (piece_at(g, 0)[GDP_STOP_BEFORE] != 0) {  /* rest, then start the next leg from the stop */
             s = v = a = 0.0;
             piece = piece_at(g, 0);
             break;
         }
-        s -= piece[GP_LENGTH];
+        s -= piece[GDP_LENGTH];
         piece = piece_at(g, 0);
     }
     g[GD_S] = s;
     g[GD_V] = v;
     g[GD_A] = a;
-    g[GD_LEG_VID] = piece[GP_VID];
-    while (plan_len(g) > 0 && plan_at(g, 0)[GV_VID] < piece[GP_VID]) plan_popleft(g);
+    g[GD_LEG_VID] = piece[GDP_VID];
+    while (plan_len(g) > 0 && plan_at(g, 0)[GDV_VID] < piece[GDP_VID]) plan_popleft(g);
 }
 
 /* reference(state) with cos and sin of the state's yaw (psi = Bz * RAD_PER_STEP) given: the LQR
@@ -654,9 +654,9 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
     if (piece_len(g) > 0) {
         advance_path(g, gs, x, y, T);
         double *piece = piece_at(g, 0);
-        if (mode == GM_GOTO && g[GD_WAITING] == 0) {
-            g[GD_Z_GOAL] = piece[GP_Z_GOAL];
-            if (!isnan(piece[GP_HEADING])) g[GD_YAW_GOAL] = piece[GP_HEADING];
+        if (mode == GDM_GOTO && g[GD_WAITING] == 0) {
+            g[GD_Z_GOAL] = piece[GDP_Z_GOAL];
+            if (!isnan(piece[GDP_HEADING])) g[GD_YAW_GOAL] = piece[GDP_HEADING];
         }
         double px, py, tx, ty;
         piece_point(piece, g[GD_S], &px, &py, &tx, &ty);
@@ -669,12 +669,12 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
         ay = ty * a;
         cx = gs[GS_DRAG_PER_S] * g[GD_RVX];  /* against the drag */
         cy = gs[GS_DRAG_PER_S] * g[GD_RVY];
-        if (piece[GP_TURN] != 0) {
-            double cen = piece[GP_TURN] * v * v / piece[GP_RADIUS];  /* centripetal, towards the inside */
+        if (piece[GDP_TURN] != 0) {
+            double cen = piece[GDP_TURN] * v * v / piece[GDP_RADIUS];  /* centripetal, towards the inside */
             cx -= ty * cen;
             cy += tx * cen;
         }
-        if (piece_len(g) == 1 && g[GD_S] >= piece[GP_LENGTH] && v == 0.0 && g[GD_WAITING] == 0)
+        if (piece_len(g) == 1 && g[GD_S] >= piece[GDP_LENGTH] && v == 0.0 && g[GD_WAITING] == 0)
             pieces_clear(g);  /* at rest at the end of the path */
     } else {
         g[GD_RVX] = g[GD_RVY] = 0.0;
@@ -682,23 +682,23 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
     }
     /* altitude and yaw references */
     double *zx = g + GD_Z_P;
-    if (zx[GA_GOAL] != zx[GA_P] || zx[GA_V] != 0 || zx[GA_A] != 0) {
-        double z_err = zx[GA_GOAL] - zx[GA_P];
-        int hold = fabs(zx[GA_P] - z) > gs[GS_Z_LEAD] && (zx[GA_P] - z) * z_err > 0;
+    if (zx[GDA_GOAL] != zx[GDA_P] || zx[GDA_V] != 0 || zx[GDA_A] != 0) {
+        double z_err = zx[GDA_GOAL] - zx[GDA_P];
+        int hold = fabs(zx[GDA_P] - z) > gs[GS_Z_LEAD] && (zx[GDA_P] - z) * z_err > 0;
         axis_step(zx, z_err, gs[GS_CLIMB_RATE], gs[GS_DESCENT_RATE], gs[GS_VERTICAL_ACCEL], gs[GS_JERK], T,
                   hold, gs);
     }
     double *yx = g + GD_YAW_P;
-    if (yx[GA_GOAL] != yx[GA_P] || yx[GA_V] != 0 || yx[GA_A] != 0) {
+    if (yx[GDA_GOAL] != yx[GDA_P] || yx[GDA_V] != 0 || yx[GDA_A] != 0) {
         double w360 = gs[GS_W360];
-        double y_err = remainder(yx[GA_GOAL] - yx[GA_P], w360);
-        double lead = remainder(yx[GA_P] - yaw, w360);
+        double y_err = remainder(yx[GDA_GOAL] - yx[GDA_P], w360);
+        double lead = remainder(yx[GDA_P] - yaw, w360);
         int hold = fabs(lead) > gs[GS_YAW_LEAD] && lead * y_err > 0;
         axis_step(yx, y_err, gs[GS_YAW_RATE], gs[GS_YAW_RATE], gs[GS_YAW_ACCEL],
                   gs[GS_YAW_ACCEL] / gs[GS_JERK_RISE], T, hold, gs);
-        if (yx[GA_P] > w360 / 2 || yx[GA_P] <= -w360 / 2) {
-            yx[GA_P] = remainder(yx[GA_P], w360);
-            yx[GA_GOAL] = yx[GA_P] + remainder(yx[GA_GOAL] - yx[GA_P], w360);
+        if (yx[GDA_P] > w360 / 2 || yx[GDA_P] <= -w360 / 2) {
+            yx[GDA_P] = remainder(yx[GDA_P], w360);
+            yx[GDA_GOAL] = yx[GDA_P] + remainder(yx[GDA_GOAL] - yx[GDA_P], w360);
         }
     }
     /* feedforward: the acceleration, smoothed twice, then the attitude and the cyclic it needs */
@@ -723,14 +723,14 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
     g[GD_BY] = by_ff;
     /* arrival */
     double tx_ = g[GD_TARGET_X], ty_ = g[GD_TARGET_Y], tz_ = g[GD_TARGET_Z];
-    if (mode == GM_VERTICAL) {
+    if (mode == GDM_VERTICAL) {
         g[GD_ARRIVED] = fabs(z - tz_) <= gs[GS_TOLERANCE_Z] ? 1.0 : 0.0;
-    } else if (mode == GM_GOTO) {
+    } else if (mode == GDM_GOTO) {
         if (g[GD_WAITING] != 0) {
             const double *piece = piece_at(g, 0);  /* waiting holds its leg in place */
-            if (fabs(z - piece[GP_Z_GOAL]) <= gs[GS_TOLERANCE_Z] &&
-                (isnan(piece[GP_HEADING]) ||
-                 fabs(remainder(piece[GP_HEADING] - yaw, gs[GS_W360])) <= gs[GS_HEADING_TOLERANCE])) {
+            if (fabs(z - piece[GDP_Z_GOAL]) <= gs[GS_TOLERANCE_Z] &&
+                (isnan(piece[GDP_HEADING]) ||
+                 fabs(remainder(piece[GDP_HEADING] - yaw, gs[GS_W360])) <= gs[GS_HEADING_TOLERANCE])) {
                 g[GD_WAITING] = 0.0;
                 g[GD_PHASE] = 2.0;
             }
@@ -746,14 +746,14 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
     double *ref = g + GD_REF0;
     ref[0] = g[GD_RX];
     ref[1] = g[GD_RY];
-    ref[2] = zx[GA_P];
+    ref[2] = zx[GDA_P];
     ref[3] = g[GD_RVX];
     ref[4] = g[GD_RVY];
-    ref[5] = zx[GA_V];
+    ref[5] = zx[GDA_V];
     ref[6] = bx_ff;
     ref[7] = by_ff;
-    ref[8] = yx[GA_P];
-    ref[9] = yx[GA_V];
+    ref[8] = yx[GDA_P];
+    ref[9] = yx[GDA_V];
     ref[10] = gs[GS_HOVER_RPM];
 }
 

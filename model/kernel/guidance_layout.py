@@ -3,24 +3,24 @@
 One guidance is one state array (``GD``) followed by its two ring buffers, and
 reads one settings array (``GS``)::
 
-    [ GD_COUNT scalars | piece_capacity x GP_COUNT (pieces) | (piece_capacity + 1) x GV_COUNT (plan) ]
+    [ GD_COUNT scalars | piece_capacity x GDP_COUNT (pieces) | (piece_capacity + 1) x GDV_COUNT (plan) ]
 
 ``hero_guidance_size(piece_capacity)`` is that length. Integers, flags and
 modes are stored as doubles; a heading or an acceptance radius that is None
 in :class:`model.guidance.TwoPhaseGuidance` is NaN here.
 
-* ``GD``: the scalar state: the mode (a ``GM`` code), phase, arrival, the
+* ``GD``: the scalar state: the mode (a ``GDM`` code), phase, arrival, the
   commanded speed, target, the reference point, the altitude and yaw axes
-  (each ``GA``-shaped: p, v, a, goal), the path progress, the feedforward
+  (each ``GDA``-shaped: p, v, a, goal), the path progress, the feedforward
   filters, the outputs of the last :func:`reference` (``REF0..REF10``, the
   11-value x^h, and ``FF0..FF4``, the feedforward inputs), and the rings'
   capacity, head and length.
-* ``GP``: one piece of the horizontal path (a line or an arc: ``_Piece``).
-* ``GV``: one upcoming vertex of the plan: its id and (x, y, z, heading).
+* ``GDP``: one piece of the horizontal path (a line or an arc: ``_Piece``).
+* ``GDV``: one upcoming vertex of the plan: its id and (x, y, z, heading).
 * ``GS``: the settings: GuidanceParams, EnvelopeParams, the period, the
   helicopter's derived constants, and the guidance module's constants (read
   from :mod:`model.guidance`, so each is defined once).
-* ``GM``: the mode codes (``GM_IDLE`` = 0 ...), in the order of
+* ``GDM``: the mode codes (``GDM_IDLE`` = 0 ...), in the order of
   :data:`MODES`.
 """
 
@@ -28,14 +28,14 @@ from __future__ import annotations
 
 from model.kernel.build import register_layout
 
-__all__ = ["GD", "GP", "GV", "GS", "GA", "GM", "MODES"]
+__all__ = ["GD", "GDP", "GDV", "GS", "GDA", "GDM", "MODES"]
 
 MODES = ("IDLE", "HOLD", "VERTICAL", "GOTO")
 """The modes as the C names them; code k is ``MODES[k]`` (``model.guidance``'s name in lower case)."""
 
-GM = register_layout("GM", MODES)
+GDM = register_layout("GDM", MODES)
 
-GA = register_layout("GA", ("P", "V", "A", "GOAL"))
+GDA = register_layout("GDA", ("P", "V", "A", "GOAL"))
 
 GD = register_layout("GD", (
     "MODE", "PHASE", "ARRIVED", "SPEED",
@@ -50,12 +50,12 @@ GD = register_layout("GD", (
     "PIECE_CAP", "PIECE_HEAD", "PIECE_LEN", "PLAN_CAP", "PLAN_HEAD", "PLAN_LEN",
 ))
 
-GP = register_layout("GP", (
+GDP = register_layout("GDP", (
     "LENGTH", "X0", "Y0", "UX", "UY", "CX", "CY", "RADIUS", "ANG0", "TURN", "VLIM",
     "STOP_BEFORE", "VE", "VID", "Z_GOAL", "HEADING",
 ))
 
-GV = register_layout("GV", ("VID", "X", "Y", "Z", "HEADING"))
+GDV = register_layout("GDV", ("VID", "X", "Y", "Z", "HEADING"))
 
 GS = register_layout("GS", (
     # GuidanceParams
