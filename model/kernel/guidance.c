@@ -695,7 +695,7 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
         double lead = remainder(yx[GDA_P] - yaw, w360);
         int hold = fabs(lead) > gs[GS_YAW_LEAD] && lead * y_err > 0;
         axis_step(yx, y_err, gs[GS_YAW_RATE], gs[GS_YAW_RATE], gs[GS_YAW_ACCEL],
-                  gs[GS_YAW_ACCEL] / gs[GS_JERK_RISE], T, hold, gs);
+                  gs[GS_YAW_JERK], T, hold, gs);
         if (yx[GDA_P] > w360 / 2 || yx[GDA_P] <= -w360 / 2) {
             yx[GDA_P] = remainder(yx[GDA_P], w360);
             yx[GDA_GOAL] = yx[GDA_P] + remainder(yx[GDA_GOAL] - yx[GDA_P], w360);
@@ -703,7 +703,7 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
     }
     /* feedforward: the acceleration, smoothed twice, then the attitude and the cyclic it needs */
     double w = gs[GS_FF_WEIGHT];
-    double lead = 2.0 * gs[GS_FEEDFORWARD_TAU] / T;
+    double lead = gs[GS_FF_LEAD];  /* 2 FEEDFORWARD_TAU_S / T */
     double ux = cx + ax + lead * (ax - g[GD_AX_ALONG]);
     double uy = cy + ay + lead * (ay - g[GD_AY_ALONG]);
     g[GD_AX_ALONG] = ax;

@@ -104,11 +104,10 @@ def write_settings(out: np.ndarray, params: GuidanceParams, envelope: EnvelopePa
     out[s["CYCLIC_PER_RATE_X"]] = heli.E5x / heli.E4x
     out[s["CYCLIC_PER_RATE_Y"]] = heli.E5y / heli.E4y
     out[s["FF_WEIGHT"]] = period_s / (_py.FEEDFORWARD_TAU_S + period_s)
+    out[s["FF_LEAD"]] = 2.0 * _py.FEEDFORWARD_TAU_S / period_s
     out[s["STOP_TAU"]] = _py.STOP_TAU_S
     out[s["BRAKE_FRACTION"]] = _py.BRAKE_FRACTION
     out[s["SNAP"]] = _py.SNAP_MM
-    out[s["FEEDFORWARD_TAU"]] = _py.FEEDFORWARD_TAU_S
-    out[s["JERK_RISE"]] = _py.JERK_RISE_S
     out[s["Z_LEAD"]] = _py.Z_LEAD_MM
     out[s["YAW_LEAD"]] = _py.YAW_LEAD_STEPS
     out[s["W360"]] = W360
@@ -134,6 +133,7 @@ def _write_envelope(out: np.ndarray, e: EnvelopeParams) -> None:
     out[GS["VERTICAL_ACCEL"]] = e.vertical_accel_mm_s2
     out[GS["YAW_RATE"]] = e.yaw_rate_steps_s
     out[GS["YAW_ACCEL"]] = e.yaw_accel_steps_s2
+    out[GS["YAW_JERK"]] = e.yaw_accel_steps_s2 / _py.JERK_RISE_S
 
 
 def _heading(value) -> float:

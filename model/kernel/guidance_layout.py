@@ -19,7 +19,9 @@ in :class:`model.guidance.TwoPhaseGuidance` is NaN here.
 * ``GDV``: one upcoming vertex of the plan: its id and (x, y, z, heading).
 * ``GS``: the settings: GuidanceParams, EnvelopeParams, the period, the
   helicopter's derived constants, and the guidance module's constants (read
-  from :mod:`model.guidance`, so each is defined once).
+  from :mod:`model.guidance`, so each is defined once); ``FF_LEAD`` and
+  ``YAW_JERK`` are two quotients Python computes every step, computed once
+  here from the same operands (the same value).
 * ``GDM``: the mode codes (``GDM_IDLE`` = 0 ...), in the order of
   :data:`MODES`.
 """
@@ -65,8 +67,8 @@ GS = register_layout("GS", (
     "VERTICAL_ACCEL", "YAW_RATE", "YAW_ACCEL",
     # the period and the helicopter's constants
     "PERIOD", "HOVER_RPM", *(f"U_HOVER{k}" for k in range(5)), "ATT_PER_ACCEL", "DRAG_PER_S",
-    "CYCLIC_PER_RATE_X", "CYCLIC_PER_RATE_Y", "FF_WEIGHT",
+    "CYCLIC_PER_RATE_X", "CYCLIC_PER_RATE_Y", "FF_WEIGHT", "FF_LEAD", "YAW_JERK",
     # model.guidance's and model.units' constants
-    "STOP_TAU", "BRAKE_FRACTION", "SNAP", "FEEDFORWARD_TAU", "JERK_RISE", "Z_LEAD", "YAW_LEAD",
+    "STOP_TAU", "BRAKE_FRACTION", "SNAP", "Z_LEAD", "YAW_LEAD",
     "W360", "RAD_PER_STEP",
 ))
