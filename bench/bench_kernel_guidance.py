@@ -45,11 +45,12 @@ HERE = Path(__file__).resolve().parent
 # The C loops: each step gives every guidance the state "on its reference" (x, y, z, yaw of
 # the last reference) and, when one has arrived at the end of the chain, orders the chain again.
 HARNESS = r"""
+#include <math.h>
 #include "guidance.h"
 #include "layout.h"
 
 static void restart(double *g, const double *gs, double *x, int n, const double *chain) {
-    hero_guidance_goto(g, gs, x, chain[0], chain[1], chain[2], chain[3], 0.0 / 0.0, n - 1, chain + 4);
+    hero_guidance_goto(g, gs, x, chain[0], chain[1], chain[2], chain[3], NAN, n - 1, chain + 4);
 }
 
 void bench_batch(double *g, int stride, const double *gs, int vehicles, int steps, int n, const double *chain) {
