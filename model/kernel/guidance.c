@@ -271,7 +271,7 @@ static double new_vid(double *g) {
     return g[GD_NEXT_VID];
 }
 
-/* Python's "heading is None or a == b" for two stored headings (NaN: None). */
+/* Two headings equal as items of Python tuples are: both None (NaN here) or the same value. */
 static inline int same_heading(double a, double b) { return (isnan(a) && isnan(b)) || a == b; }
 
 /* _find: the id of the first plan vertex at the target (and its heading unless None), or -1. */
