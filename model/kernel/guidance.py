@@ -14,8 +14,11 @@ goto's own leg and two (an arc and a line) per new waypoint ahead, and the
 path keeps the legs not yet flown; :func:`piece_capacity` sizes the ring for
 chains of up to ``max_ahead`` waypoints ahead: ``4 * (max_ahead + 1) + 2``
 pieces (a whole chain not yet flown when the next order's whole chain
-arrives, plus a stop). An order that would not fit changes nothing and raises
-:class:`GuidanceCapacityError`.
+arrives, plus a stop; the 5 m/s figure-eight fed through the vehicle's
+16-waypoint buffer holds 63 of the 70 this gives for 16). The plan's ring
+has one vertex more than the path's pieces; :func:`state_size` is
+``GD_COUNT + 16 * capacity + 5 * (capacity + 1)`` doubles. An order that
+would not fit changes nothing and raises :class:`GuidanceCapacityError`.
 """
 
 from __future__ import annotations
