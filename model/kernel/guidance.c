@@ -551,7 +551,8 @@ int hero_guidance_set_ahead(double *g, const double *gs, int n, const double *ah
 }
 
 /* goto(state, x, y, z, heading or NaN, acceptance or NaN, ahead): 0, or the piece capacity
- * needed (nothing changed). */
+ * needed (nothing changed). Its set_ahead(ahead) is the last of it, with what it has counted:
+ * the target's place in the plan does not move in between. */
 int hero_guidance_goto(double *g, const double *gs, const double *state, double x_mm, double y_mm, double z_mm,
                        double heading, double acceptance, int n_ahead, const double *ahead) {
     /* what the rings must hold, counted on the state as _start_from leaves it */
@@ -567,7 +568,7 @@ int hero_guidance_goto(double *g, const double *gs, const double *state, double 
     if (found < 0) {  /* a leg from where the path in force comes to rest */
         g[GD_WAITING] = 0.0;
         append_leg(g, gs, target, 0);
-        found = plan_at(g, -1)[GDV_VID];
+        found = plan_at(g, -1)[GDV_VID];  /* the last vertex: nothing is planned after it */
     }
     g[GD_TARGET_VID] = found;
     g[GD_TARGET_X] = x_mm;
@@ -578,7 +579,8 @@ int hero_guidance_goto(double *g, const double *gs, const double *state, double 
     g[GD_MODE] = GDM_GOTO;
     g[GD_ARRIVED] = 0.0;
     g[GD_PHASE] = g[GD_WAITING] != 0 ? 1.0 : 2.0;
-    return hero_guidance_set_ahead(g, gs, n_ahead, ahead);
+    for (int i = n_ahead - fresh; i < n_ahead; i++) append_leg(g, gs, ahead + 4 * i, 1);  /* set_ahead */
+    return 0;
 }
 
 /* -- one step ----------------------------------------------------------------------------- */

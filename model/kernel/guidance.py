@@ -177,6 +177,7 @@ class CompiledGuidance:
         self._sp = ctypes.c_void_p(self._settings.ctypes.data)
         self._x = (_D * 11)()
         self._xp = ctypes.c_void_p(ctypes.addressof(self._x))
+        self._ahead_buf = (_D * (4 * capacity))()
         self._lib = lib
         self._reference = lib.hero_guidance_reference
         lib.hero_guidance_init(self._gp, self._sp, capacity)
@@ -261,10 +262,16 @@ class CompiledGuidance:
                 f"the guidance path would need {need} pieces, its ring holds {piece_capacity(self.max_ahead)} "
                 f"(sized for max_ahead={self.max_ahead}; see model.kernel.guidance.piece_capacity)")
 
-    @staticmethod
-    def _ahead(ahead) -> tuple[int, ctypes.Array | None]:
-        flat = [v for w in ahead for v in (float(w[0]), float(w[1]), float(w[2]), _heading(w[3]))]
-        return len(flat) // 4, (_D * len(flat))(*flat) if flat else None
+    def _ahead(self, ahead) -> tuple[int, ctypes.Array]:
+        """The waypoints ahead as 4 doubles each (heading None: NaN), in a buffer kept between calls."""
+        flat = []
+        for w in ahead:
+            heading = w[3]
+            flat += (w[0], w[1], w[2], math.nan if heading is None else heading)
+        if len(flat) > len(self._ahead_buf):
+            self._ahead_buf = (_D * len(flat))()
+        struct.pack_into(f"{len(flat)}d", self._ahead_buf, 0, *flat)
+        return len(flat) // 4, self._ahead_buf
 
     def idle(self) -> None:
         self._lib.hero_guidance_idle(self._gp)
