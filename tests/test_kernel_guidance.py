@@ -1,4 +1,4 @@
-"""The compiled guidance (``model/kernel/guidance.c`` behind CompiledGuidance) flies as model.guidance does, bit for bit.
+"""The compiled guidance (``model/kernel/guidance.c``, CompiledGuidance) flies as model.guidance does, bit for bit.
 
 Real flights are flown with the Python guidance, each call it gets (orders,
 attribute changes, reference steps with the state they are given) recorded;
@@ -143,14 +143,14 @@ def replay(trace, **compiled):
     """Replay ``trace`` into a fresh Python and compiled guidance, asserting the same bits after each call.
 
     The Python replay must also return what the flight got (the trace holds
-    every input). Returns the number of reference steps compared.
+    every input). Returns the (mode, phase) of every reference step compared.
     """
     kind, args = trace[0]
     assert kind == "init"
     py = TwoPhaseGuidance(*args)
     c = CompiledGuidance(*args, **compiled)
     assert _bits(observe(c)) == _bits(observe(py))
-    steps = 0
+    steps = []
     for k, entry in enumerate(trace[1:], 1):
         ref_py, ref_c = apply(py, entry), apply(c, entry)
         if entry[0] == "reference":
@@ -159,7 +159,7 @@ def replay(trace, **compiled):
             if _bits(ref_c) != _bits(ref_py):
                 diff = max(abs(a - b) for a, b in zip(ref_c, ref_py))
                 pytest.fail(f"call {k} ({entry[0]}): reference differs by up to {diff:g}\n{ref_c}\n{ref_py}")
-            steps += 1
+            steps.append((py.mode, py.phase))
         assert _bits(observe(c)) == _bits(observe(py)), f"call {k} ({entry[0]})"
     return steps
 
@@ -198,7 +198,7 @@ def test_patterns_fly_the_same_bits(name):
     assert result.completed
     (trace,) = traces
     assert {"vertical", "goto", "reference"} <= _kinds(trace)
-    assert replay(trace) > 200
+    assert {("vertical", 1), ("hold", 0), ("goto", 2)} <= set(replay(trace))
 
 
 def test_retuned_in_flight_at_changing_speeds_the_same_bits():
@@ -219,9 +219,9 @@ def test_retuned_in_flight_at_changing_speeds_the_same_bits():
     replay(trace)
 
 
-def _two_phase_mission(vehicle) -> Script:
-    """Take-off, legs that change altitude and heading (phase 1 first), a hover in motion,
-    a chain flowed through and cleared, acceptance radii, speed changes, a stuck servo, a landing."""
+def _two_phase_mission() -> Script:
+    """Take-off (with a hover in the climb), legs that change altitude and heading (phase 1 first), a hover
+    in motion, a chain flowed through and cleared, acceptance radii, speed changes, a stuck servo, a landing."""
     def push(*wps):
         return lambda v: [v.push_waypoint(w) for w in wps]
 
@@ -230,6 +230,8 @@ def _two_phase_mission(vehicle) -> Script:
 
     return Script([
         (0.0, lambda v: v.take_off()),
+        (1.0, lambda v: v.set_hover(True)),  # a hold during the climb, then the climb again
+        (2.0, lambda v: v.set_hover(False)),
         (8.0, push(Waypoint(4000, 0, 5000, 1024.0), Waypoint(4000, 4000, 5000, -2000.0, acceptance_mm=800.0))),
         (20.0, lambda v: v.set_waypoint_speed(3000)),
         (20.0, push(*[Waypoint(4000 + 2500 * k, 4000 + 300 * (k % 2), 5000, None) for k in (1, 2)])),
@@ -250,14 +252,37 @@ def test_take_off_two_phase_legs_hover_clear_failure_and_landing_the_same_bits()
                                                           turbulence="moderate"))
     with recorded_guidance() as traces:
         vehicle = build_vehicle(config, home=HOME)
-        script = _two_phase_mission(vehicle)
+        script = _two_phase_mission()
         Simulation(vehicle, None, [script], duration_s=95.0).run()
     assert not script.refusals and script.done
     (trace,) = traces
     assert {"vertical", "hold", "goto", "set_ahead", "set speed_mm_s", "reference"} <= _kinds(trace)
     assert any(e[0] == "goto" and e[6] is not None for e in trace)  # an acceptance radius
     assert any(e[0] == "goto" and e[5] is None for e in trace)  # a waypoint that keeps the yaw
-    replay(trace)
+    assert {("vertical", 1), ("hold", 0), ("goto", 1), ("goto", 2), ("idle", 0)} <= set(replay(trace))
+
+
+class Rows(Participant):
+    """The airframe's outputs, inputs and reference after every step."""
+
+    def __init__(self) -> None:
+        self.rows = []
+
+    def after_step(self, sim, events) -> None:
+        af = sim.vehicle.airframe
+        self.rows.append(af.outputs() + af.inputs() + af.reference())
+
+
+def test_the_airframe_flying_the_compiled_guidance_flies_the_same_flight():
+    flights = []
+    for guidance in (TwoPhaseGuidance, CompiledGuidance):
+        rows = Rows()
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(model.marvin, "TwoPhaseGuidance", guidance)
+            result = fly_pattern(Config(), pattern="figure8", speed_m_s=2.0, participants=[rows])
+        assert result.completed
+        flights.append((_bits(rows.rows), result.max_tracking_error_m, result.mean_tracking_error_m))
+    assert flights[0] == flights[1]
 
 
 def test_a_guidance_over_rows_of_a_batch_array_flies_alone():
@@ -396,7 +421,8 @@ def test_an_order_beyond_the_ring_changes_nothing_and_says_so():
     g.hold(state)
     g.goto(state, 1000.0, 0.0, 3000.0, None, None, [(2000.0, 500.0, 3000.0, None)])
     before = g.state.copy()
-    long_chain = [(2000.0 + 1000.0 * k, 500.0 * ((k + 1) % 2), 3000.0, None) for k in range(12)]  # the planned one first
+    # the planned waypoint first, then eleven more
+    long_chain = [(2000.0 + 1000.0 * k, 500.0 * ((k + 1) % 2), 3000.0, None) for k in range(12)]
     with pytest.raises(GuidanceCapacityError, match=r"would need \d+ pieces, its ring holds 10"):
         g.set_ahead(long_chain)
     with pytest.raises(GuidanceCapacityError, match="max_ahead=1"):

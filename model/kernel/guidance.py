@@ -14,8 +14,11 @@ goto's own leg and two (an arc and a line) per new waypoint ahead, and the
 path keeps the legs not yet flown; :func:`piece_capacity` sizes the ring for
 chains of up to ``max_ahead`` waypoints ahead: ``4 * (max_ahead + 1) + 2``
 pieces (a whole chain not yet flown when the next order's whole chain
-arrives, plus a stop). An order that would not fit changes nothing and raises
-:class:`GuidanceCapacityError`.
+arrives, plus a stop; the 5 m/s figure-eight fed through the vehicle's
+16-waypoint buffer holds 63 of the 70 this gives for 16). The plan's ring
+has one vertex more than the path's pieces; :func:`state_size` is
+``GD_COUNT + 16 * capacity + 5 * (capacity + 1)`` doubles. An order that
+would not fit changes nothing and raises :class:`GuidanceCapacityError`.
 """
 
 from __future__ import annotations
@@ -104,11 +107,10 @@ def write_settings(out: np.ndarray, params: GuidanceParams, envelope: EnvelopePa
     out[s["CYCLIC_PER_RATE_X"]] = heli.E5x / heli.E4x
     out[s["CYCLIC_PER_RATE_Y"]] = heli.E5y / heli.E4y
     out[s["FF_WEIGHT"]] = period_s / (_py.FEEDFORWARD_TAU_S + period_s)
+    out[s["FF_LEAD"]] = 2.0 * _py.FEEDFORWARD_TAU_S / period_s
     out[s["STOP_TAU"]] = _py.STOP_TAU_S
     out[s["BRAKE_FRACTION"]] = _py.BRAKE_FRACTION
     out[s["SNAP"]] = _py.SNAP_MM
-    out[s["FEEDFORWARD_TAU"]] = _py.FEEDFORWARD_TAU_S
-    out[s["JERK_RISE"]] = _py.JERK_RISE_S
     out[s["Z_LEAD"]] = _py.Z_LEAD_MM
     out[s["YAW_LEAD"]] = _py.YAW_LEAD_STEPS
     out[s["W360"]] = W360
@@ -134,6 +136,7 @@ def _write_envelope(out: np.ndarray, e: EnvelopeParams) -> None:
     out[GS["VERTICAL_ACCEL"]] = e.vertical_accel_mm_s2
     out[GS["YAW_RATE"]] = e.yaw_rate_steps_s
     out[GS["YAW_ACCEL"]] = e.yaw_accel_steps_s2
+    out[GS["YAW_JERK"]] = e.yaw_accel_steps_s2 / _py.JERK_RISE_S
 
 
 def _heading(value) -> float:
@@ -174,8 +177,8 @@ class CompiledGuidance:
         self._sp = ctypes.c_void_p(self._settings.ctypes.data)
         self._x = (_D * 11)()
         self._xp = ctypes.c_void_p(ctypes.addressof(self._x))
+        self._ahead_buf = (_D * (4 * capacity))()
         self._lib = lib
-        self._ahead_buffer = (_D * (4 * max(1, max_ahead)))()  # the chain ahead, as goto/set_ahead pass it
         self._reference = lib.hero_guidance_reference
         lib.hero_guidance_init(self._gp, self._sp, capacity)
 
@@ -259,19 +262,16 @@ class CompiledGuidance:
                 f"the guidance path would need {need} pieces, its ring holds {piece_capacity(self.max_ahead)} "
                 f"(sized for max_ahead={self.max_ahead}; see model.kernel.guidance.piece_capacity)")
 
-    def _ahead(self, ahead) -> tuple[int, ctypes.Array | None]:
-        n = len(ahead)
-        if not n:
-            return 0, None
-        if n > len(self._ahead_buffer) // 4:
-            self._ahead_buffer = (_D * (4 * n))()
-        buffer = self._ahead_buffer
-        k = 0
+    def _ahead(self, ahead) -> tuple[int, ctypes.Array]:
+        """The waypoints ahead as 4 doubles each (heading None: NaN), in a buffer kept between calls."""
+        flat = []
         for w in ahead:
             heading = w[3]
-            buffer[k:k + 4] = (w[0], w[1], w[2], math.nan if heading is None else heading)
-            k += 4
-        return n, buffer
+            flat += (w[0], w[1], w[2], math.nan if heading is None else heading)
+        if len(flat) > len(self._ahead_buf):
+            self._ahead_buf = (_D * len(flat))()
+        struct.pack_into(f"{len(flat)}d", self._ahead_buf, 0, *flat)
+        return len(flat) // 4, self._ahead_buf
 
     def idle(self) -> None:
         self._lib.hero_guidance_idle(self._gp)
