@@ -14,9 +14,9 @@
  *       owner refills those noise blocks from their generators before stepping again)
  *   long hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs,
  *                       const double *watch, double *logs, long log_steps,
- *                       long *flagged, long *n_flagged, long *refill, long *n_refill);
+ *                       long *flagged, long *n_flagged, long *refill, long *n_refill, long max_rounds);
  *       steps lanes[0..n) (indices into afs and into the AW_COUNT-wide rows of watch)
- *       round after round until after some round a lane needs its logic (its watch,
+ *       round after round (at most max_rounds) until after some round a lane needs its logic (its watch,
  *       sitl/core/vehicle.py Watch) or a refill; each step appends a row of
  *       sitl/runtime/batch.py LOG_COLUMNS to the lane's log (log_steps rows each, kept
  *       while there is room). A lane that needs a refill before its next step is not
@@ -79,7 +79,7 @@ int hero_airframe_step(const hero_airframe *a) {
     }
     const double *state = a->est ? a->est + EST_MODEL0 : plant + PLANT_X;
     double *cmd = af + AF_CMD0;
-    if (a->guid[GD_MODE] == GM_IDLE) {
+    if (a->guid[GD_MODE] == GDM_IDLE) {
         for (int i = 0; i < 5; i++) cmd[i] = af[AF_IDLE0 + i];
         hero_law_reset_on_ground(a->law, a->law_c, cmd);
         af[AF_SATURATED] = 0.0;
@@ -125,9 +125,10 @@ static void log_row(const hero_airframe *a, double *log, long log_steps) {
 }
 
 long hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs, const double *watch,
-                    double *logs, long log_steps, long *flagged, long *n_flagged, long *refill, long *n_refill) {
+                    double *logs, long log_steps, long *flagged, long *n_flagged, long *refill, long *n_refill,
+                    long max_rounds) {
     long rounds = 0, nf = 0, nr = 0;
-    while (nf == 0 && nr == 0) {
+    while (nf == 0 && nr == 0 && rounds < max_rounds) {
         for (long j = 0; j < n; j++) {
             long i = lanes[j];
             const hero_airframe *a = afs[i];

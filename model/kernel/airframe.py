@@ -57,10 +57,12 @@ def _library() -> ctypes.CDLL:
     lib = load_library()
     lib.hero_airframe_step.restype, lib.hero_airframe_step.argtypes = ctypes.c_int, [_vp]
     lib.hero_group_fly.restype = _l
-    lib.hero_group_fly.argtypes = [_l, _vp, _vp, _vp, _vp, _l, _vp, _vp, _vp, _vp]
+    lib.hero_group_fly.argtypes = [_l, _vp, _vp, _vp, _vp, _l, _vp, _vp, _vp, _vp, _l]
     return lib
 
 
+_FOREVER = 2**62
+"""max_rounds for hero_group_fly: until a lane needs its logic."""
 REFILL_SENSORS, REFILL_WIND = 1, 2
 """hero_airframe_step's bits: the noise block to refill before the next step."""
 
@@ -193,7 +195,14 @@ class CompiledGroup:
         self._lanes_given = None
         self._args = (self._lanes.ctypes.data, ctypes.addressof(self._pointers), self._watch.ctypes.data,
                       self.logs.ctypes.data, self._log_steps, self._flagged.ctypes.data, c,
-                      self._refill.ctypes.data, c + 8)  # hero_group_fly's arguments after n, made once
+                      self._refill.ctypes.data, c + 8, _FOREVER)  # hero_group_fly's arguments after n, made once
+
+    def fly_rounds(self, lanes: np.ndarray, rounds: int) -> int:
+        """Step ``lanes`` ``rounds`` times whatever their watches say (no logic, no refills: a
+        benchmark's loop; each lane's noise blocks must last); the rounds flown."""
+        self._lanes[:len(lanes)] = lanes
+        self._lanes_given = None
+        return self._lib.hero_group_fly(len(lanes), *self._args[:-1], rounds)
 
     def step_count(self, i: int) -> int:
         """The steps airframe ``i`` has flown."""

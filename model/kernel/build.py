@@ -24,6 +24,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import importlib
+import logging
 import os
 import subprocess
 import tempfile
@@ -33,10 +34,12 @@ from pathlib import Path
 __all__ = ["KernelUnavailable", "load_library", "register_layout", "kernel_enabled", "FLAGS"]
 
 FLAGS = ("-O2", "-std=gnu11", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-math-errno")
+log = logging.getLogger(__name__)
 _HERE = Path(__file__).resolve().parent
 _LAYOUTS: dict[str, tuple[str, ...]] = {}
 _LOCK = threading.Lock()
 _LIBRARY: ctypes.CDLL | None = None
+_FAILURE: KernelUnavailable | None = None  # why the build failed, once: not retried in this process
 
 
 class KernelUnavailable(RuntimeError):
@@ -82,29 +85,41 @@ def load_library() -> ctypes.CDLL:
     Raises :class:`KernelUnavailable` when there is no compiler, the build
     fails, or ``HERO_SITL_KERNEL=python`` is set.
     """
-    global _LIBRARY
+    global _LIBRARY, _FAILURE
     if not kernel_enabled():
         raise KernelUnavailable("HERO_SITL_KERNEL=python: the Python implementation is asked for")
     with _LOCK:
         if _LIBRARY is not None:
             return _LIBRARY
-        for module in sorted(_HERE.glob("*_layout.py")):
-            importlib.import_module(f"model.kernel.{module.stem}")
-        header = _header()
-        sources = {p.name: p.read_text(encoding="utf-8") for p in _sources()}
-        headers = {p.name: p.read_text(encoding="utf-8") for p in sorted(_HERE.glob("*.h")) if p.name != "layout.h"}
-        cc = os.environ.get("CC", "cc")
-        digest = hashlib.sha256(repr((header, sorted(sources.items()), sorted(headers.items()), FLAGS, cc))
-                                .encode()).hexdigest()[:16]
-        cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hero-sitl"
-        lib = cache / f"kernel-{digest}.so"
-        if not lib.exists():
-            _compile(cc, cache, lib, header, sources, headers)
+        if _FAILURE is not None:
+            raise _FAILURE
         try:
-            _LIBRARY = ctypes.CDLL(str(lib))
-        except OSError as exc:
-            raise KernelUnavailable(f"loading the compiled kernel {lib} failed: {exc}") from None
+            _LIBRARY = _load()
+        except KernelUnavailable as exc:
+            _FAILURE = exc
+            log.warning("the compiled kernel is not available, the Python implementation flies: %s", exc)
+            raise
         return _LIBRARY
+
+
+def _load() -> ctypes.CDLL:
+    """Build (unless cached) and load the library."""
+    for module in sorted(_HERE.glob("*_layout.py")):
+        importlib.import_module(f"model.kernel.{module.stem}")
+    header = _header()
+    sources = {p.name: p.read_text(encoding="utf-8") for p in _sources()}
+    headers = {p.name: p.read_text(encoding="utf-8") for p in sorted(_HERE.glob("*.h")) if p.name != "layout.h"}
+    cc = os.environ.get("CC", "cc")
+    digest = hashlib.sha256(repr((header, sorted(sources.items()), sorted(headers.items()), FLAGS, cc))
+                            .encode()).hexdigest()[:16]
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hero-sitl"
+    lib = cache / f"kernel-{digest}.so"
+    if not lib.exists():
+        _compile(cc, cache, lib, header, sources, headers)
+    try:
+        return ctypes.CDLL(str(lib))
+    except OSError as exc:
+        raise KernelUnavailable(f"loading the compiled kernel {lib} failed: {exc}") from None
 
 
 def _compile(cc: str, cache: Path, lib: Path, header: str, sources: dict[str, str],
