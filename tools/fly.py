@@ -146,6 +146,7 @@ class PatternPilot(Participant):
     """
 
     name = "pattern pilot"
+    events_wanted = (WaypointReached,)
 
     def __init__(self, waypoints: list[Waypoint], timeout_s: float) -> None:
         self.pending = list(waypoints)
@@ -198,8 +199,12 @@ class PatternPilot(Participant):
 
     def attention_step(self, sim) -> float:
         v = sim.vehicle
-        if (self.flying_ms is None and v.phase is FlightPhase.FLYING) or (
-                self.flying_ms is not None and self.pending and v.may_send):
+        if self.flying_ms is None and v.phase is FlightPhase.FLYING:
+            watch = getattr(sim, "watch_settled", None)
+            if watch is None:
+                return v.steps + 1
+            watch(TAKEOFF_SETTLED_MM)  # the run's group checks the settling with the airframe alone
+        elif self.flying_ms is not None and self.pending and v.may_send:
             return v.steps + 1
         if self._timeout_step is None:  # the first steps count whose time reaches the timeout
             period = v.period_ms

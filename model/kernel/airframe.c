@@ -105,6 +105,8 @@ static int needs_logic(const hero_airframe *a, const double *w) {
     if (af[AF_STEPS] >= w[AW_AT_STEP]) return 1;
     if (w[AW_ARRIVED] != 0.0 && a->guid[GD_ARRIVED] != 0.0) return 1;
     if (w[AW_GROUND] != 0.0 && plant[PLANT_ON_GROUND] != 0.0) return 1;
+    if (w[AW_SETTLE] > 0.0 && a->guid[GD_REF0 + 5] == 0.0 && fabs(plant[PLANT_Z] - a->guid[GD_REF0 + 2]) <= w[AW_SETTLE]
+        && fabs(plant[PLANT_VZ]) <= w[AW_SETTLE]) return 1;
     if (w[AW_CRASH] != 0.0) {
         if (plant[PLANT_TOUCHDOWN] < -w[AW_CRASH_SPEED]) return 1;
         double bx = fabs(plant[PLANT_BX]), by = fabs(plant[PLANT_BY]);

@@ -208,9 +208,10 @@ class CompiledGroup:
         """The steps airframe ``i`` has flown."""
         return int(self.airframes[i]._view[_AF["STEPS"]])
 
-    def set_watch(self, i: int, watch, at_step: float) -> None:
+    def set_watch(self, i: int, watch, at_step: float, settle_mm: float = 0.0) -> None:
         w = self._watch[i]
         w[_AW["AT_STEP"]] = min(watch.at_step, at_step)
+        w[_AW["SETTLE"]] = settle_mm
         w[_AW["ARRIVED"]], w[_AW["GROUND"]], w[_AW["CRASH"]] = watch.arrived, watch.ground, watch.crash
         w[_AW["CRASH_SPEED"]], w[_AW["CRASH_TILT"]] = watch.crash_speed_mm_s, watch.crash_tilt_steps
 

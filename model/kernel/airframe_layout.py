@@ -8,7 +8,9 @@ filter (0).
 
 ``AW``: what makes a lane of a group need its logic after a step
 (:class:`sitl.core.vehicle.Watch`): the steps after which it must run (inf:
-never), the arrived / ground / crash flags, the crash thresholds.
+never), the arrived / ground / crash flags, the crash thresholds, and ``SETTLE`` (mm, 0: off):
+run when the altitude reference rests and the vehicle is within that of it, climbing slower
+than that per second (:meth:`sitl.runtime.batch.Lane.watch_settled`).
 """
 
 from model.kernel.build import register_layout
@@ -17,4 +19,4 @@ STATE = register_layout("AF", (
     "STEPS", "PERIOD_MS", "IDLE0", "IDLE1", "IDLE2", "IDLE3", "IDLE4",
     "CMD0", "CMD1", "CMD2", "CMD3", "CMD4", "SATURATED", "AIR_MOVING", "AIR_X", "AIR_Y", "AIR_Z",
 ))
-WATCH = register_layout("AW", ("AT_STEP", "ARRIVED", "GROUND", "CRASH", "CRASH_SPEED", "CRASH_TILT"))
+WATCH = register_layout("AW", ("AT_STEP", "ARRIVED", "GROUND", "CRASH", "CRASH_SPEED", "CRASH_TILT", "SETTLE"))

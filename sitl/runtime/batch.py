@@ -59,6 +59,7 @@ class Lane:
         self.participants = list(participants)
         self.stop_reason = ""
         self.stopping = False
+        self.settle_mm = 0.0  # watch_settled's tolerance for the next steps (0: none)
         self._logs: np.ndarray | None = None  # the group's logs, this lane's row of them (set by the run)
         self._index = 0
 
@@ -68,6 +69,12 @@ class Lane:
         if self._logs is None:
             return None
         return self._logs[self._index, :min(self.vehicle.steps, self._logs.shape[1])]
+
+    def watch_settled(self, tolerance_mm: float) -> None:
+        """Run the participants again after the first step at whose end the altitude reference rests
+        and the vehicle is within ``tolerance_mm`` of it, climbing slower than that per second
+        (checked by the group with the airframe alone; asked afresh before each step)."""
+        self.settle_mm = tolerance_mm
 
     def stop(self, reason: str = "stopped") -> None:
         """End this lane's flight after the current step (the others fly on)."""
@@ -103,9 +110,10 @@ class SteppedGroup:
         """The steps airframe ``i`` has flown."""
         return int(self.steps[i])
 
-    def set_watch(self, i: int, watch, at_step: float) -> None:
-        """Lane ``i``'s vehicle watch, with ``at_step`` the earliest step its participants ask for too."""
-        self._watches[i] = (watch, min(watch.at_step, at_step))
+    def set_watch(self, i: int, watch, at_step: float, settle_mm: float = 0.0) -> None:
+        """Lane ``i``'s vehicle watch, with ``at_step`` the earliest step its participants ask for too,
+        and ``settle_mm`` (0: none) the tolerance of :meth:`Lane.watch_settled`."""
+        self._watches[i] = (watch, min(watch.at_step, at_step), settle_mm)
 
     def fly(self, lanes: np.ndarray) -> list[int]:
         """Step the airframes of ``lanes`` together until some need their logic; their indices."""
@@ -120,13 +128,20 @@ class SteppedGroup:
                 steps[i] = s
                 if s <= capacity:
                     logs[i, s - 1] = log_row(af)
-                watch, at = watches[i]
+                watch, at, settle = watches[i]
                 if (s >= at or (watch.arrived and af.arrived) or (watch.ground and af.on_ground) or
+                        (settle > 0.0 and _settled(af, settle)) or
                         (watch.crash and (af.touchdown_mm_s < -watch.crash_speed_mm_s
                                           or af.tilt_steps > watch.crash_tilt_steps))):
                     flagged.append(i)
             if flagged:
                 return flagged
+
+
+def _settled(airframe, tolerance_mm: float) -> bool:
+    """The altitude reference rests and the vehicle is within ``tolerance_mm`` of it, slower than that per s."""
+    o, ref = airframe.outputs(), airframe.reference()
+    return ref[5] == 0.0 and abs(o[2] - ref[2]) <= tolerance_mm and abs(o[5]) <= tolerance_mm
 
 
 def make_group(airframes: Sequence, log_steps: int):
@@ -192,7 +207,10 @@ class BatchRun:
         for p in lane.participants:
             p.before_step(lane)
         vehicle.begin_step()
-        at = vehicle.steps + 1 if vehicle.events else self.max_steps  # its events reach the participants after the step
+        at = self.max_steps
+        if vehicle.events and any(p.wants(e) for e in vehicle.events for p in lane.participants):
+            at = vehicle.steps + 1  # they reach the participants after the step, as in Simulation
+        lane.settle_mm = 0.0
         for p in lane.participants:
             at = min(at, p.attention_step(lane))
-        self.group.set_watch(i, vehicle.watch(), at)
+        self.group.set_watch(i, vehicle.watch(), at, lane.settle_mm)

@@ -101,6 +101,15 @@ class Participant:
     def close(self, sim: Host) -> None:
         """Release everything; called once if :meth:`start` returned, in reverse start order, also after an error."""
 
+    events_wanted: "tuple[type, ...] | None" = None
+    """The event types this participant reacts to; None: all. An event-driven loop hands a
+    participant the events it does not want whenever it next runs (their times still say when)."""
+
+    def wants(self, event) -> bool:
+        """Whether :attr:`events_wanted` includes ``event``."""
+        wanted = self.events_wanted
+        return wanted is None or isinstance(event, wanted)
+
     def attention_step(self, sim: Host) -> float:
         """The next ``vehicle.steps`` after which this participant must run, if no event comes first.
 

@@ -57,6 +57,7 @@ class CrashWatch(Participant):
     """Notes whether the vehicle reported a crash (DSP error 23) during the run."""
 
     name = "crash watch"
+    events_wanted = (ErrorInjected,)
 
     def __init__(self) -> None:
         self.crashed = False
