@@ -14,6 +14,10 @@ import threading
 import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads (see README)
+if not os.environ.get("HERO_SITL_KERNEL_CACHE"):  # one kernel build for the session and its subprocesses,
+    import tempfile  # which point XDG_CACHE_HOME elsewhere
+
+    os.environ["HERO_SITL_KERNEL_CACHE"] = tempfile.mkdtemp(prefix="hero-sitl-kernel-")
 
 import pytest
 
@@ -24,6 +28,17 @@ HOME = Home(37.4106, -6.0023, 0.0)
 
 WAIT_S = 10.0
 """Wall seconds: the bound of every wait on a condition in the tests with threads, ports or processes."""
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernel():
+    """Build the compiled kernel once, before the tests' subprocesses would each build it."""
+    from model.kernel.build import KernelUnavailable, load_library
+
+    try:
+        load_library()
+    except KernelUnavailable:  # no compiler: every vehicle flies in Python (the same numbers)
+        pass
 
 
 def make_config(model="marvin", capacity=None, **sim):

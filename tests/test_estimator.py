@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from model.estimator import KalmanEstimator, TruthEstimator, periodic_kalman_gains
+from model.estimator import TruthEstimator, periodic_kalman_gains
 from model.helicopter import HelicopterModel
 from model.params import HelicopterParams
 from model.sensors import GpsFault, SensorFaults, SensorParams, SensorSuite
@@ -82,7 +82,7 @@ def test_truth_keeps_the_plants_state():
 
 def test_the_kalman_estimate_stays_close_to_the_truth_in_flight():
     v = build_vehicle(Config().override("sim", seed=5), home=HOME)
-    assert isinstance(v.airframe.navigation, KalmanEstimator)
+    assert v.airframe.navigation.name == "kalman"  # (the Python filter or its compiled twin)
     v.take_off()
     errors = []
     for k in range(int(30 / T)):

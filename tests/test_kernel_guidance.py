@@ -194,7 +194,7 @@ FLIGHTS = {
 @pytest.mark.parametrize("name", sorted(FLIGHTS))
 def test_patterns_fly_the_same_bits(name):
     with recorded_guidance() as traces:
-        result = fly_pattern(Config(), **FLIGHTS[name])
+        result = fly_pattern(Config().override("sim", kernel="python"), **FLIGHTS[name])
     assert result.completed
     (trace,) = traces
     assert {"vertical", "goto", "reference"} <= _kinds(trace)
@@ -212,7 +212,7 @@ def test_retuned_in_flight_at_changing_speeds_the_same_bits():
         (28.0, dict(envelope=replace(EnvelopeParams(), cruise_speed_mm_s=2500.0, yaw_rate_steps_s=200.0))),
     ])
     with recorded_guidance() as traces:
-        result = fly_pattern(Config(), pattern="mission", waypoints=waypoints, participants=[retune])
+        result = fly_pattern(Config().override("sim", kernel="python"), pattern="mission", waypoints=waypoints, participants=[retune])
     assert result.completed and not retune.schedule
     (trace,) = traces
     assert {"set params", "set envelope", "set speed_mm_s", "set_ahead"} <= _kinds(trace)
@@ -248,7 +248,7 @@ def _two_phase_mission() -> Script:
 
 
 def test_take_off_two_phase_legs_hover_clear_failure_and_landing_the_same_bits():
-    config = (Config().override("sim", seed=7).override("wind", speed_m_s=4.0, from_deg=120.0,
+    config = (Config().override("sim", kernel="python").override("sim", seed=7).override("wind", speed_m_s=4.0, from_deg=120.0,
                                                           turbulence="moderate"))
     with recorded_guidance() as traces:
         vehicle = build_vehicle(config, home=HOME)
@@ -279,7 +279,7 @@ def test_the_airframe_flying_the_compiled_guidance_flies_the_same_flight():
         rows = Rows()
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(model.marvin, "TwoPhaseGuidance", guidance)
-            result = fly_pattern(Config(), pattern="figure8", speed_m_s=2.0, participants=[rows])
+            result = fly_pattern(Config().override("sim", kernel="python"), pattern="figure8", speed_m_s=2.0, participants=[rows])
         assert result.completed
         flights.append((_bits(rows.rows), result.max_tracking_error_m, result.mean_tracking_error_m))
     assert flights[0] == flights[1]
@@ -287,8 +287,8 @@ def test_the_airframe_flying_the_compiled_guidance_flies_the_same_flight():
 
 def test_a_guidance_over_rows_of_a_batch_array_flies_alone():
     with recorded_guidance() as traces:
-        fly_pattern(Config(), pattern="square", speed_m_s=2.0, size_m=4.0)
-        fly_pattern(Config(), pattern="figure8", speed_m_s=2.0, size_m=4.0)
+        fly_pattern(Config().override("sim", kernel="python"), pattern="square", speed_m_s=2.0, size_m=4.0)
+        fly_pattern(Config().override("sim", kernel="python"), pattern="figure8", speed_m_s=2.0, size_m=4.0)
     size = state_size(piece_capacity(16))
     batch = np.full((3, size + 5), 7.0)  # rows longer than needed: the tail must stay untouched
     for row, trace in zip(batch, traces):

@@ -38,7 +38,6 @@ import model.helicopter as helicopter_module
 import model.marvin as marvin_module
 import model.sensors as sensors_module
 import model.wind as wind_module
-import sitl.runtime.simulation as simulation_module
 from model.kappa import ExactKappa
 from model.kernel import estimator_layout, plant_layout, sensors_layout, wind_layout
 from model.kernel.physics import (CompiledHelicopterModel, CompiledKalmanEstimator, CompiledLqrController,
@@ -283,7 +282,7 @@ class Track(Participant):
 
 
 def windy_config() -> Config:
-    return (Config().override("wind", speed_m_s=5.0, from_deg=270.0, turbulence="moderate")
+    return (Config().override("sim", kernel="python").override("wind", speed_m_s=5.0, from_deg=270.0, turbulence="moderate")
             .override("sensors", gps_latency_ms=100.0, gps_drift_mm_s=5.0))
 
 
@@ -317,7 +316,7 @@ def failure_timeline():
 
 def test_default_figure8_every_call_agrees(monkeypatch):
     shadows = Shadows(monkeypatch)
-    result = fly_pattern(Config(), pattern="figure8", speed_m_s=1.0)
+    result = fly_pattern(Config().override("sim", kernel="python"), pattern="figure8", speed_m_s=1.0)
     assert result.completed
     calls = shadows.calls
     assert calls["plant"] > 2 * 500 and calls["law"] > 500 and calls["estimator"] > 500
@@ -335,15 +334,10 @@ def test_windy_flight_with_failures_every_call_agrees(monkeypatch):
     assert shadows.calls["reset"] > 100  # landed after the engine failed: the controller follows the servos
 
 
-def compiled_flight(monkeypatch, config, **kwargs) -> np.ndarray:
-    """The flight with the airframe's plant, controller, estimator and sensors and the vehicle's wind compiled."""
-    with monkeypatch.context() as mp:
-        mp.setattr(marvin_module, "HelicopterModel", CompiledHelicopterModel)
-        mp.setattr(marvin_module, "LqrController", CompiledLqrController)
-        mp.setattr(estimator_module, "SensorSuite", CompiledSensorSuite)
-        mp.setattr(estimator_module, "KalmanEstimator", CompiledKalmanEstimator)
-        mp.setattr(simulation_module, "WindField", CompiledWindField)
-        rows, kinds = flight(config, **kwargs)
+def compiled_flight(config, **kwargs) -> np.ndarray:
+    """The flight in the compiled airframe (``[sim] kernel = "compiled"``: plant, law, estimator,
+    sensors and wind compiled, stepped by hero_airframe_step)."""
+    rows, kinds = flight(config.override("sim", kernel="compiled"), **kwargs)
     navigation = ((CompiledKalmanEstimator, CompiledSensorSuite) if config.estimator.kind == "kalman"
                   else (estimator_module.TruthEstimator, type(None)))
     assert kinds == (CompiledHelicopterModel, CompiledLqrController, *navigation, CompiledWindField)
@@ -360,7 +354,7 @@ def flight(config, *, timeline=None, **kwargs) -> tuple[np.ndarray, tuple]:
 
 def other_law(law: str, alpha: float) -> Config:
     """A law of another design size (seed 11, lqr 16 states), flown on the truth."""
-    return Config().override("control", law=law).override("model", servo_alpha=alpha).override("estimator",
+    return Config().override("sim", kernel="python").override("control", law=law).override("model", servo_alpha=alpha).override("estimator",
                                                                                                 kind="truth")
 
 
@@ -372,12 +366,12 @@ def test_other_laws_every_call_agrees(monkeypatch, law, alpha):
 
 
 @pytest.mark.parametrize("case", ["default", "windy-failures", "seed-truth"])
-def test_compiled_airframe_flies_the_python_flight(monkeypatch, case):
+def test_compiled_airframe_flies_the_python_flight(case):
     windy = case == "windy-failures"
-    config = {"default": Config(), "windy-failures": windy_config(), "seed-truth": other_law("seed", 1.0)}[case]
+    config = {"default": Config().override("sim", kernel="python"), "windy-failures": windy_config(), "seed-truth": other_law("seed", 1.0)}[case]
     kwargs = {"timeline": failure_timeline(), "timeout_s": 60.0} if windy else {}
     python, _ = flight(config, **kwargs)
-    compiled = compiled_flight(monkeypatch, config, **kwargs)
+    compiled = compiled_flight(config, **kwargs)
     assert compiled.shape == python.shape and len(python) > 900
     assert np.abs(compiled - python).max() <= 1e-6  # mm (and mm/s, steps, rpm)
     assert compiled.tobytes() == python.tobytes()  # in fact bit for bit
@@ -456,7 +450,7 @@ def test_hypot_agrees_on_many_random_pairs():
 
 def test_a_tabulated_kappa_stays_in_python():
     from model.kappa import build_gain_table, make_kappa, weights
-    config = Config()
+    config = Config().override("sim", kernel="python")
     table = build_gain_table(config.model, config.period_s, *weights(config.control), step=256)
     kappa = make_kappa(config.model, config.period_s, replace(config.control, kappa="table"), table)
     with pytest.raises(KernelUnavailable, match="ExactKappa only"):
@@ -473,7 +467,7 @@ errors = st.floats(-1e5, 1e5, allow_nan=False)
        integrals=st.lists(st.floats(-5e4, 5e4), min_size=4, max_size=4), integrate=st.booleans())
 def test_law_agrees_on_any_errors(law, state, reference, yaw, ryaw, ff, integrals, integrate):
     """Errors beyond the limits, any yaw (the short way round), integrals at their bounds, clamping."""
-    config = Config().override("control", law=law)
+    config = Config().override("sim", kernel="python").override("control", law=law)
     python = design_controller_cached(law)
     compiled = CompiledLqrController(config.model, python.kappa, config.period_s, config.control)
     state[8], reference[8] = yaw, ryaw
@@ -492,7 +486,7 @@ _DESIGNS: dict = {}
 
 def design_controller_cached(law: str):
     """A fresh Python controller of ``law`` (the design, the slow part, done once per law)."""
-    config = Config().override("control", law=law)
+    config = Config().override("sim", kernel="python").override("control", law=law)
     if law not in _DESIGNS:
         _DESIGNS[law] = marvin_module.design_controller(config.model, config.control, config.period_s)
     python = _DESIGNS[law]

@@ -267,7 +267,7 @@ def test_param_names_and_encodings_per_flavour():
     assert px4.set(v, "HERO_TOL_XY", 0.8)[1] is None
     assert v.guidance.tolerance_xy_mm == pytest.approx(800.0)
     assert v.airframe.guidance.params.tolerance_xy_mm == pytest.approx(800.0)
-    assert px4.set(v, "HERO_SERVO_LAG", 0.7)[1] is None and v.airframe.plant._alpha == pytest.approx(0.7)
+    assert px4.set(v, "HERO_SERVO_LAG", 0.7)[1] is None and v.airframe.plant.params.servo_alpha == pytest.approx(0.7)
     assert px4.set(v, "HERO_SERVO_LAG", 1.5)[1]
 
 

@@ -2,8 +2,8 @@
 
 The sources are compiled once per version (the hash of the sources, the
 generated layout header, the flags and the compiler) with the system C
-compiler (``$CC``, default ``cc``) into ``$XDG_CACHE_HOME/hero-sitl``
-(default ``~/.cache/hero-sitl``), atomically, so concurrent processes may
+compiler (``$CC``, default ``cc``) into ``$HERO_SITL_KERNEL_CACHE`` if set,
+else ``$XDG_CACHE_HOME/hero-sitl`` (default ``~/.cache/hero-sitl``), atomically, so concurrent processes may
 build it at once. Without a compiler :class:`KernelUnavailable` says what
 failed and callers fall back to the Python implementation.
 
@@ -31,7 +31,7 @@ import tempfile
 import threading
 from pathlib import Path
 
-__all__ = ["KernelUnavailable", "load_library", "register_layout", "kernel_enabled", "FLAGS"]
+__all__ = ["KernelUnavailable", "load_library", "register_layout", "kernel_enabled", "cache_folder", "FLAGS"]
 
 FLAGS = ("-O2", "-std=gnu11", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-math-errno")
 log = logging.getLogger(__name__)
@@ -112,7 +112,7 @@ def _load() -> ctypes.CDLL:
     cc = os.environ.get("CC", "cc")
     digest = hashlib.sha256(repr((header, sorted(sources.items()), sorted(headers.items()), FLAGS, cc))
                             .encode()).hexdigest()[:16]
-    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hero-sitl"
+    cache = cache_folder()
     lib = cache / f"kernel-{digest}.so"
     if not lib.exists():
         _compile(cc, cache, lib, header, sources, headers)
@@ -120,6 +120,14 @@ def _load() -> ctypes.CDLL:
         return ctypes.CDLL(str(lib))
     except OSError as exc:
         raise KernelUnavailable(f"loading the compiled kernel {lib} failed: {exc}") from None
+
+
+def cache_folder() -> Path:
+    """Where built kernels are kept (see the module docstring)."""
+    explicit = os.environ.get("HERO_SITL_KERNEL_CACHE")
+    if explicit:
+        return Path(explicit)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hero-sitl"
 
 
 def _compile(cc: str, cache: Path, lib: Path, header: str, sources: dict[str, str],

@@ -26,7 +26,6 @@ one row per step) for participants that measure the flight afterwards.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
