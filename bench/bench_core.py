@@ -4,12 +4,15 @@
 
 Prints steps per second and the real-time factor at the configured period
 for: the bare plant step, the MARVIN airframe (plant + LQR + guidance)
-flying waypoints, the whole vehicle (DSP logic on top), for each kappa
-method, with the truth or the Kalman estimator, in calm air or in wind and
-turbulence, and the cost per step of the estimator and of the wind; the
-real-time factor ``sitl-tools fly --pattern figure8`` reports (the simulation
-loop and the pattern pilot too); then the resident memory before and after
-10^6 vehicle steps (flat memory means no growth). Numbers, not pass/fail.
+flying waypoints, the whole vehicle (DSP logic on top), each in Python
+(``[sim] kernel = "python"``) and in the compiled kernel (the default), for
+each kappa method, with the truth or the Kalman estimator, in calm air or in
+wind and turbulence, and the cost per step of the estimator and of the wind
+(Python: their own calls; compiled: the airframe step's difference); the
+real-time factor ``sitl-tools fly --pattern figure8`` reports (the whole
+event-driven loop and the pattern pilot), also in wind; then the resident
+memory before and after 10^6 vehicle steps (flat memory means no growth).
+Numbers, not pass/fail.
 """
 
 from __future__ import annotations
@@ -77,53 +80,57 @@ def main() -> None:
         for _ in range(n):
             step(u)
 
-    results = {"plant step only": rate(plant, args.steps)}
-    for kappa in ("exact", "table"):
-        v = flying_vehicle(config.override("control", kappa=kappa))
-        af = v.airframe
-
-        def airframe(n, af=af, v=v):
-            for k in range(n):
-                if k % 400 == 0:
-                    af.goto(6000.0 * ((k // 400) % 2), 0.0, 3000.0, 0.0)
-                af.step()
-
-        def vehicle(n, v=v):
-            for _ in range(n):
-                keep_busy(v)
-                v.step()
-
-        results[f"airframe (model+LQR+guidance), kappa {kappa}"] = rate(airframe, args.steps)
-        results[f"vehicle (DSP logic + airframe), kappa {kappa}"] = rate(vehicle, args.steps)
+    results = {"plant step only (Python)": rate(plant, args.steps)}
+    per_step_us = {}
     world = config.override("wind", speed_m_s=5.0, from_deg=270.0, turbulence="moderate")
-    for name, cfg in (("vehicle, kalman estimator, calm", config),
-                      ("vehicle, truth estimator, calm (before sensors)", config.override("estimator", kind="truth")),
-                      ("vehicle, kalman + 5 m/s wind + moderate turbulence", world)):
-        v = flying_vehicle(cfg)
-        results[name] = rate(lambda n, v=v: [keep_busy(v) or v.step() for _ in range(n)], args.steps)
-    v = flying_vehicle(world)
-    nav, wind = v.airframe.navigation, v.wind
-    command = list(config.model.hover_inputs)
-    per_step_us = {
-        "estimator update (sensors + Kalman filter)": 1e6 / rate(lambda n: [nav.update(command) for _ in range(n)],
-                                                                 args.steps),
-        "wind sample (mean + Dryden + gusts)": 1e6 / rate(lambda n: [wind.sample(0.0, 3000.0, 100.0, 0.0)
-                                                                     for _ in range(n)], args.steps),
-    }
+    for kernel in ("python", "compiled"):
+        base = config.override("sim", kernel=kernel)
+        for kappa in (("exact", "table") if kernel == "python" else ("exact",)):
+            v = flying_vehicle(base.override("control", kappa=kappa))
+            af = v.airframe
+
+            def airframe(n, af=af):
+                for k in range(n):
+                    if k % 400 == 0:
+                        af.goto(6000.0 * ((k // 400) % 2), 0.0, 3000.0, 0.0)
+                    af.step()
+
+            def vehicle(n, v=v):
+                for _ in range(n):
+                    keep_busy(v)
+                    v.step()
+
+            results[f"[{kernel}] airframe (model+LQR+guidance), kappa {kappa}"] = rate(airframe, args.steps)
+            results[f"[{kernel}] vehicle (DSP logic + airframe), kappa {kappa}"] = rate(vehicle, args.steps)
+        airframe_us = {}
+        for name, cfg in (("truth estimator, calm", base.override("estimator", kind="truth")),
+                          ("kalman estimator, calm", base),
+                          ("kalman + 5 m/s wind + moderate turbulence", world.override("sim", kernel=kernel))):
+            v = flying_vehicle(cfg)
+            results[f"[{kernel}] vehicle, {name}"] = rate(lambda n, v=v: [keep_busy(v) or v.step() for _ in range(n)],
+                                                          args.steps)
+            af = v.airframe
+            airframe_us[name] = 1e6 / rate(lambda n, af=af: [af.step() for _ in range(n)], args.steps)
+        per_step_us[f"[{kernel}] estimator (sensors + Kalman filter)"] = (airframe_us["kalman estimator, calm"]
+                                                                       - airframe_us["truth estimator, calm"])
+        per_step_us[f"[{kernel}] wind (mean + Dryden turbulence)"] = (
+            airframe_us["kalman + 5 m/s wind + moderate turbulence"] - airframe_us["kalman estimator, calm"])
     v = flying_vehicle(config.override("control", kappa="lin"))
-    results["vehicle, kappa lin (Riccati every step)"] = rate(
+    results["[python] vehicle, kappa lin (Riccati every step)"] = rate(
         lambda n: [keep_busy(v) or v.step() for _ in range(n)], max(200, args.steps // 1000))
     width = max(map(len, results))
     for name, steps_s in results.items():
         print(f"{name:<{width}}  {steps_s:>10,.0f} steps/s   x{steps_s * period:>9,.0f} real time")
     for name, us in per_step_us.items():
-        print(f"{name:<{width}}  {us:>10.2f} us per step")
+        print(f"{name:<{width}}  {us:>10.2f} us per step (airframe step with it minus without)")
     from tools.fly import fly_pattern
 
-    fly_pattern(config, pattern="figure8")  # warm
-    factors = sorted(fly_pattern(config, pattern="figure8").realtime_factor for _ in range(5))
-    print(f"sitl-tools fly --pattern figure8 (lockstep, the whole loop), median of 5: "
-          f"x{factors[2]:,.0f} real time (best x{factors[-1]:,.0f})")
+    for name, cfg in (("default (Kalman estimator, calm)", config), ("Kalman, 5 m/s wind, moderate turbulence", world),
+                      ("[python] default", config.override("sim", kernel="python"))):
+        fly_pattern(cfg, pattern="figure8")  # warm
+        factors = sorted(fly_pattern(cfg, pattern="figure8").realtime_factor for _ in range(5))
+        print(f"sitl-tools fly --pattern figure8, {name}, median of 5: "
+              f"x{factors[2]:,.0f} real time (best x{factors[-1]:,.0f})")
 
     v = flying_vehicle(config)
     before = rss_mb()
