@@ -37,7 +37,7 @@ from model.kappa import ExactKappa, Kappa
 from model.params import ControlParams, HelicopterParams
 from model.units import RAD_PER_STEP, W360
 
-__all__ = ["satura", "compile_law", "LqrController", "NEGLIGIBLE_GAIN"]
+__all__ = ["satura", "compile_law", "LqrController", "NEGLIGIBLE_GAIN", "take_law_settings"]
 
 _HALF = W360 / 2
 _mul = operator.mul
@@ -123,7 +123,7 @@ def compile_law(K0, layout, bounds, alpha: float, period_s: float, max_position_
               f"        if n2 > {r(lim * lim)}:", f"            k = {r(lim)} / sqrt(n2)",
               "            ix *= k", "            iy *= k",
               f"        iz += {r(T)} * d2", f"        iyaw += {r(T)} * d8",
-              f"        integ[0] = ix", "        integ[1] = iy",
+              "        integ[0] = ix", "        integ[1] = iy",
               f"        integ[2] = {r(lim)} if iz > {r(lim)} else {r(-lim)} if iz < {r(-lim)} else iz",
               f"        integ[3] = {r(ylim)} if iyaw > {r(ylim)} else {r(-ylim)} if iyaw < {r(-ylim)} else iyaw"]
     L.append(f"    return [{', '.join(f'o{i}' for i in range(len(K0)))}], clamped")
@@ -141,6 +141,25 @@ def _limited(a: float, b: float, limit: float) -> tuple[float, float]:
     return a, b
 
 
+def take_law_settings(law, params: HelicopterParams, kappa: Kappa, period_s: float,
+                      control: ControlParams | None) -> ControlParams:
+    """Set on ``law`` (a controller, Python or compiled) what it flies by: kappa and its layout, the
+    period, the servo lag, the error and integral bounds, u^h and the input bounds; the control
+    settings used (``control``, or the defaults of kappa's law)."""
+    control = control or ControlParams(law=kappa.layout.law)
+    law.kappa = kappa
+    law.layout = kappa.layout
+    law.period_s = period_s
+    law.alpha = params.servo_alpha
+    law.max_position_error_mm = control.max_position_error_mm
+    law.max_velocity_error_mm_s = control.max_velocity_error_mm_s
+    law.max_integral_mm_s = control.max_integral_mm_s
+    law.max_integral_yaw_steps_s = control.max_integral_yaw_steps_s
+    law.u_hover = params.hover_inputs
+    law.bounds = params.input_bounds
+    return control
+
+
 class LqrController:
     """u = satura(u^ff - kappa(Bz) (z - z^ref)) on the design state of ``kappa.layout``.
 
@@ -152,17 +171,7 @@ class LqrController:
 
     def __init__(self, params: HelicopterParams, kappa: Kappa, period_s: float,
                  control: ControlParams | None = None, servos=None) -> None:
-        control = control or ControlParams(law=kappa.layout.law)
-        self.kappa = kappa
-        self.layout = kappa.layout
-        self.period_s = period_s
-        self.alpha = params.servo_alpha
-        self.max_position_error_mm = control.max_position_error_mm
-        self.max_velocity_error_mm_s = control.max_velocity_error_mm_s
-        self.max_integral_mm_s = control.max_integral_mm_s
-        self.max_integral_yaw_steps_s = control.max_integral_yaw_steps_s
-        self.u_hover = params.hover_inputs
-        self.bounds = params.input_bounds
+        control = take_law_settings(self, params, kappa, period_s, control)
         self._lag = self.layout.size > 11
         self._integral = self.layout.size > 16
         self._law = (compile_law(kappa.K0, self.layout, self.bounds, self.alpha, period_s,

@@ -52,9 +52,9 @@ import numpy as np
 from model.helicopter import HelicopterModel
 from model.params import HelicopterParams
 from model.units import W360
-from model.sensors import NO_SENSOR_FAULTS, SensorFaults, SensorParams, SensorSuite
+from model.sensors import SensorFaults, SensorParams, SensorSuite
 
-__all__ = ["EstimatorParams", "Estimator", "TruthEstimator", "KalmanEstimator", "make_estimator",
+__all__ = ["EstimatorParams", "Estimator", "OnBoardModelEstimator", "TruthEstimator", "KalmanEstimator", "make_estimator",
            "periodic_kalman_gains"]
 
 _MIN_VARIANCE = 1.0
@@ -175,7 +175,24 @@ def _var(sigma: float) -> float:
     return max(sigma * sigma, _MIN_VARIANCE)
 
 
-class KalmanEstimator(Estimator):
+class OnBoardModelEstimator(Estimator):
+    """An estimator whose estimate is an on-board copy of the model (``model``) corrected by the
+    readings of its ``sensors``: what the Kalman filter and its compiled twin share."""
+
+    def set_faults(self, faults: SensorFaults) -> None:
+        self.sensors.faults = faults
+
+    def set_params(self, heli: HelicopterParams) -> None:
+        self.model.set_params(heli)
+
+    def state(self) -> tuple[float, ...]:
+        return self.model.state()
+
+    def outputs(self) -> tuple[float, ...]:
+        return self.model.outputs()
+
+
+class KalmanEstimator(OnBoardModelEstimator):
     """The steady-state Kalman filter on the on-board model (see the module's docstring)."""
 
     name = "kalman"
@@ -228,17 +245,6 @@ class KalmanEstimator(Estimator):
         self.disturbance = [0.0, 0.0, 0.0]
         self._history.clear()
 
-    def set_faults(self, faults: SensorFaults) -> None:
-        self.sensors.faults = faults
-
-    def set_params(self, heli: HelicopterParams) -> None:
-        self.model.set_params(heli)
-
-    def state(self) -> tuple[float, ...]:
-        return self.model.state()
-
-    def outputs(self) -> tuple[float, ...]:
-        return self.model.outputs()
 
     def wind_estimate_mm_s(self) -> tuple[float, float, float] | None:
         c = self.heli.drag_per_s

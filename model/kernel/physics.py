@@ -29,12 +29,12 @@ import struct
 
 import numpy as np
 
-from model.estimator import Estimator, EstimatorParams, KalmanEstimator
+from model.estimator import EstimatorParams, KalmanEstimator, OnBoardModelEstimator
 from model.helicopter import NO_ACTUATOR_FAULTS, ActuatorFaults
 from model.kappa import ExactKappa, Kappa
 from model.kernel import estimator_layout, law_layout, plant_layout, sensors_layout, wind_layout
 from model.kernel.build import KernelUnavailable, load_library
-from model.controller import NEGLIGIBLE_GAIN
+from model.controller import NEGLIGIBLE_GAIN, take_law_settings
 from model.params import ControlParams, HelicopterParams
 from model.sensors import NO_SENSOR_FAULTS, SensorFaults, SensorParams
 from model.units import W360, normalize_steps
@@ -263,19 +263,9 @@ class CompiledLqrController:
                  constants: np.ndarray | None = None) -> None:
         if not isinstance(kappa, ExactKappa):
             raise KernelUnavailable(f"the compiled control law flies ExactKappa only, not {type(kappa).__name__}")
-        control = control or ControlParams(law=kappa.layout.law)
+        control = take_law_settings(self, params, kappa, period_s, control)
         lib = library()
         self._reset_on_ground = lib.hero_law_reset_on_ground
-        self.kappa = kappa
-        self.layout = kappa.layout
-        self.period_s = period_s
-        self.alpha = params.servo_alpha
-        self.max_position_error_mm = control.max_position_error_mm
-        self.max_velocity_error_mm_s = control.max_velocity_error_mm_s
-        self.max_integral_mm_s = control.max_integral_mm_s
-        self.max_integral_yaw_steps_s = control.max_integral_yaw_steps_s
-        self.u_hover = params.hover_inputs
-        self.bounds = params.input_bounds
         self._s = _Slots(len(_L), state)
         self._c = _Slots(len(_LC), constants, "constants")
         self._io = (ctypes.c_double * 27)()  # state 11, reference 11, feedforward 5
@@ -475,7 +465,7 @@ class CompiledSensorSuite:
 # -- the estimator -----------------------------------------------------------------------------
 
 
-class CompiledKalmanEstimator(Estimator):
+class CompiledKalmanEstimator(OnBoardModelEstimator):
     """model.estimator.KalmanEstimator in C, on a :class:`CompiledSensorSuite` and a compiled plant.
 
     The gains are KalmanEstimator's (computed once in Python). ``state`` / ``constants``:
@@ -541,17 +531,6 @@ class CompiledKalmanEstimator(Estimator):
         v[_E["D0"]] = v[_E["D1"]] = v[_E["D2"]] = 0.0
         v[_E["H_HEAD"]] = v[_E["H_LEN"]] = 0.0  # the history cleared; the steps since the GPS kept
 
-    def set_faults(self, faults: SensorFaults) -> None:
-        self.sensors.faults = faults
-
-    def set_params(self, heli: HelicopterParams) -> None:
-        self.model.set_params(heli)
-
-    def state(self) -> tuple[float, ...]:
-        return self.model.state()
-
-    def outputs(self) -> tuple[float, ...]:
-        return self.model.outputs()
 
     @property
     def disturbance(self) -> list[float]:
