@@ -52,15 +52,15 @@ def main() -> None:
     parser.add_argument("--skip-slow", action="store_true", help="skip (c) and (d)")
     args = parser.parse_args()
     p, T = HelicopterParams(), 0.05
-    Q, R = weights(ControlParams())
+    Q, R, N = weights(ControlParams())
     n = 2049 + 2 * len(PARITY_PROBES)
-    t_table = median_time(lambda: build_gain_table(p, T, Q, R, method="table"), args.repeat)
-    t_exact = median_time(lambda: build_gain_table(p, T, Q, R, method="exact"), args.repeat)
+    t_table = median_time(lambda: build_gain_table(p, T, Q, R, N, method="table"), args.repeat)
+    t_exact = median_time(lambda: build_gain_table(p, T, Q, R, N, method="exact"), args.repeat)
     print(f"full table (2049 yaws), median of {args.repeat}:")
     print(f"  a. --method table (vectorised doubling, {n} solves): {t_table * 1e3:8.1f} ms")
     print(f"  b. --method exact (closed form, 1 solve):             {t_exact * 1e3:8.2f} ms")
     if not args.skip_slow:
-        t_old = median_time(lambda: build_gain_table(p, T, Q, R, solver=lqr_gain), max(1, args.repeat // 2))
+        t_old = median_time(lambda: build_gain_table(p, T, Q, R, N, solver=lqr_gain), max(1, args.repeat // 2))
         print(f"  c. before: solve_discrete_are per yaw:                {t_old * 1e3:8.1f} ms "
               f"(a is x{t_old / t_table:.1f} faster)")
         try:
@@ -77,9 +77,9 @@ def main() -> None:
     from tools.gains import check_closed_form
     from tools.header import render_header
 
-    table = build_gain_table(p, T, Q, R)
-    t_check = median_time(lambda: check_closed_form(table, p, T, Q, R), args.repeat)
-    kf = KappaFile(table=table, params=p, period_s=T, Q=Q, R=R, method="table", step=1)
+    table = build_gain_table(p, T, Q, R, N)
+    t_check = median_time(lambda: check_closed_form(table, p, T, Q, R, N=N), args.repeat)
+    kf = KappaFile(table=table, params=p, period_s=T, Q=Q, R=R, method="table", step=1, N=N)
     t_header = median_time(lambda: render_header(kf), args.repeat)
     print(f"  closed-form check of the table (4096 yaws):           {t_check * 1e3:8.2f} ms")
     varying = int((~table.constant).sum())

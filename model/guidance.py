@@ -17,7 +17,9 @@ of the waypoints, whose corners are either stops (the vehicle's logic decides:
 a sharp turn, a hold, a change of altitude or heading that needs phase 1, or
 no successor known yet) or flown through on a circular arc tangent to both
 legs. An arc leaves the polyline by at most ``corner_deviation_mm`` and takes
-at most half of either leg, so the reference never cuts a corner by more;
+at most what the previous corner left of its first leg and half of the next
+(up to :data:`ARC_LEG_FRACTION` of it when that leaves no straight gap
+between two arcs), so the reference never cuts a corner by more;
 its speed is at most sqrt(lateral_accel * radius). Along the path the speed
 follows the commanded speed, clamped to the envelope's cruise speed, and
 brakes in time for every arc and stop ahead (a braking curve planned
@@ -32,8 +34,12 @@ frame) -- the path's acceleration plus the drag on the reference's velocity
 (``drag_per_s``: the airspeed in calm air; a steady wind's share is left
 to the integral action) --, and :attr:`TwoPhaseGuidance.feedforward` the inputs that fly it
 (hover inputs plus the cyclic that changes the attitude), so the LQR only
-corrects small errors. As a safety net the reference stops advancing
-(smoothly) while it is more than ``max_lead_mm`` from the vehicle.
+corrects small errors. The reference flown is the planned one smoothed
+(:data:`REFERENCE_STAGES` low-passes of :data:`REFERENCE_TAU_S`): position,
+velocity, acceleration, yaw and yaw rate alike, so they stay one trajectory
+whose attitude changes smoothly where the path's curvature steps. As a safety
+net the path stops advancing (smoothly) while the reference flown is more
+than ``max_lead_mm`` from the vehicle.
 Units: mm, mm/s, mm/s^2, steps, steps/s, s.
 """
 
@@ -55,10 +61,19 @@ BRAKE_FRACTION = 0.6
 """Braking curves are planned at this fraction of the envelope's acceleration: the rest absorbs the jerk limit."""
 SNAP_MM = 0.5
 """A reference this close to its stop, and slower than SNAP_MM per second, is put on it."""
-FEEDFORWARD_TAU_S = 0.15
-"""Time constant of each of the two low-passes on the feedforward acceleration: the path's
-curvature steps at every arc, the cyclic that the attitude's change needs must not. The
-acceleration along the path (jerk-limited, continuous) is led by the filters' delay (2 tau)."""
+REFERENCE_STAGES = 6
+REFERENCE_TAU_S = 0.1
+"""The reference flown is the planned one (the path's point, velocity and acceleration; the yaw and
+its rate) through REFERENCE_STAGES first-order low-passes of REFERENCE_TAU_S each, alike, so that it
+stays one trajectory: a path of lines and arcs steps its curvature at every arc and the yaw axis
+starts and stops at every waypoint's heading, the attitude and cyclic they need must not (measured:
+with the cyclic fed forward from a smoothed acceleration but the position and velocity unsmoothed,
+the LQR corrected the mismatch at every waypoint, 270-300 units/s of cyclic total variation on the
+1 m/s figure-eight). The smoothing delays the reference by about REFERENCE_STAGES * REFERENCE_TAU_S
+(0.6 s) along the path and rounds its corners by a few cm (figure-eight: 0.07 m max error)."""
+ARC_LEG_FRACTION = 0.75
+"""An arc may take up to this fraction of the next leg when that leaves no line between it and the
+previous corner's arc (a chain of arcs without straight gaps: no dip of the curvature to zero)."""
 JERK_RISE_S = 0.25
 """The yaw acceleration rises to its limit in this time (the yaw's jerk limit)."""
 Z_LEAD_MM = 800.0
@@ -231,10 +246,11 @@ class TwoPhaseGuidance:
         self._waiting = False  # holding at a stop for phase 1
         self._target_vid = -1
         self._leg_vid = -1  # the vertex the leg being flown leads to
-        self._ax = self._ay = 0.0  # the feedforward acceleration (smoothed twice), mm/s^2
-        self._ax1 = self._ay1 = 0.0
-        self._ax_along = self._ay_along = 0.0  # the last step's acceleration along the path, mm/s^2
-        self._ff_weight = period_s / (FEEDFORWARD_TAU_S + period_s)
+        # the reference flown: the path's x, y, vx, vy, ax, ay and the yaw, yaw rate, low-passed
+        # REFERENCE_STAGES times (the last stage is what is flown)
+        self._smooth = [[0.0] * 6 for _ in range(REFERENCE_STAGES)]
+        self._yaw_smooth = [[0.0, 0.0] for _ in range(REFERENCE_STAGES)]
+        self._smooth_weight = period_s / (REFERENCE_TAU_S + period_s)
         self._bx = self._by = 0.0  # the attitude it needs, steps
         self.feedforward = list(self.u_hover)
         self._ref = (0.0,) * 11
@@ -245,6 +261,10 @@ class TwoPhaseGuidance:
             self._waiting = False
             self.rx, self.ry = state[0], state[1]
             self.rvx = self.rvy = self._v = self._a = 0.0
+            for f in self._smooth:
+                f[:] = (state[0], state[1], 0.0, 0.0, 0.0, 0.0)
+            for f in self._yaw_smooth:
+                f[:] = (state[8], 0.0)
             self._z.reset(state[2])
             self._yaw.reset(state[8])
             self._pieces.clear()
@@ -253,8 +273,7 @@ class TwoPhaseGuidance:
 
     def idle(self) -> None:
         self.mode, self.phase, self.arrived = IDLE, 0, False
-        self._ax = self._ay = self._ax1 = self._ay1 = self._bx = self._by = 0.0
-        self._ax_along = self._ay_along = 0.0
+        self._bx = self._by = 0.0
 
     def _stop_horizontally(self) -> None:
         """Replace the path by a smooth stop along the current direction of motion."""
@@ -393,8 +412,11 @@ class TwoPhaseGuidance:
                 radius_dev = p.corner_deviation_mm / (1.0 / math.cos(0.5 * theta) - 1.0)
                 available = last.length - (self._s if last is self._pieces[0] else 0.0)
                 # the arc may use all of the last leg the previous corner left, but only half of the
-                # next one (its own end may be rounded too): dense waypoints become a chain of arcs
+                # next one (its own end may be rounded too): dense waypoints become a chain of arcs;
+                # up to ARC_LEG_FRACTION of it when that leaves no straight gap between two arcs
                 tangent = min(radius_dev * half, 0.5 * seg, available)
+                if available <= ARC_LEG_FRACTION * seg:
+                    tangent = min(radius_dev * half, available)
                 if tangent > 1e-3:
                     corner = (tangent, tangent / half, math.copysign(1.0, cross), theta)
         if corner is None:
@@ -473,7 +495,8 @@ class TwoPhaseGuidance:
                 v_end = _speed_command(ahead, v_cmd, brake) * 0.5
             if v_end < v_cmd:
                 v_cmd = v_end
-        if (self.rx - x) ** 2 + (self.ry - y) ** 2 > self.params.max_lead_mm ** 2:
+        flown = self._smooth[-1]
+        if (flown[0] - x) ** 2 + (flown[1] - y) ** 2 > self.params.max_lead_mm ** 2:
             v_cmd = 0.0
         v, a = _track(self._v, self._a, v_cmd, env.accel_mm_s2, env.jerk_mm_s3, T)
         if v <= 0.0:
@@ -496,7 +519,10 @@ class TwoPhaseGuidance:
             piece = pieces[0]
         self._s, self._v, self._a = s, v, a
         self._leg_vid = piece.vid
-        while self._plan and self._plan[0][0] < piece.vid:
+        # the plan keeps the vertices from the target on: the flown reference lags the path's point
+        # (the smoothing), so the vehicle may reach its target after the point has passed the next
+        keep = min(piece.vid, self._target_vid) if self.mode == GOTO else piece.vid
+        while self._plan and self._plan[0][0] < keep:
             self._plan.popleft()
 
     def reference(self, state) -> tuple[float, ...]:
@@ -536,27 +562,27 @@ class TwoPhaseGuidance:
         yx = self._yaw
         if yx.goal != yx.p or yx.v or yx.a:
             y_err = math.remainder(yx.goal - yx.p, W360)
-            lead = math.remainder(yx.p - yaw, W360)
+            lead = math.remainder(self._yaw_smooth[-1][0] - yaw, W360)  # of the yaw flown
             yx.step(y_err, env.yaw_rate_steps_s, env.yaw_rate_steps_s, env.yaw_accel_steps_s2,
                     env.yaw_accel_steps_s2 / JERK_RISE_S, T, abs(lead) > YAW_LEAD_STEPS and lead * y_err > 0)
             if yx.p > W360 / 2 or yx.p <= -W360 / 2:
                 yx.p = math.remainder(yx.p, W360)
                 yx.goal = yx.p + math.remainder(yx.goal - yx.p, W360)
-        # feedforward: the acceleration, smoothed (a path of lines and arcs steps its curvature),
-        # then the attitude and the cyclic it needs
-        w = self._ff_weight
-        # the along-path part is continuous (jerk-limited) and gets a lead of the two low-passes'
-        # delay (2 tau times its rate of change): smoothed, but not late at the start of a leg;
-        # the drag's and the curvature's rates of change step at every arc and get none
-        lead = 2.0 * FEEDFORWARD_TAU_S / T
-        ux = cx + ax + lead * (ax - self._ax_along)
-        uy = cy + ay + lead * (ay - self._ay_along)
-        self._ax_along, self._ay_along = ax, ay
-        self._ax1 += w * (ux - self._ax1)
-        self._ay1 += w * (uy - self._ay1)
-        self._ax += w * (self._ax1 - self._ax)
-        self._ay += w * (self._ay1 - self._ay)
-        ax, ay = self._ax, self._ay
+        # the reference flown: the path's point, velocity and acceleration (along it, centripetal,
+        # against the drag) and the yaw and its rate, each low-passed REFERENCE_STAGES times alike
+        # (one smooth trajectory); then the attitude and the cyclic it needs
+        w = self._smooth_weight
+        values = (self.rx, self.ry, self.rvx, self.rvy, cx + ax, cy + ay)
+        for f in self._smooth:
+            for i in range(6):
+                f[i] += w * (values[i] - f[i])
+            values = f
+        fx, fy, fvx, fvy, ax, ay = values
+        yaw_p, yaw_v = yx.p, yx.v
+        for f in self._yaw_smooth:
+            f[0] = math.remainder(f[0] + w * math.remainder(yaw_p - f[0], W360), W360)
+            f[1] += w * (yaw_v - f[1])
+            yaw_p, yaw_v = f
         psi = yaw * RAD_PER_STEP
         c, s = math.cos(psi), math.sin(psi)
         k = self._att_per_accel
@@ -583,6 +609,5 @@ class TwoPhaseGuidance:
                 else:
                     inside = abs(x - tx_) <= p.tolerance_xy_mm and abs(y - ty_) <= p.tolerance_xy_mm
                 self.arrived = inside and abs(z - tz_) <= p.tolerance_z_mm
-        self._ref = ref = (self.rx, self.ry, zx.p, self.rvx, self.rvy, zx.v,
-                           bx_ff, by_ff, yx.p, yx.v, self.hover_rpm)
+        self._ref = ref = (fx, fy, zx.p, fvx, fvy, zx.v, bx_ff, by_ff, yaw_p, yaw_v, self.hover_rpm)
         return ref

@@ -42,25 +42,39 @@ _HALF = W360 // 2
 YAW_COLUMNS = (0, 1, 3, 4)
 """Columns of K that depend on the yaw in every law: x, y, vx, vy (``lqi`` adds int_x, int_y)."""
 
-Solver = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+Solver = Callable[..., np.ndarray]
+"""``solver(A, B, Q, R[, N]) -> K``: :func:`model.lqr.lqr_gain` or ``control.dlqr``'s first output."""
 
 
 class SymmetryError(ValueError):
     """The weights break the symmetry the table (or the closed form) relies on."""
 
 
-def weights(control: ControlParams) -> tuple[np.ndarray, np.ndarray]:
-    """Q (n x n, n the size of ``control.law``'s design state) and R (5x5), diagonal.
+def weights(control: ControlParams) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Q (n x n, n the size of ``control.law``'s design state), R (5x5) and the cross weight N (n x 5).
 
-    The servo lag's states are not weighted (R already penalises the
-    commands they follow); the integrals get ``control.qi``.
+    The cost is sum(z'Qz + u'Ru + 2 z'Nu). Q and R are diagonal: ``control.q``
+    on the plant's states, ``control.qi`` on the integrals, ``control.r`` on the
+    inputs. The servo rate (``control.rate``, laws with the lag's states): the
+    servos move by alpha (u - ua) a step, so (u - ua)' S (u - ua) with
+    S = diag(rate) adds S to R and to the lag states' block of Q, and N = -S
+    on the lag states' rows (None when no rate is weighted, and for ``seed``,
+    which has no lag states).
     """
     q = list(control.q)
+    rate = np.zeros(len(INPUT_NAMES))
     if control.law in ("lqr", "lqi"):
-        q += [0.0] * len(INPUT_NAMES)
+        rate = np.asarray(control.rate, float)
+        q += rate.tolist()
     if control.law == "lqi":
         q += list(control.qi)
-    return np.diag(np.asarray(q, float)), np.diag(np.asarray(control.r, float))
+    Q = np.diag(np.asarray(q, float))
+    R = np.diag(np.asarray(control.r, float) + rate)
+    if not rate.any():
+        return Q, R, None
+    N = np.zeros((Q.shape[0], len(INPUT_NAMES)))
+    N[11:16] = -np.diag(rate)
+    return Q, R, N
 
 
 def rotation(yaw_steps: float, n: int = 11) -> np.ndarray:
@@ -71,6 +85,11 @@ def rotation(yaw_steps: float, n: int = 11) -> np.ndarray:
     for i, j in layout_of_size(n).rotating:
         T[i, i], T[i, j], T[j, i], T[j, j] = c, s, -s, c
     return T
+
+
+def _solve(solver: Solver, ab, Q: np.ndarray, R: np.ndarray, N: np.ndarray | None) -> np.ndarray:
+    """``solver(A, B, Q, R)``, with the cross weight ``N`` as a fifth argument when there is one."""
+    return solver(*ab, Q, R) if N is None else solver(*ab, Q, R, N)
 
 
 class Kappa:
@@ -104,10 +123,10 @@ class ExactKappa(Kappa):
     method = "exact"
 
     def __init__(self, params: HelicopterParams, period_s: float, Q: np.ndarray, R: np.ndarray,
-                 solver: Solver = lqr_gain) -> None:
+                 solver: Solver = lqr_gain, N: np.ndarray | None = None) -> None:
         _check_rotation_invariant(Q)
         self.layout = layout_of_size(Q.shape[0])
-        self.K0 = solver(*design_ab(params, period_s, 0.0, self.layout.law), Q, R)
+        self.K0 = _solve(solver, design_ab(params, period_s, 0.0, self.layout.law), Q, R, N)
 
     def gain(self, yaw_steps: float) -> np.ndarray:
         return self.K0 @ rotation(yaw_steps, self.layout.size)
@@ -177,8 +196,8 @@ _CHUNK = 256  # systems per batched Riccati solve: amortises numpy's overhead, b
 
 
 def build_gain_table(params: HelicopterParams, period_s: float, Q: np.ndarray, R: np.ndarray,
-                     step: int = 1, solver: Solver | None = None, rel_tol: float = 1e-9,
-                     progress: Callable[[int, int], None] | None = None,
+                     N: np.ndarray | None = None, step: int = 1, solver: Solver | None = None,
+                     rel_tol: float = 1e-9, progress: Callable[[int, int], None] | None = None,
                      method: str = "table") -> GainTable:
     """The source's gnrKij: K at every tabulated yaw, constants averaged, parity detected.
 
@@ -188,6 +207,8 @@ def build_gain_table(params: HelicopterParams, period_s: float, Q: np.ndarray, R
     given (e.g. :func:`model.lqr.lqr_gain`), one call per yaw.
     ``method="exact"`` fills the table from the closed form K(0) T(psi)
     (one solve; needs a rotation-invariant Q, else :class:`SymmetryError`).
+
+    ``N`` is the cross weight of :func:`weights` (None: none).
 
     Both then analyse the table the same way. A gain counts as constant when
     it varies by less than ``rel_tol`` times the largest gain in its row over
@@ -202,27 +223,27 @@ def build_gain_table(params: HelicopterParams, period_s: float, Q: np.ndarray, R
     yaws = _sample_yaws(step)
     probes = PARITY_PROBES
     if method == "exact":
-        exact = ExactKappa(params, period_s, Q, R, solver=solver or lqr_gain)
+        exact = ExactKappa(params, period_s, Q, R, solver=solver or lqr_gain, N=N)
         values, pos, neg = exact.gains(yaws), exact.gains(probes), exact.gains(-probes)
         if progress is not None:
             progress(len(yaws), len(yaws))
     elif solver is None:
-        values, pos, neg = _solve_batched(params, period_s, Q, R, yaws, probes, progress)
+        values, pos, neg = _solve_batched(params, period_s, Q, R, N, yaws, probes, progress)
     else:
         total = len(yaws) + 2 * len(probes)
         values = np.empty((len(yaws), 5, Q.shape[0]))
         for k, yaw in enumerate(yaws):
-            values[k] = solver(*_ab(params, period_s, float(yaw), Q), Q, R)
+            values[k] = _solve(solver, _ab(params, period_s, float(yaw), Q), Q, R, N)
             if progress is not None:
                 progress(k + 1, total)
-        pos = np.array([solver(*_ab(params, period_s, float(y), Q), Q, R) for y in probes])
-        neg = np.array([solver(*_ab(params, period_s, float(-y), Q), Q, R) for y in probes])
+        pos = np.array([_solve(solver, _ab(params, period_s, float(y), Q), Q, R, N) for y in probes])
+        neg = np.array([_solve(solver, _ab(params, period_s, float(-y), Q), Q, R, N) for y in probes])
         if progress is not None:
             progress(total, total)
     return _analyse(yaws, values, pos, neg, rel_tol)
 
 
-def _solve_batched(params, period_s, Q, R, yaws, probes, progress):
+def _solve_batched(params, period_s, Q, R, N, yaws, probes, progress):
     """K at ``yaws``, ``probes`` and ``-probes``: independent solves, in vectorised chunks."""
     tabulated = {int(y): k for k, y in enumerate(yaws)}
     extra = [int(y) for y in probes if int(y) not in tabulated]
@@ -233,7 +254,7 @@ def _solve_batched(params, period_s, Q, R, yaws, probes, progress):
         chunk = todo[start:start + _CHUNK]
         systems = [design_ab(params, period_s, float(y), law) for y in chunk]
         K[start:start + len(chunk)] = lqr_gains(np.stack([a for a, _ in systems]),
-                                                np.stack([b for _, b in systems]), Q, R)
+                                                np.stack([b for _, b in systems]), Q, R, N)
         if progress is not None:
             progress(start + len(chunk), len(todo))
     n = len(yaws)
@@ -291,20 +312,21 @@ class LinKappa(Kappa):
     method = "lin"
 
     def __init__(self, params: HelicopterParams, period_s: float, Q: np.ndarray, R: np.ndarray,
-                 solver: Solver = lqr_gain) -> None:
-        self.params, self.period_s, self.Q, self.R, self.solver = params, period_s, Q, R, solver
+                 solver: Solver = lqr_gain, N: np.ndarray | None = None) -> None:
+        self.params, self.period_s, self.Q, self.R, self.N, self.solver = params, period_s, Q, R, N, solver
         self.layout = layout_of_size(Q.shape[0])
 
     def gain(self, yaw_steps: float) -> np.ndarray:
-        return self.solver(*design_ab(self.params, self.period_s, yaw_steps, self.layout.law), self.Q, self.R)
+        return _solve(self.solver, design_ab(self.params, self.period_s, yaw_steps, self.layout.law),
+                      self.Q, self.R, self.N)
 
 
 def make_kappa(params: HelicopterParams, period_s: float, control: ControlParams,
                table: GainTable | None = None) -> Kappa:
     """The kappa that ``control.kappa`` names (a given table is used for ``table``)."""
-    Q, R = weights(control)
+    Q, R, N = weights(control)
     if control.kappa == "exact":
-        return ExactKappa(params, period_s, Q, R)
+        return ExactKappa(params, period_s, Q, R, N=N)
     if control.kappa == "table":
-        return TableKappa(table if table is not None else build_gain_table(params, period_s, Q, R))
-    return LinKappa(params, period_s, Q, R)
+        return TableKappa(table if table is not None else build_gain_table(params, period_s, Q, R, N))
+    return LinKappa(params, period_s, Q, R, N=N)

@@ -1,13 +1,13 @@
 """Gain-table files: what ``sitl-tools gains`` writes and ``--kappa-file`` loads.
 
-Format (version 2): a NumPy ``.npz`` archive (``numpy.load(path)`` opens it;
+Format (version 3): a NumPy ``.npz`` archive (``numpy.load(path)`` opens it;
 no pickled objects) with these arrays:
 
 ========== ============ ==============================================================
 key        shape/dtype  meaning
 ========== ============ ==============================================================
 format     str          ``"hero-sitl kappa table"``
-version    int          format version, 2 (1: the 11-state ``seed`` law only, still read)
+version    int          format version, 3 (2: no ``N``; 1: the 11-state ``seed`` law only; both read)
 w360       int          steps per turn the yaws are counted in (4096)
 yaws       (N,) int     tabulated yaws x9: 0..W360/2 by ``step``, always ending at W360/2
 values     (N, 5, n)    K at each tabulated yaw (rows INPUT_NAMES, columns the law's design
@@ -20,6 +20,8 @@ period_s   float        control period the gains were designed for (s)
 params     str          JSON object: the HelicopterParams fields of the design model
 Q, R       (n, n),      the LQR weights (their size names the law)
            (5, 5)
+N          (n, 5)       the cross weight of the cost z'Qz + u'Ru + 2 z'Nu (the servo rate,
+                        ``model.kappa.weights``); zeros when none (absent before version 3)
 method     str          ``table`` (one Riccati solve per yaw) or ``exact`` (closed form)
 step       int          the table step
 rel_tol    float        tolerance of the constant/parity detection
@@ -50,8 +52,8 @@ __all__ = ["KappaFile", "KappaFileError", "save_kappa_file", "load_kappa_file", 
            "compare_design"]
 
 FORMAT = "hero-sitl kappa table"
-VERSION = 2
-READABLE_VERSIONS = (1, 2)
+VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
 _KEYS = ("format", "version", "w360", "yaws", "values", "constant", "parity", "period_s", "params",
          "Q", "R", "method", "step", "rel_tol")
 
@@ -72,6 +74,7 @@ class KappaFile:
     method: str
     step: int
     rel_tol: float = 1e-9
+    N: np.ndarray | None = None
 
 
 def save_kappa_file(path: str | Path, kf: KappaFile) -> None:
@@ -86,6 +89,7 @@ def save_kappa_file(path: str | Path, kf: KappaFile) -> None:
         period_s=np.array(float(kf.period_s)), params=np.array(json.dumps(asdict(kf.params))),
         Q=np.asarray(kf.Q, float), R=np.asarray(kf.R, float), method=np.array(kf.method),
         step=np.array(int(kf.step)), rel_tol=np.array(float(kf.rel_tol)),
+        N=np.zeros((np.asarray(kf.Q).shape[0], 5)) if kf.N is None else np.asarray(kf.N, float),
     )
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as fh:
@@ -143,6 +147,7 @@ def load_kappa_file(path: str | Path, *, verify: bool = True) -> KappaFile:
             if missing:
                 raise KappaFileError(f"{where}: not a hero-sitl gain table (missing {', '.join(missing)})")
             data = {k: npz[k] for k in _KEYS}
+            data["N"] = npz["N"] if "N" in npz.files else None
             states_text = str(npz["states"]) if "states" in npz.files and npz["states"].shape == () else None
     except KappaFileError:
         raise
@@ -217,10 +222,19 @@ def load_kappa_file(path: str | Path, *, verify: bool = True) -> KappaFile:
     for name, W in (("Q", Q), ("R", R)):
         if not np.all(np.isfinite(W)) or not np.allclose(W, W.T, rtol=0, atol=0):
             raise KappaFileError(f"{where}: {name!r} must be a finite symmetric matrix")
+    N = None
+    if version >= 3:
+        if data["N"] is None:
+            raise KappaFileError(f"{where}: not a hero-sitl gain table (missing N)")
+        N = np.array(_array(data, "N", (n, 5), where), dtype=float)
+        if not np.all(np.isfinite(N)):
+            raise KappaFileError(f"{where}: 'N' must be finite")
+        if not N.any():
+            N = None
     table = GainTable(yaws=np.array(yaws, dtype=np.int64), values=np.array(values, dtype=float),
                       constant=np.array(constant), parity=np.array(parity, dtype=int))
     kf = KappaFile(table=table, params=params, period_s=period_s, Q=Q, R=R, method=method, step=step,
-                   rel_tol=rel_tol)
+                   rel_tol=rel_tol, N=N)
     if verify:
         _verify(kf, where)
     return kf
@@ -236,7 +250,7 @@ def _verify(kf: KappaFile, where: str) -> None:
     layout = layout_of_size(kf.Q.shape[0])
     states = layout.names
     try:
-        exact = ExactKappa(kf.params, kf.period_s, kf.Q, kf.R)
+        exact = ExactKappa(kf.params, kf.period_s, kf.Q, kf.R, N=kf.N)
     except SymmetryError:
         exact = None
     except (np.linalg.LinAlgError, ValueError) as exc:
@@ -258,7 +272,7 @@ def _verify(kf: KappaFile, where: str) -> None:
     picks = sorted({int(t.yaws[k]) for k in np.linspace(1, len(t.yaws) - 2, 4).round().astype(int)})
     for yaw in [y for p in picks for y in (p, -p)]:
         try:
-            K = lqr_gain(*design_ab(kf.params, kf.period_s, float(yaw), layout.law), kf.Q, kf.R)
+            K = lqr_gain(*design_ab(kf.params, kf.period_s, float(yaw), layout.law), kf.Q, kf.R, kf.N)
         except (np.linalg.LinAlgError, ValueError) as exc:
             raise KappaFileError(f"{where}: its design (params, period, Q, R) has no LQR solution: {exc}") from None
         got = t.lookup(yaw)
@@ -272,7 +286,8 @@ def _verify(kf: KappaFile, where: str) -> None:
 
 
 def compare_design(kf: KappaFile, params: HelicopterParams, period_s: float,
-                   Q: np.ndarray | None = None, R: np.ndarray | None = None) -> dict[str, list[str]]:
+                   Q: np.ndarray | None = None, R: np.ndarray | None = None,
+                   N: np.ndarray | None = None) -> dict[str, list[str]]:
     """What differs between the file's design and a configuration.
 
     Returns ``{"period": [...], "params": [...], "weights": [...]}``, each a
@@ -288,4 +303,9 @@ def compare_design(kf: KappaFile, params: HelicopterParams, period_s: float,
     for name, mine, theirs in (("q", kf.Q, Q), ("r", kf.R, R)):
         if theirs is not None and not np.allclose(mine, theirs, rtol=1e-12, atol=0.0):
             out["weights"].append(f"{name} differs")
+    if Q is not None:  # the cross weight (the servo rate) of the configuration's design
+        mine = np.zeros((kf.Q.shape[0], 5)) if kf.N is None else kf.N
+        theirs = np.zeros_like(mine) if N is None else N
+        if mine.shape != theirs.shape or not np.allclose(mine, theirs, rtol=1e-12, atol=0.0):
+            out["weights"].append("rate differs")
     return out

@@ -13,22 +13,27 @@ import numpy as np
 __all__ = ["lqr_gain", "lqr_gains", "closed_loop_spectral_radius"]
 
 
-def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """K minimising sum(x'Qx + u'Ru) for x[k+1] = A x + B u, with u = -K x.
+def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,
+             N: np.ndarray | None = None) -> np.ndarray:
+    """K minimising sum(x'Qx + u'Ru + 2 x'Nu) for x[k+1] = A x + B u, with u = -K x.
 
+    ``N`` (n x m, default none) is the cross weight, as in ``control.dlqr``.
     Raises ``numpy.linalg.LinAlgError`` (from SciPy) when no stabilising
     solution exists.
     """
     from scipy.linalg import solve_discrete_are
 
-    P = solve_discrete_are(A, B, Q, R)
+    P = solve_discrete_are(A, B, Q, R, s=N)
     BtP = B.T @ P
-    return np.linalg.solve(R + BtP @ B, BtP @ A)
+    return np.linalg.solve(R + BtP @ B, BtP @ A if N is None else BtP @ A + np.asarray(N).T)
 
 
-def lqr_gains(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, *,
+def lqr_gains(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, N: np.ndarray | None = None, *,
               rtol: float = 1e-14, max_iter: int = 64) -> np.ndarray:
-    """:func:`lqr_gain` for a stack of systems at once: ``A`` (N, n, n), ``B`` (N, n, m) -> K (N, m, n).
+    """:func:`lqr_gain` for a stack of systems at once: ``A`` (k, n, n), ``B`` (k, n, m) -> K (k, m, n).
+
+    A cross weight ``N`` (n x m) is removed first by the usual change of input
+    u = v - R^-1 N' x (A - B R^-1 N', Q - N R^-1 N'), and added back to K.
 
     One independent Riccati solve per system, by the structure-preserving
     doubling algorithm (Chu, Fan & Lin, 2005), vectorised over the stack:
@@ -46,11 +51,15 @@ def lqr_gains(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, *,
     A = np.asarray(A, float)
     B = np.asarray(B, float)
     if A.ndim != 3 or B.ndim != 3 or A.shape[1] != A.shape[2] or B.shape[:2] != A.shape[:2]:
-        raise ValueError(f"need A (N, n, n) and B (N, n, m), got {A.shape} and {B.shape}")
-    N, n, _ = A.shape
+        raise ValueError(f"need A (k, n, n) and B (k, n, m), got {A.shape} and {B.shape}")
+    if N is not None:
+        RinvNt = np.linalg.solve(R, np.asarray(N, float).T)
+        K = lqr_gains(A - B @ RinvNt, B, Q - N @ RinvNt, R, rtol=rtol, max_iter=max_iter)
+        return K + RinvNt
+    count, n, _ = A.shape
     Bt = B.transpose(0, 2, 1)
     G = B @ np.linalg.solve(R, Bt)
-    H = np.broadcast_to(np.asarray(Q, float), (N, n, n)).copy()
+    H = np.broadcast_to(np.asarray(Q, float), (count, n, n)).copy()
     Ak = A.copy()
     eye = np.eye(n)
     for _ in range(max_iter):

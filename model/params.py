@@ -150,6 +150,12 @@ def _default_r() -> tuple[float, ...]:
     return (1 / 120**2, 1 / 120**2, 1 / 120**2, 1 / 60**2, 1 / 120**2)
 
 
+def _default_rate() -> tuple[float, ...]:
+    # spc, spx, spy, sph, sth [servo units per step of servo travel / alpha]: the cyclic's servo
+    # rate, so that the cyclic moves smoothly (issue 11: its total variation and reversals)
+    return (0.0, 1 / 8**2, 1 / 8**2, 0.0, 0.0)
+
+
 DESIGN_LAWS = ("lqi", "lqr", "seed")
 """The control laws :class:`ControlParams` may name (``model.design`` builds them)."""
 
@@ -165,7 +171,11 @@ class ControlParams:
     """The LQR design: diagonal weights, the control law and the kappa(yaw) method.
 
     ``q`` weights the 11 states (STATE_NAMES order, model units), ``r`` the 5
-    inputs (INPUT_NAMES order). ``law`` is one of DESIGN_LAWS:
+    inputs (INPUT_NAMES order), ``rate`` (>= 0, 1/servo units^2) the servo
+    rate of each input: the distance u - ua between the command and the
+    position the servo has reached, which the lag closes by alpha a step
+    (laws with the lag's states, ``lqr`` and ``lqi``; ``seed`` has none and
+    ignores it). ``law`` is one of DESIGN_LAWS:
 
     * ``lqi`` (default) -- designed on the model with the servo lag's five
       states, plus the integrals of the x, y, z and yaw errors weighted by
@@ -190,6 +200,7 @@ class ControlParams:
     law: str = "lqi"
     qi: tuple[float, ...] = field(default_factory=_default_qi)
     kappa: str = "exact"
+    rate: tuple[float, ...] = field(default_factory=_default_rate)
     max_position_error_mm: float = 1500.0
     max_velocity_error_mm_s: float = 2500.0
     max_integral_mm_s: float = 2000.0
@@ -211,6 +222,11 @@ class ControlParams:
             _positive(f"r[{i}] ({INPUT_NAMES[i]})", w)
         for i, w in enumerate(self.qi):
             _positive(f"qi[{i}] ({('x', 'y', 'z', 'yaw')[i]})", w)
+        if len(self.rate) != 5:
+            raise ValueError(f"rate needs 5 weights (one per input {INPUT_NAMES}), got {len(self.rate)}")
+        for i, w in enumerate(self.rate):
+            if not (math.isfinite(w) and w >= 0):
+                raise ValueError(f"rate[{i}] ({INPUT_NAMES[i]}) must be finite and >= 0, got {w!r}")
         for name in ("max_position_error_mm", "max_velocity_error_mm_s", "max_integral_mm_s",
                      "max_integral_yaw_steps_s"):
             _positive(name, getattr(self, name))

@@ -16,7 +16,7 @@ from model.units import W360, Home, normalize_rad, normalize_steps
 
 P = HelicopterParams()
 T = 0.05
-Q, R = weights(ControlParams())
+Q, R, N = weights(ControlParams())  # N: the servo rate's cross weight
 LAW = ControlParams().law
 ALL_YAWS = range(-W360 // 2 + 1, W360 // 2 + 1)
 
@@ -89,7 +89,7 @@ def test_linearised_pair_is_controllable_and_observable():
 
 @pytest.mark.parametrize("method", ["exact", "table"])
 def test_closed_loop_is_stable_at_every_integer_yaw(method, gain_table):
-    kappa = ExactKappa(P, T, Q, R) if method == "exact" else TableKappa(gain_table)
+    kappa = ExactKappa(P, T, Q, R, N=N) if method == "exact" else TableKappa(gain_table)
     worst = 0.0
     for yaw in ALL_YAWS:
         worst = max(worst, closed_loop_spectral_radius(*design_ab(P, T, yaw, LAW), kappa.gain(yaw)))
@@ -98,11 +98,11 @@ def test_closed_loop_is_stable_at_every_integer_yaw(method, gain_table):
 
 @pytest.fixture(scope="module")
 def gain_table():
-    return build_gain_table(P, T, Q, R)
+    return build_gain_table(P, T, Q, R, N)
 
 
 def test_table_agrees_with_the_closed_form_to_1e_9(gain_table):
-    exact = ExactKappa(P, T, Q, R)
+    exact = ExactKappa(P, T, Q, R, N=N)
     worst = 0.0
     for yaw in ALL_YAWS:
         K = exact.gain(yaw)
@@ -115,8 +115,8 @@ def test_parity_is_detected_from_the_solutions(gain_table):
     varying = ~gain_table.constant
     assert set(np.nonzero(varying.any(axis=0))[0]) <= set(design_layout(LAW).yaw_columns)
     assert set(YAW_COLUMNS) <= set(design_layout(LAW).yaw_columns)
-    pos = lqr_gain(*design_ab(P, T, 300, LAW), Q, R)
-    neg = lqr_gain(*design_ab(P, T, -300, LAW), Q, R)
+    pos = lqr_gain(*design_ab(P, T, 300, LAW), Q, R, N)
+    neg = lqr_gain(*design_ab(P, T, -300, LAW), Q, R, N)
     for i, j in zip(*np.nonzero(varying)):
         expected = 1 if math.isclose(neg[i, j], pos[i, j], rel_tol=1e-6) else -1
         assert gain_table.parity[i, j] == expected
@@ -145,8 +145,8 @@ def test_unequal_xy_weights_refuse_the_closed_form_but_tabulate_correctly():
 
 
 def test_coarse_tables_interpolate_between_samples():
-    table = build_gain_table(P, T, Q, R, step=8)
-    exact = ExactKappa(P, T, Q, R)
+    table = build_gain_table(P, T, Q, R, N, step=8)
+    exact = ExactKappa(P, T, Q, R, N=N)
     K = exact.gain(1004)
     assert np.max(np.abs(table.lookup(1004) - K)) / np.max(np.abs(K)) < 1e-3
 
@@ -160,7 +160,7 @@ def test_satura_clamps_and_rounds_to_integers():
 
 
 def test_yaw_error_goes_the_short_way_round():
-    kappa = ExactKappa(P, T, Q, R)
+    kappa = ExactKappa(P, T, Q, R, N=N)
     state = [0, 0, 3000, 0, 0, 0, 0, 0, W360 / 2 - 10, 0, P.E6]
     ref = list(state)
     ref[8] = -W360 / 2 + 10  # 20 steps further counter-clockwise, across the wrap
@@ -192,7 +192,7 @@ def test_parameters_are_validated_with_a_clear_message():
 
 
 def test_compiled_exact_law_equals_the_generic_matrix_product():
-    exact = ExactKappa(P, T, Q, R)
+    exact = ExactKappa(P, T, Q, R, N=N)
 
     class Generic(TableKappa):
         def __init__(self):
@@ -325,8 +325,8 @@ def test_a_servo_lag_the_design_cannot_stabilise_is_refused_with_the_reason():
 
 def test_the_closed_form_holds_with_the_lag_and_integral_states():
     for law in ("lqr", "lqi"):
-        Qa, Ra = weights(ControlParams(law=law))
-        exact, lin = ExactKappa(P, T, Qa, Ra), LinKappa(P, T, Qa, Ra)
+        Qa, Ra, Na = weights(ControlParams(law=law))
+        exact, lin = ExactKappa(P, T, Qa, Ra, N=Na), LinKappa(P, T, Qa, Ra, N=Na)
         for yaw in (-1800, -300, 0, 911, 2048):
             K = lin.gain(yaw)
             np.testing.assert_allclose(exact.gain(yaw), K, rtol=1e-7, atol=1e-9 * np.abs(K).max())

@@ -24,7 +24,7 @@ from model.units import W360
 HALF = W360 // 2
 T = 0.05
 P = HelicopterParams()
-Q, R = weights(ControlParams())
+Q, R, N = weights(ControlParams())  # N: the servo rate's cross weight
 LAW = ControlParams().law
 NX = Q.shape[0]
 
@@ -40,13 +40,13 @@ def dlqr_all():
     control = pytest.importorskip("control")
     out = np.empty((HALF + 1, 5, NX))
     for yaw in range(HALF + 1):
-        out[yaw] = control.dlqr(*design_ab(P, T, float(yaw), LAW), Q, R)[0]
+        out[yaw] = control.dlqr(*design_ab(P, T, float(yaw), LAW), Q, R, N)[0]
     return out
 
 
 @pytest.fixture(scope="module")
 def table():
-    return build_gain_table(P, T, Q, R, method="table")
+    return build_gain_table(P, T, Q, R, N, method="table")
 
 
 # -- the table against python-control -------------------------------------------------------------
@@ -58,7 +58,7 @@ def test_table_matches_dlqr_at_all_2049_yaws(table, dlqr_all):
 
 
 def test_exact_table_matches_dlqr_at_all_2049_yaws(dlqr_all):
-    exact = build_gain_table(P, T, Q, R, method="exact")
+    exact = build_gain_table(P, T, Q, R, N, method="exact")
     err = max(rel_rows(exact.values[k], dlqr_all[k]) for k in range(HALF + 1))
     assert err <= 1e-9, err
 
@@ -66,7 +66,7 @@ def test_exact_table_matches_dlqr_at_all_2049_yaws(dlqr_all):
 def test_negative_yaws_by_symmetry_match_dlqr(table):
     control = pytest.importorskip("control")
     for yaw in range(-HALF + 1, 0, 37):
-        assert rel_rows(table.lookup(yaw), control.dlqr(*design_ab(P, T, float(yaw), LAW), Q, R)[0]) <= 1e-9
+        assert rel_rows(table.lookup(yaw), control.dlqr(*design_ab(P, T, float(yaw), LAW), Q, R, N)[0]) <= 1e-9
 
 
 def test_parities_are_the_sources(table):
@@ -80,7 +80,7 @@ def test_parities_are_the_sources(table):
     assert set(np.unique(table.parity[varying])) <= {-1, 1}
     assert (table.parity[table.constant] == 0).all()
     # the closed form says which: column x of K0 T(psi) is K0x cos - K0y sin, odd iff K0x = 0
-    K0 = ExactKappa(P, T, Q, R).K0
+    K0 = ExactKappa(P, T, Q, R, N=N).K0
     for i in range(5):
         for x, y in design_layout(LAW).rotating:
             heading_y_dominates = abs(K0[i, y]) > abs(K0[i, x])
@@ -91,9 +91,9 @@ def test_parities_are_the_sources(table):
 def test_batched_riccati_equals_per_yaw_solver():
     yaws = [0.0, 1.0, 511.0, 1024.0, -700.0, 2048.0]
     systems = [design_ab(P, T, y, LAW) for y in yaws]
-    K = lqr_gains(np.stack([a for a, _ in systems]), np.stack([b for _, b in systems]), Q, R)
+    K = lqr_gains(np.stack([a for a, _ in systems]), np.stack([b for _, b in systems]), Q, R, N)
     for k, (A, B) in enumerate(systems):
-        assert rel_rows(K[k], lqr_gain(A, B, Q, R)) <= 1e-11
+        assert rel_rows(K[k], lqr_gain(A, B, Q, R, N)) <= 1e-11
 
 
 def test_batched_riccati_refuses_an_unstabilisable_system():
@@ -105,16 +105,16 @@ def test_batched_riccati_refuses_an_unstabilisable_system():
 
 
 def test_exact_and_table_methods_agree_and_per_yaw_solver_path(table):
-    exact = build_gain_table(P, T, Q, R, method="exact")
+    exact = build_gain_table(P, T, Q, R, N, method="exact")
     assert np.array_equal(exact.parity, table.parity) and np.array_equal(exact.constant, table.constant)
     assert rel_rows(exact.values, table.values) <= 1e-11
-    coarse = build_gain_table(P, T, Q, R, step=256, solver=lqr_gain)
+    coarse = build_gain_table(P, T, Q, R, N, step=256, solver=lqr_gain)
     assert list(coarse.yaws) == list(range(0, HALF + 1, 256))
     assert rel_rows(coarse.values, table.values[::256]) <= 1e-11
 
 
 def test_coarse_table_interpolates_and_ends_at_half_turn(table):
-    coarse = build_gain_table(P, T, Q, R, step=7)
+    coarse = build_gain_table(P, T, Q, R, N, step=7)
     assert coarse.yaws[-1] == HALF and coarse.yaws[-2] == 2044
     mid = coarse.lookup(10)  # between 7 and 14
     w = 3 / 7
@@ -139,7 +139,7 @@ def test_asymmetric_weights_still_tabulate_but_cross_terms_are_refused():
 
 def test_progress_reports_reach_the_total():
     calls = []
-    build_gain_table(P, T, Q, R, step=16, progress=lambda d, n: calls.append((d, n)))
+    build_gain_table(P, T, Q, R, N, step=16, progress=lambda d, n: calls.append((d, n)))
     assert calls and calls[-1][0] == calls[-1][1] and all(a[0] <= b[0] for a, b in zip(calls, calls[1:]))
     assert calls[-1][1] == len(range(0, HALF + 1, 16)) + len(PARITY_PROBES) + sum(
         1 for p in PARITY_PROBES if p % 16)
@@ -165,7 +165,7 @@ def test_progress_bar_draws_only_on_a_terminal():
 
 def make_file(tmp_path, table, name="k.npz"):
     path = tmp_path / name
-    save_kappa_file(path, KappaFile(table=table, params=P, period_s=T, Q=Q, R=R, method="table", step=1))
+    save_kappa_file(path, KappaFile(table=table, params=P, period_s=T, Q=Q, R=R, N=N, method="table", step=1))
     return path
 
 
@@ -173,7 +173,7 @@ def test_kappa_file_round_trip(tmp_path, table):
     kf = load_kappa_file(make_file(tmp_path, table))
     assert np.array_equal(kf.table.values, table.values) and np.array_equal(kf.table.parity, table.parity)
     assert kf.params == P and kf.period_s == T and kf.method == "table" and kf.step == 1
-    assert np.array_equal(kf.Q, Q) and np.array_equal(kf.R, R)
+    assert np.array_equal(kf.Q, Q) and np.array_equal(kf.R, R) and np.array_equal(kf.N, N)
     for yaw in (-2047, -5, 0, 3, 2048, 5000):
         assert np.array_equal(kf.table.lookup(yaw), table.lookup(yaw))
 
@@ -248,8 +248,8 @@ def test_header_compiles_and_matches_the_python_lookup(tmp_path, step):
         pytest.skip("gcc is not installed: cannot compile the generated header")
     from tools.header import render_header
 
-    t = build_gain_table(P, T, Q, R, step=step)
-    kf = KappaFile(table=t, params=P, period_s=T, Q=Q, R=R, method="table", step=step)
+    t = build_gain_table(P, T, Q, R, N, step=step)
+    kf = KappaFile(table=t, params=P, period_s=T, Q=Q, R=R, N=N, method="table", step=step)
     (tmp_path / "Kis.h").write_text(render_header(kf, "test.npz"), encoding="ascii")
     (tmp_path / "main.c").write_text(C_PROGRAM)
     exe = tmp_path / "kappa_test"
@@ -271,7 +271,7 @@ def test_header_compiles_and_matches_the_python_lookup(tmp_path, step):
 def test_header_is_clean_cplusplus_and_unused_is_warning_free(tmp_path, table):
     from tools.header import render_header
 
-    kf = KappaFile(table=table, params=P, period_s=T, Q=Q, R=R, method="table", step=1)
+    kf = KappaFile(table=table, params=P, period_s=T, Q=Q, R=R, N=N, method="table", step=1)
     (tmp_path / "Kis.h").write_text(render_header(kf), encoding="ascii")
     (tmp_path / "unused.c").write_text('#include "Kis.h"\nint main(void) { return 0; }\n')
     gcc, gxx = shutil.which("gcc"), shutil.which("g++")

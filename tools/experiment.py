@@ -205,7 +205,7 @@ class PilotDesign:
         lin = linearize(params, period_s, 0.0)
         self.A, self.B = lin.A, lin.B
         # the pilot's own loops: on the 11 states (a pilot does not model the servo lag)
-        self.Q, self.R = weights(replace(control, law="seed"))
+        self.Q, self.R, _ = weights(replace(control, law="seed"))  # the seed law: no cross weight
         self.trim = np.array(params.hover_inputs, float)
         self.bounds = np.array(params.input_bounds, float)
 

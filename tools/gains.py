@@ -42,13 +42,13 @@ class ClosedFormCheck:
     passed: bool
 
 
-def check_closed_form(table, params, period_s, Q, R, rel_tol: float = 1e-9) -> ClosedFormCheck:
+def check_closed_form(table, params, period_s, Q, R, rel_tol: float = 1e-9, N=None) -> ClosedFormCheck:
     """Compare every tabulated yaw and its opposite with the closed form."""
     from model.kappa import ExactKappa, SymmetryError
     from model.units import W360
 
     try:
-        exact = ExactKappa(params, period_s, Q, R)
+        exact = ExactKappa(params, period_s, Q, R, N=N)
     except SymmetryError as exc:
         return ClosedFormCheck(False, str(exc), float("nan"), 0, True)
     yaws = np.asarray(table.yaws)
@@ -68,11 +68,11 @@ def make_gains(config, *, method: str = "table", step: int = 1, rel_tol: float =
     from model.kappa import build_gain_table, weights
     from model.kappa_file import KappaFile
 
-    Q, R = weights(config.control)
-    table = build_gain_table(config.model, config.period_s, Q, R, step=step, rel_tol=rel_tol,
+    Q, R, N = weights(config.control)
+    table = build_gain_table(config.model, config.period_s, Q, R, N, step=step, rel_tol=rel_tol,
                              progress=progress, method=method)
     return KappaFile(table=table, params=config.model, period_s=config.period_s, Q=Q, R=R,
-                     method=method, step=step, rel_tol=rel_tol)
+                     method=method, step=step, rel_tol=rel_tol, N=N)
 
 
 def _step(text: str) -> int:
@@ -132,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     t = kf.table
     layout = layout_of_size(kf.Q.shape[0])
     states = layout.names
-    check = check_closed_form(t, kf.params, kf.period_s, kf.Q, kf.R, args.tol)
+    check = check_closed_form(t, kf.params, kf.period_s, kf.Q, kf.R, args.tol, kf.N)
     varying = ~t.constant
     cols = sorted(set(np.nonzero(varying)[1].tolist()))
     summary = {

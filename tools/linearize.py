@@ -34,11 +34,11 @@ def linearization_report(config, yaw_steps: float) -> dict:
     ranks = controllability_ranks(lin)
     eig = np.linalg.eigvals(lin.A)
     eig = eig[np.lexsort((eig.imag, -np.abs(eig)))]
-    Q, R = weights(config.control)
+    Q, R, N = weights(config.control)
     law = config.control.law
     try:
         A_design, B_design = design_ab(config.model, config.period_s, yaw_steps, law)
-        K = lqr_gain(A_design, B_design, Q, R)
+        K = lqr_gain(A_design, B_design, Q, R, N)
         radius = closed_loop_spectral_radius(A_design, B_design, K)
         K_list = K.tolist()
     except (np.linalg.LinAlgError, ValueError):

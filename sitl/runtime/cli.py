@@ -193,7 +193,7 @@ def gain_table_from_args(args: argparse.Namespace, config: Config):
         log.warning("--kappa-file %s was designed for other model parameters (%s): flying its gains "
                     "on this vehicle anyway", path, "; ".join(diff["params"]))
     if diff["weights"]:
-        log.info("--kappa-file %s: its LQR weights differ from [control] q/r; the table's gains are flown", path)
+        log.info("--kappa-file %s: its LQR weights differ from [control] q/r/rate; the table's gains are flown", path)
     return kf.table
 
 
