@@ -60,7 +60,8 @@ STOP_TAU_S = 0.15
 BRAKE_FRACTION = 0.6
 """Braking curves are planned at this fraction of the envelope's acceleration: the rest absorbs the jerk limit."""
 SNAP_MM = 0.5
-"""A reference this close to its stop, and slower than SNAP_MM per second, is put on it."""
+"""A reference this close to its stop, and slower than SNAP_MM per second, is put on it (the reference
+flown as well, every stage of its smoothing; the yaw flown within SNAP_MM steps)."""
 REFERENCE_STAGES = 6
 REFERENCE_TAU_S = 0.1
 """The reference flown is the planned one (the path's point, velocity and acceleration; the yaw and
@@ -251,6 +252,7 @@ class TwoPhaseGuidance:
         self._smooth = [[0.0] * 6 for _ in range(REFERENCE_STAGES)]
         self._yaw_smooth = [[0.0, 0.0] for _ in range(REFERENCE_STAGES)]
         self._smooth_weight = period_s / (REFERENCE_TAU_S + period_s)
+        self._settled = True  # the reference flown is at rest on the path's point (see _settle)
         self._bx = self._by = 0.0  # the attitude it needs, steps
         self.feedforward = list(self.u_hover)
         self._ref = (0.0,) * 11
@@ -265,6 +267,7 @@ class TwoPhaseGuidance:
                 f[:] = (state[0], state[1], 0.0, 0.0, 0.0, 0.0)
             for f in self._yaw_smooth:
                 f[:] = (state[8], 0.0)
+            self._settled = True
             self._z.reset(state[2])
             self._yaw.reset(state[8])
             self._pieces.clear()
@@ -476,6 +479,8 @@ class TwoPhaseGuidance:
         piece = pieces[0]
         if self._waiting:
             return
+        if self._s == 0.0 and self._v == 0.0 and piece.stop_before and not self._settled:
+            return  # a stop is a stop: the reference flown comes to rest on it before the next leg
         if self._s == 0.0 and self._v == 0.0 and piece.stop_before and self._needs_phase1_now():
             self._waiting = True
             self.phase = 1
@@ -518,12 +523,30 @@ class TwoPhaseGuidance:
             s -= piece.length
             piece = pieces[0]
         self._s, self._v, self._a = s, v, a
+        if v > 0.0:
+            self._settled = False
         self._leg_vid = piece.vid
         # the plan keeps the vertices from the target on: the flown reference lags the path's point
         # (the smoothing), so the vehicle may reach its target after the point has passed the next
         keep = min(piece.vid, self._target_vid) if self.mode == GOTO else piece.vid
         while self._plan and self._plan[0][0] < keep:
             self._plan.popleft()
+
+    def _settle(self, yx: _Axis) -> None:
+        """The path's point at rest: put the reference flown on it once every stage is within SNAP_MM
+        (mm, mm/s, mm/s^2) of it, and the yaw flown on the yaw axis once within SNAP_MM steps (and
+        steps/s) of it at rest -- low-passes only approach their input."""
+        target = (self.rx, self.ry, 0.0, 0.0, 0.0, 0.0)
+        if not self._settled and all(abs(f[i] - target[i]) < SNAP_MM for f in self._smooth for i in range(6)):
+            for f in self._smooth:
+                f[:] = target
+            self._settled = True
+        if yx.v == 0.0 and yx.a == 0.0 and yx.p == yx.goal:
+            last = self._yaw_smooth[-1]
+            if last[0] != yx.p and all(abs(math.remainder(f[0] - yx.p, W360)) < SNAP_MM and abs(f[1]) < SNAP_MM
+                                       for f in self._yaw_smooth):
+                for f in self._yaw_smooth:
+                    f[:] = (yx.p, 0.0)
 
     def reference(self, state) -> tuple[float, ...]:
         """Advance the reference one period and return x^h for ``state``; sets :attr:`feedforward`."""
@@ -577,12 +600,15 @@ class TwoPhaseGuidance:
             for i in range(6):
                 f[i] += w * (values[i] - f[i])
             values = f
-        fx, fy, fvx, fvy, ax, ay = values
         yaw_p, yaw_v = yx.p, yx.v
         for f in self._yaw_smooth:
             f[0] = math.remainder(f[0] + w * math.remainder(yaw_p - f[0], W360), W360)
             f[1] += w * (yaw_v - f[1])
             yaw_p, yaw_v = f
+        if self._v == 0.0 and self._a == 0.0:
+            self._settle(yx)
+        fx, fy, fvx, fvy, ax, ay = self._smooth[-1]
+        yaw_p, yaw_v = self._yaw_smooth[-1]
         psi = yaw * RAD_PER_STEP
         c, s = math.cos(psi), math.sin(psi)
         k = self._att_per_accel

@@ -194,25 +194,27 @@ def test_fly_warns_on_stderr_when_the_speed_is_clamped():
 def test_figure_eight_along_the_path_tracks_within_10_cm_with_smoother_cyclic_inputs():
     result = fly_pattern(Config(), pattern="figure8", speed_m_s=1.0, heading="path")
     assert result.completed and result.max_tracking_error_m <= 0.10 and result.saturated_fraction == 0.0
-    # smoother than before issue 11 (408, 364 units/s), measured 261, 310 on the estimate and
-    # 200, 225 on the truth; the issue's 200 is the strict xfail below
-    assert result.input_total_variation["spx"] <= 330 and result.input_total_variation["spy"] <= 330
     truth = fly_pattern(Config().override("estimator", kind="truth"), pattern="figure8", speed_m_s=1.0)
-    assert truth.max_tracking_error_m <= 0.10
-    assert truth.input_total_variation["spx"] <= 250 and truth.input_total_variation["spy"] <= 250
+    assert truth.completed and truth.max_tracking_error_m <= 0.10
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11's cyclic total variation <= 200 units/s is not met on the "
-                   "default (Kalman-estimated) flight: the GPS noise left in the estimate reaches the cyclic "
-                   "through the stiff position and velocity gains (measured 261, 310 units/s; truth 200, 225)")
 def test_figure_eight_cyclic_total_variation_at_most_200_units_a_second():
+    # issue 11's figure (before: 408, 364 units/s); measured 30, 40 on the Kalman estimate
     result = fly_pattern(Config(), pattern="figure8", speed_m_s=1.0, heading="path")
     assert result.input_total_variation["spx"] <= 200 and result.input_total_variation["spy"] <= 200
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11's <= 1 reversal/s is not met: each of the figure-eight's 64 "
-                   "corners steps the curvature (about 1.7/s at 1 m/s) and the estimate's GPS noise adds more "
-                   "(measured spx 8.3, spy 8.6/s on the Kalman estimate, 3.9, 5.6 on the truth)")
+def test_figure_eight_cyclic_inputs_reverse_at_most_once_a_second_on_the_truth():
+    # the command the reference and the law ask for (design flight, no sensor noise): measured 0.95, 0.88
+    truth = fly_pattern(Config().override("estimator", kind="truth"), pattern="figure8", speed_m_s=1.0)
+    assert truth.input_reversals_per_s["spx"] <= 1.0 and truth.input_reversals_per_s["spy"] <= 1.0
+
+
+@pytest.mark.xfail(strict=True, reason="issue 11's <= 1 reversal/s is not met on the default (Kalman-estimated) "
+                   "flight: measured spx 2.4, spy 2.3/s, of which 1.7/s are +-1-unit flips of the integer "
+                   "command (the rounding of a slowly varying command that the estimate's GPS noise moves by "
+                   "about 0.7 unit rms from step to step); direction changes with moves of more than one unit "
+                   "on both sides: 0.07, 0.19/s. On the truth it is met (0.95, 0.88/s)")
 def test_figure_eight_cyclic_inputs_reverse_at_most_once_a_second():
     result = fly_pattern(Config(), pattern="figure8", speed_m_s=1.0, heading="path")
     assert result.input_reversals_per_s["spx"] <= 1.0 and result.input_reversals_per_s["spy"] <= 1.0

@@ -217,7 +217,7 @@ def test_compiled_exact_law_equals_the_generic_matrix_product():
 
 # -- the envelope, the trajectory, the servo lag in the design, integral action -----------------
 
-from model.guidance import TwoPhaseGuidance  # noqa: E402
+from model.guidance import REFERENCE_STAGES, REFERENCE_TAU_S, TwoPhaseGuidance  # noqa: E402
 from model.marvin import MAX_SPECTRAL_RADIUS, MarvinAirframe, design_controller, lagged_spectral_radius  # noqa: E402
 from model.params import SERVO_ALPHA_MIN, GuidanceParams  # noqa: E402
 from tools.fly import path_distances  # noqa: E402
@@ -235,7 +235,8 @@ def test_the_envelope_is_configuration_with_a_marvin_class_default():
 
 
 def _perfect_flight(waypoints, speed_mm_s, *, through=True, envelope=ENV, limit_s=400.0):
-    """Guidance alone, flown by a vehicle that is always on its reference; returns the references."""
+    """Guidance alone, flown by a vehicle that is always on its reference; returns the references
+    (11 columns) followed by the planned path's point (x, y: what the reference flown smooths)."""
     g = TwoPhaseGuidance(GuidanceParams(), envelope, T, P)
     state = [0.0, 0.0, 3000.0, 0, 0, 0, 0, 0, 0.0, 0, P.E6]
     g.hold(state)
@@ -246,7 +247,7 @@ def _perfect_flight(waypoints, speed_mm_s, *, through=True, envelope=ENV, limit_
     refs = []
     for _ in range(int(limit_s / T)):
         state = list(g.reference(state))
-        refs.append(state)
+        refs.append(state + [g.rx, g.ry])
         if k < len(waypoints) and g.arrived:
             k += 1
             if k < len(waypoints):
@@ -272,8 +273,12 @@ def test_the_reference_is_smooth_inside_the_envelope_and_never_cuts_a_corner():
     assert np.abs(dspeed).max() <= ENV.accel_mm_s2 * 1.01
     assert np.abs(np.diff(dspeed) / T).max() <= ENV.jerk_mm_s3 * 1.01  # along the path: bounded jerk
     polyline = np.array([(0.0, 0.0, 3000.0), *ARC])
-    deviation = path_distances(refs[:, :3], polyline)
-    assert deviation.max() <= GuidanceParams().corner_deviation_mm + 1e-6
+    planned = np.column_stack([refs[:, 11:13], refs[:, 2]])
+    assert path_distances(planned, polyline).max() <= GuidanceParams().corner_deviation_mm + 1e-6
+    # the reference flown is the planned one smoothed: a kernel of variance REFERENCE_STAGES tau^2
+    # moves it inwards by at most half that times the acceleration
+    smoothing = REFERENCE_STAGES * REFERENCE_TAU_S ** 2 * math.hypot(ENV.accel_mm_s2, ENV.lateral_accel_mm_s2) / 2
+    assert path_distances(refs[:, :3], polyline).max() <= GuidanceParams().corner_deviation_mm + smoothing
     # it flies through the gentle corners: never slower, between start and end, than the turns allow
     angle = np.arctan2(refs[:, 1], refs[:, 0] + 10000.0)
     cruising = speed[(angle > 0.25 * math.pi) & (angle < 0.75 * math.pi)]

@@ -185,7 +185,9 @@ def _rewrite(path, **changes):
 
 
 @pytest.mark.parametrize("change, message", [
-    (lambda d: {"version": np.array(3)}, "format version 3"),
+    (lambda d: {"version": np.array(4)}, "format version 4"),
+    (lambda d: {"N": d["N"][:, :4]}, "'N' has shape"),
+    (lambda d: {"N": np.zeros_like(d["N"])}, "not the LQR of its own design"),
     (lambda d: {"version": np.array(1)}, "version 1 table holds the 11-state seed law"),
     (lambda d: {"states": np.array("x y")}, "'states' must name"),
     (lambda d: {"w360": np.array(360)}, "steps per turn"),

@@ -66,7 +66,10 @@ def render_header(kf, source: str = "") -> str:
     q = ", ".join(f"{v:.6g}" for v in np.diag(kf.Q))
     r = ", ".join(f"{v:.6g}" for v in np.diag(kf.R))
     diagonal = np.allclose(kf.Q, np.diag(np.diag(kf.Q))) and np.allclose(kf.R, np.diag(np.diag(kf.R)))
-    rate = "" if kf.N is None else ", ".join(f"{-v:.6g}" for v in np.diag(kf.N[11:16]))
+    rate_line = "" if kf.N is None else (
+        "\n *   N = -diag(" + ", ".join(f"{-v:.6g}" for v in np.diag(kf.N[11:16])) + ") on the *_applied rows: "
+        "the servo rate weight S of the cost z'Qz + u'Ru + 2 z'Nu\n *       (Q and R include S: "
+        "(u - u_applied)' S (u - u_applied))")
     layout = layout_of_size(kf.Q.shape[0])
     states, nx = layout.names, layout.size
     varying = [(i, j) for i in range(5) for j in range(nx) if not t.constant[i, j]]
@@ -80,9 +83,7 @@ def render_header(kf, source: str = "") -> str:
  * W360 = {W360} steps per turn.
  * Design {'(diagonal weights)' if diagonal else '(weights have cross terms; diagonal shown)'}:
  *   Q = diag({q})
- *   R = diag({r}){f"""
- *   N = -diag({rate}) on the *_applied rows: the servo rate weight S, cost
- *       z'Qz + u'Ru + 2 z'Nu (Q and R include S: (u - u_applied)' S (u - u_applied))""" if rate else ""}
+ *   R = diag({r}){rate_line}
  *   model: {param_text},
  *          servo_alpha={p.servo_alpha:g}, g={p.gravity:g} mm/s^2
  *
