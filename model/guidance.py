@@ -595,16 +595,26 @@ class TwoPhaseGuidance:
         # against the drag) and the yaw and its rate, each low-passed REFERENCE_STAGES times alike
         # (one smooth trajectory); then the attitude and the cyclic it needs
         w = self._smooth_weight
-        values = (self.rx, self.ry, self.rvx, self.rvy, cx + ax, cy + ay)
-        for f in self._smooth:
-            for i in range(6):
-                f[i] += w * (values[i] - f[i])
-            values = f
+        v0, v1, v2, v3, v4, v5 = self.rx, self.ry, self.rvx, self.rvy, cx + ax, cy + ay
+        for f in self._smooth:  # each stage low-passes the one before (written out: every period)
+            a0, a1, a2, a3, a4, a5 = f
+            v0 = a0 + w * (v0 - a0)
+            v1 = a1 + w * (v1 - a1)
+            v2 = a2 + w * (v2 - a2)
+            v3 = a3 + w * (v3 - a3)
+            v4 = a4 + w * (v4 - a4)
+            v5 = a5 + w * (v5 - a5)
+            f[:] = (v0, v1, v2, v3, v4, v5)
         yaw_p, yaw_v = yx.p, yx.v
-        for f in self._yaw_smooth:
-            f[0] = math.remainder(f[0] + w * math.remainder(yaw_p - f[0], W360), W360)
-            f[1] += w * (yaw_v - f[1])
-            yaw_p, yaw_v = f
+        for f in self._yaw_smooth:  # the yaw the short way round, kept in (-W360/2, W360/2]
+            d = yaw_p - f[0]
+            if d > W360 / 2 or d <= -W360 / 2:
+                d = math.remainder(d, W360)
+            yaw_p = f[0] + w * d
+            if yaw_p > W360 / 2 or yaw_p <= -W360 / 2:
+                yaw_p = math.remainder(yaw_p, W360)
+            f[0] = yaw_p
+            yaw_v = f[1] = f[1] + w * (yaw_v - f[1])
         if self._v == 0.0 and self._a == 0.0:
             self._settle(yx)
         fx, fy, fvx, fvy, ax, ay = self._smooth[-1]
