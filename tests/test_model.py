@@ -328,6 +328,21 @@ def test_a_servo_lag_the_design_cannot_stabilise_is_refused_with_the_reason():
     assert af.controller.alpha == 0.2 and af.plant.params.servo_alpha == 0.2
 
 
+def test_the_servo_rate_weight_is_a_cross_weight_on_the_lag_states():
+    Qr, Rr, Nr = weights(ControlParams(rate=(0.0, 0.01, 0.02, 0.0, 0.0)))
+    assert Nr[12, 1] == -0.01 and Nr[13, 2] == -0.02 and np.count_nonzero(Nr) == 2  # spx, spy applied
+    assert Qr[12, 12] == 0.01 and Rr[2, 2] == pytest.approx(ControlParams().r[2] + 0.02)
+    assert weights(ControlParams(law="seed"))[2] is None  # no lag states: the seed law is unchanged
+    assert weights(ControlParams(rate=(0.0,) * 5))[2] is None
+    with pytest.raises(ValueError, match=r"rate\[1\] \(spx\) must be finite and >= 0"):
+        ControlParams(rate=(0.0, -1.0, 0.0, 0.0, 0.0))
+    # (u - ua)' S (u - ua) is what the cross weight adds to the cost: K is that LQR (control.dlqr agrees)
+    control = pytest.importorskip("control")
+    A, B = design_ab(P, T, 300.0, "lqi")
+    np.testing.assert_allclose(ExactKappa(P, T, Qr, Rr, N=Nr).gain(300.0), control.dlqr(A, B, Qr, Rr, Nr)[0],
+                               rtol=1e-7, atol=1e-9)
+
+
 def test_the_closed_form_holds_with_the_lag_and_integral_states():
     for law in ("lqr", "lqi"):
         Qa, Ra, Na = weights(ControlParams(law=law))
