@@ -27,6 +27,8 @@ _Static_assert(GD_Z_V == GD_Z_P + GDA_V && GD_Z_A == GD_Z_P + GDA_A && GD_Z_GOAL
                "the altitude axis is GDA-shaped");
 _Static_assert(GD_YAW_V == GD_YAW_P + GDA_V && GD_YAW_A == GD_YAW_P + GDA_A &&
                GD_YAW_GOAL == GD_YAW_P + GDA_GOAL, "the yaw axis is GDA-shaped");
+_Static_assert(GDF_Y == GDF_X + 1 && GDF_VX == GDF_X + 2 && GDF_VY == GDF_X + 3 && GDF_AX == GDF_X + 4 &&
+               GDF_AY == GDF_X + 5, "a smoothing stage starts with the path's x, y, vx, vy, ax, ay");
 
 /* -- Python's arithmetic ------------------------------------------------------------------ */
 
@@ -364,6 +366,7 @@ static void append_leg(double *g, const double *gs, const double *w, int through
             double radius_dev = gs[GS_CORNER_DEVIATION] / (1.0 / cos(0.5 * th) - 1.0);
             double available = last[GDP_LENGTH] - (piece_len(g) == 1 ? g[GD_S] : 0.0);
             double t = py_min(py_min(radius_dev * half, 0.5 * seg), available);
+            if (available <= gs[GS_ARC_LEG_FRACTION] * seg) t = py_min(radius_dev * half, available);
             if (t > 1e-3) {
                 corner = CORNER_ARC;
                 tangent = t;
@@ -424,12 +427,28 @@ static int room(const double *g, int pieces, int vertices) {
 
 /* -- orders ------------------------------------------------------------------------------- */
 
-static void start_from(double *g, const double *state) {
+/* The k-th stage of the reference's smoothing (GDF-shaped). */
+static inline double *stage_at(double *g, int k) { return g + GD_SMOOTH0 + k * GDF_COUNT; }
+
+static void start_from(double *g, const double *gs, const double *state) {
     if (g[GD_MODE] == GDM_IDLE) {  /* the first order too: guidance starts idle */
         g[GD_WAITING] = 0.0;
         g[GD_RX] = state[0];
         g[GD_RY] = state[1];
         g[GD_RVX] = g[GD_RVY] = g[GD_V] = g[GD_A] = 0.0;
+        int stages = (int)gs[GS_REFERENCE_STAGES];
+        for (int k = 0; k < stages; k++) {
+            double *f = stage_at(g, k);
+            f[GDF_X] = state[0];
+            f[GDF_Y] = state[1];
+            f[GDF_VX] = f[GDF_VY] = f[GDF_AX] = f[GDF_AY] = 0.0;
+        }
+        for (int k = 0; k < stages; k++) {
+            double *f = stage_at(g, k);
+            f[GDF_YAW] = state[8];
+            f[GDF_YAW_V] = 0.0;
+        }
+        g[GD_SETTLED] = 1.0;
         axis_reset(g + GD_Z_P, state[2]);
         axis_reset(g + GD_YAW_P, state[8]);
         pieces_clear(g);
@@ -486,6 +505,7 @@ int hero_guidance_init(double *g, const double *gs, int piece_capacity) {
     axis_reset(g + GD_YAW_P, 0.0);
     g[GD_NEXT_VID] = 0.0;
     g[GD_TARGET_VID] = g[GD_LEG_VID] = -1.0;
+    g[GD_SETTLED] = 1.0;  /* the stages are zero: the reference flown at rest on the path's point */
     for (int k = 0; k < 5; k++) g[GD_FF0 + k] = gs[GS_U_HOVER0 + k];
     g[GD_PIECE_CAP] = piece_capacity;
     g[GD_PLAN_CAP] = piece_capacity + 1;
@@ -496,14 +516,13 @@ void hero_guidance_idle(double *g) {
     g[GD_MODE] = GDM_IDLE;
     g[GD_PHASE] = 0.0;
     g[GD_ARRIVED] = 0.0;
-    g[GD_AX] = g[GD_AY] = g[GD_AX1] = g[GD_AY1] = g[GD_BX] = g[GD_BY] = 0.0;
-    g[GD_AX_ALONG] = g[GD_AY_ALONG] = 0.0;
+    g[GD_BX] = g[GD_BY] = 0.0;
 }
 
 /* hold(state): come to a smooth stop and hover there. state: the 11-value x. */
 void hero_guidance_hold(double *g, const double *gs, const double *state) {
     int finishing_climb = g[GD_MODE] == GDM_VERTICAL && g[GD_ARRIVED] != 0;
-    start_from(g, state);
+    start_from(g, gs, state);
     g[GD_WAITING] = 0.0;
     stop_horizontally(g, gs);
     double brake = gs[GS_BRAKE_FRACTION] * gs[GS_VERTICAL_ACCEL];
@@ -522,7 +541,7 @@ void hero_guidance_hold(double *g, const double *gs, const double *state) {
 
 /* vertical(state, z_mm): climb or descend over the point where the horizontal reference stops. */
 void hero_guidance_vertical(double *g, const double *gs, const double *state, double z_mm) {
-    start_from(g, state);
+    start_from(g, gs, state);
     g[GD_WAITING] = 0.0;
     stop_horizontally(g, gs);
     g[GD_Z_GOAL] = z_mm;
@@ -563,7 +582,7 @@ int hero_guidance_goto(double *g, const double *gs, const double *state, double 
     int legs = found < 0 ? 1 : 0;
     int need = room(g, pieces + legs + 2 * fresh, vertices + legs + fresh);
     if (need) return need;
-    start_from(g, state);
+    start_from(g, gs, state);
     double target[4] = {x_mm, y_mm, z_mm, heading};
     if (found < 0) {  /* a leg from where the path in force comes to rest */
         g[GD_WAITING] = 0.0;
@@ -595,6 +614,8 @@ static int needs_phase1_now(double *g, const double *gs) {
 static void advance_path(double *g, const double *gs, double x, double y, double T) {
     double *piece = piece_at(g, 0);
     if (g[GD_WAITING] != 0) return;
+    if (g[GD_S] == 0.0 && g[GD_V] == 0.0 && piece[GDP_STOP_BEFORE] != 0 && g[GD_SETTLED] == 0)
+        return;  /* a stop is a stop: the reference flown comes to rest on it before the next leg */
     if (g[GD_S] == 0.0 && g[GD_V] == 0.0 && piece[GDP_STOP_BEFORE] != 0 && needs_phase1_now(g, gs)) {
         g[GD_WAITING] = 1.0;
         g[GD_PHASE] = 1.0;
@@ -614,7 +635,8 @@ static void advance_path(double *g, const double *gs, double x, double y, double
             v_end = speed_command(ahead, v_cmd, brake, gs) * 0.5;
         if (v_end < v_cmd) v_cmd = v_end;
     }
-    if (beyond(g[GD_RX] - x, g[GD_RY] - y, gs[GS_MAX_LEAD])) v_cmd = 0.0;
+    const double *flown = stage_at(g, (int)gs[GS_REFERENCE_STAGES] - 1);
+    if (beyond(flown[GDF_X] - x, flown[GDF_Y] - y, gs[GS_MAX_LEAD])) v_cmd = 0.0;
     double v, a;
     track(g[GD_V], g[GD_A], v_cmd, gs[GS_ACCEL], gs[GS_JERK], T, &v, &a);
     if (v <= 0.0) {
@@ -642,8 +664,49 @@ static void advance_path(double *g, const double *gs, double x, double y, double
     g[GD_S] = s;
     g[GD_V] = v;
     g[GD_A] = a;
+    if (v > 0.0) g[GD_SETTLED] = 0.0;
     g[GD_LEG_VID] = piece[GDP_VID];
-    while (plan_len(g) > 0 && plan_at(g, 0)[GDV_VID] < piece[GDP_VID]) plan_popleft(g);
+    /* the plan keeps the vertices from the target on: the flown reference lags the path's point
+     * (the smoothing), so the vehicle may reach its target after the point has passed the next */
+    double keep = g[GD_MODE] == GDM_GOTO ? py_min(piece[GDP_VID], g[GD_TARGET_VID]) : piece[GDP_VID];
+    while (plan_len(g) > 0 && plan_at(g, 0)[GDV_VID] < keep) plan_popleft(g);
+}
+
+/* _settle: the path's point at rest: put the reference flown on it once every stage is within
+ * SNAP (mm, mm/s, mm/s^2) of it, and the yaw flown on the yaw axis once within SNAP steps (and
+ * steps/s) of it at rest. */
+static void settle(double *g, const double *gs, const double *yx) {
+    int stages = (int)gs[GS_REFERENCE_STAGES];
+    double snap = gs[GS_SNAP];
+    double target[6] = {g[GD_RX], g[GD_RY], 0.0, 0.0, 0.0, 0.0};
+    if (g[GD_SETTLED] == 0) {
+        int all = 1;
+        for (int k = 0; k < stages && all; k++) {
+            const double *f = stage_at(g, k);
+            for (int i = 0; i < 6 && all; i++) all = fabs(f[GDF_X + i] - target[i]) < snap;
+        }
+        if (all) {
+            for (int k = 0; k < stages; k++)
+                for (int i = 0; i < 6; i++) stage_at(g, k)[GDF_X + i] = target[i];
+            g[GD_SETTLED] = 1.0;
+        }
+    }
+    if (yx[GDA_V] == 0.0 && yx[GDA_A] == 0.0 && yx[GDA_P] == yx[GDA_GOAL]) {
+        const double *last = stage_at(g, stages - 1);
+        if (last[GDF_YAW] != yx[GDA_P]) {
+            int all = 1;
+            for (int k = 0; k < stages && all; k++) {
+                const double *f = stage_at(g, k);
+                all = fabs(remainder(f[GDF_YAW] - yx[GDA_P], gs[GS_W360])) < snap && fabs(f[GDF_YAW_V]) < snap;
+            }
+            if (all)
+                for (int k = 0; k < stages; k++) {
+                    double *f = stage_at(g, k);
+                    f[GDF_YAW] = yx[GDA_P];
+                    f[GDF_YAW_V] = 0.0;
+                }
+        }
+    }
 }
 
 /* reference(state) with cos and sin of the state's yaw (psi = Bz * RAD_PER_STEP) given: the LQR
@@ -694,7 +757,7 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
     if (yx[GDA_GOAL] != yx[GDA_P] || yx[GDA_V] != 0 || yx[GDA_A] != 0) {
         double w360 = gs[GS_W360];
         double y_err = remainder(yx[GDA_GOAL] - yx[GDA_P], w360);
-        double lead = remainder(yx[GDA_P] - yaw, w360);
+        double lead = remainder(stage_at(g, (int)gs[GS_REFERENCE_STAGES] - 1)[GDF_YAW] - yaw, w360);  /* of the yaw flown */
         int hold = fabs(lead) > gs[GS_YAW_LEAD] && lead * y_err > 0;
         axis_step(yx, y_err, gs[GS_YAW_RATE], gs[GS_YAW_RATE], gs[GS_YAW_ACCEL],
                   gs[GS_YAW_JERK], T, hold, gs);
@@ -703,19 +766,44 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
             yx[GDA_GOAL] = yx[GDA_P] + remainder(yx[GDA_GOAL] - yx[GDA_P], w360);
         }
     }
-    /* feedforward: the acceleration, smoothed twice, then the attitude and the cyclic it needs */
-    double w = gs[GS_FF_WEIGHT];
-    double lead = gs[GS_FF_LEAD];  /* 2 FEEDFORWARD_TAU_S / T */
-    double ux = cx + ax + lead * (ax - g[GD_AX_ALONG]);
-    double uy = cy + ay + lead * (ay - g[GD_AY_ALONG]);
-    g[GD_AX_ALONG] = ax;
-    g[GD_AY_ALONG] = ay;
-    g[GD_AX1] += w * (ux - g[GD_AX1]);
-    g[GD_AY1] += w * (uy - g[GD_AY1]);
-    g[GD_AX] += w * (g[GD_AX1] - g[GD_AX]);
-    g[GD_AY] += w * (g[GD_AY1] - g[GD_AY]);
-    ax = g[GD_AX];
-    ay = g[GD_AY];
+    /* the reference flown: the path's point, velocity and acceleration (along it, centripetal,
+     * against the drag) and the yaw and its rate, each low-passed REFERENCE_STAGES times alike;
+     * then the attitude and the cyclic it needs */
+    int stages = (int)gs[GS_REFERENCE_STAGES];
+    double w = gs[GS_SMOOTH_WEIGHT];
+    double v0 = g[GD_RX], v1 = g[GD_RY], v2 = g[GD_RVX], v3 = g[GD_RVY], v4 = cx + ax, v5 = cy + ay;
+    for (int k = 0; k < stages; k++) {  /* each stage low-passes the one before */
+        double *f = stage_at(g, k);
+        v0 = f[GDF_X] + w * (v0 - f[GDF_X]);
+        v1 = f[GDF_Y] + w * (v1 - f[GDF_Y]);
+        v2 = f[GDF_VX] + w * (v2 - f[GDF_VX]);
+        v3 = f[GDF_VY] + w * (v3 - f[GDF_VY]);
+        v4 = f[GDF_AX] + w * (v4 - f[GDF_AX]);
+        v5 = f[GDF_AY] + w * (v5 - f[GDF_AY]);
+        f[GDF_X] = v0;
+        f[GDF_Y] = v1;
+        f[GDF_VX] = v2;
+        f[GDF_VY] = v3;
+        f[GDF_AX] = v4;
+        f[GDF_AY] = v5;
+    }
+    {
+        double w360 = gs[GS_W360];
+        double yaw_p = yx[GDA_P], yaw_v = yx[GDA_V];
+        for (int k = 0; k < stages; k++) {  /* the yaw the short way round, kept in (-W360/2, W360/2] */
+            double *f = stage_at(g, k);
+            double d = yaw_p - f[GDF_YAW];
+            if (d > w360 / 2 || d <= -w360 / 2) d = remainder(d, w360);
+            yaw_p = f[GDF_YAW] + w * d;
+            if (yaw_p > w360 / 2 || yaw_p <= -w360 / 2) yaw_p = remainder(yaw_p, w360);
+            f[GDF_YAW] = yaw_p;
+            yaw_v = f[GDF_YAW_V] = f[GDF_YAW_V] + w * (yaw_v - f[GDF_YAW_V]);
+        }
+    }
+    if (g[GD_V] == 0.0 && g[GD_A] == 0.0) settle(g, gs, yx);
+    const double *flown = stage_at(g, stages - 1);
+    ax = flown[GDF_AX];
+    ay = flown[GDF_AY];
     double k = gs[GS_ATT_PER_ACCEL];
     double bx_ff = -k * (c * ay - s * ax);
     double by_ff = k * (c * ax + s * ay);
@@ -746,16 +834,16 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
         }
     }
     double *ref = g + GD_REF0;
-    ref[0] = g[GD_RX];
-    ref[1] = g[GD_RY];
+    ref[0] = flown[GDF_X];
+    ref[1] = flown[GDF_Y];
     ref[2] = zx[GDA_P];
-    ref[3] = g[GD_RVX];
-    ref[4] = g[GD_RVY];
+    ref[3] = flown[GDF_VX];
+    ref[4] = flown[GDF_VY];
     ref[5] = zx[GDA_V];
     ref[6] = bx_ff;
     ref[7] = by_ff;
-    ref[8] = yx[GDA_P];
-    ref[9] = yx[GDA_V];
+    ref[8] = flown[GDF_YAW];
+    ref[9] = flown[GDF_YAW_V];
     ref[10] = gs[GS_HOVER_RPM];
 }
 

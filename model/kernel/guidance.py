@@ -106,11 +106,12 @@ def write_settings(out: np.ndarray, params: GuidanceParams, envelope: EnvelopePa
     out[s["DRAG_PER_S"]] = heli.drag_per_s
     out[s["CYCLIC_PER_RATE_X"]] = heli.E5x / heli.E4x
     out[s["CYCLIC_PER_RATE_Y"]] = heli.E5y / heli.E4y
-    out[s["FF_WEIGHT"]] = period_s / (_py.FEEDFORWARD_TAU_S + period_s)
-    out[s["FF_LEAD"]] = 2.0 * _py.FEEDFORWARD_TAU_S / period_s
+    out[s["SMOOTH_WEIGHT"]] = period_s / (_py.REFERENCE_TAU_S + period_s)
     out[s["STOP_TAU"]] = _py.STOP_TAU_S
     out[s["BRAKE_FRACTION"]] = _py.BRAKE_FRACTION
     out[s["SNAP"]] = _py.SNAP_MM
+    out[s["REFERENCE_STAGES"]] = _py.REFERENCE_STAGES
+    out[s["ARC_LEG_FRACTION"]] = _py.ARC_LEG_FRACTION
     out[s["Z_LEAD"]] = _py.Z_LEAD_MM
     out[s["YAW_LEAD"]] = _py.YAW_LEAD_STEPS
     out[s["W360"]] = W360

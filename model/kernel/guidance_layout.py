@@ -11,26 +11,32 @@ in :class:`model.guidance.TwoPhaseGuidance` is NaN here.
 
 * ``GD``: the scalar state: the mode (a ``GDM`` code), phase, arrival, the
   commanded speed, target, the reference point, the altitude and yaw axes
-  (each ``GDA``-shaped: p, v, a, goal), the path progress, the feedforward
-  filters, the outputs of the last :func:`reference` (``REF0..REF10``, the
+  (each ``GDA``-shaped: p, v, a, goal), the path progress, the attitude fed
+  forward, whether the reference flown is settled, the ``REFERENCE_STAGES``
+  stages of its smoothing (each ``GDF``-shaped, ``SMOOTH0`` on), the outputs of the last :func:`reference` (``REF0..REF10``, the
   11-value x^h, and ``FF0..FF4``, the feedforward inputs), and the rings'
   capacity, head and length.
+* ``GDF``: one stage of the reference's smoothing: the path's x, y, vx, vy,
+  ax, ay (TwoPhaseGuidance's ``_smooth[k]``) and the yaw and its rate
+  (``_yaw_smooth[k]``).
 * ``GDP``: one piece of the horizontal path (a line or an arc: ``_Piece``).
 * ``GDV``: one upcoming vertex of the plan: its id and (x, y, z, heading).
 * ``GS``: the settings: GuidanceParams, EnvelopeParams, the period, the
   helicopter's derived constants, and the guidance module's constants (read
-  from :mod:`model.guidance`, so each is defined once); ``FF_LEAD`` and
-  ``YAW_JERK`` are two quotients Python computes every step, computed once
-  here from the same operands (the same value).
+  from :mod:`model.guidance`, so each is defined once); ``SMOOTH_WEIGHT`` is
+  derived as TwoPhaseGuidance derives it, and ``YAW_JERK`` is a quotient
+  Python computes every step, computed once here from the same operands (the
+  same value).
 * ``GDM``: the mode codes (``GDM_IDLE`` = 0 ...), in the order of
   :data:`MODES`.
 """
 
 from __future__ import annotations
 
+from model.guidance import REFERENCE_STAGES
 from model.kernel.build import register_layout
 
-__all__ = ["GD", "GDP", "GDV", "GS", "GDA", "GDM", "MODES"]
+__all__ = ["GD", "GDP", "GDV", "GS", "GDA", "GDF", "GDM", "MODES"]
 
 MODES = ("IDLE", "HOLD", "VERTICAL", "GOTO")
 """The modes as the C names them; code k is ``MODES[k]`` (``model.guidance``'s name in lower case)."""
@@ -39,6 +45,8 @@ GDM = register_layout("GDM", MODES)
 
 GDA = register_layout("GDA", ("P", "V", "A", "GOAL"))
 
+GDF = register_layout("GDF", ("X", "Y", "VX", "VY", "AX", "AY", "YAW", "YAW_V"))
+
 GD = register_layout("GD", (
     "MODE", "PHASE", "ARRIVED", "SPEED",
     "TARGET_X", "TARGET_Y", "TARGET_Z", "TARGET_HEADING", "ACCEPTANCE",
@@ -46,7 +54,8 @@ GD = register_layout("GD", (
     "Z_P", "Z_V", "Z_A", "Z_GOAL",
     "YAW_P", "YAW_V", "YAW_A", "YAW_GOAL",
     "NEXT_VID", "S", "V", "A", "WAITING", "TARGET_VID", "LEG_VID",
-    "AX", "AY", "AX1", "AY1", "AX_ALONG", "AY_ALONG", "BX", "BY",
+    "BX", "BY", "SETTLED",
+    *(f"SMOOTH{k}" for k in range(REFERENCE_STAGES * len(GDF))),
     *(f"FF{k}" for k in range(5)),
     *(f"REF{k}" for k in range(11)),
     "PIECE_CAP", "PIECE_HEAD", "PIECE_LEN", "PLAN_CAP", "PLAN_HEAD", "PLAN_LEN",
@@ -67,8 +76,8 @@ GS = register_layout("GS", (
     "VERTICAL_ACCEL", "YAW_RATE", "YAW_ACCEL",
     # the period and the helicopter's constants
     "PERIOD", "HOVER_RPM", *(f"U_HOVER{k}" for k in range(5)), "ATT_PER_ACCEL", "DRAG_PER_S",
-    "CYCLIC_PER_RATE_X", "CYCLIC_PER_RATE_Y", "FF_WEIGHT", "FF_LEAD", "YAW_JERK",
+    "CYCLIC_PER_RATE_X", "CYCLIC_PER_RATE_Y", "SMOOTH_WEIGHT", "YAW_JERK",
     # model.guidance's and model.units' constants
-    "STOP_TAU", "BRAKE_FRACTION", "SNAP", "Z_LEAD", "YAW_LEAD",
+    "STOP_TAU", "BRAKE_FRACTION", "SNAP", "REFERENCE_STAGES", "ARC_LEG_FRACTION", "Z_LEAD", "YAW_LEAD",
     "W360", "RAD_PER_STEP",
 ))
