@@ -237,7 +237,7 @@ def _two_phase_mission() -> Script:
         (20.0, push(*[Waypoint(4000 + 2500 * k, 4000 + 300 * (k % 2), 5000, None) for k in (1, 2)])),
         (21.0, lambda v: v.set_hover(True)),
         (22.0, lambda v: v.set_hover(False)),
-        *[(22.5 + 0.4 * k, push(Waypoint(4000 + 2500 * k, 4000 + 300 * (k % 2), 5000, None))) for k in range(3, 8)],
+        *[(24.9 + 0.4 * k, push(Waypoint(4000 + 2500 * k, 4000 + 300 * (k % 2), 5000, None))) for k in range(3, 8)],
         (29.0, lambda v: v.clear_waypoints()),
         (31.0, push(Waypoint(0, 0, 2500, 2047.0, speed_mm_s=1500.0), Waypoint(-3000, 2000, 2500, None),
                     Waypoint(-3000, 2000, 4000, None))),
