@@ -30,6 +30,10 @@ _Static_assert(GD_YAW_V == GD_YAW_P + GDA_V && GD_YAW_A == GD_YAW_P + GDA_A &&
 _Static_assert(GDF_Y == GDF_X + 1 && GDF_VX == GDF_X + 2 && GDF_VY == GDF_X + 3 && GDF_AX == GDF_X + 4 &&
                GDF_AY == GDF_X + 5, "a smoothing stage starts with the path's x, y, vx, vy, ax, ay");
 
+/* REFERENCE_STAGES, as the layout sized the stages (GD_SMOOTH0 up to GD_FF0: see guidance_layout.py) */
+enum { STAGES = (GD_FF0 - GD_SMOOTH0) / GDF_COUNT };
+_Static_assert(STAGES >= 1 && (GD_FF0 - GD_SMOOTH0) % GDF_COUNT == 0, "whole smoothing stages up to GD_FF0");
+
 /* -- Python's arithmetic ------------------------------------------------------------------ */
 
 static inline double py_min(double a, double b) { return b < a ? b : a; }
@@ -430,20 +434,19 @@ static int room(const double *g, int pieces, int vertices) {
 /* The k-th stage of the reference's smoothing (GDF-shaped). */
 static inline double *stage_at(double *g, int k) { return g + GD_SMOOTH0 + k * GDF_COUNT; }
 
-static void start_from(double *g, const double *gs, const double *state) {
+static void start_from(double *g, const double *state) {
     if (g[GD_MODE] == GDM_IDLE) {  /* the first order too: guidance starts idle */
         g[GD_WAITING] = 0.0;
         g[GD_RX] = state[0];
         g[GD_RY] = state[1];
         g[GD_RVX] = g[GD_RVY] = g[GD_V] = g[GD_A] = 0.0;
-        int stages = (int)gs[GS_REFERENCE_STAGES];
-        for (int k = 0; k < stages; k++) {
+        for (int k = 0; k < STAGES; k++) {
             double *f = stage_at(g, k);
             f[GDF_X] = state[0];
             f[GDF_Y] = state[1];
             f[GDF_VX] = f[GDF_VY] = f[GDF_AX] = f[GDF_AY] = 0.0;
         }
-        for (int k = 0; k < stages; k++) {
+        for (int k = 0; k < STAGES; k++) {
             double *f = stage_at(g, k);
             f[GDF_YAW] = state[8];
             f[GDF_YAW_V] = 0.0;
@@ -522,7 +525,7 @@ void hero_guidance_idle(double *g) {
 /* hold(state): come to a smooth stop and hover there. state: the 11-value x. */
 void hero_guidance_hold(double *g, const double *gs, const double *state) {
     int finishing_climb = g[GD_MODE] == GDM_VERTICAL && g[GD_ARRIVED] != 0;
-    start_from(g, gs, state);
+    start_from(g, state);
     g[GD_WAITING] = 0.0;
     stop_horizontally(g, gs);
     double brake = gs[GS_BRAKE_FRACTION] * gs[GS_VERTICAL_ACCEL];
@@ -541,7 +544,7 @@ void hero_guidance_hold(double *g, const double *gs, const double *state) {
 
 /* vertical(state, z_mm): climb or descend over the point where the horizontal reference stops. */
 void hero_guidance_vertical(double *g, const double *gs, const double *state, double z_mm) {
-    start_from(g, gs, state);
+    start_from(g, state);
     g[GD_WAITING] = 0.0;
     stop_horizontally(g, gs);
     g[GD_Z_GOAL] = z_mm;
@@ -582,7 +585,7 @@ int hero_guidance_goto(double *g, const double *gs, const double *state, double 
     int legs = found < 0 ? 1 : 0;
     int need = room(g, pieces + legs + 2 * fresh, vertices + legs + fresh);
     if (need) return need;
-    start_from(g, gs, state);
+    start_from(g, state);
     double target[4] = {x_mm, y_mm, z_mm, heading};
     if (found < 0) {  /* a leg from where the path in force comes to rest */
         g[GD_WAITING] = 0.0;
@@ -635,7 +638,7 @@ static void advance_path(double *g, const double *gs, double x, double y, double
             v_end = speed_command(ahead, v_cmd, brake, gs) * 0.5;
         if (v_end < v_cmd) v_cmd = v_end;
     }
-    const double *flown = stage_at(g, (int)gs[GS_REFERENCE_STAGES] - 1);
+    const double *flown = stage_at(g, STAGES - 1);
     if (beyond(flown[GDF_X] - x, flown[GDF_Y] - y, gs[GS_MAX_LEAD])) v_cmd = 0.0;
     double v, a;
     track(g[GD_V], g[GD_A], v_cmd, gs[GS_ACCEL], gs[GS_JERK], T, &v, &a);
@@ -676,31 +679,30 @@ static void advance_path(double *g, const double *gs, double x, double y, double
  * SNAP (mm, mm/s, mm/s^2) of it, and the yaw flown on the yaw axis once within SNAP steps (and
  * steps/s) of it at rest. */
 static void settle(double *g, const double *gs, const double *yx) {
-    int stages = (int)gs[GS_REFERENCE_STAGES];
     double snap = gs[GS_SNAP];
     double target[6] = {g[GD_RX], g[GD_RY], 0.0, 0.0, 0.0, 0.0};
     if (g[GD_SETTLED] == 0) {
         int all = 1;
-        for (int k = 0; k < stages && all; k++) {
+        for (int k = 0; k < STAGES && all; k++) {
             const double *f = stage_at(g, k);
             for (int i = 0; i < 6 && all; i++) all = fabs(f[GDF_X + i] - target[i]) < snap;
         }
         if (all) {
-            for (int k = 0; k < stages; k++)
+            for (int k = 0; k < STAGES; k++)
                 for (int i = 0; i < 6; i++) stage_at(g, k)[GDF_X + i] = target[i];
             g[GD_SETTLED] = 1.0;
         }
     }
     if (yx[GDA_V] == 0.0 && yx[GDA_A] == 0.0 && yx[GDA_P] == yx[GDA_GOAL]) {
-        const double *last = stage_at(g, stages - 1);
+        const double *last = stage_at(g, STAGES - 1);
         if (last[GDF_YAW] != yx[GDA_P]) {
             int all = 1;
-            for (int k = 0; k < stages && all; k++) {
+            for (int k = 0; k < STAGES && all; k++) {
                 const double *f = stage_at(g, k);
                 all = fabs(remainder(f[GDF_YAW] - yx[GDA_P], gs[GS_W360])) < snap && fabs(f[GDF_YAW_V]) < snap;
             }
             if (all)
-                for (int k = 0; k < stages; k++) {
+                for (int k = 0; k < STAGES; k++) {
                     double *f = stage_at(g, k);
                     f[GDF_YAW] = yx[GDA_P];
                     f[GDF_YAW_V] = 0.0;
@@ -757,7 +759,7 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
     if (yx[GDA_GOAL] != yx[GDA_P] || yx[GDA_V] != 0 || yx[GDA_A] != 0) {
         double w360 = gs[GS_W360];
         double y_err = remainder(yx[GDA_GOAL] - yx[GDA_P], w360);
-        double lead = remainder(stage_at(g, (int)gs[GS_REFERENCE_STAGES] - 1)[GDF_YAW] - yaw, w360);  /* of the yaw flown */
+        double lead = remainder(stage_at(g, STAGES - 1)[GDF_YAW] - yaw, w360);  /* of the yaw flown */
         int hold = fabs(lead) > gs[GS_YAW_LEAD] && lead * y_err > 0;
         axis_step(yx, y_err, gs[GS_YAW_RATE], gs[GS_YAW_RATE], gs[GS_YAW_ACCEL],
                   gs[GS_YAW_JERK], T, hold, gs);
@@ -769,10 +771,9 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
     /* the reference flown: the path's point, velocity and acceleration (along it, centripetal,
      * against the drag) and the yaw and its rate, each low-passed REFERENCE_STAGES times alike;
      * then the attitude and the cyclic it needs */
-    int stages = (int)gs[GS_REFERENCE_STAGES];
     double w = gs[GS_SMOOTH_WEIGHT];
     double v0 = g[GD_RX], v1 = g[GD_RY], v2 = g[GD_RVX], v3 = g[GD_RVY], v4 = cx + ax, v5 = cy + ay;
-    for (int k = 0; k < stages; k++) {  /* each stage low-passes the one before */
+    for (int k = 0; k < STAGES; k++) {  /* each stage low-passes the one before */
         double *f = stage_at(g, k);
         v0 = f[GDF_X] + w * (v0 - f[GDF_X]);
         v1 = f[GDF_Y] + w * (v1 - f[GDF_Y]);
@@ -790,7 +791,7 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
     {
         double w360 = gs[GS_W360];
         double yaw_p = yx[GDA_P], yaw_v = yx[GDA_V];
-        for (int k = 0; k < stages; k++) {  /* the yaw the short way round, kept in (-W360/2, W360/2] */
+        for (int k = 0; k < STAGES; k++) {  /* the yaw the short way round, kept in (-W360/2, W360/2] */
             double *f = stage_at(g, k);
             double d = yaw_p - f[GDF_YAW];
             if (d > w360 / 2 || d <= -w360 / 2) d = remainder(d, w360);
@@ -801,7 +802,7 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
         }
     }
     if (g[GD_V] == 0.0 && g[GD_A] == 0.0) settle(g, gs, yx);
-    const double *flown = stage_at(g, stages - 1);
+    const double *flown = stage_at(g, STAGES - 1);
     ax = flown[GDF_AX];
     ay = flown[GDF_AY];
     double k = gs[GS_ATT_PER_ACCEL];

@@ -110,7 +110,6 @@ def write_settings(out: np.ndarray, params: GuidanceParams, envelope: EnvelopePa
     out[s["STOP_TAU"]] = _py.STOP_TAU_S
     out[s["BRAKE_FRACTION"]] = _py.BRAKE_FRACTION
     out[s["SNAP"]] = _py.SNAP_MM
-    out[s["REFERENCE_STAGES"]] = _py.REFERENCE_STAGES
     out[s["ARC_LEG_FRACTION"]] = _py.ARC_LEG_FRACTION
     out[s["Z_LEAD"]] = _py.Z_LEAD_MM
     out[s["YAW_LEAD"]] = _py.YAW_LEAD_STEPS

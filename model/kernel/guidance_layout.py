@@ -13,7 +13,8 @@ in :class:`model.guidance.TwoPhaseGuidance` is NaN here.
   commanded speed, target, the reference point, the altitude and yaw axes
   (each ``GDA``-shaped: p, v, a, goal), the path progress, the attitude fed
   forward, whether the reference flown is settled, the ``REFERENCE_STAGES``
-  stages of its smoothing (each ``GDF``-shaped, ``SMOOTH0`` on), the outputs of the last :func:`reference` (``REF0..REF10``, the
+  stages of its smoothing (each ``GDF``-shaped, ``SMOOTH0`` on), the outputs
+  of the last :func:`reference` (``REF0..REF10``, the
   11-value x^h, and ``FF0..FF4``, the feedforward inputs), and the rings'
   capacity, head and length.
 * ``GDF``: one stage of the reference's smoothing: the path's x, y, vx, vy,
@@ -55,7 +56,7 @@ GD = register_layout("GD", (
     "YAW_P", "YAW_V", "YAW_A", "YAW_GOAL",
     "NEXT_VID", "S", "V", "A", "WAITING", "TARGET_VID", "LEG_VID",
     "BX", "BY", "SETTLED",
-    *(f"SMOOTH{k}" for k in range(REFERENCE_STAGES * len(GDF))),
+    *(f"SMOOTH{k}" for k in range(REFERENCE_STAGES * len(GDF))),  # up to FF0: guidance.c counts the stages
     *(f"FF{k}" for k in range(5)),
     *(f"REF{k}" for k in range(11)),
     "PIECE_CAP", "PIECE_HEAD", "PIECE_LEN", "PLAN_CAP", "PLAN_HEAD", "PLAN_LEN",
@@ -78,6 +79,6 @@ GS = register_layout("GS", (
     "PERIOD", "HOVER_RPM", *(f"U_HOVER{k}" for k in range(5)), "ATT_PER_ACCEL", "DRAG_PER_S",
     "CYCLIC_PER_RATE_X", "CYCLIC_PER_RATE_Y", "SMOOTH_WEIGHT", "YAW_JERK",
     # model.guidance's and model.units' constants
-    "STOP_TAU", "BRAKE_FRACTION", "SNAP", "REFERENCE_STAGES", "ARC_LEG_FRACTION", "Z_LEAD", "YAW_LEAD",
+    "STOP_TAU", "BRAKE_FRACTION", "SNAP", "ARC_LEG_FRACTION", "Z_LEAD", "YAW_LEAD",
     "W360", "RAD_PER_STEP",
 ))
