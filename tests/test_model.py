@@ -16,7 +16,7 @@ from model.units import W360, Home, normalize_rad, normalize_steps
 
 P = HelicopterParams()
 T = 0.05
-Q, R = weights(ControlParams())
+Q, R, N = weights(ControlParams())  # N: the servo rate's cross weight
 LAW = ControlParams().law
 ALL_YAWS = range(-W360 // 2 + 1, W360 // 2 + 1)
 
@@ -89,7 +89,7 @@ def test_linearised_pair_is_controllable_and_observable():
 
 @pytest.mark.parametrize("method", ["exact", "table"])
 def test_closed_loop_is_stable_at_every_integer_yaw(method, gain_table):
-    kappa = ExactKappa(P, T, Q, R) if method == "exact" else TableKappa(gain_table)
+    kappa = ExactKappa(P, T, Q, R, N=N) if method == "exact" else TableKappa(gain_table)
     worst = 0.0
     for yaw in ALL_YAWS:
         worst = max(worst, closed_loop_spectral_radius(*design_ab(P, T, yaw, LAW), kappa.gain(yaw)))
@@ -98,11 +98,11 @@ def test_closed_loop_is_stable_at_every_integer_yaw(method, gain_table):
 
 @pytest.fixture(scope="module")
 def gain_table():
-    return build_gain_table(P, T, Q, R)
+    return build_gain_table(P, T, Q, R, N)
 
 
 def test_table_agrees_with_the_closed_form_to_1e_9(gain_table):
-    exact = ExactKappa(P, T, Q, R)
+    exact = ExactKappa(P, T, Q, R, N=N)
     worst = 0.0
     for yaw in ALL_YAWS:
         K = exact.gain(yaw)
@@ -115,8 +115,8 @@ def test_parity_is_detected_from_the_solutions(gain_table):
     varying = ~gain_table.constant
     assert set(np.nonzero(varying.any(axis=0))[0]) <= set(design_layout(LAW).yaw_columns)
     assert set(YAW_COLUMNS) <= set(design_layout(LAW).yaw_columns)
-    pos = lqr_gain(*design_ab(P, T, 300, LAW), Q, R)
-    neg = lqr_gain(*design_ab(P, T, -300, LAW), Q, R)
+    pos = lqr_gain(*design_ab(P, T, 300, LAW), Q, R, N)
+    neg = lqr_gain(*design_ab(P, T, -300, LAW), Q, R, N)
     for i, j in zip(*np.nonzero(varying)):
         expected = 1 if math.isclose(neg[i, j], pos[i, j], rel_tol=1e-6) else -1
         assert gain_table.parity[i, j] == expected
@@ -145,8 +145,8 @@ def test_unequal_xy_weights_refuse_the_closed_form_but_tabulate_correctly():
 
 
 def test_coarse_tables_interpolate_between_samples():
-    table = build_gain_table(P, T, Q, R, step=8)
-    exact = ExactKappa(P, T, Q, R)
+    table = build_gain_table(P, T, Q, R, N, step=8)
+    exact = ExactKappa(P, T, Q, R, N=N)
     K = exact.gain(1004)
     assert np.max(np.abs(table.lookup(1004) - K)) / np.max(np.abs(K)) < 1e-3
 
@@ -160,7 +160,7 @@ def test_satura_clamps_and_rounds_to_integers():
 
 
 def test_yaw_error_goes_the_short_way_round():
-    kappa = ExactKappa(P, T, Q, R)
+    kappa = ExactKappa(P, T, Q, R, N=N)
     state = [0, 0, 3000, 0, 0, 0, 0, 0, W360 / 2 - 10, 0, P.E6]
     ref = list(state)
     ref[8] = -W360 / 2 + 10  # 20 steps further counter-clockwise, across the wrap
@@ -192,7 +192,7 @@ def test_parameters_are_validated_with_a_clear_message():
 
 
 def test_compiled_exact_law_equals_the_generic_matrix_product():
-    exact = ExactKappa(P, T, Q, R)
+    exact = ExactKappa(P, T, Q, R, N=N)
 
     class Generic(TableKappa):
         def __init__(self):
@@ -217,7 +217,7 @@ def test_compiled_exact_law_equals_the_generic_matrix_product():
 
 # -- the envelope, the trajectory, the servo lag in the design, integral action -----------------
 
-from model.guidance import TwoPhaseGuidance  # noqa: E402
+from model.guidance import REFERENCE_STAGES, REFERENCE_TAU_S, TwoPhaseGuidance  # noqa: E402
 from model.marvin import MAX_SPECTRAL_RADIUS, MarvinAirframe, design_controller, lagged_spectral_radius  # noqa: E402
 from model.params import SERVO_ALPHA_MIN, GuidanceParams  # noqa: E402
 from tools.fly import path_distances  # noqa: E402
@@ -235,7 +235,8 @@ def test_the_envelope_is_configuration_with_a_marvin_class_default():
 
 
 def _perfect_flight(waypoints, speed_mm_s, *, through=True, envelope=ENV, limit_s=400.0):
-    """Guidance alone, flown by a vehicle that is always on its reference; returns the references."""
+    """Guidance alone, flown by a vehicle that is always on its reference; returns the references
+    (11 columns) followed by the planned path's point (x, y: what the reference flown smooths)."""
     g = TwoPhaseGuidance(GuidanceParams(), envelope, T, P)
     state = [0.0, 0.0, 3000.0, 0, 0, 0, 0, 0, 0.0, 0, P.E6]
     g.hold(state)
@@ -246,7 +247,7 @@ def _perfect_flight(waypoints, speed_mm_s, *, through=True, envelope=ENV, limit_
     refs = []
     for _ in range(int(limit_s / T)):
         state = list(g.reference(state))
-        refs.append(state)
+        refs.append(state + [g.rx, g.ry])
         if k < len(waypoints) and g.arrived:
             k += 1
             if k < len(waypoints):
@@ -272,8 +273,12 @@ def test_the_reference_is_smooth_inside_the_envelope_and_never_cuts_a_corner():
     assert np.abs(dspeed).max() <= ENV.accel_mm_s2 * 1.01
     assert np.abs(np.diff(dspeed) / T).max() <= ENV.jerk_mm_s3 * 1.01  # along the path: bounded jerk
     polyline = np.array([(0.0, 0.0, 3000.0), *ARC])
-    deviation = path_distances(refs[:, :3], polyline)
-    assert deviation.max() <= GuidanceParams().corner_deviation_mm + 1e-6
+    planned = np.column_stack([refs[:, 11:13], refs[:, 2]])
+    assert path_distances(planned, polyline).max() <= GuidanceParams().corner_deviation_mm + 1e-6
+    # the reference flown is the planned one smoothed: a kernel of variance REFERENCE_STAGES tau^2
+    # moves it inwards by at most half that times the acceleration
+    smoothing = REFERENCE_STAGES * REFERENCE_TAU_S ** 2 * math.hypot(ENV.accel_mm_s2, ENV.lateral_accel_mm_s2) / 2
+    assert path_distances(refs[:, :3], polyline).max() <= GuidanceParams().corner_deviation_mm + smoothing
     # it flies through the gentle corners: never slower, between start and end, than the turns allow
     angle = np.arctan2(refs[:, 1], refs[:, 0] + 10000.0)
     cruising = speed[(angle > 0.25 * math.pi) & (angle < 0.75 * math.pi)]
@@ -323,10 +328,25 @@ def test_a_servo_lag_the_design_cannot_stabilise_is_refused_with_the_reason():
     assert af.controller.alpha == 0.2 and af.plant.params.servo_alpha == 0.2
 
 
+def test_the_servo_rate_weight_is_a_cross_weight_on_the_lag_states():
+    Qr, Rr, Nr = weights(ControlParams(rate=(0.0, 0.01, 0.02, 0.0, 0.0)))
+    assert Nr[12, 1] == -0.01 and Nr[13, 2] == -0.02 and np.count_nonzero(Nr) == 2  # spx, spy applied
+    assert Qr[12, 12] == 0.01 and Rr[2, 2] == pytest.approx(ControlParams().r[2] + 0.02)
+    assert weights(ControlParams(law="seed"))[2] is None  # no lag states: the seed law is unchanged
+    assert weights(ControlParams(rate=(0.0,) * 5))[2] is None
+    with pytest.raises(ValueError, match=r"rate\[1\] \(spx\) must be finite and >= 0"):
+        ControlParams(rate=(0.0, -1.0, 0.0, 0.0, 0.0))
+    # (u - ua)' S (u - ua) is what the cross weight adds to the cost: K is that LQR (control.dlqr agrees)
+    control = pytest.importorskip("control")
+    A, B = design_ab(P, T, 300.0, "lqi")
+    np.testing.assert_allclose(ExactKappa(P, T, Qr, Rr, N=Nr).gain(300.0), control.dlqr(A, B, Qr, Rr, Nr)[0],
+                               rtol=1e-7, atol=1e-9)
+
+
 def test_the_closed_form_holds_with_the_lag_and_integral_states():
     for law in ("lqr", "lqi"):
-        Qa, Ra = weights(ControlParams(law=law))
-        exact, lin = ExactKappa(P, T, Qa, Ra), LinKappa(P, T, Qa, Ra)
+        Qa, Ra, Na = weights(ControlParams(law=law))
+        exact, lin = ExactKappa(P, T, Qa, Ra, N=Na), LinKappa(P, T, Qa, Ra, N=Na)
         for yaw in (-1800, -300, 0, 911, 2048):
             K = lin.gain(yaw)
             np.testing.assert_allclose(exact.gain(yaw), K, rtol=1e-7, atol=1e-9 * np.abs(K).max())
