@@ -349,6 +349,29 @@ def _horizontal_speed(vehicle):
     return math.hypot(s.v_north_mm_s, s.v_east_mm_s)
 
 
+def _cruising_speed(vehicle, session, steady_steps=20, window=40):
+    """The reported horizontal speed averaged over ``window`` steps once the reference has held
+    its speed for ``steady_steps`` (the leg may start with a stop, and the estimate is noisy)."""
+    def ref_speed(v):
+        r = v.airframe.reference()
+        return math.hypot(r[3], r[4])
+
+    held, last = 0, ref_speed(vehicle)
+    for _ in range(800):
+        step(vehicle, session, 1)
+        now = ref_speed(vehicle)
+        held = held + 1 if now > 0 and abs(now - last) < 1.0 else 0
+        last = now
+        if held >= steady_steps:
+            break
+    assert held >= steady_steps, "the reference never settled at a cruise speed"
+    speeds = []
+    for _ in range(window):
+        step(vehicle, session, 1)
+        speeds.append(_horizontal_speed(vehicle))
+    return sum(speeds) / len(speeds)
+
+
 def test_waypoint_speed_in_force_applies_to_the_waypoint_flown_now():
     vehicle, session = make()
     session.receive(WritePort32(10119, 500))
@@ -356,20 +379,17 @@ def test_waypoint_speed_in_force_applies_to_the_waypoint_flown_now():
     session.receive_all([CartesianWaypoint(0.0, 40.0, 3.0, 0.0), CartesianWaypoint(0.0, 0.0, 3.0, 0.0)])
     fly(vehicle, session)
     step_until(vehicle, session, lambda v: v.active is not None and v.airframe.phase == 2, 20)
-    step(vehicle, session, 100)  # 5 s: at cruise
-    assert _horizontal_speed(vehicle) == pytest.approx(500, rel=0.1)
+    assert _cruising_speed(vehicle, session) == pytest.approx(500, rel=0.1)
     active = vehicle.active
     session.receive(WritePort32(10119, 1500))  # the waypoint being flown speeds up
     assert session.take_outgoing() == [WritePort32Ack(10119, 1500)]
-    step(vehicle, session, 80)
+    assert _cruising_speed(vehicle, session) == pytest.approx(1500, rel=0.1)
     assert vehicle.active is active
-    assert _horizontal_speed(vehicle) == pytest.approx(1500, rel=0.1)
     # The next waypoint arrived when 500 was in force; it is flown at what is in force then.
     session.receive(WritePort32(10119, 800))
     step_until(vehicle, session, lambda v: v.active is not active and v.active is not None, 60)
     step_until(vehicle, session, lambda v: v.airframe.phase == 2, 20)
-    step(vehicle, session, 100)
-    assert _horizontal_speed(vehicle) == pytest.approx(800, rel=0.1)
+    assert _cruising_speed(vehicle, session) == pytest.approx(800, rel=0.1)
 
 
 # --------------------------------------------------------------------------- properties
