@@ -24,6 +24,7 @@ would not fit changes nothing and raises :class:`GuidanceCapacityError`.
 from __future__ import annotations
 
 import ctypes
+from itertools import chain
 import math
 import struct
 
@@ -139,6 +140,9 @@ def _write_envelope(out: np.ndarray, e: EnvelopeParams) -> None:
     out[GS["YAW_JERK"]] = e.yaw_accel_steps_s2 / _py.JERK_RISE_S
 
 
+_NAN = math.nan
+
+
 def _heading(value) -> float:
     return math.nan if value is None else float(value)
 
@@ -178,6 +182,7 @@ class CompiledGuidance:
         self._x = (_D * 11)()
         self._xp = ctypes.c_void_p(ctypes.addressof(self._x))
         self._ahead_buf = (_D * (4 * capacity))()
+        self._packed: list = []  # the vertices whose doubles _ahead_buf holds, in order
         self._lib = lib
         self._reference = lib.hero_guidance_reference
         lib.hero_guidance_init(self._gp, self._sp, capacity)
@@ -263,15 +268,28 @@ class CompiledGuidance:
                 f"(sized for max_ahead={self.max_ahead}; see model.kernel.guidance.piece_capacity)")
 
     def _ahead(self, ahead) -> tuple[int, ctypes.Array]:
-        """The waypoints ahead as 4 doubles each (heading None: NaN), in a buffer kept between calls."""
-        flat = []
-        for w in ahead:
-            heading = w[3]
-            flat += (w[0], w[1], w[2], math.nan if heading is None else heading)
-        if len(flat) > len(self._ahead_buf):
-            self._ahead_buf = (_D * len(flat))()
-        struct.pack_into(f"{len(flat)}d", self._ahead_buf, 0, *flat)
-        return len(flat) // 4, self._ahead_buf
+        """The waypoints ahead as 4 doubles each (heading None: NaN), in a buffer kept between calls.
+
+        A vehicle hands the same chain again and again, one waypoint longer (a push) or one
+        shorter at its head (flowing on): entries that are the very objects packed last time
+        are kept (shifted when the head went), only the others are packed.
+        """
+        n = len(ahead)
+        if 4 * n > len(self._ahead_buf):
+            self._ahead_buf = (_D * (4 * n))()
+            self._packed = []
+        buf, packed = self._ahead_buf, self._packed
+        if packed and n and ahead[0] is not packed[0] and len(packed) > 1 and ahead[0] is packed[1]:
+            ctypes.memmove(buf, ctypes.addressof(buf) + 32, 32 * (len(packed) - 1))  # the head was flown on
+            packed = packed[1:]
+        kept, most = 0, min(n, len(packed))
+        while kept < most and ahead[kept] is packed[kept]:
+            kept += 1
+        if kept < n:
+            flat = [_NAN if v is None else v for v in chain.from_iterable(ahead[kept:])]  # (only a heading is None)
+            struct.pack_into(f"{len(flat)}d", buf, 32 * kept, *flat)
+        self._packed = list(ahead)
+        return n, buf
 
     def idle(self) -> None:
         self._lib.hero_guidance_idle(self._gp)

@@ -15,7 +15,7 @@ from model.kernel.build import register_layout
 
 GPS_QUEUE = 4
 """GPS samples in flight at most: latency // (steps between samples) + 1 must not exceed it."""
-NOISE_ROWS = 32
+NOISE_ROWS = 128
 NOISE_COLUMNS = len(register_layout("SENSROW", tuple(f"N{k}" for k in range(9))))
 """Deviates kept per row (``SENSROW_COUNT`` in C): 0-7 the AHRS/rotor/height row, 0-8 a GPS row."""
 NOISE_ROW_DRAWN = 12

@@ -17,7 +17,7 @@ GUSTS = 4
 """Gusts blowing (or waiting to) at once; adding one more is refused."""
 GUST = register_layout("GUST", ("START", "AMPLITUDE", "DURATION", "FROM", "UP"))
 """The slots of one gust (``GUST_*``, ``GUST_COUNT`` of them) in the state's ``G*`` slots."""
-NOISE_ROWS = 32
+NOISE_ROWS = 128
 KINDS = {"none": 0, "light": 1, "moderate": 1, "severe": 1, "custom": 2}
 """WIND_KIND of each WindParams.turbulence."""
 

@@ -15,6 +15,7 @@ Units: the model frame (x North, y West, z Up, mm) inside; the DSP's units
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass, replace
@@ -109,6 +110,11 @@ class Waypoint:
     acceptance_mm: float | None = None
     tag: object = None
     seq: int = -1
+
+    @functools.cached_property
+    def vertex(self) -> tuple[float, float, float, float | None]:
+        """(x, y, z mm, heading steps or None): the waypoint as the airframe's orders take it."""
+        return (self.x_mm, self.y_mm, self.z_mm, self.heading_steps)
 
 
 @dataclass(frozen=True)
@@ -479,7 +485,9 @@ class Vehicle:
         if not self.may_send:
             raise DspError(ErrorCode.BUFFER_FULL, 0, f"buffer full ({self.capacity} waypoints)")
         heading = None if waypoint.heading_steps is None else normalize_steps(waypoint.heading_steps)
-        accepted = replace(waypoint, heading_steps=heading, seq=self._next_seq)
+        w = waypoint  # (built directly: dataclasses.replace costs more than the rest of the push)
+        accepted = Waypoint(w.x_mm, w.y_mm, w.z_mm, heading, w.speed_mm_s, w.hold_s, w.acceptance_mm, w.tag,
+                            self._next_seq)
         self._next_seq += 1
         self.buffer.append(accepted)
         if (self.active is not None and self.phase is FlightPhase.FLYING and self._chain_open
@@ -543,7 +551,7 @@ class Vehicle:
     @staticmethod
     def _as_ahead(chain) -> tuple:
         """The chain as the airframe takes it: (x, y, z mm, heading steps or None) each."""
-        return tuple((w.x_mm, w.y_mm, w.z_mm, w.heading_steps) for w in chain)
+        return tuple([w.vertex for w in chain])
 
     def _flows_on(self, wp: Waypoint, start: tuple[float, float], nxt: Waypoint) -> bool:
         """Whether the flight may pass through ``wp`` (on the leg from ``start``) into ``nxt`` without stopping.
