@@ -106,8 +106,12 @@ def test_flight_reads_back_with_one_row_per_control_period(flight):
         assert np.all(np.isfinite(v)), name
     t, pos, quat = rec.poses()
     assert len(t) == steps + 1
-    for path_ in (L.REFERENCE_POSITION, L.TRACKING_ERROR, L.STATUS_FLAGS, L.STATUS_BUFFER):
-        assert rec.scalars(path_)[1].shape[0] == steps + 1, path_
+    assert rec.scalars(L.TRACKING_ERROR)[1].shape[0] == steps + 1
+    x_t = rec.series("x")[0]
+    for path_ in L.HELD_PATHS:  # sent on change only: every step's value held from the last row
+        t_held = rec.scalars(path_)[0]
+        assert t_held[0] == 0.0 and t_held[-1] == x_t[-1], path_
+        assert np.all(np.isfinite(rec.held(path_, x_t))), path_
 
 
 def test_last_rows_are_the_final_state_in_physical_units(flight):
@@ -221,13 +225,14 @@ def test_retuned_buffer_and_tolerance_are_recorded_as_the_vehicle_has_them(tmp_p
     retuner = _Retuner()
     Simulation(vehicle, None, [retuner, Recorder(path, lockstep_batch=64)]).run()
     rec = read_recording(path)
-    steps = rec.steps(L.STATUS_FLAGS)
-    flags = dict(zip(steps.tolist(), rec.scalars(L.STATUS_FLAGS)[1][:, 0]))
+    t_all = rec.series("x")[0]  # every step; the status series are held between changes
+    steps = rec.steps(L.OUTPUT_PATHS["x"])
+    flags = dict(zip(steps.tolist(), rec.held(L.STATUS_FLAGS, t_all)[:, 0]))
     said = {step: (may, queued, cap) for step, may, queued, cap in retuner.said}
     assert any(not may for may, _, _ in said.values()) and any(may for may, _, _ in said.values())
     assert said[6] == (False, 4, 4) and flags[6] == 0.0  # full after the retune to 4
     assert {step: flags[step] for step in said} == {step: float(may) for step, (may, _, _) in said.items()}
-    buffer = dict(zip(steps.tolist(), map(tuple, rec.scalars(L.STATUS_BUFFER)[1])))
+    buffer = dict(zip(steps.tolist(), map(tuple, rec.held(L.STATUS_BUFFER, t_all))))
     assert {step: buffer[step] for step in said} == {step: (q, c) for step, (_, q, c) in said.items()}
     boxes = rec.temporal[L.TARGET]["Boxes3D:half_sizes"]
     at = dict(zip(boxes.step.tolist(), boxes.values))

@@ -42,15 +42,16 @@ def test_truth_and_estimate_side_by_side(recording):
 
 
 def test_true_and_estimated_wind_series_and_arrows(recording):
-    t, wind = recording.scalars(L.WIND_TRUE)
+    t = recording.series("x")[0]
+    wind = recording.held(L.WIND_TRUE, t)  # held between changes: its value at every step
     before = _between(t, wind, 10.0, GPS_OFF_S)
     # 5 m/s from the west: the air moves east, which is -y in the model frame
     np.testing.assert_allclose(before.mean(axis=0), [0.0, -5.0, 0.0], atol=0.05)
     after = _between(t, wind, WIND_CHANGE_S + 1.0, WIND_CHANGE_S + 10.0)
     north, west = after[:, 0].mean(), after[:, 1].mean()  # 3 m/s from the north, light turbulence: it blows south
     assert north < -1.5 and abs(west) < abs(north)
-    _, estimated = recording.scalars(L.WIND_ESTIMATED)
-    flying = _between(t, estimated, 15.0, GPS_OFF_S)
+    t_est, estimated = recording.scalars(L.WIND_ESTIMATED)  # every WIND_EVERY_STEPS periods
+    flying = _between(t_est, estimated, 15.0, GPS_OFF_S)
     assert np.isfinite(flying).all()
     assert flying[:, 1].mean() == pytest.approx(-5.0, abs=1.5)
 
@@ -67,7 +68,8 @@ def test_true_and_estimated_wind_series_and_arrows(recording):
 
 
 def test_health_bits_and_failsafe_every_step(recording):
-    t, health = recording.scalars(L.STATUS_HEALTH)
+    t = recording.series("x")[0]
+    health = recording.held(L.STATUS_HEALTH, t)  # held between changes: its value at every step
     faults, stage = health[:, 0].astype(int), health[:, 1].astype(int)
     gps = (faults & (1 << HealthBit.GPS)) != 0
     assert not gps[t < GPS_OFF_S].any()

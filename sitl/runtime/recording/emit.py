@@ -14,10 +14,40 @@ import numpy as np
 from sitl.runtime.recording import layout as L
 
 __all__ = ["time_indexes", "send_scalars", "send_poses", "send_trail", "send_text", "send_waypoints",
-           "send_targets", "send_helicopter_scale", "send_points", "send_arrows", "TRAIL_STEPS"]
+           "send_targets", "send_helicopter_scale", "send_points", "send_arrows", "TRAIL_STEPS", "OnChange"]
 
 TRAIL_STEPS = 10
 """Rows per trail strip: the trail grows in strips of this many control periods (0.5 s at 50 ms)."""
+
+
+class OnChange:
+    """Which rows of a slowly changing series to send, batch after batch: the first row, each row
+    whose value differs from the row before it, the row before each such change (so a plot draws
+    a step, not a ramp), and the last row of every batch (so the line reaches the present).
+
+    Lossless: the series' value at any row is the value of the last row sent at or before it
+    (:meth:`sitl.runtime.recording.reader.Recording.held` reads it back so). NaN equals NaN here.
+    """
+
+    __slots__ = ("last",)
+
+    def __init__(self) -> None:
+        self.last: np.ndarray | None = None  # the previous batch's last row
+
+    def keep(self, values: np.ndarray) -> np.ndarray:
+        """A boolean mask over the rows of ``values`` ((N,) or (N, k)), N > 0."""
+        v = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
+        before = np.empty_like(v)
+        before[1:] = v[:-1]
+        before[0] = v[0] if self.last is None else self.last
+        changed = ~((v == before) | (np.isnan(v) & np.isnan(before))).all(axis=1)
+        if self.last is None:
+            changed[0] = True
+        keep = changed.copy()
+        keep[:-1] |= changed[1:]
+        keep[-1] = True
+        self.last = v[-1].copy()
+        return keep
 
 
 def time_indexes(time_ns: np.ndarray, steps: np.ndarray) -> list:

@@ -21,24 +21,28 @@ Time series (one row per control period, physical units; the contract)
     Values are the airframe's true state, without the sensor noise the
     transports add to what they send.
 
-Time series (one row per control period; this module's choice)
-    ``/reference/position``   [x, y, z] of the reference x^h, m
-    ``/reference/velocity``   [vx, vy, vz] of x^h, m/s
-    ``/reference/yaw``        Bz of x^h, rad (x^h's Bx, By, Wz are always 0 and Wr the hover rpm)
+Time series (this module's choice; one row per control period except where said: the ones
+marked *held* are slow and sent on change only -- the first row, each change with the row
+before it, and the last row of every batch, so a plot draws steps, not ramps --, their value
+at any period the last row's at or before it: ``Recording.held`` reads them back so)
+    ``/reference/position``   [x, y, z] of the reference x^h, m (held)
+    ``/reference/velocity``   [vx, vy, vz] of x^h, m/s (held)
+    ``/reference/yaw``        Bz of x^h, rad (x^h's Bx, By, Wz are always 0 and Wr the hover rpm; held)
     ``/tracking/error``       [3D, horizontal, vertical] distance from the position to x^h, m;
                               NaN while the autopilot is idle (on the ground)
-    ``/status/flags``         [flow control (1 = may send), hover, flying, armed, saturated], 0/1
+    ``/status/flags``         [flow control (1 = may send), hover, flying, armed, saturated], 0/1 (held)
     ``/status/buffer``        [queued, capacity]: waypoints in the DSP buffer and how many it holds
-                              (both as the vehicle has them that step: capacity can be retuned)
+                              (both as the vehicle has them that step: capacity can be retuned; held)
     ``/status/health``        [faults, failsafe]: the health group's fault bits as a number
                               (``sitl.core.faults.HealthBit``: 1 GPS, 2 attitude sensor, ... 1024 crashed)
-                              and its failsafe stage (0 none, 1 hover, 2 landing, 3 returning home)
+                              and its failsafe stage (0 none, 1 hover, 2 landing, 3 returning home; held)
     ``/estimate/position``    [x, y, z] the on-board estimator believes, m (beside ``/outputs``' truth)
     ``/estimate/velocity``    [vx, vy, vz] estimated, m/s
     ``/estimate/attitude``    [Bx, By, Bz] estimated, rad
     ``/estimate/error``       [3D, horizontal, vertical] distance from the estimated to the true position, m
-    ``/wind/true``            [x, y, z] the air velocity the helicopter flew in (model frame), m/s
-    ``/wind/estimate``        [x, y, z] the air velocity the estimator infers, m/s (NaN: it infers none)
+    ``/wind/true``            [x, y, z] the air velocity the helicopter flew in (model frame), m/s (held)
+    ``/wind/estimate``        [x, y, z] the air velocity the estimator infers, m/s (NaN: it infers none),
+                              every WIND_EVERY_STEPS periods (a slow filter's output)
 
 3D scene (``/world``; view coordinates, on ``/``, FLU: x North = forward, y West = left, z Up; metres)
     ``/world/helicopter``          Transform3D each control period (translation, and the
@@ -90,6 +94,7 @@ __all__ = [
     "INPUT_LABELS", "TRAIL_COLOR", "VEHICLE_COLORS", "WIND", "ESTIMATE", "FAULTS", "vehicle_root",
     "SceneFrame", "helicopter_scale", "WIND_ESTIMATE", "STATUS_HEALTH", "HEALTH_NAMES", "ESTIMATE_POSITION",
     "ESTIMATE_VELOCITY", "ESTIMATE_ATTITUDE", "ESTIMATE_ERROR", "WIND_TRUE", "WIND_ESTIMATED", "WIND_EVERY_STEPS",
+    "HELD_PATHS",
 ]
 
 APPLICATION_ID = "hero-sitl"
@@ -127,6 +132,9 @@ ESTIMATE_ATTITUDE = "/estimate/attitude"
 ESTIMATE_ERROR = "/estimate/error"
 WIND_TRUE = "/wind/true"
 WIND_ESTIMATED = "/wind/estimate"
+HELD_PATHS = (REFERENCE_POSITION, REFERENCE_VELOCITY, REFERENCE_YAW, STATUS_FLAGS, STATUS_BUFFER, STATUS_HEALTH,
+              WIND_TRUE)
+"""The slow series, sent on change only (see the module's docstring)."""
 
 WORLD = "/world"
 HELICOPTER = "/world/helicopter"

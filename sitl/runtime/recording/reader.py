@@ -110,6 +110,20 @@ class Recording:
                 values[i, :len(v)] = v
         return col.t, values
 
+    def held(self, path: str, t: np.ndarray) -> np.ndarray:
+        """The values of a Scalars entity at the times ``t`` (s): each the last row's at or before it.
+
+        The slow series (:data:`sitl.runtime.recording.layout.HELD_PATHS`: reference, status,
+        true wind) are recorded on change only, so this is their value at every control
+        period when ``t`` is the time of an every-period series (``rec.series("x")[0]``).
+        NaN before the first row.
+        """
+        times, values = self.scalars(path)
+        k = np.searchsorted(np.round(times * 1e9), np.round(np.asarray(t, dtype=np.float64) * 1e9), side="right") - 1
+        out = values[np.maximum(k, 0)].astype(np.float64, copy=True)
+        out[k < 0] = np.nan
+        return out
+
     def steps(self, path: str) -> np.ndarray | None:
         col = self.temporal.get(path, {}).get("Scalars:scalars")
         return None if col is None else col.step

@@ -51,6 +51,7 @@ import threading
 import time
 import uuid
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 
 import numpy as np
@@ -191,6 +192,7 @@ class Recorder(Participant):
         self._period_ms = 50
         self._clock_mask = 0
         self._trail_last = None
+        self._held: dict[str, emit.OnChange] = {}  # the slow series' change filters, by entity
         self._last_stream_flush = 0.0
         self.frame: L.SceneFrame | None = None
         """What the 3D view is framed on: home, the take-off column and every waypoint received."""
@@ -372,16 +374,12 @@ class Recorder(Participant):
             # one transposition in C, then one array per group (no per-row Python loop)
             (steps_t, out_t, inp_t, ref_t, mode_t, queued_t, config_t, may_send_t, phase_t, hover_t, armed_t,
              sat_t, est_t, wind_t, wind_est_t, faults_t, failsafe_t) = zip(*rows)
-            capacity_t = [c.buffer_capacity for c in config_t]
-            steps = np.array(steps_t, dtype=np.int64)
+            steps = np.fromiter(steps_t, dtype=np.int64, count=n)
             time_ns = steps * self._period_ns
-            out = np.array(out_t, dtype=np.float64)
-            inp = np.array(inp_t, dtype=np.float64)
-            ref = np.array(ref_t, dtype=np.float64)
-            idle = np.array([m == "idle" for m in mode_t])
-            buffer = np.array([queued_t, capacity_t], dtype=np.float64).T
-            flying = [p in _FLYING for p in phase_t]
-            flags = np.array([may_send_t, hover_t, flying, armed_t, sat_t], dtype=np.float64).T
+            out = _matrix(out_t, 13)
+            inp = _matrix(inp_t, 5)
+            ref = _matrix(ref_t, 11)
+            idle = np.fromiter((m == "idle" for m in mode_t), dtype=bool, count=n)
             idx = emit.time_indexes(time_ns, steps)
             for k, path in enumerate(L.INPUT_PATHS.values()):
                 emit.send_scalars(rec, path, idx, inp[:, k])
@@ -389,33 +387,43 @@ class Recorder(Participant):
             for k, path in enumerate(L.OUTPUT_PATHS.values()):
                 emit.send_scalars(rec, path, idx, phys[:, k])
             ref_pos = ref[:, 0:3] / 1e3
-            emit.send_scalars(rec, L.REFERENCE_POSITION, idx, ref_pos)
-            emit.send_scalars(rec, L.REFERENCE_VELOCITY, idx, ref[:, 3:6] / 1e3)
-            emit.send_scalars(rec, L.REFERENCE_YAW, idx, ref[:, 8] * RAD_PER_STEP)
             d = phys[:, 0:3] - ref_pos
             err = np.stack([np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1)
             err[idle] = np.nan
             emit.send_scalars(rec, L.TRACKING_ERROR, idx, err)
-            emit.send_scalars(rec, L.STATUS_FLAGS, idx, flags)
-            emit.send_scalars(rec, L.STATUS_BUFFER, idx, buffer)
-            emit.send_scalars(rec, L.STATUS_HEALTH, idx, np.array([faults_t, failsafe_t], dtype=np.float64).T)
-            est = _outputs_to_physical(np.array(est_t, dtype=np.float64))
+            est = _outputs_to_physical(_matrix(est_t, 13))
             emit.send_scalars(rec, L.ESTIMATE_POSITION, idx, est[:, 0:3])
             emit.send_scalars(rec, L.ESTIMATE_VELOCITY, idx, est[:, 3:6])
             emit.send_scalars(rec, L.ESTIMATE_ATTITUDE, idx, est[:, 6:9])
             d = est[:, 0:3] - phys[:, 0:3]
             emit.send_scalars(rec, L.ESTIMATE_ERROR, idx, np.stack(
                 [np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1))
-            wind = np.array(wind_t, dtype=np.float64) / 1e3
-            wind_est = np.array([_NO_WIND if w is None else w for w in wind_est_t], dtype=np.float64) / 1e3
-            emit.send_scalars(rec, L.WIND_TRUE, idx, wind)
-            emit.send_scalars(rec, L.WIND_ESTIMATED, idx, wind_est)
+            wind = _matrix(wind_t, 3) / 1e3
+            flying = np.fromiter((p in _FLYING for p in phase_t), dtype=np.float64, count=n)
+            slow = {  # the held series: sent on change only (emit.OnChange)
+                L.REFERENCE_POSITION: ref_pos,
+                L.REFERENCE_VELOCITY: ref[:, 3:6] / 1e3,
+                L.REFERENCE_YAW: ref[:, 8] * RAD_PER_STEP,
+                L.STATUS_FLAGS: np.stack([_floats(may_send_t, n), _floats(hover_t, n), flying, _floats(armed_t, n),
+                                          _floats(sat_t, n)], axis=1),
+                L.STATUS_BUFFER: np.stack([_floats(queued_t, n),
+                                           np.fromiter((c.buffer_capacity for c in config_t), np.float64, n)], axis=1),
+                L.STATUS_HEALTH: np.stack([_floats(faults_t, n), _floats(failsafe_t, n)], axis=1),
+                L.WIND_TRUE: wind,
+            }
+            for path in L.HELD_PATHS:
+                values = slow[path]
+                keep = self._held.setdefault(path, emit.OnChange()).keep(values)
+                emit.send_scalars(rec, path, emit.time_indexes(time_ns[keep], steps[keep]), values[keep])
             drawn = steps % L.WIND_EVERY_STEPS == 0
             if drawn.any():
+                wind_est = np.array([_NO_WIND if (w := wind_est_t[i]) is None else w for i in np.flatnonzero(drawn)],
+                                    dtype=np.float64).reshape(-1, 3) / 1e3
                 sub = emit.time_indexes(time_ns[drawn], steps[drawn])
+                emit.send_scalars(rec, L.WIND_ESTIMATED, sub, wind_est)
                 emit.send_points(rec, L.ESTIMATE, sub, est[drawn, 0:3])
                 emit.send_arrows(rec, L.WIND, sub, phys[drawn, 0:3], wind[drawn])
-                emit.send_arrows(rec, L.WIND_ESTIMATE, sub, est[drawn, 0:3], wind_est[drawn])
+                emit.send_arrows(rec, L.WIND_ESTIMATE, sub, est[drawn, 0:3], wind_est)
             emit.send_poses(rec, idx, phys[:, 0:3], phys[:, 6], phys[:, 7], phys[:, 8])
             self._trail_last = emit.send_trail(rec, time_ns, steps, phys[:, 0:3], self._trail_last)
         if batch.waypoints:
@@ -505,6 +513,16 @@ def _unwinding() -> str:
     if exc is None:
         return ""
     return str(exc) if isinstance(exc, KeyboardInterrupt) and str(exc) else f"{type(exc).__name__}: {exc}"
+
+
+def _matrix(rows: tuple, width: int) -> np.ndarray:
+    """``rows`` (a tuple of N tuples of ``width`` numbers) as an (N, width) float64 array, fast."""
+    return np.fromiter(chain.from_iterable(rows), dtype=np.float64, count=len(rows) * width).reshape(-1, width)
+
+
+def _floats(values: tuple, n: int) -> np.ndarray:
+    """``n`` numbers or booleans as a float64 array."""
+    return np.fromiter(values, dtype=np.float64, count=n)
 
 
 def _outputs_to_physical(out: np.ndarray) -> np.ndarray:
