@@ -1,20 +1,24 @@
 """The recorder: a participant that streams the flight to Rerun (a file, a viewer, or both).
 
-The step path stays cheap: ``after_step`` appends one tuple of references
-(the airframe's outputs -- the truth --, its estimated outputs, inputs and
-reference tuples, the true and the estimated wind, and what the vehicle
-says of itself: buffer fill, its configuration (so the capacity of that
-step), the flow-control flag, phase, hover, armed, saturated, health bits
-and failsafe stage) to a list -- a few microseconds, most of it the airframe
-building its tuples and the vehicle's properties -- and turns the step's events, usually none, into text
-rows. Nothing is copied from the vehicle at start: a setting retuned in
-flight (buffer capacity, tolerances) is recorded as the vehicle has it. Every batch (in
-lockstep every :attr:`Recorder.lockstep_batch` steps, and in any mode at least
-once per :attr:`Recorder.flush_interval_s` of wall time) is handed over to a
-writer thread through a bounded queue. The writer converts it to numpy
-columns in physical units and sends them with ``send_columns`` (one call per
-entity per batch), then flushes the stream so the file on disk is never more
-than about a second behind.
+The step path stays cheap: ``after_step`` appends what the vehicle says of
+itself that step -- the airframe's outputs (the truth), its estimated outputs,
+inputs and reference, the true and the estimated wind, the buffer fill and
+capacity (read from the vehicle's configuration that step: a retune shows),
+the flow-control flag, hover, flying, armed, saturated, health bits and
+failsafe stage -- as 59 doubles to one flat ``array('d')`` (a few
+microseconds, most of it the airframe building its tuples; 472 bytes a row,
+so a batch in the queue is small) and turns the step's events, usually none,
+into text rows. Nothing is copied from the vehicle at start: a setting retuned
+in flight (buffer capacity, tolerances) is recorded as the vehicle has it.
+Every batch (in lockstep every :attr:`Recorder.lockstep_batch` steps, and in
+any mode at least once per :attr:`Recorder.flush_interval_s` of wall time) is
+handed over to a writer thread through a bounded queue (a full queue makes
+the loop wait for the writer: memory stays bounded). The writer views the
+buffer as an (N, 59) array (no conversion), converts to physical units and
+sends the columns with ``send_columns`` (one call per entity per batch; the
+slow series on change only, see :mod:`sitl.runtime.recording.layout`), then
+flushes the stream so the file on disk is never more than about a second
+behind.
 
 Every stop path finishes the file: :meth:`Recorder.close` (always called by
 ``Simulation.run``, also when the run ends by an exception) drains the queue,
@@ -50,8 +54,8 @@ import sys
 import threading
 import time
 import uuid
+from array import array
 from dataclasses import dataclass, field
-from itertools import chain
 from pathlib import Path
 
 import numpy as np
@@ -76,6 +80,16 @@ _NO_WIND = (np.nan, np.nan, np.nan)
 """The estimated wind of a step whose estimator infers none."""
 _FAULT_EVENTS = (ev.FaultChanged, ev.FailsafeEngaged, ev.FailsafeEnded, ev.Crashed, ev.WindChanged)
 """Events recorded on ``/events/faults`` rather than ``/events/vehicle``."""
+_OUT, _EST, _INP, _REF = slice(0, 13), slice(13, 26), slice(26, 31), slice(31, 42)
+_WIND, _WIND_EST = slice(42, 45), slice(45, 48)
+_STEP, _IDLE = 48, 49
+_BUFFER = slice(50, 52)   # queued, capacity
+_FLAGS = slice(52, 57)    # may send, hover, flying, armed, saturated (layout.FLAG_NAMES)
+_HEALTH = slice(57, 59)   # health bits, failsafe stage
+_ROW_WIDTH = 59
+"""A recorded row (:meth:`Recorder._record_row`): the 13 true outputs, the 13 estimated, the 5 inputs,
+the 11 of the reference, the true and the estimated wind (mm/s), then the step, idle, the buffer,
+the flags and the health, all as doubles (flags 0/1)."""
 _COMPACT_BELOW_ROWS = 512
 """Compact at close when the batches averaged fewer rows than this (paced runs)."""
 
@@ -129,7 +143,8 @@ def viewer_url(addr: str) -> str:
 
 @dataclass
 class _Batch:
-    rows: list
+    rows: array                                    # count rows of _ROW_WIDTH doubles, flat
+    count: int
     texts: dict = field(default_factory=dict)      # source -> [(time_ns, step, text, level)]
     targets: list = field(default_factory=list)    # [(time_ns, step, box | None)]
     waypoints: list = field(default_factory=list)  # new ones: [(time_ns, step, position m, label)]
@@ -176,7 +191,8 @@ class Recorder(Participant):
         self.rows_written = 0
         self.write_cpu_s = 0.0
         """CPU time the writer thread spent converting and sending (for benchmarks)."""
-        self._rows: list = []
+        self._rows = array("d")  # this batch's rows, _ROW_WIDTH doubles each (see _record_row)
+        self._count = 0           # rows in it
         self._texts: dict = {}
         self._targets: list = []
         self._new_waypoints: list = []       # received since the last flush: (time_ns, step, position m, label)
@@ -226,6 +242,8 @@ class Recorder(Participant):
                    f"period {v.period_ms} ms, {'lockstep' if lockstep else 'paced'}", "INFO")
         self._active, self._tuning = v.active, v.guidance
         self._record_row(v)
+        if len(self._rows) != _ROW_WIDTH:  # the airframe's tuples are not the widths the writer slices
+            raise ValueError(f"recorder: a row of {len(self._rows)} values, expected {_ROW_WIDTH}")
 
     def close(self, sim) -> None:
         if self._closed or self.rec is None:
@@ -252,12 +270,14 @@ class Recorder(Participant):
 
     # -- the step path ------------------------------------------------------------------
     def _record_row(self, v) -> None:
-        # references only (tuples are immutable); what the vehicle says, converted in the writer
+        # what the vehicle says this step, as ROW_WIDTH doubles appended to the batch's flat buffer
         af = v.airframe
-        # (the vehicle's config is immutable and replaced on a retune: that step's capacity is in it)
-        self._rows.append((v.steps, af.outputs(), af.inputs(), af.reference(), af.mode, v.queued, v.config,
-                           v.may_send, v.phase, v.hover, v.armed, af.saturated, af.estimated_outputs(),
-                           v.wind_mm_s, v.estimated_wind_mm_s, v.health_bits, v.failsafe))
+        wind_est = v.estimated_wind_mm_s
+        self._rows.extend(af.outputs() + af.estimated_outputs() + af.inputs() + af.reference() + v.wind_mm_s
+                          + (wind_est if wind_est is not None else _NO_WIND)
+                          + (v.steps, af.mode == "idle", v.queued, v.config.buffer_capacity, v.may_send, v.hover,
+                             v.phase in _FLYING, v.armed, af.saturated, v.health_bits, v.failsafe))
+        self._count += 1
 
     def after_step(self, sim, events) -> None:
         v = self.vehicle
@@ -268,14 +288,14 @@ class Recorder(Participant):
             self._target(v)
         if self._pending:
             self._take_pending(v)
-        n = len(self._rows)
+        n = self._count
         if n >= self._batch_limit or (not n & self._clock_mask and time.monotonic() >= self._next_flush):
             self._flush()
 
     def _flush(self, final: bool = False) -> None:
         if self._pending:
             self._take_pending(self.vehicle)
-        batch = _Batch(self._rows, self._texts, self._targets)
+        batch = _Batch(self._rows, self._count, self._texts, self._targets)
         batch.waypoints, self._new_waypoints = self._new_waypoints, []
         if self._reframe:
             self._reframe = False
@@ -284,7 +304,7 @@ class Recorder(Participant):
         batch.flush = final or now - self._last_stream_flush >= self.flush_interval_s * 0.5
         if batch.flush:
             self._last_stream_flush = now
-        self._rows, self._texts, self._targets = [], {}, []
+        self._rows, self._count, self._texts, self._targets = array("d"), 0, {}, []
         self._next_flush = now + self.flush_interval_s
         if self._writer is not None and self._writer.is_alive():
             self._queue.put(batch)
@@ -368,22 +388,17 @@ class Recorder(Participant):
 
     def _write(self, batch: _Batch) -> None:
         rec = self.rec
-        rows = batch.rows
-        n = len(rows)
+        n = batch.count
         if n:
-            # one transposition in C, then one array per group (no per-row Python loop)
-            (steps_t, out_t, inp_t, ref_t, mode_t, queued_t, config_t, may_send_t, phase_t, hover_t, armed_t,
-             sat_t, est_t, wind_t, wind_est_t, faults_t, failsafe_t) = zip(*rows)
-            steps = np.fromiter(steps_t, dtype=np.int64, count=n)
+            row = np.frombuffer(batch.rows, dtype=np.float64).reshape(n, _ROW_WIDTH)
+            steps = row[:, _STEP].astype(np.int64)
             time_ns = steps * self._period_ns
-            out = _matrix(out_t, 13)
-            inp = _matrix(inp_t, 5)
-            ref = _matrix(ref_t, 11)
-            idle = np.fromiter((m == "idle" for m in mode_t), dtype=bool, count=n)
+            out, est, inp, ref = row[:, _OUT], row[:, _EST], row[:, _INP], row[:, _REF]
+            idle = row[:, _IDLE] != 0
             idx = emit.time_indexes(time_ns, steps)
             for k, path in enumerate(L.INPUT_PATHS.values()):
                 emit.send_scalars(rec, path, idx, inp[:, k])
-            phys = _outputs_to_physical(out)
+            phys = _outputs_to_physical(out.copy())
             for k, path in enumerate(L.OUTPUT_PATHS.values()):
                 emit.send_scalars(rec, path, idx, phys[:, k])
             ref_pos = ref[:, 0:3] / 1e3
@@ -391,24 +406,21 @@ class Recorder(Participant):
             err = np.stack([np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1)
             err[idle] = np.nan
             emit.send_scalars(rec, L.TRACKING_ERROR, idx, err)
-            est = _outputs_to_physical(_matrix(est_t, 13))
+            est = _outputs_to_physical(est.copy())
             emit.send_scalars(rec, L.ESTIMATE_POSITION, idx, est[:, 0:3])
             emit.send_scalars(rec, L.ESTIMATE_VELOCITY, idx, est[:, 3:6])
             emit.send_scalars(rec, L.ESTIMATE_ATTITUDE, idx, est[:, 6:9])
             d = est[:, 0:3] - phys[:, 0:3]
             emit.send_scalars(rec, L.ESTIMATE_ERROR, idx, np.stack(
                 [np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1))
-            wind = _matrix(wind_t, 3) / 1e3
-            flying = np.fromiter((p in _FLYING for p in phase_t), dtype=np.float64, count=n)
+            wind = row[:, _WIND] / 1e3
             slow = {  # the held series: sent on change only (emit.OnChange)
                 L.REFERENCE_POSITION: ref_pos,
                 L.REFERENCE_VELOCITY: ref[:, 3:6] / 1e3,
                 L.REFERENCE_YAW: ref[:, 8] * RAD_PER_STEP,
-                L.STATUS_FLAGS: np.stack([_floats(may_send_t, n), _floats(hover_t, n), flying, _floats(armed_t, n),
-                                          _floats(sat_t, n)], axis=1),
-                L.STATUS_BUFFER: np.stack([_floats(queued_t, n),
-                                           np.fromiter((c.buffer_capacity for c in config_t), np.float64, n)], axis=1),
-                L.STATUS_HEALTH: np.stack([_floats(faults_t, n), _floats(failsafe_t, n)], axis=1),
+                L.STATUS_FLAGS: row[:, _FLAGS],
+                L.STATUS_BUFFER: row[:, _BUFFER],
+                L.STATUS_HEALTH: row[:, _HEALTH],
                 L.WIND_TRUE: wind,
             }
             for path in L.HELD_PATHS:
@@ -417,8 +429,7 @@ class Recorder(Participant):
                 emit.send_scalars(rec, path, emit.time_indexes(time_ns[keep], steps[keep]), values[keep])
             drawn = steps % L.WIND_EVERY_STEPS == 0
             if drawn.any():
-                wind_est = np.array([_NO_WIND if (w := wind_est_t[i]) is None else w for i in np.flatnonzero(drawn)],
-                                    dtype=np.float64).reshape(-1, 3) / 1e3
+                wind_est = row[drawn, _WIND_EST] / 1e3
                 sub = emit.time_indexes(time_ns[drawn], steps[drawn])
                 emit.send_scalars(rec, L.WIND_ESTIMATED, sub, wind_est)
                 emit.send_points(rec, L.ESTIMATE, sub, est[drawn, 0:3])
@@ -434,7 +445,7 @@ class Recorder(Participant):
             scale = L.helicopter_scale(batch.frame)
             if scale != self._scale:
                 self._scale = scale
-                last = rows[-1][0] if n else self.vehicle.steps
+                last = int(steps[-1]) if n else self.vehicle.steps
                 emit.send_helicopter_scale(rec, last * self._period_ns, last, scale)
         if batch.targets:
             emit.send_targets(rec, [t[0] for t in batch.targets], [t[1] for t in batch.targets],
@@ -513,16 +524,6 @@ def _unwinding() -> str:
     if exc is None:
         return ""
     return str(exc) if isinstance(exc, KeyboardInterrupt) and str(exc) else f"{type(exc).__name__}: {exc}"
-
-
-def _matrix(rows: tuple, width: int) -> np.ndarray:
-    """``rows`` (a tuple of N tuples of ``width`` numbers) as an (N, width) float64 array, fast."""
-    return np.fromiter(chain.from_iterable(rows), dtype=np.float64, count=len(rows) * width).reshape(-1, width)
-
-
-def _floats(values: tuple, n: int) -> np.ndarray:
-    """``n`` numbers or booleans as a float64 array."""
-    return np.fromiter(values, dtype=np.float64, count=n)
 
 
 def _outputs_to_physical(out: np.ndarray) -> np.ndarray:
