@@ -128,13 +128,16 @@ class RssSampler(Participant):
         return (late[-1][1] - late[0][1]) / ((late[-1][0] - late[0][0]) / 3600.0)
 
 
-def _run(duration_s, speedup, recorder=None, extra=()):
+def _run(duration_s, speedup, recorder=None, extra=(), timed=False):
+    """Fly the laps; ``timed``: time every step's path (a list that grows by a float a step: not in
+    the memory runs, whose RSS it would raise by ~3 MiB per simulated hour)."""
     config = load_config(None)
     vehicle = build_vehicle(config, home=Home(37.4106, -6.0023, 0.0))
-    first = StepTimer()
-    last = StepTimer()
+    first, last = StepTimer(), StepTimer()
     last.first = first
-    parts = [first, Laps(), *extra] + ([recorder] if recorder is not None else []) + [last]
+    parts = [Laps(), *extra] + ([recorder] if recorder is not None else [])
+    if timed:
+        parts = [first, *parts, last]
     sim = Simulation(vehicle, make_clock(config.period_s, speedup), parts, duration_s=duration_s)
     t0, c0 = time.perf_counter(), time.process_time()
     report = sim.run()
@@ -189,7 +192,7 @@ def main() -> None:
     print(f"\n2. speed-up 1, {args.paced_seconds:g} s of real time")
     for label, recorder in (("without recorder", None), ("with recorder", Recorder(tmp / "paced.rrd",
                                                                                    compact=False))):
-        wall, report, d, _ = _run(args.paced_seconds, 1.0, recorder)
+        wall, report, d, _ = _run(args.paced_seconds, 1.0, recorder, timed=True)
         d = d * 1e6
         print(f"   {label:17s} step path mean {d.mean():6.1f} us, p99 {np.percentile(d, 99):7.1f} us, "
               f"max {d.max():7.1f} us; {report.missed_deadlines} missed deadlines")

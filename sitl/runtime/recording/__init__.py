@@ -15,6 +15,14 @@ into numpy arrays. Transports log their own commands, acks and errors with
 
 from __future__ import annotations
 
+import os
+
+# A paced recording is written without its footer's chunk index and compacted, with the index,
+# when closed (see recorder.py); Rerun warns about such a file when it is opened for writing.
+# The filter keeps Rerun's other warnings (its default level) and a RUST_LOG of the user's own;
+# it only takes when set before rerun is first imported, as it is from here.
+os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
+
 from sitl.runtime.recording.recorder import Recorder, check_output_path, compact_rrd, viewer_url
 
 __all__ = ["make_recorder", "Recorder", "check_output_path", "viewer_url",

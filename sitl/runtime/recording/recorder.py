@@ -25,10 +25,13 @@ Every stop path finishes the file: :meth:`Recorder.close` (always called by
 flushes and disconnects, which writes the .rrd footer. The recorder installs
 no signal handler: the command lines own the signals (``sitl`` turns
 SIGINT/SIGTERM into a clean stop, ``sitl-tools`` into an interrupt that
-unwinds through ``Simulation.run``). A recording made of many
-small batches (paced runs flush every second) is compacted when closed into
-large chunks, atomically; if the process dies first, the file as written
-holds everything up to the last flush and is still readable.
+unwinds through ``Simulation.run``). A paced recording (it flushes every
+second: some 40 small chunks a second) is written without the footer's chunk
+index, which Rerun keeps in memory until the file is closed (~300 bytes a
+chunk: 40 MiB per hour, the RSS growth issue 14 saw), and compacted when
+closed into large chunks, with the index, atomically; if the process dies
+first, the file as written holds everything up to the last flush and is
+still readable (streamed).
 
 Failures: a viewer that cannot be there is refused when the recorder is made
 (``--rerun`` without a display, ``--rerun-connect`` to an address where
@@ -54,6 +57,7 @@ import sys
 import threading
 import time
 import uuid
+import warnings
 from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -91,7 +95,9 @@ _ROW_WIDTH = 59
 the 11 of the reference, the true and the estimated wind (mm/s), then the step, idle, the buffer,
 the flags and the health, all as doubles (flags 0/1)."""
 _COMPACT_BELOW_ROWS = 512
-"""Compact at close when the batches averaged fewer rows than this (paced runs)."""
+"""A file written in batches of fewer rows than this (paced: a second's) is compacted at close."""
+_QUEUE_BATCHES = 2
+"""Batches waiting for the writer at most (then the loop waits): bounds the recorder's memory."""
 
 
 def check_output_path(path: str | os.PathLike) -> Path:
@@ -183,6 +189,7 @@ class Recorder(Participant):
         self.flush_interval_s = flush_interval_s
         self.lockstep_batch = max(1, int(lockstep_batch))
         self.compact = compact
+        self._compact_at_close = False  # a paced file: written without its index, compacted at close
         self.recording_name = recording_name
         self.rec = None
         self.vehicle = None
@@ -198,7 +205,7 @@ class Recorder(Participant):
         self._new_waypoints: list = []       # received since the last flush: (time_ns, step, position m, label)
         self._pending_lock = threading.Lock()
         self._pending: list = []              # log_event from any thread: (source, text, level, time_ms|None)
-        self._queue: queue.Queue = queue.Queue(maxsize=8)
+        self._queue: queue.Queue = queue.Queue(maxsize=_QUEUE_BATCHES)
         self._writer: threading.Thread | None = None
         self._active = None
         self._closed = False
@@ -230,7 +237,10 @@ class Recorder(Participant):
         self._extent = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, v.takeoff_height_mm / 1e3]])
         self.frame = L.SceneFrame.around(self._extent)
         self._sim = sim
-        self.rec = rec = open_stream(self.path, self.spawn, self.spawn_port, self.url, L.blueprint(self.frame))
+        small_batches = not lockstep or self.lockstep_batch < _COMPACT_BELOW_ROWS
+        self._compact_at_close = self.compact and self.path is not None and small_batches
+        self.rec = rec = open_stream(self.path, self.spawn, self.spawn_port, self.url, L.blueprint(self.frame),
+                                     footer=not self._compact_at_close)
         if self.recording_name:
             rec.send_recording_name(self.recording_name)
         L.log_static(rec, home=v.home)
@@ -259,10 +269,9 @@ class Recorder(Participant):
         rec = self.rec
         self._flush_stream(10.0)
         rec.disconnect()
-        if self.error is None and self.path is not None and self.compact and self.batches and \
-                self.rows_written / self.batches < _COMPACT_BELOW_ROWS:
+        if self.error is None and self._compact_at_close:
             try:
-                compact_rrd(self.path)
+                compact_rrd(self.path, self.frame)
             except Exception:  # the file as written is complete and valid: keep it
                 log.exception("compacting %s failed; keeping it as written", self.path)
         if self.error is not None:
@@ -534,9 +543,11 @@ def _outputs_to_physical(out: np.ndarray) -> np.ndarray:
     return phys
 
 
-def open_stream(path, spawn: bool, spawn_port: int, url: str | None, blueprint):
+def open_stream(path, spawn: bool, spawn_port: int, url: str | None, blueprint, footer: bool = True):
     """A new recording stream sending to the file ``path`` (None: none), a viewer spawned on
     ``spawn_port`` and/or the viewer at ``url``, with ``blueprint`` as its default layout.
+    ``footer``: end the file with its chunk index (held in memory until then; leave it out of a
+    file that is compacted when closed).
 
     A sink Rerun refuses (an address, a path) is the user's input: :class:`UserError`.
     """
@@ -550,7 +561,7 @@ def open_stream(path, spawn: bool, spawn_port: int, url: str | None, blueprint):
     if url:
         sinks.append(rr.GrpcSink(url))
     if path is not None:
-        sinks.append(rr.FileSink(str(path)))
+        sinks.append(rr.FileSink(str(path), write_footer=footer))
     try:
         rec.set_sinks(*sinks, default_blueprint=blueprint)
     except Exception as exc:
@@ -616,9 +627,11 @@ def compact_rrd(path: str | os.PathLike, frame: "L.SceneFrame | None" = None) ->
 
     path = Path(path)
     t0 = time.monotonic()
-    reader = RrdReader(path)
-    entry = reader.recordings()[0]
-    store = reader.stream().collect()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a paced file has no footer by design: it is streamed
+        reader = RrdReader(path)
+        entry = reader.recordings()[0]
+        store = reader.stream().collect()
     tmp = path.with_name(path.name + ".compacting")
     rec = rr.RecordingStream(entry.application_id, recording_id=entry.recording_id, send_properties=False)
     try:
