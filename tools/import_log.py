@@ -126,7 +126,6 @@ def import_log(csv_path, out_path) -> tuple[int, list[str]]:
     col = {name: data[:, k] for k, name in enumerate(names)}
     n = len(data)
     time_ns = np.round(col["t"] * 1e9).astype(np.int64)
-    steps = np.arange(n, dtype=np.int64)
     rec = rr.RecordingStream(L.APPLICATION_ID, recording_id=uuid.uuid4())
     try:
         rec.save(str(out), default_blueprint=L.blueprint())
@@ -136,7 +135,7 @@ def import_log(csv_path, out_path) -> tuple[int, list[str]]:
         trail_last = None
         for s in range(0, n, _BATCH):
             sl = slice(s, min(n, s + _BATCH))
-            idx = emit.time_indexes(time_ns[sl], steps[sl])
+            idx = emit.time_indexes(time_ns[sl])
             for name in names:
                 if name == "t":
                     continue
@@ -147,8 +146,8 @@ def import_log(csv_path, out_path) -> tuple[int, list[str]]:
                             col.get("Bz", zero)[sl])
             finite = np.all(np.isfinite(pos), axis=1)
             if finite.any():
-                trail_last = emit.send_trail(rec, time_ns[sl][finite], steps[sl][finite], pos[finite], trail_last)
-        emit.send_text(rec, L.event_path("import"), [time_ns[0]], [0],
+                trail_last = emit.send_trail(rec, time_ns[sl][finite], pos[finite], trail_last)
+        emit.send_text(rec, L.event_path("import"), [time_ns[0]],
                        [f"imported {Path(csv_path).name}: {n} rows, columns {' '.join(names)}"], ["INFO"])
         rec.flush(timeout_sec=60.0)
     finally:

@@ -114,6 +114,23 @@ class _Data:
         return self._cache[path]
 
 
+    def track(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(t, x, y) of the horizontal position, x and y thinned at the same instants (each thinned
+        on its own would pair points of different times, and differ in length); None if absent."""
+        if "track" not in self._cache:
+            if not all(self.rec.has(p, "Scalars:scalars") for p in ("/outputs/x", "/outputs/y")):
+                self._cache["track"] = None
+            else:
+                t, xs = self.rec.scalars("/outputs/x")
+                ys = np.interp(t, *self.rec.scalars("/outputs/y"))
+                if self.kept_t is not None:
+                    m = np.isin(t, self.kept_t)
+                    t, xs, ys = t[m], xs[m], ys[m]
+                idx = envelope(len(t), np.column_stack([xs, ys]))
+                self._cache["track"] = (t[idx], xs[idx], ys[idx])
+        return self._cache["track"]
+
+
 def _save(fig, out: Path, name: str, written: list) -> None:
     path = out / f"{name}.png"
     fig.savefig(path, dpi=fig.dpi)
@@ -198,11 +215,11 @@ def _status_figure(data: _Data, out: Path, written: list, dpi: int) -> None:
 def _ground_track(data: _Data, out: Path, written: list, dpi: int) -> None:
     import matplotlib.pyplot as plt
 
-    x, y, z = data.get("/outputs/x"), data.get("/outputs/y"), data.get("/outputs/z")
-    if x is None or y is None:
+    track, z = data.track(), data.get("/outputs/z")
+    if track is None:
         return
     fig, (top, alt) = plt.subplots(1, 2, figsize=(13, 6), dpi=dpi, gridspec_kw={"width_ratios": [1, 1.2]})
-    east, north = -y[1], x[1]
+    east, north = -track[2], track[1]
     top.plot(east, north, lw=1.2, label="track")
     top.plot(east[:1], north[:1], "go", label="start")
     top.plot(east[-1:], north[-1:], "rs", label="end")
@@ -240,11 +257,10 @@ def _ground_track(data: _Data, out: Path, written: list, dpi: int) -> None:
 def _animate(data: _Data, path: Path, frames: int, fps: int, dpi: int) -> int:
     import matplotlib.pyplot as plt
 
-    x, y = data.get("/outputs/x"), data.get("/outputs/y")
-    if x is None or y is None:
+    track = data.track()
+    if track is None:
         raise UserError(f"{data.rec.path}: no positions to animate (/outputs/x and /outputs/y)")
-    t = x[0]
-    east, north = -y[1], x[1]
+    t, east, north = track[0], -track[2], track[1]
     zt = data.get("/outputs/z")
     z = np.interp(t, zt[0], zt[1]) if zt is not None else np.zeros_like(t)
     yaw_s = data.get("/outputs/Bz")

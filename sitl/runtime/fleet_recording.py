@@ -2,7 +2,7 @@
 
 The layout's own convention (:mod:`sitl.runtime.recording.layout`: a fleet puts each
 vehicle's tree under ``vehicle_root(id)`` and draws it in ``VEHICLE_COLORS[k]``), with the
-layout's entity names below each root (timelines ``sim_time`` and ``step``):
+layout's entity names below each root (timeline ``sim_time``):
 
 ``/vehicles/<id>/world``                 static Transform3D: where this vehicle's home lies in the
                                          fleet's common frame (the first home's model frame: x North,
@@ -61,8 +61,7 @@ def _blueprint(ids: Sequence[int]):
     import rerun.blueprint as rrb
 
     history = rrb.VisibleTimeRanges([rrb.VisibleTimeRange(
-        timeline, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
-        for timeline in (L.TIMELINE, L.STEP_TIMELINE)])
+        L.TIMELINE, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())])
     scene = rrb.Spatial3DView(name="Fleet (x North, y West, z Up; m)", origin="/", contents=["+ /vehicles/**"],
                               overrides={vehicle_path(i, L.TRAIL): history for i in ids})
     sep = rrb.TimeSeriesView(name="Minimum separation (m)", origin="/", contents=[f"+ {MIN_SEPARATION}"])
@@ -186,7 +185,7 @@ class FleetRecorder(FleetParticipant):
             self._flush()
 
     def _text(self, path: str, time_ms: int, text: str, level: str) -> None:
-        self._texts.setdefault(path, []).append((time_ms * _NS_PER_MS, time_ms // self._period_ms, text, level))
+        self._texts.setdefault(path, []).append((time_ms * _NS_PER_MS, text, level))
 
     # -- the event log the vehicles' transports see --------------------------------------------
     def log_vehicle_event(self, robot_id: int, text: str, level: str = "INFO", source: str = "transport",
@@ -251,7 +250,7 @@ class FleetRecorder(FleetParticipant):
             steps_t, out_t, inp_t, min_t = zip(*rows)
             steps = np.array(steps_t, dtype=np.int64)
             time_ns = steps * self._period_ms * _NS_PER_MS
-            idx = emit.time_indexes(time_ns, steps)
+            idx = emit.time_indexes(time_ns)
             out = np.array(out_t, dtype=np.float64)            # (n, N, 13) model units
             inp = np.array(inp_t, dtype=np.float64)            # (n, N, 5)
             out[:, :, 0:6] /= 1e3
@@ -264,14 +263,13 @@ class FleetRecorder(FleetParticipant):
                     emit.send_scalars(rec, vehicle_path(rid, path), idx, out[:, k, j])
                 for j, path in enumerate(L.INPUT_PATHS.values()):
                     emit.send_scalars(rec, vehicle_path(rid, path), idx, inp[:, k, j])
-                self._trail_last[k] = emit.send_trail(rec, time_ns, steps, out[:, k, 0:3], self._trail_last[k],
+                self._trail_last[k] = emit.send_trail(rec, time_ns, out[:, k, 0:3], self._trail_last[k],
                                                       path=vehicle_path(rid, L.TRAIL))
             mins = np.array(min_t, dtype=np.float64)
             if np.isfinite(mins).any():
                 emit.send_scalars(rec, MIN_SEPARATION, idx, mins)
         for path, rows_t in texts.items():
-            emit.send_text(rec, path, [t[0] for t in rows_t], [t[1] for t in rows_t],
-                           [t[2] for t in rows_t], [t[3] for t in rows_t])
+            emit.send_text(rec, path, [t[0] for t in rows_t], [t[1] for t in rows_t], [t[2] for t in rows_t])
         rec.flush(timeout_sec=5.0)
 
 

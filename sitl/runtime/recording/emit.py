@@ -50,12 +50,11 @@ class OnChange:
         return keep
 
 
-def time_indexes(time_ns: np.ndarray, steps: np.ndarray) -> list:
-    """The two timelines for rows at ``time_ns`` (int64 ns) and ``steps`` (int64)."""
+def time_indexes(time_ns: np.ndarray) -> list:
+    """The timeline for rows at ``time_ns`` (int64 ns of simulated time)."""
     import rerun as rr
 
-    return [rr.TimeColumn(L.TIMELINE, duration=np.asarray(time_ns, dtype=np.int64).astype("timedelta64[ns]")),
-            rr.TimeColumn(L.STEP_TIMELINE, sequence=np.asarray(steps, dtype=np.int64))]
+    return [rr.TimeColumn(L.TIMELINE, duration=np.asarray(time_ns, dtype=np.int64).astype("timedelta64[ns]"))]
 
 
 def send_scalars(rec, path: str, indexes: list, values: np.ndarray) -> None:
@@ -81,7 +80,7 @@ def send_poses(rec, indexes: list, position_m: np.ndarray, roll: np.ndarray, pit
         quaternion=L.quaternions(roll, pitch, yaw).astype(np.float32)))
 
 
-def send_trail(rec, time_ns: np.ndarray, steps: np.ndarray, position_m: np.ndarray,
+def send_trail(rec, time_ns: np.ndarray, position_m: np.ndarray,
                previous: np.ndarray | None, strip_steps: int = TRAIL_STEPS, path: str = L.TRAIL) -> np.ndarray | None:
     """Append the trail: the new points in strips of ``strip_steps`` rows, each logged at the
     time of its last point and starting from the point before it (so the trail is continuous).
@@ -120,7 +119,7 @@ def send_trail(rec, time_ns: np.ndarray, steps: np.ndarray, position_m: np.ndarr
         pa.array(offsets), pa.FixedSizeListArray.from_arrays(pa.array(flat.ravel()), type=strip_type.value_type),
         type=strip_type)
     column = rr.ComponentColumn(rr.LineStrips3D.descriptor_strips(), rr.components.LineStrip3DBatch(strips, strict=True))
-    rec.send_columns(path, indexes=time_indexes(time_ns[ends], steps[ends]), columns=[column])
+    rec.send_columns(path, indexes=time_indexes(time_ns[ends]), columns=[column])
     return pts[-1].copy()
 
 
@@ -145,19 +144,17 @@ def send_arrows(rec, path: str, indexes: list, origins_m: np.ndarray, vectors_m:
     rec.send_columns(path, indexes=indexes, columns=cols)
 
 
-def send_text(rec, path: str, time_ns: Sequence[int], steps: Sequence[int], texts: Sequence[str],
-              levels: Sequence[str]) -> None:
+def send_text(rec, path: str, time_ns: Sequence[int], texts: Sequence[str], levels: Sequence[str]) -> None:
     """TextLog rows (levels: TRACE DEBUG INFO WARN ERROR CRITICAL)."""
     import rerun as rr
 
     if not texts:
         return
-    rec.send_columns(path, indexes=time_indexes(np.asarray(time_ns), np.asarray(steps)),
+    rec.send_columns(path, indexes=time_indexes(np.asarray(time_ns)),
                      columns=rr.TextLog.columns(text=list(texts), level=list(levels)))
 
 
-def send_waypoints(rec, time_ns: Sequence[int], steps: Sequence[int], positions_m: np.ndarray,
-                   labels: Sequence[str]) -> None:
+def send_waypoints(rec, time_ns: Sequence[int], positions_m: np.ndarray, labels: Sequence[str]) -> None:
     """One row per waypoint received, at the time it was received (only the new ones: the
     blueprint shows the entity's whole history, so every waypoint so far stays in view)."""
     import rerun as rr
@@ -165,11 +162,10 @@ def send_waypoints(rec, time_ns: Sequence[int], steps: Sequence[int], positions_
     pts = np.asarray(positions_m, dtype=np.float32).reshape(-1, 3)
     # colour, size and label visibility are the entity's static style (layout.log_static)
     cols = rr.Points3D.columns(positions=pts, labels=list(labels)).partition(np.ones(len(pts), dtype=np.int64))
-    rec.send_columns(L.WAYPOINTS, indexes=time_indexes(np.asarray(time_ns), np.asarray(steps)), columns=cols)
+    rec.send_columns(L.WAYPOINTS, indexes=time_indexes(np.asarray(time_ns)), columns=cols)
 
 
-def send_targets(rec, time_ns: Sequence[int], steps: Sequence[int],
-                 boxes: Sequence[tuple | None]) -> None:
+def send_targets(rec, time_ns: Sequence[int], boxes: Sequence[tuple | None]) -> None:
     """The active target's tolerance box per change: ``(cx, cy, cz, hx, hy, hz, label)`` in m,
     or None when there is no active target (an empty row hides the box)."""
     import rerun as rr
@@ -191,10 +187,10 @@ def send_targets(rec, time_ns: Sequence[int], steps: Sequence[int],
         half_sizes=np.asarray(halves, dtype=np.float32).reshape(-1, 3),
         labels=labels,
     ).partition(lengths)
-    rec.send_columns(L.TARGET, indexes=time_indexes(np.asarray(time_ns), np.asarray(steps)), columns=cols)
+    rec.send_columns(L.TARGET, indexes=time_indexes(np.asarray(time_ns)), columns=cols)
 
 
-def send_helicopter_scale(rec, time_ns: int, step: int, scale: float) -> None:
+def send_helicopter_scale(rec, time_ns: int, scale: float) -> None:
     """The helicopter's drawing scale from this time on.
 
     Logged on each part of the drawing (their own transforms, in the body frame), not on
@@ -203,7 +199,7 @@ def send_helicopter_scale(rec, time_ns: int, step: int, scale: float) -> None:
     """
     import rerun as rr
 
-    idx = time_indexes(np.array([time_ns]), np.array([step]))
+    idx = time_indexes(np.array([time_ns]))
     for part in L.HELICOPTER_PARTS:
         rec.send_columns(f"{L.HELICOPTER}/{part}", indexes=idx,
                          columns=rr.Transform3D.columns(scale=np.full((1, 3), scale, dtype=np.float32)))

@@ -4,9 +4,11 @@ Everything that decides *where* a value goes in a Rerun recording lives here,
 so the recorder, ``sitl-tools import-log``, ``sitl-tools plot`` and
 ``sitl-tools identify`` agree on one layout.
 
-Timelines
+Timeline
     ``sim_time`` (duration, simulated seconds since start; exact multiples of
-    the control period) and ``step`` (sequence, the control-period index).
+    the control period). The row at ``sim_time`` t is control step k = t / period (no
+    second, ``step`` timeline: it would repeat this one at 4 bytes per row of every
+    entity, ~15 % of a file; the reader's ``Column.step`` and ``Recording.steps`` give it).
     Row ``k`` holds the state *at the end* of step ``k`` and the inputs
     commanded *during* step ``k``; row 0 is the initial state, before the first
     step (its inputs are the airframe's initial command).
@@ -86,7 +88,7 @@ import numpy as np
 from model.params import INPUT_NAMES, OUTPUT_NAMES
 
 __all__ = [
-    "TIMELINE", "STEP_TIMELINE", "INPUT_PATHS", "OUTPUT_PATHS", "SERIES_PATHS", "UNITS",
+    "TIMELINE", "INPUT_PATHS", "OUTPUT_PATHS", "SERIES_PATHS", "UNITS",
     "REFERENCE_POSITION", "REFERENCE_VELOCITY", "REFERENCE_YAW", "TRACKING_ERROR",
     "STATUS_FLAGS", "STATUS_BUFFER", "FLAG_NAMES", "BUFFER_NAMES", "TRACKING_NAMES",
     "WORLD", "HELICOPTER", "TRAIL", "HOME", "WAYPOINTS", "TARGET", "EVENTS",
@@ -100,7 +102,6 @@ __all__ = [
 APPLICATION_ID = "hero-sitl"
 
 TIMELINE = "sim_time"
-STEP_TIMELINE = "step"
 
 INPUT_PATHS = {name: f"/inputs/{name}" for name in INPUT_NAMES}
 INPUT_LABELS = {"spc": "collective", "spx": "cyclic x", "spy": "cyclic y", "sph": "tail rotor", "sth": "throttle"}
@@ -339,8 +340,7 @@ def blueprint(frame: SceneFrame | None = None):
                                   plot_legend=rrb.PlotLegend(legend, visible=True))
 
     history = rrb.VisibleTimeRanges([rrb.VisibleTimeRange(
-        timeline, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
-        for timeline in (TIMELINE, STEP_TIMELINE)])
+        TIMELINE, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())])
     eye, target = frame.eye()
     scene = rrb.Spatial3DView(
         name="Flight (x North, y West, z Up; m)", origin="/",

@@ -48,11 +48,18 @@ class Column:
     (N, k) array, ``block``, not as N small arrays: an 8-hour recording stays a few hundred MB.
     """
 
-    __slots__ = ("time_ns", "step", "block", "_values")
+    __slots__ = ("time_ns", "period_ns", "block", "_values")
 
-    def __init__(self, time_ns: np.ndarray, step: np.ndarray | None, values: list | None = None,
-                 block: np.ndarray | None = None) -> None:
-        self.time_ns, self.step, self.block, self._values = time_ns, step, block, values
+    def __init__(self, time_ns: np.ndarray, values: list | None = None, block: np.ndarray | None = None) -> None:
+        self.time_ns, self.block, self._values = time_ns, block, values
+        self.period_ns = 0  # the recording's control period (set by read_recording; 0: unknown)
+
+    @property
+    def step(self) -> np.ndarray | None:
+        """The control step of each row (its time over the recording's period); None if unknown."""
+        if not self.period_ns:
+            return None
+        return (self.time_ns + self.period_ns // 2) // self.period_ns
 
     @property
     def values(self) -> list:
@@ -76,6 +83,8 @@ class Recording:
     temporal: dict[str, dict[str, Column]] = field(default_factory=dict)
     static: dict[str, dict[str, list]] = field(default_factory=dict)
     truncated: bool = False
+    period_ns: int = 0
+    """The control period: the median time between the rows of the longest time series (0: none)."""
 
     # -- discovery ------------------------------------------------------------
     def entities(self) -> list[str]:
@@ -240,9 +249,7 @@ def read_recording(path: str | os.PathLike, select=None) -> Recording:
         for name in list(comps):
             pieces = comps.pop(name)
             time_ns = _shared(joined, np.concatenate([pc[0] for pc in pieces]))
-            steps = [pc[1] for pc in pieces]
-            step = _shared(joined, np.concatenate(steps)) if all(s is not None for s in steps) else None
-            blocks = [pc[2] for pc in pieces]
+            blocks = [pc[1] for pc in pieces]
             widths = {b.shape[1] for b in blocks if isinstance(b, np.ndarray)}
             if len(widths) == 1 and all(isinstance(b, np.ndarray) for b in blocks):
                 block, values = np.concatenate(blocks), None
@@ -251,13 +258,25 @@ def read_recording(path: str | os.PathLike, select=None) -> Recording:
             order = np.argsort(time_ns, kind="stable")
             if not np.all(order[:-1] < order[1:]):
                 time_ns = time_ns[order]
-                step = step[order] if step is not None else None
                 if block is not None:
                     block = block[order]
                 else:
                     values = [values[i] for i in order]
-            rec.temporal.setdefault(entity, {})[name] = Column(time_ns, step, values, block)
+            rec.temporal.setdefault(entity, {})[name] = Column(time_ns, values, block)
+    rec.period_ns = _period_ns(rec)
+    for comps in rec.temporal.values():
+        for col in comps.values():
+            col.period_ns = rec.period_ns
     return rec
+
+
+def _period_ns(rec: Recording) -> int:
+    """The median spacing of the longest Scalars column (a recorder's every-period series: exact)."""
+    cols = [c["Scalars:scalars"].time_ns for c in rec.temporal.values() if "Scalars:scalars" in c]
+    longest = max(cols, key=len, default=np.empty(0, dtype=np.int64))
+    if len(longest) < 2:
+        return 0
+    return max(0, int(np.median(np.diff(longest))))
 
 
 def _read_chunks(source: Path, name: Path, select=None) -> tuple[Recording, dict]:
@@ -360,9 +379,6 @@ def _take_chunk(chunk, rec: Recording, parts: dict, select=None, shared: dict | 
     # between the entities logged with the same indexes (every time series of one batch)
     time_ns = _shared(shared, np.array(batch.column(names.index(L.TIMELINE)).cast(pa.int64())
                                        .to_numpy(zero_copy_only=False)))
-    step = (_shared(shared, np.array(batch.column(names.index(L.STEP_TIMELINE)).to_numpy(zero_copy_only=False),
-                                     dtype=np.int64))
-            if L.STEP_TIMELINE in names else None)
     for i, f in enumerate(batch.schema):
         if not (f.metadata and f.metadata.get(b"rerun:kind") == b"data"):
             continue
@@ -372,4 +388,4 @@ def _take_chunk(chunk, rec: Recording, parts: dict, select=None, shared: dict | 
         values = _scalars_fast(col)
         if values is None:
             values = _to_python(col)
-        parts.setdefault(entity, {}).setdefault(f.name, []).append((time_ns, step, values))
+        parts.setdefault(entity, {}).setdefault(f.name, []).append((time_ns, values))

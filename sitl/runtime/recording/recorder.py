@@ -151,9 +151,9 @@ def viewer_url(addr: str) -> str:
 class _Batch:
     rows: array                                    # count rows of _ROW_WIDTH doubles, flat
     count: int
-    texts: dict = field(default_factory=dict)      # source -> [(time_ns, step, text, level)]
-    targets: list = field(default_factory=list)    # [(time_ns, step, box | None)]
-    waypoints: list = field(default_factory=list)  # new ones: [(time_ns, step, position m, label)]
+    texts: dict = field(default_factory=dict)      # source -> [(time_ns, text, level)]
+    targets: list = field(default_factory=list)    # [(time_ns, box | None)]
+    waypoints: list = field(default_factory=list)  # new ones: [(time_ns, position m, label)]
     frame: "L.SceneFrame | None" = None            # the mission outgrew the 3D view's frame: this one now
     flush: bool = False
 
@@ -202,7 +202,7 @@ class Recorder(Participant):
         self._count = 0           # rows in it
         self._texts: dict = {}
         self._targets: list = []
-        self._new_waypoints: list = []       # received since the last flush: (time_ns, step, position m, label)
+        self._new_waypoints: list = []       # received since the last flush: (time_ns, position m, label)
         self._pending_lock = threading.Lock()
         self._pending: list = []              # log_event from any thread: (source, text, level, time_ms|None)
         self._queue: queue.Queue = queue.Queue(maxsize=_QUEUE_BATCHES)
@@ -320,18 +320,16 @@ class Recorder(Participant):
 
     # -- events -------------------------------------------------------------------
     def _text(self, source: str, time_ms: int, text: str, level: str) -> None:
-        self._texts.setdefault(source, []).append((time_ms * _NS_PER_MS, time_ms // self._period_ms,
-                                                   text, level))
+        self._texts.setdefault(source, []).append((time_ms * _NS_PER_MS, text, level))
 
     def _events(self, v, events) -> None:
-        step = v.steps
         for e in events:
             text, level = describe_event(e)
             self._text("faults" if isinstance(e, _FAULT_EVENTS) else "vehicle", e.time_ms, text, level)
             if isinstance(e, ev.WaypointAccepted):
                 wp = e.waypoint
                 p = (wp.x_mm / 1e3, wp.y_mm / 1e3, wp.z_mm / 1e3)
-                self._new_waypoints.append((e.time_ms * _NS_PER_MS, step, p, f"#{e.seq}"))
+                self._new_waypoints.append((e.time_ms * _NS_PER_MS, p, f"#{e.seq}"))
                 if not self.frame.covers(p):
                     np.minimum(self._extent[0], p, out=self._extent[0])
                     np.maximum(self._extent[1], p, out=self._extent[1])
@@ -343,10 +341,10 @@ class Recorder(Participant):
         g = self._tuning = v.guidance
         t_ns = v.dsp_time_ms * _NS_PER_MS
         if wp is None:
-            self._targets.append((t_ns, v.steps, None))
+            self._targets.append((t_ns, None))
             return
         hxy = (wp.acceptance_mm if wp.acceptance_mm is not None else g.tolerance_xy_mm) / 1e3
-        self._targets.append((t_ns, v.steps, (wp.x_mm / 1e3, wp.y_mm / 1e3, wp.z_mm / 1e3, hxy, hxy,
+        self._targets.append((t_ns, (wp.x_mm / 1e3, wp.y_mm / 1e3, wp.z_mm / 1e3, hxy, hxy,
                                               g.tolerance_z_mm / 1e3, f"target #{wp.seq}")))
 
     def log_event(self, text: str, level: str = "INFO", source: str = "transport",
@@ -404,7 +402,7 @@ class Recorder(Participant):
             time_ns = steps * self._period_ns
             out, est, inp, ref = row[:, _OUT], row[:, _EST], row[:, _INP], row[:, _REF]
             idle = row[:, _IDLE] != 0
-            idx = emit.time_indexes(time_ns, steps)
+            idx = emit.time_indexes(time_ns)
             for k, path in enumerate(L.INPUT_PATHS.values()):
                 emit.send_scalars(rec, path, idx, inp[:, k])
             phys = _outputs_to_physical(out.copy())
@@ -435,33 +433,32 @@ class Recorder(Participant):
             for path in L.HELD_PATHS:
                 values = slow[path]
                 keep = self._held.setdefault(path, emit.OnChange()).keep(values)
-                emit.send_scalars(rec, path, emit.time_indexes(time_ns[keep], steps[keep]), values[keep])
+                emit.send_scalars(rec, path, emit.time_indexes(time_ns[keep]), values[keep])
             drawn = steps % L.WIND_EVERY_STEPS == 0
             if drawn.any():
                 wind_est = row[drawn, _WIND_EST] / 1e3
-                sub = emit.time_indexes(time_ns[drawn], steps[drawn])
+                sub = emit.time_indexes(time_ns[drawn])
                 emit.send_scalars(rec, L.WIND_ESTIMATED, sub, wind_est)
                 emit.send_points(rec, L.ESTIMATE, sub, est[drawn, 0:3])
                 emit.send_arrows(rec, L.WIND, sub, phys[drawn, 0:3], wind[drawn])
                 emit.send_arrows(rec, L.WIND_ESTIMATE, sub, est[drawn, 0:3], wind_est)
             emit.send_poses(rec, idx, phys[:, 0:3], phys[:, 6], phys[:, 7], phys[:, 8])
-            self._trail_last = emit.send_trail(rec, time_ns, steps, phys[:, 0:3], self._trail_last)
+            self._trail_last = emit.send_trail(rec, time_ns, phys[:, 0:3], self._trail_last)
         if batch.waypoints:
-            t_ns, steps_w, positions, labels = zip(*batch.waypoints)
-            emit.send_waypoints(rec, t_ns, steps_w, np.asarray(positions), labels)
+            t_ns, positions, labels = zip(*batch.waypoints)
+            emit.send_waypoints(rec, t_ns, np.asarray(positions), labels)
         if batch.frame is not None:
             rec.send_blueprint(L.blueprint(batch.frame), make_active=True, make_default=True)
             scale = L.helicopter_scale(batch.frame)
             if scale != self._scale:
                 self._scale = scale
                 last = int(steps[-1]) if n else self.vehicle.steps
-                emit.send_helicopter_scale(rec, last * self._period_ns, last, scale)
+                emit.send_helicopter_scale(rec, last * self._period_ns, scale)
         if batch.targets:
-            emit.send_targets(rec, [t[0] for t in batch.targets], [t[1] for t in batch.targets],
-                              [t[2] for t in batch.targets])
+            emit.send_targets(rec, [t[0] for t in batch.targets], [t[1] for t in batch.targets])
         for source, texts in batch.texts.items():
             emit.send_text(rec, L.event_path(source), [t[0] for t in texts], [t[1] for t in texts],
-                           [t[2] for t in texts], [t[3] for t in texts])
+                           [t[2] for t in texts])
         self.batches += 1
         self.rows_written += n
         if batch.flush:
