@@ -4,16 +4,22 @@
 
 1. Lockstep: the same mission (take off, then laps of a 30 m circle through the
    waypoint buffer) flown for ``--minutes`` simulated minutes without and with
-   the recorder writing an .rrd; wall time per control step and the overhead
-   (best of ``--repeat``; the recorder's time includes closing the file).
+   the recorder writing an .rrd; wall and CPU time per control step (best of
+   ``--repeat``), and the recorder's own cost per step: its step path in the
+   main thread (``after_step``) plus its writer thread's CPU per row, against
+   the step without the recorder (the budget), and the whole process's CPU
+   (every thread, Rerun's encoder and file writer included).
 2. Speed-up 1: ``--paced-seconds`` of real time without and with the recorder;
    the step path (from the first participant's before_step to the end of the
    last after_step) per step, mean / p99 / max, and missed deadlines.
 3. File size per simulated hour, extrapolated linearly from the lockstep
    recording (and from the paced one, before and after the compaction at close).
-4. Memory over ``--hours`` simulated hours recorded in lockstep: the process's
-   RSS sampled every simulated quarter hour, its growth per hour after the first;
-   then ``sitl-tools plot`` of that recording: its peak RSS and wall time.
+4. Memory over ``--hours`` simulated hours flown in lockstep, without and with
+   the recorder, and with the recorder in one-second batches as a paced run
+   writes them (footer-less, compacted at close), each in a fresh process: the
+   RSS at the start, the middle and the end, and its growth per hour after the
+   first; then ``sitl-tools plot`` of the lockstep recording: the plot
+   process's own peak RSS (``wait4``) and wall time.
 5. The budgets (issue 14) beside the numbers measured.
 """
 
@@ -26,7 +32,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse
 import json
 import math
-import resource
 import subprocess
 import sys
 import tempfile
@@ -153,11 +158,12 @@ def main() -> None:
     ap.add_argument("--paced-seconds", type=float, default=15.0, help="wall seconds at speed-up 1 (default 15)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--hours", type=float, default=8.0, help="simulated hours of the memory run (default 8)")
-    ap.add_argument("--memory-run", metavar="FILE.rrd|none", help=argparse.SUPPRESS)
+    ap.add_argument("--memory-run", metavar="FILE.rrd[:BATCH]|none", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.memory_run:  # one memory run in this (fresh) process: print its RSS samples
         sampler = RssSampler()
-        recorder = None if args.memory_run == "none" else Recorder(args.memory_run)
+        path, _, batch = args.memory_run.partition(":")
+        recorder = None if path == "none" else Recorder(path, lockstep_batch=int(batch or 8192))
         _run(args.hours * 3600, 0.0, recorder, extra=[sampler])
         print(json.dumps(sampler.samples))
         return
@@ -187,7 +193,11 @@ def main() -> None:
           f"({100 * t['after_step'] / base:4.1f} % of a step); writer thread CPU {rec.write_cpu_s * us:5.2f} us/row; "
           f"start {t['start'] * 1e3:.1f} ms, close {t['close'] * 1e3:.1f} ms (once per run); {rec.batches} batches")
     marginal = (wall - t["start"] - t["close"] - base) / base
-    print(f"   per-step overhead without the one-off start/close: {100 * marginal:5.1f} %")
+    print(f"   per-step wall overhead without the one-off start/close: {100 * marginal:5.1f} %")
+    own_us = (t["after_step"] + rec.write_cpu_s) * us
+    own_share = 100 * own_us / (base * us)
+    print(f"   the recorder's own cost: {own_us:5.2f} us/step (main thread {t['after_step'] * us:.2f} + writer "
+          f"thread {rec.write_cpu_s * us:.2f}) = {own_share:.1f} % of a {base * us:.2f} us step")
 
     print(f"\n2. speed-up 1, {args.paced_seconds:g} s of real time")
     for label, recorder in (("without recorder", None), ("with recorder", Recorder(tmp / "paced.rrd",
@@ -218,31 +228,39 @@ def main() -> None:
     print(f"\n4. memory over {args.hours:g} simulated hours, lockstep, RSS every simulated 15 min "
           f"(each run in a fresh process)")
     rss = {}
-    for label, flag in (("without recorder", "none"), ("with recorder", str(tmp / "long.rrd"))):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    for label, flag in (("without recorder", "none"), ("with recorder", str(tmp / "long.rrd")),
+                        ("1 s batches", f"{tmp / 'long_paced.rrd'}:20")):
         done = subprocess.run([sys.executable, __file__, "--memory-run", flag, "--hours", str(args.hours)],
-                              capture_output=True, text=True, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+                              capture_output=True, text=True, env=env)
+        if done.returncode != 0:
+            print(f"   {label}: the run failed: {done.stderr.strip().splitlines()[-1:]}")
+            continue
         samples = json.loads(done.stdout.strip().splitlines()[-1])
         sampler = rss[label] = RssSampler()
         sampler.samples = [tuple(x) for x in samples]
-        print(f"   {label:17s} RSS {sampler.samples[0][1]:6.1f} -> {sampler.samples[-1][1]:6.1f} MiB, "
-              f"growth after the first hour {sampler.growth_mib_per_h():+5.2f} MiB/h")
+        mid = sampler.samples[len(sampler.samples) // 2]
+        print(f"   {label:17s} RSS start {sampler.samples[0][1]:6.1f}, middle ({mid[0] / 3600:.1f} h) {mid[1]:6.1f}, "
+              f"end {sampler.samples[-1][1]:6.1f} MiB; growth after the first hour "
+              f"{sampler.growth_mib_per_h():+5.2f} MiB/h")
     long_mb = (tmp / "long.rrd").stat().st_size / 1e6
     t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "tools.cli", "plot", str(tmp / "long.rrd"), "--out",
-                           str(tmp / "long_plots")], capture_output=True, text=True,
-                          env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    plot = subprocess.Popen([sys.executable, "-m", "tools.cli", "plot", str(tmp / "long.rrd"), "--out",
+                             str(tmp / "long_plots")], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    _, status, usage = os.wait4(plot.pid, 0)  # this child's own peak, not the largest of all children
     plot_s = time.perf_counter() - t0
-    plot_peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**10
-    print(f"   sitl-tools plot of that {long_mb:.0f} MB recording: exit {done.returncode}, peak RSS "
+    plot.returncode = os.waitstatus_to_exitcode(status)
+    plot_peak = usage.ru_maxrss / 2**10
+    print(f"   sitl-tools plot of that {long_mb:.0f} MB recording: exit {plot.returncode}, peak RSS "
           f"{plot_peak:.0f} MiB, {plot_s:.1f} s wall")
 
     print("\n5. budgets (issue 14)")
-    step_share = 100 * t["after_step"] / base
-    print(f"   recording on the lockstep step path: {step_share:.1f} % of a step (after_step; budget < 25 %); "
-          f"all threads, CPU: {100 * (cpu - base_cpu) / base_cpu:.1f} %")
+    print(f"   recording overhead: {own_share:.1f} % of a lockstep step (the recorder's main-thread step path and "
+          f"writer thread; budget < 25 %); the whole process's CPU: {100 * (cpu - base_cpu) / base_cpu:+.1f} %")
     print(f"   paced file: {small_compact / 1e6 * per_h:.1f} MB per simulated hour (budget < 50)")
-    print(f"   RSS growth recorded: {rss['with recorder'].growth_mib_per_h():+.2f} MiB/h "
-          f"(without: {rss['without recorder'].growth_mib_per_h():+.2f}; budget: flat)")
+    growth = {k: v.growth_mib_per_h() for k, v in rss.items()}
+    print("   RSS growth after the first hour: " + ", ".join(f"{k} {g:+.2f} MiB/h" for k, g in growth.items())
+          + " (budget: flat)")
     print(f"   plot of {args.hours:g} h: {plot_peak:.0f} MiB (budget < 1024)")
 
 

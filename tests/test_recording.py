@@ -106,7 +106,7 @@ def test_flight_reads_back_with_one_row_per_control_period(flight):
         assert np.all(np.isfinite(v)), name
     t, pos, quat = rec.poses()
     assert len(t) == steps + 1
-    assert rec.scalars(L.TRACKING_ERROR)[1].shape[0] == steps + 1
+    np.testing.assert_array_equal(rec.steps(L.TRACKING_ERROR), expected_steps[::L.ERROR_EVERY_STEPS])
     x_t = rec.series("x")[0]
     for path_ in L.HELD_PATHS:  # sent on change only: every step's value held from the last row
         t_held = rec.scalars(path_)[0]

@@ -31,10 +31,13 @@ def test_truth_and_estimate_side_by_side(recording):
     assert est.shape == (len(t), 3)
     np.testing.assert_array_equal(te, t)
     _, truth_z = recording.series("z")
-    _, err = recording.scalars(L.ESTIMATE_ERROR)
-    np.testing.assert_allclose(err[:, 2], np.abs(est[:, 2] - truth_z), atol=1e-9)
+    t_err, err = recording.scalars(L.ESTIMATE_ERROR)  # every ERROR_EVERY_STEPS periods
+    assert len(t_err) == pytest.approx(len(t) / L.ERROR_EVERY_STEPS, abs=2)
+    at = np.searchsorted(t, t_err)
+    np.testing.assert_array_equal(t[at], t_err)
+    np.testing.assert_allclose(err[:, 2], np.abs(est[at, 2] - truth_z[at]), atol=1e-9)
     # the estimator is not the truth (sensor noise), but close while the GPS works
-    settled = _between(t, err[:, 1], 10.0, GPS_OFF_S)
+    settled = _between(t_err, err[:, 1], 10.0, GPS_OFF_S)
     assert 0.0 < settled.max() < 1.0
     for path in (L.ESTIMATE_VELOCITY, L.ESTIMATE_ATTITUDE):
         tv, values = recording.scalars(path)

@@ -41,7 +41,9 @@ at any period the last row's at or before it: ``Recording.held`` reads them back
     ``/estimate/position``    [x, y, z] the on-board estimator believes, m (beside ``/outputs``' truth)
     ``/estimate/velocity``    [vx, vy, vz] estimated, m/s
     ``/estimate/attitude``    [Bx, By, Bz] estimated, rad
-    ``/estimate/error``       [3D, horizontal, vertical] distance from the estimated to the true position, m
+    ``/estimate/error``       [3D, horizontal, vertical] distance from the estimated to the true position, m;
+                              this and ``/tracking/error`` (derived from series recorded every period)
+                              every ERROR_EVERY_STEPS periods
     ``/wind/true``            [x, y, z] the air velocity the helicopter flew in (model frame), m/s (held)
     ``/wind/estimate``        [x, y, z] the air velocity the estimator infers, m/s (NaN: it infers none),
                               every WIND_EVERY_STEPS periods (a slow filter's output)
@@ -96,7 +98,7 @@ __all__ = [
     "INPUT_LABELS", "TRAIL_COLOR", "VEHICLE_COLORS", "WIND", "ESTIMATE", "FAULTS", "vehicle_root",
     "SceneFrame", "helicopter_scale", "WIND_ESTIMATE", "STATUS_HEALTH", "HEALTH_NAMES", "ESTIMATE_POSITION",
     "ESTIMATE_VELOCITY", "ESTIMATE_ATTITUDE", "ESTIMATE_ERROR", "WIND_TRUE", "WIND_ESTIMATED", "WIND_EVERY_STEPS",
-    "HELD_PATHS",
+    "HELD_PATHS", "ERROR_EVERY_STEPS",
 ]
 
 APPLICATION_ID = "hero-sitl"
@@ -136,6 +138,9 @@ WIND_ESTIMATED = "/wind/estimate"
 HELD_PATHS = (REFERENCE_POSITION, REFERENCE_VELOCITY, REFERENCE_YAW, STATUS_FLAGS, STATUS_BUFFER, STATUS_HEALTH,
               WIND_TRUE)
 """The slow series, sent on change only (see the module's docstring)."""
+ERROR_EVERY_STEPS = 5
+"""The tracking and estimate errors are recorded at the control periods that are multiples of this
+(4 Hz at 50 ms: they are differences of series recorded every period, for a person to read)."""
 
 WORLD = "/world"
 HELICOPTER = "/world/helicopter"

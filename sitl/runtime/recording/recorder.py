@@ -409,17 +409,16 @@ class Recorder(Participant):
             for k, path in enumerate(L.OUTPUT_PATHS.values()):
                 emit.send_scalars(rec, path, idx, phys[:, k])
             ref_pos = ref[:, 0:3] / 1e3
-            d = phys[:, 0:3] - ref_pos
-            err = np.stack([np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1)
-            err[idle] = np.nan
-            emit.send_scalars(rec, L.TRACKING_ERROR, idx, err)
+            every = steps % L.ERROR_EVERY_STEPS == 0
+            errors_idx = emit.time_indexes(time_ns[every])
+            err = _distances(phys[every, 0:3] - ref_pos[every])
+            err[idle[every]] = np.nan
+            emit.send_scalars(rec, L.TRACKING_ERROR, errors_idx, err)
             est = _outputs_to_physical(est.copy())
             emit.send_scalars(rec, L.ESTIMATE_POSITION, idx, est[:, 0:3])
             emit.send_scalars(rec, L.ESTIMATE_VELOCITY, idx, est[:, 3:6])
             emit.send_scalars(rec, L.ESTIMATE_ATTITUDE, idx, est[:, 6:9])
-            d = est[:, 0:3] - phys[:, 0:3]
-            emit.send_scalars(rec, L.ESTIMATE_ERROR, idx, np.stack(
-                [np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1))
+            emit.send_scalars(rec, L.ESTIMATE_ERROR, errors_idx, _distances(est[every, 0:3] - phys[every, 0:3]))
             wind = row[:, _WIND] / 1e3
             slow = {  # the held series: sent on change only (emit.OnChange)
                 L.REFERENCE_POSITION: ref_pos,
@@ -530,6 +529,11 @@ def _unwinding() -> str:
     if exc is None:
         return ""
     return str(exc) if isinstance(exc, KeyboardInterrupt) and str(exc) else f"{type(exc).__name__}: {exc}"
+
+
+def _distances(d: np.ndarray) -> np.ndarray:
+    """(N, 3) [3D, horizontal, vertical] lengths of the (N, 3) differences ``d``."""
+    return np.stack([np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1)
 
 
 def _outputs_to_physical(out: np.ndarray) -> np.ndarray:
