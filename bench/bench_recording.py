@@ -89,7 +89,7 @@ class StepTimer(Participant):
 
 
 class _Timed:
-    """Time spent in the recorder's start, after_step (the step path) and close."""
+    """Wall time spent in the recorder's start, after_step (the step path) and close."""
 
     def __init__(self):
         self.t = {}
@@ -144,10 +144,10 @@ def _run(duration_s, speedup, recorder=None, extra=(), timed=False):
     if timed:
         parts = [first, *parts, last]
     sim = Simulation(vehicle, make_clock(config.period_s, speedup), parts, duration_s=duration_s)
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
     report = sim.run()
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    return wall, report, np.asarray(last.durations), cpu
+    wall, cpu, main = time.perf_counter() - t0, time.process_time() - c0, time.thread_time() - m0
+    return wall, report, np.asarray(last.durations), cpu, main
 
 
 def main() -> None:
@@ -175,34 +175,37 @@ def main() -> None:
     print(f"1. lockstep, {args.minutes:g} simulated minutes ({int(duration / 0.05)} steps), best of {args.repeat}")
     _run(10.0, 0.0, Recorder(tmp / "warmup.rrd"))  # imports and first-use costs out of the way
     plain = [_run(duration, 0.0) for _ in range(args.repeat)]
-    base, base_cpu = min(p[0] for p in plain), min(p[3] for p in plain)
+    base, base_cpu, base_main = min(p[0] for p in plain), min(p[3] for p in plain), min(p[4] for p in plain)
     runs = []
     for i in range(args.repeat):
         timer = _Timed()
         rec = timer.wrap(Recorder(tmp / f"lockstep{i}.rrd"))
-        wall, report, _, cpu = _run(duration, 0.0, rec)
-        runs.append((wall, cpu, timer.t, rec))
+        wall, report, _, cpu, main = _run(duration, 0.0, rec)
+        runs.append((wall, cpu, timer.t, rec, main))
     steps = report.steps
-    wall, cpu, t, rec = min(runs, key=lambda r: r[0])
+    wall, cpu, t, rec, main = min(runs, key=lambda r: r[4] + r[3].write_cpu_s)
     size = (tmp / "lockstep0.rrd").stat().st_size
     us = 1e6 / steps
     print(f"   without recorder  wall {base * us:6.2f} us/step, CPU (all threads) {base_cpu * us:6.2f} us/step")
     print(f"   with recorder     wall {wall * us:6.2f} us/step, CPU (all threads) {cpu * us:6.2f} us/step")
     print(f"   overhead          wall {100 * (wall - base) / base:5.1f} %, CPU {100 * (cpu - base_cpu) / base_cpu:5.1f} %")
-    print(f"   of which: step path (after_step) {t['after_step'] * us:5.2f} us/step "
+    print(f"   of which: step path (after_step, wall) {t['after_step'] * us:5.2f} us/step "
           f"({100 * t['after_step'] / base:4.1f} % of a step); writer thread CPU {rec.write_cpu_s * us:5.2f} us/row; "
           f"start {t['start'] * 1e3:.1f} ms, close {t['close'] * 1e3:.1f} ms (once per run); {rec.batches} batches")
     marginal = (wall - t["start"] - t["close"] - base) / base
     print(f"   per-step wall overhead without the one-off start/close: {100 * marginal:5.1f} %")
-    own_us = (t["after_step"] + rec.write_cpu_s) * us
-    own_share = 100 * own_us / (base * us)
-    print(f"   the recorder's own cost: {own_us:5.2f} us/step (main thread {t['after_step'] * us:.2f} + writer "
-          f"thread {rec.write_cpu_s * us:.2f}) = {own_share:.1f} % of a {base * us:.2f} us step")
+    # CPU, not wall (on a shared machine the wall time includes waiting for a core), of the main
+    # thread over the whole run (a clock read per call would cost more than the step path itself)
+    own_us = (main - base_main + rec.write_cpu_s) * us
+    own_share = 100 * own_us / (base_main * us)
+    print(f"   the recorder's own CPU: {own_us:5.2f} us/step (main thread +{(main - base_main) * us:.2f}, writer "
+          f"thread {rec.write_cpu_s * us:.2f}) = {own_share:.1f} % of a {base_main * us:.2f} us step (main-thread CPU "
+          f"without the recorder)")
 
     print(f"\n2. speed-up 1, {args.paced_seconds:g} s of real time")
     for label, recorder in (("without recorder", None), ("with recorder", Recorder(tmp / "paced.rrd",
                                                                                    compact=False))):
-        wall, report, d, _ = _run(args.paced_seconds, 1.0, recorder, timed=True)
+        wall, report, d, *_ = _run(args.paced_seconds, 1.0, recorder, timed=True)
         d = d * 1e6
         print(f"   {label:17s} step path mean {d.mean():6.1f} us, p99 {np.percentile(d, 99):7.1f} us, "
               f"max {d.max():7.1f} us; {report.missed_deadlines} missed deadlines")

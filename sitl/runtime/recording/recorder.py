@@ -1,24 +1,24 @@
 """The recorder: a participant that streams the flight to Rerun (a file, a viewer, or both).
 
-The step path stays cheap: ``after_step`` appends what the vehicle says of
-itself that step -- the airframe's outputs (the truth), its estimated outputs,
-inputs and reference, the true and the estimated wind, the buffer fill and
-capacity (read from the vehicle's configuration that step: a retune shows),
-the flow-control flag, hover, flying, armed, saturated, health bits and
-failsafe stage -- as 59 doubles to one flat ``array('d')`` (a few
-microseconds, most of it the airframe building its tuples; 472 bytes a row,
-so a batch in the queue is small) and turns the step's events, usually none,
-into text rows. Nothing is copied from the vehicle at start: a setting retuned
-in flight (buffer capacity, tolerances) is recorded as the vehicle has it.
-Every batch (in lockstep every :attr:`Recorder.lockstep_batch` steps, and in
-any mode at least once per :attr:`Recorder.flush_interval_s` of wall time) is
-handed over to a writer thread through a bounded queue (a full queue makes
-the loop wait for the writer: memory stays bounded). The writer views the
-buffer as an (N, 59) array (no conversion), converts to physical units and
-sends the columns with ``send_columns`` (one call per entity per batch; the
-slow series on change only, see :mod:`sitl.runtime.recording.layout`), then
-flushes the stream so the file on disk is never more than about a second
-behind.
+The step path stays cheap: ``after_step`` appends one tuple of references
+to what the vehicle says of itself that step -- the airframe's outputs (the
+truth), its estimated outputs, inputs and reference, the true and the
+estimated wind, the buffer fill and capacity (read from the vehicle's
+configuration that step: a retune shows), the flow-control flag, hover,
+flying, armed, saturated, health bits and failsafe stage -- to a list (well
+under a microsecond beyond the airframe building its tuples) and turns the
+step's events, usually none, into text rows. Nothing is copied from the
+vehicle at start: a setting retuned in flight (buffer capacity, tolerances)
+is recorded as the vehicle has it. Every batch (in lockstep every
+:attr:`Recorder.lockstep_batch` steps, and in any mode at least once per
+:attr:`Recorder.flush_interval_s` of wall time) is handed over to a writer
+thread through a bounded queue (a full queue makes the loop wait for the
+writer: memory stays bounded). The writer packs the rows into one (N, 59)
+array with ``struct`` (the fastest way from Python tuples to numpy), converts
+to physical units and sends the columns with ``send_columns`` (one call per
+entity per batch; the slow series on change only and the derived ones
+decimated, see :mod:`sitl.runtime.recording.layout`), then flushes the
+stream so the file on disk is never more than about a second behind.
 
 Every stop path finishes the file: :meth:`Recorder.close` (always called by
 ``Simulation.run``, also when the run ends by an exception) drains the queue,
@@ -56,9 +56,9 @@ import queue
 import sys
 import threading
 import time
+import struct
 import uuid
 import warnings
-from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -90,10 +90,10 @@ _STEP, _IDLE = 48, 49
 _BUFFER = slice(50, 52)   # queued, capacity
 _FLAGS = slice(52, 57)    # may send, hover, flying, armed, saturated (layout.FLAG_NAMES)
 _HEALTH = slice(57, 59)   # health bits, failsafe stage
-_ROW_WIDTH = 59
-"""A recorded row (:meth:`Recorder._record_row`): the 13 true outputs, the 13 estimated, the 5 inputs,
-the 11 of the reference, the true and the estimated wind (mm/s), then the step, idle, the buffer,
-the flags and the health, all as doubles (flags 0/1)."""
+_ROW = struct.Struct("59d")
+"""A recorded row packed (:func:`_pack`): the 13 true outputs, the 13 estimated, the 5 inputs, the
+11 of the reference, the true and the estimated wind (mm/s), then the step, idle, the buffer, the
+flags and the health, all as doubles (flags 0/1)."""
 _COMPACT_BELOW_ROWS = 512
 """A file written in batches of fewer rows than this (paced: a second's) is compacted at close."""
 _QUEUE_BATCHES = 2
@@ -149,8 +149,7 @@ def viewer_url(addr: str) -> str:
 
 @dataclass
 class _Batch:
-    rows: array                                    # count rows of _ROW_WIDTH doubles, flat
-    count: int
+    rows: list                                     # Recorder._record_row's tuples
     texts: dict = field(default_factory=dict)      # source -> [(time_ns, text, level)]
     targets: list = field(default_factory=list)    # [(time_ns, box | None)]
     waypoints: list = field(default_factory=list)  # new ones: [(time_ns, position m, label)]
@@ -198,8 +197,7 @@ class Recorder(Participant):
         self.rows_written = 0
         self.write_cpu_s = 0.0
         """CPU time the writer thread spent converting and sending (for benchmarks)."""
-        self._rows = array("d")  # this batch's rows, _ROW_WIDTH doubles each (see _record_row)
-        self._count = 0           # rows in it
+        self._rows: list = []  # this batch's rows (see _record_row)
         self._texts: dict = {}
         self._targets: list = []
         self._new_waypoints: list = []       # received since the last flush: (time_ns, position m, label)
@@ -252,8 +250,7 @@ class Recorder(Participant):
                    f"period {v.period_ms} ms, {'lockstep' if lockstep else 'paced'}", "INFO")
         self._active, self._tuning = v.active, v.guidance
         self._record_row(v)
-        if len(self._rows) != _ROW_WIDTH:  # the airframe's tuples are not the widths the writer slices
-            raise ValueError(f"recorder: a row of {len(self._rows)} values, expected {_ROW_WIDTH}")
+        _pack(self._rows)  # the airframe's tuples add up to the row the writer slices (else struct.error here)
 
     def close(self, sim) -> None:
         if self._closed or self.rec is None:
@@ -279,14 +276,12 @@ class Recorder(Participant):
 
     # -- the step path ------------------------------------------------------------------
     def _record_row(self, v) -> None:
-        # what the vehicle says this step, as ROW_WIDTH doubles appended to the batch's flat buffer
+        # references to what the vehicle says this step (tuples are immutable); packed in the writer
         af = v.airframe
-        wind_est = v.estimated_wind_mm_s
-        self._rows.extend(af.outputs() + af.estimated_outputs() + af.inputs() + af.reference() + v.wind_mm_s
-                          + (wind_est if wind_est is not None else _NO_WIND)
-                          + (v.steps, af.mode == "idle", v.queued, v.config.buffer_capacity, v.may_send, v.hover,
-                             v.phase in _FLYING, v.armed, af.saturated, v.health_bits, v.failsafe))
-        self._count += 1
+        self._rows.append((af.outputs(), af.estimated_outputs(), af.inputs(), af.reference(), v.wind_mm_s,
+                           v.estimated_wind_mm_s, v.steps, af.mode == "idle", v.queued, v.config.buffer_capacity,
+                           v.may_send, v.hover, v.phase in _FLYING, v.armed, af.saturated, v.health_bits,
+                           v.failsafe))
 
     def after_step(self, sim, events) -> None:
         v = self.vehicle
@@ -297,14 +292,14 @@ class Recorder(Participant):
             self._target(v)
         if self._pending:
             self._take_pending(v)
-        n = self._count
+        n = len(self._rows)
         if n >= self._batch_limit or (not n & self._clock_mask and time.monotonic() >= self._next_flush):
             self._flush()
 
     def _flush(self, final: bool = False) -> None:
         if self._pending:
             self._take_pending(self.vehicle)
-        batch = _Batch(self._rows, self._count, self._texts, self._targets)
+        batch = _Batch(self._rows, self._texts, self._targets)
         batch.waypoints, self._new_waypoints = self._new_waypoints, []
         if self._reframe:
             self._reframe = False
@@ -313,7 +308,7 @@ class Recorder(Participant):
         batch.flush = final or now - self._last_stream_flush >= self.flush_interval_s * 0.5
         if batch.flush:
             self._last_stream_flush = now
-        self._rows, self._count, self._texts, self._targets = array("d"), 0, {}, []
+        self._rows, self._texts, self._targets = [], {}, []
         self._next_flush = now + self.flush_interval_s
         if self._writer is not None and self._writer.is_alive():
             self._queue.put(batch)
@@ -395,9 +390,9 @@ class Recorder(Participant):
 
     def _write(self, batch: _Batch) -> None:
         rec = self.rec
-        n = batch.count
+        n = len(batch.rows)
         if n:
-            row = np.frombuffer(batch.rows, dtype=np.float64).reshape(n, _ROW_WIDTH)
+            row = _pack(batch.rows)
             steps = row[:, _STEP].astype(np.int64)
             time_ns = steps * self._period_ns
             out, est, inp, ref = row[:, _OUT], row[:, _EST], row[:, _INP], row[:, _REF]
@@ -529,6 +524,14 @@ def _unwinding() -> str:
     if exc is None:
         return ""
     return str(exc) if isinstance(exc, KeyboardInterrupt) and str(exc) else f"{type(exc).__name__}: {exc}"
+
+
+def _pack(rows: list) -> np.ndarray:
+    """:meth:`Recorder._record_row`'s tuples as an (N, 59) array (laid out as :data:`_ROW`)."""
+    pack = _ROW.pack
+    data = b"".join([pack(*out, *est, *inp, *ref, *wind, *(wind_est if wind_est is not None else _NO_WIND), *rest)
+                     for out, est, inp, ref, wind, wind_est, *rest in rows])
+    return np.frombuffer(data, dtype=np.float64).reshape(len(rows), _ROW.size // 8)
 
 
 def _distances(d: np.ndarray) -> np.ndarray:
