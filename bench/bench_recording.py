@@ -1,6 +1,6 @@
 """Recording overhead and file size (issue 5's benchmark). Prints numbers; no pass/fail.
 
-    OPENBLAS_NUM_THREADS=1 python bench/bench_recording.py [--minutes 10] [--paced-seconds 15]
+    OPENBLAS_NUM_THREADS=1 python bench/bench_recording.py [--minutes 30] [--paced-seconds 15]
 
 1. Lockstep: the same mission (take off, then laps of a 30 m circle through the
    waypoint buffer) flown for ``--minutes`` simulated minutes without and with
@@ -89,21 +89,25 @@ class StepTimer(Participant):
 
 
 class _Timed:
-    """Wall time spent in the recorder's start, after_step (the step path) and close."""
+    """Wall time spent in the recorder's start, after_step (the step path) and close, and the main
+    thread's CPU in start and close (``cpu``; once per run: not the recurring cost)."""
 
     def __init__(self):
         self.t = {}
+        self.cpu = 0.0
 
     def wrap(self, recorder):
         for name in ("start", "after_step", "close"):
             fn = getattr(recorder, name)
 
             def timed(*a, _fn=fn, _name=name):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), (time.thread_time() if _name != "after_step" else 0.0)
                 try:
                     return _fn(*a)
                 finally:
                     self.t[_name] = self.t.get(_name, 0.0) + time.perf_counter() - t0
+                    if _name != "after_step":
+                        self.cpu += time.thread_time() - c0
 
             setattr(recorder, name, timed)
         return recorder
@@ -154,7 +158,7 @@ def main() -> None:
     from sitl.runtime.recording import Recorder
 
     ap = argparse.ArgumentParser()
-    ap.add_argument("--minutes", type=float, default=10.0, help="simulated minutes in lockstep (default 10)")
+    ap.add_argument("--minutes", type=float, default=30.0, help="simulated minutes in lockstep (default 30)")
     ap.add_argument("--paced-seconds", type=float, default=15.0, help="wall seconds at speed-up 1 (default 15)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--hours", type=float, default=8.0, help="simulated hours of the memory run (default 8)")
@@ -181,9 +185,9 @@ def main() -> None:
         timer = _Timed()
         rec = timer.wrap(Recorder(tmp / f"lockstep{i}.rrd"))
         wall, report, _, cpu, main = _run(duration, 0.0, rec)
-        runs.append((wall, cpu, timer.t, rec, main))
+        runs.append((wall, cpu, timer.t, rec, main - timer.cpu))
     steps = report.steps
-    wall, cpu, t, rec, main = min(runs, key=lambda r: r[4] + r[3].write_cpu_s)
+    wall, cpu, t, rec, main = min(runs, key=lambda r: r[4] + r[3].write_cpu_s)  # main: without start/close
     size = (tmp / "lockstep0.rrd").stat().st_size
     us = 1e6 / steps
     print(f"   without recorder  wall {base * us:6.2f} us/step, CPU (all threads) {base_cpu * us:6.2f} us/step")
@@ -196,6 +200,7 @@ def main() -> None:
     print(f"   per-step wall overhead without the one-off start/close: {100 * marginal:5.1f} %")
     # CPU, not wall (on a shared machine the wall time includes waiting for a core), of the main
     # thread over the whole run (a clock read per call would cost more than the step path itself)
+    # less its CPU in the one-off start and close, plus the writer thread's
     own_us = (main - base_main + rec.write_cpu_s) * us
     own_share = 100 * own_us / (base_main * us)
     print(f"   the recorder's own CPU: {own_us:5.2f} us/step (main thread +{(main - base_main) * us:.2f}, writer "
@@ -232,9 +237,11 @@ def main() -> None:
           f"(each run in a fresh process)")
     rss = {}
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    for label, flag in (("without recorder", "none"), ("with recorder", str(tmp / "long.rrd")),
-                        ("1 s batches", f"{tmp / 'long_paced.rrd'}:20")):
-        done = subprocess.run([sys.executable, __file__, "--memory-run", flag, "--hours", str(args.hours)],
+    paced_hours = min(args.hours, 2.0)  # 20-row batches are slow to write in lockstep: at most 2 h
+    for label, flag, hours in (("without recorder", "none", args.hours), ("with recorder", str(tmp / "long.rrd"),
+                               args.hours), (f"1 s batches ({paced_hours:g} h)", f"{tmp / 'long_paced.rrd'}:20",
+                                             paced_hours)):
+        done = subprocess.run([sys.executable, __file__, "--memory-run", flag, "--hours", str(hours)],
                               capture_output=True, text=True, env=env)
         if done.returncode != 0:
             print(f"   {label}: the run failed: {done.stderr.strip().splitlines()[-1:]}")
@@ -243,7 +250,7 @@ def main() -> None:
         sampler = rss[label] = RssSampler()
         sampler.samples = [tuple(x) for x in samples]
         mid = sampler.samples[len(sampler.samples) // 2]
-        print(f"   {label:17s} RSS start {sampler.samples[0][1]:6.1f}, middle ({mid[0] / 3600:.1f} h) {mid[1]:6.1f}, "
+        print(f"   {label:19s} RSS start {sampler.samples[0][1]:6.1f}, middle ({mid[0] / 3600:.1f} h) {mid[1]:6.1f}, "
               f"end {sampler.samples[-1][1]:6.1f} MiB; growth after the first hour "
               f"{sampler.growth_mib_per_h():+5.2f} MiB/h")
     long_mb = (tmp / "long.rrd").stat().st_size / 1e6

@@ -1,24 +1,25 @@
 """The recorder: a participant that streams the flight to Rerun (a file, a viewer, or both).
 
-The step path stays cheap: ``after_step`` appends one tuple of references
-to what the vehicle says of itself that step -- the airframe's outputs (the
-truth), its estimated outputs, inputs and reference, the true and the
-estimated wind, the buffer fill and capacity (read from the vehicle's
-configuration that step: a retune shows), the flow-control flag, hover,
-flying, armed, saturated, health bits and failsafe stage -- to a list (well
-under a microsecond beyond the airframe building its tuples) and turns the
-step's events, usually none, into text rows. Nothing is copied from the
+The step path stays cheap: ``after_step`` packs what the vehicle says of
+itself that step -- the airframe's outputs (the truth), its estimated outputs,
+inputs and reference, the true and the estimated wind, the buffer fill and
+capacity (read from the vehicle's configuration that step: a retune shows),
+the flow-control flag, hover, flying, armed, saturated, health bits and
+failsafe stage -- as 59 doubles into the batch's buffer with one
+``struct.pack_into`` (a microsecond beyond the airframe building its tuples;
+no Python object outlives the step, so nothing fragments the heap) and turns
+the step's events, usually none, into text rows. Nothing is copied from the
 vehicle at start: a setting retuned in flight (buffer capacity, tolerances)
 is recorded as the vehicle has it. Every batch (in lockstep every
 :attr:`Recorder.lockstep_batch` steps, and in any mode at least once per
 :attr:`Recorder.flush_interval_s` of wall time) is handed over to a writer
 thread through a bounded queue (a full queue makes the loop wait for the
-writer: memory stays bounded). The writer packs the rows into one (N, 59)
-array with ``struct`` (the fastest way from Python tuples to numpy), converts
-to physical units and sends the columns with ``send_columns`` (one call per
-entity per batch; the slow series on change only and the derived ones
-decimated, see :mod:`sitl.runtime.recording.layout`), then flushes the
-stream so the file on disk is never more than about a second behind.
+writer: memory stays bounded; lockstep buffers are reused). The writer views
+the buffer as an (N, 59) array, converts to physical units and sends the
+columns with ``send_columns`` (one call per entity per batch; the slow series
+on change only and the derived ones decimated, see
+:mod:`sitl.runtime.recording.layout`), then flushes the stream so the file on
+disk is never more than about a second behind.
 
 Every stop path finishes the file: :meth:`Recorder.close` (always called by
 ``Simulation.run``, also when the run ends by an exception) drains the queue,
@@ -91,11 +92,13 @@ _BUFFER = slice(50, 52)   # queued, capacity
 _FLAGS = slice(52, 57)    # may send, hover, flying, armed, saturated (layout.FLAG_NAMES)
 _HEALTH = slice(57, 59)   # health bits, failsafe stage
 _ROW = struct.Struct("59d")
-"""A recorded row packed (:func:`_pack`): the 13 true outputs, the 13 estimated, the 5 inputs, the
+"""A recorded row (:meth:`Recorder._record_row`): the 13 true outputs, the 13 estimated, the 5 inputs, the
 11 of the reference, the true and the estimated wind (mm/s), then the step, idle, the buffer, the
 flags and the health, all as doubles (flags 0/1)."""
 _COMPACT_BELOW_ROWS = 512
 """A file written in batches of fewer rows than this (paced: a second's) is compacted at close."""
+_PACED_ROWS = 64
+"""Rows a paced batch's buffer starts with (a second's at 50 ms; it doubles when outgrown)."""
 _QUEUE_BATCHES = 2
 """Batches waiting for the writer at most (then the loop waits): bounds the recorder's memory."""
 
@@ -149,7 +152,8 @@ def viewer_url(addr: str) -> str:
 
 @dataclass
 class _Batch:
-    rows: list                                     # Recorder._record_row's tuples
+    rows: bytearray                                # count rows packed as _ROW (and room for more)
+    count: int
     texts: dict = field(default_factory=dict)      # source -> [(time_ns, text, level)]
     targets: list = field(default_factory=list)    # [(time_ns, box | None)]
     waypoints: list = field(default_factory=list)  # new ones: [(time_ns, position m, label)]
@@ -197,7 +201,9 @@ class Recorder(Participant):
         self.rows_written = 0
         self.write_cpu_s = 0.0
         """CPU time the writer thread spent converting and sending (for benchmarks)."""
-        self._rows: list = []  # this batch's rows (see _record_row)
+        self._rows = bytearray()  # this batch's rows, packed (see _record_row)
+        self._count = 0            # rows in it
+        self._spare: queue.SimpleQueue = queue.SimpleQueue()  # buffers the writer is done with
         self._texts: dict = {}
         self._targets: list = []
         self._new_waypoints: list = []       # received since the last flush: (time_ns, position m, label)
@@ -249,8 +255,8 @@ class Recorder(Participant):
                    f"recording started: robot {v.robot_id}, {v.airframe.name or 'airframe'} model, "
                    f"period {v.period_ms} ms, {'lockstep' if lockstep else 'paced'}", "INFO")
         self._active, self._tuning = v.active, v.guidance
-        self._record_row(v)
-        _pack(self._rows)  # the airframe's tuples add up to the row the writer slices (else struct.error here)
+        self._rows = bytearray(_ROW.size * (self._batch_limit if lockstep else _PACED_ROWS))
+        self._record_row(v)  # (a struct.error here: the airframe's tuples do not add up to the row)
 
     def close(self, sim) -> None:
         if self._closed or self.rec is None:
@@ -276,12 +282,17 @@ class Recorder(Participant):
 
     # -- the step path ------------------------------------------------------------------
     def _record_row(self, v) -> None:
-        # references to what the vehicle says this step (tuples are immutable); packed in the writer
+        # what the vehicle says this step, packed into the batch's buffer (laid out as _ROW)
         af = v.airframe
-        self._rows.append((af.outputs(), af.estimated_outputs(), af.inputs(), af.reference(), v.wind_mm_s,
-                           v.estimated_wind_mm_s, v.steps, af.mode == "idle", v.queued, v.config.buffer_capacity,
-                           v.may_send, v.hover, v.phase in _FLYING, v.armed, af.saturated, v.health_bits,
-                           v.failsafe))
+        offset = self._count * _ROW.size
+        if offset == len(self._rows):  # a paced batch outgrew its buffer
+            self._rows.extend(bytes(len(self._rows)))
+        wind_est = v.estimated_wind_mm_s
+        _ROW.pack_into(self._rows, offset, *af.outputs(), *af.estimated_outputs(), *af.inputs(), *af.reference(),
+                       *v.wind_mm_s, *(wind_est if wind_est is not None else _NO_WIND), v.steps, af.mode == "idle",
+                       v.queued, v.config.buffer_capacity, v.may_send, v.hover, v.phase in _FLYING, v.armed,
+                       af.saturated, v.health_bits, v.failsafe)
+        self._count += 1
 
     def after_step(self, sim, events) -> None:
         v = self.vehicle
@@ -292,14 +303,14 @@ class Recorder(Participant):
             self._target(v)
         if self._pending:
             self._take_pending(v)
-        n = len(self._rows)
+        n = self._count
         if n >= self._batch_limit or (not n & self._clock_mask and time.monotonic() >= self._next_flush):
             self._flush()
 
     def _flush(self, final: bool = False) -> None:
         if self._pending:
             self._take_pending(self.vehicle)
-        batch = _Batch(self._rows, self._texts, self._targets)
+        batch = _Batch(self._rows, self._count, self._texts, self._targets)
         batch.waypoints, self._new_waypoints = self._new_waypoints, []
         if self._reframe:
             self._reframe = False
@@ -308,7 +319,11 @@ class Recorder(Participant):
         batch.flush = final or now - self._last_stream_flush >= self.flush_interval_s * 0.5
         if batch.flush:
             self._last_stream_flush = now
-        self._rows, self._texts, self._targets = [], {}, []
+        try:
+            rows = self._spare.get_nowait()
+        except queue.Empty:
+            rows = bytearray(len(self._rows))
+        self._rows, self._count, self._texts, self._targets = rows, 0, {}, []
         self._next_flush = now + self.flush_interval_s
         if self._writer is not None and self._writer.is_alive():
             self._queue.put(batch)
@@ -387,12 +402,15 @@ class Recorder(Participant):
                 self.write_cpu_s += time.thread_time() - t0
             except Exception as exc:  # keep draining so the simulation never blocks on the queue
                 self._fail(exc)
+            if len(batch.rows) == _ROW.size * self._batch_limit:  # a lockstep batch's: reuse it
+                self._spare.put(batch.rows)
 
     def _write(self, batch: _Batch) -> None:
         rec = self.rec
-        n = len(batch.rows)
+        n = batch.count
         if n:
-            row = _pack(batch.rows)
+            # a copy: the buffer goes back to the step path while Rerun may still hold what it was sent
+            row = np.frombuffer(batch.rows, dtype=np.float64, count=n * _ROW.size // 8).reshape(n, -1).copy()
             steps = row[:, _STEP].astype(np.int64)
             time_ns = steps * self._period_ns
             out, est, inp, ref = row[:, _OUT], row[:, _EST], row[:, _INP], row[:, _REF]
@@ -524,14 +542,6 @@ def _unwinding() -> str:
     if exc is None:
         return ""
     return str(exc) if isinstance(exc, KeyboardInterrupt) and str(exc) else f"{type(exc).__name__}: {exc}"
-
-
-def _pack(rows: list) -> np.ndarray:
-    """:meth:`Recorder._record_row`'s tuples as an (N, 59) array (laid out as :data:`_ROW`)."""
-    pack = _ROW.pack
-    data = b"".join([pack(*out, *est, *inp, *ref, *wind, *(wind_est if wind_est is not None else _NO_WIND), *rest)
-                     for out, est, inp, ref, wind, wind_est, *rest in rows])
-    return np.frombuffer(data, dtype=np.float64).reshape(len(rows), _ROW.size // 8)
 
 
 def _distances(d: np.ndarray) -> np.ndarray:
