@@ -39,9 +39,10 @@ def test_truth_and_estimate_side_by_side(recording):
     # the estimator is not the truth (sensor noise), but close while the GPS works
     settled = _between(t_err, err[:, 1], 10.0, GPS_OFF_S)
     assert 0.0 < settled.max() < 1.0
-    for path in (L.ESTIMATE_VELOCITY, L.ESTIMATE_ATTITUDE):
+    for path in (L.ESTIMATE_VELOCITY, L.ESTIMATE_ATTITUDE):  # every ESTIMATE_EVERY_STEPS periods
         tv, values = recording.scalars(path)
-        assert values.shape == (len(t), 3) and np.isfinite(values).all()
+        assert len(tv) == pytest.approx(len(t) / L.ESTIMATE_EVERY_STEPS, abs=2)
+        assert values.shape == (len(tv), 3) and np.isfinite(values).all()
 
 
 def test_true_and_estimated_wind_series_and_arrows(recording):

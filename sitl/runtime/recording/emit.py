@@ -23,19 +23,22 @@ TRAIL_STEPS = 10
 class OnChange:
     """Which rows of a slowly changing series to send, batch after batch: the first row, each row
     whose value differs from the row before it, the row before each such change (so a plot draws
-    a step, not a ramp), and the last row of every batch (so the line reaches the present).
+    a step, not a ramp), and a batch's last row when nothing was sent for ``refresh_steps`` rows
+    or the batch is the last (so a live plot reaches the present, and a file its end).
 
     Lossless: the series' value at any row is the value of the last row sent at or before it
     (:meth:`sitl.runtime.recording.reader.Recording.held` reads it back so). NaN equals NaN here.
     """
 
-    __slots__ = ("last",)
+    __slots__ = ("last", "refresh_steps", "_since")
 
-    def __init__(self) -> None:
+    def __init__(self, refresh_steps: int) -> None:
         self.last: np.ndarray | None = None  # the previous batch's last row
+        self.refresh_steps = refresh_steps
+        self._since = 0                      # rows since the last one sent
 
-    def keep(self, values: np.ndarray) -> np.ndarray:
-        """A boolean mask over the rows of ``values`` ((N,) or (N, k)), N > 0."""
+    def keep(self, values: np.ndarray, final: bool = False) -> np.ndarray:
+        """A boolean mask over the rows of ``values`` ((N,) or (N, k)), N > 0; ``final``: the last batch."""
         v = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
         before = np.empty_like(v)
         before[1:] = v[:-1]
@@ -45,7 +48,12 @@ class OnChange:
             changed[0] = True
         keep = changed.copy()
         keep[:-1] |= changed[1:]
-        keep[-1] = True
+        sent = np.flatnonzero(keep)
+        unsent = len(v) - 1 - sent[-1] if len(sent) else self._since + len(v)  # rows since the last sent
+        if final or unsent >= self.refresh_steps:
+            keep[-1] = True
+            unsent = 0
+        self._since = unsent
         self.last = v[-1].copy()
         return keep
 

@@ -25,7 +25,8 @@ Time series (one row per control period, physical units; the contract)
 
 Time series (this module's choice; one row per control period except where said: the ones
 marked *held* are slow and sent on change only -- the first row, each change with the row
-before it, and the last row of every batch, so a plot draws steps, not ramps --, their value
+before it, so a plot draws steps, not ramps, and a batch's last row after HELD_REFRESH_STEPS
+unchanged periods and at the end --, their value
 at any period the last row's at or before it: ``Recording.held`` reads them back so)
     ``/reference/position``   [x, y, z] of the reference x^h, m (held)
     ``/reference/velocity``   [vx, vy, vz] of x^h, m/s (held)
@@ -39,8 +40,8 @@ at any period the last row's at or before it: ``Recording.held`` reads them back
                               (``sitl.core.faults.HealthBit``: 1 GPS, 2 attitude sensor, ... 1024 crashed)
                               and its failsafe stage (0 none, 1 hover, 2 landing, 3 returning home; held)
     ``/estimate/position``    [x, y, z] the on-board estimator believes, m (beside ``/outputs``' truth)
-    ``/estimate/velocity``    [vx, vy, vz] estimated, m/s
-    ``/estimate/attitude``    [Bx, By, Bz] estimated, rad
+    ``/estimate/velocity``    [vx, vy, vz] estimated, m/s, every ESTIMATE_EVERY_STEPS periods
+    ``/estimate/attitude``    [Bx, By, Bz] estimated, rad, every ESTIMATE_EVERY_STEPS periods
     ``/estimate/error``       [3D, horizontal, vertical] distance from the estimated to the true position, m;
                               this and ``/tracking/error`` (derived from series recorded every period)
                               every ERROR_EVERY_STEPS periods
@@ -98,7 +99,7 @@ __all__ = [
     "INPUT_LABELS", "TRAIL_COLOR", "VEHICLE_COLORS", "WIND", "ESTIMATE", "FAULTS", "vehicle_root",
     "SceneFrame", "helicopter_scale", "WIND_ESTIMATE", "STATUS_HEALTH", "HEALTH_NAMES", "ESTIMATE_POSITION",
     "ESTIMATE_VELOCITY", "ESTIMATE_ATTITUDE", "ESTIMATE_ERROR", "WIND_TRUE", "WIND_ESTIMATED", "WIND_EVERY_STEPS",
-    "HELD_PATHS", "ERROR_EVERY_STEPS",
+    "HELD_PATHS", "ERROR_EVERY_STEPS", "HELD_REFRESH_STEPS", "ESTIMATE_EVERY_STEPS",
 ]
 
 APPLICATION_ID = "hero-sitl"
@@ -138,6 +139,11 @@ WIND_ESTIMATED = "/wind/estimate"
 HELD_PATHS = (REFERENCE_POSITION, REFERENCE_VELOCITY, REFERENCE_YAW, STATUS_FLAGS, STATUS_BUFFER, STATUS_HEALTH,
               WIND_TRUE)
 """The slow series, sent on change only (see the module's docstring)."""
+HELD_REFRESH_STEPS = 200
+"""A held series unchanged this many periods (10 s at 50 ms) is sent again at the next batch's end."""
+ESTIMATE_EVERY_STEPS = 2
+"""The estimated velocity and attitude are recorded at the periods that are multiples of this (10 Hz at
+50 ms); the estimated position every period, beside the truth."""
 ERROR_EVERY_STEPS = 5
 """The tracking and estimate errors are recorded at the control periods that are multiples of this
 (4 Hz at 50 ms: they are differences of series recorded every period, for a person to read)."""

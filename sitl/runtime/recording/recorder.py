@@ -159,6 +159,7 @@ class _Batch:
     waypoints: list = field(default_factory=list)  # new ones: [(time_ns, position m, label)]
     frame: "L.SceneFrame | None" = None            # the mission outgrew the 3D view's frame: this one now
     flush: bool = False
+    final: bool = False                            # the last batch (Recorder.close)
 
 
 _STOP = object()
@@ -316,6 +317,7 @@ class Recorder(Participant):
             self._reframe = False
             self.frame = batch.frame = L.SceneFrame.around(self._extent, margin=0.3)
         now = time.monotonic()
+        batch.final = final
         batch.flush = final or now - self._last_stream_flush >= self.flush_interval_s * 0.5
         if batch.flush:
             self._last_stream_flush = now
@@ -429,8 +431,10 @@ class Recorder(Participant):
             emit.send_scalars(rec, L.TRACKING_ERROR, errors_idx, err)
             est = _outputs_to_physical(est.copy())
             emit.send_scalars(rec, L.ESTIMATE_POSITION, idx, est[:, 0:3])
-            emit.send_scalars(rec, L.ESTIMATE_VELOCITY, idx, est[:, 3:6])
-            emit.send_scalars(rec, L.ESTIMATE_ATTITUDE, idx, est[:, 6:9])
+            detail = steps % L.ESTIMATE_EVERY_STEPS == 0
+            detail_idx = emit.time_indexes(time_ns[detail])
+            emit.send_scalars(rec, L.ESTIMATE_VELOCITY, detail_idx, est[detail, 3:6])
+            emit.send_scalars(rec, L.ESTIMATE_ATTITUDE, detail_idx, est[detail, 6:9])
             emit.send_scalars(rec, L.ESTIMATE_ERROR, errors_idx, _distances(est[every, 0:3] - phys[every, 0:3]))
             wind = row[:, _WIND] / 1e3
             slow = {  # the held series: sent on change only (emit.OnChange)
@@ -444,7 +448,7 @@ class Recorder(Participant):
             }
             for path in L.HELD_PATHS:
                 values = slow[path]
-                keep = self._held.setdefault(path, emit.OnChange()).keep(values)
+                keep = self._held.setdefault(path, emit.OnChange(L.HELD_REFRESH_STEPS)).keep(values, batch.final)
                 emit.send_scalars(rec, path, emit.time_indexes(time_ns[keep]), values[keep])
             drawn = steps % L.WIND_EVERY_STEPS == 0
             if drawn.any():
