@@ -7,7 +7,7 @@ capacity (read from the vehicle's configuration that step: a retune shows),
 the flow-control flag, hover, flying, armed, saturated, health bits and
 failsafe stage -- as 59 doubles into the batch's buffer with one
 ``struct.pack_into`` (a microsecond beyond the airframe building its tuples;
-no Python object outlives the step, so nothing fragments the heap) and turns
+no Python object outlives the step) and turns
 the step's events, usually none, into text rows. Nothing is copied from the
 vehicle at start: a setting retuned in flight (buffer capacity, tolerances)
 is recorded as the vehicle has it. Every batch (in lockstep every
@@ -29,7 +29,7 @@ SIGINT/SIGTERM into a clean stop, ``sitl-tools`` into an interrupt that
 unwinds through ``Simulation.run``). A paced recording (it flushes every
 second: some 40 small chunks a second) is written without the footer's chunk
 index, which Rerun keeps in memory until the file is closed (~300 bytes a
-chunk: 40 MiB per hour, the RSS growth issue 14 saw), and compacted when
+chunk: some 40 MiB per paced hour, measured), and compacted when
 closed into large chunks, with the index, atomically; if the process dies
 first, the file as written holds everything up to the last flush and is
 still readable (streamed).
