@@ -1,19 +1,25 @@
 """Recording overhead and file size (issue 5's benchmark). Prints numbers; no pass/fail.
 
-    OPENBLAS_NUM_THREADS=1 python bench/bench_recording.py [--minutes 10] [--paced-seconds 15]
+    OPENBLAS_NUM_THREADS=1 python bench/bench_recording.py [--minutes 30] [--paced-seconds 15]
 
 1. Lockstep: the same mission (take off, then laps of a 30 m circle through the
    waypoint buffer) flown for ``--minutes`` simulated minutes without and with
-   the recorder writing an .rrd; wall time per control step and the overhead
-   (best of ``--repeat``; the recorder's time includes closing the file).
+   the recorder writing an .rrd; wall and CPU time per control step (best of
+   ``--repeat``), and the recorder's own cost per step: its step path in the
+   main thread (``after_step``) plus its writer thread's CPU per row, against
+   the step without the recorder (the budget), and the whole process's CPU
+   (every thread, Rerun's encoder and file writer included).
 2. Speed-up 1: ``--paced-seconds`` of real time without and with the recorder;
    the step path (from the first participant's before_step to the end of the
    last after_step) per step, mean / p99 / max, and missed deadlines.
 3. File size per simulated hour, extrapolated linearly from the lockstep
    recording (and from the paced one, before and after the compaction at close).
-4. Memory over ``--hours`` simulated hours recorded in lockstep: the process's
-   RSS sampled every simulated quarter hour, its growth per hour after the first;
-   then ``sitl-tools plot`` of that recording: its peak RSS and wall time.
+4. Memory over ``--hours`` simulated hours flown in lockstep, without and with
+   the recorder, and with the recorder in one-second batches as a paced run
+   writes them (footer-less, compacted at close), each in a fresh process: the
+   RSS at the start, the middle and the end, and its growth per hour after the
+   first; then ``sitl-tools plot`` of the lockstep recording: the plot
+   process's own peak RSS (``wait4``) and wall time.
 5. The budgets (issue 14) beside the numbers measured.
 """
 
@@ -26,7 +32,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse
 import json
 import math
-import resource
 import subprocess
 import sys
 import tempfile
@@ -84,21 +89,25 @@ class StepTimer(Participant):
 
 
 class _Timed:
-    """Time spent in the recorder's start, after_step (the step path) and close."""
+    """Wall time spent in the recorder's start, after_step (the step path) and close, and the main
+    thread's CPU in start and close (``cpu``; once per run: not the recurring cost)."""
 
     def __init__(self):
         self.t = {}
+        self.cpu = 0.0
 
     def wrap(self, recorder):
         for name in ("start", "after_step", "close"):
             fn = getattr(recorder, name)
 
             def timed(*a, _fn=fn, _name=name):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), (time.thread_time() if _name != "after_step" else 0.0)
                 try:
                     return _fn(*a)
                 finally:
                     self.t[_name] = self.t.get(_name, 0.0) + time.perf_counter() - t0
+                    if _name != "after_step":
+                        self.cpu += time.thread_time() - c0
 
             setattr(recorder, name, timed)
         return recorder
@@ -128,33 +137,37 @@ class RssSampler(Participant):
         return (late[-1][1] - late[0][1]) / ((late[-1][0] - late[0][0]) / 3600.0)
 
 
-def _run(duration_s, speedup, recorder=None, extra=()):
+def _run(duration_s, speedup, recorder=None, extra=(), timed=False):
+    """Fly the laps; ``timed``: time every step's path (a list that grows by a float a step: not in
+    the memory runs, whose RSS it would raise by ~3 MiB per simulated hour)."""
     config = load_config(None)
     vehicle = build_vehicle(config, home=Home(37.4106, -6.0023, 0.0))
-    first = StepTimer()
-    last = StepTimer()
+    first, last = StepTimer(), StepTimer()
     last.first = first
-    parts = [first, Laps(), *extra] + ([recorder] if recorder is not None else []) + [last]
+    parts = [Laps(), *extra] + ([recorder] if recorder is not None else [])
+    if timed:
+        parts = [first, *parts, last]
     sim = Simulation(vehicle, make_clock(config.period_s, speedup), parts, duration_s=duration_s)
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
     report = sim.run()
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    return wall, report, np.asarray(last.durations), cpu
+    wall, cpu, main = time.perf_counter() - t0, time.process_time() - c0, time.thread_time() - m0
+    return wall, report, np.asarray(last.durations), cpu, main
 
 
 def main() -> None:
     from sitl.runtime.recording import Recorder
 
     ap = argparse.ArgumentParser()
-    ap.add_argument("--minutes", type=float, default=10.0, help="simulated minutes in lockstep (default 10)")
+    ap.add_argument("--minutes", type=float, default=30.0, help="simulated minutes in lockstep (default 30)")
     ap.add_argument("--paced-seconds", type=float, default=15.0, help="wall seconds at speed-up 1 (default 15)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--hours", type=float, default=8.0, help="simulated hours of the memory run (default 8)")
-    ap.add_argument("--memory-run", metavar="FILE.rrd|none", help=argparse.SUPPRESS)
+    ap.add_argument("--memory-run", metavar="FILE.rrd[:BATCH]|none", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.memory_run:  # one memory run in this (fresh) process: print its RSS samples
         sampler = RssSampler()
-        recorder = None if args.memory_run == "none" else Recorder(args.memory_run)
+        path, _, batch = args.memory_run.partition(":")
+        recorder = None if path == "none" else Recorder(path, lockstep_batch=int(batch or 8192))
         _run(args.hours * 3600, 0.0, recorder, extra=[sampler])
         print(json.dumps(sampler.samples))
         return
@@ -166,30 +179,38 @@ def main() -> None:
     print(f"1. lockstep, {args.minutes:g} simulated minutes ({int(duration / 0.05)} steps), best of {args.repeat}")
     _run(10.0, 0.0, Recorder(tmp / "warmup.rrd"))  # imports and first-use costs out of the way
     plain = [_run(duration, 0.0) for _ in range(args.repeat)]
-    base, base_cpu = min(p[0] for p in plain), min(p[3] for p in plain)
+    base, base_cpu, base_main = min(p[0] for p in plain), min(p[3] for p in plain), min(p[4] for p in plain)
     runs = []
     for i in range(args.repeat):
         timer = _Timed()
         rec = timer.wrap(Recorder(tmp / f"lockstep{i}.rrd"))
-        wall, report, _, cpu = _run(duration, 0.0, rec)
-        runs.append((wall, cpu, timer.t, rec))
+        wall, report, _, cpu, main = _run(duration, 0.0, rec)
+        runs.append((wall, cpu, timer.t, rec, main - timer.cpu))
     steps = report.steps
-    wall, cpu, t, rec = min(runs, key=lambda r: r[0])
+    wall, cpu, t, rec, main = min(runs, key=lambda r: r[4] + r[3].write_cpu_s)  # main: without start/close
     size = (tmp / "lockstep0.rrd").stat().st_size
     us = 1e6 / steps
     print(f"   without recorder  wall {base * us:6.2f} us/step, CPU (all threads) {base_cpu * us:6.2f} us/step")
     print(f"   with recorder     wall {wall * us:6.2f} us/step, CPU (all threads) {cpu * us:6.2f} us/step")
     print(f"   overhead          wall {100 * (wall - base) / base:5.1f} %, CPU {100 * (cpu - base_cpu) / base_cpu:5.1f} %")
-    print(f"   of which: step path (after_step) {t['after_step'] * us:5.2f} us/step "
+    print(f"   of which: step path (after_step, wall) {t['after_step'] * us:5.2f} us/step "
           f"({100 * t['after_step'] / base:4.1f} % of a step); writer thread CPU {rec.write_cpu_s * us:5.2f} us/row; "
           f"start {t['start'] * 1e3:.1f} ms, close {t['close'] * 1e3:.1f} ms (once per run); {rec.batches} batches")
     marginal = (wall - t["start"] - t["close"] - base) / base
-    print(f"   per-step overhead without the one-off start/close: {100 * marginal:5.1f} %")
+    print(f"   per-step wall overhead without the one-off start/close: {100 * marginal:5.1f} %")
+    # CPU, not wall (on a shared machine the wall time includes waiting for a core), of the main
+    # thread over the whole run (a clock read per call would cost more than the step path itself)
+    # less its CPU in the one-off start and close, plus the writer thread's
+    own_us = (main - base_main + rec.write_cpu_s) * us
+    own_share = 100 * own_us / (base_main * us)
+    print(f"   the recorder's own CPU: {own_us:5.2f} us/step (main thread +{(main - base_main) * us:.2f}, writer "
+          f"thread {rec.write_cpu_s * us:.2f}) = {own_share:.1f} % of a {base_main * us:.2f} us step (main-thread CPU "
+          f"without the recorder)")
 
     print(f"\n2. speed-up 1, {args.paced_seconds:g} s of real time")
     for label, recorder in (("without recorder", None), ("with recorder", Recorder(tmp / "paced.rrd",
                                                                                    compact=False))):
-        wall, report, d, _ = _run(args.paced_seconds, 1.0, recorder)
+        wall, report, d, *_ = _run(args.paced_seconds, 1.0, recorder, timed=True)
         d = d * 1e6
         print(f"   {label:17s} step path mean {d.mean():6.1f} us, p99 {np.percentile(d, 99):7.1f} us, "
               f"max {d.max():7.1f} us; {report.missed_deadlines} missed deadlines")
@@ -215,31 +236,41 @@ def main() -> None:
     print(f"\n4. memory over {args.hours:g} simulated hours, lockstep, RSS every simulated 15 min "
           f"(each run in a fresh process)")
     rss = {}
-    for label, flag in (("without recorder", "none"), ("with recorder", str(tmp / "long.rrd"))):
-        done = subprocess.run([sys.executable, __file__, "--memory-run", flag, "--hours", str(args.hours)],
-                              capture_output=True, text=True, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    paced_hours = min(args.hours, 2.0)  # 20-row batches are slow to write in lockstep: at most 2 h
+    for label, flag, hours in (("without recorder", "none", args.hours), ("with recorder", str(tmp / "long.rrd"),
+                               args.hours), (f"1 s batches ({paced_hours:g} h)", f"{tmp / 'long_paced.rrd'}:20",
+                                             paced_hours)):
+        done = subprocess.run([sys.executable, __file__, "--memory-run", flag, "--hours", str(hours)],
+                              capture_output=True, text=True, env=env)
+        if done.returncode != 0:
+            print(f"   {label}: the run failed: {done.stderr.strip().splitlines()[-1:]}")
+            continue
         samples = json.loads(done.stdout.strip().splitlines()[-1])
         sampler = rss[label] = RssSampler()
         sampler.samples = [tuple(x) for x in samples]
-        print(f"   {label:17s} RSS {sampler.samples[0][1]:6.1f} -> {sampler.samples[-1][1]:6.1f} MiB, "
-              f"growth after the first hour {sampler.growth_mib_per_h():+5.2f} MiB/h")
+        mid = sampler.samples[len(sampler.samples) // 2]
+        print(f"   {label:19s} RSS start {sampler.samples[0][1]:6.1f}, middle ({mid[0] / 3600:.1f} h) {mid[1]:6.1f}, "
+              f"end {sampler.samples[-1][1]:6.1f} MiB; growth after the first hour "
+              f"{sampler.growth_mib_per_h():+5.2f} MiB/h")
     long_mb = (tmp / "long.rrd").stat().st_size / 1e6
     t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "tools.cli", "plot", str(tmp / "long.rrd"), "--out",
-                           str(tmp / "long_plots")], capture_output=True, text=True,
-                          env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    plot = subprocess.Popen([sys.executable, "-m", "tools.cli", "plot", str(tmp / "long.rrd"), "--out",
+                             str(tmp / "long_plots")], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    _, status, usage = os.wait4(plot.pid, 0)  # this child's own peak, not the largest of all children
     plot_s = time.perf_counter() - t0
-    plot_peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**10
-    print(f"   sitl-tools plot of that {long_mb:.0f} MB recording: exit {done.returncode}, peak RSS "
+    plot.returncode = os.waitstatus_to_exitcode(status)
+    plot_peak = usage.ru_maxrss / 2**10
+    print(f"   sitl-tools plot of that {long_mb:.0f} MB recording: exit {plot.returncode}, peak RSS "
           f"{plot_peak:.0f} MiB, {plot_s:.1f} s wall")
 
     print("\n5. budgets (issue 14)")
-    step_share = 100 * t["after_step"] / base
-    print(f"   recording on the lockstep step path: {step_share:.1f} % of a step (after_step; budget < 25 %); "
-          f"all threads, CPU: {100 * (cpu - base_cpu) / base_cpu:.1f} %")
+    print(f"   recording overhead: {own_share:.1f} % of a lockstep step (the recorder's main-thread step path and "
+          f"writer thread; budget < 25 %); the whole process's CPU: {100 * (cpu - base_cpu) / base_cpu:+.1f} %")
     print(f"   paced file: {small_compact / 1e6 * per_h:.1f} MB per simulated hour (budget < 50)")
-    print(f"   RSS growth recorded: {rss['with recorder'].growth_mib_per_h():+.2f} MiB/h "
-          f"(without: {rss['without recorder'].growth_mib_per_h():+.2f}; budget: flat)")
+    growth = {k: v.growth_mib_per_h() for k, v in rss.items()}
+    print("   RSS growth after the first hour: " + ", ".join(f"{k} {g:+.2f} MiB/h" for k, g in growth.items())
+          + " (budget: flat)")
     print(f"   plot of {args.hours:g} h: {plot_peak:.0f} MiB (budget < 1024)")
 
 

@@ -31,26 +31,31 @@ def test_truth_and_estimate_side_by_side(recording):
     assert est.shape == (len(t), 3)
     np.testing.assert_array_equal(te, t)
     _, truth_z = recording.series("z")
-    _, err = recording.scalars(L.ESTIMATE_ERROR)
-    np.testing.assert_allclose(err[:, 2], np.abs(est[:, 2] - truth_z), atol=1e-9)
+    t_err, err = recording.scalars(L.ESTIMATE_ERROR)  # every ERROR_EVERY_STEPS periods
+    assert len(t_err) == pytest.approx(len(t) / L.ERROR_EVERY_STEPS, abs=2)
+    at = np.searchsorted(t, t_err)
+    np.testing.assert_array_equal(t[at], t_err)
+    np.testing.assert_allclose(err[:, 2], np.abs(est[at, 2] - truth_z[at]), atol=1e-9)
     # the estimator is not the truth (sensor noise), but close while the GPS works
-    settled = _between(t, err[:, 1], 10.0, GPS_OFF_S)
+    settled = _between(t_err, err[:, 1], 10.0, GPS_OFF_S)
     assert 0.0 < settled.max() < 1.0
-    for path in (L.ESTIMATE_VELOCITY, L.ESTIMATE_ATTITUDE):
+    for path in (L.ESTIMATE_VELOCITY, L.ESTIMATE_ATTITUDE):  # every ESTIMATE_EVERY_STEPS periods
         tv, values = recording.scalars(path)
-        assert values.shape == (len(t), 3) and np.isfinite(values).all()
+        assert len(tv) == pytest.approx(len(t) / L.ESTIMATE_EVERY_STEPS, abs=2)
+        assert values.shape == (len(tv), 3) and np.isfinite(values).all()
 
 
 def test_true_and_estimated_wind_series_and_arrows(recording):
-    t, wind = recording.scalars(L.WIND_TRUE)
+    t = recording.series("x")[0]
+    wind = recording.held(L.WIND_TRUE, t)  # held between changes: its value at every step
     before = _between(t, wind, 10.0, GPS_OFF_S)
     # 5 m/s from the west: the air moves east, which is -y in the model frame
     np.testing.assert_allclose(before.mean(axis=0), [0.0, -5.0, 0.0], atol=0.05)
     after = _between(t, wind, WIND_CHANGE_S + 1.0, WIND_CHANGE_S + 10.0)
     north, west = after[:, 0].mean(), after[:, 1].mean()  # 3 m/s from the north, light turbulence: it blows south
     assert north < -1.5 and abs(west) < abs(north)
-    _, estimated = recording.scalars(L.WIND_ESTIMATED)
-    flying = _between(t, estimated, 15.0, GPS_OFF_S)
+    t_est, estimated = recording.scalars(L.WIND_ESTIMATED)  # every WIND_EVERY_STEPS periods
+    flying = _between(t_est, estimated, 15.0, GPS_OFF_S)
     assert np.isfinite(flying).all()
     assert flying[:, 1].mean() == pytest.approx(-5.0, abs=1.5)
 
@@ -67,7 +72,8 @@ def test_true_and_estimated_wind_series_and_arrows(recording):
 
 
 def test_health_bits_and_failsafe_every_step(recording):
-    t, health = recording.scalars(L.STATUS_HEALTH)
+    t = recording.series("x")[0]
+    health = recording.held(L.STATUS_HEALTH, t)  # held between changes: its value at every step
     faults, stage = health[:, 0].astype(int), health[:, 1].astype(int)
     gps = (faults & (1 << HealthBit.GPS)) != 0
     assert not gps[t < GPS_OFF_S].any()

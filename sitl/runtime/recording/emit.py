@@ -14,18 +14,55 @@ import numpy as np
 from sitl.runtime.recording import layout as L
 
 __all__ = ["time_indexes", "send_scalars", "send_poses", "send_trail", "send_text", "send_waypoints",
-           "send_targets", "send_helicopter_scale", "send_points", "send_arrows", "TRAIL_STEPS"]
+           "send_targets", "send_helicopter_scale", "send_points", "send_arrows", "TRAIL_STEPS", "OnChange"]
 
 TRAIL_STEPS = 10
 """Rows per trail strip: the trail grows in strips of this many control periods (0.5 s at 50 ms)."""
 
 
-def time_indexes(time_ns: np.ndarray, steps: np.ndarray) -> list:
-    """The two timelines for rows at ``time_ns`` (int64 ns) and ``steps`` (int64)."""
+class OnChange:
+    """Which rows of a slowly changing series to send, batch after batch: the first row, each row
+    whose value differs from the row before it, the row before each such change (so a plot draws
+    a step, not a ramp), and a batch's last row when nothing was sent for ``refresh_steps`` rows
+    or the batch is the last (so a live plot reaches the present, and a file its end).
+
+    Lossless: the series' value at any row is the value of the last row sent at or before it
+    (:meth:`sitl.runtime.recording.reader.Recording.held` reads it back so). NaN equals NaN here.
+    """
+
+    __slots__ = ("last", "refresh_steps", "_since")
+
+    def __init__(self, refresh_steps: int) -> None:
+        self.last: np.ndarray | None = None  # the previous batch's last row
+        self.refresh_steps = refresh_steps
+        self._since = 0                      # rows since the last one sent
+
+    def keep(self, values: np.ndarray, final: bool = False) -> np.ndarray:
+        """A boolean mask over the rows of ``values`` ((N,) or (N, k)), N > 0; ``final``: the last batch."""
+        v = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
+        before = np.empty_like(v)
+        before[1:] = v[:-1]
+        before[0] = v[0] if self.last is None else self.last
+        changed = ~((v == before) | (np.isnan(v) & np.isnan(before))).all(axis=1)
+        if self.last is None:
+            changed[0] = True
+        keep = changed.copy()
+        keep[:-1] |= changed[1:]
+        sent = np.flatnonzero(keep)
+        unsent = len(v) - 1 - sent[-1] if len(sent) else self._since + len(v)  # rows since the last sent
+        if final or unsent >= self.refresh_steps:
+            keep[-1] = True
+            unsent = 0
+        self._since = unsent
+        self.last = v[-1].copy()
+        return keep
+
+
+def time_indexes(time_ns: np.ndarray) -> list:
+    """The timeline for rows at ``time_ns`` (int64 ns of simulated time)."""
     import rerun as rr
 
-    return [rr.TimeColumn(L.TIMELINE, duration=np.asarray(time_ns, dtype=np.int64).astype("timedelta64[ns]")),
-            rr.TimeColumn(L.STEP_TIMELINE, sequence=np.asarray(steps, dtype=np.int64))]
+    return [rr.TimeColumn(L.TIMELINE, duration=np.asarray(time_ns, dtype=np.int64).astype("timedelta64[ns]"))]
 
 
 def send_scalars(rec, path: str, indexes: list, values: np.ndarray) -> None:
@@ -51,7 +88,7 @@ def send_poses(rec, indexes: list, position_m: np.ndarray, roll: np.ndarray, pit
         quaternion=L.quaternions(roll, pitch, yaw).astype(np.float32)))
 
 
-def send_trail(rec, time_ns: np.ndarray, steps: np.ndarray, position_m: np.ndarray,
+def send_trail(rec, time_ns: np.ndarray, position_m: np.ndarray,
                previous: np.ndarray | None, strip_steps: int = TRAIL_STEPS, path: str = L.TRAIL) -> np.ndarray | None:
     """Append the trail: the new points in strips of ``strip_steps`` rows, each logged at the
     time of its last point and starting from the point before it (so the trail is continuous).
@@ -90,7 +127,7 @@ def send_trail(rec, time_ns: np.ndarray, steps: np.ndarray, position_m: np.ndarr
         pa.array(offsets), pa.FixedSizeListArray.from_arrays(pa.array(flat.ravel()), type=strip_type.value_type),
         type=strip_type)
     column = rr.ComponentColumn(rr.LineStrips3D.descriptor_strips(), rr.components.LineStrip3DBatch(strips, strict=True))
-    rec.send_columns(path, indexes=time_indexes(time_ns[ends], steps[ends]), columns=[column])
+    rec.send_columns(path, indexes=time_indexes(time_ns[ends]), columns=[column])
     return pts[-1].copy()
 
 
@@ -115,19 +152,17 @@ def send_arrows(rec, path: str, indexes: list, origins_m: np.ndarray, vectors_m:
     rec.send_columns(path, indexes=indexes, columns=cols)
 
 
-def send_text(rec, path: str, time_ns: Sequence[int], steps: Sequence[int], texts: Sequence[str],
-              levels: Sequence[str]) -> None:
+def send_text(rec, path: str, time_ns: Sequence[int], texts: Sequence[str], levels: Sequence[str]) -> None:
     """TextLog rows (levels: TRACE DEBUG INFO WARN ERROR CRITICAL)."""
     import rerun as rr
 
     if not texts:
         return
-    rec.send_columns(path, indexes=time_indexes(np.asarray(time_ns), np.asarray(steps)),
+    rec.send_columns(path, indexes=time_indexes(np.asarray(time_ns)),
                      columns=rr.TextLog.columns(text=list(texts), level=list(levels)))
 
 
-def send_waypoints(rec, time_ns: Sequence[int], steps: Sequence[int], positions_m: np.ndarray,
-                   labels: Sequence[str]) -> None:
+def send_waypoints(rec, time_ns: Sequence[int], positions_m: np.ndarray, labels: Sequence[str]) -> None:
     """One row per waypoint received, at the time it was received (only the new ones: the
     blueprint shows the entity's whole history, so every waypoint so far stays in view)."""
     import rerun as rr
@@ -135,11 +170,10 @@ def send_waypoints(rec, time_ns: Sequence[int], steps: Sequence[int], positions_
     pts = np.asarray(positions_m, dtype=np.float32).reshape(-1, 3)
     # colour, size and label visibility are the entity's static style (layout.log_static)
     cols = rr.Points3D.columns(positions=pts, labels=list(labels)).partition(np.ones(len(pts), dtype=np.int64))
-    rec.send_columns(L.WAYPOINTS, indexes=time_indexes(np.asarray(time_ns), np.asarray(steps)), columns=cols)
+    rec.send_columns(L.WAYPOINTS, indexes=time_indexes(np.asarray(time_ns)), columns=cols)
 
 
-def send_targets(rec, time_ns: Sequence[int], steps: Sequence[int],
-                 boxes: Sequence[tuple | None]) -> None:
+def send_targets(rec, time_ns: Sequence[int], boxes: Sequence[tuple | None]) -> None:
     """The active target's tolerance box per change: ``(cx, cy, cz, hx, hy, hz, label)`` in m,
     or None when there is no active target (an empty row hides the box)."""
     import rerun as rr
@@ -161,10 +195,10 @@ def send_targets(rec, time_ns: Sequence[int], steps: Sequence[int],
         half_sizes=np.asarray(halves, dtype=np.float32).reshape(-1, 3),
         labels=labels,
     ).partition(lengths)
-    rec.send_columns(L.TARGET, indexes=time_indexes(np.asarray(time_ns), np.asarray(steps)), columns=cols)
+    rec.send_columns(L.TARGET, indexes=time_indexes(np.asarray(time_ns)), columns=cols)
 
 
-def send_helicopter_scale(rec, time_ns: int, step: int, scale: float) -> None:
+def send_helicopter_scale(rec, time_ns: int, scale: float) -> None:
     """The helicopter's drawing scale from this time on.
 
     Logged on each part of the drawing (their own transforms, in the body frame), not on
@@ -173,7 +207,7 @@ def send_helicopter_scale(rec, time_ns: int, step: int, scale: float) -> None:
     """
     import rerun as rr
 
-    idx = time_indexes(np.array([time_ns]), np.array([step]))
+    idx = time_indexes(np.array([time_ns]))
     for part in L.HELICOPTER_PARTS:
         rec.send_columns(f"{L.HELICOPTER}/{part}", indexes=idx,
                          columns=rr.Transform3D.columns(scale=np.full((1, 3), scale, dtype=np.float32)))

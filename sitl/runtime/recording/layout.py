@@ -4,9 +4,11 @@ Everything that decides *where* a value goes in a Rerun recording lives here,
 so the recorder, ``sitl-tools import-log``, ``sitl-tools plot`` and
 ``sitl-tools identify`` agree on one layout.
 
-Timelines
+Timeline
     ``sim_time`` (duration, simulated seconds since start; exact multiples of
-    the control period) and ``step`` (sequence, the control-period index).
+    the control period). The row at ``sim_time`` t is control step k = t / period (no
+    second, ``step`` timeline: it would repeat this one at 4 bytes per row of every
+    entity, ~15 % of a file; the reader's ``Column.step`` and ``Recording.steps`` give it).
     Row ``k`` holds the state *at the end* of step ``k`` and the inputs
     commanded *during* step ``k``; row 0 is the initial state, before the first
     step (its inputs are the airframe's initial command).
@@ -21,24 +23,31 @@ Time series (one row per control period, physical units; the contract)
     Values are the airframe's true state, without the sensor noise the
     transports add to what they send.
 
-Time series (one row per control period; this module's choice)
-    ``/reference/position``   [x, y, z] of the reference x^h, m
-    ``/reference/velocity``   [vx, vy, vz] of x^h, m/s
-    ``/reference/yaw``        Bz of x^h, rad (x^h's Bx, By, Wz are always 0 and Wr the hover rpm)
+Time series (this module's choice; one row per control period except where said: the ones
+marked *held* are slow and sent on change only -- the first row, each change with the row
+before it, so a plot draws steps, not ramps, and a batch's last row after HELD_REFRESH_STEPS
+unchanged periods and at the end --, their value
+at any period the last row's at or before it: ``Recording.held`` reads them back so)
+    ``/reference/position``   [x, y, z] of the reference x^h, m (held)
+    ``/reference/velocity``   [vx, vy, vz] of x^h, m/s (held)
+    ``/reference/yaw``        Bz of x^h, rad (x^h's Bx, By, Wz are always 0 and Wr the hover rpm; held)
     ``/tracking/error``       [3D, horizontal, vertical] distance from the position to x^h, m;
                               NaN while the autopilot is idle (on the ground)
-    ``/status/flags``         [flow control (1 = may send), hover, flying, armed, saturated], 0/1
+    ``/status/flags``         [flow control (1 = may send), hover, flying, armed, saturated], 0/1 (held)
     ``/status/buffer``        [queued, capacity]: waypoints in the DSP buffer and how many it holds
-                              (both as the vehicle has them that step: capacity can be retuned)
+                              (both as the vehicle has them that step: capacity can be retuned; held)
     ``/status/health``        [faults, failsafe]: the health group's fault bits as a number
                               (``sitl.core.faults.HealthBit``: 1 GPS, 2 attitude sensor, ... 1024 crashed)
-                              and its failsafe stage (0 none, 1 hover, 2 landing, 3 returning home)
+                              and its failsafe stage (0 none, 1 hover, 2 landing, 3 returning home; held)
     ``/estimate/position``    [x, y, z] the on-board estimator believes, m (beside ``/outputs``' truth)
-    ``/estimate/velocity``    [vx, vy, vz] estimated, m/s
-    ``/estimate/attitude``    [Bx, By, Bz] estimated, rad
-    ``/estimate/error``       [3D, horizontal, vertical] distance from the estimated to the true position, m
-    ``/wind/true``            [x, y, z] the air velocity the helicopter flew in (model frame), m/s
-    ``/wind/estimate``        [x, y, z] the air velocity the estimator infers, m/s (NaN: it infers none)
+    ``/estimate/velocity``    [vx, vy, vz] estimated, m/s, every ESTIMATE_EVERY_STEPS periods
+    ``/estimate/attitude``    [Bx, By, Bz] estimated, rad, every ESTIMATE_EVERY_STEPS periods
+    ``/estimate/error``       [3D, horizontal, vertical] distance from the estimated to the true position, m;
+                              this and ``/tracking/error`` (derived from series recorded every period)
+                              every ERROR_EVERY_STEPS periods
+    ``/wind/true``            [x, y, z] the air velocity the helicopter flew in (model frame), m/s (held)
+    ``/wind/estimate``        [x, y, z] the air velocity the estimator infers, m/s (NaN: it infers none),
+                              every WIND_EVERY_STEPS periods (a slow filter's output)
 
 3D scene (``/world``; view coordinates, on ``/``, FLU: x North = forward, y West = left, z Up; metres)
     ``/world/helicopter``          Transform3D each control period (translation, and the
@@ -82,7 +91,7 @@ import numpy as np
 from model.params import INPUT_NAMES, OUTPUT_NAMES
 
 __all__ = [
-    "TIMELINE", "STEP_TIMELINE", "INPUT_PATHS", "OUTPUT_PATHS", "SERIES_PATHS", "UNITS",
+    "TIMELINE", "INPUT_PATHS", "OUTPUT_PATHS", "SERIES_PATHS", "UNITS",
     "REFERENCE_POSITION", "REFERENCE_VELOCITY", "REFERENCE_YAW", "TRACKING_ERROR",
     "STATUS_FLAGS", "STATUS_BUFFER", "FLAG_NAMES", "BUFFER_NAMES", "TRACKING_NAMES",
     "WORLD", "HELICOPTER", "TRAIL", "HOME", "WAYPOINTS", "TARGET", "EVENTS",
@@ -90,12 +99,12 @@ __all__ = [
     "INPUT_LABELS", "TRAIL_COLOR", "VEHICLE_COLORS", "WIND", "ESTIMATE", "FAULTS", "vehicle_root",
     "SceneFrame", "helicopter_scale", "WIND_ESTIMATE", "STATUS_HEALTH", "HEALTH_NAMES", "ESTIMATE_POSITION",
     "ESTIMATE_VELOCITY", "ESTIMATE_ATTITUDE", "ESTIMATE_ERROR", "WIND_TRUE", "WIND_ESTIMATED", "WIND_EVERY_STEPS",
+    "HELD_PATHS", "ERROR_EVERY_STEPS", "HELD_REFRESH_STEPS", "ESTIMATE_EVERY_STEPS",
 ]
 
 APPLICATION_ID = "hero-sitl"
 
 TIMELINE = "sim_time"
-STEP_TIMELINE = "step"
 
 INPUT_PATHS = {name: f"/inputs/{name}" for name in INPUT_NAMES}
 INPUT_LABELS = {"spc": "collective", "spx": "cyclic x", "spy": "cyclic y", "sph": "tail rotor", "sth": "throttle"}
@@ -127,6 +136,17 @@ ESTIMATE_ATTITUDE = "/estimate/attitude"
 ESTIMATE_ERROR = "/estimate/error"
 WIND_TRUE = "/wind/true"
 WIND_ESTIMATED = "/wind/estimate"
+HELD_PATHS = (REFERENCE_POSITION, REFERENCE_VELOCITY, REFERENCE_YAW, STATUS_FLAGS, STATUS_BUFFER, STATUS_HEALTH,
+              WIND_TRUE)
+"""The slow series, sent on change only (see the module's docstring)."""
+HELD_REFRESH_STEPS = 200
+"""A held series unchanged this many periods (10 s at 50 ms) is sent again at the next batch's end."""
+ESTIMATE_EVERY_STEPS = 2
+"""The estimated velocity and attitude are recorded at the periods that are multiples of this (10 Hz at
+50 ms); the estimated position every period, beside the truth."""
+ERROR_EVERY_STEPS = 5
+"""The tracking and estimate errors are recorded at the control periods that are multiples of this
+(4 Hz at 50 ms: they are differences of series recorded every period, for a person to read)."""
 
 WORLD = "/world"
 HELICOPTER = "/world/helicopter"
@@ -331,8 +351,7 @@ def blueprint(frame: SceneFrame | None = None):
                                   plot_legend=rrb.PlotLegend(legend, visible=True))
 
     history = rrb.VisibleTimeRanges([rrb.VisibleTimeRange(
-        timeline, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
-        for timeline in (TIMELINE, STEP_TIMELINE)])
+        TIMELINE, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())])
     eye, target = frame.eye()
     scene = rrb.Spatial3DView(
         name="Flight (x North, y West, z Up; m)", origin="/",

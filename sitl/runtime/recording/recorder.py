@@ -1,30 +1,38 @@
 """The recorder: a participant that streams the flight to Rerun (a file, a viewer, or both).
 
-The step path stays cheap: ``after_step`` appends one tuple of references
-(the airframe's outputs -- the truth --, its estimated outputs, inputs and
-reference tuples, the true and the estimated wind, and what the vehicle
-says of itself: buffer fill, its configuration (so the capacity of that
-step), the flow-control flag, phase, hover, armed, saturated, health bits
-and failsafe stage) to a list -- a few microseconds, most of it the airframe
-building its tuples and the vehicle's properties -- and turns the step's events, usually none, into text
-rows. Nothing is copied from the vehicle at start: a setting retuned in
-flight (buffer capacity, tolerances) is recorded as the vehicle has it. Every batch (in
-lockstep every :attr:`Recorder.lockstep_batch` steps, and in any mode at least
-once per :attr:`Recorder.flush_interval_s` of wall time) is handed over to a
-writer thread through a bounded queue. The writer converts it to numpy
-columns in physical units and sends them with ``send_columns`` (one call per
-entity per batch), then flushes the stream so the file on disk is never more
-than about a second behind.
+The step path stays cheap: ``after_step`` packs what the vehicle says of
+itself that step -- the airframe's outputs (the truth), its estimated outputs,
+inputs and reference, the true and the estimated wind, the buffer fill and
+capacity (read from the vehicle's configuration that step: a retune shows),
+the flow-control flag, hover, flying, armed, saturated, health bits and
+failsafe stage -- as 59 doubles into the batch's buffer with one
+``struct.pack_into`` (a microsecond beyond the airframe building its tuples;
+no Python object outlives the step) and turns
+the step's events, usually none, into text rows. Nothing is copied from the
+vehicle at start: a setting retuned in flight (buffer capacity, tolerances)
+is recorded as the vehicle has it. Every batch (in lockstep every
+:attr:`Recorder.lockstep_batch` steps, and in any mode at least once per
+:attr:`Recorder.flush_interval_s` of wall time) is handed over to a writer
+thread through a bounded queue (a full queue makes the loop wait for the
+writer: memory stays bounded; lockstep buffers are reused). The writer views
+the buffer as an (N, 59) array, converts to physical units and sends the
+columns with ``send_columns`` (one call per entity per batch; the slow series
+on change only and the derived ones decimated, see
+:mod:`sitl.runtime.recording.layout`), then flushes the stream so the file on
+disk is never more than about a second behind.
 
 Every stop path finishes the file: :meth:`Recorder.close` (always called by
 ``Simulation.run``, also when the run ends by an exception) drains the queue,
 flushes and disconnects, which writes the .rrd footer. The recorder installs
 no signal handler: the command lines own the signals (``sitl`` turns
 SIGINT/SIGTERM into a clean stop, ``sitl-tools`` into an interrupt that
-unwinds through ``Simulation.run``). A recording made of many
-small batches (paced runs flush every second) is compacted when closed into
-large chunks, atomically; if the process dies first, the file as written
-holds everything up to the last flush and is still readable.
+unwinds through ``Simulation.run``). A paced recording (it flushes every
+second: some 40 small chunks a second) is written without the footer's chunk
+index, which Rerun keeps in memory until the file is closed (~300 bytes a
+chunk: some 40 MiB per paced hour, measured), and compacted when
+closed into large chunks, with the index, atomically; if the process dies
+first, the file as written holds everything up to the last flush and is
+still readable (streamed).
 
 Failures: a viewer that cannot be there is refused when the recorder is made
 (``--rerun`` without a display, ``--rerun-connect`` to an address where
@@ -49,7 +57,9 @@ import queue
 import sys
 import threading
 import time
+import struct
 import uuid
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -75,8 +85,22 @@ _NO_WIND = (np.nan, np.nan, np.nan)
 """The estimated wind of a step whose estimator infers none."""
 _FAULT_EVENTS = (ev.FaultChanged, ev.FailsafeEngaged, ev.FailsafeEnded, ev.Crashed, ev.WindChanged)
 """Events recorded on ``/events/faults`` rather than ``/events/vehicle``."""
+_OUT, _EST, _INP, _REF = slice(0, 13), slice(13, 26), slice(26, 31), slice(31, 42)
+_WIND, _WIND_EST = slice(42, 45), slice(45, 48)
+_STEP, _IDLE = 48, 49
+_BUFFER = slice(50, 52)   # queued, capacity
+_FLAGS = slice(52, 57)    # may send, hover, flying, armed, saturated (layout.FLAG_NAMES)
+_HEALTH = slice(57, 59)   # health bits, failsafe stage
+_ROW = struct.Struct("59d")
+"""A recorded row (:meth:`Recorder._record_row`): the 13 true outputs, the 13 estimated, the 5 inputs, the
+11 of the reference, the true and the estimated wind (mm/s), then the step, idle, the buffer, the
+flags and the health, all as doubles (flags 0/1)."""
 _COMPACT_BELOW_ROWS = 512
-"""Compact at close when the batches averaged fewer rows than this (paced runs)."""
+"""A file written in batches of fewer rows than this (paced: a second's) is compacted at close."""
+_PACED_ROWS = 64
+"""Rows a paced batch's buffer starts with (a second's at 50 ms; it doubles when outgrown)."""
+_QUEUE_BATCHES = 2
+"""Batches waiting for the writer at most (then the loop waits): bounds the recorder's memory."""
 
 
 def check_output_path(path: str | os.PathLike) -> Path:
@@ -128,12 +152,14 @@ def viewer_url(addr: str) -> str:
 
 @dataclass
 class _Batch:
-    rows: list
-    texts: dict = field(default_factory=dict)      # source -> [(time_ns, step, text, level)]
-    targets: list = field(default_factory=list)    # [(time_ns, step, box | None)]
-    waypoints: list = field(default_factory=list)  # new ones: [(time_ns, step, position m, label)]
+    rows: bytearray                                # count rows packed as _ROW (and room for more)
+    count: int
+    texts: dict = field(default_factory=dict)      # source -> [(time_ns, text, level)]
+    targets: list = field(default_factory=list)    # [(time_ns, box | None)]
+    waypoints: list = field(default_factory=list)  # new ones: [(time_ns, position m, label)]
     frame: "L.SceneFrame | None" = None            # the mission outgrew the 3D view's frame: this one now
     flush: bool = False
+    final: bool = False                            # the last batch (Recorder.close)
 
 
 _STOP = object()
@@ -167,6 +193,7 @@ class Recorder(Participant):
         self.flush_interval_s = flush_interval_s
         self.lockstep_batch = max(1, int(lockstep_batch))
         self.compact = compact
+        self._compact_at_close = False  # a paced file: written without its index, compacted at close
         self.recording_name = recording_name
         self.rec = None
         self.vehicle = None
@@ -175,13 +202,15 @@ class Recorder(Participant):
         self.rows_written = 0
         self.write_cpu_s = 0.0
         """CPU time the writer thread spent converting and sending (for benchmarks)."""
-        self._rows: list = []
+        self._rows = bytearray()  # this batch's rows, packed (see _record_row)
+        self._count = 0            # rows in it
+        self._spare: queue.SimpleQueue = queue.SimpleQueue()  # buffers the writer is done with
         self._texts: dict = {}
         self._targets: list = []
-        self._new_waypoints: list = []       # received since the last flush: (time_ns, step, position m, label)
+        self._new_waypoints: list = []       # received since the last flush: (time_ns, position m, label)
         self._pending_lock = threading.Lock()
         self._pending: list = []              # log_event from any thread: (source, text, level, time_ms|None)
-        self._queue: queue.Queue = queue.Queue(maxsize=8)
+        self._queue: queue.Queue = queue.Queue(maxsize=_QUEUE_BATCHES)
         self._writer: threading.Thread | None = None
         self._active = None
         self._closed = False
@@ -191,6 +220,7 @@ class Recorder(Participant):
         self._period_ms = 50
         self._clock_mask = 0
         self._trail_last = None
+        self._held: dict[str, emit.OnChange] = {}  # the slow series' change filters, by entity
         self._last_stream_flush = 0.0
         self.frame: L.SceneFrame | None = None
         """What the 3D view is framed on: home, the take-off column and every waypoint received."""
@@ -212,7 +242,10 @@ class Recorder(Participant):
         self._extent = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, v.takeoff_height_mm / 1e3]])
         self.frame = L.SceneFrame.around(self._extent)
         self._sim = sim
-        self.rec = rec = open_stream(self.path, self.spawn, self.spawn_port, self.url, L.blueprint(self.frame))
+        small_batches = not lockstep or self.lockstep_batch < _COMPACT_BELOW_ROWS
+        self._compact_at_close = self.compact and self.path is not None and small_batches
+        self.rec = rec = open_stream(self.path, self.spawn, self.spawn_port, self.url, L.blueprint(self.frame),
+                                     footer=not self._compact_at_close)
         if self.recording_name:
             rec.send_recording_name(self.recording_name)
         L.log_static(rec, home=v.home)
@@ -223,7 +256,8 @@ class Recorder(Participant):
                    f"recording started: robot {v.robot_id}, {v.airframe.name or 'airframe'} model, "
                    f"period {v.period_ms} ms, {'lockstep' if lockstep else 'paced'}", "INFO")
         self._active, self._tuning = v.active, v.guidance
-        self._record_row(v)
+        self._rows = bytearray(_ROW.size * (self._batch_limit if lockstep else _PACED_ROWS))
+        self._record_row(v)  # (a struct.error here: the airframe's tuples do not add up to the row)
 
     def close(self, sim) -> None:
         if self._closed or self.rec is None:
@@ -239,10 +273,9 @@ class Recorder(Participant):
         rec = self.rec
         self._flush_stream(10.0)
         rec.disconnect()
-        if self.error is None and self.path is not None and self.compact and self.batches and \
-                self.rows_written / self.batches < _COMPACT_BELOW_ROWS:
+        if self.error is None and self._compact_at_close:
             try:
-                compact_rrd(self.path)
+                compact_rrd(self.path, self.frame)
             except Exception:  # the file as written is complete and valid: keep it
                 log.exception("compacting %s failed; keeping it as written", self.path)
         if self.error is not None:
@@ -250,12 +283,17 @@ class Recorder(Participant):
 
     # -- the step path ------------------------------------------------------------------
     def _record_row(self, v) -> None:
-        # references only (tuples are immutable); what the vehicle says, converted in the writer
+        # what the vehicle says this step, packed into the batch's buffer (laid out as _ROW)
         af = v.airframe
-        # (the vehicle's config is immutable and replaced on a retune: that step's capacity is in it)
-        self._rows.append((v.steps, af.outputs(), af.inputs(), af.reference(), af.mode, v.queued, v.config,
-                           v.may_send, v.phase, v.hover, v.armed, af.saturated, af.estimated_outputs(),
-                           v.wind_mm_s, v.estimated_wind_mm_s, v.health_bits, v.failsafe))
+        offset = self._count * _ROW.size
+        if offset == len(self._rows):  # a paced batch outgrew its buffer
+            self._rows.extend(bytes(len(self._rows)))
+        wind_est = v.estimated_wind_mm_s
+        _ROW.pack_into(self._rows, offset, *af.outputs(), *af.estimated_outputs(), *af.inputs(), *af.reference(),
+                       *v.wind_mm_s, *(wind_est if wind_est is not None else _NO_WIND), v.steps, af.mode == "idle",
+                       v.queued, v.config.buffer_capacity, v.may_send, v.hover, v.phase in _FLYING, v.armed,
+                       af.saturated, v.health_bits, v.failsafe)
+        self._count += 1
 
     def after_step(self, sim, events) -> None:
         v = self.vehicle
@@ -266,41 +304,44 @@ class Recorder(Participant):
             self._target(v)
         if self._pending:
             self._take_pending(v)
-        n = len(self._rows)
+        n = self._count
         if n >= self._batch_limit or (not n & self._clock_mask and time.monotonic() >= self._next_flush):
             self._flush()
 
     def _flush(self, final: bool = False) -> None:
         if self._pending:
             self._take_pending(self.vehicle)
-        batch = _Batch(self._rows, self._texts, self._targets)
+        batch = _Batch(self._rows, self._count, self._texts, self._targets)
         batch.waypoints, self._new_waypoints = self._new_waypoints, []
         if self._reframe:
             self._reframe = False
             self.frame = batch.frame = L.SceneFrame.around(self._extent, margin=0.3)
         now = time.monotonic()
+        batch.final = final
         batch.flush = final or now - self._last_stream_flush >= self.flush_interval_s * 0.5
         if batch.flush:
             self._last_stream_flush = now
-        self._rows, self._texts, self._targets = [], {}, []
+        try:
+            rows = self._spare.get_nowait()
+        except queue.Empty:
+            rows = bytearray(len(self._rows))
+        self._rows, self._count, self._texts, self._targets = rows, 0, {}, []
         self._next_flush = now + self.flush_interval_s
         if self._writer is not None and self._writer.is_alive():
             self._queue.put(batch)
 
     # -- events -------------------------------------------------------------------
     def _text(self, source: str, time_ms: int, text: str, level: str) -> None:
-        self._texts.setdefault(source, []).append((time_ms * _NS_PER_MS, time_ms // self._period_ms,
-                                                   text, level))
+        self._texts.setdefault(source, []).append((time_ms * _NS_PER_MS, text, level))
 
     def _events(self, v, events) -> None:
-        step = v.steps
         for e in events:
             text, level = describe_event(e)
             self._text("faults" if isinstance(e, _FAULT_EVENTS) else "vehicle", e.time_ms, text, level)
             if isinstance(e, ev.WaypointAccepted):
                 wp = e.waypoint
                 p = (wp.x_mm / 1e3, wp.y_mm / 1e3, wp.z_mm / 1e3)
-                self._new_waypoints.append((e.time_ms * _NS_PER_MS, step, p, f"#{e.seq}"))
+                self._new_waypoints.append((e.time_ms * _NS_PER_MS, p, f"#{e.seq}"))
                 if not self.frame.covers(p):
                     np.minimum(self._extent[0], p, out=self._extent[0])
                     np.maximum(self._extent[1], p, out=self._extent[1])
@@ -312,10 +353,10 @@ class Recorder(Participant):
         g = self._tuning = v.guidance
         t_ns = v.dsp_time_ms * _NS_PER_MS
         if wp is None:
-            self._targets.append((t_ns, v.steps, None))
+            self._targets.append((t_ns, None))
             return
         hxy = (wp.acceptance_mm if wp.acceptance_mm is not None else g.tolerance_xy_mm) / 1e3
-        self._targets.append((t_ns, v.steps, (wp.x_mm / 1e3, wp.y_mm / 1e3, wp.z_mm / 1e3, hxy, hxy,
+        self._targets.append((t_ns, (wp.x_mm / 1e3, wp.y_mm / 1e3, wp.z_mm / 1e3, hxy, hxy,
                                               g.tolerance_z_mm / 1e3, f"target #{wp.seq}")))
 
     def log_event(self, text: str, level: str = "INFO", source: str = "transport",
@@ -363,77 +404,77 @@ class Recorder(Participant):
                 self.write_cpu_s += time.thread_time() - t0
             except Exception as exc:  # keep draining so the simulation never blocks on the queue
                 self._fail(exc)
+            if len(batch.rows) == _ROW.size * self._batch_limit:  # a lockstep batch's: reuse it
+                self._spare.put(batch.rows)
 
     def _write(self, batch: _Batch) -> None:
         rec = self.rec
-        rows = batch.rows
-        n = len(rows)
+        n = batch.count
         if n:
-            # one transposition in C, then one array per group (no per-row Python loop)
-            (steps_t, out_t, inp_t, ref_t, mode_t, queued_t, config_t, may_send_t, phase_t, hover_t, armed_t,
-             sat_t, est_t, wind_t, wind_est_t, faults_t, failsafe_t) = zip(*rows)
-            capacity_t = [c.buffer_capacity for c in config_t]
-            steps = np.array(steps_t, dtype=np.int64)
+            # a copy: the buffer goes back to the step path while Rerun may still hold what it was sent
+            row = np.frombuffer(batch.rows, dtype=np.float64, count=n * _ROW.size // 8).reshape(n, -1).copy()
+            steps = row[:, _STEP].astype(np.int64)
             time_ns = steps * self._period_ns
-            out = np.array(out_t, dtype=np.float64)
-            inp = np.array(inp_t, dtype=np.float64)
-            ref = np.array(ref_t, dtype=np.float64)
-            idle = np.array([m == "idle" for m in mode_t])
-            buffer = np.array([queued_t, capacity_t], dtype=np.float64).T
-            flying = [p in _FLYING for p in phase_t]
-            flags = np.array([may_send_t, hover_t, flying, armed_t, sat_t], dtype=np.float64).T
-            idx = emit.time_indexes(time_ns, steps)
+            out, est, inp, ref = row[:, _OUT], row[:, _EST], row[:, _INP], row[:, _REF]
+            idle = row[:, _IDLE] != 0
+            idx = emit.time_indexes(time_ns)
             for k, path in enumerate(L.INPUT_PATHS.values()):
                 emit.send_scalars(rec, path, idx, inp[:, k])
-            phys = _outputs_to_physical(out)
+            phys = _outputs_to_physical(out.copy())
             for k, path in enumerate(L.OUTPUT_PATHS.values()):
                 emit.send_scalars(rec, path, idx, phys[:, k])
             ref_pos = ref[:, 0:3] / 1e3
-            emit.send_scalars(rec, L.REFERENCE_POSITION, idx, ref_pos)
-            emit.send_scalars(rec, L.REFERENCE_VELOCITY, idx, ref[:, 3:6] / 1e3)
-            emit.send_scalars(rec, L.REFERENCE_YAW, idx, ref[:, 8] * RAD_PER_STEP)
-            d = phys[:, 0:3] - ref_pos
-            err = np.stack([np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1)
-            err[idle] = np.nan
-            emit.send_scalars(rec, L.TRACKING_ERROR, idx, err)
-            emit.send_scalars(rec, L.STATUS_FLAGS, idx, flags)
-            emit.send_scalars(rec, L.STATUS_BUFFER, idx, buffer)
-            emit.send_scalars(rec, L.STATUS_HEALTH, idx, np.array([faults_t, failsafe_t], dtype=np.float64).T)
-            est = _outputs_to_physical(np.array(est_t, dtype=np.float64))
+            every = steps % L.ERROR_EVERY_STEPS == 0
+            errors_idx = emit.time_indexes(time_ns[every])
+            err = _distances(phys[every, 0:3] - ref_pos[every])
+            err[idle[every]] = np.nan
+            emit.send_scalars(rec, L.TRACKING_ERROR, errors_idx, err)
+            est = _outputs_to_physical(est.copy())
             emit.send_scalars(rec, L.ESTIMATE_POSITION, idx, est[:, 0:3])
-            emit.send_scalars(rec, L.ESTIMATE_VELOCITY, idx, est[:, 3:6])
-            emit.send_scalars(rec, L.ESTIMATE_ATTITUDE, idx, est[:, 6:9])
-            d = est[:, 0:3] - phys[:, 0:3]
-            emit.send_scalars(rec, L.ESTIMATE_ERROR, idx, np.stack(
-                [np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1))
-            wind = np.array(wind_t, dtype=np.float64) / 1e3
-            wind_est = np.array([_NO_WIND if w is None else w for w in wind_est_t], dtype=np.float64) / 1e3
-            emit.send_scalars(rec, L.WIND_TRUE, idx, wind)
-            emit.send_scalars(rec, L.WIND_ESTIMATED, idx, wind_est)
+            detail = steps % L.ESTIMATE_EVERY_STEPS == 0
+            detail_idx = emit.time_indexes(time_ns[detail])
+            emit.send_scalars(rec, L.ESTIMATE_VELOCITY, detail_idx, est[detail, 3:6])
+            emit.send_scalars(rec, L.ESTIMATE_ATTITUDE, detail_idx, est[detail, 6:9])
+            emit.send_scalars(rec, L.ESTIMATE_ERROR, errors_idx, _distances(est[every, 0:3] - phys[every, 0:3]))
+            wind = row[:, _WIND] / 1e3
+            slow = {  # the held series: sent on change only (emit.OnChange)
+                L.REFERENCE_POSITION: ref_pos,
+                L.REFERENCE_VELOCITY: ref[:, 3:6] / 1e3,
+                L.REFERENCE_YAW: ref[:, 8] * RAD_PER_STEP,
+                L.STATUS_FLAGS: row[:, _FLAGS],
+                L.STATUS_BUFFER: row[:, _BUFFER],
+                L.STATUS_HEALTH: row[:, _HEALTH],
+                L.WIND_TRUE: wind,
+            }
+            for path in L.HELD_PATHS:
+                values = slow[path]
+                keep = self._held.setdefault(path, emit.OnChange(L.HELD_REFRESH_STEPS)).keep(values, batch.final)
+                emit.send_scalars(rec, path, emit.time_indexes(time_ns[keep]), values[keep])
             drawn = steps % L.WIND_EVERY_STEPS == 0
             if drawn.any():
-                sub = emit.time_indexes(time_ns[drawn], steps[drawn])
+                wind_est = row[drawn, _WIND_EST] / 1e3
+                sub = emit.time_indexes(time_ns[drawn])
+                emit.send_scalars(rec, L.WIND_ESTIMATED, sub, wind_est)
                 emit.send_points(rec, L.ESTIMATE, sub, est[drawn, 0:3])
                 emit.send_arrows(rec, L.WIND, sub, phys[drawn, 0:3], wind[drawn])
-                emit.send_arrows(rec, L.WIND_ESTIMATE, sub, est[drawn, 0:3], wind_est[drawn])
+                emit.send_arrows(rec, L.WIND_ESTIMATE, sub, est[drawn, 0:3], wind_est)
             emit.send_poses(rec, idx, phys[:, 0:3], phys[:, 6], phys[:, 7], phys[:, 8])
-            self._trail_last = emit.send_trail(rec, time_ns, steps, phys[:, 0:3], self._trail_last)
+            self._trail_last = emit.send_trail(rec, time_ns, phys[:, 0:3], self._trail_last)
         if batch.waypoints:
-            t_ns, steps_w, positions, labels = zip(*batch.waypoints)
-            emit.send_waypoints(rec, t_ns, steps_w, np.asarray(positions), labels)
+            t_ns, positions, labels = zip(*batch.waypoints)
+            emit.send_waypoints(rec, t_ns, np.asarray(positions), labels)
         if batch.frame is not None:
             rec.send_blueprint(L.blueprint(batch.frame), make_active=True, make_default=True)
             scale = L.helicopter_scale(batch.frame)
             if scale != self._scale:
                 self._scale = scale
-                last = rows[-1][0] if n else self.vehicle.steps
-                emit.send_helicopter_scale(rec, last * self._period_ns, last, scale)
+                last = int(steps[-1]) if n else self.vehicle.steps
+                emit.send_helicopter_scale(rec, last * self._period_ns, scale)
         if batch.targets:
-            emit.send_targets(rec, [t[0] for t in batch.targets], [t[1] for t in batch.targets],
-                              [t[2] for t in batch.targets])
+            emit.send_targets(rec, [t[0] for t in batch.targets], [t[1] for t in batch.targets])
         for source, texts in batch.texts.items():
             emit.send_text(rec, L.event_path(source), [t[0] for t in texts], [t[1] for t in texts],
-                           [t[2] for t in texts], [t[3] for t in texts])
+                           [t[2] for t in texts])
         self.batches += 1
         self.rows_written += n
         if batch.flush:
@@ -507,6 +548,11 @@ def _unwinding() -> str:
     return str(exc) if isinstance(exc, KeyboardInterrupt) and str(exc) else f"{type(exc).__name__}: {exc}"
 
 
+def _distances(d: np.ndarray) -> np.ndarray:
+    """(N, 3) [3D, horizontal, vertical] lengths of the (N, 3) differences ``d``."""
+    return np.stack([np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1)
+
+
 def _outputs_to_physical(out: np.ndarray) -> np.ndarray:
     """(N, 13) outputs in mm, mm/s, steps, steps/s, rpm -> m, m/s, rad, rad/s, rpm (in place)."""
     phys = out
@@ -515,9 +561,11 @@ def _outputs_to_physical(out: np.ndarray) -> np.ndarray:
     return phys
 
 
-def open_stream(path, spawn: bool, spawn_port: int, url: str | None, blueprint):
+def open_stream(path, spawn: bool, spawn_port: int, url: str | None, blueprint, footer: bool = True):
     """A new recording stream sending to the file ``path`` (None: none), a viewer spawned on
     ``spawn_port`` and/or the viewer at ``url``, with ``blueprint`` as its default layout.
+    ``footer``: end the file with its chunk index (held in memory until then; leave it out of a
+    file that is compacted when closed).
 
     A sink Rerun refuses (an address, a path) is the user's input: :class:`UserError`.
     """
@@ -531,7 +579,7 @@ def open_stream(path, spawn: bool, spawn_port: int, url: str | None, blueprint):
     if url:
         sinks.append(rr.GrpcSink(url))
     if path is not None:
-        sinks.append(rr.FileSink(str(path)))
+        sinks.append(rr.FileSink(str(path), write_footer=footer))
     try:
         rec.set_sinks(*sinks, default_blueprint=blueprint)
     except Exception as exc:
@@ -597,9 +645,11 @@ def compact_rrd(path: str | os.PathLike, frame: "L.SceneFrame | None" = None) ->
 
     path = Path(path)
     t0 = time.monotonic()
-    reader = RrdReader(path)
-    entry = reader.recordings()[0]
-    store = reader.stream().collect()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a paced file has no footer by design: it is streamed
+        reader = RrdReader(path)
+        entry = reader.recordings()[0]
+        store = reader.stream().collect()
     tmp = path.with_name(path.name + ".compacting")
     rec = rr.RecordingStream(entry.application_id, recording_id=entry.recording_id, send_properties=False)
     try:
