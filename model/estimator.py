@@ -43,6 +43,7 @@ Units: the model's (mm, mm/s, steps, steps/s, rpm).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass, fields
@@ -55,7 +56,7 @@ from model.units import W360
 from model.sensors import SensorFaults, SensorParams, SensorSuite
 
 __all__ = ["EstimatorParams", "Estimator", "OnBoardModelEstimator", "TruthEstimator", "KalmanEstimator", "make_estimator",
-           "periodic_kalman_gains"]
+           "periodic_kalman_gains", "kalman_gains", "rotor_decay"]
 
 _MIN_VARIANCE = 1.0
 """Floor on a reading's variance (its units squared): a noiseless sensor still leaves the filter a model."""
@@ -175,6 +176,45 @@ def _var(sigma: float) -> float:
     return max(sigma * sigma, _MIN_VARIANCE)
 
 
+def rotor_decay(heli: HelicopterParams) -> float:
+    """The rotor speed's one-step decay in the linearised model (the rotor block's A)."""
+    return 1.0 - 2.0 * heli.k2 * heli.E6 * heli.E7 / heli.E1 ** 2
+
+
+@functools.lru_cache(maxsize=256)
+def kalman_gains(c: float, a_wr: float, T: float, e: EstimatorParams, s: SensorParams) -> tuple:
+    """The filter's steady-state gains for drag ``c`` (1/s), rotor decay ``a_wr``, period ``T``:
+    (horizontal, vertical at a GPS step, vertical by steps since the GPS, vertical without GPS,
+    attitude, yaw, rotor), as lists and floats. A pure function of frozen settings, so the
+    vehicles of one configuration (a fleet, a batch) share one computation."""
+    every = s.gps_every_steps(T)
+    qa, qd = e.accel_noise_mm_s2 ** 2 * T, e.disturbance_noise_mm_s3 ** 2 * T
+    # position, velocity, disturbance: p' = p + v' T, v' = v (1 - cT) + d T
+    A = [[1.0, T * (1 - c * T), T * T], [0.0, 1 - c * T, T], [0.0, 0.0, 1.0]]
+    Q = np.array([[T * T * qa, T * qa, 0.0], [T * qa, qa, 0.0], [0.0, 0.0, qd]])
+    gps = ([[1, 0, 0], [0, 1, 0]], np.diag([_var(s.gps_position_noise_mm), _var(s.gps_velocity_noise_mm_s)]))
+    k_horizontal = periodic_kalman_gains(A, Q, [gps] + [None] * (every - 1))[0].tolist()
+    height = ([[1, 0, 0]], [[_var(s.height_noise_mm)]])
+    both = ([[1, 0, 0], [1, 0, 0], [0, 1, 0]],
+            np.diag([_var(s.height_noise_mm), _var(s.gps_position_noise_mm), _var(s.gps_velocity_noise_mm_s)]))
+    vertical = periodic_kalman_gains(A, Q, [both] + [height] * (every - 1))
+    k_vertical = [k[:, 0].tolist() for k in vertical]  # by steps since the last GPS sample
+    k_vertical_alone = periodic_kalman_gains(A, Q, [height])[0][:, 0].tolist()
+    k_att = periodic_kalman_gains([[1.0]], [[e.attitude_noise_steps ** 2 * T]],
+                                  [([[1.0]], [[_var(s.attitude_noise_steps)]])])[0]
+    qy = e.yaw_accel_noise_steps_s2 ** 2 * T
+    k_yaw = periodic_kalman_gains([[1.0, T], [0.0, 1.0]], [[T * T * qy, T * qy], [T * qy, qy]],
+                                  [(np.eye(2), np.diag([_var(s.attitude_noise_steps),
+                                                        _var(s.rate_noise_steps_s)]))])[0]
+    k_rot = periodic_kalman_gains([[a_wr]], [[e.rotor_noise_rpm ** 2 * T]],
+                                  [([[1.0]], [[_var(s.rotor_noise_rpm)]])])[0]
+    def frozen(rows):  # shared by every vehicle that asks: read-only
+        return tuple(tuple(row) for row in rows)
+
+    return (frozen(k_horizontal), frozen(vertical[0].tolist()),
+            frozen(k_vertical), tuple(k_vertical_alone), float(k_att[0, 0]), frozen(k_yaw.tolist()), float(k_rot[0, 0]))
+
+
 class OnBoardModelEstimator(Estimator):
     """An estimator whose estimate is an on-board copy of the model (``model``) corrected by the
     readings of its ``sensors``: what the Kalman filter and its compiled twin share."""
@@ -210,33 +250,8 @@ class KalmanEstimator(OnBoardModelEstimator):
         self._gains(heli, period_s, params, sensors.params)
 
     def _gains(self, heli: HelicopterParams, T: float, e: EstimatorParams, s: SensorParams) -> None:
-        c = heli.drag_per_s
-        every = s.gps_every_steps(T)
-        qa, qd = e.accel_noise_mm_s2 ** 2 * T, e.disturbance_noise_mm_s3 ** 2 * T
-        # position, velocity, disturbance: p' = p + v' T, v' = v (1 - cT) + d T
-        A = [[1.0, T * (1 - c * T), T * T], [0.0, 1 - c * T, T], [0.0, 0.0, 1.0]]
-        Q = np.array([[T * T * qa, T * qa, 0.0], [T * qa, qa, 0.0], [0.0, 0.0, qd]])
-        gps = ([[1, 0, 0], [0, 1, 0]], np.diag([_var(s.gps_position_noise_mm), _var(s.gps_velocity_noise_mm_s)]))
-        self.k_horizontal = periodic_kalman_gains(A, Q, [gps] + [None] * (every - 1))[0].tolist()
-        height = ([[1, 0, 0]], [[_var(s.height_noise_mm)]])
-        both = ([[1, 0, 0], [1, 0, 0], [0, 1, 0]],
-                np.diag([_var(s.height_noise_mm), _var(s.gps_position_noise_mm), _var(s.gps_velocity_noise_mm_s)]))
-        vertical = periodic_kalman_gains(A, Q, [both] + [height] * (every - 1))
-        self.k_vertical_gps = vertical[0].tolist()
-        self.k_vertical = [k[:, 0].tolist() for k in vertical]  # by steps since the last GPS sample
-        self.k_vertical_alone = periodic_kalman_gains(A, Q, [height])[0][:, 0].tolist()
-        k_att = periodic_kalman_gains([[1.0]], [[e.attitude_noise_steps ** 2 * T]],
-                                      [([[1.0]], [[_var(s.attitude_noise_steps)]])])[0]
-        self.k_attitude = float(k_att[0, 0])
-        qy = e.yaw_accel_noise_steps_s2 ** 2 * T
-        k_yaw = periodic_kalman_gains([[1.0, T], [0.0, 1.0]], [[T * T * qy, T * qy], [T * qy, qy]],
-                                      [(np.eye(2), np.diag([_var(s.attitude_noise_steps),
-                                                            _var(s.rate_noise_steps_s)]))])[0]
-        self.k_yaw = k_yaw.tolist()
-        a_wr = 1.0 - 2.0 * heli.k2 * heli.E6 * heli.E7 / heli.E1 ** 2
-        k_rot = periodic_kalman_gains([[a_wr]], [[e.rotor_noise_rpm ** 2 * T]],
-                                      [([[1.0]], [[_var(s.rotor_noise_rpm)]])])[0]
-        self.k_rotor = float(k_rot[0, 0])
+        (self.k_horizontal, self.k_vertical_gps, self.k_vertical, self.k_vertical_alone, self.k_attitude,
+         self.k_yaw, self.k_rotor) = kalman_gains(heli.drag_per_s, rotor_decay(heli), T, e, s)
 
     def attach(self, plant: HelicopterModel) -> None:
         self.plant = plant

@@ -9,6 +9,7 @@ rpm, servo units, s.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import replace
 
 import numpy as np
@@ -35,6 +36,19 @@ def design_controller(heli: HelicopterParams, control: ControlParams, period_s: 
     (e.g. a servo lag the LQR cannot stabilise) or a given table does not fit
     the law (its number of design states).
     """
+    kappa = _designed_kappa(heli, control, period_s) if gain_table is None else _checked_kappa(
+        heli, control, period_s, gain_table)
+    return controller_class(heli, kappa, period_s, control, servos)
+
+
+@functools.lru_cache(maxsize=256)
+def _designed_kappa(heli: HelicopterParams, control: ControlParams, period_s: float):
+    """The kappa ``control`` designs on ``heli`` (checked, see design_controller): a pure function of
+    frozen settings, so vehicles of one design (a fleet, a batch) share one solve."""
+    return _checked_kappa(heli, control, period_s, None)
+
+
+def _checked_kappa(heli: HelicopterParams, control: ControlParams, period_s: float, gain_table):
     try:
         kappa = make_kappa(heli, period_s, control, gain_table)
     except np.linalg.LinAlgError as exc:
@@ -50,7 +64,7 @@ def design_controller(heli: HelicopterParams, control: ControlParams, period_s: 
             f"(closed-loop spectral radius {radius:.4f} with the lag, above {MAX_SPECTRAL_RADIUS:g}"
             + (": the seed law is designed without the lag; use law lqi or lqr" if control.law == "seed" else "")
             + ")")
-    return controller_class(heli, kappa, period_s, control, servos)
+    return kappa
 
 
 MAX_SPECTRAL_RADIUS = 0.98

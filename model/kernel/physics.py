@@ -29,7 +29,7 @@ import struct
 
 import numpy as np
 
-from model.estimator import EstimatorParams, KalmanEstimator, OnBoardModelEstimator
+from model.estimator import EstimatorParams, OnBoardModelEstimator, kalman_gains, rotor_decay
 from model.helicopter import NO_ACTUATOR_FAULTS, ActuatorFaults
 from model.kappa import ExactKappa, Kappa
 from model.kernel import estimator_layout, law_layout, plant_layout, sensors_layout, wind_layout
@@ -490,10 +490,8 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
         if latency + 1 > estimator_layout.HISTORY:
             raise KernelUnavailable(f"a GPS latency of {latency} steps is longer than the compiled estimator's "
                                     f"history of {estimator_layout.HISTORY - 1}")
-        gains = KalmanEstimator(heli, period_s, params, sensors)
-        self.k_horizontal, self.k_vertical_gps = gains.k_horizontal, gains.k_vertical_gps
-        self.k_vertical, self.k_vertical_alone = gains.k_vertical, gains.k_vertical_alone
-        self.k_attitude, self.k_yaw, self.k_rotor = gains.k_attitude, gains.k_yaw, gains.k_rotor
+        (self.k_horizontal, self.k_vertical_gps, self.k_vertical, self.k_vertical_alone, self.k_attitude,
+         self.k_yaw, self.k_rotor) = kalman_gains(heli.drag_per_s, rotor_decay(heli), period_s, params, sensors.params)
         self._s = _Slots(len(_E), state)
         self._c = _Slots(len(_EC) + 3 * len(self.k_vertical), constants, "constants")
         self._model_constants = model_constants
