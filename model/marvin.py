@@ -167,14 +167,18 @@ class MarvinAirframe(Airframe):
     def idle(self) -> None:
         self.guidance.idle()
 
+    def _estimate(self):
+        """The estimated state as the guidance's orders take it (11 values)."""
+        return self.navigation.state()
+
     def hold(self) -> None:
-        self.guidance.hold(self.navigation.state())
+        self.guidance.hold(self._estimate())
 
     def vertical(self, z_mm: float) -> None:
-        self.guidance.vertical(self.navigation.state(), z_mm)
+        self.guidance.vertical(self._estimate(), z_mm)
 
     def goto(self, x_mm, y_mm, z_mm, heading_steps, acceptance_mm=None, ahead=()) -> None:
-        self.guidance.goto(self.navigation.state(), x_mm, y_mm, z_mm, heading_steps, acceptance_mm, ahead)
+        self.guidance.goto(self._estimate(), x_mm, y_mm, z_mm, heading_steps, acceptance_mm, ahead)
 
     def fly_in(self, wind) -> None:
         self.wind = wind

@@ -189,7 +189,7 @@ class PatternPilot(Participant):
             sim.stop("crashed")
         if self._host is None:
             self._host = sim
-        if not hasattr(sim, "log"):  # the event-driven run keeps the log itself
+        if not getattr(sim, "keeps_log", False):  # an event-driven run keeps the log itself
             self._rows.append(log_row(af))
         if v.time_s >= self.timeout_s and not sim.stopping:
             sim.stop(f"timeout after {self.timeout_s:g} s")

@@ -26,7 +26,7 @@ import struct
 
 import numpy as np
 
-from model.kernel import airframe_layout, guidance_layout, sensors_layout, wind_layout
+from model.kernel import airframe_layout, estimator_layout, guidance_layout, plant_layout, sensors_layout, wind_layout
 from model.kernel.build import KernelUnavailable, load_library
 from model.kernel.guidance import DEFAULT_MAX_AHEAD, CompiledGuidance
 from model.kernel.physics import (CompiledHelicopterModel, CompiledKalmanEstimator, CompiledLqrController,
@@ -42,6 +42,9 @@ _unpack5 = struct.Struct("5d").unpack_from
 _unpack3 = struct.Struct("3d").unpack_from
 _unpack11 = struct.Struct("11d").unpack_from
 _REF_AT = 8 * guidance_layout.GD["REF0"]
+_AW_COUNT = len(airframe_layout.WATCH)
+assert tuple(airframe_layout.WATCH) == ("AT_STEP", "ARRIVED", "GROUND", "CRASH", "CRASH_SPEED", "CRASH_TILT", "SETTLE")
+_pack_watch = struct.Struct("7d").pack_into  # a lane's AW row, in that order
 _SENSOR_ROW, _WIND_ROW = sensors_layout.STATE["ROW"], wind_layout.STATE["ROW"]
 
 
@@ -98,6 +101,10 @@ class CompiledMarvinAirframe(MarvinAirframe):
         v[_AF["CMD0"]:_AF["CMD0"] + 5] = self._idle_command
         self._wire()
 
+    def _estimate(self):
+        address = getattr(self, "_estimate_address", None)  # (None while MarvinAirframe.__init__ runs)
+        return address if address is not None else self.navigation.state()  # read where it lives
+
     def _wire(self) -> None:
         """Point hero_airframe at the parts' arrays (again after a part was replaced)."""
         a = self._addresses
@@ -112,6 +119,8 @@ class CompiledMarvinAirframe(MarvinAirframe):
             a.sens_rows = sensors_layout.NOISE_ROWS
         else:
             a.est = a.est_c = a.model_c = a.sens = a.sens_c = None
+        self._estimate_address = ctypes.c_void_p(
+            a.est + 8 * estimator_layout.STATE["MODEL0"] if a.est else a.plant + 8 * plant_layout.STATE["X"])
         wind = self.wind
         if wind is not None:
             a.wind, a.wind_c, a.wind_rows = wind._s.address, wind._c.address, wind_layout.NOISE_ROWS
@@ -185,6 +194,7 @@ class CompiledGroup:
         self._log_steps = self.logs.shape[1]
         self._watch = np.zeros((n, len(_AW)))
         self._watch[:, _AW["AT_STEP"]] = math.inf
+        self._watch_view = (ctypes.c_double * self._watch.size).from_address(self._watch.ctypes.data)
         self._pointers = (ctypes.c_void_p * n)(*[af._address for af in airframes])
         self._flagged = np.zeros(n, dtype=np.int64)
         self._refill = np.zeros(n, dtype=np.int64)
@@ -209,11 +219,9 @@ class CompiledGroup:
         return int(self.airframes[i]._view[_AF["STEPS"]])
 
     def set_watch(self, i: int, watch, at_step: float, settle_mm: float = 0.0) -> None:
-        w = self._watch[i]
-        w[_AW["AT_STEP"]] = min(watch.at_step, at_step)
-        w[_AW["SETTLE"]] = settle_mm
-        w[_AW["ARRIVED"]], w[_AW["GROUND"]], w[_AW["CRASH"]] = watch.arrived, watch.ground, watch.crash
-        w[_AW["CRASH_SPEED"]], w[_AW["CRASH_TILT"]] = watch.crash_speed_mm_s, watch.crash_tilt_steps
+        arrived, ground, crash, at, speed, tilt = watch
+        _pack_watch(self._watch_view, 8 * _AW_COUNT * i, min(at, at_step), arrived, ground, crash, speed, tilt,
+                    settle_mm)
 
     def fly(self, lanes: np.ndarray) -> list[int]:
         if lanes is not self._lanes_given:  # (BatchRun hands the same array until a lane stops)

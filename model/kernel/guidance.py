@@ -258,6 +258,9 @@ class CompiledGuidance:
 
     # -- orders -----------------------------------------------------------------
     def _state(self, state) -> ctypes.c_void_p:
+        """``state`` (11 values, or the address of 11 doubles in a ctypes.c_void_p) as C takes it."""
+        if isinstance(state, ctypes.c_void_p):
+            return state
         _STATE.pack_into(self._x, 0, *state)
         return self._xp
 

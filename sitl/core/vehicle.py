@@ -39,6 +39,7 @@ _CRITICAL = (FailureUnit.ENGINE, FailureUnit.TAIL_ROTOR, FailureUnit.ATTITUDE_SE
 
 PASS_THROUGH_TURN_DEG = 45.0
 """The sharpest turn a path (or its heading) may take at a waypoint without stopping there."""
+_PASS_THROUGH_COS = math.cos(math.radians(PASS_THROUGH_TURN_DEG))
 
 _STEPS_PER_DEG = W360 / 360.0
 MAX_BUFFER_CAPACITY = 255
@@ -575,7 +576,7 @@ class Vehicle:
         na, nb = math.hypot(ax, ay), math.hypot(bx, by)
         if na < 1e-6 or nb < 1e-6:
             return True
-        return (ax * bx + ay * by) / (na * nb) >= math.cos(math.radians(PASS_THROUGH_TURN_DEG))
+        return (ax * bx + ay * by) / (na * nb) >= _PASS_THROUGH_COS
 
     # -- errors ---------------------------------------------------------------
     def inject_error(self, code: int, detail: int = 0) -> None:

@@ -52,6 +52,8 @@ class Lane:
     """One vehicle and its participants: the host its participants see (``vehicle``, ``stop``, ...)."""
 
     recorder = None
+    keeps_log = True
+    """The run keeps the flight log (:attr:`log`): participants need not log each step."""
 
     def __init__(self, vehicle: Vehicle, participants: Sequence[Participant] = ()) -> None:
         self.vehicle = vehicle
@@ -59,6 +61,9 @@ class Lane:
         self.stop_reason = ""
         self.stopping = False
         self.settle_mm = 0.0  # watch_settled's tolerance for the next steps (0: none)
+        wanted = [p.events_wanted for p in self.participants]
+        self._prompt_events = None if None in wanted else tuple(t for types in wanted for t in types)
+        """The event types some participant must see right after the step (None: every type)."""
         self._logs: np.ndarray | None = None  # the group's logs, this lane's row of them (set by the run)
         self._index = 0
 
@@ -207,8 +212,11 @@ class BatchRun:
             p.before_step(lane)
         vehicle.begin_step()
         at = self.max_steps
-        if vehicle.events and any(p.wants(e) for e in vehicle.events for p in lane.participants):
-            at = vehicle.steps + 1  # they reach the participants after the step, as in Simulation
+        events = vehicle.events
+        if events:
+            prompt = lane._prompt_events
+            if prompt is None or any(isinstance(e, prompt) for e in events):
+                at = vehicle.steps + 1  # they reach the participants after the step, as in Simulation
         lane.settle_mm = 0.0
         for p in lane.participants:
             at = min(at, p.attention_step(lane))
