@@ -38,9 +38,6 @@ void hero_guidance_reference(double *g, const double *gs, const double *state);
 
 #define HERO_REFILL_SENSORS 1
 #define HERO_REFILL_WIND 2
-#define SENSOR_ROWS_PER_STEP 2 /* model/kernel/sensors_layout.py ROWS_PER_STEP */
-#define WIND_ROWS_PER_STEP 1
-#define LOG_WIDTH 13
 
 typedef struct {
     double *af;
@@ -119,11 +116,12 @@ static void log_row(const hero_airframe *a, double *log, long log_steps) {
     long k = (long)a->af[AF_STEPS] - 1;
     if (k < 0 || k >= log_steps) return;
     const double *p = a->plant, *af = a->af;
-    double *row = log + k * LOG_WIDTH;
-    row[0] = p[PLANT_X]; row[1] = p[PLANT_Y]; row[2] = p[PLANT_Z]; row[3] = p[PLANT_VX]; row[4] = p[PLANT_VY];
-    for (int i = 0; i < 5; i++) row[5 + i] = af[AF_CMD0 + i];
-    row[10] = a->guid[GD_REF0 + 3]; row[11] = a->guid[GD_REF0 + 4];
-    row[12] = af[AF_SATURATED];
+    double *row = log + k * LOG_COUNT;
+    row[LOG_X] = p[PLANT_X]; row[LOG_Y] = p[PLANT_Y]; row[LOG_Z] = p[PLANT_Z];
+    row[LOG_VX] = p[PLANT_VX]; row[LOG_VY] = p[PLANT_VY];
+    for (int i = 0; i < 5; i++) row[LOG_SPC + i] = af[AF_CMD0 + i];
+    row[LOG_REF_VX] = a->guid[GD_REF0 + 3]; row[LOG_REF_VY] = a->guid[GD_REF0 + 4];
+    row[LOG_SATURATED] = af[AF_SATURATED];
 }
 
 long hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs, const double *watch,
@@ -135,7 +133,7 @@ long hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs, 
             long i = lanes[j];
             const hero_airframe *a = afs[i];
             int need = hero_airframe_step(a);
-            log_row(a, logs + i * log_steps * LOG_WIDTH, log_steps);
+            log_row(a, logs + i * log_steps * LOG_COUNT, log_steps);
             if (needs_logic(a, watch + i * AW_COUNT)) flagged[nf++] = i;
             if (need) refill[nr++] = i;
         }

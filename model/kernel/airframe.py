@@ -43,7 +43,8 @@ _unpack3 = struct.Struct("3d").unpack_from
 _unpack11 = struct.Struct("11d").unpack_from
 _REF_AT = 8 * guidance_layout.GD["REF0"]
 _AW_COUNT = len(airframe_layout.WATCH)
-assert tuple(airframe_layout.WATCH) == ("AT_STEP", "ARRIVED", "GROUND", "CRASH", "CRASH_SPEED", "CRASH_TILT", "SETTLE")
+if tuple(airframe_layout.WATCH) != ("AT_STEP", "ARRIVED", "GROUND", "CRASH", "CRASH_SPEED", "CRASH_TILT", "SETTLE"):
+    raise ImportError("airframe_layout.WATCH changed: update set_watch's packing order")
 _pack_watch = struct.Struct("7d").pack_into  # a lane's AW row, in that order
 _SENSOR_ROW, _WIND_ROW = sensors_layout.STATE["ROW"], wind_layout.STATE["ROW"]
 
@@ -190,7 +191,7 @@ class CompiledGroup:
         n = len(airframes)
         self._lib = _library()
         self.airframes = list(airframes)
-        self.logs = np.zeros((n, max(1, log_steps), 13))
+        self.logs = np.zeros((n, max(1, log_steps), len(airframe_layout.LOG)))
         self._log_steps = self.logs.shape[1]
         self._watch = np.zeros((n, len(_AW)))
         self._watch[:, _AW["AT_STEP"]] = math.inf
@@ -248,6 +249,6 @@ def _needs(af: CompiledMarvinAirframe) -> int:
         if sensors_layout.NOISE_ROWS - int(nav.sensors._s.view[_SENSOR_ROW]) < sensors_layout.ROWS_PER_STEP:
             need |= REFILL_SENSORS
     wind = af.wind
-    if wind is not None and wind_layout.NOISE_ROWS - int(wind._s.view[_WIND_ROW]) < 1:
+    if wind is not None and wind_layout.NOISE_ROWS - int(wind._s.view[_WIND_ROW]) < wind_layout.ROWS_PER_STEP:
         need |= REFILL_WIND
     return need

@@ -6,6 +6,8 @@ input saturated, whether the air was moving at the last step and the air it was
 (model frame, mm/s), and whether the estimator is the truth (1) or the Kalman
 filter (0).
 
+``LOG``: one row of a lane's flight log (sitl.runtime.batch.LOG_COLUMNS).
+
 ``AW``: what makes a lane of a group need its logic after a step
 (:class:`sitl.core.vehicle.Watch`): the steps after which it must run (inf:
 never), the arrived / ground / crash flags, the crash thresholds, and ``SETTLE`` (mm, 0: off):
@@ -19,4 +21,8 @@ STATE = register_layout("AF", (
     "STEPS", "PERIOD_MS", "IDLE0", "IDLE1", "IDLE2", "IDLE3", "IDLE4",
     "CMD0", "CMD1", "CMD2", "CMD3", "CMD4", "SATURATED", "AIR_MOVING", "AIR_X", "AIR_Y", "AIR_Z",
 ))
+LOG = register_layout("LOG", ("X", "Y", "Z", "VX", "VY", "SPC", "SPX", "SPY", "SPH", "STH", "REF_VX", "REF_VY",
+                              "SATURATED"))
+"""A flight log's row (``LOG_*``): the true position and horizontal velocity (mm, mm/s), the inputs
+commanded (servo units), the reference's horizontal velocity (mm/s), 1 where an input saturated."""
 WATCH = register_layout("AW", ("AT_STEP", "ARRIVED", "GROUND", "CRASH", "CRASH_SPEED", "CRASH_TILT", "SETTLE"))

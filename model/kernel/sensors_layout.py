@@ -11,7 +11,7 @@ Constants: the noise, bias and drift scales, the GPS period and latency in steps
 vehicles with the same ``[sensors]`` and period may share them.
 """
 
-from model.kernel.build import register_layout
+from model.kernel.build import register_constant, register_layout
 
 GPS_QUEUE = 4
 """GPS samples in flight at most: latency // (steps between samples) + 1 must not exceed it."""
@@ -20,7 +20,7 @@ NOISE_COLUMNS = len(register_layout("SENSROW", tuple(f"N{k}" for k in range(9)))
 """Deviates kept per row (``SENSROW_COUNT`` in C): 0-7 the AHRS/rotor/height row, 0-8 a GPS row."""
 NOISE_ROW_DRAWN = 12
 """Deviates the Python suite draws per row (model.sensors: ``standard_normal((rows, 12))``)."""
-ROWS_PER_STEP = 2
+ROWS_PER_STEP = register_constant("SENSOR_ROWS_PER_STEP", 2)
 """Rows a step may use: the AHRS/rotor/height row and, on a GPS step, the GPS row."""
 
 STATE = register_layout("SENS", (

@@ -11,13 +11,15 @@ and a block of ``NOISE_ROWS`` rows of 3 unit normal deviates with the next row's
 Constants: the period and model.wind's constants; every vehicle may share them (one period).
 """
 
-from model.kernel.build import register_layout
+from model.kernel.build import register_constant, register_layout
 
 GUSTS = 4
 """Gusts blowing (or waiting to) at once; adding one more is refused."""
 GUST = register_layout("GUST", ("START", "AMPLITUDE", "DURATION", "FROM", "UP"))
 """The slots of one gust (``GUST_*``, ``GUST_COUNT`` of them) in the state's ``G*`` slots."""
 NOISE_ROWS = 128
+ROWS_PER_STEP = register_constant("WIND_ROWS_PER_STEP", 1)
+"""Rows a turbulent step uses (one row of 3 deviates)."""
 KINDS = {"none": 0, "light": 1, "moderate": 1, "severe": 1, "custom": 2}
 """WIND_KIND of each WindParams.turbulence."""
 

@@ -31,14 +31,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from model.kernel import airframe_layout
 from sitl.core.vehicle import Vehicle
 from sitl.runtime.participant import Participant
 
 __all__ = ["BatchRun", "Lane", "SteppedGroup", "make_group", "LOG_COLUMNS", "LaneReport"]
 
-LOG_COLUMNS = ("x", "y", "z", "vx", "vy", "spc", "spx", "spy", "sph", "sth", "ref_vx", "ref_vy", "saturated")
-"""A flight log's columns: the true position and horizontal velocity (mm, mm/s), the inputs
-commanded (servo units), the reference's horizontal velocity (mm/s) and 1 where an input saturated."""
+LOG_COLUMNS = tuple(name.lower() for name in airframe_layout.LOG)
+"""A flight log's columns (model/kernel/airframe_layout.py LOG): the true position and horizontal
+velocity (mm, mm/s), the inputs commanded (servo units), the reference's horizontal velocity (mm/s)
+and 1 where an input saturated."""
 _LOG_WIDTH = len(LOG_COLUMNS)
 
 
