@@ -231,6 +231,14 @@ class OnBoardModelEstimator(Estimator):
     def outputs(self) -> tuple[float, ...]:
         return self.model.outputs()
 
+    def wind_estimate_mm_s(self) -> tuple[float, float, float] | None:
+        """The disturbance acceleration read as the drag of a wind (``wind = d / drag_per_s``)."""
+        c = self.heli.drag_per_s
+        if c <= 0:
+            return None
+        dx, dy, dz = self.disturbance
+        return dx / c, dy / c, dz / c
+
 
 class KalmanEstimator(OnBoardModelEstimator):
     """The steady-state Kalman filter on the on-board model (see the module's docstring)."""
@@ -259,14 +267,6 @@ class KalmanEstimator(OnBoardModelEstimator):
         model.set_state(plant.state())
         self.disturbance = [0.0, 0.0, 0.0]
         self._history.clear()
-
-
-    def wind_estimate_mm_s(self) -> tuple[float, float, float] | None:
-        c = self.heli.drag_per_s
-        if c <= 0:
-            return None
-        dx, dy, dz = self.disturbance
-        return dx / c, dy / c, dz / c
 
     def update(self, command) -> None:
         """Predict with ``command`` (the inputs just commanded), then correct with this step's readings."""

@@ -536,13 +536,6 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
         k = _E["D0"]
         return self._s.view[k:k + 3]
 
-    def wind_estimate_mm_s(self) -> tuple[float, float, float] | None:
-        c = self.heli.drag_per_s
-        if c <= 0:
-            return None
-        dx, dy, dz = self.disturbance
-        return dx / c, dy / c, dz / c
-
     def update(self, command) -> None:
         """Predict with ``command`` (the inputs just commanded), then correct with this step's readings."""
         _pack5(self._cmd, 0, *command)
