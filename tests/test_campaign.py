@@ -4,7 +4,9 @@
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 import signal
 import subprocess
 import time
@@ -304,3 +306,60 @@ def test_runs_whose_draw_is_refused_are_rows_and_the_campaign_goes_on(tmp_path):
     assert all(r["model.servo_alpha"] == 7.0 for r in refused)  # what was drawn, to see what was refused
     assert all(r["model.servo_alpha"] == 0.5 and r["completed"] for r in flown)
     assert f"({len(refused)} drawn configurations refused)" in out.stdout
+
+
+FAILURE_SPEC = """\
+[campaign]
+runs = 6
+seed = 3
+shard_size = 3
+
+[mission]
+pattern = "figure8"
+speed_m_s = 1.0
+size_m = 8.0
+scenario = "gust.toml"
+
+[[failures]]
+do = "fail engine"
+at_s = [20.0, 30.0]
+probability = 0.5
+"""
+
+
+def test_drawn_failures_and_a_scenario_fly_in_every_run_and_run_k_alone_gives_its_row(tmp_path):
+    from tools.campaign.runs import run_one, run_shard
+    from tools.campaign.spec import load_spec
+
+    (tmp_path / "gust.toml").write_text('[[event]]\ntime_s = 12.0\ndo = "wind 4 90 light"\n', encoding="utf-8")
+    (tmp_path / "spec.toml").write_text(FAILURE_SPEC, encoding="utf-8")
+    spec = load_spec(tmp_path / "spec.toml")
+    assert "failure.0.at_s" in spec.parameter_columns()
+    rows = run_shard(spec, 0, list(range(6))).rows
+    failed = [r for r in rows if not math.isnan(r["failure.0.at_s"])]
+    flown = [r for r in rows if math.isnan(r["failure.0.at_s"])]
+    assert failed and flown  # probability 0.5 over 6 runs, this seed: both kinds
+    assert all(20.0 <= r["failure.0.at_s"] <= 30.0 and r["failed"] and not r["completed"]
+               and r["duration_s"] < 40.0 for r in failed)  # engine out: it lands, the run stops there
+    assert all(r["completed"] and not r["failed"] for r in flown)
+    for k in (0, 1):
+        alone, _ = run_one(spec, k)
+        assert {c: v for c, v in alone.items() if not (isinstance(v, float) and math.isnan(v))} == \
+            {c: v for c, v in rows[k].items() if not (isinstance(v, float) and math.isnan(v))}
+
+
+@pytest.mark.parametrize("table, message", [
+    ('do = "fail warp drive"\nat_s = 3.0', "do = 'fail warp drive'"),
+    ('do = "fail engine"\nat_s = [30.0, 10.0]', "low <= high"),
+    ('do = "fail engine"\nat_s = "soon"', "at_s must be"),
+    ('do = "fail engine"\nat_s = 3.0\nprobability = 1.5', "probability must be"),
+    ('do = "fail engine"\nat_s = 3.0\nwhen = 1', "unknown key"),
+])
+def test_a_bad_failure_table_is_refused_with_its_reason(tmp_path, table, message):
+    from sitl.runtime.participant import UserError
+    from tools.campaign.spec import load_spec
+
+    spec = FAILURE_SPEC.replace('scenario = "gust.toml"\n', "").split("[[failures]]")[0]
+    (tmp_path / "spec.toml").write_text(spec + "[[failures]]\n" + table + "\n", encoding="utf-8")
+    with pytest.raises(UserError, match=re.escape(message) if "'" in message else message):
+        load_spec(tmp_path / "spec.toml")

@@ -187,6 +187,8 @@ class PatternPilot(Participant):
                     sim.stop("pattern completed")
         if v.crashed and not sim.stopping:
             sim.stop("crashed")
+        elif self.flying_ms is not None and v.phase is FlightPhase.LANDED and not sim.stopping:
+            sim.stop("landed before the pattern was flown")  # a failsafe's landing: nothing more to fly
         if self._host is None:
             self._host = sim
         if not getattr(sim, "keeps_log", False):  # an event-driven run keeps the log itself

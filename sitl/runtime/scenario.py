@@ -237,6 +237,7 @@ class Scenario(Participant):
 
     name = "scenario"
     role = Role.ENVIRONMENT
+    events_wanted = ()  # it reacts to none: it acts at its times
 
     def __init__(self, events: list[tuple[float, Action]], source: str = "scenario") -> None:
         self.events = sorted(events, key=lambda item: item[0])  # stable: ties keep their order
@@ -262,6 +263,20 @@ class Scenario(Participant):
                 self.refusals.append((time_s, action, exc))
             if sim.recorder is not None:
                 sim.recorder.log_event(f"{self.source}: {action.text}", "INFO", "scenario")
+
+    def attention_step(self, sim) -> float:
+        """The first steps count at which :meth:`before_step` runs the next event (inf: none left)."""
+        if self.done:
+            return math.inf
+        vehicle = sim.vehicle
+        period = vehicle.period_ms
+        due_ms = self.events[self._next][0] * 1000 - 1e-6  # before_step's test, solved for the steps
+        steps = max(vehicle.steps + 1, math.ceil(due_ms / period))
+        while steps * period < due_ms:  # (the division may round either way)
+            steps += 1
+        while steps - 1 > vehicle.steps and (steps - 1) * period >= due_ms:
+            steps -= 1
+        return steps
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -17,11 +17,12 @@ import time
 from dataclasses import dataclass, fields
 
 from model.params import INPUT_NAMES
-from sitl.core.events import ErrorInjected
+from sitl.core.events import Crashed, ErrorInjected
 from sitl.runtime.config import ConfigError
 from sitl.runtime.participant import Participant
 from tools.campaign.spec import SEED_COLUMN, CampaignSpec
 from sitl.runtime.batch import BatchRun, Lane
+from sitl.runtime.scenario import Scenario
 from sitl.runtime.simulation import Simulation
 from tools.fly import FlightResult, fly_patterns, plan_pattern
 
@@ -54,17 +55,18 @@ def flatten_metrics(result: FlightResult) -> dict:
 
 
 class CrashWatch(Participant):
-    """Notes whether the vehicle reported a crash (DSP error 23) during the run."""
+    """Notes whether the vehicle crashed during the run (the core's crash, which the DSP reports
+    as error 23, or an injected error 23)."""
 
     name = "crash watch"
-    events_wanted = (ErrorInjected,)
+    events_wanted = (Crashed, ErrorInjected)
 
     def __init__(self) -> None:
         self.crashed = False
 
     def after_step(self, sim, events) -> None:
         for e in events:
-            if isinstance(e, ErrorInjected) and e.code == CRASH_CODE:
+            if isinstance(e, Crashed) or (isinstance(e, ErrorInjected) and e.code == CRASH_CODE):
                 self.crashed = True
 
     def attention_step(self, sim) -> float:
@@ -98,9 +100,12 @@ def _refused_row(spec: CampaignSpec, run: int, exc: ConfigError) -> dict:
 def _plan(spec: CampaignSpec, draw, participants=()):
     m = spec.mission
     watch = CrashWatch()
+    riders = [watch, *participants]
+    if draw.events:  # the mission's scenario and the run's drawn failures
+        riders.append(Scenario(list(draw.events), source=f"run {draw.run}"))
     flight = plan_pattern(draw.config, pattern=m.pattern, speed_m_s=m.speed_m_s, size_m=m.size_m,
                           altitude_m=m.altitude_m, timeout_s=m.timeout_s, heading=m.heading,
-                          participants=[watch, *participants], waypoints=m.waypoint_list)
+                          participants=riders, waypoints=m.waypoint_list)
     return flight, watch
 
 

@@ -20,6 +20,13 @@
     [config.set]            # optional fixed overrides: "section.key" = value
     "wind.turbulence" = "moderate"
 
+    # scenario = "gusty.toml" -- optional: a scenario file (sitl --scenario) every run plays
+
+    [[failures]]            # optional, one table per drawn event (after the parameters, in this order)
+    do = "fail engine"      # a scenario action: fail UNIT ..., clear ..., wind ..., gust ...
+    at_s = [10.0, 40.0]     # when: uniform between the two (simulated s), or one number
+    probability = 0.5       # the share of runs that get it (default 1); column failure.K.at_s, NaN if not
+
     [[parameters]]          # one table per distribution, drawn in this order
     keys = ["model.k1", "model.E3"]   # or key = "..."; any numeric key of the configuration
     apply = "scale"         # "scale" multiplies the base value, "value" (default) replaces it
@@ -50,10 +57,11 @@ import numpy as np
 
 from sitl.runtime.config import Config, ConfigError, load_config
 from sitl.runtime.participant import UserError
+from sitl.runtime.scenario import Action, ActionError, load_scenario, parse_action
 from tools.fly import HEADINGS
 from tools.patterns import PATTERNS
 
-__all__ = ["CampaignSpec", "Mission", "Distribution", "Draw", "load_spec", "SEED_COLUMN", "DISTRIBUTIONS"]
+__all__ = ["CampaignSpec", "Mission", "Distribution", "FailureDraw", "Draw", "load_spec", "SEED_COLUMN", "DISTRIBUTIONS"]
 
 SEED_COLUMN = "seed"
 DISTRIBUTIONS = ("uniform", "normal", "choice", "constant")
@@ -73,6 +81,8 @@ class Mission:
     heading: str = "path"
     waypoints: tuple | None = None
     """The mission file's waypoints (:class:`sitl.core.vehicle.Waypoint`, model frame), or None."""
+    scenario: tuple = ()
+    """The scenario file's ``(time_s, Action)`` events every run plays (sitl.runtime.scenario)."""
 
     @property
     def waypoint_list(self) -> list | None:
@@ -109,12 +119,31 @@ class Distribution:
 
 
 @dataclass(frozen=True)
+class FailureDraw:
+    """One ``[[failures]]`` table: the action, when (uniform in ``low..high`` s) and how often."""
+
+    action: Action
+    low: float
+    high: float
+    probability: float = 1.0
+
+    def draw(self, rng: np.random.Generator) -> float:
+        """The time it happens in one run (s), NaN when it does not; always two draws, so the
+        draws after it do not depend on whether it happened."""
+        happens = rng.random() < self.probability
+        at = float(rng.uniform(self.low, self.high)) if self.high > self.low else self.low
+        return at if happens else math.nan
+
+
+@dataclass(frozen=True)
 class Draw:
-    """What run ``run`` flies: its configuration and the values drawn for it (column -> value)."""
+    """What run ``run`` flies: its configuration, the values drawn for it (column -> value) and the
+    scenario events it plays (the mission's, then its drawn failures; ``(time_s, Action)``)."""
 
     run: int
     config: Config
     values: dict[str, float]
+    events: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -127,12 +156,15 @@ class CampaignSpec:
     mission: Mission
     base: Config
     parameters: tuple[Distribution, ...]
+    failures: tuple[FailureDraw, ...]
     failure_map: tuple[str, str] | None
     text_hash: str
     """SHA-256 of the spec and base configuration texts: an output folder belongs to one campaign."""
 
     def parameter_columns(self) -> list[str]:
-        return [c for d in self.parameters for c in d.columns()]
+        """The drawn columns after the seed: each parameter's, then each failure's time."""
+        return [c for d in self.parameters for c in d.columns()] + [
+            _failure_column(k) for k in range(len(self.failures))]
 
     def draw_values(self, run: int) -> dict[str, float]:
         """What run ``run`` (0-based) draws, from its own generator: ``seed`` and each column's value."""
@@ -150,6 +182,8 @@ class CampaignSpec:
                 values[key] = int(round(value)) if isinstance(base, int) else value
                 if d.apply == "scale":
                     values[f"{key}.scale"] = x
+        for k, f in enumerate(self.failures):
+            values[_failure_column(k)] = f.draw(rng)
         return values
 
     def draw(self, run: int) -> Draw:
@@ -158,12 +192,46 @@ class CampaignSpec:
         config = self.base.override("sim", seed=values[SEED_COLUMN])
         changes: dict[str, dict[str, Any]] = {}
         for key, value in values.items():
-            if key != SEED_COLUMN and not key.endswith(".scale"):
+            if key != SEED_COLUMN and not key.endswith(".scale") and not key.startswith(_FAILURE_PREFIX):
                 section, name = key.split(".", 1)
                 changes.setdefault(section, {})[name] = value
         for section, kv in changes.items():
             config = config.override(section, **kv)
-        return Draw(run, config, {k: (v if k == SEED_COLUMN else float(v)) for k, v in values.items()})
+        drawn = tuple((values[_failure_column(k)], f.action) for k, f in enumerate(self.failures)
+                      if not math.isnan(values[_failure_column(k)]))
+        return Draw(run, config, {k: (v if k == SEED_COLUMN else float(v)) for k, v in values.items()},
+                    self.mission.scenario + drawn)
+
+
+_FAILURE_PREFIX = "failure."
+
+
+def _failure_column(k: int) -> str:
+    return f"{_FAILURE_PREFIX}{k}.at_s"
+
+
+def _failure(table: dict, index: int, where: str) -> FailureDraw:
+    where = f"{where} [[failures]] #{index + 1}"
+    _check_keys(table, {"do", "at_s", "probability"}, where)
+    do = _need(table, "do", str, where)
+    try:
+        action = parse_action(do)
+    except ActionError as exc:
+        raise UserError(f"{where}: do = {do!r}: {exc}") from None
+    at = table.get("at_s")
+    if isinstance(at, (int, float)) and not isinstance(at, bool):
+        low = high = float(at)
+    elif (isinstance(at, list) and len(at) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                          for x in at)):
+        low, high = float(at[0]), float(at[1])
+    else:
+        raise UserError(f"{where}: at_s must be a time in s or [low, high], got {at!r}")
+    if not (math.isfinite(low) and math.isfinite(high) and 0 <= low <= high):
+        raise UserError(f"{where}: at_s must be finite, >= 0 and low <= high, got {at!r}")
+    probability = table.get("probability", 1.0)
+    if isinstance(probability, bool) or not isinstance(probability, (int, float)) or not 0 <= probability <= 1:
+        raise UserError(f"{where}: probability must be a number in 0..1, got {probability!r}")
+    return FailureDraw(action, low, high, float(probability))
 
 
 def _need(table: dict, key: str, kind, where: str):
@@ -245,7 +313,7 @@ def load_spec(path: str | Path) -> CampaignSpec:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{path}: not valid TOML: {exc}") from None
-    _check_keys(data, {"campaign", "mission", "config", "parameters", "plots"}, str(path))
+    _check_keys(data, {"campaign", "mission", "config", "parameters", "failures", "plots"}, str(path))
     camp = data.get("campaign", {})
     _check_keys(camp, {"runs", "seed", "shard_size"}, f"{path}: [campaign]")
     runs = _need(camp, "runs", int, f"{path}: [campaign]")
@@ -259,8 +327,16 @@ def load_spec(path: str | Path) -> CampaignSpec:
         raise UserError(f"{path}: [campaign] shard_size = {shard_size!r}: must be an integer >= 1")
 
     m = dict(data.get("mission", {}))
-    _check_keys(m, {"pattern", "speed_m_s", "size_m", "altitude_m", "timeout_s", "heading", "file"},
+    _check_keys(m, {"pattern", "speed_m_s", "size_m", "altitude_m", "timeout_s", "heading", "file", "scenario"},
                 f"{path}: [mission]")
+    scenario_file = m.pop("scenario", None)
+    scenario, scenario_text = (), ""
+    if scenario_file is not None:
+        if not isinstance(scenario_file, str):
+            raise UserError(f"{path}: [mission] scenario = {scenario_file!r} must name a scenario file")
+        scenario_path = (path.parent / scenario_file).resolve()
+        scenario = tuple(load_scenario(scenario_path).events)
+        scenario_text = scenario_path.read_text(encoding="utf-8")
     mission_file = m.pop("file", None)
     waypoints = None
     mission_text = ""
@@ -277,6 +353,7 @@ def load_spec(path: str | Path) -> CampaignSpec:
         waypoints = tuple(load_waypoint_file(mission_path, Home(*DEFAULT_HOME)))
         mission_text = mission_path.read_text(encoding="utf-8")
         m["pattern"] = f"file:{Path(mission_file).name}"
+    m["scenario"] = scenario
     mission = Mission(**{k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v
                          for k, v in m.items()}, waypoints=waypoints)
     if mission.heading not in HEADINGS:
@@ -309,7 +386,12 @@ def load_spec(path: str | Path) -> CampaignSpec:
     except ConfigError as exc:
         raise UserError(f"{path}: {exc}") from None
     parameters = tuple(_distribution(t, i, base) for i, t in enumerate(data.get("parameters", [])))
-    spec_columns = {SEED_COLUMN} | {col for d in parameters for col in d.columns()}
+    tables = data.get("failures", [])
+    if not isinstance(tables, list):
+        raise UserError(f"{path}: 'failures' must be an array of tables ([[failures]])")
+    failures = tuple(_failure(t, i, str(path)) for i, t in enumerate(tables))
+    spec_columns = ({SEED_COLUMN} | {col for d in parameters for col in d.columns()}
+                    | {_failure_column(k) for k in range(len(failures))})
 
     p = data.get("plots", {})
     _check_keys(p, {"failure_map"}, f"{path}: [plots]")
@@ -323,8 +405,8 @@ def load_spec(path: str | Path) -> CampaignSpec:
             raise UserError(f"{path}: [plots] failure_map: {', '.join(missing)} is not drawn by the spec; "
                             f"drawn columns: {', '.join(sorted(spec_columns))}")
         failure_map = tuple(failure_map)
-    digest = hashlib.sha256((text + "\0" + base_text + "\0" + mission_text).encode("utf-8")).hexdigest()
-    spec = CampaignSpec(runs, seed, shard_size, mission, base, parameters, failure_map, digest)
+    digest = hashlib.sha256("\0".join((text, base_text, mission_text, scenario_text)).encode("utf-8")).hexdigest()
+    spec = CampaignSpec(runs, seed, shard_size, mission, base, parameters, failures, failure_map, digest)
     _check_draws(spec, path)
     return spec
 
