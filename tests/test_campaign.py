@@ -340,7 +340,7 @@ def test_drawn_failures_and_a_scenario_fly_in_every_run_and_run_k_alone_gives_it
     flown = [r for r in rows if math.isnan(r["failure.0.at_s"])]
     assert failed and flown  # probability 0.5 over 6 runs, this seed: both kinds
     assert all(20.0 <= r["failure.0.at_s"] <= 30.0 and r["failed"] and not r["completed"]
-               and r["duration_s"] < 40.0 for r in failed)  # engine out: it lands, the run stops there
+               and r["duration_s"] < 50.0 for r in failed)  # engine out: it lands, the run ends 10 s later
     assert all(r["completed"] and not r["failed"] for r in flown)
     for k in (0, 1):
         alone, _ = run_one(spec, k)

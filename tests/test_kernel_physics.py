@@ -329,7 +329,8 @@ def test_windy_flight_with_failures_every_call_agrees(monkeypatch):
     fly_pattern(windy_config(), pattern="figure8", speed_m_s=1.0, timeout_s=60.0,
                 participants=[Timeline(failure_timeline())])
     seen = shadows.seen
-    assert shadows.calls["wind"] > 1000 and seen["turbulent"] > 1000 and seen["gusts"] > 10
+    # the flight ends 10 s after its failsafe landing (tools.fly LANDED_LINGER_S): 924 steps
+    assert shadows.calls["wind"] > 800 and seen["turbulent"] > 800 and seen["gusts"] > 10
     assert seen["faulted"] > 100 and seen["touchdown"] >= 1 and seen["saturated"] > 0
     assert shadows.calls["reset"] > 100  # landed after the engine failed: the controller follows the servos
 

@@ -57,6 +57,8 @@ TAKEOFF_SETTLED_MM = 20.0
 STEADY_ACCEL_FRACTION = 0.05
 """The reference counts as steady while its speed changes by less than this fraction of the
 envelope's acceleration (cruise speed is measured there)."""
+LANDED_LINGER_S = 10.0
+"""A flight that lands before its pattern is flown (a failsafe) ends this long after touchdown."""
 CRUISE_FRACTION = 0.5
 """... and flies faster than this fraction of its top speed (the crawl into a stop is not cruising)."""
 
@@ -160,6 +162,7 @@ class PatternPilot(Participant):
         self.finished_ms: int | None = None
         self.last_step = 0
         self._timeout_step: int | None = None
+        self._landed_step: int | None = None  # the steps count at which a landed flight ends
         self.on_finish = None  # called with the simulation when the flight ends
 
     def start(self, sim: Simulation) -> None:
@@ -188,7 +191,10 @@ class PatternPilot(Participant):
         if v.crashed and not sim.stopping:
             sim.stop("crashed")
         elif self.flying_ms is not None and v.phase is FlightPhase.LANDED and not sim.stopping:
-            sim.stop("landed before the pattern was flown")  # a failsafe's landing: nothing more to fly
+            if self._landed_step is None:  # a failsafe's landing: nothing more to fly once it has settled
+                self._landed_step = v.steps + round(LANDED_LINGER_S * 1000 / v.period_ms)
+            if v.steps >= self._landed_step:
+                sim.stop("landed before the pattern was flown")
         if self._host is None:
             self._host = sim
         if not getattr(sim, "keeps_log", False):  # an event-driven run keeps the log itself
@@ -214,6 +220,8 @@ class PatternPilot(Participant):
             while k * period / 1000.0 < self.timeout_s:
                 k += 1
             self._timeout_step = k
+        if self._landed_step is not None:
+            return min(self._timeout_step, self._landed_step)
         return self._timeout_step
 
     def flight_log(self) -> np.ndarray:
