@@ -199,6 +199,8 @@ def test_the_bridge_tool_drives_two_vehicles_over_their_two_ptys(tmp_path):
         lines = proc.wait_lines("out", r"^robot \d+ DSP pseudo-terminal: /dev/pts/\d+$", 2)
         paths = {int(line.split()[1]): line.rsplit(" ", 1)[1] for line in lines}
         assert sorted(paths) == [4, 5] and paths[4] != paths[5]
+        told = [line for line in proc.lines["out"] if "pseudo-terminal" in line]
+        assert told == lines  # each vehicle's pty said once, with its robot (no unnamed repeat)
         # each vehicle is sent to its own waypoint: 6 m North of its home for robot 4, 4 m up for robot 5
         targets = {4: (0.0, 6.0, 3.0), 5: (0.0, 0.0, 4.0)}
         tools = {rid: Process([sys.executable, "-m", "tools.cli", "bridge", "--port", paths[rid], "--state-every",

@@ -559,15 +559,16 @@ class _ClosedPort:
         pass
 
 
-def make_transport(settings) -> DspTransport:
+def make_transport(settings, announce: Callable[[str], None] | None = announce_stdout) -> DspTransport:
     """The transport ``sitl --transport dsp`` runs: ``settings.port`` at ``settings.baud``.
 
     ``settings`` is the ``[serial]`` section (:class:`sitl.runtime.config.SerialSettings`).
 
     The port is opened here, before the simulation starts, so a path that
     cannot be opened is a one-line error (exit status 2) and a
-    pseudo-terminal's path is printed at once.
+    pseudo-terminal's path is told at once (``announce``: printed on
+    standard output by default; a fleet names the robot in it).
     """
-    transport = DspTransport(settings.port, baud=settings.baud)
+    transport = DspTransport(settings.port, baud=settings.baud, announce=announce)
     transport.open()
     return transport

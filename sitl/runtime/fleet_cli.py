@@ -16,6 +16,8 @@ Each vehicle gets its own transport instance, built by the transport's own
 
 from __future__ import annotations
 
+import functools
+
 import logging
 import signal
 from dataclasses import replace
@@ -28,6 +30,10 @@ from sitl.runtime.transports import make_transport
 __all__ = ["run_fleet", "vehicle_config", "vehicle_mavlink_settings", "vehicle_serial_settings"]
 
 log = logging.getLogger("sitl")
+
+
+def _announce_robot(robot_id: int, path: str) -> None:
+    print(f"robot {robot_id} DSP pseudo-terminal: {path}", flush=True)
 
 
 def vehicle_mavlink_settings(settings: MavlinkSettings, index: int) -> MavlinkSettings:
@@ -86,11 +92,12 @@ def run_fleet(args, config: Config, home: Home, gain_table) -> int:
     try:
         for k, member in enumerate(members):
             vehicle_cfg = vehicle_config(args.transport, config, k)
-            transport = make_transport(args.transport, vehicle_cfg)
+            options = {}
+            if args.transport == "dsp":  # one line per vehicle, naming its robot
+                options["announce"] = functools.partial(_announce_robot, member.robot_id)
+            transport = make_transport(args.transport, vehicle_cfg, **options)
             participants.append([] if transport is None else [transport])
-            if args.transport == "dsp":
-                print(f"robot {member.robot_id} DSP pseudo-terminal: {transport.path}", flush=True)
-            elif args.transport == "mavlink":
+            if args.transport == "mavlink":
                 log.info("robot %d (system id %d): %s", member.robot_id, member.robot_id,
                          " ".join(vehicle_cfg.mavlink.endpoints))
     except BaseException:

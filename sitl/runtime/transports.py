@@ -20,10 +20,11 @@ TRANSPORTS = {
 """Transport name -> (module with its ``make_transport``, its configuration section); None: no transport."""
 
 
-def make_transport(name: str, config):
-    """The participant for transport ``name`` built from its section of ``config`` (None for ``none``)."""
+def make_transport(name: str, config, **options):
+    """The participant for transport ``name`` built from its section of ``config`` (None for ``none``);
+    ``options`` go to the transport's own ``make_transport`` (e.g. the DSP's ``announce``)."""
     entry = TRANSPORTS[name]
     if entry is None:
         return None
     module, section = entry
-    return importlib.import_module(module).make_transport(getattr(config, section))
+    return importlib.import_module(module).make_transport(getattr(config, section), **options)
