@@ -87,7 +87,7 @@ def measure(count: int, rounds: int, overrides: dict) -> dict:
         done += flown
         if flown == 0 or done < rounds:  # a noise block ran out: refill (as BatchRun's group does)
             for af in airframes:
-                af.refill(3)
+                af.refill()
     cpu = time.process_time() - cpu0
     state, const = kernel_bytes(airframes[0])
     return {"rate": count * rounds / cpu, "state": state, "const": const,

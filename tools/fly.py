@@ -42,7 +42,7 @@ from model.params import INPUT_NAMES
 from sitl.core.events import WaypointReached
 from sitl.core.vehicle import FlightPhase, Waypoint
 from sitl.runtime.config import DEFAULT_HOME, Config
-from sitl.runtime.batch import LOG_COLUMNS, BatchRun, Lane, log_row
+from sitl.runtime.batch import LOG_COLUMNS, BatchRun, Lane, log_row, settled
 from sitl.runtime.participant import Participant
 from sitl.runtime.simulation import Simulation, build_vehicle
 from tools.patterns import PATTERNS, pattern_points
@@ -177,11 +177,8 @@ class PatternPilot(Participant):
         v = sim.vehicle
         af = v.airframe
         self.last_step = v.steps
-        if self.flying_ms is None and v.phase is FlightPhase.FLYING:
-            o, ref = af.outputs(), af.reference()
-            if (ref[5] == 0.0 and abs(o[2] - ref[2]) <= TAKEOFF_SETTLED_MM
-                    and abs(o[5]) <= TAKEOFF_SETTLED_MM):
-                self.flying_ms, self.flying_step = v.dsp_time_ms, v.steps
+        if self.flying_ms is None and v.phase is FlightPhase.FLYING and settled(af, TAKEOFF_SETTLED_MM):
+            self.flying_ms, self.flying_step = v.dsp_time_ms, v.steps
         for e in events:
             if isinstance(e, WaypointReached):
                 self.reached += 1
@@ -303,6 +300,16 @@ class PatternFlight:
         """Every rider says when it needs to run (so :class:`~sitl.runtime.batch.BatchRun` may fly it)."""
         return all(type(p).attention_step is not Participant.attention_step for p in self.riders)
 
+    def fly(self, wall0: float | None = None) -> FlightResult:
+        """Fly it alone -- event-driven when every rider allows, else step by step (the same flight) --
+        and measure it; ``wall0``: when its wall time started (default: now)."""
+        wall0 = time.perf_counter() if wall0 is None else wall0
+        if self.event_driven:
+            report = BatchRun([Lane(self.vehicle, self.riders)], self.max_steps).run()[0]
+        else:
+            report = Simulation(self.vehicle, None, self.riders).run()
+        return self.result(report.sim_time_s, report.steps, time.perf_counter() - wall0)
+
     def _figures(self) -> dict:
         return _measure(self.pilot, self.path, self.altitude_mm, self.config.period_s,
                         self.config.envelope.accel_mm_s2)
@@ -358,13 +365,7 @@ def fly_pattern(config: Config, **kwargs) -> FlightResult:
     is event-driven (:mod:`sitl.runtime.batch`), else stepped by
     :class:`~sitl.runtime.simulation.Simulation`: the same flight either way.
     """
-    flight = plan_pattern(config, **kwargs)
-    wall0 = time.perf_counter()
-    if flight.event_driven:
-        report = BatchRun([Lane(flight.vehicle, flight.riders)], flight.max_steps).run()[0]
-    else:
-        report = Simulation(flight.vehicle, None, flight.riders).run()
-    return flight.result(report.sim_time_s, report.steps, time.perf_counter() - wall0)
+    return plan_pattern(config, **kwargs).fly()
 
 
 def fly_patterns(flights: list[PatternFlight]) -> list[FlightResult]:

@@ -46,7 +46,6 @@ _AW_COUNT = len(airframe_layout.WATCH)
 if tuple(airframe_layout.WATCH) != ("AT_STEP", "ARRIVED", "GROUND", "CRASH", "CRASH_SPEED", "CRASH_TILT", "SETTLE"):
     raise ImportError("airframe_layout.WATCH changed: update set_watch's packing order")
 _pack_watch = struct.Struct("7d").pack_into  # a lane's AW row, in that order
-_SENSOR_ROW, _WIND_ROW = sensors_layout.STATE["ROW"], wind_layout.STATE["ROW"]
 
 
 class _Addresses(ctypes.Structure):
@@ -150,11 +149,13 @@ class CompiledMarvinAirframe(MarvinAirframe):
         if need:
             self.refill(need)
 
-    def refill(self, need: int) -> None:
-        """Refill the noise blocks hero_airframe_step asked for (its REFILL_* bits)."""
-        if need & REFILL_SENSORS:
+    def refill(self, need: int = REFILL_SENSORS | REFILL_WIND) -> None:
+        """Refill the noise blocks hero_airframe_step asked for (its REFILL_* bits; default: every
+        block this airframe has). A block refilled early keeps its unused rows first and draws
+        only what was used, so the deviates are the same numbers whenever it is refilled."""
+        if need & REFILL_SENSORS and isinstance(self.navigation, CompiledKalmanEstimator):
             self.navigation.sensors._refill()
-        if need & REFILL_WIND:
+        if need & REFILL_WIND and self.wind is not None:
             self.wind._refill()
 
     @property
@@ -235,20 +236,6 @@ class CompiledGroup:
             if counts[1]:
                 airframes = self.airframes
                 for i in self._refill[:counts[1]].tolist():
-                    af = airframes[i]
-                    af.refill(_needs(af))
+                    airframes[i].refill()
             if counts[0]:
                 return self._flagged[:counts[0]].tolist()
-
-
-def _needs(af: CompiledMarvinAirframe) -> int:
-    """The REFILL_* bits of ``af``'s noise blocks that cannot feed another step."""
-    need = 0
-    nav = af.navigation
-    if isinstance(nav, CompiledKalmanEstimator):
-        if sensors_layout.NOISE_ROWS - int(nav.sensors._s.view[_SENSOR_ROW]) < sensors_layout.ROWS_PER_STEP:
-            need |= REFILL_SENSORS
-    wind = af.wind
-    if wind is not None and wind_layout.NOISE_ROWS - int(wind._s.view[_WIND_ROW]) < wind_layout.ROWS_PER_STEP:
-        need |= REFILL_WIND
-    return need

@@ -10,7 +10,7 @@
  * Python -> C: None (a heading, an acceptance radius) is NaN; min(a, b) is "b < a ? b : a"
  * and max(a, b) "b > a ? b : a" (Python keeps the first on ties and with NaN; fmin/fmax do
  * not); truthiness of a float is "!= 0" (NaN is true in both); math.remainder is C's
- * remainder (both exact); math.hypot is CPython's own algorithm (py_hypot below: libm's
+ * remainder (both exact); math.hypot is CPython's own algorithm (hero_py_hypot of physics.h: libm's
  * hypot differs in the last bit for about 1 argument pair in 500); x ** 2 is libm's pow, as
  * CPython calls it (py_square).
  *
@@ -21,6 +21,7 @@
  */
 #include <math.h>
 #include "guidance.h"
+#include "physics.h" /* Python's min, max and math.hypot, shared with the physics */
 #include "layout.h"
 
 _Static_assert(GD_Z_V == GD_Z_P + GDA_V && GD_Z_A == GD_Z_P + GDA_A && GD_Z_GOAL == GD_Z_P + GDA_GOAL,
@@ -36,8 +37,6 @@ _Static_assert(STAGES >= 1 && (GD_FF0 - GD_SMOOTH0) % GDF_COUNT == 0, "whole smo
 
 /* -- Python's arithmetic ------------------------------------------------------------------ */
 
-static inline double py_min(double a, double b) { return b < a ? b : a; }
-static inline double py_max(double a, double b) { return b > a ? b : a; }
 
 /* x ** 2 as CPython's float_pow computes it: libm's pow, which is not always x * x (glibc's
  * differs in the last bit for about 1 argument in 1200); the volatile exponent keeps the
@@ -54,57 +53,6 @@ static int beyond(double dx, double dy, double r) {
     if (d > l * (1.0 + 1e-12)) return 1;
     if (d < l * (1.0 - 1e-12)) return 0;
     return py_square(dx) + py_square(dy) > py_square(r);
-}
-
-/* a * b exactly, as hi + lo (Veltkamp split; no FMA: -ffp-contract=off). */
-static inline void exact_mul(double a, double b, double *hi, double *lo) {
-    double ca = 134217729.0 * a, cb = 134217729.0 * b;
-    double ah = ca - (ca - a), al = a - ah;
-    double bh = cb - (cb - b), bl = b - bh;
-    double p = ah * bh;
-    double q = ah * bl + al * bh;
-    double z = p + q;
-    *hi = z;
-    *lo = p - z + q + al * bl;
-}
-
-/* math.hypot(x, y) of CPython >= 3.10: scaled to [0.5, 1), squares and sums kept exactly
- * with their rounding errors, one differential correction of the square root. */
-static double py_hypot(double x, double y) {
-    double v[2] = {fabs(x), fabs(y)};
-    double m = v[0];
-    if (v[1] > m) m = v[1];
-    if (isinf(v[0]) || isinf(v[1])) return INFINITY;
-    if (isnan(v[0]) || isnan(v[1])) return NAN;
-    if (m == 0.0) return m;
-    int e;
-    frexp(m, &e);
-    double outer = 1.0;
-    if (e < -1023) {  /* subnormal: bring to normal range first */
-        v[0] /= 2.2250738585072014e-308;
-        v[1] /= 2.2250738585072014e-308;
-        outer = 2.2250738585072014e-308;
-        frexp(m / 2.2250738585072014e-308, &e);
-    }
-    double scale = ldexp(1.0, -e);
-    double csum = 1.0, frac1 = 0.0, frac2 = 0.0, hi, lo;
-    for (int i = 0; i < 2; i++) {
-        double t = v[i] * scale;
-        exact_mul(t, t, &hi, &lo);
-        double s = csum + hi;
-        frac2 += hi - (s - csum);
-        csum = s;
-        frac1 += lo;
-    }
-    double h = sqrt(csum - 1.0 + (frac1 + frac2));
-    exact_mul(-h, h, &hi, &lo);
-    double s = csum + hi;
-    frac2 += hi - (s - csum);
-    csum = s;
-    frac1 += lo;
-    double r = csum - 1.0 + (frac1 + frac2);
-    h += r / (2.0 * h);
-    return outer * (h / scale);
 }
 
 /* -- the module functions ----------------------------------------------------------------- */
@@ -147,7 +95,7 @@ static double ramp_lead(double v, double a, double brake, double jerk) {
 
 static double stopping_distance(double v, double brake, const double *gs) {
     v = fabs(v);
-    return py_max(v * v / (2.0 * brake), v * gs[GS_STOP_TAU]);
+    return hero_py_max(v * v / (2.0 * brake), v * gs[GS_STOP_TAU]);
 }
 
 /* -- _Axis (ax: GDA-shaped) ---------------------------------------------------------------- */
@@ -327,7 +275,7 @@ static void replan(double *g, const double *gs) {
     int n = piece_len(g);
     for (int k = 0; k < n; k++) {
         double *piece = piece_at(g, n - 1 - k);
-        double ve = piece[GDP_STOP_BEFORE] != 0 ? 0.0 : py_min(
+        double ve = piece[GDP_STOP_BEFORE] != 0 ? 0.0 : hero_py_min(
             piece[GDP_VLIM],
             speed_command(stopping_distance(ve_next, brake, gs) + piece[GDP_LENGTH], INFINITY, brake, gs));
         if (k >= changed && ve == piece[GDP_VE]) break;
@@ -340,7 +288,7 @@ static void append_leg(double *g, const double *gs, const double *w, int through
     double x0, y0, tx, ty;
     path_end(g, &x0, &y0, &tx, &ty);
     double dx = w[0] - x0, dy = w[1] - y0;
-    double seg = py_hypot(dx, dy);
+    double seg = hero_py_hypot(dx, dy);
     double vid = new_vid(g);
     plan_append(g, vid, w[0], w[1], w[2], w[3]);
     double heading = w[3];
@@ -361,7 +309,7 @@ static void append_leg(double *g, const double *gs, const double *w, int through
     if (through && piece_len(g) > 0 && (tx != 0 || ty != 0)) {
         const double *last = piece_at(g, -1);
         double cross = tx * uy - ty * ux;
-        double dot = py_max(-1.0, py_min(1.0, tx * ux + ty * uy));
+        double dot = hero_py_max(-1.0, hero_py_min(1.0, tx * ux + ty * uy));
         double th = atan2(fabs(cross), dot);
         if (th < 1e-6) {
             corner = CORNER_STRAIGHT;
@@ -369,8 +317,8 @@ static void append_leg(double *g, const double *gs, const double *w, int through
             double half = tan(0.5 * th);
             double radius_dev = gs[GS_CORNER_DEVIATION] / (1.0 / cos(0.5 * th) - 1.0);
             double available = last[GDP_LENGTH] - (piece_len(g) == 1 ? g[GD_S] : 0.0);
-            double t = py_min(py_min(radius_dev * half, 0.5 * seg), available);
-            if (available <= gs[GS_ARC_LEG_FRACTION] * seg) t = py_min(radius_dev * half, available);
+            double t = hero_py_min(hero_py_min(radius_dev * half, 0.5 * seg), available);
+            if (available <= gs[GS_ARC_LEG_FRACTION] * seg) t = hero_py_min(radius_dev * half, available);
             if (t > 1e-3) {
                 corner = CORNER_ARC;
                 tangent = t;
@@ -628,7 +576,7 @@ static void advance_path(double *g, const double *gs, double x, double y, double
     }
     double rem = piece[GDP_LENGTH] - g[GD_S];
     double brake = gs[GS_BRAKE_FRACTION] * gs[GS_ACCEL];
-    double v_cmd = py_min(py_min(g[GD_SPEED], gs[GS_CRUISE_SPEED]), piece[GDP_VLIM]);
+    double v_cmd = hero_py_min(hero_py_min(g[GD_SPEED], gs[GS_CRUISE_SPEED]), piece[GDP_VLIM]);
     int stop_here = piece_len(g) == 1 || piece_at(g, 1)[GDP_STOP_BEFORE] != 0;
     double ahead = stop_here ? rem : stopping_distance(piece_at(g, 1)[GDP_VE], brake, gs) + rem;
     double lead = ramp_lead(g[GD_V], g[GD_A], brake, gs[GS_JERK]);
@@ -671,7 +619,7 @@ static void advance_path(double *g, const double *gs, double x, double y, double
     g[GD_LEG_VID] = piece[GDP_VID];
     /* the plan keeps the vertices from the target on: the flown reference lags the path's point
      * (the smoothing), so the vehicle may reach its target after the point has passed the next */
-    double keep = g[GD_MODE] == GDM_GOTO ? py_min(piece[GDP_VID], g[GD_TARGET_VID]) : piece[GDP_VID];
+    double keep = g[GD_MODE] == GDM_GOTO ? hero_py_min(piece[GDP_VID], g[GD_TARGET_VID]) : piece[GDP_VID];
     while (plan_len(g) > 0 && plan_at(g, 0)[GDV_VID] < keep) plan_popleft(g);
 }
 
@@ -828,7 +776,7 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
         } else if (g[GD_LEG_VID] >= g[GD_TARGET_VID]) {
             int inside;
             if (!isnan(g[GD_ACCEPTANCE]))
-                inside = py_hypot(x - tx_, y - ty_) <= g[GD_ACCEPTANCE];
+                inside = hero_py_hypot(x - tx_, y - ty_) <= g[GD_ACCEPTANCE];
             else
                 inside = fabs(x - tx_) <= gs[GS_TOLERANCE_XY] && fabs(y - ty_) <= gs[GS_TOLERANCE_XY];
             g[GD_ARRIVED] = inside && fabs(z - tz_) <= gs[GS_TOLERANCE_Z] ? 1.0 : 0.0;

@@ -35,7 +35,7 @@ from model.kernel import airframe_layout
 from sitl.core.vehicle import Vehicle
 from sitl.runtime.participant import Participant
 
-__all__ = ["BatchRun", "Lane", "SteppedGroup", "make_group", "LOG_COLUMNS", "LaneReport"]
+__all__ = ["BatchRun", "Lane", "SteppedGroup", "make_group", "settled", "LOG_COLUMNS", "LaneReport", "log_row"]
 
 LOG_COLUMNS = tuple(name.lower() for name in airframe_layout.LOG)
 """A flight log's columns (model/kernel/airframe_layout.py LOG): the true position and horizontal
@@ -136,7 +136,7 @@ class SteppedGroup:
                     logs[i, s - 1] = log_row(af)
                 watch, at, settle = watches[i]
                 if (s >= at or (watch.arrived and af.arrived) or (watch.ground and af.on_ground) or
-                        (settle > 0.0 and _settled(af, settle)) or
+                        (settle > 0.0 and settled(af, settle)) or
                         (watch.crash and (af.touchdown_mm_s < -watch.crash_speed_mm_s
                                           or af.tilt_steps > watch.crash_tilt_steps))):
                     flagged.append(i)
@@ -144,7 +144,7 @@ class SteppedGroup:
                 return flagged
 
 
-def _settled(airframe, tolerance_mm: float) -> bool:
+def settled(airframe, tolerance_mm: float) -> bool:
     """The altitude reference rests and the vehicle is within ``tolerance_mm`` of it, slower than that per s."""
     o, ref = airframe.outputs(), airframe.reference()
     return ref[5] == 0.0 and abs(o[2] - ref[2]) <= tolerance_mm and abs(o[5]) <= tolerance_mm

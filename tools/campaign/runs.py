@@ -21,9 +21,7 @@ from sitl.core.events import Crashed, ErrorInjected
 from sitl.runtime.config import ConfigError
 from sitl.runtime.participant import Participant
 from tools.campaign.spec import SEED_COLUMN, CampaignSpec
-from sitl.runtime.batch import BatchRun, Lane
 from sitl.runtime.scenario import Scenario
-from sitl.runtime.simulation import Simulation
 from tools.fly import FlightResult, fly_patterns, plan_pattern
 
 __all__ = ["run_one", "run_shard", "ShardResult", "METRIC_COLUMNS", "TIMING_FIELDS", "CRASH_CODE", "CrashWatch",
@@ -123,11 +121,7 @@ def run_one(spec: CampaignSpec, run: int, participants=()) -> tuple[dict, float]
         flight, watch = _plan(spec, draw, participants)
     except ConfigError as exc:  # the row keeps what was drawn, to show which values were refused
         return _refused_row(spec, run, exc), time.perf_counter() - t0
-    if flight.event_driven:
-        report = BatchRun([Lane(flight.vehicle, flight.riders)], flight.max_steps).run()[0]
-    else:
-        report = Simulation(flight.vehicle, None, flight.riders).run()
-    result = flight.result(report.sim_time_s, report.steps, time.perf_counter() - t0)
+    result = flight.fly(t0)
     return _row(run, draw, result, watch), time.perf_counter() - t0
 
 
