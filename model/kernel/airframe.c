@@ -22,8 +22,7 @@
  *       while there is room). A lane that needs a refill before its next step is not
  *       stepped again in this call. Returns the rounds flown.
  */
-#include <math.h>
-#include "layout.h"
+#include "physics.h"
 
 int hero_sensors_measure(double *ss, const double *sc, const double *plant);
 int hero_estimator_update(double *es, const double *ec, const double *mc, double *ss,
@@ -31,10 +30,10 @@ int hero_estimator_update(double *es, const double *ec, const double *mc, double
 int hero_wind_sample(double *ws, const double *wc, double time_s, double z_mm,
                      double vx_mm_s, double vy_mm_s, double *air);
 void hero_plant_step(double *s, const double *c, const double *u);
-int hero_law_actuation(double *ls, const double *lc, const double *x, const double *ref,
-                       const double *ff, int integrate);
+int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const double *ref,
+                          const double *ff, int integrate, double c, double s);
 void hero_law_reset_on_ground(double *ls, const double *lc, const double *command);
-void hero_guidance_reference(double *g, const double *gs, const double *state);
+void hero_guidance_reference_cs(double *g, const double *gs, const double *state, double c, double s);
 
 #define HERO_REFILL_SENSORS 1
 #define HERO_REFILL_WIND 2
@@ -81,9 +80,11 @@ int hero_airframe_step(const hero_airframe *a) {
         hero_law_reset_on_ground(a->law, a->law_c, cmd);
         af[AF_SATURATED] = 0.0;
     } else {
-        hero_guidance_reference(a->guid, a->guid_s, state);
-        int clamped = hero_law_actuation(a->law, a->law_c, state, a->guid + GD_REF0, a->guid + GD_FF0,
-                                         plant[PLANT_ON_GROUND] == 0.0);
+        double psi = state[8] * HERO_RAD_PER_STEP;  /* the guidance's and the law's yaw: one cos, one sin */
+        double c = cos(psi), s = sin(psi);
+        hero_guidance_reference_cs(a->guid, a->guid_s, state, c, s);
+        int clamped = hero_law_actuation_cs(a->law, a->law_c, state, a->guid + GD_REF0, a->guid + GD_FF0,
+                                            plant[PLANT_ON_GROUND] == 0.0, c, s);
         for (int i = 0; i < 5; i++) cmd[i] = a->law[LAW_CMD0 + i];
         af[AF_SATURATED] = clamped ? 1.0 : 0.0;
     }

@@ -9,6 +9,10 @@
  *       lc: LAWC_COUNT constants; x: the 11 states (STATE_NAMES order, e.g. a plant state
  *           array at PLANT_X); ref: the 11 reference values; ff: the 5 feedforward inputs;
  *       integrate: whether the integrals may grow this step. Returns 1 if an input was clamped.
+ *   int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const double *ref,
+ *                             const double *ff, int integrate, double c, double s);
+ *       the same with c = cos(psi), s = sin(psi) of psi = x[8] * RAD_PER_STEP given (the guidance
+ *       computes the same two: a step that runs both needs them once).
  *   void hero_law_reset_on_ground(double *ls, const double *lc, const double *command);
  *       the controller is off and `command` (5 inputs) goes to the servos.
  *   void hero_law_bench(double *ls, const double *lc, const double *x, const double *ref,
@@ -17,13 +21,13 @@
  */
 #include "physics.h"
 /* the row stride of K(0) in the constants (law_layout.MAX_STATES) */
-#define HERO_LAW_MAX_STATES ((LAWC_COUNT - LAWC_K0) / 5)
+#define HERO_LAW_MAX_STATES ((LAWC_COL0 - LAWC_K0) / 5)
 
-int hero_law_actuation(double *ls, const double *lc, const double *x, const double *ref,
-                       const double *ff, int integrate) {
+int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const double *ref,
+                          const double *ff, int integrate, double c, double s) {
     int n = (int)lc[LAWC_N];
     int lag = n > 11, integral = n > 16;
-    double d[HERO_LAW_MAX_STATES];
+    double d[HERO_LAW_MAX_STATES + 1];  /* the errors, then the zero the padded terms read */
     double ex = x[0] - ref[0];
     double ey = x[1] - ref[1];
     double n2 = ex * ex + ey * ey;
@@ -40,8 +44,6 @@ int hero_law_actuation(double *ls, const double *lc, const double *x, const doub
     }
     double d8 = x[8] - ref[8];
     if (d8 > HERO_HALF_TURN || d8 <= -HERO_HALF_TURN) d8 = remainder(d8, HERO_W360);
-    double psi = x[8] * HERO_RAD_PER_STEP;
-    double c = cos(psi), s = sin(psi);
     d[0] = c * ex + s * ey;
     d[1] = c * ey - s * ex;
     d[2] = x[2] - ref[2];
@@ -63,19 +65,31 @@ int hero_law_actuation(double *ls, const double *lc, const double *x, const doub
         d[18] = iz;
         d[19] = iyaw;
     }
+    d[HERO_LAW_MAX_STATES] = 0.0;
+    /* f - (t0 + t1 + ...) over the gains compile_law keeps, in column order (f - 0.0 if none):
+     * the five inputs' sums side by side, term by term (law_layout.py: padded rows) */
+    const double *gain = lc + LAWC_K0, *col = lc + LAWC_COL0;
+    int terms = (int)lc[LAWC_TERMS];
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, s4 = 0.0;  /* in registers: five chains at once */
+    if (terms > 0) {
+        s0 = gain[0] * d[(int)col[0]];
+        s1 = gain[1] * d[(int)col[1]];
+        s2 = gain[2] * d[(int)col[2]];
+        s3 = gain[3] * d[(int)col[3]];
+        s4 = gain[4] * d[(int)col[4]];
+    }
+    for (int j = 5; j < 5 * terms; j += 5) {
+        s0 = s0 + gain[j] * d[(int)col[j]];
+        s1 = s1 + gain[j + 1] * d[(int)col[j + 1]];
+        s2 = s2 + gain[j + 2] * d[(int)col[j + 2]];
+        s3 = s3 + gain[j + 3] * d[(int)col[j + 3]];
+        s4 = s4 + gain[j + 4] * d[(int)col[j + 4]];
+    }
+    const double sum[5] = {s0, s1, s2, s3, s4};
     int clamped = 0;
     double o[5];
     for (int i = 0; i < 5; i++) {
-        const double *row = lc + LAWC_K0 + i * HERO_LAW_MAX_STATES;
-        /* f - (t0 + t1 + ...) over the gains compile_law keeps (nonzero here); f - 0.0 if none */
-        double sum = 0.0;
-        int first = 1;
-        for (int j = 0; j < n; j++) {
-            if (row[j] == 0.0) continue;
-            double t = row[j] * d[j];
-            if (first) { sum = t; first = 0; } else sum = sum + t;
-        }
-        double ui = ff[i] - sum;
+        double ui = ff[i] - sum[i];
         if (ui < lc[LAWC_LO0 + i]) { ui = lc[LAWC_LO0 + i]; clamped = 1; }
         else if (ui > lc[LAWC_HI0 + i]) { ui = lc[LAWC_HI0 + i]; clamped = 1; }
         o[i] = hero_round_half_away(ui);
@@ -103,6 +117,12 @@ int hero_law_actuation(double *ls, const double *lc, const double *x, const doub
     for (int i = 0; i < 5; i++) ls[LAW_CMD0 + i] = o[i];
     ls[LAW_SATURATED] = clamped;
     return clamped;
+}
+
+int hero_law_actuation(double *ls, const double *lc, const double *x, const double *ref,
+                       const double *ff, int integrate) {
+    double psi = x[8] * HERO_RAD_PER_STEP;
+    return hero_law_actuation_cs(ls, lc, x, ref, ff, integrate, cos(psi), sin(psi));
 }
 
 void hero_law_reset_on_ground(double *ls, const double *lc, const double *command) {
