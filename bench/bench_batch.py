@@ -50,17 +50,24 @@ def rss_kib() -> int:
     return 0
 
 
-def kernel_bytes(af) -> tuple[int, int]:
-    """(state bytes, constant bytes) of one compiled airframe's arrays."""
-    state = af._af.nbytes + af.plant._s.array.nbytes + af.controller._s.array.nbytes + af.guidance.state.nbytes
-    const = af.plant._c.array.nbytes + af.controller._c.array.nbytes + af.guidance._settings.nbytes
+LEG_PIECES = 2
+"""The guidance ring's pieces in the group: the bench flies one leg at a time (a leg and a stop)."""
+
+
+def kernel_bytes(group: CompiledGroup) -> tuple[int, int]:
+    """(bytes per vehicle, constant bytes of the whole group) of the kernel's arrays: a vehicle's
+    arena row, its watch and log rows, and the arrays outside the arena (filter, sensors with their
+    noise blocks, wind); the constants the group shares, plus those of the parts outside the arena."""
+    af = group.airframes[0]
+    state = group.row_bytes + group._watch[0].nbytes + group.logs[0].nbytes
+    const = group.shared_bytes
     nav = af.navigation
     if hasattr(nav, "sensors"):
         state += nav._s.array.nbytes + nav.sensors._s.array.nbytes
-        const += nav._c.array.nbytes + nav.sensors._c.array.nbytes + nav.model._c.array.nbytes
+        const += (nav._c.array.nbytes + nav.sensors._c.array.nbytes + nav.model._c.array.nbytes) * len(group.airframes)
     if af.wind is not None:
         state += af.wind._s.array.nbytes
-        const += af.wind._c.array.nbytes
+        const += af.wind._c.array.nbytes * len(group.airframes)
     return state, const
 
 
@@ -69,12 +76,12 @@ def measure(count: int, rounds: int, overrides: dict) -> dict:
     for section, values in overrides.items():
         config = config.override(section, **values)
     rss0 = rss_kib()
-    vehicles = [build_vehicle(config.override("sim", seed=k), home=Home(0.0, 0.0, 0.0),
-                              max_ahead=config.dsp.buffer_capacity) for k in range(count)]
+    vehicles = [build_vehicle(config.override("sim", seed=k), home=Home(0.0, 0.0, 0.0), max_ahead=0)
+                for k in range(count)]
     for v in vehicles:
         v.take_off()
     airframes = [v.airframe for v in vehicles]
-    group = CompiledGroup(airframes, log_steps=1)
+    group = CompiledGroup(airframes, log_steps=1, ring_pieces=LEG_PIECES)
     rss1 = rss_kib()
     lanes = np.arange(count, dtype=np.int64)
     group.fly_rounds(lanes, 90)  # the climb to the take-off height
@@ -89,7 +96,7 @@ def measure(count: int, rounds: int, overrides: dict) -> dict:
             for af in airframes:
                 af.refill()
     cpu = time.process_time() - cpu0
-    state, const = kernel_bytes(airframes[0])
+    state, const = kernel_bytes(group)
     return {"rate": count * rounds / cpu, "state": state, "const": const,
             "rss_per_vehicle": (rss1 - rss0) * 1024 / count}
 
@@ -108,7 +115,7 @@ def main() -> None:
     for name, overrides in VARIANTS.items():
         m = measure(args.count, args.rounds, overrides)
         print(f"  {name}: {m['rate'] / 1e6:.2f} M vehicle-steps/s; kernel state {m['state']} B/vehicle "
-              f"(+ {m['const']} B constants, shareable by vehicles of one design); "
+              f"(+ {m['const']} B of constants for the group); "
               f"process RSS {m['rss_per_vehicle'] / 1024:.1f} KiB/vehicle")
     if args.workers:
         alone = measure(args.count, args.rounds, list(VARIANTS.values())[0])["rate"]

@@ -26,9 +26,10 @@ import struct
 
 import numpy as np
 
-from model.kernel import airframe_layout, estimator_layout, guidance_layout, plant_layout, sensors_layout, wind_layout
+from model.kernel import (airframe_layout, estimator_layout, guidance_layout, law_layout, plant_layout, sensors_layout,
+                          wind_layout)
 from model.kernel.build import KernelUnavailable, load_library
-from model.kernel.guidance import DEFAULT_MAX_AHEAD, CompiledGuidance
+from model.kernel.guidance import DEFAULT_MAX_AHEAD, CompiledGuidance, state_size
 from model.kernel.physics import (CompiledHelicopterModel, CompiledKalmanEstimator, CompiledLqrController,
                                   CompiledWindField)
 from model.marvin import MarvinAirframe
@@ -62,6 +63,17 @@ def _library() -> ctypes.CDLL:
     lib.hero_group_fly.restype = _l
     lib.hero_group_fly.argtypes = [_l, _vp, _vp, _vp, _vp, _l, _vp, _vp, _vp, _vp, _l]
     return lib
+
+
+_LINE_DOUBLES = 8
+"""Doubles in a 64-byte cache line: a group's arena rows start on one."""
+
+
+def _aligned(count: int) -> np.ndarray:
+    """``count`` zeroed float64 starting on a cache line."""
+    raw = np.zeros(count + _LINE_DOUBLES)
+    skip = (-raw.ctypes.data % (8 * _LINE_DOUBLES)) // 8
+    return raw[skip:skip + count]
 
 
 _FOREVER = 2**62
@@ -99,6 +111,40 @@ class CompiledMarvinAirframe(MarvinAirframe):
         v[_AF["PERIOD_MS"]] = self._period_ms
         v[_AF["IDLE0"]:_AF["IDLE0"] + 5] = self._idle_command
         v[_AF["CMD0"]:_AF["CMD0"] + 5] = self._idle_command
+        self.plant.on_unshare = self.guidance.on_unshare = self._wire  # a retune's own copy of the constants
+        self._wire()
+
+    def hot_size(self, ring_pieces: int | None = None) -> int:
+        """Doubles of the state :meth:`relocate` packs (``ring_pieces``: the guidance ring's, default its own)."""
+        pieces = self.guidance.capacity if ring_pieces is None else ring_pieces
+        return len(_AF) + len(plant_layout.STATE) + len(law_layout.STATE) + state_size(pieces)
+
+    def relocate(self, row: np.ndarray, shared: dict, ring_pieces: int | None = None,
+                 addresses: _Addresses | None = None) -> None:
+        """Keep this airframe's per-step state in ``row`` (a float64 view of :meth:`hot_size` doubles,
+        e.g. one row of a group's arena): its own slots, the plant's, the law's and the guidance's
+        with its rings (``ring_pieces`` of them from now on; default the present capacity), in that
+        order, the values copied. The constants go to ``shared`` (a dict the caller keeps for many
+        airframes: equal constants, one array). The Kalman filter, the sensors and the wind stay
+        where they are, and so does the law a retune designs later. ``addresses``: where the C's
+        hero_airframe of this airframe is kept from now on (an element of a group's array, so a
+        group reads them in a row). Raises GuidanceCapacityError (nothing moved) when the path in
+        force does not fit ``ring_pieces``."""
+        n_af, n_p, n_l = len(_AF), len(plant_layout.STATE), len(law_layout.STATE)
+        guidance_at = n_af + n_p + n_l
+        self.guidance.relocate(row[guidance_at:guidance_at + state_size(
+            self.guidance.capacity if ring_pieces is None else ring_pieces)],
+            _share(shared, "guidance", self.guidance._settings), capacity=ring_pieces, shared=True)
+        row[:n_af] = self._af
+        self._af = row[:n_af]
+        self._view = (ctypes.c_double * n_af).from_address(self._af.ctypes.data)
+        self.plant.relocate(row[n_af:n_af + n_p], _share(shared, "plant", self.plant._c.array), shared=True)
+        self.controller.relocate(row[n_af + n_p:guidance_at], _share(shared, "law", self.controller._c.array))
+        if isinstance(self.navigation, CompiledKalmanEstimator):
+            self.navigation.plant_moved()
+        if addresses is not None:
+            ctypes.pointer(addresses)[0] = self._addresses
+            self._addresses, self._address = addresses, ctypes.addressof(addresses)
         self._wire()
 
     def _estimate(self):
@@ -185,13 +231,40 @@ class CompiledMarvinAirframe(MarvinAirframe):
         self._wire()  # a new lag is a new controller
 
 
-class CompiledGroup:
-    """:class:`sitl.runtime.batch.SteppedGroup` for compiled airframes: ``hero_group_fly`` steps them."""
+def _share(shared: dict, kind: str, values: np.ndarray) -> np.ndarray:
+    """The array of ``shared`` holding ``values`` of ``kind`` (made on first sight: equal values, one array)."""
+    key = (kind, values.tobytes())
+    array = shared.get(key)
+    if array is None:
+        array = shared[key] = values.copy()
+    return array
 
-    def __init__(self, airframes, log_steps: int) -> None:
+
+class CompiledGroup:
+    """:class:`sitl.runtime.batch.SteppedGroup` for compiled airframes: ``hero_group_fly`` steps them.
+
+    The group keeps the airframes' per-step state in one arena, a row per airframe
+    (:meth:`CompiledMarvinAirframe.relocate`: its own slots, plant, law and guidance, contiguous,
+    rows aligned to 64-byte cache lines), and their constants once per design (equal constants,
+    one array; a retune gives a vehicle its own copy), so stepping N of them streams through N
+    rows. ``ring_pieces``: the guidances' ring capacity in the arena (default: each its own); an
+    order needing more raises GuidanceCapacityError. :attr:`row_bytes` is a row's size and
+    :attr:`shared_bytes` the constants' size.
+    """
+
+    def __init__(self, airframes, log_steps: int, ring_pieces: int | None = None) -> None:
         n = len(airframes)
         self._lib = _library()
         self.airframes = list(airframes)
+        row = max(af.hot_size(ring_pieces) for af in self.airframes)
+        row += -row % _LINE_DOUBLES
+        self._arena = _aligned(n * row).reshape(n, row)
+        self._shared: dict = {}
+        self._structs = (_Addresses * n)()
+        for k, af in enumerate(self.airframes):
+            af.relocate(self._arena[k], self._shared, ring_pieces, self._structs[k])
+        self.row_bytes = 8 * row
+        self.shared_bytes = sum(a.nbytes for a in self._shared.values())
         self.logs = np.zeros((n, max(1, log_steps), len(airframe_layout.LOG)))
         self._log_steps = self.logs.shape[1]
         self._watch = np.zeros((n, len(_AW)))

@@ -32,7 +32,7 @@ import numpy as np
 
 from model import guidance as _py
 from model.kernel.build import load_library
-from model.kernel.guidance_layout import GD, GS, MODES
+from model.kernel.guidance_layout import GD, GDP, GDV, GS, MODES
 from model.params import EnvelopeParams, GuidanceParams, HelicopterParams
 from model.units import RAD_PER_STEP, W360
 
@@ -174,11 +174,12 @@ class CompiledGuidance:
         self.hover_rpm = heli.E6
         self.u_hover = heli.hover_inputs
         self.max_ahead = max_ahead
-        self.state = state
-        self._g = memoryview(state)  # element access as Python floats, without numpy scalars
-        # ctypes pointer objects made once: passing them costs a third of converting ints per call
-        self._gp = ctypes.c_void_p(state.ctypes.data)
-        self._sp = ctypes.c_void_p(self._settings.ctypes.data)
+        self.capacity = capacity
+        """Pieces the path's ring holds (:func:`piece_capacity` of ``max_ahead``, or what :meth:`relocate` gave)."""
+        self._shared_settings = False
+        self.on_unshare = None
+        """Called (no arguments) after a settings change gave shared settings up for a copy of its own."""
+        self._bind(state, self._settings)
         self._x = (_D * 11)()
         self._xp = ctypes.c_void_p(ctypes.addressof(self._x))
         self._ahead_buf = (_D * (4 * capacity))()
@@ -187,6 +188,61 @@ class CompiledGuidance:
         self._reference = lib.hero_guidance_reference
         lib.hero_guidance_init(self._gp, self._sp, capacity)
 
+    def _bind(self, state: np.ndarray, settings: np.ndarray) -> None:
+        self.state, self._settings = state, settings
+        self._g = memoryview(state)  # element access as Python floats, without numpy scalars
+        # ctypes pointer objects made once: passing them costs a third of converting ints per call
+        self._gp = ctypes.c_void_p(state.ctypes.data)
+        self._sp = ctypes.c_void_p(settings.ctypes.data)
+
+    def relocate(self, state: np.ndarray | None = None, settings: np.ndarray | None = None, *,
+                 capacity: int | None = None, shared: bool = False) -> None:
+        """Live in ``state`` (at least :func:`state_size` of ``capacity`` doubles; ``capacity``: the
+        ring's pieces from now on, default the present ones) and read ``settings`` (GS_COUNT doubles)
+        from now on; the values are copied, the rings' entries repacked from their first slot.
+        ``shared``: other guidances of the same settings read the same array, so assigning
+        :attr:`params` or :attr:`envelope` first gives this one a copy of its own (and calls
+        :attr:`on_unshare`). Raises :class:`GuidanceCapacityError` (nothing changed) when the path
+        in force does not fit ``capacity``. Whoever passes the addresses to C re-reads them."""
+        old = self.state
+        capacity = self.capacity if capacity is None else capacity
+        pieces, vertices = int(old[GD["PIECE_LEN"]]), int(old[GD["PLAN_LEN"]])
+        if pieces > capacity or vertices > capacity + 1 or capacity < 1:
+            raise GuidanceCapacityError(f"the guidance path holds {pieces} pieces and {vertices} vertices: a ring "
+                                        f"of {capacity} pieces cannot take them")
+        if state is None:
+            state = old if capacity == self.capacity else np.zeros(state_size(capacity))
+        size = state_size(capacity)
+        if (state.dtype != np.float64 or state.ndim != 1 or not state.flags.c_contiguous
+                or not state.flags.writeable or state.size < size):
+            raise ValueError(f"state must be a writable contiguous float64 vector of at least {size} values")
+        if state is not old:
+            n, p, v, cap = len(GD), len(GDP), len(GDV), self.capacity
+            rings = old.copy()
+            state[:size] = 0.0
+            state[:n] = rings[:n]
+            plan0 = n + capacity * p
+            for k in range(pieces):
+                at = n + (int(rings[GD["PIECE_HEAD"]]) + k) % cap * p
+                state[n + k * p:n + (k + 1) * p] = rings[at:at + p]
+            for k in range(vertices):
+                at = n + cap * p + (int(rings[GD["PLAN_HEAD"]]) + k) % (cap + 1) * v
+                state[plan0 + k * v:plan0 + (k + 1) * v] = rings[at:at + v]
+            state[GD["PIECE_CAP"]], state[GD["PLAN_CAP"]] = capacity, capacity + 1
+            state[GD["PIECE_HEAD"]] = state[GD["PLAN_HEAD"]] = 0.0
+        if settings is not None:
+            settings[:GS_COUNT] = self._settings[:GS_COUNT]
+            self._shared_settings = shared
+        self.capacity = capacity
+        self._bind(state, self._settings if settings is None else settings)
+
+    def _own_settings(self) -> None:
+        """Before a settings change: shared settings are replaced by a copy of this guidance's own."""
+        if self._shared_settings:
+            self.relocate(settings=np.zeros(GS_COUNT))
+            if self.on_unshare is not None:
+                self.on_unshare()
+
     # -- settings ---------------------------------------------------------------
     @property
     def params(self) -> GuidanceParams:
@@ -194,6 +250,7 @@ class CompiledGuidance:
 
     @params.setter
     def params(self, value: GuidanceParams) -> None:
+        self._own_settings()
         _write_params(self._settings, value)
         self._params = value
 
@@ -203,6 +260,7 @@ class CompiledGuidance:
 
     @envelope.setter
     def envelope(self, value: EnvelopeParams) -> None:
+        self._own_settings()
         _write_envelope(self._settings, value)
         self._envelope = value
 
@@ -267,7 +325,7 @@ class CompiledGuidance:
     def _check(self, need: int) -> None:
         if need:
             raise GuidanceCapacityError(
-                f"the guidance path would need {need} pieces, its ring holds {piece_capacity(self.max_ahead)} "
+                f"the guidance path would need {need} pieces, its ring holds {self.capacity} "
                 f"(sized for max_ahead={self.max_ahead}; see model.kernel.guidance.piece_capacity)")
 
     def _ahead(self, ahead) -> tuple[int, ctypes.Array]:

@@ -104,6 +104,12 @@ class _Slots:
         self.view = (ctypes.c_double * len(array)).from_address(array.ctypes.data)
         self.address = array.ctypes.data
 
+    def moved(self, count: int, array: np.ndarray, name: str = "state") -> "_Slots":
+        """Slots in ``array`` (as the constructor takes it) holding this one's first ``count`` values."""
+        slots = _Slots(count, array, name)
+        slots.array[:count] = self.array[:count]
+        return slots
+
 
 def _slot(index: int, doc: str = "") -> property:
     def get(self):
@@ -134,8 +140,10 @@ class CompiledHelicopterModel:
         self._s = _Slots(len(_P), state)
         self._c = _Slots(len(_PC), constants, "constants")
         self._u = (ctypes.c_double * 5)()
-        self._step = functools.partial(lib.hero_plant_step, self._s.address, self._c.address,
-                                       ctypes.addressof(self._u))
+        self._shared_constants = False
+        self.on_unshare = None
+        """Called (no arguments) after :meth:`set_params` gave shared constants up for a copy of its own."""
+        self._bind()
         self.period_s = period_s
         self.set_params(params)
         v = self._s.view
@@ -148,8 +156,29 @@ class CompiledHelicopterModel:
         self._faults = NO_ACTUATOR_FAULTS
         self.faults = NO_ACTUATOR_FAULTS
 
+    def _bind(self) -> None:
+        self._step = functools.partial(self._lib.hero_plant_step, self._s.address, self._c.address,
+                                       ctypes.addressof(self._u))
+
+    def relocate(self, state: np.ndarray | None = None, constants: np.ndarray | None = None, *,
+                 shared: bool = False) -> None:
+        """Live in ``state`` / ``constants`` from now on (arrays as the constructor takes; the values
+        are copied). ``shared``: other plants of the same parameters read the same constants, so
+        :meth:`set_params` first gives this one a copy of its own (and calls :attr:`on_unshare`).
+        Whoever passes the addresses to C (model.kernel.airframe) re-reads them."""
+        if state is not None:
+            self._s = self._s.moved(len(_P), state)
+        if constants is not None:
+            self._c = self._c.moved(len(_PC), constants, "constants")
+            self._shared_constants = shared
+        self._bind()
+
     def set_params(self, params: HelicopterParams) -> None:
         """Use ``params`` from the next step on (the state is kept): HelicopterModel.set_params' constants."""
+        if self._shared_constants:
+            self.relocate(constants=np.zeros(len(_PC)))
+            if self.on_unshare is not None:
+                self.on_unshare()
         self.params = p = params
         T = self.period_s
         c = self._c.view
@@ -271,12 +300,25 @@ class CompiledLqrController:
         self._io = (ctypes.c_double * 27)()  # state 11, reference 11, feedforward 5
         base = ctypes.addressof(self._io)
         self._io_addresses = (base, base + 8 * 11, base + 8 * 22)
-        self._actuate = functools.partial(lib.hero_law_actuation, self._s.address, self._c.address,
-                                          *self._io_addresses)
+        self._bind()
         self._cmd_offset = 8 * _L["CMD0"]
         self._fill_constants(kappa.K0)
         self._s.view[0:len(_L)] = [0.0] * len(_L)
         self.reset(self.u_hover if servos is None else servos)
+
+    def _bind(self) -> None:
+        self._actuate = functools.partial(library().hero_law_actuation, self._s.address, self._c.address,
+                                          *self._io_addresses)
+
+    def relocate(self, state: np.ndarray | None = None, constants: np.ndarray | None = None) -> None:
+        """Live in ``state`` / ``constants`` from now on (the values are copied). The constants are
+        written only when the law is built, so controllers of one design may share one array.
+        Whoever passes the addresses to C (model.kernel.airframe) re-reads them."""
+        if state is not None:
+            self._s = self._s.moved(len(_L), state)
+        if constants is not None:
+            self._c = self._c.moved(len(_LC), constants, "constants")
+        self._bind()
 
     def _fill_constants(self, K0) -> None:
         c = self._c.view
@@ -528,13 +570,17 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
                                                      state=self._s.array[m0:m0 + len(_P)],
                                                      constants=self._model_constants)
         model.set_state(plant.state())
-        sensors = self.sensors
-        self._args = (self._s.address, self._c.address, model._c.address, sensors._s.address, sensors._c.address,
-                      plant._s.address, self._cmd_address)
+        self.plant_moved()
         v = self._s.view
         v[_E["D0"]] = v[_E["D1"]] = v[_E["D2"]] = 0.0
         v[_E["H_HEAD"]] = v[_E["H_LEN"]] = 0.0  # the history cleared; the steps since the GPS kept
 
+
+    def plant_moved(self) -> None:
+        """Re-read the addresses of the plant measured (after :meth:`CompiledHelicopterModel.relocate`)."""
+        sensors = self.sensors
+        self._args = (self._s.address, self._c.address, self.model._c.address, sensors._s.address,
+                      sensors._c.address, self.plant._s.address, self._cmd_address)
 
     @property
     def disturbance(self) -> list[float]:
