@@ -20,14 +20,19 @@
  *       n calls of hero_law_actuation with the same arguments (integrating).
  */
 #include "physics.h"
-/* the row stride of K(0) in the constants (law_layout.MAX_STATES) */
-#define HERO_LAW_MAX_STATES ((LAWC_COL0 - LAWC_K0) / 5)
+/* the states K(0) has room for (law_layout.MAX_STATES) */
+#define HERO_LAW_MAX_STATES ((LAWC_COUNT - LAWC_K0) / 5)
+
+/* two doubles side by side (GCC's vector extension: element-wise IEEE arithmetic, one SSE2
+ * register), and a mask of two */
+typedef double hero_v2 __attribute__((vector_size(16)));
+typedef long long hero_m2 __attribute__((vector_size(16)));
 
 int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const double *ref,
                           const double *ff, int integrate, double c, double s) {
     int n = (int)lc[LAWC_N];
     int lag = n > 11, integral = n > 16;
-    double d[HERO_LAW_MAX_STATES + 1];  /* the errors, then the zero the padded terms read */
+    double d[HERO_LAW_MAX_STATES];
     double ex = x[0] - ref[0];
     double ey = x[1] - ref[1];
     double n2 = ex * ex + ey * ey;
@@ -65,27 +70,22 @@ int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const d
         d[18] = iz;
         d[19] = iyaw;
     }
-    d[HERO_LAW_MAX_STATES] = 0.0;
-    /* f - (t0 + t1 + ...) over the gains compile_law keeps, in column order (f - 0.0 if none):
-     * the five inputs' sums side by side, term by term (law_layout.py: padded rows) */
-    const double *gain = lc + LAWC_K0, *col = lc + LAWC_COL0;
-    int terms = (int)lc[LAWC_TERMS];
-    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, s4 = 0.0;  /* in registers: five chains at once */
-    if (terms > 0) {
-        s0 = gain[0] * d[(int)col[0]];
-        s1 = gain[1] * d[(int)col[1]];
-        s2 = gain[2] * d[(int)col[2]];
-        s3 = gain[3] * d[(int)col[3]];
-        s4 = gain[4] * d[(int)col[4]];
+    /* f - (t0 + t1 + ...) over the gains compile_law keeps, in column order (f - 0.0 if none): the
+     * first four inputs' sums two by two, a left-out gain's term masked to +0.0 (law_layout.py) */
+    const double *gain = lc + LAWC_K0;
+    hero_v2 acc01 = {0.0, 0.0}, acc23 = {0.0, 0.0};
+    double acc4 = 0.0;
+    for (int j = 0; j < n; j++) {
+        hero_v2 k01, k23;
+        __builtin_memcpy(&k01, gain + 5 * j, sizeof k01);
+        __builtin_memcpy(&k23, gain + 5 * j + 2, sizeof k23);
+        hero_v2 t01 = k01 * d[j], t23 = k23 * d[j];
+        acc01 = acc01 + (hero_v2)((hero_m2)t01 & (k01 != 0.0));
+        acc23 = acc23 + (hero_v2)((hero_m2)t23 & (k23 != 0.0));
+        double k4 = gain[5 * j + 4], t4 = k4 * d[j];
+        acc4 = acc4 + (k4 != 0.0 ? t4 : 0.0);
     }
-    for (int j = 5; j < 5 * terms; j += 5) {
-        s0 = s0 + gain[j] * d[(int)col[j]];
-        s1 = s1 + gain[j + 1] * d[(int)col[j + 1]];
-        s2 = s2 + gain[j + 2] * d[(int)col[j + 2]];
-        s3 = s3 + gain[j + 3] * d[(int)col[j + 3]];
-        s4 = s4 + gain[j + 4] * d[(int)col[j + 4]];
-    }
-    const double sum[5] = {s0, s1, s2, s3, s4};
+    const double sum[5] = {acc01[0], acc01[1], acc23[0], acc23[1], acc4};
     int clamped = 0;
     double o[5];
     for (int i = 0; i < 5; i++) {

@@ -335,20 +335,14 @@ class CompiledLqrController:
             values[f"UH{i}"] = u
         for name, value in values.items():
             c[_LC[name]] = value
-        k0, col0, zero = _LC["K0"], _LC["COL0"], law_layout.MAX_STATES
-        rows = []
-        for row in K0:  # the gains compile_law keeps, in column order, and their columns
+        k0 = _LC["K0"]
+        c[k0:k0 + 5 * law_layout.MAX_STATES] = [0.0] * (5 * law_layout.MAX_STATES)
+        for i, row in enumerate(K0):  # the gains compile_law keeps; the others are exact zeros here
             row = [float(k) for k in row]
             scale = max(abs(k) for k in row)
-            rows.append([(j, k) for j, k in enumerate(row) if abs(k) > NEGLIGIBLE_GAIN * scale])
-        terms = max(len(kept) for kept in rows)
-        c[_LC["TERMS"]] = terms
-        c[k0:k0 + 5 * zero] = [0.0] * (5 * zero)
-        c[col0:col0 + 5 * zero] = [float(zero)] * (5 * zero)  # padding: gain 0 on the zero slot
-        for i, kept in enumerate(rows):
-            for m, (j, k) in enumerate(kept):
-                c[k0 + 5 * m + i] = k
-                c[col0 + 5 * m + i] = j
+            for j, k in enumerate(row):
+                if abs(k) > NEGLIGIBLE_GAIN * scale:
+                    c[k0 + 5 * j + i] = k
 
     @property
     def saturated(self) -> bool:
