@@ -80,8 +80,17 @@ int hero_airframe_step(const hero_airframe *a) {
         hero_law_reset_on_ground(a->law, a->law_c, cmd);
         af[AF_SATURATED] = 0.0;
     } else {
-        double psi = state[8] * HERO_RAD_PER_STEP;  /* the guidance's and the law's yaw: one cos, one sin */
-        double c = cos(psi), s = sin(psi);
+        /* the guidance's and the law's yaw: one cos and one sin, those of the plant step that left this
+         * yaw when it did (state is a plant-shaped state: the plant's or the on-board model's) */
+        double c, s;
+        if (state[PLANT_TRIG_BZ - PLANT_X] == state[8]) {
+            c = state[PLANT_COS_YAW - PLANT_X];
+            s = state[PLANT_SIN_YAW - PLANT_X];
+        } else {
+            double psi = state[8] * HERO_RAD_PER_STEP;
+            c = cos(psi);
+            s = sin(psi);
+        }
         hero_guidance_reference_cs(a->guid, a->guid_s, state, c, s);
         int clamped = hero_law_actuation_cs(a->law, a->law_c, state, a->guid + GD_REF0, a->guid + GD_FF0,
                                             plant[PLANT_ON_GROUND] == 0.0, c, s);

@@ -148,6 +148,7 @@ class CompiledHelicopterModel:
         self.set_params(params)
         v = self._s.view
         v[0:len(_P)] = [0.0] * len(_P)
+        v[_P["TRIG_BZ"]] = math.nan  # no step has computed a yaw's cosine and sine yet
         v[_P["X"]], v[_P["Y"]], v[_P["Z"]] = float(x), float(y), float(z)
         v[_P["BZ"]] = normalize_steps(float(yaw_steps))
         v[_P["WR"]] = float(params.E6 if rotor_rpm is None else rotor_rpm)

@@ -96,6 +96,7 @@ void hero_plant_step(double *s, const double *c, const double *u) {
     s[PLANT_BX] = Bx; s[PLANT_BY] = By; s[PLANT_BZ] = Bz;
     s[PLANT_WX] = Wx; s[PLANT_WY] = Wy; s[PLANT_WZ] = Wz;
     s[PLANT_ON_GROUND] = on_ground;
+    s[PLANT_TRIG_BZ] = Bz; s[PLANT_COS_YAW] = cy; s[PLANT_SIN_YAW] = sy;
 }
 
 void hero_plant_bench(double *s, const double *c, const double *u, long n) {
