@@ -1,0 +1,109 @@
+"""A compiled group's arena (model.kernel.airframe.CompiledGroup): its airframes fly as they fly alone.
+
+The group moves each airframe's per-step state into a row of one array and shares the
+constants of one design; these tests fly the same vehicles grouped and alone, bit for bit,
+through a small guidance ring, a retune that must give one vehicle constants of its own,
+and the refusals of a ring too small for the path.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import HOME, make_config
+from model.kernel.airframe import CompiledGroup, CompiledMarvinAirframe
+from model.kernel.guidance import GuidanceCapacityError
+from model.params import GuidanceParams
+from sitl.runtime.simulation import build_vehicle
+
+CLIMB_STEPS = 90
+"""Steps of the take-off climb before the legs are ordered."""
+
+
+def _airframes(count: int, estimator: str = "truth", seed0: int = 0) -> list[CompiledMarvinAirframe]:
+    config = make_config().override("estimator", kind=estimator)
+    airframes = []
+    for k in range(count):
+        vehicle = build_vehicle(config.override("sim", seed=seed0 + k), home=HOME, max_ahead=0)
+        vehicle.take_off()
+        assert isinstance(vehicle.airframe, CompiledMarvinAirframe)
+        airframes.append(vehicle.airframe)
+    return airframes
+
+
+def _legs(airframes, length_mm: float = 60_000.0) -> None:
+    for k, af in enumerate(airframes):
+        angle = 2 * np.pi * k / len(airframes)
+        af.goto(length_mm * np.cos(angle), length_mm * np.sin(angle), 3000.0, None)
+
+
+def _alone(airframes, steps: int) -> None:
+    for af in airframes:
+        for _ in range(steps):
+            af.step()
+
+
+def _together(group: CompiledGroup, steps: int) -> None:
+    lanes = np.arange(len(group.airframes), dtype=np.int64)
+    done = 0
+    while done < steps:
+        done += group.fly_rounds(lanes, steps - done)
+        for af in group.airframes:  # a noise block ran low (the Kalman variant): refill, as BatchRun does
+            af.refill()
+
+
+def _states(airframes) -> list[tuple]:
+    return [(af.plant.state(), af.reference(), af.inputs(), af.guidance.mode, af.arrived) for af in airframes]
+
+
+@pytest.mark.parametrize("estimator", ["truth", "kalman"])
+def test_a_group_with_small_rings_flies_its_airframes_bit_for_bit_as_alone(estimator):
+    grouped, alone = _airframes(3, estimator), _airframes(3, estimator)
+    group = CompiledGroup(grouped, log_steps=1, ring_pieces=2)
+    _together(group, CLIMB_STEPS)
+    _alone(alone, CLIMB_STEPS)
+    _legs(grouped)
+    _legs(alone)
+    _together(group, 400)
+    _alone(alone, 400)
+    assert _states(grouped) == _states(alone)
+    assert all(af.guidance.capacity == 2 for af in grouped)
+    assert group.row_bytes % 64 == 0 and group.row_bytes >= 8 * grouped[0].hot_size(2)
+
+
+def test_vehicles_of_one_design_share_constants_and_a_retune_gives_one_its_own():
+    grouped, alone = _airframes(2), _airframes(2)
+    group = CompiledGroup(grouped, log_steps=1)
+    first, second = grouped
+    assert first.plant._c.array is second.plant._c.array
+    assert first.controller._c.array is second.controller._c.array
+    assert first.guidance._settings is second.guidance._settings
+    shared_plant = second.plant._c.array.copy()
+    _together(group, CLIMB_STEPS)
+    _alone(alone, CLIMB_STEPS)
+    retuned = GuidanceParams(tolerance_xy_mm=400.0)
+    for af in (first, alone[0]):
+        af.retune(retuned, servo_alpha=0.6)
+    assert first.plant._c.array is not second.plant._c.array
+    assert first.guidance._settings is not second.guidance._settings
+    assert np.array_equal(second.plant._c.array, shared_plant)  # the other vehicle's constants untouched
+    _legs(grouped)
+    _legs(alone)
+    _together(group, 300)
+    _alone(alone, 300)
+    assert _states(grouped) == _states(alone)
+
+
+def test_a_ring_too_small_for_the_path_in_force_or_for_an_order_is_refused():
+    airframes = _airframes(1)
+    airframes[0].goto(50_000.0, 0.0, 3000.0, None)
+    airframes[0].goto(50_000.0, 50_000.0, 3000.0, None)  # two legs in the path, three vertices in the plan
+    with pytest.raises(GuidanceCapacityError, match="cannot take them"):
+        CompiledGroup(airframes, log_steps=1, ring_pieces=1)
+    assert airframes[0].guidance.capacity == 6  # nothing moved
+    small = _airframes(1)
+    CompiledGroup(small, log_steps=1, ring_pieces=1)
+    small[0].goto(50_000.0, 0.0, 3000.0, None)
+    with pytest.raises(GuidanceCapacityError, match="its ring holds 1"):
+        small[0].goto(50_000.0, 50_000.0, 3000.0, None)
