@@ -1,18 +1,26 @@
 """Benchmark of batch stepping: N compiled airframes stepped together (numbers only, no pass/fail).
 
 Builds N vehicles of the configuration (:func:`sitl.runtime.simulation.build_vehicle`, each
-on its own seed), takes them off, sends each along a 100 m leg, then times
-``hero_group_fly`` stepping all of them (model.kernel.airframe.CompiledGroup: wind, guidance,
-law, plant and estimator of every vehicle, one C call per round of N steps) and prints:
+on its own seed, its guidance sized for one leg at a time: ``max_ahead=0``), takes them off,
+puts them in one :class:`model.kernel.airframe.CompiledGroup` (its arena: a row per vehicle,
+guidance rings of :data:`LEG_PIECES` pieces, one design's constants shared), climbs, sends
+each along its own 100 km leg (they cruise for the whole timing), then times only
+``hero_group_fly`` stepping all of them (wind, guidance, law, plant and estimator of every
+vehicle, one C call for many rounds of N steps; the building is not timed) and prints:
 
-* vehicle-steps per CPU second of this process (the rate of one core),
-* the same with the Kalman filter and its sensors, and with moderate turbulence,
-* the kernel's bytes per vehicle (its state arrays; the constants shared or not) and the
-  process's resident memory per vehicle (the Python objects around them included),
-* ``--workers 2``: each of two concurrent processes' rate against one alone (per CPU
-  second, since the wall clock of a busy machine says little).
+* vehicle-steps per CPU second of this process (``time.process_time``: the rate of one
+  core, whatever else the machine runs), the best of ``--repeat`` timings,
+* the same with the Kalman filter and its sensors, and with 5 m/s wind and moderate turbulence
+  (the noise blocks refilled from numpy whenever one runs low, as BatchRun does),
+* the kernel's bytes per vehicle: its arena row with its watch and log rows, and apart from
+  it the arrays the arena does not hold (the wind field, whose state carries a block of
+  turbulence deviates even in calm air, and the Kalman filter with its sensors); the constants
+  of the whole group; and the process's resident memory per vehicle (the Python objects
+  around them included),
+* ``--workers 2``: each of two concurrent processes' rate (per CPU second of its own) and
+  their sum against one process alone, the truth variant.
 
-    python bench/bench_batch.py [--count 10000] [--rounds 200] [--workers 2]
+    python bench/bench_batch.py [--count 10000] [--rounds 200] [--repeat 3] [--workers 2]
 """
 
 from __future__ import annotations
@@ -54,24 +62,28 @@ LEG_PIECES = 2
 """The guidance ring's pieces in the group: the bench flies one leg at a time (a leg and a stop)."""
 
 
-def kernel_bytes(group: CompiledGroup) -> tuple[int, int]:
-    """(bytes per vehicle, constant bytes of the whole group) of the kernel's arrays: a vehicle's
-    arena row, its watch and log rows, and the arrays outside the arena (filter, sensors with their
-    noise blocks, wind); the constants the group shares, plus those of the parts outside the arena."""
+def kernel_bytes(group: CompiledGroup) -> tuple[int, int, int]:
+    """(arena bytes, bytes outside the arena, per vehicle; constant bytes of the whole group) of the
+    kernel's arrays: a vehicle's arena row with its watch and log rows; the wind field's state and
+    the filter's and sensors' (noise blocks included); the constants the group shares plus those of
+    the parts outside the arena."""
     af = group.airframes[0]
-    state = group.row_bytes + group._watch[0].nbytes + group.logs[0].nbytes
-    const = group.shared_bytes
+    arena = group.row_bytes + group._watch[0].nbytes + group.logs[0].nbytes
+    outside, const, n = 0, group.shared_bytes, len(group.airframes)
     nav = af.navigation
     if hasattr(nav, "sensors"):
-        state += nav._s.array.nbytes + nav.sensors._s.array.nbytes
-        const += (nav._c.array.nbytes + nav.sensors._c.array.nbytes + nav.model._c.array.nbytes) * len(group.airframes)
+        outside += nav._s.array.nbytes + nav.sensors._s.array.nbytes
+        const += (nav._c.array.nbytes + nav.sensors._c.array.nbytes + nav.model._c.array.nbytes) * n
     if af.wind is not None:
-        state += af.wind._s.array.nbytes
-        const += af.wind._c.array.nbytes * len(group.airframes)
-    return state, const
+        outside += af.wind._s.array.nbytes
+        const += af.wind._c.array.nbytes * n
+    return arena, outside, const
 
 
-def measure(count: int, rounds: int, overrides: dict) -> dict:
+def measure(count: int, rounds: int, overrides: dict, repeat: int = 1, ready=None) -> dict:
+    """Build, take off and climb ``count`` vehicles, send them along their legs, then time ``rounds``
+    rounds ``repeat`` times; ``ready``: called before the timing (a worker waits there for its
+    siblings). The best rate (vehicle-steps per CPU second) and the sizes."""
     config = Config()
     for section, values in overrides.items():
         config = config.override(section, **values)
@@ -87,45 +99,69 @@ def measure(count: int, rounds: int, overrides: dict) -> dict:
     group.fly_rounds(lanes, 90)  # the climb to the take-off height
     for k, af in enumerate(airframes):  # a long leg, each its own direction
         angle = 2 * np.pi * k / count
-        af.goto(100_000.0 * np.cos(angle), 100_000.0 * np.sin(angle), 3000.0, None)
-    done, cpu0 = 0, time.process_time()
-    while done < rounds:
-        flown = group.fly_rounds(lanes, rounds - done)
-        done += flown
-        if flown == 0 or done < rounds:  # a noise block ran out: refill (as BatchRun's group does)
-            for af in airframes:
-                af.refill()
-    cpu = time.process_time() - cpu0
-    state, const = kernel_bytes(group)
-    return {"rate": count * rounds / cpu, "state": state, "const": const,
+        af.goto(100_000_000.0 * np.cos(angle), 100_000_000.0 * np.sin(angle), 3000.0, None)
+    if ready is not None:
+        ready()
+    rates = []
+    for _ in range(repeat):
+        done, cpu0 = 0, time.process_time()
+        while done < rounds:
+            flown = group.fly_rounds(lanes, rounds - done)
+            done += flown
+            if done < rounds:  # a noise block ran low: refill (as BatchRun's group does)
+                for af in airframes:
+                    af.refill()
+        rates.append(count * rounds / (time.process_time() - cpu0))
+    arena, outside, const = kernel_bytes(group)
+    return {"rate": max(rates), "arena": arena, "outside": outside, "const": const,
             "rss_per_vehicle": (rss1 - rss0) * 1024 / count}
+
+
+def _wait_for_go() -> None:
+    """A worker: say it is ready to time, and wait for the word to start (a line on stdin)."""
+    print("ready", flush=True)
+    sys.stdin.readline()
+
+
+def concurrent_rates(workers: int, count: int, rounds: int, repeat: int) -> list[float]:
+    """The truth variant's rate in each of ``workers`` processes timed at the same time."""
+    procs = [subprocess.Popen([sys.executable, __file__, "--count", str(count), "--rounds", str(rounds),
+                               "--repeat", str(repeat), "--only", "0"],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) for _ in range(workers)]
+    for p in procs:  # all built and climbed ...
+        if p.stdout.readline().strip() != "ready":
+            raise SystemExit("a worker failed before timing")
+    for p in procs:  # ... then timed together
+        p.stdin.write("go\n")
+        p.stdin.flush()
+    return [float(p.communicate()[0]) for p in procs]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--count", type=int, default=10_000)
     parser.add_argument("--rounds", type=int, default=200)
+    parser.add_argument("--repeat", type=int, default=3, help="timings of --rounds rounds each; the best is printed")
     parser.add_argument("--workers", type=int, default=0, help="also run this many concurrent copies")
     parser.add_argument("--only", type=int, help=argparse.SUPPRESS)  # one variant, rate only (a worker)
     args = parser.parse_args()
+    if args.count < 1 or args.rounds < 1 or args.repeat < 1:
+        parser.error("--count, --rounds and --repeat must be at least 1")
     if args.only is not None:
-        print(measure(args.count, args.rounds, list(VARIANTS.values())[args.only])["rate"])
+        print(measure(args.count, args.rounds, list(VARIANTS.values())[args.only], args.repeat, _wait_for_go)["rate"])
         return
-    print(f"batch stepping, N = {args.count}, {args.rounds} rounds (per CPU second of one process)")
+    print(f"batch stepping, N = {args.count}, best of {args.repeat} x {args.rounds} rounds "
+          f"(per CPU second of one process)")
     for name, overrides in VARIANTS.items():
-        m = measure(args.count, args.rounds, overrides)
-        print(f"  {name}: {m['rate'] / 1e6:.2f} M vehicle-steps/s; kernel state {m['state']} B/vehicle "
-              f"(+ {m['const']} B of constants for the group); "
-              f"process RSS {m['rss_per_vehicle'] / 1024:.1f} KiB/vehicle")
+        m = measure(args.count, args.rounds, overrides, args.repeat)
+        print(f"  {name}: {m['rate'] / 1e6:.2f} M vehicle-steps/s; kernel state {m['arena']} B/vehicle in the "
+              f"group's arena + {m['outside']} B/vehicle outside it (+ {m['const']} B of constants for the "
+              f"group); process RSS {m['rss_per_vehicle'] / 1024:.1f} KiB/vehicle")
     if args.workers:
-        alone = measure(args.count, args.rounds, list(VARIANTS.values())[0])["rate"]
-        procs = [subprocess.Popen([sys.executable, __file__, "--count", str(args.count), "--rounds",
-                                   str(args.rounds), "--only", "0"], stdout=subprocess.PIPE, text=True)
-                 for _ in range(args.workers)]
-        rates = [float(p.communicate()[0]) for p in procs]
-        total = sum(rates)
-        print(f"  {args.workers} concurrent workers: {', '.join(f'{r / 1e6:.2f}' for r in rates)} M/s each "
-              f"(per CPU second), {total / alone:.2f} x one alone ({alone / 1e6:.2f} M/s)")
+        alone = measure(args.count, args.rounds, list(VARIANTS.values())[0], args.repeat)["rate"]
+        rates = concurrent_rates(args.workers, args.count, args.rounds, args.repeat)
+        print(f"  {args.workers} concurrent workers (truth variant): {', '.join(f'{r / 1e6:.2f}' for r in rates)} "
+              f"M/s each (per CPU second), {sum(rates) / alone:.2f} x one alone ({alone / 1e6:.2f} M/s)")
     print(f"  peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 
 

@@ -21,7 +21,7 @@
  */
 #include "physics.h"
 /* the states K(0) has room for (law_layout.MAX_STATES) */
-#define HERO_LAW_MAX_STATES ((LAWC_COUNT - LAWC_K0) / 5)
+#define HERO_LAW_MAX_STATES (LAWC_SCOL0 - LAWC_SK0)
 
 /* two doubles side by side (GCC's vector extension: element-wise IEEE arithmetic, one SSE2
  * register), and a mask of two */
@@ -70,22 +70,29 @@ int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const d
         d[18] = iz;
         d[19] = iyaw;
     }
-    /* f - (t0 + t1 + ...) over the gains compile_law keeps, in column order (f - 0.0 if none): the
-     * first four inputs' sums two by two, a left-out gain's term masked to +0.0 (law_layout.py) */
-    const double *gain = lc + LAWC_K0;
+    /* f - (t0 + t1 + ...) over the gains compile_law keeps, in column order (f - 0.0 if none): four
+     * inputs' sums side by side over the columns any of them keeps, two by two, a left-out gain's
+     * term masked to +0.0, and the fifth input's alone (law_layout.py) */
+    const double *gk = lc + LAWC_GK0, *gcol = lc + LAWC_GCOL0;
     hero_v2 acc01 = {0.0, 0.0}, acc23 = {0.0, 0.0};
-    double acc4 = 0.0;
-    for (int j = 0; j < n; j++) {
+    for (int t = 0, terms = (int)lc[LAWC_GTERMS]; t < terms; t++) {
+        double dj = d[(int)gcol[t]];
         hero_v2 k01, k23;
-        __builtin_memcpy(&k01, gain + 5 * j, sizeof k01);
-        __builtin_memcpy(&k23, gain + 5 * j + 2, sizeof k23);
-        hero_v2 t01 = k01 * d[j], t23 = k23 * d[j];
+        __builtin_memcpy(&k01, gk + 4 * t, sizeof k01);
+        __builtin_memcpy(&k23, gk + 4 * t + 2, sizeof k23);
+        hero_v2 t01 = k01 * dj, t23 = k23 * dj;
         acc01 = acc01 + (hero_v2)((hero_m2)t01 & (k01 != 0.0));
         acc23 = acc23 + (hero_v2)((hero_m2)t23 & (k23 != 0.0));
-        double k4 = gain[5 * j + 4], t4 = k4 * d[j];
-        acc4 = acc4 + (k4 != 0.0 ? t4 : 0.0);
     }
-    const double sum[5] = {acc01[0], acc01[1], acc23[0], acc23[1], acc4};
+    const double *sk = lc + LAWC_SK0, *scol = lc + LAWC_SCOL0;
+    double solo = 0.0;
+    for (int t = 0, terms = (int)lc[LAWC_STERMS]; t < terms; t++) solo = solo + sk[t] * d[(int)scol[t]];
+    double sum[5];
+    sum[(int)lc[LAWC_GROUP0]] = acc01[0];
+    sum[(int)lc[LAWC_GROUP1]] = acc01[1];
+    sum[(int)lc[LAWC_GROUP2]] = acc23[0];
+    sum[(int)lc[LAWC_GROUP3]] = acc23[1];
+    sum[(int)lc[LAWC_SOLO]] = solo;
     int clamped = 0;
     double o[5];
     for (int i = 0; i < 5; i++) {

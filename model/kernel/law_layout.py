@@ -4,13 +4,17 @@ State (per vehicle): the controller's model of the servos, the four error
 integrals (x, y, z, yaw), whether the last command saturated, and the last
 command (5 integer inputs). Constants: the design size ``N`` (11 seed, 16 lqr,
 20 lqi), the servo lag, the period, the error and integral limits (with the
-squares the Python compares against), the input bounds, u^h, and K(0) column by
-column (``K{5 * j + i}`` is the gain of input i on state j) with the gains
-``compile_law`` leaves out (``NEGLIGIBLE_GAIN``) exact zeros: the C adds each
-input's terms in column order, as the generated Python does, the four first
-inputs side by side, a left-out gain's term masked to +0.0 (which leaves a sum
-as it is, or turns a -0.0 sum into +0.0: the same rounded input, whatever the
-state). Vehicles flying one design share it.
+squares the Python compares against), the input bounds, u^h, and the gains of
+K(0) that ``compile_law`` keeps (above ``NEGLIGIBLE_GAIN``), in two parts: the
+input ``SOLO`` whose kept columns the other four share least, its ``STERMS``
+gains ``SK{t}`` on columns ``SCOL{t}``; and the four others (inputs
+``GROUP0..3``, ascending) over the ``GTERMS`` columns ``GCOL{t}`` any of them
+keeps, their four gains of column t in ``GK{4 * t + q}``, a left-out gain an
+exact zero. Columns ascend (as doubles). The C adds each input's terms in
+column order, as the generated Python does, the four side by side, the term of
+a left-out gain masked to +0.0 (which leaves a sum as it is, or turns a -0.0
+sum into +0.0: the same rounded input, whatever the state). Vehicles flying one
+design share it.
 """
 
 from model.kernel.build import register_layout
@@ -23,5 +27,7 @@ STATE = register_layout("LAW", (
 CONST = register_layout("LAWC", (
     "N", "ALPHA", "T", "MAX_POS", "MAX_POS2", "MAX_VEL", "MAX_VEL2", "MAX_INT", "MAX_INT2", "MAX_INT_YAW",
     *(f"LO{i}" for i in range(5)), *(f"HI{i}" for i in range(5)), *(f"UH{i}" for i in range(5)),
-    *(f"K{k}" for k in range(5 * MAX_STATES)),
+    "SOLO", "STERMS", *(f"SK{t}" for t in range(MAX_STATES)), *(f"SCOL{t}" for t in range(MAX_STATES)),
+    "GROUP0", "GROUP1", "GROUP2", "GROUP3", "GTERMS", *(f"GK{k}" for k in range(4 * MAX_STATES)),
+    *(f"GCOL{t}" for t in range(MAX_STATES)),
 ))

@@ -336,14 +336,32 @@ class CompiledLqrController:
             values[f"UH{i}"] = u
         for name, value in values.items():
             c[_LC[name]] = value
-        k0 = _LC["K0"]
-        c[k0:k0 + 5 * law_layout.MAX_STATES] = [0.0] * (5 * law_layout.MAX_STATES)
-        for i, row in enumerate(K0):  # the gains compile_law keeps; the others are exact zeros here
+        kept = []  # each input's (column, gain) that compile_law keeps, in column order
+        for row in K0:
             row = [float(k) for k in row]
             scale = max(abs(k) for k in row)
-            for j, k in enumerate(row):
-                if abs(k) > NEGLIGIBLE_GAIN * scale:
-                    c[k0 + 5 * j + i] = k
+            kept.append([(j, k) for j, k in enumerate(row) if abs(k) > NEGLIGIBLE_GAIN * scale])
+
+        def others_columns(solo):
+            return sorted({j for i, terms in enumerate(kept) if i != solo for j, _ in terms})
+
+        solo = min(range(5), key=lambda i: (len(others_columns(i)), i))  # the four others share the most
+        group = [i for i in range(5) if i != solo]
+        stride = law_layout.MAX_STATES
+        for name, count in (("SK0", stride), ("SCOL0", stride), ("GK0", 4 * stride), ("GCOL0", stride)):
+            c[_LC[name]:_LC[name] + count] = [0.0] * count
+        c[_LC["SOLO"]], c[_LC["STERMS"]] = solo, len(kept[solo])
+        for t, (j, k) in enumerate(kept[solo]):
+            c[_LC["SK0"] + t], c[_LC["SCOL0"] + t] = k, j
+        columns = others_columns(solo)
+        c[_LC["GTERMS"]] = len(columns)
+        for q, i in enumerate(group):
+            c[_LC[f"GROUP{q}"]] = i
+            gains = dict(kept[i])
+            for t, j in enumerate(columns):
+                c[_LC["GK0"] + 4 * t + q] = gains.get(j, 0.0)
+        for t, j in enumerate(columns):
+            c[_LC["GCOL0"] + t] = j
 
     @property
     def saturated(self) -> bool:
