@@ -15,8 +15,8 @@ vehicle, one C call for many rounds of N steps; the building is not timed) and p
 * the kernel's bytes per vehicle: its arena row with its watch and log rows, and apart from
   it the arrays the arena does not hold (the wind field, whose state carries a block of
   turbulence deviates even in calm air, and the Kalman filter with its sensors); the constants
-  of the whole group; and the process's resident memory per vehicle (the Python objects
-  around them included),
+  of the whole group; and the resident memory per vehicle of the process that measured the
+  variant (each variant runs in a fresh process; the Python objects around them included),
 * ``--workers 2``: each of two concurrent processes' rate (per CPU second of its own) and
   their sum against one process alone, the truth variant.
 
@@ -26,8 +26,8 @@ vehicle, one C call for many rounds of N steps; the building is not timed) and p
 from __future__ import annotations
 
 import argparse
+import json
 import os
-import resource
 import subprocess
 import sys
 import time
@@ -123,18 +123,23 @@ def _wait_for_go() -> None:
     sys.stdin.readline()
 
 
-def concurrent_rates(workers: int, count: int, rounds: int, repeat: int) -> list[float]:
-    """The truth variant's rate in each of ``workers`` processes timed at the same time."""
-    procs = [subprocess.Popen([sys.executable, __file__, "--count", str(count), "--rounds", str(rounds),
-                               "--repeat", str(repeat), "--only", "0"],
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) for _ in range(workers)]
-    for p in procs:  # all built and climbed ...
+def _worker(variant: int, count: int, rounds: int, repeat: int) -> subprocess.Popen:
+    """This script measuring ``variant`` in a fresh process (its memory its own), once it is told to go."""
+    return subprocess.Popen([sys.executable, __file__, "--count", str(count), "--rounds", str(rounds),
+                             "--repeat", str(repeat), "--only", str(variant)],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+
+
+def run_workers(variant: int, workers: int, count: int, rounds: int, repeat: int) -> list[dict]:
+    """``measure`` of ``variant`` in each of ``workers`` processes, all built first, then timed together."""
+    procs = [_worker(variant, count, rounds, repeat) for _ in range(workers)]
+    for p in procs:
         if p.stdout.readline().strip() != "ready":
-            raise SystemExit("a worker failed before timing")
-    for p in procs:  # ... then timed together
+            raise SystemExit("a benchmark process failed before timing")
+    for p in procs:
         p.stdin.write("go\n")
         p.stdin.flush()
-    return [float(p.communicate()[0]) for p in procs]
+    return [json.loads(p.communicate()[0]) for p in procs]
 
 
 def main() -> None:
@@ -143,26 +148,27 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=200)
     parser.add_argument("--repeat", type=int, default=3, help="timings of --rounds rounds each; the best is printed")
     parser.add_argument("--workers", type=int, default=0, help="also run this many concurrent copies")
-    parser.add_argument("--only", type=int, help=argparse.SUPPRESS)  # one variant, rate only (a worker)
+    parser.add_argument("--only", type=int, help=argparse.SUPPRESS)  # one variant in this process (a worker)
     args = parser.parse_args()
     if args.count < 1 or args.rounds < 1 or args.repeat < 1:
         parser.error("--count, --rounds and --repeat must be at least 1")
     if args.only is not None:
-        print(measure(args.count, args.rounds, list(VARIANTS.values())[args.only], args.repeat, _wait_for_go)["rate"])
+        print(json.dumps(measure(args.count, args.rounds, list(VARIANTS.values())[args.only], args.repeat,
+                                 _wait_for_go)))
         return
     print(f"batch stepping, N = {args.count}, best of {args.repeat} x {args.rounds} rounds "
-          f"(per CPU second of one process)")
-    for name, overrides in VARIANTS.items():
-        m = measure(args.count, args.rounds, overrides, args.repeat)
+          f"(per CPU second of one process; each variant in a process of its own)")
+    for k, name in enumerate(VARIANTS):
+        m = run_workers(k, 1, args.count, args.rounds, args.repeat)[0]
         print(f"  {name}: {m['rate'] / 1e6:.2f} M vehicle-steps/s; kernel state {m['arena']} B/vehicle in the "
               f"group's arena + {m['outside']} B/vehicle outside it (+ {m['const']} B of constants for the "
               f"group); process RSS {m['rss_per_vehicle'] / 1024:.1f} KiB/vehicle")
+        if k == 0:
+            alone = m["rate"]
     if args.workers:
-        alone = measure(args.count, args.rounds, list(VARIANTS.values())[0], args.repeat)["rate"]
-        rates = concurrent_rates(args.workers, args.count, args.rounds, args.repeat)
+        rates = [m["rate"] for m in run_workers(0, args.workers, args.count, args.rounds, args.repeat)]
         print(f"  {args.workers} concurrent workers (truth variant): {', '.join(f'{r / 1e6:.2f}' for r in rates)} "
               f"M/s each (per CPU second), {sum(rates) / alone:.2f} x one alone ({alone / 1e6:.2f} M/s)")
-    print(f"  peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 
 
 if __name__ == "__main__":
