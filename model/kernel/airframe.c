@@ -134,35 +134,6 @@ static void log_row(const hero_airframe *a, double *log, long log_steps) {
     row[LOG_SATURATED] = af[AF_SATURATED];
 }
 
-/* Ask the caches for the state a step of airframe a reads, in two stages for a group to call on the
- * lanes it steps next: first its own slots, the plant's, the law's, the guidance's scalars and the
- * wind's scalars up to its gust count; later (those scalars cached by then) the path's first two
- * pieces and the plan's first vertex, which the guidance's scalars locate. */
-static void prefetch_lines(const double *p, long count) {
-    for (long k = 0; k < count; k += 8) __builtin_prefetch(p + k, 1);
-    __builtin_prefetch(p + count - 1, 1);
-}
-
-static void prefetch_scalars(const hero_airframe *a) {
-    prefetch_lines(a->af, AF_COUNT);
-    prefetch_lines(a->plant, PLANT_COUNT);
-    prefetch_lines(a->law, LAW_COUNT);
-    prefetch_lines(a->guid, GD_COUNT);
-    if (a->wind) prefetch_lines(a->wind, WIND_N_GUSTS + 1);
-}
-
-static void prefetch_rings(const hero_airframe *a) {
-    const double *g = a->guid;
-    long cap = (long)g[GD_PIECE_CAP], head = (long)g[GD_PIECE_HEAD], next = head + 1 < cap ? head + 1 : 0;
-    prefetch_lines(g + GD_COUNT + head * GDP_COUNT, GDP_COUNT);
-    prefetch_lines(g + GD_COUNT + next * GDP_COUNT, GDP_COUNT);
-    prefetch_lines(g + GD_COUNT + cap * GDP_COUNT + (long)g[GD_PLAN_HEAD] * GDV_COUNT, GDV_COUNT);
-}
-
-/* lanes ahead of the one stepped whose scalars, and whose rings, are prefetched */
-#define PREFETCH_SCALARS_AHEAD 8
-#define PREFETCH_RINGS_AHEAD 4
-
 long hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs, const double *watch,
                     double *logs, long log_steps, long *flagged, long *n_flagged, long *refill, long *n_refill,
                     long max_rounds) {
@@ -171,8 +142,6 @@ long hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs, 
         for (long j = 0; j < n; j++) {
             long i = lanes[j];
             const hero_airframe *a = afs[i];
-            if (j + PREFETCH_SCALARS_AHEAD < n) prefetch_scalars(afs[lanes[j + PREFETCH_SCALARS_AHEAD]]);
-            if (j + PREFETCH_RINGS_AHEAD < n) prefetch_rings(afs[lanes[j + PREFETCH_RINGS_AHEAD]]);
             int need = hero_airframe_step(a);
             log_row(a, logs + i * log_steps * LOG_COUNT, log_steps);
             if (needs_logic(a, watch + i * AW_COUNT)) flagged[nf++] = i;
