@@ -249,7 +249,7 @@ class CompiledGroup:
     one array; a retune gives a vehicle its own copy), so stepping N of them streams through N
     rows. ``ring_pieces``: the guidances' ring capacity in the arena (default: each its own); an
     order needing more raises GuidanceCapacityError. :attr:`row_bytes` is a row's size and
-    :attr:`shared_bytes` the constants' size.
+    :attr:`shared_bytes` the constants' size. An airframe lives in the last group made of it.
     """
 
     def __init__(self, airframes, log_steps: int, ring_pieces: int | None = None) -> None:
