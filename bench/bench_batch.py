@@ -13,8 +13,8 @@ vehicle, one C call for many rounds of N steps; the building is not timed) and p
 * the same with the Kalman filter and its sensors, and with 5 m/s wind and moderate turbulence
   (the noise blocks refilled from numpy whenever one runs low, as BatchRun does),
 * the kernel's bytes per vehicle: its arena row with its watch and log rows, and apart from
-  it the arrays the arena does not hold (the wind field, whose state carries a block of
-  turbulence deviates even in calm air, and the Kalman filter with its sensors); the constants
+  it the arrays the arena does not hold (the wind field, with its block of turbulence
+  deviates once turbulence blows, and the Kalman filter with its sensors); the constants
   of the whole group; and the resident memory per vehicle of the process that measured the
   variant (each variant runs in a fresh process; the Python objects around them included),
 * ``--workers 2``: each of two concurrent processes' rate (per CPU second of its own) and

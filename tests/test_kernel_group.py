@@ -3,7 +3,8 @@
 The group moves each airframe's per-step state into a row of one array and shares the
 constants of one design; these tests fly the same vehicles grouped and alone, bit for bit,
 through a small guidance ring, a retune that must give one vehicle constants of its own,
-and the refusals of a ring too small for the path.
+the refusals of a ring too small for the path, and calm air that turns turbulent (the wind
+field's block of deviates, absent until then, grows under the group).
 """
 
 from __future__ import annotations
@@ -11,11 +12,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dataclasses import asdict
+
 from conftest import HOME, make_config
+from model.kernel import wind_layout
 from model.kernel.airframe import CompiledGroup, CompiledMarvinAirframe
 from model.kernel.guidance import GuidanceCapacityError
+from model.kernel.physics import CompiledWindField
 from model.params import GuidanceParams
+from model.wind import WindParams
+from sitl.runtime.participant import Participant
 from sitl.runtime.simulation import build_vehicle
+from tools.fly import fly_pattern
 
 CLIMB_STEPS = 90
 """Steps of the take-off climb before the legs are ordered."""
@@ -107,3 +115,31 @@ def test_a_ring_too_small_for_the_path_in_force_or_for_an_order_is_refused():
     small[0].goto(50_000.0, 0.0, 3000.0, None)
     with pytest.raises(GuidanceCapacityError, match="its ring holds 1"):
         small[0].goto(50_000.0, 50_000.0, 3000.0, None)
+
+
+class WindChange(Participant):
+    """Turns the air turbulent before step ``at`` (and says when it needs to run)."""
+
+    def __init__(self, at: int) -> None:
+        self.at = at
+
+    def before_step(self, sim) -> None:
+        if sim.vehicle.steps == self.at:
+            sim.vehicle.change_wind(WindParams(speed_m_s=3.0, from_deg=30.0, turbulence="moderate"))
+
+    def attention_step(self, sim) -> float:
+        return self.at if sim.vehicle.steps < self.at else float("inf")
+
+
+def test_calm_air_holds_no_block_of_deviates_until_turbulence_blows_then_flies_as_python():
+    calm = CompiledWindField(WindParams(), 0.01, np.random.default_rng(1))
+    moved = []
+    calm.on_move = lambda: moved.append(True)
+    assert len(calm._s.array) == wind_layout.STATE["NOISE0"]
+    calm.set(WindParams(speed_m_s=2.0, turbulence="light"))
+    assert moved == [True] and len(calm._s.array) == len(wind_layout.STATE)
+    figures = []
+    for kernel in ("compiled", "python"):
+        result = fly_pattern(make_config(kernel=kernel), participants=[WindChange(300)])
+        figures.append({k: v for k, v in asdict(result).items() if k not in ("wall_s", "realtime_factor")})
+    assert figures[0] == figures[1]

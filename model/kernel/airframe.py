@@ -111,7 +111,7 @@ class CompiledMarvinAirframe(MarvinAirframe):
         v[_AF["PERIOD_MS"]] = self._period_ms
         v[_AF["IDLE0"]:_AF["IDLE0"] + 5] = self._idle_command
         v[_AF["CMD0"]:_AF["CMD0"] + 5] = self._idle_command
-        self.plant.on_unshare = self.guidance.on_unshare = self._wire  # a retune's own copy of the constants
+        self.plant.on_move = self.guidance.on_move = self._wire  # a retune's own copy of the constants
         self._wire()
 
     def hot_size(self, ring_pieces: int | None = None) -> int:
@@ -178,6 +178,8 @@ class CompiledMarvinAirframe(MarvinAirframe):
         if wind is not None and not isinstance(wind, CompiledWindField):
             raise TypeError(f"the compiled airframe flies in a CompiledWindField, not {type(wind).__name__}")
         self.wind = wind
+        if wind is not None:
+            wind.on_move = self._wire  # turbulence grows its block of deviates
         if hasattr(self, "_addresses") and self._addresses.af:
             self._wire()
 

@@ -177,7 +177,7 @@ class CompiledGuidance:
         self.capacity = capacity
         """Pieces the path's ring holds (:func:`piece_capacity` of ``max_ahead``, or what :meth:`relocate` gave)."""
         self._shared_settings = False
-        self.on_unshare = None
+        self.on_move = None
         """Called (no arguments) after a settings change gave shared settings up for a copy of its own."""
         self._bind(state, self._settings)
         self._x = (_D * 11)()
@@ -202,7 +202,7 @@ class CompiledGuidance:
         from now on; the values are copied, the rings' entries repacked from their first slot.
         ``shared``: other guidances of the same settings read the same array, so assigning
         :attr:`params` or :attr:`envelope` first gives this one a copy of its own (and calls
-        :attr:`on_unshare`). Raises :class:`GuidanceCapacityError` (nothing changed) when the path
+        :attr:`on_move`). Raises :class:`GuidanceCapacityError` (nothing changed) when the path
         in force does not fit ``capacity``. Whoever passes the addresses to C re-reads them."""
         old = self.state
         capacity = self.capacity if capacity is None else capacity
@@ -240,8 +240,8 @@ class CompiledGuidance:
         """Before a settings change: shared settings are replaced by a copy of this guidance's own."""
         if self._shared_settings:
             self.relocate(settings=np.zeros(GS_COUNT))
-            if self.on_unshare is not None:
-                self.on_unshare()
+            if self.on_move is not None:
+                self.on_move()
 
     # -- settings ---------------------------------------------------------------
     @property

@@ -141,8 +141,9 @@ class CompiledHelicopterModel:
         self._c = _Slots(len(_PC), constants, "constants")
         self._u = (ctypes.c_double * 5)()
         self._shared_constants = False
-        self.on_unshare = None
-        """Called (no arguments) after :meth:`set_params` gave shared constants up for a copy of its own."""
+        self.on_move = None
+        """Called (no arguments) after :meth:`set_params` gave shared constants up for a copy of its own:
+        whoever holds the arrays' addresses re-reads them."""
         self._bind()
         self.period_s = period_s
         self.set_params(params)
@@ -165,7 +166,7 @@ class CompiledHelicopterModel:
                  shared: bool = False) -> None:
         """Live in ``state`` / ``constants`` from now on (arrays as the constructor takes; the values
         are copied). ``shared``: other plants of the same parameters read the same constants, so
-        :meth:`set_params` first gives this one a copy of its own (and calls :attr:`on_unshare`).
+        :meth:`set_params` first gives this one a copy of its own (and calls :attr:`on_move`).
         Whoever passes the addresses to C (model.kernel.airframe) re-reads them."""
         if state is not None:
             self._s = self._s.moved(len(_P), state)
@@ -178,8 +179,8 @@ class CompiledHelicopterModel:
         """Use ``params`` from the next step on (the state is kept): HelicopterModel.set_params' constants."""
         if self._shared_constants:
             self.relocate(constants=np.zeros(len(_PC)))
-            if self.on_unshare is not None:
-                self.on_unshare()
+            if self.on_move is not None:
+                self.on_move()
         self.params = p = params
         T = self.period_s
         c = self._c.view
@@ -619,7 +620,11 @@ class CompiledWindField:
     """model.wind.WindField in C: ``sample`` advances the turbulence, gusts blow from bounded slots.
 
     ``state`` / ``constants``: arrays of ``WIND_COUNT`` / ``WINDC_COUNT`` slots. ``add_gust``
-    raises ValueError when wind_layout.GUSTS gusts are already waiting or blowing.
+    raises ValueError when wind_layout.GUSTS gusts are already waiting or blowing. Without
+    ``state`` the field allocates its block of turbulence deviates only once turbulence blows
+    (the C reads it only then; the deviates are drawn from the generator in the same order
+    whenever the block comes, so they are the same numbers): until then its state is the slots
+    before ``WIND_NOISE0``, and growing it calls :attr:`on_move`.
     """
 
     def __init__(self, params: WindParams, period_s: float, rng: np.random.Generator, *,
@@ -628,24 +633,38 @@ class CompiledWindField:
         self._sample, self._add_gust = lib.hero_wind_sample, lib.hero_wind_add_gust
         self.period_s = period_s
         self._rng = rng
-        self._s = _Slots(len(_W), state)
+        self._s = _Slots(len(_W), state) if state is not None else _Slots(_W["NOISE0"])
+        self._block = None  # the deviates' rows, once the state holds them
+        self.on_move = None
+        """Called (no arguments) after the state grew its block of deviates: whoever holds its
+        address re-reads it."""
         self._c = _Slots(len(_WC), constants, "constants")
         c = self._c.view
         for name, value in {"T": period_s, "KNOT_M_S": KNOT_M_S, "FT_M": FT_M, "MIN_AIRSPEED": MIN_AIRSPEED_M_S,
                             "HEIGHT_QUANTUM": HEIGHT_QUANTUM_M, "SQRT3": math.sqrt(3.0)}.items():
             c[_WC[name]] = value
         v = self._s.view
-        v[0:len(_W)] = [0.0] * len(_W)
-        v[_W["ROW"]] = wind_layout.NOISE_ROWS
+        v[0:len(v)] = [0.0] * len(v)  # ROW 0: no refill asked for while there is no block
         self._air = (ctypes.c_double * 3)()
         self._air_address = ctypes.addressof(self._air)
+        if state is not None:
+            self._grow()
         self.set(params)
-        rows = wind_layout.NOISE_ROWS
-        self._block = self._s.array[_W["NOISE0"]:_W["NOISE0"] + 3 * rows].reshape(rows, 3)
+
+    def _grow(self) -> None:
+        """Hold the block of deviates from now on (the state moves unless it is the caller's), filled."""
+        rows, n0 = wind_layout.NOISE_ROWS, _W["NOISE0"]
+        if len(self._s.array) < len(_W):
+            self._s = self._s.moved(n0, np.zeros(len(_W)))
+        self._block = self._s.array[n0:n0 + 3 * rows].reshape(rows, 3)
+        self._s.array[_W["ROW"]] = rows  # every row used: the refill draws them all
         self._refill()
 
     def _refill(self) -> None:
-        """Move the unused rows to the front and fill the rest from the generator (rows of 3, as model.wind)."""
+        """Move the unused rows to the front and fill the rest from the generator (rows of 3, as model.wind);
+        nothing while there is no block."""
+        if self._block is None:
+            return
         a = self._s.array
         row = int(a[_W["ROW"]])
         block, left = self._block, wind_layout.NOISE_ROWS - row
@@ -668,6 +687,10 @@ class CompiledWindField:
         if params.turbulence == "none":
             k = _W["U"]
             v[k:k + 8] = [0.0] * 8  # U, V1, V2, W1, W2 and the last turbulence sample
+        elif self._block is None:
+            self._grow()
+            if self.on_move is not None:
+                self.on_move()
 
     def add_gust(self, gust: Gust) -> None:
         """A (1 - cos) gust to blow at its start time (gusts that overlap add up)."""
