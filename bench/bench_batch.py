@@ -58,15 +58,17 @@ def rss_kib() -> int:
     return 0
 
 
-LEG_PIECES = 2
-"""The guidance ring's pieces in the group: the bench flies one leg at a time (a leg and a stop)."""
+LEG_PIECES = 1
+"""The guidance ring's pieces in the group: each vehicle flies one leg, ordered at rest, which is one
+piece (a hold's stop would replace it; a second leg ordered before the first is flown would not fit
+and raise GuidanceCapacityError)."""
 
 
 def kernel_bytes(group: CompiledGroup) -> tuple[int, int, int]:
     """(arena bytes, bytes outside the arena, per vehicle; constant bytes of the whole group) of the
     kernel's arrays: a vehicle's arena row with its watch and log rows; the wind field's state and
-    the filter's and sensors' (noise blocks included); the constants the group shares plus those of
-    the parts outside the arena."""
+    the filter's and sensors' (noise blocks included); the constants the group shares (the wind's
+    among them) plus those of the filter and sensors, each vehicle's own."""
     af = group.airframes[0]
     arena = group.row_bytes + group._watch[0].nbytes + group.logs[0].nbytes
     outside, const, n = 0, group.shared_bytes, len(group.airframes)
@@ -76,7 +78,6 @@ def kernel_bytes(group: CompiledGroup) -> tuple[int, int, int]:
         const += (nav._c.array.nbytes + nav.sensors._c.array.nbytes + nav.model._c.array.nbytes) * n
     if af.wind is not None:
         outside += af.wind._s.array.nbytes
-        const += af.wind._c.array.nbytes * n
     return arena, outside, const
 
 

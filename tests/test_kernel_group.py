@@ -87,6 +87,7 @@ def test_vehicles_of_one_design_share_constants_and_a_retune_gives_one_its_own()
     assert first.plant._c.array is second.plant._c.array
     assert first.controller._c.array is second.controller._c.array
     assert first.guidance._settings is second.guidance._settings
+    assert first.wind._c.array is second.wind._c.array
     shared_plant = second.plant._c.array.copy()
     _together(group, CLIMB_STEPS)
     _alone(alone, CLIMB_STEPS)

@@ -125,8 +125,8 @@ class CompiledMarvinAirframe(MarvinAirframe):
         e.g. one row of a group's arena): its own slots, the plant's, the law's and the guidance's
         with its rings (``ring_pieces`` of them from now on; default the present capacity), in that
         order, the values copied. The constants go to ``shared`` (a dict the caller keeps for many
-        airframes: equal constants, one array). The Kalman filter, the sensors and the wind stay
-        where they are, and so does the law a retune designs later. ``addresses``: where the C's
+        airframes: equal constants, one array), the wind's too. The Kalman filter, the sensors and
+        the wind's state stay where they are, and so does the law a retune designs later. ``addresses``: where the C's
         hero_airframe of this airframe is kept from now on (an element of a group's array, so a
         group reads them in a row). Raises GuidanceCapacityError (nothing moved) when the path in
         force does not fit ``ring_pieces``."""
@@ -140,6 +140,8 @@ class CompiledMarvinAirframe(MarvinAirframe):
         self._view = (ctypes.c_double * n_af).from_address(self._af.ctypes.data)
         self.plant.relocate(row[n_af:n_af + n_p], _share(shared, "plant", self.plant._c.array), shared=True)
         self.controller.relocate(row[n_af + n_p:guidance_at], _share(shared, "law", self.controller._c.array))
+        if self.wind is not None:
+            self.wind.relocate(_share(shared, "wind", self.wind._c.array))
         if isinstance(self.navigation, CompiledKalmanEstimator):
             self.navigation.plant_moved()
         if addresses is not None:

@@ -651,6 +651,12 @@ class CompiledWindField:
             self._grow()
         self.set(params)
 
+    def relocate(self, constants: np.ndarray) -> None:
+        """Read the constants from ``constants`` from now on (the values are copied; written only when
+        the field is built, so fields of one period may share one array). Whoever passes the
+        addresses to C (model.kernel.airframe) re-reads them."""
+        self._c = self._c.moved(len(_WC), constants, "constants")
+
     def _grow(self) -> None:
         """Hold the block of deviates from now on (the state moves unless it is the caller's), filled."""
         rows, n0 = wind_layout.NOISE_ROWS, _W["NOISE0"]
