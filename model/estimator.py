@@ -71,14 +71,22 @@ class EstimatorParams:
     (unmodelled acceleration), ``disturbance_noise_mm_s3`` (how fast the
     disturbance acceleration -- the wind's drag -- may change),
     ``attitude_noise_steps`` (roll and pitch), ``yaw_accel_noise_steps_s2``,
-    ``rotor_noise_rpm``.
+    ``rotor_noise_rpm``. ``spread_gps``: a GPS sample's horizontal correction
+    (position, velocity and disturbance) is applied in equal shares over the
+    steps until the next sample is due, as flight estimators smooth what
+    their controllers read (PX4's output predictor); False applies it at once
+    (the textbook filter).
 
     Defaults (measured, README): the on-board model is the plant's, so little
     unmodelled acceleration (10 mm/s^2 per sqrt(s)) and attitude change (1 step
     per sqrt(s)) are left to the filter -- the disturbance state takes the
     wind's drag --, which keeps the estimate smooth: at 100 mm/s^2 and 5 steps
     the GPS and AHRS noise went through to the cyclic (520 units/s of total
-    variation on the 1 m/s figure-eight instead of ~150 on the truth).
+    variation on the 1 m/s figure-eight instead of ~150 on the truth). With the
+    GPS at 10 Hz on the 20 Hz loop, a correction applied at once stepped the
+    estimate every other step and the cyclic flipped a unit back and forth with
+    it: spreading it took the 1 m/s figure-eight's cyclic reversals from 2.4 to
+    1.6 per second (README, issue 11).
     """
 
     kind: str = "kalman"
@@ -87,6 +95,7 @@ class EstimatorParams:
     attitude_noise_steps: float = 1.0
     yaw_accel_noise_steps_s2: float = 200.0
     rotor_noise_rpm: float = 10.0
+    spread_gps: bool = True
 
     KINDS = ("kalman", "truth")
 
@@ -95,7 +104,9 @@ class EstimatorParams:
             raise ValueError(f"kind must be one of {self.KINDS}, got {self.kind!r}")
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name != "kind" and not (math.isfinite(value) and value > 0):
+            if f.name in ("kind", "spread_gps"):
+                continue
+            if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{f.name} must be a finite number > 0, got {value!r}")
 
 
@@ -181,6 +192,13 @@ def rotor_decay(heli: HelicopterParams) -> float:
     return 1.0 - 2.0 * heli.k2 * heli.E6 * heli.E7 / heli.E1 ** 2
 
 
+def gps_spread(e: EstimatorParams, s: SensorParams, period_s: float) -> tuple[float, int]:
+    """How a GPS sample's horizontal correction is applied: (the share of it applied at the sample
+    and at each of the next ``steps``, steps); (1.0, 0) when it is applied at once."""
+    every = s.gps_every_steps(period_s) if e.spread_gps else 1
+    return 1.0 / every, every - 1
+
+
 @functools.lru_cache(maxsize=256)
 def kalman_gains(c: float, a_wr: float, T: float, e: EstimatorParams, s: SensorParams) -> tuple:
     """The filter's steady-state gains for drag ``c`` (1/s), rotor decay ``a_wr``, period ``T``:
@@ -255,6 +273,9 @@ class KalmanEstimator(OnBoardModelEstimator):
         self._latency = sensors.params.gps_latency_steps(period_s)
         self._history: deque[tuple[float, ...]] = deque(maxlen=self._latency + 1)
         self._since_gps = 0
+        self._share, self._spread_steps = gps_spread(params, sensors.params, period_s)
+        self._pending = (0.0,) * 6  # a spread correction's share: x, vx, y, vy, dx, dy
+        self._pending_left = 0      # steps it is still applied on
         self._gains(heli, period_s, params, sensors.params)
 
     def _gains(self, heli: HelicopterParams, T: float, e: EstimatorParams, s: SensorParams) -> None:
@@ -267,6 +288,19 @@ class KalmanEstimator(OnBoardModelEstimator):
         model.set_state(plant.state())
         self.disturbance = [0.0, 0.0, 0.0]
         self._history.clear()
+        self._pending_left = 0
+
+    def _apply_pending(self, m, d) -> None:
+        """One more share of the last GPS sample's horizontal correction."""
+        px, pvx, py, pvy, pdx, pdy = self._pending
+        m.x += px
+        m.vx += pvx
+        m.y += py
+        m.vy += pvy
+        if not m.on_ground:
+            d[0] += pdx
+            d[1] += pdy
+        self._pending_left -= 1
 
     def update(self, command) -> None:
         """Predict with ``command`` (the inputs just commanded), then correct with this step's readings."""
@@ -292,18 +326,31 @@ class KalmanEstimator(OnBoardModelEstimator):
             m.z = m.vx = m.vy = m.vz = 0.0
             d[0] = d[1] = d[2] = 0.0
             self._since_gps = len(self.k_vertical)
+            self._pending_left = 0
         elif sensors.gps_new:
+            if self._pending_left:  # a sample before the last one's shares were all applied: the rest now
+                while self._pending_left:
+                    self._apply_pending(m, d)
             past = self._history[0] if self._latency else (m.x, m.y, m.z, m.vx, m.vy, m.vz)
             gx, gy, gz, gvx, gvy, gvz = sensors.gps
             (k00, k01), (k10, k11), (k20, k21) = self.k_horizontal
             epx, evx, epy, evy = gx - past[0], gvx - past[3], gy - past[1], gvy - past[4]
-            m.x += k00 * epx + k01 * evx
-            m.vx += k10 * epx + k11 * evx
-            m.y += k00 * epy + k01 * evy
-            m.vy += k10 * epy + k11 * evy
+            cx, cvx = k00 * epx + k01 * evx, k10 * epx + k11 * evx
+            cy, cvy = k00 * epy + k01 * evy, k10 * epy + k11 * evy
+            cdx, cdy = k20 * epx + k21 * evx, k20 * epy + k21 * evy
+            if self._spread_steps:
+                share = self._share
+                cx, cvx, cy, cvy, cdx, cdy = (cx * share, cvx * share, cy * share, cvy * share,
+                                              cdx * share, cdy * share)
+                self._pending = (cx, cvx, cy, cvy, cdx, cdy)
+                self._pending_left = self._spread_steps
+            m.x += cx
+            m.vx += cvx
+            m.y += cy
+            m.vy += cvy
             if not m.on_ground:
-                d[0] += k20 * epx + k21 * evx
-                d[1] += k20 * epy + k21 * evy
+                d[0] += cdx
+                d[1] += cdy
             eh, eg, ev = sensors.height_mm - m.z, gz - past[2], gvz - past[5]
             kv = self.k_vertical_gps
             m.z += kv[0][0] * eh + kv[0][1] * eg + kv[0][2] * ev
@@ -312,6 +359,8 @@ class KalmanEstimator(OnBoardModelEstimator):
                 d[2] += kv[2][0] * eh + kv[2][1] * eg + kv[2][2] * ev
             self._since_gps = 1
         else:
+            if self._pending_left:
+                self._apply_pending(m, d)
             since = self._since_gps
             if since < len(self.k_vertical):
                 kv = self.k_vertical[since]

@@ -97,6 +97,37 @@ def test_the_kalman_estimate_stays_close_to_the_truth_in_flight():
     assert max(rms[5:8]) < 1.0 and rms[8] < 5.0  # steps, rpm
 
 
+@pytest.mark.parametrize("rate_hz", [20.0, 10.0, 4.0])
+def test_a_gps_correction_is_spread_over_the_steps_to_the_next_sample(rate_hz):
+    """The same innovation moves the spread estimate by the textbook correction, in equal shares
+    over the GPS period (one share at the sample, one on each step after it), and no further
+    (what differs is the prediction from the velocity, corrected by shares too: millimetres)."""
+    from model.estimator import EstimatorParams, KalmanEstimator
+
+    def estimates(spread):
+        plant = moving_plant()
+        sensors = SensorSuite(SensorParams(gps_rate_hz=rate_hz, **QUIET), T, np.random.default_rng(0))
+        kalman = KalmanEstimator(HelicopterParams(), T, EstimatorParams(spread_gps=spread), sensors)
+        kalman.attach(plant)
+        kalman.model.x += 300.0  # an estimate 0.3 m off: the first GPS sample corrects it
+        xs = []
+        for _ in range(sensors.params.gps_every_steps(T)):
+            u = HelicopterParams().hover_inputs
+            plant.step(u)
+            kalman.update(u)
+            xs.append(kalman.model.x - plant.x)
+        return xs, sensors.params.gps_every_steps(T)
+
+    at_once, every = estimates(False)
+    spread, _ = estimates(True)
+    correction = 300.0 - at_once[0]  # what the textbook filter took off at the sample
+    assert correction > 10.0
+    assert spread[0] == pytest.approx(300.0 - correction / every, abs=1e-9)  # one share at the sample
+    for k in range(every):
+        assert spread[k] == pytest.approx(300.0 - correction * (k + 1) / every, abs=2.0)
+    assert spread[-1] == pytest.approx(at_once[-1], abs=2.0)  # the whole correction, by the next sample
+
+
 def test_gps_noise_of_half_a_metre_at_5_hz_reaches_the_controller_and_hover_holds_within_half_a_metre():
     noisy = Config().override("sensors", gps_position_noise_mm=500.0, gps_rate_hz=5.0)
     assert hover_error_mm(noisy) <= 500.0

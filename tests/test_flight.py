@@ -211,10 +211,9 @@ def test_figure_eight_cyclic_inputs_reverse_at_most_once_a_second_on_the_truth()
 
 
 @pytest.mark.xfail(strict=True, reason="issue 11's <= 1 reversal/s is not met on the default (Kalman-estimated) "
-                   "flight: measured spx 2.4, spy 2.3/s, of which 1.7/s are +-1-unit flips of the integer "
-                   "command (the rounding of a slowly varying command that the estimate's GPS noise moves by "
-                   "about 0.7 unit rms from step to step); direction changes with moves of more than one unit "
-                   "on both sides: 0.07, 0.19/s. On the truth it is met (0.95, 0.88/s)")
+                   "flight: measured spx 1.8, spy 1.8/s with the GPS correction spread over its period "
+                   "(2.4, 2.3 at once): flips of the integer command that the estimate's noise jitters, "
+                   "on top of the truth's own 0.95, 0.88/s, on which it is met (README)")
 def test_figure_eight_cyclic_inputs_reverse_at_most_once_a_second():
     result = fly_pattern(Config(), pattern="figure8", speed_m_s=1.0, heading="path")
     assert result.input_reversals_per_s["spx"] <= 1.0 and result.input_reversals_per_s["spy"] <= 1.0

@@ -499,12 +499,12 @@ def design_controller_cached(law: str):
 @given(rate=st.sampled_from([1.0, 4.0, 10.0, 20.0]), latency=st.sampled_from([0.0, 50.0, 150.0]),
        drift=st.sampled_from([0.0, 3.0]), z0=st.sampled_from([0.0, 2000.0]), seed=st.integers(0, 2**32 - 1),
        faults=st.lists(st.tuples(st.sampled_from(list(sensors_module.GpsFault)), st.booleans(), st.booleans()),
-                       min_size=4, max_size=4))
-def test_sensors_and_estimator_agree_for_any_sensor_set(rate, latency, drift, z0, seed, faults):
+                       min_size=4, max_size=4), spread=st.booleans())
+def test_sensors_and_estimator_agree_for_any_sensor_set(rate, latency, drift, z0, seed, faults, spread):
     params = sensors_module.SensorParams(gps_rate_hz=rate, gps_latency_ms=latency, gps_drift_mm_s=drift)
     heli, T = HelicopterParams(), 0.05
     plant, scratch = helicopter_module.HelicopterModel(heli, T, z=z0), CompiledHelicopterModel(heli, T)
-    estimate = estimator_module.EstimatorParams()
+    estimate = estimator_module.EstimatorParams(spread_gps=spread)
     python = estimator_module.KalmanEstimator(heli, T, estimate,
                                               sensors_module.SensorSuite(params, T, np.random.default_rng(seed)))
     compiled = CompiledKalmanEstimator(heli, T, estimate, CompiledSensorSuite(params, T, np.random.default_rng(seed)))

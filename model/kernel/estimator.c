@@ -18,6 +18,20 @@
 
 #define HISTORY ((EST_COUNT - EST_H0) / 6)
 
+/* KalmanEstimator._apply_pending: one more share of the last GPS sample's horizontal correction */
+static void apply_pending(double *es, double *m, double *d, int model_on_ground) {
+    const double *p = es + EST_PEND0;
+    m[PLANT_X] += p[0];
+    m[PLANT_VX] += p[1];
+    m[PLANT_Y] += p[2];
+    m[PLANT_VY] += p[3];
+    if (!model_on_ground) {
+        d[0] += p[4];
+        d[1] += p[5];
+    }
+    es[EST_PEND_LEFT] -= 1.0;
+}
+
 int hero_estimator_update(double *es, const double *ec, const double *mc, double *ss,
                           const double *sc, const double *plant, const double *command) {
     int left = hero_sensors_measure(ss, sc, plant);
@@ -53,7 +67,9 @@ int hero_estimator_update(double *es, const double *ec, const double *mc, double
         m[PLANT_Z] = m[PLANT_VX] = m[PLANT_VY] = m[PLANT_VZ] = 0.0;
         d[0] = d[1] = d[2] = 0.0;
         es[EST_SINCE] = nkv;
+        es[EST_PEND_LEFT] = 0.0;
     } else if (ss[SENS_GPS_NEW] != 0.0) {
+        while (es[EST_PEND_LEFT] != 0.0) apply_pending(es, m, d, model_on_ground);
         double past[6];
         if (latency) {
             const double *h = es + EST_H0 + head * 6;
@@ -66,13 +82,20 @@ int hero_estimator_update(double *es, const double *ec, const double *mc, double
         double k00 = ec[ESTC_KH00], k01 = ec[ESTC_KH01], k10 = ec[ESTC_KH10], k11 = ec[ESTC_KH11];
         double k20 = ec[ESTC_KH20], k21 = ec[ESTC_KH21];
         double epx = gps[0] - past[0], evx = gps[3] - past[3], epy = gps[1] - past[1], evy = gps[4] - past[4];
-        m[PLANT_X] += k00 * epx + k01 * evx;
-        m[PLANT_VX] += k10 * epx + k11 * evx;
-        m[PLANT_Y] += k00 * epy + k01 * evy;
-        m[PLANT_VY] += k10 * epy + k11 * evy;
+        double c[6] = {k00 * epx + k01 * evx, k10 * epx + k11 * evx, k00 * epy + k01 * evy,
+                       k10 * epy + k11 * evy, k20 * epx + k21 * evx, k20 * epy + k21 * evy};
+        if (ec[ESTC_SPREAD] != 0.0) {
+            double share = ec[ESTC_SHARE];
+            for (int i = 0; i < 6; i++) es[EST_PEND0 + i] = c[i] = c[i] * share;
+            es[EST_PEND_LEFT] = ec[ESTC_SPREAD];
+        }
+        m[PLANT_X] += c[0];
+        m[PLANT_VX] += c[1];
+        m[PLANT_Y] += c[2];
+        m[PLANT_VY] += c[3];
         if (!model_on_ground) {
-            d[0] += k20 * epx + k21 * evx;
-            d[1] += k20 * epy + k21 * evy;
+            d[0] += c[4];
+            d[1] += c[5];
         }
         double eh = ss[SENS_HEIGHT] - m[PLANT_Z], eg = gps[2] - past[2], ev = gps[5] - past[5];
         const double *kv = ec + ESTC_KVG00;
@@ -81,6 +104,7 @@ int hero_estimator_update(double *es, const double *ec, const double *mc, double
         if (!model_on_ground) d[2] += kv[6] * eh + kv[7] * eg + kv[8] * ev;
         es[EST_SINCE] = 1.0;
     } else {
+        if (es[EST_PEND_LEFT] != 0.0) apply_pending(es, m, d, model_on_ground);
         int since = (int)es[EST_SINCE];
         const double *kv;
         if (since < nkv) {

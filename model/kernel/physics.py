@@ -29,7 +29,7 @@ import struct
 
 import numpy as np
 
-from model.estimator import EstimatorParams, OnBoardModelEstimator, kalman_gains, rotor_decay
+from model.estimator import EstimatorParams, OnBoardModelEstimator, gps_spread, kalman_gains, rotor_decay
 from model.helicopter import NO_ACTUATOR_FAULTS, ActuatorFaults
 from model.kappa import ExactKappa, Kappa
 from model.kernel import estimator_layout, law_layout, plant_layout, sensors_layout, wind_layout
@@ -498,7 +498,8 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
         self._cmd = (ctypes.c_double * 5)()
         self._cmd_address = ctypes.addressof(self._cmd)
         c = self._c.view
-        values = {"T": period_s, "LATENCY": latency, "NKV": len(self.k_vertical),
+        share, spread = gps_spread(params, sensors.params, period_s)
+        values = {"T": period_s, "LATENCY": latency, "NKV": len(self.k_vertical), "SHARE": share, "SPREAD": spread,
                   "KATT": self.k_attitude, "KROT": self.k_rotor}
         for i in range(3):
             values[f"KH{i}0"], values[f"KH{i}1"] = self.k_horizontal[i]
@@ -528,6 +529,7 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
         v = self._s.view
         v[_E["D0"]] = v[_E["D1"]] = v[_E["D2"]] = 0.0
         v[_E["H_HEAD"]] = v[_E["H_LEN"]] = 0.0  # the history cleared; the steps since the GPS kept
+        v[_E["PEND_LEFT"]] = 0.0
 
 
     @property
