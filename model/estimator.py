@@ -290,16 +290,21 @@ class KalmanEstimator(OnBoardModelEstimator):
         self._history.clear()
         self._pending_left = 0
 
+    @staticmethod
+    def _correct(m, d, correction) -> None:
+        """Add a horizontal correction (x, vx, y, vy, dx, dy) to the model and the disturbance."""
+        cx, cvx, cy, cvy, cdx, cdy = correction
+        m.x += cx
+        m.vx += cvx
+        m.y += cy
+        m.vy += cvy
+        if not m.on_ground:
+            d[0] += cdx
+            d[1] += cdy
+
     def _apply_pending(self, m, d) -> None:
         """One more share of the last GPS sample's horizontal correction."""
-        px, pvx, py, pvy, pdx, pdy = self._pending
-        m.x += px
-        m.vx += pvx
-        m.y += py
-        m.vy += pvy
-        if not m.on_ground:
-            d[0] += pdx
-            d[1] += pdy
+        self._correct(m, d, self._pending)
         self._pending_left -= 1
 
     def update(self, command) -> None:
@@ -328,29 +333,19 @@ class KalmanEstimator(OnBoardModelEstimator):
             self._since_gps = len(self.k_vertical)
             self._pending_left = 0
         elif sensors.gps_new:
-            if self._pending_left:  # a sample before the last one's shares were all applied: the rest now
-                while self._pending_left:
-                    self._apply_pending(m, d)
+            while self._pending_left:  # a sample before the last one's shares were all applied: the rest now
+                self._apply_pending(m, d)
             past = self._history[0] if self._latency else (m.x, m.y, m.z, m.vx, m.vy, m.vz)
             gx, gy, gz, gvx, gvy, gvz = sensors.gps
             (k00, k01), (k10, k11), (k20, k21) = self.k_horizontal
             epx, evx, epy, evy = gx - past[0], gvx - past[3], gy - past[1], gvy - past[4]
-            cx, cvx = k00 * epx + k01 * evx, k10 * epx + k11 * evx
-            cy, cvy = k00 * epy + k01 * evy, k10 * epy + k11 * evy
-            cdx, cdy = k20 * epx + k21 * evx, k20 * epy + k21 * evy
+            correction = (k00 * epx + k01 * evx, k10 * epx + k11 * evx, k00 * epy + k01 * evy,
+                          k10 * epy + k11 * evy, k20 * epx + k21 * evx, k20 * epy + k21 * evy)
             if self._spread_steps:
                 share = self._share
-                cx, cvx, cy, cvy, cdx, cdy = (cx * share, cvx * share, cy * share, cvy * share,
-                                              cdx * share, cdy * share)
-                self._pending = (cx, cvx, cy, cvy, cdx, cdy)
+                correction = self._pending = tuple(c * share for c in correction)
                 self._pending_left = self._spread_steps
-            m.x += cx
-            m.vx += cvx
-            m.y += cy
-            m.vy += cvy
-            if not m.on_ground:
-                d[0] += cdx
-                d[1] += cdy
+            self._correct(m, d, correction)
             eh, eg, ev = sensors.height_mm - m.z, gz - past[2], gvz - past[5]
             kv = self.k_vertical_gps
             m.z += kv[0][0] * eh + kv[0][1] * eg + kv[0][2] * ev

@@ -18,17 +18,21 @@
 
 #define HISTORY ((EST_COUNT - EST_H0) / 6)
 
+/* KalmanEstimator._correct: a horizontal correction c (x, vx, y, vy, dx, dy) added */
+static void correct(double *m, double *d, const double *c, int model_on_ground) {
+    m[PLANT_X] += c[0];
+    m[PLANT_VX] += c[1];
+    m[PLANT_Y] += c[2];
+    m[PLANT_VY] += c[3];
+    if (!model_on_ground) {
+        d[0] += c[4];
+        d[1] += c[5];
+    }
+}
+
 /* KalmanEstimator._apply_pending: one more share of the last GPS sample's horizontal correction */
 static void apply_pending(double *es, double *m, double *d, int model_on_ground) {
-    const double *p = es + EST_PEND0;
-    m[PLANT_X] += p[0];
-    m[PLANT_VX] += p[1];
-    m[PLANT_Y] += p[2];
-    m[PLANT_VY] += p[3];
-    if (!model_on_ground) {
-        d[0] += p[4];
-        d[1] += p[5];
-    }
+    correct(m, d, es + EST_PEND0, model_on_ground);
     es[EST_PEND_LEFT] -= 1.0;
 }
 
@@ -89,14 +93,7 @@ int hero_estimator_update(double *es, const double *ec, const double *mc, double
             for (int i = 0; i < 6; i++) es[EST_PEND0 + i] = c[i] = c[i] * share;
             es[EST_PEND_LEFT] = ec[ESTC_SPREAD];
         }
-        m[PLANT_X] += c[0];
-        m[PLANT_VX] += c[1];
-        m[PLANT_Y] += c[2];
-        m[PLANT_VY] += c[3];
-        if (!model_on_ground) {
-            d[0] += c[4];
-            d[1] += c[5];
-        }
+        correct(m, d, c, model_on_ground);
         double eh = ss[SENS_HEIGHT] - m[PLANT_Z], eg = gps[2] - past[2], ev = gps[5] - past[5];
         const double *kv = ec + ESTC_KVG00;
         m[PLANT_Z] += kv[0] * eh + kv[1] * eg + kv[2] * ev;
