@@ -162,3 +162,61 @@ def test_corrupt_or_foreign_files_are_refused_in_one_line(tmp_path):
                          capture_output=True, text=True, timeout=60, env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
     assert out.returncode == 0, out.stderr
     assert not wiped.exists()  # nothing was set: the wiped file is not recreated
+
+
+def test_a_signing_key_round_trips_and_a_version_1_file_still_loads():
+    key = bytes(range(32))
+    state = StoredState("px4", 1, (("HERO_CLIMB", 0.9),), signing_key=key, signing_timestamp=123)
+    back = decode_state(encode_state(state), "x")
+    assert (back.signing_key, back.signing_timestamp) == (key, 123)
+    off = decode_state(encode_state(StoredState("px4", 1, signing_key=b"")), "x")
+    assert off.signing_key == b""  # turned off by SETUP_SIGNING: remembered as off
+    import hashlib
+    import json
+    v1 = {"format": "hero-sitl-mavlink-state", "version": 1, "flavour": "px4", "system_id": 1,
+          "params": {"HERO_CLIMB": 0.9}, "mission": []}
+    v1["sha256"] = hashlib.sha256(json.dumps(v1, sort_keys=True).encode()).hexdigest()
+    old = decode_state(json.dumps(v1).encode(), "x")
+    assert old.params == (("HERO_CLIMB", 0.9),) and old.signing_key is None
+    body = json.loads(encode_state(state))
+    body["signing"]["key"] = "ab" * 5  # not a 32-byte key
+    body.pop("sha256")
+    body["sha256"] = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+    with pytest.raises(StateError, match="32 bytes"):
+        decode_state(json.dumps(body).encode(), "x")
+
+
+def test_a_key_set_by_setup_signing_survives_a_restart(tmp_path):
+    """As ArduPilot keeps SETUP_SIGNING's key in its storage: after a restart, with no key on the
+    command line, unsigned commands are refused and signed ones obeyed; the file is private."""
+    import hashlib
+
+    key = hashlib.sha256(b"a key sent over the link").digest()
+    path = tmp_path / "vehicle.json"
+    gcs = Gcs.listening()
+    proc = _sitl(gcs.port, path, "--signing-trusted", f"udp:127.0.0.1:{gcs.port}")
+    try:
+        assert gcs.recv("HEARTBEAT", timeout=20) is not None
+        gcs.mav.setup_signing_send(1, 1, list(key), int((time.time() - 1420070400) * 1e5))
+        assert gcs.recv("STATUSTEXT", timeout=5, cond=lambda m: "Signing key set" in m.text) is not None
+        stored = StateFile(str(path)).load()
+        assert stored is not None and stored.signing_key == key
+        assert path.stat().st_mode & 0o077 == 0  # the key is nobody else's to read
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+        gcs.close()
+    gcs = Gcs.listening()
+    proc = _sitl(gcs.port, path)
+    try:
+        assert gcs.recv("HEARTBEAT", timeout=20) is not None
+        ack = gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack is not None and ack.result == mav.MAV_RESULT_DENIED  # unsigned: no authority
+        gcs.conn.setup_signing(key, sign_outgoing=True, link_id=1)
+        ack = gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack is not None and ack.result == A
+    finally:
+        proc.terminate()
+        _, err = proc.communicate(timeout=10)
+        gcs.close()
+    assert "signing key set by SETUP_SIGNING" in err

@@ -62,7 +62,7 @@ def _on_setup_signing(link: "VehicleLink", peer, state: PeerState, msg, now: flo
     if not link.authority.trusted(peer):
         refuse(link, peer, msg)
         return
-    link.authority.signing.set_key(bytes(msg.secret_key), msg.initial_timestamp)
+    link.set_signing_key(bytes(msg.secret_key), msg.initial_timestamp)
     on = link.authority.signing.enabled
     log.warning("MAVLink signing %s by SETUP_SIGNING from %s (a trusted link)", "key set" if on else "off", peer)
     link.text(mav.MAV_SEVERITY_NOTICE, "Signing key set" if on else "Signing off", peer)

@@ -1,7 +1,9 @@
-"""What a ground station set survives a restart: parameters set over MAVLink and the stored mission.
+"""What a ground station set survives a restart: parameters set over MAVLink, the stored mission
+and a signing key set by SETUP_SIGNING.
 
 As ArduPilot SITL keeps both in its ``eeprom.bin``, ``sitl --state FILE``
-(or ``[sim] state``) keeps them in one JSON file, written on every change
+(or ``[sim] state``) keeps them in one JSON file (mode 0600: it may hold the
+signing key, as ArduPilot's storage does), written on every change
 atomically -- a temporary file beside it, written, fsync'ed, renamed over
 the old one, the directory fsync'ed -- so a crash at any moment leaves the
 old state or the new one, never a mixture. It is read at start; ``--wipe``
@@ -10,10 +12,12 @@ flavour or system id, a failed checksum, a value out of its range, an item
 the vehicle cannot fly) is refused with one line, and nothing of it is
 loaded.
 
-File layout: ``{"format": FORMAT, "version": 1, "flavour", "system_id",
+File layout: ``{"format": FORMAT, "version": 2, "flavour", "system_id",
 "params": {name: value in wire units}, "mission": [[item fields]...],
-"sha256": hex digest of the rest}``. Floats are JSON numbers; NaN and
-infinities (mission items use NaN) as Python's ``json`` writes them.
+"signing": null | {"key": 64 hex digits, or "" for signing turned off,
+"initial_timestamp": int}, "sha256": hex digest of the rest}``. Floats are
+JSON numbers; NaN and infinities (mission items use NaN) as Python's
+``json`` writes them. A version 1 file (no ``signing``) still loads.
 """
 
 from __future__ import annotations
@@ -29,7 +33,8 @@ from .mission import MissionItem
 __all__ = ["StoredState", "StateFile", "StateError", "FORMAT"]
 
 FORMAT = "hero-sitl-mavlink-state"
-VERSION = 1
+VERSION = 2
+READABLE_VERSIONS = (1, 2)
 
 
 class StateError(ValueError):
@@ -45,10 +50,17 @@ class StoredState:
     params: tuple[tuple[str, float], ...] = ()
     """Parameters set over MAVLink, in the order last set (wire units)."""
     mission: tuple[MissionItem, ...] = ()
+    signing_key: bytes | None = None
+    """The key SETUP_SIGNING last set (b"": signing turned off by it); None if it never came."""
+    signing_timestamp: int = 0
+    """The initial timestamp that came with it (10 us since 2015)."""
 
     def body(self) -> dict:
+        signing = None if self.signing_key is None else {"key": self.signing_key.hex(),
+                                                         "initial_timestamp": self.signing_timestamp}
         return {"format": FORMAT, "version": VERSION, "flavour": self.flavour, "system_id": self.system_id,
-                "params": dict(self.params), "mission": [list(astuple(item)) for item in self.mission]}
+                "params": dict(self.params), "mission": [list(astuple(item)) for item in self.mission],
+                "signing": signing}
 
 
 def _digest(body: dict) -> str:
@@ -70,14 +82,21 @@ def decode_state(data: bytes, where: str) -> StoredState:
     if not isinstance(body, dict) or body.get("format") != FORMAT:
         raise StateError(f"state file {where} is not a hero-sitl MAVLink state file; use another path or --wipe")
     digest = body.pop("sha256", None)
-    if body.get("version") != VERSION or digest != _digest(body):
+    if body.get("version") not in READABLE_VERSIONS or digest != _digest(body):
         raise StateError(f"state file {where} is corrupt (version or checksum); fix it, or start with --wipe")
     try:
         params = tuple((str(k), float(v)) for k, v in body["params"].items())
         mission = tuple(MissionItem(*(int(f) if i in (0, 1, 2, 3, 4, 9, 10, 12) else float(f)
                                       for i, f in enumerate(fields)))
                         for fields in body["mission"])
-        return StoredState(str(body["flavour"]), int(body["system_id"]), params, mission)
+        signing = body.get("signing")
+        key, timestamp = None, 0
+        if signing is not None:
+            key = bytes.fromhex(signing["key"])
+            timestamp = int(signing["initial_timestamp"])
+            if len(key) not in (0, 32) or timestamp < 0:
+                raise ValueError("a signing key is 32 bytes and its timestamp >= 0")
+        return StoredState(str(body["flavour"]), int(body["system_id"]), params, mission, key, timestamp)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise StateError(f"state file {where} is corrupt ({exc}); fix it, or start with --wipe") from None
 
@@ -113,7 +132,7 @@ class StateFile:
         data = encode_state(state)
         directory = self.path.parent if str(self.path.parent) else Path(".")
         tmp = directory / f".{self.path.name}.{os.getpid()}.tmp"
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         try:
             view = memoryview(data)
             while view:

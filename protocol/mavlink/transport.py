@@ -152,8 +152,11 @@ class MavlinkTransport(Participant):
             stored = state_file.load()
             if stored is not None:
                 self.link.restore(stored, str(state_file.path))
-                log.info("MAVLink state from %s: %d parameters, %d mission items", state_file.path,
-                         len(stored.params), len(stored.mission))
+                signing = ("" if stored.signing_key is None else
+                           ", signing key set by SETUP_SIGNING" if stored.signing_key else
+                           ", signing turned off by SETUP_SIGNING")
+                log.info("MAVLink state from %s: %d parameters, %d mission items%s", state_file.path,
+                         len(stored.params), len(stored.mission), signing)
         except StateError as exc:
             raise UserError(str(exc)) from None
         self.link.on_change = self._save_state

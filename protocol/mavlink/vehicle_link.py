@@ -103,8 +103,11 @@ class VehicleLink:
         self.ignored = 0
         self.params_set: dict[str, float] = {}
         """Parameters set over MAVLink (wire units): what ``--state`` keeps."""
+        self.signing_set: bytes | None = None
+        """The key SETUP_SIGNING last set (b"": turned off), None if none came: what ``--state`` keeps."""
         self.on_change = None
-        """Called (no arguments) after a parameter set or a mission replaced: the transport persists."""
+        """Called (no arguments) after a parameter set, a mission replaced or a signing key set: the
+        transport persists."""
         self.refused = 0
         """Writes refused for want of authority."""
         self.refused_peers: set = set()
@@ -242,10 +245,19 @@ class VehicleLink:
         if self.on_change is not None:
             self.on_change()
 
+    def set_signing_key(self, key: bytes, initial_timestamp: int) -> None:
+        """SETUP_SIGNING's key (all zeros or empty: signing off) and the timestamp to start from."""
+        signing = self.authority.signing
+        signing.set_key(key or None, initial_timestamp)
+        self.signing_set = signing.key or b""
+        self.changed()
+
     # -- what survives a restart ------------------------------------------------------------------
     def stored_state(self) -> StoredState:
         """The parameters set over MAVLink and the stored mission (see :mod:`~protocol.mavlink.state_store`)."""
-        return StoredState(self.flavour.name, self.system_id, tuple(self.params_set.items()), self.missions.items)
+        signing = self.authority.signing
+        return StoredState(self.flavour.name, self.system_id, tuple(self.params_set.items()), self.missions.items,
+                           self.signing_set, signing.initial_timestamp if self.signing_set is not None else 0)
 
     def restore(self, state: StoredState, where: str) -> None:
         """Load ``state`` at start, all of it after checking all of it (StateError if anything does not fit)."""
@@ -271,6 +283,8 @@ class VehicleLink:
         on_change, self.on_change = self.on_change, None
         try:
             self.missions.replace(state.mission)
+            if state.signing_key is not None:  # SETUP_SIGNING's key outlives the command line's
+                self.set_signing_key(state.signing_key, state.signing_timestamp)
         finally:
             self.on_change = on_change
 
