@@ -11,7 +11,10 @@
  *
  *   int  hero_airframe_step(const hero_airframe *a);
  *       one step; returns the refills the next step needs (HERO_REFILL_* bits: the
- *       owner refills those noise blocks from their generators before stepping again)
+ *       owner refills those noise blocks from their generators before stepping again).
+ *       With a recorder's buffer attached (rec, rec_rows rows of REC_COUNT) the step
+ *       writes its row (record_layout.py ROW) at row AF_REC_ROWS and counts it, while
+ *       there is room (the recorder hands over a full buffer before the next step).
  *   long hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs,
  *                       const double *watch, double *logs, long log_steps,
  *                       long *flagged, long *n_flagged, long *refill, long *n_refill, long max_rounds);
@@ -48,11 +51,41 @@ typedef struct {
     double *sens; const double *sens_c;
     double *wind; const double *wind_c;                      /* wind NULL: still air */
     long sens_rows, wind_rows;                               /* the noise blocks' sizes in rows */
+    double *rec; long rec_rows;                              /* a recorder's buffer (NULL: none) */
 } hero_airframe;
 
 static int wind_quiet(const double *w) {
     /* WindField.quiet: no mean wind (a mean is 0 only for speed 0), no turbulence, no gust */
     return w[WIND_MEAN_X] == 0.0 && w[WIND_MEAN_Y] == 0.0 && w[WIND_KIND] == 0.0 && w[WIND_N_GUSTS] == 0.0;
+}
+
+static void outputs(double *out, const double *p) {
+    /* CompiledHelicopterModel.outputs: x..Bz, then Wx, Wy, Wz, Wr */
+    for (int i = 0; i < 9; i++) out[i] = p[PLANT_X + i];
+    out[9] = p[PLANT_WX]; out[10] = p[PLANT_WY]; out[11] = p[PLANT_WZ]; out[12] = p[PLANT_WR];
+}
+
+static void record_row(const hero_airframe *a) {
+    /* the recorder's row after the step (record_layout.py ROW), while its buffer has room */
+    double *af = a->af;
+    long k = (long)af[AF_REC_ROWS];
+    if (k >= a->rec_rows) return;
+    double *row = a->rec + k * REC_COUNT;
+    outputs(row + REC_OUT_X, a->plant);
+    outputs(row + REC_EST_X, a->est ? a->est + EST_MODEL0 : a->plant);
+    for (int i = 0; i < 5; i++) row[REC_SPC + i] = af[AF_CMD0 + i];
+    for (int i = 0; i < 11; i++) row[REC_REF0 + i] = a->guid[GD_REF0 + i];
+    row[REC_WIND_X] = af[AF_AIR_X]; row[REC_WIND_Y] = af[AF_AIR_Y]; row[REC_WIND_Z] = af[AF_AIR_Z];
+    double drag = af[AF_WIND_DRAG];
+    for (int i = 0; i < 3; i++)  /* OnBoardModelEstimator.wind_estimate_mm_s: the disturbance / drag */
+        row[REC_WIND_EST_X + i] = (a->est && drag > 0.0) ? a->est[EST_D0 + i] / drag : NAN;
+    row[REC_STEP] = af[AF_STEPS];
+    row[REC_IDLE] = a->guid[GD_MODE] == GDM_IDLE ? 1.0 : 0.0;
+    row[REC_SATURATED] = af[AF_SATURATED];
+    row[REC_QUEUED] = af[AF_VEH0]; row[REC_CAPACITY] = af[AF_VEH1]; row[REC_MAY_SEND] = af[AF_VEH2];
+    row[REC_HOVER] = af[AF_VEH3]; row[REC_FLYING] = af[AF_VEH4]; row[REC_ARMED] = af[AF_VEH5];
+    row[REC_HEALTH] = af[AF_VEH6]; row[REC_FAILSAFE] = af[AF_VEH7];
+    af[AF_REC_ROWS] = (double)(k + 1);
 }
 
 int hero_airframe_step(const hero_airframe *a) {
@@ -94,6 +127,7 @@ int hero_airframe_step(const hero_airframe *a) {
     }
     if (a->wind && a->wind_rows - (long)a->wind[WIND_ROW] < WIND_ROWS_PER_STEP) refill |= HERO_REFILL_WIND;
     af[AF_STEPS] += 1.0;
+    if (a->rec) record_row(a);
     return refill;
 }
 

@@ -26,7 +26,8 @@ import struct
 
 import numpy as np
 
-from model.kernel import airframe_layout, estimator_layout, guidance_layout, plant_layout, sensors_layout, wind_layout
+from model.kernel import (airframe_layout, estimator_layout, guidance_layout, plant_layout, record_layout,
+                          sensors_layout, wind_layout)
 from model.kernel.build import KernelUnavailable, load_library
 from model.kernel.guidance import DEFAULT_MAX_AHEAD, CompiledGuidance
 from model.kernel.physics import (CompiledHelicopterModel, CompiledKalmanEstimator, CompiledLqrController,
@@ -46,6 +47,9 @@ _AW_COUNT = len(airframe_layout.WATCH)
 if tuple(airframe_layout.WATCH) != ("AT_STEP", "ARRIVED", "GROUND", "CRASH", "CRASH_SPEED", "CRASH_TILT", "SETTLE"):
     raise ImportError("airframe_layout.WATCH changed: update set_watch's packing order")
 _pack_watch = struct.Struct("7d").pack_into  # a lane's AW row, in that order
+_REC_WIDTH = len(record_layout.ROW)
+_VEH_AT = 8 * _AF["VEH0"]
+_pack_vehicle = struct.Struct(f"{len(record_layout.VEHICLE)}d").pack_into  # AF_VEH0..7
 
 
 class _Addresses(ctypes.Structure):
@@ -53,7 +57,7 @@ class _Addresses(ctypes.Structure):
 
     _fields_ = [(name, _vp) for name in ("af", "plant", "plant_c", "law", "law_c", "guid", "guid_s", "est", "est_c",
                                           "model_c", "sens", "sens_c", "wind", "wind_c")] + [
-        ("sens_rows", _l), ("wind_rows", _l)]
+        ("sens_rows", _l), ("wind_rows", _l), ("rec", _vp), ("rec_rows", _l)]
 
 
 def _library() -> ctypes.CDLL:
@@ -126,6 +130,8 @@ class CompiledMarvinAirframe(MarvinAirframe):
             a.wind, a.wind_c, a.wind_rows = wind._s.address, wind._c.address, wind_layout.NOISE_ROWS
         else:
             a.wind = a.wind_c = None
+        # the estimator's wind estimate is its disturbance over this drag (OnBoardModelEstimator)
+        self._view[_AF["WIND_DRAG"]] = nav.heli.drag_per_s if isinstance(nav, CompiledKalmanEstimator) else 0.0
 
     # -- the air ----------------------------------------------------------------------
     def fly_in(self, wind) -> None:
@@ -183,6 +189,28 @@ class CompiledMarvinAirframe(MarvinAirframe):
     def retune(self, guidance, servo_alpha=None, envelope=None) -> None:
         super().retune(guidance, servo_alpha, envelope)
         self._wire()  # a new lag is a new controller
+
+    # -- a recorder's buffer ------------------------------------------------------------
+    def record_into(self, rows: np.ndarray | None, written: int = 0) -> None:
+        """From the next step on, each step writes its :data:`model.kernel.record_layout.ROW` row
+        into ``rows`` (float64, C-contiguous, (n, REC_COUNT); the caller keeps it alive) after
+        the ``written`` rows already there, while it has room; None: no more rows."""
+        a = self._addresses
+        if rows is None:
+            a.rec, a.rec_rows = None, 0
+            return
+        if rows.dtype != np.float64 or rows.ndim != 2 or rows.shape[1] != _REC_WIDTH or not rows.flags.c_contiguous:
+            raise ValueError(f"a record buffer is a C-contiguous float64 (n, {_REC_WIDTH}) array")
+        a.rec, a.rec_rows = rows.ctypes.data, rows.shape[0]
+        self._view[_AF["REC_ROWS"]] = written
+
+    def recorded_rows(self) -> int:
+        """The rows of the buffer given to :meth:`record_into` written so far."""
+        return int(self._view[_AF["REC_ROWS"]])
+
+    def set_vehicle_row(self, values) -> None:
+        """The vehicle's part of the rows written from the next step on (record_layout.VEHICLE order)."""
+        _pack_vehicle(self._view, _VEH_AT, *values)
 
 
 class CompiledGroup:

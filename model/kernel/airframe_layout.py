@@ -4,7 +4,9 @@
 control period in ms, the idle inputs, the command sent last (5), whether an
 input saturated, whether the air was moving at the last step and the air it was
 (model frame, mm/s), and whether the estimator is the truth (1) or the Kalman
-filter (0).
+filter (0); for a recorder's buffer (``record_layout.ROW``): the rows written so far, the drag
+(1/s) that turns the estimator's disturbance into its wind estimate (0: it infers none), and the
+vehicle's part of the row (``VEH0..7``, ``record_layout.VEHICLE``).
 
 ``LOG``: one row of a lane's flight log (sitl.runtime.batch.LOG_COLUMNS).
 
@@ -20,6 +22,7 @@ from model.kernel.build import register_layout
 STATE = register_layout("AF", (
     "STEPS", "PERIOD_MS", "IDLE0", "IDLE1", "IDLE2", "IDLE3", "IDLE4",
     "CMD0", "CMD1", "CMD2", "CMD3", "CMD4", "SATURATED", "AIR_MOVING", "AIR_X", "AIR_Y", "AIR_Z",
+    "REC_ROWS", "WIND_DRAG", "VEH0", "VEH1", "VEH2", "VEH3", "VEH4", "VEH5", "VEH6", "VEH7",
 ))
 LOG = register_layout("LOG", ("X", "Y", "Z", "VX", "VY", "SPC", "SPX", "SPY", "SPH", "STH", "REF_VX", "REF_VY",
                               "SATURATED"))

@@ -33,7 +33,7 @@ import numpy as np
 
 from model.kernel import airframe_layout
 from sitl.core.vehicle import Vehicle
-from sitl.runtime.participant import Participant
+from sitl.runtime.participant import Participant, Role
 
 __all__ = ["BatchRun", "Lane", "SteppedGroup", "make_group", "settled", "LOG_COLUMNS", "LaneReport", "log_row"]
 
@@ -59,7 +59,9 @@ class Lane:
 
     def __init__(self, vehicle: Vehicle, participants: Sequence[Participant] = ()) -> None:
         self.vehicle = vehicle
-        self.participants = list(participants)
+        self.participants = sorted(participants, key=lambda p: getattr(p, "role", Role.TRANSPORT))
+        """In the order :class:`~sitl.runtime.simulation.Simulation` runs them (the roles': the
+        recorder first, so its first row is the state before anything acted)."""
         self.stop_reason = ""
         self.stopping = False
         self.settle_mm = 0.0  # watch_settled's tolerance for the next steps (0: none)

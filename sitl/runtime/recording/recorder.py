@@ -65,6 +65,7 @@ from pathlib import Path
 
 import numpy as np
 
+from model.kernel import record_layout
 from model.units import RAD_PER_STEP
 from sitl.core import events as ev
 from sitl.core.errors import describe
@@ -85,16 +86,21 @@ _NO_WIND = (np.nan, np.nan, np.nan)
 """The estimated wind of a step whose estimator infers none."""
 _FAULT_EVENTS = (ev.FaultChanged, ev.FailsafeEngaged, ev.FailsafeEnded, ev.Crashed, ev.WindChanged)
 """Events recorded on ``/events/faults`` rather than ``/events/vehicle``."""
-_OUT, _EST, _INP, _REF = slice(0, 13), slice(13, 26), slice(26, 31), slice(31, 42)
-_WIND, _WIND_EST = slice(42, 45), slice(45, 48)
-_STEP, _IDLE = 48, 49
-_BUFFER = slice(50, 52)   # queued, capacity
-_FLAGS = slice(52, 57)    # may send, hover, flying, armed, saturated (layout.FLAG_NAMES)
-_HEALTH = slice(57, 59)   # health bits, failsafe stage
-_ROW = struct.Struct("59d")
-"""A recorded row (:meth:`Recorder._record_row`): the 13 true outputs, the 13 estimated, the 5 inputs, the
-11 of the reference, the true and the estimated wind (mm/s), then the step, idle, the buffer, the
-flags and the health, all as doubles (flags 0/1)."""
+_R = record_layout.ROW
+_OUT, _EST = slice(_R["OUT_X"], _R["OUT_X"] + 13), slice(_R["EST_X"], _R["EST_X"] + 13)
+_INP, _REF = slice(_R["SPC"], _R["SPC"] + 5), slice(_R["REF0"], _R["REF0"] + 11)
+_WIND, _WIND_EST = slice(_R["WIND_X"], _R["WIND_X"] + 3), slice(_R["WIND_EST_X"], _R["WIND_EST_X"] + 3)
+_STEP, _IDLE = _R["STEP"], _R["IDLE"]
+_BUFFER = slice(_R["QUEUED"], _R["CAPACITY"] + 1)     # queued, capacity
+_FLAGS = slice(_R["MAY_SEND"], _R["SATURATED"] + 1)   # may send, hover, flying, armed, saturated (layout.FLAG_NAMES)
+_HEALTH = slice(_R["HEALTH"], _R["FAILSAFE"] + 1)     # health bits, failsafe stage
+_VEHICLE = [_R[name] for name in record_layout.VEHICLE]
+_WIDTH = len(_R)
+_ROW = struct.Struct(f"{_WIDTH}d")
+"""A recorded row (:data:`model.kernel.record_layout.ROW`, packed by :meth:`Recorder._record_row` for a
+Python airframe, written by the compiled one's step): the 13 true outputs, the 13 estimated, the 5
+inputs, the 11 of the reference, the true and the estimated wind (mm/s), then the step, idle, the
+buffer, the flags and the health, all as doubles (flags 0/1)."""
 _COMPACT_BELOW_ROWS = 512
 """A file written in batches of fewer rows than this (paced: a second's) is compacted at close."""
 _PACED_ROWS = 64
@@ -152,7 +158,7 @@ def viewer_url(addr: str) -> str:
 
 @dataclass
 class _Batch:
-    rows: bytearray                                # count rows packed as _ROW (and room for more)
+    rows: np.ndarray                               # (capacity, _WIDTH): the first count rows are this batch's
     count: int
     texts: dict = field(default_factory=dict)      # source -> [(time_ns, text, level)]
     targets: list = field(default_factory=list)    # [(time_ns, box | None)]
@@ -202,8 +208,10 @@ class Recorder(Participant):
         self.rows_written = 0
         self.write_cpu_s = 0.0
         """CPU time the writer thread spent converting and sending (for benchmarks)."""
-        self._rows = bytearray()  # this batch's rows, packed (see _record_row)
-        self._count = 0            # rows in it
+        self._rows = np.zeros((0, _WIDTH))  # this batch's rows (see _record_row)
+        self._count = 0            # rows in it (a Python airframe's; the compiled one counts its own)
+        self._compiled = False     # the airframe's step writes the rows (model.kernel record_into)
+        self._full_at = 0          # the vehicle's steps count at which the buffer is full
         self._spare: queue.SimpleQueue = queue.SimpleQueue()  # buffers the writer is done with
         self._texts: dict = {}
         self._targets: list = []
@@ -236,7 +244,7 @@ class Recorder(Participant):
         sim.recorder = self
         self._period_ns = v.period_ms * _NS_PER_MS
         self._period_ms = v.period_ms
-        lockstep = getattr(sim.clock, "speedup", 0.0) == 0
+        lockstep = getattr(getattr(sim, "clock", None), "speedup", 0.0) == 0  # (an event-driven run has none)
         self._batch_limit = self.lockstep_batch if lockstep else 1 << 30
         self._clock_mask = 31 if lockstep else 0  # lockstep reads the wall clock every 32nd step only
         self._extent = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, v.takeoff_height_mm / 1e3]])
@@ -255,9 +263,15 @@ class Recorder(Participant):
         self._text("vehicle", v.dsp_time_ms,
                    f"recording started: robot {v.robot_id}, {v.airframe.name or 'airframe'} model, "
                    f"period {v.period_ms} ms, {'lockstep' if lockstep else 'paced'}", "INFO")
-        self._active, self._tuning = v.active, v.guidance
-        self._rows = bytearray(_ROW.size * (self._batch_limit if lockstep else _PACED_ROWS))
-        self._record_row(v)  # (a struct.error here: the airframe's tuples do not add up to the row)
+        self._active, self._tuning, self._config = v.active, v.guidance, v.config
+        self._rows = np.zeros((self._batch_limit if lockstep else _PACED_ROWS, _WIDTH))
+        self._record_row(v)  # row 0 (a struct.error here: the airframe's tuples do not add up to the row)
+        self._compiled = hasattr(v.airframe, "record_into")
+        if self._compiled:  # from now on each step writes its row (the vehicle's part as set here)
+            v.airframe.set_vehicle_row(self._rows[0, _VEHICLE])
+            v.airframe.record_into(self._rows, 1)
+            self._count = 0
+        self._full_at = v.steps + len(self._rows) - 1
 
     def close(self, sim) -> None:
         if self._closed or self.rec is None:
@@ -267,6 +281,8 @@ class Recorder(Participant):
         reason = getattr(sim, "stop_reason", "") or _unwinding() or "done"
         self._text("vehicle", v.dsp_time_ms, f"recording finished ({reason})", "INFO")
         self._flush(final=True)
+        if self._compiled:
+            v.airframe.record_into(None)
         self._queue.put(_STOP)
         if self._writer is not None:
             self._writer.join()
@@ -283,35 +299,72 @@ class Recorder(Participant):
 
     # -- the step path ------------------------------------------------------------------
     def _record_row(self, v) -> None:
-        # what the vehicle says this step, packed into the batch's buffer (laid out as _ROW)
+        # a Python airframe's step: what the vehicle says, packed into the batch's buffer (as _ROW)
         af = v.airframe
-        offset = self._count * _ROW.size
-        if offset == len(self._rows):  # a paced batch outgrew its buffer
-            self._rows.extend(bytes(len(self._rows)))
         wind_est = v.estimated_wind_mm_s
-        _ROW.pack_into(self._rows, offset, *af.outputs(), *af.estimated_outputs(), *af.inputs(), *af.reference(),
-                       *v.wind_mm_s, *(wind_est if wind_est is not None else _NO_WIND), v.steps, af.mode == "idle",
-                       v.queued, v.config.buffer_capacity, v.may_send, v.hover, v.phase in _FLYING, v.armed,
-                       af.saturated, v.health_bits, v.failsafe)
+        _ROW.pack_into(self._rows, self._count * _ROW.size, *af.outputs(), *af.estimated_outputs(), *af.inputs(),
+                       *af.reference(), *v.wind_mm_s, *(wind_est if wind_est is not None else _NO_WIND), v.steps,
+                       af.mode == "idle", v.queued, v.config.buffer_capacity, v.may_send, v.hover,
+                       v.phase in _FLYING, v.armed, af.saturated, v.health_bits, v.failsafe)
         self._count += 1
 
     def after_step(self, sim, events) -> None:
         v = self.vehicle
-        self._record_row(v)
+        if not self._compiled:
+            self._record_row(v)
         if events:
             self._events(v, events)
-        if v.active is not self._active or v.guidance is not self._tuning:
+            if self._compiled:
+                self._vehicle_changed(v)
+        if v.active is not self._active or v.guidance is not self._tuning or v.config is not self._config:
             self._target(v)
         if self._pending:
             self._take_pending(v)
-        n = self._count
-        if n >= self._batch_limit or (not n & self._clock_mask and time.monotonic() >= self._next_flush):
+        steps = v.steps
+        if steps >= self._full_at:
+            self._full()
+        elif not steps & self._clock_mask and time.monotonic() >= self._next_flush:
             self._flush()
+
+    def attention_step(self, sim) -> float:
+        """Event-driven runs (:class:`~sitl.runtime.batch.BatchRun`): with the compiled airframe
+        the steps write the rows, so the recorder runs on events and when its buffer is full;
+        a Python airframe's rows are packed here, after every step."""
+        v = self.vehicle
+        return self._full_at if self._compiled else v.steps + 1
+
+    def _vehicle_changed(self, v) -> None:
+        """The vehicle's part of the row (record_layout.VEHICLE) as it is now: in this step's row
+        (the compiled step wrote what was set before) and in the rows the next steps write. Each
+        change is an event (a retuned capacity: a new ``config``), so this runs after those only."""
+        values = (v.queued, v.config.buffer_capacity, v.may_send, v.hover, v.phase in _FLYING, v.armed,
+                  v.health_bits, v.failsafe)
+        af = v.airframe
+        af.set_vehicle_row(values)
+        n = af.recorded_rows()
+        if n:
+            self._rows[n - 1, _VEHICLE] = values
+
+    def _rows_now(self) -> int:
+        return self.vehicle.airframe.recorded_rows() if self._compiled else self._count
+
+    def _full(self) -> None:
+        """The buffer is full: a lockstep batch is handed over, a paced one (flushed on time) grows."""
+        if self._batch_limit == len(self._rows):
+            self._flush()
+            return
+        n = self._rows_now()
+        rows = np.zeros((2 * len(self._rows), _WIDTH))
+        rows[:n] = self._rows[:n]
+        self._rows = rows
+        if self._compiled:
+            self.vehicle.airframe.record_into(rows, n)
+        self._full_at = self.vehicle.steps + len(rows) - n
 
     def _flush(self, final: bool = False) -> None:
         if self._pending:
             self._take_pending(self.vehicle)
-        batch = _Batch(self._rows, self._count, self._texts, self._targets)
+        batch = _Batch(self._rows, self._rows_now(), self._texts, self._targets)
         batch.waypoints, self._new_waypoints = self._new_waypoints, []
         if self._reframe:
             self._reframe = False
@@ -324,8 +377,11 @@ class Recorder(Participant):
         try:
             rows = self._spare.get_nowait()
         except queue.Empty:
-            rows = bytearray(len(self._rows))
+            rows = np.zeros_like(self._rows)
         self._rows, self._count, self._texts, self._targets = rows, 0, {}, []
+        if self._compiled:
+            self.vehicle.airframe.record_into(rows)
+        self._full_at = self.vehicle.steps + len(rows)
         self._next_flush = now + self.flush_interval_s
         if self._writer is not None and self._writer.is_alive():
             self._queue.put(batch)
@@ -351,6 +407,10 @@ class Recorder(Participant):
         """The active waypoint's tolerance box, with the tolerances the vehicle flies now."""
         wp = self._active = v.active
         g = self._tuning = v.guidance
+        if v.config is not self._config:  # retuned: the buffer's capacity may be another
+            self._config = v.config
+            if self._compiled:
+                self._vehicle_changed(v)
         t_ns = v.dsp_time_ms * _NS_PER_MS
         if wp is None:
             self._targets.append((t_ns, None))
@@ -404,7 +464,7 @@ class Recorder(Participant):
                 self.write_cpu_s += time.thread_time() - t0
             except Exception as exc:  # keep draining so the simulation never blocks on the queue
                 self._fail(exc)
-            if len(batch.rows) == _ROW.size * self._batch_limit:  # a lockstep batch's: reuse it
+            if len(batch.rows) == self._batch_limit:  # a lockstep batch's: reuse it
                 self._spare.put(batch.rows)
 
     def _write(self, batch: _Batch) -> None:
@@ -412,7 +472,7 @@ class Recorder(Participant):
         n = batch.count
         if n:
             # a copy: the buffer goes back to the step path while Rerun may still hold what it was sent
-            row = np.frombuffer(batch.rows, dtype=np.float64, count=n * _ROW.size // 8).reshape(n, -1).copy()
+            row = batch.rows[:n].copy()
             steps = row[:, _STEP].astype(np.int64)
             time_ns = steps * self._period_ns
             out, est, inp, ref = row[:, _OUT], row[:, _EST], row[:, _INP], row[:, _REF]
