@@ -66,16 +66,20 @@ def time_indexes(time_ns: np.ndarray) -> list:
 
 
 def send_scalars(rec, path: str, indexes: list, values: np.ndarray) -> None:
-    """One Scalars row per index value: ``values`` is (N,) or (N, k) for k series on one entity."""
+    """One Scalars row per index value: ``values`` is (N,) or (N, k) for k series on one entity.
+
+    The column is built straight from the values with the SDK's own arrow type (a list of float64
+    per row, as ``rr.Scalars.columns`` partitions it), without the SDK's per-call conversions."""
+    import pyarrow as pa
     import rerun as rr
 
     v = np.asarray(values, dtype=np.float64)
-    if v.ndim == 1:
-        cols = rr.Scalars.columns(scalars=v)
-    else:
-        cols = rr.Scalars.columns(scalars=np.ascontiguousarray(v).ravel()).partition(
-            np.full(len(v), v.shape[1], dtype=np.int64))
-    rec.send_columns(path, indexes=indexes, columns=cols)
+    k = 1 if v.ndim == 1 else v.shape[1]
+    flat = np.ascontiguousarray(v).reshape(-1)
+    batch = rr.components.ScalarBatch(pa.array(flat), strict=True)
+    offsets = np.arange(0, len(flat) + 1, k, dtype=np.int32)
+    rec.send_columns(path, indexes=indexes, columns=[rr.ComponentColumn(rr.Scalars.descriptor_scalars(), batch,
+                                                                              offsets=offsets)])
 
 
 def send_poses(rec, indexes: list, position_m: np.ndarray, roll: np.ndarray, pitch: np.ndarray,
@@ -109,16 +113,12 @@ def send_trail(rec, time_ns: np.ndarray, position_m: np.ndarray,
     starts = np.concatenate([[0], ends[:-1] + 1])
     # each strip: the previous strip's last point (if any), then its own points
     joint = np.concatenate([[previous is not None], np.ones(len(ends) - 1, dtype=bool)])
-    take = []
-    for s0, e0, j in zip(starts, ends, joint):
-        if j:
-            take.append(s0 - 1)
-        take.extend(range(s0, e0 + 1))
-    take = np.asarray(take)
+    lengths = (ends - starts + 1) + joint
+    first = starts - joint                               # the index each strip's points start from
+    take = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths - first, lengths)
     flat = pts[np.maximum(take, 0)]
     if previous is not None:
         flat[0] = previous
-    lengths = (ends - starts + 1) + joint
     offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
     # built in one go with the SDK's own arrow type for the component (nullability included: the
     # viewer ignores a column whose physical type is not exactly the SDK's)

@@ -471,39 +471,42 @@ class Recorder(Participant):
         rec = self.rec
         n = batch.count
         if n:
-            # a copy: the buffer goes back to the step path while Rerun may still hold what it was sent
-            row = batch.rows[:n].copy()
-            steps = row[:, _STEP].astype(np.int64)
+            # by column (contiguous), a copy: the buffer goes back to the step path while Rerun may
+            # still hold what it was sent (the arrays below are views of this copy, sent as they are)
+            c = np.ascontiguousarray(batch.rows[:n].T)
+            steps = c[_STEP].astype(np.int64)
             time_ns = steps * self._period_ns
-            out, est, inp, ref = row[:, _OUT], row[:, _EST], row[:, _INP], row[:, _REF]
-            idle = row[:, _IDLE] != 0
+            idle = c[_IDLE] != 0
             idx = emit.time_indexes(time_ns)
             for k, path in enumerate(L.INPUT_PATHS.values()):
-                emit.send_scalars(rec, path, idx, inp[:, k])
-            phys = _outputs_to_physical(out.copy())
+                emit.send_scalars(rec, path, idx, c[_INP.start + k])
+            phys = _to_physical(c[_OUT])  # (13, n), in place
             for k, path in enumerate(L.OUTPUT_PATHS.values()):
-                emit.send_scalars(rec, path, idx, phys[:, k])
-            ref_pos = ref[:, 0:3] / 1e3
+                emit.send_scalars(rec, path, idx, phys[k])
+            position = phys[0:3].T
+            ref = c[_REF]
+            ref_pos = ref[0:3].T / 1e3
             every = steps % L.ERROR_EVERY_STEPS == 0
             errors_idx = emit.time_indexes(time_ns[every])
-            err = _distances(phys[every, 0:3] - ref_pos[every])
+            err = _distances(position[every] - ref_pos[every])
             err[idle[every]] = np.nan
             emit.send_scalars(rec, L.TRACKING_ERROR, errors_idx, err)
-            est = _outputs_to_physical(est.copy())
-            emit.send_scalars(rec, L.ESTIMATE_POSITION, idx, est[:, 0:3])
+            est = _to_physical(c[_EST])
+            est_position = est[0:3].T
+            emit.send_scalars(rec, L.ESTIMATE_POSITION, idx, est_position)
             detail = steps % L.ESTIMATE_EVERY_STEPS == 0
             detail_idx = emit.time_indexes(time_ns[detail])
-            emit.send_scalars(rec, L.ESTIMATE_VELOCITY, detail_idx, est[detail, 3:6])
-            emit.send_scalars(rec, L.ESTIMATE_ATTITUDE, detail_idx, est[detail, 6:9])
-            emit.send_scalars(rec, L.ESTIMATE_ERROR, errors_idx, _distances(est[every, 0:3] - phys[every, 0:3]))
-            wind = row[:, _WIND] / 1e3
+            emit.send_scalars(rec, L.ESTIMATE_VELOCITY, detail_idx, est[3:6, detail].T)
+            emit.send_scalars(rec, L.ESTIMATE_ATTITUDE, detail_idx, est[6:9, detail].T)
+            emit.send_scalars(rec, L.ESTIMATE_ERROR, errors_idx, _distances(est_position[every] - position[every]))
+            wind = c[_WIND].T / 1e3
             slow = {  # the held series: sent on change only (emit.OnChange)
                 L.REFERENCE_POSITION: ref_pos,
-                L.REFERENCE_VELOCITY: ref[:, 3:6] / 1e3,
-                L.REFERENCE_YAW: ref[:, 8] * RAD_PER_STEP,
-                L.STATUS_FLAGS: row[:, _FLAGS],
-                L.STATUS_BUFFER: row[:, _BUFFER],
-                L.STATUS_HEALTH: row[:, _HEALTH],
+                L.REFERENCE_VELOCITY: ref[3:6].T / 1e3,
+                L.REFERENCE_YAW: ref[8] * RAD_PER_STEP,
+                L.STATUS_FLAGS: c[_FLAGS].T,
+                L.STATUS_BUFFER: c[_BUFFER].T,
+                L.STATUS_HEALTH: c[_HEALTH].T,
                 L.WIND_TRUE: wind,
             }
             for path in L.HELD_PATHS:
@@ -512,14 +515,14 @@ class Recorder(Participant):
                 emit.send_scalars(rec, path, emit.time_indexes(time_ns[keep]), values[keep])
             drawn = steps % L.WIND_EVERY_STEPS == 0
             if drawn.any():
-                wind_est = row[drawn, _WIND_EST] / 1e3
+                wind_est = c[_WIND_EST, drawn].T / 1e3
                 sub = emit.time_indexes(time_ns[drawn])
                 emit.send_scalars(rec, L.WIND_ESTIMATED, sub, wind_est)
-                emit.send_points(rec, L.ESTIMATE, sub, est[drawn, 0:3])
-                emit.send_arrows(rec, L.WIND, sub, phys[drawn, 0:3], wind[drawn])
-                emit.send_arrows(rec, L.WIND_ESTIMATE, sub, est[drawn, 0:3], wind_est)
-            emit.send_poses(rec, idx, phys[:, 0:3], phys[:, 6], phys[:, 7], phys[:, 8])
-            self._trail_last = emit.send_trail(rec, time_ns, phys[:, 0:3], self._trail_last)
+                emit.send_points(rec, L.ESTIMATE, sub, est_position[drawn])
+                emit.send_arrows(rec, L.WIND, sub, position[drawn], wind[drawn])
+                emit.send_arrows(rec, L.WIND_ESTIMATE, sub, est_position[drawn], wind_est)
+            emit.send_poses(rec, idx, position, phys[6], phys[7], phys[8])
+            self._trail_last = emit.send_trail(rec, time_ns, position, self._trail_last)
         if batch.waypoints:
             t_ns, positions, labels = zip(*batch.waypoints)
             emit.send_waypoints(rec, t_ns, np.asarray(positions), labels)
@@ -613,12 +616,11 @@ def _distances(d: np.ndarray) -> np.ndarray:
     return np.stack([np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1)
 
 
-def _outputs_to_physical(out: np.ndarray) -> np.ndarray:
-    """(N, 13) outputs in mm, mm/s, steps, steps/s, rpm -> m, m/s, rad, rad/s, rpm (in place)."""
-    phys = out
-    phys[:, 0:6] /= 1e3
-    phys[:, 6:12] *= RAD_PER_STEP
-    return phys
+def _to_physical(outputs: np.ndarray) -> np.ndarray:
+    """(13, N) outputs by column in mm, mm/s, steps, steps/s, rpm -> m, m/s, rad, rad/s, rpm (in place)."""
+    outputs[0:6] /= 1e3
+    outputs[6:12] *= RAD_PER_STEP
+    return outputs
 
 
 def open_stream(path, spawn: bool, spawn_port: int, url: str | None, blueprint, footer: bool = True):
