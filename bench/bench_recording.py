@@ -68,6 +68,10 @@ class Laps(Participant):
             v.push_waypoint(Waypoint(self.radius * math.cos(a) - self.radius, self.radius * math.sin(a), 10000.0,
                                      None, speed_mm_s=self.speed))
 
+    def attention_step(self, sim):  # it acts only when before_step would (every event runs it too)
+        v = sim.vehicle
+        return v.steps + 1 if v.flying and v.may_send and v.queued < 2 else math.inf
+
 
 class StepTimer(Participant):
     """Put first and last: the step path's duration per step."""
@@ -154,6 +158,18 @@ def _run(duration_s, speedup, recorder=None, extra=(), timed=False):
     return wall, report, np.asarray(last.durations), cpu, main
 
 
+def _run_event_driven(duration_s, recorder=None):
+    """Fly the laps event-driven (:class:`sitl.runtime.batch.BatchRun`, as ``sitl-tools fly`` does):
+    wall, CPU of every thread and CPU of the main thread (s)."""
+    from sitl.runtime.batch import BatchRun, Lane
+
+    vehicle = build_vehicle(load_config(None), home=Home(37.4106, -6.0023, 0.0))
+    lane = Lane(vehicle, [Laps()] + ([recorder] if recorder is not None else []))
+    t0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
+    BatchRun([lane], round(duration_s / 0.05)).run()
+    return time.perf_counter() - t0, time.process_time() - c0, time.thread_time() - m0
+
+
 def main() -> None:
     from sitl.runtime.recording import Recorder
 
@@ -206,6 +222,23 @@ def main() -> None:
     print(f"   the recorder's own CPU: {own_us:5.2f} us/step (main thread +{(main - base_main) * us:.2f}, writer "
           f"thread {rec.write_cpu_s * us:.2f}) = {own_share:.1f} % of a {base_main * us:.2f} us step (main-thread CPU "
           f"without the recorder)")
+    print(f"   Rerun's own threads (encoding, compression, file): {(cpu - base_cpu) * us - own_us:5.2f} us/step CPU")
+
+    print(f"\n1b. event-driven lockstep (BatchRun, as sitl-tools fly runs): the same mission, best of {args.repeat}")
+    plain_ed = [_run_event_driven(duration) for _ in range(args.repeat)]
+    ed_wall, ed_cpu, ed_main = (min(p[k] for p in plain_ed) for k in range(3))
+    ed_runs = []
+    for i in range(args.repeat):
+        ed_rec = Recorder(tmp / f"event_driven{i}.rrd")
+        ed_runs.append((*_run_event_driven(duration, ed_rec), ed_rec))
+    ed_w, ed_c, ed_m, ed_rec = min(ed_runs, key=lambda r: r[2] + r[3].write_cpu_s)
+    ed_own = (ed_m - ed_main + ed_rec.write_cpu_s) * us
+    print(f"   without recorder  wall {ed_wall * us:6.2f} us/step, CPU (all threads) {ed_cpu * us:6.2f} us/step")
+    print(f"   with recorder     wall {ed_w * us:6.2f} us/step, CPU (all threads) {ed_c * us:6.2f} us/step "
+          f"(start and close included)")
+    ed_share = 100 * ed_own / (ed_main * us)
+    print(f"   the recorder's own CPU: {ed_own:5.2f} us/step (main thread +{(ed_m - ed_main) * us:.2f} with start and "
+          f"close, writer thread {ed_rec.write_cpu_s * us:.2f}) = {ed_share:.0f} % of a {ed_main * us:.2f} us step")
 
     print(f"\n2. speed-up 1, {args.paced_seconds:g} s of real time")
     for label, recorder in (("without recorder", None), ("with recorder", Recorder(tmp / "paced.rrd",
@@ -233,9 +266,28 @@ def main() -> None:
           f"{small_compact / 1e6 * per_h:.1f} MB/h after the compaction at close "
           f"(which took {compact_s:.2f} s for {args.minutes:g} min)")
 
+    rss, plot_peak = {}, math.nan
+    if args.hours > 0:
+        plot_peak = _memory(args, tmp, rss)
+    else:
+        print("\n4. memory: skipped (--hours 0)")
+
+    print("\n5. budgets (issue 14)")
+    print(f"   recording overhead: {own_share:.1f} % of a lockstep step (the recorder's main-thread step path and "
+          f"writer thread; budget < 25 %); the whole process's CPU: {100 * (cpu - base_cpu) / base_cpu:+.1f} %; "
+          f"event-driven: {ed_share:.0f} % of its {ed_main * us:.2f} us step")
+    print(f"   paced file: {small_compact / 1e6 * per_h:.1f} MB per simulated hour (budget < 50)")
+    if rss:
+        growth = {k: v.growth_mib_per_h() for k, v in rss.items()}
+        print("   RSS growth after the first hour: " + ", ".join(f"{k} {g:+.2f} MiB/h" for k, g in growth.items())
+              + " (budget: flat)")
+        print(f"   plot of {args.hours:g} h: {plot_peak:.0f} MiB (budget < 1024)")
+
+
+def _memory(args, tmp: Path, rss: dict) -> float:
+    """Section 4 (fills ``rss``: label -> RssSampler); the peak RSS of the plot, MiB."""
     print(f"\n4. memory over {args.hours:g} simulated hours, lockstep, RSS every simulated 15 min "
           f"(each run in a fresh process)")
-    rss = {}
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
     paced_hours = min(args.hours, 2.0)  # 20-row batches are slow to write in lockstep: at most 2 h
     for label, flag, hours in (("without recorder", "none", args.hours), ("with recorder", str(tmp / "long.rrd"),
@@ -263,15 +315,7 @@ def main() -> None:
     plot_peak = usage.ru_maxrss / 2**10
     print(f"   sitl-tools plot of that {long_mb:.0f} MB recording: exit {plot.returncode}, peak RSS "
           f"{plot_peak:.0f} MiB, {plot_s:.1f} s wall")
-
-    print("\n5. budgets (issue 14)")
-    print(f"   recording overhead: {own_share:.1f} % of a lockstep step (the recorder's main-thread step path and "
-          f"writer thread; budget < 25 %); the whole process's CPU: {100 * (cpu - base_cpu) / base_cpu:+.1f} %")
-    print(f"   paced file: {small_compact / 1e6 * per_h:.1f} MB per simulated hour (budget < 50)")
-    growth = {k: v.growth_mib_per_h() for k, v in rss.items()}
-    print("   RSS growth after the first hour: " + ", ".join(f"{k} {g:+.2f} MiB/h" for k, g in growth.items())
-          + " (budget: flat)")
-    print(f"   plot of {args.hours:g} h: {plot_peak:.0f} MiB (budget < 1024)")
+    return plot_peak
 
 
 if __name__ == "__main__":
