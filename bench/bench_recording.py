@@ -8,13 +8,21 @@
    ``--repeat``), and the recorder's own cost per step: its step path in the
    main thread (``after_step``) plus its writer thread's CPU per row, against
    the step without the recorder (the budget), and the whole process's CPU
-   (every thread, Rerun's encoder and file writer included).
+   (every thread, Rerun's encoder and file writer included; what is left of it
+   beyond the recorder's own is printed as Rerun's threads'). The per-step
+   loop (:class:`~sitl.runtime.simulation.Simulation`), as ``sitl`` runs a
+   lockstep simulation with transports.
+1b. The same mission event-driven (:class:`~sitl.runtime.batch.BatchRun`, as
+   ``sitl-tools fly`` flies): Python runs only on events, the compiled airframe
+   writes the recorder's rows; wall and CPU per step without and with the
+   recorder, and the recorder's own CPU (its main-thread time, start and close
+   included, plus the writer thread's).
 2. Speed-up 1: ``--paced-seconds`` of real time without and with the recorder;
    the step path (from the first participant's before_step to the end of the
    last after_step) per step, mean / p99 / max, and missed deadlines.
 3. File size per simulated hour, extrapolated linearly from the lockstep
    recording (and from the paced one, before and after the compaction at close).
-4. Memory over ``--hours`` simulated hours flown in lockstep, without and with
+4. Memory over ``--hours`` simulated hours (0: skipped) flown in lockstep, without and with
    the recorder, and with the recorder in one-second batches as a paced run
    writes them (footer-less, compacted at close), each in a fresh process: the
    RSS at the start, the middle and the end, and its growth per hour after the

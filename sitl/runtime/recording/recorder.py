@@ -1,25 +1,34 @@
 """The recorder: a participant that streams the flight to Rerun (a file, a viewer, or both).
 
-The step path stays cheap: ``after_step`` packs what the vehicle says of
-itself that step -- the airframe's outputs (the truth), its estimated outputs,
-inputs and reference, the true and the estimated wind, the buffer fill and
-capacity (read from the vehicle's configuration that step: a retune shows),
-the flow-control flag, hover, flying, armed, saturated, health bits and
-failsafe stage -- as 59 doubles into the batch's buffer with one
-``struct.pack_into`` (a microsecond beyond the airframe building its tuples;
-no Python object outlives the step) and turns
-the step's events, usually none, into text rows. Nothing is copied from the
-vehicle at start: a setting retuned in flight (buffer capacity, tolerances)
-is recorded as the vehicle has it. Every batch (in lockstep every
-:attr:`Recorder.lockstep_batch` steps, and in any mode at least once per
-:attr:`Recorder.flush_interval_s` of wall time) is handed over to a writer
+The step path stays cheap. Each step's row -- what the vehicle says of itself
+that step: the airframe's outputs (the truth), its estimated outputs, inputs
+and reference, the true and the estimated wind, the buffer fill and capacity
+(read from the vehicle's configuration: a retune shows), the flow-control
+flag, hover, flying, armed, saturated, health bits and failsafe stage, 59
+doubles (:data:`model.kernel.record_layout.ROW`) -- goes into the batch's
+buffer. The compiled airframe's step writes it in C
+(:meth:`~model.kernel.airframe.CompiledMarvinAirframe.record_into`); the
+vehicle's part of it (buffer, flags, health) changes only with an event (a
+retuned capacity: a new ``config``), so ``after_step`` touches it only after
+one -- this step's row and the next ones' -- and otherwise does a few
+attribute checks (about 0.3 µs). For a Python airframe ``after_step`` packs
+the row with one ``struct.pack_into``. In an event-driven run
+(:class:`~sitl.runtime.batch.BatchRun`, as ``sitl-tools fly`` flies) the
+recorder runs only on events and when its buffer is full
+(:meth:`Recorder.attention_step`; after every step with a Python airframe),
+and the rows in between are the ones the compiled steps wrote. The step's
+events, usually none, become text rows. Nothing is copied from the vehicle at
+start: a setting retuned in flight (buffer capacity, tolerances) is recorded
+as the vehicle has it. Every batch (in lockstep every
+:attr:`Recorder.lockstep_batch` steps, and in the per-step loop at least once
+per :attr:`Recorder.flush_interval_s` of wall time) is handed over to a writer
 thread through a bounded queue (a full queue makes the loop wait for the
-writer: memory stays bounded; lockstep buffers are reused). The writer views
-the buffer as an (N, 59) array, converts to physical units and sends the
-columns with ``send_columns`` (one call per entity per batch; the slow series
-on change only and the derived ones decimated, see
-:mod:`sitl.runtime.recording.layout`), then flushes the stream so the file on
-disk is never more than about a second behind.
+writer: memory stays bounded; lockstep buffers are reused). The writer copies
+the buffer by column, converts to physical units and sends the columns with
+``send_columns`` (one call per entity per batch, each column built with the
+SDK's arrow type; the slow series on change only and the derived ones
+decimated, see :mod:`sitl.runtime.recording.layout`), then flushes the stream
+so the file on disk is never more than about a second behind.
 
 Every stop path finishes the file: :meth:`Recorder.close` (always called by
 ``Simulation.run``, also when the run ends by an exception) drains the queue,
