@@ -338,7 +338,7 @@ class Recorder(Participant):
     def attention_step(self, sim) -> float:
         """Event-driven runs (:class:`~sitl.runtime.batch.BatchRun`): with the compiled airframe
         the steps write the rows, so the recorder runs on events and when its buffer is full;
-        a Python airframe's rows are packed here, after every step."""
+        a Python airframe's rows are packed by :meth:`after_step`, so it runs after every step."""
         v = self.vehicle
         return self._full_at if self._compiled else v.steps + 1
 
@@ -355,6 +355,7 @@ class Recorder(Participant):
             self._rows[n - 1, _VEHICLE] = values
 
     def _rows_now(self) -> int:
+        """The rows of the current batch's buffer written so far."""
         return self.vehicle.airframe.recorded_rows() if self._compiled else self._count
 
     def _full(self) -> None:
