@@ -97,3 +97,21 @@ def test_the_compiled_steps_write_the_rows_the_python_airframe_packs(tmp_path, m
         rows = _rows(tmp_path, f"compiled{int(event_driven)}", python=False, event_driven=event_driven,
                      monkeypatch=monkeypatch)
         np.testing.assert_array_equal(rows, reference, err_msg=f"event-driven: {event_driven}")
+
+
+def test_two_recorders_of_one_vehicle_record_the_same_rows(tmp_path):
+    """The compiled step writes one recorder's buffer; a second recorder packs its rows itself."""
+    vehicle = build_vehicle(make_config(), home=HOME)
+    recorders = [Recorder(tmp_path / f"r{k}.rrd", lockstep_batch=50) for k in range(2)]
+    written = {0: [], 1: []}
+    for k, recorder in enumerate(recorders):
+        def keep(batch, _write=recorder._write, _k=k):
+            written[_k].append(batch.rows[:batch.count].copy())
+            _write(batch)
+
+        recorder._write = keep
+    Simulation(vehicle, None, [_Mission(), *recorders], duration_s=10.0).run()
+    assert not vehicle.airframe.recording  # both closed: nothing writes into their buffers any more
+    first, second = (np.concatenate(written[k]) for k in range(2))
+    assert first.shape == (201, 59)
+    np.testing.assert_array_equal(first, second)

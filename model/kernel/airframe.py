@@ -204,6 +204,11 @@ class CompiledMarvinAirframe(MarvinAirframe):
         a.rec, a.rec_rows = rows.ctypes.data, rows.shape[0]
         self._view[_AF["REC_ROWS"]] = written
 
+    @property
+    def recording(self) -> bool:
+        """A buffer given to :meth:`record_into` is being written."""
+        return bool(self._addresses.rec)
+
     def recorded_rows(self) -> int:
         """The rows of the buffer given to :meth:`record_into` written so far."""
         return int(self._view[_AF["REC_ROWS"]])

@@ -275,7 +275,8 @@ class Recorder(Participant):
         self._active, self._tuning, self._config = v.active, v.guidance, v.config
         self._rows = np.zeros((self._batch_limit if lockstep else _PACED_ROWS, _WIDTH))
         self._record_row(v)  # row 0 (a struct.error here: the airframe's tuples do not add up to the row)
-        self._compiled = hasattr(v.airframe, "record_into")
+        # (a second recorder of the same vehicle packs its rows in Python: the step writes one buffer)
+        self._compiled = hasattr(v.airframe, "record_into") and not v.airframe.recording
         if self._compiled:  # from now on each step writes its row (the vehicle's part as set here)
             v.airframe.set_vehicle_row(self._rows[0, _VEHICLE])
             v.airframe.record_into(self._rows, 1)
