@@ -48,6 +48,8 @@ if tuple(airframe_layout.WATCH) != ("AT_STEP", "ARRIVED", "GROUND", "CRASH", "CR
     raise ImportError("airframe_layout.WATCH changed: update set_watch's packing order")
 _pack_watch = struct.Struct("7d").pack_into  # a lane's AW row, in that order
 _REC_WIDTH = len(record_layout.ROW)
+if record_layout.VEHICLE != ("QUEUED", "CAPACITY", "MAY_SEND", "HOVER", "FLYING", "ARMED", "HEALTH", "FAILSAFE"):
+    raise ImportError("record_layout.VEHICLE changed: update airframe.c record_row's AF_VEH0..7 order")
 _VEH_AT = 8 * _AF["VEH0"]
 _pack_vehicle = struct.Struct(f"{len(record_layout.VEHICLE)}d").pack_into  # AF_VEH0..7
 
