@@ -1,25 +1,34 @@
 """The recorder: a participant that streams the flight to Rerun (a file, a viewer, or both).
 
-The step path stays cheap: ``after_step`` packs what the vehicle says of
-itself that step -- the airframe's outputs (the truth), its estimated outputs,
-inputs and reference, the true and the estimated wind, the buffer fill and
-capacity (read from the vehicle's configuration that step: a retune shows),
-the flow-control flag, hover, flying, armed, saturated, health bits and
-failsafe stage -- as 59 doubles into the batch's buffer with one
-``struct.pack_into`` (a microsecond beyond the airframe building its tuples;
-no Python object outlives the step) and turns
-the step's events, usually none, into text rows. Nothing is copied from the
-vehicle at start: a setting retuned in flight (buffer capacity, tolerances)
-is recorded as the vehicle has it. Every batch (in lockstep every
-:attr:`Recorder.lockstep_batch` steps, and in any mode at least once per
-:attr:`Recorder.flush_interval_s` of wall time) is handed over to a writer
+The step path stays cheap. Each step's row -- what the vehicle says of itself
+that step: the airframe's outputs (the truth), its estimated outputs, inputs
+and reference, the true and the estimated wind, the buffer fill and capacity
+(read from the vehicle's configuration: a retune shows), the flow-control
+flag, hover, flying, armed, saturated, health bits and failsafe stage, 59
+doubles (:data:`model.kernel.record_layout.ROW`) -- goes into the batch's
+buffer. The compiled airframe's step writes it in C
+(:meth:`~model.kernel.airframe.CompiledMarvinAirframe.record_into`); the
+vehicle's part of it (buffer, flags, health) changes only with an event (a
+retuned capacity: a new ``config``), so ``after_step`` touches it only after
+one -- this step's row and the next ones' -- and otherwise does a few
+attribute checks (about 0.3 µs). For a Python airframe ``after_step`` packs
+the row with one ``struct.pack_into``. In an event-driven run
+(:class:`~sitl.runtime.batch.BatchRun`, as ``sitl-tools fly`` flies) the
+recorder runs only on events and when its buffer is full
+(:meth:`Recorder.attention_step`; after every step with a Python airframe),
+and the rows in between are the ones the compiled steps wrote. The step's
+events, usually none, become text rows. Nothing is copied from the vehicle at
+start: a setting retuned in flight (buffer capacity, tolerances) is recorded
+as the vehicle has it. Every batch (in lockstep every
+:attr:`Recorder.lockstep_batch` steps, and in the per-step loop at least once
+per :attr:`Recorder.flush_interval_s` of wall time) is handed over to a writer
 thread through a bounded queue (a full queue makes the loop wait for the
-writer: memory stays bounded; lockstep buffers are reused). The writer views
-the buffer as an (N, 59) array, converts to physical units and sends the
-columns with ``send_columns`` (one call per entity per batch; the slow series
-on change only and the derived ones decimated, see
-:mod:`sitl.runtime.recording.layout`), then flushes the stream so the file on
-disk is never more than about a second behind.
+writer: memory stays bounded; lockstep buffers are reused). The writer copies
+the buffer by column, converts to physical units and sends the columns with
+``send_columns`` (one call per entity per batch, each column built with the
+SDK's arrow type; the slow series on change only and the derived ones
+decimated, see :mod:`sitl.runtime.recording.layout`), then flushes the stream
+so the file on disk is never more than about a second behind.
 
 Every stop path finishes the file: :meth:`Recorder.close` (always called by
 ``Simulation.run``, also when the run ends by an exception) drains the queue,
@@ -65,6 +74,7 @@ from pathlib import Path
 
 import numpy as np
 
+from model.kernel import record_layout
 from model.units import RAD_PER_STEP
 from sitl.core import events as ev
 from sitl.core.errors import describe
@@ -85,16 +95,21 @@ _NO_WIND = (np.nan, np.nan, np.nan)
 """The estimated wind of a step whose estimator infers none."""
 _FAULT_EVENTS = (ev.FaultChanged, ev.FailsafeEngaged, ev.FailsafeEnded, ev.Crashed, ev.WindChanged)
 """Events recorded on ``/events/faults`` rather than ``/events/vehicle``."""
-_OUT, _EST, _INP, _REF = slice(0, 13), slice(13, 26), slice(26, 31), slice(31, 42)
-_WIND, _WIND_EST = slice(42, 45), slice(45, 48)
-_STEP, _IDLE = 48, 49
-_BUFFER = slice(50, 52)   # queued, capacity
-_FLAGS = slice(52, 57)    # may send, hover, flying, armed, saturated (layout.FLAG_NAMES)
-_HEALTH = slice(57, 59)   # health bits, failsafe stage
-_ROW = struct.Struct("59d")
-"""A recorded row (:meth:`Recorder._record_row`): the 13 true outputs, the 13 estimated, the 5 inputs, the
-11 of the reference, the true and the estimated wind (mm/s), then the step, idle, the buffer, the
-flags and the health, all as doubles (flags 0/1)."""
+_R = record_layout.ROW
+_OUT, _EST = slice(_R["OUT_X"], _R["OUT_X"] + 13), slice(_R["EST_X"], _R["EST_X"] + 13)
+_INP, _REF = slice(_R["SPC"], _R["SPC"] + 5), slice(_R["REF0"], _R["REF0"] + 11)
+_WIND, _WIND_EST = slice(_R["WIND_X"], _R["WIND_X"] + 3), slice(_R["WIND_EST_X"], _R["WIND_EST_X"] + 3)
+_STEP, _IDLE = _R["STEP"], _R["IDLE"]
+_BUFFER = slice(_R["QUEUED"], _R["CAPACITY"] + 1)     # queued, capacity
+_FLAGS = slice(_R["MAY_SEND"], _R["SATURATED"] + 1)   # may send, hover, flying, armed, saturated (layout.FLAG_NAMES)
+_HEALTH = slice(_R["HEALTH"], _R["FAILSAFE"] + 1)     # health bits, failsafe stage
+_VEHICLE = [_R[name] for name in record_layout.VEHICLE]
+_WIDTH = len(_R)
+_ROW = struct.Struct(f"{_WIDTH}d")
+"""A recorded row (:data:`model.kernel.record_layout.ROW`, packed by :meth:`Recorder._record_row` for a
+Python airframe, written by the compiled one's step): the 13 true outputs, the 13 estimated, the 5
+inputs, the 11 of the reference, the true and the estimated wind (mm/s), then the step, idle, the
+buffer, the flags and the health, all as doubles (flags 0/1)."""
 _COMPACT_BELOW_ROWS = 512
 """A file written in batches of fewer rows than this (paced: a second's) is compacted at close."""
 _PACED_ROWS = 64
@@ -152,7 +167,7 @@ def viewer_url(addr: str) -> str:
 
 @dataclass
 class _Batch:
-    rows: bytearray                                # count rows packed as _ROW (and room for more)
+    rows: np.ndarray                               # (capacity, _WIDTH): the first count rows are this batch's
     count: int
     texts: dict = field(default_factory=dict)      # source -> [(time_ns, text, level)]
     targets: list = field(default_factory=list)    # [(time_ns, box | None)]
@@ -202,8 +217,10 @@ class Recorder(Participant):
         self.rows_written = 0
         self.write_cpu_s = 0.0
         """CPU time the writer thread spent converting and sending (for benchmarks)."""
-        self._rows = bytearray()  # this batch's rows, packed (see _record_row)
-        self._count = 0            # rows in it
+        self._rows = np.zeros((0, _WIDTH))  # this batch's rows (see _record_row)
+        self._count = 0            # rows in it (a Python airframe's; the compiled one counts its own)
+        self._compiled = False     # the airframe's step writes the rows (model.kernel record_into)
+        self._full_at = 0          # the vehicle's steps count at which the buffer is full
         self._spare: queue.SimpleQueue = queue.SimpleQueue()  # buffers the writer is done with
         self._texts: dict = {}
         self._targets: list = []
@@ -236,7 +253,7 @@ class Recorder(Participant):
         sim.recorder = self
         self._period_ns = v.period_ms * _NS_PER_MS
         self._period_ms = v.period_ms
-        lockstep = getattr(sim.clock, "speedup", 0.0) == 0
+        lockstep = getattr(getattr(sim, "clock", None), "speedup", 0.0) == 0  # (an event-driven run has none)
         self._batch_limit = self.lockstep_batch if lockstep else 1 << 30
         self._clock_mask = 31 if lockstep else 0  # lockstep reads the wall clock every 32nd step only
         self._extent = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, v.takeoff_height_mm / 1e3]])
@@ -255,9 +272,16 @@ class Recorder(Participant):
         self._text("vehicle", v.dsp_time_ms,
                    f"recording started: robot {v.robot_id}, {v.airframe.name or 'airframe'} model, "
                    f"period {v.period_ms} ms, {'lockstep' if lockstep else 'paced'}", "INFO")
-        self._active, self._tuning = v.active, v.guidance
-        self._rows = bytearray(_ROW.size * (self._batch_limit if lockstep else _PACED_ROWS))
-        self._record_row(v)  # (a struct.error here: the airframe's tuples do not add up to the row)
+        self._active, self._tuning, self._config = v.active, v.guidance, v.config
+        self._rows = np.zeros((self._batch_limit if lockstep else _PACED_ROWS, _WIDTH))
+        self._record_row(v)  # row 0 (a struct.error here: the airframe's tuples do not add up to the row)
+        # (a second recorder of the same vehicle packs its rows in Python: the step writes one buffer)
+        self._compiled = hasattr(v.airframe, "record_into") and not v.airframe.recording
+        if self._compiled:  # from now on each step writes its row (the vehicle's part as set here)
+            v.airframe.set_vehicle_row(self._rows[0, _VEHICLE])
+            v.airframe.record_into(self._rows, 1)
+            self._count = 0
+        self._full_at = v.steps + len(self._rows) - 1
 
     def close(self, sim) -> None:
         if self._closed or self.rec is None:
@@ -267,6 +291,8 @@ class Recorder(Participant):
         reason = getattr(sim, "stop_reason", "") or _unwinding() or "done"
         self._text("vehicle", v.dsp_time_ms, f"recording finished ({reason})", "INFO")
         self._flush(final=True)
+        if self._compiled:
+            v.airframe.record_into(None)
         self._queue.put(_STOP)
         if self._writer is not None:
             self._writer.join()
@@ -283,35 +309,73 @@ class Recorder(Participant):
 
     # -- the step path ------------------------------------------------------------------
     def _record_row(self, v) -> None:
-        # what the vehicle says this step, packed into the batch's buffer (laid out as _ROW)
+        # a Python airframe's step: what the vehicle says, packed into the batch's buffer (as _ROW)
         af = v.airframe
-        offset = self._count * _ROW.size
-        if offset == len(self._rows):  # a paced batch outgrew its buffer
-            self._rows.extend(bytes(len(self._rows)))
         wind_est = v.estimated_wind_mm_s
-        _ROW.pack_into(self._rows, offset, *af.outputs(), *af.estimated_outputs(), *af.inputs(), *af.reference(),
-                       *v.wind_mm_s, *(wind_est if wind_est is not None else _NO_WIND), v.steps, af.mode == "idle",
-                       v.queued, v.config.buffer_capacity, v.may_send, v.hover, v.phase in _FLYING, v.armed,
-                       af.saturated, v.health_bits, v.failsafe)
+        _ROW.pack_into(self._rows, self._count * _ROW.size, *af.outputs(), *af.estimated_outputs(), *af.inputs(),
+                       *af.reference(), *v.wind_mm_s, *(wind_est if wind_est is not None else _NO_WIND), v.steps,
+                       af.mode == "idle", v.queued, v.config.buffer_capacity, v.may_send, v.hover,
+                       v.phase in _FLYING, v.armed, af.saturated, v.health_bits, v.failsafe)
         self._count += 1
 
     def after_step(self, sim, events) -> None:
         v = self.vehicle
-        self._record_row(v)
+        if not self._compiled:
+            self._record_row(v)
         if events:
             self._events(v, events)
-        if v.active is not self._active or v.guidance is not self._tuning:
+            if self._compiled:
+                self._vehicle_changed(v)
+        if v.active is not self._active or v.guidance is not self._tuning or v.config is not self._config:
             self._target(v)
         if self._pending:
             self._take_pending(v)
-        n = self._count
-        if n >= self._batch_limit or (not n & self._clock_mask and time.monotonic() >= self._next_flush):
+        steps = v.steps
+        if steps >= self._full_at:
+            self._full()
+        elif not steps & self._clock_mask and time.monotonic() >= self._next_flush:
             self._flush()
+
+    def attention_step(self, sim) -> float:
+        """Event-driven runs (:class:`~sitl.runtime.batch.BatchRun`): with the compiled airframe
+        the steps write the rows, so the recorder runs on events and when its buffer is full;
+        a Python airframe's rows are packed by :meth:`after_step`, so it runs after every step."""
+        v = self.vehicle
+        return self._full_at if self._compiled else v.steps + 1
+
+    def _vehicle_changed(self, v) -> None:
+        """The vehicle's part of the row (record_layout.VEHICLE) as it is now: in this step's row
+        (the compiled step wrote what was set before) and in the rows the next steps write. Each
+        change is an event (a retuned capacity: a new ``config``), so this runs after those only."""
+        values = (v.queued, v.config.buffer_capacity, v.may_send, v.hover, v.phase in _FLYING, v.armed,
+                  v.health_bits, v.failsafe)
+        af = v.airframe
+        af.set_vehicle_row(values)
+        n = af.recorded_rows()
+        if n:
+            self._rows[n - 1, _VEHICLE] = values
+
+    def _rows_now(self) -> int:
+        """The rows of the current batch's buffer written so far."""
+        return self.vehicle.airframe.recorded_rows() if self._compiled else self._count
+
+    def _full(self) -> None:
+        """The buffer is full: a lockstep batch is handed over, a paced one (flushed on time) grows."""
+        if self._batch_limit == len(self._rows):
+            self._flush()
+            return
+        n = self._rows_now()
+        rows = np.zeros((2 * len(self._rows), _WIDTH))
+        rows[:n] = self._rows[:n]
+        self._rows = rows
+        if self._compiled:
+            self.vehicle.airframe.record_into(rows, n)
+        self._full_at = self.vehicle.steps + len(rows) - n
 
     def _flush(self, final: bool = False) -> None:
         if self._pending:
             self._take_pending(self.vehicle)
-        batch = _Batch(self._rows, self._count, self._texts, self._targets)
+        batch = _Batch(self._rows, self._rows_now(), self._texts, self._targets)
         batch.waypoints, self._new_waypoints = self._new_waypoints, []
         if self._reframe:
             self._reframe = False
@@ -324,8 +388,11 @@ class Recorder(Participant):
         try:
             rows = self._spare.get_nowait()
         except queue.Empty:
-            rows = bytearray(len(self._rows))
+            rows = np.zeros_like(self._rows)
         self._rows, self._count, self._texts, self._targets = rows, 0, {}, []
+        if self._compiled:
+            self.vehicle.airframe.record_into(rows)
+        self._full_at = self.vehicle.steps + len(rows)
         self._next_flush = now + self.flush_interval_s
         if self._writer is not None and self._writer.is_alive():
             self._queue.put(batch)
@@ -351,6 +418,10 @@ class Recorder(Participant):
         """The active waypoint's tolerance box, with the tolerances the vehicle flies now."""
         wp = self._active = v.active
         g = self._tuning = v.guidance
+        if v.config is not self._config:  # retuned: the buffer's capacity may be another
+            self._config = v.config
+            if self._compiled:
+                self._vehicle_changed(v)
         t_ns = v.dsp_time_ms * _NS_PER_MS
         if wp is None:
             self._targets.append((t_ns, None))
@@ -404,46 +475,49 @@ class Recorder(Participant):
                 self.write_cpu_s += time.thread_time() - t0
             except Exception as exc:  # keep draining so the simulation never blocks on the queue
                 self._fail(exc)
-            if len(batch.rows) == _ROW.size * self._batch_limit:  # a lockstep batch's: reuse it
+            if len(batch.rows) == self._batch_limit:  # a lockstep batch's: reuse it
                 self._spare.put(batch.rows)
 
     def _write(self, batch: _Batch) -> None:
         rec = self.rec
         n = batch.count
         if n:
-            # a copy: the buffer goes back to the step path while Rerun may still hold what it was sent
-            row = np.frombuffer(batch.rows, dtype=np.float64, count=n * _ROW.size // 8).reshape(n, -1).copy()
-            steps = row[:, _STEP].astype(np.int64)
+            # by column (contiguous), a copy: the buffer goes back to the step path while Rerun may
+            # still hold what it was sent (the arrays below are views of this copy, sent as they are)
+            c = np.ascontiguousarray(batch.rows[:n].T)
+            steps = c[_STEP].astype(np.int64)
             time_ns = steps * self._period_ns
-            out, est, inp, ref = row[:, _OUT], row[:, _EST], row[:, _INP], row[:, _REF]
-            idle = row[:, _IDLE] != 0
+            idle = c[_IDLE] != 0
             idx = emit.time_indexes(time_ns)
             for k, path in enumerate(L.INPUT_PATHS.values()):
-                emit.send_scalars(rec, path, idx, inp[:, k])
-            phys = _outputs_to_physical(out.copy())
+                emit.send_scalars(rec, path, idx, c[_INP.start + k])
+            phys = _to_physical(c[_OUT])  # (13, n), in place
             for k, path in enumerate(L.OUTPUT_PATHS.values()):
-                emit.send_scalars(rec, path, idx, phys[:, k])
-            ref_pos = ref[:, 0:3] / 1e3
+                emit.send_scalars(rec, path, idx, phys[k])
+            position = phys[0:3].T
+            ref = c[_REF]
+            ref_pos = ref[0:3].T / 1e3
             every = steps % L.ERROR_EVERY_STEPS == 0
             errors_idx = emit.time_indexes(time_ns[every])
-            err = _distances(phys[every, 0:3] - ref_pos[every])
+            err = _distances(position[every] - ref_pos[every])
             err[idle[every]] = np.nan
             emit.send_scalars(rec, L.TRACKING_ERROR, errors_idx, err)
-            est = _outputs_to_physical(est.copy())
-            emit.send_scalars(rec, L.ESTIMATE_POSITION, idx, est[:, 0:3])
+            est = _to_physical(c[_EST])
+            est_position = est[0:3].T
+            emit.send_scalars(rec, L.ESTIMATE_POSITION, idx, est_position)
             detail = steps % L.ESTIMATE_EVERY_STEPS == 0
             detail_idx = emit.time_indexes(time_ns[detail])
-            emit.send_scalars(rec, L.ESTIMATE_VELOCITY, detail_idx, est[detail, 3:6])
-            emit.send_scalars(rec, L.ESTIMATE_ATTITUDE, detail_idx, est[detail, 6:9])
-            emit.send_scalars(rec, L.ESTIMATE_ERROR, errors_idx, _distances(est[every, 0:3] - phys[every, 0:3]))
-            wind = row[:, _WIND] / 1e3
+            emit.send_scalars(rec, L.ESTIMATE_VELOCITY, detail_idx, est[3:6, detail].T)
+            emit.send_scalars(rec, L.ESTIMATE_ATTITUDE, detail_idx, est[6:9, detail].T)
+            emit.send_scalars(rec, L.ESTIMATE_ERROR, errors_idx, _distances(est_position[every] - position[every]))
+            wind = c[_WIND].T / 1e3
             slow = {  # the held series: sent on change only (emit.OnChange)
                 L.REFERENCE_POSITION: ref_pos,
-                L.REFERENCE_VELOCITY: ref[:, 3:6] / 1e3,
-                L.REFERENCE_YAW: ref[:, 8] * RAD_PER_STEP,
-                L.STATUS_FLAGS: row[:, _FLAGS],
-                L.STATUS_BUFFER: row[:, _BUFFER],
-                L.STATUS_HEALTH: row[:, _HEALTH],
+                L.REFERENCE_VELOCITY: ref[3:6].T / 1e3,
+                L.REFERENCE_YAW: ref[8] * RAD_PER_STEP,
+                L.STATUS_FLAGS: c[_FLAGS].T,
+                L.STATUS_BUFFER: c[_BUFFER].T,
+                L.STATUS_HEALTH: c[_HEALTH].T,
                 L.WIND_TRUE: wind,
             }
             for path in L.HELD_PATHS:
@@ -452,14 +526,14 @@ class Recorder(Participant):
                 emit.send_scalars(rec, path, emit.time_indexes(time_ns[keep]), values[keep])
             drawn = steps % L.WIND_EVERY_STEPS == 0
             if drawn.any():
-                wind_est = row[drawn, _WIND_EST] / 1e3
+                wind_est = c[_WIND_EST, drawn].T / 1e3
                 sub = emit.time_indexes(time_ns[drawn])
                 emit.send_scalars(rec, L.WIND_ESTIMATED, sub, wind_est)
-                emit.send_points(rec, L.ESTIMATE, sub, est[drawn, 0:3])
-                emit.send_arrows(rec, L.WIND, sub, phys[drawn, 0:3], wind[drawn])
-                emit.send_arrows(rec, L.WIND_ESTIMATE, sub, est[drawn, 0:3], wind_est)
-            emit.send_poses(rec, idx, phys[:, 0:3], phys[:, 6], phys[:, 7], phys[:, 8])
-            self._trail_last = emit.send_trail(rec, time_ns, phys[:, 0:3], self._trail_last)
+                emit.send_points(rec, L.ESTIMATE, sub, est_position[drawn])
+                emit.send_arrows(rec, L.WIND, sub, position[drawn], wind[drawn])
+                emit.send_arrows(rec, L.WIND_ESTIMATE, sub, est_position[drawn], wind_est)
+            emit.send_poses(rec, idx, position, phys[6], phys[7], phys[8])
+            self._trail_last = emit.send_trail(rec, time_ns, position, self._trail_last)
         if batch.waypoints:
             t_ns, positions, labels = zip(*batch.waypoints)
             emit.send_waypoints(rec, t_ns, np.asarray(positions), labels)
@@ -553,12 +627,11 @@ def _distances(d: np.ndarray) -> np.ndarray:
     return np.stack([np.sqrt((d * d).sum(axis=1)), np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])], axis=1)
 
 
-def _outputs_to_physical(out: np.ndarray) -> np.ndarray:
-    """(N, 13) outputs in mm, mm/s, steps, steps/s, rpm -> m, m/s, rad, rad/s, rpm (in place)."""
-    phys = out
-    phys[:, 0:6] /= 1e3
-    phys[:, 6:12] *= RAD_PER_STEP
-    return phys
+def _to_physical(outputs: np.ndarray) -> np.ndarray:
+    """(13, N) outputs by column in mm, mm/s, steps, steps/s, rpm -> m, m/s, rad, rad/s, rpm (in place)."""
+    outputs[0:6] /= 1e3
+    outputs[6:12] *= RAD_PER_STEP
+    return outputs
 
 
 def open_stream(path, spawn: bool, spawn_port: int, url: str | None, blueprint, footer: bool = True):
