@@ -12,7 +12,7 @@ vehicle, one C call for many rounds of N steps; the building is not timed) and p
   core, whatever else the machine runs), the best of ``--repeat`` timings,
 * the same with the Kalman filter and its sensors, and with 5 m/s wind and moderate turbulence
   (the noise blocks refilled from numpy whenever one runs low, as BatchRun does),
-* the kernel's bytes per vehicle: its arena row with its watch and log rows, and apart from
+* the kernel's bytes per vehicle: its arena row with its watch row (no flight log is kept), and apart from
   it the arrays the arena does not hold (the wind field, with its block of turbulence
   deviates once turbulence blows, and the Kalman filter with its sensors); the constants
   of the whole group; and the resident memory per vehicle of the process that measured the
@@ -66,9 +66,9 @@ and raise GuidanceCapacityError)."""
 
 def kernel_bytes(group: CompiledGroup) -> tuple[int, int, int]:
     """(arena bytes, bytes outside the arena, per vehicle; constant bytes of the whole group) of the
-    kernel's arrays: a vehicle's arena row with its watch and log rows; the wind field's state and
-    the filter's and sensors' (noise blocks included); the constants the group shares (the wind's
-    among them) plus those of the filter and sensors, each vehicle's own."""
+    kernel's arrays: a vehicle's arena row with its watch row (and log rows, none here); the wind
+    field's state and the filter's and sensors' (noise blocks included); the constants the group
+    shares (the wind's among them) plus those of the filter and sensors, each vehicle's own."""
     af = group.airframes[0]
     arena = group.row_bytes + group._watch[0].nbytes + group.logs[0].nbytes
     outside, const, n = 0, group.shared_bytes, len(group.airframes)
@@ -94,7 +94,7 @@ def measure(count: int, rounds: int, overrides: dict, repeat: int = 1, ready=Non
     for v in vehicles:
         v.take_off()
     airframes = [v.airframe for v in vehicles]
-    group = CompiledGroup(airframes, log_steps=1, ring_pieces=LEG_PIECES)
+    group = CompiledGroup(airframes, log_steps=0, ring_pieces=LEG_PIECES)  # no flight log kept
     rss1 = rss_kib()
     lanes = np.arange(count, dtype=np.int64)
     group.fly_rounds(lanes, 90)  # the climb to the take-off height

@@ -77,7 +77,7 @@ def test_a_group_with_small_rings_flies_its_airframes_bit_for_bit_as_alone(estim
     _alone(alone, 400)
     assert _states(grouped) == _states(alone)
     assert all(af.guidance.capacity == 2 for af in grouped)
-    assert group.row_bytes % 64 == 0 and group.row_bytes >= 8 * grouped[0].hot_size(2)
+    assert group.row_bytes == 8 * grouped[0].hot_size(2)
 
 
 def test_vehicles_of_one_design_share_constants_and_a_retune_gives_one_its_own():

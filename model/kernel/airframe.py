@@ -71,7 +71,7 @@ def _library() -> ctypes.CDLL:
 
 
 _LINE_DOUBLES = 8
-"""Doubles in a 64-byte cache line: a group's arena rows start on one."""
+"""Doubles in a 64-byte cache line: a group's arena starts on one."""
 
 
 def _aligned(count: int) -> np.ndarray:
@@ -282,11 +282,12 @@ class CompiledGroup:
     """:class:`sitl.runtime.batch.SteppedGroup` for compiled airframes: ``hero_group_fly`` steps them.
 
     The group keeps the airframes' per-step state in one arena, a row per airframe
-    (:meth:`CompiledMarvinAirframe.relocate`: its own slots, plant, law and guidance, contiguous,
-    rows aligned to 64-byte cache lines), and their constants once per design (equal constants,
-    one array; a retune gives a vehicle its own copy), so stepping N of them streams through N
-    rows. ``ring_pieces``: the guidances' ring capacity in the arena (default: each its own); an
-    order needing more raises GuidanceCapacityError. :attr:`row_bytes` is a row's size and
+    (:meth:`CompiledMarvinAirframe.relocate`: its own slots, plant, law and guidance, contiguous;
+    the rows one after the other from a cache line on), and their constants once per design
+    (equal constants, one array; a retune gives a vehicle its own copy), so stepping N of them
+    streams through N rows. ``ring_pieces``: the guidances' ring capacity in the arena (default:
+    each its own); an order needing more raises GuidanceCapacityError. ``log_steps``: the flight
+    log's rows kept per airframe (0: none). :attr:`row_bytes` is a row's size and
     :attr:`shared_bytes` the constants' size. An airframe lives in the last group made of it.
     """
 
@@ -294,8 +295,7 @@ class CompiledGroup:
         n = len(airframes)
         self._lib = _library()
         self.airframes = list(airframes)
-        row = max(af.hot_size(ring_pieces) for af in self.airframes)
-        row += -row % _LINE_DOUBLES
+        row = max(af.hot_size(ring_pieces) for af in self.airframes)  # (unpadded: measured no slower)
         self._arena = _aligned(n * row).reshape(n, row)
         self._shared: dict = {}
         self._structs = (_Addresses * n)()
@@ -303,7 +303,7 @@ class CompiledGroup:
             af.relocate(self._arena[k], self._shared, ring_pieces, self._structs[k])
         self.row_bytes = 8 * row
         self.shared_bytes = sum(a.nbytes for a in self._shared.values())
-        self.logs = np.zeros((n, max(1, log_steps), len(airframe_layout.LOG)))
+        self.logs = np.zeros((n, max(0, log_steps), len(airframe_layout.LOG)))
         self._log_steps = self.logs.shape[1]
         self._watch = np.zeros((n, len(_AW)))
         self._watch[:, _AW["AT_STEP"]] = math.inf
