@@ -7,10 +7,13 @@ that cannot be written, a request the DSP refuses) is one line on standard
 error and exit status 2 -- never a traceback. Help texts are the modules'
 docstrings with their reST markup turned into plain text.
 
-SIGINT and SIGTERM interrupt the subcommand: the interrupt unwinds through
-whatever it runs (a simulation closes its participants, so a recording is
-finished with its footer), one line says so, and the exit status is
-128 + the signal's number (130, 143), as a shell reports it.
+SIGINT and SIGTERM interrupt the subcommand: a flight running under
+:func:`stopped_by_signals` is asked to stop and ends at its next safe point
+(its participants close as after any stop, so a recording is finished with
+its footer and loses nothing); anything else is interrupted where it is, the
+interrupt unwinding through it. Either way one line says so, and the exit
+status is 128 + the signal's number (130, 143), as a shell reports it. A
+second signal while a flight is stopping interrupts at once.
 """
 
 from __future__ import annotations
@@ -20,12 +23,14 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads: see README
 
 import argparse
+import contextlib
 import importlib
 import re
 import signal
 import sys
+from typing import Callable
 
-__all__ = ["main", "SUBCOMMANDS", "Interrupted", "plain_text"]
+__all__ = ["main", "SUBCOMMANDS", "Interrupted", "plain_text", "stopped_by_signals"]
 
 
 class Interrupted(KeyboardInterrupt):
@@ -36,8 +41,32 @@ class Interrupted(KeyboardInterrupt):
         self.signum = signum
 
 
+_stoppers: list[Callable[[str], None]] = []
+"""The stop methods of the runs now under :func:`stopped_by_signals` (innermost last)."""
+_caught: list[int] = []
+"""The signal that asked them to stop, if one did."""
+
+
 def _interrupt(signum, _frame):
+    if _stoppers and not _caught:
+        _caught.append(signum)
+        _stoppers[-1](f"signal {signal.Signals(signum).name}")
+        return
     raise Interrupted(signum)
+
+
+@contextlib.contextmanager
+def stopped_by_signals(stop: Callable[[str], None]):
+    """While inside, SIGINT and SIGTERM call ``stop(reason)`` (``reason``: "signal SIGTERM") instead
+    of interrupting wherever the main thread is; on leaving, :class:`Interrupted` is raised if one
+    did. Only where ``sitl-tools`` handles the signals: elsewhere it changes nothing."""
+    _stoppers.append(stop)
+    try:
+        yield
+    finally:
+        _stoppers.remove(stop)
+    if _caught and not _stoppers:
+        raise Interrupted(_caught.pop())
 
 
 _ROLE = re.compile(r":[a-z]+:`~?([^`<]*?)(?:\s*<[^>]*>)?`")
@@ -87,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
             for action in p._actions:
                 action.help = plain_text(action.help)
     args = parser.parse_args(argv)
+    _caught.clear()
     previous = {s: signal.signal(s, _interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         return modules[args.command].run(args)

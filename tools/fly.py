@@ -45,6 +45,7 @@ from sitl.runtime.config import DEFAULT_HOME, Config
 from sitl.runtime.batch import LOG_COLUMNS, BatchRun, Lane, log_row, settled
 from sitl.runtime.participant import Participant
 from sitl.runtime.simulation import Simulation, build_vehicle
+from tools.cli import stopped_by_signals
 from tools.patterns import PATTERNS, pattern_points
 
 __all__ = ["add_arguments", "run", "PatternPilot", "PatternFlight", "FlightResult", "plan_pattern", "fly_pattern",
@@ -305,9 +306,13 @@ class PatternFlight:
         and measure it; ``wall0``: when its wall time started (default: now)."""
         wall0 = time.perf_counter() if wall0 is None else wall0
         if self.event_driven:
-            report = BatchRun([Lane(self.vehicle, self.riders)], self.max_steps).run()[0]
+            run = BatchRun([Lane(self.vehicle, self.riders)], self.max_steps)
+            with stopped_by_signals(run.stop):
+                report = run.run()[0]
         else:
-            report = Simulation(self.vehicle, None, self.riders).run()
+            run = Simulation(self.vehicle, None, self.riders)
+            with stopped_by_signals(run.stop):
+                report = run.run()
         return self.result(report.sim_time_s, report.steps, time.perf_counter() - wall0)
 
     def _figures(self) -> dict:

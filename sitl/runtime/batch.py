@@ -175,6 +175,11 @@ class BatchRun:
         self.max_steps = int(max_steps)
         self.group = group if group is not None else make_group([l.vehicle.airframe for l in lanes], self.max_steps)
 
+    def stop(self, reason: str = "stopped") -> None:
+        """End every lane's flight after its current step (a signal's stop: see ``tools.cli``)."""
+        for lane in self.lanes:
+            lane.stop(reason)
+
     def run(self) -> list[LaneReport]:
         lanes, group = self.lanes, self.group
         for i, lane in enumerate(lanes):
