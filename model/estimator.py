@@ -86,7 +86,7 @@ class EstimatorParams:
     GPS at 10 Hz on the 20 Hz loop, a correction applied at once stepped the
     estimate every other step and the cyclic flipped a unit back and forth with
     it: spreading it took the 1 m/s figure-eight's cyclic reversals from 2.4 to
-    1.6 per second (README, issue 11).
+    1.8 per second (README, issue 11).
     """
 
     kind: str = "kalman"
