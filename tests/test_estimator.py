@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from model.estimator import TruthEstimator, periodic_kalman_gains
+from model.estimator import EstimatorParams, KalmanEstimator, TruthEstimator, periodic_kalman_gains
 from model.helicopter import HelicopterModel
 from model.params import HelicopterParams
 from model.sensors import GpsFault, SensorFaults, SensorParams, SensorSuite
@@ -102,8 +102,6 @@ def test_a_gps_correction_is_spread_over_the_steps_to_the_next_sample(rate_hz):
     """The same innovation moves the spread estimate by the textbook correction, in equal shares
     over the GPS period (one share at the sample, one on each step after it), and no further
     (what differs is the prediction from the velocity, corrected by shares too: millimetres)."""
-    from model.estimator import EstimatorParams, KalmanEstimator
-
     def estimates(spread):
         plant = moving_plant()
         sensors = SensorSuite(SensorParams(gps_rate_hz=rate_hz, **QUIET), T, np.random.default_rng(0))

@@ -4,6 +4,8 @@ file is refused in one line; ``--wipe`` starts clean. The real ``sitl`` process,
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import random
 import signal
@@ -171,8 +173,6 @@ def test_a_signing_key_round_trips_and_a_version_1_file_still_loads():
     assert (back.signing_key, back.signing_timestamp) == (key, 123)
     off = decode_state(encode_state(StoredState("px4", 1, signing_key=b"")), "x")
     assert off.signing_key == b""  # turned off by SETUP_SIGNING: remembered as off
-    import hashlib
-    import json
     v1 = {"format": "hero-sitl-mavlink-state", "version": 1, "flavour": "px4", "system_id": 1,
           "params": {"HERO_CLIMB": 0.9}, "mission": []}
     v1["sha256"] = hashlib.sha256(json.dumps(v1, sort_keys=True).encode()).hexdigest()
@@ -189,8 +189,6 @@ def test_a_signing_key_round_trips_and_a_version_1_file_still_loads():
 def test_a_key_set_by_setup_signing_survives_a_restart(tmp_path):
     """As ArduPilot keeps SETUP_SIGNING's key in its storage: after a restart, with no key on the
     command line, unsigned commands are refused and signed ones obeyed; the file is private."""
-    import hashlib
-
     key = hashlib.sha256(b"a key sent over the link").digest()
     path = tmp_path / "vehicle.json"
     gcs = Gcs.listening()

@@ -312,10 +312,11 @@ class Recorder(Participant):
         # a Python airframe's step: what the vehicle says, packed into the batch's buffer (as _ROW)
         af = v.airframe
         wind_est = v.estimated_wind_mm_s
+        queued, capacity, may_send, hover, flying, armed, health, failsafe = _vehicle_values(v)
         _ROW.pack_into(self._rows, self._count * _ROW.size, *af.outputs(), *af.estimated_outputs(), *af.inputs(),
                        *af.reference(), *v.wind_mm_s, *(wind_est if wind_est is not None else _NO_WIND), v.steps,
-                       af.mode == "idle", v.queued, v.config.buffer_capacity, v.may_send, v.hover,
-                       v.phase in _FLYING, v.armed, af.saturated, v.health_bits, v.failsafe)
+                       af.mode == "idle", queued, capacity, may_send, hover, flying, armed, af.saturated,
+                       health, failsafe)
         self._count += 1
 
     def after_step(self, sim, events) -> None:
@@ -347,8 +348,7 @@ class Recorder(Participant):
         """The vehicle's part of the row (record_layout.VEHICLE) as it is now: in this step's row
         (the compiled step wrote what was set before) and in the rows the next steps write. Each
         change is an event (a retuned capacity: a new ``config``), so this runs after those only."""
-        values = (v.queued, v.config.buffer_capacity, v.may_send, v.hover, v.phase in _FLYING, v.armed,
-                  v.health_bits, v.failsafe)
+        values = _vehicle_values(v)
         af = v.airframe
         af.set_vehicle_row(values)
         n = af.recorded_rows()
@@ -620,6 +620,12 @@ def _unwinding() -> str:
     if exc is None:
         return ""
     return str(exc) if isinstance(exc, KeyboardInterrupt) and str(exc) else f"{type(exc).__name__}: {exc}"
+
+
+def _vehicle_values(v) -> tuple:
+    """The vehicle's part of a row, in :data:`model.kernel.record_layout.VEHICLE` order."""
+    return (v.queued, v.config.buffer_capacity, v.may_send, v.hover, v.phase in _FLYING, v.armed,
+            v.health_bits, v.failsafe)
 
 
 def _distances(d: np.ndarray) -> np.ndarray:
