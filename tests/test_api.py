@@ -59,7 +59,7 @@ def test_a_fleet_is_a_parameter_one_link_per_vehicle(tmp_path):
         with pytest.raises(ValueError, match="vehicles 1..2"):
             sim.call(lambda v: None, robot_id=3)
     rec = read_recording(tmp_path / "fleet.rrd")
-    assert rec.has("/vehicles/1/outputs/z") and rec.has("/vehicles/2/outputs/z")
+    assert rec.has_series("z", root="/vehicles/1") and rec.has_series("z", root="/vehicles/2")
 
 
 def test_lockstep_and_mistakes(tmp_path):

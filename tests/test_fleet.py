@@ -144,13 +144,13 @@ def test_a_vehicle_flown_into_another_gives_a_near_miss_then_a_collision_on_both
     t, mins = rec.scalars(MIN_SEPARATION)
     assert mins[0] == pytest.approx(12.0, abs=1e-6) and mins.min() < 1.8
     for rid in (1, 2):
-        t, x = rec.scalars(f"/vehicles/{rid}/outputs/x")
+        t, x = rec.series("x", root=f"/vehicles/{rid}")
         assert x.shape == (801,)
-        assert rec.has(f"/vehicles/{rid}/inputs/spc") and rec.has(f"/vehicles/{rid}/outputs/Wr")
+        assert rec.has(f"/vehicles/{rid}/inputs") and rec.has(f"/vehicles/{rid}/outputs/rotor")
         assert rec.has(f"/vehicles/{rid}/world/helicopter", "Transform3D:translation")
         assert f"/vehicles/{rid}/events/vehicle" in rec.entities()
     # each helicopter moves in its own frame; its world sits at its home in the common (first home's) frame
-    t1, y1 = rec.scalars("/vehicles/1/outputs/y")
+    t1, y1 = rec.series("y", root="/vehicles/1")
     pos = rec.temporal["/vehicles/1/world/helicopter"]["Transform3D:translation"].values
     assert np.asarray(pos[-1]).ravel()[1] == pytest.approx(y1[-1], abs=1e-4)
     strips = rec.temporal["/vehicles/1/world/trail"]["LineStrips3D:strips"].values

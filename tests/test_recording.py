@@ -94,14 +94,14 @@ def test_flight_reads_back_with_one_row_per_control_period(flight):
     assert flight["recorder"].error is None
     assert flight["recorder"].batches > 1
     summary = RrdReader(path).store().summary()  # the footer is there: store() needs it
-    for name in INPUT_NAMES + OUTPUT_NAMES:
-        assert f"/{'inputs' if name in INPUT_NAMES else 'outputs'}/{name} " in summary
+    for entity in L.SERIES_GROUPS:  # one entity per quantity (layout.SERIES: where each variable is)
+        assert f"{entity} " in summary
     rec = read_recording(path)
     expected_steps = np.arange(steps + 1)  # row 0 is the initial state
     for name in INPUT_NAMES + OUTPUT_NAMES:
         t, v = rec.series(name)
         assert v.shape == (steps + 1,), name
-        np.testing.assert_array_equal(rec.steps(L.SERIES_PATHS[name]), expected_steps)
+        np.testing.assert_array_equal(rec.steps(L.SERIES[name][0]), expected_steps)
         np.testing.assert_allclose(t, expected_steps * 0.05, atol=1e-12)
         assert np.all(np.isfinite(v)), name
     t, pos, quat = rec.poses()
@@ -226,7 +226,7 @@ def test_retuned_buffer_and_tolerance_are_recorded_as_the_vehicle_has_them(tmp_p
     Simulation(vehicle, None, [retuner, Recorder(path, lockstep_batch=64)]).run()
     rec = read_recording(path)
     t_all = rec.series("x")[0]  # every step; the status series are held between changes
-    steps = rec.steps(L.OUTPUT_PATHS["x"])
+    steps = rec.steps(L.OUTPUT_POSITION)
     flags = dict(zip(steps.tolist(), rec.held(L.STATUS_FLAGS, t_all)[:, 0]))
     said = {step: (may, queued, cap) for step, may, queued, cap in retuner.said}
     assert any(not may for may, _, _ in said.values()) and any(may for may, _, _ in said.values())
@@ -333,7 +333,7 @@ def test_signal_mid_flight_leaves_a_verified_complete_file(tmp_path, signum):
     assert not rec.truncated
     t, _ = rec.series("z")
     assert t[-1] >= seen
-    assert rec.steps("/outputs/z")[-1] == steps  # nothing lost: every step up to the stop
+    assert rec.steps(L.OUTPUT_POSITION)[-1] == steps  # nothing lost: every step up to the stop
     assert t[-1] == pytest.approx(steps * 0.05)
     assert rec.events()[-1][3] == f"recording finished (signal {name})"
     assert np.all(np.isnan(rec.scalars(L.TRACKING_ERROR)[1]))  # on the ground, idle: nothing tracked
@@ -486,8 +486,7 @@ def test_import_log_round_trip_gives_the_same_numbers(tmp_path, capsys):
     assert _verify(out).returncode == 0
     rec = read_recording(out)
     for k, name in enumerate(names[1:], start=1):
-        path = L.SERIES_PATHS.get(name, f"/log/{name}")
-        tt, v = rec.scalars(path)
+        tt, v = rec.series(name) if name in L.SERIES else rec.scalars(f"/log/{name}")
         np.testing.assert_allclose(tt, t, atol=1e-9)
         np.testing.assert_array_equal(v, data[:, k])
     _, pos, quat = rec.poses()
@@ -506,6 +505,48 @@ def test_import_log_accepts_blank_separated_logs(tmp_path):
     n, names = import_log(csv, tmp_path / "log.rrd")
     assert n == 2 and names == ["t", "x", "y", "z", "Wr"]
     assert read_recording(tmp_path / "log.rrd").series("Wr")[1].tolist() == [1100.0, 1110.0]
+
+
+def test_a_partial_quantity_is_nan_filled_and_left_out_of_a_flight_log(tmp_path):
+    from tools.flightlog import read_flight_log
+    from tools.import_log import import_log
+
+    csv = tmp_path / "log.csv"  # vx without vy and vz: /outputs/velocity's other two series are NaN
+    _write_log(csv, ["t", "x", "y", "z", "vx"], [[0, 0, 0, 0, 0.5], [0.05, 0.1, 0.2, 0.3, 0.6]])
+    import_log(csv, tmp_path / "log.rrd")
+    rec = read_recording(tmp_path / "log.rrd")
+    assert rec.series("vx")[1].tolist() == [0.5, 0.6] and np.isnan(rec.series("vy")[1]).all()
+    assert rec.has_series("vy") and not rec.has_series("Wr") and not rec.has_series("spc")
+    log = read_flight_log(tmp_path / "log.rrd")
+    assert "vx" in log.columns and "vy" not in log.columns and "vz" not in log.columns
+
+
+def test_the_reader_reads_the_layout_before_this_one(tmp_path):
+    """Files of the previous layout kept each variable in an entity of its own (/outputs/x, /inputs/spc)."""
+    import rerun as rr
+
+    path = tmp_path / "old.rrd"
+    rec = rr.RecordingStream(L.APPLICATION_ID, recording_id="old-layout")
+    rec.save(str(path))
+    times = [rr.TimeColumn(L.TIMELINE, duration=[0.0, 0.05, 0.1])]
+    rec.send_columns("/outputs/x", indexes=times, columns=rr.Scalars.columns(scalars=[1.0, 2.0, 3.0]))
+    rec.send_columns("/inputs/spc", indexes=times, columns=rr.Scalars.columns(scalars=[700.0, 710.0, 720.0]))
+    rec.flush()
+    rec.disconnect()
+    old = read_recording(path)
+    assert old.series("x")[1].tolist() == [1.0, 2.0, 3.0] and old.series("spc")[1].tolist() == [700.0, 710.0, 720.0]
+    assert old.has_series("x") and not old.has_series("y")
+    with pytest.raises(KeyError):
+        old.series("y")
+    with pytest.raises(KeyError, match="not one of"):
+        old.series("altitude")
+
+
+def test_every_variable_has_one_place_in_the_layout():
+    assert tuple(n for names in L.OUTPUT_GROUPS.values() for n in names) == OUTPUT_NAMES
+    assert L.SERIES_GROUPS[L.INPUTS] == INPUT_NAMES and len(L.SERIES) == 18
+    assert {L.SERIES[n] for n in L.SERIES} == {(p, k) for p, names in L.SERIES_GROUPS.items()
+                                                for k in range(len(names))}
 
 
 @pytest.mark.parametrize("content, message", [
@@ -578,7 +619,7 @@ def test_status_plot_has_one_row_per_flag_and_named_references(flight, tmp_path)
     matplotlib.use("Agg", force=True)
     from tools import plot as P
 
-    assert P._REFERENCE_OVERLAY["/outputs/y"][2] == "y^h" and P._REFERENCE_OVERLAY["/outputs/Bz"][2] == "Bz^h"
+    assert P._REFERENCE_OVERLAY["y"][2] == "y^h" and P._REFERENCE_OVERLAY["Bz"][2] == "Bz^h"
     assert [label for _, label in P.FIGURES["inputs"][1]] == [
         "spc (collective)", "spx (cyclic x)", "spy (cyclic y)", "sph (tail rotor)", "sth (throttle)"]
     written = P.plot_recording(flight["path"], tmp_path / "figs")

@@ -189,7 +189,7 @@ def test_the_walk_catches_a_hand_built_column(tmp_path):
                                       pa.FixedSizeListArray.from_arrays(flat, 3))
     rec.send_columns(L.TRAIL, indexes=[rr.TimeColumn("step", sequence=[1, 2])],
                      columns=[rr.ComponentColumn(rr.LineStrips3D.descriptor_strips(), _Raw(strips))])
-    rec.send_columns("/inputs/spc", indexes=[rr.TimeColumn("step", sequence=[1, 2])],
+    rec.send_columns(L.INPUTS, indexes=[rr.TimeColumn("step", sequence=[1, 2])],
                      columns=rr.Scalars.columns(scalars=[1.0, 2.0]))
     rec.flush()
     rec.disconnect()

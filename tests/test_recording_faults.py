@@ -66,8 +66,8 @@ def test_true_and_estimated_wind_series_and_arrows(recording):
     assert all(s % L.WIND_EVERY_STEPS == 0 for s in vectors.step)
     k = int(np.searchsorted(vectors.t, 15.0))
     np.testing.assert_allclose(np.asarray(vectors.values[k]).reshape(3), wind[t == vectors.t[k]][0], atol=1e-5)
-    _, pos = recording.scalars(L.OUTPUT_PATHS["x"])
-    assert np.asarray(origins.values[k]).reshape(3)[0] == pytest.approx(pos[t == vectors.t[k]][0], abs=1e-5)
+    _, x = recording.series("x")
+    assert np.asarray(origins.values[k]).reshape(3)[0] == pytest.approx(x[t == vectors.t[k]][0], abs=1e-5)
     assert L.WIND_ESTIMATE in recording.temporal and L.ESTIMATE in recording.temporal
 
 

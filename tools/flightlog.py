@@ -121,6 +121,7 @@ def _read_csv_plain(path: Path):  # pragma: no cover - fallback only
 
 def _read_rrd(path: Path) -> FlightLog:
     from sitl.runtime.participant import UserError
+    from sitl.runtime.recording import layout as L
     from sitl.runtime.recording import read_recording
 
     rec = read_recording(path)
@@ -131,7 +132,9 @@ def _read_rrd(path: Path) -> FlightLog:
         except KeyError:
             continue
         if values.ndim != 1:
-            raise UserError(f"{path}: /{'inputs' if name in INPUT_NAMES else 'outputs'}/{name} is not one series")
+            raise UserError(f"{path}: {name} ({L.SERIES[name][0]}) is not one series")
+        if np.isnan(values).all():  # a quantity the log had only part of (import-log fills the rest with NaN)
+            continue
         if t_ref is None:
             t_ref = t
         elif len(t) != len(t_ref) or not np.allclose(t, t_ref, rtol=0, atol=1e-9):

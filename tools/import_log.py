@@ -131,16 +131,17 @@ def import_log(csv_path, out_path) -> tuple[int, list[str]]:
         rec.save(str(out), default_blueprint=L.blueprint())
         rec.send_recording_name(f"log {Path(csv_path).name}")
         L.log_static(rec)
-        zero = np.zeros(n)
+        zero, nan = np.zeros(n), np.full(n, np.nan)
         trail_last = None
         for s in range(0, n, _BATCH):
             sl = slice(s, min(n, s + _BATCH))
             idx = emit.time_indexes(time_ns[sl])
+            for path, group in L.SERIES_GROUPS.items():  # a quantity the log has part of: NaN for the rest
+                if any(n in col for n in group):
+                    emit.send_scalars(rec, path, idx, np.column_stack([col.get(n, nan)[sl] for n in group]))
             for name in names:
-                if name == "t":
-                    continue
-                path = L.SERIES_PATHS.get(name, f"/log/{name}")
-                emit.send_scalars(rec, path, idx, col[name][sl])
+                if name != "t" and name not in L.SERIES:
+                    emit.send_scalars(rec, f"/log/{name}", idx, col[name][sl])
             pos = np.stack([col["x"][sl], col["y"][sl], col["z"][sl]], axis=1)
             emit.send_poses(rec, idx, pos, col.get("Bx", zero)[sl], col.get("By", zero)[sl],
                             col.get("Bz", zero)[sl])

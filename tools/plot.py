@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from sitl.runtime.participant import UserError
+from sitl.runtime.recording import layout as L
 from sitl.runtime.recording.layout import FLAG_NAMES, INPUT_LABELS
 
 __all__ = ["add_arguments", "run", "plot_recording", "decimation_mask", "envelope", "FIGURES", "MAX_POINTS"]
@@ -36,23 +37,22 @@ MAX_WAYPOINT_LABELS = 24
 """The ground track labels at most about this many waypoints (the first, the last, evenly between)."""
 
 FIGURES = {
-    "inputs": ("Inputs", [(f"/inputs/{n}", f"{n} ({INPUT_LABELS[n]})") for n in INPUT_LABELS], "servo units"),
-    "positions": ("Positions", [("/outputs/x", "x"), ("/outputs/y", "y"), ("/outputs/z", "z")], "m"),
-    "velocities": ("Velocities", [("/outputs/vx", "vx"), ("/outputs/vy", "vy"), ("/outputs/vz", "vz")], "m/s"),
-    "attitudes": ("Attitudes", [("/outputs/Bx", "Bx (roll)"), ("/outputs/By", "By (pitch)"),
-                                ("/outputs/Bz", "Bz (yaw)")], "rad"),
-    "rates": ("Angular rates", [("/outputs/Wx", "Wx"), ("/outputs/Wy", "Wy"), ("/outputs/Wz", "Wz")], "rad/s"),
-    "rotor": ("Rotor speed", [("/outputs/Wr", "Wr")], "rpm"),
+    "inputs": ("Inputs", [(n, f"{n} ({INPUT_LABELS[n]})") for n in INPUT_LABELS], "servo units"),
+    "positions": ("Positions", [("x", "x"), ("y", "y"), ("z", "z")], "m"),
+    "velocities": ("Velocities", [("vx", "vx"), ("vy", "vy"), ("vz", "vz")], "m/s"),
+    "attitudes": ("Attitudes", [("Bx", "Bx (roll)"), ("By", "By (pitch)"), ("Bz", "Bz (yaw)")], "rad"),
+    "rates": ("Angular rates", [("Wx", "Wx"), ("Wy", "Wy"), ("Wz", "Wz")], "rad/s"),
+    "rotor": ("Rotor speed", [("Wr", "Wr")], "rpm"),
 }
-"""Figure name -> (title, [(entity, label)], unit): one subplot per variable."""
+"""Figure name -> (title, [(variable of the contract, label)], unit): one subplot per variable."""
 
-_REFERENCE_OVERLAY = {"/outputs/x": ("/reference/position", 0, "x^h"),
-                      "/outputs/y": ("/reference/position", 1, "y^h"),
-                      "/outputs/z": ("/reference/position", 2, "z^h"),
-                      "/outputs/vx": ("/reference/velocity", 0, "vx^h"),
-                      "/outputs/vy": ("/reference/velocity", 1, "vy^h"),
-                      "/outputs/vz": ("/reference/velocity", 2, "vz^h"),
-                      "/outputs/Bz": ("/reference/yaw", None, "Bz^h")}
+_REFERENCE_OVERLAY = {"x": ("/reference/position", 0, "x^h"),
+                      "y": ("/reference/position", 1, "y^h"),
+                      "z": ("/reference/position", 2, "z^h"),
+                      "vx": ("/reference/velocity", 0, "vx^h"),
+                      "vy": ("/reference/velocity", 1, "vy^h"),
+                      "vz": ("/reference/velocity", 2, "vz^h"),
+                      "Bz": ("/reference/yaw", None, "Bz^h")}
 """Output -> (reference entity, column, the reference's name) drawn dashed on its panel."""
 
 
@@ -100,29 +100,42 @@ class _Data:
         self._cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     def get(self, path: str):
-        """(t, values) of a series at the kept instants, thinned for drawing; None if absent."""
+        """(t, values) of a Scalars entity at the kept instants, thinned for drawing; None if absent."""
         if path not in self._cache:
             if path not in self.rec.temporal or "Scalars:scalars" not in self.rec.temporal[path]:
                 self._cache[path] = None
             else:
-                t, v = self.rec.scalars(path)
-                if self.kept_t is not None:
-                    m = np.isin(t, self.kept_t)
-                    t, v = t[m], v[m]
-                idx = envelope(len(t), v)
-                self._cache[path] = (t[idx], v[idx])
+                self._cache[path] = self._thinned(*self.rec.scalars(path))
         return self._cache[path]
+
+    def variable(self, name: str):
+        """(t, values) of one of the contract's variables (``"x"``, ``"spc"``; either layout), as :meth:`get`."""
+        key = f"variable {name}"
+        if key not in self._cache:
+            self._cache[key] = self._thinned(*self.rec.series(name)) if self.rec.has_series(name) else None
+        return self._cache[key]
+
+    def row(self, key: str):
+        """A panel's data: the contract's variable ``key`` (:meth:`variable`), else the entity ``key`` (:meth:`get`)."""
+        return self.variable(key) if key in L.SERIES else self.get(key)
+
+    def _thinned(self, t: np.ndarray, v: np.ndarray):
+        if self.kept_t is not None:
+            m = np.isin(t, self.kept_t)
+            t, v = t[m], v[m]
+        idx = envelope(len(t), v)
+        return t[idx], v[idx]
 
 
     def track(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """(t, x, y) of the horizontal position, x and y thinned at the same instants (each thinned
         on its own would pair points of different times, and differ in length); None if absent."""
         if "track" not in self._cache:
-            if not all(self.rec.has(p, "Scalars:scalars") for p in ("/outputs/x", "/outputs/y")):
+            if not (self.rec.has_series("x") and self.rec.has_series("y")):
                 self._cache["track"] = None
             else:
-                t, xs = self.rec.scalars("/outputs/x")
-                ys = np.interp(t, *self.rec.scalars("/outputs/y"))
+                t, xs = self.rec.series("x")
+                ys = np.interp(t, *self.rec.series("y"))
                 if self.kept_t is not None:
                     m = np.isin(t, self.kept_t)
                     t, xs, ys = t[m], xs[m], ys[m]
@@ -143,20 +156,20 @@ def _save(fig, out: Path, name: str, written: list) -> None:
 def _time_figure(data: _Data, title: str, rows: list, out: Path, name: str, written: list, dpi: int) -> None:
     import matplotlib.pyplot as plt
 
-    present = [(p, label, unit) for p, label, unit in rows if data.get(p) is not None]
+    present = [(key, label, unit) for key, label, unit in rows if data.row(key) is not None]
     if not present:
         return
     fig, axes = plt.subplots(len(present), 1, sharex=True, figsize=(10, 1.9 * len(present) + 1.0), dpi=dpi,
                              squeeze=False)
-    for ax, (path, label, unit) in zip(axes[:, 0], present):
-        t, v = data.get(path)
+    for ax, (key, label, unit) in zip(axes[:, 0], present):
+        t, v = data.row(key)
         if v.ndim == 1:
             ax.plot(t, v, lw=1.0, label=label)
         else:
-            names = data.rec.series_names(path)
+            names = data.rec.series_names(key)
             for k in range(v.shape[1]):
                 ax.plot(t, v[:, k], lw=1.0, label=names[k] if k < len(names) else f"{label}[{k}]")
-        overlay = _REFERENCE_OVERLAY.get(path)
+        overlay = _REFERENCE_OVERLAY.get(key)
         if overlay is not None and data.get(overlay[0]) is None:
             overlay = None
         if overlay is not None:
@@ -176,7 +189,6 @@ def _time_figure(data: _Data, title: str, rows: list, out: Path, name: str, writ
 def _status_figure(data: _Data, out: Path, written: list, dpi: int) -> None:
     """Each status flag on its own row (0/1 steps), then the buffer's fill and capacity."""
     import matplotlib.pyplot as plt
-    from sitl.runtime.recording import layout as L
 
     flags, buffer = data.get(L.STATUS_FLAGS), data.get(L.STATUS_BUFFER)
     if flags is None and buffer is None:
@@ -215,7 +227,7 @@ def _status_figure(data: _Data, out: Path, written: list, dpi: int) -> None:
 def _ground_track(data: _Data, out: Path, written: list, dpi: int) -> None:
     import matplotlib.pyplot as plt
 
-    track, z = data.track(), data.get("/outputs/z")
+    track, z = data.track(), data.variable("z")
     if track is None:
         return
     fig, (top, alt) = plt.subplots(1, 2, figsize=(13, 6), dpi=dpi, gridspec_kw={"width_ratios": [1, 1.2]})
@@ -259,11 +271,11 @@ def _animate(data: _Data, path: Path, frames: int, fps: int, dpi: int) -> int:
 
     track = data.track()
     if track is None:
-        raise UserError(f"{data.rec.path}: no positions to animate (/outputs/x and /outputs/y)")
+        raise UserError(f"{data.rec.path}: no positions to animate (x and y of /outputs/position)")
     t, east, north = track[0], -track[2], track[1]
-    zt = data.get("/outputs/z")
+    zt = data.variable("z")
     z = np.interp(t, zt[0], zt[1]) if zt is not None else np.zeros_like(t)
-    yaw_s = data.get("/outputs/Bz")
+    yaw_s = data.variable("Bz")
     yaw = np.interp(t, yaw_s[0], np.unwrap(yaw_s[1])) if yaw_s is not None else np.zeros_like(t)
     n = len(t)
     idx = np.unique(np.linspace(0, n - 1, min(frames, n)).round().astype(int))
@@ -340,7 +352,6 @@ def plot_recording(path, out_dir=None, *, decimate: float = 0.0, seed: int = 0, 
     import matplotlib
 
     matplotlib.use("Agg", force=True)
-    from sitl.runtime.recording import layout as L
     from sitl.runtime.recording.reader import read_recording
 
     rec = read_recording(path, select=lambda entity, component: component == "Scalars:scalars"
@@ -366,7 +377,7 @@ def plot_recording(path, out_dir=None, *, decimate: float = 0.0, seed: int = 0, 
     shown = set()
     for name, (title, rows, unit) in FIGURES.items():
         _time_figure(data, title, [(p, lab, unit) for p, lab in rows], out, name, written, dpi)
-        shown.update(p for p, _ in rows)
+    shown.update(L.SERIES_GROUPS, L.LEGACY_SERIES_PATHS.values())
     _time_figure(data, "Reference and tracking",
                  [(L.TRACKING_ERROR, "tracking error", "m"), (L.REFERENCE_POSITION, "x^h", "m"),
                   (L.REFERENCE_VELOCITY, "v^h", "m/s"), (L.REFERENCE_YAW, "Bz^h", "rad")],

@@ -11,8 +11,9 @@ layout's entity names below each root (timeline ``sim_time``):
 ``/vehicles/<id>/world/helicopter``      Transform3D per control period, in the vehicle's own frame,
                                          with a helicopter drawn below it in the vehicle's colour
 ``/vehicles/<id>/world/trail``           the path flown (the layout's trail, in the vehicle's colour)
-``/vehicles/<id>/outputs/{x..Wr}``       the 13 outputs, physical units (as ``/outputs/...`` alone)
-``/vehicles/<id>/inputs/{spc..sth}``     the 5 inputs, servo units
+``/vehicles/<id>/outputs/position`` ...  the 13 outputs by quantity, physical units (as the single
+                                         vehicle's ``/outputs/...``: position, velocity, attitude, rates, rotor)
+``/vehicles/<id>/inputs``                the 5 inputs, servo units
 ``/vehicles/<id>/events/<source>``       the vehicle's events (``vehicle``) and its transports'
 ``/events/separation``                   near misses (WARN) and collisions (ERROR) between vehicles
 ``/fleet/min_separation``                the smallest hub distance between any two vehicles, m
@@ -58,6 +59,7 @@ def vehicle_path(robot_id: int, part: str = "") -> str:
 
 
 def _blueprint(ids: Sequence[int]):
+    import rerun as rr
     import rerun.blueprint as rrb
 
     history = rrb.VisibleTimeRanges([rrb.VisibleTimeRange(
@@ -65,8 +67,10 @@ def _blueprint(ids: Sequence[int]):
     scene = rrb.Spatial3DView(name="Fleet (x North, y West, z Up; m)", origin="/", contents=["+ /vehicles/**"],
                               overrides={vehicle_path(i, L.TRAIL): history for i in ids})
     sep = rrb.TimeSeriesView(name="Minimum separation (m)", origin="/", contents=[f"+ {MIN_SEPARATION}"])
+    only_z = rr.SeriesLines.from_fields(visible_series=[False, False, True])  # of x, y, z
     heights = rrb.TimeSeriesView(name="Heights (m)", origin="/",
-                                 contents=[f"+ {vehicle_path(i, L.OUTPUT_PATHS['z'])}" for i in ids])
+                                 contents=[f"+ {vehicle_path(i, L.OUTPUT_POSITION)}" for i in ids],
+                                 overrides={vehicle_path(i, L.OUTPUT_POSITION): only_z for i in ids})
     events = rrb.TextLogView(name="Events", origin="/", contents=["+ /events/**", "+ /vehicles/**"])
     return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(scene, events, row_shares=[3, 1]),
                                         rrb.Vertical(sep, heights)), collapse_panels=False)
@@ -127,9 +131,9 @@ class FleetRecorder(FleetParticipant):
                                                      colors=[(120, 120, 120, 90)], fill_mode="Solid"), static=True)
             rec.log(vehicle_path(rid, L.TRAIL), rr.LineStrips3D.from_fields(colors=[color], radii=[-2.0]),
                     static=True)  # radius in UI points, as the single vehicle's trail
-            for name, path in L.SERIES_PATHS.items():
-                rec.log(vehicle_path(rid, path), rr.SeriesLines(names=f"{rid} {name} ({L.UNITS[name]})",
-                                                                colors=[color]), static=True)
+            for path, names in L.SERIES_GROUPS.items():
+                rec.log(vehicle_path(rid, path), rr.SeriesLines(names=[f"{rid} {n} ({L.UNITS[n]})" for n in names],
+                                                                colors=[color] * len(names)), static=True)
         rec.log(MIN_SEPARATION, rr.SeriesLines(names="minimum separation (m)", colors=[(214, 39, 40)]), static=True)
         fleet.recorder = self
         self._writer = threading.Thread(target=self._write_loop, name="fleet-recorder", daemon=True)
@@ -259,10 +263,8 @@ class FleetRecorder(FleetParticipant):
                 rec.send_columns(vehicle_path(rid, L.HELICOPTER), indexes=idx, columns=rr.Transform3D.columns(
                     translation=out[:, k, 0:3].astype(np.float32),
                     quaternion=L.quaternions(out[:, k, 6], out[:, k, 7], out[:, k, 8]).astype(np.float32)))
-                for j, path in enumerate(L.OUTPUT_PATHS.values()):
-                    emit.send_scalars(rec, vehicle_path(rid, path), idx, out[:, k, j])
-                for j, path in enumerate(L.INPUT_PATHS.values()):
-                    emit.send_scalars(rec, vehicle_path(rid, path), idx, inp[:, k, j])
+                emit.send_outputs(rec, idx, out[:, k, :].T, root=vehicle_path(rid))
+                emit.send_scalars(rec, vehicle_path(rid, L.INPUTS), idx, inp[:, k, :])
                 self._trail_last[k] = emit.send_trail(rec, time_ns, out[:, k, 0:3], self._trail_last[k],
                                                       path=vehicle_path(rid, L.TRAIL))
             mins = np.array(min_t, dtype=np.float64)

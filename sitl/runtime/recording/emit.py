@@ -82,6 +82,15 @@ def send_scalars(rec, path: str, indexes: list, values: np.ndarray) -> None:
                                                                               offsets=offsets)])
 
 
+def send_outputs(rec, indexes: list, outputs: np.ndarray, root: str = "") -> None:
+    """The 13 outputs, (13, N) in OUTPUT_NAMES order and physical units, as the layout's
+    quantities (``/outputs/position`` ..., each entity its variables' series), below ``root``."""
+    k = 0
+    for path, names in L.OUTPUT_GROUPS.items():
+        send_scalars(rec, root + path, indexes, outputs[k:k + len(names)].T)
+        k += len(names)
+
+
 def send_poses(rec, indexes: list, position_m: np.ndarray, roll: np.ndarray, pitch: np.ndarray,
                yaw: np.ndarray) -> None:
     """The helicopter's Transform3D per row (translation m; Rz(yaw) Ry(pitch) Rx(roll))."""

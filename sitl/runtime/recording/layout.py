@@ -13,15 +13,19 @@ Timeline
     commanded *during* step ``k``; row 0 is the initial state, before the first
     step (its inputs are the airframe's initial command).
 
-Time series (one row per control period, physical units; the contract)
-    ``/inputs/{spc,spx,spy,sph,sth}``  servo units
-    ``/outputs/{x,y,z}``               m, model frame: x North, y West, z Up
-    ``/outputs/{vx,vy,vz}``            m/s
-    ``/outputs/{Bx,By,Bz}``            rad (roll, pitch, yaw; yaw from North, counter-clockwise)
-    ``/outputs/{Wx,Wy,Wz}``            rad/s
-    ``/outputs/Wr``                    rpm
+Time series (one row per control period, physical units; the contract). One entity per
+quantity, its variables as that entity's series, in this order (:data:`SERIES`: name -> entity
+and series; ``Recording.series(name)`` reads one back, from this layout or the one before it,
+which had an entity per variable, ``/inputs/spc`` ... ``/outputs/Wr``):
+    ``/inputs``             [spc, spx, spy, sph, sth], servo units
+    ``/outputs/position``   [x, y, z], m, model frame: x North, y West, z Up
+    ``/outputs/velocity``   [vx, vy, vz], m/s
+    ``/outputs/attitude``   [Bx, By, Bz], rad (roll, pitch, yaw; yaw from North, counter-clockwise)
+    ``/outputs/rates``      [Wx, Wy, Wz], rad/s
+    ``/outputs/rotor``      [Wr], rpm
     Values are the airframe's true state, without the sensor noise the
-    transports add to what they send.
+    transports add to what they send. (Rerun's cost and a file's size go by entity-rows:
+    six entities a period instead of eighteen make the file ~30 % smaller.)
 
 Time series (this module's choice; one row per control period except where said: the ones
 marked *held* are slow and sent on change only -- the first row, each change with the row
@@ -91,13 +95,14 @@ import numpy as np
 from model.params import INPUT_NAMES, OUTPUT_NAMES
 
 __all__ = [
-    "TIMELINE", "INPUT_PATHS", "OUTPUT_PATHS", "SERIES_PATHS", "UNITS",
+    "TIMELINE", "INPUTS", "OUTPUT_POSITION", "OUTPUT_VELOCITY", "OUTPUT_ATTITUDE", "OUTPUT_RATES", "OUTPUT_ROTOR",
+    "OUTPUT_GROUPS", "SERIES_GROUPS", "SERIES", "UNITS", "LEGACY_SERIES_PATHS",
     "REFERENCE_POSITION", "REFERENCE_VELOCITY", "REFERENCE_YAW", "TRACKING_ERROR",
     "STATUS_FLAGS", "STATUS_BUFFER", "FLAG_NAMES", "BUFFER_NAMES", "TRACKING_NAMES",
     "WORLD", "HELICOPTER", "TRAIL", "HOME", "WAYPOINTS", "TARGET", "EVENTS",
     "event_path", "quaternions", "log_static", "blueprint", "APPLICATION_ID",
     "INPUT_LABELS", "TRAIL_COLOR", "VEHICLE_COLORS", "WIND", "ESTIMATE", "FAULTS", "vehicle_root",
-    "SceneFrame", "helicopter_scale", "WIND_ESTIMATE", "STATUS_HEALTH", "HEALTH_NAMES", "ESTIMATE_POSITION",
+    "SceneFrame", "helicopter_scale", "series_label", "WIND_ESTIMATE", "STATUS_HEALTH", "HEALTH_NAMES", "ESTIMATE_POSITION",
     "ESTIMATE_VELOCITY", "ESTIMATE_ATTITUDE", "ESTIMATE_ERROR", "WIND_TRUE", "WIND_ESTIMATED", "WIND_EVERY_STEPS",
     "HELD_PATHS", "ERROR_EVERY_STEPS", "HELD_REFRESH_STEPS", "ESTIMATE_EVERY_STEPS",
 ]
@@ -106,12 +111,27 @@ APPLICATION_ID = "hero-sitl"
 
 TIMELINE = "sim_time"
 
-INPUT_PATHS = {name: f"/inputs/{name}" for name in INPUT_NAMES}
+INPUTS = "/inputs"
+"""The five inputs: one entity, its series in INPUT_NAMES order."""
 INPUT_LABELS = {"spc": "collective", "spx": "cyclic x", "spy": "cyclic y", "sph": "tail rotor", "sth": "throttle"}
 """What each of the five inputs is, for legends and axis labels."""
-OUTPUT_PATHS = {name: f"/outputs/{name}" for name in OUTPUT_NAMES}
-SERIES_PATHS = {**INPUT_PATHS, **OUTPUT_PATHS}
-"""Variable name -> entity path, for the 18 series of the contract."""
+OUTPUT_POSITION, OUTPUT_VELOCITY = "/outputs/position", "/outputs/velocity"
+OUTPUT_ATTITUDE, OUTPUT_RATES, OUTPUT_ROTOR = "/outputs/attitude", "/outputs/rates", "/outputs/rotor"
+OUTPUT_GROUPS = {
+    OUTPUT_POSITION: ("x", "y", "z"),
+    OUTPUT_VELOCITY: ("vx", "vy", "vz"),
+    OUTPUT_ATTITUDE: ("Bx", "By", "Bz"),
+    OUTPUT_RATES: ("Wx", "Wy", "Wz"),
+    OUTPUT_ROTOR: ("Wr",),
+}
+"""The 13 outputs (OUTPUT_NAMES order), by quantity: entity -> its series."""
+SERIES_GROUPS = {INPUTS: INPUT_NAMES, **OUTPUT_GROUPS}
+"""Entity -> the contract's variables it holds, as its series in this order."""
+SERIES = {name: (path, k) for path, names in SERIES_GROUPS.items() for k, name in enumerate(names)}
+"""Variable name -> (entity path, index of its series), for the 18 series of the contract."""
+LEGACY_SERIES_PATHS = {**{name: f"/inputs/{name}" for name in INPUT_NAMES},
+                       **{name: f"/outputs/{name}" for name in OUTPUT_NAMES}}
+"""Where the layout before this one kept each variable (an entity of its own), for reading old files."""
 
 UNITS = {
     **{name: "servo units" for name in INPUT_NAMES},
@@ -235,6 +255,12 @@ _COLORS = {
 }
 
 
+def series_label(name: str) -> str:
+    """The legend entry of one of the contract's variables: ``"cyclic x spx (servo units)"``, ``"x (m)"``."""
+    what = f"{INPUT_LABELS[name]} {name}" if name in INPUT_LABELS else name
+    return f"{what} ({UNITS[name]})"
+
+
 def quaternions(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     """Quaternions (N x 4, x y z w) of R = Rz(yaw) Ry(pitch) Rx(roll), angles in rad.
 
@@ -302,9 +328,9 @@ def log_static(rec, *, home=None, rotor_radius_m: float = 0.9) -> None:
         label = f"home {home.lat_deg:.7f}, {home.lon_deg:.7f}, {home.alt_m:g} m"
     rec.log(HOME, rr.Points3D([[0.0, 0.0, 0.0]], radii=5.0 * _UI, colors=[(20, 180, 60)], labels=[label]),
             static=True)
-    for name, path in SERIES_PATHS.items():
-        what = f"{INPUT_LABELS[name]} {name}" if name in INPUT_LABELS else name
-        rec.log(path, rr.SeriesLines(names=f"{what} ({UNITS[name]})", colors=[_COLORS[name]]), static=True)
+    for path, names in SERIES_GROUPS.items():
+        rec.log(path, rr.SeriesLines(names=[series_label(n) for n in names], colors=[_COLORS[n] for n in names]),
+                static=True)
     rec.log(REFERENCE_POSITION, rr.SeriesLines(names=["x^h (m)", "y^h (m)", "z^h (m)"],
                                                colors=[(31, 119, 180, 140), (255, 127, 14, 140),
                                                        (44, 160, 44, 140)], widths=1.0), static=True)
@@ -362,16 +388,13 @@ def blueprint(frame: SceneFrame | None = None):
         line_grid=rrb.LineGrid3D(visible=True, spacing=_grid_spacing(frame.size_m)))
     left = rrb.Vertical(scene, rrb.TextLogView(name="Events", origin=EVENTS), row_shares=[3, 1])
     right = rrb.Vertical(
-        series("Inputs (servo units)", INPUT_PATHS.values(), rrb.Corner2D.LeftTop),
-        series("Positions (m)", [OUTPUT_PATHS[n] for n in ("x", "y", "z")] + [REFERENCE_POSITION,
-                                                                                ESTIMATE_POSITION]),
+        series("Inputs (servo units)", [INPUTS], rrb.Corner2D.LeftTop),
+        series("Positions (m)", [OUTPUT_POSITION, REFERENCE_POSITION, ESTIMATE_POSITION]),
         rrb.Tabs(
-            series("Attitudes (rad)", [OUTPUT_PATHS[n] for n in ("Bx", "By", "Bz")] + [REFERENCE_YAW,
-                                                                                     ESTIMATE_ATTITUDE]),
-            series("Velocities (m/s)", [OUTPUT_PATHS[n] for n in ("vx", "vy", "vz")] + [REFERENCE_VELOCITY,
-                                                                                      ESTIMATE_VELOCITY]),
-            series("Angular rates (rad/s)", [OUTPUT_PATHS[n] for n in ("Wx", "Wy", "Wz")]),
-            series("Rotor (rpm)", [OUTPUT_PATHS["Wr"]]),
+            series("Attitudes (rad)", [OUTPUT_ATTITUDE, REFERENCE_YAW, ESTIMATE_ATTITUDE]),
+            series("Velocities (m/s)", [OUTPUT_VELOCITY, REFERENCE_VELOCITY, ESTIMATE_VELOCITY]),
+            series("Angular rates (rad/s)", [OUTPUT_RATES]),
+            series("Rotor (rpm)", [OUTPUT_ROTOR]),
             series("Tracking error (m)", [TRACKING_ERROR]),
             series("Estimate error (m)", [ESTIMATE_ERROR]),
             series("Wind (m/s)", [WIND_TRUE, WIND_ESTIMATED]),

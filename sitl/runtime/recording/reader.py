@@ -1,7 +1,7 @@
 """Reading a recording back: an .rrd file into numpy arrays per entity.
 
     rec = read_recording("flight.rrd")
-    t, x = rec.series("x")                      # the contract's variables by name
+    t, x = rec.series("x")                      # the contract's variables by name (/outputs/position's x)
     t, err = rec.scalars("/tracking/error")     # any Scalars entity; (N,) or (N, k)
     t, pos, quat = rec.poses()                  # the helicopter's Transform3D rows
     for t, source, level, text in rec.events(): ...
@@ -137,13 +137,27 @@ class Recording:
         col = self.temporal.get(path, {}).get("Scalars:scalars")
         return None if col is None else col.step
 
-    def series(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """One of the contract's 18 variables by name (``"spc"``, ``"x"``, ``"Wr"``, ...)."""
+    def series(self, name: str, root: str = "") -> tuple[np.ndarray, np.ndarray]:
+        """One of the contract's 18 variables by name (``"spc"``, ``"x"``, ``"Wr"``, ...): (t in s, (N,)
+        values), from its quantity's entity (:data:`~sitl.runtime.recording.layout.SERIES`) or, in a
+        file of the layout before it, from the variable's own entity; ``root``: a fleet vehicle's
+        (``"/vehicles/3"``). KeyError when the name is not one of them or the file lacks it."""
         try:
-            path = L.SERIES_PATHS[name]
+            path, k = L.SERIES[name]
         except KeyError:
-            raise KeyError(f"{name!r} is not one of {sorted(L.SERIES_PATHS)}") from None
-        return self.scalars(path)
+            raise KeyError(f"{name!r} is not one of {sorted(L.SERIES)}") from None
+        if not self.has(root + path, "Scalars:scalars") and self.has(root + L.LEGACY_SERIES_PATHS[name]):
+            return self.scalars(root + L.LEGACY_SERIES_PATHS[name])
+        t, values = self.scalars(root + path)
+        return t, (values if values.ndim == 1 else values[:, k])
+
+    def has_series(self, name: str, root: str = "") -> bool:
+        """Whether the file holds the contract's variable ``name`` (either layout; see :meth:`series`)."""
+        path, k = L.SERIES[name]
+        col = self.temporal.get(root + path, {}).get("Scalars:scalars")
+        if col is not None:
+            return col.block is None or col.block.shape[1] > k
+        return self.has(root + L.LEGACY_SERIES_PATHS[name], "Scalars:scalars")
 
     def series_names(self, path: str) -> list[str]:
         """The names the layout gave the series of an entity (SeriesLines), or the path's leaf."""

@@ -489,11 +489,9 @@ class Recorder(Participant):
             time_ns = steps * self._period_ns
             idle = c[_IDLE] != 0
             idx = emit.time_indexes(time_ns)
-            for k, path in enumerate(L.INPUT_PATHS.values()):
-                emit.send_scalars(rec, path, idx, c[_INP.start + k])
+            emit.send_scalars(rec, L.INPUTS, idx, c[_INP].T)
             phys = _to_physical(c[_OUT])  # (13, n), in place
-            for k, path in enumerate(L.OUTPUT_PATHS.values()):
-                emit.send_scalars(rec, path, idx, phys[k])
+            emit.send_outputs(rec, idx, phys)
             position = phys[0:3].T
             ref = c[_REF]
             ref_pos = ref[0:3].T / 1e3
