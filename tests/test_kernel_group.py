@@ -20,7 +20,7 @@ from model.kernel.airframe import CompiledGroup, CompiledMarvinAirframe
 from model.kernel.guidance import GuidanceCapacityError
 from model.kernel.physics import CompiledWindField
 from model.params import GuidanceParams
-from model.wind import WindParams
+from model.wind import Gust, WindParams
 from sitl.runtime.participant import Participant
 from sitl.runtime.simulation import build_vehicle
 from tools.fly import fly_pattern
@@ -132,15 +132,27 @@ class WindChange(Participant):
         return self.at if sim.vehicle.steps < self.at else float("inf")
 
 
-def test_calm_air_holds_no_block_of_deviates_until_turbulence_blows_then_flies_as_python():
+class GustAt(WindChange):
+    """Adds a gust before step ``at`` to air that was calm."""
+
+    def before_step(self, sim) -> None:
+        if sim.vehicle.steps == self.at:
+            sim.vehicle.add_gust(Gust(start_s=sim.vehicle.time_s + 1.0, amplitude_m_s=4.0, duration_s=2.0,
+                                      from_deg=120.0, up_m_s=0.5))
+
+
+def test_calm_air_holds_no_gust_slots_nor_deviates_until_they_are_needed_then_flies_as_python():
     calm = CompiledWindField(WindParams(), 0.01, np.random.default_rng(1))
     moved = []
     calm.on_move = lambda: moved.append(True)
-    assert len(calm._s.array) == wind_layout.STATE["NOISE0"]
+    assert len(calm._s.array) == wind_layout.STATE["G0"]
+    calm.add_gust(Gust(start_s=1.0, amplitude_m_s=3.0, duration_s=2.0, from_deg=0.0))
+    assert moved == [True] and len(calm._s.array) == wind_layout.STATE["NOISE0"] and len(calm.gusts) == 1
     calm.set(WindParams(speed_m_s=2.0, turbulence="light"))
-    assert moved == [True] and len(calm._s.array) == len(wind_layout.STATE)
-    figures = []
-    for kernel in ("compiled", "python"):
-        result = fly_pattern(make_config(kernel=kernel), participants=[WindChange(300)])
-        figures.append({k: v for k, v in asdict(result).items() if k not in ("wall_s", "realtime_factor")})
-    assert figures[0] == figures[1]
+    assert moved == [True, True] and len(calm._s.array) == len(wind_layout.STATE) and len(calm.gusts) == 1
+    for change in (WindChange(300), GustAt(300)):
+        figures = []
+        for kernel in ("compiled", "python"):
+            result = fly_pattern(make_config(kernel=kernel), participants=[change])
+            figures.append({k: v for k, v in asdict(result).items() if k not in ("wall_s", "realtime_factor")})
+        assert figures[0] == figures[1]

@@ -623,10 +623,11 @@ class CompiledWindField:
 
     ``state`` / ``constants``: arrays of ``WIND_COUNT`` / ``WINDC_COUNT`` slots. ``add_gust``
     raises ValueError when wind_layout.GUSTS gusts are already waiting or blowing. Without
-    ``state`` the field allocates its block of turbulence deviates only once turbulence blows
-    (the C reads it only then; the deviates are drawn from the generator in the same order
-    whenever the block comes, so they are the same numbers): until then its state is the slots
-    before ``WIND_NOISE0``, and growing it calls :attr:`on_move`.
+    ``state`` the field allocates its gust slots only once a gust is added and its block of
+    turbulence deviates only once turbulence blows (the C reads each only then; the deviates
+    are drawn from the generator in the same order whenever the block comes, so they are the
+    same numbers): calm air holds the slots before ``WIND_G0``, and each growth calls
+    :attr:`on_move`.
     """
 
     def __init__(self, params: WindParams, period_s: float, rng: np.random.Generator, *,
@@ -635,7 +636,7 @@ class CompiledWindField:
         self._sample, self._add_gust = lib.hero_wind_sample, lib.hero_wind_add_gust
         self.period_s = period_s
         self._rng = rng
-        self._s = _Slots(len(_W), state) if state is not None else _Slots(_W["NOISE0"])
+        self._s = _Slots(len(_W), state) if state is not None else _Slots(_W["G0"])
         self._block = None  # the deviates' rows, once the state holds them
         self.on_move = None
         """Called (no arguments) after the state grew its block of deviates: whoever holds its
@@ -659,11 +660,16 @@ class CompiledWindField:
         addresses to C (model.kernel.airframe) re-reads them."""
         self._c = self._c.moved(len(_WC), constants, "constants")
 
+    def _hold(self, count: int) -> None:
+        """Hold at least the first ``count`` slots (the state moves, its values kept, unless it has them)."""
+        have = len(self._s.array)
+        if have < count:
+            self._s = self._s.moved(have, np.zeros(count))
+
     def _grow(self) -> None:
         """Hold the block of deviates from now on (the state moves unless it is the caller's), filled."""
         rows, n0 = wind_layout.NOISE_ROWS, _W["NOISE0"]
-        if len(self._s.array) < len(_W):
-            self._s = self._s.moved(n0, np.zeros(len(_W)))
+        self._hold(len(_W))
         self._block = self._s.array[n0:n0 + 3 * rows].reshape(rows, 3)
         self._s.array[_W["ROW"]] = rows  # every row used: the refill draws them all
         self._refill()
@@ -702,6 +708,10 @@ class CompiledWindField:
 
     def add_gust(self, gust: Gust) -> None:
         """A (1 - cos) gust to blow at its start time (gusts that overlap add up)."""
+        if len(self._s.array) < _W["NOISE0"]:  # the first gust: the slots for them
+            self._hold(_W["NOISE0"])
+            if self.on_move is not None:
+                self.on_move()
         if self._add_gust(self._s.address, gust.start_s, gust.amplitude_m_s, gust.duration_s, gust.from_deg,
                           gust.up_m_s) != 0:
             raise ValueError(f"the compiled wind holds {wind_layout.GUSTS} gusts at once: this one is one too many")
