@@ -8,9 +8,10 @@ viewer that ``rerun --serve-web`` hosts; Chromium renders it with SwiftShader (W
 GPU) and is driven over the DevTools protocol, so the test waits on conditions, not on a
 fixed time: it polls screenshots until the trail's colour shows in the 3D view, and reads
 every console message the viewer wrote. It fails on any viewer warning or error about the
-data (a column of the wrong type is one: the viewer skips it and says so) and when the
-trail's colour never appears. The last screenshot is saved (``viewer.png`` in the test's
-folder, and in ``$HERO_VIEWER_SCREENSHOT_DIR`` if set).
+data (a column of the wrong type is one: the viewer skips it and says so) and when a
+trail's colour never appears. A single vehicle's figure-eight and a two-vehicle fleet's
+recording are opened; the last screenshot of each is saved (``viewer.png``,
+``viewer_fleet.png`` in the test's folder, and in ``$HERO_VIEWER_SCREENSHOT_DIR`` if set).
 """
 
 from __future__ import annotations
@@ -35,7 +36,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from model.units import Home
+from sitl.core.vehicle import Waypoint
 from sitl.runtime.config import load_config
+from sitl.runtime.participant import Participant
 from sitl.runtime.recording import Recorder
 from sitl.runtime.recording import layout as L
 
@@ -147,7 +151,21 @@ def xdg(tmp_path):
     return env
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="no chromium on PATH (Debian: apt-get install chromium)")
+class _TakeOff(Participant):
+    """A fleet vehicle's: takes off at once and flies to ``waypoint`` (model frame, mm)."""
+
+    def __init__(self, waypoint) -> None:
+        self.waypoint = waypoint
+
+    def start(self, sim) -> None:
+        sim.vehicle.take_off()
+        sim.vehicle.push_waypoint(self.waypoint)
+
+
+needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="no chromium on PATH (Debian: apt-get install chromium)")
+
+
+@needs_chromium
 def test_a_figure_eight_opens_in_the_web_viewer_with_its_trail_and_no_warning(tmp_path, xdg, monkeypatch):
     from tools.fly import fly_pattern
 
@@ -155,8 +173,31 @@ def test_a_figure_eight_opens_in_the_web_viewer_with_its_trail_and_no_warning(tm
         monkeypatch.setenv(name, xdg[name])
     rrd = tmp_path / "fig8.rrd"
     assert fly_pattern(load_config(None), pattern="figure8", participants=[Recorder(rrd)]).completed
+    _open_in_viewer(rrd, tmp_path, xdg, [L.TRAIL_COLOR], "viewer.png")
 
-    files = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(_Cors, directory=str(tmp_path)))
+
+@needs_chromium
+def test_a_fleet_recording_opens_in_the_web_viewer_with_each_trail_and_no_warning(tmp_path, xdg, monkeypatch):
+    """Its blueprint's views (a height per vehicle: z of each /outputs/position) and every vehicle's trail."""
+    from sitl.runtime.config import Config
+    from sitl.runtime.fleet import Fleet, build_fleet
+    from sitl.runtime.fleet_recording import FleetRecorder
+
+    for name in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME"):
+        monkeypatch.setenv(name, xdg[name])
+    rrd = tmp_path / "fleet.rrd"
+    members = build_fleet(Config().override("fleet", count=2, spacing_m=10.0), base_home=Home(37.4106, -6.0023, 0.0))
+    riders = [[_TakeOff(Waypoint(6000.0, 0.0, 5000.0, 0.0, speed_mm_s=1500.0))],
+              [_TakeOff(Waypoint(-6000.0, 0.0, 4000.0, 0.0, speed_mm_s=1500.0))]]
+    Fleet(members, None, riders, [FleetRecorder(rrd)], duration_s=25.0).run()
+    _open_in_viewer(rrd, tmp_path, xdg, L.VEHICLE_COLORS[:2], "viewer_fleet.png")
+
+
+def _open_in_viewer(rrd: Path, tmp_path: Path, xdg: dict, colours, screenshot: str) -> None:
+    """Serve ``rrd`` to Rerun's web viewer in headless Chromium; wait until each of ``colours`` (the
+    trails') shows, then for the picture to settle; fail on any viewer warning or error. The last
+    screenshot is saved as ``screenshot`` in ``tmp_path`` (and in $HERO_VIEWER_SCREENSHOT_DIR if set)."""
+    files = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(_Cors, directory=str(rrd.parent)))
     threading.Thread(target=files.serve_forever, daemon=True).start()
     grpc_port, web_port = _free_port(), _free_port()
     rerun_exe = shutil.which("rerun")
@@ -205,17 +246,20 @@ def test_a_figure_eight_opens_in_the_web_viewer_with_its_trail_and_no_warning(tm
                 if "Not attached" in str(exc):
                     return False
                 raise
-            return _colour_pixels(shot[0], L.TRAIL_COLOR) > 200
+            return all(_colour_pixels(shot[0], colour) > 200 for colour in colours)
+
+        def keep():
+            (tmp_path / screenshot).write_bytes(shot[0])
+            target = os.environ.get("HERO_VIEWER_SCREENSHOT_DIR")
+            if target:
+                Path(target).mkdir(parents=True, exist_ok=True)
+                (Path(target) / screenshot).write_bytes(shot[0])
 
         try:
-            _wait(trail_drawn, 120, "the trail's colour in the 3D view", interval=1.0)
+            _wait(trail_drawn, 120, "each trail's colour in the 3D view", interval=1.0)
         finally:
             if shot[0]:
-                (tmp_path / "viewer.png").write_bytes(shot[0])
-                target = os.environ.get("HERO_VIEWER_SCREENSHOT_DIR")
-                if target:
-                    Path(target).mkdir(parents=True, exist_ok=True)
-                    (Path(target) / "viewer.png").write_bytes(shot[0])
+                keep()
         # let the viewer settle: every view drawn and the picture unchanged over a second
         def settled():
             before = shot[0]
@@ -224,10 +268,9 @@ def test_a_figure_eight_opens_in_the_web_viewer_with_its_trail_and_no_warning(tm
             return shot[0] == before
 
         _wait(settled, 60, "the viewer to settle (two identical screenshots)", interval=0.0)
-        (tmp_path / "viewer.png").write_bytes(shot[0])
-        if os.environ.get("HERO_VIEWER_SCREENSHOT_DIR"):
-            (Path(os.environ["HERO_VIEWER_SCREENSHOT_DIR"]) / "viewer.png").write_bytes(shot[0])
-        assert _colour_pixels(shot[0], L.TRAIL_COLOR) > 200
+        keep()
+        for colour in colours:
+            assert _colour_pixels(shot[0], colour) > 200, colour
         problems = _problems(devtools.console)
         assert not problems, "\n".join(problems)
         assert devtools.console, "no console messages at all: the DevTools connection heard nothing"

@@ -72,8 +72,12 @@ def _blueprint(ids: Sequence[int]):
                                  contents=[f"+ {vehicle_path(i, L.OUTPUT_POSITION)}" for i in ids],
                                  overrides={vehicle_path(i, L.OUTPUT_POSITION): only_z for i in ids})
     events = rrb.TextLogView(name="Events", origin="/", contents=["+ /events/**", "+ /vehicles/**"])
+    # as the single vehicle's: sim_time active and following the data (a finished file opens at
+    # its end, every plot full), the side panels collapsed so the views get the room
     return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(scene, events, row_shares=[3, 1]),
-                                        rrb.Vertical(sep, heights)), collapse_panels=False)
+                                        rrb.Vertical(sep, heights)),
+                         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(timeline=L.TIMELINE, play_state="following", state="collapsed"))
 
 
 class FleetRecorder(FleetParticipant):
