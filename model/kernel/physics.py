@@ -136,7 +136,7 @@ class CompiledHelicopterModel:
                  constants: np.ndarray | None = None) -> None:
         if not (math.isfinite(period_s) and period_s > 0):
             raise ValueError(f"period must be a finite number of seconds > 0, got {period_s!r}")
-        self._lib = lib = library()
+        self._lib = library()
         self._s = _Slots(len(_P), state)
         self._c = _Slots(len(_PC), constants, "constants")
         self._u = (ctypes.c_double * 5)()
