@@ -93,3 +93,45 @@ def test_an_interrupt_during_a_close_still_closes_the_rest_then_propagates():
     with pytest.raises(KeyboardInterrupt):
         sim.run()
     assert [n for what, n in journal if what == "close"] == ["dsp", "recorder"]
+
+
+class Asks(Participant):
+    """Says it needs to run after every 10th step; notes when its callbacks run."""
+
+    def __init__(self) -> None:
+        self.before, self.after = [], []
+
+    def before_step(self, sim):
+        self.before.append(sim.vehicle.steps)
+
+    def after_step(self, sim, events):
+        self.after.append((sim.vehicle.steps, bool(events)))
+
+    def attention_step(self, sim) -> float:
+        return (sim.vehicle.steps // 10 + 1) * 10
+
+
+class TakesOff(Participant):
+    """Takes off before step ``at``; counts the steps it is run after."""
+
+    def __init__(self, at: int) -> None:
+        self.at, self.runs = at, 0
+
+    def before_step(self, sim):
+        if sim.vehicle.steps == self.at:
+            sim.vehicle.take_off()
+
+    def after_step(self, sim, events):
+        self.runs += 1
+
+
+def test_a_participant_that_says_when_it_runs_is_skipped_between_and_run_on_events():
+    asks, every = Asks(), TakesOff(at=-1)
+    Simulation(make_vehicle(), None, [asks, every], duration_s=2.0).run()  # 40 steps on the ground, no event
+    assert every.runs == 40  # one that does not say is run after every step
+    assert asks.after == [(10, False), (20, False), (30, False), (40, False)]
+    assert asks.before == [0, 10, 20, 30]  # before the step that follows each run
+    asks, takes_off = Asks(), TakesOff(at=3)
+    Simulation(make_vehicle(), None, [asks, takes_off], duration_s=1.0).run()
+    assert asks.after[0] == (4, True)  # the take-off's events reach it after their step, as in BatchRun
+    assert (10, False) in asks.after or (10, True) in asks.after

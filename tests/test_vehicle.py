@@ -255,3 +255,16 @@ def test_a_waypoint_that_arrives_during_the_leg_lets_the_vehicle_fly_through():
             slowest_between = min(slowest_between, vx)
         assert v.time_s < 80
     assert slowest_between > 700  # it did not stop at the waypoints at 4, 8 and 12 m
+
+
+def test_a_retune_is_an_event_naming_what_changed():
+    from sitl.core.events import Retuned
+
+    v = make_vehicle()
+    v.take_events()
+    v.retune(buffer_capacity=v.config.buffer_capacity)  # the same value: nothing changed, nothing said
+    assert not [e for e in v.take_events() if isinstance(e, Retuned)]
+    v.retune(buffer_capacity=4, guidance=replace(v.guidance, tolerance_xy_mm=1234.0), servo_alpha=0.4)
+    (e,) = [e for e in v.take_events() if isinstance(e, Retuned)]
+    assert "buffer_capacity 16 -> 4" in e.text and "tolerance_xy_mm" in e.text and "-> 1234" in e.text
+    assert "servo_alpha 0.5 -> 0.4" in e.text and e.time_ms == v.dsp_time_ms

@@ -14,7 +14,7 @@ __all__ = [
     "Event", "WaypointAccepted", "WaypointStarted", "WaypointReached", "WaypointsCleared",
     "PhaseChanged", "HoverChanged", "FlowControlChanged", "ArmingChanged", "ErrorInjected",
     "SpeedClamped",
-    "FaultChanged", "FailsafeEngaged", "FailsafeEnded", "Crashed", "WindChanged",
+    "FaultChanged", "FailsafeEngaged", "FailsafeEnded", "Crashed", "WindChanged", "Retuned",
 ]
 
 
@@ -124,4 +124,12 @@ class WindChanged(Event):
     speed_m_s: float
     from_deg: float
     turbulence: str
+    text: str
+
+
+@dataclass(frozen=True)
+class Retuned(Event):
+    """Settings changed in flight (``Vehicle.retune``: a parameter set, a tuning command);
+    ``text`` names each changed value with its old and new value."""
+
     text: str

@@ -18,7 +18,7 @@ import enum
 import functools
 import math
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import NamedTuple
 
 from model.airframe import Airframe
@@ -338,11 +338,18 @@ class Vehicle:
         """
         config = self.config if buffer_capacity is None else replace(self.config, buffer_capacity=buffer_capacity)
         guidance = self.guidance if guidance is None else guidance
+        old_alpha = getattr(getattr(self.airframe, "params", None), "servo_alpha", None)
         self.airframe.retune(guidance, servo_alpha, envelope)
+        changes = [*_changed(self.config, config), *_changed(self.guidance, guidance),
+                   *_changed(self.envelope, envelope or self.envelope)]
+        if servo_alpha is not None and servo_alpha != old_alpha:
+            changes.append(f"servo_alpha {_shown(old_alpha)} -> {_shown(servo_alpha)}")
         self.config, self.guidance = config, guidance
         if envelope is not None:
             self.envelope = envelope
             self._speed_requested = None  # judge the speed in force against the new envelope
+        if changes:  # (whoever shows or records the settings hears of it: the recorder's target box)
+            self._emit(ev.Retuned, "retuned: " + ", ".join(changes))
         self._check_flow()
 
     # -- settings -------------------------------------------------------------
@@ -921,3 +928,13 @@ class Vehicle:
         self.crashed = True
         self._emit(ev.Crashed, impact_mm_s, tilt_deg)
         self._health_changed()
+
+
+def _changed(old, new) -> list[str]:
+    """``"name old -> new"`` for each field of two instances of one dataclass that differs."""
+    return [f"{f.name} {_shown(getattr(old, f.name))} -> {_shown(getattr(new, f.name))}" for f in fields(old)
+            if getattr(old, f.name) != getattr(new, f.name)]
+
+
+def _shown(value) -> str:
+    return f"{value:g}" if isinstance(value, (int, float)) and not isinstance(value, bool) else str(value)
