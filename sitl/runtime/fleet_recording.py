@@ -154,7 +154,9 @@ class FleetRecorder(FleetParticipant):
         if self.rec is None:
             return
         reason = fleet.stop_reason or "done"
-        self._text(SEPARATION_EVENTS, self._steps * self._period_ms, f"recording finished ({reason})", "INFO")
+        for m in fleet.members:  # where each vehicle's "recording started" is
+            self._text(vehicle_path(m.vehicle.robot_id, L.event_path("vehicle")), self._steps * self._period_ms,
+                       f"recording finished ({reason})", "INFO")
         self._flush()
         self._queue.put(_STOP)
         if self._writer is not None:
