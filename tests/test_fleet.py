@@ -149,7 +149,7 @@ def test_a_vehicle_flown_into_another_gives_a_near_miss_then_a_collision_on_both
         assert rec.has(f"/vehicles/{rid}/inputs") and rec.has(f"/vehicles/{rid}/outputs/rotor")
         assert rec.has(f"/vehicles/{rid}/world/helicopter", "Transform3D:translation")
         assert f"/vehicles/{rid}/events/vehicle" in rec.entities()
-        said = [str(t) for row in rec.temporal[f"/vehicles/{rid}/events/vehicle"]["TextLog:text"].values for t in row]
+        said = [text for _, source, _, text in rec.events("vehicle", root=f"/vehicles/{rid}")]
         assert said[0].startswith("recording started") and said[-1].startswith("recording finished")
     # each helicopter moves in its own frame; its world sits at its home in the common (first home's) frame
     t1, y1 = rec.series("y", root="/vehicles/1")

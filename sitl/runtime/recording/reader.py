@@ -201,10 +201,11 @@ class Recording:
                 parts.append(pts if not parts else pts[1:])
         return np.vstack(parts) if parts else np.empty((0, 3))
 
-    def events(self, source: str | None = None) -> list[tuple[float, str, str, str]]:
-        """(t, source, level, text) of every text event, by time (``source``: only that one)."""
+    def events(self, source: str | None = None, root: str = "") -> list[tuple[float, str, str, str]]:
+        """(t, source, level, text) of every text event below ``root + /events/``, by time (``source``:
+        only that one; ``root``: a fleet vehicle's, ``"/vehicles/3"``)."""
         out = []
-        prefix = L.EVENTS + "/"
+        prefix = root + L.EVENTS + "/"
         for path, comps in self.temporal.items():
             if not path.startswith(prefix) or "TextLog:text" not in comps:
                 continue
