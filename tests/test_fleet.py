@@ -160,6 +160,14 @@ def test_a_vehicle_flown_into_another_gives_a_near_miss_then_a_collision_on_both
     assert flown[:, 1].min() == pytest.approx(y1.min(), abs=1e-3)  # the trail goes where robot 1 went
     home2 = np.asarray(rec.static["/vehicles/2/world"]["Transform3D:translation"][0]).ravel()
     np.testing.assert_allclose(home2, [0.0, -12.0, 0.0], atol=1e-4)
+    # plotted per vehicle (its id in each figure's name), and the fleet's tracks in one frame
+    from tools.plot import fleet_roots, plot_recording
+
+    assert fleet_roots(rec) == ["/vehicles/1", "/vehicles/2"]
+    notes = []
+    written = {w.name for w in plot_recording(tmp_path / "fleet.rrd", tmp_path / "figs", notes=notes.append)}
+    assert {f"vehicle_{rid}_{name}.png" for rid in (1, 2) for name in ("inputs", "positions", "ground_track")} <= written
+    assert "fleet.png" in written and not any(n.startswith("no figure") for n in notes), notes
 
 
 def test_per_vehicle_mavlink_settings_follow_px4_and_ardupilot():

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,8 @@ from sitl.runtime.participant import UserError
 from sitl.runtime.recording import layout as L
 from sitl.runtime.recording.layout import FLAG_NAMES, INPUT_LABELS
 
-__all__ = ["add_arguments", "run", "plot_recording", "decimation_mask", "envelope", "FIGURES", "MAX_POINTS"]
+__all__ = ["add_arguments", "run", "plot_recording", "decimation_mask", "envelope", "fleet_roots", "FIGURES",
+           "MAX_POINTS"]
 
 MAX_POINTS = 20_000
 """A series with more points than this is drawn through its min/max envelope."""
@@ -90,6 +92,7 @@ class _Data:
 
     def __init__(self, rec, fraction: float, seed: int) -> None:
         self.rec = rec
+        self.root = ""  # a fleet vehicle's ("/vehicles/3"): the contract's variables are read below it
         paths = rec.scalar_paths()
         if fraction > 0 and paths:  # the same instants dropped in every series: draw on their union
             all_t = np.unique(np.concatenate([rec.scalars(p)[0] for p in paths]))
@@ -98,6 +101,12 @@ class _Data:
             decimation_mask(0, fraction, seed)  # checks the fraction
             self.kept_t = None
         self._cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def below(self, root: str) -> "_Data":
+        """The same recording and kept instants, its variables read below ``root`` (a fleet vehicle)."""
+        view = object.__new__(_Data)
+        view.rec, view.root, view.kept_t, view._cache = self.rec, root, self.kept_t, {}
+        return view
 
     def get(self, path: str):
         """(t, values) of a Scalars entity at the kept instants, thinned for drawing; None if absent."""
@@ -112,7 +121,9 @@ class _Data:
         """(t, values) of one of the contract's variables (``"x"``, ``"spc"``; either layout), as :meth:`get`."""
         key = f"variable {name}"
         if key not in self._cache:
-            self._cache[key] = self._thinned(*self.rec.series(name)) if self.rec.has_series(name) else None
+            root = self.root
+            self._cache[key] = (self._thinned(*self.rec.series(name, root)) if self.rec.has_series(name, root)
+                                else None)
         return self._cache[key]
 
     def row(self, key: str):
@@ -131,11 +142,12 @@ class _Data:
         """(t, x, y) of the horizontal position, x and y thinned at the same instants (each thinned
         on its own would pair points of different times, and differ in length); None if absent."""
         if "track" not in self._cache:
-            if not (self.rec.has_series("x") and self.rec.has_series("y")):
+            root = self.root
+            if not (self.rec.has_series("x", root) and self.rec.has_series("y", root)):
                 self._cache["track"] = None
             else:
-                t, xs = self.rec.series("x")
-                ys = np.interp(t, *self.rec.series("y"))
+                t, xs = self.rec.series("x", root)
+                ys = np.interp(t, *self.rec.series("y", root))
                 if self.kept_t is not None:
                     m = np.isin(t, self.kept_t)
                     t, xs, ys = t[m], xs[m], ys[m]
@@ -224,7 +236,8 @@ def _status_figure(data: _Data, out: Path, written: list, dpi: int) -> None:
     _save(fig, out, "status", written)
 
 
-def _ground_track(data: _Data, out: Path, written: list, dpi: int) -> None:
+def _ground_track(data: _Data, out: Path, written: list, dpi: int, name: str = "ground_track",
+                  title: str = "") -> None:
     import matplotlib.pyplot as plt
 
     track, z = data.track(), data.variable("z")
@@ -262,8 +275,52 @@ def _ground_track(data: _Data, out: Path, written: list, dpi: int) -> None:
         alt.set_title("Altitude")
     else:
         alt.set_visible(False)
+    if title:
+        fig.suptitle(title)
     fig.tight_layout()
-    _save(fig, out, "ground_track", written)
+    _save(fig, out, name, written)
+
+
+def fleet_roots(rec) -> list[str]:
+    """The fleet vehicles' roots (``/vehicles/<id>``, by id) whose positions the recording holds."""
+    ids = {int(m.group(1)) for p in rec.scalar_paths() if (m := _VEHICLE_ROOT.match(p))}
+    return [L.vehicle_root(i) for i in sorted(ids) if rec.has_series("x", L.vehicle_root(i))]
+
+
+_VEHICLE_ROOT = re.compile(r"^/vehicles/(\d+)/")
+
+
+def _fleet_track(data: _Data, roots: list[str], out: Path, written: list, dpi: int) -> None:
+    """Every vehicle's ground track in the fleet's common frame (each home where its ``world`` is) and
+    their heights, one colour per vehicle, as the fleet's 3D view draws them."""
+    import matplotlib.pyplot as plt
+
+    fig, (top, alt) = plt.subplots(1, 2, figsize=(13, 6), dpi=dpi, gridspec_kw={"width_ratios": [1, 1.2]})
+    for k, root in enumerate(roots):
+        view = data.below(root)
+        track, z = view.track(), view.variable("z")
+        home = data.rec.static.get(f"{root}/world", {}).get("Transform3D:translation")
+        dx, dy = (np.asarray(home[0], dtype=np.float64).ravel()[:2] if home else (0.0, 0.0))
+        colour = tuple(c / 255 for c in L.VEHICLE_COLORS[k % len(L.VEHICLE_COLORS)])
+        label = f"robot {root.rsplit('/', 1)[-1]}"
+        top.plot(-(track[2] + dy), track[1] + dx, lw=1.2, color=colour, label=label)
+        top.plot([-dy], [dx], "^", color=colour)
+        if z is not None:
+            alt.plot(z[0], z[1], lw=1.2, color=colour, label=label)
+    top.set_xlabel("East (m, from the first home)")
+    top.set_ylabel("North (m)")
+    top.set_aspect("equal", adjustable="datalim")
+    top.grid(True, alpha=0.3)
+    top.legend(fontsize=8)
+    top.set_title("Ground tracks (homes: triangles)")
+    alt.set_xlabel("simulated time (s)")
+    alt.set_ylabel("altitude z (m)")
+    alt.grid(True, alpha=0.3)
+    alt.legend(fontsize=8)
+    alt.set_title("Altitudes")
+    fig.suptitle(f"Fleet of {len(roots)}")
+    fig.tight_layout()
+    _save(fig, out, "fleet", written)
 
 
 def _animate(data: _Data, path: Path, frames: int, fps: int, dpi: int) -> int:
@@ -355,7 +412,7 @@ def plot_recording(path, out_dir=None, *, decimate: float = 0.0, seed: int = 0, 
     from sitl.runtime.recording.reader import read_recording
 
     rec = read_recording(path, select=lambda entity, component: component == "Scalars:scalars"
-                         or entity == L.WAYPOINTS)
+                         or entity == L.WAYPOINTS or (entity.endswith("/world") and "translation" in component))
     out = Path(out_dir) if out_dir is not None else Path(path).parent / f"{Path(path).stem}_plots"
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: exists and is not a directory")
@@ -375,6 +432,16 @@ def plot_recording(path, out_dir=None, *, decimate: float = 0.0, seed: int = 0, 
     out.mkdir(exist_ok=True)
     written: list[Path] = []
     shown = set()
+    roots = fleet_roots(rec)
+    for root in roots:  # a fleet: each vehicle's figures, its id in their names and titles
+        view, rid = data.below(root), root.rsplit("/", 1)[-1]
+        for name, (title, rows, unit) in FIGURES.items():
+            _time_figure(view, f"{title}, robot {rid}", [(p, lab, unit) for p, lab in rows], out,
+                         f"vehicle_{rid}_{name}", written, dpi)
+        _ground_track(view, out, written, dpi, f"vehicle_{rid}_ground_track", f"Robot {rid}")
+        shown.update(root + p for p in (*L.SERIES_GROUPS, *L.LEGACY_SERIES_PATHS.values()))
+    if len(roots) > 1:
+        _fleet_track(data, roots, out, written, dpi)
     for name, (title, rows, unit) in FIGURES.items():
         _time_figure(data, title, [(p, lab, unit) for p, lab in rows], out, name, written, dpi)
     shown.update(L.SERIES_GROUPS, L.LEGACY_SERIES_PATHS.values())
@@ -395,8 +462,10 @@ def plot_recording(path, out_dir=None, *, decimate: float = 0.0, seed: int = 0, 
             end = max((rec.scalars(p)[0][-1] for p in rec.scalar_paths() if len(rec.scalars(p)[0])), default=0.0)
             notes(f"{path} ends abruptly (the simulator stopped without finishing it): plotted up to "
                   f"t = {end:.1f} s, the last data flushed")
-        missing = [name for name in (*FIGURES, "tracking", "status", "ground_track")
-                   if not any(w.stem == name for w in written)]
+        expected = [f"vehicle_{root.rsplit('/', 1)[-1]}_{name}" for root in roots for name in (*FIGURES, "ground_track")]
+        if not roots:  # the single vehicle's (a fleet records no reference, tracking or status per vehicle yet)
+            expected = [*FIGURES, "tracking", "status", "ground_track"]
+        missing = [name for name in expected if not any(w.stem == name for w in written)]
         if missing:
             notes(f"no figure for {', '.join(missing)}: the recording holds no data for "
                   f"{'them' if len(missing) > 1 else 'it'}")
