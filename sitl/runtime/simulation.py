@@ -20,8 +20,8 @@ the participants were given in:
    ``after_step`` with the events of that step (send, record), then wait
    for the clock. A participant that says when it next needs to run
    (``attention_step``: a scenario, the recorder in lockstep) is skipped on
-   the steps between, as :class:`~sitl.runtime.batch.BatchRun` skips it. An exception from any of them ends the run (step 3, then
-   it propagates).
+   the steps between, as :class:`~sitl.runtime.batch.BatchRun` skips it.
+   An exception from any of them ends the run (step 3, then it propagates).
 3. **close**, every started participant exactly once, in the reverse of the
    start order (transports first, the recorder last, so everything said up
    to the end is recorded), also after an error. A ``close`` that raises is
@@ -232,7 +232,8 @@ class Simulation:
         vehicle = self.vehicle
         participants = self.participants
         max_steps = round(self.duration_s * 1000 / vehicle.period_ms) if self.duration_s else None
-        asks = [type(p).attention_step is not Participant.attention_step for p in participants]
+        default = Participant.attention_step
+        asks = [getattr(type(p), "attention_step", default) is not default for p in participants]
         due = [-1.0] * len(participants)  # a vehicle.steps after which the participant runs (-1: every step)
         ran = [True] * len(participants)  # it ran after the last step: its before_step runs before the next
         self.clock.start()
@@ -251,7 +252,7 @@ class Simulation:
             events = vehicle.take_events()
             steps = vehicle.steps
             for i, p in enumerate(participants):
-                ran[i] = run = events or steps >= due[i]
+                ran[i] = run = bool(events) or steps >= due[i]
                 if run:
                     p.after_step(self, events)
             k += 1
