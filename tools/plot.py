@@ -257,12 +257,7 @@ def _ground_track(data: _Data, out: Path, written: list, dpi: int, name: str = "
         for i in sorted(set(range(0, len(wps), every)) | {len(wps) - 1}):
             (wx, wy, _), lab = wps[i], labels[i]
             top.annotate(lab, (-wy, wx), fontsize=7, xytext=(3, 3), textcoords="offset points")
-    top.set_xlabel("East = -y (m)")
-    top.set_ylabel("North = x (m)")
-    top.set_aspect("equal", adjustable="datalim")
-    top.grid(True, alpha=0.3)
-    top.legend(fontsize=8)
-    top.set_title("Ground track")
+    _map_axes(top, "East = -y (m)", "North = x (m)", "Ground track")
     if z is not None:
         alt.plot(z[0], z[1], lw=1.2, label="z")
         ref = data.get("/reference/position")
@@ -279,6 +274,16 @@ def _ground_track(data: _Data, out: Path, written: list, dpi: int, name: str = "
         fig.suptitle(title)
     fig.tight_layout()
     _save(fig, out, name, written)
+
+
+def _map_axes(ax, xlabel: str, ylabel: str, title: str) -> None:
+    """A ground track's axes: East across, North up, one metre the same length on both, a legend."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
 
 
 def fleet_roots(rec) -> list[str]:
@@ -307,12 +312,7 @@ def _fleet_track(data: _Data, roots: list[str], out: Path, written: list, dpi: i
         top.plot([-dy], [dx], "^", color=colour)
         if z is not None:
             alt.plot(z[0], z[1], lw=1.2, color=colour, label=label)
-    top.set_xlabel("East (m, from the first home)")
-    top.set_ylabel("North (m)")
-    top.set_aspect("equal", adjustable="datalim")
-    top.grid(True, alpha=0.3)
-    top.legend(fontsize=8)
-    top.set_title("Ground tracks (homes: triangles)")
+    _map_axes(top, "East (m, from the first home)", "North (m)", "Ground tracks (homes: triangles)")
     alt.set_xlabel("simulated time (s)")
     alt.set_ylabel("altitude z (m)")
     alt.grid(True, alpha=0.3)
