@@ -650,3 +650,38 @@ def test_every_event_kind_is_logged_as_readable_text():
             fields["waypoint"] = Waypoint(0.0, 0.0, 0.0)
         text, _ = describe_event(kind(0, **fields))
         assert not text.startswith(kind.__name__ + "("), kind
+
+
+class _HoldWatcher(Participant):
+    """Takes off, flies one waypoint with a hold; notes the step at which the hold lets it go."""
+
+    def __init__(self) -> None:
+        self.released = None
+        self._had = False
+
+    def start(self, sim):
+        sim.vehicle.take_off()
+        sim.vehicle.push_waypoint(Waypoint(1000.0, 0.0, 3000.0, 0.0, hold_s=1.0))
+
+    def after_step(self, sim, events):
+        v = sim.vehicle
+        self._had = self._had or v.active is not None
+        if self._had and v.active is None and self.released is None:
+            self.released = v.steps
+        if self.released is not None and v.steps >= self.released + 20:
+            sim.stop("done")
+
+
+def test_the_target_box_goes_when_a_hold_ends_without_an_event(tmp_path):
+    """A hold's end clears the active waypoint with no event of its own, so the recorder must see
+    the vehicle every step of the per-step loop (skipping it between events would leave the box)."""
+    from model.units import Home
+    from sitl.runtime.simulation import Simulation, build_vehicle
+
+    vehicle = build_vehicle(load_config(None), home=Home(37.4, -6.0, 0.0))
+    watcher, path = _HoldWatcher(), tmp_path / "hold.rrd"
+    Simulation(vehicle, None, [watcher, Recorder(path)]).run()
+    assert watcher.released is not None
+    boxes = read_recording(path).temporal[L.TARGET]["Boxes3D:half_sizes"]
+    cleared = [step for step, b in zip(boxes.step.tolist(), boxes.values) if not len(b)]
+    assert watcher.released in cleared

@@ -205,8 +205,6 @@ class PatternPilot(Participant):
 
     def attention_step(self, sim) -> float:
         v = sim.vehicle
-        if not getattr(sim, "keeps_log", False):  # it logs every step itself (see after_step)
-            return v.steps + 1
         if self.flying_ms is None and v.phase is FlightPhase.FLYING:
             watch = getattr(sim, "watch_settled", None)
             if watch is None:

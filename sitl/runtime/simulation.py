@@ -18,10 +18,8 @@ the participants were given in:
 2. **steps**: run the calls queued by other threads, ``before_step`` of
    every participant (apply what arrived), ``vehicle.step()``, then
    ``after_step`` with the events of that step (send, record), then wait
-   for the clock. A participant that says when it next needs to run
-   (``attention_step``: a scenario, the recorder in lockstep) is skipped on
-   the steps between, as :class:`~sitl.runtime.batch.BatchRun` skips it.
-   An exception from any of them ends the run (step 3, then it propagates).
+   for the clock. An exception from any of them ends the run (step 3, then
+   it propagates).
 3. **close**, every started participant exactly once, in the reverse of the
    start order (transports first, the recorder last, so everything said up
    to the end is recorded), also after an error. A ``close`` that raises is
@@ -221,21 +219,10 @@ class Simulation:
                          self.clock.missed_deadlines, self.clock.max_lateness_s, close_failures)
 
     def _steps(self) -> None:
-        """The loop proper: step until the duration is reached, :meth:`stop` or an interrupted clock.
-
-        A participant that says when it next needs to run
-        (:meth:`~sitl.runtime.participant.Participant.attention_step`, as the event-driven
-        :class:`~sitl.runtime.batch.BatchRun` asks it) is run as BatchRun runs it: its
-        ``after_step`` after the steps with events and after the step it asked for, its
-        ``before_step`` before the step that follows those; the others every step.
-        """
+        """The loop proper: step until the duration is reached, :meth:`stop` or an interrupted clock."""
         vehicle = self.vehicle
         participants = self.participants
         max_steps = round(self.duration_s * 1000 / vehicle.period_ms) if self.duration_s else None
-        default = Participant.attention_step
-        asks = [getattr(type(p), "attention_step", default) is not default for p in participants]
-        due = [-1.0] * len(participants)  # a vehicle.steps after which the participant runs (-1: every step)
-        ran = [True] * len(participants)  # it ran after the last step: its before_step runs before the next
         self.clock.start()
         k = 0
         while not self._stop.is_set():
@@ -243,18 +230,12 @@ class Simulation:
                 self.stop_reason = f"duration {self.duration_s:g} s reached"
                 return
             self._run_calls()
-            for i, p in enumerate(participants):
-                if ran[i]:
-                    p.before_step(self)
-                    if asks[i]:
-                        due[i] = p.attention_step(self)
+            for p in participants:
+                p.before_step(self)
             vehicle.step()
             events = vehicle.take_events()
-            steps = vehicle.steps
-            for i, p in enumerate(participants):
-                ran[i] = run = bool(events) or steps >= due[i]
-                if run:
-                    p.after_step(self, events)
+            for p in participants:
+                p.after_step(self, events)
             k += 1
             if not self.clock.wait_for_step(k, self._run_calls):
                 return

@@ -142,22 +142,28 @@ class Recording:
         values), from its quantity's entity (:data:`~sitl.runtime.recording.layout.SERIES`) or, in a
         file of the layout before it, from the variable's own entity; ``root``: a fleet vehicle's
         (``"/vehicles/3"``). KeyError when the name is not one of them or the file lacks it."""
-        try:
-            path, k = L.SERIES[name]
-        except KeyError:
-            raise KeyError(f"{name!r} is not one of {sorted(L.SERIES)}") from None
-        if not self.has(root + path, "Scalars:scalars") and self.has(root + L.LEGACY_SERIES_PATHS[name]):
-            return self.scalars(root + L.LEGACY_SERIES_PATHS[name])
-        t, values = self.scalars(root + path)
+        place = self._place(name, root)
+        if place is None:
+            raise KeyError(f"{self.path}: no time series of {name!r} below {root or '/'}")
+        path, k = place
+        t, values = self.scalars(path)
         return t, (values if values.ndim == 1 else values[:, k])
 
     def has_series(self, name: str, root: str = "") -> bool:
         """Whether the file holds the contract's variable ``name`` (either layout; see :meth:`series`)."""
-        path, k = L.SERIES[name]
+        return self._place(name, root) is not None
+
+    def _place(self, name: str, root: str) -> tuple[str, int] | None:
+        """(entity, series index) of the variable ``name`` below ``root`` in this file's layout; None: absent."""
+        try:
+            path, k = L.SERIES[name]
+        except KeyError:
+            raise KeyError(f"{name!r} is not one of {sorted(L.SERIES)}") from None
         col = self.temporal.get(root + path, {}).get("Scalars:scalars")
         if col is not None:
-            return col.block is None or col.block.shape[1] > k
-        return self.has(root + L.LEGACY_SERIES_PATHS[name], "Scalars:scalars")
+            return (root + path, k) if col.block is None or col.block.shape[1] > k else None
+        legacy = root + L.LEGACY_SERIES_PATHS[name]
+        return (legacy, 0) if self.has(legacy, "Scalars:scalars") else None
 
     def series_names(self, path: str) -> list[str]:
         """The names the layout gave the series of an entity (SeriesLines), or the path's leaf."""

@@ -236,7 +236,6 @@ class Recorder(Participant):
         self._period_ns = 50 * _NS_PER_MS
         self._period_ms = 50
         self._clock_mask = 0
-        self._lockstep = True
         self._trail_last = None
         self._held: dict[str, emit.OnChange] = {}  # the slow series' change filters, by entity
         self._last_stream_flush = 0.0
@@ -256,7 +255,6 @@ class Recorder(Participant):
         self._period_ms = v.period_ms
         lockstep = getattr(getattr(sim, "clock", None), "speedup", 0.0) == 0  # (an event-driven run has none)
         self._batch_limit = self.lockstep_batch if lockstep else 1 << 30
-        self._lockstep = lockstep
         self._clock_mask = 31 if lockstep else 0  # lockstep reads the wall clock every 32nd step only
         self._extent = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, v.takeoff_height_mm / 1e3]])
         self.frame = L.SceneFrame.around(self._extent)
@@ -340,12 +338,11 @@ class Recorder(Participant):
             self._flush()
 
     def attention_step(self, sim) -> float:
-        """In lockstep with the compiled airframe the steps write the rows, so the recorder runs on
-        events and when its buffer is full (a simulation's or an event-driven run's loop asks);
-        a Python airframe's rows are packed by :meth:`after_step`, and a paced run flushes on
-        the wall clock, so then it runs after every step."""
+        """Event-driven runs (:class:`~sitl.runtime.batch.BatchRun`): with the compiled airframe
+        the steps write the rows, so the recorder runs on events and when its buffer is full;
+        a Python airframe's rows are packed by :meth:`after_step`, so it runs after every step."""
         v = self.vehicle
-        return self._full_at if self._compiled and self._lockstep else v.steps + 1
+        return self._full_at if self._compiled else v.steps + 1
 
     def _vehicle_changed(self, v) -> None:
         """The vehicle's part of the row (record_layout.VEHICLE) as it is now: in this step's row
@@ -445,7 +442,7 @@ class Recorder(Participant):
         level = "WARN" if level == "WARNING" else level
         if level not in LEVELS:
             level = "INFO"
-        # stamped now (the vehicle's time is one int, read whole from any thread): a lockstep
+        # stamped now (the vehicle's time is one int, read whole from any thread): an event-driven
         # recorder takes what is pending only when it next runs, maybe thousands of steps later
         v = self.vehicle
         time_ms = (None if v is None else v.dsp_time_ms) if time_s is None else int(round(time_s * 1000))
