@@ -11,7 +11,10 @@
    (every thread, Rerun's encoder and file writer included; what is left of it
    beyond the recorder's own is printed as Rerun's threads'). The per-step
    loop (:class:`~sitl.runtime.simulation.Simulation`), as ``sitl`` runs a
-   lockstep simulation with transports.
+   lockstep simulation with transports. Then Rerun's floor: the run's ``send_columns``
+   calls captured and made again on a fresh stream to a file, their columns
+   ready -- what the SDK alone spends on this recording (send path, encoding,
+   compression, file, footer), whatever a recorder does before it.
 1b. The same mission event-driven (:class:`~sitl.runtime.batch.BatchRun`, as
    ``sitl-tools fly`` flies): Python runs only on events, the compiled airframe
    writes the recorder's rows; wall and CPU per step without and with the
@@ -28,7 +31,8 @@
    RSS at the start, the middle and the end, and its growth per hour after the
    first; then ``sitl-tools plot`` of the lockstep recording: the plot
    process's own peak RSS (``wait4``) and wall time.
-5. The budgets (issue 14) beside the numbers measured.
+5. The budgets (issue 14) beside the numbers measured, and the share of the
+   recording budget Rerun's floor takes on its own.
 """
 
 from __future__ import annotations
@@ -232,6 +236,12 @@ def main() -> None:
           f"without the recorder)")
     print(f"   Rerun's own threads (encoding, compression, file): {(cpu - base_cpu) * us - own_us:5.2f} us/step CPU")
 
+    floor_cpu, floor_send, floor_steps = _rerun_floor(duration, tmp, args.repeat)
+    floor_us, floor_share = floor_cpu * 1e6 / floor_steps, 100 * floor_cpu / floor_steps / (base_main / steps)
+    print(f"   Rerun's floor: the SDK alone given this recording's columns ready (its send_columns calls "
+          f"made again): {floor_us:5.2f} us/step CPU (send path {floor_send * 1e6 / floor_steps:.2f}, its "
+          f"threads the rest) = {floor_share:.1f} % of the step")
+
     print(f"\n1b. event-driven lockstep (BatchRun, as sitl-tools fly runs): the same mission, best of {args.repeat}")
     plain_ed = [_run_event_driven(duration) for _ in range(args.repeat)]
     ed_wall, ed_cpu, ed_main = (min(p[k] for p in plain_ed) for k in range(3))
@@ -284,12 +294,68 @@ def main() -> None:
     print(f"   recording overhead: {own_share:.1f} % of a lockstep step (the recorder's main-thread step path and "
           f"writer thread; budget < 25 %); the whole process's CPU: {100 * (cpu - base_cpu) / base_cpu:+.1f} %; "
           f"event-driven: {ed_share:.0f} % of its {ed_main * us:.2f} us step")
+    print(f"   of which Rerun's floor (section 1): {floor_share:.1f} % of the step, whatever the recorder does "
+          f"before the SDK")
     print(f"   paced file: {small_compact / 1e6 * per_h:.1f} MB per simulated hour (budget < 50)")
     if rss:
         growth = {k: v.growth_mib_per_h() for k, v in rss.items()}
         print("   RSS growth after the first hour: " + ", ".join(f"{k} {g:+.2f} MiB/h" for k, g in growth.items())
               + " (budget: flat)")
         print(f"   plot of {args.hours:g} h: {plot_peak:.0f} MiB (budget < 1024)")
+
+
+class _Capture:
+    """A recording stream that keeps every ``send_columns`` call's arguments (the SDK's column objects,
+    built) as it forwards them: what the recorder hands the SDK, to be handed to it again."""
+
+    def __init__(self, stream):
+        self._stream, self.calls = stream, []
+
+    def send_columns(self, *args, **kwargs):
+        self.calls.append((args, kwargs))
+        return self._stream.send_columns(*args, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+def _rerun_floor(duration_s: float, tmp: Path, repeat: int) -> tuple[float, float, int]:
+    """The least the Rerun SDK itself spends recording the mission: a lockstep run's ``send_columns``
+    calls captured, then made again, their columns ready, on a fresh stream to a file (the SDK's send
+    path, encoding, LZ4 compression, writing and the footer's index), ``repeat`` times. Nothing of the
+    recorder runs in the replay: what it costs beyond the SDK's own work is on top of this. Returns the
+    best process CPU (s), that of its calling thread (the send path), and the steps flown."""
+    import rerun as rr
+
+    from sitl.runtime.recording import recorder as recorder_module
+
+    captures = []
+    opened = recorder_module.open_stream
+
+    def capturing(*args, **kwargs):
+        captures.append(_Capture(opened(*args, **kwargs)))
+        return captures[-1]
+
+    recorder_module.open_stream = capturing
+    try:
+        _, report, *_ = _run(duration_s, 0.0, recorder_module.Recorder(tmp / "captured.rrd"))
+    finally:
+        recorder_module.open_stream = opened
+    calls = captures[0].calls
+    best, best_send = math.inf, math.inf
+    for k in range(repeat):
+        rec = rr.RecordingStream("hero-sitl-floor", send_properties=False)
+        c0, t0 = time.process_time(), time.thread_time()
+        rec.save(str(tmp / "floor.rrd"))
+        for args, kwargs in calls:
+            rec.send_columns(*args, **kwargs)
+        send = time.thread_time() - t0
+        rec.flush(timeout_sec=60.0)
+        rec.disconnect()
+        cpu = time.process_time() - c0
+        if cpu < best:
+            best, best_send = cpu, send
+    return best, best_send, report.steps
 
 
 def _memory(args, tmp: Path, rss: dict) -> float:
