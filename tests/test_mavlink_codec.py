@@ -521,6 +521,8 @@ def test_nan_out_of_range_and_unknown_commands():
     assert h.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 3) == D
     assert h.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, HOME.alt_m - 5) == D
     assert h.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 1e9) == D
+    assert h.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, math.inf) == D  # NaN is the default, inf no height
+    assert h.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, -math.inf) == D
     assert h.command(mav.MAV_CMD_DO_SET_MODE, NAN, NAN, NAN) == D
     assert h.command(mav.MAV_CMD_DO_SET_MODE, 1, 3, 0) == D  # POSCTL: no such mode here
     assert h.command(mav.MAV_CMD_DO_CHANGE_SPEED, 1, NAN) == D

@@ -192,9 +192,10 @@ class Flavour:
         """The height above home NAV_TAKEOFF's altitude means; None for NaN (use the parameter).
 
         ``frame`` is the COMMAND_INT or mission item frame; None for
-        COMMAND_LONG, whose altitude follows the flavour's convention.
+        COMMAND_LONG, whose altitude follows the flavour's convention. An
+        infinite altitude stays infinite (no height: the take-off refuses it).
         """
-        if not math.isfinite(altitude_m):
+        if math.isnan(altitude_m):
             return None
         if frame is None:
             amsl = self.takeoff_command_amsl
