@@ -748,6 +748,9 @@ def test_ardupilot_empty_mission_downloads_home():
     (item(0, 16, *geo(HOME, 30_000, 0), 5), mav.MAV_MISSION_INVALID_PARAM5_X),
     (item(0, 16, *geo(HOME, 5, 0), 5000), mav.MAV_MISSION_INVALID_PARAM7),
     (item(0, 16, *geo(HOME, 5, 0), NAN), mav.MAV_MISSION_INVALID_PARAM7),
+    (item(0, 16, *geo(HOME, 5, 0), math.inf), mav.MAV_MISSION_INVALID_PARAM7),
+    (item(0, 22, *geo(HOME, 5, 0), math.inf), mav.MAV_MISSION_INVALID_PARAM7),  # NaN: the parameter's
+    (item(0, 22, *geo(HOME, 5, 0), -math.inf), mav.MAV_MISSION_INVALID_PARAM7),
     (item(0, 16, *geo(HOME, 5, 0), 5, p1=-1), mav.MAV_MISSION_INVALID_PARAM1),
     (item(0, 16, *geo(HOME, 5, 0), 5, p2=-1), mav.MAV_MISSION_INVALID_PARAM2),
     (item(0, 178, frame=2, p1=1, p2=0), mav.MAV_MISSION_INVALID_PARAM2),

@@ -113,7 +113,7 @@ def _check_position(item: MissionItem, vehicle: Vehicle) -> tuple[int, str] | No
             vehicle.check_waypoint(Waypoint(x, y, 0.0))
         except DspError as exc:
             return mav.MAV_MISSION_INVALID_PARAM5_X, exc.reason
-    if cmd == LAND or (cmd == TAKEOFF and not math.isfinite(item.z)):
+    if cmd == LAND or (cmd == TAKEOFF and math.isnan(item.z)):
         return None  # a landing keeps its altitude; a NaN take-off uses the parameter
     z_mm = height_mm(item, vehicle)
     if cmd == TAKEOFF and not z_mm > 0:
