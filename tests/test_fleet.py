@@ -18,11 +18,12 @@ import pytest
 
 from fleet_support import SITL, Process
 from model.units import Home
-from sitl.core.events import ErrorInjected
+from sitl.core.errors import DspError, ErrorCode
+from sitl.core.events import Crashed, ErrorInjected
 from sitl.core.separation import Collision, NearMiss
-from sitl.core.vehicle import Waypoint
+from sitl.core.vehicle import FlightPhase, Waypoint
 from sitl.runtime.config import Config, FleetSettings, MavlinkSettings, SerialSettings
-from sitl.runtime.fleet import CRASH_ERROR, Fleet, build_fleet, fleet_homes
+from sitl.runtime.fleet import Fleet, build_fleet, fleet_homes
 from sitl.runtime.fleet_cli import vehicle_mavlink_settings, vehicle_serial_settings
 from sitl.runtime.participant import Participant, UserError
 from sitl.runtime.separation import EncounterKind, SeparationMonitor
@@ -131,12 +132,18 @@ def test_a_vehicle_flown_into_another_gives_a_near_miss_then_a_collision_on_both
     for me, other, script in ((1, 2, scripts[0]), (2, 1, scripts[1])):
         near = [e for e in script.events if isinstance(e, NearMiss)]
         hits = [e for e in script.events if isinstance(e, Collision)]
-        crash = [e for e in script.events if isinstance(e, ErrorInjected) and e.code == CRASH_ERROR]
+        crash = [e for e in script.events if isinstance(e, Crashed)]
         assert len(near) == 1 and len(hits) == 1 and len(crash) == 1, script.events
-        assert near[0].other_id == other and hits[0].other_id == other
+        assert near[0].other_id == other and hits[0].other_id == other == crash[0].other_id
         assert near[0].time_ms < hits[0].time_ms == crash[0].time_ms
         assert hits[0].distance_m < 1.8 < near[0].distance_m < 5.0
-        assert crash[0].detail == round(hits[0].closing_speed_m_s * 100) > 0
+        assert crash[0].impact_mm_s == hits[0].closing_speed_m_s * 1000.0 > 0  # the DSP says it in error 23
+        # a collision is a crash: motors off, landed, every command refused (error 24) from then on
+        vehicle = members[me - 1].vehicle
+        assert vehicle.crashed and vehicle.phase is FlightPhase.LANDED and not vehicle.armed
+        with pytest.raises(DspError) as refused:
+            vehicle.push_waypoint(Waypoint(0.0, 0.0, 3000.0, 0.0))
+        assert refused.value.code == ErrorCode.REFUSED_CRASHED
     rec = read_recording(tmp_path / "fleet.rrd")
     texts = [text for _, _, level, text in rec.events("separation")]
     assert any(t.startswith("near miss: robots 1 and 2") for t in texts)

@@ -111,10 +111,12 @@ class FailsafeEnded(Event):
 
 @dataclass(frozen=True)
 class Crashed(Event):
-    """The vehicle crashed: touchdown at ``impact_mm_s`` (vertical, > 0; 0 if the tilt) or ``tilt_deg``."""
+    """The vehicle crashed: touchdown at ``impact_mm_s`` (vertical, > 0; 0 if the tilt) or ``tilt_deg``;
+    or, ``other_id`` > 0, it collided with that robot of its fleet, closing at ``impact_mm_s``."""
 
     impact_mm_s: float
     tilt_deg: float
+    other_id: int = 0
 
 
 @dataclass(frozen=True)

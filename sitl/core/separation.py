@@ -7,8 +7,8 @@ vehicle's own events. ``time_ms`` is the DSP time of the step.
 
 A protocol turns them into its own reports: MAVLink a ``STATUSTEXT``
 (warning for a near miss, critical for a collision); the DSP has no near-miss
-report, and a collision reaches it as the crash error 23 the monitor raises
-on both vehicles.
+report, and a collision crashes both vehicles
+(:meth:`~sitl.core.vehicle.Vehicle.collide`), which it reports as error 23.
 """
 
 from __future__ import annotations

@@ -917,7 +917,13 @@ class Vehicle:
         if tilt > p.crash_angle_deg * _STEPS_PER_DEG:  # (Watch.crash_tilt_steps)
             self._crash(0.0, tilt / _STEPS_PER_DEG)
 
-    def _crash(self, impact_mm_s: float, tilt_deg: float) -> None:
+    def collide(self, other_id: int, closing_mm_s: float) -> None:
+        """Struck by robot ``other_id`` of its fleet, closing at ``closing_mm_s``: crashed as by a
+        touchdown at that speed (a second collision of a crashed vehicle changes nothing)."""
+        if not self.crashed:
+            self._crash(max(closing_mm_s, 0.0), 0.0, other_id)
+
+    def _crash(self, impact_mm_s: float, tilt_deg: float, other_id: int = 0) -> None:
         """Crashed: motors off, waypoints dropped, every command refused from now on."""
         self._drop_waypoints()
         self._clear_hover()
@@ -926,7 +932,7 @@ class Vehicle:
         self._set_armed(False)
         self.failsafe, self.failsafe_cause, self._failsafe_next_ms = FailsafeAction.NONE, None, None
         self.crashed = True
-        self._emit(ev.Crashed, impact_mm_s, tilt_deg)
+        self._emit(ev.Crashed, impact_mm_s, tilt_deg, other_id)
         self._health_changed()
 
 

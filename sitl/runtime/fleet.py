@@ -24,8 +24,9 @@ reverse order, also after an error, a failing close named in
 
 One step of the fleet: run the queued calls, every ``before_step``, step
 every vehicle (in index order), measure the separation in the common frame
-(the first home's model frame), raise the crash error 23 on both vehicles
-of a new collision, hand every vehicle's events plus its
+(the first home's model frame), crash both vehicles of a new collision
+(:meth:`~sitl.core.vehicle.Vehicle.collide`: motors off, commands refused;
+the DSP reports it as error 23), hand every vehicle's events plus its
 :class:`~sitl.core.separation.NearMiss` / :class:`~sitl.core.separation.Collision`
 events to its participants, then the fleet participants, then wait for the
 clock. Lockstep or paced, the same configuration gives the same flights.
@@ -54,14 +55,9 @@ from sitl.runtime.participant import EventLog, Participant, Role
 from sitl.runtime.separation import Encounter, EncounterKind, SeparationMonitor
 from sitl.runtime.simulation import RunReport, build_vehicle
 
-__all__ = ["Fleet", "FleetMember", "FleetParticipant", "VehicleHost", "fleet_homes", "build_fleet",
-           "CRASH_ERROR"]
+__all__ = ["Fleet", "FleetMember", "FleetParticipant", "VehicleHost", "fleet_homes", "build_fleet"]
 
 log = logging.getLogger("sitl.fleet")
-
-CRASH_ERROR = 23
-"""DSP error "crashed" (dsp-protocol.md); a collision raises it on both vehicles, detail the closing speed in cm/s."""
-
 
 @dataclass(frozen=True)
 class FleetMember:
@@ -272,9 +268,8 @@ class Fleet:
             va, vb = self.members[e.a].vehicle, self.members[e.b].vehicle
             t = va.dsp_time_ms
             if e.kind is EncounterKind.COLLISION:
-                detail = min(0xFFFF, max(0, int(round(e.closing_speed_m_s * 100))))
-                va.inject_error(CRASH_ERROR, detail)
-                vb.inject_error(CRASH_ERROR, detail)
+                va.collide(vb.robot_id, e.closing_speed_m_s * 1000.0)
+                vb.collide(va.robot_id, e.closing_speed_m_s * 1000.0)
                 extra[e.a].append(Collision(t, vb.robot_id, e.distance_m, e.closing_speed_m_s))
                 extra[e.b].append(Collision(t, va.robot_id, e.distance_m, e.closing_speed_m_s))
                 log.error("collision: robots %d and %d %.2f m apart at t = %.2f s, closing at %.2f m/s",
