@@ -374,6 +374,16 @@ def test_each_error_code_1_to_10_provoked_and_answered():
         assert r.transport.session.stats.refusals + r.transport.session.stats.frame_errors == 13
 
 
+def test_after_a_crash_the_bridge_takes_each_error_24_as_its_command_s_refusal():
+    with running() as r, r.bridge() as bridge:
+        r.on_sim(lambda v: v.collide(2, 3000.0))  # struck by another vehicle of a fleet: crashed
+        assert bridge.request(WritePort16(10121, 1), timeout=WAIT_S) == ErrorReport(24, 10121)
+        assert bridge.request(Hover(), timeout=WAIT_S) == ErrorReport(24, 0x20)
+        assert bridge.send_waypoint(CartesianWaypoint(0.0, 5.0, 3.0, 0.0), WAIT_S) == ErrorReport(24, ord("X"))
+        assert bridge.send_waypoint(GeoWaypoint(374106000, -60023000, 3000, 0.0), WAIT_S) == ErrorReport(24, ord("G"))
+        assert isinstance(bridge.ping(timeout=WAIT_S), PingAck)  # PING is still answered
+
+
 # --------------------------------------------------------------------------- bad input
 
 

@@ -49,6 +49,7 @@ from typing import Callable, Iterable
 
 from . import messages as m
 from .encoder import encode
+from .frames import FrameType
 from .serial_port import DEFAULT_BAUD, READ_TIMEOUT_S, open_serial, read_chunk
 from .receiver import Direction, FrameError, Receiver
 
@@ -83,7 +84,7 @@ def answers(command: m.Command, message) -> bool:
         code, detail = message.code, message.detail
         if code in (3, 4):
             return detail == int(command.code)
-        if code in (5, 6, 8, 9):
+        if code in (5, 6, 8, 9, 24):  # 24: refused after a crash
             return detail == getattr(command, "port", None) or detail == int(command.code)
     return False
 
@@ -308,12 +309,13 @@ class BridgeClient:
 
     def send_waypoint(self, waypoint: m.GeoWaypoint | m.CartesianWaypoint, timeout: float = 10.0,
                       respect_flow: bool = True) -> m.ErrorReport | None:
-        """Send one waypoint; None if the DSP queued it, else its refusal (error 7 or 10).
+        """Send one waypoint; None if the DSP queued it, else its refusal (error 7, 10, or 24 after a crash).
 
         Waits (up to ``timeout``) until flow control allows it, unless
         ``respect_flow`` is false; then a PING barrier tells the outcome.
         """
         deadline = time.monotonic() + timeout
+        frame_type = FrameType.GEO_WAYPOINT if isinstance(waypoint, m.GeoWaypoint) else FrameType.CARTESIAN_WAYPOINT
         if respect_flow:
             self.wait_may_send(timeout)
         with self._write_lock:
@@ -328,7 +330,8 @@ class BridgeClient:
         for r in self.received(mark):
             if r.index >= ack.index:
                 break
-            if isinstance(r.message, m.ErrorReport) and r.message.code in (7, 10):
+            if isinstance(r.message, m.ErrorReport) and (r.message.code in (7, 10) or (
+                    r.message.code == 24 and r.message.detail == frame_type)):
                 return r.message
         return None
 
