@@ -197,6 +197,8 @@ def test_per_vehicle_mavlink_settings_follow_px4_and_ardupilot():
     (["--count", "2", "--transport", "dsp", "--port", "/dev/ttyS0"], "use --port pty"),
     (["--count", "2", "--spacing", "-1"], "spacing_m must be"),
     (["--count", "2", "--transport", "mavlink", "/dev/ttyUSB0"], "cannot be shared"),
+    (["--count", "2", "--transport", "mavlink", "--state", "fleet.json"], "--state keeps one vehicle's"),
+    (["--count", "2", "--transport", "mavlink", "--state", "fleet.json", "--wipe"], "--state keeps one vehicle's"),
 ])
 def test_fleet_usage_errors_are_one_line_and_exit_2(args, message):
     out = subprocess.run([*SITL, *args, "--duration", "1"], capture_output=True, text=True, timeout=60,
@@ -205,6 +207,26 @@ def test_fleet_usage_errors_are_one_line_and_exit_2(args, message):
     lines = [line for line in out.stderr.splitlines() if line.startswith("sitl:")]
     assert len(lines) == 1 and message in lines[0], out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_a_scenario_plays_on_every_vehicle_and_their_health_is_logged_per_robot(tmp_path):
+    from sitl.runtime.recording import read_recording
+
+    (tmp_path / "s.toml").write_text('[[event]]\ntime_s = 1.0\ndo = "take_off"\n'
+                                     '[[event]]\ntime_s = 12.0\ndo = "fail gps off"\n')
+    out = subprocess.run([*SITL, "--count", "2", "--id", "4", "--transport", "none", "--speedup", "0",
+                          "--duration", "20", "--scenario", str(tmp_path / "s.toml"),
+                          "--record", str(tmp_path / "fleet.rrd")],
+                         capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert out.returncode == 0, out.stderr
+    for rid in (4, 5):
+        assert f"s.toml, robot {rid} at 12.00 s: fail gps off" in out.stderr
+        assert f"robot {rid}: 12.00 s: fault gps detected" in out.stderr
+        assert f"robot {rid}: 12.00 s: failsafe engaged: hover (GPS lost)" in out.stderr
+    rec = read_recording(tmp_path / "fleet.rrd")
+    for rid in (4, 5):
+        t, z = rec.series("z", root=f"/vehicles/{rid}")
+        assert z.max() > 2.0  # each took off (m)
 
 
 def test_the_bridge_tool_drives_two_vehicles_over_their_two_ptys(tmp_path):

@@ -77,7 +77,14 @@ def run_fleet(args, config: Config, home: Home, gain_table) -> int:
     from sitl.runtime.clock import make_clock
     from sitl.runtime.console import Console
     from sitl.runtime.fleet import Fleet, build_fleet
+    from sitl.runtime.health_log import HealthLog
 
+    if config.sim.state or getattr(args, "wipe", False):
+        raise UserError("--state keeps one vehicle's MAVLink state (its system id is in the file); "
+                        "it cannot be used with --count")
+    from sitl.runtime.scenario import Scenario, load_scenario
+
+    scenario = None if args.scenario is None else load_scenario(args.scenario)
     try:
         members = build_fleet(config, base_home=home, first_id=args.id, heading_rad=args.heading,
                               gain_table=gain_table)
@@ -96,7 +103,10 @@ def run_fleet(args, config: Config, home: Home, gain_table) -> int:
             if args.transport == "dsp":  # one line per vehicle, naming its robot
                 options["announce"] = functools.partial(_announce_robot, member.robot_id)
             transport = make_transport(args.transport, vehicle_cfg, **options)
-            participants.append([] if transport is None else [transport])
+            ps = [HealthLog(member.robot_id)]
+            if scenario is not None:  # each vehicle plays it, about its own home
+                ps.append(Scenario(list(scenario.events), source=f"{scenario.source}, robot {member.robot_id}"))
+            participants.append(ps if transport is None else [*ps, transport])
             if args.transport == "mavlink":
                 log.info("robot %d (system id %d): %s", member.robot_id, member.robot_id,
                          " ".join(vehicle_cfg.mavlink.endpoints))
