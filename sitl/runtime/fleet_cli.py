@@ -20,6 +20,7 @@ import functools
 
 import logging
 import signal
+import sys
 from dataclasses import replace
 
 from model.units import Home
@@ -139,4 +140,8 @@ def run_fleet(args, config: Config, home: Home, gain_table) -> int:
              "lockstep" if config.sim.speedup == 0 else f"speed-up {config.sim.speedup:g}", args.transport)
     report = fleet.run()
     log.info("stopped (%s): %s", fleet.stop_reason or "done", report.summary())
+    for recorder in fleet_participants:
+        if recorder.error is not None:
+            print(f"sitl: the recording failed: {recorder.error}", file=sys.stderr)
+            return 1
     return 0

@@ -40,7 +40,8 @@ from sitl.runtime.fleet import Fleet, FleetParticipant
 from sitl.runtime.participant import UserError
 from sitl.runtime.recording import emit
 from sitl.runtime.recording import layout as L
-from sitl.runtime.recording.recorder import LEVELS, check_output_path, describe_event, open_stream, viewer_url
+from sitl.runtime.recording.recorder import (LEVELS, _first_line, check_output_path, describe_event, open_stream,
+                                             viewer_url)
 from sitl.runtime.separation import Encounter, EncounterKind
 
 __all__ = ["FleetRecorder", "make_fleet_recorder", "vehicle_path", "SEPARATION_EVENTS", "MIN_SEPARATION"]
@@ -109,11 +110,14 @@ class FleetRecorder(FleetParticipant):
         self._period_ms = 50
         self._steps = 0
         self._trail_last: list = []
+        self._fleet: Fleet | None = None
+        self._viewer_warned = False
 
     # -- lifecycle -----------------------------------------------------------------------
     def start(self, fleet: Fleet) -> None:
         import rerun as rr
 
+        self._fleet = fleet
         self._ids = [m.robot_id for m in fleet.members]
         self._trail_last = [None] * len(self._ids)
         self._period_ms = fleet.period_ms
@@ -161,7 +165,8 @@ class FleetRecorder(FleetParticipant):
         self._queue.put(_STOP)
         if self._writer is not None:
             self._writer.join()
-        self.rec.flush(timeout_sec=10.0)
+        if self.error is None:
+            self._flush_stream(10.0)
         self.rec.disconnect()
         self.rec = None
         if self.error is not None:
@@ -249,8 +254,31 @@ class FleetRecorder(FleetParticipant):
             try:
                 self._write(*batch)
             except BaseException as exc:  # keep draining so the simulation never blocks on the queue
-                self.error = exc
-                log.exception("fleet recording failed; the rest of the flight is not recorded")
+                self._fail(exc)
+
+    def _fail(self, exc: BaseException) -> None:
+        """The recording broke (a write failed): say so in one line and stop the fleet, which asked for it."""
+        if self.error is not None:
+            return
+        self.error = exc
+        where = f" to {self.path}" if self.path is not None else ""
+        log.error("fleet recording%s failed: %s; stopping", where, _first_line(exc))
+        if self._fleet is not None:
+            self._fleet.stop(f"recording failed: {_first_line(exc)}")
+
+    def _flush_stream(self, timeout_s: float) -> None:
+        """Flush every sink; a viewer that does not keep up is warned about once (as the single
+        vehicle's recorder does), a sink that broke (the file: disk full) fails the recording."""
+        try:
+            self.rec.flush(timeout_sec=timeout_s)
+        except Exception as exc:
+            if "timed out" in str(exc) and (self.url or self.spawn):
+                if not self._viewer_warned:
+                    self._viewer_warned = True
+                    log.warning("fleet recording: the Rerun viewer is not keeping up or has gone away (%s)",
+                                _first_line(exc))
+                return
+            self._fail(exc)
 
     def _write(self, rows: list, texts: dict) -> None:
         import rerun as rr
@@ -278,7 +306,7 @@ class FleetRecorder(FleetParticipant):
                 emit.send_scalars(rec, MIN_SEPARATION, idx, mins)
         for path, rows_t in texts.items():
             emit.send_text(rec, path, [t[0] for t in rows_t], [t[1] for t in rows_t], [t[2] for t in rows_t])
-        rec.flush(timeout_sec=5.0)
+        self._flush_stream(5.0)
 
 
 def make_fleet_recorder(settings: RecordingSettings) -> FleetRecorder:
