@@ -153,6 +153,37 @@ def test_a_killed_local_worker_s_shard_is_retried(reference, tmp_path):
     assert (tmp_path / "out" / "runs.parquet").read_bytes() == (reference / "out" / "runs.parquet").read_bytes()
 
 
+def _alive(pid: int) -> bool:
+    try:
+        state = [line for line in open(f"/proc/{pid}/status") if line.startswith("State:")][0]
+    except (OSError, IndexError):
+        return False
+    return "zombie" not in state
+
+
+def test_the_workers_of_a_killed_campaign_exit_with_it(tmp_path):
+    spec = write_spec(tmp_path, runs=60, shard_size=2)
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    proc = subprocess.Popen([*TOOLS, "campaign", str(spec), "--out", str(tmp_path / "out"), "--workers", "2",
+                             "--no-plots"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, env=env)
+    workers = []
+    try:
+        _wait_for_shards(tmp_path / "out", 1, proc)
+        workers = children(proc.pid)
+        assert len(workers) >= 2, [cmdline(c) for c in workers]
+        proc.kill()  # the campaign alone (the OOM killer, kill -9): not its process group
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 30
+        while any(_alive(w) for w in workers):
+            assert time.monotonic() < deadline, [cmdline(w) for w in workers if _alive(w)]
+            time.sleep(0.05)
+    finally:
+        for w in workers:  # whatever the outcome, no process of this test is left behind
+            if _alive(w):
+                os.kill(w, signal.SIGKILL)
+
+
 def test_rerun_worst_records_the_worst_runs_with_the_same_numbers(reference, tmp_path):
     from sitl.runtime.recording import read_recording
 

@@ -11,6 +11,8 @@ same whatever backend, worker count or sharding.
   breaks the pool; the pool is rebuilt and the unfinished shards are
   resubmitted -- up to :data:`MAX_POOL_FAILURES` times in a row without any
   shard finishing, then the campaign stops with an error (what finished is kept).
+  A worker exits when the campaign process dies, even by SIGKILL (left alone, it
+  would wait for work forever: it holds the other end of the pool's queue).
 * ``dask``: ``distributed`` (the optional extra ``hero-sitl[cluster]``), either a
   running scheduler (``--scheduler tcp://HOST:8786``) or a local cluster of
   ``workers`` single-threaded worker processes. The scheduler reruns the tasks
@@ -23,6 +25,7 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import os
+import threading
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -41,6 +44,13 @@ DASK_RETRIES = 2
 OnResult = Callable[[ShardResult], None]
 
 
+def _exit_with_parent() -> None:
+    """A local worker's initializer: exit as soon as the process that started it is gone."""
+    parent = multiprocessing.parent_process()
+    if parent is not None:
+        threading.Thread(target=lambda: (parent.join(), os._exit(1)), name="parent-watch", daemon=True).start()
+
+
 def run_local(spec: CampaignSpec, shards: dict[int, list[int]], on_result: OnResult, *,
               workers: int | None = None, scheduler: str | None = None) -> None:
     """Fly ``shards`` (index -> runs) in a pool of local processes."""
@@ -51,7 +61,8 @@ def run_local(spec: CampaignSpec, shards: dict[int, list[int]], on_result: OnRes
     failures = 0
     context = multiprocessing.get_context("spawn")  # no inherited threads or locks of this process
     while remaining:
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(remaining)), mp_context=context)
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(remaining)), mp_context=context,
+                                   initializer=_exit_with_parent)
         futures = {pool.submit(run_shard, spec, i, runs): i for i, runs in remaining.items()}
         try:
             pending = set(futures)
