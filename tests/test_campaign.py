@@ -213,6 +213,18 @@ def test_rerun_worst_records_the_worst_runs_with_the_same_numbers(reference, tmp
     ("[campaign]\nruns = 3\n[wind]\n", "unknown key(s) wind"),
     ("[campaign]\nruns = 3\n[[parameters]]\nkey = \"model.servo_alpha\"\ndist = \"constant\"\nvalue = 7.0\n",
      "none of the first 3 runs draws a valid configuration"),
+    ("mission = 3\n[campaign]\nruns = 3\n", "mission must be a table"),
+    ("campaign = 3\n", "campaign must be a table"),
+    ("parameters = [5]\n[campaign]\nruns = 3\n", "[[parameters]] #1 must be a table"),
+    ("failures = [5]\n[campaign]\nruns = 3\n", "[[failures]] #1 must be a table"),
+    ("[campaign]\nruns = 3\n[config]\nfile = 3\n", "[config] file = 3 must name a configuration file"),
+    ("[campaign]\nruns = 3\n[config]\nset = 5\n", "[config] set must be a table"),
+    ("[campaign]\nruns = 3\n[config.set]\n\"wind.speed\" = 5\n", "'wind.speed' is not a configuration key"),
+    ("[campaign]\nruns = 3\n[[parameters]]\nkey = \"wind.speed_m_s\"\nlow = 0.0\nhigh = 1.0\n"
+     "[[parameters]]\nkeys = [\"model.k1\", \"wind.speed_m_s\"]\nlow = 0.0\nhigh = 1.0\n",
+     "wind.speed_m_s is drawn twice"),
+    ("[campaign]\nruns = 3\n[[parameters]]\nkey = \"sim.seed\"\nlow = 0.0\nhigh = 1.0\n",
+     "sim.seed is drawn for each run"),
 ])
 def test_spec_errors_are_one_line_and_exit_2(tmp_path, text, message):
     (tmp_path / "bad.toml").write_text(text)

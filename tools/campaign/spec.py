@@ -212,6 +212,7 @@ def _failure_column(k: int) -> str:
 
 def _failure(table: dict, index: int, where: str) -> FailureDraw:
     where = f"{where} [[failures]] #{index + 1}"
+    _table(table, where)
     _check_keys(table, {"do", "at_s", "probability"}, where)
     do = _need(table, "do", str, where)
     try:
@@ -245,6 +246,13 @@ def _need(table: dict, key: str, kind, where: str):
     return value
 
 
+def _table(value, where: str) -> dict:
+    """``value`` if it is a TOML table, else the UserError saying so."""
+    if not isinstance(value, dict):
+        raise UserError(f"{where} must be a table, got {value!r}")
+    return value
+
+
 def _check_keys(table: dict, allowed: set[str], where: str) -> None:
     unknown = sorted(set(table) - allowed)
     if unknown:
@@ -263,6 +271,7 @@ def _numeric_key(config: Config, key: str, where: str) -> None:
 
 def _distribution(table: dict, index: int, base: Config) -> Distribution:
     where = f"[[parameters]] #{index + 1}"
+    _table(table, where)
     _check_keys(table, {"key", "keys", "dist", "apply", "shared", "low", "high", "mean", "std", "values", "value"},
                 where)
     if ("key" in table) == ("keys" in table):
@@ -272,6 +281,9 @@ def _distribution(table: dict, index: int, base: Config) -> Distribution:
         raise UserError(f"{where}: keys must be a non-empty list of \"section.key\" strings")
     for key in keys:
         _numeric_key(base, key, where)
+        if key == f"sim.{SEED_COLUMN}":
+            raise UserError(f"{where}: sim.seed is drawn for each run from the campaign's seed (column "
+                            f"{SEED_COLUMN}); it cannot be a parameter")
     dist = table.get("dist", "uniform")
     if dist not in DISTRIBUTIONS:
         raise UserError(f"{where}: dist = {dist!r}; choose one of {', '.join(DISTRIBUTIONS)}")
@@ -314,7 +326,7 @@ def load_spec(path: str | Path) -> CampaignSpec:
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{path}: not valid TOML: {exc}") from None
     _check_keys(data, {"campaign", "mission", "config", "parameters", "failures", "plots"}, str(path))
-    camp = data.get("campaign", {})
+    camp = _table(data.get("campaign", {}), f"{path}: campaign")
     _check_keys(camp, {"runs", "seed", "shard_size"}, f"{path}: [campaign]")
     runs = _need(camp, "runs", int, f"{path}: [campaign]")
     if not 1 <= runs <= 10_000_000:
@@ -326,7 +338,7 @@ def load_spec(path: str | Path) -> CampaignSpec:
     if not isinstance(shard_size, int) or isinstance(shard_size, bool) or shard_size < 1:
         raise UserError(f"{path}: [campaign] shard_size = {shard_size!r}: must be an integer >= 1")
 
-    m = dict(data.get("mission", {}))
+    m = dict(_table(data.get("mission", {}), f"{path}: mission"))
     _check_keys(m, {"pattern", "speed_m_s", "size_m", "altitude_m", "timeout_s", "heading", "file", "scenario"},
                 f"{path}: [mission]")
     scenario_file = m.pop("scenario", None)
@@ -365,8 +377,10 @@ def load_spec(path: str | Path) -> CampaignSpec:
         if v is not None and not (isinstance(v, float) and math.isfinite(v) and v > 0):
             raise UserError(f"{path}: [mission] {name} = {v!r}: must be a number > 0")
 
-    c = data.get("config", {})
+    c = _table(data.get("config", {}), f"{path}: config")
     _check_keys(c, {"file", "set"}, f"{path}: [config]")
+    if not isinstance(c.get("file", ""), str):
+        raise UserError(f"{path}: [config] file = {c['file']!r} must name a configuration file")
     base_text = ""
     try:
         if "file" in c:
@@ -376,16 +390,27 @@ def load_spec(path: str | Path) -> CampaignSpec:
         else:
             base = Config()
         fixed: dict[str, dict] = {}
-        for key, value in c.get("set", {}).items():
+        for key, value in _table(c.get("set", {}), f"{path}: [config] set").items():
             section, _, name = key.partition(".")
-            if section not in {f.name for f in fields(Config)} or not name:
+            if section not in {f.name for f in fields(Config)} or name not in {
+                    f.name for f in fields(getattr(base, section))}:
                 raise UserError(f"{path}: [config.set] {key!r} is not a configuration key (section.key)")
             fixed.setdefault(section, {})[name] = value
         for section, kv in fixed.items():
             base = base.override(section, **kv)
     except ConfigError as exc:
         raise UserError(f"{path}: {exc}") from None
-    parameters = tuple(_distribution(t, i, base) for i, t in enumerate(data.get("parameters", [])))
+    tables = data.get("parameters", [])
+    if not isinstance(tables, list):
+        raise UserError(f"{path}: 'parameters' must be an array of tables ([[parameters]])")
+    parameters = tuple(_distribution(t, i, base) for i, t in enumerate(tables))
+    drawn: dict[str, int] = {}
+    for i, d in enumerate(parameters):
+        for key in d.keys:
+            if key in drawn:
+                where = f"[[parameters]] #{drawn[key] + 1}" + (f" and #{i + 1}" if drawn[key] != i else "")
+                raise UserError(f"{path}: {key} is drawn twice ({where}); draw each key once")
+            drawn[key] = i
     tables = data.get("failures", [])
     if not isinstance(tables, list):
         raise UserError(f"{path}: 'failures' must be an array of tables ([[failures]])")
