@@ -349,6 +349,13 @@ def test_runs_whose_draw_is_refused_are_rows_and_the_campaign_goes_on(tmp_path):
     assert all(r["model.servo_alpha"] == 7.0 for r in refused)  # what was drawn, to see what was refused
     assert all(r["model.servo_alpha"] == 0.5 and r["completed"] for r in flown)
     assert f"({len(refused)} drawn configurations refused)" in out.stdout
+    # the worst runs are runs that flew: a refused draw has nothing to re-fly or record
+    assert set(json.loads((tmp_path / "out" / "summary.json").read_text())["worst_runs"]) <= {r["run"] for r in flown}
+    out = campaign(tmp_path / "spec.toml", "--out", tmp_path / "out", "--rerun-worst", "2", "--no-plots")
+    assert out.returncode == 0, out.stderr
+    lines = [line for line in out.stdout.splitlines() if line.startswith("run ")]
+    assert len(lines) == 2 and all("same numbers" in line and "completed" in line for line in lines), lines
+    assert len(list((tmp_path / "out" / "worst").glob("run-*.rrd"))) == 2
 
 
 FAILURE_SPEC = """\

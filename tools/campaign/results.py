@@ -173,11 +173,13 @@ def summarise(spec: CampaignSpec, table) -> dict:
 
 
 def worst_runs(table, k: int) -> list[int]:
-    """The ``k`` worst runs: failed ones first, then by largest max tracking error (NaN worst), run order on ties."""
-    failed = np.asarray(table.column("failed"))
-    err = np.asarray(table.column("max_tracking_error_m"), dtype=np.float64)
+    """The ``k`` worst runs that flew (a refused draw has no flight to re-fly): failed ones first, then by
+    largest max tracking error (NaN worst), run order on ties."""
+    flew = np.asarray(table.column("error").to_pylist(), dtype=object) == ""
+    failed = np.asarray(table.column("failed"))[flew]
+    err = np.asarray(table.column("max_tracking_error_m"), dtype=np.float64)[flew]
     err = np.where(np.isfinite(err), err, np.inf)
-    runs = np.asarray(table.column("run"))
+    runs = np.asarray(table.column("run"))[flew]
     order = np.lexsort((runs, -err, ~failed))
     return [int(r) for r in runs[order[:k]]]
 
