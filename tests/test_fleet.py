@@ -199,14 +199,30 @@ def test_per_vehicle_mavlink_settings_follow_px4_and_ardupilot():
     (["--count", "2", "--transport", "mavlink", "/dev/ttyUSB0"], "cannot be shared"),
     (["--count", "2", "--transport", "mavlink", "--state", "fleet.json"], "--state keeps one vehicle's"),
     (["--count", "2", "--transport", "mavlink", "--state", "fleet.json", "--wipe"], "--state keeps one vehicle's"),
+    (["--config", "homes.toml", "--spacing", "20"], "--spacing: the homes are listed in [fleet] homes"),
+    (["--config", "homes.toml", "--home", "37.0", "-6.0", "0"], "--home: the homes are listed in [fleet] homes"),
 ])
-def test_fleet_usage_errors_are_one_line_and_exit_2(args, message):
+def test_fleet_usage_errors_are_one_line_and_exit_2(args, message, tmp_path):
+    (tmp_path / "homes.toml").write_text("[fleet]\ncount = 2\nhomes = [37.4106, -6.0023, 0.0, 37.4107, -6.0023, 5.0]\n")
+    args = [str(tmp_path / a) if a == "homes.toml" else a for a in args]
     out = subprocess.run([*SITL, *args, "--duration", "1"], capture_output=True, text=True, timeout=60,
                          stdin=subprocess.DEVNULL)
     assert out.returncode == 2, out.stderr
     lines = [line for line in out.stderr.splitlines() if line.startswith("sitl:")]
     assert len(lines) == 1 and message in lines[0], out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_listed_homes_are_flown_and_said(tmp_path):
+    (tmp_path / "homes.toml").write_text("[fleet]\nhomes = [37.0, -6.0, 2.0]\n")
+    out = subprocess.run([*SITL, "--config", str(tmp_path / "homes.toml"), "--transport", "none", "--duration", "1"],
+                         capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    assert out.returncode == 0 and "home 37.0000000 -6.0000000 2.0 m" in out.stderr, out.stderr  # a fleet of one
+    (tmp_path / "homes.toml").write_text("[fleet]\ncount = 2\nhomes = [37.0, -6.0, 2.0, 37.001, -6.0, 0.0]\n")
+    out = subprocess.run([*SITL, "--config", str(tmp_path / "homes.toml"), "--transport", "none", "--duration", "1"],
+                         capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    assert out.returncode == 0 and "homes listed in [fleet] homes (first 37.0000000 -6.0000000 2.0 m)" in out.stderr, \
+        out.stderr
 
 
 def test_a_scenario_plays_on_every_vehicle_and_their_health_is_logged_per_robot(tmp_path):

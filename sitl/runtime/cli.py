@@ -197,12 +197,23 @@ def gain_table_from_args(args: argparse.Namespace, config: Config):
     return kf.table
 
 
-def home_from_args(args: argparse.Namespace) -> Home:
-    lat, lon, alt = args.home if args.home is not None else DEFAULT_HOME
+def home_from_args(args: argparse.Namespace, config: Config) -> Home:
+    """``--home`` (or the default); the first of ``[fleet] homes`` when they are listed (then
+    ``--home`` and ``--spacing``, which would place them, are refused)."""
+    if config.fleet.homes:
+        for flag, given in (("--home", args.home), ("--spacing", getattr(args, "spacing", None))):
+            if given is not None:
+                raise UserError(f"{flag}: the homes are listed in [fleet] homes; drop {flag} or the list")
+        return _home(config.fleet.homes[:3], "[fleet] homes")
+    return _home(args.home if args.home is not None else DEFAULT_HOME, "--home")
+
+
+def _home(triple, where: str) -> Home:
+    lat, lon, alt = triple
     try:
         return Home(lat, lon, alt)
     except ValueError as exc:
-        raise UserError(f"--home: {exc}") from None
+        raise UserError(f"{where}: {exc}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -228,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("port", "baud"):
             if getattr(args, name) is not None and args.transport != "dsp":
                 raise UserError(f"--{name} is only for --transport dsp (this run uses --transport {args.transport})")
-        home = home_from_args(args)
+        home = home_from_args(args, config)
         return _run(args, config, home)
     except (ConfigError, UserError) as exc:
         print(f"sitl: {exc}", file=sys.stderr)

@@ -134,9 +134,12 @@ def run_fleet(args, config: Config, home: Home, gain_table) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     Console(fleet).start()
-    log.info("HERO fleet of %d %s vehicles, robots %d..%d, homes %.0f m apart from %.7f %.7f, period %d ms, %s, "
+    where = (f"homes listed in [fleet] homes (first {home.lat_deg:.7f} {home.lon_deg:.7f} {home.alt_m:.1f} m)"
+             if config.fleet.homes else
+             f"homes {config.fleet.spacing_m:.0f} m apart from {home.lat_deg:.7f} {home.lon_deg:.7f}")
+    log.info("HERO fleet of %d %s vehicles, robots %d..%d, %s, period %d ms, %s, "
              "transport %s", len(members), config.sim.model, args.id, args.id + len(members) - 1,
-             config.fleet.spacing_m, home.lat_deg, home.lon_deg, config.dsp.period_ms,
+             where, config.dsp.period_ms,
              "lockstep" if config.sim.speedup == 0 else f"speed-up {config.sim.speedup:g}", args.transport)
     report = fleet.run()
     log.info("stopped (%s): %s", fleet.stop_reason or "done", report.summary())
