@@ -51,35 +51,48 @@ class SeparationMonitor:
         self.collision_m = collision_m
         self._state = np.zeros((count, count), dtype=np.int8)
         self._upper = np.triu(np.ones((count, count), dtype=bool), k=1)
+        self._self = np.diag(np.full(count, np.inf))  # added to the squared distances: no vehicle is its own nearest
+        self._near_pairs = 0  # pairs in the near-miss state (waiting to open beyond the re-arm distance)
         self.min_separation_m = np.full(count, np.inf)
         """Each vehicle's smallest distance to any other so far, m (inf for a fleet of one)."""
         self.current_min_m = np.inf
         """The smallest distance between any two vehicles at the last update, m."""
 
+    def _squared(self, position_m: np.ndarray) -> np.ndarray:
+        """Squared hub distances, m^2 (count x count; inf on the diagonal)."""
+        d = position_m[:, None, :] - position_m[None, :, :]
+        return np.einsum("ijk,ijk->ij", d, d) + self._self
+
     def observe(self, position_m: np.ndarray) -> None:
         """Take the smallest distance of a starting position (no encounters: those come from :meth:`update`)."""
         if self.count >= 2:
-            d = position_m[:, None, :] - position_m[None, :, :]
-            dist = np.sqrt(np.einsum("ijk,ijk->ij", d, d))
-            np.fill_diagonal(dist, np.inf)
-            self.current_min_m = float(dist.min())
+            self.current_min_m = float(np.sqrt(self._squared(position_m).min()))
 
     def update(self, position_m: np.ndarray, velocity_m_s: np.ndarray) -> list[Encounter]:
-        """Positions and velocities (count x 3, common frame) after a step -> new encounters."""
+        """Positions and velocities (count x 3, common frame) after a step -> new encounters.
+
+        While every pair is beyond the re-arm distance (the usual case) nothing can be reported
+        and only the nearest distances are taken (sqrt of the smallest square: the same values).
+        """
         if self.count < 2:
             return []
-        d = position_m[:, None, :] - position_m[None, :, :]
-        dist = np.sqrt(np.einsum("ijk,ijk->ij", d, d))
-        np.fill_diagonal(dist, np.inf)
-        nearest = dist.min(axis=1)
+        dist2 = self._squared(position_m)
+        nearest = np.sqrt(dist2.min(axis=1))
         np.minimum(self.min_separation_m, nearest, out=self.min_separation_m)
         self.current_min_m = float(nearest.min())
         state = self._state
+        if self.current_min_m > REARM_FACTOR * self.near_miss_m:
+            if self._near_pairs:
+                state[state == _NEAR] = _CLEAR
+                self._near_pairs = 0
+            return []
+        dist = np.sqrt(dist2)
         collide = self._upper & (dist < self.collision_m) & (state != _COLLIDED)
         near = self._upper & (dist < self.near_miss_m) & (state == _CLEAR) & ~collide
         rearm = self._upper & (state == _NEAR) & (dist > REARM_FACTOR * self.near_miss_m)
         state[rearm] = _CLEAR
         if not (collide.any() or near.any()):
+            self._near_pairs = int(np.count_nonzero(state == _NEAR))
             return []
         out = []
         for kind, mask, new_state in ((EncounterKind.COLLISION, collide, _COLLIDED),
@@ -90,4 +103,5 @@ class SeparationMonitor:
                 closing = -float(np.dot(dv, r)) / max(float(dist[a, b]), 1e-9) + 0.0  # no "-0.00"
                 out.append(Encounter(kind, int(a), int(b), float(dist[a, b]), closing))
             state[mask] = new_state
+        self._near_pairs = int(np.count_nonzero(state == _NEAR))
         return out
