@@ -71,6 +71,7 @@ def test_the_tracebacks_issue_14_found_are_one_line_and_exit_2(tmp_path, gain_fi
     (["--port", "pty", "--duration", "1"], ["--port is only for --transport dsp"]),
     (["--heading", "abc"], ["argument --heading: 'abc' is not a number"]),
     (["--transport", "none", "--rerun", "--duration", "1"], ["--rerun: no display"]),
+    (["--count", "2", "--transport", "none", "--rerun", "--duration", "1"], ["--rerun: no display"]),
 ])
 def test_sitl_mistakes_are_one_line_and_exit_2(tmp_path, args, words):
     env = _env(tmp_path)
@@ -93,10 +94,11 @@ def test_a_viewer_that_is_not_there_is_refused_at_once(tmp_path):
     with pytest.raises(UserError, match=rf"--rerun-connect 127.0.0.1:{port}: no Rerun viewer answers there"):
         Recorder(connect=f"127.0.0.1:{port}")
     assert time.monotonic() - t0 < 5.0  # bounded (0.5 s probe), not the gRPC client's retries
-    done = _run(tmp_path, "sitl.runtime.cli", "--transport", "none", "--rerun-connect", f"127.0.0.1:{port}",
-                "--duration", "1")
-    assert done.returncode == 2
-    _one_line(done, "sitl:", "no Rerun viewer answers there")
+    for fleet in ([], ["--count", "2"]):  # a fleet's recorder checks its viewer as the single vehicle's does
+        done = _run(tmp_path, "sitl.runtime.cli", *fleet, "--transport", "none", "--rerun-connect",
+                    f"127.0.0.1:{port}", "--duration", "1")
+        assert done.returncode == 2
+        _one_line(done, "sitl:", "no Rerun viewer answers there")
 
 
 def test_a_recording_that_fails_mid_run_exits_1_in_one_line(tmp_path):

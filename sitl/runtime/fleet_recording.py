@@ -37,11 +37,9 @@ from model.units import RAD_PER_STEP
 from sitl.core.events import Event
 from sitl.runtime.config import RecordingSettings
 from sitl.runtime.fleet import Fleet, FleetParticipant
-from sitl.runtime.participant import UserError
 from sitl.runtime.recording import emit
 from sitl.runtime.recording import layout as L
-from sitl.runtime.recording.recorder import (LEVELS, _first_line, check_output_path, describe_event, open_stream,
-                                             viewer_url)
+from sitl.runtime.recording.recorder import LEVELS, StreamSinks, describe_event, open_stream
 from sitl.runtime.separation import Encounter, EncounterKind
 
 __all__ = ["FleetRecorder", "make_fleet_recorder", "vehicle_path", "SEPARATION_EVENTS", "MIN_SEPARATION"]
@@ -81,23 +79,18 @@ def _blueprint(ids: Sequence[int]):
                          rrb.TimePanel(timeline=L.TIMELINE, play_state="following", state="collapsed"))
 
 
-class FleetRecorder(FleetParticipant):
+class FleetRecorder(StreamSinks, FleetParticipant):
     """Records the fleet to an .rrd file and/or a live viewer (see the module's layout)."""
 
     name = "fleet recorder"
+    what = "fleet recording"
+    _log = log
 
     def __init__(self, path=None, *, spawn: bool = False, connect: str | None = None,
                  flush_interval_s: float = 1.0, lockstep_batch: int = 4096, spawn_port: int = 9876) -> None:
-        if path is None and not spawn and not connect:
-            raise UserError("nothing to record to: give a file, --rerun or --rerun-connect")
-        self.path = check_output_path(path) if path is not None else None
-        self.url = viewer_url(connect) if connect else None
-        self.spawn = spawn
-        self.spawn_port = spawn_port
+        self._choose_sinks(path, spawn, connect, spawn_port)
         self.flush_interval_s = flush_interval_s
         self.lockstep_batch = lockstep_batch
-        self.rec = None
-        self.error: BaseException | None = None
         self._ids: list[int] = []
         self._rows: list = []
         self._texts: dict[str, list] = {}
@@ -110,14 +103,12 @@ class FleetRecorder(FleetParticipant):
         self._period_ms = 50
         self._steps = 0
         self._trail_last: list = []
-        self._fleet: Fleet | None = None
-        self._viewer_warned = False
 
     # -- lifecycle -----------------------------------------------------------------------
     def start(self, fleet: Fleet) -> None:
         import rerun as rr
 
-        self._fleet = fleet
+        self._run = fleet
         self._ids = [m.robot_id for m in fleet.members]
         self._trail_last = [None] * len(self._ids)
         self._period_ms = fleet.period_ms
@@ -255,30 +246,6 @@ class FleetRecorder(FleetParticipant):
                 self._write(*batch)
             except BaseException as exc:  # keep draining so the simulation never blocks on the queue
                 self._fail(exc)
-
-    def _fail(self, exc: BaseException) -> None:
-        """The recording broke (a write failed): say so in one line and stop the fleet, which asked for it."""
-        if self.error is not None:
-            return
-        self.error = exc
-        where = f" to {self.path}" if self.path is not None else ""
-        log.error("fleet recording%s failed: %s; stopping", where, _first_line(exc))
-        if self._fleet is not None:
-            self._fleet.stop(f"recording failed: {_first_line(exc)}")
-
-    def _flush_stream(self, timeout_s: float) -> None:
-        """Flush every sink; a viewer that does not keep up is warned about once (as the single
-        vehicle's recorder does), a sink that broke (the file: disk full) fails the recording."""
-        try:
-            self.rec.flush(timeout_sec=timeout_s)
-        except Exception as exc:
-            if "timed out" in str(exc) and (self.url or self.spawn):
-                if not self._viewer_warned:
-                    self._viewer_warned = True
-                    log.warning("fleet recording: the Rerun viewer is not keeping up or has gone away (%s)",
-                                _first_line(exc))
-                return
-            self._fail(exc)
 
     def _write(self, rows: list, texts: dict) -> None:
         import rerun as rr

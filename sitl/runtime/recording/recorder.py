@@ -84,7 +84,7 @@ from sitl.runtime.participant import Participant, Role, UserError
 from sitl.runtime.recording import emit
 from sitl.runtime.recording import layout as L
 
-__all__ = ["Recorder", "check_output_path", "viewer_url", "compact_rrd", "LEVELS"]
+__all__ = ["Recorder", "StreamSinks", "check_output_path", "viewer_url", "compact_rrd", "LEVELS"]
 
 log = logging.getLogger("sitl.runtime.recording")
 
@@ -180,7 +180,65 @@ class _Batch:
 _STOP = object()
 
 
-class Recorder(Participant):
+class StreamSinks:
+    """Where a recorder's Rerun stream goes, and what a failing sink costs (the single vehicle's and
+    the fleet's recorders share it).
+
+    :meth:`_choose_sinks` (from ``__init__``) checks the sinks at once: a viewer that cannot be
+    there (``spawn`` without a display, ``connect`` where nothing answers within
+    :data:`_PROBE_S`) is a :class:`~sitl.runtime.participant.UserError` before anything runs.
+    Later, a viewer that falls behind costs one warning and at most the flush's timeout; a sink
+    that breaks (the file: disk full) fails the recording: one line in the log, :attr:`error` set,
+    and the run recorded (``_run``, set at start: anything with ``stop(reason)``) is stopped.
+    """
+
+    what = "recording"
+    """How the log names this recording."""
+    _log = log
+
+    def _choose_sinks(self, path, spawn: bool, connect: str | None, spawn_port: int) -> None:
+        if path is None and not spawn and not connect:
+            raise UserError("nothing to record to: give a file, --rerun or --rerun-connect")
+        self.path = check_output_path(path) if path is not None else None
+        self.url = viewer_url(connect) if connect else None
+        self.spawn = spawn
+        if spawn:
+            _check_display()
+        if self.url:
+            _check_listening(self.url)
+        self.spawn_port = spawn_port
+        self.rec = None
+        self.error: BaseException | None = None
+        self._run = None
+        self._viewer_warned = False
+
+    def _flush_stream(self, timeout_s: float) -> None:
+        """Flush every sink. A viewer that does not keep up (or went away) is warned about once
+        and costs at most ``timeout_s``; a sink that broke (the file: disk full) fails the recording."""
+        try:
+            self.rec.flush(timeout_sec=timeout_s)
+        except Exception as exc:
+            if "timed out" in str(exc) and (self.url or self.spawn):
+                if not self._viewer_warned:
+                    self._viewer_warned = True
+                    self._log.warning("%s: the Rerun viewer is not keeping up or has gone away (%s); "
+                                "what it misses is buffered%s", self.what, _first_line(exc),
+                                "; the file is unaffected" if self.path is not None else "")
+                return
+            self._fail(exc)
+
+    def _fail(self, exc: BaseException) -> None:
+        """The recording broke (a write failed): say so in one line and stop the run, which asked for it."""
+        if self.error is not None:
+            return
+        self.error = exc
+        where = f" to {self.path}" if self.path is not None else ""
+        self._log.error("%s%s failed: %s; stopping", self.what, where, _first_line(exc))
+        if self._run is not None:
+            self._run.stop(f"recording failed: {_first_line(exc)}")
+
+
+class Recorder(StreamSinks, Participant):
     """Records (and/or streams live) the simulated flight in the layout of :mod:`sitl.runtime.recording.layout`.
 
     ``path``: the .rrd file (None: no file); ``spawn``: start a Rerun viewer and stream to it;
@@ -193,26 +251,15 @@ class Recorder(Participant):
     def __init__(self, path: str | os.PathLike | None = None, *, spawn: bool = False,
                  connect: str | None = None, flush_interval_s: float = 1.0, lockstep_batch: int = 8192,
                  compact: bool = True, spawn_port: int = 9876, recording_name: str | None = None) -> None:
-        if path is None and not spawn and not connect:
-            raise UserError("nothing to record to: give a file, --rerun or --rerun-connect")
         if not flush_interval_s > 0:
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s!r}")
-        self.path = check_output_path(path) if path is not None else None
-        self.url = viewer_url(connect) if connect else None
-        self.spawn = spawn
-        if spawn:
-            _check_display()
-        if self.url:
-            _check_listening(self.url)
-        self.spawn_port = spawn_port
+        self._choose_sinks(path, spawn, connect, spawn_port)
         self.flush_interval_s = flush_interval_s
         self.lockstep_batch = max(1, int(lockstep_batch))
         self.compact = compact
         self._compact_at_close = False  # a paced file: written without its index, compacted at close
         self.recording_name = recording_name
-        self.rec = None
         self.vehicle = None
-        self.error: BaseException | None = None
         self.batches = 0
         self.rows_written = 0
         self.write_cpu_s = 0.0
@@ -244,8 +291,6 @@ class Recorder(Participant):
         self._extent: np.ndarray | None = None   # (2, 3) m: lo and hi of those points
         self._reframe = False
         self._scale = 1.0  # the helicopter drawing's scale last sent
-        self._sim = None
-        self._viewer_warned = False
 
     # -- lifecycle ----------------------------------------------------------------
     def start(self, sim) -> None:
@@ -258,7 +303,7 @@ class Recorder(Participant):
         self._clock_mask = 31 if lockstep else 0  # lockstep reads the wall clock every 32nd step only
         self._extent = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, v.takeoff_height_mm / 1e3]])
         self.frame = L.SceneFrame.around(self._extent)
-        self._sim = sim
+        self._run = sim
         small_batches = not lockstep or self.lockstep_batch < _COMPACT_BELOW_ROWS
         self._compact_at_close = self.compact and self.path is not None and small_batches
         self.rec = rec = open_stream(self.path, self.spawn, self.spawn_port, self.url, L.blueprint(self.frame),
@@ -554,31 +599,6 @@ class Recorder(Participant):
         self.rows_written += n
         if batch.flush:
             self._flush_stream(_VIEWER_FLUSH_S if (self.url or self.spawn) else 5.0)
-
-    def _flush_stream(self, timeout_s: float) -> None:
-        """Flush every sink. A viewer that does not keep up (or went away) is warned about once
-        and costs at most ``timeout_s``; a sink that broke (the file: disk full) fails the recording."""
-        try:
-            self.rec.flush(timeout_sec=timeout_s)
-        except Exception as exc:
-            if "timed out" in str(exc) and (self.url or self.spawn):
-                if not self._viewer_warned:
-                    self._viewer_warned = True
-                    log.warning("recording: the Rerun viewer is not keeping up or has gone away (%s); "
-                                "what it misses is buffered%s", _first_line(exc),
-                                "; the file is unaffected" if self.path is not None else "")
-                return
-            self._fail(exc)
-
-    def _fail(self, exc: BaseException) -> None:
-        """The recording broke (a write failed): say so in one line and stop the run, which asked for it."""
-        if self.error is not None:
-            return
-        self.error = exc
-        where = f" to {self.path}" if self.path is not None else ""
-        log.error("recording%s failed: %s; stopping", where, _first_line(exc))
-        if self._sim is not None:
-            self._sim.stop(f"recording failed: {_first_line(exc)}")
 
 
 _VIEWER_FLUSH_S = 0.25
