@@ -177,6 +177,44 @@ def test_a_vehicle_flown_into_another_gives_a_near_miss_then_a_collision_on_both
     assert "fleet.png" in written and not any(n.startswith("no figure") for n in notes), notes
 
 
+def _chunks(path) -> tuple[int, bool]:
+    """The file's chunks, and whether it ends with its chunk index (Rerun warns when it does not)."""
+    import warnings
+
+    from rerun.chunk import RrdReader
+
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        chunks = sum(1 for _ in RrdReader(path).stream())
+    return chunks, not any("no footer" in str(w.message) for w in said)
+
+
+def test_a_paced_fleet_file_is_written_footer_less_and_compacted_at_close(tmp_path, monkeypatch):
+    """As the single vehicle's: a paced run's second-by-second chunks (each held in the footer's index
+    in memory until the file closes) are rewritten in large chunks at close; a file too large to
+    compact in memory is left as written, and both read back the same."""
+    from sitl.runtime.clock import make_clock
+    from sitl.runtime.fleet_recording import FleetRecorder
+    from sitl.runtime.recording import read_recording
+    from sitl.runtime.recording import recorder as recorder_module
+
+    def fly(name: str):
+        members = build_fleet(Config().override("fleet", count=2), base_home=BASE)
+        recorder = FleetRecorder(tmp_path / name, flush_interval_s=0.05)
+        Fleet(members, make_clock(0.05, 40.0), [[Script()], [Script()]], [recorder], duration_s=8.0).run()
+        assert recorder.error is None
+        return tmp_path / name
+
+    compacted = fly("compacted.rrd")
+    monkeypatch.setattr(recorder_module, "COMPACT_MAX_BYTES", 0)
+    as_written = fly("as_written.rrd")
+    (n_compacted, indexed), (n_written, written_indexed) = _chunks(compacted), _chunks(as_written)
+    assert n_compacted < n_written / 2 and indexed and not written_indexed
+    for path in (compacted, as_written):
+        t, z = read_recording(path).series("z", root="/vehicles/2")
+        assert t[-1] == pytest.approx(8.0) and len(t) == 161
+
+
 def test_per_vehicle_mavlink_settings_follow_px4_and_ardupilot():
     s = MavlinkSettings(endpoints=("udp:127.0.0.1:14550", "udpin:0.0.0.0:14540", "tcpin:127.0.0.1:5760",
                                    "udpin:127.0.0.1:0", "tcp:127.0.0.1:5000"))

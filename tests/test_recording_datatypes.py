@@ -13,7 +13,8 @@ Recordings walked: a lockstep flight with transport events and an error, a
 paced one compacted at close, an imported Status Module log, a flight in wind
 with a GPS failure, its failsafe and a wind change (estimate, wind arrows,
 health), a flight with wind, a sensor failure and a DSP fault from a scenario
-(``sitl --scenario``), and a fleet of two (``sitl --count 2``). A new kind of
+(``sitl --scenario``), and a fleet of two (``sitl --count 2``), in lockstep and paced (compacted at
+close). A new kind of
 recording joins :data:`RECORDINGS`.
 
 """
@@ -148,9 +149,13 @@ def _fleet(tmp: Path) -> Path:
     return _sitl(tmp, "fleet.rrd", "--count", "2", "--duration", "20")
 
 
+def _fleet_paced(tmp: Path) -> Path:
+    return _sitl(tmp, "fleet_paced.rrd", "--count", "2", "--duration", "20", "--speedup", "20")
+
+
 RECORDINGS = {"lockstep flight": _lockstep_flight, "paced, compacted": _paced_compacted,
               "imported log": _imported_log, "faults and wind": _fault_flight,
-              "scenario": _wind_and_faults, "fleet": _fleet}
+              "scenario": _wind_and_faults, "fleet": _fleet, "fleet, paced and compacted": _fleet_paced}
 """The kinds of recording the project makes: name -> maker(tmp folder) -> .rrd path."""
 
 

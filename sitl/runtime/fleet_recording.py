@@ -20,7 +20,10 @@ layout's entity names below each root (timeline ``sim_time``):
 
 The step path appends references to a list; a writer thread turns each
 batch (every :attr:`FleetRecorder.flush_interval_s` of wall time, or every
-``lockstep_batch`` steps) into ``send_columns`` calls, one per entity.
+``lockstep_batch`` steps) into ``send_columns`` calls, one per entity. A paced
+file (a second's small chunks at a time: some 8 per vehicle a second) is
+written without its chunk index and compacted at close, as the single
+vehicle's (:class:`~sitl.runtime.recording.recorder.StreamSinks`).
 """
 
 from __future__ import annotations
@@ -112,8 +115,11 @@ class FleetRecorder(StreamSinks, FleetParticipant):
         self._ids = [m.robot_id for m in fleet.members]
         self._trail_last = [None] * len(self._ids)
         self._period_ms = fleet.period_ms
-        self._batch_limit = self.lockstep_batch if getattr(fleet.clock, "speedup", 0.0) == 0 else 1 << 30
-        self.rec = rec = open_stream(self.path, self.spawn, self.spawn_port, self.url, _blueprint(self._ids))
+        lockstep = getattr(fleet.clock, "speedup", 0.0) == 0
+        self._batch_limit = self.lockstep_batch if lockstep else 1 << 30
+        self._compact_at_close = self.path is not None and not lockstep  # paced: a second's chunks at a time
+        self.rec = rec = open_stream(self.path, self.spawn, self.spawn_port, self.url, _blueprint(self._ids),
+                                     footer=not self._compact_at_close)
         rec.log("/", rr.ViewCoordinates.FLU, static=True)
         for k, member in enumerate(fleet.members):
             rid = member.robot_id
@@ -160,6 +166,7 @@ class FleetRecorder(StreamSinks, FleetParticipant):
             self._flush_stream(10.0)
         self.rec.disconnect()
         self.rec = None
+        self._compact(_blueprint(self._ids))
         if self.error is not None:
             log.error("fleet recording was incomplete: %s", self.error)
 

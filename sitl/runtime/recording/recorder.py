@@ -39,9 +39,11 @@ unwinds through ``Simulation.run``). A paced recording (it flushes every
 second: some 40 small chunks a second) is written without the footer's chunk
 index, which Rerun keeps in memory until the file is closed (~300 bytes a
 chunk: some 40 MiB per paced hour, measured), and compacted when
-closed into large chunks, with the index, atomically; if the process dies
-first, the file as written holds everything up to the last flush and is
-still readable (streamed).
+closed into large chunks, with the index, atomically (a file over
+:data:`COMPACT_MAX_BYTES` is left as written: compacting reads it whole); if
+the process dies first, the file as written holds everything up to the last
+flush and is still readable (streamed). The fleet's recorder
+(:mod:`sitl.runtime.fleet_recording`) shares this (:class:`StreamSinks`).
 
 Failures: a viewer that cannot be there is refused when the recorder is made
 (``--rerun`` without a display, ``--rerun-connect`` to an address where
@@ -112,6 +114,9 @@ inputs, the 11 of the reference, the true and the estimated wind (mm/s), then th
 buffer, the flags and the health, all as doubles (flags 0/1)."""
 _COMPACT_BELOW_ROWS = 512
 """A file written in batches of fewer rows than this (paced: a second's) is compacted at close."""
+COMPACT_MAX_BYTES = 1 << 30
+"""A file written footer-less larger than this is left as written at close (still readable, streamed):
+compacting reads it whole into memory."""
 _PACED_ROWS = 64
 """Rows a paced batch's buffer starts with (a second's at 50 ms; it doubles when outgrown)."""
 _QUEUE_BATCHES = 2
@@ -211,6 +216,24 @@ class StreamSinks:
         self.error: BaseException | None = None
         self._run = None
         self._viewer_warned = False
+        self._compact_at_close = False  # written without its index in small chunks: compacted at close
+
+    def _compact(self, blueprint) -> None:
+        """At close, after the stream is disconnected: a file written footer-less in small chunks
+        (a paced run's, a second's at a time) rewritten in large chunks with its index and
+        ``blueprint`` (:func:`compact_rrd`), unless the recording failed or the file is over
+        :data:`COMPACT_MAX_BYTES`; a compaction that fails keeps the file as written."""
+        if self.error is not None or not self._compact_at_close:
+            return
+        size = self.path.stat().st_size
+        if size > COMPACT_MAX_BYTES:
+            self._log.info("%s %s left as written (%.0f MB in small chunks, streamed): compacting it would "
+                           "read it whole into memory", self.what, self.path, size / 1e6)
+            return
+        try:
+            compact_rrd(self.path, blueprint)
+        except Exception:  # the file as written is complete and valid: keep it
+            self._log.exception("compacting %s failed; keeping it as written", self.path)
 
     def _flush_stream(self, timeout_s: float) -> None:
         """Flush every sink. A viewer that does not keep up (or went away) is warned about once
@@ -257,7 +280,6 @@ class Recorder(StreamSinks, Participant):
         self.flush_interval_s = flush_interval_s
         self.lockstep_batch = max(1, int(lockstep_batch))
         self.compact = compact
-        self._compact_at_close = False  # a paced file: written without its index, compacted at close
         self.recording_name = recording_name
         self.vehicle = None
         self.batches = 0
@@ -344,11 +366,7 @@ class Recorder(StreamSinks, Participant):
         rec = self.rec
         self._flush_stream(10.0)
         rec.disconnect()
-        if self.error is None and self._compact_at_close:
-            try:
-                compact_rrd(self.path, self.frame)
-            except Exception:  # the file as written is complete and valid: keep it
-                log.exception("compacting %s failed; keeping it as written", self.path)
+        self._compact(L.blueprint(self.frame))
         if self.error is not None:
             log.error("the recording is incomplete: %s", self.error)
 
@@ -738,9 +756,9 @@ def describe_event(e) -> tuple[str, str]:
     return repr(e), "INFO"
 
 
-def compact_rrd(path: str | os.PathLike, frame: "L.SceneFrame | None" = None) -> None:
-    """Rewrite a finished recording in large chunks (atomically, with the layout's blueprint
-    framed on ``frame``)."""
+def compact_rrd(path: str | os.PathLike, blueprint=None) -> None:
+    """Rewrite a finished recording in large chunks (atomically), with ``blueprint`` as its
+    default layout (None: the single vehicle's, :func:`~sitl.runtime.recording.layout.blueprint`)."""
     import rerun as rr
     from rerun.chunk import RrdReader
 
@@ -754,7 +772,7 @@ def compact_rrd(path: str | os.PathLike, frame: "L.SceneFrame | None" = None) ->
     tmp = path.with_name(path.name + ".compacting")
     rec = rr.RecordingStream(entry.application_id, recording_id=entry.recording_id, send_properties=False)
     try:
-        rec.save(str(tmp), default_blueprint=L.blueprint(frame))
+        rec.save(str(tmp), default_blueprint=blueprint if blueprint is not None else L.blueprint())
         rec.send_chunks(store)
         rec.flush(timeout_sec=60.0)
     finally:
