@@ -13,9 +13,8 @@ Recordings walked: a lockstep flight with transport events and an error, a
 paced one compacted at close, an imported Status Module log, a flight in wind
 with a GPS failure, its failsafe and a wind change (estimate, wind arrows,
 health), a flight with wind, a sensor failure and a DSP fault from a scenario
-(``sitl --scenario``), and a fleet of two (``sitl --count 2``), in lockstep and paced (compacted at
-close). A new kind of
-recording joins :data:`RECORDINGS`.
+(``sitl --scenario``), and a fleet of two (``sitl --count 2``), in lockstep
+and paced (compacted at close). A new kind of recording joins :data:`RECORDINGS`.
 
 """
 
