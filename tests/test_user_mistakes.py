@@ -72,6 +72,8 @@ def test_the_tracebacks_issue_14_found_are_one_line_and_exit_2(tmp_path, gain_fi
     (["--heading", "abc"], ["argument --heading: 'abc' is not a number"]),
     (["--transport", "none", "--rerun", "--duration", "1"], ["--rerun: no display"]),
     (["--count", "2", "--transport", "none", "--rerun", "--duration", "1"], ["--rerun: no display"]),
+    (["--config", sys.executable, "--transport", "none", "--duration", "1"], ["not a text file"]),
+    (["--scenario", sys.executable, "--transport", "none", "--duration", "1"], ["not a text file"]),
 ])
 def test_sitl_mistakes_are_one_line_and_exit_2(tmp_path, args, words):
     env = _env(tmp_path)
@@ -81,6 +83,30 @@ def test_sitl_mistakes_are_one_line_and_exit_2(tmp_path, args, words):
     assert done.returncode == 2, done.stderr
     line = _one_line(done, "sitl", *words)
     assert "_finite" not in line
+
+
+_SPEC = '[campaign]\nruns = 2\nseed = 1\n[mission]\npattern = "line"\n'
+
+
+@pytest.mark.parametrize("files, args, status, words", [
+    ({}, ["fly", "--config", "BINARY"], 2, ["sitl-tools fly:", "not a text file"]),
+    ({}, ["campaign", "BINARY"], 2, ["sitl-tools campaign:", "not a text file"]),
+    ({"s.toml": _SPEC.replace('pattern = "line"', 'file = "BINARY"')}, ["campaign", "s.toml"], 2,
+     ["not a text file"]),
+    ({"s.toml": _SPEC + 'scenario = "BINARY"\n'}, ["campaign", "s.toml"], 2, ["not a text file"]),
+    ({}, ["bridge", "--port", "/dev/null", "--script", "BINARY"], 2, ["sitl-tools bridge:", "not a text file"]),
+])
+def test_the_mistakes_a_newcomer_found_are_one_line(tmp_path, gain_file, files, args, status, words):
+    names = {"BINARY": sys.executable, "GAINS": str(gain_file)}
+    for name, text in files.items():
+        (tmp_path / name).write_text(text.replace("BINARY", sys.executable))
+    if "FIXTURE.rrd" in args:
+        names["FIXTURE.rrd"] = str(tmp_path / "line.rrd")
+        assert _run(tmp_path, "tools.cli", "fly", "--pattern", "line", "--size", "2", "--record",
+                    names["FIXTURE.rrd"]).returncode == 0
+    done = _run(tmp_path, "tools.cli", *(names.get(a, a) for a in args))
+    assert done.returncode == status, done.stderr
+    _one_line(done, "sitl-tools ", *words)
 
 
 def test_a_viewer_that_is_not_there_is_refused_at_once(tmp_path):

@@ -474,6 +474,8 @@ def _lines(args) -> tuple[list[str] | None, bool]:
                 return f.read().splitlines(), True
         except OSError as exc:
             raise UserError(f"cannot read script {args.script!r}: {exc.strerror}") from None
+        except UnicodeDecodeError:
+            raise UserError(f"{args.script}: not a text file (expected bridge commands)") from None
     return None, False
 
 

@@ -41,6 +41,8 @@ def load_waypoint_file(path: str | Path, home: Home) -> list[Waypoint]:
         lines = path.read_text(encoding="utf-8").splitlines()
     except OSError as exc:
         raise UserError(f"cannot read waypoint file {str(path)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise UserError(f"{path}: not a text file (expected a {HEADER} mission)") from None
     if not lines or lines[0].strip() != HEADER:
         raise UserError(f"{path}: not a {HEADER} file (the first line must be {HEADER!r})")
     waypoints: list[Waypoint] = []

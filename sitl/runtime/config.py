@@ -288,6 +288,8 @@ def load_config(path: str | Path | None) -> Config:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"cannot read configuration file {str(path)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (expected a TOML configuration)") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -321,6 +321,8 @@ def load_spec(path: str | Path) -> CampaignSpec:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise UserError(f"cannot read campaign spec {str(path)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise UserError(f"{path}: not a text file (expected a TOML campaign spec)") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
