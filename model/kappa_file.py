@@ -290,10 +290,16 @@ def compare_design(kf: KappaFile, params: HelicopterParams, period_s: float,
                    N: np.ndarray | None = None) -> dict[str, list[str]]:
     """What differs between the file's design and a configuration.
 
-    Returns ``{"period": [...], "params": [...], "weights": [...]}``, each a
-    list of human-readable differences (empty lists: same design).
+    Returns ``{"law": [...], "period": [...], "params": [...], "weights": [...]}``, each a
+    list of human-readable differences (empty lists: same design). ``law`` (the
+    size of ``Q`` names it) is a table for another control law's states: its
+    weights are then not compared.
     """
-    out: dict[str, list[str]] = {"period": [], "params": [], "weights": []}
+    out: dict[str, list[str]] = {"law": [], "period": [], "params": [], "weights": []}
+    if Q is not None and np.shape(Q) != np.shape(kf.Q):
+        out["law"].append(f"a table of the {layout_of_size(kf.Q.shape[0]).law} law, the configuration flies "
+                          f"the {layout_of_size(np.shape(Q)[0]).law} law")
+        Q = R = N = None
     if not math.isclose(kf.period_s, period_s, rel_tol=1e-9):
         out["period"].append(f"designed for a {kf.period_s * 1e3:g} ms period, running at {period_s * 1e3:g} ms")
     for f in fields(HelicopterParams):

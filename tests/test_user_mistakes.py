@@ -95,6 +95,13 @@ _SPEC = '[campaign]\nruns = 2\nseed = 1\n[mission]\npattern = "line"\n'
      ["not a text file"]),
     ({"s.toml": _SPEC + 'scenario = "BINARY"\n'}, ["campaign", "s.toml"], 2, ["not a text file"]),
     ({}, ["bridge", "--port", "/dev/null", "--script", "BINARY"], 2, ["sitl-tools bridge:", "not a text file"]),
+    ({}, ["fly", "--altitude", "nan"], 2, ["sitl-tools fly:", "--altitude nan"]),
+    ({}, ["fly", "--timeout", "0"], 2, ["sitl-tools fly:", "--timeout 0"]),
+    ({}, ["fly", "--timeout", "-1"], 2, ["sitl-tools fly:", "--timeout -1"]),
+    ({}, ["fly", "--size", "1e7"], 2, ["sitl-tools fly:", "more than 20000 m from home"]),
+    ({}, ["fly", "--timeout", "1e12"], 1, ["sitl-tools fly:", "out of memory"]),
+    ({}, ["fly", "--kappa-file", "GAINS", "--law", "seed"], 2, ["sitl-tools fly:", "the lqi law", "seed"]),
+    ({}, ["plot", "FIXTURE.rrd", "--dpi", "100000"], 2, ["sitl-tools plot:", "--dpi 100000"]),
 ])
 def test_the_mistakes_a_newcomer_found_are_one_line(tmp_path, gain_file, files, args, status, words):
     names = {"BINARY": sys.executable, "GAINS": str(gain_file)}
@@ -107,6 +114,17 @@ def test_the_mistakes_a_newcomer_found_are_one_line(tmp_path, gain_file, files, 
     done = _run(tmp_path, "tools.cli", *(names.get(a, a) for a in args))
     assert done.returncode == status, done.stderr
     _one_line(done, "sitl-tools ", *words)
+
+
+def test_output_cut_short_by_its_reader_is_not_a_traceback(tmp_path):
+    for args in (["linearize"], ["campaign", str(ROOT / "bench/campaigns/figure8_quick.toml"), "--run", "1"]):
+        proc = subprocess.Popen([sys.executable, "-m", "tools.cli", *args], cwd=tmp_path, env=_env(tmp_path),
+                                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        proc.stdout.read(1)
+        proc.stdout.close()  # as `| head -c 1` does
+        err = proc.stderr.read().decode()
+        assert proc.wait(timeout=120) == 0, err
+        assert "Traceback" not in err and "BrokenPipe" not in err, err
 
 
 def test_a_viewer_that_is_not_there_is_refused_at_once(tmp_path):

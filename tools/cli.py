@@ -4,7 +4,9 @@ Every subcommand is a module with ``add_arguments(parser)`` and
 ``run(args) -> int``, listed in :data:`SUBCOMMANDS` and imported only when
 chosen. A user's mistake (bad argument, missing or malformed file, a path
 that cannot be written, a request the DSP refuses) is one line on standard
-error and exit status 2 -- never a traceback. Help texts are the modules'
+error and exit status 2 -- never a traceback; running out of memory is one
+line and exit status 1; a reader that closes our output early (``| head``)
+ends the subcommand quietly with status 0. Help texts are the modules'
 docstrings with their reST markup turned into plain text.
 
 SIGINT and SIGTERM interrupt the subcommand: a flight running under
@@ -123,17 +125,20 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, UserError, DspError) as exc:
         print(f"sitl-tools {args.command}: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader of our output went away (``| head``): not an error of ours
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except OSError as exc:
         if exc.filename is None:
             raise
         print(f"sitl-tools {args.command}: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
         return 2
+    except MemoryError as exc:  # e.g. a flight log for an absurd --timeout: a failure, said in one line
+        print(f"sitl-tools {args.command}: out of memory ({exc or 'allocation failed'})", file=sys.stderr)
+        return 1
     except Interrupted as exc:
         print(f"sitl-tools {args.command}: stopped by {exc}", file=sys.stderr)
         return 128 + exc.signum
-    except BrokenPipeError:  # the reader of our output went away (``| head``): not an error of ours
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)

@@ -288,6 +288,8 @@ class PatternFlight:
             timeout_s = 3.0 * length_mm / min(flown, 1000.0) + 120.0
         self.vehicle = build_vehicle(config, home=Home(*DEFAULT_HOME), heading_rad=0.0, gain_table=gain_table,
                                      max_ahead=config.dsp.buffer_capacity)  # fly never retunes the buffer
+        for w in waypoints:  # a waypoint the DSP refuses is refused now, before the flight is sized
+            self.vehicle.check_waypoint(w)
         self.pilot = PatternPilot(waypoints, timeout_s)
         self.max_steps = math.ceil(timeout_s * 1000.0 / self.vehicle.period_ms) + 1
         """A bound the pilot's timeout always stops the flight within."""
@@ -444,10 +446,12 @@ def run(args: argparse.Namespace) -> int:
     from sitl.runtime.cli import config_from_args, gain_table_from_args
     from sitl.runtime.participant import UserError
 
-    for name in ("speed", "size"):
+    for name in ("speed", "size", "timeout"):
         value = getattr(args, name)
-        if not (math.isfinite(value) and value > 0):
-            raise UserError(f"--{name} {value}: must be a finite number > 0")
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise UserError(f"--{name} {value:g}: must be a finite number > 0")
+    if args.altitude is not None and not math.isfinite(args.altitude):
+        raise UserError(f"--altitude {args.altitude:g}: must be a finite number")
     config = config_from_args(args)
     if args.law is not None:
         config = config.override("control", law=args.law)

@@ -37,6 +37,8 @@ MAX_POINTS = 20_000
 """A series with more points than this is drawn through its min/max envelope."""
 MAX_WAYPOINT_LABELS = 24
 """The ground track labels at most about this many waypoints (the first, the last, evenly between)."""
+DPI_RANGE = (20, 600)
+"""--dpi's bounds: below, text is unreadable; above, a figure is hundreds of MB of pixels."""
 
 FIGURES = {
     "inputs": ("Inputs", [(n, f"{n} ({INPUT_LABELS[n]})") for n in INPUT_LABELS], "servo units"),
@@ -484,14 +486,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="seed of --decimate's draw (default 0)")
     parser.add_argument("--frames", type=int, default=150, metavar="N", help="animation frames (default 150)")
     parser.add_argument("--fps", type=int, default=10, metavar="N", help="animation frames per second (default 10)")
-    parser.add_argument("--dpi", type=int, default=100, metavar="N", help="figure resolution (default 100)")
+    parser.add_argument("--dpi", type=int, default=100, metavar="N",
+                        help=f"figure resolution, {DPI_RANGE[0]}..{DPI_RANGE[1]} (default 100)")
 
 
 def run(args: argparse.Namespace) -> int:
     if not math.isfinite(args.decimate):
         raise UserError(f"--decimate {args.decimate}: must be in [0, 1)")
-    if args.fps < 1 or args.dpi < 20:
-        raise UserError("--fps must be >= 1 and --dpi >= 20")
+    if args.fps < 1:
+        raise UserError(f"--fps {args.fps}: must be >= 1")
+    if not DPI_RANGE[0] <= args.dpi <= DPI_RANGE[1]:
+        raise UserError(f"--dpi {args.dpi}: must be in {DPI_RANGE[0]}..{DPI_RANGE[1]} (a figure's pixels grow "
+                        "with its square)")
     import sys
 
     written = plot_recording(args.file, args.out, decimate=args.decimate, seed=args.seed, animate=args.animate,

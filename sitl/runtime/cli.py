@@ -167,7 +167,7 @@ def _tuple(values):
 def gain_table_from_args(args: argparse.Namespace, config: Config):
     """The GainTable of ``--kappa-file`` (None without it), checked against ``config``.
 
-    A missing or corrupt file, or one designed for another control period, is a
+    A missing or corrupt file, or one designed for another control law or period, is a
     UserError. A table designed for other model parameters is flown with a
     warning (deliberate, e.g. to test the nominal controller on an identified
     vehicle); other LQR weights than [control] q/r are noted at info level.
@@ -184,6 +184,9 @@ def gain_table_from_args(args: argparse.Namespace, config: Config):
     from model.kappa import weights
 
     diff = compare_design(kf, config.model, config.period_s, *weights(config.control))
+    if diff["law"]:
+        raise UserError(f"--kappa-file {path}: {diff['law'][0]} ([control] law); fly it with that law, or make "
+                        f"a table for this one with sitl-tools gains")
     if diff["period"]:
         raise UserError(f"--kappa-file {path}: {diff['period'][0]}; regenerate it with "
                         f"sitl-tools gains --period {config.dsp.period_ms}")
