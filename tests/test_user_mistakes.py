@@ -86,6 +86,7 @@ def test_sitl_mistakes_are_one_line_and_exit_2(tmp_path, args, words):
 
 
 _SPEC = '[campaign]\nruns = 2\nseed = 1\n[mission]\npattern = "line"\n'
+_MISSION = "QGC WPL 110\n1\t0\t3\t16\t0\t0\t0\t0\t37.4106\t-6.0023\t-50\t1\n"
 
 
 @pytest.mark.parametrize("files, args, status, words", [
@@ -102,6 +103,14 @@ _SPEC = '[campaign]\nruns = 2\nseed = 1\n[mission]\npattern = "line"\n'
     ({}, ["fly", "--timeout", "1e12"], 1, ["sitl-tools fly:", "out of memory"]),
     ({}, ["fly", "--kappa-file", "GAINS", "--law", "seed"], 2, ["sitl-tools fly:", "the lqi law", "seed"]),
     ({}, ["plot", "FIXTURE.rrd", "--dpi", "100000"], 2, ["sitl-tools plot:", "--dpi 100000"]),
+    ({"s.toml": _SPEC + '[config.set]\n"wind.nope" = 3\n'}, ["campaign", "s.toml"], 2,
+     ["[config.set]", "[wind] unknown key 'nope'"]),
+    ({"s.toml": _SPEC + '[config.set]\n"wind.speed_m_s" = "fast"\n'}, ["campaign", "s.toml"], 2,
+     ["[wind] speed_m_s = 'fast': expected a number"]),
+    ({"s.toml": _SPEC}, ["campaign", "s.toml", "--out", "c", "--backend", "dask", "--scheduler", "garbage"], 2,
+     ["--scheduler garbage"]),
+    ({"s.toml": _SPEC.replace('pattern = "line"', 'file = "m.txt"'), "m.txt": _MISSION},
+     ["campaign", "s.toml", "--out", "c", "--workers", "1"], 2, ["waypoint altitude -50 m"]),
 ])
 def test_the_mistakes_a_newcomer_found_are_one_line(tmp_path, gain_file, files, args, status, words):
     names = {"BINARY": sys.executable, "GAINS": str(gain_file)}

@@ -73,6 +73,9 @@ class DspError(Exception):
         self.reason = reason or describe(self.code)
         super().__init__(f"DSP error {self.code} (detail {self.detail}): {self.reason}")
 
+    def __reduce__(self):  # pickled by its fields (a campaign worker's refusal reaches the parent intact)
+        return type(self), (self.code, self.detail, self.reason)
+
     def __eq__(self, other: object) -> bool:
         return isinstance(other, DspError) and (self.code, self.detail) == (other.code, other.detail)
 

@@ -214,6 +214,14 @@ class Config:
         merged.update(values)
         return replace(self, **{section: _build(section, type(current), merged, "command line")})
 
+    def override_from_toml(self, section: str, table: dict, source: str) -> "Config":
+        """A copy with the keys of ``table`` (TOML values, e.g. a campaign's ``[config.set]``) set in
+        one section, each key checked and each value coerced as a file's are (``source`` names them)."""
+        current = getattr(self, section)
+        merged = {f.name: getattr(current, f.name) for f in fields(current)}
+        merged.update(_values(section, table, source))
+        return replace(self, **{section: _build(section, type(current), merged, source)})
+
 
 _SECTIONS = {f.name: f for f in fields(Config)}
 
@@ -265,7 +273,8 @@ def _build(section: str, cls, values: dict, source: str):
         raise ConfigError(f"{source}: [{section}] {exc}") from None
 
 
-def _section(section: str, table: Any, source: str):
+def _values(section: str, table: Any, source: str) -> dict:
+    """The keys of a section's TOML table checked and their values coerced (ConfigError naming the key)."""
     cls = _SECTIONS[section].default_factory  # type: ignore[attr-defined]
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: [{section}] must be a table of keys, got {table!r}")
@@ -276,7 +285,12 @@ def _section(section: str, table: Any, source: str):
             raise ConfigError(f"{source}: [{section}] unknown key {key!r}; allowed keys: "
                               + ", ".join(known))
         values[key] = _coerce(section, key, value, _default_of(known[key]), str(known[key].type))
-    return _build(section, cls, values, source)
+    return values
+
+
+def _section(section: str, table: Any, source: str):
+    cls = _SECTIONS[section].default_factory  # type: ignore[attr-defined]
+    return _build(section, cls, _values(section, table, source), source)
 
 
 def load_config(path: str | Path | None) -> Config:

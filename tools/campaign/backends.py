@@ -96,7 +96,7 @@ def run_dask(spec: CampaignSpec, shards: dict[int, list[int]], on_result: OnResu
         if scheduler:
             try:
                 client = Client(scheduler, timeout="10s")
-            except (OSError, TimeoutError) as exc:
+            except (OSError, TimeoutError, ValueError) as exc:  # ValueError: not an address
                 raise UserError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
         else:
             cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,

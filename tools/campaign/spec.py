@@ -399,7 +399,7 @@ def load_spec(path: str | Path) -> CampaignSpec:
                 raise UserError(f"{path}: [config.set] {key!r} is not a configuration key (section.key)")
             fixed.setdefault(section, {})[name] = value
         for section, kv in fixed.items():
-            base = base.override(section, **kv)
+            base = base.override_from_toml(section, kv, "[config.set]")
     except ConfigError as exc:
         raise UserError(f"{path}: {exc}") from None
     tables = data.get("parameters", [])
