@@ -74,6 +74,8 @@ def test_the_tracebacks_issue_14_found_are_one_line_and_exit_2(tmp_path, gain_fi
     (["--count", "2", "--transport", "none", "--rerun", "--duration", "1"], ["--rerun: no display"]),
     (["--config", sys.executable, "--transport", "none", "--duration", "1"], ["not a text file"]),
     (["--scenario", sys.executable, "--transport", "none", "--duration", "1"], ["not a text file"]),
+    (["--transport", "mavlink", "--state", "nodir/s.json", "--duration", "1"], ["state file nodir/s.json"]),
+    (["--transport", "mavlink", "--state", "/proc/x.json", "--duration", "1"], ["state file /proc/x.json"]),
 ])
 def test_sitl_mistakes_are_one_line_and_exit_2(tmp_path, args, words):
     env = _env(tmp_path)

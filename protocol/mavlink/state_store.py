@@ -127,11 +127,25 @@ class StateFile:
             raise StateError(f"state file {self.path}: {exc.strerror}") from None
         return decode_state(data, str(self.path))
 
+    def check_writable(self) -> None:
+        """StateError unless :meth:`save` can write here (its folder exists and takes a new file):
+        asked at start, so a state that could never be kept is refused, not lost at the first change."""
+        tmp = self._tmp()
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600))
+            os.unlink(tmp)
+        except OSError as exc:
+            raise StateError(f"state file {self.path}: cannot be written there ({exc.strerror or exc})") from None
+
+    def _tmp(self) -> Path:
+        directory = self.path.parent if str(self.path.parent) else Path(".")
+        return directory / f".{self.path.name}.{os.getpid()}.tmp"
+
     def save(self, state: StoredState) -> None:
         """Replace the file by ``state``: all of it or nothing, whenever the process dies."""
         data = encode_state(state)
-        directory = self.path.parent if str(self.path.parent) else Path(".")
-        tmp = directory / f".{self.path.name}.{os.getpid()}.tmp"
+        tmp = self._tmp()
+        directory = tmp.parent
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         try:
             view = memoryview(data)

@@ -150,6 +150,7 @@ class MavlinkTransport(Participant):
             if self._wipe:
                 state_file.wipe()
             stored = state_file.load()
+            state_file.check_writable()
             if stored is not None:
                 self.link.restore(stored, str(state_file.path))
                 signing = ("" if stored.signing_key is None else
