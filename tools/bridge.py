@@ -40,7 +40,8 @@ Exit status (so a script can tell what happened): 0 when every command was
 acknowledged and every wait met; 3 when the DSP refused a command or a waypoint
 (an error frame; the rest ran); 1 when a command or wait timed out or the
 link closed (the simulator stopped), which wins over 3; 2 for a port that
-cannot be opened or (in a script) a malformed command.
+cannot be opened or (in a script) a malformed command; 130 (143) when Ctrl+C
+(SIGTERM) stopped it, whatever had run.
 """
 
 from __future__ import annotations
@@ -530,9 +531,7 @@ def run(args: argparse.Namespace) -> int:
                     continue
                 if not session.execute(action):
                     break
-    except KeyboardInterrupt:
-        pass
-    finally:
+    finally:  # Ctrl+C or SIGTERM unwinds from here: sitl-tools says so and exits 130 or 143
         client.close()
     if client.error is not None:
         printer.note(f"link closed: {client.error}")
