@@ -218,3 +218,21 @@ def test_a_key_set_by_setup_signing_survives_a_restart(tmp_path):
         _, err = proc.communicate(timeout=10)
         gcs.close()
     assert "signing key set by SETUP_SIGNING" in err
+
+
+@pytest.mark.parametrize("signed, gcs, sysids, said", [
+    (True, (), (), "MAVLink authority: signed frames only"),
+    (False, ("127.0.0.1",), (), "MAVLink authority: ground stations 127.0.0.1"),
+    (True, (), (255,), "MAVLink authority: signed frames only; system ids [255]"),
+])
+def test_the_authority_in_force_is_said_in_one_clean_line(tmp_path, caplog, signed, gcs, sysids, said):
+    from protocol.mavlink.transport import make_transport
+    from sitl.runtime.config import MavlinkSettings
+
+    key = tmp_path / "key.txt"
+    key.write_text("my passphrase\n")
+    settings = MavlinkSettings(endpoints=("udpin:127.0.0.1:0",), signing_key=str(key) if signed else "",
+                               gcs=gcs, gcs_sysids=sysids)
+    with caplog.at_level("INFO", logger="sitl.mavlink"):
+        make_transport(settings).io.stop()  # never started: only its IO loop's pipe to release
+    assert [r.getMessage() for r in caplog.records if "authority" in r.getMessage()] == [said]

@@ -344,7 +344,8 @@ def make_transport(settings) -> MavlinkTransport:
     signing = Signing(key, frozenset(trusted))
     authority = Authority(signing, addresses, frozenset(settings.gcs_sysids))
     if not authority.open:
-        log.info("MAVLink authority: %s%s%s", "signed frames only; " if key else "",
-                 f"ground stations {', '.join(settings.gcs)}; " if addresses else "",
-                 f"system ids {sorted(settings.gcs_sysids)}" if settings.gcs_sysids else "")
+        rules = (["signed frames only"] if key else []) + (
+            [f"ground stations {', '.join(settings.gcs)}"] if addresses else []) + (
+            [f"system ids {sorted(settings.gcs_sysids)}"] if settings.gcs_sysids else [])
+        log.info("MAVLink authority: %s", "; ".join(rules))
     return MavlinkTransport(endpoints, flavour, authority=authority)
