@@ -106,7 +106,7 @@ _MISSION = "QGC WPL 110\n1\t0\t3\t16\t0\t0\t0\t0\t37.4106\t-6.0023\t-50\t1\n"
     ({}, ["fly", "--kappa-file", "GAINS", "--law", "seed"], 2, ["sitl-tools fly:", "the lqi law", "seed"]),
     ({}, ["plot", "FIXTURE.rrd", "--dpi", "100000"], 2, ["sitl-tools plot:", "--dpi 100000"]),
     ({"s.toml": _SPEC + '[config.set]\n"wind.nope" = 3\n'}, ["campaign", "s.toml"], 2,
-     ["[config.set]", "[wind] unknown key 'nope'"]),
+     ["[config.set]", "'wind.nope' is not a configuration key"]),
     ({"s.toml": _SPEC + '[config.set]\n"wind.speed_m_s" = "fast"\n'}, ["campaign", "s.toml"], 2,
      ["[wind] speed_m_s = 'fast': expected a number"]),
     ({"s.toml": _SPEC}, ["campaign", "s.toml", "--out", "c", "--backend", "dask", "--scheduler", "garbage"], 2,
