@@ -50,7 +50,9 @@ def gain_file(tmp_path_factory):
 
 
 @pytest.mark.parametrize("args, words", [
-    (["fly", "--altitude", "-3"], ["sitl-tools fly:", "waypoint altitude -3 m outside 0..1000 m"]),
+    (["fly", "--altitude", "-3"], ["sitl-tools fly:", "--altitude -3: must be a finite height > 0 m"]),
+    (["fly", "--altitude", "0"], ["sitl-tools fly:", "--altitude 0: must be a finite height > 0 m"]),
+    (["fly", "--altitude", "2000"], ["sitl-tools fly:", "waypoint altitude 2000 m outside 0..1000 m"]),
     (["plot", "FIXTURE.rrd", "--out", "/proc/figs"], ["sitl-tools plot:", "/proc/figs"]),
     (["gains", "--out", "/proc/x.npz"], ["sitl-tools gains:", "/proc/x.npz"]),
     (["header", "GAINS", "--out", "/proc/x.h"], ["sitl-tools header:", "/proc/x.h"]),

@@ -450,8 +450,9 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if value is not None and not (math.isfinite(value) and value > 0):
             raise UserError(f"--{name} {value:g}: must be a finite number > 0")
-    if args.altitude is not None and not math.isfinite(args.altitude):
-        raise UserError(f"--altitude {args.altitude:g}: must be a finite number")
+    if args.altitude is not None and not (math.isfinite(args.altitude) and args.altitude > 0):
+        raise UserError(f"--altitude {args.altitude:g}: must be a finite height > 0 m (the pattern is flown "
+                        f"above home)")
     config = config_from_args(args)
     if args.law is not None:
         config = config.override("control", law=args.law)
