@@ -501,9 +501,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from protocol.dsp.bridge import BridgeClient
+    from sitl.runtime.config import SerialSettings
 
     if not (math.isfinite(args.timeout) and args.timeout > 0):
         raise UserError(f"--timeout {args.timeout}: must be a number of seconds > 0")
+    if args.state_every < 0:
+        raise UserError(f"--state-every {args.state_every}: must be >= 0 (0: no state messages)")
+    try:  # the baud rates the simulator's own serial settings take
+        SerialSettings(port=args.port, baud=args.baud)
+    except ValueError as exc:
+        raise UserError(f"--baud {args.baud}: {exc}") from None
     lines, scripted = _lines(args)
     actions = []
     if scripted:
