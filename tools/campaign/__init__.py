@@ -90,6 +90,15 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--workers {args.workers}: must be >= 1")
     if args.rerun_worst < 0:
         raise UserError(f"--rerun-worst {args.rerun_worst}: must be >= 0")
+    if args.run is not None:
+        extra = [flag for flag, given in (("--out", args.out is not None), ("--backend", args.backend != "local"),
+                                          ("--workers", args.workers is not None),
+                                          ("--scheduler", args.scheduler is not None),
+                                          ("--rerun-worst", args.rerun_worst > 0), ("--no-plots", args.no_plots))
+                 if given]
+        if extra:
+            raise UserError(f"--run {args.run} flies one run alone and prints its row: {', '.join(extra)} "
+                            f"{'is' if len(extra) == 1 else 'are'} for a campaign")
     spec = load_spec(args.spec)
     if args.run is not None:
         from tools.campaign.runs import run_one
