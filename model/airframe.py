@@ -40,6 +40,8 @@ class Airframe:
     """
 
     name = ""
+    controlled = True
+    """Flown by the ``[control]`` law (and its kappa); False for a model that moves without one."""
     period_s: float
     speed_mm_s: float
     arrived: bool

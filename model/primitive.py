@@ -29,6 +29,7 @@ class PrimitiveAirframe(Airframe):
     """Kinematic point with a heading; same orders and readings as the MARVIN airframe."""
 
     name = "primitive"
+    controlled = False
 
     def __init__(self, heli: HelicopterParams, guidance: GuidanceParams, period_s: float, *,
                  x: float = 0.0, y: float = 0.0, z: float = 0.0, yaw_steps: float = 0.0,

@@ -41,6 +41,7 @@ def test_square_with_every_kappa_method(kappa):
 def test_the_primitive_model_flies_the_same_pattern():
     result = fly_pattern(Config().override("sim", model="primitive"), pattern="figure8", speed_m_s=1.0)
     assert result.completed and result.max_tracking_error_m < 0.5
+    assert (result.law, result.kappa) == ("none", "none")  # it moves without the [control] law
 
 
 @pytest.mark.parametrize("speed_mm_s", [1, 7, 1000, 2000, 2500, 10**6, 2**31 - 1])

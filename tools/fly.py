@@ -340,7 +340,8 @@ class PatternFlight:
         return FlightResult(
             pattern=self.pattern, speed_m_s=self.speed_m_s, commanded_speed_m_s=self.speed_m_s,
             envelope_cruise_m_s=config.envelope.cruise_speed_mm_s / 1e3, heading=self.heading,
-            model=config.sim.model, kappa=config.control.kappa, law=config.control.law,
+            model=config.sim.model, kappa=config.control.kappa if vehicle.airframe.controlled else "none",
+            law=config.control.law if vehicle.airframe.controlled else "none",
             completed=completed, duration_s=sim_time_s, flight_time_s=flight_ms / 1e3, wall_s=wall,
             realtime_factor=sim_time_s / wall if wall > 0 else math.inf,
             saturated_fraction=pilot.saturated_steps / max(1, len(pilot.tracked)),
