@@ -101,6 +101,7 @@ _MISSION = "QGC WPL 110\n1\t0\t3\t16\t0\t0\t0\t0\t37.4106\t-6.0023\t-50\t1\n"
     ({"s.toml": _SPEC + 'scenario = "BINARY"\n'}, ["campaign", "s.toml"], 2, ["not a text file"]),
     ({}, ["bridge", "--port", "/dev/null", "--script", "BINARY"], 2, ["sitl-tools bridge:", "not a text file"]),
     ({}, ["bridge", "--port", "/dev/null", "--baud", "0", "-c", "ping"], 2, ["sitl-tools bridge:", "--baud 0"]),
+    ({}, ["identify", "hover="], 2, ["sitl-tools identify:", "hover=: no flight log after '='"]),
     ({"s.toml": _SPEC}, ["campaign", "s.toml", "--run", "1", "--out", "c"], 2,
      ["sitl-tools campaign:", "--run 1 flies one run alone", "--out is for a campaign"]),
     ({}, ["bridge", "--port", "/dev/null", "--state-every", "-1", "-c", "ping"], 2,

@@ -853,12 +853,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _parse_logs(items):
+    from sitl.runtime.participant import UserError
     from tools.experiment import EXPERIMENTS
 
     out = []
     for item in items:
         name, sep, path = item.partition("=")
         if sep and name in EXPERIMENTS:
+            if not path:
+                raise UserError(f"{item}: no flight log after '=' (NAME=PATH)")
             out.append(read_flight_log(path, name))
         else:
             out.append(read_flight_log(item))
