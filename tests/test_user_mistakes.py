@@ -55,7 +55,8 @@ def gain_file(tmp_path_factory):
     (["fly", "--altitude", "2000"], ["sitl-tools fly:", "waypoint altitude 2000 m outside 0..1000 m"]),
     (["plot", "FIXTURE.rrd", "--out", "/proc/figs"], ["sitl-tools plot:", "/proc/figs"]),
     (["gains", "--out", "/proc/x.npz"], ["sitl-tools gains:", "/proc/x.npz"]),
-    (["header", "GAINS", "--out", "/proc/x.h"], ["sitl-tools header:", "/proc/x.h"]),
+    (["header", "GAINS", "--out", "/proc/x.h"], ["sitl-tools header:", "/proc/x.h:"]),
+    (["experiment", "hover", "--duration", "2", "--out", "/proc/x.csv"], ["sitl-tools experiment:", "/proc/x.csv:"]),
 ])
 def test_the_tracebacks_issue_14_found_are_one_line_and_exit_2(tmp_path, gain_file, args, words):
     if "FIXTURE.rrd" in args:

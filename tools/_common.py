@@ -1,16 +1,19 @@
-"""Helpers the design tools share: the design configuration, gain files, a progress bar."""
+"""Helpers the design tools share: the design configuration, gain files, output files, a progress bar."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TextIO
 
 from sitl.runtime.argtypes import finite, positive
 
 __all__ = ["add_design_args", "design_config", "load_gains", "ProgressBar", "finite", "positive",
-           "output_path"]
+           "output_path", "write_whole"]
 
 
 def add_design_args(parser: argparse.ArgumentParser) -> None:
@@ -52,6 +55,24 @@ def output_path(path: str, what: str) -> Path:
     if not p.parent.exists():
         raise UserError(f"{what} {path!r}: folder {str(p.parent)!r} does not exist")
     return p
+
+
+def write_whole(path: Path, content: str | Callable[[TextIO], None], encoding: str = "utf-8") -> None:
+    """Write the text file ``path`` whole or not at all: ``content`` (a string, or a function writing
+    to the open file) goes to a temporary file beside it, renamed over ``path`` once complete. An
+    OSError names ``path``, not the temporary file."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "w", encoding=encoding, newline="\n") as fh:
+            if callable(content):
+                content(fh)
+            else:
+                fh.write(content)
+        tmp.replace(path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):  # (a folder that refused the file may refuse this too)
+            tmp.unlink(missing_ok=True)
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
 
 
 class ProgressBar:

@@ -23,6 +23,7 @@ import numpy as np
 
 from model.params import INPUT_NAMES, OUTPUT_NAMES
 from model.units import RAD_PER_STEP
+from tools._common import write_whole
 
 __all__ = ["FlightLog", "VARIABLES", "read_flight_log", "write_csv", "to_model_units", "from_model_units"]
 
@@ -68,15 +69,15 @@ def write_csv(path: str | Path, log: FlightLog) -> None:
     """Write ``log`` as CSV (17 significant digits: the numbers come back exactly)."""
     names = ["t"] + [n for n in VARIABLES if n in log.columns]
     data = np.column_stack([log.t] + [log.columns[n] for n in names[1:]])
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="ascii", newline="\n") as fh:
+
+    def write(fh) -> None:
         fh.write(",".join(names) + "\n")
         for row in data:
             fh.write(",".join(repr(float(v)) for v in row) + "\n")
         for key, value in log.meta.items():
             fh.write(f"# {key}: {value}\n")
-    tmp.replace(path)
+
+    write_whole(Path(path), write, encoding="ascii")
 
 
 def _read_meta(path: Path) -> dict[str, str]:

@@ -174,7 +174,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tools._common import load_gains, output_path
+    from tools._common import load_gains, output_path, write_whole
 
     kf = load_gains(args.table)
     text = render_header(kf, source=args.table)
@@ -182,9 +182,7 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.write(text)
         return 0
     out = output_path(args.out, "--out")
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(text, encoding="ascii")
-    tmp.replace(out)
+    write_whole(out, text, encoding="ascii")
     print(f"header: wrote {out} ({len(text) / 1024:.0f} KiB, {int((~kf.table.constant).sum())} tables of "
           f"{len(kf.table.yaws)} yaws)")
     return 0

@@ -871,7 +871,7 @@ def _parse_logs(items):
 def run(args: argparse.Namespace) -> int:
     from sitl.runtime.config import load_config
     from sitl.runtime.participant import UserError
-    from tools._common import output_path
+    from tools._common import output_path, write_whole
 
     config = load_config(args.config)
     if args.period is not None:
@@ -894,9 +894,7 @@ def run(args: argparse.Namespace) -> int:
     inconsistent = ident.inconsistencies()
     write = out is not None and (not inconsistent or args.force)
     if write:
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(model_toml(ident), encoding="utf-8")
-        tmp.replace(out)
+        write_whole(out, model_toml(ident))
     status = 1 if inconsistent and not args.force else 0
     if args.json:
         print(json.dumps({
