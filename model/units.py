@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 
 __all__ = [
+    "HOME_ALTITUDE_M",
     "W360",
     "RAD_PER_STEP",
     "EARTH_RADIUS_M",
@@ -68,6 +69,11 @@ def normalize_rad(rad: float) -> float:
     return wrapped
 
 
+HOME_ALTITUDE_M = (-1000.0, 10000.0)
+"""The altitudes above mean sea level a home may have (the ground's, from the Dead Sea shore to above
+the highest summit), m."""
+
+
 @dataclass(frozen=True)
 class Home:
     """The origin of the model frame: geographic position (deg, deg, m) of home.
@@ -85,8 +91,9 @@ class Home:
             raise ValueError(f"home latitude {self.lat_deg!r} deg is not within [-89, 89]")
         if not (math.isfinite(self.lon_deg) and -180.0 <= self.lon_deg <= 180.0):
             raise ValueError(f"home longitude {self.lon_deg!r} deg is not within [-180, 180]")
-        if not math.isfinite(self.alt_m):
-            raise ValueError(f"home altitude {self.alt_m!r} m is not finite")
+        if not (math.isfinite(self.alt_m) and HOME_ALTITUDE_M[0] <= self.alt_m <= HOME_ALTITUDE_M[1]):
+            raise ValueError(f"home altitude {self.alt_m!r} m is not within [{HOME_ALTITUDE_M[0]:g}, "
+                             f"{HOME_ALTITUDE_M[1]:g}] (metres above mean sea level)")
 
     @property
     def _mm_per_deg_lat(self) -> float:

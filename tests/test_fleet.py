@@ -234,6 +234,9 @@ def test_per_vehicle_mavlink_settings_follow_px4_and_ardupilot():
     (["--id", "254", "--count", "3"], "robot ids would reach 256"),
     (["--count", "2", "--transport", "dsp", "--port", "/dev/ttyS0"], "use --port pty"),
     (["--count", "2", "--spacing", "-1"], "spacing_m must be"),
+    (["--count", "3", "--spacing", "1e5"], "200 km from the first; the fleet's common frame spans 100 km"),
+    (["--config", "far.toml"], "home 2 is 556 km from the first"),
+    (["--count", "2", "--home", "37", "-6", "-20000"], "home altitude -20000.0 m is not within [-1000, 10000]"),
     (["--count", "2", "--transport", "mavlink", "/dev/ttyUSB0"], "cannot be shared"),
     (["--count", "2", "--transport", "mavlink", "--state", "fleet.json"], "--state keeps one vehicle's"),
     (["--count", "2", "--transport", "mavlink", "--state", "fleet.json", "--wipe"], "--state keeps one vehicle's"),
@@ -242,7 +245,8 @@ def test_per_vehicle_mavlink_settings_follow_px4_and_ardupilot():
 ])
 def test_fleet_usage_errors_are_one_line_and_exit_2(args, message, tmp_path):
     (tmp_path / "homes.toml").write_text("[fleet]\ncount = 2\nhomes = [37.4106, -6.0023, 0.0, 37.4107, -6.0023, 5.0]\n")
-    args = [str(tmp_path / a) if a == "homes.toml" else a for a in args]
+    (tmp_path / "far.toml").write_text("[fleet]\ncount = 2\nhomes = [37.0, -6.0, 0.0, 42.0, -6.0, 0.0]\n")
+    args = [str(tmp_path / a) if a in ("homes.toml", "far.toml") else a for a in args]
     out = subprocess.run([*SITL, *args, "--duration", "1"], capture_output=True, text=True, timeout=60,
                          stdin=subprocess.DEVNULL)
     assert out.returncode == 2, out.stderr

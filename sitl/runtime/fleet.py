@@ -34,6 +34,8 @@ clock. Lockstep or paced, the same configuration gives the same flights.
 
 from __future__ import annotations
 
+import math
+
 import logging
 import queue
 import threading
@@ -55,9 +57,11 @@ from sitl.runtime.participant import EventLog, Participant, Role
 from sitl.runtime.separation import Encounter, EncounterKind, SeparationMonitor
 from sitl.runtime.simulation import RunReport, build_vehicle
 
-__all__ = ["Fleet", "FleetMember", "FleetParticipant", "VehicleHost", "fleet_homes", "build_fleet"]
+__all__ = ["Fleet", "FleetMember", "FleetParticipant", "VehicleHost", "fleet_homes", "build_fleet",
+           "FLEET_SPAN_M"]
 
 log = logging.getLogger("sitl.fleet")
+
 
 @dataclass(frozen=True)
 class FleetMember:
@@ -71,15 +75,32 @@ class FleetMember:
         return self.vehicle.robot_id
 
 
+FLEET_SPAN_M = 100_000.0
+"""How far from the first home another may be, m: the fleet's common frame is the first home's flat
+local frame (x North, y West), a good approximation over tens of kilometres, not across the globe."""
+
+
 def fleet_homes(settings: FleetSettings, base: Home) -> list[Home]:
     """The homes of ``settings.count`` vehicles: listed in ``settings.homes``, or on a line towards
-    the East from ``base``, ``settings.spacing_m`` apart (ArduPilot's ``--count`` spreads them too)."""
+    the East from ``base``, ``settings.spacing_m`` apart (ArduPilot's ``--count`` spreads them too);
+    each within :data:`FLEET_SPAN_M` of the first (ValueError naming the setting otherwise)."""
     if settings.homes:
         h = settings.homes
         try:
-            return [Home(h[3 * k], h[3 * k + 1], h[3 * k + 2]) for k in range(settings.count)]
+            homes = [Home(h[3 * k], h[3 * k + 1], h[3 * k + 2]) for k in range(settings.count)]
         except ValueError as exc:
             raise ValueError(f"[fleet] homes: {exc}") from None
+        for k, home in enumerate(homes[1:], 2):
+            x, y, _ = homes[0].to_model(home.lat_deg, home.lon_deg, 0.0)
+            if math.hypot(x, y) / 1e3 > FLEET_SPAN_M:
+                raise ValueError(f"[fleet] homes: home {k} is {math.hypot(x, y) / 1e6:.0f} km from the first; "
+                                 f"the fleet's common frame spans {FLEET_SPAN_M / 1e3:g} km")
+        return homes
+    span = (settings.count - 1) * settings.spacing_m
+    if span > FLEET_SPAN_M:
+        raise ValueError(f"[fleet] spacing_m {settings.spacing_m:g} m puts the last of {settings.count} homes "
+                         f"{span / 1e3:g} km from the first; the fleet's common frame spans "
+                         f"{FLEET_SPAN_M / 1e3:g} km")
     homes = [base]  # the first is exactly ``base``: vehicle 1 flies as ``sitl --home`` alone would
     for k in range(1, settings.count):
         lat, lon = base.to_geographic(0.0, -k * settings.spacing_m * 1e3)  # model y is West
