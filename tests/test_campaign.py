@@ -346,6 +346,7 @@ def test_runs_whose_draw_is_refused_are_rows_and_the_campaign_goes_on(tmp_path):
     flown = [r for r in rows if not r["error"]]
     assert refused and flown
     assert all(r["failed"] and not r["completed"] and "servo_alpha" in r["error"] for r in refused)
+    assert all(r["error"].startswith(f"run {r['run']}'s draw: [model] servo_alpha") for r in refused), refused[0]
     assert all(r["model.servo_alpha"] == 7.0 for r in refused)  # what was drawn, to see what was refused
     assert all(r["model.servo_alpha"] == 0.5 and r["completed"] for r in flown)
     assert f"({len(refused)} drawn configurations refused)" in out.stdout

@@ -208,11 +208,16 @@ class Config:
         return self.dsp.period_ms / 1000.0
 
     def override(self, section: str, **values: Any) -> "Config":
-        """A copy with some keys of one section replaced (validated like the file)."""
+        """A copy with some keys of one section replaced (validated like the file; an error names
+        the command line)."""
+        return self.override_as("command line", section, **values)
+
+    def override_as(self, source: str, section: str, **values: Any) -> "Config":
+        """As :meth:`override`, an error naming ``source`` (e.g. a campaign run's draw)."""
         current = getattr(self, section)
         merged = {f.name: getattr(current, f.name) for f in fields(current)}
         merged.update(values)
-        return replace(self, **{section: _build(section, type(current), merged, "command line")})
+        return replace(self, **{section: _build(section, type(current), merged, source)})
 
     def override_from_toml(self, section: str, table: dict, source: str) -> "Config":
         """A copy with the keys of ``table`` (TOML values, e.g. a campaign's ``[config.set]``) set in

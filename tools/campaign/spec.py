@@ -196,7 +196,7 @@ class CampaignSpec:
                 section, name = key.split(".", 1)
                 changes.setdefault(section, {})[name] = value
         for section, kv in changes.items():
-            config = config.override(section, **kv)
+            config = config.override_as(f"run {run}'s draw", section, **kv)
         drawn = tuple((values[_failure_column(k)], f.action) for k, f in enumerate(self.failures)
                       if not math.isnan(values[_failure_column(k)]))
         return Draw(run, config, {k: (v if k == SEED_COLUMN else float(v)) for k, v in values.items()},
