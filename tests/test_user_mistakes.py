@@ -3,6 +3,7 @@ a traceback: the invocations issue 14 found, and the ones around them."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import resource
 import signal
@@ -147,24 +148,35 @@ def test_output_cut_short_by_its_reader_is_not_a_traceback(tmp_path):
         assert "Traceback" not in err and "BrokenPipe" not in err, err
 
 
-def test_the_bridge_stopped_by_a_signal_says_so_and_does_not_exit_0(tmp_path):
-    env = _env(tmp_path)
+@contextlib.contextmanager
+def _dsp_simulator(tmp_path: Path, env: dict):
+    """``sitl --transport dsp --port pty`` running: (its process, the pseudo-terminal's path); stopped after."""
     sim = subprocess.Popen([sys.executable, "-m", "sitl.runtime.cli", "--transport", "dsp", "--port", "pty"],
                            cwd=tmp_path, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                            stderr=subprocess.DEVNULL, text=True)
     try:
         first = sim.stdout.readline()
         assert first.startswith("DSP pseudo-terminal: "), first
-        path = first.split(": ", 1)[1].strip()
+        yield sim, first.split(": ", 1)[1].strip()
+    finally:
+        if sim.poll() is None:
+            sim.send_signal(signal.SIGTERM)
+            try:
+                sim.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                sim.kill()
+                sim.wait()
+
+
+def test_the_bridge_stopped_by_a_signal_says_so_and_does_not_exit_0(tmp_path):
+    env = _env(tmp_path)
+    with _dsp_simulator(tmp_path, env) as (sim, path):
         bridge = subprocess.Popen([sys.executable, "-m", "tools.cli", "bridge", "--port", path, "--state-every", "0",
                                    "-c", "ping 1; sleep 60"], cwd=tmp_path, env=env, stdin=subprocess.DEVNULL,
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         assert bridge.stdout.readline().startswith("ack PING")  # the script is running
         bridge.send_signal(signal.SIGINT)
         out, err = bridge.communicate(timeout=30)
-    finally:
-        sim.send_signal(signal.SIGTERM)
-        sim.wait(timeout=30)
     assert bridge.returncode == 130, err
     _one_line(subprocess.CompletedProcess(bridge.args, bridge.returncode, out, err), "sitl-tools bridge:",
               "stopped by signal SIGINT")
@@ -206,13 +218,7 @@ def test_a_recording_that_fails_mid_run_exits_1_in_one_line(tmp_path):
 
 def test_the_bridge_says_so_when_the_simulator_goes_away(tmp_path):
     env = _env(tmp_path)
-    sim = subprocess.Popen([sys.executable, "-m", "sitl.runtime.cli", "--transport", "dsp", "--port", "pty"],
-                           cwd=tmp_path, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                           stderr=subprocess.DEVNULL, text=True)
-    try:
-        first = sim.stdout.readline()
-        assert first.startswith("DSP pseudo-terminal: "), first
-        path = first.split(": ", 1)[1].strip()
+    with _dsp_simulator(tmp_path, env) as (sim, path):
         bridge = subprocess.Popen([sys.executable, "-m", "tools.cli", "bridge", "--port", path, "--state-every", "0"],
                                   cwd=tmp_path, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True)
@@ -222,11 +228,6 @@ def test_the_bridge_says_so_when_the_simulator_goes_away(tmp_path):
         sim.send_signal(signal.SIGTERM)
         assert sim.wait(timeout=30) == 0
         out, err = bridge.communicate("ping 2\nping 3\n", timeout=60)
-    finally:
-        for p in (sim,):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
     assert bridge.returncode == 1, err
     assert "Traceback" not in err
     assert "link closed" in err or "the link closed" in err
