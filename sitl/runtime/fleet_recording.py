@@ -52,7 +52,6 @@ log = logging.getLogger("sitl.fleet")
 SEPARATION_EVENTS = "/events/separation"
 MIN_SEPARATION = "/fleet/min_separation"
 _NS_PER_MS = 1_000_000
-_STOP = object()
 
 
 def vehicle_path(robot_id: int, part: str = "") -> str:
@@ -100,7 +99,6 @@ class FleetRecorder(StreamSinks, FleetParticipant):
         self._pending: list = []
         self._lock = threading.Lock()
         self._queue: queue.Queue = queue.Queue(maxsize=8)
-        self._writer: threading.Thread | None = None
         self._batch_limit = lockstep_batch
         self._next_flush = 0.0
         self._period_ms = 50
@@ -141,8 +139,7 @@ class FleetRecorder(StreamSinks, FleetParticipant):
                                                                 colors=[color] * len(names)), static=True)
         rec.log(MIN_SEPARATION, rr.SeriesLines(names="minimum separation (m)", colors=[(214, 39, 40)]), static=True)
         fleet.recorder = self
-        self._writer = threading.Thread(target=self._write_loop, name="fleet-recorder", daemon=True)
-        self._writer.start()
+        self._start_writer("fleet-recorder")
         self._next_flush = time.monotonic() + self.flush_interval_s
         for m in fleet.members:
             v = m.vehicle
@@ -159,16 +156,8 @@ class FleetRecorder(StreamSinks, FleetParticipant):
             self._text(vehicle_path(m.vehicle.robot_id, L.event_path("vehicle")), self._steps * self._period_ms,
                        f"recording finished ({reason})", "INFO")
         self._flush()
-        self._queue.put(_STOP)
-        if self._writer is not None:
-            self._writer.join()
-        if self.error is None:
-            self._flush_stream(10.0)
-        self.rec.disconnect()
+        self._finish(_blueprint(self._ids))
         self.rec = None
-        self._compact(_blueprint(self._ids))
-        if self.error is not None:
-            log.error("fleet recording was incomplete: %s", self.error)
 
     # -- the step path ----------------------------------------------------------------------
     def _record_row(self, fleet: Fleet) -> None:
@@ -242,21 +231,10 @@ class FleetRecorder(StreamSinks, FleetParticipant):
             self._queue.put(batch)
 
     # -- the writer thread -----------------------------------------------------------------
-    def _write_loop(self) -> None:
-        while True:
-            batch = self._queue.get()
-            if batch is _STOP:
-                return
-            if self.error is not None:
-                continue
-            try:
-                self._write(*batch)
-            except BaseException as exc:  # keep draining so the simulation never blocks on the queue
-                self._fail(exc)
-
-    def _write(self, rows: list, texts: dict) -> None:
+    def _write(self, batch: tuple[list, dict]) -> None:
         import rerun as rr
 
+        rows, texts = batch
         rec = self.rec
         if rows:
             steps_t, out_t, inp_t, min_t = zip(*rows)

@@ -91,9 +91,6 @@ class SeparationMonitor:
         near = self._upper & (dist < self.near_miss_m) & (state == _CLEAR) & ~collide
         rearm = self._upper & (state == _NEAR) & (dist > REARM_FACTOR * self.near_miss_m)
         state[rearm] = _CLEAR
-        if not (collide.any() or near.any()):
-            self._near_pairs = int(np.count_nonzero(state == _NEAR))
-            return []
         out = []
         for kind, mask, new_state in ((EncounterKind.COLLISION, collide, _COLLIDED),
                                       (EncounterKind.NEAR_MISS, near, _NEAR)):

@@ -217,6 +217,42 @@ class StreamSinks:
         self._run = None
         self._viewer_warned = False
         self._compact_at_close = False  # written without its index in small chunks: compacted at close
+        self._writer: threading.Thread | None = None
+
+    # -- the writer thread: batches from the class's ``_queue`` to its ``_write(batch)`` ------------
+    def _start_writer(self, name: str) -> None:
+        self._writer = threading.Thread(target=self._write_loop, name=name, daemon=True)
+        self._writer.start()
+
+    def _write_loop(self) -> None:
+        """Each queued batch to ``_write`` until :data:`_STOP`; after a failure the rest is drained
+        unwritten, so the simulation never blocks on the queue."""
+        while True:
+            batch = self._queue.get()
+            if batch is _STOP:
+                return
+            if self.error is None:
+                try:
+                    self._write(batch)
+                except Exception as exc:
+                    self._fail(exc)
+            self._written(batch)
+
+    def _written(self, batch) -> None:
+        """The writer is done with ``batch`` (a recorder that reuses its buffers takes them back)."""
+
+    def _finish(self, blueprint) -> None:
+        """At close, the last batch queued: stop the writer, flush every sink (bounded), disconnect
+        (the file's footer), compact a file written in small chunks (:meth:`_compact`, with
+        ``blueprint``), and say so when the recording is incomplete."""
+        self._queue.put(_STOP)
+        if self._writer is not None:
+            self._writer.join()
+        self._flush_stream(10.0)
+        self.rec.disconnect()
+        self._compact(blueprint)
+        if self.error is not None:
+            self._log.error("the %s is incomplete: %s", self.what, self.error)
 
     def _compact(self, blueprint) -> None:
         """At close, after the stream is disconnected: a file written footer-less in small chunks
@@ -245,8 +281,8 @@ class StreamSinks:
                 if not self._viewer_warned:
                     self._viewer_warned = True
                     self._log.warning("%s: the Rerun viewer is not keeping up or has gone away (%s); "
-                                "what it misses is buffered%s", self.what, _first_line(exc),
-                                "; the file is unaffected" if self.path is not None else "")
+                                      "what it misses is buffered%s", self.what, _first_line(exc),
+                                      "; the file is unaffected" if self.path is not None else "")
                 return
             self._fail(exc)
 
@@ -297,7 +333,6 @@ class Recorder(StreamSinks, Participant):
         self._pending_lock = threading.Lock()
         self._pending: list = []              # log_event from any thread: (source, text, level, time_ms|None)
         self._queue: queue.Queue = queue.Queue(maxsize=_QUEUE_BATCHES)
-        self._writer: threading.Thread | None = None
         self._active = None
         self._closed = False
         self._next_flush = 0.0
@@ -333,8 +368,7 @@ class Recorder(StreamSinks, Participant):
         if self.recording_name:
             rec.send_recording_name(self.recording_name)
         L.log_static(rec, home=v.home)
-        self._writer = threading.Thread(target=self._write_loop, name="recorder", daemon=True)
-        self._writer.start()
+        self._start_writer("recorder")
         self._next_flush = time.monotonic() + self.flush_interval_s
         self._text("vehicle", v.dsp_time_ms,
                    f"recording started: robot {v.robot_id}, {v.airframe.name or 'airframe'} model, "
@@ -360,15 +394,7 @@ class Recorder(StreamSinks, Participant):
         self._flush(final=True)
         if self._compiled:
             v.airframe.record_into(None)
-        self._queue.put(_STOP)
-        if self._writer is not None:
-            self._writer.join()
-        rec = self.rec
-        self._flush_stream(10.0)
-        rec.disconnect()
-        self._compact(L.blueprint(self.frame))
-        if self.error is not None:
-            log.error("the recording is incomplete: %s", self.error)
+        self._finish(L.blueprint(self.frame))
 
     # -- the step path ------------------------------------------------------------------
     def _record_row(self, v) -> None:
@@ -527,24 +553,13 @@ class Recorder(StreamSinks, Participant):
             t = now_ms if time_ms is None else time_ms
             self._text(source, t, text, level)
 
-    # -- the writer thread ---------------------------------------------------------------
-    def _write_loop(self) -> None:
-        while True:
-            batch = self._queue.get()
-            if batch is _STOP:
-                return
-            if self.error is not None:
-                continue
-            try:
-                t0 = time.thread_time()
-                self._write(batch)
-                self.write_cpu_s += time.thread_time() - t0
-            except Exception as exc:  # keep draining so the simulation never blocks on the queue
-                self._fail(exc)
-            if len(batch.rows) == self._batch_limit:  # a lockstep batch's: reuse it
-                self._spare.put(batch.rows)
+    # -- the writer thread (StreamSinks._write_loop) ------------------------------------
+    def _written(self, batch: _Batch) -> None:
+        if len(batch.rows) == self._batch_limit:  # a lockstep batch's: reuse it
+            self._spare.put(batch.rows)
 
     def _write(self, batch: _Batch) -> None:
+        t0 = time.thread_time()
         rec = self.rec
         n = batch.count
         if n:
@@ -617,6 +632,7 @@ class Recorder(StreamSinks, Participant):
         self.rows_written += n
         if batch.flush:
             self._flush_stream(_VIEWER_FLUSH_S if (self.url or self.spawn) else 5.0)
+        self.write_cpu_s += time.thread_time() - t0
 
 
 _VIEWER_FLUSH_S = 0.25
