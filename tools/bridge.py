@@ -55,7 +55,7 @@ import time
 from dataclasses import asdict, dataclass
 from typing import Callable
 
-from sitl.runtime.participant import UserError
+from sitl.runtime.participant import UserError, read_user_text
 
 __all__ = ["add_arguments", "run", "parse_command", "Action", "format_message", "message_json", "help_text",
            "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE", "EXIT_REFUSED"]
@@ -470,13 +470,7 @@ def _lines(args) -> tuple[list[str] | None, bool]:
     if args.commands is not None:
         return [part for chunk in args.commands for line in chunk.splitlines() for part in line.split(";")], True
     if args.script is not None:
-        try:
-            with open(args.script, encoding="utf-8") as f:
-                return f.read().splitlines(), True
-        except OSError as exc:
-            raise UserError(f"cannot read script {args.script!r}: {exc.strerror}") from None
-        except UnicodeDecodeError:
-            raise UserError(f"{args.script}: not a text file (expected bridge commands)") from None
+        return read_user_text(args.script, "script", "bridge commands").splitlines(), True
     return None, False
 
 

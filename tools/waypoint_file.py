@@ -25,7 +25,7 @@ from pathlib import Path
 
 from model.units import Home, normalize_rad, rad_to_steps
 from sitl.core.vehicle import Waypoint
-from sitl.runtime.participant import UserError
+from sitl.runtime.participant import UserError, read_user_text
 
 __all__ = ["load_waypoint_file", "HEADER"]
 
@@ -37,12 +37,7 @@ _RELATIVE_FRAMES, _ABSOLUTE_FRAMES = (3, 6), (0, 5)
 def load_waypoint_file(path: str | Path, home: Home) -> list[Waypoint]:
     """The waypoints of the QGC WPL file at ``path``, in ``home``'s model frame (UserError if malformed)."""
     path = Path(path)
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except OSError as exc:
-        raise UserError(f"cannot read waypoint file {str(path)!r}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise UserError(f"{path}: not a text file (expected a {HEADER} mission)") from None
+    lines = read_user_text(path, "waypoint file", f"a {HEADER} mission").splitlines()
     if not lines or lines[0].strip() != HEADER:
         raise UserError(f"{path}: not a {HEADER} file (the first line must be {HEADER!r})")
     waypoints: list[Waypoint] = []

@@ -41,6 +41,7 @@ from model.wind import WindParams
 from protocol.mavlink.names import DEFAULT_FLAVOUR, FLAVOUR_NAMES
 from sitl.core.failsafe import FailsafeParams
 from sitl.core.vehicle import VehicleConfig
+from sitl.runtime.participant import read_user_text
 
 __all__ = ["ConfigError", "SimSettings", "SerialSettings", "MavlinkSettings", "RecordingSettings", "Config",
            "FleetSettings", "load_config", "to_toml", "DEFAULT_HOME", "DEFAULT_MAVLINK_ENDPOINT"]
@@ -303,12 +304,7 @@ def load_config(path: str | Path | None) -> Config:
     if path is None:
         return Config()
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read configuration file {str(path)!r}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not a text file (expected a TOML configuration)") from None
+    text = read_user_text(path, "configuration file", "a TOML configuration", ConfigError)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -11,7 +11,8 @@ This module is the only part of the runtime a protocol imports. It names
   errors), so a transport can log to a recording without importing it;
 * :class:`UserError` -- the one exception a participant raises for a
   mistake in what the user asked for (a path, a port, an address); command
-  lines print it in one line and exit with status 2.
+  lines print it in one line and exit with status 2; :func:`read_user_text`
+  reads a file the user named, its failures said in such a line.
 
 It imports nothing heavier than the standard library, so ground-side tools
 (``sitl-tools bridge``) may use :class:`UserError` without loading numpy.
@@ -20,13 +21,14 @@ It imports nothing heavier than the standard library, so ground-side tools
 from __future__ import annotations
 
 import enum
+import os
 from typing import TYPE_CHECKING, Any, Callable, Protocol
 
 if TYPE_CHECKING:  # the core's types, for annotations only
     from sitl.core.events import Event
     from sitl.core.vehicle import Vehicle
 
-__all__ = ["Participant", "Role", "Host", "EventLog", "UserError"]
+__all__ = ["Participant", "Role", "Host", "EventLog", "UserError", "read_user_text"]
 
 
 class UserError(Exception):
@@ -35,6 +37,19 @@ class UserError(Exception):
     Command-line programs report it in one line on standard error and exit
     with status 2 -- never a traceback.
     """
+
+
+def read_user_text(path: str | os.PathLike, what: str, expected: str, error: type[Exception] = UserError) -> str:
+    """The text (UTF-8) of the file ``path`` the user named, a ``what`` ("scenario", "campaign spec");
+    else ``error`` in one line: it cannot be read, or it is not text (``expected``: what it should
+    hold, e.g. "a TOML scenario")."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            return f.read()
+    except OSError as exc:
+        raise error(f"cannot read {what} {str(path)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: not a text file (expected {expected})") from None
 
 
 class Role(enum.IntEnum):

@@ -41,7 +41,7 @@ from model.wind import TURBULENCE_W20_KT, Gust, WindParams
 from sitl.core.errors import DspError
 from sitl.core.faults import Failure, FailureType, FailureUnit, UnsupportedFailure
 from sitl.core.vehicle import Vehicle
-from sitl.runtime.participant import Participant, Role, UserError
+from sitl.runtime.participant import Participant, Role, UserError, read_user_text
 
 __all__ = ["Action", "ActionError", "parse_action", "Scenario", "load_scenario", "GRAMMAR"]
 
@@ -282,12 +282,9 @@ class Scenario(Participant):
 def load_scenario(path: str | Path) -> Scenario:
     """The scenario in a TOML file; :class:`UserError` naming the file, the event and the problem."""
     path = Path(path)
+    text = read_user_text(path, "scenario", "a TOML scenario")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise UserError(f"cannot read scenario {str(path)!r}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise UserError(f"{path}: not a text file (expected a TOML scenario)") from None
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{path}: not valid TOML: {exc}") from None
     unknown = set(data) - {"event"}

@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 
 from sitl.runtime.config import Config, ConfigError, load_config
-from sitl.runtime.participant import UserError
+from sitl.runtime.participant import UserError, read_user_text
 from sitl.runtime.scenario import Action, ActionError, load_scenario, parse_action
 from tools.fly import HEADINGS
 from tools.patterns import PATTERNS
@@ -317,12 +317,7 @@ def _distribution(table: dict, index: int, base: Config) -> Distribution:
 def load_spec(path: str | Path) -> CampaignSpec:
     """Parse and check the spec at ``path`` (UserError naming the problem)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise UserError(f"cannot read campaign spec {str(path)!r}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise UserError(f"{path}: not a text file (expected a TOML campaign spec)") from None
+    text = read_user_text(path, "campaign spec", "a TOML campaign spec")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
