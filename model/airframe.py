@@ -56,6 +56,10 @@ class Airframe:
         """The larger of the true roll and pitch magnitudes (steps): what a crash is judged by."""
         bx, by = self.outputs()[6:8]
         return max(abs(bx), abs(by))
+    @property
+    def servo_alpha(self) -> float | None:
+        """The servo lag flown (alpha of the first-order servo model); None for a model without servos."""
+        return None
     def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None,
                envelope: EnvelopeParams | None = None) -> None:
         """Fly with new guidance parameters (envelope, and servo lag where the model has one) from now on.

@@ -96,6 +96,10 @@ class MarvinAirframe(Airframe):
     _plant_class = HelicopterModel
     _controller_class = LqrController
 
+    @property
+    def servo_alpha(self) -> float:
+        return self.params.servo_alpha
+
     def _guidance(self, params: GuidanceParams, envelope: EnvelopeParams, period_s: float, heli: HelicopterParams):
         return TwoPhaseGuidance(params, envelope, period_s, heli)
 

@@ -338,7 +338,7 @@ class Vehicle:
         """
         config = self.config if buffer_capacity is None else replace(self.config, buffer_capacity=buffer_capacity)
         guidance = self.guidance if guidance is None else guidance
-        old_alpha = getattr(getattr(self.airframe, "params", None), "servo_alpha", None)
+        old_alpha = self.airframe.servo_alpha
         self.airframe.retune(guidance, servo_alpha, envelope)
         changes = [*_changed(self.config, config), *_changed(self.guidance, guidance),
                    *_changed(self.envelope, envelope or self.envelope)]

@@ -34,9 +34,8 @@ clock. Lockstep or paced, the same configuration gives the same flights.
 
 from __future__ import annotations
 
-import math
-
 import logging
+import math
 import queue
 import threading
 import time
