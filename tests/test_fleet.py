@@ -287,23 +287,6 @@ def test_a_scenario_plays_on_every_vehicle_and_their_health_is_logged_per_robot(
         assert z.max() > 2.0  # each took off (m)
 
 
-def test_a_fleet_recording_that_fails_mid_run_stops_the_fleet_and_exits_1_in_one_line(tmp_path):
-    import resource
-
-    limit = 300_000  # bytes a file may grow to: the recording fails like a full disk
-
-    def small_files():
-        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
-
-    out = subprocess.run([*SITL, "--count", "2", "--transport", "none", "--speedup", "0", "--duration", "3600",
-                          "--record", str(tmp_path / "big.rrd")], capture_output=True, text=True, timeout=120,
-                         stdin=subprocess.DEVNULL, preexec_fn=small_files)
-    assert out.returncode == 1, out.stderr
-    assert "Traceback" not in out.stderr
-    assert "sitl: the recording failed:" in out.stderr
-    assert "stopped (recording failed:" in out.stderr  # the run stopped: nobody flies unrecorded
-
-
 def test_the_bridge_tool_drives_two_vehicles_over_their_two_ptys(tmp_path):
     from sitl.runtime.recording import read_recording
 

@@ -200,13 +200,14 @@ def test_a_viewer_that_is_not_there_is_refused_at_once(tmp_path):
         _one_line(done, "sitl:", "no Rerun viewer answers there")
 
 
-def test_a_recording_that_fails_mid_run_exits_1_in_one_line(tmp_path):
+@pytest.mark.parametrize("fleet", [[], ["--count", "2"]], ids=["one vehicle", "fleet"])
+def test_a_recording_that_fails_mid_run_exits_1_in_one_line(tmp_path, fleet):
     limit = 300_000  # bytes a file may grow to: the recording fails like a full disk
 
     def small_files():
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
-    done = subprocess.run([sys.executable, "-m", "sitl.runtime.cli", "--transport", "none", "--speedup", "0",
+    done = subprocess.run([sys.executable, "-m", "sitl.runtime.cli", *fleet, "--transport", "none", "--speedup", "0",
                            "--duration", "600", "--record", str(tmp_path / "big.rrd")], cwd=tmp_path,
                           capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL, env=_env(tmp_path),
                           preexec_fn=small_files)
