@@ -92,23 +92,26 @@ def decimation_mask(n: int, fraction: float, seed: int) -> np.ndarray:
 class _Data:
     """The recording's series, thinned to the kept instants."""
 
-    def __init__(self, rec, fraction: float, seed: int) -> None:
+    def __init__(self, rec, kept_t: np.ndarray | None, root: str = "") -> None:
         self.rec = rec
-        self.root = ""  # a fleet vehicle's ("/vehicles/3"): the contract's variables are read below it
-        paths = rec.scalar_paths()
-        if fraction > 0 and paths:  # the same instants dropped in every series: draw on their union
-            all_t = np.unique(np.concatenate([rec.scalars(p)[0] for p in paths]))
-            self.kept_t = all_t[decimation_mask(len(all_t), fraction, seed)]
-        else:
-            decimation_mask(0, fraction, seed)  # checks the fraction
-            self.kept_t = None
+        self.kept_t = kept_t  # the instants drawn (None: all)
+        self.root = root  # a fleet vehicle's ("/vehicles/3"): the contract's variables are read below it
         self._cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    @classmethod
+    def drawn(cls, rec, fraction: float, seed: int) -> "_Data":
+        """The recording with ``fraction`` of its instants dropped (the same in every series: drawn
+        on their union)."""
+        paths = rec.scalar_paths()
+        if fraction > 0 and paths:
+            all_t = np.unique(np.concatenate([rec.scalars(p)[0] for p in paths]))
+            return cls(rec, all_t[decimation_mask(len(all_t), fraction, seed)])
+        decimation_mask(0, fraction, seed)  # checks the fraction
+        return cls(rec, None)
 
     def below(self, root: str) -> "_Data":
         """The same recording and kept instants, its variables read below ``root`` (a fleet vehicle)."""
-        view = object.__new__(_Data)
-        view.rec, view.root, view.kept_t, view._cache = self.rec, root, self.kept_t, {}
-        return view
+        return _Data(self.rec, self.kept_t, root)
 
     def get(self, path: str):
         """(t, values) of a Scalars entity at the kept instants, thinned for drawing; None if absent."""
@@ -428,7 +431,7 @@ def plot_recording(path, out_dir=None, *, decimate: float = 0.0, seed: int = 0, 
             raise UserError(f"--animate {anim}: the animation is a GIF (give a .gif path)")
     if frames < 2:
         raise UserError(f"--frames {frames}: at least 2")
-    data = _Data(rec, decimate, seed)
+    data = _Data.drawn(rec, decimate, seed)
     if not rec.scalar_paths():
         raise UserError(f"{path}: holds no time series to plot")
     out.mkdir(exist_ok=True)
