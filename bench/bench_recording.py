@@ -343,7 +343,7 @@ def _rerun_floor(duration_s: float, tmp: Path, repeat: int) -> tuple[float, floa
         recorder_module.open_stream = opened
     calls = captures[0].calls
     best, best_send = math.inf, math.inf
-    for k in range(repeat):
+    for _ in range(repeat):
         rec = rr.RecordingStream("hero-sitl-floor", send_properties=False)
         c0, t0 = time.process_time(), time.thread_time()
         rec.save(str(tmp / "floor.rrd"))
