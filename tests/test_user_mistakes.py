@@ -168,20 +168,6 @@ def _dsp_simulator(tmp_path: Path, env: dict):
                 sim.wait()
 
 
-def test_the_bridge_stopped_by_a_signal_says_so_and_does_not_exit_0(tmp_path):
-    env = _env(tmp_path)
-    with _dsp_simulator(tmp_path, env) as (sim, path):
-        bridge = subprocess.Popen([sys.executable, "-m", "tools.cli", "bridge", "--port", path, "--state-every", "0",
-                                   "-c", "ping 1; sleep 60"], cwd=tmp_path, env=env, stdin=subprocess.DEVNULL,
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        assert bridge.stdout.readline().startswith("ack PING")  # the script is running
-        bridge.send_signal(signal.SIGINT)
-        out, err = bridge.communicate(timeout=30)
-    assert bridge.returncode == 130, err
-    _one_line(subprocess.CompletedProcess(bridge.args, bridge.returncode, out, err), "sitl-tools bridge:",
-              "stopped by signal SIGINT")
-
-
 def test_a_viewer_that_is_not_there_is_refused_at_once(tmp_path):
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))

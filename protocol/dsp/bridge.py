@@ -47,6 +47,8 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
+from sitl.runtime.participant import BackgroundThread
+
 from . import messages as m
 from .encoder import encode
 from .frames import FrameType
@@ -126,7 +128,7 @@ class BridgeClient:
         self._closed = False
         self._tokens = itertools.count(1)
         self._barriers_sent = 0
-        self._thread = threading.Thread(target=self._read_loop, name="bridge-reader", daemon=True)
+        self._thread = BackgroundThread(self._read_loop, "bridge-reader")
         self._thread.start()
 
     @classmethod

@@ -61,7 +61,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from sitl.core.events import Event
-from sitl.runtime.participant import Host, Participant, UserError
+from sitl.runtime.participant import BackgroundThread, Host, Participant, UserError
 
 from . import messages as m
 from .encoder import encode
@@ -309,8 +309,8 @@ class DspTransport(Participant):
         self.session = DspSession(sim.vehicle)
         self.session.start()
         self._flush()
-        self._threads = [threading.Thread(target=self._read_loop, name="dsp-reader", daemon=True),
-                         threading.Thread(target=self._write_loop, name="dsp-writer", daemon=True)]
+        self._threads = [BackgroundThread(self._read_loop, "dsp-reader"),
+                         BackgroundThread(self._write_loop, "dsp-writer")]
         for t in self._threads:
             t.start()
 

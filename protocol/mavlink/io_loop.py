@@ -29,7 +29,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 
-from sitl.runtime.participant import UserError
+from sitl.runtime.participant import BackgroundThread, UserError
 
 from .codec import Decoder
 from .endpoints import Endpoint
@@ -65,7 +65,7 @@ class IoLoop:
         self._selector.register(self._wake_r, selectors.EVENT_READ, ("wake", None))
         self._streams: dict[Peer, StreamChannel] = {}
         self._conn_ids = itertools.count(1)
-        self._thread = threading.Thread(target=self._run, name="mavlink-io", daemon=True)
+        self._thread = BackgroundThread(self._run, "mavlink-io")
 
     # -- life cycle (simulation thread) --------------------------------------------------------
     def open(self) -> None:

@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from sitl.runtime.config import DEFAULT_HOME, Config, ConfigError, load_config
-from sitl.runtime.participant import Participant, Role, UserError
+from sitl.runtime.participant import BackgroundThread, Participant, Role, UserError
 
 __all__ = ["Simulator", "VehicleLink", "TRANSPORT_NAMES", "LOOPBACK_MAVLINK"]
 
@@ -195,7 +195,7 @@ class Simulator:
             finally:
                 ready.started.set()
 
-        self._thread = threading.Thread(target=run, name="hero-sitl", daemon=True)
+        self._thread = BackgroundThread(run, "hero-sitl")
         self._thread.start()
         if not ready.started.wait(timeout):
             self.stop()

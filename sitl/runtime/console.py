@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import logging
 import sys
-import threading
 from typing import TextIO
 
 from sitl.core.errors import DspError
+from sitl.runtime.participant import BackgroundThread
 from sitl.runtime.scenario import GRAMMAR, Action, ActionError, parse_action
 from sitl.runtime.simulation import Simulation
 
@@ -40,7 +40,7 @@ class Console:
         self.sim = sim
         self.stream = stream if stream is not None else sys.stdin
         self.err = err if err is not None else sys.stderr
-        self._thread = threading.Thread(target=self._run, name="console", daemon=True)
+        self._thread = BackgroundThread(self._run, "console")
 
     def start(self) -> None:
         self._thread.start()

@@ -107,8 +107,6 @@ class FleetRecorder(StreamSinks, FleetParticipant):
 
     # -- lifecycle -----------------------------------------------------------------------
     def start(self, fleet: Fleet) -> None:
-        import rerun as rr
-
         self._run = fleet
         self._ids = [m.robot_id for m in fleet.members]
         self._trail_last = [None] * len(self._ids)
@@ -116,8 +114,10 @@ class FleetRecorder(StreamSinks, FleetParticipant):
         lockstep = getattr(fleet.clock, "speedup", 0.0) == 0
         self._batch_limit = self.lockstep_batch if lockstep else 1 << 30
         self._compact_at_close = self.path is not None and not lockstep  # paced: a second's chunks at a time
-        self.rec = rec = open_stream(self.path, self.spawn, self.spawn_port, self.url, _blueprint(self._ids),
-                                     footer=not self._compact_at_close)
+        self.rec = rec = open_stream(self.path, self.spawn, self.spawn_port, self.url,
+                                     lambda: _blueprint(self._ids), footer=not self._compact_at_close)
+        import rerun as rr  # (after open_stream: see there)
+
         rec.log("/", rr.ViewCoordinates.FLU, static=True)
         for k, member in enumerate(fleet.members):
             rid = member.robot_id

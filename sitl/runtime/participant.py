@@ -12,7 +12,11 @@ This module is the only part of the runtime a protocol imports. It names
 * :class:`UserError` -- the one exception a participant raises for a
   mistake in what the user asked for (a path, a port, an address); command
   lines print it in one line and exit with status 2; :func:`read_user_text`
-  reads a file the user named, its failures said in such a line.
+  reads a file the user named, its failures said in such a line;
+* :class:`BackgroundThread` -- the thread a participant (or a client) runs
+  its own loop in: like every thread started under
+  :func:`threads_leave_signals_to_main`, it leaves SIGINT and SIGTERM to the
+  main thread.
 
 It imports nothing heavier than the standard library, so ground-side tools
 (``sitl-tools bridge``) may use :class:`UserError` without loading numpy.
@@ -20,15 +24,19 @@ It imports nothing heavier than the standard library, so ground-side tools
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import os
+import signal
+import threading
 from typing import TYPE_CHECKING, Any, Callable, Protocol
 
 if TYPE_CHECKING:  # the core's types, for annotations only
     from sitl.core.events import Event
     from sitl.core.vehicle import Vehicle
 
-__all__ = ["Participant", "Role", "Host", "EventLog", "UserError", "read_user_text"]
+__all__ = ["Participant", "Role", "Host", "EventLog", "UserError", "read_user_text", "BackgroundThread",
+           "threads_leave_signals_to_main"]
 
 
 class UserError(Exception):
@@ -50,6 +58,43 @@ def read_user_text(path: str | os.PathLike, what: str, expected: str, error: typ
         raise error(f"cannot read {what} {str(path)!r}: {exc.strerror}") from None
     except UnicodeDecodeError:
         raise error(f"{path}: not a text file (expected {expected})") from None
+
+
+MAIN_THREAD_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
+"""The signals a program stops on: only its main thread takes them."""
+
+
+@contextlib.contextmanager
+def threads_leave_signals_to_main():
+    """Every thread started inside (by this code or by a library, e.g. Rerun's) never takes
+    SIGINT or SIGTERM, so they reach the main thread at once.
+
+    The kernel hands a signal sent to the process to any one of its threads
+    that does not block it. CPython runs the Python handler in the main
+    thread whichever thread took the signal, but only once the main thread
+    runs again: one asleep in ``time.sleep(60)`` or a long lock wait would
+    stop 60 s late. Inside, the calling thread blocks both signals, so the
+    threads it starts inherit the mask from their first instruction; its own
+    mask is restored on leaving, and a signal that arrived in between is
+    delivered then.
+    """
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, MAIN_THREAD_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+class BackgroundThread(threading.Thread):
+    """A daemon thread started under :func:`threads_leave_signals_to_main`: the thread a
+    participant or a client runs its own loop in."""
+
+    def __init__(self, target: Callable[[], object], name: str) -> None:
+        super().__init__(target=target, name=name, daemon=True)
+
+    def start(self) -> None:
+        with threads_leave_signals_to_main():
+            super().start()
 
 
 class Role(enum.IntEnum):

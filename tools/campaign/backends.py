@@ -25,12 +25,11 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import os
-import threading
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
-from sitl.runtime.participant import UserError
+from sitl.runtime.participant import BackgroundThread, UserError
 from tools.campaign.runs import ShardResult, run_shard
 from tools.campaign.spec import CampaignSpec
 
@@ -48,7 +47,7 @@ def _exit_with_parent() -> None:
     """A local worker's initializer: exit as soon as the process that started it is gone."""
     parent = multiprocessing.parent_process()
     if parent is not None:
-        threading.Thread(target=lambda: (parent.join(), os._exit(1)), name="parent-watch", daemon=True).start()
+        BackgroundThread(lambda: (parent.join(), os._exit(1)), "parent-watch").start()
 
 
 def run_local(spec: CampaignSpec, shards: dict[int, list[int]], on_result: OnResult, *,

@@ -71,6 +71,7 @@ import time
 import struct
 import uuid
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -82,7 +83,7 @@ from sitl.core import events as ev
 from sitl.core.errors import describe
 from sitl.core.separation import Collision, NearMiss
 from sitl.core.vehicle import FlightPhase
-from sitl.runtime.participant import Participant, Role, UserError
+from sitl.runtime.participant import BackgroundThread, Participant, Role, UserError, threads_leave_signals_to_main
 from sitl.runtime.recording import emit
 from sitl.runtime.recording import layout as L
 
@@ -221,7 +222,7 @@ class StreamSinks:
 
     # -- the writer thread: batches from the class's ``_queue`` to its ``_write(batch)`` ------------
     def _start_writer(self, name: str) -> None:
-        self._writer = threading.Thread(target=self._write_loop, name=name, daemon=True)
+        self._writer = BackgroundThread(self._write_loop, name)
         self._writer.start()
 
     def _write_loop(self) -> None:
@@ -363,7 +364,8 @@ class Recorder(StreamSinks, Participant):
         self._run = sim
         small_batches = not lockstep or self.lockstep_batch < _COMPACT_BELOW_ROWS
         self._compact_at_close = self.compact and self.path is not None and small_batches
-        self.rec = rec = open_stream(self.path, self.spawn, self.spawn_port, self.url, L.blueprint(self.frame),
+        self.rec = rec = open_stream(self.path, self.spawn, self.spawn_port, self.url,
+                                     lambda: L.blueprint(self.frame),
                                      footer=not self._compact_at_close)
         if self.recording_name:
             rec.send_recording_name(self.recording_name)
@@ -695,29 +697,36 @@ def _to_physical(outputs: np.ndarray) -> np.ndarray:
     return outputs
 
 
-def open_stream(path, spawn: bool, spawn_port: int, url: str | None, blueprint, footer: bool = True):
+def open_stream(path, spawn: bool, spawn_port: int, url: str | None, blueprint: Callable[[], object],
+                footer: bool = True):
     """A new recording stream sending to the file ``path`` (None: none), a viewer spawned on
-    ``spawn_port`` and/or the viewer at ``url``, with ``blueprint`` as its default layout.
+    ``spawn_port`` and/or the viewer at ``url``, with ``blueprint()`` as its default layout.
     ``footer``: end the file with its chunk index (held in memory until then; leave it out of a
     file that is compacted when closed).
 
+    A recorder calls it before anything else of Rerun's: the SDK's first import starts its runtime
+    threads, and these and the stream's own are started here under
+    :func:`~sitl.runtime.participant.threads_leave_signals_to_main`.
+
     A sink Rerun refuses (an address, a path) is the user's input: :class:`UserError`.
     """
-    import rerun as rr
+    with threads_leave_signals_to_main():
+        import rerun as rr
 
-    rec = rr.RecordingStream(L.APPLICATION_ID, recording_id=uuid.uuid4())
-    sinks = []
-    if spawn:
-        rec.spawn(port=spawn_port, connect=False)
-        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{spawn_port}/proxy"))
-    if url:
-        sinks.append(rr.GrpcSink(url))
-    if path is not None:
-        sinks.append(rr.FileSink(str(path), write_footer=footer))
-    try:
-        rec.set_sinks(*sinks, default_blueprint=blueprint)
-    except Exception as exc:
-        raise UserError(f"recording: {exc}") from None
+        layout = blueprint()
+        rec = rr.RecordingStream(L.APPLICATION_ID, recording_id=uuid.uuid4())
+        sinks = []
+        if spawn:
+            rec.spawn(port=spawn_port, connect=False)
+            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{spawn_port}/proxy"))
+        if url:
+            sinks.append(rr.GrpcSink(url))
+        if path is not None:
+            sinks.append(rr.FileSink(str(path), write_footer=footer))
+        try:
+            rec.set_sinks(*sinks, default_blueprint=layout)
+        except Exception as exc:
+            raise UserError(f"recording: {exc}") from None
     return rec
 
 
