@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from threads_support import stop_signal_takers
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -166,6 +167,22 @@ def _dsp_simulator(tmp_path: Path, env: dict):
             except subprocess.TimeoutExpired:
                 sim.kill()
                 sim.wait()
+
+
+def test_the_bridge_stopped_by_a_signal_says_so_and_does_not_exit_0(tmp_path):
+    env = _env(tmp_path)
+    with _dsp_simulator(tmp_path, env) as (sim, path):
+        bridge = subprocess.Popen([sys.executable, "-m", "tools.cli", "bridge", "--port", path, "--state-every", "0",
+                                   "-c", "ping 1; sleep 600"], cwd=tmp_path, env=env, stdin=subprocess.DEVNULL,
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert bridge.stdout.readline().startswith("ack PING")  # its reader thread is up, the script asleep
+        takers = stop_signal_takers(bridge.pid)  # none: the signal wakes the sleep, not a reader thread
+        bridge.send_signal(signal.SIGINT)
+        out, err = bridge.communicate(timeout=30)  # not the 600 s of its sleep
+    assert takers == []
+    assert bridge.returncode == 130, err
+    _one_line(subprocess.CompletedProcess(bridge.args, bridge.returncode, out, err), "sitl-tools bridge:",
+              "stopped by signal SIGINT")
 
 
 def test_a_viewer_that_is_not_there_is_refused_at_once(tmp_path):
