@@ -18,7 +18,7 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from conftest import HOME, WAIT_S, Process, make_vehicle
@@ -26,8 +26,10 @@ from protocol.dsp import (
     CartesianWaypoint,
     ClearWaypoints,
     ClearWaypointsAck,
+    Direction,
     ErrorReport,
     FlowControl,
+    FrameError,
     GeoWaypoint,
     Hover,
     HoverAck,
@@ -53,6 +55,7 @@ from protocol.dsp.serial_port import PtyPort
 from protocol.dsp.transport import DspTransport
 from sitl.runtime.clock import make_clock
 from sitl.runtime.config import Config
+from sitl.core.errors import ErrorCode
 from sitl.core.events import WaypointAccepted, WaypointReached, WaypointStarted
 from sitl.runtime.participant import Participant
 from sitl.runtime.simulation import Simulation
@@ -473,15 +476,41 @@ _structured = st.one_of(
 )
 
 
+def _decoded_by_the_spec(data: bytes) -> list:
+    """What a receiver that follows dsp-protocol.md (the codec, its normative vectors tested
+    apart) makes of ``data`` written back to back and then a quiet line."""
+    receiver = Receiver(Direction.PC_TO_DSP)
+    return receiver.feed(data, 0.0) + receiver.poll(1.0)
+
+
 @settings(max_examples=40, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(garbage=st.lists(_structured, max_size=6).map(b"".join), token=st.integers(0, 2**32 - 1))
 def test_garbage_never_kills_the_receiver_and_a_frame_after_it_is_decoded(shared, garbage, token):
+    sent = garbage + encode(Ping(token))  # no flush: the inter-byte timeout lets it out
+    # (1 in about 256 of the garbage's open frames is completed by the ping's own bytes with a
+    # valid checksum, and so swallows it, as the spec says: the test after this one)
+    assume(Ping(token) in _decoded_by_the_spec(sent))
     r, bridge = shared
     mark = bridge.cursor
-    bridge.send_raw(garbage + encode(Ping(token)))  # no flush: the inter-byte timeout lets it out
+    bridge.send_raw(sent)
     ack = bridge.wait_for(lambda m: isinstance(m, PingAck) and m.token == token, WAIT_S, mark)
     assert ack is not None and r.thread.is_alive()
+
+
+def test_a_frame_that_garbage_completes_with_a_valid_checksum_is_that_frame_and_the_next_is_heard(shared):
+    """The case the fuzz found: ``24 10 0A`` opens a 10-byte frame of the unknown type 0x10; the
+    PING after it gives the payload's last two bytes and the checksum, which is valid. So the
+    DSP reports that frame (error 2, detail 0x10), skips the PING's rest (no STX in it) and,
+    hunting again, answers the next PING."""
+    r, bridge = shared
+    sent = b"$\x10\n$$\x00$C\x02\x84E" + encode(Ping(0))
+    assert _decoded_by_the_spec(sent) == [FrameError(ErrorCode.UNKNOWN_FRAME_TYPE, 0x10, False)]
+    mark = bridge.cursor
+    bridge.send_raw(sent)
+    assert bridge.wait_for_type(ErrorReport, WAIT_S, mark) == ErrorReport(2, 0x10)
+    assert isinstance(bridge.ping(0xBEEF, timeout=WAIT_S), PingAck)
+    assert not [m for m in bridge.messages(PingAck, mark) if m.token == 0]  # the swallowed PING: unanswered
 
 
 @pytest.mark.timing
