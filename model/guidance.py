@@ -62,8 +62,8 @@ BRAKE_FRACTION = 0.6
 SNAP_MM = 0.5
 """A reference this close to its stop, and slower than SNAP_MM per second, is put on it (the reference
 flown as well, every stage of its smoothing; the yaw flown within SNAP_MM steps)."""
-REFERENCE_STAGES = 6
-REFERENCE_TAU_S = 0.1
+REFERENCE_STAGES = 12
+REFERENCE_TAU_S = 0.15
 """The reference flown is the planned one (the path's point, velocity and acceleration; the yaw and
 its rate) through REFERENCE_STAGES first-order low-passes of REFERENCE_TAU_S each, alike, so that it
 stays one trajectory: a path of lines and arcs steps its curvature at every arc and the yaw axis
@@ -71,7 +71,11 @@ starts and stops at every waypoint's heading, the attitude and cyclic they need 
 with the cyclic fed forward from a smoothed acceleration but the position and velocity unsmoothed,
 the LQR corrected the mismatch at every waypoint, 270-300 units/s of cyclic total variation on the
 1 m/s figure-eight). The smoothing delays the reference by about REFERENCE_STAGES * REFERENCE_TAU_S
-(0.6 s) along the path and rounds its corners by a few cm (figure-eight: 0.07 m max error)."""
+(1.8 s) along the path; the inward rounding of its turns is put back (:func:`corner_lift_s2`).
+Twelve stages of 0.15 s rather than six of 0.1 s (issue 11, measured on the 1 m/s figure-eight):
+the curvature steps of the arcs, one every waypoint, come at about 2 Hz, which twelve stages pass
+at 1/400 of their amplitude where six passed 1/30, so the cyclic fed forward no longer swings at
+every waypoint (on the truth 0.63, 0.68 cyclic reversals per second instead of 0.95, 0.88)."""
 ARC_LEG_FRACTION = 0.75
 """An arc may take up to this fraction of the next leg when that leaves no line between it and the
 previous corner's arc (a chain of arcs without straight gaps: no dip of the curvature to zero)."""
@@ -83,6 +87,20 @@ YAW_LEAD_STEPS = 170.0
 """Largest lead of the yaw reference over the vehicle's yaw (about 15 deg)."""
 
 Vertex = tuple  # (x_mm, y_mm, z_mm, heading_steps or None)
+
+
+def corner_lift_s2(period_s: float) -> float:
+    """Half the variance (s^2) of the reference's smoothing kernel: what it moves a turn inwards by,
+    per mm/s^2 of centripetal acceleration.
+
+    A kernel of variance V delays a trajectory and adds V/2 times its acceleration (to second
+    order): the REFERENCE_STAGES low-passes of weight w = T / (REFERENCE_TAU_S + T) each add
+    (1 - w) / w^2 steps^2, REFERENCE_TAU_S (REFERENCE_TAU_S + T) in s^2. The guidance smooths the
+    centripetal acceleration apart and moves the reference flown outwards by this times it (its
+    velocity and acceleration by its rates), so the smoothing delays a turn without cutting it; the
+    acceleration along the path only delays the point along the path, so it is left as it is (a
+    stop is not overshot)."""
+    return REFERENCE_STAGES * REFERENCE_TAU_S * (REFERENCE_TAU_S + period_s) / 2
 
 
 def _speed_command(error: float, v_max: float, brake: float) -> float:
@@ -247,11 +265,14 @@ class TwoPhaseGuidance:
         self._waiting = False  # holding at a stop for phase 1
         self._target_vid = -1
         self._leg_vid = -1  # the vertex the leg being flown leads to
-        # the reference flown: the path's x, y, vx, vy, ax, ay and the yaw, yaw rate, low-passed
-        # REFERENCE_STAGES times (the last stage is what is flown)
-        self._smooth = [[0.0] * 6 for _ in range(REFERENCE_STAGES)]
+        # the reference flown: the path's x, y, vx, vy, ax, ay, its centripetal acceleration qx, qy
+        # (a share of ax, ay) and the yaw, yaw rate, low-passed REFERENCE_STAGES times (the last
+        # stage is what is flown, lifted out of the turns by corner_lift_s2)
+        self._smooth = [[0.0] * 8 for _ in range(REFERENCE_STAGES)]
         self._yaw_smooth = [[0.0, 0.0] for _ in range(REFERENCE_STAGES)]
         self._smooth_weight = period_s / (REFERENCE_TAU_S + period_s)
+        self._corner_lift = corner_lift_s2(period_s)
+        self._dq = (0.0, 0.0)  # the last step's change of the smoothed centripetal acceleration
         self._settled = True  # the reference flown is at rest on the path's point (see _settle)
         self._bx = self._by = 0.0  # the attitude it needs, steps
         self.feedforward = list(self.u_hover)
@@ -264,7 +285,8 @@ class TwoPhaseGuidance:
             self.rx, self.ry = state[0], state[1]
             self.rvx = self.rvy = self._v = self._a = 0.0
             for f in self._smooth:
-                f[:] = (state[0], state[1], 0.0, 0.0, 0.0, 0.0)
+                f[:] = (state[0], state[1], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            self._dq = (0.0, 0.0)
             for f in self._yaw_smooth:
                 f[:] = (state[8], 0.0)
             self._settled = True
@@ -536,8 +558,8 @@ class TwoPhaseGuidance:
         """The path's point at rest: put the reference flown on it once every stage is within SNAP_MM
         (mm, mm/s, mm/s^2) of it, and the yaw flown on the yaw axis once within SNAP_MM steps (and
         steps/s) of it at rest -- low-passes only approach their input."""
-        target = (self.rx, self.ry, 0.0, 0.0, 0.0, 0.0)
-        if not self._settled and all(abs(f[i] - target[i]) < SNAP_MM for f in self._smooth for i in range(6)):
+        target = (self.rx, self.ry, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        if not self._settled and all(abs(f[i] - target[i]) < SNAP_MM for f in self._smooth for i in range(8)):
             for f in self._smooth:
                 f[:] = target
             self._settled = True
@@ -567,15 +589,17 @@ class TwoPhaseGuidance:
             self.rvx, self.rvy = tx * v, ty * v
             ax, ay = tx * a, ty * a  # along the path: jerk-limited, so continuous
             cx, cy = self._drag_per_s * self.rvx, self._drag_per_s * self.rvy  # against the drag
+            qx = qy = 0.0
             if piece.turn:
                 c = piece.turn * v * v / piece.radius  # centripetal, towards the inside (left for +1)
-                cx -= ty * c
-                cy += tx * c
+                qx, qy = -ty * c, tx * c
+                cx += qx
+                cy += qy
             if len(pieces) == 1 and self._s >= piece.length and v == 0.0 and not self._waiting:
                 pieces.clear()  # at rest at the end of the path
         else:
             self.rvx = self.rvy = 0.0
-            ax = ay = cx = cy = 0.0
+            ax = ay = cx = cy = qx = qy = 0.0
         # altitude and yaw references
         zx = self._z
         if zx.goal != zx.p or zx.v or zx.a:  # (an axis at rest on its goal stays there)
@@ -592,19 +616,24 @@ class TwoPhaseGuidance:
                 yx.p = math.remainder(yx.p, W360)
                 yx.goal = yx.p + math.remainder(yx.goal - yx.p, W360)
         # the reference flown: the path's point, velocity and acceleration (along it, centripetal,
-        # against the drag) and the yaw and its rate, each low-passed REFERENCE_STAGES times alike
-        # (one smooth trajectory); then the attitude and the cyclic it needs
+        # against the drag), the centripetal share apart, and the yaw and its rate, each low-passed
+        # REFERENCE_STAGES times alike (one smooth trajectory); then lifted out of the turns, and
+        # the attitude and the cyclic it needs
         w = self._smooth_weight
-        v0, v1, v2, v3, v4, v5 = self.rx, self.ry, self.rvx, self.rvy, cx + ax, cy + ay
+        last = self._smooth[-1]
+        q0x, q0y = last[6], last[7]
+        v0, v1, v2, v3, v4, v5, v6, v7 = self.rx, self.ry, self.rvx, self.rvy, cx + ax, cy + ay, qx, qy
         for f in self._smooth:  # each stage low-passes the one before (written out: every period)
-            a0, a1, a2, a3, a4, a5 = f
+            a0, a1, a2, a3, a4, a5, a6, a7 = f
             v0 = a0 + w * (v0 - a0)
             v1 = a1 + w * (v1 - a1)
             v2 = a2 + w * (v2 - a2)
             v3 = a3 + w * (v3 - a3)
             v4 = a4 + w * (v4 - a4)
             v5 = a5 + w * (v5 - a5)
-            f[:] = (v0, v1, v2, v3, v4, v5)
+            v6 = a6 + w * (v6 - a6)
+            v7 = a7 + w * (v7 - a7)
+            f[:] = (v0, v1, v2, v3, v4, v5, v6, v7)
         yaw_p, yaw_v = yx.p, yx.v
         for f in self._yaw_smooth:  # the yaw the short way round, kept in (-W360/2, W360/2]
             d = yaw_p - f[0]
@@ -617,7 +646,18 @@ class TwoPhaseGuidance:
             yaw_v = f[1] = f[1] + w * (yaw_v - f[1])
         if self._v == 0.0 and self._a == 0.0:
             self._settle(yx)
-        fx, fy, fvx, fvy, ax, ay = self._smooth[-1]
+        fx, fy, fvx, fvy, ax, ay, qx, qy = self._smooth[-1]
+        # out of the turns: the smoothed centripetal acceleration times corner_lift_s2, and its
+        # first and second differences for the velocity and the acceleration (one trajectory)
+        m = self._corner_lift
+        dqx, dqy = qx - q0x, qy - q0y
+        fx -= m * qx
+        fy -= m * qy
+        fvx -= m * dqx / T
+        fvy -= m * dqy / T
+        ax -= m * (dqx - self._dq[0]) / (T * T)
+        ay -= m * (dqy - self._dq[1]) / (T * T)
+        self._dq = (dqx, dqy)
         yaw_p, yaw_v = self._yaw_smooth[-1]
         psi = yaw * RAD_PER_STEP
         c, s = math.cos(psi), math.sin(psi)

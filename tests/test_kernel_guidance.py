@@ -233,17 +233,17 @@ def _two_phase_mission() -> Script:
         (1.0, lambda v: v.set_hover(True)),  # a hold during the climb, then the climb again
         (2.0, lambda v: v.set_hover(False)),
         (8.0, push(Waypoint(4000, 0, 5000, 1024.0), Waypoint(4000, 4000, 5000, -2000.0, acceptance_mm=800.0))),
-        (20.0, lambda v: v.set_waypoint_speed(3000)),
-        (20.0, push(*[Waypoint(4000 + 2500 * k, 4000 + 300 * (k % 2), 5000, None) for k in (1, 2)])),
-        (21.0, lambda v: v.set_hover(True)),
-        (22.0, lambda v: v.set_hover(False)),
-        *[(24.9 + 0.4 * k, push(Waypoint(4000 + 2500 * k, 4000 + 300 * (k % 2), 5000, None))) for k in range(3, 8)],
-        (29.0, lambda v: v.clear_waypoints()),
-        (31.0, push(Waypoint(0, 0, 2500, 2047.0, speed_mm_s=1500.0), Waypoint(-3000, 2000, 2500, None),
+        (23.0, lambda v: v.set_waypoint_speed(3000)),
+        (23.0, push(*[Waypoint(4000 + 2500 * k, 4000 + 300 * (k % 2), 5000, None) for k in (1, 2)])),
+        (24.0, lambda v: v.set_hover(True)),
+        (25.0, lambda v: v.set_hover(False)),
+        *[(27.9 + 0.4 * k, push(Waypoint(4000 + 2500 * k, 4000 + 300 * (k % 2), 5000, None))) for k in range(3, 8)],
+        (32.0, lambda v: v.clear_waypoints()),
+        (34.0, push(Waypoint(0, 0, 2500, 2047.0, speed_mm_s=1500.0), Waypoint(-3000, 2000, 2500, None),
                     Waypoint(-3000, 2000, 4000, None))),
-        (32.0, fail),
-        (34.0, lambda v: v.clear_failures()),
-        (70.0, lambda v: v.land()),
+        (35.0, fail),
+        (37.0, lambda v: v.clear_failures()),
+        (73.0, lambda v: v.land()),
     ])
 
 
@@ -253,7 +253,7 @@ def test_take_off_two_phase_legs_hover_clear_failure_and_landing_the_same_bits()
     with recorded_guidance() as traces:
         vehicle = build_vehicle(config, home=HOME)
         script = _two_phase_mission()
-        Simulation(vehicle, None, [script], duration_s=95.0).run()
+        Simulation(vehicle, None, [script], duration_s=98.0).run()
     assert not script.refusals and script.done
     (trace,) = traces
     assert {"vertical", "hold", "goto", "set_ahead", "set speed_mm_s", "reference"} <= _kinds(trace)

@@ -217,7 +217,7 @@ def test_compiled_exact_law_equals_the_generic_matrix_product():
 
 # -- the envelope, the trajectory, the servo lag in the design, integral action -----------------
 
-from model.guidance import REFERENCE_STAGES, REFERENCE_TAU_S, TwoPhaseGuidance  # noqa: E402
+from model.guidance import TwoPhaseGuidance  # noqa: E402
 from model.marvin import MAX_SPECTRAL_RADIUS, MarvinAirframe, design_controller, lagged_spectral_radius  # noqa: E402
 from model.params import SERVO_ALPHA_MIN, GuidanceParams  # noqa: E402
 from tools.fly import path_distances  # noqa: E402
@@ -275,10 +275,10 @@ def test_the_reference_is_smooth_inside_the_envelope_and_never_cuts_a_corner():
     polyline = np.array([(0.0, 0.0, 3000.0), *ARC])
     planned = np.column_stack([refs[:, 11:13], refs[:, 2]])
     assert path_distances(planned, polyline).max() <= GuidanceParams().corner_deviation_mm + 1e-6
-    # the reference flown is the planned one smoothed: a kernel of variance REFERENCE_STAGES tau^2
-    # moves it inwards by at most half that times the acceleration
-    smoothing = REFERENCE_STAGES * REFERENCE_TAU_S ** 2 * math.hypot(ENV.accel_mm_s2, ENV.lateral_accel_mm_s2) / 2
-    assert path_distances(refs[:, :3], polyline).max() <= GuidanceParams().corner_deviation_mm + smoothing
+    # the reference flown is the planned one smoothed and lifted out of the turns by what the
+    # smoothing rounds them inwards (corner_lift_s2 x the centripetal acceleration): what is left
+    # is a residual of a few mm (measured 36 mm in all; 101 mm without the lift, 6 stages of 0.1 s)
+    assert path_distances(refs[:, :3], polyline).max() <= GuidanceParams().corner_deviation_mm + 10.0
     # it flies through the gentle corners: never slower, between start and end, than the turns allow
     angle = np.arctan2(refs[:, 1], refs[:, 0] + 10000.0)
     cruising = speed[(angle > 0.25 * math.pi) & (angle < 0.75 * math.pi)]

@@ -392,8 +392,9 @@ static void start_from(double *g, const double *state) {
             double *f = stage_at(g, k);
             f[GDF_X] = state[0];
             f[GDF_Y] = state[1];
-            f[GDF_VX] = f[GDF_VY] = f[GDF_AX] = f[GDF_AY] = 0.0;
+            f[GDF_VX] = f[GDF_VY] = f[GDF_AX] = f[GDF_AY] = f[GDF_QX] = f[GDF_QY] = 0.0;
         }
+        g[GD_DQX] = g[GD_DQY] = 0.0;
         for (int k = 0; k < STAGES; k++) {
             double *f = stage_at(g, k);
             f[GDF_YAW] = state[8];
@@ -628,16 +629,16 @@ static void advance_path(double *g, const double *gs, double x, double y, double
  * steps/s) of it at rest. */
 static void settle(double *g, const double *gs, const double *yx) {
     double snap = gs[GS_SNAP];
-    double target[6] = {g[GD_RX], g[GD_RY], 0.0, 0.0, 0.0, 0.0};
+    double target[8] = {g[GD_RX], g[GD_RY], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0};  /* X .. QY */
     if (g[GD_SETTLED] == 0) {
         int all = 1;
         for (int k = 0; k < STAGES && all; k++) {
             const double *f = stage_at(g, k);
-            for (int i = 0; i < 6 && all; i++) all = fabs(f[GDF_X + i] - target[i]) < snap;
+            for (int i = 0; i < 8 && all; i++) all = fabs(f[GDF_X + i] - target[i]) < snap;
         }
         if (all) {
             for (int k = 0; k < STAGES; k++)
-                for (int i = 0; i < 6; i++) stage_at(g, k)[GDF_X + i] = target[i];
+                for (int i = 0; i < 8; i++) stage_at(g, k)[GDF_X + i] = target[i];
             g[GD_SETTLED] = 1.0;
         }
     }
@@ -665,7 +666,7 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
     double T = gs[GS_PERIOD];
     double x = state[0], y = state[1], z = state[2], yaw = state[8];
     double mode = g[GD_MODE];
-    double ax, ay, cx, cy;
+    double ax, ay, cx, cy, qx, qy;
     if (piece_len(g) > 0) {
         advance_path(g, gs, x, y, T);
         double *piece = piece_at(g, 0);
@@ -684,16 +685,19 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
         ay = ty * a;
         cx = gs[GS_DRAG_PER_S] * g[GD_RVX];  /* against the drag */
         cy = gs[GS_DRAG_PER_S] * g[GD_RVY];
+        qx = qy = 0.0;
         if (piece[GDP_TURN] != 0) {
             double cen = piece[GDP_TURN] * v * v / piece[GDP_RADIUS];  /* centripetal, towards the inside */
-            cx -= ty * cen;
-            cy += tx * cen;
+            qx = -ty * cen;
+            qy = tx * cen;
+            cx += qx;
+            cy += qy;
         }
         if (piece_len(g) == 1 && g[GD_S] >= piece[GDP_LENGTH] && v == 0.0 && g[GD_WAITING] == 0)
             pieces_clear(g);  /* at rest at the end of the path */
     } else {
         g[GD_RVX] = g[GD_RVY] = 0.0;
-        ax = ay = cx = cy = 0.0;
+        ax = ay = cx = cy = qx = qy = 0.0;
     }
     /* altitude and yaw references */
     double *zx = g + GD_Z_P;
@@ -717,10 +721,13 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
         }
     }
     /* the reference flown: the path's point, velocity and acceleration (along it, centripetal,
-     * against the drag) and the yaw and its rate, each low-passed REFERENCE_STAGES times alike;
-     * then the attitude and the cyclic it needs */
+     * against the drag), the centripetal share apart, and the yaw and its rate, each low-passed
+     * REFERENCE_STAGES times alike; then lifted out of the turns, and the attitude and the cyclic
+     * it needs */
     double w = gs[GS_SMOOTH_WEIGHT];
+    double q0x = stage_at(g, STAGES - 1)[GDF_QX], q0y = stage_at(g, STAGES - 1)[GDF_QY];
     double v0 = g[GD_RX], v1 = g[GD_RY], v2 = g[GD_RVX], v3 = g[GD_RVY], v4 = cx + ax, v5 = cy + ay;
+    double v6 = qx, v7 = qy;
     for (int k = 0; k < STAGES; k++) {  /* each stage low-passes the one before */
         double *f = stage_at(g, k);
         v0 = f[GDF_X] + w * (v0 - f[GDF_X]);
@@ -729,12 +736,16 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
         v3 = f[GDF_VY] + w * (v3 - f[GDF_VY]);
         v4 = f[GDF_AX] + w * (v4 - f[GDF_AX]);
         v5 = f[GDF_AY] + w * (v5 - f[GDF_AY]);
+        v6 = f[GDF_QX] + w * (v6 - f[GDF_QX]);
+        v7 = f[GDF_QY] + w * (v7 - f[GDF_QY]);
         f[GDF_X] = v0;
         f[GDF_Y] = v1;
         f[GDF_VX] = v2;
         f[GDF_VY] = v3;
         f[GDF_AX] = v4;
         f[GDF_AY] = v5;
+        f[GDF_QX] = v6;
+        f[GDF_QY] = v7;
     }
     {
         double w360 = gs[GS_W360];
@@ -751,8 +762,18 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
     }
     if (g[GD_V] == 0.0 && g[GD_A] == 0.0) settle(g, gs, yx);
     const double *flown = stage_at(g, STAGES - 1);
-    ax = flown[GDF_AX];
-    ay = flown[GDF_AY];
+    /* out of the turns: the smoothed centripetal acceleration times CORNER_LIFT, and its first and
+     * second differences for the velocity and the acceleration (one trajectory) */
+    double m = gs[GS_CORNER_LIFT];
+    qx = flown[GDF_QX];
+    qy = flown[GDF_QY];
+    double dqx = qx - q0x, dqy = qy - q0y;
+    double fx = flown[GDF_X] - m * qx, fy = flown[GDF_Y] - m * qy;
+    double fvx = flown[GDF_VX] - m * dqx / T, fvy = flown[GDF_VY] - m * dqy / T;
+    ax = flown[GDF_AX] - m * (dqx - g[GD_DQX]) / (T * T);
+    ay = flown[GDF_AY] - m * (dqy - g[GD_DQY]) / (T * T);
+    g[GD_DQX] = dqx;
+    g[GD_DQY] = dqy;
     double k = gs[GS_ATT_PER_ACCEL];
     double bx_ff = -k * (c * ay - s * ax);
     double by_ff = k * (c * ax + s * ay);
@@ -783,11 +804,11 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
         }
     }
     double *ref = g + GD_REF0;
-    ref[0] = flown[GDF_X];
-    ref[1] = flown[GDF_Y];
+    ref[0] = fx;
+    ref[1] = fy;
     ref[2] = zx[GDA_P];
-    ref[3] = flown[GDF_VX];
-    ref[4] = flown[GDF_VY];
+    ref[3] = fvx;
+    ref[4] = fvy;
     ref[5] = zx[GDA_V];
     ref[6] = bx_ff;
     ref[7] = by_ff;

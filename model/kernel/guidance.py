@@ -108,6 +108,7 @@ def write_settings(out: np.ndarray, params: GuidanceParams, envelope: EnvelopePa
     out[s["CYCLIC_PER_RATE_X"]] = heli.E5x / heli.E4x
     out[s["CYCLIC_PER_RATE_Y"]] = heli.E5y / heli.E4y
     out[s["SMOOTH_WEIGHT"]] = period_s / (_py.REFERENCE_TAU_S + period_s)
+    out[s["CORNER_LIFT"]] = _py.corner_lift_s2(period_s)
     out[s["STOP_TAU"]] = _py.STOP_TAU_S
     out[s["BRAKE_FRACTION"]] = _py.BRAKE_FRACTION
     out[s["SNAP"]] = _py.SNAP_MM

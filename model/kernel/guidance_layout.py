@@ -12,20 +12,21 @@ in :class:`model.guidance.TwoPhaseGuidance` is NaN here.
 * ``GD``: the scalar state: the mode (a ``GDM`` code), phase, arrival, the
   commanded speed, target, the reference point, the altitude and yaw axes
   (each ``GDA``-shaped: p, v, a, goal), the path progress, the attitude fed
-  forward, whether the reference flown is settled, the ``REFERENCE_STAGES``
+  forward, whether the reference flown is settled, the last step's change of
+  the smoothed centripetal acceleration (``DQX``, ``DQY``), the ``REFERENCE_STAGES``
   stages of its smoothing (each ``GDF``-shaped, ``SMOOTH0`` on), the outputs
   of the last :func:`reference` (``REF0..REF10``, the
   11-value x^h, and ``FF0..FF4``, the feedforward inputs), and the rings'
   capacity, head and length.
 * ``GDF``: one stage of the reference's smoothing: the path's x, y, vx, vy,
-  ax, ay (TwoPhaseGuidance's ``_smooth[k]``) and the yaw and its rate
-  (``_yaw_smooth[k]``).
+  ax, ay and its centripetal acceleration qx, qy (TwoPhaseGuidance's
+  ``_smooth[k]``) and the yaw and its rate (``_yaw_smooth[k]``).
 * ``GDP``: one piece of the horizontal path (a line or an arc: ``_Piece``).
 * ``GDV``: one upcoming vertex of the plan: its id and (x, y, z, heading).
 * ``GS``: the settings: GuidanceParams, EnvelopeParams, the period, the
   helicopter's derived constants, and the guidance module's constants (read
-  from :mod:`model.guidance`, so each is defined once); ``SMOOTH_WEIGHT`` is
-  derived as TwoPhaseGuidance derives it, and ``YAW_JERK`` is a quotient
+  from :mod:`model.guidance`, so each is defined once); ``SMOOTH_WEIGHT`` and
+  ``CORNER_LIFT`` are derived as TwoPhaseGuidance derives them, and ``YAW_JERK`` is a quotient
   Python computes every step, computed once here from the same operands (the
   same value).
 * ``GDM``: the mode codes (``GDM_IDLE`` = 0 ...), in the order of
@@ -46,7 +47,7 @@ GDM = register_layout("GDM", MODES)
 
 GDA = register_layout("GDA", ("P", "V", "A", "GOAL"))
 
-GDF = register_layout("GDF", ("X", "Y", "VX", "VY", "AX", "AY", "YAW", "YAW_V"))
+GDF = register_layout("GDF", ("X", "Y", "VX", "VY", "AX", "AY", "QX", "QY", "YAW", "YAW_V"))
 
 GD = register_layout("GD", (
     "MODE", "PHASE", "ARRIVED", "SPEED",
@@ -55,7 +56,7 @@ GD = register_layout("GD", (
     "Z_P", "Z_V", "Z_A", "Z_GOAL",
     "YAW_P", "YAW_V", "YAW_A", "YAW_GOAL",
     "NEXT_VID", "S", "V", "A", "WAITING", "TARGET_VID", "LEG_VID",
-    "BX", "BY", "SETTLED",
+    "BX", "BY", "SETTLED", "DQX", "DQY",
     *(f"SMOOTH{k}" for k in range(REFERENCE_STAGES * len(GDF))),  # up to FF0: guidance.c counts the stages
     *(f"FF{k}" for k in range(5)),
     *(f"REF{k}" for k in range(11)),
@@ -77,7 +78,7 @@ GS = register_layout("GS", (
     "VERTICAL_ACCEL", "YAW_RATE", "YAW_ACCEL",
     # the period and the helicopter's constants
     "PERIOD", "HOVER_RPM", *(f"U_HOVER{k}" for k in range(5)), "ATT_PER_ACCEL", "DRAG_PER_S",
-    "CYCLIC_PER_RATE_X", "CYCLIC_PER_RATE_Y", "SMOOTH_WEIGHT", "YAW_JERK",
+    "CYCLIC_PER_RATE_X", "CYCLIC_PER_RATE_Y", "SMOOTH_WEIGHT", "CORNER_LIFT", "YAW_JERK",
     # model.guidance's and model.units' constants
     "STOP_TAU", "BRAKE_FRACTION", "SNAP", "ARC_LEG_FRACTION", "Z_LEAD", "YAW_LEAD",
     "W360", "RAD_PER_STEP",
