@@ -56,10 +56,19 @@ from model.units import W360
 from model.sensors import SensorFaults, SensorParams, SensorSuite
 
 __all__ = ["EstimatorParams", "Estimator", "OnBoardModelEstimator", "TruthEstimator", "KalmanEstimator", "make_estimator",
-           "periodic_kalman_gains", "kalman_gains", "rotor_decay"]
+           "periodic_kalman_gains", "kalman_gains", "horizontal_gains", "gps_variances", "innovation_weight", "rotor_decay",
+           "CALM_BELOW", "CALM_ABOVE", "INNOVATION_TAU_S"]
 
 _MIN_VARIANCE = 1.0
 """Floor on a reading's variance (its units squared): a noiseless sensor still leaves the filter a model."""
+INNOVATION_TAU_S = 3.0
+"""The horizontal GPS innovations' mean square (each over its reading's variance) is smoothed over this."""
+CALM_BELOW = 1.5
+CALM_ABOVE = 1.8
+"""The filter turns to its calm air gains when the smoothed mean square falls below CALM_BELOW and back
+above CALM_ABOVE. Measured on the 1 m/s figure-eight with the default sensors (smoothed, 5 to 95 %):
+calm air 1.0-1.4 (the filter's own uncertainty adds a fifth to the readings' variance), light
+turbulence in a 5 m/s wind 1.8-3.5, moderate 3.7-9.7."""
 
 
 @dataclass(frozen=True)
@@ -75,7 +84,13 @@ class EstimatorParams:
     (position, velocity and disturbance) is applied in equal shares over the
     steps until the next sample is due, as flight estimators smooth what
     their controllers read (PX4's output predictor); False applies it at once
-    (the textbook filter).
+    (the textbook filter). ``adaptive``: in calm air (the horizontal GPS
+    innovations as small as the readings' noise, :data:`CALM_BELOW`) the
+    horizontal filter runs on a smaller process noise, ``calm_accel_noise_mm_s2``
+    and ``calm_disturbance_noise_mm_s3``, so less of the GPS noise reaches the
+    controller; when the innovations grow (turbulence, a gust, a wind that
+    starts, a failing GPS: :data:`CALM_ABOVE`) it is back on the defaults
+    within a few seconds. False keeps the defaults always.
 
     Defaults (measured, README): the on-board model is the plant's, so little
     unmodelled acceleration (10 mm/s^2 per sqrt(s)) and attitude change (1 step
@@ -86,7 +101,9 @@ class EstimatorParams:
     GPS at 10 Hz on the 20 Hz loop, a correction applied at once stepped the
     estimate every other step and the cyclic flipped a unit back and forth with
     it: spreading it took the 1 m/s figure-eight's cyclic reversals from 2.4 to
-    1.8 per second (README, issue 11).
+    1.8 per second (README, issue 11). The calm air process noise (0.3 mm/s^2,
+    1 mm/s^3) is what the whole flight could not afford: on it the figure-eight
+    in moderate turbulence left its path by 0.77 m instead of 0.46 (README).
     """
 
     kind: str = "kalman"
@@ -96,6 +113,9 @@ class EstimatorParams:
     yaw_accel_noise_steps_s2: float = 200.0
     rotor_noise_rpm: float = 10.0
     spread_gps: bool = True
+    adaptive: bool = True
+    calm_accel_noise_mm_s2: float = 0.3
+    calm_disturbance_noise_mm_s3: float = 1.0
 
     KINDS = ("kalman", "truth")
 
@@ -104,7 +124,7 @@ class EstimatorParams:
             raise ValueError(f"kind must be one of {self.KINDS}, got {self.kind!r}")
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("kind", "spread_gps"):
+            if f.name in ("kind", "spread_gps", "adaptive"):
                 continue
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{f.name} must be a finite number > 0, got {value!r}")
@@ -199,19 +219,45 @@ def gps_spread(e: EstimatorParams, s: SensorParams, period_s: float) -> tuple[fl
     return 1.0 / every, every - 1
 
 
+def _axis_model(c: float, T: float, accel_noise_mm_s2: float, disturbance_noise_mm_s3: float):
+    """A and Q of one axis's position, velocity, disturbance: p' = p + v' T, v' = v (1 - cT) + d T."""
+    qa, qd = accel_noise_mm_s2 ** 2 * T, disturbance_noise_mm_s3 ** 2 * T
+    A = [[1.0, T * (1 - c * T), T * T], [0.0, 1 - c * T, T], [0.0, 0.0, 1.0]]
+    Q = np.array([[T * T * qa, T * qa, 0.0], [T * qa, qa, 0.0], [0.0, 0.0, qd]])
+    return A, Q
+
+
+@functools.lru_cache(maxsize=256)
+def horizontal_gains(c: float, T: float, accel_noise_mm_s2: float, disturbance_noise_mm_s3: float,
+                     s: SensorParams) -> tuple:
+    """The horizontal axes' gain at a GPS sample (3 x 2: position, velocity, disturbance by the GPS
+    position and velocity innovations) for drag ``c``, period ``T`` and this process noise."""
+    A, Q = _axis_model(c, T, accel_noise_mm_s2, disturbance_noise_mm_s3)
+    gps = ([[1, 0, 0], [0, 1, 0]], np.diag(gps_variances(s)))
+    k = periodic_kalman_gains(A, Q, [gps] + [None] * (s.gps_every_steps(T) - 1))[0].tolist()
+    return tuple(tuple(row) for row in k)
+
+
+def gps_variances(s: SensorParams) -> tuple[float, float]:
+    """The variances the filter takes the GPS position and velocity readings (per axis) to have."""
+    return _var(s.gps_position_noise_mm), _var(s.gps_velocity_noise_mm_s)
+
+
+def innovation_weight(s: SensorParams, T: float) -> float:
+    """The weight of one GPS sample in the smoothed innovations (its period over INNOVATION_TAU_S)."""
+    return s.gps_every_steps(T) * T / INNOVATION_TAU_S
+
+
 @functools.lru_cache(maxsize=256)
 def kalman_gains(c: float, a_wr: float, T: float, e: EstimatorParams, s: SensorParams) -> tuple:
     """The filter's steady-state gains for drag ``c`` (1/s), rotor decay ``a_wr``, period ``T``:
-    (horizontal, vertical at a GPS step, vertical by steps since the GPS, vertical without GPS,
-    attitude, yaw, rotor), as lists and floats. A pure function of frozen settings, so the
-    vehicles of one configuration (a fleet, a batch) share one computation."""
+    (horizontal, horizontal in calm air, vertical at a GPS step, vertical by steps since the GPS,
+    vertical without GPS, attitude, yaw, rotor), as lists and floats. A pure function of frozen
+    settings, so the vehicles of one configuration (a fleet, a batch) share one computation."""
     every = s.gps_every_steps(T)
-    qa, qd = e.accel_noise_mm_s2 ** 2 * T, e.disturbance_noise_mm_s3 ** 2 * T
-    # position, velocity, disturbance: p' = p + v' T, v' = v (1 - cT) + d T
-    A = [[1.0, T * (1 - c * T), T * T], [0.0, 1 - c * T, T], [0.0, 0.0, 1.0]]
-    Q = np.array([[T * T * qa, T * qa, 0.0], [T * qa, qa, 0.0], [0.0, 0.0, qd]])
-    gps = ([[1, 0, 0], [0, 1, 0]], np.diag([_var(s.gps_position_noise_mm), _var(s.gps_velocity_noise_mm_s)]))
-    k_horizontal = periodic_kalman_gains(A, Q, [gps] + [None] * (every - 1))[0].tolist()
+    A, Q = _axis_model(c, T, e.accel_noise_mm_s2, e.disturbance_noise_mm_s3)
+    k_horizontal = horizontal_gains(c, T, e.accel_noise_mm_s2, e.disturbance_noise_mm_s3, s)
+    k_calm = horizontal_gains(c, T, e.calm_accel_noise_mm_s2, e.calm_disturbance_noise_mm_s3, s)
     height = ([[1, 0, 0]], [[_var(s.height_noise_mm)]])
     both = ([[1, 0, 0], [1, 0, 0], [0, 1, 0]],
             np.diag([_var(s.height_noise_mm), _var(s.gps_position_noise_mm), _var(s.gps_velocity_noise_mm_s)]))
@@ -229,7 +275,7 @@ def kalman_gains(c: float, a_wr: float, T: float, e: EstimatorParams, s: SensorP
     def frozen(rows):  # shared by every vehicle that asks: read-only
         return tuple(tuple(row) for row in rows)
 
-    return (frozen(k_horizontal), frozen(vertical[0].tolist()),
+    return (k_horizontal, k_calm, frozen(vertical[0].tolist()),
             frozen(k_vertical), tuple(k_vertical_alone), float(k_att[0, 0]), frozen(k_yaw.tolist()), float(k_rot[0, 0]))
 
 
@@ -276,11 +322,16 @@ class KalmanEstimator(OnBoardModelEstimator):
         self._share, self._spread_steps = gps_spread(params, sensors.params, period_s)
         self._pending = (0.0,) * 6  # a spread correction's share: x, vx, y, vy, dx, dy
         self._pending_left = 0      # steps it is still applied on
-        self._gains(heli, period_s, params, sensors.params)
+        s = sensors.params
+        self._variances = gps_variances(s)
+        self._innovation_weight = innovation_weight(s, period_s)
+        self._innovation = CALM_ABOVE  # the smoothed mean square of the horizontal GPS innovations
+        self._calm = False             # flying on the calm air gains
+        self._gains(heli, period_s, params, s)
 
     def _gains(self, heli: HelicopterParams, T: float, e: EstimatorParams, s: SensorParams) -> None:
-        (self.k_horizontal, self.k_vertical_gps, self.k_vertical, self.k_vertical_alone, self.k_attitude,
-         self.k_yaw, self.k_rotor) = kalman_gains(heli.drag_per_s, rotor_decay(heli), T, e, s)
+        (self.k_horizontal, self.k_calm, self.k_vertical_gps, self.k_vertical, self.k_vertical_alone,
+         self.k_attitude, self.k_yaw, self.k_rotor) = kalman_gains(heli.drag_per_s, rotor_decay(heli), T, e, s)
 
     def attach(self, plant: HelicopterModel) -> None:
         self.plant = plant
@@ -289,6 +340,7 @@ class KalmanEstimator(OnBoardModelEstimator):
         self.disturbance = [0.0, 0.0, 0.0]
         self._history.clear()
         self._pending_left = 0
+        self._innovation, self._calm = CALM_ABOVE, False
 
     @staticmethod
     def _correct(m, d, correction) -> None:
@@ -337,8 +389,16 @@ class KalmanEstimator(OnBoardModelEstimator):
                 self._apply_pending(m, d)
             past = self._history[0] if self._latency else (m.x, m.y, m.z, m.vx, m.vy, m.vz)
             gx, gy, gz, gvx, gvy, gvz = sensors.gps
-            (k00, k01), (k10, k11), (k20, k21) = self.k_horizontal
             epx, evx, epy, evy = gx - past[0], gvx - past[3], gy - past[1], gvy - past[4]
+            if self.params.adaptive:  # calm air or not, by the innovations' mean square
+                vp, vv = self._variances
+                square = 0.25 * ((epx * epx + epy * epy) / vp + (evx * evx + evy * evy) / vv)
+                self._innovation += self._innovation_weight * (square - self._innovation)
+                if self._calm:
+                    self._calm = self._innovation <= CALM_ABOVE
+                else:
+                    self._calm = self._innovation < CALM_BELOW
+            (k00, k01), (k10, k11), (k20, k21) = self.k_calm if self._calm else self.k_horizontal
             correction = (k00 * epx + k01 * evx, k10 * epx + k11 * evx, k00 * epy + k01 * evy,
                           k10 * epy + k11 * evy, k20 * epx + k21 * evx, k20 * epy + k21 * evy)
             if self._spread_steps:

@@ -83,9 +83,17 @@ int hero_estimator_update(double *es, const double *ec, const double *mc, double
             past[3] = m[PLANT_VX]; past[4] = m[PLANT_VY]; past[5] = m[PLANT_VZ];
         }
         const double *gps = ss + SENS_GPS0;
-        double k00 = ec[ESTC_KH00], k01 = ec[ESTC_KH01], k10 = ec[ESTC_KH10], k11 = ec[ESTC_KH11];
-        double k20 = ec[ESTC_KH20], k21 = ec[ESTC_KH21];
         double epx = gps[0] - past[0], evx = gps[3] - past[3], epy = gps[1] - past[1], evy = gps[4] - past[4];
+        if (ec[ESTC_ADAPTIVE] != 0.0) {  /* calm air or not, by the innovations' mean square */
+            double square = 0.25 * ((epx * epx + epy * epy) / ec[ESTC_VAR_P] + (evx * evx + evy * evy) / ec[ESTC_VAR_V]);
+            es[EST_INNOV] += ec[ESTC_INNOV_W] * (square - es[EST_INNOV]);
+            if (es[EST_CALM] != 0.0)
+                es[EST_CALM] = es[EST_INNOV] <= ec[ESTC_CALM_ABOVE] ? 1.0 : 0.0;
+            else
+                es[EST_CALM] = es[EST_INNOV] < ec[ESTC_CALM_BELOW] ? 1.0 : 0.0;
+        }
+        const double *kh = ec + (es[EST_CALM] != 0.0 ? ESTC_KC00 : ESTC_KH00);  /* KH00, KH01, .. KH21 */
+        double k00 = kh[0], k01 = kh[1], k10 = kh[2], k11 = kh[3], k20 = kh[4], k21 = kh[5];
         double c[6] = {k00 * epx + k01 * evx, k10 * epx + k11 * evx, k00 * epy + k01 * evy,
                        k10 * epy + k11 * evy, k20 * epx + k21 * evx, k20 * epy + k21 * evy};
         if (ec[ESTC_SPREAD] != 0.0) {

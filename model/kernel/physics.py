@@ -29,7 +29,8 @@ import struct
 
 import numpy as np
 
-from model.estimator import EstimatorParams, OnBoardModelEstimator, gps_spread, kalman_gains, rotor_decay
+from model.estimator import (CALM_ABOVE, CALM_BELOW, EstimatorParams, OnBoardModelEstimator, gps_spread, gps_variances,
+                             innovation_weight, kalman_gains, rotor_decay)
 from model.helicopter import NO_ACTUATOR_FAULTS, ActuatorFaults
 from model.kappa import ExactKappa, Kappa
 from model.kernel import estimator_layout, law_layout, plant_layout, sensors_layout, wind_layout
@@ -552,8 +553,9 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
         if latency + 1 > estimator_layout.HISTORY:
             raise KernelUnavailable(f"a GPS latency of {latency} steps is longer than the compiled estimator's "
                                     f"history of {estimator_layout.HISTORY - 1}")
-        (self.k_horizontal, self.k_vertical_gps, self.k_vertical, self.k_vertical_alone, self.k_attitude,
-         self.k_yaw, self.k_rotor) = kalman_gains(heli.drag_per_s, rotor_decay(heli), period_s, params, sensors.params)
+        (self.k_horizontal, self.k_calm, self.k_vertical_gps, self.k_vertical, self.k_vertical_alone,
+         self.k_attitude, self.k_yaw, self.k_rotor) = kalman_gains(heli.drag_per_s, rotor_decay(heli), period_s,
+                                                                   params, sensors.params)
         self._s = _Slots(len(_E), state)
         self._c = _Slots(len(_EC) + 3 * len(self.k_vertical), constants, "constants")
         self._model_constants = model_constants
@@ -561,10 +563,14 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
         self._cmd_address = ctypes.addressof(self._cmd)
         c = self._c.view
         share, spread = gps_spread(params, sensors.params, period_s)
+        s = sensors.params
         values = {"T": period_s, "LATENCY": latency, "NKV": len(self.k_vertical), "SHARE": share, "SPREAD": spread,
-                  "KATT": self.k_attitude, "KROT": self.k_rotor}
+                  "KATT": self.k_attitude, "KROT": self.k_rotor, "ADAPTIVE": float(params.adaptive),
+                  "VAR_P": gps_variances(s)[0], "VAR_V": gps_variances(s)[1],
+                  "INNOV_W": innovation_weight(s, period_s), "CALM_BELOW": CALM_BELOW, "CALM_ABOVE": CALM_ABOVE}
         for i in range(3):
             values[f"KH{i}0"], values[f"KH{i}1"] = self.k_horizontal[i]
+            values[f"KC{i}0"], values[f"KC{i}1"] = self.k_calm[i]
             values[f"KVA{i}"] = self.k_vertical_alone[i]
             for j in range(3):
                 values[f"KVG{i}{j}"] = self.k_vertical_gps[i][j]
@@ -575,6 +581,7 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
             c[_EC[name]] = value
         c[len(_EC):len(_EC) + 3 * len(self.k_vertical)] = [k for phase in self.k_vertical for k in phase]
         self._s.view[0:len(_E)] = [0.0] * len(_E)
+        self._s.view[_E["INNOV"]] = CALM_ABOVE
 
     def attach(self, plant: CompiledHelicopterModel) -> None:
         if not isinstance(plant, CompiledHelicopterModel):
@@ -590,6 +597,7 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
         v[_E["D0"]] = v[_E["D1"]] = v[_E["D2"]] = 0.0
         v[_E["H_HEAD"]] = v[_E["H_LEN"]] = 0.0  # the history cleared; the steps since the GPS kept
         v[_E["PEND_LEFT"]] = 0.0
+        v[_E["INNOV"]], v[_E["CALM"]] = CALM_ABOVE, 0.0
 
 
     def plant_moved(self) -> None:
