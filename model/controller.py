@@ -1,4 +1,4 @@
-"""The control law: u = u^ff - K(Bz) (z - z^ref), then ``satura``.
+"""The control law: u = u^ff - K(Bz) (z - z^ref), then ``satura`` (and the cyclic's hold).
 
 z is the state the law was designed on (:func:`model.linear.design_layout`):
 the 11 plant states; for ``lqr`` and ``lqi`` also the five inputs the servos
@@ -20,7 +20,9 @@ authority left, so an upset is recovered at a bounded tilt instead of
 diverging. They are a safety net: a tracked trajectory's errors stay far
 inside them. Anti-windup: the integrals do not grow while an input
 saturates (or while told not to, e.g. on the ground) and are bounded
-(``max_integral_mm_s``, ``max_integral_yaw_steps_s``).
+(``max_integral_mm_s``, ``max_integral_yaw_steps_s``). The cyclic's integer
+commands hold their last value while the clamped command is within
+``ControlParams.cyclic_hold_units`` of it (laws with the lag's states).
 
 With :class:`~model.kappa.ExactKappa` the gain is never formed: the (x, y),
 (vx, vy) and integral pairs are rotated into the heading frame and
@@ -64,15 +66,21 @@ NEGLIGIBLE_GAIN = 1e-12
 """Relative size below which a gain is a rounding residue of the Riccati solve, not a gain."""
 
 
+_CYCLIC = (1, 2)
+"""The inputs the hold applies to: spx, spy."""
+
+
 def compile_law(K0, layout, bounds, alpha: float, period_s: float, max_position_error_mm: float,
-                max_velocity_error_mm_s: float, max_integral_mm_s: float, max_integral_yaw_steps_s: float):
+                max_velocity_error_mm_s: float, max_integral_mm_s: float, max_integral_yaw_steps_s: float,
+                cyclic_hold: float = 0.0):
     """The whole control law with kappa's closed form, as one straight-line function.
 
-    ``law(state, reference, feedforward, servos, integrals, integrate) -> (inputs, clamped)``
+    ``law(state, reference, feedforward, servos, integrals, integrate, last) -> (inputs, clamped)``
     does what :meth:`LqrController.actuation` does with a generic K -- bounded
     errors, the yaw the short way round, the (x, y)-like pairs rotated into
-    the heading frame, ``satura(u^ff - K(0) d)``, then the servo model and
-    the integrals (anti-windup) updated in place -- with K(0), the bounds and
+    the heading frame, ``satura(u^ff - K(0) d)``, the cyclic held at ``last``
+    (the previous command) while within ``cyclic_hold`` of it, then the servo
+    model and the integrals (anti-windup) updated in place -- with K(0), the bounds and
     the limits inlined: the control law runs every period, and written out
     this way it costs a fraction of the generic path (a test checks the two
     agree). Gains smaller than NEGLIGIBLE_GAIN times the largest gain of
@@ -82,7 +90,7 @@ def compile_law(K0, layout, bounds, alpha: float, period_s: float, max_position_
     n = layout.size
     lag, integral = n > 11, n > 16
     r = repr
-    L = ["def law(state, ref, f, ua, integ, integrate):",
+    L = ["def law(state, ref, f, ua, integ, integrate, last):",
          "    x, y, z, vx, vy, vz, bx, by, bz, wz, wr = state",
          "    rx, ry, rz, rvx, rvy, rvz, rbx, rby, rbz, rwz, rwr = ref",
          "    ex = x - rx", "    ey = y - ry", "    n2 = ex * ex + ey * ey",
@@ -113,6 +121,8 @@ def compile_law(K0, layout, bounds, alpha: float, period_s: float, max_position_
               f"    if u{i} < {lo!r}:", f"        u{i} = {lo!r}", "        clamped = True",
               f"    elif u{i} > {hi!r}:", f"        u{i} = {hi!r}", "        clamped = True",
               f"    o{i} = int(u{i} + 0.5) if u{i} >= 0 else -int(0.5 - u{i})"]
+        if cyclic_hold > 0 and i in _CYCLIC:
+            L += [f"    if abs(u{i} - last[{i}]) < {float(cyclic_hold)!r}:", f"        o{i} = last[{i}]"]
     if lag:
         L += [f"    ua[{i}] += {r(float(alpha))} * (o{i} - ua[{i}])" for i in range(5)]
     if integral:
@@ -157,6 +167,7 @@ def take_law_settings(law, params: HelicopterParams, kappa: Kappa, period_s: flo
     law.max_integral_yaw_steps_s = control.max_integral_yaw_steps_s
     law.u_hover = params.hover_inputs
     law.bounds = params.input_bounds
+    law.cyclic_hold = control.cyclic_hold_units if kappa.layout.size > 11 else 0.0
     return control
 
 
@@ -165,8 +176,10 @@ class LqrController:
 
     ``servos`` is the controller's model of the inputs the servos apply (the
     lag states), ``integrals`` the four error integrals (model frame: x, y in
-    mm s, z in mm s, yaw in steps s). Call :meth:`reset` when the servos'
-    positions are known afresh (on the ground) -- it also clears the integrals.
+    mm s, z in mm s, yaw in steps s), ``command`` the last command sent (5
+    integers: the cyclic's hold compares with it). Call :meth:`reset` when the
+    servos' positions are known afresh (on the ground) -- it also clears the
+    integrals.
     """
 
     def __init__(self, params: HelicopterParams, kappa: Kappa, period_s: float,
@@ -176,15 +189,16 @@ class LqrController:
         self._integral = self.layout.size > 16
         self._law = (compile_law(kappa.K0, self.layout, self.bounds, self.alpha, period_s,
                                  self.max_position_error_mm, self.max_velocity_error_mm_s,
-                                 self.max_integral_mm_s, self.max_integral_yaw_steps_s)
+                                 self.max_integral_mm_s, self.max_integral_yaw_steps_s, self.cyclic_hold)
                      if isinstance(kappa, ExactKappa) else None)
         self.saturated = False
         self.reset(self.u_hover if servos is None else servos)
 
     def reset(self, servos) -> None:
-        """The servos stand at ``servos`` (5 inputs); the integrals start from zero."""
+        """The servos stand at ``servos`` (5 inputs), commanded there; the integrals start from zero."""
         self.servos = [float(v) for v in servos]
         self.integrals = [0.0, 0.0, 0.0, 0.0]
+        self.command = satura(self.servos, self.bounds)[0]
 
     def reset_on_ground(self, command) -> None:
         """The controller is off and ``command`` goes to the servos: follow them, forget the integrals."""
@@ -194,6 +208,7 @@ class LqrController:
             ua[i] += a * (command[i] - ua[i])
         integ = self.integrals
         integ[0] = integ[1] = integ[2] = integ[3] = 0.0
+        self.command = [int(v) for v in command]
 
     def actuation(self, state, reference, feedforward=None, integrate: bool = True) -> list[int]:
         """Integer inputs for ``state`` tracking ``reference`` (both 11 values, STATE_NAMES order).
@@ -203,8 +218,10 @@ class LqrController:
         """
         f = self.u_hover if feedforward is None else feedforward
         if self._law is not None:
-            out, self.saturated = self._law(state, reference, f, self.servos, self.integrals, integrate)
-            return out
+            out, self.saturated = self._law(state, reference, f, self.servos, self.integrals, integrate,
+                                            self.command)
+            self.command = out
+            return list(out)
         x, y, z, vx, vy, vz, bx, by, bz, wz, wr = state
         rx, ry, rz, rvx, rvy, rvz, rbx, rby, rbz, rwz, rwr = reference
         ex, ey = _limited(x - rx, y - ry, self.max_position_error_mm)
@@ -221,8 +238,16 @@ class LqrController:
         if self._integral:
             d += integ
         rows = self.kappa.gain(bz).tolist()
-        out, clamped = satura([f[i] - sum(map(_mul, rows[i], d)) for i in range(5)], self.bounds)
+        u = [f[i] - sum(map(_mul, rows[i], d)) for i in range(5)]
+        out, clamped = satura(u, self.bounds)
         self.saturated = clamped
+        hold, last = self.cyclic_hold, self.command
+        if hold > 0:
+            for i in _CYCLIC:
+                lo, hi = self.bounds[i]
+                if abs(min(max(u[i], lo), hi) - last[i]) < hold:
+                    out[i] = last[i]
+        self.command = list(out)
         if self._lag:
             a = self.alpha
             ua[0] += a * (out[0] - ua[0])

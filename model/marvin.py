@@ -157,6 +157,7 @@ class MarvinAirframe(Airframe):
             controller = design_controller(params, self.control, self.period_s, table, self.controller.servos,
                                            self._controller_class)
             controller.integrals = self.controller.integrals
+            controller.command = self.controller.command
             self.params, self._gain_table, self.controller = params, table, controller
             self.plant.set_params(params)
             self.navigation.set_params(params)

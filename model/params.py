@@ -193,6 +193,14 @@ class ControlParams:
     ``max_velocity_error_mm_s`` bound the horizontal errors the gain sees
     (``model.controller``): a safety net that keeps a saturated vehicle from
     diverging after an upset, far above the errors of a tracked trajectory.
+    ``cyclic_hold_units`` (laws with the lag's states; ``seed`` ignores it):
+    the cyclic's integer commands (spx, spy) keep their last value while the
+    law's command stays within this many servo units of it -- a deadband on
+    the servo commands that keeps the rounding from flipping a unit back and
+    forth on the estimate's noise (0.5 or less: plain rounding; measured,
+    README: 0.75 takes the 1 m/s figure-eight's cyclic reversals from 1.1 to
+    0.8 per second and leaves a mismatched model's hover within 4 mm, where a
+    full unit left it 8 mm off).
     """
 
     q: tuple[float, ...] = field(default_factory=_default_q)
@@ -205,6 +213,7 @@ class ControlParams:
     max_velocity_error_mm_s: float = 2500.0
     max_integral_mm_s: float = 2000.0
     max_integral_yaw_steps_s: float = 400.0
+    cyclic_hold_units: float = 0.75
 
     KAPPA_METHODS = ("exact", "table", "lin")
 
@@ -227,6 +236,8 @@ class ControlParams:
         for i, w in enumerate(self.rate):
             if not (math.isfinite(w) and w >= 0):
                 raise ValueError(f"rate[{i}] ({INPUT_NAMES[i]}) must be finite and >= 0, got {w!r}")
+        if not (math.isfinite(self.cyclic_hold_units) and self.cyclic_hold_units >= 0):
+            raise ValueError(f"cyclic_hold_units must be finite and >= 0, got {self.cyclic_hold_units!r}")
         for name in ("max_position_error_mm", "max_velocity_error_mm_s", "max_integral_mm_s",
                      "max_integral_yaw_steps_s"):
             _positive(name, getattr(self, name))

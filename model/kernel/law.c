@@ -1,11 +1,12 @@
 /* The LQR control law with ExactKappa: model/controller.py compile_law's generated code
- * (LqrController.actuation), satura, the servo model and the integrals with anti-windup,
- * and LqrController.reset_on_ground -- line by line.
+ * (LqrController.actuation), satura, the cyclic's hold, the servo model and the integrals with
+ * anti-windup, and LqrController.reset_on_ground -- line by line.
  *
  *   int hero_law_actuation(double *ls, const double *lc, const double *x, const double *ref,
  *                          const double *ff, int integrate);
  *       ls: LAW_COUNT state slots (law_layout.py), updated in place; the command is left in
- *           ls[LAW_CMD0..LAW_CMD4] (integers as doubles), ls[LAW_SATURATED] says if it clamped;
+ *           ls[LAW_CMD0..LAW_CMD4] (integers as doubles: the cyclic's hold compares with the
+ *           last one), ls[LAW_SATURATED] says if it clamped;
  *       lc: LAWC_COUNT constants; x: the 11 states (STATE_NAMES order, e.g. a plant state
  *           array at PLANT_X); ref: the 11 reference values; ff: the 5 feedforward inputs;
  *       integrate: whether the integrals may grow this step. Returns 1 if an input was clamped.
@@ -14,7 +15,7 @@
  *       the same with c = cos(psi), s = sin(psi) of psi = x[8] * RAD_PER_STEP given (the guidance
  *       computes the same two: a step that runs both needs them once).
  *   void hero_law_reset_on_ground(double *ls, const double *lc, const double *command);
- *       the controller is off and `command` (5 inputs) goes to the servos.
+ *       the controller is off and `command` (5 inputs) goes to the servos (and is the last command).
  *   void hero_law_bench(double *ls, const double *lc, const double *x, const double *ref,
  *                       const double *ff, long n);
  *       n calls of hero_law_actuation with the same arguments (integrating).
@@ -94,12 +95,13 @@ int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const d
     sum[(int)lc[LAWC_GROUP3]] = acc23[1];
     sum[(int)lc[LAWC_SOLO]] = solo;
     int clamped = 0;
-    double o[5];
+    double o[5], hold = lc[LAWC_HOLD];
     for (int i = 0; i < 5; i++) {
         double ui = ff[i] - sum[i];
         if (ui < lc[LAWC_LO0 + i]) { ui = lc[LAWC_LO0 + i]; clamped = 1; }
         else if (ui > lc[LAWC_HI0 + i]) { ui = lc[LAWC_HI0 + i]; clamped = 1; }
         o[i] = hero_round_half_away(ui);
+        if (hold > 0 && (i == 1 || i == 2) && fabs(ui - ls[LAW_CMD0 + i]) < hold) o[i] = ls[LAW_CMD0 + i];
     }
     if (lag) {
         double a = lc[LAWC_ALPHA];
@@ -136,6 +138,7 @@ void hero_law_reset_on_ground(double *ls, const double *lc, const double *comman
     double a = lc[LAWC_ALPHA];
     double *ua = ls + LAW_SERVO0;
     for (int i = 0; i < 5; i++) ua[i] += a * (command[i] - ua[i]);
+    for (int i = 0; i < 5; i++) ls[LAW_CMD0 + i] = command[i];
     ls[LAW_INT_X] = ls[LAW_INT_Y] = ls[LAW_INT_Z] = ls[LAW_INT_YAW] = 0.0;
 }
 

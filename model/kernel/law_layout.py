@@ -2,9 +2,10 @@
 
 State (per vehicle): the controller's model of the servos, the four error
 integrals (x, y, z, yaw), whether the last command saturated, and the last
-command (5 integer inputs). Constants: the design size ``N`` (11 seed, 16 lqr,
-20 lqi), the servo lag, the period, the error and integral limits (with the
-squares the Python compares against), the input bounds, u^h, and the gains of
+command (5 integer inputs; the cyclic's hold compares with it). Constants: the
+design size ``N`` (11 seed, 16 lqr, 20 lqi), the servo lag, the period, the
+error and integral limits (with the squares the Python compares against), the
+input bounds, u^h, the cyclic's hold (``HOLD``, units; 0: none), and the gains of
 K(0) that ``compile_law`` keeps (above ``NEGLIGIBLE_GAIN``), in two parts: the
 input ``SOLO`` whose kept columns the other four share least, its ``STERMS``
 gains ``SK{t}`` on columns ``SCOL{t}``; and the four others (inputs
@@ -25,7 +26,7 @@ STATE = register_layout("LAW", (
     "CMD0", "CMD1", "CMD2", "CMD3", "CMD4",
 ))
 CONST = register_layout("LAWC", (
-    "N", "ALPHA", "T", "MAX_POS", "MAX_POS2", "MAX_VEL", "MAX_VEL2", "MAX_INT", "MAX_INT2", "MAX_INT_YAW",
+    "N", "ALPHA", "T", "MAX_POS", "MAX_POS2", "MAX_VEL", "MAX_VEL2", "MAX_INT", "MAX_INT2", "MAX_INT_YAW", "HOLD",
     *(f"LO{i}" for i in range(5)), *(f"HI{i}" for i in range(5)), *(f"UH{i}" for i in range(5)),
     "SOLO", "STERMS", *(f"SK{t}" for t in range(MAX_STATES)), *(f"SCOL{t}" for t in range(MAX_STATES)),
     "GROUP0", "GROUP1", "GROUP2", "GROUP3", "GTERMS", *(f"GK{k}" for k in range(4 * MAX_STATES)),

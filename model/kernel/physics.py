@@ -35,7 +35,7 @@ from model.helicopter import NO_ACTUATOR_FAULTS, ActuatorFaults
 from model.kappa import ExactKappa, Kappa
 from model.kernel import estimator_layout, law_layout, plant_layout, sensors_layout, wind_layout
 from model.kernel.build import KernelUnavailable, load_library
-from model.controller import NEGLIGIBLE_GAIN, take_law_settings
+from model.controller import NEGLIGIBLE_GAIN, satura, take_law_settings
 from model.params import ControlParams, HelicopterParams
 from model.sensors import NO_SENSOR_FAULTS, SensorFaults, SensorParams
 from model.units import W360, normalize_steps
@@ -331,7 +331,7 @@ class CompiledLqrController:
         values = {"N": n, "ALPHA": float(self.alpha), "T": float(self.period_s),
                   "MAX_POS": pos, "MAX_POS2": self.max_position_error_mm ** 2,
                   "MAX_VEL": vel, "MAX_VEL2": self.max_velocity_error_mm_s ** 2,
-                  "MAX_INT": lim, "MAX_INT2": lim * lim, "MAX_INT_YAW": ylim}
+                  "MAX_INT": lim, "MAX_INT2": lim * lim, "MAX_INT_YAW": ylim, "HOLD": float(self.cyclic_hold)}
         for i, (lo, hi) in enumerate(self.bounds):
             values[f"LO{i}"], values[f"HI{i}"] = lo, hi
         for i, u in enumerate(self.u_hover):
@@ -391,10 +391,21 @@ class CompiledLqrController:
         k = _L["INT_X"]
         self._s.view[k:k + 4] = [float(v) for v in values]
 
+    @property
+    def command(self) -> list[int]:
+        """The last command sent (5 integer inputs: the cyclic's hold compares with it), a copy."""
+        return list(map(int, _unpack5(self._s.view, self._cmd_offset)))
+
+    @command.setter
+    def command(self, values) -> None:
+        k = _L["CMD0"]
+        self._s.view[k:k + 5] = [float(v) for v in values]
+
     def reset(self, servos) -> None:
-        """The servos stand at ``servos`` (5 inputs); the integrals start from zero."""
+        """The servos stand at ``servos`` (5 inputs), commanded there; the integrals start from zero."""
         self.servos = servos
         self.integrals = (0.0, 0.0, 0.0, 0.0)
+        self.command = satura([float(v) for v in servos], self.bounds)[0]
 
     def reset_on_ground(self, command) -> None:
         """The controller is off and ``command`` goes to the servos: follow them, forget the integrals."""
