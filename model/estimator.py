@@ -31,7 +31,10 @@ few steps, the AHRS, rotor-speed sensor and altimeter every step):
 * on the ground (the skid switch) the vehicle is at rest where it was: no
   position, height or velocity correction, no disturbance.
 
-A late GPS sample (``gps_latency_ms``) is compared with the estimate of the
+In calm air the horizontal blocks fly a second set of gains, computed for a
+smaller process noise, chosen by the smoothed mean square of the GPS
+innovations (``EstimatorParams.adaptive``: :data:`CALM_BELOW`,
+:data:`CALM_ABOVE`). A late GPS sample (``gps_latency_ms``) is compared with the estimate of the
 time it was taken and the correction applied now. A failed sensor simply
 stops correcting its block (the estimate then runs on the model alone: a lost
 GPS drifts with the disturbance estimate; a frozen one pulls the estimate
@@ -102,8 +105,10 @@ class EstimatorParams:
     estimate every other step and the cyclic flipped a unit back and forth with
     it: spreading it took the 1 m/s figure-eight's cyclic reversals from 2.4 to
     1.8 per second (README, issue 11). The calm air process noise (0.3 mm/s^2,
-    1 mm/s^3) is what the whole flight could not afford: on it the figure-eight
-    in moderate turbulence left its path by 0.77 m instead of 0.46 (README).
+    1 mm/s^3) is what the whole flight could not afford: flown always, it let
+    the figure-eight in moderate turbulence leave its path by 1.83 m instead of
+    0.46 (README); adaptive, it takes the 1 m/s figure-eight's cyclic reversals
+    from 1.8 to 1.1 per second and leaves the turbulence figure as it was.
     """
 
     kind: str = "kalman"
@@ -326,8 +331,13 @@ class KalmanEstimator(OnBoardModelEstimator):
         self._variances = gps_variances(s)
         self._innovation_weight = innovation_weight(s, period_s)
         self._innovation = CALM_ABOVE  # the smoothed mean square of the horizontal GPS innovations
-        self._calm = False             # flying on the calm air gains
+        self._calm = False             # flying on the calm air gains (:attr:`calm`)
         self._gains(heli, period_s, params, s)
+
+    @property
+    def calm(self) -> bool:
+        """Whether the horizontal filter flies its calm air gains (``EstimatorParams.adaptive``)."""
+        return self._calm
 
     def _gains(self, heli: HelicopterParams, T: float, e: EstimatorParams, s: SensorParams) -> None:
         (self.k_horizontal, self.k_calm, self.k_vertical_gps, self.k_vertical, self.k_vertical_alone,

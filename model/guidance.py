@@ -51,7 +51,7 @@ from collections import deque
 from model.params import EnvelopeParams, GuidanceParams, HelicopterParams
 from model.units import RAD_PER_STEP, W360
 
-__all__ = ["TwoPhaseGuidance", "IDLE", "HOLD", "VERTICAL", "GOTO", "Vertex"]
+__all__ = ["TwoPhaseGuidance", "IDLE", "HOLD", "VERTICAL", "GOTO", "Vertex", "corner_lift_s2"]
 
 IDLE, HOLD, VERTICAL, GOTO = "idle", "hold", "vertical", "goto"
 
@@ -62,8 +62,8 @@ BRAKE_FRACTION = 0.6
 SNAP_MM = 0.5
 """A reference this close to its stop, and slower than SNAP_MM per second, is put on it (the reference
 flown as well, every stage of its smoothing; the yaw flown within SNAP_MM steps)."""
-REFERENCE_STAGES = 12
-REFERENCE_TAU_S = 0.15
+REFERENCE_STAGES = 8
+REFERENCE_TAU_S = 0.16
 """The reference flown is the planned one (the path's point, velocity and acceleration; the yaw and
 its rate) through REFERENCE_STAGES first-order low-passes of REFERENCE_TAU_S each, alike, so that it
 stays one trajectory: a path of lines and arcs steps its curvature at every arc and the yaw axis
@@ -71,11 +71,13 @@ starts and stops at every waypoint's heading, the attitude and cyclic they need 
 with the cyclic fed forward from a smoothed acceleration but the position and velocity unsmoothed,
 the LQR corrected the mismatch at every waypoint, 270-300 units/s of cyclic total variation on the
 1 m/s figure-eight). The smoothing delays the reference by about REFERENCE_STAGES * REFERENCE_TAU_S
-(1.8 s) along the path; the inward rounding of its turns is put back (:func:`corner_lift_s2`).
-Twelve stages of 0.15 s rather than six of 0.1 s (issue 11, measured on the 1 m/s figure-eight):
-the curvature steps of the arcs, one every waypoint, come at about 2 Hz, which twelve stages pass
-at 1/400 of their amplitude where six passed 1/30, so the cyclic fed forward no longer swings at
-every waypoint (on the truth 0.63, 0.68 cyclic reversals per second instead of 0.95, 0.88)."""
+(1.3 s) along the path; the inward rounding of its turns is put back (:func:`corner_lift_s2`).
+Eight stages of 0.16 s rather than six of 0.1 s (issue 11, measured on the 1 m/s figure-eight):
+the curvature steps of the arcs, one every waypoint, come at about 2 Hz, which eight stages pass
+at 1/1400 of their amplitude where six passed 1/36, so the cyclic fed forward no longer swings at
+every waypoint (cyclic reversals 1.81, 1.81 per second instead of 1.97, 1.73 on the estimate, 0.88,
+0.71 instead of 0.95, 0.88 on the truth). Twelve stages of 0.15 s smooth more (truth 0.58, 0.65)
+but their longer delay makes the 3 m/s figure-eight stop at its tight turn (README)."""
 ARC_LEG_FRACTION = 0.75
 """An arc may take up to this fraction of the next leg when that leaves no line between it and the
 previous corner's arc (a chain of arcs without straight gaps: no dip of the curvature to zero)."""

@@ -155,3 +155,24 @@ def test_a_retuned_servo_lag_reaches_the_on_board_model():
     v = build_vehicle(Config(), home=HOME)
     v.retune(servo_alpha=0.8)
     assert v.airframe.navigation.model.params.servo_alpha == v.airframe.plant.params.servo_alpha == 0.8
+
+
+def _calm_fraction(config, seconds=40.0, after_s=10.0):
+    """The share of the steps, ``after_s`` into a hover, on which the filter flies its calm air gains."""
+    v = build_vehicle(config, home=HOME)
+    v.take_off()
+    calm = []
+    for k in range(int(seconds / T)):
+        v.step()
+        if k * T >= after_s:
+            calm.append(v.airframe.navigation.calm)
+    return sum(calm) / len(calm)
+
+
+def test_in_calm_air_the_filter_turns_to_its_calm_gains_and_back_to_the_defaults_when_the_air_moves():
+    assert _calm_fraction(Config()) == 1.0
+    turbulent = Config().override("wind", speed_m_s=5.0, from_deg=270.0, turbulence="moderate")
+    assert _calm_fraction(turbulent) < 0.05
+    assert _calm_fraction(Config().override("estimator", adaptive=False)) == 0.0
+    noisy_gps = Config().override("sensors", gps_position_noise_mm=30.0)  # its noise is its own: still calm
+    assert _calm_fraction(noisy_gps) == 1.0

@@ -200,23 +200,22 @@ def test_figure_eight_along_the_path_tracks_within_10_cm_with_smoother_cyclic_in
 
 
 def test_figure_eight_cyclic_total_variation_at_most_200_units_a_second():
-    # issue 11's figure (before: 408, 364 units/s); measured 30, 40 on the Kalman estimate
+    # issue 11's figure (before: 408, 364 units/s); measured 20, 18 on the Kalman estimate
     result = fly_pattern(Config(), pattern="figure8", speed_m_s=1.0, heading="path")
     assert result.input_total_variation["spx"] <= 200 and result.input_total_variation["spy"] <= 200
 
 
 def test_figure_eight_cyclic_inputs_reverse_at_most_once_a_second_on_the_truth():
-    # the command the reference and the law ask for (design flight, no sensor noise): measured 0.95, 0.88
+    # the command the reference and the law ask for (design flight, no sensor noise): measured 0.60, 0.71
     truth = fly_pattern(Config().override("estimator", kind="truth"), pattern="figure8", speed_m_s=1.0)
     assert truth.input_reversals_per_s["spx"] <= 1.0 and truth.input_reversals_per_s["spy"] <= 1.0
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11's <= 1 reversal/s is not met on the default (Kalman-estimated) "
-                   "flight: measured spx 1.8, spy 1.8/s with the GPS correction spread over its period "
-                   "(2.4, 2.3 at once): flips of the integer command that the estimate's noise jitters, "
-                   "on top of the truth's own 0.95, 0.88/s, on which it is met (README)")
-def test_figure_eight_cyclic_inputs_reverse_at_most_once_a_second():
-    result = fly_pattern(Config(), pattern="figure8", speed_m_s=1.0, heading="path")
+@pytest.mark.parametrize("seed", range(4))
+def test_figure_eight_cyclic_inputs_reverse_at_most_once_a_second(seed):
+    # issue 11's figure on the default flight, on the Kalman estimate [3-4/s]: measured 0.74, 0.76/s on
+    # seed 0, at most 0.83 over seeds 0-3 (README: the smoothing, the calm air filter, the cyclic's hold)
+    result = fly_pattern(Config().override("sim", seed=seed), pattern="figure8", speed_m_s=1.0, heading="path")
     assert result.input_reversals_per_s["spx"] <= 1.0 and result.input_reversals_per_s["spy"] <= 1.0
 
 

@@ -277,7 +277,7 @@ def test_the_reference_is_smooth_inside_the_envelope_and_never_cuts_a_corner():
     assert path_distances(planned, polyline).max() <= GuidanceParams().corner_deviation_mm + 1e-6
     # the reference flown is the planned one smoothed and lifted out of the turns by what the
     # smoothing rounds them inwards (corner_lift_s2 x the centripetal acceleration): what is left
-    # is a residual of a few mm (measured 36 mm in all; 101 mm without the lift, 6 stages of 0.1 s)
+    # is a residual of a few mm (measured 33 mm in all; 101 mm without the lift, 6 stages of 0.1 s)
     assert path_distances(refs[:, :3], polyline).max() <= GuidanceParams().corner_deviation_mm + 10.0
     # it flies through the gentle corners: never slower, between start and end, than the turns allow
     angle = np.arctan2(refs[:, 1], refs[:, 0] + 10000.0)
@@ -382,6 +382,27 @@ def test_integral_action_removes_the_offsets_of_a_mismatched_model(seed):
     assert worst_mm <= 10.0 and worst_deg <= 0.2
     plain_mm, plain_deg = _hover_offset("seed", seed)  # the source's law keeps an offset
     assert plain_mm > 10.0 * max(worst_mm, 0.1) or plain_deg > 10.0 * max(worst_deg, 0.01)
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_the_cyclic_holds_its_last_command_while_the_law_moves_it_less_than_the_hold(compiled):
+    from model.kernel.physics import CompiledLqrController
+
+    cls = CompiledLqrController if compiled else LqrController
+    ref = [0.0, 0.0, 3000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, P.E6]
+
+    def cyclic_x(hold):
+        ctl = design_controller(P, ControlParams(cyclic_hold_units=hold), T, controller_class=cls)
+        per_step = ctl.kappa.gain(0.0)[1][6]  # spx per step of roll error
+        # a roll error that moves the law's spx by up to 0.7 units about its hover value, back and forth
+        return [ctl.actuation([*ref[:6], -0.7 * math.sin(0.7 * k) / per_step, *ref[7:]], ref, integrate=False)[1]
+                for k in range(60)]
+
+    assert len(set(cyclic_x(0.0))) == 3  # plain rounding: a unit either way, back and forth
+    assert len(set(cyclic_x(ControlParams().cyclic_hold_units))) == 1  # held
+    assert design_controller(P, ControlParams(law="seed"), T, controller_class=cls).cyclic_hold == 0.0
+    with pytest.raises(ValueError, match="cyclic_hold_units must be finite and >= 0"):
+        ControlParams(cyclic_hold_units=-1.0)
 
 
 def test_integrals_do_not_wind_up_while_the_inputs_saturate():

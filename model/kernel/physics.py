@@ -618,6 +618,11 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
                       sensors._c.address, self.plant._s.address, self._cmd_address)
 
     @property
+    def calm(self) -> bool:
+        """Whether the horizontal filter flies its calm air gains (``EstimatorParams.adaptive``)."""
+        return self._s.view[_E["CALM"]] != 0.0
+
+    @property
     def disturbance(self) -> list[float]:
         """The disturbance acceleration (x, y, z; mm/s^2), a copy."""
         k = _E["D0"]
