@@ -351,7 +351,8 @@ def _horizontal_speed(vehicle):
 
 def _cruising_speed(vehicle, session, steady_steps=20, window=40):
     """The reported horizontal speed averaged over ``window`` steps once the reference has held
-    its speed for ``steady_steps`` (the leg may start with a stop, and the estimate is noisy)."""
+    its speed (within 0.1 % a step) for ``steady_steps`` (the leg may start with a stop, and the
+    estimate is noisy; a smoothed reference leaves a stop by steps far below 1 mm/s)."""
     def ref_speed(v):
         r = v.airframe.reference()
         return math.hypot(r[3], r[4])
@@ -360,7 +361,7 @@ def _cruising_speed(vehicle, session, steady_steps=20, window=40):
     for _ in range(800):
         step(vehicle, session, 1)
         now = ref_speed(vehicle)
-        held = held + 1 if now > 0 and abs(now - last) < 1.0 else 0
+        held = held + 1 if now > 0 and abs(now - last) < 1e-3 * now else 0
         last = now
         if held >= steady_steps:
             break
