@@ -29,12 +29,13 @@ import struct
 
 import numpy as np
 
-from model.estimator import EstimatorParams, OnBoardModelEstimator, gps_spread, kalman_gains, rotor_decay
+from model.estimator import (CALM_ABOVE, CALM_BELOW, EstimatorParams, OnBoardModelEstimator, gps_spread, gps_variances,
+                             innovation_weight, kalman_gains, rotor_decay)
 from model.helicopter import NO_ACTUATOR_FAULTS, ActuatorFaults
 from model.kappa import ExactKappa, Kappa
 from model.kernel import estimator_layout, law_layout, plant_layout, sensors_layout, wind_layout
 from model.kernel.build import KernelUnavailable, load_library
-from model.controller import NEGLIGIBLE_GAIN, take_law_settings
+from model.controller import NEGLIGIBLE_GAIN, satura, take_law_settings
 from model.params import ControlParams, HelicopterParams
 from model.sensors import NO_SENSOR_FAULTS, SensorFaults, SensorParams
 from model.units import W360, normalize_steps
@@ -330,7 +331,7 @@ class CompiledLqrController:
         values = {"N": n, "ALPHA": float(self.alpha), "T": float(self.period_s),
                   "MAX_POS": pos, "MAX_POS2": self.max_position_error_mm ** 2,
                   "MAX_VEL": vel, "MAX_VEL2": self.max_velocity_error_mm_s ** 2,
-                  "MAX_INT": lim, "MAX_INT2": lim * lim, "MAX_INT_YAW": ylim}
+                  "MAX_INT": lim, "MAX_INT2": lim * lim, "MAX_INT_YAW": ylim, "HOLD": float(self.cyclic_hold)}
         for i, (lo, hi) in enumerate(self.bounds):
             values[f"LO{i}"], values[f"HI{i}"] = lo, hi
         for i, u in enumerate(self.u_hover):
@@ -390,10 +391,21 @@ class CompiledLqrController:
         k = _L["INT_X"]
         self._s.view[k:k + 4] = [float(v) for v in values]
 
+    @property
+    def command(self) -> list[int]:
+        """The last command sent (5 integer inputs: the cyclic's hold compares with it), a copy."""
+        return list(map(int, _unpack5(self._s.view, self._cmd_offset)))
+
+    @command.setter
+    def command(self, values) -> None:
+        k = _L["CMD0"]
+        self._s.view[k:k + 5] = [float(v) for v in values]
+
     def reset(self, servos) -> None:
-        """The servos stand at ``servos`` (5 inputs); the integrals start from zero."""
+        """The servos stand at ``servos`` (5 inputs), commanded there; the integrals start from zero."""
         self.servos = servos
         self.integrals = (0.0, 0.0, 0.0, 0.0)
+        self.command = satura([float(v) for v in servos], self.bounds)[0]
 
     def reset_on_ground(self, command) -> None:
         """The controller is off and ``command`` goes to the servos: follow them, forget the integrals."""
@@ -552,8 +564,9 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
         if latency + 1 > estimator_layout.HISTORY:
             raise KernelUnavailable(f"a GPS latency of {latency} steps is longer than the compiled estimator's "
                                     f"history of {estimator_layout.HISTORY - 1}")
-        (self.k_horizontal, self.k_vertical_gps, self.k_vertical, self.k_vertical_alone, self.k_attitude,
-         self.k_yaw, self.k_rotor) = kalman_gains(heli.drag_per_s, rotor_decay(heli), period_s, params, sensors.params)
+        (self.k_horizontal, self.k_calm, self.k_vertical_gps, self.k_vertical, self.k_vertical_alone,
+         self.k_attitude, self.k_yaw, self.k_rotor) = kalman_gains(heli.drag_per_s, rotor_decay(heli), period_s,
+                                                                   params, sensors.params)
         self._s = _Slots(len(_E), state)
         self._c = _Slots(len(_EC) + 3 * len(self.k_vertical), constants, "constants")
         self._model_constants = model_constants
@@ -561,10 +574,14 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
         self._cmd_address = ctypes.addressof(self._cmd)
         c = self._c.view
         share, spread = gps_spread(params, sensors.params, period_s)
+        s = sensors.params
         values = {"T": period_s, "LATENCY": latency, "NKV": len(self.k_vertical), "SHARE": share, "SPREAD": spread,
-                  "KATT": self.k_attitude, "KROT": self.k_rotor}
+                  "KATT": self.k_attitude, "KROT": self.k_rotor, "ADAPTIVE": float(params.adaptive),
+                  "VAR_P": gps_variances(s)[0], "VAR_V": gps_variances(s)[1],
+                  "INNOV_W": innovation_weight(s, period_s), "CALM_BELOW": CALM_BELOW, "CALM_ABOVE": CALM_ABOVE}
         for i in range(3):
             values[f"KH{i}0"], values[f"KH{i}1"] = self.k_horizontal[i]
+            values[f"KC{i}0"], values[f"KC{i}1"] = self.k_calm[i]
             values[f"KVA{i}"] = self.k_vertical_alone[i]
             for j in range(3):
                 values[f"KVG{i}{j}"] = self.k_vertical_gps[i][j]
@@ -575,6 +592,7 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
             c[_EC[name]] = value
         c[len(_EC):len(_EC) + 3 * len(self.k_vertical)] = [k for phase in self.k_vertical for k in phase]
         self._s.view[0:len(_E)] = [0.0] * len(_E)
+        self._s.view[_E["INNOV"]] = CALM_ABOVE
 
     def attach(self, plant: CompiledHelicopterModel) -> None:
         if not isinstance(plant, CompiledHelicopterModel):
@@ -590,6 +608,7 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
         v[_E["D0"]] = v[_E["D1"]] = v[_E["D2"]] = 0.0
         v[_E["H_HEAD"]] = v[_E["H_LEN"]] = 0.0  # the history cleared; the steps since the GPS kept
         v[_E["PEND_LEFT"]] = 0.0
+        v[_E["INNOV"]], v[_E["CALM"]] = CALM_ABOVE, 0.0
 
 
     def plant_moved(self) -> None:
@@ -597,6 +616,11 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
         sensors = self.sensors
         self._args = (self._s.address, self._c.address, self.model._c.address, sensors._s.address,
                       sensors._c.address, self.plant._s.address, self._cmd_address)
+
+    @property
+    def calm(self) -> bool:
+        """Whether the horizontal filter flies its calm air gains (``EstimatorParams.adaptive``)."""
+        return self._s.view[_E["CALM"]] != 0.0
 
     @property
     def disturbance(self) -> list[float]:
