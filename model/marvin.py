@@ -111,7 +111,7 @@ class MarvinAirframe(Airframe):
         self.params = heli
         self.control = control
         self._gain_table = gain_table
-        idle = self._idle_inputs(heli)
+        idle = heli.idle_inputs
         self.plant = self._plant_class(heli, period_s, x=x, y=y, z=z, yaw_steps=yaw_steps,
                                        inputs=heli.hover_inputs if z > 0 else idle)
         self.controller = design_controller(heli, control, period_s, gain_table, self.plant.u_applied,
@@ -130,12 +130,6 @@ class MarvinAirframe(Airframe):
         self._period_ms = round(period_s * 1000)
         if z > 0:
             self.hold()
-
-    @staticmethod
-    def _idle_inputs(p: HelicopterParams) -> tuple[float, ...]:
-        # On the ground: no collective, cyclic centred, tail neutral, throttle
-        # closed -- with spc = sth = 0 the rotor keeps its speed (Ec 4.4.1).
-        return (float(p.spc_min), 0.0, 0.0, float(p.E8), float(p.sth_min))
 
     def retune(self, guidance: GuidanceParams, servo_alpha: float | None = None,
                envelope: EnvelopeParams | None = None) -> None:

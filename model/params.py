@@ -123,6 +123,12 @@ class HelicopterParams:
         sth = self.k2 / self.k1 * (self.E6 / self.E1) ** 2 * self.E7
         return (self.E7, 0.0, 0.0, self.E8, sth)
 
+    @property
+    def idle_inputs(self) -> tuple[float, float, float, float, float]:
+        """The inputs on the ground: no collective, cyclic centred, tail neutral, throttle closed --
+        with spc = sth = 0 the rotor keeps its speed (Ec 4.4.1)."""
+        return (float(self.spc_min), 0.0, 0.0, float(self.E8), float(self.sth_min))
+
     def hover_residuals(self) -> dict[str, float]:
         """How far the parameters are from the source's hover equations (0 = consistent).
 

@@ -15,7 +15,7 @@ import pytest
 from dataclasses import asdict
 
 from conftest import HOME, make_config
-from model.kernel import wind_layout
+from model.kernel import record_layout, wind_layout
 from model.kernel.airframe import CompiledGroup, CompiledMarvinAirframe
 from model.kernel.guidance import GuidanceCapacityError
 from model.kernel.physics import CompiledWindField
@@ -156,3 +156,16 @@ def test_calm_air_holds_no_gust_slots_nor_deviates_until_they_are_needed_then_fl
             result = fly_pattern(make_config(kernel=kernel), participants=[change])
             figures.append({k: v for k, v in asdict(result).items() if k not in ("wall_s", "realtime_factor")})
         assert figures[0] == figures[1]
+
+
+def test_a_calm_truth_vehicle_of_a_group_holds_at_most_2_kb_of_state():
+    """Issue 13's memory figure: its arena row, its watch row (no flight log) and the calm wind
+    field's state, which is all a calm, truth-estimate vehicle keeps per vehicle; a recorder's
+    slots are made only when one attaches (``bench/bench_batch.py`` prints the same sum)."""
+    airframes = _airframes(2)
+    group = CompiledGroup(airframes, log_steps=0, ring_pieces=1)
+    per_vehicle = group.row_bytes + group._watch[0].nbytes + airframes[0].wind._s.array.nbytes
+    assert per_vehicle <= 2000, per_vehicle
+    assert airframes[0].recorded_rows() == 0 and airframes[0]._rec_state is None
+    airframes[0].record_into(np.zeros((4, len(record_layout.ROW))))
+    assert airframes[0]._rec_state is not None and group.row_bytes == 8 * airframes[0].hot_size(1)

@@ -13,7 +13,7 @@
  *       one step; returns the refills the next step needs (HERO_REFILL_* bits: the
  *       owner refills those noise blocks from their generators before stepping again).
  *       With a recorder's buffer attached (rec, rec_rows rows of REC_COUNT) the step
- *       writes its row (record_layout.py ROW) at row AF_REC_ROWS and counts it, while
+ *       writes its row (record_layout.py ROW) at row rec_state[RS_ROWS] and counts it, while
  *       there is room (the recorder hands over a full buffer before the next step).
  *   long hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs,
  *                       const double *watch, double *logs, long log_steps,
@@ -51,6 +51,7 @@ typedef struct {
     double *wind; const double *wind_c;                      /* wind NULL: still air */
     long sens_rows, wind_rows;                               /* the noise blocks' sizes in rows */
     double *rec; long rec_rows;                              /* a recorder's buffer (NULL: none) */
+    double *rec_state;                                       /* its RS_* state (with rec) */
 } hero_airframe;
 
 static int wind_quiet(const double *w) {
@@ -66,8 +67,8 @@ static void outputs(double *out, const double *p) {
 
 static void record_row(const hero_airframe *a) {
     /* the recorder's row after the step (record_layout.py ROW), while its buffer has room */
-    double *af = a->af;
-    long k = (long)af[AF_REC_ROWS];
+    double *af = a->af, *rs = a->rec_state;
+    long k = (long)rs[RS_ROWS];
     if (k >= a->rec_rows) return;
     double *row = a->rec + k * REC_COUNT;
     outputs(row + REC_OUT_X, a->plant);
@@ -75,16 +76,16 @@ static void record_row(const hero_airframe *a) {
     for (int i = 0; i < 5; i++) row[REC_SPC + i] = af[AF_CMD0 + i];
     for (int i = 0; i < 11; i++) row[REC_REF0 + i] = a->guid[GD_REF0 + i];
     row[REC_WIND_X] = af[AF_AIR_X]; row[REC_WIND_Y] = af[AF_AIR_Y]; row[REC_WIND_Z] = af[AF_AIR_Z];
-    double drag = af[AF_WIND_DRAG];
+    double drag = a->est ? a->model_c[PLANTC_DRAG] : 0.0;  /* the on-board model's (1/s) */
     for (int i = 0; i < 3; i++)  /* OnBoardModelEstimator.wind_estimate_mm_s: the disturbance / drag */
-        row[REC_WIND_EST_X + i] = (a->est && drag > 0.0) ? a->est[EST_D0 + i] / drag : NAN;
+        row[REC_WIND_EST_X + i] = drag > 0.0 ? a->est[EST_D0 + i] / drag : NAN;
     row[REC_STEP] = af[AF_STEPS];
     row[REC_IDLE] = a->guid[GD_MODE] == GDM_IDLE ? 1.0 : 0.0;
     row[REC_SATURATED] = af[AF_SATURATED];
-    row[REC_QUEUED] = af[AF_VEH0]; row[REC_CAPACITY] = af[AF_VEH1]; row[REC_MAY_SEND] = af[AF_VEH2];
-    row[REC_HOVER] = af[AF_VEH3]; row[REC_FLYING] = af[AF_VEH4]; row[REC_ARMED] = af[AF_VEH5];
-    row[REC_HEALTH] = af[AF_VEH6]; row[REC_FAILSAFE] = af[AF_VEH7];
-    af[AF_REC_ROWS] = (double)(k + 1);
+    row[REC_QUEUED] = rs[RS_VEH0]; row[REC_CAPACITY] = rs[RS_VEH1]; row[REC_MAY_SEND] = rs[RS_VEH2];
+    row[REC_HOVER] = rs[RS_VEH3]; row[REC_FLYING] = rs[RS_VEH4]; row[REC_ARMED] = rs[RS_VEH5];
+    row[REC_HEALTH] = rs[RS_VEH6]; row[REC_FAILSAFE] = rs[RS_VEH7];
+    rs[RS_ROWS] = (double)(k + 1);
 }
 
 int hero_airframe_step(const hero_airframe *a) {
@@ -98,7 +99,8 @@ int hero_airframe_step(const hero_airframe *a) {
             af[AF_AIR_MOVING] = 0.0;
         }
     } else {
-        double time_s = (double)((long long)af[AF_STEPS] * (long long)af[AF_PERIOD_MS]) / 1000.0;
+        long long period_ms = llround(a->plant_c[PLANTC_T] * 1000.0);  /* MarvinAirframe._period_ms */
+        double time_s = (double)((long long)af[AF_STEPS] * period_ms) / 1000.0;
         hero_wind_sample(a->wind, a->wind_c, time_s, plant[PLANT_Z], plant[PLANT_VX], plant[PLANT_VY],
                          af + AF_AIR_X);
         plant[PLANT_WIND_X] = af[AF_AIR_X];
@@ -109,7 +111,7 @@ int hero_airframe_step(const hero_airframe *a) {
     const double *state = a->est ? a->est + EST_MODEL0 : plant + PLANT_X;
     double *cmd = af + AF_CMD0;
     if (a->guid[GD_MODE] == GDM_IDLE) {
-        for (int i = 0; i < 5; i++) cmd[i] = af[AF_IDLE0 + i];
+        for (int i = 0; i < 5; i++) cmd[i] = a->guid_s[GS_U_IDLE0 + i];
         hero_law_reset_on_ground(a->law, a->law_c, cmd);
         af[AF_SATURATED] = 0.0;
     } else {

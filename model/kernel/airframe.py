@@ -49,9 +49,8 @@ if tuple(airframe_layout.WATCH) != ("AT_STEP", "ARRIVED", "GROUND", "CRASH", "CR
 _pack_watch = struct.Struct("7d").pack_into  # a lane's AW row, in that order
 _REC_WIDTH = len(record_layout.ROW)
 if record_layout.VEHICLE != ("QUEUED", "CAPACITY", "MAY_SEND", "HOVER", "FLYING", "ARMED", "HEALTH", "FAILSAFE"):
-    raise ImportError("record_layout.VEHICLE changed: update airframe.c record_row's AF_VEH0..7 order")
-_VEH_AT = 8 * _AF["VEH0"]
-_pack_vehicle = struct.Struct(f"{len(record_layout.VEHICLE)}d").pack_into  # AF_VEH0..7
+    raise ImportError("record_layout.VEHICLE changed: update airframe.c record_row's RS_VEH0..7 order")
+_RS = airframe_layout.RECORDER
 
 
 class _Addresses(ctypes.Structure):
@@ -59,7 +58,7 @@ class _Addresses(ctypes.Structure):
 
     _fields_ = [(name, _vp) for name in ("af", "plant", "plant_c", "law", "law_c", "guid", "guid_s", "est", "est_c",
                                           "model_c", "sens", "sens_c", "wind", "wind_c")] + [
-        ("sens_rows", _l), ("wind_rows", _l), ("rec", _vp), ("rec_rows", _l)]
+        ("sens_rows", _l), ("wind_rows", _l), ("rec", _vp), ("rec_rows", _l), ("rec_state", _vp)]
 
 
 def _library() -> ctypes.CDLL:
@@ -112,9 +111,8 @@ class CompiledMarvinAirframe(MarvinAirframe):
         self._addresses = _Addresses()
         self._address = ctypes.addressof(self._addresses)
         super().__init__(heli, control, guidance, period_s, **kwargs)
+        self._rec_state: np.ndarray | None = None  # a recorder's RS_* state, once one attaches
         v = self._view
-        v[_AF["PERIOD_MS"]] = self._period_ms
-        v[_AF["IDLE0"]:_AF["IDLE0"] + 5] = self._idle_command
         v[_AF["CMD0"]:_AF["CMD0"] + 5] = self._idle_command
         self.plant.on_move = self.guidance.on_move = self._wire  # a retune's own copy of the constants
         self._wire()
@@ -179,8 +177,6 @@ class CompiledMarvinAirframe(MarvinAirframe):
             a.wind, a.wind_c, a.wind_rows = wind._s.address, wind._c.address, wind_layout.NOISE_ROWS
         else:
             a.wind = a.wind_c = None
-        # the estimator's wind estimate is its disturbance over this drag (OnBoardModelEstimator)
-        self._view[_AF["WIND_DRAG"]] = nav.heli.drag_per_s if isinstance(nav, CompiledKalmanEstimator) else 0.0
 
     # -- the air ----------------------------------------------------------------------
     def fly_in(self, wind) -> None:
@@ -252,8 +248,8 @@ class CompiledMarvinAirframe(MarvinAirframe):
             return
         if rows.dtype != np.float64 or rows.ndim != 2 or rows.shape[1] != _REC_WIDTH or not rows.flags.c_contiguous:
             raise ValueError(f"a record buffer is a C-contiguous float64 (n, {_REC_WIDTH}) array")
+        self._recorder_state()[_RS["ROWS"]] = written
         a.rec, a.rec_rows = rows.ctypes.data, rows.shape[0]
-        self._view[_AF["REC_ROWS"]] = written
 
     @property
     def recording(self) -> bool:
@@ -262,11 +258,18 @@ class CompiledMarvinAirframe(MarvinAirframe):
 
     def recorded_rows(self) -> int:
         """The rows of the buffer given to :meth:`record_into` written so far."""
-        return int(self._view[_AF["REC_ROWS"]])
+        return 0 if self._rec_state is None else int(self._rec_state[_RS["ROWS"]])
 
     def set_vehicle_row(self, values) -> None:
         """The vehicle's part of the rows written from the next step on (record_layout.VEHICLE order)."""
-        _pack_vehicle(self._view, _VEH_AT, *values)
+        self._recorder_state()[_RS["VEH0"]:_RS["VEH0"] + len(record_layout.VEHICLE)] = values
+
+    def _recorder_state(self) -> np.ndarray:
+        """The RS_* array (made on first use: only a recorded airframe has one), wired to the C."""
+        if self._rec_state is None:
+            self._rec_state = np.zeros(len(_RS))
+            self._addresses.rec_state = self._rec_state.ctypes.data
+        return self._rec_state
 
 
 def _share(shared: dict, kind: str, values: np.ndarray) -> np.ndarray:

@@ -103,6 +103,7 @@ def write_settings(out: np.ndarray, params: GuidanceParams, envelope: EnvelopePa
     out[s["PERIOD"]] = period_s
     out[s["HOVER_RPM"]] = heli.E6
     out[s["U_HOVER0"]:s["U_HOVER0"] + 5] = heli.hover_inputs
+    out[s["U_IDLE0"]:s["U_IDLE0"] + 5] = heli.idle_inputs  # (the airframe's command while idle)
     out[s["ATT_PER_ACCEL"]] = W360 / (2 * math.pi * heli.gravity)
     out[s["DRAG_PER_S"]] = heli.drag_per_s
     out[s["CYCLIC_PER_RATE_X"]] = heli.E5x / heli.E4x

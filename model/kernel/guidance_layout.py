@@ -24,7 +24,8 @@ in :class:`model.guidance.TwoPhaseGuidance` is NaN here.
 * ``GDP``: one piece of the horizontal path (a line or an arc: ``_Piece``).
 * ``GDV``: one upcoming vertex of the plan: its id and (x, y, z, heading).
 * ``GS``: the settings: GuidanceParams, EnvelopeParams, the period, the
-  helicopter's derived constants, and the guidance module's constants (read
+  helicopter's derived constants (``U_IDLE0..4``: its inputs on the ground, which the
+  airframe commands while the guidance is idle), and the guidance module's constants (read
   from :mod:`model.guidance`, so each is defined once); ``SMOOTH_WEIGHT`` and
   ``CORNER_LIFT`` are derived as TwoPhaseGuidance derives them, and ``YAW_JERK`` is a quotient
   Python computes every step, computed once here from the same operands (the
@@ -77,7 +78,7 @@ GS = register_layout("GS", (
     "CRUISE_SPEED", "ACCEL", "LATERAL_ACCEL", "JERK", "CLIMB_RATE", "DESCENT_RATE",
     "VERTICAL_ACCEL", "YAW_RATE", "YAW_ACCEL",
     # the period and the helicopter's constants
-    "PERIOD", "HOVER_RPM", *(f"U_HOVER{k}" for k in range(5)), "ATT_PER_ACCEL", "DRAG_PER_S",
+    "PERIOD", "HOVER_RPM", *(f"U_HOVER{k}" for k in range(5)), *(f"U_IDLE{k}" for k in range(5)), "ATT_PER_ACCEL", "DRAG_PER_S",
     "CYCLIC_PER_RATE_X", "CYCLIC_PER_RATE_Y", "SMOOTH_WEIGHT", "CORNER_LIFT", "YAW_JERK",
     # model.guidance's and model.units' constants
     "STOP_TAU", "BRAKE_FRACTION", "SNAP", "ARC_LEG_FRACTION", "Z_LEAD", "YAW_LEAD",

@@ -11,7 +11,7 @@ armed -- the saturation flag, and the health bits and failsafe stage. All
 float64, flags 0/1.
 
 The airframe's part is read from the parts' states each step; the vehicle's
-part (``VEHICLE``) is copied from the airframe's ``AF_VEH*`` slots, which
+part (``VEHICLE``) is copied from the airframe's ``RS_VEH*`` slots, which
 the recorder sets whenever the vehicle says something changed (an event).
 """
 
@@ -25,4 +25,4 @@ ROW = register_layout("REC", (
     "QUEUED", "CAPACITY", "MAY_SEND", "HOVER", "FLYING", "ARMED", "SATURATED", "HEALTH", "FAILSAFE",
 ))
 VEHICLE = ("QUEUED", "CAPACITY", "MAY_SEND", "HOVER", "FLYING", "ARMED", "HEALTH", "FAILSAFE")
-"""The row's columns the vehicle's logic owns, in the order of the airframe's ``AF_VEH0..7`` slots."""
+"""The row's columns the vehicle's logic owns, in the order of the airframe's ``RS_VEH0..7`` slots."""
