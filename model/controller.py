@@ -177,7 +177,8 @@ class LqrController:
     ``servos`` is the controller's model of the inputs the servos apply (the
     lag states), ``integrals`` the four error integrals (model frame: x, y in
     mm s, z in mm s, yaw in steps s), ``command`` the last command sent (5
-    integers: the cyclic's hold compares with it). Call :meth:`reset` when the
+    inputs, the law's integers or the idle inputs on the ground: the cyclic's
+    hold compares with it, and the airframe sends it). Call :meth:`reset` when the
     servos' positions are known afresh (on the ground) -- it also clears the
     integrals.
     """
@@ -208,7 +209,7 @@ class LqrController:
             ua[i] += a * (command[i] - ua[i])
         integ = self.integrals
         integ[0] = integ[1] = integ[2] = integ[3] = 0.0
-        self.command = [int(v) for v in command]
+        self.command = list(command)
 
     def actuation(self, state, reference, feedforward=None, integrate: bool = True) -> list[int]:
         """Integer inputs for ``state`` tracking ``reference`` (both 11 values, STATE_NAMES order).

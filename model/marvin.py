@@ -121,7 +121,7 @@ class MarvinAirframe(Airframe):
         self.navigation.attach(self.plant)
         self._ref = self.guidance.reference(self.navigation.state())
         self._idle_command = list(idle)
-        self._command = list(idle)
+        self.controller.command = list(idle)  # the command sent: the law's last, idle until it flies
         self.saturated = False
         self.wind = None
         self.air_mm_s = (0.0, 0.0, 0.0)
@@ -238,17 +238,17 @@ class MarvinAirframe(Airframe):
         self._blow()
         plant = self.plant
         state = self.navigation.state()
+        controller = self.controller
         if self.guidance.mode == IDLE:
-            self._command = self._idle_command
-            self.controller.reset_on_ground(self._command)
+            controller.reset_on_ground(self._idle_command)
             self.saturated = False
         else:
             self._ref = self.guidance.reference(state)
-            self._command = self.controller.actuation(state, self._ref, self.guidance.feedforward,
-                                                      not plant.on_ground)
-            self.saturated = self.controller.saturated
-        plant.step(self._command)
-        self.navigation.update(self._command)
+            controller.actuation(state, self._ref, self.guidance.feedforward, not plant.on_ground)
+            self.saturated = controller.saturated
+        command = controller.command
+        plant.step(command)
+        self.navigation.update(command)
         self._steps += 1
 
     def outputs(self) -> tuple[float, ...]:
@@ -261,7 +261,7 @@ class MarvinAirframe(Airframe):
         return self.navigation.wind_estimate_mm_s()
 
     def inputs(self) -> tuple[float, ...]:
-        return tuple(self._command)
+        return tuple(self.controller.command)
 
     def reference(self) -> tuple[float, ...]:
         return self._ref

@@ -73,7 +73,7 @@ static void record_row(const hero_airframe *a) {
     double *row = a->rec + k * REC_COUNT;
     outputs(row + REC_OUT_X, a->plant);
     outputs(row + REC_EST_X, a->est ? a->est + EST_MODEL0 : a->plant);
-    for (int i = 0; i < 5; i++) row[REC_SPC + i] = af[AF_CMD0 + i];
+    for (int i = 0; i < 5; i++) row[REC_SPC + i] = a->law[LAW_CMD0 + i];
     for (int i = 0; i < 11; i++) row[REC_REF0 + i] = a->guid[GD_REF0 + i];
     row[REC_WIND_X] = af[AF_AIR_X]; row[REC_WIND_Y] = af[AF_AIR_Y]; row[REC_WIND_Z] = af[AF_AIR_Z];
     double drag = a->est ? a->model_c[PLANTC_DRAG] : 0.0;  /* the on-board model's (1/s) */
@@ -109,10 +109,9 @@ int hero_airframe_step(const hero_airframe *a) {
         af[AF_AIR_MOVING] = 1.0;
     }
     const double *state = a->est ? a->est + EST_MODEL0 : plant + PLANT_X;
-    double *cmd = af + AF_CMD0;
+    const double *cmd = a->law + LAW_CMD0;  /* the command sent: the law's last (MarvinAirframe.step) */
     if (a->guid[GD_MODE] == GDM_IDLE) {
-        for (int i = 0; i < 5; i++) cmd[i] = a->guid_s[GS_U_IDLE0 + i];
-        hero_law_reset_on_ground(a->law, a->law_c, cmd);
+        hero_law_reset_on_ground(a->law, a->law_c, a->guid_s + GS_U_IDLE0);
         af[AF_SATURATED] = 0.0;
     } else {
         /* the guidance's and the law's yaw: one cos and one sin, those of the plant step that left this
@@ -129,7 +128,6 @@ int hero_airframe_step(const hero_airframe *a) {
         hero_guidance_reference_cs(a->guid, a->guid_s, state, c, s);
         int clamped = hero_law_actuation_cs(a->law, a->law_c, state, a->guid + GD_REF0, a->guid + GD_FF0,
                                             plant[PLANT_ON_GROUND] == 0.0, c, s);
-        for (int i = 0; i < 5; i++) cmd[i] = a->law[LAW_CMD0 + i];
         af[AF_SATURATED] = clamped ? 1.0 : 0.0;
     }
     hero_plant_step(plant, a->plant_c, cmd);
@@ -165,7 +163,7 @@ static void log_row(const hero_airframe *a, double *log, long log_steps) {
     double *row = log + k * LOG_COUNT;
     row[LOG_X] = p[PLANT_X]; row[LOG_Y] = p[PLANT_Y]; row[LOG_Z] = p[PLANT_Z];
     row[LOG_VX] = p[PLANT_VX]; row[LOG_VY] = p[PLANT_VY];
-    for (int i = 0; i < 5; i++) row[LOG_SPC + i] = af[AF_CMD0 + i];
+    for (int i = 0; i < 5; i++) row[LOG_SPC + i] = a->law[LAW_CMD0 + i];
     row[LOG_REF_VX] = a->guid[GD_REF0 + 3]; row[LOG_REF_VY] = a->guid[GD_REF0 + 4];
     row[LOG_SATURATED] = af[AF_SATURATED];
 }

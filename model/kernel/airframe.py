@@ -112,8 +112,6 @@ class CompiledMarvinAirframe(MarvinAirframe):
         self._address = ctypes.addressof(self._addresses)
         super().__init__(heli, control, guidance, period_s, **kwargs)
         self._rec_state: np.ndarray | None = None  # a recorder's RS_* state, once one attaches
-        v = self._view
-        v[_AF["CMD0"]:_AF["CMD0"] + 5] = self._idle_command
         self.plant.on_move = self.guidance.on_move = self._wire  # a retune's own copy of the constants
         self._wire()
 
@@ -228,7 +226,7 @@ class CompiledMarvinAirframe(MarvinAirframe):
         self._view[_AF["SATURATED"]] = 1.0 if value else 0.0
 
     def inputs(self) -> tuple[float, ...]:
-        return _unpack5(self._view, 8 * _AF["CMD0"])
+        return tuple(self.controller.command)
 
     def reference(self) -> tuple[float, ...]:
         return _unpack11(self.guidance.state, _REF_AT)

@@ -392,9 +392,9 @@ class CompiledLqrController:
         self._s.view[k:k + 4] = [float(v) for v in values]
 
     @property
-    def command(self) -> list[int]:
-        """The last command sent (5 integer inputs: the cyclic's hold compares with it), a copy."""
-        return list(map(int, _unpack5(self._s.view, self._cmd_offset)))
+    def command(self) -> list[float]:
+        """The last command sent (5 inputs, as LqrController.command), a copy."""
+        return list(_unpack5(self._s.view, self._cmd_offset))
 
     @command.setter
     def command(self, values) -> None:
