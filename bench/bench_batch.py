@@ -64,23 +64,6 @@ piece (a hold's stop would replace it; a second leg ordered before the first is 
 and raise GuidanceCapacityError)."""
 
 
-def kernel_bytes(group: CompiledGroup) -> tuple[int, int, int]:
-    """(arena bytes, bytes outside the arena, per vehicle; constant bytes of the whole group) of the
-    kernel's arrays: a vehicle's arena row with its watch row (and log rows, none here); the wind
-    field's state and the filter's and sensors' (noise blocks included); the constants the group
-    shares (the wind's among them) plus those of the filter and sensors, each vehicle's own."""
-    af = group.airframes[0]
-    arena = group.row_bytes + group._watch[0].nbytes + group.logs[0].nbytes
-    outside, const, n = 0, group.shared_bytes, len(group.airframes)
-    nav = af.navigation
-    if hasattr(nav, "sensors"):
-        outside += nav._s.array.nbytes + nav.sensors._s.array.nbytes
-        const += (nav._c.array.nbytes + nav.sensors._c.array.nbytes + nav.model._c.array.nbytes) * n
-    if af.wind is not None:
-        outside += af.wind._s.array.nbytes
-    return arena, outside, const
-
-
 def measure(count: int, rounds: int, overrides: dict, repeat: int = 1, ready=None) -> dict:
     """Build, take off and climb ``count`` vehicles, send them along their legs, then time ``rounds``
     rounds ``repeat`` times; ``ready``: called before the timing (a worker waits there for its
@@ -113,7 +96,7 @@ def measure(count: int, rounds: int, overrides: dict, repeat: int = 1, ready=Non
                 for af in airframes:
                     af.refill()
         rates.append(count * rounds / (time.process_time() - cpu0))
-    arena, outside, const = kernel_bytes(group)
+    arena, outside, const = group.state_bytes()
     return {"rate": max(rates), "arena": arena, "outside": outside, "const": const,
             "rss_per_vehicle": (rss1 - rss0) * 1024 / count}
 

@@ -15,7 +15,7 @@ import pytest
 from dataclasses import asdict
 
 from conftest import HOME, make_config
-from model.kernel import record_layout, wind_layout
+from model.kernel import airframe_layout, record_layout, wind_layout
 from model.kernel.airframe import CompiledGroup, CompiledMarvinAirframe
 from model.kernel.guidance import GuidanceCapacityError
 from model.kernel.physics import CompiledWindField
@@ -164,8 +164,9 @@ def test_a_calm_truth_vehicle_of_a_group_holds_at_most_2_kb_of_state():
     slots are made only when one attaches (``bench/bench_batch.py`` prints the same sum)."""
     airframes = _airframes(2)
     group = CompiledGroup(airframes, log_steps=0, ring_pieces=1)
-    per_vehicle = group.row_bytes + group._watch[0].nbytes + airframes[0].wind._s.array.nbytes
-    assert per_vehicle <= 2000, per_vehicle
-    assert airframes[0].recorded_rows() == 0 and airframes[0]._rec_state is None
+    arena, outside, _ = group.state_bytes()
+    assert arena + outside <= 2000, (arena, outside)
+    assert outside == airframes[0].wind._s.array.nbytes  # the calm wind's state only
     airframes[0].record_into(np.zeros((4, len(record_layout.ROW))))
-    assert airframes[0]._rec_state is not None and group.row_bytes == 8 * airframes[0].hot_size(1)
+    assert group.state_bytes()[:2] == (arena, outside + 8 * len(airframe_layout.RECORDER))
+    assert group.row_bytes == 8 * airframes[0].hot_size(1)

@@ -321,6 +321,25 @@ class CompiledGroup:
                       self.logs.ctypes.data, self._log_steps, self._flagged.ctypes.data, c,
                       self._refill.ctypes.data, c + 8, _FOREVER)  # hero_group_fly's arguments after n, made once
 
+    def state_bytes(self) -> tuple[int, int, int]:
+        """(bytes in the arena, bytes outside it, of the first airframe; constant bytes of the whole
+        group) of the kernel's arrays: the airframe's arena row with its watch and log rows; the wind
+        field's state, the filter's and sensors' (noise blocks included) and a recorder's slots; the
+        constants the group shares (the wind's among them) plus the filter's and sensors', each
+        vehicle's own."""
+        af = self.airframes[0]
+        arena = self.row_bytes + self._watch[0].nbytes + self.logs[0].nbytes
+        outside, const, n = 0, self.shared_bytes, len(self.airframes)
+        nav = af.navigation
+        if isinstance(nav, CompiledKalmanEstimator):
+            outside += nav._s.array.nbytes + nav.sensors._s.array.nbytes
+            const += (nav._c.array.nbytes + nav.sensors._c.array.nbytes + nav.model._c.array.nbytes) * n
+        if af.wind is not None:
+            outside += af.wind._s.array.nbytes
+        if af._rec_state is not None:
+            outside += af._rec_state.nbytes
+        return arena, outside, const
+
     def fly_rounds(self, lanes: np.ndarray, rounds: int) -> int:
         """Step ``lanes`` ``rounds`` times whatever their watches say (no logic, no refills: a
         benchmark's loop; each lane's noise blocks must last); the rounds flown."""

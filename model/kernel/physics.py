@@ -575,9 +575,10 @@ class CompiledKalmanEstimator(OnBoardModelEstimator):
         c = self._c.view
         share, spread = gps_spread(params, sensors.params, period_s)
         s = sensors.params
+        var_p, var_v = gps_variances(s)
         values = {"T": period_s, "LATENCY": latency, "NKV": len(self.k_vertical), "SHARE": share, "SPREAD": spread,
                   "KATT": self.k_attitude, "KROT": self.k_rotor, "ADAPTIVE": float(params.adaptive),
-                  "VAR_P": gps_variances(s)[0], "VAR_V": gps_variances(s)[1],
+                  "VAR_P": var_p, "VAR_V": var_v,
                   "INNOV_W": innovation_weight(s, period_s), "CALM_BELOW": CALM_BELOW, "CALM_ABOVE": CALM_ABOVE}
         for i in range(3):
             values[f"KH{i}0"], values[f"KH{i}1"] = self.k_horizontal[i]
