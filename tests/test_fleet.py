@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import re
 import signal
 import subprocess
 import sys
@@ -278,7 +280,7 @@ def test_a_scenario_plays_on_every_vehicle_and_their_health_is_logged_per_robot(
                          capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
     assert out.returncode == 0, out.stderr
     for rid in (4, 5):
-        assert f"s.toml, robot {rid} at 12.00 s: fail gps off" in out.stderr
+        assert f"robot {rid}: s.toml at 12.00 s: fail gps off" in out.stderr
         assert f"robot {rid}: 12.00 s: fault gps detected" in out.stderr
         assert f"robot {rid}: 12.00 s: failsafe engaged: hover (GPS lost)" in out.stderr
     rec = read_recording(tmp_path / "fleet.rrd")
@@ -324,6 +326,32 @@ def test_the_bridge_tool_drives_two_vehicles_over_their_two_ptys(tmp_path):
             texts = [str(t) for t in rec.temporal[f"/vehicles/{rid}/events/dsp"]["TextLog:text"].values]
             assert any(f"from Bridge: Ping(token={rid})" in t for t in texts), texts[:5]
             assert not any(f"Ping(token={9 - rid})" in t for t in texts)  # not the other vehicle's
+    finally:
+        proc.kill()
+
+
+def test_each_vehicle_s_link_log_names_its_robot():
+    """A fleet's transport lines (its threads' too) say which robot's link they are about."""
+    proc = Process([*SITL, "--count", "2", "--id", "4", "--transport", "dsp", "--port", "pty", "--speedup", "1"],
+                   stdin=subprocess.DEVNULL)
+    try:
+        lines = proc.wait_lines("out", r"^robot \d+ DSP pseudo-terminal: /dev/pts/\d+$", 2)
+        paths = {int(line.split()[1]): line.rsplit(" ", 1)[1] for line in lines}
+        opened = proc.wait_lines("err", r"DSP pseudo-terminal", 2)
+        assert sorted(re.search(r"INFO: robot (\d+): DSP pseudo-terminal: (\S+)", line).groups()
+                      for line in opened) == [("4", paths[4]), ("5", paths[5])], opened
+        fd = os.open(paths[5], os.O_RDWR | os.O_NOCTTY)
+        try:
+            os.write(fd, b"$\x10")  # a frame begun and never finished: the reader thread refuses it
+            refused = proc.wait_lines("err", r"sitl\.dsp WARNING: .*frame refused with error 3", 1)
+            assert "WARNING: robot 5: frame refused" in refused[0], refused
+        finally:
+            os.close(fd)
+        proc.p.send_signal(signal.SIGTERM)
+        assert proc.finish() == 0
+        closed = [re.search(r"INFO: robot (\d+): DSP link closed", line) for line in proc.lines["err"]
+                  if line and "DSP link closed" in line]
+        assert sorted(m.group(1) for m in closed if m) == ["4", "5"], proc.lines["err"]
     finally:
         proc.kill()
 

@@ -32,7 +32,7 @@ from model.units import Home
 from protocol.mavlink.names import FLAVOUR_NAMES
 from sitl.runtime.argtypes import finite
 from sitl.runtime.config import DEFAULT_HOME, DEFAULT_MAVLINK_ENDPOINT, Config, ConfigError, load_config, to_toml
-from sitl.runtime.participant import UserError
+from sitl.runtime.participant import RobotTag, UserError
 from sitl.runtime.transports import TRANSPORTS, make_transport
 
 __all__ = ["main", "build_parser", "config_from_args", "gain_table_from_args"]
@@ -222,8 +222,10 @@ def _home(triple, where: str) -> Home:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.addFilter(RobotTag())  # a fleet's lines name the robot they are about
+    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s: %(robot)s%(message)s"))
+    logging.basicConfig(level=args.log_level.upper(), handlers=[handler])
     try:
         config = config_from_args(args)
         if args.print_config:

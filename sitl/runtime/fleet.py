@@ -34,6 +34,7 @@ clock. Lockstep or paced, the same configuration gives the same flights.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import queue
@@ -52,7 +53,7 @@ from sitl.core.separation import Collision, NearMiss
 from sitl.core.vehicle import Vehicle
 from sitl.runtime.clock import Clock, make_clock
 from sitl.runtime.config import Config, FleetSettings
-from sitl.runtime.participant import EventLog, Participant, Role
+from sitl.runtime.participant import EventLog, Participant, Role, acting_for
 from sitl.runtime.separation import Encounter, EncounterKind, SeparationMonitor
 from sitl.runtime.simulation import RunReport, build_vehicle
 
@@ -172,6 +173,9 @@ class VehicleHost:
         self._fleet = fleet
         self.index = index
         self.vehicle = fleet.members[index].vehicle
+        self.acting = acting_for(self.vehicle.robot_id)
+        """Entered around everything done for this vehicle (its participants, its calls): their log
+        lines name its robot."""
         self._log: tuple[FleetEventLog | None, EventLog | None] = (None, None)
 
     @property
@@ -274,11 +278,9 @@ class Fleet:
                 index, fn = self._calls.get_nowait()
             except queue.Empty:
                 return
-            if index is None:
-                for m in self.members:
-                    fn(m.vehicle)
-            else:
-                fn(self.members[index].vehicle)
+            for host in self.hosts if index is None else (self.hosts[index],):
+                with host.acting:
+                    fn(host.vehicle)
 
     def _separation(self) -> tuple[list[Encounter], list[list[Event]]]:
         pos, vel = self.positions_m()
@@ -315,9 +317,10 @@ class Fleet:
                 fp.start(self)
                 started_fleet.append(fp)
             for host, ps in zip(hosts, per_vehicle):
-                for p in ps:
-                    p.start(host)
-                    started.append((p, host))
+                with host.acting:
+                    for p in ps:
+                        p.start(host)
+                        started.append((p, host))
             self.clock.start()
             while not self._stop.is_set():
                 if max_steps is not None and k >= max_steps:
@@ -325,8 +328,9 @@ class Fleet:
                     break
                 self._run_calls()
                 for host, ps in zip(hosts, per_vehicle):
-                    for p in ps:
-                        p.before_step(host)
+                    with host.acting:
+                        for p in ps:
+                            p.before_step(host)
                 for m in members:
                     m.vehicle.step()
                 encounters, extra = self._separation()
@@ -335,8 +339,9 @@ class Fleet:
                     taken = m.vehicle.take_events()
                     events.append(taken + more if more else taken)
                 for host, ps, evs in zip(hosts, per_vehicle, events):
-                    for p in ps:
-                        p.after_step(host, evs)
+                    with host.acting:
+                        for p in ps:
+                            p.after_step(host, evs)
                 for fp in self.fleet_participants:
                     fp.after_step(self, events, encounters)
                 k += 1
@@ -355,11 +360,13 @@ class Fleet:
         (Ctrl-C) propagates once everything is closed."""
         failed = []
         interrupted: BaseException | None = None
-        closers = [(f"{p.name} of robot {host.vehicle.robot_id}", p.close, host) for p, host in reversed(started)]
-        closers += [(fp.name, fp.close, self) for fp in reversed(started_fleet)]
-        for name, close, arg in closers:
+        closers = [(f"{p.name} of robot {host.vehicle.robot_id}", p.close, host, host.acting)
+                   for p, host in reversed(started)]
+        closers += [(fp.name, fp.close, self, contextlib.nullcontext()) for fp in reversed(started_fleet)]
+        for name, close, arg, acting in closers:
             try:
-                close(arg)
+                with acting:
+                    close(arg)
             except Exception:
                 log.exception("closing %s failed", name)
                 failed.append(name)

@@ -25,7 +25,7 @@ from dataclasses import replace
 
 from model.units import Home
 from sitl.runtime.config import Config, MavlinkSettings, SerialSettings
-from sitl.runtime.participant import UserError
+from sitl.runtime.participant import UserError, acting_for
 from sitl.runtime.transports import make_transport
 
 __all__ = ["run_fleet", "vehicle_config", "vehicle_mavlink_settings", "vehicle_serial_settings"]
@@ -103,10 +103,11 @@ def run_fleet(args, config: Config, home: Home, gain_table) -> int:
             options = {}
             if args.transport == "dsp":  # one line per vehicle, naming its robot
                 options["announce"] = functools.partial(_announce_robot, member.robot_id)
-            transport = make_transport(args.transport, vehicle_cfg, **options)
-            ps = [HealthLog(member.robot_id)]
+            with acting_for(member.robot_id):  # what opening its link logs names it
+                transport = make_transport(args.transport, vehicle_cfg, **options)
+            ps = [HealthLog()]
             if scenario is not None:  # each vehicle plays it, about its own home
-                ps.append(Scenario(list(scenario.events), source=f"{scenario.source}, robot {member.robot_id}"))
+                ps.append(Scenario(list(scenario.events), source=scenario.source))
             participants.append(ps if transport is None else [*ps, transport])
             if args.transport == "mavlink":
                 log.info("robot %d (system id %d): %s", member.robot_id, member.robot_id,

@@ -19,27 +19,24 @@ log = logging.getLogger("sitl.health")
 
 
 class HealthLog(Participant):
-    """Logs its vehicle's health events; in a fleet (``robot_id`` given) each line starts ``robot N:``."""
+    """Logs its vehicle's health events (in a fleet the log line names the robot: the fleet steps it
+    :class:`~sitl.runtime.participant.acting_for` its vehicle)."""
 
     name = "health log"
     role = Role.ENVIRONMENT
 
-    def __init__(self, robot_id: int | None = None) -> None:
-        self._who = "" if robot_id is None else f"robot {robot_id}: "
-
     def after_step(self, sim, events) -> None:
-        who = self._who
         for e in events:
             t = e.time_ms / 1000.0
             if isinstance(e, ev.FaultChanged):
-                log.warning("%s%.2f s: fault %s %s", who, t, e.name, "detected" if e.active else "cleared")
+                log.warning("%.2f s: fault %s %s", t, e.name, "detected" if e.active else "cleared")
             elif isinstance(e, ev.FailsafeEngaged):
-                log.warning("%s%.2f s: failsafe engaged: %s (%s)", who, t, e.name, e.cause)
+                log.warning("%.2f s: failsafe engaged: %s (%s)", t, e.name, e.cause)
             elif isinstance(e, ev.FailsafeEnded):
-                log.info("%s%.2f s: failsafe %s ended: %s is over", who, t, e.name, e.cause)
+                log.info("%.2f s: failsafe %s ended: %s is over", t, e.name, e.cause)
             elif isinstance(e, ev.Crashed):
                 how = (f"collision with robot {e.other_id} at {e.impact_mm_s / 1000.0:.2f} m/s" if e.other_id else
                        f"impact {e.impact_mm_s / 1000.0:.2f} m/s" if e.impact_mm_s else f"tilt {e.tilt_deg:.0f} deg")
-                log.error("%s%.2f s: crashed (%s): motors off, commands refused until restart", who, t, how)
+                log.error("%.2f s: crashed (%s): motors off, commands refused until restart", t, how)
             elif isinstance(e, ev.WindChanged):
-                log.info("%s%.2f s: %s", who, t, e.text)
+                log.info("%.2f s: %s", t, e.text)

@@ -16,7 +16,11 @@ This module is the only part of the runtime a protocol imports. It names
 * :class:`BackgroundThread` -- the thread a participant (or a client) runs
   its own loop in: like every thread started under
   :func:`threads_leave_signals_to_main`, it leaves SIGINT and SIGTERM to the
-  main thread.
+  main thread;
+* :class:`acting_for` -- in a fleet, the robot the code running acts for
+  (and every :class:`BackgroundThread` started there): :class:`RobotTag`
+  names it in each log line, so a transport's lines say which vehicle's
+  link they are about without the transport knowing it is in a fleet.
 
 It imports nothing heavier than the standard library, so ground-side tools
 (``sitl-tools bridge``) may use :class:`UserError` without loading numpy.
@@ -25,7 +29,9 @@ It imports nothing heavier than the standard library, so ground-side tools
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import enum
+import logging
 import os
 import signal
 import threading
@@ -36,7 +42,7 @@ if TYPE_CHECKING:  # the core's types, for annotations only
     from sitl.core.vehicle import Vehicle
 
 __all__ = ["Participant", "Role", "Host", "EventLog", "UserError", "read_user_text", "BackgroundThread",
-           "threads_leave_signals_to_main"]
+           "threads_leave_signals_to_main", "acting_for", "RobotTag"]
 
 
 class UserError(Exception):
@@ -85,12 +91,47 @@ def threads_leave_signals_to_main():
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
+_ROBOT: contextvars.ContextVar[int | None] = contextvars.ContextVar("hero_sitl_robot", default=None)
+"""The fleet robot the running code acts for (None: a vehicle alone, or the fleet as a whole)."""
+
+
+class acting_for:
+    """``with acting_for(robot_id):`` -- the code inside acts for fleet robot ``robot_id``, and so
+    does every :class:`BackgroundThread` it creates, for that thread's whole life. Distinct instances
+    nest; one instance is reusable but entered once at a time. A class, not a generator: the fleet
+    enters one for every vehicle at every step."""
+
+    __slots__ = ("_robot_id", "_token")
+
+    def __init__(self, robot_id: int) -> None:
+        self._robot_id = robot_id
+
+    def __enter__(self) -> None:
+        self._token = _ROBOT.set(self._robot_id)
+
+    def __exit__(self, *exc_info) -> None:
+        _ROBOT.reset(self._token)
+
+
+class RobotTag(logging.Filter):
+    """A handler's filter giving each record ``robot``: ``"robot N: "`` when the thread that logs it
+    acts for fleet robot N (:class:`acting_for`), else ``""``; the handler's format places it, e.g.
+    ``"%(levelname)s: %(robot)s%(message)s"``. It passes every record."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        robot = _ROBOT.get()
+        record.robot = "" if robot is None else f"robot {robot}: "
+        return True
+
+
 class BackgroundThread(threading.Thread):
     """A daemon thread started under :func:`threads_leave_signals_to_main`: the thread a
-    participant or a client runs its own loop in."""
+    participant or a client runs its own loop in. It runs in a copy of its creator's context, so
+    it acts for the robot its creator acted for (:class:`acting_for`)."""
 
     def __init__(self, target: Callable[[], object], name: str) -> None:
-        super().__init__(target=target, name=name, daemon=True)
+        context = contextvars.copy_context()
+        super().__init__(target=lambda: context.run(target), name=name, daemon=True)
 
     def start(self) -> None:
         with threads_leave_signals_to_main():
