@@ -274,6 +274,22 @@ def test_a_tilt_beyond_the_crash_angle_is_a_crash_with_detail_0():
     assert (23, 0) in errors(out) and vehicle.crashed
 
 
+def test_a_wreck_struck_in_the_air_falls_flying_and_is_landed_once_down():
+    """Struck at 10 m, it is in the air, disarmed, until the ground (not landed at the crash), and
+    the impact below is no second crash."""
+    vehicle, session = make(crash_angle_deg=30.0)
+    fly(vehicle, session, 10.0)
+    session.receive(StateTxOn())
+    vehicle.airframe.plant.Bx = 4096 * 40 / 360
+    out = step(vehicle, session)
+    assert vehicle.crashed and not vehicle.armed and vehicle.phase is FlightPhase.FLYING
+    out += step_until(vehicle, session, lambda v: v.phase is FlightPhase.LANDED, 30)
+    assert vehicle.airframe.on_ground and vehicle.airframe.outputs()[2] == 0.0
+    assert [e for e in errors(out) if e[0] == 23] == [(23, 0)]
+    states = [m for m in out if isinstance(m, StateReport) and m.status is not None]
+    assert states[0].status.flying and not states[-1].status.flying  # flying while it fell, then down
+
+
 def test_a_gentle_landing_is_no_crash():
     vehicle, session = make()
     fly(vehicle, session)

@@ -21,7 +21,7 @@ import pytest
 from fleet_support import SITL, Process
 from model.units import Home
 from sitl.core.errors import DspError, ErrorCode
-from sitl.core.events import Crashed, ErrorInjected
+from sitl.core.events import Crashed, ErrorInjected, PhaseChanged
 from sitl.core.separation import Collision, NearMiss
 from sitl.core.vehicle import FlightPhase, Waypoint
 from sitl.runtime.config import Config, FleetSettings, MavlinkSettings, SerialSettings
@@ -140,7 +140,10 @@ def test_a_vehicle_flown_into_another_gives_a_near_miss_then_a_collision_on_both
         assert near[0].time_ms < hits[0].time_ms == crash[0].time_ms
         assert hits[0].distance_m < 1.8 < near[0].distance_m < 5.0
         assert crash[0].impact_mm_s == hits[0].closing_speed_m_s * 1000.0 > 0  # the DSP says it in error 23
-        # a collision is a crash: motors off, landed, every command refused (error 24) from then on
+        # a collision is a crash: motors off, it falls from its 3 m, landed once down, every command
+        # refused (error 24) from then on
+        down = [e for e in script.events if isinstance(e, PhaseChanged) and e.new == FlightPhase.LANDED.value]
+        assert len(down) == 1 and down[0].time_ms > crash[0].time_ms, down
         vehicle = members[me - 1].vehicle
         assert vehicle.crashed and vehicle.phase is FlightPhase.LANDED and not vehicle.armed
         with pytest.raises(DspError) as refused:

@@ -653,7 +653,8 @@ class Vehicle:
         arrived = ((phase is _TAKING_OFF and not hover) or failsafe is _RETURNING or
                    (phase is _FLYING and active is not None and self._hold_until_ms is None and not hover))
         p = self.failsafe_params
-        return Watch(arrived, phase is _LANDING, phase is not _LANDED, at,
+        falling = self.crashed and phase is not _LANDED
+        return Watch(arrived, phase is _LANDING or falling, phase is not _LANDED and not self.crashed, at,
                      p.crash_speed_m_s * 1000.0, p.crash_angle_deg * _STEPS_PER_DEG)
 
     def end_step(self) -> None:
@@ -661,10 +662,12 @@ class Vehicle:
         crash, take-off, landing and arrival, failure expiry, ground-link watches, failsafes."""
         af = self.airframe
         phase = self.phase
-        if phase is not _LANDED:
+        if not self.crashed and phase is not _LANDED:
             self._detect_crash()
-            phase = self.phase
-        if phase is _TAKING_OFF:
+        if self.crashed:  # a wreck has no flight logic: falling (in the phase of its crash) until down
+            if self.phase is not _LANDED and af.on_ground:
+                self._set_phase(FlightPhase.LANDED)
+        elif phase is _TAKING_OFF:
             if af.arrived and not self.hover:
                 self._set_phase(FlightPhase.FLYING)
                 af.hold()
@@ -924,11 +927,14 @@ class Vehicle:
             self._crash(max(closing_mm_s, 0.0), 0.0, other_id)
 
     def _crash(self, impact_mm_s: float, tilt_deg: float, other_id: int = 0) -> None:
-        """Crashed: motors off, waypoints dropped, every command refused from now on."""
+        """Crashed: motors off, disarmed, waypoints dropped, every command refused from now on.
+        Struck in the air (a collision, a tilt), it falls, still in the phase it was in (the air:
+        flying, taking off or landing), until it is on the ground, then ``LANDED`` (:meth:`end_step`)."""
         self._drop_waypoints()
         self._clear_hover()
         self.airframe.idle()
-        self._set_phase(FlightPhase.LANDED)
+        if self.airframe.on_ground:
+            self._set_phase(FlightPhase.LANDED)
         self._set_armed(False)
         self.failsafe, self.failsafe_cause, self._failsafe_next_ms = FailsafeAction.NONE, None, None
         self.crashed = True
