@@ -290,6 +290,26 @@ def test_a_wreck_struck_in_the_air_falls_flying_and_is_landed_once_down():
     assert states[0].status.flying and not states[-1].status.flying  # flying while it fell, then down
 
 
+def test_a_crash_is_told_in_the_same_words_on_every_channel(caplog):
+    """The DSP log, the health log, the recording and MAVLink's STATUSTEXT (50 characters) all use
+    Crashed.cause."""
+    from protocol.mavlink.health import event_text
+    from sitl.core.events import Crashed
+    from sitl.runtime.health_log import HealthLog
+    from sitl.runtime.recording.recorder import describe_event
+
+    causes = {Crashed(0, 9_700.0, 0.0): "touchdown at 9.70 m/s", Crashed(0, 0.0, 62.4): "tilt 62 deg",
+              Crashed(0, 99_990.0, 0.0, 255): "collision with robot 255 at 99.99 m/s"}
+    for event, cause in causes.items():
+        assert event.cause == cause
+        text = event_text(event).text
+        assert text == f"Crashed: {cause}" and len(text) <= 50
+        assert describe_event(event)[0].startswith(f"crashed: {cause};")
+        caplog.clear()
+        HealthLog().after_step(None, [event])
+        assert caplog.records[-1].getMessage() == f"0.00 s: crashed ({cause}): motors off, commands refused until restart"
+
+
 def test_a_gentle_landing_is_no_crash():
     vehicle, session = make()
     fly(vehicle, session)

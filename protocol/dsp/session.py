@@ -261,8 +261,7 @@ class DspSession:
         else:
             cm_s = min(int(round(event.impact_mm_s / 10.0)), 0xFFFF)
             report = m.ErrorReport(ErrorCode.CRASHED, cm_s)
-            log.error("crashed (impact %.2f m/s, tilt %.0f deg): error 23 (detail %d)",
-                      event.impact_mm_s / 1000.0, event.tilt_deg, cm_s)
+            log.error("crashed (%s): error 23 (detail %d)", event.cause, cm_s)
         self.stats.health_reports += 1
         self._out.append(report)
 

@@ -146,12 +146,8 @@ def event_text(event: ev.Event) -> Text | None:
         return Text(mav.MAV_SEVERITY_CRITICAL, f"Failsafe: {what} ({event.cause})")
     if isinstance(event, ev.FailsafeEnded):
         return Text(mav.MAV_SEVERITY_NOTICE, f"Failsafe ended: {event.cause}")
-    if isinstance(event, ev.Crashed):
-        if event.other_id:
-            return Text(mav.MAV_SEVERITY_EMERGENCY, f"Crashed: collision with robot {event.other_id}")
-        if event.impact_mm_s > 0:
-            return Text(mav.MAV_SEVERITY_EMERGENCY, f"Crashed: impact {event.impact_mm_s / 1e3:.1f} m/s")
-        return Text(mav.MAV_SEVERITY_EMERGENCY, f"Crashed: tilt {event.tilt_deg:.0f} deg")
+    if isinstance(event, ev.Crashed):  # at most 46 characters: one STATUSTEXT
+        return Text(mav.MAV_SEVERITY_EMERGENCY, f"Crashed: {event.cause}")
     if isinstance(event, ev.WindChanged):
         return Text(mav.MAV_SEVERITY_INFO, event.text.capitalize())
     if isinstance(event, ev.SpeedClamped):

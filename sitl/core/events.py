@@ -118,6 +118,16 @@ class Crashed(Event):
     tilt_deg: float
     other_id: int = 0
 
+    @property
+    def cause(self) -> str:
+        """What struck it, in the words every channel uses: ``collision with robot 2 at 4.00 m/s``,
+        ``touchdown at 9.70 m/s`` or ``tilt 62 deg``."""
+        if self.other_id:
+            return f"collision with robot {self.other_id} at {self.impact_mm_s / 1e3:.2f} m/s"
+        if self.impact_mm_s > 0:
+            return f"touchdown at {self.impact_mm_s / 1e3:.2f} m/s"
+        return f"tilt {self.tilt_deg:.0f} deg"
+
 
 @dataclass(frozen=True)
 class WindChanged(Event):

@@ -35,8 +35,6 @@ class HealthLog(Participant):
             elif isinstance(e, ev.FailsafeEnded):
                 log.info("%.2f s: failsafe %s ended: %s is over", t, e.name, e.cause)
             elif isinstance(e, ev.Crashed):
-                how = (f"collision with robot {e.other_id} at {e.impact_mm_s / 1000.0:.2f} m/s" if e.other_id else
-                       f"impact {e.impact_mm_s / 1000.0:.2f} m/s" if e.impact_mm_s else f"tilt {e.tilt_deg:.0f} deg")
-                log.error("%.2f s: crashed (%s): motors off, commands refused until restart", t, how)
+                log.error("%.2f s: crashed (%s): motors off, commands refused until restart", t, e.cause)
             elif isinstance(e, ev.WindChanged):
                 log.info("%.2f s: %s", t, e.text)

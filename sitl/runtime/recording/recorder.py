@@ -766,9 +766,7 @@ def describe_event(e) -> tuple[str, str]:
     if isinstance(e, ev.FailsafeEnded):
         return f"failsafe {e.name} ended: {e.cause} gone", "WARN"
     if isinstance(e, ev.Crashed):
-        how = (f"collision with robot {e.other_id} at {e.impact_mm_s / 1e3:.2f} m/s" if e.other_id else
-               f"touchdown at {e.impact_mm_s / 1e3:.2f} m/s" if e.impact_mm_s > 0 else f"tilt {e.tilt_deg:.0f} deg")
-        return f"crashed: {how}; motors off, commands refused", "CRITICAL"
+        return f"crashed: {e.cause}; motors off, commands refused", "CRITICAL"
     if isinstance(e, (ev.WindChanged, ev.Retuned)):
         return e.text, "INFO"
     if isinstance(e, ev.SpeedClamped):
