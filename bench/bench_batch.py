@@ -5,8 +5,9 @@ on its own seed, its guidance sized for one leg at a time: ``max_ahead=0``), tak
 puts them in one :class:`model.kernel.airframe.CompiledGroup` (its arena: a row per vehicle,
 guidance rings of :data:`LEG_PIECES` pieces, one design's constants shared), climbs, sends
 each along its own 100 km leg (they cruise for the whole timing), then times only
-``hero_group_fly`` stepping all of them (wind, guidance, law, plant and estimator of every
-vehicle, one C call for many rounds of N steps; the building is not timed) and prints:
+``hero_group_fly`` stepping all of them ``--rounds`` steps each (wind, guidance, law, plant and
+estimator of every vehicle; in C, lane after lane, each for all its steps but where a noise block
+runs low; the building is not timed) and prints:
 
 * vehicle-steps per CPU second of this process (``time.process_time``: the rate of one
   core, whatever else the machine runs), the best of ``--repeat`` timings,
@@ -80,7 +81,7 @@ def measure(count: int, rounds: int, overrides: dict, repeat: int = 1, ready=Non
     group = CompiledGroup(airframes, log_steps=0, ring_pieces=LEG_PIECES)  # no flight log kept
     rss1 = rss_kib()
     lanes = np.arange(count, dtype=np.int64)
-    group.fly_rounds(lanes, 90)  # the climb to the take-off height
+    group.fly_steps(lanes, 90)  # the climb to the take-off height
     for k, af in enumerate(airframes):  # a long leg, each its own direction
         angle = 2 * np.pi * k / count
         af.goto(100_000_000.0 * np.cos(angle), 100_000_000.0 * np.sin(angle), 3000.0, None)
@@ -88,13 +89,8 @@ def measure(count: int, rounds: int, overrides: dict, repeat: int = 1, ready=Non
         ready()
     rates = []
     for _ in range(repeat):
-        done, cpu0 = 0, time.process_time()
-        while done < rounds:
-            flown = group.fly_rounds(lanes, rounds - done)
-            done += flown
-            if done < rounds:  # a noise block ran low: refill (as BatchRun's group does)
-                for af in airframes:
-                    af.refill()
+        cpu0 = time.process_time()
+        group.fly_steps(lanes, rounds)  # noise blocks refilled from numpy as they run low, as in BatchRun
         rates.append(count * rounds / (time.process_time() - cpu0))
     arena, outside, const = group.state_bytes()
     return {"rate": max(rates), "arena": arena, "outside": outside, "const": const,

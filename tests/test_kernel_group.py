@@ -53,12 +53,7 @@ def _alone(airframes, steps: int) -> None:
 
 
 def _together(group: CompiledGroup, steps: int) -> None:
-    lanes = np.arange(len(group.airframes), dtype=np.int64)
-    done = 0
-    while done < steps:
-        done += group.fly_rounds(lanes, steps - done)
-        for af in group.airframes:  # a noise block ran low (the Kalman variant): refill, as BatchRun does
-            af.refill()
+    group.fly_steps(np.arange(len(group.airframes), dtype=np.int64), steps)  # (refilled as they run low)
 
 
 def _states(airframes) -> list[tuple]:

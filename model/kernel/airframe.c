@@ -17,13 +17,15 @@
  *       there is room (the recorder hands over a full buffer before the next step).
  *   long hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs,
  *                       const double *watch, double *logs, long log_steps,
- *                       long *flagged, long *n_flagged, long *refill, long *n_refill, long max_rounds);
- *       steps lanes[0..n) (indices into afs and into the AW_COUNT-wide rows of watch)
- *       round after round (at most max_rounds) until after some round a lane needs its logic (its watch,
- *       sitl/core/vehicle.py Watch) or a refill; each step appends a row of
- *       sitl/runtime/batch.py LOG_COLUMNS to the lane's log (log_steps rows each, kept
- *       while there is room). A lane that needs a refill before its next step is not
- *       stepped again in this call. Returns the rounds flown.
+ *                       long *flagged, long *n_flagged, long *refill, long *n_refill, long max_steps);
+ *       steps lanes[0..n) (indices into afs and into the AW_COUNT-wide rows of watch) lane
+ *       after lane, each until after a step it needs its logic (its watch, sitl/core/vehicle.py
+ *       Watch; it is flagged) or a refill before its next step, or max_steps steps; each
+ *       step appends a row of sitl/runtime/batch.py LOG_COLUMNS to the lane's log
+ *       (log_steps rows each, kept while there is room). The lanes are independent, so
+ *       each flies as it would alone (and as round after round would fly it), and one
+ *       vehicle's row stays in the cache for all its steps instead of N rows streaming
+ *       through it every round. Returns the most steps a lane flew.
  */
 #include "physics.h"
 
@@ -170,20 +172,26 @@ static void log_row(const hero_airframe *a, double *log, long log_steps) {
 
 long hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs, const double *watch,
                     double *logs, long log_steps, long *flagged, long *n_flagged, long *refill, long *n_refill,
-                    long max_rounds) {
-    long rounds = 0, nf = 0, nr = 0;
-    while (nf == 0 && nr == 0 && rounds < max_rounds) {
-        for (long j = 0; j < n; j++) {
-            long i = lanes[j];
-            const hero_airframe *a = afs[i];
+                    long max_steps) {
+    long most = 0, nf = 0, nr = 0;
+    for (long j = 0; j < n; j++) {  /* lane after lane: its row stays in the cache for all its steps */
+        long i = lanes[j];
+        const hero_airframe *a = afs[i];
+        double *log = logs + i * log_steps * LOG_COUNT;
+        const double *w = watch + i * AW_COUNT;
+        long k = 0;
+        while (k < max_steps) {
             int need = hero_airframe_step(a);
-            log_row(a, logs + i * log_steps * LOG_COUNT, log_steps);
-            if (needs_logic(a, watch + i * AW_COUNT)) flagged[nf++] = i;
+            k++;
+            log_row(a, log, log_steps);
+            int flag = needs_logic(a, w);
+            if (flag) flagged[nf++] = i;
             if (need) refill[nr++] = i;
+            if (flag || need) break;
         }
-        rounds++;
+        if (k > most) most = k;
     }
     *n_flagged = nf;
     *n_refill = nr;
-    return rounds;
+    return most;
 }

@@ -81,7 +81,7 @@ def _aligned(count: int) -> np.ndarray:
 
 
 _FOREVER = 2**62
-"""max_rounds for hero_group_fly: until a lane needs its logic."""
+"""max_steps for hero_group_fly: each lane until it needs its logic or a refill."""
 REFILL_SENSORS, REFILL_WIND = 1, 2
 """hero_airframe_step's bits: the noise block to refill before the next step."""
 
@@ -285,8 +285,9 @@ class CompiledGroup:
     The group keeps the airframes' per-step state in one arena, a row per airframe
     (:meth:`CompiledMarvinAirframe.relocate`: its own slots, plant, law and guidance, contiguous;
     the rows one after the other from a cache line on), and their constants once per design
-    (equal constants, one array; a retune gives a vehicle its own copy), so stepping N of them
-    streams through N rows. ``ring_pieces``: the guidances' ring capacity in the arena (default:
+    (equal constants, one array; a retune gives a vehicle its own copy). ``hero_group_fly`` flies
+    them lane after lane, each until its next event, so a vehicle's row and the constants stay in
+    the cache while it flies. ``ring_pieces``: the guidances' ring capacity in the arena (default:
     each its own); an order needing more raises GuidanceCapacityError. ``log_steps``: the flight
     log's rows kept per airframe (0: none). :attr:`row_bytes` is a row's size and
     :attr:`shared_bytes` the constants' size. An airframe lives in the last group made of it.
@@ -340,12 +341,15 @@ class CompiledGroup:
             outside += af._rec_state.nbytes
         return arena, outside, const
 
-    def fly_rounds(self, lanes: np.ndarray, rounds: int) -> int:
-        """Step ``lanes`` ``rounds`` times whatever their watches say (no logic, no refills: a
-        benchmark's loop; each lane's noise blocks must last); the rounds flown."""
-        self._lanes[:len(lanes)] = lanes
-        self._lanes_given = None
-        return self._lib.hero_group_fly(len(lanes), *self._args[:-1], rounds)
+    def fly_steps(self, lanes: np.ndarray, steps: int) -> None:
+        """Step each of ``lanes`` ``steps`` times and run no logic (a benchmark's and a test's loop):
+        their watches are set to stop them there and for nothing else (what :meth:`set_watch` set is
+        lost); a noise block that runs low is refilled on the way, as :meth:`fly` does."""
+        lanes = np.asarray(lanes, dtype=np.int64)
+        self._watch[lanes] = 0.0
+        self._watch[lanes, _AW["AT_STEP"]] = [self.step_count(i) + steps for i in lanes.tolist()]
+        while lanes.size:
+            lanes = lanes[~np.isin(lanes, self.fly(lanes))]
 
     def step_count(self, i: int) -> int:
         """The steps airframe ``i`` has flown."""
