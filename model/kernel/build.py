@@ -9,7 +9,13 @@ failed and callers fall back to the Python implementation.
 
 Flags: ``-O2`` without fast-math, ``-ffp-contract=off`` (no fused
 multiply-add: each product is rounded as Python rounds it), and
-``-fno-math-errno`` (sqrt inlined; it sets no errno Python would look at).
+``-fno-math-errno`` (sqrt inlined; it sets no errno Python would look at);
+on an x86-64 machine whose processor has AVX2 (Linux's ``/proc/cpuinfo`` says
+so) also ``-mavx2``: four doubles to a vector register (``hero_vd`` of
+``physics.h``) and three-operand instructions, a fifth fewer instructions per
+step; element-wise IEEE arithmetic either way, so the results are the same
+bits. The flags are part of the version, so a cache shared with a machine
+without AVX2 holds a kernel for each.
 
 Layouts: a kernel object's state is a flat float64 array whose slots are
 named in Python, in a module ``model/kernel/<name>_layout.py`` that calls
@@ -26,6 +32,7 @@ import hashlib
 import importlib
 import logging
 import os
+import platform
 import subprocess
 import tempfile
 import threading
@@ -34,8 +41,24 @@ from pathlib import Path
 __all__ = ["KernelUnavailable", "load_library", "register_layout", "register_constant", "kernel_enabled",
            "cache_folder", "FLAGS"]
 
-FLAGS = ("-O2", "-std=gnu11", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-math-errno")
 log = logging.getLogger(__name__)
+
+
+def _isa_flags() -> tuple[str, ...]:
+    """``("-mavx2",)`` on an x86-64 machine whose processor has AVX2 (read from Linux's
+    ``/proc/cpuinfo``), else ``()`` (the compiler's default x86-64 or other target)."""
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return ()
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
+            flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
+    except OSError:
+        return ()
+    return ("-mavx2",) if "avx2" in flags else ()
+
+
+FLAGS = ("-O2", "-std=gnu11", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-math-errno",
+         *_isa_flags())
 _HERE = Path(__file__).resolve().parent
 _LAYOUTS: dict[str, tuple[str, ...]] = {}
 _CONSTANTS: dict[str, int] = {}

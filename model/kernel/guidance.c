@@ -727,8 +727,8 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
     double w = gs[GS_SMOOTH_WEIGHT];
     double q0x = stage_at(g, STAGES - 1)[GDF_QX], q0y = stage_at(g, STAGES - 1)[GDF_QY];
     double v0 = g[GD_RX], v1 = g[GD_RY], v2 = g[GD_RVX], v3 = g[GD_RVY], v4 = cx + ax, v5 = cy + ay;
-    double v6 = qx, v7 = qy;
-    for (int k = 0; k < STAGES; k++) {  /* each stage low-passes the one before */
+    double v6 = qx, v7 = qy, v8 = yx[GDA_V];
+    for (int k = 0; k < STAGES; k++) {  /* each stage low-passes the one before (the yaw rate too) */
         double *f = stage_at(g, k);
         v0 = f[GDF_X] + w * (v0 - f[GDF_X]);
         v1 = f[GDF_Y] + w * (v1 - f[GDF_Y]);
@@ -738,6 +738,7 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
         v5 = f[GDF_AY] + w * (v5 - f[GDF_AY]);
         v6 = f[GDF_QX] + w * (v6 - f[GDF_QX]);
         v7 = f[GDF_QY] + w * (v7 - f[GDF_QY]);
+        v8 = f[GDF_YAW_V] + w * (v8 - f[GDF_YAW_V]);
         f[GDF_X] = v0;
         f[GDF_Y] = v1;
         f[GDF_VX] = v2;
@@ -746,18 +747,30 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
         f[GDF_AY] = v5;
         f[GDF_QX] = v6;
         f[GDF_QY] = v7;
+        f[GDF_YAW_V] = v8;
     }
-    {
-        double w360 = gs[GS_W360];
-        double yaw_p = yx[GDA_P], yaw_v = yx[GDA_V];
-        for (int k = 0; k < STAGES; k++) {  /* the yaw the short way round, kept in (-W360/2, W360/2] */
+    {  /* the yaw the short way round, kept in (-W360/2, W360/2]: "d > W360 / 2 or d <= -W360 / 2" is
+        * |d| > W360 / 2 (at d = -W360 / 2 remainder returns d, NaN fails both); a fast pass while no
+        * stage needs remainder (no call, so nothing spilled), the rest from the stage that does
+        * (which it computes again from the start: the same values) */
+        double w360 = gs[GS_W360], half = w360 / 2;
+        double yaw_p = yx[GDA_P];
+        int k = 0;
+        for (; k < STAGES; k++) {
             double *f = stage_at(g, k);
             double d = yaw_p - f[GDF_YAW];
-            if (d > w360 / 2 || d <= -w360 / 2) d = remainder(d, w360);
+            if (fabs(d) > half) break;
+            double p = f[GDF_YAW] + w * d;
+            if (fabs(p) > half) break;
+            yaw_p = f[GDF_YAW] = p;
+        }
+        for (; k < STAGES; k++) {
+            double *f = stage_at(g, k);
+            double d = yaw_p - f[GDF_YAW];
+            if (fabs(d) > half) d = remainder(d, w360);
             yaw_p = f[GDF_YAW] + w * d;
-            if (yaw_p > w360 / 2 || yaw_p <= -w360 / 2) yaw_p = remainder(yaw_p, w360);
+            if (fabs(yaw_p) > half) yaw_p = remainder(yaw_p, w360);
             f[GDF_YAW] = yaw_p;
-            yaw_v = f[GDF_YAW_V] = f[GDF_YAW_V] + w * (yaw_v - f[GDF_YAW_V]);
         }
     }
     if (g[GD_V] == 0.0 && g[GD_A] == 0.0) settle(g, gs, yx);

@@ -24,11 +24,6 @@
 /* the states K(0) has room for (law_layout.MAX_STATES) */
 #define HERO_LAW_MAX_STATES (LAWC_SCOL0 - LAWC_SK0)
 
-/* two doubles side by side (GCC's vector extension: element-wise IEEE arithmetic, one SSE2
- * register), and a mask of two */
-typedef double hero_v2 __attribute__((vector_size(16)));
-typedef long long hero_m2 __attribute__((vector_size(16)));
-
 int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const double *ref,
                           const double *ff, int integrate, double c, double s) {
     int n = (int)lc[LAWC_N];
@@ -62,7 +57,10 @@ int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const d
     d[9] = x[9] - ref[9];
     d[10] = x[10] - ref[10];
     double *ua = ls + LAW_SERVO0;
-    if (lag) for (int i = 0; i < 5; i++) d[11 + i] = ua[i] - ff[i];
+    if (lag) {  /* inputs 0..3 HERO_VN at a time (element-wise: each lane its scalar difference), then 4 */
+        for (int i = 0; i < 4; i += HERO_VN) hero_vd_store(d + 11 + i, hero_vd_load(ua + i) - hero_vd_load(ff + i));
+        d[15] = ua[4] - ff[4];
+    }
     double ix = 0.0, iy = 0.0, iz = 0.0, iyaw = 0.0;
     if (integral) {
         ix = ls[LAW_INT_X]; iy = ls[LAW_INT_Y]; iz = ls[LAW_INT_Z]; iyaw = ls[LAW_INT_YAW];
@@ -72,40 +70,48 @@ int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const d
         d[19] = iyaw;
     }
     /* f - (t0 + t1 + ...) over the gains compile_law keeps, in column order (f - 0.0 if none): four
-     * inputs' sums side by side over the columns any of them keeps, two by two, a left-out gain's
-     * term masked to +0.0, and the fifth input's alone (law_layout.py) */
+     * inputs' sums side by side over the columns any of them keeps (HERO_VN lanes to a vector: one
+     * vector with AVX, two without), a left-out gain's term masked to +0.0, and the fifth input's alone
+     * (law_layout.py) */
     const double *gk = lc + LAWC_GK0, *gcol = lc + LAWC_GCOL0;
-    hero_v2 acc01 = {0.0, 0.0}, acc23 = {0.0, 0.0};
-    for (int t = 0, terms = (int)lc[LAWC_GTERMS]; t < terms; t++) {
-        double dj = d[(int)gcol[t]];
-        hero_v2 k01, k23;
-        __builtin_memcpy(&k01, gk + 4 * t, sizeof k01);
-        __builtin_memcpy(&k23, gk + 4 * t + 2, sizeof k23);
-        hero_v2 t01 = k01 * dj, t23 = k23 * dj;
-        acc01 = acc01 + (hero_v2)((hero_m2)t01 & (k01 != 0.0));
-        acc23 = acc23 + (hero_v2)((hero_m2)t23 & (k23 != 0.0));
+    hero_vd acc[4 / HERO_VN] = {{0.0}};
+    for (long t = 0, terms = (long)lc[LAWC_GTERMS]; t < terms; t++) {
+        double dj = d[(long)gcol[t]];
+        for (int q = 0; q < 4 / HERO_VN; q++) {
+            hero_vd k = hero_vd_load(gk + 4 * t + HERO_VN * q);
+            hero_vd term = k * dj;
+            acc[q] = acc[q] + (hero_vd)((hero_md)term & (k != 0.0));
+        }
     }
     const double *sk = lc + LAWC_SK0, *scol = lc + LAWC_SCOL0;
     double solo = 0.0;
-    for (int t = 0, terms = (int)lc[LAWC_STERMS]; t < terms; t++) solo = solo + sk[t] * d[(int)scol[t]];
+    for (long t = 0, terms = (long)lc[LAWC_STERMS]; t < terms; t++) solo = solo + sk[t] * d[(long)scol[t]];
     double sum[5];
-    sum[(int)lc[LAWC_GROUP0]] = acc01[0];
-    sum[(int)lc[LAWC_GROUP1]] = acc01[1];
-    sum[(int)lc[LAWC_GROUP2]] = acc23[0];
-    sum[(int)lc[LAWC_GROUP3]] = acc23[1];
+    sum[(int)lc[LAWC_GROUP0]] = acc[0 / HERO_VN][0 % HERO_VN];
+    sum[(int)lc[LAWC_GROUP1]] = acc[1 / HERO_VN][1 % HERO_VN];
+    sum[(int)lc[LAWC_GROUP2]] = acc[2 / HERO_VN][2 % HERO_VN];
+    sum[(int)lc[LAWC_GROUP3]] = acc[3 / HERO_VN][3 % HERO_VN];
     sum[(int)lc[LAWC_SOLO]] = solo;
     int clamped = 0;
-    double o[5], hold = lc[LAWC_HOLD];
+    double o[5], u[5], hold = lc[LAWC_HOLD];
     for (int i = 0; i < 5; i++) {
         double ui = ff[i] - sum[i];
         if (ui < lc[LAWC_LO0 + i]) { ui = lc[LAWC_LO0 + i]; clamped = 1; }
         else if (ui > lc[LAWC_HI0 + i]) { ui = lc[LAWC_HI0 + i]; clamped = 1; }
+        u[i] = ui;
         o[i] = hero_round_half_away(ui);
-        if (hold > 0 && (i == 1 || i == 2) && fabs(ui - ls[LAW_CMD0 + i]) < hold) o[i] = ls[LAW_CMD0 + i];
+    }
+    if (hold > 0) {  /* the cyclic (inputs 1 and 2) holds its last command within HOLD */
+        if (fabs(u[1] - ls[LAW_CMD0 + 1]) < hold) o[1] = ls[LAW_CMD0 + 1];
+        if (fabs(u[2] - ls[LAW_CMD0 + 2]) < hold) o[2] = ls[LAW_CMD0 + 2];
     }
     if (lag) {
         double a = lc[LAWC_ALPHA];
-        for (int i = 0; i < 5; i++) ua[i] += a * (o[i] - ua[i]);
+        for (int i = 0; i < 4; i += HERO_VN) {
+            hero_vd servo = hero_vd_load(ua + i);
+            hero_vd_store(ua + i, servo + a * (hero_vd_load(o + i) - servo));
+        }
+        ua[4] += a * (o[4] - ua[4]);
     }
     if (integral && integrate && !clamped) {
         double T = lc[LAWC_T], lim = lc[LAWC_MAX_INT], ylim = lc[LAWC_MAX_INT_YAW];

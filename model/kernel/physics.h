@@ -12,6 +12,20 @@
 #define HERO_RAD_PER_STEP (2.0 * M_PI / 4096.0)
 /* math.radians multiplies by pi / 180 */
 #define HERO_DEG_TO_RAD (M_PI / 180.0)
+/* HERO_VN doubles side by side: GCC's vector extension, whose element-wise IEEE arithmetic rounds each
+ * lane as its scalar operation does; as wide as the build's registers (four in an AVX register when
+ * build.py enables AVX, else two in an SSE2 one: wider vectors than the registers would go through
+ * memory), a mask as wide, and an unaligned load and store */
+#ifdef __AVX__
+#define HERO_VN 4
+#else
+#define HERO_VN 2
+#endif
+typedef double hero_vd __attribute__((vector_size(8 * HERO_VN)));
+typedef long long hero_md __attribute__((vector_size(8 * HERO_VN)));
+static inline hero_vd hero_vd_load(const double *p) { hero_vd v; __builtin_memcpy(&v, p, sizeof v); return v; }
+static inline void hero_vd_store(double *p, hero_vd v) { __builtin_memcpy(p, &v, sizeof v); }
+
 /* returned by a function that needs more normal deviates than its block holds: nothing was changed */
 #define HERO_NEED_NOISE (-1)
 
