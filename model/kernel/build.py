@@ -12,7 +12,7 @@ multiply-add: each product is rounded as Python rounds it), and
 ``-fno-math-errno`` (sqrt inlined; it sets no errno Python would look at);
 on an x86-64 machine whose processor has AVX2 (Linux's ``/proc/cpuinfo`` says
 so) also ``-mavx2``: four doubles to a vector register (``hero_vd`` of
-``physics.h``) and three-operand instructions, a fifth fewer instructions per
+``physics.h``) and three-operand instructions, a sixth fewer instructions per
 step; element-wise IEEE arithmetic either way, so the results are the same
 bits. The flags are part of the version, so a cache shared with a machine
 without AVX2 holds a kernel for each.
