@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
 from dataclasses import asdict
 
 import pytest
 
 from conftest import HOME, make_config
 from model.kernel.airframe import CompiledMarvinAirframe
+from model.kernel.build import FLAGS
 from model.marvin import MarvinAirframe
 from model.wind import Gust
 from sitl.core.faults import Failure, FailureType, FailureUnit
@@ -64,6 +69,27 @@ def test_the_figure_eight_flies_the_same_in_c_and_in_python(estimator, law):
     python = fly_pattern(config.override("sim", kernel="python"))
     assert compiled.completed
     assert _figures(compiled) == _figures(python)
+
+
+@pytest.mark.skipif("-mavx2" not in FLAGS, reason="this machine builds one kernel: its processor has no AVX2")
+@pytest.mark.parametrize("law", ["lqi", "lqr"])
+def test_the_avx2_kernel_and_the_baseline_kernel_fly_the_same_bits(tmp_path, law):
+    """``-mavx2`` changes the vector width of the law's sums (build.py), not one result: a windy,
+    turbulent flight with the Kalman filter, built both ways in two caches."""
+    (tmp_path / "wind.toml").write_text('[wind]\nspeed_m_s = 5.0\nfrom_deg = 200.0\nturbulence = "moderate"\n')
+    flights = []
+    for isa in ("", "baseline"):
+        env = {**os.environ, "HERO_SITL_KERNEL_ISA": isa, "HERO_SITL_KERNEL_CACHE": str(tmp_path / f"kernel-{isa}")}
+        out = subprocess.run([sys.executable, "-m", "tools.cli", "fly", "--json", "--law", law, "--config",
+                              str(tmp_path / "wind.toml"), "--speed", "2"],
+                             capture_output=True, text=True, timeout=120, env=env)
+        assert out.returncode == 0, out.stderr
+        report = json.loads(out.stdout)
+        assert report["completed"], report
+        flights.append({k: v for k, v in report.items() if k not in ("wall_s", "realtime_factor")})
+    builds = [sorted(p.name for p in (tmp_path / f"kernel-{isa}").glob("kernel-*.so")) for isa in ("", "baseline")]
+    assert len(builds[0]) == len(builds[1]) == 1 and builds[0] != builds[1]  # two builds (the flags are the version)
+    assert flights[0] == flights[1]
 
 
 def test_wind_gusts_failures_and_a_wind_change_fly_the_same_in_c_and_in_python():

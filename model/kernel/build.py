@@ -22,7 +22,8 @@ named in Python, in a module ``model/kernel/<name>_layout.py`` that calls
 :func:`register_layout`; the build imports every such module and writes the
 slots as ``#define`` lines into ``layout.h``, so C and Python read one
 definition.
-``HERO_SITL_KERNEL=python`` in the environment forces the Python path.
+``HERO_SITL_KERNEL=python`` in the environment forces the Python path, and
+``HERO_SITL_KERNEL_ISA=baseline`` the compiler's default target (no ``-mavx2``).
 """
 
 from __future__ import annotations
@@ -46,7 +47,11 @@ log = logging.getLogger(__name__)
 
 def _isa_flags() -> tuple[str, ...]:
     """``("-mavx2",)`` on an x86-64 machine whose processor has AVX2 (read from Linux's
-    ``/proc/cpuinfo``), else ``()`` (the compiler's default x86-64 or other target)."""
+    ``/proc/cpuinfo``), else ``()`` (the compiler's default x86-64 or other target);
+    ``()`` too when ``HERO_SITL_KERNEL_ISA=baseline`` asks for the default target (a kernel
+    for any machine of the architecture; a test checks that both builds fly the same bits)."""
+    if os.environ.get("HERO_SITL_KERNEL_ISA", "").strip().lower() == "baseline":
+        return ()
     if platform.machine().lower() not in ("x86_64", "amd64"):
         return ()
     try:
