@@ -9,10 +9,12 @@ hover corrections E2 = E7*E3*E6/max(spc) and k4 = E8/max(sph)) and of
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 __all__ = [
     "HelicopterParams",
+    "PlantError",
+    "PHYSICAL_CONSTANTS",
     "ControlParams",
     "GuidanceParams",
     "EnvelopeParams",
@@ -142,6 +144,58 @@ class HelicopterParams:
             "tail": (self.E8 - self.k4 * self.sph_max) / (self.k4 * self.sph_max),
             "sth": 0.0 if self.sth_min <= sth <= self.sth_max else sth,
         }
+
+
+PHYSICAL_CONSTANTS = ("k1", "k2", "k3", "k4", "E1", "E2", "E3", "E4x", "E4y", "E5x", "E5y", "E6", "E7", "E8",
+                      "E9", "E10")
+"""The source's constants of the MARVIN model (:class:`HelicopterParams`), the ones :class:`PlantError` scales."""
+
+
+@dataclass(frozen=True)
+class PlantError:
+    """How the helicopter flown differs from the one its DSP was designed for (``[plant]``): a factor
+    on each of :data:`PHYSICAL_CONSTANTS` of ``[model]`` (1: as designed; finite, > 0).
+
+    The control law, the on-board model (the Kalman filter's prediction), the guidance and the
+    DSP's logic all use ``[model]``; only the plant, the simulated helicopter, flies ``[model]``
+    with these factors applied (:meth:`applied`), so a flight or a campaign measures what a
+    parameter error costs the design -- not a family of helicopters each with a design of its own.
+    """
+
+    k1: float = 1.0
+    k2: float = 1.0
+    k3: float = 1.0
+    k4: float = 1.0
+    E1: float = 1.0
+    E2: float = 1.0
+    E3: float = 1.0
+    E4x: float = 1.0
+    E4y: float = 1.0
+    E5x: float = 1.0
+    E5y: float = 1.0
+    E6: float = 1.0
+    E7: float = 1.0
+    E8: float = 1.0
+    E9: float = 1.0
+    E10: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in PHYSICAL_CONSTANTS:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite factor > 0 (1: as designed), got {value!r}")
+
+    @property
+    def none(self) -> bool:
+        """Every factor 1: the plant is the model."""
+        return all(getattr(self, name) == 1.0 for name in PHYSICAL_CONSTANTS)
+
+    def applied(self, heli: HelicopterParams) -> HelicopterParams:
+        """``heli`` with each constant times its factor (``heli`` itself when :attr:`none`);
+        ValueError if the result is not a valid model."""
+        changes = {name: getattr(heli, name) * getattr(self, name) for name in PHYSICAL_CONSTANTS
+                   if getattr(self, name) != 1.0}
+        return replace(heli, **changes) if changes else heli
 
 
 def _default_q() -> tuple[float, ...]:

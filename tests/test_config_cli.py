@@ -54,6 +54,8 @@ def test_command_line_flags_override_the_file(tmp_path):
     ("[control]\nkappa = 'magic'\n", "kappa must be one of ('exact', 'table', 'lin'), got 'magic'"),
     ("[weather]\nspeed = 3\n", "unknown section [weather]; allowed sections: sim, dsp"),
     ("[dsp\nperiod_ms = 1\n", "not valid TOML"),
+    ("[plant]\nE3 = 0\n", "[plant] E3 must be a finite factor > 0 (1: as designed), got 0"),
+    ("[plant]\nmass = 1.1\n", "[plant] unknown key 'mass'; allowed keys: k1, k2"),
 ])
 def test_a_bad_configuration_exits_2_naming_key_value_and_what_is_allowed(tmp_path, capsys, content, expected):
     path = tmp_path / "bad.toml"

@@ -7,7 +7,7 @@ import math
 import os
 import subprocess
 import sys
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import pytest
 
@@ -90,6 +90,27 @@ def test_the_avx2_kernel_and_the_baseline_kernel_fly_the_same_bits(tmp_path, law
     builds = [sorted(p.name for p in (tmp_path / f"kernel-{isa}").glob("kernel-*.so")) for isa in ("", "baseline")]
     assert len(builds[0]) == len(builds[1]) == 1 and builds[0] != builds[1]  # two builds (the flags are the version)
     assert flights[0] == flights[1]
+
+
+def test_a_plant_error_flies_the_plant_alone_and_the_same_in_c_and_in_python():
+    """[plant] scales the flown helicopter's constants; the law, the Kalman filter's model and the
+    guidance keep [model]'s (the design is the nominal one), in C as in Python; a retune keeps it."""
+    from model.params import PlantError
+
+    error = PlantError(k1=0.92, E3=1.08, E4x=1.1, E7=0.95)
+    config = make_config().override_as("test", "plant", k1=0.92, E3=1.08, E4x=1.1, E7=0.95)
+    nominal = build_vehicle(make_config(), home=HOME)
+    for kernel in ("auto", "python"):
+        vehicle = build_vehicle(config.override("sim", kernel=kernel), home=HOME)
+        af = vehicle.airframe
+        assert af.plant.params == error.applied(config.model) != config.model and af.params == config.model
+        assert af.controller.kappa.gain(0.0).tolist() == nominal.airframe.controller.kappa.gain(0.0).tolist()
+        af.retune(config.guidance, 0.6)  # a new servo lag: redesigned on [model], flown with the error
+        assert af.plant.params == error.applied(replace(config.model, servo_alpha=0.6))
+    compiled = fly_pattern(config)
+    python = fly_pattern(config.override("sim", kernel="python"))
+    assert compiled.completed and _figures(compiled) == _figures(python)
+    assert _figures(compiled) != _figures(fly_pattern(make_config()))  # the error is flown
 
 
 def test_wind_gusts_failures_and_a_wind_change_fly_the_same_in_c_and_in_python():

@@ -10,6 +10,7 @@ them all)::
     [mavlink]      MavlinkSettings: endpoints, flavour, signing and ground-station authority
     [recording]    RecordingSettings: file, live viewer
     [model]        HelicopterParams: k1 .. E10, input ranges, servo_alpha, gravity
+    [plant]        PlantError: the flown helicopter's factors on [model]'s k1 .. E10 (its parameter error)
     [control]      ControlParams: q, r, kappa
     [guidance]     GuidanceParams: tolerances, corner deviation, take-off height, ...
     [envelope]     EnvelopeParams: cruise speed, accelerations, jerk, climb/descent and yaw rates
@@ -35,7 +36,7 @@ from typing import Any
 
 from model.airframes import AIRFRAMES
 from model.estimator import EstimatorParams
-from model.params import ControlParams, EnvelopeParams, GuidanceParams, HelicopterParams
+from model.params import ControlParams, EnvelopeParams, GuidanceParams, HelicopterParams, PlantError
 from model.sensors import SensorParams
 from model.wind import WindParams
 from protocol.mavlink.names import DEFAULT_FLAVOUR, FLAVOUR_NAMES
@@ -195,6 +196,7 @@ class Config:
     mavlink: MavlinkSettings = field(default_factory=MavlinkSettings)
     recording: RecordingSettings = field(default_factory=RecordingSettings)
     model: HelicopterParams = field(default_factory=HelicopterParams)
+    plant: PlantError = field(default_factory=PlantError)
     control: ControlParams = field(default_factory=ControlParams)
     guidance: GuidanceParams = field(default_factory=GuidanceParams)
     envelope: EnvelopeParams = field(default_factory=EnvelopeParams)

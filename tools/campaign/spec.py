@@ -28,15 +28,17 @@
     probability = 0.5       # the share of runs that get it (default 1); column failure.K.at_s, NaN if not
 
     [[parameters]]          # one table per distribution, drawn in this order
-    keys = ["model.k1", "model.E3"]   # or key = "..."; any numeric key of the configuration
-    apply = "scale"         # "scale" multiplies the base value, "value" (default) replaces it
+    keys = ["plant.k1", "plant.E3"]   # or key = "..."; any numeric key of the configuration (plant.*:
+                            # the flown helicopter's parameter error, the design stays [model]'s;
+                            # model.* would redesign every run on its drawn helicopter)
+    apply = "value"         # "value" (default) replaces the base value, "scale" multiplies it
     dist = "uniform"        # uniform (low, high), normal (mean, std), choice (values), constant (value)
     low = 0.9
     high = 1.1
     shared = false          # true: one draw for every key; false (default): one draw per key
 
     [plots]
-    failure_map = ["model.E3.scale", "wind.speed_m_s"]   # two columns of the results
+    failure_map = ["plant.E3", "wind.speed_m_s"]   # two columns of the results
 
 Every run is the single-vehicle ``sitl-tools fly`` with a configuration:
 the base one with the fixed overrides and the run's draws applied, and
