@@ -309,6 +309,31 @@ def test_a_campaign_flies_a_mission_file(tmp_path):
                                       capture_output=True, text=True, timeout=120).stdout)
     assert alone["max_tracking_error_m"] == pytest.approx(rows[k]["max_tracking_error_m"], abs=1e-6)
 
+def test_a_parameter_error_campaign_flies_the_drawn_plant_on_the_nominal_design(tmp_path):
+    """plant.* draws change the flown helicopter only: every run's law is the nominal design, its
+    plant the drawn one; run k alone flies the same numbers."""
+    (tmp_path / "spec.toml").write_text(
+        '[campaign]\nruns = 4\nseed = 11\nshard_size = 2\n[mission]\npattern = "figure8"\n'
+        '[[parameters]]\nkeys = ["plant.E3", "plant.E7", "plant.k1"]\nlow = 0.9\nhigh = 1.1\n')
+    out = campaign(tmp_path / "spec.toml", "--out", tmp_path / "out", "--no-plots")
+    assert out.returncode == 0, out.stderr
+    rows = pq.read_table(tmp_path / "out" / "runs.parquet").to_pylist()
+    assert all(r["completed"] and 0.9 <= r["plant.E3"] <= 1.1 for r in rows)
+    assert len({r["max_tracking_error_m"] for r in rows}) == 4  # each its own helicopter
+    spec = load_spec(tmp_path / "spec.toml")
+    from sitl.runtime.simulation import build_vehicle
+    from model.units import Home
+
+    nominal = build_vehicle(spec.base, home=Home(0.0, 0.0, 0.0)).airframe
+    for k in (1, 3):
+        af = build_vehicle(spec.draw(k).config, home=Home(0.0, 0.0, 0.0)).airframe
+        assert af.params == nominal.params and af.plant.params.E3 == nominal.params.E3 * rows[k]["plant.E3"]
+        assert af.controller.kappa.gain(0.0).tolist() == nominal.controller.kappa.gain(0.0).tolist()
+        alone = json.loads(subprocess.run([*TOOLS, "campaign", str(tmp_path / "spec.toml"), "--run", str(k)],
+                                          capture_output=True, text=True, timeout=120).stdout)
+        assert alone["max_tracking_error_m"] == pytest.approx(rows[k]["max_tracking_error_m"], abs=1e-6)
+
+
 def test_on_a_terminal_a_progress_bar_shows_the_runs_and_an_eta(tmp_path):
     import pty
 
