@@ -86,10 +86,7 @@ def test_run_k_flown_alone_gives_the_same_numbers(reference, tmp_path):
     spec_path = reference / "spec.toml"
     rows = pq.read_table(reference / "out" / "runs.parquet").to_pylist()
     k = worst_runs(pq.read_table(reference / "out" / "runs.parquet"), 1)[0]
-    out = subprocess.run([*TOOLS, "campaign", str(spec_path), "--run", str(k)],
-                         capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    alone = json.loads(out.stdout)
+    alone = _alone(spec_path, k)
     for c in COMPARED:
         assert alone[c] == pytest.approx(rows[k][c], abs=1e-6, nan_ok=True)
     assert alone["completed"] == rows[k]["completed"] and alone["seed"] == rows[k]["seed"]
@@ -296,28 +293,37 @@ def test_mission_file_errors_name_the_line(tmp_path, text, message):
 
 def test_a_campaign_flies_a_mission_file(tmp_path):
     _wpl(tmp_path)
-    (tmp_path / "spec.toml").write_text(
-        '[campaign]\nruns = 4\nseed = 3\nshard_size = 2\n[mission]\nfile = "square.waypoints"\nspeed_m_s = 1.0\n'
-        '[[parameters]]\nkeys = ["model.E3", "model.E9"]\napply = "scale"\nlow = 0.95\nhigh = 1.05\n')
-    out = campaign(tmp_path / "spec.toml", "--out", tmp_path / "out", "--no-plots")
-    assert out.returncode == 0, out.stderr
-    rows = pq.read_table(tmp_path / "out" / "runs.parquet").to_pylist()
+    rows = _flown(tmp_path, '[campaign]\nruns = 4\nseed = 3\nshard_size = 2\n[mission]\nfile = "square.waypoints"\n'
+                            'speed_m_s = 1.0\n[[parameters]]\nkeys = ["model.E3", "model.E9"]\napply = "scale"\n'
+                            'low = 0.95\nhigh = 1.05\n')
     assert all(r["pattern"] == "file:square.waypoints" and r["waypoints"] == 3 for r in rows)
     assert all(r["completed"] for r in rows)
     k = 2
-    alone = json.loads(subprocess.run([*TOOLS, "campaign", str(tmp_path / "spec.toml"), "--run", str(k)],
-                                      capture_output=True, text=True, timeout=120).stdout)
-    assert alone["max_tracking_error_m"] == pytest.approx(rows[k]["max_tracking_error_m"], abs=1e-6)
+    assert _alone(tmp_path / "spec.toml", k)["max_tracking_error_m"] == pytest.approx(
+        rows[k]["max_tracking_error_m"], abs=1e-6)
+
+
+def _flown(tmp_path, spec_text: str) -> list[dict]:
+    """The rows of the campaign ``spec_text`` flown into ``tmp_path/out`` (its spec ``tmp_path/spec.toml``)."""
+    (tmp_path / "spec.toml").write_text(spec_text)
+    out = campaign(tmp_path / "spec.toml", "--out", tmp_path / "out", "--no-plots")
+    assert out.returncode == 0, out.stderr
+    return pq.read_table(tmp_path / "out" / "runs.parquet").to_pylist()
+
+
+def _alone(spec_path, k: int) -> dict:
+    """``campaign SPEC --run k``: run k flown alone, its JSON."""
+    out = subprocess.run([*TOOLS, "campaign", str(spec_path), "--run", str(k)], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)
+
 
 def test_a_parameter_error_campaign_flies_the_drawn_plant_on_the_nominal_design(tmp_path):
     """plant.* draws change the flown helicopter only: every run's law is the nominal design, its
     plant the drawn one; run k alone flies the same numbers."""
-    (tmp_path / "spec.toml").write_text(
-        '[campaign]\nruns = 4\nseed = 11\nshard_size = 2\n[mission]\npattern = "figure8"\n'
-        '[[parameters]]\nkeys = ["plant.E3", "plant.E7", "plant.k1"]\nlow = 0.9\nhigh = 1.1\n')
-    out = campaign(tmp_path / "spec.toml", "--out", tmp_path / "out", "--no-plots")
-    assert out.returncode == 0, out.stderr
-    rows = pq.read_table(tmp_path / "out" / "runs.parquet").to_pylist()
+    rows = _flown(tmp_path, '[campaign]\nruns = 4\nseed = 11\nshard_size = 2\n[mission]\npattern = "figure8"\n'
+                            '[[parameters]]\nkeys = ["plant.E3", "plant.E7", "plant.k1"]\nlow = 0.9\nhigh = 1.1\n')
     assert all(r["completed"] and 0.9 <= r["plant.E3"] <= 1.1 for r in rows)
     assert len({r["max_tracking_error_m"] for r in rows}) == 4  # each its own helicopter
     spec = load_spec(tmp_path / "spec.toml")
@@ -329,9 +335,8 @@ def test_a_parameter_error_campaign_flies_the_drawn_plant_on_the_nominal_design(
         af = build_vehicle(spec.draw(k).config, home=Home(0.0, 0.0, 0.0)).airframe
         assert af.params == nominal.params and af.plant.params.E3 == nominal.params.E3 * rows[k]["plant.E3"]
         assert af.controller.kappa.gain(0.0).tolist() == nominal.controller.kappa.gain(0.0).tolist()
-        alone = json.loads(subprocess.run([*TOOLS, "campaign", str(tmp_path / "spec.toml"), "--run", str(k)],
-                                          capture_output=True, text=True, timeout=120).stdout)
-        assert alone["max_tracking_error_m"] == pytest.approx(rows[k]["max_tracking_error_m"], abs=1e-6)
+        assert _alone(tmp_path / "spec.toml", k)["max_tracking_error_m"] == pytest.approx(
+            rows[k]["max_tracking_error_m"], abs=1e-6)
 
 
 def test_on_a_terminal_a_progress_bar_shows_the_runs_and_an_eta(tmp_path):
