@@ -23,7 +23,7 @@ def make_airframe(name: str, **kwargs) -> Airframe:
 
 
 def _primitive(**kwargs) -> Airframe:
-    kwargs.pop("plant_error", None)  # (build_vehicle refuses one: the kinematic model has no constants to err in)
+    kwargs.pop("flown", None)  # (build_vehicle refuses a plant error: the kinematic model has no constants)
     kwargs.pop("control", None)
     kwargs.pop("gain_table", None)
     kwargs.pop("navigation", None)

@@ -22,7 +22,7 @@ from model.helicopter import ActuatorFaults, HelicopterModel
 from model.kappa import GainTable, make_kappa
 from model.linear import design_ab
 from model.lqr import closed_loop_spectral_radius
-from model.params import ControlParams, EnvelopeParams, GuidanceParams, HelicopterParams, PlantError
+from model.params import ControlParams, EnvelopeParams, GuidanceParams, HelicopterParams
 
 __all__ = ["MarvinAirframe", "design_controller", "lagged_spectral_radius", "MAX_SPECTRAL_RADIUS"]
 
@@ -107,17 +107,17 @@ class MarvinAirframe(Airframe):
                  period_s: float, *, x: float = 0.0, y: float = 0.0, z: float = 0.0,
                  yaw_steps: float = 0.0, navigation: Estimator | None = None,
                  envelope: EnvelopeParams | None = None, gain_table: GainTable | None = None,
-                 plant_error: PlantError = PlantError()) -> None:
+                 flown: HelicopterParams | None = None) -> None:
         self.period_s = period_s
         self.params = heli
-        """The helicopter as designed: the law's, the on-board model's and the guidance's."""
-        self.plant_error = plant_error
-        """How the plant differs from :attr:`params` (``[plant]``); the plant flies ``plant_error.applied(params)``."""
+        """The helicopter as designed: the law's, the on-board model's and the guidance's; the plant
+        flies ``flown`` (default the same; ``[plant]``'s parameter error applied to it, see
+        :class:`~model.params.PlantError`)."""
         self.control = control
         self._gain_table = gain_table
         idle = heli.idle_inputs
-        self.plant = self._plant_class(plant_error.applied(heli), period_s, x=x, y=y, z=z, yaw_steps=yaw_steps,
-                                       inputs=heli.hover_inputs if z > 0 else idle)
+        self.plant = self._plant_class(heli if flown is None else flown, period_s, x=x, y=y, z=z,
+                                       yaw_steps=yaw_steps, inputs=heli.hover_inputs if z > 0 else idle)
         self.controller = design_controller(heli, control, period_s, gain_table, self.plant.u_applied,
                                             self._controller_class)
         self.guidance = self._guidance(guidance, envelope or EnvelopeParams(), period_s, heli)
@@ -157,7 +157,7 @@ class MarvinAirframe(Airframe):
             controller.integrals = self.controller.integrals
             controller.command = self.controller.command
             self.params, self._gain_table, self.controller = params, table, controller
-            self.plant.set_params(self.plant_error.applied(params))
+            self.plant.set_params(replace(self.plant.params, servo_alpha=servo_alpha))  # (its error kept)
             self.navigation.set_params(params)
         self.guidance.params = guidance
         if envelope is not None:

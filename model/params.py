@@ -14,7 +14,6 @@ from dataclasses import dataclass, field, fields, replace
 __all__ = [
     "HelicopterParams",
     "PlantError",
-    "PHYSICAL_CONSTANTS",
     "ControlParams",
     "GuidanceParams",
     "EnvelopeParams",
@@ -146,15 +145,11 @@ class HelicopterParams:
         }
 
 
-PHYSICAL_CONSTANTS = ("k1", "k2", "k3", "k4", "E1", "E2", "E3", "E4x", "E4y", "E5x", "E5y", "E6", "E7", "E8",
-                      "E9", "E10")
-"""The source's constants of the MARVIN model (:class:`HelicopterParams`), the ones :class:`PlantError` scales."""
-
-
 @dataclass(frozen=True)
 class PlantError:
     """How the helicopter flown differs from the one its DSP was designed for (``[plant]``): a factor
-    on each of :data:`PHYSICAL_CONSTANTS` of ``[model]`` (1: as designed; finite, > 0).
+    on each of the source's constants of ``[model]`` (:class:`HelicopterParams`' k1..k4 and E1..E10;
+    each field names the constant it scales; 1: as designed; finite, > 0).
 
     The control law, the on-board model (the Kalman filter's prediction), the guidance and the
     DSP's logic all use ``[model]``; only the plant, the simulated helicopter, flies ``[model]``
@@ -180,21 +175,24 @@ class PlantError:
     E10: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in PHYSICAL_CONSTANTS:
-            value = getattr(self, name)
+        for f in fields(self):
+            value = getattr(self, f.name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a finite factor > 0 (1: as designed), got {value!r}")
+                raise ValueError(f"{f.name} must be a finite factor > 0 (1: as designed), got {value!r}")
+
+    def _factors(self) -> dict[str, float]:
+        """The factors other than 1, by the constant they scale."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) != 1.0}
 
     @property
     def none(self) -> bool:
         """Every factor 1: the plant is the model."""
-        return all(getattr(self, name) == 1.0 for name in PHYSICAL_CONSTANTS)
+        return not self._factors()
 
     def applied(self, heli: HelicopterParams) -> HelicopterParams:
         """``heli`` with each constant times its factor (``heli`` itself when :attr:`none`);
         ValueError if the result is not a valid model."""
-        changes = {name: getattr(heli, name) * getattr(self, name) for name in PHYSICAL_CONSTANTS
-                   if getattr(self, name) != 1.0}
+        changes = {name: getattr(heli, name) * factor for name, factor in self._factors().items()}
         return replace(heli, **changes) if changes else heli
 
 

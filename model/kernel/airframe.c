@@ -15,17 +15,18 @@
  *       With a recorder's buffer attached (rec, rec_rows rows of REC_COUNT) the step
  *       writes its row (record_layout.py ROW) at row rec_state[RS_ROWS] and counts it, while
  *       there is room (the recorder hands over a full buffer before the next step).
- *   long hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs,
+ *   void hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs,
  *                       const double *watch, double *logs, long log_steps,
- *                       long *flagged, long *n_flagged, long *refill, long *n_refill, long max_steps);
+ *                       long *flagged, long *n_flagged, long *refill, long *n_refill);
  *       steps lanes[0..n) (indices into afs and into the AW_COUNT-wide rows of watch) lane
  *       after lane, each until after a step it needs its logic (its watch, sitl/core/vehicle.py
- *       Watch; it is flagged) or a refill before its next step, or max_steps steps; each
+ *       Watch; it is flagged) or a refill before its next step (the watch's AW_AT_STEP bounds
+ *       it: BatchRun's is at most its max_steps, CompiledGroup.fly_steps' the steps asked); each
  *       step appends a row of sitl/runtime/batch.py LOG_COLUMNS to the lane's log
  *       (log_steps rows each, kept while there is room). The lanes are independent, so
  *       each flies as it would alone (and as round after round would fly it), and one
  *       vehicle's row stays in the cache for all its steps instead of N rows streaming
- *       through it every round. Returns the most steps a lane flew.
+ *       through it every round.
  */
 #include "physics.h"
 
@@ -170,28 +171,23 @@ static void log_row(const hero_airframe *a, double *log, long log_steps) {
     row[LOG_SATURATED] = af[AF_SATURATED];
 }
 
-long hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs, const double *watch,
-                    double *logs, long log_steps, long *flagged, long *n_flagged, long *refill, long *n_refill,
-                    long max_steps) {
-    long most = 0, nf = 0, nr = 0;
+void hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs, const double *watch,
+                    double *logs, long log_steps, long *flagged, long *n_flagged, long *refill, long *n_refill) {
+    long nf = 0, nr = 0;
     for (long j = 0; j < n; j++) {  /* lane after lane: its row stays in the cache for all its steps */
         long i = lanes[j];
         const hero_airframe *a = afs[i];
         double *log = logs + i * log_steps * LOG_COUNT;
         const double *w = watch + i * AW_COUNT;
-        long k = 0;
-        while (k < max_steps) {
+        for (;;) {
             int need = hero_airframe_step(a);
-            k++;
             log_row(a, log, log_steps);
             int flag = needs_logic(a, w);
             if (flag) flagged[nf++] = i;
             if (need) refill[nr++] = i;
             if (flag || need) break;
         }
-        if (k > most) most = k;
     }
     *n_flagged = nf;
     *n_refill = nr;
-    return most;
 }

@@ -64,8 +64,8 @@ class _Addresses(ctypes.Structure):
 def _library() -> ctypes.CDLL:
     lib = load_library()
     lib.hero_airframe_step.restype, lib.hero_airframe_step.argtypes = ctypes.c_int, [_vp]
-    lib.hero_group_fly.restype = _l
-    lib.hero_group_fly.argtypes = [_l, _vp, _vp, _vp, _vp, _l, _vp, _vp, _vp, _vp, _l]
+    lib.hero_group_fly.restype = None
+    lib.hero_group_fly.argtypes = [_l, _vp, _vp, _vp, _vp, _l, _vp, _vp, _vp, _vp]
     return lib
 
 
@@ -80,8 +80,6 @@ def _aligned(count: int) -> np.ndarray:
     return raw[skip:skip + count]
 
 
-_FOREVER = 2**62
-"""max_steps for hero_group_fly: each lane until it needs its logic or a refill."""
 REFILL_SENSORS, REFILL_WIND = 1, 2
 """hero_airframe_step's bits: the noise block to refill before the next step."""
 
@@ -320,7 +318,7 @@ class CompiledGroup:
         self._lanes_given = None
         self._args = (self._lanes.ctypes.data, ctypes.addressof(self._pointers), self._watch.ctypes.data,
                       self.logs.ctypes.data, self._log_steps, self._flagged.ctypes.data, c,
-                      self._refill.ctypes.data, c + 8, _FOREVER)  # hero_group_fly's arguments after n, made once
+                      self._refill.ctypes.data, c + 8)  # hero_group_fly's arguments after n, made once
 
     def state_bytes(self) -> tuple[int, int, int]:
         """(bytes in the arena, bytes outside it, of the first airframe; constant bytes of the whole

@@ -122,13 +122,13 @@ def _airframe(config: Config, factory, heading_rad: float, navigation, gain_tabl
         raise ConfigError(f"[plant]: the {config.sim.model} model has none of the constants a plant error "
                           "scales; use the marvin model")
     try:
-        config.plant.applied(config.model)
+        flown = config.plant.applied(config.model)
     except ValueError as exc:  # a factor that takes a constant out of the model's range
         raise ConfigError(f"[plant] on [model]: {exc}") from None
     try:
         return factory(config.sim.model, heli=config.model, control=config.control, guidance=config.guidance,
                        period_s=config.period_s, yaw_steps=rad_to_steps(heading_rad), navigation=navigation,
-                       envelope=config.envelope, gain_table=gain_table, plant_error=config.plant, **extra)
+                       envelope=config.envelope, gain_table=gain_table, flown=flown, **extra)
     except ValueError as exc:  # e.g. a servo lag the control law cannot stabilise: the configuration's fault
         raise ConfigError(f"[model]/[control]: {exc}") from None
 
