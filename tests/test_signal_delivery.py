@@ -6,6 +6,7 @@ every other thread, the transports', the recorder's and the Rerun SDK's, blocks 
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -63,3 +64,42 @@ def test_sitl_recording_leaves_the_stop_signals_to_its_main_thread(tmp_path, how
     assert takers == [], err
     assert proc.returncode == 0, err
     assert f"stopped (signal {signum.name})" in err
+
+
+_HANDLER_FLOOD = """
+import os, signal, sys
+from sitl.runtime.clock import PacedClock
+from sitl.runtime.config import Config
+from sitl.runtime.simulation import Simulation, build_vehicle
+from model.units import Home
+
+config = Config()
+vehicle = build_vehicle(config, home=Home(37.4106, -6.0023, 0.0))
+sim = Simulation(vehicle, PacedClock(config.period_s, 200.0))
+calls = []
+signal.signal(signal.SIGUSR1, lambda *_: sim.call_soon(calls.append))
+signal.signal(signal.SIGTERM, lambda *_: sim.stop("SIGTERM"))
+print(os.getpid(), flush=True)
+report = sim.run()
+print(sim.stop_reason, len(calls) > 0, report.steps > 0, flush=True)
+"""
+
+
+def test_a_signal_handler_may_call_and_stop_a_paced_simulation_mid_wait():
+    """The handlers run in the main thread between two bytecodes, often inside the paced clock's
+    wait: ``call_soon`` and ``stop`` must take no lock that wait could hold (a threading.Event's
+    ``set`` did, and the program hung on one SIGTERM in about one run in a few hundred). A flood of
+    signals makes that window certain to be hit."""
+    proc = subprocess.Popen([sys.executable, "-c", _HANDLER_FLOOD], env=_env(), stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        pid = int(proc.stdout.readline())
+        deadline = time.monotonic() + 3.0  # ~60,000 signals across ~4,000 waits a second (50 ms at 200x)
+        while time.monotonic() < deadline and proc.poll() is None:
+            for _ in range(200):
+                os.kill(pid, signal.SIGUSR1)
+            time.sleep(0.01)
+    finally:
+        out, err = _stop(proc, signal.SIGTERM)
+    assert proc.returncode == 0, err[-2000:]
+    assert out.split() == ["SIGTERM", "True", "True"], err[-2000:]

@@ -27,6 +27,13 @@ command that arrives mid-period is answered at once instead of at the next
 step, without stepping the physics and without moving any deadline. The
 lockstep clock never waits, so it never services between steps: lockstep
 runs stay exactly as deterministic as before.
+
+Signal handlers: a program stops on SIGINT or SIGTERM by calling
+:meth:`Clock.interrupt` from its handler, which Python runs in the main
+thread -- the thread that waits here -- between two bytecodes, possibly in
+the middle of a wait. So the wake-up takes no lock that the wait could be
+holding (a :class:`threading.Event` could: its ``set`` waits for the lock
+that the interrupted ``wait`` holds, forever); see :class:`Wakeup`.
 """
 
 from __future__ import annotations
@@ -35,7 +42,35 @@ import threading
 import time
 from collections.abc import Callable
 
-__all__ = ["Clock", "LockstepClock", "PacedClock", "make_clock"]
+__all__ = ["Clock", "LockstepClock", "PacedClock", "Wakeup", "make_clock"]
+
+
+class Wakeup:
+    """A wake-up flag one thread waits on and any thread raises -- a signal handler interrupting
+    the waiter included, which a :class:`threading.Event` would deadlock.
+
+    It is a bare lock used as a binary semaphore: held while the flag is
+    down, released to raise it. Releasing never waits, and a handler run
+    inside :meth:`wait` (which Python does for a signal arriving while the
+    lock is being waited for) finds no lock of the wait's held.
+    """
+
+    __slots__ = ("_down",)
+
+    def __init__(self) -> None:
+        self._down = threading.Lock()
+        self._down.acquire()
+
+    def set(self) -> None:
+        """Raise the flag (idempotent; never waits)."""
+        try:
+            self._down.release()
+        except RuntimeError:  # already raised
+            pass
+
+    def wait(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` wall seconds for the flag; True (and the flag lowered again) if it was raised."""
+        return self._down.acquire(timeout=max(timeout_s, 0.0))
 
 
 class Clock:
@@ -47,7 +82,7 @@ class Clock:
         self.period_s = period_s
         self.missed_deadlines = 0
         self.max_lateness_s = 0.0
-        self._wake = threading.Event()
+        self._wake = Wakeup()
         self._interrupted = False
         self._t0 = time.monotonic()
 
@@ -55,7 +90,8 @@ class Clock:
         self._t0 = time.monotonic()
 
     def interrupt(self) -> None:
-        """Wake a waiting ``wait_for_step`` at once and make it return False (used to stop)."""
+        """Wake a waiting ``wait_for_step`` at once and make it return False (used to stop; safe in a
+        signal handler)."""
         self._interrupted = True
         self._wake.set()
 
@@ -94,8 +130,7 @@ class PacedClock(Clock):
         deadline = self._t0 + step * self._wall_period
         now = time.monotonic()
         while now < deadline:
-            if self._wake.wait(deadline - now):
-                self._wake.clear()  # before servicing: a notify from now on wakes us again
+            if self._wake.wait(deadline - now):  # lowered again: a notify from now on wakes us again
                 if self._interrupted:
                     return False
                 if service is not None:

@@ -38,7 +38,6 @@ import contextlib
 import logging
 import math
 import queue
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -238,7 +237,7 @@ class Fleet:
         self.stop_reason = ""
         self._offsets_m = np.array([m.offset_mm for m in self.members], dtype=np.float64) / 1e3
         self._calls: queue.SimpleQueue[tuple[int | None, Callable[[Vehicle], object]]] = queue.SimpleQueue()
-        self._stop = threading.Event()
+        self._stopping = False  # a plain flag, not an Event: stop() runs in signal handlers (see clock)
 
     @property
     def vehicles(self) -> list[Vehicle]:
@@ -256,15 +255,16 @@ class Fleet:
         self.clock.notify()
 
     def stop(self, reason: str = "stopped") -> None:
-        """Ask the loop to finish after the current step (thread-safe, idempotent)."""
-        if not self._stop.is_set():
+        """Ask the loop to finish after the current step (thread-safe, idempotent, safe in a signal
+        handler: it takes no lock)."""
+        if not self._stopping:
             self.stop_reason = reason
-            self._stop.set()
+            self._stopping = True
             self.clock.interrupt()
 
     @property
     def stopping(self) -> bool:
-        return self._stop.is_set()
+        return self._stopping
 
     # -- state ------------------------------------------------------------------------------
     def positions_m(self) -> tuple[np.ndarray, np.ndarray]:
@@ -322,7 +322,7 @@ class Fleet:
                         p.start(host)
                         started.append((p, host))
             self.clock.start()
-            while not self._stop.is_set():
+            while not self._stopping:
                 if max_steps is not None and k >= max_steps:
                     self.stop_reason = f"duration {self.duration_s:g} s reached"
                     break

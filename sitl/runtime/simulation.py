@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import logging
 import queue
-import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -166,7 +165,7 @@ class Simulation:
         """In the loop's order: the roles' (recorder first, transports last), not the caller's."""
         self.duration_s = duration_s
         self._calls: queue.SimpleQueue[Callable[[Vehicle], None]] = queue.SimpleQueue()
-        self._stop = threading.Event()
+        self._stopping = False  # a plain flag, not an Event: stop() runs in signal handlers (see clock)
         self.stop_reason = ""
         self.recorder = None
         """The recording participant once it has started (it sets this), else None.
@@ -178,7 +177,7 @@ class Simulation:
         """
 
     def call_soon(self, fn: Callable[[Vehicle], None]) -> None:
-        """Run ``fn(vehicle)`` in the simulation thread before the next step (thread-safe).
+        """Run ``fn(vehicle)`` in the simulation thread before the next step (thread-safe; safe in a signal handler).
 
         With a paced clock it runs as soon as the loop is waiting for the next
         deadline -- between two steps, without stepping -- so an answer does
@@ -188,15 +187,16 @@ class Simulation:
         self.clock.notify()
 
     def stop(self, reason: str = "stopped") -> None:
-        """Ask the loop to finish after the current step (thread-safe, idempotent)."""
-        if not self._stop.is_set():
+        """Ask the loop to finish after the current step (thread-safe, idempotent, safe in a signal
+        handler: it takes no lock)."""
+        if not self._stopping:
             self.stop_reason = reason
-            self._stop.set()
+            self._stopping = True
             self.clock.interrupt()
 
     @property
     def stopping(self) -> bool:
-        return self._stop.is_set()
+        return self._stopping
 
     def _run_calls(self) -> None:
         if self._calls.empty():  # the common case, without raising queue.Empty every step
@@ -232,7 +232,7 @@ class Simulation:
         max_steps = round(self.duration_s * 1000 / vehicle.period_ms) if self.duration_s else None
         self.clock.start()
         k = 0
-        while not self._stop.is_set():
+        while not self._stopping:
             if max_steps is not None and k >= max_steps:
                 self.stop_reason = f"duration {self.duration_s:g} s reached"
                 return
