@@ -18,10 +18,13 @@ runs low; the building is not timed) and prints:
   deviates once turbulence blows, and the Kalman filter with its sensors); the constants
   of the whole group; and the resident memory per vehicle of the process that measured the
   variant (each variant runs in a fresh process; the Python objects around them included),
-* ``--workers 2``: each of two concurrent processes' rate (per CPU second of its own) and
-  their sum against one process alone, the truth variant.
+* ``--workers 2``: how two processes scale, the truth variant: both built once, then
+  ``--cycles`` times the first timed alone and, seconds later, both timed together, in
+  vehicle-steps per wall second (the throughput; this VM's pace drifts by tens of percent
+  over minutes, so alone and together are compared cycle by cycle, not minutes apart), and
+  the median and range of the cycles' ratios.
 
-    python bench/bench_batch.py [--count 10000] [--rounds 200] [--repeat 3] [--workers 2]
+    python bench/bench_batch.py [--count 10000] [--rounds 200] [--repeat 3] [--workers 2 [--cycles 5]]
 """
 
 from __future__ import annotations
@@ -65,61 +68,95 @@ piece (a hold's stop would replace it; a second leg ordered before the first is 
 and raise GuidanceCapacityError)."""
 
 
-def measure(count: int, rounds: int, overrides: dict, repeat: int = 1, ready=None) -> dict:
-    """Build, take off and climb ``count`` vehicles, send them along their legs, then time ``rounds``
-    rounds ``repeat`` times; ``ready``: called before the timing (a worker waits there for its
-    siblings). The best rate (vehicle-steps per CPU second) and the sizes."""
-    config = Config()
-    for section, values in overrides.items():
-        config = config.override(section, **values)
-    rss0 = rss_kib()
-    vehicles = [build_vehicle(config.override("sim", seed=k), home=Home(0.0, 0.0, 0.0), max_ahead=0)
-                for k in range(count)]
-    for v in vehicles:
-        v.take_off()
-    airframes = [v.airframe for v in vehicles]
-    group = CompiledGroup(airframes, log_steps=0, ring_pieces=LEG_PIECES)  # no flight log kept
-    rss1 = rss_kib()
-    lanes = np.arange(count, dtype=np.int64)
-    group.fly_steps(lanes, 90)  # the climb to the take-off height
-    for k, af in enumerate(airframes):  # a long leg, each its own direction
-        angle = 2 * np.pi * k / count
-        af.goto(100_000_000.0 * np.cos(angle), 100_000_000.0 * np.sin(angle), 3000.0, None)
-    if ready is not None:
-        ready()
-    rates = []
-    for _ in range(repeat):
-        cpu0 = time.process_time()
-        group.fly_steps(lanes, rounds)  # noise blocks refilled from numpy as they run low, as in BatchRun
-        rates.append(count * rounds / (time.process_time() - cpu0))
-    arena, outside, const = group.state_bytes()
-    return {"rate": max(rates), "arena": arena, "outside": outside, "const": const,
-            "rss_per_vehicle": (rss1 - rss0) * 1024 / count}
+class Bench:
+    """``count`` vehicles of one variant (``overrides``: configuration sections), built, taken off,
+    climbed and sent along their legs, ready to be timed; the building is not timed."""
+
+    def __init__(self, count: int, overrides: dict) -> None:
+        config = Config()
+        for section, values in overrides.items():
+            config = config.override(section, **values)
+        rss0 = rss_kib()
+        vehicles = [build_vehicle(config.override("sim", seed=k), home=Home(0.0, 0.0, 0.0), max_ahead=0)
+                    for k in range(count)]
+        for v in vehicles:
+            v.take_off()
+        airframes = [v.airframe for v in vehicles]
+        self.group = CompiledGroup(airframes, log_steps=0, ring_pieces=LEG_PIECES)  # no flight log kept
+        self.rss_per_vehicle = (rss_kib() - rss0) * 1024 / count
+        self.lanes = np.arange(count, dtype=np.int64)
+        self.group.fly_steps(self.lanes, 90)  # the climb to the take-off height
+        for k, af in enumerate(airframes):  # a long leg, each its own direction
+            angle = 2 * np.pi * k / count
+            af.goto(100_000_000.0 * np.cos(angle), 100_000_000.0 * np.sin(angle), 3000.0, None)
+
+    def time(self, rounds: int) -> dict:
+        """Step every vehicle ``rounds`` steps (noise blocks refilled from numpy as they run low, as in
+        BatchRun): the vehicle-steps, and the CPU and wall seconds they took."""
+        cpu0, wall0 = time.process_time(), time.perf_counter()
+        self.group.fly_steps(self.lanes, rounds)
+        return {"steps": len(self.lanes) * rounds, "cpu_s": time.process_time() - cpu0,
+                "wall_s": time.perf_counter() - wall0}
+
+    def sizes(self) -> dict:
+        arena, outside, const = self.group.state_bytes()
+        return {"arena": arena, "outside": outside, "const": const, "rss_per_vehicle": self.rss_per_vehicle}
 
 
-def _wait_for_go() -> None:
-    """A worker: say it is ready to time, and wait for the word to start (a line on stdin)."""
-    print("ready", flush=True)
-    sys.stdin.readline()
+def serve(variant: int, count: int, rounds: int) -> None:
+    """A worker process: build ``variant``, print its sizes, then time ``rounds`` steps for each
+    ``time`` line on stdin (a JSON line each) until ``quit``."""
+    bench = Bench(count, list(VARIANTS.values())[variant])
+    print(json.dumps(bench.sizes()), flush=True)
+    for line in sys.stdin:
+        if line.strip() != "time":
+            return
+        print(json.dumps(bench.time(rounds)), flush=True)
 
 
-def _worker(variant: int, count: int, rounds: int, repeat: int) -> subprocess.Popen:
-    """This script measuring ``variant`` in a fresh process (its memory its own), once it is told to go."""
-    return subprocess.Popen([sys.executable, __file__, "--count", str(count), "--rounds", str(rounds),
-                             "--repeat", str(repeat), "--only", str(variant)],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+class Worker:
+    """This script serving one variant in a fresh process (its memory its own)."""
+
+    def __init__(self, variant: int, count: int, rounds: int) -> None:
+        self.p = subprocess.Popen([sys.executable, __file__, "--count", str(count), "--rounds", str(rounds),
+                                   "--serve", str(variant)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self.sizes = self._answer()
+
+    def _answer(self) -> dict:
+        line = self.p.stdout.readline()
+        if not line:
+            raise SystemExit(f"a benchmark process failed (exit {self.p.wait()})")
+        return json.loads(line)
+
+    def start_timing(self) -> None:
+        self.p.stdin.write("time\n")
+        self.p.stdin.flush()
+
+    def timing(self) -> dict:
+        return self._answer()
+
+    def close(self) -> None:
+        self.p.communicate("quit\n")
 
 
-def run_workers(variant: int, workers: int, count: int, rounds: int, repeat: int) -> list[dict]:
-    """``measure`` of ``variant`` in each of ``workers`` processes, all built first, then timed together."""
-    procs = [_worker(variant, count, rounds, repeat) for _ in range(workers)]
-    for p in procs:
-        if p.stdout.readline().strip() != "ready":
-            raise SystemExit("a benchmark process failed before timing")
-    for p in procs:
-        p.stdin.write("go\n")
-        p.stdin.flush()
-    return [json.loads(p.communicate()[0]) for p in procs]
+def timed_together(workers: list[Worker]) -> list[dict]:
+    """One timing in each of ``workers`` at the same time (all started, then all waited for)."""
+    for w in workers:
+        w.start_timing()
+    return [w.timing() for w in workers]
+
+
+def scaling(workers: list[Worker], cycles: int) -> list[tuple[float, float]]:
+    """``cycles`` times: the first worker timed alone, then all of them together, seconds apart in
+    the same processes (so a change of the machine's pace between the two is as small as it can be);
+    each cycle's rate alone and together, in vehicle-steps per wall second."""
+    out = []
+    for _ in range(cycles):
+        alone = timed_together(workers[:1])[0]
+        together = timed_together(workers)
+        out.append((alone["steps"] / alone["wall_s"], sum(t["steps"] for t in together)
+                    / max(t["wall_s"] for t in together)))
+    return out
 
 
 def main() -> None:
@@ -127,28 +164,38 @@ def main() -> None:
     parser.add_argument("--count", type=int, default=10_000)
     parser.add_argument("--rounds", type=int, default=200)
     parser.add_argument("--repeat", type=int, default=3, help="timings of --rounds rounds each; the best is printed")
-    parser.add_argument("--workers", type=int, default=0, help="also run this many concurrent copies")
-    parser.add_argument("--only", type=int, help=argparse.SUPPRESS)  # one variant in this process (a worker)
+    parser.add_argument("--workers", type=int, default=0, help="also time this many concurrent copies")
+    parser.add_argument("--cycles", type=int, default=5, help="with --workers: alone-then-together cycles")
+    parser.add_argument("--serve", type=int, help=argparse.SUPPRESS)  # a worker process of one variant
     args = parser.parse_args()
-    if args.count < 1 or args.rounds < 1 or args.repeat < 1:
-        parser.error("--count, --rounds and --repeat must be at least 1")
-    if args.only is not None:
-        print(json.dumps(measure(args.count, args.rounds, list(VARIANTS.values())[args.only], args.repeat,
-                                 _wait_for_go)))
+    if args.count < 1 or args.rounds < 1 or args.repeat < 1 or args.cycles < 1:
+        parser.error("--count, --rounds, --repeat and --cycles must be at least 1")
+    if args.workers == 1 or args.workers < 0:
+        parser.error("--workers: 2 or more (or 0: none)")
+    if args.serve is not None:
+        serve(args.serve, args.count, args.rounds)
         return
     print(f"batch stepping, N = {args.count}, best of {args.repeat} x {args.rounds} rounds "
           f"(per CPU second of one process; each variant in a process of its own)")
     for k, name in enumerate(VARIANTS):
-        m = run_workers(k, 1, args.count, args.rounds, args.repeat)[0]
-        print(f"  {name}: {m['rate'] / 1e6:.2f} M vehicle-steps/s; kernel state {m['arena']} B/vehicle in the "
+        worker = Worker(k, args.count, args.rounds)
+        rate = max(t["steps"] / t["cpu_s"] for t in (timed_together([worker])[0] for _ in range(args.repeat)))
+        worker.close()
+        m = worker.sizes
+        print(f"  {name}: {rate / 1e6:.2f} M vehicle-steps/s; kernel state {m['arena']} B/vehicle in the "
               f"group's arena + {m['outside']} B/vehicle outside it (+ {m['const']} B of constants for the "
               f"group); process RSS {m['rss_per_vehicle'] / 1024:.1f} KiB/vehicle")
-        if k == 0:
-            alone = m["rate"]
     if args.workers:
-        rates = [m["rate"] for m in run_workers(0, args.workers, args.count, args.rounds, args.repeat)]
-        print(f"  {args.workers} concurrent workers (truth variant): {', '.join(f'{r / 1e6:.2f}' for r in rates)} "
-              f"M/s each (per CPU second), {sum(rates) / alone:.2f} x one alone ({alone / 1e6:.2f} M/s)")
+        workers = [Worker(0, args.count, args.rounds) for _ in range(args.workers)]
+        try:
+            cycles = scaling(workers, args.cycles)
+        finally:
+            for w in workers:
+                w.close()
+        ratios = sorted(together / alone for alone, together in cycles)
+        print(f"  {args.workers} workers (truth variant), per wall second, {args.cycles} cycles of one alone "
+              f"then all together: " + "; ".join(f"{a / 1e6:.2f} -> {t / 1e6:.2f} M/s" for a, t in cycles))
+        print(f"  together / alone: median {ratios[len(ratios) // 2]:.2f} x (range {ratios[0]:.2f}-{ratios[-1]:.2f})")
 
 
 if __name__ == "__main__":

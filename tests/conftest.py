@@ -159,8 +159,13 @@ class Process:
         self.p.stdin.flush()
 
     def finish(self, timeout=None):
+        """Its exit status once it exits (AssertionError with what it printed, and killed, after ``timeout``)."""
         timeout = self.wait_s if timeout is None else timeout
-        rc = self.p.wait(timeout)
+        try:
+            rc = self.p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise AssertionError(f"still running after {timeout:g} s; it printed {self.lines}") from None
         for t in self.threads:
             t.join(timeout)
         return rc
