@@ -19,10 +19,12 @@ runs low; the building is not timed) and prints:
   of the whole group; and the resident memory per vehicle of the process that measured the
   variant (each variant runs in a fresh process; the Python objects around them included),
 * ``--workers 2``: how two processes scale, the truth variant: both built once, then
-  ``--cycles`` times the first timed alone and, seconds later, both timed together, in
+  ``--cycles`` times one of them timed alone and, seconds later, both timed together, in
   vehicle-steps per wall second (the throughput; this VM's pace drifts by tens of percent
   over minutes, so alone and together are compared cycle by cycle, not minutes apart), and
-  the median and range of the cycles' ratios.
+  the median and range of the cycles' ratios; then the same for a compute-only loop in the same
+  processes, which touches no memory: what the machine's two cores give each other at the time
+  (a VM's two vCPUs may share a physical core, or the host's other guests).
 
     python bench/bench_batch.py [--count 10000] [--rounds 200] [--repeat 3] [--workers 2 [--cycles 5]]
 """
@@ -103,15 +105,36 @@ class Bench:
         return {"arena": arena, "outside": outside, "const": const, "rss_per_vehicle": self.rss_per_vehicle}
 
 
+CONTROL_ITERATIONS = 3_000_000
+"""The compute-only loop's length (about half a second here, like a timing of the bench's)."""
+
+
+def control() -> dict:
+    """The machine's own scaling, for comparison: a loop of float arithmetic that never leaves the
+    core's registers and L1 cache (the interpreter's), timed as :meth:`Bench.time` is (its
+    iterations are its "steps")."""
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    x = 0.0
+    for _ in range(CONTROL_ITERATIONS):
+        x = x * 0.5 + 1.0
+    return {"steps": CONTROL_ITERATIONS, "cpu_s": time.process_time() - cpu0,
+            "wall_s": time.perf_counter() - wall0}
+
+
 def serve(variant: int, count: int, rounds: int) -> None:
-    """A worker process: build ``variant``, print its sizes, then time ``rounds`` steps for each
-    ``time`` line on stdin (a JSON line each) until ``quit``."""
+    """A worker process: build ``variant``, print its sizes, then for each line on stdin print a
+    JSON timing: ``time`` of ``rounds`` steps, ``control`` of the compute-only loop; stop at
+    anything else."""
     bench = Bench(count, list(VARIANTS.values())[variant])
     print(json.dumps(bench.sizes()), flush=True)
     for line in sys.stdin:
-        if line.strip() != "time":
+        what = line.strip()
+        if what == "time":
+            print(json.dumps(bench.time(rounds)), flush=True)
+        elif what == "control":
+            print(json.dumps(control()), flush=True)
+        else:
             return
-        print(json.dumps(bench.time(rounds)), flush=True)
 
 
 class Worker:
@@ -128,8 +151,8 @@ class Worker:
             raise SystemExit(f"a benchmark process failed (exit {self.p.wait()})")
         return json.loads(line)
 
-    def start_timing(self) -> None:
-        self.p.stdin.write("time\n")
+    def start_timing(self, what: str = "time") -> None:
+        self.p.stdin.write(what + "\n")
         self.p.stdin.flush()
 
     def timing(self) -> dict:
@@ -139,24 +162,34 @@ class Worker:
         self.p.communicate("quit\n")
 
 
-def timed_together(workers: list[Worker]) -> list[dict]:
-    """One timing in each of ``workers`` at the same time (all started, then all waited for)."""
+def timed_together(workers: list[Worker], what: str = "time") -> list[dict]:
+    """One timing (``what``: ``time`` or ``control``) in each of ``workers`` at the same time (all
+    started, then all waited for)."""
     for w in workers:
-        w.start_timing()
+        w.start_timing(what)
     return [w.timing() for w in workers]
 
 
-def scaling(workers: list[Worker], cycles: int) -> list[tuple[float, float]]:
-    """``cycles`` times: the first worker timed alone, then all of them together, seconds apart in
-    the same processes (so a change of the machine's pace between the two is as small as it can be);
-    each cycle's rate alone and together, in vehicle-steps per wall second."""
+def scaling(workers: list[Worker], cycles: int, what: str = "time") -> list[tuple[float, float]]:
+    """After one timing of each worker alone (its first, not counted), ``cycles`` times: one worker
+    timed alone (each in turn), then all of them together, seconds apart in the same processes (so
+    a change of the machine's pace between the two is as small as it can be); each cycle's rate
+    alone and together (the sum of the workers' rates, as workers streaming runs deliver them), in
+    steps per wall second. ``what``: the bench's timing, or the ``control`` loop's."""
+    for w in workers:
+        timed_together([w], what)
     out = []
-    for _ in range(cycles):
-        alone = timed_together(workers[:1])[0]
-        together = timed_together(workers)
-        out.append((alone["steps"] / alone["wall_s"], sum(t["steps"] for t in together)
-                    / max(t["wall_s"] for t in together)))
+    for k in range(cycles):
+        alone = timed_together([workers[k % len(workers)]], what)[0]
+        together = timed_together(workers, what)
+        out.append((alone["steps"] / alone["wall_s"], sum(t["steps"] / t["wall_s"] for t in together)))
     return out
+
+
+def ratios(cycles: list[tuple[float, float]]) -> str:
+    """The median and range of the cycles' together / alone."""
+    r = sorted(together / alone for alone, together in cycles)
+    return f"median {r[len(r) // 2]:.2f} x (range {r[0]:.2f}-{r[-1]:.2f})"
 
 
 def main() -> None:
@@ -189,14 +222,14 @@ def main() -> None:
         workers = [Worker(0, args.count, args.rounds) for _ in range(args.workers)]
         try:
             cycles = scaling(workers, args.cycles)
+            machine = scaling(workers, args.cycles, "control")
         finally:
             for w in workers:
                 w.close()
-        ratios = sorted(together / alone for alone, together in cycles)
         print(f"  {args.workers} workers (truth variant), per wall second, {args.cycles} cycles of one alone "
               f"then all together: " + "; ".join(f"{a / 1e6:.2f} -> {t / 1e6:.2f} M/s" for a, t in cycles))
-        print(f"  together / alone: median {ratios[len(ratios) // 2]:.2f} x (range {ratios[0]:.2f}-{ratios[-1]:.2f})")
-
+        print(f"  together / alone: {ratios(cycles)}; the machine's own, a compute-only loop in the same "
+              f"processes: {ratios(machine)}")
 
 if __name__ == "__main__":
     main()
