@@ -35,7 +35,7 @@ from protocol.dsp.bridge import BridgeClient  # noqa: E402
 
 def start_subprocess(speedup: float):
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.runtime.cli", "--transport", "dsp", "--port", "pty",
+    proc = subprocess.Popen([sys.executable, "-m", "sitl", "--transport", "dsp", "--port", "pty",
                              "--speedup", str(speedup), "--log-level", "error"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
     line = proc.stdout.readline()

@@ -77,7 +77,7 @@ def main() -> int:
     args = parser.parse_args()
     sink = Sink()
     env = dict(os.environ, PYTHONPATH=os.path.abspath(ROOT))
-    cmd = [sys.executable, "-m", "sitl.runtime.cli", "--count", str(args.count), "--transport", "mavlink",
+    cmd = [sys.executable, "-m", "sitl", "--count", str(args.count), "--transport", "mavlink",
            f"udp:127.0.0.1:{sink.port}", "--speedup", "1", "--duration", str(args.duration)]
     t0 = time.monotonic()
     child = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,

@@ -46,7 +46,7 @@ def cpu_seconds(pid: int) -> float:
 
 
 def start_sitl(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "sitl.runtime.cli", *args, "--log-level", "warning"],
+    return subprocess.Popen([sys.executable, "-m", "sitl", *args, "--log-level", "warning"],
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             cwd=os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 

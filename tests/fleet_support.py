@@ -10,7 +10,7 @@ import conftest
 
 T = 20.0
 """Wall seconds: the bound of a fleet test's waits (several vehicles start)."""
-SITL = [sys.executable, "-m", "sitl.runtime.cli"]
+SITL = [sys.executable, "-m", "sitl"]
 
 Process = functools.partial(conftest.Process, wait_s=T)
 """A :class:`conftest.Process` whose waits are bounded by :data:`T`."""

@@ -10,7 +10,7 @@ from sitl.runtime.config import Config, ConfigError, load_config, to_toml
 
 def sitl(*args, timeout=60, stdin=subprocess.DEVNULL):
     """The real command line, in its own process: exit status and both streams."""
-    return subprocess.run([sys.executable, "-m", "sitl.runtime.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "sitl", *args], capture_output=True, text=True,
                           timeout=timeout, stdin=stdin)
 
 

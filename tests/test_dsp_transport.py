@@ -716,7 +716,7 @@ def test_acks_do_not_wait_for_the_next_step_at_speedup_1():
 # --------------------------------------------------------------------------- the real sitl process
 
 
-SITL = [sys.executable, "-m", "sitl.runtime.cli"]
+SITL = [sys.executable, "-m", "sitl"]
 
 
 @contextmanager

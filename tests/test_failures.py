@@ -190,7 +190,7 @@ def test_the_cli_runs_a_scenario_file(tmp_path):
 
     path = tmp_path / "s.toml"
     path.write_text('[[event]]\ntime_s = 0\ndo = "take_off"\n[[event]]\ntime_s = 1\ndo = "fail engine"\n')
-    out = subprocess.run([sys.executable, "-m", "sitl.runtime.cli", "--scenario", str(path), "--speedup", "0",
+    out = subprocess.run([sys.executable, "-m", "sitl", "--scenario", str(path), "--speedup", "0",
                           "--duration", "20"], capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
     assert out.returncode == 0, out.stderr
     assert re.search(r"s\.toml at 1\.00 s: fail engine", out.stderr)
@@ -198,7 +198,7 @@ def test_the_cli_runs_a_scenario_file(tmp_path):
     assert re.search(r"failsafe engaged: landing \(flight-critical failure\)", out.stderr)
     bad = tmp_path / "bad.toml"
     bad.write_text('[[event]]\ntime_s = 0\ndo = "fly"\n')
-    out = subprocess.run([sys.executable, "-m", "sitl.runtime.cli", "--scenario", str(bad)],
+    out = subprocess.run([sys.executable, "-m", "sitl", "--scenario", str(bad)],
                          capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
     assert out.returncode == 2 and out.stderr.count("\n") == 1 and "unknown action 'fly'" in out.stderr
 

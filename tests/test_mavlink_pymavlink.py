@@ -317,7 +317,7 @@ def test_an_unknown_sender_of_valid_mavlink_becomes_a_ground_station():
 # -- the CLI at --speedup 20 ---------------------------------------------------------------------------------------------
 def _sitl(*args, **kw):
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", MAVLINK20="1")
-    return subprocess.Popen([sys.executable, "-m", "sitl.runtime.cli", *args], stdin=subprocess.DEVNULL,
+    return subprocess.Popen([sys.executable, "-m", "sitl", *args], stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, **kw)
 
 

@@ -25,7 +25,7 @@ A = mav.MAV_RESULT_ACCEPTED
 
 def _sitl(gcs_port: int, state, *extra):
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", MAVLINK20="1")
-    return subprocess.Popen([sys.executable, "-m", "sitl.runtime.cli", "--transport", "mavlink",
+    return subprocess.Popen([sys.executable, "-m", "sitl", "--transport", "mavlink",
                              f"udp:127.0.0.1:{gcs_port}", "--speedup", "5", "--model", "primitive",
                              "--state", str(state), *extra],
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -150,7 +150,7 @@ def test_corrupt_or_foreign_files_are_refused_in_one_line(tmp_path):
     for name, data in cases.items():
         path = tmp_path / f"{name}.json"
         path.write_bytes(data)
-        out = subprocess.run([sys.executable, "-m", "sitl.runtime.cli", "--transport", "mavlink", "udp:127.0.0.1:9",
+        out = subprocess.run([sys.executable, "-m", "sitl", "--transport", "mavlink", "udp:127.0.0.1:9",
                               "--state", str(path), "--duration", "1", "--speedup", "0", "--model", "primitive"],
                              capture_output=True, text=True, timeout=60,
                              env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
@@ -159,7 +159,7 @@ def test_corrupt_or_foreign_files_are_refused_in_one_line(tmp_path):
         assert len(errors) == 1 and str(path) in errors[0] and "Traceback" not in out.stderr, (name, out.stderr)
         assert path.read_bytes() == data  # refused, and left as it was
     wiped = tmp_path / "corrupt.json"
-    out = subprocess.run([sys.executable, "-m", "sitl.runtime.cli", "--transport", "mavlink", "udp:127.0.0.1:9",
+    out = subprocess.run([sys.executable, "-m", "sitl", "--transport", "mavlink", "udp:127.0.0.1:9",
                           "--state", str(wiped), "--wipe", "--duration", "1", "--speedup", "0", "--model", "primitive"],
                          capture_output=True, text=True, timeout=60, env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
     assert out.returncode == 0, out.stderr

@@ -97,7 +97,7 @@ def clone(tmp_path_factory):
             shutil.copy2(src, dst)
     bin_dir = base / "bin"
     bin_dir.mkdir()
-    for exe, module in (("sitl", "sitl.runtime.cli"), ("sitl-tools", "tools.cli")):
+    for exe, module in (("sitl", "sitl"), ("sitl-tools", "tools.cli")):
         (bin_dir / exe).write_text(f"#!/bin/sh\nexec {sys.executable} -m {module} \"$@\"\n")
         (bin_dir / exe).chmod(0o755)
     env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}", "PYTHONPATH": str(folder),

@@ -289,7 +289,7 @@ def test_paced_recording_is_on_disk_within_a_second(tmp_path):
 
 def _start_sitl(path: Path, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "sitl.runtime.cli", "--transport", "none", "--speedup", "5", "--duration", "60",
+        [sys.executable, "-m", "sitl", "--transport", "none", "--speedup", "5", "--duration", "60",
          "--record", str(path), *extra],
         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})

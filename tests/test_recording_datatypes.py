@@ -129,7 +129,7 @@ def _sitl(tmp: Path, name: str, *args: str) -> Path:
 
     path = tmp / name
     root = Path(__file__).resolve().parent.parent
-    done = subprocess.run([sys.executable, "-m", "sitl.runtime.cli", "--transport", "none", "--speedup", "0",
+    done = subprocess.run([sys.executable, "-m", "sitl", "--transport", "none", "--speedup", "0",
                            "--record", str(path), *args], cwd=tmp, capture_output=True, text=True, timeout=120,
                           stdin=subprocess.DEVNULL, env={**os.environ, "PYTHONPATH": str(root)})
     assert done.returncode == 0, done.stderr[-2000:]

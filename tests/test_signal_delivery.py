@@ -6,6 +6,7 @@ every other thread, the transports', the recorder's and the Rerun SDK's, blocks 
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -50,7 +51,7 @@ def _stop(proc: subprocess.Popen, signum: int) -> tuple[str, str]:
 def test_sitl_recording_leaves_the_stop_signals_to_its_main_thread(tmp_path, how, signum):
     rrd = tmp_path / "flight.rrd"
     how = [a.format(port=free_udp_ports(2)) for a in how]
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.runtime.cli", *how, "--record", str(rrd)],
+    proc = subprocess.Popen([sys.executable, "-m", "sitl", *how, "--record", str(rrd)],
                             cwd=tmp_path, env=_env(), stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -103,3 +104,36 @@ def test_a_signal_handler_may_call_and_stop_a_paced_simulation_mid_wait():
         out, err = _stop(proc, signal.SIGTERM)
     assert proc.returncode == 0, err[-2000:]
     assert out.split() == ["SIGTERM", "True", "True"], err[-2000:]
+
+
+def _numpy_loaded(pid: int) -> bool:
+    """Whether the process has mapped numpy's core extension: it is in its start-up's imports."""
+    try:
+        return "_multiarray_umath" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("program", [
+    ["-m", "sitl", "--transport", "none", "--speedup", "1"],
+    ["-m", "sitl", "--count", "3", "--transport", "none", "--speedup", "1"],
+    ["-m", "tools.cli", "fly", "--pattern", "figure8"],
+], ids=["sitl", "fleet", "sitl-tools"])
+@pytest.mark.parametrize("signum", STOP_SIGNALS, ids=lambda s: s.name)
+def test_a_stop_signal_during_the_start_up_stops_cleanly(program, signum):
+    """Sent while the program is still importing (numpy just mapped, its vehicles not built): ``sitl``
+    keeps it and stops before its first step, status 0; ``sitl-tools`` stops at once with 128 + the
+    signal. Neither prints a traceback or dies by the signal (as both did before they kept it)."""
+    proc = subprocess.Popen([sys.executable, *program], env=_env(), stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_until(lambda: _numpy_loaded(proc.pid), "numpy's import", proc)
+    finally:
+        out, err = _stop(proc, signum)
+    assert "Traceback" not in err, err
+    if program[1] == "sitl":
+        assert proc.returncode == 0, err
+        assert re.search(rf"stopped \(signal {signum.name}\): 0 steps", err), err
+    else:
+        assert proc.returncode == 128 + signum, err
+        assert err.strip().splitlines()[-1] == f"sitl-tools fly: stopped by signal {signum.name}", err

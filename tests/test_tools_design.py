@@ -414,7 +414,7 @@ def test_bad_arguments_and_files_exit_2_with_a_message(tmp_path, monkeypatch, ar
 
 def test_sitl_refuses_a_bad_kappa_file_with_status_2(tmp_path, table):
     exe = shutil.which("sitl")
-    cmd = [exe] if exe else [sys.executable, "-m", "sitl.runtime.cli"]
+    cmd = [exe] if exe else [sys.executable, "-m", "sitl"]
     (tmp_path / "junk.npz").write_bytes(b"junk")
     r = subprocess.run([*cmd, "--kappa-file", str(tmp_path / "junk.npz"), "--speedup", "0", "--duration", "1"],
                        capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
@@ -430,7 +430,7 @@ def test_sitl_refuses_a_bad_kappa_file_with_status_2(tmp_path, table):
 
 def test_sitl_flies_a_kappa_file_and_warns_on_another_vehicle(tmp_path, table):
     exe = shutil.which("sitl")
-    cmd = [exe] if exe else [sys.executable, "-m", "sitl.runtime.cli"]
+    cmd = [exe] if exe else [sys.executable, "-m", "sitl"]
     good = make_file(tmp_path, table)
     r = subprocess.run([*cmd, "--kappa-file", str(good), "--speedup", "0", "--duration", "2"],
                        capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)

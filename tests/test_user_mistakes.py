@@ -86,7 +86,7 @@ def test_sitl_mistakes_are_one_line_and_exit_2(tmp_path, args, words):
     env = _env(tmp_path)
     env.pop("DISPLAY", None)
     env.pop("WAYLAND_DISPLAY", None)
-    done = _run(tmp_path, "sitl.runtime.cli", *args, env=env)
+    done = _run(tmp_path, "sitl", *args, env=env)
     assert done.returncode == 2, done.stderr
     line = _one_line(done, "sitl", *words)
     assert "_finite" not in line
@@ -152,7 +152,7 @@ def test_output_cut_short_by_its_reader_is_not_a_traceback(tmp_path):
 @contextlib.contextmanager
 def _dsp_simulator(tmp_path: Path, env: dict):
     """``sitl --transport dsp --port pty`` running: (its process, the pseudo-terminal's path); stopped after."""
-    sim = subprocess.Popen([sys.executable, "-m", "sitl.runtime.cli", "--transport", "dsp", "--port", "pty"],
+    sim = subprocess.Popen([sys.executable, "-m", "sitl", "--transport", "dsp", "--port", "pty"],
                            cwd=tmp_path, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                            stderr=subprocess.DEVNULL, text=True)
     try:
@@ -197,7 +197,7 @@ def test_a_viewer_that_is_not_there_is_refused_at_once(tmp_path):
         Recorder(connect=f"127.0.0.1:{port}")
     assert time.monotonic() - t0 < 5.0  # bounded (0.5 s probe), not the gRPC client's retries
     for fleet in ([], ["--count", "2"]):  # a fleet's recorder checks its viewer as the single vehicle's does
-        done = _run(tmp_path, "sitl.runtime.cli", *fleet, "--transport", "none", "--rerun-connect",
+        done = _run(tmp_path, "sitl", *fleet, "--transport", "none", "--rerun-connect",
                     f"127.0.0.1:{port}", "--duration", "1")
         assert done.returncode == 2
         _one_line(done, "sitl:", "no Rerun viewer answers there")
@@ -210,7 +210,7 @@ def test_a_recording_that_fails_mid_run_exits_1_in_one_line(tmp_path, fleet):
     def small_files():
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
-    done = subprocess.run([sys.executable, "-m", "sitl.runtime.cli", *fleet, "--transport", "none", "--speedup", "0",
+    done = subprocess.run([sys.executable, "-m", "sitl", *fleet, "--transport", "none", "--speedup", "0",
                            "--duration", "600", "--record", str(tmp_path / "big.rrd")], cwd=tmp_path,
                           capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL, env=_env(tmp_path),
                           preexec_fn=small_files)

@@ -9,10 +9,11 @@ ours and the Rerun SDK's, must block both.
 from __future__ import annotations
 
 import os
-import signal
 from pathlib import Path
 
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+from sitl.runtime.stop_signals import STOP_SIGNALS
+
+__all__ = ["STOP_SIGNALS", "threads", "stop_signal_takers"]
 
 
 def threads(pid: int) -> dict[int, tuple[str, int]]:

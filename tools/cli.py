@@ -32,6 +32,8 @@ import signal
 import sys
 from typing import Callable
 
+from sitl.runtime.stop_signals import STOP_SIGNALS
+
 __all__ = ["main", "SUBCOMMANDS", "Interrupted", "plain_text", "stopped_by_signals"]
 
 
@@ -100,44 +102,48 @@ SUBCOMMANDS = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sitl.core.errors import DspError
-    from sitl.runtime.config import ConfigError
-    from sitl.runtime.participant import UserError
-
-    parser = argparse.ArgumentParser(prog="sitl-tools", description="HERO SITL design and analysis tools.")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    """Run ``sitl-tools`` on ``argv`` (default: ``sys.argv[1:]``); its exit status. SIGINT and SIGTERM
+    are handled from the first line on: one during the imports or the parsing stops it as well."""
+    _caught.clear()
+    previous = {s: signal.signal(s, _interrupt) for s in STOP_SIGNALS}
     argv = sys.argv[1:] if argv is None else argv
     chosen = next((a for a in argv if not a.startswith("-")), None)
-    modules = {}
-    for name, (module_name, help_text) in SUBCOMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
-        if name == chosen:
-            modules[name] = importlib.import_module(module_name)
-            modules[name].add_arguments(p)
-            p.description, p.epilog = plain_text(p.description), plain_text(p.epilog)
-            for action in p._actions:
-                action.help = plain_text(action.help)
-    args = parser.parse_args(argv)
-    _caught.clear()
-    previous = {s: signal.signal(s, _interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
+    command = f"sitl-tools {chosen}" if chosen in SUBCOMMANDS else "sitl-tools"  # what its lines begin with
     try:
-        return modules[args.command].run(args)
-    except (ConfigError, UserError, DspError) as exc:
-        print(f"sitl-tools {args.command}: {exc}", file=sys.stderr)
-        return 2
-    except BrokenPipeError:  # the reader of our output went away (``| head``): not an error of ours
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
-    except OSError as exc:
-        if exc.filename is None:
-            raise
-        print(f"sitl-tools {args.command}: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
-    except MemoryError as exc:  # e.g. a flight log for an absurd --timeout: a failure, said in one line
-        print(f"sitl-tools {args.command}: out of memory ({exc or 'allocation failed'})", file=sys.stderr)
-        return 1
+        from sitl.core.errors import DspError
+        from sitl.runtime.config import ConfigError
+        from sitl.runtime.participant import UserError
+
+        parser = argparse.ArgumentParser(prog="sitl-tools", description="HERO SITL design and analysis tools.")
+        sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+        modules = {}
+        for name, (module_name, help_text) in SUBCOMMANDS.items():
+            p = sub.add_parser(name, help=help_text, description=help_text)
+            if name == chosen:
+                modules[name] = importlib.import_module(module_name)
+                modules[name].add_arguments(p)
+                p.description, p.epilog = plain_text(p.description), plain_text(p.epilog)
+                for action in p._actions:
+                    action.help = plain_text(action.help)
+        args = parser.parse_args(argv)
+        try:
+            return modules[args.command].run(args)
+        except (ConfigError, UserError, DspError) as exc:
+            print(f"{command}: {exc}", file=sys.stderr)
+            return 2
+        except BrokenPipeError:  # the reader of our output went away (``| head``): not an error of ours
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 0
+        except OSError as exc:
+            if exc.filename is None:
+                raise
+            print(f"{command}: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+        except MemoryError as exc:  # e.g. a flight log for an absurd --timeout: a failure, said in one line
+            print(f"{command}: out of memory ({exc or 'allocation failed'})", file=sys.stderr)
+            return 1
     except Interrupted as exc:
-        print(f"sitl-tools {args.command}: stopped by {exc}", file=sys.stderr)
+        print(f"{command}: stopped by {exc}", file=sys.stderr)
         return 128 + exc.signum
     finally:
         for s, handler in previous.items():

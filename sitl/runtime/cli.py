@@ -9,6 +9,10 @@
 Without ``--transport`` the simulator speaks MAVLink to udp:127.0.0.1:14550,
 where a ground station listens (as PX4's and ArduPilot's SITLs do).
 
+The program's entry is :mod:`sitl.__main__` (``sitl``, ``python -m sitl``):
+it keeps a stop signal that comes during these imports, so Ctrl+C and
+SIGTERM stop the simulator cleanly at any moment, its start-up included.
+
 Exit status: 0 after a clean stop (duration reached, ``q``, Ctrl+C,
 SIGTERM), 2 for a usage or configuration error (the message names the
 problem), 1 if the simulator failed or a recording it was asked for failed.
@@ -22,7 +26,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads: see RE
 
 import argparse
 import logging
-import signal
 import sys
 
 from model.airframes import AIRFRAMES
@@ -33,6 +36,7 @@ from protocol.mavlink.names import FLAVOUR_NAMES
 from sitl.runtime.argtypes import finite
 from sitl.runtime.config import DEFAULT_HOME, DEFAULT_MAVLINK_ENDPOINT, Config, ConfigError, load_config, to_toml
 from sitl.runtime.participant import RobotTag, UserError
+from sitl.runtime.stop_signals import stop_on_signals
 from sitl.runtime.transports import TRANSPORTS, make_transport
 
 __all__ = ["main", "build_parser", "config_from_args", "gain_table_from_args"]
@@ -298,11 +302,7 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
     clock = make_clock(config.period_s, config.sim.speedup)
     sim = Simulation(vehicle, clock, participants, duration_s=config.sim.duration_s)
 
-    def on_signal(signum, _frame):
-        sim.stop(f"signal {signal.Signals(signum).name}")
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop_on_signals(sim.stop)  # (and at once if one came during the start-up)
     Console(sim).start()
     log.info("HERO %s model, robot %d, home %.7f %.7f %.1f m, period %d ms, %s, transport %s",
              config.sim.model, args.id, home.lat_deg, home.lon_deg, home.alt_m, config.dsp.period_ms,
@@ -314,6 +314,3 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
         return 1
     return 0
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -19,13 +19,13 @@ from __future__ import annotations
 import functools
 
 import logging
-import signal
 import sys
 from dataclasses import replace
 
 from model.units import Home
 from sitl.runtime.config import Config, MavlinkSettings, SerialSettings
 from sitl.runtime.participant import UserError, acting_for
+from sitl.runtime.stop_signals import stop_on_signals
 from sitl.runtime.transports import make_transport
 
 __all__ = ["run_fleet", "vehicle_config", "vehicle_mavlink_settings", "vehicle_serial_settings"]
@@ -129,11 +129,7 @@ def run_fleet(args, config: Config, home: Home, gain_table) -> int:
                     "collide at the first step; use a larger --spacing", fleet.monitor.current_min_m,
                     config.fleet.collision_m)
 
-    def on_signal(signum, _frame):
-        fleet.stop(f"signal {signal.Signals(signum).name}")
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop_on_signals(fleet.stop)  # (and at once if one came during the start-up)
     Console(fleet).start()
     where = (f"homes listed in [fleet] homes (first {home.lat_deg:.7f} {home.lon_deg:.7f} {home.alt_m:.1f} m)"
              if config.fleet.homes else

@@ -37,6 +37,8 @@ import signal
 import threading
 from typing import TYPE_CHECKING, Any, Callable, Protocol
 
+from sitl.runtime.stop_signals import STOP_SIGNALS  # only the main thread takes them
+
 if TYPE_CHECKING:  # the core's types, for annotations only
     from sitl.core.events import Event
     from sitl.core.vehicle import Vehicle
@@ -66,10 +68,6 @@ def read_user_text(path: str | os.PathLike, what: str, expected: str, error: typ
         raise error(f"{path}: not a text file (expected {expected})") from None
 
 
-MAIN_THREAD_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
-"""The signals a program stops on: only its main thread takes them."""
-
-
 @contextlib.contextmanager
 def threads_leave_signals_to_main():
     """Every thread started inside (by this code or by a library, e.g. Rerun's) never takes
@@ -84,7 +82,7 @@ def threads_leave_signals_to_main():
     mask is restored on leaving, and a signal that arrived in between is
     delivered then.
     """
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, MAIN_THREAD_SIGNALS)
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
     try:
         yield
     finally:
