@@ -1,10 +1,12 @@
 """The commands the vehicle executes: one handler per MAV_CMD, in one table.
 
-A handler takes the link and a :class:`CommandContext` and returns the
+A handler takes the link's services and the command in hand
+(:mod:`~protocol.mavlink.handler_context`: ``LinkServices``,
+``CommandContext``) and returns the
 MAV_RESULT, or raises :class:`~protocol.mavlink.commands.Refused` (or the
 vehicle's :class:`~sitl.core.errors.DspError`) having changed nothing.
 Messages a command answers with besides its COMMAND_ACK (HOME_POSITION,
-AUTOPILOT_VERSION, ...) go to :attr:`CommandContext.replies` and are sent
+AUTOPILOT_VERSION, ...) go to ``CommandContext.replies`` and are sent
 after the ACK. A command with no handler is UNSUPPORTED.
 
 To add a command, write a handler and put it in :data:`COMMAND_HANDLERS`
@@ -14,26 +16,21 @@ To add a command, write a handler and put it in :data:`COMMAND_HANDLERS`
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 from model.units import normalize_rad, rad_to_steps
+from sitl.core.faults import FailureUnit, UnsupportedFailure, from_px4
 from sitl.core.vehicle import FlightPhase, Waypoint
 
-from .commands import ACCEPTED, DENIED, TEMPORARILY_REJECTED, UNSUPPORTED, Command, Refused
+from .commands import ACCEPTED, DENIED, TEMPORARILY_REJECTED, UNSUPPORTED, Refused
 from .dialect import ProtocolVersion
 from .dialect import mavlink as mav
-from .failure_injection import inject_failure
+from .failure_injection import ENABLE_PARAM
 from .flight import FORCE_DISARM_MAGIC, FlightTag
 from .flavour import Mode
+from .handler_context import CommandContext, CommandHandler, LinkServices
 from .modes import Request
 
-if TYPE_CHECKING:
-    from .peers import PeerState
-    from .vehicle_link import VehicleLink
-
-__all__ = ["CommandContext", "Handler", "COMMAND_HANDLERS", "MAX_MESSAGE_ID", "MAX_INTERVAL_US"]
+__all__ = ["COMMAND_HANDLERS", "MAX_MESSAGE_ID", "MAX_INTERVAL_US"]
 
 MAX_MESSAGE_ID = (1 << 24) - 1
 """MAVLink 2 message ids are 24-bit."""
@@ -43,25 +40,7 @@ MAX_INTERVAL_US = 2**31 - 1
 """MESSAGE_INTERVAL carries the interval as int32 microseconds."""
 
 
-@dataclass
-class CommandContext:
-    """One command being handled: who sent it, when (wall time, s), and the replies it produces."""
-
-    peer: object
-    state: "PeerState"
-    cmd: Command
-    now: float
-    replies: list = field(default_factory=list)
-    """(peer or None for every peer, message), sent after the COMMAND_ACK."""
-
-    def p(self, index: int) -> float:
-        return self.cmd.p(index)
-
-
-Handler = Callable[["VehicleLink", CommandContext], int]
-
-
-def _arm_disarm(link: "VehicleLink", ctx: CommandContext) -> int:
+def _arm_disarm(link: LinkServices, ctx: CommandContext) -> int:
     if ctx.p(1) == 1.0:
         return link.flight.arm()
     if ctx.p(1) == 0.0:
@@ -69,20 +48,20 @@ def _arm_disarm(link: "VehicleLink", ctx: CommandContext) -> int:
     raise Refused(DENIED, f"arm/disarm param1 {ctx.p(1)!r} is not 0 or 1")
 
 
-def _takeoff(link: "VehicleLink", ctx: CommandContext) -> int:
+def _takeoff(link: LinkServices, ctx: CommandContext) -> int:
     height_m = link.flavour.takeoff_height_m(ctx.p(7), ctx.cmd.frame, link.vehicle.home.alt_m)
     return link.flight.take_off(height_m)
 
 
-def _land(link: "VehicleLink", ctx: CommandContext) -> int:
+def _land(link: LinkServices, ctx: CommandContext) -> int:
     return link.flight.enter(Mode.LAND)
 
 
-def _return(link: "VehicleLink", ctx: CommandContext) -> int:
+def _return(link: LinkServices, ctx: CommandContext) -> int:
     return link.flight.enter(Mode.RTL)
 
 
-def _set_mode(link: "VehicleLink", ctx: CommandContext) -> int:
+def _set_mode(link: LinkServices, ctx: CommandContext) -> int:
     p = ctx.p
     mode = link.flavour.decode_mode(p(1), p(2), p(3))
     if mode is None:
@@ -90,14 +69,14 @@ def _set_mode(link: "VehicleLink", ctx: CommandContext) -> int:
     return link.flight.enter(mode)
 
 
-def _set_standard_mode(link: "VehicleLink", ctx: CommandContext) -> int:
+def _set_standard_mode(link: LinkServices, ctx: CommandContext) -> int:
     mode = link.flavour.decode_standard_mode(ctx.p(1))
     if mode is None:
         raise Refused(DENIED, f"standard mode {ctx.p(1):g} not available")
     return link.flight.enter(mode)
 
 
-def _mission_start(link: "VehicleLink", ctx: CommandContext) -> int:
+def _mission_start(link: LinkServices, ctx: CommandContext) -> int:
     first = ctx.p(1)
     if not math.isfinite(first) or first < 0 or first != int(first):
         raise Refused(DENIED, f"mission start item {first!r} invalid")
@@ -106,11 +85,11 @@ def _mission_start(link: "VehicleLink", ctx: CommandContext) -> int:
     return link.flight.enter(Mode.MISSION)
 
 
-def _change_speed(link: "VehicleLink", ctx: CommandContext) -> int:
+def _change_speed(link: LinkServices, ctx: CommandContext) -> int:
     return link.flight.change_speed(ctx.p(1), ctx.p(2))
 
 
-def _pause_continue(link: "VehicleLink", ctx: CommandContext) -> int:
+def _pause_continue(link: LinkServices, ctx: CommandContext) -> int:
     if ctx.p(1) == 0.0:
         return link.flight.request(Request.PAUSE)
     if ctx.p(1) == 1.0:
@@ -118,7 +97,7 @@ def _pause_continue(link: "VehicleLink", ctx: CommandContext) -> int:
     raise Refused(DENIED, f"pause/continue param1 {ctx.p(1)!r} is not 0 or 1")
 
 
-def _reposition(link: "VehicleLink", ctx: CommandContext) -> int:
+def _reposition(link: LinkServices, ctx: CommandContext) -> int:
     v, cmd = link.vehicle, ctx.cmd
     if v.phase is not FlightPhase.FLYING:
         raise Refused(TEMPORARILY_REJECTED, f"reposition refused: {v.phase.value}")
@@ -143,7 +122,7 @@ def _reposition(link: "VehicleLink", ctx: CommandContext) -> int:
     return link.flight.go_to(Waypoint(x, y, z, heading, speed_mm_s=bound, tag=FlightTag.GUIDED))
 
 
-def _set_mission_current(link: "VehicleLink", ctx: CommandContext) -> int:
+def _set_mission_current(link: LinkServices, ctx: CommandContext) -> int:
     seq, reset = ctx.p(1), ctx.p(2)
     if not (math.isfinite(seq) and seq == int(seq)) or reset not in (0.0, 1.0):
         raise Refused(DENIED, f"set current {seq!r}/{reset!r} invalid")
@@ -151,17 +130,17 @@ def _set_mission_current(link: "VehicleLink", ctx: CommandContext) -> int:
     return ACCEPTED
 
 
-def _home_position(link: "VehicleLink", ctx: CommandContext) -> int:
+def _home_position(link: LinkServices, ctx: CommandContext) -> int:
     ctx.replies.append((ctx.peer, link.telemetry.home_position()))
     return ACCEPTED
 
 
-def _autopilot_version(link: "VehicleLink", ctx: CommandContext) -> int:
+def _autopilot_version(link: LinkServices, ctx: CommandContext) -> int:
     ctx.replies.append((ctx.peer, link.telemetry.autopilot_version()))
     return ACCEPTED
 
 
-def _protocol_version(link: "VehicleLink", ctx: CommandContext) -> int:
+def _protocol_version(link: LinkServices, ctx: CommandContext) -> int:
     ctx.replies.append((ctx.peer, ProtocolVersion()))
     return ACCEPTED
 
@@ -173,7 +152,7 @@ def _message_id(value: float, limit: int = MAX_MESSAGE_ID) -> int:
     return int(value)
 
 
-def _request_message(link: "VehicleLink", ctx: CommandContext) -> int:
+def _request_message(link: LinkServices, ctx: CommandContext) -> int:
     msg = link.requested_message(_message_id(ctx.p(1)))
     if msg is None:
         return UNSUPPORTED
@@ -181,7 +160,7 @@ def _request_message(link: "VehicleLink", ctx: CommandContext) -> int:
     return ACCEPTED
 
 
-def _set_message_interval(link: "VehicleLink", ctx: CommandContext) -> int:
+def _set_message_interval(link: LinkServices, ctx: CommandContext) -> int:
     msg_id, interval = _message_id(ctx.p(1), MAX_INTERVAL_MESSAGE_ID), ctx.p(2)
     if not (math.isfinite(interval) and (interval in (-1.0, 0.0) or 0 < interval <= MAX_INTERVAL_US)):
         raise Refused(DENIED, f"message interval {interval!r} us is not -1, 0 or in (0, {MAX_INTERVAL_US}]")
@@ -190,13 +169,35 @@ def _set_message_interval(link: "VehicleLink", ctx: CommandContext) -> int:
     return ACCEPTED if ctx.state.streams.set_interval(msg_id, interval, ctx.now) else UNSUPPORTED
 
 
-def _get_message_interval(link: "VehicleLink", ctx: CommandContext) -> int:
+def _get_message_interval(link: LinkServices, ctx: CommandContext) -> int:
     msg_id = _message_id(ctx.p(1), MAX_INTERVAL_MESSAGE_ID)
     ctx.replies.append((ctx.peer, mav.MAVLink_message_interval_message(msg_id, ctx.state.streams.interval_us(msg_id))))
     return ACCEPTED
 
 
-COMMAND_HANDLERS: dict[int, Handler] = {
+def _inject_failure(link: LinkServices, ctx: CommandContext) -> int:
+    """MAV_CMD_INJECT_FAILURE: param1 failure unit, param2 failure type, param3 instance (PX4's values)."""
+    injection = link.failure_injection
+    if not injection.enabled:
+        raise Refused(DENIED, f"Failure injection disabled ({ENABLE_PARAM} 0)")
+    unit, kind, instance = ctx.p(1), ctx.p(2), ctx.p(3)
+    if not all(math.isfinite(p) for p in (unit, kind, instance)):
+        raise Refused(UNSUPPORTED, f"Failure injection: {unit!r}/{kind!r}/{instance!r} are not numbers")
+    try:
+        request = from_px4(int(unit), int(kind), int(instance))
+    except UnsupportedFailure as exc:
+        raise Refused(UNSUPPORTED, f"Failure injection: {exc}") from None
+    vehicle = link.vehicle
+    if request.failure is None:
+        vehicle.clear_failure(request.unit, request.instance)
+    elif request.unit is FailureUnit.GROUND_LINK:
+        injection.pending.append(request.failure)
+    else:
+        vehicle.inject_failure(request.failure)
+    return ACCEPTED
+
+
+COMMAND_HANDLERS: dict[int, CommandHandler] = {
     mav.MAV_CMD_COMPONENT_ARM_DISARM: _arm_disarm,
     mav.MAV_CMD_NAV_TAKEOFF: _takeoff,
     mav.MAV_CMD_NAV_LAND: _land,
@@ -214,6 +215,6 @@ COMMAND_HANDLERS: dict[int, Handler] = {
     mav.MAV_CMD_REQUEST_MESSAGE: _request_message,
     mav.MAV_CMD_SET_MESSAGE_INTERVAL: _set_message_interval,
     mav.MAV_CMD_GET_MESSAGE_INTERVAL: _get_message_interval,
-    mav.MAV_CMD_INJECT_FAILURE: inject_failure,
+    mav.MAV_CMD_INJECT_FAILURE: _inject_failure,
 }
 """MAV_CMD -> handler: every command the vehicle executes."""

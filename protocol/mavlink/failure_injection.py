@@ -18,26 +18,25 @@ Answers, as PX4 gives them:
   takes effect at the next step, after its COMMAND_ACK has gone out: once it
   is in force nothing reaches or leaves the vehicle over any link, so it can
   only be cleared by the console, a scenario or a timed loss.
+
+This module holds the link's switch and the failures it defers; the
+command's handler is :mod:`~protocol.mavlink.command_table`'s, with the
+other commands'.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from sitl.core.faults import Failure, FailureUnit, UnsupportedFailure, from_px4
+from sitl.core.faults import Failure
 
-from .commands import ACCEPTED, DENIED, UNSUPPORTED, Refused
 from .params import INT32, ParamDef
 
 if TYPE_CHECKING:
     from sitl.core.vehicle import Vehicle
 
-    from .command_table import CommandContext
-    from .vehicle_link import VehicleLink
-
-__all__ = ["FailureInjection", "ENABLE_PARAM", "inject_failure"]
+__all__ = ["FailureInjection", "ENABLE_PARAM"]
 
 ENABLE_PARAM = "SYS_FAILURE_EN"
 """The parameter that allows ``MAV_CMD_INJECT_FAILURE`` (int32: 0 no, 1 yes), named as PX4's."""
@@ -62,25 +61,3 @@ class FailureInjection:
         for failure in self.pending:
             vehicle.inject_failure(failure)
         self.pending.clear()
-
-
-def inject_failure(link: "VehicleLink", ctx: "CommandContext") -> int:
-    """MAV_CMD_INJECT_FAILURE: param1 failure unit, param2 failure type, param3 instance (PX4's values)."""
-    injection: FailureInjection = link.failure_injection
-    if not injection.enabled:
-        raise Refused(DENIED, f"Failure injection disabled ({ENABLE_PARAM} 0)")
-    unit, kind, instance = ctx.p(1), ctx.p(2), ctx.p(3)
-    if not all(math.isfinite(p) for p in (unit, kind, instance)):
-        raise Refused(UNSUPPORTED, f"Failure injection: {unit!r}/{kind!r}/{instance!r} are not numbers")
-    try:
-        request = from_px4(int(unit), int(kind), int(instance))
-    except UnsupportedFailure as exc:
-        raise Refused(UNSUPPORTED, f"Failure injection: {exc}") from None
-    vehicle = link.vehicle
-    if request.failure is None:
-        vehicle.clear_failure(request.unit, request.instance)
-    elif request.unit is FailureUnit.GROUND_LINK:
-        injection.pending.append(request.failure)
-    else:
-        vehicle.inject_failure(request.failure)
-    return ACCEPTED

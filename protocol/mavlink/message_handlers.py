@@ -10,20 +10,16 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 from sitl.core.errors import DspError
 
 from . import commands as cmds
 from . import ftp
-from .command_table import CommandContext
 from .commands import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Refused
 from .dialect import mavlink as mav
 from .dialect import param_id_text
+from .handler_context import CommandContext, LinkServices
 from .peers import PeerState
-
-if TYPE_CHECKING:
-    from .vehicle_link import VehicleLink
 
 __all__ = ["MESSAGE_HANDLERS", "MISSION_PROTOCOL", "refuse", "Handler"]
 
@@ -32,10 +28,10 @@ log = logging.getLogger("sitl.mavlink")
 MISSION_PROTOCOL = frozenset({"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST",
                               "MISSION_REQUEST_INT", "MISSION_REQUEST_LIST", "MISSION_ACK", "MISSION_CLEAR_ALL"})
 
-Handler = Callable[["VehicleLink", object, PeerState, object, float], None]
+Handler = Callable[[LinkServices, object, PeerState, object, float], None]
 
 
-def refuse(link: "VehicleLink", peer, msg) -> None:
+def refuse(link: LinkServices, peer, msg) -> None:
     """A write from a peer without authority: refused as its protocol refuses, told once per peer."""
     link.refused += 1
     kind = msg.get_type()
@@ -58,7 +54,7 @@ def refuse(link: "VehicleLink", peer, msg) -> None:
         log.warning("MAVLink peer %s: %s (%s; logged once per peer)", peer, reason, kind)
         link.text(mav.MAV_SEVERITY_WARNING, reason, peer)
 
-def _on_setup_signing(link: "VehicleLink", peer, state: PeerState, msg, now: float) -> None:
+def _on_setup_signing(link: LinkServices, peer, state: PeerState, msg, now: float) -> None:
     if not link.authority.trusted(peer):
         refuse(link, peer, msg)
         return
@@ -67,7 +63,7 @@ def _on_setup_signing(link: "VehicleLink", peer, state: PeerState, msg, now: flo
     log.warning("MAVLink signing %s by SETUP_SIGNING from %s (a trusted link)", "key set" if on else "off", peer)
     link.text(mav.MAV_SEVERITY_NOTICE, "Signing key set" if on else "Signing off", peer)
 
-def _on_command(link: "VehicleLink", peer, state: PeerState, msg, now: float) -> None:
+def _on_command(link: LinkServices, peer, state: PeerState, msg, now: float) -> None:
     cmd = cmds.Command.from_message(msg)
     result = link.dedup.retry_result(peer, cmd, now)
     if result is not None:
@@ -92,22 +88,22 @@ def _on_command(link: "VehicleLink", peer, state: PeerState, msg, now: float) ->
     if result == ACCEPTED:
         link.dedup.remember(peer, cmd, result, now)
 
-def _on_mission(link: "VehicleLink", peer, state: PeerState, msg, now: float) -> None:
+def _on_mission(link: LinkServices, peer, state: PeerState, msg, now: float) -> None:
     link.forward(link.missions.handle(peer, msg, now))
 
-def _on_mission_set_current(link: "VehicleLink", peer, state: PeerState, msg, now: float) -> None:
+def _on_mission_set_current(link: LinkServices, peer, state: PeerState, msg, now: float) -> None:
     link.set_current(msg.seq, False)
 
-def _on_param_request_list(link: "VehicleLink", peer, state: PeerState, msg, now: float) -> None:
+def _on_param_request_list(link: LinkServices, peer, state: PeerState, msg, now: float) -> None:
     for value in link.params.all_values(link.vehicle):
         link.send(peer, value)
 
-def _on_param_request_read(link: "VehicleLink", peer, state: PeerState, msg, now: float) -> None:
+def _on_param_request_read(link: LinkServices, peer, state: PeerState, msg, now: float) -> None:
     i = link.params.lookup(msg.param_id, msg.param_index)
     if i is not None:
         link.send(peer, link.params.value_message(link.vehicle, i))
 
-def _on_param_set(link: "VehicleLink", peer, state: PeerState, msg, now: float) -> None:
+def _on_param_set(link: LinkServices, peer, state: PeerState, msg, now: float) -> None:
     i, reason = link.params.set(link.vehicle, msg.param_id, msg.param_value)
     if reason is None:
         d = link.params.defs[i]
@@ -126,7 +122,7 @@ def _on_param_set(link: "VehicleLink", peer, state: PeerState, msg, now: float) 
     if i is not None:
         link.send(peer, link.params.value_message(link.vehicle, i))
 
-def _on_set_mode(link: "VehicleLink", peer, state: PeerState, msg, now: float) -> None:
+def _on_set_mode(link: LinkServices, peer, state: PeerState, msg, now: float) -> None:
     if msg.target_system not in (0, link.system_id):
         return
     mode = link.flavour.decode_custom_mode(msg.base_mode, msg.custom_mode)
@@ -141,19 +137,19 @@ def _on_set_mode(link: "VehicleLink", peer, state: PeerState, msg, now: float) -
         link.send(peer, mav.MAVLink_command_ack_message(mav.MAVLINK_MSG_ID_SET_MODE, result, 0, 0,
                                                          msg.get_srcSystem(), msg.get_srcComponent()))
 
-def _on_request_data_stream(link: "VehicleLink", peer, state: PeerState, msg, now: float) -> None:
+def _on_request_data_stream(link: LinkServices, peer, state: PeerState, msg, now: float) -> None:
     state.streams.request_data_stream(msg.req_stream_id, msg.req_message_rate, bool(msg.start_stop), now)
 
-def _on_timesync(link: "VehicleLink", peer, state: PeerState, msg, now: float) -> None:
+def _on_timesync(link: LinkServices, peer, state: PeerState, msg, now: float) -> None:
     if msg.tc1 == 0:
         link.send(peer, mav.MAVLink_timesync_message(max(1, int(now * 1e9)), msg.ts1))
 
-def _on_ping(link: "VehicleLink", peer, state: PeerState, msg, now: float) -> None:
+def _on_ping(link: LinkServices, peer, state: PeerState, msg, now: float) -> None:
     if msg.target_system == 0:
         link.send(peer, mav.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
                                                   msg.get_srcComponent()))
 
-def _on_ftp(link: "VehicleLink", peer, state: PeerState, msg, now: float) -> None:
+def _on_ftp(link: LinkServices, peer, state: PeerState, msg, now: float) -> None:
     reply = ftp.nak(msg)
     if reply is not None:
         link.send(peer, reply)
