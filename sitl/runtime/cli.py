@@ -302,12 +302,12 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
     clock = make_clock(config.period_s, config.sim.speedup)
     sim = Simulation(vehicle, clock, participants, duration_s=config.sim.duration_s)
 
-    stop_on_signals(sim.stop)  # (and at once if one came during the start-up)
-    Console(sim).start()
-    log.info("HERO %s model, robot %d, home %.7f %.7f %.1f m, period %d ms, %s, transport %s",
-             config.sim.model, args.id, home.lat_deg, home.lon_deg, home.alt_m, config.dsp.period_ms,
-             "lockstep" if config.sim.speedup == 0 else f"speed-up {config.sim.speedup:g}", args.transport)
-    report = sim.run()
+    with stop_on_signals(sim.stop):  # (at once if one came during the start-up)
+        Console(sim).start()
+        log.info("HERO %s model, robot %d, home %.7f %.7f %.1f m, period %d ms, %s, transport %s",
+                 config.sim.model, args.id, home.lat_deg, home.lon_deg, home.alt_m, config.dsp.period_ms,
+                 "lockstep" if config.sim.speedup == 0 else f"speed-up {config.sim.speedup:g}", args.transport)
+        report = sim.run()
     log.info("stopped (%s): %s", sim.stop_reason or "done", report.summary())
     if recorder is not None and recorder.error is not None:
         print(f"sitl: the recording failed: {recorder.error}", file=sys.stderr)

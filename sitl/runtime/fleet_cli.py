@@ -17,7 +17,6 @@ Each vehicle gets its own transport instance, built by the transport's own
 from __future__ import annotations
 
 import functools
-
 import logging
 import sys
 from dataclasses import replace
@@ -129,16 +128,16 @@ def run_fleet(args, config: Config, home: Home, gain_table) -> int:
                     "collide at the first step; use a larger --spacing", fleet.monitor.current_min_m,
                     config.fleet.collision_m)
 
-    stop_on_signals(fleet.stop)  # (and at once if one came during the start-up)
-    Console(fleet).start()
-    where = (f"homes listed in [fleet] homes (first {home.lat_deg:.7f} {home.lon_deg:.7f} {home.alt_m:.1f} m)"
-             if config.fleet.homes else
-             f"homes {config.fleet.spacing_m:.0f} m apart from {home.lat_deg:.7f} {home.lon_deg:.7f}")
-    log.info("HERO fleet of %d %s vehicles, robots %d..%d, %s, period %d ms, %s, "
-             "transport %s", len(members), config.sim.model, args.id, args.id + len(members) - 1,
-             where, config.dsp.period_ms,
-             "lockstep" if config.sim.speedup == 0 else f"speed-up {config.sim.speedup:g}", args.transport)
-    report = fleet.run()
+    with stop_on_signals(fleet.stop):  # (at once if one came during the start-up)
+        Console(fleet).start()
+        where = (f"homes listed in [fleet] homes (first {home.lat_deg:.7f} {home.lon_deg:.7f} {home.alt_m:.1f} m)"
+                 if config.fleet.homes else
+                 f"homes {config.fleet.spacing_m:.0f} m apart from {home.lat_deg:.7f} {home.lon_deg:.7f}")
+        log.info("HERO fleet of %d %s vehicles, robots %d..%d, %s, period %d ms, %s, "
+                 "transport %s", len(members), config.sim.model, args.id, args.id + len(members) - 1,
+                 where, config.dsp.period_ms,
+                 "lockstep" if config.sim.speedup == 0 else f"speed-up {config.sim.speedup:g}", args.transport)
+        report = fleet.run()
     log.info("stopped (%s): %s", fleet.stop_reason or "done", report.summary())
     for recorder in fleet_participants:
         if recorder.error is not None:

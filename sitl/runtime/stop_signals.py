@@ -4,8 +4,8 @@ A program that runs a loop (``sitl``) calls :func:`keep_stop_signals` first,
 before its heavy imports: from then on the first stop signal is kept instead
 of raising ``KeyboardInterrupt`` in some import (a traceback) or killing the
 process by the signal's default action (SIGTERM). Once its loop exists it
-calls :func:`stop_on_signals` with the loop's ``stop``: every stop signal
-from then on asks the loop to stop, and one kept before does so at once, so
+runs it inside :func:`stop_on_signals` with the loop's ``stop``: every stop
+signal there asks the loop to stop, and one kept before does so at once, so
 the program stops as after any stop -- its participants closed, one line
 saying why, exit status 0.
 
@@ -18,6 +18,7 @@ Standard library only, so it is cheap to import first.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 from typing import Callable
 
@@ -43,15 +44,21 @@ def keep_stop_signals() -> None:
         signal.signal(s, _keep)
 
 
-def stop_on_signals(stop: Callable[[str], None]) -> None:
-    """From now on SIGINT and SIGTERM call ``stop("signal SIGTERM")`` (``stop`` must be safe in a
-    signal handler: take no lock, e.g. ``Simulation.stop``); a signal kept since
-    :func:`keep_stop_signals` calls it now. In the main thread."""
+@contextlib.contextmanager
+def stop_on_signals(stop: Callable[[str], None]):
+    """``with stop_on_signals(loop.stop):`` -- inside, SIGINT and SIGTERM call ``stop("signal SIGTERM")``
+    (``stop`` must be safe in a signal handler: take no lock, e.g. ``Simulation.stop``), and a signal
+    kept since :func:`keep_stop_signals` calls it on entering; on leaving, the handlers before are
+    back. In the main thread."""
 
     def on_signal(signum: int, _frame) -> None:
         stop(f"signal {signal.Signals(signum).name}")
 
-    for s in STOP_SIGNALS:
-        signal.signal(s, on_signal)
-    if _kept:
-        on_signal(_kept.pop(), None)
+    previous = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
+    try:
+        if _kept:
+            on_signal(_kept.pop(), None)
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
