@@ -290,6 +290,32 @@ def test_a_wreck_struck_in_the_air_falls_flying_and_is_landed_once_down():
     assert states[0].status.flying and not states[-1].status.flying  # flying while it fell, then down
 
 
+def test_a_wreck_falling_from_its_take_off_is_in_the_air_for_mavlink_until_down():
+    """Knocked over while taking off, it stays TAKING_OFF until the ground (no "Takeoff complete");
+    MAVLink's landed state says IN_AIR meanwhile (it is neither taking off nor landing), ON_GROUND
+    once down; HEARTBEAT says EMERGENCY throughout."""
+    from protocol.mavlink.dialect import mavlink as mav
+    from protocol.mavlink.flavour import get_flavour
+    from protocol.mavlink.telemetry import TelemetryBuilder
+
+    vehicle, session = make(crash_angle_deg=30.0)
+    telemetry = TelemetryBuilder(vehicle, get_flavour("px4"))
+
+    def landed_state():
+        return telemetry.extended_sys_state(telemetry.snapshot()).landed_state
+
+    vehicle.take_off(10_000)
+    step_until(vehicle, session, lambda v: v.airframe.outputs()[2] > 2_000.0, 30)
+    assert vehicle.phase is FlightPhase.TAKING_OFF and landed_state() == mav.MAV_LANDED_STATE_TAKEOFF
+    vehicle.airframe.plant.Bx = 4096 * 40 / 360
+    step(vehicle, session)
+    assert vehicle.crashed and vehicle.phase is FlightPhase.TAKING_OFF and not vehicle.airframe.on_ground
+    assert landed_state() == mav.MAV_LANDED_STATE_IN_AIR
+    assert telemetry.heartbeat(get_flavour("px4").initial_mode).system_status == mav.MAV_STATE_EMERGENCY
+    step_until(vehicle, session, lambda v: v.phase is FlightPhase.LANDED, 30)
+    assert landed_state() == mav.MAV_LANDED_STATE_ON_GROUND
+
+
 def test_a_crash_is_told_in_the_same_words_on_every_channel(caplog):
     """The DSP log, the health log, the recording and MAVLink's STATUSTEXT (50 characters) all use
     Crashed.cause."""

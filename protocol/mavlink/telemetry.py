@@ -82,6 +82,16 @@ class Snapshot:
     throttle_pct: int
     phase: FlightPhase
     armed: bool
+    crashed: bool
+
+    @property
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE: the phase's, but IN_AIR for a wreck still falling (crashed in the air, it
+        stays in the phase of its crash, e.g. TAKING_OFF, until it is down: it is neither taking off
+        nor landing)."""
+        if self.crashed and self.phase is not FlightPhase.LANDED:
+            return mav.MAV_LANDED_STATE_IN_AIR
+        return LANDED_STATE[self.phase]
 
     @property
     def heading_deg(self) -> float:
@@ -126,6 +136,7 @@ class TelemetryBuilder:
             roll=s.roll_rad, pitch=-s.pitch_rad, yaw=-s.yaw_rad,
             rollspeed=s.wx_rad_s, pitchspeed=-s.wy_rad_s, yawspeed=-s.wz_rad_s,
             servos=s.servos, throttle_pct=_clamp(throttle, 0, 100), phase=v.phase, armed=v.armed,
+            crashed=v.crashed,
         )
 
     # -- identity -------------------------------------------------------------------------
@@ -161,7 +172,7 @@ class TelemetryBuilder:
         return mav.MAVLink_altitude_message(snap.time_ms * 1000, amsl, amsl, rel, rel, rel, rel)
 
     def extended_sys_state(self, snap: Snapshot):
-        return mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_UNDEFINED, LANDED_STATE[snap.phase])
+        return mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_UNDEFINED, snap.landed_state)
 
     def wind_cov(self, snap: Snapshot):
         """WIND_COV: the wind the vehicle estimates (see :func:`~protocol.mavlink.health.wind_cov`)."""
