@@ -73,3 +73,40 @@ def test_lockstep_and_mistakes(tmp_path):
             Simulator(**kwargs)
     with pytest.raises(UserError):
         Simulator(transport="dsp", dsp_port="/dev/no-such-tty").start()
+
+
+def test_a_fleet_s_log_lines_name_their_robot_through_robot_tag():
+    """The API leaves logging to its user: a handler given RobotTag (and ``%(robot)s`` in its format)
+    sees which vehicle each line is about, the transports' own threads included, as ``sitl``'s does."""
+    import logging
+    import threading
+
+    from sitl.runtime.participant import RobotTag
+
+    lines: list[str] = []
+    arrived = threading.Condition()
+
+    class Collect(logging.Handler):
+        def emit(self, record):
+            with arrived:
+                lines.append(self.format(record))
+                arrived.notify_all()
+
+    handler = Collect(logging.WARNING)
+    handler.addFilter(RobotTag())
+    handler.setFormatter(logging.Formatter("%(name)s %(levelname)s: %(robot)s%(message)s"))
+    logger = logging.getLogger("sitl")
+    logger.addHandler(handler)
+    try:
+        with Simulator(transport=("dsp",), vehicles=2, speedup=1) as sim:
+            fd = os.open(sim.links[1].dsp_port, os.O_RDWR | os.O_NOCTTY)
+            try:
+                os.write(fd, b"$\x10")  # a frame begun and never finished: vehicle 2's reader refuses it
+                with arrived:
+                    assert arrived.wait_for(lambda: any("frame refused" in line for line in lines), 30), lines
+            finally:
+                os.close(fd)
+    finally:
+        logger.removeHandler(handler)
+    refused = [line for line in lines if "frame refused" in line]
+    assert refused[0].startswith("sitl.dsp WARNING: robot 2: frame refused"), refused

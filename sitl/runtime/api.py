@@ -22,6 +22,9 @@ the recording; it is idempotent and also runs on leaving a ``with`` block.
 --count N`` runs: homes ``spacing_m`` apart, robot ids 1..N, seeds seed..seed+N-1,
 separation watched), each behind its own transports, one :class:`VehicleLink`
 per vehicle in :attr:`Simulator.links`; the recording holds the whole fleet.
+Logging is the caller's (loggers ``sitl.*``): a handler given
+:class:`~sitl.runtime.participant.RobotTag`, with ``%(robot)s`` in its format,
+names the vehicle each line of a fleet is about.
 
 Mistakes in the arguments (an unknown transport, a bad path or endpoint) are
 :class:`~sitl.runtime.participant.UserError` raised by the constructor or
