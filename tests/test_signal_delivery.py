@@ -24,12 +24,12 @@ def _env() -> dict:  # (XDG folders: conftest's, per test)
     return {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
 
 
-def _wait_until(condition, what: str, proc: subprocess.Popen) -> None:
+def _wait_until(condition, what: str, proc: subprocess.Popen, poll_s: float = 0.05) -> None:
     deadline = time.monotonic() + WAIT_S
     while not condition():
         assert proc.poll() is None, f"exited {proc.returncode} before {what}"
         assert time.monotonic() < deadline, f"no {what} within {WAIT_S:g} s"
-        time.sleep(0.05)
+        time.sleep(poll_s)
 
 
 def _stop(proc: subprocess.Popen, signum: int) -> tuple[str, str]:
@@ -127,7 +127,7 @@ def test_a_stop_signal_during_the_start_up_stops_cleanly(program, signum):
     proc = subprocess.Popen([sys.executable, *program], env=_env(), stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        _wait_until(lambda: _numpy_loaded(proc.pid), "numpy's import", proc)
+        _wait_until(lambda: _numpy_loaded(proc.pid), "numpy's import", proc, poll_s=0.002)  # well inside it
     finally:
         out, err = _stop(proc, signum)
     assert "Traceback" not in err, err
