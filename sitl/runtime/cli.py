@@ -11,7 +11,8 @@ where a ground station listens (as PX4's and ArduPilot's SITLs do).
 
 The program's entry is :mod:`sitl.__main__` (``sitl``, ``python -m sitl``):
 it keeps a stop signal that comes during these imports, so Ctrl+C and
-SIGTERM stop the simulator cleanly at any moment, its start-up included.
+SIGTERM stop the simulator cleanly at any moment, its start-up included
+(``python -m sitl.runtime.cli`` runs the same program without that).
 
 Exit status: 0 after a clean stop (duration reached, ``q``, Ctrl+C,
 SIGTERM), 2 for a usage or configuration error (the message names the
@@ -314,3 +315,8 @@ def _run(args: argparse.Namespace, config: Config, home: Home) -> int:
         return 1
     return 0
 
+
+if __name__ == "__main__":  # pragma: no cover
+    # python -m sitl.runtime.cli: the same program as sitl, except that a stop signal during the
+    # imports above is not kept (python -m sitl keeps it)
+    sys.exit(main())
