@@ -70,6 +70,13 @@ piece (a hold's stop would replace it; a second leg ordered before the first is 
 and raise GuidanceCapacityError)."""
 
 
+def timed(work, steps: int) -> dict:
+    """``work()`` timed: its ``steps``, and the CPU and wall seconds it took."""
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    work()
+    return {"steps": steps, "cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0}
+
+
 class Bench:
     """``count`` vehicles of one variant (``overrides``: configuration sections), built, taken off,
     climbed and sent along their legs, ready to be timed; the building is not timed."""
@@ -94,11 +101,8 @@ class Bench:
 
     def time(self, rounds: int) -> dict:
         """Step every vehicle ``rounds`` steps (noise blocks refilled from numpy as they run low, as in
-        BatchRun): the vehicle-steps, and the CPU and wall seconds they took."""
-        cpu0, wall0 = time.process_time(), time.perf_counter()
-        self.group.fly_steps(self.lanes, rounds)
-        return {"steps": len(self.lanes) * rounds, "cpu_s": time.process_time() - cpu0,
-                "wall_s": time.perf_counter() - wall0}
+        BatchRun), :func:`timed`."""
+        return timed(lambda: self.group.fly_steps(self.lanes, rounds), len(self.lanes) * rounds)
 
     def sizes(self) -> dict:
         arena, outside, const = self.group.state_bytes()
@@ -109,16 +113,16 @@ CONTROL_ITERATIONS = 3_000_000
 """The compute-only loop's length (about half a second here, like a timing of the bench's)."""
 
 
-def control() -> dict:
-    """The machine's own scaling, for comparison: a loop of float arithmetic that never leaves the
-    core's registers and L1 cache (the interpreter's), timed as :meth:`Bench.time` is (its
-    iterations are its "steps")."""
-    cpu0, wall0 = time.process_time(), time.perf_counter()
+def _compute_only() -> None:
     x = 0.0
     for _ in range(CONTROL_ITERATIONS):
         x = x * 0.5 + 1.0
-    return {"steps": CONTROL_ITERATIONS, "cpu_s": time.process_time() - cpu0,
-            "wall_s": time.perf_counter() - wall0}
+
+
+def control() -> dict:
+    """The machine's own scaling, for comparison: a loop of float arithmetic that never leaves the
+    core's registers and L1 cache (the interpreter's), :func:`timed` (its iterations are its "steps")."""
+    return timed(_compute_only, CONTROL_ITERATIONS)
 
 
 def serve(variant: int, count: int, rounds: int) -> None:
@@ -230,6 +234,7 @@ def main() -> None:
               f"then all together: " + "; ".join(f"{a / 1e6:.2f} -> {t / 1e6:.2f} M/s" for a, t in cycles))
         print(f"  together / alone: {ratios(cycles)}; the machine's own, a compute-only loop in the same "
               f"processes: {ratios(machine)}")
+
 
 if __name__ == "__main__":
     main()

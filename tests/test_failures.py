@@ -40,6 +40,11 @@ def fly(vehicle, session, height_m=3.0):
     return step_until(vehicle, session, lambda v: v.flying, 60)
 
 
+def knock_over(vehicle):
+    """Tilt the flown helicopter to 40 degrees of roll, past the 30-degree crash angle these tests set."""
+    vehicle.airframe.plant.Bx = 4096 * 40 / 360
+
+
 def errors(messages):
     return [(m.code, m.detail) for m in messages if isinstance(m, ErrorReport)]
 
@@ -269,7 +274,7 @@ def test_after_a_crash_only_ping_read_and_the_state_stream_are_executed():
 def test_a_tilt_beyond_the_crash_angle_is_a_crash_with_detail_0():
     vehicle, session = make(crash_angle_deg=30.0)
     fly(vehicle, session)
-    vehicle.airframe.plant.Bx = 4096 * 40 / 360  # knocked over
+    knock_over(vehicle)
     out = step(vehicle, session)
     assert (23, 0) in errors(out) and vehicle.crashed
 
@@ -280,7 +285,7 @@ def test_a_wreck_struck_in_the_air_falls_flying_and_is_landed_once_down():
     vehicle, session = make(crash_angle_deg=30.0)
     fly(vehicle, session, 10.0)
     session.receive(StateTxOn())
-    vehicle.airframe.plant.Bx = 4096 * 40 / 360
+    knock_over(vehicle)
     out = step(vehicle, session)
     assert vehicle.crashed and not vehicle.armed and vehicle.phase is FlightPhase.FLYING
     out += step_until(vehicle, session, lambda v: v.phase is FlightPhase.LANDED, 30)
@@ -307,7 +312,7 @@ def test_a_wreck_falling_from_its_take_off_is_in_the_air_for_mavlink_until_down(
     vehicle.take_off(10_000)
     step_until(vehicle, session, lambda v: v.airframe.outputs()[2] > 2_000.0, 30)
     assert vehicle.phase is FlightPhase.TAKING_OFF and landed_state() == mav.MAV_LANDED_STATE_TAKEOFF
-    vehicle.airframe.plant.Bx = 4096 * 40 / 360
+    knock_over(vehicle)
     step(vehicle, session)
     assert vehicle.crashed and vehicle.phase is FlightPhase.TAKING_OFF and not vehicle.airframe.on_ground
     assert landed_state() == mav.MAV_LANDED_STATE_IN_AIR

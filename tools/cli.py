@@ -110,44 +110,56 @@ def main(argv: list[str] | None = None) -> int:
     chosen = next((a for a in argv if not a.startswith("-")), None)
     command = f"sitl-tools {chosen}" if chosen in SUBCOMMANDS else "sitl-tools"  # what its lines begin with
     try:
-        from sitl.core.errors import DspError
-        from sitl.runtime.config import ConfigError
-        from sitl.runtime.participant import UserError
-
-        parser = argparse.ArgumentParser(prog="sitl-tools", description="HERO SITL design and analysis tools.")
-        sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-        modules = {}
-        for name, (module_name, help_text) in SUBCOMMANDS.items():
-            p = sub.add_parser(name, help=help_text, description=help_text)
-            if name == chosen:
-                modules[name] = importlib.import_module(module_name)
-                modules[name].add_arguments(p)
-                p.description, p.epilog = plain_text(p.description), plain_text(p.epilog)
-                for action in p._actions:
-                    action.help = plain_text(action.help)
-        args = parser.parse_args(argv)
-        try:
-            return modules[args.command].run(args)
-        except (ConfigError, UserError, DspError) as exc:
-            print(f"{command}: {exc}", file=sys.stderr)
-            return 2
-        except BrokenPipeError:  # the reader of our output went away (``| head``): not an error of ours
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-            return 0
-        except OSError as exc:
-            if exc.filename is None:
-                raise
-            print(f"{command}: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
-            return 2
-        except MemoryError as exc:  # e.g. a flight log for an absurd --timeout: a failure, said in one line
-            print(f"{command}: out of memory ({exc or 'allocation failed'})", file=sys.stderr)
-            return 1
+        module, args = _parsed(argv, chosen)
+        return _run(module, args, command)
     except Interrupted as exc:
         print(f"{command}: stopped by {exc}", file=sys.stderr)
         return 128 + exc.signum
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+
+
+def _parsed(argv: list[str], chosen: str | None):
+    """The ``chosen`` subcommand's module (imported only now) and ``argv`` parsed (argparse exits on
+    a usage error)."""
+    parser = argparse.ArgumentParser(prog="sitl-tools", description="HERO SITL design and analysis tools.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    modules = {}
+    for name, (module_name, help_text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == chosen:
+            modules[name] = importlib.import_module(module_name)
+            modules[name].add_arguments(p)
+            p.description, p.epilog = plain_text(p.description), plain_text(p.epilog)
+            for action in p._actions:
+                action.help = plain_text(action.help)
+    args = parser.parse_args(argv)
+    return modules[args.command], args
+
+
+def _run(module, args: argparse.Namespace, command: str) -> int:
+    """``module.run(args)``'s status, a user's mistake or a failure said in one line beginning with ``command``."""
+    from sitl.core.errors import DspError
+    from sitl.runtime.config import ConfigError
+    from sitl.runtime.participant import UserError
+
+    try:
+        return module.run(args)
+    except (ConfigError, UserError, DspError) as exc:
+        print(f"{command}: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # the reader of our output went away (``| head``): not an error of ours
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except OSError as exc:
+        if exc.filename is None:
+            raise
+        print(f"{command}: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except MemoryError as exc:  # e.g. a flight log for an absurd --timeout: a failure, said in one line
+        print(f"{command}: out of memory ({exc or 'allocation failed'})", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover
