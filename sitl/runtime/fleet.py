@@ -54,7 +54,7 @@ from sitl.runtime.clock import Clock, make_clock
 from sitl.runtime.config import Config, FleetSettings
 from sitl.runtime.participant import EventLog, Participant, Role, acting_for
 from sitl.runtime.separation import Encounter, EncounterKind, SeparationMonitor
-from sitl.runtime.simulation import RunReport, build_vehicle
+from sitl.runtime.simulation import RunReport, StoppableLoop, build_vehicle
 
 __all__ = ["Fleet", "FleetMember", "FleetParticipant", "VehicleHost", "fleet_homes", "build_fleet",
            "FLEET_SPAN_M"]
@@ -204,7 +204,7 @@ class VehicleHost:
         self._fleet.stop(reason)
 
 
-class Fleet:
+class Fleet(StoppableLoop):
     """Runs the members, their participants and the fleet participants under one clock.
 
     ``participants[k]`` are vehicle ``k``'s (each started with its :class:`VehicleHost`);
@@ -234,10 +234,8 @@ class Fleet:
         self.duration_s = duration_s
         self.recorder: FleetEventLog | None = None
         """The fleet recorder once it has started (it sets this), else None."""
-        self.stop_reason = ""
         self._offsets_m = np.array([m.offset_mm for m in self.members], dtype=np.float64) / 1e3
         self._calls: queue.SimpleQueue[tuple[int | None, Callable[[Vehicle], object]]] = queue.SimpleQueue()
-        self._stopping = False  # a plain flag, not an Event: stop() runs in signal handlers (see clock)
 
     @property
     def vehicles(self) -> list[Vehicle]:
@@ -253,18 +251,6 @@ class Fleet:
         """Run ``fn(vehicle)`` for every vehicle, in index order, before the next step (thread-safe)."""
         self._calls.put((None, fn))
         self.clock.notify()
-
-    def stop(self, reason: str = "stopped") -> None:
-        """Ask the loop to finish after the current step (thread-safe, idempotent, safe in a signal
-        handler: it takes no lock)."""
-        if not self._stopping:
-            self.stop_reason = reason
-            self._stopping = True
-            self.clock.interrupt()
-
-    @property
-    def stopping(self) -> bool:
-        return self._stopping
 
     # -- state ------------------------------------------------------------------------------
     def positions_m(self) -> tuple[np.ndarray, np.ndarray]:

@@ -52,7 +52,7 @@ from sitl.runtime.config import Config, ConfigError
 from sitl.runtime.participant import Participant, Role
 from sitl.core.vehicle import MAX_BUFFER_CAPACITY, Vehicle
 
-__all__ = ["Simulation", "RunReport", "build_vehicle", "RANDOM_STREAMS", "random_streams"]
+__all__ = ["Simulation", "StoppableLoop", "RunReport", "build_vehicle", "RANDOM_STREAMS", "random_streams"]
 
 log = logging.getLogger("sitl")
 
@@ -154,7 +154,30 @@ def _compiled_parts(config: Config, heading_rad: float, gain_table, max_ahead: i
     return navigation, airframe, CompiledWindField(config.wind, config.period_s, streams["wind"])
 
 
-class Simulation:
+class StoppableLoop:
+    """A loop's stop (:class:`Simulation`'s, :class:`~sitl.runtime.fleet.Fleet`'s), asked from any
+    thread or from a signal handler: a plain flag and the interrupt of the loop's ``clock``, no lock
+    (a handler runs in the main thread, maybe inside the clock's wait: see :mod:`~sitl.runtime.clock`)."""
+
+    clock: Clock
+    stop_reason: str = ""
+    """Why the loop stopped: the first reason asked, or the duration reached."""
+    _stopping: bool = False
+
+    def stop(self, reason: str = "stopped") -> None:
+        """Ask the loop to finish after the current step (thread-safe, idempotent, safe in a signal
+        handler: it takes no lock)."""
+        if not self._stopping:
+            self.stop_reason = reason
+            self._stopping = True
+            self.clock.interrupt()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stopping
+
+
+class Simulation(StoppableLoop):
     """Runs the vehicle with its participants under a clock until stopped or done."""
 
     def __init__(self, vehicle: Vehicle, clock: Clock | None = None,
@@ -165,8 +188,6 @@ class Simulation:
         """In the loop's order: the roles' (recorder first, transports last), not the caller's."""
         self.duration_s = duration_s
         self._calls: queue.SimpleQueue[Callable[[Vehicle], None]] = queue.SimpleQueue()
-        self._stopping = False  # a plain flag, not an Event: stop() runs in signal handlers (see clock)
-        self.stop_reason = ""
         self.recorder = None
         """The recording participant once it has started (it sets this), else None.
 
@@ -185,18 +206,6 @@ class Simulation:
         """
         self._calls.put(fn)
         self.clock.notify()
-
-    def stop(self, reason: str = "stopped") -> None:
-        """Ask the loop to finish after the current step (thread-safe, idempotent, safe in a signal
-        handler: it takes no lock)."""
-        if not self._stopping:
-            self.stop_reason = reason
-            self._stopping = True
-            self.clock.interrupt()
-
-    @property
-    def stopping(self) -> bool:
-        return self._stopping
 
     def _run_calls(self) -> None:
         if self._calls.empty():  # the common case, without raising queue.Empty every step
