@@ -29,7 +29,8 @@ _Static_assert(GD_Z_V == GD_Z_P + GDA_V && GD_Z_A == GD_Z_P + GDA_A && GD_Z_GOAL
 _Static_assert(GD_YAW_V == GD_YAW_P + GDA_V && GD_YAW_A == GD_YAW_P + GDA_A &&
                GD_YAW_GOAL == GD_YAW_P + GDA_GOAL, "the yaw axis is GDA-shaped");
 _Static_assert(GDF_Y == GDF_X + 1 && GDF_VX == GDF_X + 2 && GDF_VY == GDF_X + 3 && GDF_AX == GDF_X + 4 &&
-               GDF_AY == GDF_X + 5, "a smoothing stage starts with the path's x, y, vx, vy, ax, ay");
+               GDF_AY == GDF_X + 5 && GDF_QX == GDF_X + 6 && GDF_QY == GDF_X + 7 && GDF_YAW == GDF_X + 8 &&
+               GDF_YAW_V == GDF_X + 9, "a smoothing stage: the path's x, y, vx, vy, ax, ay, qx, qy, the yaw and its rate");
 
 /* REFERENCE_STAGES, as the layout sized the stages (GD_SMOOTH0 up to GD_FF0: see guidance_layout.py) */
 enum { STAGES = (GD_FF0 - GD_SMOOTH0) / GDF_COUNT };
@@ -66,7 +67,7 @@ static double speed_command(double error, double v_max, double brake, const doub
     return error > 0 ? v : -v;
 }
 
-static void track(double v, double a, double v_cmd, double accel, double jerk, double T,
+static inline void track(double v, double a, double v_cmd, double accel, double jerk, double T,
                   double *v_out, double *a_out) {
     double ev = v_cmd - v;
     double d = fabs(ev);
@@ -201,21 +202,26 @@ static void plan_append(double *g, double vid, double x, double y, double z, dou
     v[GDV_HEADING] = heading;
 }
 
-/* _Piece.point: (x, y, tangent x, tangent y) at s mm along the piece. */
-static void piece_point(const double *p, double s, double *x, double *y, double *tx, double *ty) {
-    if (p[GDP_TURN] == 0.0) {
-        *x = p[GDP_X0] + p[GDP_UX] * s;
-        *y = p[GDP_Y0] + p[GDP_UY] * s;
-        *tx = p[GDP_UX];
-        *ty = p[GDP_UY];
-        return;
-    }
+/* _Piece.point on an arc (see piece_point) */
+static void arc_point(const double *p, double s, double *x, double *y, double *tx, double *ty) {
     double ang = p[GDP_ANG0] + p[GDP_TURN] * s / p[GDP_RADIUS];
     double c = cos(ang), sn = sin(ang);
     *x = p[GDP_CX] + p[GDP_RADIUS] * c;
     *y = p[GDP_CY] + p[GDP_RADIUS] * sn;
     *tx = -p[GDP_TURN] * sn;
     *ty = p[GDP_TURN] * c;
+}
+
+/* _Piece.point: (x, y, tangent x, tangent y) at s mm along the piece (a line inline, an arc called). */
+static inline void piece_point(const double *p, double s, double *x, double *y, double *tx, double *ty) {
+    if (p[GDP_TURN] != 0.0) {
+        arc_point(p, s, x, y, tx, ty);
+        return;
+    }
+    *x = p[GDP_X0] + p[GDP_UX] * s;
+    *y = p[GDP_Y0] + p[GDP_UY] * s;
+    *tx = p[GDP_UX];
+    *ty = p[GDP_UY];
 }
 
 /* -- planning ----------------------------------------------------------------------------- */
@@ -660,6 +666,53 @@ static void settle(double *g, const double *gs, const double *yx) {
     }
 }
 
+/* The reference flown: `in` (GDF-shaped: the path's point, velocity and acceleration -- along it,
+ * centripetal, against the drag --, the centripetal share apart, the yaw and its rate) low-passed
+ * through the STAGES stages alike, each stage f <- f + w * (in - f) of the stage before (Python's
+ * two loops over _smooth and _yaw_smooth, fused: the channels are independent). The yaw goes the
+ * short way round, kept in (-W360/2, W360/2]: "d > W360 / 2 or d <= -W360 / 2" is |d| > W360 / 2 (at
+ * d = -W360 / 2 remainder returns d, NaN fails both). Vectorised across a stage's channels (each
+ * lane its own scalar operation: the same bits), the yaw and its rate a pair, while no stage needs
+ * remainder; from the stage that does, its yaw goes the scalar way with remainder, the rest as before. */
+static inline void smooth_path(double *f, hero_vd *v, double w) {
+    for (int q = 0; q < 8 / HERO_VN; q++) {  /* X .. QY, HERO_VN at a time */
+        hero_vd fq = hero_vd_load(f + GDF_X + HERO_VN * q);
+        v[q] = fq + w * (v[q] - fq);
+        hero_vd_store(f + GDF_X + HERO_VN * q, v[q]);
+    }
+}
+
+static void smooth(double *g, const double *gs, const double *in) {
+    double w = gs[GS_SMOOTH_WEIGHT], w360 = gs[GS_W360], half = w360 / 2;
+    hero_vd v[8 / HERO_VN];
+    for (int q = 0; q < 8 / HERO_VN; q++) v[q] = hero_vd_load(in + GDF_X + HERO_VN * q);
+    hero_v2d yaw = hero_v2d_load(in + GDF_YAW);  /* the yaw and its rate */
+    int k = 0;
+#pragma GCC unroll 16
+    for (; k < STAGES; k++) {
+        double *f = stage_at(g, k);
+        hero_v2d fy = hero_v2d_load(f + GDF_YAW);
+        hero_v2d d = yaw - fy;
+        hero_v2d p = fy + w * d;
+        if ((fabs(d[0]) > half) | (fabs(p[0]) > half)) break;  /* both tested: one branch */
+        yaw = p;
+        hero_v2d_store(f + GDF_YAW, p);
+        smooth_path(f, v, w);
+    }
+    double yaw_p = yaw[0], yaw_v = yaw[1];
+    for (; k < STAGES; k++) {
+        double *f = stage_at(g, k);
+        double d = yaw_p - f[GDF_YAW];
+        if (fabs(d) > half) d = remainder(d, w360);
+        yaw_p = f[GDF_YAW] + w * d;
+        if (fabs(yaw_p) > half) yaw_p = remainder(yaw_p, w360);
+        f[GDF_YAW] = yaw_p;
+        yaw_v = f[GDF_YAW_V] + w * (yaw_v - f[GDF_YAW_V]);
+        f[GDF_YAW_V] = yaw_v;
+        smooth_path(f, v, w);
+    }
+}
+
 /* reference(state) with cos and sin of the state's yaw (psi = Bz * RAD_PER_STEP) given: the LQR
  * computes the same two, so a step that runs both needs them once. */
 void hero_guidance_reference_cs(double *g, const double *gs, const double *state, double c, double s) {
@@ -720,59 +773,20 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
             yx[GDA_GOAL] = yx[GDA_P] + remainder(yx[GDA_GOAL] - yx[GDA_P], w360);
         }
     }
-    /* the reference flown: the path's point, velocity and acceleration (along it, centripetal,
-     * against the drag), the centripetal share apart, and the yaw and its rate, each low-passed
-     * REFERENCE_STAGES times alike; then lifted out of the turns, and the attitude and the cyclic
-     * it needs */
-    double w = gs[GS_SMOOTH_WEIGHT];
+    /* the reference flown (smooth), then lifted out of the turns, and the attitude and the cyclic it needs */
     double q0x = stage_at(g, STAGES - 1)[GDF_QX], q0y = stage_at(g, STAGES - 1)[GDF_QY];
-    double v0 = g[GD_RX], v1 = g[GD_RY], v2 = g[GD_RVX], v3 = g[GD_RVY], v4 = cx + ax, v5 = cy + ay;
-    double v6 = qx, v7 = qy, v8 = yx[GDA_V];
-    for (int k = 0; k < STAGES; k++) {  /* each stage low-passes the one before (the yaw rate too) */
-        double *f = stage_at(g, k);
-        v0 = f[GDF_X] + w * (v0 - f[GDF_X]);
-        v1 = f[GDF_Y] + w * (v1 - f[GDF_Y]);
-        v2 = f[GDF_VX] + w * (v2 - f[GDF_VX]);
-        v3 = f[GDF_VY] + w * (v3 - f[GDF_VY]);
-        v4 = f[GDF_AX] + w * (v4 - f[GDF_AX]);
-        v5 = f[GDF_AY] + w * (v5 - f[GDF_AY]);
-        v6 = f[GDF_QX] + w * (v6 - f[GDF_QX]);
-        v7 = f[GDF_QY] + w * (v7 - f[GDF_QY]);
-        v8 = f[GDF_YAW_V] + w * (v8 - f[GDF_YAW_V]);
-        f[GDF_X] = v0;
-        f[GDF_Y] = v1;
-        f[GDF_VX] = v2;
-        f[GDF_VY] = v3;
-        f[GDF_AX] = v4;
-        f[GDF_AY] = v5;
-        f[GDF_QX] = v6;
-        f[GDF_QY] = v7;
-        f[GDF_YAW_V] = v8;
-    }
-    {  /* the yaw the short way round, kept in (-W360/2, W360/2]: "d > W360 / 2 or d <= -W360 / 2" is
-        * |d| > W360 / 2 (at d = -W360 / 2 remainder returns d, NaN fails both); a fast pass while no
-        * stage needs remainder (no call, so nothing spilled), the rest from the stage that does
-        * (which it computes again from the start: the same values) */
-        double w360 = gs[GS_W360], half = w360 / 2;
-        double yaw_p = yx[GDA_P];
-        int k = 0;
-        for (; k < STAGES; k++) {
-            double *f = stage_at(g, k);
-            double d = yaw_p - f[GDF_YAW];
-            if (fabs(d) > half) break;
-            double p = f[GDF_YAW] + w * d;
-            if (fabs(p) > half) break;
-            yaw_p = f[GDF_YAW] = p;
-        }
-        for (; k < STAGES; k++) {
-            double *f = stage_at(g, k);
-            double d = yaw_p - f[GDF_YAW];
-            if (fabs(d) > half) d = remainder(d, w360);
-            yaw_p = f[GDF_YAW] + w * d;
-            if (fabs(yaw_p) > half) yaw_p = remainder(yaw_p, w360);
-            f[GDF_YAW] = yaw_p;
-        }
-    }
+    double in[GDF_COUNT];
+    in[GDF_X] = g[GD_RX];
+    in[GDF_Y] = g[GD_RY];
+    in[GDF_VX] = g[GD_RVX];
+    in[GDF_VY] = g[GD_RVY];
+    in[GDF_AX] = cx + ax;
+    in[GDF_AY] = cy + ay;
+    in[GDF_QX] = qx;
+    in[GDF_QY] = qy;
+    in[GDF_YAW] = yx[GDA_P];
+    in[GDF_YAW_V] = yx[GDA_V];
+    smooth(g, gs, in);
     if (g[GD_V] == 0.0 && g[GD_A] == 0.0) settle(g, gs, yx);
     const double *flown = stage_at(g, STAGES - 1);
     /* out of the turns: the smoothed centripetal acceleration times CORNER_LIFT, and its first and

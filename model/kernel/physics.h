@@ -25,6 +25,10 @@ typedef double hero_vd __attribute__((vector_size(8 * HERO_VN)));
 typedef long long hero_md __attribute__((vector_size(8 * HERO_VN)));
 static inline hero_vd hero_vd_load(const double *p) { hero_vd v; __builtin_memcpy(&v, p, sizeof v); return v; }
 static inline void hero_vd_store(double *p, hero_vd v) { __builtin_memcpy(p, &v, sizeof v); }
+/* two doubles side by side (an SSE2 register, whatever the build's width), loaded and stored unaligned */
+typedef double hero_v2d __attribute__((vector_size(16)));
+static inline hero_v2d hero_v2d_load(const double *p) { hero_v2d v; __builtin_memcpy(&v, p, sizeof v); return v; }
+static inline void hero_v2d_store(double *p, hero_v2d v) { __builtin_memcpy(p, &v, sizeof v); }
 
 /* returned by a function that needs more normal deviates than its block holds: nothing was changed */
 #define HERO_NEED_NOISE (-1)
