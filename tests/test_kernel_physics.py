@@ -524,3 +524,31 @@ def test_sensors_and_estimator_agree_for_any_sensor_set(rate, latency, drift, z0
         assert bits(plant_values(compiled.model)) == bits(plant_values(python.model))
         assert bits(compiled.disturbance) == bits(python.disturbance)
         assert bits(sensor_values(compiled.sensors)) == bits(sensor_values(python.sensors))
+
+
+@pytest.mark.parametrize("yaw0", [2040.0, -2040.0])
+def test_the_estimate_agrees_across_the_yaw_wrap(yaw0):
+    """The on-board model's yaw on the other side of +-W360 / 2 from the plant's, and both carried
+    across it (the estimator's remainder taken, not only its short cut within the half-turn): the
+    same bits as the Python, step after step."""
+    heli, T = HelicopterParams(), 0.05
+    plant, scratch = helicopter_module.HelicopterModel(heli, T, z=5000.0, yaw_steps=yaw0), CompiledHelicopterModel(heli, T)
+    params, estimate = sensors_module.SensorParams(), estimator_module.EstimatorParams()
+    python = estimator_module.KalmanEstimator(heli, T, estimate,
+                                              sensors_module.SensorSuite(params, T, np.random.default_rng(7)))
+    compiled = CompiledKalmanEstimator(heli, T, estimate, CompiledSensorSuite(params, T, np.random.default_rng(7)))
+    load_plant(scratch, plant)
+    python.attach(plant)
+    compiled.attach(scratch)
+    python.model.Bz = -math.copysign(2044.0, yaw0)  # 12 steps away, the long way round in numbers
+    load_plant(compiled.model, python.model)
+    sides = set()
+    for _ in range(100):
+        u = (760, 0, 0, 420 if yaw0 > 0 else 300, 650)  # spinning on across the wrap
+        plant.step(u)
+        load_plant(scratch, plant)
+        python.update(u)
+        compiled.update(u)
+        assert bits(plant_values(compiled.model)) == bits(plant_values(python.model))
+        sides.add(python.model.Bz > 0)
+    assert sides == {True, False}, "the estimate's yaw did not cross the wrap"

@@ -127,9 +127,9 @@ int hero_estimator_update(double *es, const double *ec, const double *mc, double
         double ka = ec[ESTC_KATT];
         m[PLANT_BX] += ka * (ss[SENS_ATT0] - m[PLANT_BX]);
         m[PLANT_BY] += ka * (ss[SENS_ATT1] - m[PLANT_BY]);
-        double ey = remainder(ss[SENS_ATT2] - m[PLANT_BZ], HERO_W360);
+        double ey = hero_remainder_turn(ss[SENS_ATT2] - m[PLANT_BZ]);
         double er = ss[SENS_RATE2] - m[PLANT_WZ];
-        m[PLANT_BZ] = remainder(m[PLANT_BZ] + ec[ESTC_KY00] * ey + ec[ESTC_KY01] * er, HERO_W360);
+        m[PLANT_BZ] = hero_remainder_turn(m[PLANT_BZ] + ec[ESTC_KY00] * ey + ec[ESTC_KY01] * er);
         m[PLANT_WZ] += ec[ESTC_KY10] * ey + ec[ESTC_KY11] * er;
     }
     if (ss[SENS_ROTOR_OK] != 0.0) m[PLANT_WR] += ec[ESTC_KROT] * (ss[SENS_ROTOR] - m[PLANT_WR]);

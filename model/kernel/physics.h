@@ -41,6 +41,12 @@ static inline double hero_normalize_steps(double steps) {
     return w;
 }
 
+/* math.remainder(x, W360), which is exact: x itself when |x| <= W360 / 2 (a tie goes to the even
+ * multiple of W360, 0, so +-W360 / 2 stay as they are), else libm's remainder (NaN fails the test) */
+static inline double hero_remainder_turn(double x) {
+    return fabs(x) <= HERO_HALF_TURN ? x : remainder(x, HERO_W360);
+}
+
 /* model.controller.satura's rounding of a clamped input: int(v + 0.5) if v >= 0 else -int(0.5 - v)
  * (int() truncates; done in integers so a rounded zero is +0.0, as Python's int 0 is) */
 static inline double hero_round_half_away(double v) {
