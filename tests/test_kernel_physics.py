@@ -482,6 +482,29 @@ def test_law_agrees_on_any_errors(law, state, reference, yaw, ryaw, ff, integral
         integrals = python.integrals
 
 
+@settings(max_examples=100, deadline=None)
+@given(state=st.lists(errors, min_size=11, max_size=11), reference=st.lists(errors, min_size=11, max_size=11),
+       ff=st.lists(st.floats(-2000, 2000), min_size=5, max_size=5), infinite=st.sampled_from([None, 5, 9]),
+       sign=st.sampled_from([1.0, -1.0]))
+def test_law_with_left_out_gains_agrees_even_on_an_infinite_error(state, reference, ff, infinite, sign):
+    """A design whose four side-by-side inputs do not all keep the same columns (the designs of the
+    laws do): a left-out gain's term is masked, so an infinite error in a column its input leaves out
+    (vz, wz) leaves that input as the Python computes it, while the inputs that keep it clamp."""
+    config = Config().override("sim", kernel="python").override("control", law="lqi")
+    kappa = copy.copy(design_controller_cached("lqi").kappa)
+    kappa.K0 = kappa.K0.copy()
+    kappa.K0[0, 5] = kappa.K0[3, 9] = kappa.K0[4, 12] = 0.0  # spc leaves out vz, sph wz, sth a servo's lag
+    python = controller_module.LqrController(config.model, kappa, config.period_s, config.control)
+    compiled = CompiledLqrController(config.model, kappa, config.period_s, config.control)
+    if infinite is not None:
+        state[infinite] = sign * math.inf
+    for _ in range(3):
+        out = python.actuation(state, reference, ff)
+        assert compiled.actuation(state, reference, ff) == out
+        assert compiled.saturated == python.saturated
+        assert bits([*compiled.servos, *compiled.integrals]) == bits([*python.servos, *python.integrals])
+
+
 _DESIGNS: dict = {}
 
 

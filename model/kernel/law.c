@@ -24,6 +24,24 @@
 /* the states K(0) has room for (law_layout.MAX_STATES) */
 #define HERO_LAW_MAX_STATES (LAWC_SCOL0 - LAWC_SK0)
 
+/* a vector of masks (law_layout.py GM: a double's slot holding its bit pattern) */
+static inline hero_md hero_md_load(const double *p) { hero_md v; __builtin_memcpy(&v, p, sizeof v); return v; }
+
+/* term t of the four inputs' sums: acc[q] + ((gains * d[column]) & mask), lane by lane */
+#define HERO_LAW_GROUP_TERM(t) case t: {                                                              \
+        double dj = d[(long)lc[LAWC_GCOL0 + t]];                                                      \
+        for (int q = 0; q < 4 / HERO_VN; q++) {                                                       \
+            hero_vd k = hero_vd_load(lc + LAWC_GK0 + 4 * t + HERO_VN * q);                            \
+            acc[q] = acc[q] + (hero_vd)((hero_md)(k * dj) & hero_md_load(lc + LAWC_GM0 + 4 * t + HERO_VN * q)); \
+        }                                                                                             \
+    } /* fall through */
+/* term t of the fifth input's sum */
+#define HERO_LAW_SOLO_TERM(t) case t: solo = solo + lc[LAWC_SK0 + t] * d[(long)lc[LAWC_SCOL0 + t]]; /* fall through */
+/* the cases 0 .. HERO_LAW_MAX_STATES - 1 of a term, in order */
+#define HERO_LAW_TERMS(T) T(0) T(1) T(2) T(3) T(4) T(5) T(6) T(7) T(8) T(9) \
+                          T(10) T(11) T(12) T(13) T(14) T(15) T(16) T(17) T(18) T(19)
+_Static_assert(HERO_LAW_MAX_STATES == 20, "HERO_LAW_TERMS lists a case for each slot of a sum's terms");
+
 int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const double *ref,
                           const double *ff, int integrate, double c, double s) {
     int n = (int)lc[LAWC_N];
@@ -72,26 +90,25 @@ int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const d
     /* f - (t0 + t1 + ...) over the gains compile_law keeps, in column order (f - 0.0 if none): four
      * inputs' sums side by side over the columns any of them keeps (HERO_VN lanes to a vector: one
      * vector with AVX, two without), a left-out gain's term masked to +0.0, and the fifth input's alone
-     * (law_layout.py) */
-    const double *gk = lc + LAWC_GK0, *gcol = lc + LAWC_GCOL0;
+     * (law_layout.py). Each sum is one straight line of terms that the switch enters at its first
+     * term (the terms fill the last slots of their arrays): no loop counter, and the masks are
+     * stored, not recomputed */
     hero_vd acc[4 / HERO_VN] = {{0.0}};
-    for (long t = 0, terms = (long)lc[LAWC_GTERMS]; t < terms; t++) {
-        double dj = d[(long)gcol[t]];
-        for (int q = 0; q < 4 / HERO_VN; q++) {
-            hero_vd k = hero_vd_load(gk + 4 * t + HERO_VN * q);
-            hero_vd term = k * dj;
-            acc[q] = acc[q] + (hero_vd)((hero_md)term & (k != 0.0));
-        }
+    switch ((long)lc[LAWC_GFIRST]) {
+        HERO_LAW_TERMS(HERO_LAW_GROUP_TERM)
+        default: break;
     }
-    const double *sk = lc + LAWC_SK0, *scol = lc + LAWC_SCOL0;
     double solo = 0.0;
-    for (long t = 0, terms = (long)lc[LAWC_STERMS]; t < terms; t++) solo = solo + sk[t] * d[(long)scol[t]];
+    switch ((long)lc[LAWC_SFIRST]) {
+        HERO_LAW_TERMS(HERO_LAW_SOLO_TERM)
+        default: break;
+    }
     double sum[5];
-    sum[(int)lc[LAWC_GROUP0]] = acc[0 / HERO_VN][0 % HERO_VN];
-    sum[(int)lc[LAWC_GROUP1]] = acc[1 / HERO_VN][1 % HERO_VN];
-    sum[(int)lc[LAWC_GROUP2]] = acc[2 / HERO_VN][2 % HERO_VN];
-    sum[(int)lc[LAWC_GROUP3]] = acc[3 / HERO_VN][3 % HERO_VN];
-    sum[(int)lc[LAWC_SOLO]] = solo;
+    sum[(long)lc[LAWC_GROUP0]] = acc[0 / HERO_VN][0 % HERO_VN];
+    sum[(long)lc[LAWC_GROUP1]] = acc[1 / HERO_VN][1 % HERO_VN];
+    sum[(long)lc[LAWC_GROUP2]] = acc[2 / HERO_VN][2 % HERO_VN];
+    sum[(long)lc[LAWC_GROUP3]] = acc[3 / HERO_VN][3 % HERO_VN];
+    sum[(long)lc[LAWC_SOLO]] = solo;
     int clamped = 0;
     double o[5], u[5], hold = lc[LAWC_HOLD];
     for (int i = 0; i < 5; i++) {

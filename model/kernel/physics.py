@@ -350,19 +350,23 @@ class CompiledLqrController:
         solo = min(range(5), key=lambda i: (len(others_columns(i)), i))  # the four others share the most
         group = [i for i in range(5) if i != solo]
         stride = law_layout.MAX_STATES
-        for name, count in (("SK0", stride), ("SCOL0", stride), ("GK0", 4 * stride), ("GCOL0", stride)):
+        for name, count in (("SK0", stride), ("SCOL0", stride), ("GK0", 4 * stride), ("GM0", 4 * stride),
+                            ("GCOL0", stride)):
             c[_LC[name]:_LC[name] + count] = [0.0] * count
-        c[_LC["SOLO"]], c[_LC["STERMS"]] = solo, len(kept[solo])
-        for t, (j, k) in enumerate(kept[solo]):
+        first = stride - len(kept[solo])  # each part's terms fill its last slots (law_layout.py)
+        c[_LC["SOLO"]], c[_LC["SFIRST"]] = solo, first
+        for t, (j, k) in enumerate(kept[solo], first):
             c[_LC["SK0"] + t], c[_LC["SCOL0"] + t] = k, j
         columns = others_columns(solo)
-        c[_LC["GTERMS"]] = len(columns)
+        first = stride - len(columns)
+        c[_LC["GFIRST"]] = first
         for q, i in enumerate(group):
             c[_LC[f"GROUP{q}"]] = i
             gains = dict(kept[i])
-            for t, j in enumerate(columns):
+            for t, j in enumerate(columns, first):
                 c[_LC["GK0"] + 4 * t + q] = gains.get(j, 0.0)
-        for t, j in enumerate(columns):
+                c[_LC["GM0"] + 4 * t + q] = law_layout.KEPT if j in gains else 0.0
+        for t, j in enumerate(columns, first):
             c[_LC["GCOL0"] + t] = j
 
     @property
