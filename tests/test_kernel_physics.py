@@ -42,7 +42,7 @@ from model.kappa import ExactKappa
 from model.kernel import estimator_layout, plant_layout, sensors_layout, wind_layout
 from model.kernel.physics import (CompiledHelicopterModel, CompiledKalmanEstimator, CompiledLqrController,
                                   CompiledSensorSuite, CompiledWindField)
-from model.params import HelicopterParams
+from model.params import INPUT_NAMES, HelicopterParams
 from model.wind import Gust, WindField, WindParams
 from sitl.core.faults import Failure, FailureType, FailureUnit
 from sitl.runtime.config import Config
@@ -498,6 +498,26 @@ def test_law_with_left_out_gains_agrees_even_on_an_infinite_error(state, referen
     compiled = CompiledLqrController(config.model, kappa, config.period_s, config.control)
     if infinite is not None:
         state[infinite] = sign * math.inf
+    for _ in range(3):
+        out = python.actuation(state, reference, ff)
+        assert compiled.actuation(state, reference, ff) == out
+        assert compiled.saturated == python.saturated
+        assert bits([*compiled.servos, *compiled.integrals]) == bits([*python.servos, *python.integrals])
+
+
+@settings(max_examples=100, deadline=None)
+@given(state=st.lists(errors, min_size=11, max_size=11), reference=st.lists(errors, min_size=11, max_size=11),
+       ff=st.lists(st.floats(-4e9, 4e9), min_size=5, max_size=5))
+def test_law_with_bounds_beyond_2_30_agrees(state, reference, ff):
+    """Inputs of 2^30 and more (bounds that wide) round as the Python does: the compiled law rounds
+    the four side-by-side inputs in 32-bit integers only while all of them are below 2^30."""
+    config = Config().override("sim", kernel="python").override("control", law="lqi")
+    wide = {f"{name}_{end}": sign * 1e10 for name in INPUT_NAMES
+            for end, sign in (("min", -1.0), ("max", 1.0))}
+    params = replace(config.model, **wide)
+    kappa = design_controller_cached("lqi").kappa
+    python = controller_module.LqrController(params, kappa, config.period_s, config.control)
+    compiled = CompiledLqrController(params, kappa, config.period_s, config.control)
     for _ in range(3):
         out = python.actuation(state, reference, ff)
         assert compiled.actuation(state, reference, ff) == out

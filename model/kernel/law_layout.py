@@ -9,7 +9,7 @@ input bounds, u^h, the cyclic's hold (``HOLD``, units; 0: none), and the gains o
 K(0) that ``compile_law`` keeps (above ``NEGLIGIBLE_GAIN``), in two parts: the
 input ``SOLO`` whose kept columns the other four share least, its gains
 ``SK{t}`` on columns ``SCOL{t}``; and the four others (inputs ``GROUP0..3``,
-ascending) over the columns ``GCOL{t}`` any of them keeps, their four gains of
+ascending; ``GLO{q}`` / ``GHI{q}`` their bounds in that order) over the columns ``GCOL{t}`` any of them keeps, their four gains of
 column t in ``GK{4 * t + q}``, a left-out gain an exact zero, and beside each
 gain its mask ``GM{4 * t + q}``: a double slot holding the bit pattern of a
 64-bit mask, all ones (:data:`KEPT`, a NaN) for a kept gain, all zeros (+0.0)
@@ -37,6 +37,7 @@ CONST = register_layout("LAWC", (
     "N", "ALPHA", "T", "MAX_POS", "MAX_POS2", "MAX_VEL", "MAX_VEL2", "MAX_INT", "MAX_INT2", "MAX_INT_YAW", "HOLD",
     *(f"LO{i}" for i in range(5)), *(f"HI{i}" for i in range(5)), *(f"UH{i}" for i in range(5)),
     "SOLO", "SFIRST", *(f"SK{t}" for t in range(MAX_STATES)), *(f"SCOL{t}" for t in range(MAX_STATES)),
-    "GROUP0", "GROUP1", "GROUP2", "GROUP3", "GFIRST", *(f"GK{k}" for k in range(4 * MAX_STATES)),
+    "GROUP0", "GROUP1", "GROUP2", "GROUP3", "GLO0", "GLO1", "GLO2", "GLO3", "GHI0", "GHI1", "GHI2", "GHI3",
+    "GFIRST", *(f"GK{k}" for k in range(4 * MAX_STATES)),
     *(f"GM{k}" for k in range(4 * MAX_STATES)), *(f"GCOL{t}" for t in range(MAX_STATES)),
 ))

@@ -362,6 +362,7 @@ class CompiledLqrController:
         c[_LC["GFIRST"]] = first
         for q, i in enumerate(group):
             c[_LC[f"GROUP{q}"]] = i
+            c[_LC[f"GLO{q}"]], c[_LC[f"GHI{q}"]] = self.bounds[i]
             gains = dict(kept[i])
             for t, j in enumerate(columns, first):
                 c[_LC["GK0"] + 4 * t + q] = gains.get(j, 0.0)
