@@ -9,6 +9,7 @@
  *
  * Every expression keeps the Python's operand order (a + b + c is (a + b) + c, x += e
  * is x + (e)); the comments number the source's equations as the Python does. */
+#define _GNU_SOURCE  /* sincos */
 #include "physics.h"
 
 void hero_plant_step(double *s, const double *c, const double *u) {
@@ -42,7 +43,7 @@ void hero_plant_step(double *s, const double *c, const double *u) {
     s[PLANT_WR] = Wr;
     /* 2-3. vertical (drag on the vertical airspeed) */
     double drag = c[PLANTC_DRAG];
-    double wind_x = s[PLANT_WIND_X], wind_y = s[PLANT_WIND_Y], wind_z = s[PLANT_WIND_Z];
+    double wind_z = s[PLANT_WIND_Z];
     double vz = s[PLANT_VZ] + spc * c[PLANTC_C_LIFT] * Wr - c[PLANTC_GT] - drag * (s[PLANT_VZ] - wind_z) * T;
     double z = s[PLANT_Z] + vz * T;
     /* 4. roll and pitch rates are set by the cyclic */
@@ -65,8 +66,20 @@ void hero_plant_step(double *s, const double *c, const double *u) {
     /* 8. yaw */
     double Bz = s[PLANT_BZ] + Wz * T;
     if (Bz > HERO_HALF_TURN || Bz <= -HERO_HALF_TURN) Bz = hero_normalize_steps(Bz);
-    /* 9. carry roll/pitch through this step's yaw rotation */
+    /* 9. the rotation's angle */
     double rot = Wz * T * HERO_RAD_PER_STEP;
+    /* the step's final values are stored before the sines and cosines are called (no register keeps
+     * a double across a call): what is still needed after a call is read back from s and c, not
+     * spilled to the stack and reloaded besides */
+    s[PLANT_Z] = z; s[PLANT_VZ] = vz; s[PLANT_BZ] = Bz;
+    s[PLANT_WX] = Wx; s[PLANT_WY] = Wy; s[PLANT_WZ] = Wz;
+    s[PLANT_ON_GROUND] = on_ground;
+    s[PLANT_TRIG_BZ] = Bz;
+    /* 11. to the model frame (the yaw's sine and cosine first, stored where they go: glibc's sincos is
+     * its sin and its cos, and GCC turns a sin and a cos of one angle into it anyway) */
+    double yaw = Bz * HERO_RAD_PER_STEP;
+    sincos(yaw, s + PLANT_SIN_YAW, s + PLANT_COS_YAW);
+    /* 9. carry roll/pitch through this step's yaw rotation */
     double Bx, By;
     if (rot != 0.0) {
         double sa = sin(rot), ca = cos(rot);
@@ -75,28 +88,25 @@ void hero_plant_step(double *s, const double *c, const double *u) {
     } else {
         Bx = bx; By = by;
     }
+    s[PLANT_BX] = Bx; s[PLANT_BY] = By;
     /* 10. accelerations in the helicopter frame (small angles) */
     double g = c[PLANTC_G];
     double axh = HERO_RAD_PER_STEP * By * g;
     double ayh = -HERO_RAD_PER_STEP * Bx * g - (sph - c[PLANTC_SPH_NEUTRAL]) * c[PLANTC_C_SIDE];
-    /* 11. to the model frame */
-    double yaw = Bz * HERO_RAD_PER_STEP;
-    double sy = sin(yaw), cy = cos(yaw);
-    /* 12-13. horizontal */
+    /* 12-13. horizontal (T and drag read from c again) */
+    double sy = s[PLANT_SIN_YAW], cy = s[PLANT_COS_YAW];
+    T = c[PLANTC_T];
+    drag = c[PLANTC_DRAG];
     double vx, vy;
     if (on_ground) {
         vx = vy = 0.0;
     } else {
-        vx = s[PLANT_VX] + (axh * cy - ayh * sy - drag * (s[PLANT_VX] - wind_x)) * T;
-        vy = s[PLANT_VY] + (axh * sy + ayh * cy - drag * (s[PLANT_VY] - wind_y)) * T;
+        vx = s[PLANT_VX] + (axh * cy - ayh * sy - drag * (s[PLANT_VX] - s[PLANT_WIND_X])) * T;
+        vy = s[PLANT_VY] + (axh * sy + ayh * cy - drag * (s[PLANT_VY] - s[PLANT_WIND_Y])) * T;
     }
     s[PLANT_X] += vx * T;
     s[PLANT_Y] += vy * T;
-    s[PLANT_Z] = z; s[PLANT_VX] = vx; s[PLANT_VY] = vy; s[PLANT_VZ] = vz;
-    s[PLANT_BX] = Bx; s[PLANT_BY] = By; s[PLANT_BZ] = Bz;
-    s[PLANT_WX] = Wx; s[PLANT_WY] = Wy; s[PLANT_WZ] = Wz;
-    s[PLANT_ON_GROUND] = on_ground;
-    s[PLANT_TRIG_BZ] = Bz; s[PLANT_COS_YAW] = cy; s[PLANT_SIN_YAW] = sy;
+    s[PLANT_VX] = vx; s[PLANT_VY] = vy;
 }
 
 void hero_plant_bench(double *s, const double *c, const double *u, long n) {
