@@ -58,8 +58,14 @@ typedef struct {
 } hero_airframe;
 
 static int wind_quiet(const double *w) {
-    /* WindField.quiet: no mean wind (a mean is 0 only for speed 0), no turbulence, no gust */
-    return w[WIND_MEAN_X] == 0.0 && w[WIND_MEAN_Y] == 0.0 && w[WIND_KIND] == 0.0 && w[WIND_N_GUSTS] == 0.0;
+    /* WindField.quiet: no mean wind (a mean is 0 only for speed 0), no turbulence, no gust -- the four
+     * slots == 0.0 at once: a double is +0.0 or -0.0 when its bits but the sign are all zero */
+    unsigned long long b[4];
+    __builtin_memcpy(b + 0, w + WIND_MEAN_X, 8);
+    __builtin_memcpy(b + 1, w + WIND_MEAN_Y, 8);
+    __builtin_memcpy(b + 2, w + WIND_KIND, 8);
+    __builtin_memcpy(b + 3, w + WIND_N_GUSTS, 8);
+    return ((b[0] | b[1] | b[2] | b[3]) << 1) == 0;
 }
 
 static void outputs(double *out, const double *p) {
@@ -91,7 +97,9 @@ static void record_row(const hero_airframe *a) {
     rs[RS_ROWS] = (double)(k + 1);
 }
 
-int hero_airframe_step(const hero_airframe *a) {
+/* hero_airframe_step, inlined into hero_group_fly's loop too (no call, no saving and restoring of
+ * registers around each step) */
+static inline __attribute__((always_inline)) int airframe_step(const hero_airframe *a) {
     double *af = a->af, *plant = a->plant;
     int refill = 0;
     /* _blow */
@@ -144,6 +152,8 @@ int hero_airframe_step(const hero_airframe *a) {
     return refill;
 }
 
+int hero_airframe_step(const hero_airframe *a) { return airframe_step(a); }
+
 static int needs_logic(const hero_airframe *a, const double *w) {
     const double *af = a->af, *plant = a->plant;
     if (af[AF_STEPS] >= w[AW_AT_STEP]) return 1;
@@ -180,7 +190,7 @@ void hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs, 
         double *log = logs + i * log_steps * LOG_COUNT;
         const double *w = watch + i * AW_COUNT;
         for (;;) {
-            int need = hero_airframe_step(a);
+            int need = airframe_step(a);
             log_row(a, log, log_steps);
             int flag = needs_logic(a, w);
             if (flag) flagged[nf++] = i;
