@@ -154,9 +154,14 @@ static inline __attribute__((always_inline)) int airframe_step(const hero_airfra
 
 int hero_airframe_step(const hero_airframe *a) { return airframe_step(a); }
 
+static int watching(const double *w) {
+    /* whether the watch waits for more than its step (AW_AT_STEP): an event needs_logic looks for */
+    return w[AW_ARRIVED] != 0.0 || w[AW_GROUND] != 0.0 || w[AW_SETTLE] > 0.0 || w[AW_CRASH] != 0.0;
+}
+
 static int needs_logic(const hero_airframe *a, const double *w) {
-    const double *af = a->af, *plant = a->plant;
-    if (af[AF_STEPS] >= w[AW_AT_STEP]) return 1;
+    /* an event of the watch after the step, but its step bound (hero_group_fly tests that) */
+    const double *plant = a->plant;
     if (w[AW_ARRIVED] != 0.0 && a->guid[GD_ARRIVED] != 0.0) return 1;
     if (w[AW_GROUND] != 0.0 && plant[PLANT_ON_GROUND] != 0.0) return 1;
     if (w[AW_SETTLE] > 0.0 && a->guid[GD_REF0 + 5] == 0.0 && fabs(plant[PLANT_Z] - a->guid[GD_REF0 + 2]) <= w[AW_SETTLE]
@@ -189,10 +194,13 @@ void hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs, 
         const hero_airframe *a = afs[i];
         double *log = logs + i * log_steps * LOG_COUNT;
         const double *w = watch + i * AW_COUNT;
+        /* the watch stays as it is while the group flies: what it waits for is read once a lane */
+        double at_step = w[AW_AT_STEP];
+        int events = watching(w);
         for (;;) {
             int need = airframe_step(a);
-            log_row(a, log, log_steps);
-            int flag = needs_logic(a, w);
+            if (log_steps > 0) log_row(a, log, log_steps);
+            int flag = a->af[AF_STEPS] >= at_step || (events && needs_logic(a, w));
             if (flag) flagged[nf++] = i;
             if (need) refill[nr++] = i;
             if (flag || need) break;
