@@ -21,15 +21,12 @@
  *       n calls of hero_law_actuation with the same arguments (integrating).
  */
 #include <immintrin.h>
-#include <limits.h>
 #include "physics.h"
 /* the states K(0) has room for (law_layout.MAX_STATES) */
 #define HERO_LAW_MAX_STATES (LAWC_SCOL0 - LAWC_SK0)
 
 /* a vector of masks (law_layout.py GM: a double's slot holding its bit pattern) */
 static inline hero_md hero_md_load(const double *p) { hero_md v; __builtin_memcpy(&v, p, sizeof v); return v; }
-/* HERO_VN 32-bit integers (the lanes' conversions truncate, as the scalar's to long long do within range) */
-typedef int hero_vi __attribute__((vector_size(4 * HERO_VN)));
 /* lane by lane: a where the mask is set, else b */
 static inline hero_vd hero_vd_select(hero_md m, hero_vd a, hero_vd b) {
     return (hero_vd)((m & (hero_md)a) | (~m & (hero_md)b));
