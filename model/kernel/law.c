@@ -20,9 +20,50 @@
  *                       const double *ff, long n);
  *       n calls of hero_law_actuation with the same arguments (integrating).
  */
+#include <immintrin.h>
 #include "physics.h"
 /* the states K(0) has room for (law_layout.MAX_STATES) */
 #define HERO_LAW_MAX_STATES (LAWC_SCOL0 - LAWC_SK0)
+
+/* a vector of masks (law_layout.py GM: a double's slot holding its bit pattern) */
+static inline hero_md hero_md_load(const double *p) { hero_md v; __builtin_memcpy(&v, p, sizeof v); return v; }
+/* lane by lane: a where the mask is set, else b */
+static inline hero_vd hero_vd_select(hero_md m, hero_vd a, hero_vd b) {
+    return (hero_vd)((m & (hero_md)a) | (~m & (hero_md)b));
+}
+/* the lanes of a mask that are set, as the low HERO_VN bits of an int (HERO_LANES: all) */
+#define HERO_LANES ((1 << HERO_VN) - 1)
+static inline int hero_md_lanes(hero_md m) {
+#ifdef __AVX__
+    return _mm256_movemask_pd((__m256d)m);
+#else
+    return _mm_movemask_pd((__m128d)m);
+#endif
+}
+/* lane by lane (double)(int)v: v truncated towards zero, as a conversion to an integer does (|v| < 2^31) */
+static inline hero_vd hero_vd_trunc(hero_vd v) {
+#ifdef __AVX__
+    return _mm256_cvtepi32_pd(_mm256_cvttpd_epi32(v));
+#else
+    return _mm_cvtepi32_pd(_mm_cvttpd_epi32(v));
+#endif
+}
+static const double HERO_NEGATIVE_ZEROS[4] = {-0.0, -0.0, -0.0, -0.0};
+
+/* term t of the four inputs' sums: acc[q] + ((gains * d[column]) & mask), lane by lane */
+#define HERO_LAW_GROUP_TERM(t) case t: {                                                              \
+        double dj = d[(long)lc[LAWC_GCOL0 + t]];                                                      \
+        for (int q = 0; q < 4 / HERO_VN; q++) {                                                       \
+            hero_vd k = hero_vd_load(lc + LAWC_GK0 + 4 * t + HERO_VN * q);                            \
+            acc[q] = acc[q] + (hero_vd)((hero_md)(k * dj) & hero_md_load(lc + LAWC_GM0 + 4 * t + HERO_VN * q)); \
+        }                                                                                             \
+    } /* fall through */
+/* term t of the fifth input's sum */
+#define HERO_LAW_SOLO_TERM(t) case t: solo = solo + lc[LAWC_SK0 + t] * d[(long)lc[LAWC_SCOL0 + t]]; /* fall through */
+/* the cases 0 .. HERO_LAW_MAX_STATES - 1 of a term, in order */
+#define HERO_LAW_TERMS(T) T(0) T(1) T(2) T(3) T(4) T(5) T(6) T(7) T(8) T(9) \
+                          T(10) T(11) T(12) T(13) T(14) T(15) T(16) T(17) T(18) T(19)
+_Static_assert(HERO_LAW_MAX_STATES == 20, "HERO_LAW_TERMS lists a case for each slot of a sum's terms");
 
 int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const double *ref,
                           const double *ff, int integrate, double c, double s) {
@@ -72,30 +113,53 @@ int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const d
     /* f - (t0 + t1 + ...) over the gains compile_law keeps, in column order (f - 0.0 if none): four
      * inputs' sums side by side over the columns any of them keeps (HERO_VN lanes to a vector: one
      * vector with AVX, two without), a left-out gain's term masked to +0.0, and the fifth input's alone
-     * (law_layout.py) */
-    const double *gk = lc + LAWC_GK0, *gcol = lc + LAWC_GCOL0;
+     * (law_layout.py). Each sum is one straight line of terms that the switch enters at its first
+     * term (the terms fill the last slots of their arrays): no loop counter, and the masks are
+     * stored, not recomputed */
     hero_vd acc[4 / HERO_VN] = {{0.0}};
-    for (long t = 0, terms = (long)lc[LAWC_GTERMS]; t < terms; t++) {
-        double dj = d[(long)gcol[t]];
-        for (int q = 0; q < 4 / HERO_VN; q++) {
-            hero_vd k = hero_vd_load(gk + 4 * t + HERO_VN * q);
-            hero_vd term = k * dj;
-            acc[q] = acc[q] + (hero_vd)((hero_md)term & (k != 0.0));
-        }
+    switch ((long)lc[LAWC_GFIRST]) {
+        HERO_LAW_TERMS(HERO_LAW_GROUP_TERM)
+        default: break;
     }
-    const double *sk = lc + LAWC_SK0, *scol = lc + LAWC_SCOL0;
     double solo = 0.0;
-    for (long t = 0, terms = (long)lc[LAWC_STERMS]; t < terms; t++) solo = solo + sk[t] * d[(long)scol[t]];
-    double sum[5];
-    sum[(int)lc[LAWC_GROUP0]] = acc[0 / HERO_VN][0 % HERO_VN];
-    sum[(int)lc[LAWC_GROUP1]] = acc[1 / HERO_VN][1 % HERO_VN];
-    sum[(int)lc[LAWC_GROUP2]] = acc[2 / HERO_VN][2 % HERO_VN];
-    sum[(int)lc[LAWC_GROUP3]] = acc[3 / HERO_VN][3 % HERO_VN];
-    sum[(int)lc[LAWC_SOLO]] = solo;
-    int clamped = 0;
+    switch ((long)lc[LAWC_SFIRST]) {
+        HERO_LAW_TERMS(HERO_LAW_SOLO_TERM)
+        default: break;
+    }
+    /* the commands: u = f - sum clamped to the bounds (satura's order: below LO, else above HI) and
+     * rounded half away from zero (hero_round_half_away), the four side by side in lane order (lane q:
+     * input GROUPq, its bounds GLO{q} / GHI{q}), then the fifth's; o and u in input order. The lanes
+     * round in 32-bit integers: int(|u| + 0.5) (which is u + 0.5 for u >= 0 and 0.5 - u else, the
+     * same operations) with u's sign, + 0.0 making a rounded -0 the +0 that Python's -int(0) is;
+     * exact while |u| < 2^30, so any other lane (NaN, or beyond bounds that large) rounds as the
+     * scalar input does */
+    long g[4] = {(long)lc[LAWC_GROUP0], (long)lc[LAWC_GROUP1], (long)lc[LAWC_GROUP2], (long)lc[LAWC_GROUP3]};
+    double fg[4] = {ff[g[0]], ff[g[1]], ff[g[2]], ff[g[3]]};
+    hero_vd ug[4 / HERO_VN], og[4 / HERO_VN];
+    int clamped = 0, tame = HERO_LANES;
+    for (int q = 0; q < 4 / HERO_VN; q++) {
+        hero_vd ui = hero_vd_load(fg + HERO_VN * q) - acc[q];
+        hero_vd lo = hero_vd_load(lc + LAWC_GLO0 + HERO_VN * q), hi = hero_vd_load(lc + LAWC_GHI0 + HERO_VN * q);
+        hero_md below = ui < lo, above = ui > hi;
+        ui = hero_vd_select(below, lo, hero_vd_select(above, hi, ui));
+        clamped |= hero_md_lanes(below | above);
+        hero_md sign = (hero_md)ui & (hero_md)hero_vd_load(HERO_NEGATIVE_ZEROS);
+        hero_vd mag = (hero_vd)((hero_md)ui ^ sign);  /* |u| */
+        tame &= hero_md_lanes(mag < 1073741824.0);
+        ug[q] = ui;
+        og[q] = (hero_vd)((hero_md)hero_vd_trunc(mag + 0.5) | sign) + 0.0;
+    }
+    if (tame != HERO_LANES)
+        for (int q = 0; q < 4; q++) og[q / HERO_VN][q % HERO_VN] = hero_round_half_away(ug[q / HERO_VN][q % HERO_VN]);
     double o[5], u[5], hold = lc[LAWC_HOLD];
-    for (int i = 0; i < 5; i++) {
-        double ui = ff[i] - sum[i];
+#pragma GCC unroll 4
+    for (int q = 0; q < 4; q++) {
+        u[g[q]] = ug[q / HERO_VN][q % HERO_VN];
+        o[g[q]] = og[q / HERO_VN][q % HERO_VN];
+    }
+    {
+        long i = (long)lc[LAWC_SOLO];
+        double ui = ff[i] - solo;
         if (ui < lc[LAWC_LO0 + i]) { ui = lc[LAWC_LO0 + i]; clamped = 1; }
         else if (ui > lc[LAWC_HI0 + i]) { ui = lc[LAWC_HI0 + i]; clamped = 1; }
         u[i] = ui;
