@@ -461,6 +461,14 @@ def test_a_tabulated_kappa_stays_in_python():
 errors = st.floats(-1e5, 1e5, allow_nan=False)
 
 
+def assert_same_actuation(python, compiled, state, reference, ff, *integrate) -> None:
+    """One actuation of both laws: the same command, saturation, and bits of the servos and integrals."""
+    out = python.actuation(state, reference, ff, *integrate)
+    assert compiled.actuation(state, reference, ff, *integrate) == out
+    assert compiled.saturated == python.saturated
+    assert bits([*compiled.servos, *compiled.integrals]) == bits([*python.servos, *python.integrals])
+
+
 @settings(max_examples=400, deadline=None)
 @given(law=st.sampled_from(["lqi", "lqr", "seed"]), state=st.lists(errors, min_size=11, max_size=11),
        reference=st.lists(errors, min_size=11, max_size=11), yaw=st.floats(-2048.0, 2048.0),
@@ -474,10 +482,7 @@ def test_law_agrees_on_any_errors(law, state, reference, yaw, ryaw, ff, integral
     state[8], reference[8] = yaw, ryaw
     for _ in range(3):
         python.integrals, compiled.integrals = list(integrals), list(integrals)
-        out = python.actuation(state, reference, ff, integrate)
-        assert compiled.actuation(state, reference, ff, integrate) == out
-        assert compiled.saturated == python.saturated
-        assert bits([*compiled.servos, *compiled.integrals]) == bits([*python.servos, *python.integrals])
+        assert_same_actuation(python, compiled, state, reference, ff, integrate)
         compiled.servos = python.servos
         integrals = python.integrals
 
@@ -499,10 +504,7 @@ def test_law_with_left_out_gains_agrees_even_on_an_infinite_error(state, referen
     if infinite is not None:
         state[infinite] = sign * math.inf
     for _ in range(3):
-        out = python.actuation(state, reference, ff)
-        assert compiled.actuation(state, reference, ff) == out
-        assert compiled.saturated == python.saturated
-        assert bits([*compiled.servos, *compiled.integrals]) == bits([*python.servos, *python.integrals])
+        assert_same_actuation(python, compiled, state, reference, ff)
 
 
 @settings(max_examples=100, deadline=None)
@@ -519,10 +521,19 @@ def test_law_with_bounds_beyond_2_30_agrees(state, reference, ff):
     python = controller_module.LqrController(params, kappa, config.period_s, config.control)
     compiled = CompiledLqrController(params, kappa, config.period_s, config.control)
     for _ in range(3):
-        out = python.actuation(state, reference, ff)
-        assert compiled.actuation(state, reference, ff) == out
-        assert compiled.saturated == python.saturated
-        assert bits([*compiled.servos, *compiled.integrals]) == bits([*python.servos, *python.integrals])
+        assert_same_actuation(python, compiled, state, reference, ff)
+
+
+def assert_same_estimate_after(plant, scratch, python, compiled, u) -> None:
+    """``plant`` stepped with ``u`` (``scratch``, the compiled estimator's plant, given its values) and
+    both estimators updated: the same bits of the on-board model, the disturbance and the sensors."""
+    plant.step(u)
+    load_plant(scratch, plant)
+    python.update(u)
+    compiled.update(u)
+    assert bits(plant_values(compiled.model)) == bits(plant_values(python.model))
+    assert bits(compiled.disturbance) == bits(python.disturbance)
+    assert bits(sensor_values(compiled.sensors)) == bits(sensor_values(python.sensors))
 
 
 _DESIGNS: dict = {}
@@ -560,13 +571,7 @@ def test_sensors_and_estimator_agree_for_any_sensor_set(rate, latency, drift, z0
             python.set_faults(f)
             compiled.set_faults(f)
         u = (760 + k % 7, (k % 11) - 5, 3 - k % 5, 360 + k % 3, 650)
-        plant.step(u)
-        load_plant(scratch, plant)
-        python.update(u)
-        compiled.update(u)
-        assert bits(plant_values(compiled.model)) == bits(plant_values(python.model))
-        assert bits(compiled.disturbance) == bits(python.disturbance)
-        assert bits(sensor_values(compiled.sensors)) == bits(sensor_values(python.sensors))
+        assert_same_estimate_after(plant, scratch, python, compiled, u)
 
 
 @pytest.mark.parametrize("yaw0", [2040.0, -2040.0])
@@ -588,10 +593,6 @@ def test_the_estimate_agrees_across_the_yaw_wrap(yaw0):
     sides = set()
     for _ in range(100):
         u = (760, 0, 0, 420 if yaw0 > 0 else 300, 650)  # spinning on across the wrap
-        plant.step(u)
-        load_plant(scratch, plant)
-        python.update(u)
-        compiled.update(u)
-        assert bits(plant_values(compiled.model)) == bits(plant_values(python.model))
+        assert_same_estimate_after(plant, scratch, python, compiled, u)
         sides.add(python.model.Bz > 0)
     assert sides == {True, False}, "the estimate's yaw did not cross the wrap"

@@ -155,12 +155,14 @@ static inline __attribute__((always_inline)) int airframe_step(const hero_airfra
 int hero_airframe_step(const hero_airframe *a) { return airframe_step(a); }
 
 static int watching(const double *w) {
-    /* whether the watch waits for more than its step (AW_AT_STEP): an event needs_logic looks for */
+    /* whether the watch waits for more than its step (AW_AT_STEP): the flags that gate needs_logic's
+     * events, each of them (an event added there is added here) */
     return w[AW_ARRIVED] != 0.0 || w[AW_GROUND] != 0.0 || w[AW_SETTLE] > 0.0 || w[AW_CRASH] != 0.0;
 }
 
 static int needs_logic(const hero_airframe *a, const double *w) {
-    /* an event of the watch after the step, but its step bound (hero_group_fly tests that) */
+    /* an event of the watch after the step, but its step bound (hero_group_fly tests that); each
+     * gated by its flag, the flags watching() lists */
     const double *plant = a->plant;
     if (w[AW_ARRIVED] != 0.0 && a->guid[GD_ARRIVED] != 0.0) return 1;
     if (w[AW_GROUND] != 0.0 && plant[PLANT_ON_GROUND] != 0.0) return 1;

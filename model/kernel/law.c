@@ -48,7 +48,6 @@ static inline hero_vd hero_vd_trunc(hero_vd v) {
     return _mm_cvtepi32_pd(_mm_cvttpd_epi32(v));
 #endif
 }
-static const double HERO_NEGATIVE_ZEROS[4] = {-0.0, -0.0, -0.0, -0.0};
 
 /* term t of the four inputs' sums: acc[q] + ((gains * d[column]) & mask), lane by lane */
 #define HERO_LAW_GROUP_TERM(t) case t: {                                                              \
@@ -84,8 +83,7 @@ int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const d
         double k = lc[LAWC_MAX_VEL] / sqrt(n2);
         evx *= k; evy *= k;
     }
-    double d8 = x[8] - ref[8];
-    if (d8 > HERO_HALF_TURN || d8 <= -HERO_HALF_TURN) d8 = remainder(d8, HERO_W360);
+    double d8 = hero_remainder_turn(x[8] - ref[8]);  /* the yaw error the short way round */
     d[0] = c * ex + s * ey;
     d[1] = c * ey - s * ex;
     d[2] = x[2] - ref[2];
@@ -143,7 +141,7 @@ int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const d
         hero_md below = ui < lo, above = ui > hi;
         ui = hero_vd_select(below, lo, hero_vd_select(above, hi, ui));
         clamped |= hero_md_lanes(below | above);
-        hero_md sign = (hero_md)ui & (hero_md)hero_vd_load(HERO_NEGATIVE_ZEROS);
+        hero_md sign = (hero_md)ui & (hero_md)(-(hero_vd){0.0});  /* u's sign bits (-0.0: the sign bit alone) */
         hero_vd mag = (hero_vd)((hero_md)ui ^ sign);  /* |u| */
         tame &= hero_md_lanes(mag < 1073741824.0);
         ug[q] = ui;
