@@ -673,7 +673,8 @@ static void settle(double *g, const double *gs, const double *yx) {
  * short way round, kept in (-W360/2, W360/2]: "d > W360 / 2 or d <= -W360 / 2" is |d| > W360 / 2 (at
  * d = -W360 / 2 remainder returns d, NaN fails both). Vectorised across a stage's channels (each
  * lane its own scalar operation: the same bits), the yaw and its rate a pair, while no stage needs
- * remainder; from the stage that does, its yaw goes the scalar way with remainder, the rest as before. */
+ * remainder: untested when yaw_in_reach says none does, else tested stage by stage; from the stage
+ * that does, its yaw goes the scalar way with remainder, the rest as before. */
 static inline void smooth_path(double *f, hero_vd *v, double w) {
     for (int q = 0; q < 8 / HERO_VN; q++) {  /* X .. QY, HERO_VN at a time */
         hero_vd fq = hero_vd_load(f + GDF_X + HERO_VN * q);
@@ -682,11 +683,45 @@ static inline void smooth_path(double *f, hero_vd *v, double w) {
     }
 }
 
+/* 1 when no stage's yaw will need remainder this step (a sufficient test, cheaper than the STAGES
+ * tests), else 0. It holds when the yaw coming in and the stages' yaws lie within [lo, hi] with
+ * -W360/2 <= lo, hi <= W360/2 and hi - lo <= W360/2, and 0 <= w <= 1 - 2^-52: each stage's
+ * p = fy + w * (yaw - fy) then lies between fy and yaw (rounding is monotone, and w * (1 + 2^-53)^2
+ * <= 1 keeps the rounded w * d within yaw - fy), so every yaw passed on stays within [lo, hi],
+ * |p| <= W360/2 and |d| <= hi - lo <= W360/2. "hi > y ? hi : y" is y when y is NaN, and drops what
+ * came before: taken from the last stage back to the yaw coming in, hi and lo are of the stages
+ * before the first NaN one, and the yaw coming in (NaN: 0) -- from a NaN stage on, d and p are NaN,
+ * which fails the tests as well. */
+static inline int yaw_in_reach(double *g, double yaw, double w, double half) {
+    double hi = stage_at(g, STAGES - 1)[GDF_YAW], lo = hi;
+#pragma GCC unroll 16
+    for (int k = STAGES - 2; k >= 0; k--) {
+        double y = stage_at(g, k)[GDF_YAW];
+        hi = hi > y ? hi : y;
+        lo = lo < y ? lo : y;
+    }
+    hi = hi > yaw ? hi : yaw;
+    lo = lo < yaw ? lo : yaw;
+    double reach = hero_py_max(hero_py_max(hi, -lo), hi - lo);  /* NaN when hi and lo are */
+    return (reach <= half) & (fabs(w - 0.5) < 0.5 - 0x1p-53);  /* 0 <= w <= 1 - 2^-52 (NaN: 0) */
+}
+
 static void smooth(double *g, const double *gs, const double *in) {
     double w = gs[GS_SMOOTH_WEIGHT], w360 = gs[GS_W360], half = w360 / 2;
     hero_vd v[8 / HERO_VN];
     for (int q = 0; q < 8 / HERO_VN; q++) v[q] = hero_vd_load(in + GDF_X + HERO_VN * q);
     hero_v2d yaw = hero_v2d_load(in + GDF_YAW);  /* the yaw and its rate */
+    if (yaw_in_reach(g, in[GDF_YAW], w, half)) {
+#pragma GCC unroll 16
+        for (int k = 0; k < STAGES; k++) {
+            double *f = stage_at(g, k);
+            hero_v2d fy = hero_v2d_load(f + GDF_YAW);
+            yaw = fy + w * (yaw - fy);
+            hero_v2d_store(f + GDF_YAW, yaw);
+            smooth_path(f, v, w);
+        }
+        return;
+    }
     int k = 0;
 #pragma GCC unroll 16
     for (; k < STAGES; k++) {
