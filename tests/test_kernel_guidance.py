@@ -19,7 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import model.marvin
-from model.guidance import TwoPhaseGuidance
+from model.guidance import REFERENCE_STAGES, TwoPhaseGuidance
 from model.kernel.build import KernelUnavailable, load_library
 from model.params import EnvelopeParams, GuidanceParams, HelicopterParams
 from sitl.core.faults import Failure, FailureType, FailureUnit
@@ -38,6 +38,7 @@ except KernelUnavailable as exc:  # no C compiler here: the Python guidance is w
     pytest.skip(f"compiled kernel unavailable: {exc}", allow_module_level=True)
 
 from model.kernel.guidance import CompiledGuidance, GuidanceCapacityError, piece_capacity, state_size  # noqa: E402
+from model.kernel.guidance_layout import GD, GDF  # noqa: E402
 
 PERIOD_S = 0.05
 
@@ -410,6 +411,35 @@ def test_a_vehicle_on_the_max_lead_bound_is_judged_as_python_squares():
         state = (ref[0] - lead * (1 + e) * 0.6, ref[1] - lead * (1 + e) * 0.8) + ref[2:]
         beyond.add((ref[0] - state[0]) ** 2 + (ref[1] - state[1]) ** 2 > lead ** 2)
     assert beyond == {True, False}
+
+
+def test_stage_yaws_set_by_hand_are_smoothed_as_python_smooths_them():
+    """The yaw's smoothing on both sides of the bound that lets guidance.c skip its per-stage range
+    tests (the yaws within half a turn of each other, inside +-W360/2), NaN stages included."""
+    args = (GuidanceParams(), EnvelopeParams(), PERIOD_S, HelicopterParams())
+    nan = math.nan
+    cases = [  # (the yaw coming in, the stages' yaws)
+        (0.0, [1200.0 - 400.0 * k for k in range(8)]),  # wider than half a turn, no stage wraps: tested
+        (0.0, [2048.0, 0.0] * 4),  # half a turn apart, on +W360/2: untested
+        (-2048.0, [0.0, -2048.0] * 4),  # on -W360/2
+        (0.0, [2048.0, 0.0] * 3 + [2048.0, -1.0]),  # just wider: tested, no stage wraps
+        (0.0, [1000.0, -1300.0] + [0.0] * 6),  # the second stage wraps
+        (-2000.0, [2000.0, 100.0, 100.0, nan, 100.0, 100.0, 100.0, 100.0]),  # the first wraps, a NaN after it
+        (0.0, [100.0, 2000.0, nan, -2000.0, 100.0, 2000.0, 100.0, 100.0]),  # a NaN stage, wide apart after it
+        (0.0, [nan, 2000.0, -2000.0] + [0.0] * 5),  # NaN first
+    ]
+    stage = [GD["SMOOTH0"] + k * len(GDF) + GDF["YAW"] for k in range(REFERENCE_STAGES)]
+    for yaw, yaws in cases:
+        state = (0.0, 0.0, 3000.0) + (0.0,) * 5 + (yaw, 0.0, 0.0)
+        py, c = TwoPhaseGuidance(*args), CompiledGuidance(*args)
+        for g in (py, c):
+            g.hold(state)
+        for k, y in enumerate(yaws):
+            py._yaw_smooth[k][0] = c.state[stage[k]] = y
+        for _ in range(3):
+            assert _bits(c.reference(state)) == _bits(py.reference(state)), (yaw, yaws)
+            assert _bits(c.state[stage]) == _bits([f[0] for f in py._yaw_smooth]), (yaw, yaws)
+            assert _bits(observe(c)) == _bits(observe(py))
 
 
 # -- capacity and availability ----------------------------------------------------------------
