@@ -688,10 +688,10 @@ static inline void smooth_path(double *f, hero_vd *v, double w) {
  * -W360/2 <= lo, hi <= W360/2 and hi - lo <= W360/2, and 0 <= w <= 1 - 2^-52: each stage's
  * p = fy + w * (yaw - fy) then lies between fy and yaw (rounding is monotone, and w * (1 + 2^-53)^2
  * <= 1 keeps the rounded w * d within yaw - fy), so every yaw passed on stays within [lo, hi],
- * |p| <= W360/2 and |d| <= hi - lo <= W360/2. "hi > y ? hi : y" is y when y is NaN, and drops what
- * came before: taken from the last stage back to the yaw coming in, hi and lo are of the stages
- * before the first NaN one, and the yaw coming in (NaN: 0) -- from a NaN stage on, d and p are NaN,
- * which fails the tests as well. */
+ * |p| <= W360/2 and |d| <= hi - lo <= W360/2. NaN: "hi > y ? hi : y" is y when either is NaN,
+ * dropping what came before, so taken from the last stage back to the yaw coming in, hi and lo span
+ * the stages before the first NaN one and the yaw coming in (NaN when that is: 0); from a NaN stage
+ * on, d and p are NaN, which the tests let through as well. */
 static inline int yaw_in_reach(double *g, double yaw, double w, double half) {
     double hi = stage_at(g, STAGES - 1)[GDF_YAW], lo = hi;
 #pragma GCC unroll 16
