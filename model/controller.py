@@ -37,7 +37,7 @@ import operator
 
 from model.kappa import ExactKappa, Kappa
 from model.params import ControlParams, HelicopterParams
-from model.units import RAD_PER_STEP, W360
+from model.units import W360, sincos_steps
 
 __all__ = ["satura", "compile_law", "LqrController", "NEGLIGIBLE_GAIN", "take_law_settings"]
 
@@ -101,7 +101,7 @@ def compile_law(K0, layout, bounds, alpha: float, period_s: float, max_position_
          f"        k = {r(float(max_velocity_error_mm_s))} / sqrt(n2)", "        evx *= k", "        evy *= k",
          "    d8 = bz - rbz",
          f"    if d8 > {r(_HALF)} or d8 <= {r(-_HALF)}:", f"        d8 = remainder(d8, {r(float(W360))})",
-         f"    psi = bz * {r(RAD_PER_STEP)}", "    c = cos(psi)", "    s = sin(psi)",
+         "    s, c = sincos_steps(bz)",
          "    d0 = c * ex + s * ey", "    d1 = c * ey - s * ex", "    d2 = z - rz",
          "    d3 = c * evx + s * evy", "    d4 = c * evy - s * evx", "    d5 = vz - rvz",
          "    d6 = bx - rbx", "    d7 = by - rby", "    d9 = wz - rwz", "    d10 = wr - rwr",
@@ -137,7 +137,7 @@ def compile_law(K0, layout, bounds, alpha: float, period_s: float, max_position_
               f"        integ[2] = {r(lim)} if iz > {r(lim)} else {r(-lim)} if iz < {r(-lim)} else iz",
               f"        integ[3] = {r(ylim)} if iyaw > {r(ylim)} else {r(-ylim)} if iyaw < {r(-ylim)} else iyaw"]
     L.append(f"    return [{', '.join(f'o{i}' for i in range(len(K0)))}], clamped")
-    namespace: dict = {"sqrt": math.sqrt, "cos": math.cos, "sin": math.sin, "remainder": math.remainder}
+    namespace: dict = {"sqrt": math.sqrt, "sincos_steps": sincos_steps, "remainder": math.remainder}
     exec(compile("\n".join(L) + "\n", "<lqr law>", "exec"), namespace)
     return namespace["law"]
 

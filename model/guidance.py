@@ -49,7 +49,7 @@ import math
 from collections import deque
 
 from model.params import EnvelopeParams, GuidanceParams, HelicopterParams
-from model.units import RAD_PER_STEP, W360
+from model.units import W360, sincos_steps
 
 __all__ = ["TwoPhaseGuidance", "IDLE", "HOLD", "VERTICAL", "GOTO", "Vertex", "corner_lift_s2"]
 
@@ -661,8 +661,7 @@ class TwoPhaseGuidance:
         ay -= m * (dqy - self._dq[1]) / (T * T)
         self._dq = (dqx, dqy)
         yaw_p, yaw_v = self._yaw_smooth[-1]
-        psi = yaw * RAD_PER_STEP
-        c, s = math.cos(psi), math.sin(psi)
+        s, c = sincos_steps(yaw)
         k = self._att_per_accel
         bx_ff = -k * (c * ay - s * ax)
         by_ff = k * (c * ax + s * ay)

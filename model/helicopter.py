@@ -29,7 +29,7 @@ import math
 from dataclasses import dataclass
 
 from model.params import HelicopterParams
-from model.units import RAD_PER_STEP, W360, normalize_steps
+from model.units import RAD_PER_STEP, W360, normalize_steps, sincos_steps
 
 __all__ = ["HelicopterModel", "ActuatorFaults", "NO_ACTUATOR_FAULTS"]
 
@@ -167,10 +167,10 @@ class HelicopterModel:
         Bz = self.Bz + Wz * T
         if Bz > _HALF_TURN or Bz <= -_HALF_TURN:
             Bz = normalize_steps(Bz)
-        # 9. carry roll/pitch through this step's yaw rotation
-        rot = Wz * T * RAD_PER_STEP
+        # 9. carry roll/pitch through this step's yaw rotation (its angle in steps)
+        rot = Wz * T
         if rot:
-            sa, ca = math.sin(rot), math.cos(rot)
+            sa, ca = sincos_steps(rot)
             Bx = by * sa + bx * ca
             By = by * ca - bx * sa
         else:
@@ -180,8 +180,7 @@ class HelicopterModel:
         axh = RAD_PER_STEP * By * g
         ayh = -RAD_PER_STEP * Bx * g - (sph - self._sph_neutral) * self._c_side
         # 11. to the model frame
-        yaw = Bz * RAD_PER_STEP
-        sy, cy = math.sin(yaw), math.cos(yaw)
+        sy, cy = sincos_steps(Bz)
         # 12-13. horizontal
         if on_ground:
             vx = vy = 0.0

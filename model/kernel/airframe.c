@@ -132,9 +132,7 @@ static inline __attribute__((always_inline)) int airframe_step(const hero_airfra
             c = state[PLANT_COS_YAW - PLANT_X];
             s = state[PLANT_SIN_YAW - PLANT_X];
         } else {
-            double psi = state[8] * HERO_RAD_PER_STEP;
-            c = cos(psi);
-            s = sin(psi);
+            hero_sincos_steps(state[8], &s, &c);
         }
         hero_guidance_reference_cs(a->guid, a->guid_s, state, c, s);
         int clamped = hero_law_actuation_cs(a->law, a->law_c, state, a->guid + GD_REF0, a->guid + GD_FF0,

@@ -713,8 +713,8 @@ static void smooth(double *g, const double *gs, const double *in) {
     }
 }
 
-/* reference(state) with cos and sin of the state's yaw (psi = Bz * RAD_PER_STEP) given: the LQR
- * computes the same two, so a step that runs both needs them once. */
+/* reference(state) with the cosine c and the sine s of the state's yaw given (hero_sincos_steps of
+ * state[8]): the LQR needs the same two, so a step that runs both computes them once. */
 void hero_guidance_reference_cs(double *g, const double *gs, const double *state, double c, double s) {
     double T = gs[GS_PERIOD];
     double x = state[0], y = state[1], z = state[2], yaw = state[8];
@@ -847,6 +847,7 @@ void hero_guidance_reference_cs(double *g, const double *gs, const double *state
 /* reference(state): advance one period; writes x^h to GD_REF0..10 and the feedforward inputs
  * to GD_FF0..4 (only FF1 and FF2, the cyclic, change). state: the 11-value x (reads x, y, z, Bz). */
 void hero_guidance_reference(double *g, const double *gs, const double *state) {
-    double psi = state[8] * gs[GS_RAD_PER_STEP];
-    hero_guidance_reference_cs(g, gs, state, cos(psi), sin(psi));
+    double s, c;
+    hero_sincos_steps(state[8], &s, &c);
+    hero_guidance_reference_cs(g, gs, state, c, s);
 }

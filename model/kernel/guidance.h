@@ -22,5 +22,5 @@ int hero_guidance_goto(double *g, const double *gs, const double *state, double 
 int hero_guidance_set_ahead(double *g, const double *gs, int n, const double *ahead);
 /* One period: x^h to g[GD_REF0..GD_REF0 + 10], the feedforward inputs to g[GD_FF0..GD_FF0 + 4]. */
 void hero_guidance_reference(double *g, const double *gs, const double *state);
-/* The same, with c = cos(psi), s = sin(psi) of psi = state[8] * RAD_PER_STEP given (the LQR's two). */
+/* The same, with the cosine c and the sine s of the yaw state[8] given (physics.h hero_sincos_steps: the LQR's two). */
 void hero_guidance_reference_cs(double *g, const double *gs, const double *state, double c, double s);

@@ -34,7 +34,7 @@ from model import guidance as _py
 from model.kernel.build import load_library
 from model.kernel.guidance_layout import GD, GDP, GDV, GS, MODES
 from model.params import EnvelopeParams, GuidanceParams, HelicopterParams
-from model.units import RAD_PER_STEP, W360
+from model.units import W360
 
 __all__ = ["CompiledGuidance", "GuidanceCapacityError", "piece_capacity", "state_size", "write_settings",
            "DEFAULT_MAX_AHEAD"]
@@ -117,7 +117,6 @@ def write_settings(out: np.ndarray, params: GuidanceParams, envelope: EnvelopePa
     out[s["Z_LEAD"]] = _py.Z_LEAD_MM
     out[s["YAW_LEAD"]] = _py.YAW_LEAD_STEPS
     out[s["W360"]] = W360
-    out[s["RAD_PER_STEP"]] = RAD_PER_STEP
     return out
 
 

@@ -82,5 +82,5 @@ GS = register_layout("GS", (
     "CYCLIC_PER_RATE_X", "CYCLIC_PER_RATE_Y", "SMOOTH_WEIGHT", "CORNER_LIFT", "YAW_JERK",
     # model.guidance's and model.units' constants
     "STOP_TAU", "BRAKE_FRACTION", "SNAP", "ARC_LEG_FRACTION", "Z_LEAD", "YAW_LEAD",
-    "W360", "RAD_PER_STEP",
+    "W360",
 ))

@@ -12,8 +12,8 @@
  *       integrate: whether the integrals may grow this step. Returns 1 if an input was clamped.
  *   int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const double *ref,
  *                             const double *ff, int integrate, double c, double s);
- *       the same with c = cos(psi), s = sin(psi) of psi = x[8] * RAD_PER_STEP given (the guidance
- *       computes the same two: a step that runs both needs them once).
+ *       the same with (s, c) = hero_sincos_steps(x[8]) given (the yaw's sine and cosine: the guidance
+ *       needs the same two, so a step that runs both computes them once).
  *   void hero_law_reset_on_ground(double *ls, const double *lc, const double *command);
  *       the controller is off and `command` (5 inputs) goes to the servos (and is the last command).
  *   void hero_law_bench(double *ls, const double *lc, const double *x, const double *ref,
@@ -27,19 +27,6 @@
 
 /* a vector of masks (law_layout.py GM: a double's slot holding its bit pattern) */
 static inline hero_md hero_md_load(const double *p) { hero_md v; __builtin_memcpy(&v, p, sizeof v); return v; }
-/* lane by lane: a where the mask is set, else b */
-static inline hero_vd hero_vd_select(hero_md m, hero_vd a, hero_vd b) {
-    return (hero_vd)((m & (hero_md)a) | (~m & (hero_md)b));
-}
-/* the lanes of a mask that are set, as the low HERO_VN bits of an int (HERO_LANES: all) */
-#define HERO_LANES ((1 << HERO_VN) - 1)
-static inline int hero_md_lanes(hero_md m) {
-#ifdef __AVX__
-    return _mm256_movemask_pd((__m256d)m);
-#else
-    return _mm_movemask_pd((__m128d)m);
-#endif
-}
 /* lane by lane (double)(int)v: v truncated towards zero, as a conversion to an integer does (|v| < 2^31) */
 static inline hero_vd hero_vd_trunc(hero_vd v) {
 #ifdef __AVX__
@@ -198,8 +185,9 @@ int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const d
 
 int hero_law_actuation(double *ls, const double *lc, const double *x, const double *ref,
                        const double *ff, int integrate) {
-    double psi = x[8] * HERO_RAD_PER_STEP;
-    return hero_law_actuation_cs(ls, lc, x, ref, ff, integrate, cos(psi), sin(psi));
+    double s, c;
+    hero_sincos_steps(x[8], &s, &c);
+    return hero_law_actuation_cs(ls, lc, x, ref, ff, integrate, c, s);
 }
 
 void hero_law_reset_on_ground(double *ls, const double *lc, const double *command) {

@@ -3,6 +3,7 @@
  * comment beside it says. Compiled without fast-math and without FMA contraction
  * (model/kernel/build.py), so every + - * / rounds as Python's floats do. */
 #pragma once
+#include <immintrin.h>
 #include <math.h>
 #include "layout.h"
 
@@ -25,6 +26,19 @@ typedef double hero_vd __attribute__((vector_size(8 * HERO_VN)));
 typedef long long hero_md __attribute__((vector_size(8 * HERO_VN)));
 static inline hero_vd hero_vd_load(const double *p) { hero_vd v; __builtin_memcpy(&v, p, sizeof v); return v; }
 static inline void hero_vd_store(double *p, hero_vd v) { __builtin_memcpy(p, &v, sizeof v); }
+/* lane by lane: a where the mask is set, else b */
+static inline hero_vd hero_vd_select(hero_md m, hero_vd a, hero_vd b) {
+    return (hero_vd)((m & (hero_md)a) | (~m & (hero_md)b));
+}
+/* the lanes of a mask that are set, as the low HERO_VN bits of an int (HERO_LANES: all) */
+#define HERO_LANES ((1 << HERO_VN) - 1)
+static inline int hero_md_lanes(hero_md m) {
+#ifdef __AVX__
+    return _mm256_movemask_pd((__m256d)m);
+#else
+    return _mm_movemask_pd((__m128d)m);
+#endif
+}
 /* two doubles side by side (an SSE2 register, whatever the build's width), loaded and stored unaligned */
 typedef double hero_v2d __attribute__((vector_size(16)));
 static inline hero_v2d hero_v2d_load(const double *p) { hero_v2d v; __builtin_memcpy(&v, p, sizeof v); return v; }
@@ -45,6 +59,53 @@ static inline double hero_normalize_steps(double steps) {
  * multiple of W360, 0, so +-W360 / 2 stay as they are), else libm's remainder (NaN fails the test) */
 static inline double hero_remainder_turn(double x) {
     return fabs(x) <= HERO_HALF_TURN ? x : remainder(x, HERO_W360);
+}
+
+/* model.units.sincos_steps: *s = sin and *c = cos of the angle b in steps, the Python's operations in
+ * its order (the constants SINCOS_* are model.units', through layout.h). b = 1024 q + r exactly, q the
+ * nearest integer to b / 1024 (rounded by adding and taking away SINCOS_ROUND; q mod 4 is in the low
+ * bits of the sum), |r| <= 512; the polynomials of a = r * RAD_PER_STEP, |a| <= pi/4; q mod 4 picks and
+ * negates them. |b| > SINCOS_HUGE is reduced by fmod first (exact; an infinity becomes NaN), NaN gives
+ * NaN. hero_sincos_steps_vd does the same lane by lane. */
+#define HERO_QUARTER_TURN (HERO_W360 / 4.0)
+#define HERO_SINCOS_POLYS(a, z, s, c) do {                                                                 \
+        (s) = (a) + (a) * (z) * (SINCOS_S0 + (z) * (SINCOS_S1 + (z) * (SINCOS_S2 + (z) * (SINCOS_S3            \
+              + (z) * (SINCOS_S4 + (z) * SINCOS_S5)))));                                                    \
+        (c) = 1.0 - 0.5 * (z) + (z) * (z) * (SINCOS_C0 + (z) * (SINCOS_C1 + (z) * (SINCOS_C2 + (z) * (SINCOS_C3 \
+              + (z) * (SINCOS_C4 + (z) * SINCOS_C5)))));                                                    \
+    } while (0)
+static inline void hero_sincos_steps(double b, double *s, double *c) {
+    if (fabs(b) > SINCOS_HUGE) b = fmod(b, HERO_W360);
+    double t = b * (1.0 / HERO_QUARTER_TURN) + SINCOS_ROUND;
+    double q = t - SINCOS_ROUND;
+    double r = b - q * HERO_QUARTER_TURN;
+    double a = r * HERO_RAD_PER_STEP;
+    double z = a * a, sa, ca;
+    HERO_SINCOS_POLYS(a, z, sa, ca);
+    long long k;
+    __builtin_memcpy(&k, &t, sizeof k);
+    switch (k & 3) {
+    case 0: *s = sa; *c = ca; break;
+    case 1: *s = ca; *c = -sa; break;
+    case 2: *s = -sa; *c = -ca; break;
+    default: *s = -ca; *c = sa; break;
+    }
+}
+static inline void hero_sincos_steps_vd(hero_vd b, hero_vd *s, hero_vd *c) {
+    const hero_md magnitude = (hero_md){0} + 0x7fffffffffffffffLL;
+    hero_md huge = (hero_vd)((hero_md)b & magnitude) > SINCOS_HUGE;
+    if (hero_md_lanes(huge))
+        for (int i = 0; i < HERO_VN; i++)
+            if (huge[i]) b[i] = fmod(b[i], HERO_W360);
+    hero_vd t = b * (1.0 / HERO_QUARTER_TURN) + SINCOS_ROUND;
+    hero_vd q = t - SINCOS_ROUND;
+    hero_vd r = b - q * HERO_QUARTER_TURN;
+    hero_vd a = r * HERO_RAD_PER_STEP;
+    hero_vd z = a * a, sa, ca;
+    HERO_SINCOS_POLYS(a, z, sa, ca);
+    hero_md k = (hero_md)t, odd = -(k & 1);
+    *s = (hero_vd)((hero_md)hero_vd_select(odd, ca, sa) ^ ((k & 2) << 62));
+    *c = (hero_vd)((hero_md)hero_vd_select(odd, sa, ca) ^ (((k + 1) & 2) << 62));
 }
 
 /* model.controller.satura's rounding of a clamped input: int(v + 0.5) if v >= 0 else -int(0.5 - v)

@@ -67,6 +67,8 @@ _SIGNATURES = {
     "hero_wind_add_gust": (_i, [_vp, _d, _d, _d, _d, _d]),
     "hero_wind_bench": (None, [_vp, _vp, _d, _d, _d, _l]),
     "hero_hypot": (_d, [_d, _d]),
+    "hero_sincos_steps_array": (None, [_vp, _vp, _vp, _l]),
+    "hero_sincos_steps_lanes": (None, [_vp, _vp, _vp, _l]),
 }
 _READY: list[ctypes.CDLL] = []
 # struct moves many doubles between Python and a ctypes buffer faster than slicing it

@@ -9,7 +9,6 @@
  *
  * Every expression keeps the Python's operand order (a + b + c is (a + b) + c, x += e
  * is x + (e)); the comments number the source's equations as the Python does. */
-#define _GNU_SOURCE  /* sincos */
 #include "physics.h"
 
 void hero_plant_step(double *s, const double *c, const double *u) {
@@ -66,37 +65,29 @@ void hero_plant_step(double *s, const double *c, const double *u) {
     /* 8. yaw */
     double Bz = s[PLANT_BZ] + Wz * T;
     if (Bz > HERO_HALF_TURN || Bz <= -HERO_HALF_TURN) Bz = hero_normalize_steps(Bz);
-    /* 9. the rotation's angle */
-    double rot = Wz * T * HERO_RAD_PER_STEP;
-    /* the step's final values are stored before the sines and cosines are called (no register keeps
-     * a double across a call): what is still needed after a call is read back from s and c, not
-     * spilled to the stack and reloaded besides */
-    s[PLANT_Z] = z; s[PLANT_VZ] = vz; s[PLANT_BZ] = Bz;
-    s[PLANT_WX] = Wx; s[PLANT_WY] = Wy; s[PLANT_WZ] = Wz;
-    s[PLANT_ON_GROUND] = on_ground;
-    s[PLANT_TRIG_BZ] = Bz;
-    /* 11. to the model frame (the yaw's sine and cosine first, stored where they go: glibc's sincos is
-     * its sin and its cos, and GCC turns a sin and a cos of one angle into it anyway) */
-    double yaw = Bz * HERO_RAD_PER_STEP;
-    sincos(yaw, s + PLANT_SIN_YAW, s + PLANT_COS_YAW);
-    /* 9. carry roll/pitch through this step's yaw rotation */
-    double Bx, By;
+    /* 9. carry roll/pitch through this step's yaw rotation (its angle in steps) */
+    double rot = Wz * T, Bx, By;
     if (rot != 0.0) {
-        double sa = sin(rot), ca = cos(rot);
+        double sa, ca;
+        hero_sincos_steps(rot, &sa, &ca);
         Bx = by * sa + bx * ca;
         By = by * ca - bx * sa;
     } else {
         Bx = bx; By = by;
     }
+    /* 11. to the model frame: the yaw's sine and cosine, kept for the next step's guidance and law */
+    double sy, cy;
+    hero_sincos_steps(Bz, &sy, &cy);
+    s[PLANT_TRIG_BZ] = Bz; s[PLANT_SIN_YAW] = sy; s[PLANT_COS_YAW] = cy;
+    s[PLANT_Z] = z; s[PLANT_VZ] = vz; s[PLANT_BZ] = Bz;
+    s[PLANT_WX] = Wx; s[PLANT_WY] = Wy; s[PLANT_WZ] = Wz;
+    s[PLANT_ON_GROUND] = on_ground;
     s[PLANT_BX] = Bx; s[PLANT_BY] = By;
     /* 10. accelerations in the helicopter frame (small angles) */
     double g = c[PLANTC_G];
     double axh = HERO_RAD_PER_STEP * By * g;
     double ayh = -HERO_RAD_PER_STEP * Bx * g - (sph - c[PLANTC_SPH_NEUTRAL]) * c[PLANTC_C_SIDE];
-    /* 12-13. horizontal (T and drag read from c again) */
-    double sy = s[PLANT_SIN_YAW], cy = s[PLANT_COS_YAW];
-    T = c[PLANTC_T];
-    drag = c[PLANTC_DRAG];
+    /* 12-13. horizontal */
     double vx, vy;
     if (on_ground) {
         vx = vy = 0.0;
