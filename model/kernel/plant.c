@@ -65,19 +65,22 @@ void hero_plant_step(double *s, const double *c, const double *u) {
     /* 8. yaw */
     double Bz = s[PLANT_BZ] + Wz * T;
     if (Bz > HERO_HALF_TURN || Bz <= -HERO_HALF_TURN) Bz = hero_normalize_steps(Bz);
-    /* 9. carry roll/pitch through this step's yaw rotation (its angle in steps) */
-    double rot = Wz * T, Bx, By;
+    /* the sines and cosines of this step's rotation (9., its angle in steps) and of the yaw (11.), side
+     * by side; the yaw's are kept for the next step's guidance and law */
+    double rot = Wz * T;
+    hero_vd sines, cosines;
+    hero_sincos_steps_vd((hero_vd){rot, Bz}, &sines, &cosines);
+    double sy = sines[1], cy = cosines[1];
+    /* 9. carry roll/pitch through this step's yaw rotation */
+    double Bx, By;
     if (rot != 0.0) {
-        double sa, ca;
-        hero_sincos_steps(rot, &sa, &ca);
+        double sa = sines[0], ca = cosines[0];
         Bx = by * sa + bx * ca;
         By = by * ca - bx * sa;
     } else {
         Bx = bx; By = by;
     }
-    /* 11. to the model frame: the yaw's sine and cosine, kept for the next step's guidance and law */
-    double sy, cy;
-    hero_sincos_steps(Bz, &sy, &cy);
+    /* 11. to the model frame */
     s[PLANT_TRIG_BZ] = Bz; s[PLANT_SIN_YAW] = sy; s[PLANT_COS_YAW] = cy;
     s[PLANT_Z] = z; s[PLANT_VZ] = vz; s[PLANT_BZ] = Bz;
     s[PLANT_WX] = Wx; s[PLANT_WY] = Wy; s[PLANT_WZ] = Wz;
