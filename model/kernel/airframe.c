@@ -29,6 +29,7 @@
  *       through it every round.
  */
 #include "physics.h"
+#include "pack.h"
 
 int hero_sensors_measure(double *ss, const double *sc, const double *plant);
 int hero_estimator_update(double *es, const double *ec, const double *mc, double *ss,
@@ -160,53 +161,190 @@ static int watching(const double *w) {
     return w[AW_ARRIVED] != 0.0 || w[AW_GROUND] != 0.0 || w[AW_SETTLE] > 0.0 || w[AW_CRASH] != 0.0;
 }
 
-static int needs_logic(const hero_airframe *a, const double *w) {
+/* where a lane's plant and law states are while it flies: its rows (stride 1), or its lane of a
+ * pack (pack.h: stride HERO_PACK) */
+typedef struct { const double *plant, *law; long stride; } lane_view;
+
+static int needs_logic(lane_view v, const hero_airframe *a, const double *w) {
     /* an event of the watch after the step, but its step bound (hero_group_fly tests that); each
      * gated by its flag, the flags watching() lists */
-    const double *plant = a->plant;
+#define PL(K) v.plant[(K) * v.stride]
     if (w[AW_ARRIVED] != 0.0 && a->guid[GD_ARRIVED] != 0.0) return 1;
-    if (w[AW_GROUND] != 0.0 && plant[PLANT_ON_GROUND] != 0.0) return 1;
-    if (w[AW_SETTLE] > 0.0 && a->guid[GD_REF0 + 5] == 0.0 && fabs(plant[PLANT_Z] - a->guid[GD_REF0 + 2]) <= w[AW_SETTLE]
-        && fabs(plant[PLANT_VZ]) <= w[AW_SETTLE]) return 1;
+    if (w[AW_GROUND] != 0.0 && PL(PLANT_ON_GROUND) != 0.0) return 1;
+    if (w[AW_SETTLE] > 0.0 && a->guid[GD_REF0 + 5] == 0.0 && fabs(PL(PLANT_Z) - a->guid[GD_REF0 + 2]) <= w[AW_SETTLE]
+        && fabs(PL(PLANT_VZ)) <= w[AW_SETTLE]) return 1;
     if (w[AW_CRASH] != 0.0) {
-        if (plant[PLANT_TOUCHDOWN] < -w[AW_CRASH_SPEED]) return 1;
-        double bx = fabs(plant[PLANT_BX]), by = fabs(plant[PLANT_BY]);
+        if (PL(PLANT_TOUCHDOWN) < -w[AW_CRASH_SPEED]) return 1;
+        double bx = fabs(PL(PLANT_BX)), by = fabs(PL(PLANT_BY));
         if ((bx > by ? bx : by) > w[AW_CRASH_TILT]) return 1;
     }
     return 0;
 }
 
-static void log_row(const hero_airframe *a, double *log, long log_steps) {
+static void log_row(lane_view v, const hero_airframe *a, double *log, long log_steps) {
     long k = (long)a->af[AF_STEPS] - 1;
     if (k < 0 || k >= log_steps) return;
-    const double *p = a->plant, *af = a->af;
     double *row = log + k * LOG_COUNT;
-    row[LOG_X] = p[PLANT_X]; row[LOG_Y] = p[PLANT_Y]; row[LOG_Z] = p[PLANT_Z];
-    row[LOG_VX] = p[PLANT_VX]; row[LOG_VY] = p[PLANT_VY];
-    for (int i = 0; i < 5; i++) row[LOG_SPC + i] = a->law[LAW_CMD0 + i];
+    row[LOG_X] = PL(PLANT_X); row[LOG_Y] = PL(PLANT_Y); row[LOG_Z] = PL(PLANT_Z);
+    row[LOG_VX] = PL(PLANT_VX); row[LOG_VY] = PL(PLANT_VY);
+    for (int i = 0; i < 5; i++) row[LOG_SPC + i] = v.law[(LAW_CMD0 + i) * v.stride];
     row[LOG_REF_VX] = a->guid[GD_REF0 + 3]; row[LOG_REF_VY] = a->guid[GD_REF0 + 4];
-    row[LOG_SATURATED] = af[AF_SATURATED];
+    row[LOG_SATURATED] = a->af[AF_SATURATED];
+#undef PL
+}
+
+/* a lane flown alone, from its rows: step after step until it is flagged or needs a refill */
+static void fly_alone(const hero_airframe *a, long i, const double *w, double *log, long log_steps,
+                      long *flagged, long *nf, long *refill, long *nr) {
+    /* the watch stays as it is while the group flies: what it waits for is read once a lane */
+    double at_step = w[AW_AT_STEP];
+    int events = watching(w);
+    lane_view v = {a->plant, a->law, 1};
+    for (;;) {
+        int need = airframe_step(a);
+        if (log_steps > 0) log_row(v, a, log, log_steps);
+        int flag = a->af[AF_STEPS] >= at_step || (events && needs_logic(v, a, w));
+        if (flag) flagged[(*nf)++] = i;
+        if (need) refill[(*nr)++] = i;
+        if (flag || need) break;
+    }
+}
+
+/* Whether the pack steps a lane as airframe_step would: the truth estimate, air that stays still (no
+ * wind to sample, none moving to stop, no noise block to refill), no recorder, a guidance that is not
+ * idle and no actuator faults -- none of which a step changes. */
+static int packable(const hero_airframe *a) {
+    return a->est == 0 && a->rec == 0 && a->guid[GD_MODE] != GDM_IDLE && a->plant[PLANT_FAULTED] == 0.0 &&
+           (a->wind == 0 || (wind_quiet(a->wind) && a->af[AF_AIR_MOVING] == 0.0 &&
+                             a->wind_rows - (long)a->wind[WIND_ROW] >= WIND_ROWS_PER_STEP));
+}
+
+/* The lanes in a pack: which airframe each slot holds, with its watch and log, and one design's law. */
+typedef struct {
+    hero_pack p;
+    const double *law_c;  /* the design of the lanes in the pack (all share it) */
+    int used;             /* slots 0 .. used - 1 hold lanes */
+    long lane[HERO_PACK];
+    const hero_airframe *a[HERO_PACK];
+    const double *w[HERO_PACK];
+    double *log[HERO_PACK];
+    double at_step[HERO_PACK];
+    int events[HERO_PACK];
+} pack_lanes;
+
+static inline lane_view pack_view(const pack_lanes *k, int j) {
+    return (lane_view){&k->p.plant[0][j], &k->p.law[0][j], HERO_PACK};
+}
+
+/* a lane into the pack's next slot: its plant and law states and its plant constants, lane j of the pack */
+static void pack_enter(pack_lanes *k, long i, const hero_airframe *a, const double *w, double *log) {
+    int j = k->used++;
+    if (j == 0) k->law_c = a->law_c;
+    for (int f = 0; f < PLANT_COUNT; f++) k->p.plant[f][j] = a->plant[f];
+    for (int f = 0; f < PLANTC_COUNT; f++) k->p.plant_c[f][j] = a->plant_c[f];
+    for (int f = 0; f < LAW_COUNT; f++) k->p.law[f][j] = a->law[f];
+    k->lane[j] = i; k->a[j] = a; k->w[j] = w; k->log[j] = log;
+    k->at_step[j] = w[AW_AT_STEP];
+    k->events[j] = watching(w);
+}
+
+/* slot j's lane out of the pack: its states back to its rows; the last slot's lane takes slot j */
+static void pack_leave(pack_lanes *k, int j) {
+    const hero_airframe *a = k->a[j];
+    for (int f = 0; f < PLANT_COUNT; f++) a->plant[f] = k->p.plant[f][j];
+    for (int f = 0; f < LAW_COUNT; f++) a->law[f] = k->p.law[f][j];
+    int last = --k->used;
+    if (j == last) return;
+    for (int f = 0; f < PLANT_COUNT; f++) k->p.plant[f][j] = k->p.plant[f][last];
+    for (int f = 0; f < PLANTC_COUNT; f++) k->p.plant_c[f][j] = k->p.plant_c[f][last];
+    for (int f = 0; f < LAW_COUNT; f++) k->p.law[f][j] = k->p.law[f][last];
+    k->lane[j] = k->lane[last]; k->a[j] = k->a[last]; k->w[j] = k->w[last]; k->log[j] = k->log[last];
+    k->at_step[j] = k->at_step[last]; k->events[j] = k->events[last];
+}
+
+/* airframe_step of the four lanes of a full pack: the guidance lane by lane on its rows (reading the
+ * pack's plant: x, y, z and Bz, all hero_guidance_reference_cs reads of the state), then the law and
+ * the plant of the four side by side */
+static void pack_step(pack_lanes *k) {
+    hero_pack *p = &k->p;
+    const double *ref[HERO_PACK], *ff[HERO_PACK];
+    for (int j = 0; j < HERO_PACK; j++) {
+        const hero_airframe *a = k->a[j];
+        double state[9];
+        state[0] = p->plant[PLANT_X][j];
+        state[1] = p->plant[PLANT_Y][j];
+        state[2] = p->plant[PLANT_Z][j];
+        state[8] = p->plant[PLANT_BZ][j];
+        double c, s;
+        if (p->plant[PLANT_TRIG_BZ][j] == state[8]) {
+            c = p->plant[PLANT_COS_YAW][j];
+            s = p->plant[PLANT_SIN_YAW][j];
+        } else {
+            double psi = state[8] * HERO_RAD_PER_STEP;
+            c = cos(psi);
+            s = sin(psi);
+        }
+        p->cs[0][j] = c;
+        p->cs[1][j] = s;
+        hero_guidance_reference_cs(a->guid, a->guid_s, state, c, s);
+        ref[j] = a->guid + GD_REF0;
+        ff[j] = a->guid + GD_FF0;
+    }
+    int clamped = hero_pack_law(p, k->law_c, ref, ff);
+    for (int j = 0; j < HERO_PACK; j++) k->a[j]->af[AF_SATURATED] = clamped >> j & 1 ? 1.0 : 0.0;
+    hero_pack_plant(p);
+}
+
+/* a full pack flown until at least one of its lanes is flagged (packed lanes need no refills): those
+ * leave it */
+static void fly_pack(pack_lanes *k, long log_steps, long *flagged, long *nf) {
+    for (;;) {
+        pack_step(k);
+        int leaving = 0;
+        for (int j = 0; j < HERO_PACK; j++) {
+            const hero_airframe *a = k->a[j];
+            a->af[AF_STEPS] += 1.0;
+            lane_view v = pack_view(k, j);
+            if (log_steps > 0) log_row(v, a, k->log[j], log_steps);
+            if (a->af[AF_STEPS] >= k->at_step[j] || (k->events[j] && needs_logic(v, a, k->w[j])))
+                leaving |= 1 << j;
+        }
+        if (leaving) {
+            for (int j = 0; j < HERO_PACK; j++)
+                if (leaving >> j & 1) flagged[(*nf)++] = k->lane[j];
+            for (int j = HERO_PACK - 1; j >= 0; j--)  /* from the last slot: a slot moved in has left already */
+                if (leaving >> j & 1) pack_leave(k, j);
+            return;
+        }
+    }
 }
 
 void hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs, const double *watch,
                     double *logs, long log_steps, long *flagged, long *n_flagged, long *refill, long *n_refill) {
     long nf = 0, nr = 0;
-    for (long j = 0; j < n; j++) {  /* lane after lane: its row stays in the cache for all its steps */
-        long i = lanes[j];
-        const hero_airframe *a = afs[i];
-        double *log = logs + i * log_steps * LOG_COUNT;
-        const double *w = watch + i * AW_COUNT;
-        /* the watch stays as it is while the group flies: what it waits for is read once a lane */
-        double at_step = w[AW_AT_STEP];
-        int events = watching(w);
-        for (;;) {
-            int need = airframe_step(a);
-            if (log_steps > 0) log_row(a, log, log_steps);
-            int flag = a->af[AF_STEPS] >= at_step || (events && needs_logic(a, w));
-            if (flag) flagged[nf++] = i;
-            if (need) refill[nr++] = i;
-            if (flag || need) break;
+    pack_lanes k;
+    k.used = 0;
+    long j = 0;
+    for (;;) {  /* lane after lane, four packable ones of one design side by side */
+        while (k.used < HERO_PACK && j < n) {
+            long i = lanes[j++];
+            const hero_airframe *a = afs[i];
+            double *log = logs + i * log_steps * LOG_COUNT;
+            const double *w = watch + i * AW_COUNT;
+            if (packable(a) && (k.used == 0 || a->law_c == k.law_c)) pack_enter(&k, i, a, w, log);
+            else fly_alone(a, i, w, log, log_steps, flagged, &nf, refill, &nr);
         }
+        if (k.used < HERO_PACK) break;
+        fly_pack(&k, log_steps, flagged, &nf);
+    }
+    while (k.used > 0) {  /* the last lanes, fewer than a pack: alone */
+        int last = k.used - 1;
+        const hero_airframe *a = k.a[last];
+        long i = k.lane[last];
+        const double *w = k.w[last];
+        double *log = k.log[last];
+        pack_leave(&k, last);
+        fly_alone(a, i, w, log, log_steps, flagged, &nf, refill, &nr);
     }
     *n_flagged = nf;
     *n_refill = nr;

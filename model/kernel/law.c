@@ -22,8 +22,6 @@
  */
 #include <immintrin.h>
 #include "physics.h"
-/* the states K(0) has room for (law_layout.MAX_STATES) */
-#define HERO_LAW_MAX_STATES (LAWC_SCOL0 - LAWC_SK0)
 
 /* a vector of masks (law_layout.py GM: a double's slot holding its bit pattern) */
 static inline hero_md hero_md_load(const double *p) { hero_md v; __builtin_memcpy(&v, p, sizeof v); return v; }
@@ -192,7 +190,7 @@ int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const d
         ls[LAW_INT_YAW] = iyaw > ylim ? ylim : iyaw < -ylim ? -ylim : iyaw;
     }
     for (int i = 0; i < 5; i++) ls[LAW_CMD0 + i] = o[i];
-    ls[LAW_SATURATED] = clamped;
+    ls[LAW_SATURATED] = clamped ? 1.0 : 0.0;
     return clamped;
 }
 

@@ -30,6 +30,9 @@ typedef double hero_v2d __attribute__((vector_size(16)));
 static inline hero_v2d hero_v2d_load(const double *p) { hero_v2d v; __builtin_memcpy(&v, p, sizeof v); return v; }
 static inline void hero_v2d_store(double *p, hero_v2d v) { __builtin_memcpy(p, &v, sizeof v); }
 
+/* the states the control law's K(0) has room for (law_layout.MAX_STATES): law.c, pack.c */
+#define HERO_LAW_MAX_STATES (LAWC_SCOL0 - LAWC_SK0)
+
 /* returned by a function that needs more normal deviates than its block holds: nothing was changed */
 #define HERO_NEED_NOISE (-1)
 
