@@ -10,13 +10,22 @@ on their watch's events, with the same flights flown one by one.
 
 from __future__ import annotations
 
-from dataclasses import asdict
+import ctypes
+import math
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from conftest import HOME, make_config
+from model.kernel import law_layout, plant_layout
 from model.kernel.airframe import CompiledGroup, CompiledMarvinAirframe
+from model.kernel.physics import CompiledHelicopterModel, CompiledLqrController, library
+from model.units import RAD_PER_STEP
+from sitl.runtime.config import Config
+from test_kernel_physics import design_controller_cached
 from sitl.runtime.simulation import build_vehicle
 from tools.fly import fly_pattern, fly_patterns, plan_pattern
 
@@ -99,3 +108,116 @@ def test_a_batch_of_packed_pattern_flights_flies_each_as_alone(speed):
             a.pop(key), b.pop(key)
         assert a == b, f"flight {k} ({p})"
         assert a["completed"]
+
+
+P, PC, L = len(plant_layout.STATE), len(plant_layout.CONST), len(law_layout.STATE)
+LANES = 4
+_vp, _d, _i = ctypes.c_void_p, ctypes.c_double, ctypes.c_int
+
+
+def _kernel():
+    lib = library()
+    lib.hero_pack_law.restype, lib.hero_pack_law.argtypes = _i, [_vp, _vp, _vp, _vp]
+    lib.hero_pack_plant.restype, lib.hero_pack_plant.argtypes = None, [_vp]
+    lib.hero_law_actuation_cs.restype = _i
+    lib.hero_law_actuation_cs.argtypes = [_vp, _vp, _vp, _vp, _vp, _i, _d, _d]
+    return lib
+
+
+def _lane(draw_plant, draw_law):
+    """A lane: its plant and law states, its reference as offsets from its state (in [-1, 1], times a
+    scale: errors within the law's limits, around them, far beyond), its feedforward as offsets from
+    the hover inputs, its servo lag; and whether it is calm (airborne, its servos near the hover
+    inputs, small errors: no input clamped, so the integrals grow, up to their limits)."""
+    return st.tuples(draw_plant, draw_law, st.lists(st.floats(-1.0, 1.0), min_size=11, max_size=11),
+                     st.sampled_from([20.0, 2000.0, 1e5]),
+                     st.lists(st.floats(-30.0, 30.0), min_size=5, max_size=5), st.sampled_from([1.0, 0.5, 0.3]),
+                     st.booleans())
+
+
+values = st.floats(-5e4, 5e4, allow_nan=False)
+integrals = st.one_of(st.floats(-2500.0, 2500.0), st.floats(-450.0, 450.0),  # about the limits (2000 mm s, 400
+                      st.sampled_from([1999.99, -1999.99, 1414.2, -1414.2, 399.99, -399.99]))  # steps s) and at them
+plants = st.fixed_dictionaries({
+    "X": values, "Y": values, "Z": st.one_of(st.floats(-5.0, 20.0), st.floats(0.0, 2e4)),
+    "VX": st.floats(-8e3, 8e3), "VY": st.floats(-8e3, 8e3), "VZ": st.floats(-3e3, 3e3),
+    "BX": st.floats(-300.0, 300.0), "BY": st.floats(-300.0, 300.0),
+    "BZ": st.one_of(st.floats(-2048.0, 2048.0), st.floats(2040.0, 2048.0), st.floats(-2048.0, -2040.0)),
+    "WZ": st.floats(-400.0, 400.0), "WR": st.floats(0.0, 2000.0), "UA0": values, "UA1": values,
+    "UA2": values, "UA3": values, "UA4": values, "ON_GROUND": st.sampled_from([0.0, 1.0]),
+    "WIND_X": st.floats(-5e3, 5e3), "WIND_Y": st.floats(-5e3, 5e3), "WIND_Z": st.floats(-1e3, 1e3)})
+servos = st.one_of(st.floats(-100.0, 100.0), values)
+laws = st.fixed_dictionaries({
+    "SERVO0": servos, "SERVO1": servos, "SERVO2": servos, "SERVO3": servos, "SERVO4": servos,
+    "INT_X": integrals, "INT_Y": integrals, "INT_Z": integrals, "INT_YAW": integrals,
+    "CMD0": values, "CMD1": st.floats(-100.0, 100.0), "CMD2": st.floats(-100.0, 100.0), "CMD3": values,
+    "CMD4": values})
+_PLANT_CONSTANTS: dict = {}
+
+
+def _plant_constants(alpha: float) -> np.ndarray:
+    if alpha not in _PLANT_CONSTANTS:
+        config = Config()
+        _PLANT_CONSTANTS[alpha] = CompiledHelicopterModel(replace(config.model, servo_alpha=alpha),
+                                                          config.period_s)._c.array.copy()
+    return _PLANT_CONSTANTS[alpha]
+
+
+def _slots(layout: dict, values: dict, count: int) -> np.ndarray:
+    row = np.zeros(count)
+    for name, v in values.items():
+        row[layout[name]] = v
+    return row
+
+
+STEPS = 3
+"""Steps each pack flies (a command near the last one: the cyclic's hold)."""
+
+
+@settings(max_examples=300, deadline=None)
+@given(law=st.sampled_from(["lqi", "lqr", "seed"]), lanes=st.lists(_lane(plants, laws), min_size=LANES,
+                                                                      max_size=LANES))
+def test_a_pack_steps_its_law_and_plant_as_each_lane_alone(law, lanes):
+    """Errors beyond the limits, clamped and held inputs, integrals at their bounds, yaws that wrap,
+    landings, servos with and without lag: each lane of a pack gets the scalar law's and plant's bits."""
+    config = Config().override("sim", kernel="python").override("control", law=law)
+    lc = CompiledLqrController(config.model, design_controller_cached(law).kappa, config.period_s,
+                               config.control)._c.array
+    lib = _kernel()
+    pack = np.zeros((P + PC + L + 2) * LANES)  # hero_pack: plant, plant_c, law, cs, each [slot][lane]
+    plant, plant_c = pack[:P * LANES].reshape(P, LANES), pack[P * LANES:(P + PC) * LANES].reshape(PC, LANES)
+    law_s = pack[(P + PC) * LANES:(P + PC + L) * LANES].reshape(L, LANES)
+    cs = pack[(P + PC + L) * LANES:].reshape(2, LANES)
+    rows, refs, ffs, constants = [], [], [], []
+    hover = np.array(config.model.hover_inputs, dtype=float)
+    for j, (p, ls, offsets, scale, ff, alpha, calm) in enumerate(lanes):
+        s, lrow = _slots(plant_layout.STATE, p, P), _slots(law_layout.STATE, ls, L)
+        if calm:
+            scale = 20.0
+            ua, servo = plant_layout.STATE["UA0"], law_layout.STATE["SERVO0"]
+            s[ua:ua + 5] = lrow[servo:servo + 5] = hover + np.array(ff) / 10
+            s[plant_layout.STATE["ON_GROUND"]], s[plant_layout.STATE["Z"]] = 0.0, 5000.0
+        plant[:, j], plant_c[:, j], law_s[:, j] = s, _plant_constants(alpha), lrow
+        x0 = plant_layout.STATE["X"]
+        refs.append(s[x0:x0 + 11] + scale * np.array(offsets))
+        ffs.append(hover + ff)
+        rows.append((s, lrow))
+        constants.append(_plant_constants(alpha))
+    ref_p = (_vp * LANES)(*[r.ctypes.data for r in refs])
+    ff_p = (_vp * LANES)(*[f.ctypes.data for f in ffs])
+    cmd0, bz = law_layout.STATE["CMD0"], plant_layout.STATE["BZ"]
+    for _ in range(STEPS):
+        want_clamped = 0
+        for j, (s, lrow) in enumerate(rows):
+            psi = s[bz] * RAD_PER_STEP
+            if lib.hero_law_actuation_cs(lrow.ctypes.data, lc.ctypes.data, s[plant_layout.STATE["X"]:].ctypes.data,
+                                         refs[j].ctypes.data, ffs[j].ctypes.data,
+                                         int(s[plant_layout.STATE["ON_GROUND"]] == 0.0), math.cos(psi), math.sin(psi)):
+                want_clamped |= 1 << j
+            lib.hero_plant_step(s.ctypes.data, constants[j].ctypes.data, lrow[cmd0:].ctypes.data)
+            cs[:, j] = math.cos(plant[bz, j] * RAD_PER_STEP), math.sin(plant[bz, j] * RAD_PER_STEP)
+        assert lib.hero_pack_law(pack.ctypes.data, lc.ctypes.data, ref_p, ff_p) == want_clamped
+        lib.hero_pack_plant(pack.ctypes.data)
+        for j, (s, lrow) in enumerate(rows):
+            assert law_s[:, j].tobytes() == lrow.tobytes(), f"lane {j}'s law"
+            assert plant[:, j].tobytes() == s.tobytes(), f"lane {j}'s plant"
