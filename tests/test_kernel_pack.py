@@ -11,7 +11,6 @@ on their watch's events, with the same flights flown one by one.
 from __future__ import annotations
 
 import ctypes
-import math
 from dataclasses import asdict, replace
 
 import numpy as np
@@ -23,7 +22,7 @@ from conftest import HOME, make_config
 from model.kernel import law_layout, plant_layout
 from model.kernel.airframe import CompiledGroup, CompiledMarvinAirframe
 from model.kernel.physics import CompiledHelicopterModel, CompiledLqrController, library
-from model.units import RAD_PER_STEP
+from model.units import sincos_steps
 from sitl.runtime.config import Config
 from test_kernel_physics import design_controller_cached
 from sitl.runtime.simulation import build_vehicle
@@ -209,13 +208,13 @@ def test_a_pack_steps_its_law_and_plant_as_each_lane_alone(law, lanes):
     for _ in range(STEPS):
         want_clamped = 0
         for j, (s, lrow) in enumerate(rows):
-            psi = s[bz] * RAD_PER_STEP
+            sin_yaw, cos_yaw = sincos_steps(s[bz])
             if lib.hero_law_actuation_cs(lrow.ctypes.data, lc.ctypes.data, s[plant_layout.STATE["X"]:].ctypes.data,
                                          refs[j].ctypes.data, ffs[j].ctypes.data,
-                                         int(s[plant_layout.STATE["ON_GROUND"]] == 0.0), math.cos(psi), math.sin(psi)):
+                                         int(s[plant_layout.STATE["ON_GROUND"]] == 0.0), cos_yaw, sin_yaw):
                 want_clamped |= 1 << j
             lib.hero_plant_step(s.ctypes.data, constants[j].ctypes.data, lrow[cmd0:].ctypes.data)
-            cs[:, j] = math.cos(plant[bz, j] * RAD_PER_STEP), math.sin(plant[bz, j] * RAD_PER_STEP)
+            cs[::-1, j] = sincos_steps(plant[bz, j])  # (cos, sin)
         assert lib.hero_pack_law(pack.ctypes.data, lc.ctypes.data, ref_p, ff_p) == want_clamped
         lib.hero_pack_plant(pack.ctypes.data)
         for j, (s, lrow) in enumerate(rows):

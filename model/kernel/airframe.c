@@ -278,9 +278,7 @@ static void pack_step(pack_lanes *k) {
             c = p->plant[PLANT_COS_YAW][j];
             s = p->plant[PLANT_SIN_YAW][j];
         } else {
-            double psi = state[8] * HERO_RAD_PER_STEP;
-            c = cos(psi);
-            s = sin(psi);
+            hero_sincos_steps(state[8], &s, &c);
         }
         p->cs[0][j] = c;
         p->cs[1][j] = s;

@@ -1,7 +1,6 @@
 /* The plant and the control law of a pack of four vehicles (pack.h), lane by lane the operations of
  * hero_plant_step (plant.c) and hero_law_actuation_cs (law.c) in the same order: the same bits.
  * Compiled as they are (no fast-math, no FMA contraction). */
-#define _GNU_SOURCE  /* sincos */
 #include "pack.h"
 #ifdef __AVX__
 #include <immintrin.h>
@@ -51,6 +50,16 @@ static inline hero_v4d round_half_away(hero_v4d u) {
         for (int j = 0; j < HERO_PACK; j++)
             if (!(tame >> j & 1)) o[j] = hero_round_half_away(u[j]);
     return o;
+}
+/* hero_sincos_steps_vd of the four lanes, HERO_VN at a time */
+static inline void sincos4(hero_v4d b, hero_v4d *s, hero_v4d *c) {
+    for (int h = 0; h < HERO_PACK; h += HERO_VN) {
+        hero_vd vb, vs, vc;
+        __builtin_memcpy(&vb, (double *)&b + h, sizeof vb);
+        hero_sincos_steps_vd(vb, &vs, &vc);
+        __builtin_memcpy((double *)s + h, &vs, sizeof vs);
+        __builtin_memcpy((double *)c + h, &vc, sizeof vc);
+    }
 }
 /* a lane's slot K of a pack field as a vector */
 #define P(field, K) ld(p->field[K])
@@ -219,13 +228,11 @@ void hero_pack_plant(hero_pack *p) {
     if (wrap)
         for (int j = 0; j < HERO_PACK; j++)
             if (wrap >> j & 1) Bz[j] = hero_normalize_steps(Bz[j]);
-    /* 9. the rotation's angle, 11. the yaw's sine and cosine (libm's, lane by lane) */
-    hero_v4d rot = Wz * T * HERO_RAD_PER_STEP, yaw = Bz * HERO_RAD_PER_STEP, sa = zero, ca = zero, sy, cy;
+    /* the sines and cosines of this step's rotation (9., its angle in steps) and of the yaw (11.) */
+    hero_v4d rot = Wz * T, sa, ca, sy, cy;
     hero_v4m turned = rot != 0.0;
-    for (int j = 0; j < HERO_PACK; j++) {
-        sincos(yaw[j], &sy[j], &cy[j]);
-        if (turned[j]) sincos(rot[j], &sa[j], &ca[j]);
-    }
+    sincos4(rot, &sa, &ca);
+    sincos4(Bz, &sy, &cy);
     hero_v4d Bx = sel(turned, by * sa + bx * ca, bx);
     hero_v4d By = sel(turned, by * ca - bx * sa, by);
     /* 10. accelerations in the helicopter frame */

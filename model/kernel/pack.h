@@ -6,7 +6,7 @@
  * leaves; the guidance stays in its rows and runs lane by lane (guidance.c). Each lane does its
  * scalar twin's operations (plant.c's hero_plant_step, law.c's hero_law_actuation_cs) in the same
  * order, element-wise IEEE: the same bits. Branches become masks and blends; the rare ones (a yaw
- * to wrap, a command beyond 2^30, libm's sin and cos) run per lane as the scalar code does. */
+ * to wrap, a command beyond 2^30) run per lane as the scalar code does. */
 #pragma once
 #include "physics.h"
 
