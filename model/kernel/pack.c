@@ -124,17 +124,18 @@ int hero_pack_law(hero_pack *p, const double *lc, const double *const ref[HERO_P
     /* f - (t0 + t1 + ...) over the gains compile_law keeps, in column order: the four grouped inputs'
      * terms over their shared columns, a left-out gain's term masked to +0.0, and the solo input's
      * (law_layout.py); one design for the pack, so each gain and mask is the same for the four lanes */
-    hero_v4d acc[4] = {{0.0}};
+    hero_v4d acc[4] = {{0.0}}, solo = bc(0.0);
     for (long t = (long)lc[LAWC_GFIRST]; t < HERO_LAW_MAX_STATES; t++) {
         hero_v4d dj = d[(long)lc[LAWC_GCOL0 + t]];
-        for (int q = 0; q < 4; q++)
+#pragma GCC unroll 4
+        for (int q = 0; q < 4; q++)  /* (the four sums in registers) */
             acc[q] = acc[q] + (hero_v4d)((hero_v4m)(lc[LAWC_GK0 + 4 * t + q] * dj) &
                                          (hero_v4m)bc(lc[LAWC_GM0 + 4 * t + q]));
     }
-    hero_v4d sum[5];
-    sum[(long)lc[LAWC_SOLO]] = bc(0.0);
     for (long t = (long)lc[LAWC_SFIRST]; t < HERO_LAW_MAX_STATES; t++)
-        sum[(long)lc[LAWC_SOLO]] = sum[(long)lc[LAWC_SOLO]] + lc[LAWC_SK0 + t] * d[(long)lc[LAWC_SCOL0 + t]];
+        solo = solo + lc[LAWC_SK0 + t] * d[(long)lc[LAWC_SCOL0 + t]];
+    hero_v4d sum[5];
+    sum[(long)lc[LAWC_SOLO]] = solo;
     for (int q = 0; q < 4; q++) sum[(long)lc[LAWC_GROUP0 + q]] = acc[q];
     /* the commands: f - sum clamped to the bounds (satura's order: below LO, else above HI), rounded
      * half away from zero; the cyclic holds its last command within HOLD */
