@@ -118,6 +118,7 @@ def _kernel():
     lib = library()
     lib.hero_pack_law.restype, lib.hero_pack_law.argtypes = _i, [_vp, _vp, _vp, _vp]
     lib.hero_pack_plant.restype, lib.hero_pack_plant.argtypes = None, [_vp]
+    lib.hero_pack_spread_gains.restype, lib.hero_pack_spread_gains.argtypes = None, [_vp, _vp]
     lib.hero_law_actuation_cs.restype = _i
     lib.hero_law_actuation_cs.argtypes = [_vp, _vp, _vp, _vp, _vp, _i, _d, _d]
     return lib
@@ -183,10 +184,12 @@ def test_a_pack_steps_its_law_and_plant_as_each_lane_alone(law, lanes):
     lc = CompiledLqrController(config.model, design_controller_cached(law).kappa, config.period_s,
                                config.control)._c.array
     lib = _kernel()
-    pack = np.zeros((P + PC + L + 2) * LANES)  # hero_pack: plant, plant_c, law, cs, each [slot][lane]
+    gains = 2 * 4 * law_layout.MAX_STATES
+    pack = np.zeros((P + PC + L + 2 + gains) * LANES)  # hero_pack: plant, plant_c, law, cs, gk, gm: [slot][lane]
     plant, plant_c = pack[:P * LANES].reshape(P, LANES), pack[P * LANES:(P + PC) * LANES].reshape(PC, LANES)
     law_s = pack[(P + PC) * LANES:(P + PC + L) * LANES].reshape(L, LANES)
-    cs = pack[(P + PC + L) * LANES:].reshape(2, LANES)
+    cs = pack[(P + PC + L) * LANES:(P + PC + L + 2) * LANES].reshape(2, LANES)
+    lib.hero_pack_spread_gains(pack.ctypes.data, lc.ctypes.data)
     rows, refs, ffs, constants = [], [], [], []
     hover = np.array(config.model.hover_inputs, dtype=float)
     for j, (p, ls, offsets, scale, ff, alpha, calm) in enumerate(lanes):

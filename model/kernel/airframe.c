@@ -220,7 +220,7 @@ static int packable(const hero_airframe *a) {
 /* The lanes in a pack: which airframe each slot holds, with its watch and log, and one design's law. */
 typedef struct {
     hero_pack p;
-    const double *law_c;  /* the design of the lanes in the pack (all share it) */
+    const double *law_c;  /* the design of the lanes in the pack (all share it), its gains spread in p */
     int used;             /* slots 0 .. used - 1 hold lanes */
     long lane[HERO_PACK];
     const hero_airframe *a[HERO_PACK];
@@ -237,7 +237,10 @@ static inline lane_view pack_view(const pack_lanes *k, int j) {
 /* a lane into the pack's next slot: its plant and law states and its plant constants, lane j of the pack */
 static void pack_enter(pack_lanes *k, long i, const hero_airframe *a, const double *w, double *log) {
     int j = k->used++;
-    if (j == 0) k->law_c = a->law_c;
+    if (j == 0 && a->law_c != k->law_c) {
+        k->law_c = a->law_c;
+        hero_pack_spread_gains(&k->p, a->law_c);
+    }
     for (int f = 0; f < PLANT_COUNT; f++) k->p.plant[f][j] = a->plant[f];
     for (int f = 0; f < PLANTC_COUNT; f++) k->p.plant_c[f][j] = a->plant_c[f];
     for (int f = 0; f < LAW_COUNT; f++) k->p.law[f][j] = a->law[f];
@@ -320,6 +323,7 @@ void hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs, 
     long nf = 0, nr = 0;
     pack_lanes k;
     k.used = 0;
+    k.law_c = 0;  /* no design's gains spread yet */
     long j = 0;
     for (;;) {  /* lane after lane, four packable ones of one design side by side */
         while (k.used < HERO_PACK && j < n) {

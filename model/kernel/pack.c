@@ -64,6 +64,13 @@ static inline void sincos4(hero_v4d b, hero_v4d *s, hero_v4d *c) {
 /* a lane's slot K of a pack field as a vector */
 #define P(field, K) ld(p->field[K])
 
+void hero_pack_spread_gains(hero_pack *p, const double *lc) {
+    for (int k = 0; k < 4 * HERO_LAW_MAX_STATES; k++) {
+        st(p->gk[k], bc(lc[LAWC_GK0 + k]));
+        st(p->gm[k], bc(lc[LAWC_GM0 + k]));  /* (bits copied: a mask is not computed with) */
+    }
+}
+
 int hero_pack_law(hero_pack *p, const double *lc, const double *const ref[HERO_PACK],
                   const double *const ff[HERO_PACK]) {
     int n = (int)lc[LAWC_N];
@@ -129,8 +136,7 @@ int hero_pack_law(hero_pack *p, const double *lc, const double *const ref[HERO_P
         hero_v4d dj = d[(long)lc[LAWC_GCOL0 + t]];
 #pragma GCC unroll 4
         for (int q = 0; q < 4; q++)  /* (the four sums in registers) */
-            acc[q] = acc[q] + (hero_v4d)((hero_v4m)(lc[LAWC_GK0 + 4 * t + q] * dj) &
-                                         (hero_v4m)bc(lc[LAWC_GM0 + 4 * t + q]));
+            acc[q] = acc[q] + (hero_v4d)((hero_v4m)(P(gk, 4 * t + q) * dj) & (hero_v4m)P(gm, 4 * t + q));
     }
     for (long t = (long)lc[LAWC_SFIRST]; t < HERO_LAW_MAX_STATES; t++)
         solo = solo + lc[LAWC_SK0 + t] * d[(long)lc[LAWC_SCOL0 + t]];

@@ -19,9 +19,15 @@ typedef struct {
     double plant_c[PLANTC_COUNT][HERO_PACK]; /* their plant constants */
     double law[LAW_COUNT][HERO_PACK];        /* their law states (law_layout.py) */
     double cs[2][HERO_PACK];                 /* cos and sin of each lane's yaw (the plant's Bz) */
+    /* the design's grouped gains and their masks (LAWC_GK0.., LAWC_GM0..) each spread over the four
+     * lanes, as hero_pack_spread_gains leaves them for hero_pack_law */
+    double gk[4 * HERO_LAW_MAX_STATES][HERO_PACK], gm[4 * HERO_LAW_MAX_STATES][HERO_PACK];
 } hero_pack;
 
-/* hero_law_actuation_cs for the four lanes, one design (lc) for all: x is each lane's plant state,
+/* the design lc's grouped gains and masks into p->gk and p->gm (once per design a pack flies) */
+void hero_pack_spread_gains(hero_pack *p, const double *lc);
+
+/* hero_law_actuation_cs for the four lanes, one design (lc, its gains spread) for all: x is each lane's plant state,
  * ref and ff point at each lane's 11 reference values and 5 feedforward inputs, the integrals may
  * grow where the plant is off the ground; the command is left in law[LAW_CMD0..4]. Returns the lanes
  * that clamped an input, bit j for lane j. */
