@@ -71,20 +71,20 @@ static inline double hero_remainder_turn(double x) {
  * negates them. |b| > SINCOS_HUGE is reduced by fmod first (exact; an infinity becomes NaN), NaN gives
  * NaN. hero_sincos_steps_vd does the same lane by lane. */
 #define HERO_QUARTER_TURN (HERO_W360 / 4.0)
-#define HERO_SINCOS_POLYS(a, z, s, c) do {                                                                 \
-        (s) = (a) + (a) * (z) * (SINCOS_S0 + (z) * (SINCOS_S1 + (z) * (SINCOS_S2 + (z) * (SINCOS_S3            \
-              + (z) * (SINCOS_S4 + (z) * SINCOS_S5)))));                                                    \
-        (c) = 1.0 - 0.5 * (z) + (z) * (z) * (SINCOS_C0 + (z) * (SINCOS_C1 + (z) * (SINCOS_C2 + (z) * (SINCOS_C3 \
-              + (z) * (SINCOS_C4 + (z) * SINCOS_C5)))));                                                    \
+/* the reduction and the polynomials, of a double or lane by lane of a hero_vd (T: its type): t the
+ * rounding sum, s and c the sine and cosine of a before q mod 4 picks them */
+#define HERO_SINCOS_CORE(T, b, t, s, c) do {                                                               \
+        (t) = (b) * (1.0 / HERO_QUARTER_TURN) + SINCOS_ROUND;                                               \
+        T q_ = (t) - SINCOS_ROUND, r_ = (b) - q_ * HERO_QUARTER_TURN, a_ = r_ * HERO_RAD_PER_STEP, z_ = a_ * a_; \
+        (s) = a_ + a_ * z_ * (SINCOS_S0 + z_ * (SINCOS_S1 + z_ * (SINCOS_S2 + z_ * (SINCOS_S3                 \
+              + z_ * (SINCOS_S4 + z_ * SINCOS_S5)))));                                                      \
+        (c) = 1.0 - 0.5 * z_ + z_ * z_ * (SINCOS_C0 + z_ * (SINCOS_C1 + z_ * (SINCOS_C2 + z_ * (SINCOS_C3    \
+              + z_ * (SINCOS_C4 + z_ * SINCOS_C5)))));                                                      \
     } while (0)
 static inline void hero_sincos_steps(double b, double *s, double *c) {
     if (fabs(b) > SINCOS_HUGE) b = fmod(b, HERO_W360);
-    double t = b * (1.0 / HERO_QUARTER_TURN) + SINCOS_ROUND;
-    double q = t - SINCOS_ROUND;
-    double r = b - q * HERO_QUARTER_TURN;
-    double a = r * HERO_RAD_PER_STEP;
-    double z = a * a, sa, ca;
-    HERO_SINCOS_POLYS(a, z, sa, ca);
+    double t, sa, ca;
+    HERO_SINCOS_CORE(double, b, t, sa, ca);
     long long k;
     __builtin_memcpy(&k, &t, sizeof k);
     switch (k & 3) {
@@ -100,12 +100,8 @@ static inline void hero_sincos_steps_vd(hero_vd b, hero_vd *s, hero_vd *c) {
     if (hero_md_lanes(huge))
         for (int i = 0; i < HERO_VN; i++)
             if (huge[i]) b[i] = fmod(b[i], HERO_W360);
-    hero_vd t = b * (1.0 / HERO_QUARTER_TURN) + SINCOS_ROUND;
-    hero_vd q = t - SINCOS_ROUND;
-    hero_vd r = b - q * HERO_QUARTER_TURN;
-    hero_vd a = r * HERO_RAD_PER_STEP;
-    hero_vd z = a * a, sa, ca;
-    HERO_SINCOS_POLYS(a, z, sa, ca);
+    hero_vd t, sa, ca;
+    HERO_SINCOS_CORE(hero_vd, b, t, sa, ca);
     hero_md k = (hero_md)t, odd = -(k & 1);
     *s = (hero_vd)((hero_md)hero_vd_select(odd, ca, sa) ^ ((k & 2) << 62));
     *c = (hero_vd)((hero_md)hero_vd_select(odd, sa, ca) ^ (((k + 1) & 2) << 62));
