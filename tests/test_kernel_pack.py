@@ -19,7 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from conftest import HOME, make_config
-from model.kernel import law_layout, plant_layout
+from model.kernel import guidance_layout, law_layout, plant_layout
 from model.kernel.airframe import CompiledGroup, CompiledMarvinAirframe
 from model.kernel.physics import CompiledHelicopterModel, CompiledLqrController, library
 from model.units import sincos_steps
@@ -37,6 +37,8 @@ MISSIONS = (
                        ahead=((30_000.0, 10_000.0, 2000.0, None), (0.0, 20_000.0, 3000.0, None))),
     lambda af: af.vertical(0.0),  # lands: ground contact, the touchdown, the integrals held
     lambda af: af.goto(400_000.0, -300_000.0, 3000.0, 1000.0),  # far off: the errors clamped, the inputs saturated
+    lambda af: af.goto(9_000.0, 4_000.0, 3000.0, None, acceptance_mm=4000.0),  # arrives on the way, still moving
+    lambda af: af.goto(-6_000.0, -2_000.0, 3000.0, None),  # a short leg: braking, crawling, at rest at its end
 )
 
 
@@ -69,29 +71,74 @@ def _fly(group: CompiledGroup | None, airframes, lanes, steps: int) -> None:
             airframes[i].step()
 
 
-def _flights(group_of: bool):
+def _flights(group_of: bool) -> tuple[list, list]:
+    """The fleet's airframes after its flight, and every airframe's bits after each stretch of it."""
     airframes = _fleet()
     group = CompiledGroup(airframes, log_steps=50) if group_of else None
     everyone = range(len(airframes))
-    _fly(group, airframes, [0, 5, 8, 13], 37)  # these are ahead from now on: they leave packs first
-    _fly(group, airframes, everyone, 120)
+    snapshots = []
+
+    def fly(lanes, steps):
+        _fly(group, airframes, lanes, steps)
+        snapshots.append([_bits(af) for af in airframes])
+
+    fly([0, 5, 8, 13], 37)  # these are ahead from now on: they leave packs first
+    fly(everyone, 120)
     for k, af in enumerate(airframes):
         if k != 3:  # (it stays idle)
             MISSIONS[k % len(MISSIONS)](af)
-    _fly(group, airframes, everyone[::-1], 150)
-    _fly(group, airframes, [1, 2, 4, 7, 9, 10, 11, 12, 14, 15], 23)
-    _fly(group, airframes, everyone, 500)
-    return airframes, group
-
-
+    fly(everyone[::-1], 150)
+    fly([1, 2, 4, 7, 9, 10, 11, 12, 14, 15], 23)
+    x = plant_layout.STATE["X"]
+    for k in (0, 7):  # thrown 40 m off its reference: the guidance waits for it (MAX_LEAD), the errors clamp
+        airframes[k].plant._s.array[x] += 40_000.0
+    for _ in range(20):
+        fly(everyone, 25)
+    return airframes, snapshots
 def test_packed_lanes_fly_bit_for_bit_as_alone():
-    grouped, group = _flights(True)
-    alone, _ = _flights(False)
-    for k, (a, b) in enumerate(zip(grouped, alone)):
-        assert _bits(a) == _bits(b), f"airframe {k}"
+    grouped, together = _flights(True)
+    alone, apart = _flights(False)
+    for n, (a, b) in enumerate(zip(together, apart)):
+        for k in range(len(grouped)):
+            assert a[k] == b[k], f"airframe {k} after stretch {n}"
     assert grouped[3].guidance.mode == "idle"
-    assert grouped[8].outputs()[2] == 0.0  # landed
-    assert max(abs(v) for v in grouped[4].controller._s.array[:5]) > 0  # flying far off
+    assert grouped[10].outputs()[2] == 0.0  # landed
+    assert grouped[5].arrived and grouped[13].arrived  # within its acceptance radius, and at rest at its end
+
+
+def _cruisers(group_of: bool) -> list:
+    """Eight vehicles in two packs that cruise together: four arriving within their acceptance radius
+    on the way and braking to rest, four sent far and thrown 40 m off their references (their
+    guidance waits: MAX_LEAD); every airframe's bits every 10 steps."""
+    airframes = []
+    for k in range(8):
+        vehicle = build_vehicle(TRUTH.override("sim", seed=20 + k), home=HOME, max_ahead=2)
+        vehicle.take_off()
+        airframes.append(vehicle.airframe)
+    group = CompiledGroup(airframes, log_steps=0) if group_of else None
+    everyone = range(len(airframes))
+    _fly(group, airframes, everyone, 120)
+    for k, af in enumerate(airframes):
+        if k < 4:
+            af.goto(9_000.0 + 500.0 * k, 4_000.0 - 700.0 * k, 3000.0, None, acceptance_mm=4000.0)
+        else:
+            angle = 2 * np.pi * k / 8
+            af.goto(60_000.0 * np.cos(angle), 60_000.0 * np.sin(angle), 3000.0, None)
+    snapshots = []
+    for n in range(40):
+        if n == 6:
+            for af in airframes[4:]:
+                af.plant._s.array[plant_layout.STATE["X"]] += 40_000.0
+        _fly(group, airframes, everyone, 10)
+        snapshots.append([_bits(af) for af in airframes])
+    return snapshots
+
+
+def test_cruising_packs_arrive_brake_and_wait_bit_for_bit_as_alone():
+    together, apart = _cruisers(True), _cruisers(False)
+    for n, (a, b) in enumerate(zip(together, apart)):
+        for k in range(len(a)):
+            assert a[k] == b[k], f"airframe {k} after {10 * (n + 1)} steps"
 
 
 @pytest.mark.parametrize("speed", [1.0, 3.0])
@@ -110,13 +157,16 @@ def test_a_batch_of_packed_pattern_flights_flies_each_as_alone(speed):
 
 
 P, PC, L = len(plant_layout.STATE), len(plant_layout.CONST), len(law_layout.STATE)
+GD, GDP = len(guidance_layout.GD), len(guidance_layout.GDP)
+GUIDANCE_ROWS = GD + GDP + 3
+"""hero_pack's rows before the plant's: the guidance (GD), its first piece (GDP), and three of flags."""
 LANES = 4
 _vp, _d, _i = ctypes.c_void_p, ctypes.c_double, ctypes.c_int
 
 
 def _kernel():
     lib = library()
-    lib.hero_pack_law.restype, lib.hero_pack_law.argtypes = _i, [_vp, _vp, _vp, _vp]
+    lib.hero_pack_law.restype, lib.hero_pack_law.argtypes = _i, [_vp, _vp]
     lib.hero_pack_plant.restype, lib.hero_pack_plant.argtypes = None, [_vp]
     lib.hero_pack_spread_gains.restype, lib.hero_pack_spread_gains.argtypes = None, [_vp, _vp]
     lib.hero_law_actuation_cs.restype = _i
@@ -185,10 +235,10 @@ def test_a_pack_steps_its_law_and_plant_as_each_lane_alone(law, lanes):
                                config.control)._c.array
     lib = _kernel()
     gains = 2 * 4 * law_layout.MAX_STATES
-    pack = np.zeros((P + PC + L + 2 + gains) * LANES)  # hero_pack: plant, plant_c, law, cs, gk, gm: [slot][lane]
-    plant, plant_c = pack[:P * LANES].reshape(P, LANES), pack[P * LANES:(P + PC) * LANES].reshape(PC, LANES)
-    law_s = pack[(P + PC) * LANES:(P + PC + L) * LANES].reshape(L, LANES)
-    cs = pack[(P + PC + L) * LANES:(P + PC + L + 2) * LANES].reshape(2, LANES)
+    pack = np.zeros((GUIDANCE_ROWS + P + PC + L + 2 + gains) * LANES)  # hero_pack, each array [slot][lane]
+    rows_of = np.cumsum([0, GUIDANCE_ROWS, P, PC, L, 2])
+    guid, plant, plant_c, law_s, cs = (pack[a * LANES:b * LANES].reshape(b - a, LANES)
+                                       for a, b in zip(rows_of[:-1], rows_of[1:]))
     lib.hero_pack_spread_gains(pack.ctypes.data, lc.ctypes.data)
     rows, refs, ffs, constants = [], [], [], []
     hover = np.array(config.model.hover_inputs, dtype=float)
@@ -205,8 +255,9 @@ def test_a_pack_steps_its_law_and_plant_as_each_lane_alone(law, lanes):
         ffs.append(hover + ff)
         rows.append((s, lrow))
         constants.append(_plant_constants(alpha))
-    ref_p = (_vp * LANES)(*[r.ctypes.data for r in refs])
-    ff_p = (_vp * LANES)(*[f.ctypes.data for f in ffs])
+    ref0, ff0 = guidance_layout.GD["REF0"], guidance_layout.GD["FF0"]
+    for j in range(LANES):
+        guid[ref0:ref0 + 11, j], guid[ff0:ff0 + 5, j] = refs[j], ffs[j]
     cmd0, bz = law_layout.STATE["CMD0"], plant_layout.STATE["BZ"]
     for _ in range(STEPS):
         want_clamped = 0
@@ -218,7 +269,7 @@ def test_a_pack_steps_its_law_and_plant_as_each_lane_alone(law, lanes):
                 want_clamped |= 1 << j
             lib.hero_plant_step(s.ctypes.data, constants[j].ctypes.data, lrow[cmd0:].ctypes.data)
             cs[::-1, j] = sincos_steps(plant[bz, j])  # (cos, sin)
-        assert lib.hero_pack_law(pack.ctypes.data, lc.ctypes.data, ref_p, ff_p) == want_clamped
+        assert lib.hero_pack_law(pack.ctypes.data, lc.ctypes.data) == want_clamped
         lib.hero_pack_plant(pack.ctypes.data)
         for j, (s, lrow) in enumerate(rows):
             assert law_s[:, j].tobytes() == lrow.tobytes(), f"lane {j}'s law"

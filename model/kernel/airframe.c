@@ -159,17 +159,18 @@ static int watching(const double *w) {
     return w[AW_ARRIVED] != 0.0 || w[AW_GROUND] != 0.0 || w[AW_SETTLE] > 0.0 || w[AW_CRASH] != 0.0;
 }
 
-/* where a lane's plant and law states are while it flies: its rows (stride 1), or its lane of a
- * pack (pack.h: stride HERO_PACK) */
-typedef struct { const double *plant, *law; long stride; } lane_view;
+/* where a lane's plant, law and guidance states are while it flies: its rows (stride 1), or its
+ * lane of a pack (pack.h: stride HERO_PACK; the guidance's rings stay in its rows) */
+typedef struct { const double *plant, *law, *guid; long stride; } lane_view;
 
 static int needs_logic(lane_view v, const hero_airframe *a, const double *w) {
     /* an event of the watch after the step, but its step bound (hero_group_fly tests that); each
      * gated by its flag, the flags watching() lists */
 #define PL(K) v.plant[(K) * v.stride]
-    if (w[AW_ARRIVED] != 0.0 && a->guid[GD_ARRIVED] != 0.0) return 1;
+#define GU(K) v.guid[(K) * v.stride]
+    if (w[AW_ARRIVED] != 0.0 && GU(GD_ARRIVED) != 0.0) return 1;
     if (w[AW_GROUND] != 0.0 && PL(PLANT_ON_GROUND) != 0.0) return 1;
-    if (w[AW_SETTLE] > 0.0 && a->guid[GD_REF0 + 5] == 0.0 && fabs(PL(PLANT_Z) - a->guid[GD_REF0 + 2]) <= w[AW_SETTLE]
+    if (w[AW_SETTLE] > 0.0 && GU(GD_REF0 + 5) == 0.0 && fabs(PL(PLANT_Z) - GU(GD_REF0 + 2)) <= w[AW_SETTLE]
         && fabs(PL(PLANT_VZ)) <= w[AW_SETTLE]) return 1;
     if (w[AW_CRASH] != 0.0) {
         if (PL(PLANT_TOUCHDOWN) < -w[AW_CRASH_SPEED]) return 1;
@@ -186,9 +187,10 @@ static void log_row(lane_view v, const hero_airframe *a, double *log, long log_s
     row[LOG_X] = PL(PLANT_X); row[LOG_Y] = PL(PLANT_Y); row[LOG_Z] = PL(PLANT_Z);
     row[LOG_VX] = PL(PLANT_VX); row[LOG_VY] = PL(PLANT_VY);
     for (int i = 0; i < 5; i++) row[LOG_SPC + i] = v.law[(LAW_CMD0 + i) * v.stride];
-    row[LOG_REF_VX] = a->guid[GD_REF0 + 3]; row[LOG_REF_VY] = a->guid[GD_REF0 + 4];
+    row[LOG_REF_VX] = GU(GD_REF0 + 3); row[LOG_REF_VY] = GU(GD_REF0 + 4);
     row[LOG_SATURATED] = a->af[AF_SATURATED];
 #undef PL
+#undef GU
 }
 
 /* a lane flown alone, from its rows: step after step until it is flagged or needs a refill */
@@ -197,7 +199,7 @@ static void fly_alone(const hero_airframe *a, long i, const double *w, double *l
     /* the watch stays as it is while the group flies: what it waits for is read once a lane */
     double at_step = w[AW_AT_STEP];
     int events = watching(w);
-    lane_view v = {a->plant, a->law, 1};
+    lane_view v = {a->plant, a->law, a->guid, 1};
     for (;;) {
         int need = airframe_step(a);
         if (log_steps > 0) log_row(v, a, log, log_steps);
@@ -221,6 +223,7 @@ static int packable(const hero_airframe *a) {
 typedef struct {
     hero_pack p;
     const double *law_c;  /* the design of the lanes in the pack (all share it), its gains spread in p */
+    const double *guid_s; /* and their guidance's settings */
     int used;             /* slots 0 .. used - 1 hold lanes */
     long lane[HERO_PACK];
     const hero_airframe *a[HERO_PACK];
@@ -231,7 +234,7 @@ typedef struct {
 } pack_lanes;
 
 static inline lane_view pack_view(const pack_lanes *k, int j) {
-    return (lane_view){&k->p.plant[0][j], &k->p.law[0][j], HERO_PACK};
+    return (lane_view){&k->p.plant[0][j], &k->p.law[0][j], &k->p.guid[0][j], HERO_PACK};
 }
 
 /* a lane into the pack's next slot: its plant and law states and its plant constants, lane j of the pack */
@@ -241,6 +244,8 @@ static void pack_enter(pack_lanes *k, long i, const hero_airframe *a, const doub
         k->law_c = a->law_c;
         hero_pack_spread_gains(&k->p, a->law_c);
     }
+    if (j == 0) k->guid_s = a->guid_s;
+    hero_guidance_pack_load(&k->p, j, a->guid, a->guid_s);
     for (int f = 0; f < PLANT_COUNT; f++) k->p.plant[f][j] = a->plant[f];
     for (int f = 0; f < PLANTC_COUNT; f++) k->p.plant_c[f][j] = a->plant_c[f];
     for (int f = 0; f < LAW_COUNT; f++) k->p.law[f][j] = a->law[f];
@@ -254,42 +259,41 @@ static void pack_leave(pack_lanes *k, int j) {
     const hero_airframe *a = k->a[j];
     for (int f = 0; f < PLANT_COUNT; f++) a->plant[f] = k->p.plant[f][j];
     for (int f = 0; f < LAW_COUNT; f++) a->law[f] = k->p.law[f][j];
+    hero_guidance_pack_store(&k->p, j, a->guid);
     int last = --k->used;
     if (j == last) return;
-    for (int f = 0; f < PLANT_COUNT; f++) k->p.plant[f][j] = k->p.plant[f][last];
-    for (int f = 0; f < PLANTC_COUNT; f++) k->p.plant_c[f][j] = k->p.plant_c[f][last];
-    for (int f = 0; f < LAW_COUNT; f++) k->p.law[f][j] = k->p.law[f][last];
+    double (*column)[HERO_PACK] = (double (*)[HERO_PACK])&k->p;  /* every [slot][lane] array of the pack */
+    for (size_t f = 0; f < sizeof k->p / sizeof column[0]; f++) column[f][j] = column[f][last];
     k->lane[j] = k->lane[last]; k->a[j] = k->a[last]; k->w[j] = k->w[last]; k->log[j] = k->log[last];
     k->at_step[j] = k->at_step[last]; k->events[j] = k->events[last];
 }
 
-/* airframe_step of the four lanes of a full pack: the guidance lane by lane on its rows (reading the
- * pack's plant: x, y, z and Bz, all hero_guidance_reference_cs reads of the state), then the law and
- * the plant of the four side by side */
+/* airframe_step of the four lanes of a full pack: the guidance of the four side by side when they
+ * cruise, else lane by lane from its rows (reading the pack's plant: x, y, z and Bz, all
+ * hero_guidance_reference_cs reads of the state); then the law and the plant of the four side by side */
 static void pack_step(pack_lanes *k) {
     hero_pack *p = &k->p;
-    const double *ref[HERO_PACK], *ff[HERO_PACK];
-    for (int j = 0; j < HERO_PACK; j++) {
-        const hero_airframe *a = k->a[j];
-        double state[9];
-        state[0] = p->plant[PLANT_X][j];
-        state[1] = p->plant[PLANT_Y][j];
-        state[2] = p->plant[PLANT_Z][j];
-        state[8] = p->plant[PLANT_BZ][j];
-        double c, s;
-        if (p->plant[PLANT_TRIG_BZ][j] == state[8]) {
-            c = p->plant[PLANT_COS_YAW][j];
-            s = p->plant[PLANT_SIN_YAW][j];
+    for (int j = 0; j < HERO_PACK; j++) {  /* the yaw's cosine and sine: the plant step's, or taken */
+        if (p->plant[PLANT_TRIG_BZ][j] == p->plant[PLANT_BZ][j]) {
+            p->cs[0][j] = p->plant[PLANT_COS_YAW][j];
+            p->cs[1][j] = p->plant[PLANT_SIN_YAW][j];
         } else {
-            hero_sincos_steps(state[8], &s, &c);
+            hero_sincos_steps(p->plant[PLANT_BZ][j], &p->cs[1][j], &p->cs[0][j]);
         }
-        p->cs[0][j] = c;
-        p->cs[1][j] = s;
-        hero_guidance_reference_cs(a->guid, a->guid_s, state, c, s);
-        ref[j] = a->guid + GD_REF0;
-        ff[j] = a->guid + GD_FF0;
     }
-    int clamped = hero_pack_law(p, k->law_c, ref, ff);
+    if (!hero_guidance_pack_reference(p, k->guid_s))
+        for (int j = 0; j < HERO_PACK; j++) {
+            const hero_airframe *a = k->a[j];
+            hero_guidance_pack_store(p, j, a->guid);
+            double state[9];
+            state[0] = p->plant[PLANT_X][j];
+            state[1] = p->plant[PLANT_Y][j];
+            state[2] = p->plant[PLANT_Z][j];
+            state[8] = p->plant[PLANT_BZ][j];
+            hero_guidance_reference_cs(a->guid, a->guid_s, state, p->cs[0][j], p->cs[1][j]);
+            hero_guidance_pack_load(p, j, a->guid, a->guid_s);
+        }
+    int clamped = hero_pack_law(p, k->law_c);
     for (int j = 0; j < HERO_PACK; j++) k->a[j]->af[AF_SATURATED] = clamped >> j & 1 ? 1.0 : 0.0;
     hero_pack_plant(p);
 }
@@ -331,7 +335,8 @@ void hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs, 
             const hero_airframe *a = afs[i];
             double *log = logs + i * log_steps * LOG_COUNT;
             const double *w = watch + i * AW_COUNT;
-            if (packable(a) && (k.used == 0 || a->law_c == k.law_c)) pack_enter(&k, i, a, w, log);
+            if (packable(a) && (k.used == 0 || (a->law_c == k.law_c && a->guid_s == k.guid_s)))
+                pack_enter(&k, i, a, w, log);
             else fly_alone(a, i, w, log, log_steps, flagged, &nf, refill, &nr);
         }
         if (k.used < HERO_PACK) break;

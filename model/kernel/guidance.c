@@ -886,3 +886,215 @@ void hero_guidance_reference(double *g, const double *gs, const double *state) {
     hero_sincos_steps(state[8], &s, &c);
     hero_guidance_reference_cs(g, gs, state, c, s);
 }
+
+/* -- four guidances side by side (pack.h) ----------------------------------------------------------
+ * The step of hero_guidance_reference_cs a cruising guidance takes, lane by lane the same operations:
+ * in GOTO mode, not waiting, moving, its altitude and heading axes at rest on its first piece's, its
+ * plan's vertices all kept; a step that would end the piece, stop the motion (settle) or wrap a
+ * stage's yaw is left to the lanes alone (the pack writes nothing before it knows). */
+#include "pack.h"
+
+void hero_guidance_pack_load(hero_pack *p, int j, double *g, const double *gs) {
+    for (int k = 0; k < GD_COUNT; k++) p->guid[k][j] = g[k];
+    int pieces = piece_len(g);
+    const double *first = pieces > 0 ? piece_at(g, 0) : 0;
+    for (int k = 0; k < GDP_COUNT; k++) p->piece[k][j] = first ? first[k] : 0.0;
+    int stop_here = pieces == 1 || (pieces > 1 && piece_at(g, 1)[GDP_STOP_BEFORE] != 0);
+    p->stop_here[j] = stop_here;
+    /* advance_path's distance ahead past the first piece: the next piece's stopping distance */
+    p->ahead_stop[j] = pieces > 1 && !stop_here ?
+        stopping_distance(piece_at(g, 1)[GDP_VE], gs[GS_BRAKE_FRACTION] * gs[GS_ACCEL], gs) : 0.0;
+    int cruise = pieces > 0 && g[GD_MODE] == GDM_GOTO && g[GD_WAITING] == 0;
+    if (cruise) {  /* and no plan vertex to drop: advance_path's while finds none */
+        double keep = hero_py_min(first[GDP_VID], g[GD_TARGET_VID]);
+        cruise = !(plan_len(g) > 0 && plan_at(g, 0)[GDV_VID] < keep);
+    }
+    p->cruise[j] = cruise;
+}
+
+void hero_guidance_pack_store(const hero_pack *p, int j, double *g) {
+    for (int k = 0; k < GD_COUNT; k++) g[k] = p->guid[k][j];
+}
+
+static inline hero_v4d py_min4(hero_v4d a, hero_v4d b) { return sel(b < a, b, a); }
+static inline hero_v4d py_max4(hero_v4d a, hero_v4d b) { return sel(b > a, b, a); }
+
+static inline hero_v4d speed_command4(hero_v4d error, hero_v4d v_max, double brake, const double *gs) {
+    hero_v4d d = vabs(error);
+    hero_v4d v = d / gs[GS_STOP_TAU];
+    hero_v4d b = vsqrt(2.0 * brake * d);
+    v = sel(b < v, b, v);
+    v = sel(v > v_max, v_max, v);
+    return sel(error > 0.0, v, -v);
+}
+
+static inline hero_v4d stopping_distance4(hero_v4d v, double brake, const double *gs) {
+    v = vabs(v);
+    return py_max4(v * v / (2.0 * brake), v * gs[GS_STOP_TAU]);
+}
+
+#define G(K) P(guid, GD_##K)
+#define GF(k, ch) P(guid, GD_SMOOTH0 + (k) * GDF_COUNT + GDF_##ch)
+#define PC(K) P(piece, GDP_##K)
+#define SET(K, v) st(p->guid[GD_##K], v)
+
+int hero_guidance_pack_reference(hero_pack *p, const double *gs) {
+    const hero_v4d zero = bc(0.0);
+    double T = gs[GS_PERIOD], w = gs[GS_SMOOTH_WEIGHT], half = gs[GS_W360] / 2;
+    hero_v4d x = P(plant, PLANT_X), y = P(plant, PLANT_Y), z = P(plant, PLANT_Z);
+    hero_v4d V = G(V), A = G(A), S = G(S), heading = PC(HEADING), yaw_p = G(YAW_P);
+    /* cruising: its altitude and heading axes stay at rest this step (the goals set from the piece equal them) */
+    hero_v4m cruise = (ld(p->cruise) != 0.0) & (V > 0.0) &
+        (G(Z_GOAL) == G(Z_P)) & (G(Z_V) == 0.0) & (G(Z_A) == 0.0) & (PC(Z_GOAL) == G(Z_P)) &
+        (G(YAW_GOAL) == yaw_p) & (G(YAW_V) == 0.0) & (G(YAW_A) == 0.0) & ((heading != heading) | (heading == yaw_p));
+    if (lanes(cruise) != ALL_LANES) return 0;
+    /* the smoothing's yaws within reach (yaw_in_reach's test, lane by lane; NaN: alone) */
+    hero_v4d hi = yaw_p, lo = yaw_p;
+    hero_v4m nan = yaw_p != yaw_p;
+    for (int k = 0; k < STAGES; k++) {
+        hero_v4d f = GF(k, YAW);
+        hi = sel(f > hi, f, hi);
+        lo = sel(f < lo, f, lo);
+        nan |= f != f;
+    }
+    hero_v4m reach = (hi <= half) & (lo >= -half) & (hi - lo <= half) & ~nan;
+    if (lanes(reach) != ALL_LANES || !(fabs(w - 0.5) < 0.5 - 0x1p-53)) return 0;
+    /* advance_path */
+    hero_v4d length = PC(LENGTH);
+    hero_v4d rem = length - S;
+    double brake = gs[GS_BRAKE_FRACTION] * gs[GS_ACCEL], jerk = gs[GS_JERK];
+    hero_v4d v_cmd = py_min4(py_min4(G(SPEED), bc(gs[GS_CRUISE_SPEED])), PC(VLIM));
+    hero_v4m stop_here = ld(p->stop_here) != 0.0;
+    hero_v4d ahead = sel(stop_here, rem, ld(p->ahead_stop) + rem);
+    hero_v4d forward = sel(V >= 0.0, A, -A);  /* ramp_lead */
+    hero_v4d lead = vabs(V) * (sel(forward > 0.0, forward, zero) + brake) / jerk;
+    hero_v4m braking = ahead - lead < stopping_distance4(v_cmd, brake, gs);
+    if (lanes(braking)) {
+        hero_v4d v_end = speed_command4(sel(ahead > lead, ahead - lead, zero), v_cmd, brake, gs);
+        hero_v4m crawl = (v_end == 0.0) & (ahead > 0.0);
+        v_end = sel(crawl, speed_command4(ahead, v_cmd, brake, gs) * 0.5, v_end);
+        v_cmd = sel(braking & (v_end < v_cmd), v_end, v_cmd);
+    }
+    {  /* beyond */
+        hero_v4d dx = GF(STAGES - 1, X) - x, dy = GF(STAGES - 1, Y) - y;
+        double r = gs[GS_MAX_LEAD], l = r * r;
+        hero_v4d d = dx * dx + dy * dy;
+        hero_v4m far = d > l * (1.0 + 1e-12), near = d < l * (1.0 - 1e-12);
+        int tie = ~lanes(far | near) & ALL_LANES;
+        for (int j = 0; j < HERO_PACK; j++)
+            if (tie >> j & 1) far[j] = beyond(dx[j], dy[j], r) ? -1 : 0;
+        v_cmd = sel(far, zero, v_cmd);
+    }
+    hero_v4d v, a;
+    {  /* track(V, A, v_cmd, accel, jerk, T) */
+        double accel = gs[GS_ACCEL], th = 0.5 * T, da = jerk * T;
+        hero_v4d ev = v_cmd - V;
+        hero_v4d d = vabs(ev);
+        hero_v4d a_des = jerk * (vsqrt(th * th + 2.0 * d / jerk) - th);
+        a_des = sel(a_des > d / T, d / T, a_des);
+        a_des = sel(a_des > accel, bc(accel), a_des);
+        a_des = sel(ev < 0.0, -a_des, a_des);
+        a = sel(a_des > A + da, A + da, sel(a_des < A - da, A - da, a_des));
+        v = V + a * T;
+        hero_v4m still = (d == 0.0) & (A == 0.0);
+        v = sel(still, V, v);
+        a = sel(still, zero, a);
+    }
+    hero_v4m stopped = v <= 0.0;
+    a = sel(stopped & (a < 0.0), zero, a);
+    v = sel(stopped, zero, v);
+    hero_v4d s = S + v * T;
+    double snap = gs[GS_SNAP];
+    s = sel(stop_here & (length - s < snap) & (v * T < 2 * snap + rem), length, s);
+    if (lanes((s >= length) | ((v == 0.0) & (a == 0.0)))) return 0;  /* the piece ends, or it settles */
+    /* from here on it is written */
+    SET(S, s);
+    SET(V, v);
+    SET(A, a);
+    SET(SETTLED, sel(v > 0.0, zero, G(SETTLED)));
+    hero_v4d vid = PC(VID);
+    SET(LEG_VID, vid);
+    SET(Z_GOAL, PC(Z_GOAL));
+    SET(YAW_GOAL, sel(heading != heading, G(YAW_GOAL), heading));
+    /* piece_point at s: a line, or an arc (its cosine and sine libm's, lane by lane) */
+    hero_v4d turn = PC(TURN), tx = PC(UX), ty = PC(UY);
+    hero_v4d px = PC(X0) + tx * s, py = PC(Y0) + ty * s;
+    hero_v4m arc = turn != 0.0;
+    int arcs = lanes(arc);
+    if (arcs) {
+        hero_v4d radius = PC(RADIUS), ang = PC(ANG0) + turn * s / radius, cx = PC(CX), cy = PC(CY);
+        for (int j = 0; j < HERO_PACK; j++)
+            if (arcs >> j & 1) {
+                double c = cos(ang[j]), sn = sin(ang[j]);
+                px[j] = cx[j] + radius[j] * c;
+                py[j] = cy[j] + radius[j] * sn;
+                tx[j] = -turn[j] * sn;
+                ty[j] = turn[j] * c;
+            }
+    }
+    SET(RX, px);
+    SET(RY, py);
+    hero_v4d rvx = tx * v, rvy = ty * v;
+    SET(RVX, rvx);
+    SET(RVY, rvy);
+    hero_v4d ax = tx * a, ay = ty * a;
+    hero_v4d cx = gs[GS_DRAG_PER_S] * rvx, cy = gs[GS_DRAG_PER_S] * rvy, qx = zero, qy = zero;
+    if (arcs) {
+        hero_v4d cen = turn * v * v / PC(RADIUS);
+        qx = sel(arc, -ty * cen, zero);
+        qy = sel(arc, tx * cen, zero);
+        cx = sel(arc, cx + qx, cx);
+        cy = sel(arc, cy + qy, cy);
+    }
+    /* the smoothing: no stage's yaw wraps (above) */
+    hero_v4d q0x = GF(STAGES - 1, QX), q0y = GF(STAGES - 1, QY);
+    hero_v4d in[GDF_COUNT];
+    in[GDF_X] = px; in[GDF_Y] = py; in[GDF_VX] = rvx; in[GDF_VY] = rvy;
+    in[GDF_AX] = cx + ax; in[GDF_AY] = cy + ay; in[GDF_QX] = qx; in[GDF_QY] = qy;
+    in[GDF_YAW] = yaw_p; in[GDF_YAW_V] = G(YAW_V);
+    for (int k = 0; k < STAGES; k++)
+#pragma GCC unroll 10
+        for (int ch = 0; ch < GDF_COUNT; ch++) {
+            double *slot = p->guid[GD_SMOOTH0 + k * GDF_COUNT + ch];
+            hero_v4d f = ld(slot);
+            in[ch] = f + w * (in[ch] - f);
+            st(slot, in[ch]);
+        }
+    /* out of the turns, the attitude and the cyclic it needs */
+    double m = gs[GS_CORNER_LIFT], ka = gs[GS_ATT_PER_ACCEL];
+    hero_v4d c = P(cs, 0), sn = P(cs, 1);
+    qx = in[GDF_QX];
+    qy = in[GDF_QY];
+    hero_v4d dqx = qx - q0x, dqy = qy - q0y;
+    hero_v4d fx = in[GDF_X] - m * qx, fy = in[GDF_Y] - m * qy;
+    hero_v4d fvx = in[GDF_VX] - m * dqx / T, fvy = in[GDF_VY] - m * dqy / T;
+    ax = in[GDF_AX] - m * (dqx - G(DQX)) / (T * T);
+    ay = in[GDF_AY] - m * (dqy - G(DQY)) / (T * T);
+    SET(DQX, dqx);
+    SET(DQY, dqy);
+    hero_v4d bx_ff = -ka * (c * ay - sn * ax);
+    hero_v4d by_ff = ka * (c * ax + sn * ay);
+    SET(FF1, (bx_ff - G(BX)) / T * gs[GS_CYCLIC_PER_RATE_X]);
+    SET(FF2, (by_ff - G(BY)) / T * gs[GS_CYCLIC_PER_RATE_Y]);
+    SET(BX, bx_ff);
+    SET(BY, by_ff);
+    /* arrival on the target's leg */
+    hero_v4m leg = vid >= G(TARGET_VID);
+    if (lanes(leg)) {
+        hero_v4d tx_ = G(TARGET_X), ty_ = G(TARGET_Y), acceptance = G(ACCEPTANCE);
+        hero_v4m inside = (vabs(x - tx_) <= gs[GS_TOLERANCE_XY]) & (vabs(y - ty_) <= gs[GS_TOLERANCE_XY]);
+        int radius = lanes(leg & (acceptance == acceptance));
+        for (int j = 0; j < HERO_PACK; j++)
+            if (radius >> j & 1) inside[j] = hero_py_hypot(x[j] - tx_[j], y[j] - ty_[j]) <= acceptance[j] ? -1 : 0;
+        hero_v4m arrived = inside & (vabs(z - G(TARGET_Z)) <= gs[GS_TOLERANCE_Z]);
+        SET(ARRIVED, sel(leg, sel(arrived, bc(1.0), zero), G(ARRIVED)));
+    }
+    hero_v4d ref[11] = {fx, fy, G(Z_P), fvx, fvy, G(Z_V), bx_ff, by_ff, in[GDF_YAW], in[GDF_YAW_V],
+                        bc(gs[GS_HOVER_RPM])};
+    for (int k = 0; k < 11; k++) st(p->guid[GD_REF0 + k], ref[k]);
+    return 1;
+}
+#undef G
+#undef GF
+#undef PC
+#undef SET

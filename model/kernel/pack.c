@@ -2,42 +2,7 @@
  * hero_plant_step (plant.c) and hero_law_actuation_cs (law.c) in the same order: the same bits.
  * Compiled as they are (no fast-math, no FMA contraction). */
 #include "pack.h"
-#ifdef __AVX__
-#include <immintrin.h>
-#endif
 
-typedef int hero_v4i __attribute__((vector_size(4 * HERO_PACK)));
-
-static inline hero_v4d ld(const double *p) { hero_v4d v; __builtin_memcpy(&v, p, sizeof v); return v; }
-static inline void st(double *p, hero_v4d v) { __builtin_memcpy(p, &v, sizeof v); }
-static inline hero_v4d bc(double x) { return (hero_v4d){x, x, x, x}; }
-_Static_assert(HERO_PACK == 4, "bc() and the lane lists are four wide");
-/* lane by lane: a where the mask is set, else b */
-static inline hero_v4d sel(hero_v4m m, hero_v4d a, hero_v4d b) {
-#ifdef __AVX__
-    return (hero_v4d)_mm256_blendv_pd((__m256d)b, (__m256d)a, (__m256d)m);
-#else
-    return (hero_v4d)((m & (hero_v4m)a) | (~m & (hero_v4m)b));
-#endif
-}
-/* the lanes of a mask that are set, bit j for lane j */
-static inline int lanes(hero_v4m m) {
-#ifdef __AVX__
-    return _mm256_movemask_pd((__m256d)m);
-#else
-    return (int)((m[0] & 1) | (m[1] & 2) | (m[2] & 4) | (m[3] & 8));
-#endif
-}
-#define ALL_LANES ((1 << HERO_PACK) - 1)
-static inline hero_v4d vabs(hero_v4d v) { return (hero_v4d)((hero_v4m)v & ~(hero_v4m)bc(-0.0)); }
-static inline hero_v4d vsqrt(hero_v4d v) {
-#ifdef __AVX__
-    return (hero_v4d)_mm256_sqrt_pd((__m256d)v);
-#else
-    for (int j = 0; j < HERO_PACK; j++) v[j] = __builtin_sqrt(v[j]);
-    return v;
-#endif
-}
 /* hero_round_half_away lane by lane: int(|u| + 0.5) with u's sign (an integer 0 is +0.0), in 32-bit
  * integers while |u| < 2^30 (law.c rounds its four side-by-side inputs the same way), else scalar */
 static inline hero_v4d round_half_away(hero_v4d u) {
@@ -61,9 +26,6 @@ static inline void sincos4(hero_v4d b, hero_v4d *s, hero_v4d *c) {
         __builtin_memcpy((double *)c + h, &vc, sizeof vc);
     }
 }
-/* a lane's slot K of a pack field as a vector */
-#define P(field, K) ld(p->field[K])
-
 void hero_pack_spread_gains(hero_pack *p, const double *lc) {
     for (int k = 0; k < 4 * HERO_LAW_MAX_STATES; k++) {
         st(p->gk[k], bc(lc[LAWC_GK0 + k]));
@@ -71,14 +33,13 @@ void hero_pack_spread_gains(hero_pack *p, const double *lc) {
     }
 }
 
-int hero_pack_law(hero_pack *p, const double *lc, const double *const ref[HERO_PACK],
-                  const double *const ff[HERO_PACK]) {
+int hero_pack_law(hero_pack *p, const double *lc) {
     int n = (int)lc[LAWC_N];
     int lag = n > 11, integral = n > 16;
     hero_v4d c = ld(p->cs[0]), s = ld(p->cs[1]);
     hero_v4d r[11], f[5], d[HERO_LAW_MAX_STATES];
-    for (int k = 0; k < 11; k++) r[k] = (hero_v4d){ref[0][k], ref[1][k], ref[2][k], ref[3][k]};
-    for (int k = 0; k < 5; k++) f[k] = (hero_v4d){ff[0][k], ff[1][k], ff[2][k], ff[3][k]};
+    for (int k = 0; k < 11; k++) r[k] = P(guid, GD_REF0 + k);
+    for (int k = 0; k < 5; k++) f[k] = P(guid, GD_FF0 + k);
 #define X(K) P(plant, PLANT_X + (K))
     hero_v4d ex = X(0) - r[0];
     hero_v4d ey = X(1) - r[1];
