@@ -26,7 +26,9 @@
  *       (log_steps rows each, kept while there is room). The lanes are independent, so
  *       each flies as it would alone (and as round after round would fly it), and one
  *       vehicle's row stays in the cache for all its steps instead of N rows streaming
- *       through it every round.
+ *       through it every round. Four packable lanes of one design (packable(), pack.h) fly
+ *       side by side instead, each as it would alone; a lane leaves its pack when it is
+ *       flagged, and flagged lists the lanes in the order they were flagged.
  */
 #include "physics.h"
 #include "pack.h"
@@ -237,7 +239,8 @@ static inline lane_view pack_view(const pack_lanes *k, int j) {
     return (lane_view){&k->p.plant[0][j], &k->p.law[0][j], &k->p.guid[0][j], HERO_PACK};
 }
 
-/* a lane into the pack's next slot: its plant and law states and its plant constants, lane j of the pack */
+/* a lane into the pack's next slot, lane j: its guidance (and what its cruise needs of its path), plant
+ * and law states and its plant constants */
 static void pack_enter(pack_lanes *k, long i, const hero_airframe *a, const double *w, double *log) {
     int j = k->used++;
     if (j == 0 && a->law_c != k->law_c) {
@@ -254,7 +257,8 @@ static void pack_enter(pack_lanes *k, long i, const hero_airframe *a, const doub
     k->events[j] = watching(w);
 }
 
-/* slot j's lane out of the pack: its states back to its rows; the last slot's lane takes slot j */
+/* slot j's lane out of the pack: its states back to its rows; the last slot's lane takes slot j (its
+ * column of every array of the pack) */
 static void pack_leave(pack_lanes *k, int j) {
     const hero_airframe *a = k->a[j];
     for (int f = 0; f < PLANT_COUNT; f++) a->plant[f] = k->p.plant[f][j];

@@ -1,12 +1,15 @@
-/* A pack: four vehicles' plants and control laws stepped side by side, one vehicle to a lane of a
- * four-double vector (an AVX register; two SSE2 ones without AVX), by hero_group_fly (airframe.c).
+/* A pack: four vehicles' guidances, plants and control laws stepped side by side, one vehicle to a
+ * lane of a four-double vector (an AVX register; two SSE2 ones without AVX), by hero_group_fly
+ * (airframe.c).
  *
- * The pack holds its lanes' plant state, plant constants and law state [slot][lane] (slot K of lane j
- * at field[K][j]), loaded from their rows when a vehicle enters the pack and stored back when it
- * leaves; the guidance stays in its rows and runs lane by lane (guidance.c). Each lane does its
- * scalar twin's operations (plant.c's hero_plant_step, law.c's hero_law_actuation_cs) in the same
- * order, element-wise IEEE: the same bits. Branches become masks and blends; the rare ones (a yaw
- * to wrap, a command beyond 2^30) run per lane as the scalar code does. */
+ * The pack holds its lanes' guidance state (not its rings), plant state, plant constants and law
+ * state [slot][lane] (slot K of lane j at field[K][j]), loaded from their rows when a vehicle enters
+ * the pack and stored back when it leaves (or when its guidance steps alone: a step that is not
+ * every lane's cruise, guidance.c). Each lane does its scalar twin's operations
+ * (hero_guidance_reference_cs, hero_law_actuation_cs, hero_plant_step) in the same order,
+ * element-wise IEEE: the same bits. Branches become masks and blends; the rare ones (a yaw to
+ * wrap, a command beyond 2^30, an arc's cosine, an acceptance radius's hypot) run lane by lane as
+ * the scalar code does. */
 #pragma once
 #include "physics.h"
 #ifdef __AVX__
@@ -17,6 +20,8 @@
 typedef double hero_v4d __attribute__((vector_size(8 * HERO_PACK)));
 typedef long long hero_v4m __attribute__((vector_size(8 * HERO_PACK)));
 
+/* every member a [slot][lane] array of doubles (or one [lane] row): airframe.c moves a lane by its
+ * column of all of them */
 typedef struct {
     double guid[GD_COUNT][HERO_PACK];        /* the lanes' guidance states but their rings (guidance_layout.py) */
     double piece[GDP_COUNT][HERO_PACK];      /* their paths' first pieces, as loaded */
@@ -31,6 +36,7 @@ typedef struct {
      * lanes, as hero_pack_spread_gains leaves them for hero_pack_law */
     double gk[4 * HERO_LAW_MAX_STATES][HERO_PACK], gm[4 * HERO_LAW_MAX_STATES][HERO_PACK];
 } hero_pack;
+_Static_assert(sizeof(hero_pack) % sizeof(double[HERO_PACK]) == 0, "a pack is rows of HERO_PACK doubles");
 
 /* the design lc's grouped gains and masks into p->gk and p->gm (once per design a pack flies) */
 void hero_pack_spread_gains(hero_pack *p, const double *lc);
