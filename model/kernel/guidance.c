@@ -23,6 +23,7 @@
 #include "guidance.h"
 #include "physics.h" /* Python's min, max and math.hypot, shared with the physics */
 #include "layout.h"
+#include "pack.h" /* the four guidances side by side, at the end */
 
 _Static_assert(GD_Z_V == GD_Z_P + GDA_V && GD_Z_A == GD_Z_P + GDA_A && GD_Z_GOAL == GD_Z_P + GDA_GOAL,
                "the altitude axis is GDA-shaped");
@@ -892,7 +893,6 @@ void hero_guidance_reference(double *g, const double *gs, const double *state) {
  * in GOTO mode, not waiting, moving, its altitude and heading axes at rest on its first piece's, its
  * plan's vertices all kept; a step that would end the piece, stop the motion (settle) or wrap a
  * stage's yaw is left to the lanes alone (the pack writes nothing before it knows). */
-#include "pack.h"
 
 void hero_guidance_pack_load(hero_pack *p, int j, double *g, const double *gs) {
     for (int k = 0; k < GD_COUNT; k++) p->guid[k][j] = g[k];
