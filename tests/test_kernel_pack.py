@@ -1,11 +1,14 @@
-"""Packs (model/kernel/pack.c): hero_group_fly steps four packable lanes of one design side by side.
+"""Packs (model/kernel/pack.c, guidance.c): hero_group_fly steps four packable lanes of one design side
+by side, their guidance (while the four cruise), law and plant.
 
 A lane is packable when it flies on the truth estimate in still air, with no recorder, a guidance
 that is not idle and no actuator faults; four of one design share a pack, the rest fly alone. These
 tests fly a mixed group (packs, lanes that cannot be packed between them, a second design, lanes
-leaving at different steps and others taking their slots) and compare every slot of every airframe,
-bit for bit, with the same airframes flown alone; and batches of pattern flights, whose lanes leave
-on their watch's events, with the same flights flown one by one.
+leaving at different steps and others taking their slots, vehicles arriving, landing, thrown off
+their references) and packs that cruise, and compare every slot of every airframe, bit for bit and
+stretch after stretch, with the same airframes flown alone; batches of pattern flights, whose lanes
+leave on their watch's events, with the same flights flown one by one; and a pack's law and plant
+with the scalar ones, lane by lane, on drawn states.
 """
 
 from __future__ import annotations
@@ -24,8 +27,8 @@ from model.kernel.airframe import CompiledGroup, CompiledMarvinAirframe
 from model.kernel.physics import CompiledHelicopterModel, CompiledLqrController, library
 from model.units import sincos_steps
 from sitl.runtime.config import Config
-from test_kernel_physics import design_controller_cached
 from sitl.runtime.simulation import build_vehicle
+from test_kernel_physics import design_controller_cached
 from tools.fly import fly_pattern, fly_patterns, plan_pattern
 
 TRUTH = make_config().override("estimator", kind="truth")
@@ -43,7 +46,7 @@ MISSIONS = (
 
 
 def _fleet() -> list[CompiledMarvinAirframe]:
-    """Fourteen airframes: ten packable of one design, four of a second (servos without lag), an idle
+    """Sixteen airframes: ten packable of one design, four of a second (servos without lag), an idle
     one and one on the Kalman filter between them."""
     airframes = []
     for k in range(16):
