@@ -243,11 +243,11 @@ static inline lane_view pack_view(const pack_lanes *k, int j) {
  * and law states and its plant constants */
 static void pack_enter(pack_lanes *k, long i, const hero_airframe *a, const double *w, double *log) {
     int j = k->used++;
-    if (j == 0 && a->law_c != k->law_c) {
+    if (j == 0) {  /* the pack's design: its lanes share it */
+        if (a->law_c != k->law_c) hero_pack_spread_gains(&k->p, a->law_c);
         k->law_c = a->law_c;
-        hero_pack_spread_gains(&k->p, a->law_c);
+        k->guid_s = a->guid_s;
     }
-    if (j == 0) k->guid_s = a->guid_s;
     hero_guidance_pack_load(&k->p, j, a->guid, a->guid_s);
     for (int f = 0; f < PLANT_COUNT; f++) k->p.plant[f][j] = a->plant[f];
     for (int f = 0; f < PLANTC_COUNT; f++) k->p.plant_c[f][j] = a->plant_c[f];

@@ -933,6 +933,26 @@ static inline hero_v4d stopping_distance4(hero_v4d v, double brake, const double
     return py_max4(v * v / (2.0 * brake), v * gs[GS_STOP_TAU]);
 }
 
+static inline hero_v4d ramp_lead4(hero_v4d v, hero_v4d a, double brake, double jerk) {
+    hero_v4d forward = sel(v >= 0.0, a, -a);
+    return vabs(v) * (sel(forward > 0.0, forward, bc(0.0)) + brake) / jerk;
+}
+
+static inline void track4(hero_v4d v, hero_v4d a, hero_v4d v_cmd, double accel, double jerk, double T,
+                          hero_v4d *v_out, hero_v4d *a_out) {
+    hero_v4d ev = v_cmd - v;
+    hero_v4d d = vabs(ev);
+    double half = 0.5 * T, da = jerk * T;
+    hero_v4d a_des = jerk * (vsqrt(half * half + 2.0 * d / jerk) - half);
+    a_des = sel(a_des > d / T, d / T, a_des);
+    a_des = sel(a_des > accel, bc(accel), a_des);
+    a_des = sel(ev < 0.0, -a_des, a_des);
+    hero_v4d next = sel(a_des > a + da, a + da, sel(a_des < a - da, a - da, a_des));
+    hero_v4m still = (d == 0.0) & (a == 0.0);
+    *v_out = sel(still, v, v + next * T);
+    *a_out = sel(still, bc(0.0), next);
+}
+
 #define G(K) P(guid, GD_##K)
 #define GF(k, ch) P(guid, GD_SMOOTH0 + (k) * GDF_COUNT + GDF_##ch)
 #define PC(K) P(piece, GDP_##K)
@@ -943,10 +963,12 @@ int hero_guidance_pack_reference(hero_pack *p, const double *gs) {
     double T = gs[GS_PERIOD], w = gs[GS_SMOOTH_WEIGHT], half = gs[GS_W360] / 2;
     hero_v4d x = P(plant, PLANT_X), y = P(plant, PLANT_Y), z = P(plant, PLANT_Z);
     hero_v4d V = G(V), A = G(A), S = G(S), heading = PC(HEADING), yaw_p = G(YAW_P);
-    /* cruising: its altitude and heading axes stay at rest this step (the goals set from the piece equal them) */
+    /* the goals this step sets from the piece (the heading's unless it is None) */
+    hero_v4d z_goal = PC(Z_GOAL), yaw_goal = sel(heading != heading, G(YAW_GOAL), heading);
+    /* cruising: its altitude and heading axes at rest on those goals, so they stay at rest this step */
     hero_v4m cruise = (ld(p->cruise) != 0.0) & (V > 0.0) &
-        (G(Z_GOAL) == G(Z_P)) & (G(Z_V) == 0.0) & (G(Z_A) == 0.0) & (PC(Z_GOAL) == G(Z_P)) &
-        (G(YAW_GOAL) == yaw_p) & (G(YAW_V) == 0.0) & (G(YAW_A) == 0.0) & ((heading != heading) | (heading == yaw_p));
+        (z_goal == G(Z_P)) & (G(Z_V) == 0.0) & (G(Z_A) == 0.0) &
+        (yaw_goal == yaw_p) & (G(YAW_V) == 0.0) & (G(YAW_A) == 0.0);
     if (lanes(cruise) != ALL_LANES) return 0;
     /* the smoothing's yaws within reach (yaw_in_reach's test, lane by lane; NaN: alone) */
     hero_v4d hi = yaw_p, lo = yaw_p;
@@ -966,8 +988,7 @@ int hero_guidance_pack_reference(hero_pack *p, const double *gs) {
     hero_v4d v_cmd = py_min4(py_min4(G(SPEED), bc(gs[GS_CRUISE_SPEED])), PC(VLIM));
     hero_v4m stop_here = ld(p->stop_here) != 0.0;
     hero_v4d ahead = sel(stop_here, rem, ld(p->ahead_stop) + rem);
-    hero_v4d forward = sel(V >= 0.0, A, -A);  /* ramp_lead */
-    hero_v4d lead = vabs(V) * (sel(forward > 0.0, forward, zero) + brake) / jerk;
+    hero_v4d lead = ramp_lead4(V, A, brake, jerk);
     hero_v4m braking = ahead - lead < stopping_distance4(v_cmd, brake, gs);
     if (lanes(braking)) {
         hero_v4d v_end = speed_command4(sel(ahead > lead, ahead - lead, zero), v_cmd, brake, gs);
@@ -986,20 +1007,7 @@ int hero_guidance_pack_reference(hero_pack *p, const double *gs) {
         v_cmd = sel(far, zero, v_cmd);
     }
     hero_v4d v, a;
-    {  /* track(V, A, v_cmd, accel, jerk, T) */
-        double accel = gs[GS_ACCEL], th = 0.5 * T, da = jerk * T;
-        hero_v4d ev = v_cmd - V;
-        hero_v4d d = vabs(ev);
-        hero_v4d a_des = jerk * (vsqrt(th * th + 2.0 * d / jerk) - th);
-        a_des = sel(a_des > d / T, d / T, a_des);
-        a_des = sel(a_des > accel, bc(accel), a_des);
-        a_des = sel(ev < 0.0, -a_des, a_des);
-        a = sel(a_des > A + da, A + da, sel(a_des < A - da, A - da, a_des));
-        v = V + a * T;
-        hero_v4m still = (d == 0.0) & (A == 0.0);
-        v = sel(still, V, v);
-        a = sel(still, zero, a);
-    }
+    track4(V, A, v_cmd, gs[GS_ACCEL], jerk, T, &v, &a);
     hero_v4m stopped = v <= 0.0;
     a = sel(stopped & (a < 0.0), zero, a);
     v = sel(stopped, zero, v);
@@ -1014,8 +1022,8 @@ int hero_guidance_pack_reference(hero_pack *p, const double *gs) {
     SET(SETTLED, sel(v > 0.0, zero, G(SETTLED)));
     hero_v4d vid = PC(VID);
     SET(LEG_VID, vid);
-    SET(Z_GOAL, PC(Z_GOAL));
-    SET(YAW_GOAL, sel(heading != heading, G(YAW_GOAL), heading));
+    SET(Z_GOAL, z_goal);
+    SET(YAW_GOAL, yaw_goal);
     /* piece_point at s: a line, or an arc (its cosine and sine libm's, lane by lane) */
     hero_v4d turn = PC(TURN), tx = PC(UX), ty = PC(UY);
     hero_v4d px = PC(X0) + tx * s, py = PC(Y0) + ty * s;

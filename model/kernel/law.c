@@ -20,19 +20,10 @@
  *                       const double *ff, long n);
  *       n calls of hero_law_actuation with the same arguments (integrating).
  */
-#include <immintrin.h>
 #include "physics.h"
 
 /* a vector of masks (law_layout.py GM: a double's slot holding its bit pattern) */
 static inline hero_md hero_md_load(const double *p) { hero_md v; __builtin_memcpy(&v, p, sizeof v); return v; }
-/* lane by lane (double)(int)v: v truncated towards zero, as a conversion to an integer does (|v| < 2^31) */
-static inline hero_vd hero_vd_trunc(hero_vd v) {
-#ifdef __AVX__
-    return _mm256_cvtepi32_pd(_mm256_cvttpd_epi32(v));
-#else
-    return _mm_cvtepi32_pd(_mm_cvttpd_epi32(v));
-#endif
-}
 
 /* term t of the four inputs' sums: acc[q] + ((gains * d[column]) & mask), lane by lane */
 #define HERO_LAW_GROUP_TERM(t) case t: {                                                              \
@@ -110,30 +101,21 @@ int hero_law_actuation_cs(double *ls, const double *lc, const double *x, const d
         default: break;
     }
     /* the commands: u = f - sum clamped to the bounds (satura's order: below LO, else above HI) and
-     * rounded half away from zero (hero_round_half_away), the four side by side in lane order (lane q:
-     * input GROUPq, its bounds GLO{q} / GHI{q}), then the fifth's; o and u in input order. The lanes
-     * round in 32-bit integers: int(|u| + 0.5) (which is u + 0.5 for u >= 0 and 0.5 - u else, the
-     * same operations) with u's sign, + 0.0 making a rounded -0 the +0 that Python's -int(0) is;
-     * exact while |u| < 2^30, so any other lane (NaN, or beyond bounds that large) rounds as the
-     * scalar input does */
+     * rounded half away from zero (hero_vd_round_half_away), the four side by side in lane order (lane
+     * q: input GROUPq, its bounds GLO{q} / GHI{q}), then the fifth's; o and u in input order */
     long g[4] = {(long)lc[LAWC_GROUP0], (long)lc[LAWC_GROUP1], (long)lc[LAWC_GROUP2], (long)lc[LAWC_GROUP3]};
     double fg[4] = {ff[g[0]], ff[g[1]], ff[g[2]], ff[g[3]]};
     hero_vd ug[4 / HERO_VN], og[4 / HERO_VN];
-    int clamped = 0, tame = HERO_LANES;
+    int clamped = 0;
     for (int q = 0; q < 4 / HERO_VN; q++) {
         hero_vd ui = hero_vd_load(fg + HERO_VN * q) - acc[q];
         hero_vd lo = hero_vd_load(lc + LAWC_GLO0 + HERO_VN * q), hi = hero_vd_load(lc + LAWC_GHI0 + HERO_VN * q);
         hero_md below = ui < lo, above = ui > hi;
         ui = hero_vd_select(below, lo, hero_vd_select(above, hi, ui));
         clamped |= hero_md_lanes(below | above);
-        hero_md sign = (hero_md)ui & (hero_md)(-(hero_vd){0.0});  /* u's sign bits (-0.0: the sign bit alone) */
-        hero_vd mag = (hero_vd)((hero_md)ui ^ sign);  /* |u| */
-        tame &= hero_md_lanes(mag < 1073741824.0);
         ug[q] = ui;
-        og[q] = (hero_vd)((hero_md)hero_vd_trunc(mag + 0.5) | sign) + 0.0;
+        og[q] = hero_vd_round_half_away(ui);
     }
-    if (tame != HERO_LANES)
-        for (int q = 0; q < 4; q++) og[q / HERO_VN][q % HERO_VN] = hero_round_half_away(ug[q / HERO_VN][q % HERO_VN]);
     double o[5], u[5], hold = lc[LAWC_HOLD];
 #pragma GCC unroll 4
     for (int q = 0; q < 4; q++) {

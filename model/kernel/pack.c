@@ -3,18 +3,15 @@
  * Compiled as they are (no fast-math, no FMA contraction). */
 #include "pack.h"
 
-/* hero_round_half_away lane by lane: int(|u| + 0.5) with u's sign (an integer 0 is +0.0), in 32-bit
- * integers while |u| < 2^30 (law.c rounds its four side-by-side inputs the same way), else scalar */
-static inline hero_v4d round_half_away(hero_v4d u) {
-    hero_v4m sign = (hero_v4m)u & (hero_v4m)bc(-0.0);
-    hero_v4d mag = (hero_v4d)((hero_v4m)u ^ sign);
-    hero_v4d whole = __builtin_convertvector(__builtin_convertvector(mag + 0.5, hero_v4i), hero_v4d);
-    hero_v4d o = (hero_v4d)((hero_v4m)whole | sign) + 0.0;
-    int tame = lanes(mag < 1073741824.0);
-    if (tame != ALL_LANES)
-        for (int j = 0; j < HERO_PACK; j++)
-            if (!(tame >> j & 1)) o[j] = hero_round_half_away(u[j]);
-    return o;
+/* hero_vd_round_half_away of the four lanes, HERO_VN at a time */
+static inline hero_v4d round4(hero_v4d u) {
+    for (int h = 0; h < HERO_PACK; h += HERO_VN) {
+        hero_vd v;
+        __builtin_memcpy(&v, (double *)&u + h, sizeof v);
+        v = hero_vd_round_half_away(v);
+        __builtin_memcpy((double *)&u + h, &v, sizeof v);
+    }
+    return u;
 }
 /* hero_sincos_steps_vd of the four lanes, HERO_VN at a time */
 static inline void sincos4(hero_v4d b, hero_v4d *s, hero_v4d *c) {
@@ -26,6 +23,7 @@ static inline void sincos4(hero_v4d b, hero_v4d *s, hero_v4d *c) {
         __builtin_memcpy((double *)c + h, &vc, sizeof vc);
     }
 }
+
 void hero_pack_spread_gains(hero_pack *p, const double *lc) {
     for (int k = 0; k < 4 * HERO_LAW_MAX_STATES; k++) {
         st(p->gk[k], bc(lc[LAWC_GK0 + k]));
@@ -115,7 +113,7 @@ int hero_pack_law(hero_pack *p, const double *lc) {
         ui = sel(below, bc(lo), sel(above, bc(hi), ui));
         clamped |= below | above;
         u[i] = ui;
-        o[i] = round_half_away(ui);
+        o[i] = round4(ui);
     }
     double hold = lc[LAWC_HOLD];
     if (hold > 0) {

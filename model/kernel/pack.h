@@ -63,8 +63,6 @@ int hero_guidance_pack_reference(hero_pack *p, const double *gs);
 void hero_pack_plant(hero_pack *p);
 
 /* -- vector helpers of the pack's code (pack.c, guidance.c) -- */
-typedef int hero_v4i __attribute__((vector_size(4 * HERO_PACK)));
-
 static inline hero_v4d ld(const double *p) { hero_v4d v; __builtin_memcpy(&v, p, sizeof v); return v; }
 static inline void st(double *p, hero_v4d v) { __builtin_memcpy(p, &v, sizeof v); }
 static inline hero_v4d bc(double x) { return (hero_v4d){x, x, x, x}; }

@@ -3,8 +3,10 @@
  * comment beside it says. Compiled without fast-math and without FMA contraction
  * (model/kernel/build.py), so every + - * / rounds as Python's floats do. */
 #pragma once
-#include <immintrin.h>
 #include <math.h>
+#ifdef __SSE2__
+#include <immintrin.h>
+#endif
 #include "layout.h"
 
 #define HERO_W360 4096.0
@@ -33,10 +35,14 @@ static inline hero_vd hero_vd_select(hero_md m, hero_vd a, hero_vd b) {
 /* the lanes of a mask that are set, as the low HERO_VN bits of an int (HERO_LANES: all) */
 #define HERO_LANES ((1 << HERO_VN) - 1)
 static inline int hero_md_lanes(hero_md m) {
-#ifdef __AVX__
+#if defined(__AVX__)
     return _mm256_movemask_pd((__m256d)m);
-#else
+#elif defined(__SSE2__)
     return _mm_movemask_pd((__m128d)m);
+#else
+    int lanes = 0;
+    for (int i = 0; i < HERO_VN; i++) lanes |= (int)(m[i] & 1) << i;
+    return lanes;
 #endif
 }
 /* two doubles side by side (an SSE2 register, whatever the build's width), loaded and stored unaligned */
@@ -111,6 +117,22 @@ static inline void hero_sincos_steps_vd(hero_vd b, hero_vd *s, hero_vd *c) {
  * (int() truncates; done in integers so a rounded zero is +0.0, as Python's int 0 is) */
 static inline double hero_round_half_away(double v) {
     return v >= 0 ? (double)(long long)(v + 0.5) : (double)(-(long long)(0.5 - v));
+}
+/* the same lane by lane: int(|u| + 0.5) (which is u + 0.5 for u >= 0 and 0.5 - u else, the same
+ * operations) with u's sign, + 0.0 making a rounded -0 the +0 that Python's -int(0) is, in 32-bit
+ * integers: exact while |u| < 2^30, so any other lane (NaN, or beyond bounds that large) rounds as
+ * the scalar does (law.c, pack.c) */
+static inline hero_vd hero_vd_round_half_away(hero_vd u) {
+    typedef int hero_vi __attribute__((vector_size(4 * HERO_VN)));
+    hero_md sign = (hero_md)u & (hero_md)(-(hero_vd){0.0});  /* u's sign bits (-0.0: the sign bit alone) */
+    hero_vd mag = (hero_vd)((hero_md)u ^ sign);               /* |u| */
+    hero_vd whole = __builtin_convertvector(__builtin_convertvector(mag + 0.5, hero_vi), hero_vd);
+    hero_vd o = (hero_vd)((hero_md)whole | sign) + 0.0;
+    int tame = hero_md_lanes(mag < 1073741824.0);
+    if (tame != HERO_LANES)
+        for (int i = 0; i < HERO_VN; i++)
+            if (!(tame >> i & 1)) o[i] = hero_round_half_away(u[i]);
+    return o;
 }
 
 /* Python's min(a, b) and max(a, b) of two floats: the first unless the second is strictly smaller / larger */
