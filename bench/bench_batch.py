@@ -7,7 +7,8 @@ guidance rings of :data:`LEG_PIECES` pieces, one design's constants shared), cli
 each along its own 100 km leg (they cruise for the whole timing), then times only
 ``hero_group_fly`` stepping all of them ``--rounds`` steps each (wind, guidance, law, plant and
 estimator of every vehicle; in C, lane after lane, each for all its steps but where a noise block
-runs low; the building is not timed) and prints:
+runs low, and four packable lanes side by side -- model/kernel/pack.h: the truth variant's, which
+cruise; the building is not timed) and prints:
 
 * vehicle-steps per CPU second of this process (``time.process_time``: the rate of one
   core, whatever else the machine runs), the best of ``--repeat`` timings,

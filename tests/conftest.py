@@ -49,6 +49,22 @@ def make_config(model="marvin", capacity=None, **sim):
     return config if capacity is None else config.override("dsp", buffer_capacity=capacity)
 
 
+_DESIGNS: dict = {}
+
+
+def design_controller_cached(law: str):
+    """A fresh Python controller of ``law`` (the design, the slow part, done once per law and session)."""
+    from model.marvin import design_controller
+    from sitl.runtime.config import Config
+
+    config = Config().override("sim", kernel="python").override("control", law=law)
+    if law not in _DESIGNS:
+        _DESIGNS[law] = design_controller(config.model, config.control, config.period_s)
+    python = _DESIGNS[law]
+    python.reset(config.model.hover_inputs)
+    return python
+
+
 def make_vehicle(model="marvin", capacity=None, *, config=None, **sim):
     """A vehicle on the ground at :data:`HOME`: from ``config``, or from :func:`make_config`'s arguments."""
     from sitl.runtime.simulation import build_vehicle

@@ -21,14 +21,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import HOME, make_config
+from conftest import HOME, design_controller_cached, make_config
 from model.kernel import guidance_layout, law_layout, plant_layout
 from model.kernel.airframe import CompiledGroup, CompiledMarvinAirframe
 from model.kernel.physics import CompiledHelicopterModel, CompiledLqrController, library
 from model.units import sincos_steps
 from sitl.runtime.config import Config
 from sitl.runtime.simulation import build_vehicle
-from test_kernel_physics import design_controller_cached
 from tools.fly import fly_pattern, fly_patterns, plan_pattern
 
 TRUTH = make_config().override("estimator", kind="truth")
@@ -177,12 +176,12 @@ def _kernel():
     return lib
 
 
-def _lane(draw_plant, draw_law):
+def _lane(plant_states, law_states):
     """A lane: its plant and law states, its reference as offsets from its state (in [-1, 1], times a
     scale: errors within the law's limits, around them, far beyond), its feedforward as offsets from
     the hover inputs, its servo lag; and whether it is calm (airborne, its servos near the hover
     inputs, small errors: no input clamped, so the integrals grow, up to their limits)."""
-    return st.tuples(draw_plant, draw_law, st.lists(st.floats(-1.0, 1.0), min_size=11, max_size=11),
+    return st.tuples(plant_states, law_states, st.lists(st.floats(-1.0, 1.0), min_size=11, max_size=11),
                      st.sampled_from([20.0, 2000.0, 1e5]),
                      st.lists(st.floats(-30.0, 30.0), min_size=5, max_size=5), st.sampled_from([1.0, 0.5, 0.3]),
                      st.booleans())

@@ -24,6 +24,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import design_controller_cached
 from model.kernel.build import KernelUnavailable
 
 try:
@@ -35,7 +36,6 @@ except KernelUnavailable as exc:  # no C compiler here: the Python path is all t
 import model.controller as controller_module
 import model.estimator as estimator_module
 import model.helicopter as helicopter_module
-import model.marvin as marvin_module
 import model.sensors as sensors_module
 import model.wind as wind_module
 from model.kappa import ExactKappa
@@ -534,19 +534,6 @@ def assert_same_estimate_after(plant, scratch, python, compiled, u) -> None:
     assert bits(plant_values(compiled.model)) == bits(plant_values(python.model))
     assert bits(compiled.disturbance) == bits(python.disturbance)
     assert bits(sensor_values(compiled.sensors)) == bits(sensor_values(python.sensors))
-
-
-_DESIGNS: dict = {}
-
-
-def design_controller_cached(law: str):
-    """A fresh Python controller of ``law`` (the design, the slow part, done once per law)."""
-    config = Config().override("sim", kernel="python").override("control", law=law)
-    if law not in _DESIGNS:
-        _DESIGNS[law] = marvin_module.design_controller(config.model, config.control, config.period_s)
-    python = _DESIGNS[law]
-    python.reset(config.model.hover_inputs)
-    return python
 
 
 @settings(max_examples=60, deadline=None)
