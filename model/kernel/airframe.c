@@ -162,14 +162,14 @@ static int watching(const double *w) {
 }
 
 /* where a lane's plant, law and guidance states are while it flies: its rows (stride 1), or its
- * lane of a pack (pack.h: stride HERO_PACK; the guidance's rings stay in its rows) */
-typedef struct { const double *plant, *law, *guid; long stride; } lane_view;
+ * lane of a pack (pack.h: stride HERO_PACK), the guidance's there only while its pack cruises */
+typedef struct { const double *plant, *law; long stride; const double *guid; long guid_stride; } lane_view;
 
 static int needs_logic(lane_view v, const hero_airframe *a, const double *w) {
     /* an event of the watch after the step, but its step bound (hero_group_fly tests that); each
      * gated by its flag, the flags watching() lists */
 #define PL(K) v.plant[(K) * v.stride]
-#define GU(K) v.guid[(K) * v.stride]
+#define GU(K) v.guid[(K) * v.guid_stride]
     if (w[AW_ARRIVED] != 0.0 && GU(GD_ARRIVED) != 0.0) return 1;
     if (w[AW_GROUND] != 0.0 && PL(PLANT_ON_GROUND) != 0.0) return 1;
     if (w[AW_SETTLE] > 0.0 && GU(GD_REF0 + 5) == 0.0 && fabs(PL(PLANT_Z) - GU(GD_REF0 + 2)) <= w[AW_SETTLE]
@@ -201,7 +201,7 @@ static void fly_alone(const hero_airframe *a, long i, const double *w, double *l
     /* the watch stays as it is while the group flies: what it waits for is read once a lane */
     double at_step = w[AW_AT_STEP];
     int events = watching(w);
-    lane_view v = {a->plant, a->law, a->guid, 1};
+    lane_view v = {a->plant, a->law, 1, a->guid, 1};
     for (;;) {
         int need = airframe_step(a);
         if (log_steps > 0) log_row(v, a, log, log_steps);
@@ -227,6 +227,7 @@ typedef struct {
     const double *law_c;  /* the design of the lanes in the pack (all share it), its gains spread in p */
     const double *guid_s; /* and their guidance's settings */
     int used;             /* slots 0 .. used - 1 hold lanes */
+    int cruising;         /* their guidances are in the pack, cruising side by side (else in their rows) */
     long lane[HERO_PACK];
     const hero_airframe *a[HERO_PACK];
     const double *w[HERO_PACK];
@@ -236,19 +237,27 @@ typedef struct {
 } pack_lanes;
 
 static inline lane_view pack_view(const pack_lanes *k, int j) {
-    return (lane_view){&k->p.plant[0][j], &k->p.law[0][j], &k->p.guid[0][j], HERO_PACK};
+    if (k->cruising) return (lane_view){&k->p.plant[0][j], &k->p.law[0][j], HERO_PACK, &k->p.guid[0][j], HERO_PACK};
+    return (lane_view){&k->p.plant[0][j], &k->p.law[0][j], HERO_PACK, k->a[j]->guid, 1};
 }
 
-/* a lane into the pack's next slot, lane j: its guidance (and what its cruise needs of its path), plant
- * and law states and its plant constants */
+/* the pack's guidances back to their rows, where they step alone */
+static void pack_stop_cruising(pack_lanes *k) {
+    if (!k->cruising) return;
+    for (int j = 0; j < k->used; j++) hero_guidance_pack_store(&k->p, j, k->a[j]->guid);
+    k->cruising = 0;
+}
+
+/* a lane into the pack's next slot, lane j: its plant and law states and its plant constants (the pack
+ * stops cruising: its guidances step from their rows until the four cruise) */
 static void pack_enter(pack_lanes *k, long i, const hero_airframe *a, const double *w, double *log) {
+    pack_stop_cruising(k);
     int j = k->used++;
     if (j == 0) {  /* the pack's design: its lanes share it */
         if (a->law_c != k->law_c) hero_pack_spread_gains(&k->p, a->law_c);
         k->law_c = a->law_c;
         k->guid_s = a->guid_s;
     }
-    hero_guidance_pack_load(&k->p, j, a->guid, a->guid_s);
     for (int f = 0; f < PLANT_COUNT; f++) k->p.plant[f][j] = a->plant[f];
     for (int f = 0; f < PLANTC_COUNT; f++) k->p.plant_c[f][j] = a->plant_c[f];
     for (int f = 0; f < LAW_COUNT; f++) k->p.law[f][j] = a->law[f];
@@ -263,7 +272,7 @@ static void pack_leave(pack_lanes *k, int j) {
     const hero_airframe *a = k->a[j];
     for (int f = 0; f < PLANT_COUNT; f++) a->plant[f] = k->p.plant[f][j];
     for (int f = 0; f < LAW_COUNT; f++) a->law[f] = k->p.law[f][j];
-    hero_guidance_pack_store(&k->p, j, a->guid);
+    if (k->cruising) hero_guidance_pack_store(&k->p, j, a->guid);
     int last = --k->used;
     if (j == last) return;
     double (*column)[HERO_PACK] = (double (*)[HERO_PACK])&k->p;  /* every [slot][lane] array of the pack */
@@ -272,9 +281,11 @@ static void pack_leave(pack_lanes *k, int j) {
     k->at_step[j] = k->at_step[last]; k->events[j] = k->events[last];
 }
 
-/* airframe_step of the four lanes of a full pack: the guidance of the four side by side when they
- * cruise, else lane by lane from its rows (reading the pack's plant: x, y, z and Bz, all
- * hero_guidance_reference_cs reads of the state); then the law and the plant of the four side by side */
+/* airframe_step of the four lanes of a full pack: their guidances side by side while the four cruise
+ * (moved into the pack when they all would, back to their rows when a step is not each one's cruise),
+ * else each alone on its rows (reading the pack's plant: x, y, z and Bz, all
+ * hero_guidance_reference_cs reads of the state), its reference and feedforward copied for the law;
+ * then the law and the plant of the four side by side */
 static void pack_step(pack_lanes *k) {
     hero_pack *p = &k->p;
     for (int j = 0; j < HERO_PACK; j++) {  /* the yaw's cosine and sine: the plant step's, or taken */
@@ -285,18 +296,28 @@ static void pack_step(pack_lanes *k) {
             hero_sincos_steps(p->plant[PLANT_BZ][j], &p->cs[1][j], &p->cs[0][j]);
         }
     }
-    if (!hero_guidance_pack_reference(p, k->guid_s))
+    if (!k->cruising) {
+        int all = 1;
+        for (int j = 0; j < HERO_PACK && all; j++) all = hero_guidance_cruises(k->a[j]->guid);
+        if (all) {
+            for (int j = 0; j < HERO_PACK; j++) hero_guidance_pack_load(p, j, k->a[j]->guid, k->guid_s);
+            k->cruising = 1;
+        }
+    }
+    if (!(k->cruising && hero_guidance_pack_reference(p, k->guid_s))) {
+        pack_stop_cruising(k);
         for (int j = 0; j < HERO_PACK; j++) {
             const hero_airframe *a = k->a[j];
-            hero_guidance_pack_store(p, j, a->guid);
             double state[9];
             state[0] = p->plant[PLANT_X][j];
             state[1] = p->plant[PLANT_Y][j];
             state[2] = p->plant[PLANT_Z][j];
             state[8] = p->plant[PLANT_BZ][j];
             hero_guidance_reference_cs(a->guid, a->guid_s, state, p->cs[0][j], p->cs[1][j]);
-            hero_guidance_pack_load(p, j, a->guid, a->guid_s);
+            for (int f = 0; f < 11; f++) p->guid[GD_REF0 + f][j] = a->guid[GD_REF0 + f];
+            for (int f = 0; f < 5; f++) p->guid[GD_FF0 + f][j] = a->guid[GD_FF0 + f];
         }
+    }
     int clamped = hero_pack_law(p, k->law_c);
     for (int j = 0; j < HERO_PACK; j++) k->a[j]->af[AF_SATURATED] = clamped >> j & 1 ? 1.0 : 0.0;
     hero_pack_plant(p);
@@ -331,6 +352,7 @@ void hero_group_fly(long n, const long *lanes, const hero_airframe *const *afs, 
     long nf = 0, nr = 0;
     pack_lanes k;
     k.used = 0;
+    k.cruising = 0;
     k.law_c = 0;  /* no design's gains spread yet */
     long j = 0;
     for (;;) {  /* lane after lane, four packable ones of one design side by side */

@@ -894,6 +894,22 @@ void hero_guidance_reference(double *g, const double *gs, const double *state) {
  * plan's vertices all kept; a step that would end the piece, stop the motion (settle) or wrap a
  * stage's yaw is left to the lanes alone (the pack writes nothing before it knows). */
 
+/* Whether a guidance may cruise: all a cruising step asks but its motion (GD_V > 0). GOTO, not waiting,
+ * its altitude and heading axes at rest on the goals the step sets from its first piece (so they stay
+ * at rest), no plan vertex to drop; a cruising step keeps all of it. */
+static int may_cruise(double *g) {
+    if (piece_len(g) == 0 || g[GD_MODE] != GDM_GOTO || g[GD_WAITING] != 0) return 0;
+    const double *first = piece_at(g, 0);
+    double heading = first[GDP_HEADING], yaw_goal = isnan(heading) ? g[GD_YAW_GOAL] : heading;
+    if (!(first[GDP_Z_GOAL] == g[GD_Z_P] && g[GD_Z_V] == 0.0 && g[GD_Z_A] == 0.0 &&
+          yaw_goal == g[GD_YAW_P] && g[GD_YAW_V] == 0.0 && g[GD_YAW_A] == 0.0))
+        return 0;
+    double keep = hero_py_min(first[GDP_VID], g[GD_TARGET_VID]);  /* advance_path's while drops none */
+    return !(plan_len(g) > 0 && plan_at(g, 0)[GDV_VID] < keep);
+}
+
+int hero_guidance_cruises(double *g) { return may_cruise(g) && g[GD_V] > 0.0; }
+
 void hero_guidance_pack_load(hero_pack *p, int j, double *g, const double *gs) {
     for (int k = 0; k < GD_COUNT; k++) p->guid[k][j] = g[k];
     int pieces = piece_len(g);
@@ -904,12 +920,7 @@ void hero_guidance_pack_load(hero_pack *p, int j, double *g, const double *gs) {
     /* advance_path's distance ahead past the first piece: the next piece's stopping distance */
     p->ahead_stop[j] = pieces > 1 && !stop_here ?
         stopping_distance(piece_at(g, 1)[GDP_VE], gs[GS_BRAKE_FRACTION] * gs[GS_ACCEL], gs) : 0.0;
-    int cruise = pieces > 0 && g[GD_MODE] == GDM_GOTO && g[GD_WAITING] == 0;
-    if (cruise) {  /* and no plan vertex to drop: advance_path's while finds none */
-        double keep = hero_py_min(first[GDP_VID], g[GD_TARGET_VID]);
-        cruise = !(plan_len(g) > 0 && plan_at(g, 0)[GDV_VID] < keep);
-    }
-    p->cruise[j] = cruise;
+    p->cruise[j] = may_cruise(g);
 }
 
 void hero_guidance_pack_store(const hero_pack *p, int j, double *g) {
@@ -963,13 +974,9 @@ int hero_guidance_pack_reference(hero_pack *p, const double *gs) {
     double T = gs[GS_PERIOD], w = gs[GS_SMOOTH_WEIGHT], half = gs[GS_W360] / 2;
     hero_v4d x = P(plant, PLANT_X), y = P(plant, PLANT_Y), z = P(plant, PLANT_Z);
     hero_v4d V = G(V), A = G(A), S = G(S), heading = PC(HEADING), yaw_p = G(YAW_P);
-    /* the goals this step sets from the piece (the heading's unless it is None) */
+    if (lanes((ld(p->cruise) != 0.0) & (V > 0.0)) != ALL_LANES) return 0;  /* each may cruise (may_cruise), moving */
+    /* the goals this step sets from the piece (the heading's unless it is None): its axes rest on them */
     hero_v4d z_goal = PC(Z_GOAL), yaw_goal = sel(heading != heading, G(YAW_GOAL), heading);
-    /* cruising: its altitude and heading axes at rest on those goals, so they stay at rest this step */
-    hero_v4m cruise = (ld(p->cruise) != 0.0) & (V > 0.0) &
-        (z_goal == G(Z_P)) & (G(Z_V) == 0.0) & (G(Z_A) == 0.0) &
-        (yaw_goal == yaw_p) & (G(YAW_V) == 0.0) & (G(YAW_A) == 0.0);
-    if (lanes(cruise) != ALL_LANES) return 0;
     /* the smoothing's yaws within reach (yaw_in_reach's test, lane by lane; NaN: alone) */
     hero_v4d hi = yaw_p, lo = yaw_p;
     hero_v4m nan = yaw_p != yaw_p;

@@ -25,7 +25,7 @@ typedef long long hero_v4m __attribute__((vector_size(8 * HERO_PACK)));
 typedef struct {
     double guid[GD_COUNT][HERO_PACK];        /* the lanes' guidance states but their rings (guidance_layout.py) */
     double piece[GDP_COUNT][HERO_PACK];      /* their paths' first pieces, as loaded */
-    double cruise[HERO_PACK];                /* 1: the lane may cruise (hero_guidance_pack_load) */
+    double cruise[HERO_PACK];                /* 1: the lane may cruise (but for its motion; as loaded) */
     double stop_here[HERO_PACK];             /* 1: its path stops at the end of its first piece */
     double ahead_stop[HERO_PACK];            /* else the stopping distance from the next piece's entry speed */
     double plant[PLANT_COUNT][HERO_PACK];    /* the lanes' plant states (plant_layout.py) */
@@ -46,6 +46,9 @@ void hero_pack_spread_gains(hero_pack *p, const double *lc);
  * the integrals may grow where the plant is off the ground; the command is left in law[LAW_CMD0..4].
  * Returns the lanes that clamped an input, bit j for lane j. */
 int hero_pack_law(hero_pack *p, const double *lc);
+
+/* whether the guidance g would cruise this step (hero_guidance_pack_reference's test of a lane, on its rows) */
+int hero_guidance_cruises(double *g);
 
 /* lane j's guidance g (its rows) into the pack, with what its cruise needs of its path, and back */
 void hero_guidance_pack_load(hero_pack *p, int j, double *g, const double *gs);
